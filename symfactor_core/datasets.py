@@ -262,10 +262,11 @@ def generate_ict_population(
     """Seeded population on ``ict_head``: neutral + identity modes with N(0, 1) weights.
 
     The identity modes are split by their antisymmetric energy (``extra
-    ["identity_mode_asym_energy"]``): modes with energy < 0.5 drive the symmetric shape
-    (weights N(0, ``sym_scale``^2)), the others the asymmetry (weights N(0, ``asym_scale``^2)).
-    The ground truth is exact: the canonical subject is split into its left-right average
-    (``symmetric``) and the antisymmetric rest (``asymmetric``), in the canonical frame.
+    ["identity_mode_asym_energy"]``): the 75 modes with energy < 0.5 drive the symmetric shape
+    (weights N(0, ``sym_scale``^2)), the 25 others the asymmetry (weights N(0,
+    ``asym_scale``^2)). Each mode is projected exactly onto its subspace (and the neutral head
+    is symmetrised), so the ground truth is exact: ``symmetric`` is exactly symmetric,
+    ``asymmetric`` exactly antisymmetric, both in the canonical x = 0 frame.
 
     Parameters
     ----------
@@ -298,14 +299,17 @@ def generate_ict_population(
     sym_idx = np.flatnonzero(energy < 0.5)[: n_sym_modes]
     asym_idx = np.flatnonzero(energy >= 0.5)[: n_asym_modes]
     nv = head.n_vertices
-    flat = modes.reshape(modes.shape[0], 3 * nv).astype(np.float64)
+    top = head.topology
+    # Exact split: symmetric modes (and the neutral head, symmetric to 0.05 mm in the float32
+    # file) are projected onto the symmetric subspace, antisymmetric modes onto the
+    # antisymmetric one; this moves the one mixed mode by 2.8 % of its energy.
+    sym_modes = top.symmetric_part(modes[sym_idx].astype(np.float64)).reshape(sym_idx.size, 3 * nv)
+    asym_modes = top.asymmetric_part(modes[asym_idx].astype(np.float64)).reshape(asym_idx.size, 3 * nv)
     w_sym = rng.normal(0.0, 1.0, size=(n, sym_idx.size)) * sym_scale
     w_asym = rng.normal(0.0, 1.0, size=(n, asym_idx.size)) * asym_scale
-    canonical = (head.vertices.reshape(1, -1) + w_sym @ flat[sym_idx] + w_asym @ flat[asym_idx])
-    canonical = canonical.reshape(n, nv, 3)
-    symmetric = head.topology.symmetric_part(canonical)
-    asymmetric = canonical - symmetric
-    del canonical
+    neutral = top.symmetric_part(head.vertices).reshape(1, -1)
+    symmetric = (neutral + w_sym @ sym_modes).reshape(n, nv, 3)
+    asymmetric = (w_asym @ asym_modes).reshape(n, nv, 3)
     observed, rot, trans = _pose_and_noise(
         symmetric + asymmetric, rng, pose, max_rotation_deg, max_translation_mm, noise_mm, dtype
     )

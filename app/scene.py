@@ -1,0 +1,328 @@
+"""State -> what to draw: meshes, scalars, colour ranges, line segments, plane quad, camera.
+
+Plain numpy, no VTK: :mod:`app.render` turns a :class:`Scene` into pyvista actors (offscreen or
+in the Qt interactor). A scene built twice from the same state is equal array for array, which
+with the fixed camera per view makes renders deterministic.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from symfactor_core.topology import SymmetricTopology
+
+from .state import SymmetryAnalysis, ViewerState, ViewModel
+
+__all__ = [
+    "MeshItem", "LinesItem", "Camera", "Scene",
+    "midline_segments", "pair_segments", "plane_quad", "front_camera", "vertex_normals",
+    "contour_scene", "compare_scene", "mode_scene", "build_scene", "auto_range",
+    "CONTOUR_COLOR", "SURFACE_COLOR",
+]
+
+CONTOUR_COLOR = (0.85, 0.05, 0.05)  # red, as in the paper's Fig. 1
+PAIRS_COLOR = (0.1, 0.35, 0.95)
+PLANE_COLOR = (0.2, 0.6, 1.0)
+SURFACE_COLOR = (0.86, 0.84, 0.80)
+DISTANCE_CMAP = "viridis"
+
+
+@dataclass(frozen=True, eq=False)
+class MeshItem:
+    """A triangle mesh to draw.
+
+    Attributes
+    ----------
+    key : str
+        Stable name; the renderer updates the actor of the same key in place.
+    points : (N, 3) float, mm
+    faces : (F, 3) int
+    scalars : (N,) float or None
+        Per-vertex values (mm) shown with ``cmap`` over ``clim``.
+    viewport : int
+        0 (left / only) or 1 (right, compare view).
+    """
+
+    key: str
+    points: NDArray[np.float64]
+    faces: NDArray[np.int64]
+    scalars: NDArray[np.float64] | None = None
+    clim: tuple[float, float] | None = None
+    cmap: str = DISTANCE_CMAP
+    color: tuple[float, float, float] = SURFACE_COLOR
+    opacity: float = 1.0
+    scalar_title: str | None = None
+    viewport: int = 0
+    style: str = "surface"
+
+
+@dataclass(frozen=True, eq=False)
+class LinesItem:
+    """Line segments: ``points (P, 3)`` mm joined by ``segments (E, 2)`` indices."""
+
+    key: str
+    points: NDArray[np.float64]
+    segments: NDArray[np.int64]
+    color: tuple[float, float, float] = CONTOUR_COLOR
+    width: float = 4.0
+    viewport: int = 0
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A fixed perspective camera (mm), 30 degree view angle."""
+
+    position: tuple[float, float, float]
+    focal_point: tuple[float, float, float]
+    up: tuple[float, float, float] = (0.0, 1.0, 0.0)
+
+
+@dataclass(eq=False)
+class Scene:
+    """Everything one frame shows."""
+
+    view: str
+    n_viewports: int = 1
+    meshes: list[MeshItem] = field(default_factory=list)
+    lines: list[LinesItem] = field(default_factory=list)
+    texts: list[tuple[int, str]] = field(default_factory=list)
+    camera: Camera | None = None
+
+    def signature(self) -> tuple:
+        """What must match for an in-place update (same actors, same topology)."""
+        return (
+            self.view, self.n_viewports,
+            tuple((m.key, m.points.shape[0], id(m.faces), m.scalars is not None, m.viewport,
+                   m.style, m.scalar_title, m.opacity) for m in self.meshes),
+            tuple((ln.key, ln.points.shape[0], ln.segments.shape[0], ln.viewport) for ln in self.lines),
+        )
+
+
+# ---------------------------------------------------------------------------- geometry helpers
+def midline_segments(faces: NDArray[np.int64], topology: SymmetricTopology) -> NDArray[np.int64]:
+    """(E, 2) mesh edges whose two ends are both self-symmetric: the symmetry contour."""
+    return _midline_segments_cached(_FacesKey(faces), topology.n_vertices, topology.midline.tobytes())
+
+
+class _FacesKey:
+    """Hashable by identity wrapper so a faces array can key an lru_cache."""
+
+    def __init__(self, faces: NDArray) -> None:
+        self.faces = faces
+
+    def __hash__(self) -> int:
+        return id(self.faces)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, _FacesKey) and other.faces is self.faces
+
+
+@lru_cache(maxsize=8)
+def _midline_segments_cached(fk: _FacesKey, n: int, midline_bytes: bytes) -> NDArray[np.int64]:
+    f = np.asarray(fk.faces, dtype=np.int64)
+    mid = np.zeros(n, dtype=bool)
+    mid[np.frombuffer(midline_bytes, dtype=np.int64)] = True
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    e = e[mid[e[:, 0]] & mid[e[:, 1]]]
+    e = np.unique(np.sort(e, axis=1), axis=0)
+    return e
+
+
+def pair_segments(topology: SymmetricTopology, n: int = 60) -> NDArray[np.int64]:
+    """(n, 2) an evenly spread sample of (left, right) pairs, deterministic."""
+    if topology.n_pairs == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    idx = np.linspace(0, topology.n_pairs - 1, min(n, topology.n_pairs)).round().astype(np.int64)
+    return topology.pairs[idx]
+
+
+def plane_quad(normal: NDArray, point: NDArray, half_size: float) -> NDArray[np.float64]:
+    """(4, 3) corners of a square of side ``2 half_size`` mm in the plane, centred at ``point``."""
+    n = np.asarray(normal, float) / np.linalg.norm(normal)
+    up = np.array([0.0, 1.0, 0.0])
+    u = up - (up @ n) * n
+    if np.linalg.norm(u) < 1e-6:
+        u = np.array([0.0, 0.0, 1.0]) - n[2] * n
+    u /= np.linalg.norm(u)
+    w = np.cross(n, u)
+    p = np.asarray(point, float)
+    s = float(half_size)
+    return np.array([p + s * (u + w), p + s * (u - w), p + s * (-u - w), p + s * (-u + w)])
+
+
+def front_camera(points: NDArray, distance_factor: float = 2.0) -> Camera:
+    """Camera looking at the face (-z direction, from +z), fitted to the points' bounds."""
+    p = np.asarray(points, float)
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    c = 0.5 * (lo + hi)
+    radius = 0.5 * float(np.max(hi - lo))
+    d = distance_factor * radius / np.tan(np.radians(15.0))
+    d = max(d, 1.0)
+    return Camera(position=(float(c[0]), float(c[1]), float(c[2] + d)),
+                  focal_point=(float(c[0]), float(c[1]), float(c[2])))
+
+
+def vertex_normals(points: NDArray, faces: NDArray[np.int64]) -> NDArray[np.float32]:
+    """(N, 3) unit area-weighted vertex normals (for smooth shading of deformed meshes)."""
+    p = np.asarray(points, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    fn = np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])
+    inc = _incidence(_FacesKey(faces), p.shape[0])
+    vn = inc @ fn
+    nrm = np.linalg.norm(vn, axis=1, keepdims=True)
+    nrm[nrm == 0] = 1.0
+    return (vn / nrm).astype(np.float32)
+
+
+@lru_cache(maxsize=8)
+def _incidence(fk: _FacesKey, n: int) -> sp.csr_matrix:
+    f = np.asarray(fk.faces, dtype=np.int64)
+    rows = f.ravel()
+    cols = np.repeat(np.arange(f.shape[0]), 3)
+    return sp.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(n, f.shape[0]))
+
+
+def auto_range(*values: NDArray | None) -> tuple[float, float]:
+    """(0, max) over the given per-vertex values, mm; (0, 1) if all are empty or zero."""
+    m = max((float(np.max(v)) for v in values if v is not None and np.size(v)), default=0.0)
+    return (0.0, m if m > 0 else 1.0)
+
+
+# ---------------------------------------------------------------------------- views
+def contour_scene(vertices: NDArray, faces: NDArray[np.int64], topology: SymmetricTopology | None,
+                  plane: tuple[NDArray, float, NDArray] | None = None, show_contour: bool = True,
+                  show_plane: bool = True, show_pairs: bool = False, n_pairs: int = 60,
+                  title: str = "") -> Scene:
+    """The symmetry view of one mesh in its own frame.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float, mm
+    faces : (F, 3) int
+    topology : SymmetricTopology or None
+        Without it only the surface is drawn.
+    plane : (normal (3,), offset mm, point (3,)), optional
+        The fitted symmetry plane, drawn as a translucent square.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    sc = Scene(view="contour", camera=front_camera(v))
+    sc.meshes.append(MeshItem("surface", v, faces))
+    if topology is not None and show_contour:
+        sc.lines.append(LinesItem("contour", v, midline_segments(faces, topology), CONTOUR_COLOR, 5.0))
+    if topology is not None and show_pairs:
+        sc.lines.append(LinesItem("pairs", v, pair_segments(topology, n_pairs), PAIRS_COLOR, 2.0))
+    if plane is not None:
+        normal, offset, point = plane
+        if show_plane:
+            half = 0.5 * float(np.max(v.max(axis=0) - v.min(axis=0))) * 0.9
+            quad = plane_quad(normal, point, half)
+            sc.meshes.append(MeshItem("plane", quad, _QUAD_FACES, color=PLANE_COLOR, opacity=0.3))
+        tilt = float(np.degrees(np.arccos(np.clip(abs(normal[0]), 0, 1))))
+        sc.texts.append((0, f"{title}\nplane n = ({normal[0]:+.3f}, {normal[1]:+.3f}, {normal[2]:+.3f}),"
+                            f" d = {offset:+.1f} mm, tilt from x = {tilt:.1f} deg"))
+    elif title:
+        sc.texts.append((0, title))
+    return sc
+
+
+_QUAD_FACES = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.int64)
+_QUAD_FACES.setflags(write=False)
+
+
+def compare_scene(analysis: SymmetryAnalysis, faces: NDArray[np.int64],
+                  color_range: tuple[float, float] | None = None, overlay: bool = False,
+                  topology: SymmetricTopology | None = None, title: str = "") -> Scene:
+    """Original (plane-aligned) and its symmetrised version with the distance map (mm).
+
+    Side by side with one shared camera (two viewports); with ``overlay`` both in one viewport,
+    the symmetrised mesh as a wireframe over the coloured original. Both use one colour range:
+    ``color_range`` if given, else (0, max distance).
+    """
+    clim = color_range or auto_range(analysis.distance)
+    d = analysis.distance
+    title_bar = "distance (mm)"
+    pts = np.concatenate([analysis.aligned, analysis.symmetrised])
+    if overlay:
+        sc = Scene(view="compare", n_viewports=1, camera=front_camera(pts))
+        sc.meshes.append(MeshItem("original", analysis.aligned, faces, d, clim, scalar_title=title_bar))
+        sc.meshes.append(MeshItem("symmetrised", analysis.symmetrised, faces, color=(0.1, 0.1, 0.1),
+                                  opacity=0.35, style="wireframe"))
+    else:
+        sc = Scene(view="compare", n_viewports=2, camera=front_camera(pts))
+        sc.meshes.append(MeshItem("original", analysis.aligned, faces, d, clim, scalar_title=title_bar))
+        sc.meshes.append(MeshItem("symmetrised", analysis.symmetrised, faces, d, clim, viewport=1))
+        if topology is not None:
+            sc.lines.append(LinesItem("contour", analysis.aligned, midline_segments(faces, topology),
+                                      CONTOUR_COLOR, 3.0, 0))
+            sc.lines.append(LinesItem("contour_sym", analysis.symmetrised,
+                                      midline_segments(faces, topology), CONTOUR_COLOR, 3.0, 1))
+    sc.texts.append((0, f"{title}\noriginal (aligned to x = 0)\n{analysis.method}: mean "
+                        f"{analysis.mean_distance:.2f} mm, max {analysis.max_distance:.2f} mm"))
+    if not overlay:
+        sc.texts.append((1, "symmetrised"))
+    return sc
+
+
+def mode_scene(model: ViewModel, scores: dict[str, NDArray] | None = None,
+               color_range: tuple[float, float] | None = None, show_contour: bool = True,
+               title: str | None = None) -> Scene:
+    """The model explorer: the mesh at ``scores`` (SD) coloured by its displacement from the mean.
+
+    The camera is fitted to the mean, so it stays put while sliders move.
+    """
+    pts = model.shape(scores)
+    disp = np.linalg.norm(pts - model.mean, axis=1)
+    clim = color_range or auto_range(disp)
+    sc = Scene(view="mode", camera=front_camera(model.mean))
+    sc.meshes.append(MeshItem("model", pts, model.faces, disp, clim,
+                              scalar_title="displacement (mm)", cmap="magma"))
+    if show_contour and model.topology is not None:
+        sc.lines.append(LinesItem("contour", pts, midline_segments(model.faces, model.topology),
+                                  CONTOUR_COLOR, 4.0))
+    sc.texts.append((0, title if title is not None else describe_scores(scores)))
+    return sc
+
+
+def describe_scores(scores: dict[str, NDArray] | None) -> str:
+    """``"sym 0 = +3.0 SD, asym 1 = -2.0 SD"`` for the non-zero scores ("mean" if none)."""
+    parts = []
+    for g, s in (scores or {}).items():
+        for i in np.flatnonzero(np.asarray(s)):
+            parts.append(f"{g} {i} = {float(s[i]):+.1f} SD")
+    return ", ".join(parts) if parts else "mean"
+
+
+def build_scene(state: ViewerState) -> Scene:
+    """The scene for the state's current view (an empty scene when there is nothing to show).
+
+    Raises
+    ------
+    SymfactorError
+        From the symmetrisation of the compare view (e.g. a mesh with no symmetric topology).
+    """
+    if state.view == "mode":
+        if state.model is None:
+            return Scene(view="mode", texts=[(0, "no model loaded")])
+        return mode_scene(state.model, state.scores, state.color_range, state.show_contour)
+    subj = state.subject
+    if subj is None:
+        return Scene(view=state.view, texts=[(0, "no scan loaded")])
+    if state.view == "contour":
+        plane = None
+        if subj.topology is not None:
+            a = state.analysis(compute=False)
+            if a is not None:
+                plane = (a.plane_normal, a.plane_offset, a.plane_point)
+            else:
+                from .state import fit_plane
+
+                plane = fit_plane(subj.vertices, subj.topology)
+        return contour_scene(subj.vertices, subj.faces, subj.topology, plane, state.show_contour,
+                             state.show_plane, state.show_pairs, state.n_pairs_shown, subj.name)
+    a = state.analysis()
+    return compare_scene(a, subj.faces, state.color_range, state.overlay, subj.topology, subj.name)

@@ -1,0 +1,72 @@
+"""The ``symfactor`` command.
+
+Each subcommand lives in a module of :mod:`symfactor_core.commands` (or, for the viewer and
+rendering commands, in :mod:`app.commands`, imported only when the app is installed) with an
+``add_parser(subparsers)`` function that sets ``func`` on its parser. Errors of our own type
+end the command with exit status 2 and a one-line reason on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from . import __version__
+from .errors import Cancelled, SymfactorError
+
+#: Command modules inside symfactor_core.commands, in --help order.
+CORE_COMMANDS = ("build", "symmetrise", "demo", "info", "evaluate", "correspond")
+
+
+def make_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="symfactor",
+        description=(
+            "Symmetry-factored statistical modelling of 3D head shape: symmetry-plane "
+            "alignment, symmetrisation, symmetry-aware GPA, symmetric + asymmetric PCA models, "
+            "their evaluation and a viewer."
+        ),
+    )
+    parser.add_argument("--version", action="version", version=f"symfactor {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in CORE_COMMANDS:
+        try:
+            module = importlib.import_module(f"{__package__}.commands.{name}")
+        except ModuleNotFoundError as exc:  # a command whose module is not written yet
+            if exc.name != f"{__package__}.commands.{name}":
+                raise
+            continue
+        module.add_parser(sub)
+    try:  # viewer, render, compare-images: only with the app installed
+        app_commands = importlib.import_module("app.commands")
+    except ModuleNotFoundError:
+        pass
+    else:
+        app_commands.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``symfactor`` console script; returns the exit status."""
+    parser = make_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 1
+    try:
+        return int(args.func(args) or 0)
+    except Cancelled as exc:
+        print(f"symfactor: cancelled: {exc}", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:
+        print("symfactor: interrupted", file=sys.stderr)
+        return 130
+    except SymfactorError as exc:
+        print(f"symfactor: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

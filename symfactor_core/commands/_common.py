@@ -1,0 +1,157 @@
+"""Pieces shared by the command modules: progress bars, reading scans, the template."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..datasets import DATASETS, load_dataset
+from ..errors import MeshInputError
+from ..topology import SymmetricTopology
+
+__all__ = ["StageBars", "read_inputs", "Template", "resolve_template", "add_template_arguments"]
+
+
+class StageBars:
+    """A ``progress(stage, done, total)`` callback that draws one tqdm bar per stage.
+
+    Bars go to stderr and are switched off when stderr is not a terminal and ``quiet``.
+    """
+
+    def __init__(self, quiet: bool = False) -> None:
+        self.quiet = quiet
+        self._bars: dict[str, object] = {}
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        if self.quiet:
+            return
+        from tqdm import tqdm
+
+        bar = self._bars.get(stage)
+        if bar is None:
+            bar = tqdm(total=total, desc=f"{stage:<10}", unit="mesh" if total > 1 else "step",
+                       file=sys.stderr, leave=True, dynamic_ncols=True)
+            self._bars[stage] = bar
+        bar.n = done
+        bar.refresh()
+        if done >= total:
+            bar.close()
+
+    def close(self) -> None:
+        for bar in self._bars.values():
+            bar.close()
+
+
+def read_inputs(paths: Sequence[str], progress=None) -> list:
+    """Read mesh files and folders of mesh files, in the order given (folders sorted by name).
+
+    Returns
+    -------
+    list of io.Mesh
+    """
+    from ..io import read_mesh, read_meshes
+
+    meshes = []
+    files: list[Path] = []
+    for p in paths:
+        path = Path(p)
+        if path.is_dir():
+            meshes.extend(read_meshes(path))
+        else:
+            files.append(path)
+            meshes.append(read_mesh(path))
+        if progress is not None:
+            progress("read", len(meshes), len(meshes))
+    if not meshes:
+        raise MeshInputError("no mesh files were given")
+    return meshes
+
+
+@dataclass(frozen=True, eq=False)
+class Template:
+    """Topology, triangles and reference vertices shared by every input mesh."""
+
+    name: str
+    topology: SymmetricTopology
+    faces: NDArray[np.int64] | None
+    vertices: NDArray[np.float64] | None
+
+
+def resolve_template(
+    n_vertices: int, template: str | None, pairs: str | None, first_mesh=None
+) -> Template:
+    """Find the symmetric topology for meshes of ``n_vertices`` vertices.
+
+    Parameters
+    ----------
+    n_vertices : int
+    template : str or None
+        A shipped dataset name (``ict_head``, ``makehuman_head``, ``meshmonk_faces``) or a
+        mesh file giving the triangles. None: a shipped dataset with the same vertex count,
+        or the first input's own triangles.
+    pairs : str or None
+        A pairs file (see :func:`symfactor_core.io.read_pairs`); required unless the template
+        is a shipped dataset.
+    first_mesh : io.Mesh, optional
+        Its faces are used when no template is given.
+    """
+    from ..io import read_mesh, read_pairs
+
+    if template in DATASETS or (template is None and pairs is None):
+        if template is None:
+            matches = [d for d in DATASETS if load_dataset(d).n_vertices == n_vertices]
+            if not matches:
+                raise MeshInputError(
+                    f"the meshes have {n_vertices} vertices, which matches no shipped template "
+                    f"({', '.join(f'{d}: {load_dataset(d).n_vertices}' for d in DATASETS)}); "
+                    "give --pairs FILE with the symmetric pairs of your template"
+                )
+            template = matches[0]
+        head = load_dataset(template)
+        if head.n_vertices != n_vertices:
+            raise MeshInputError(
+                f"the meshes have {n_vertices} vertices but template {template} has "
+                f"{head.n_vertices}; they are not in its correspondence"
+            )
+        topology = read_pairs(pairs, n_vertices) if pairs else head.topology
+        return Template(template, topology, head.faces, head.vertices)
+    if pairs is None:
+        raise MeshInputError(
+            f"template {template} is not a shipped dataset, so --pairs FILE is needed to know "
+            "which vertices are symmetric partners"
+        )
+    topology = read_pairs(pairs, n_vertices)
+    if template is not None:
+        mesh = read_mesh(template)
+        if mesh.vertices.shape[0] != n_vertices:
+            raise MeshInputError(
+                f"the template has {mesh.vertices.shape[0]} vertices but the scans have {n_vertices}",
+                template,
+            )
+        return Template(Path(template).stem, topology, mesh.faces, mesh.vertices)
+    faces = None if first_mesh is None else first_mesh.faces
+    return Template("first input", topology, faces, None)
+
+
+def add_template_arguments(parser) -> None:
+    parser.add_argument(
+        "--template", metavar="NAME|FILE",
+        help="shipped template (ict_head, makehuman_head, meshmonk_faces) or a mesh file with "
+        "the template's triangles; default: the shipped template with the same vertex count",
+    )
+    parser.add_argument(
+        "--pairs", metavar="FILE",
+        help="symmetric pairs of the template: CSV lines 'left,right' (+x = subject's left), "
+        "single indices for midline vertices, or an .npz/.npy with a mirror array",
+    )
+    parser.add_argument(
+        "--symmetrisation", choices=("euclidean", "laplacian", "regularised"), default="euclidean",
+        help="§5.3 operator: left-right average (default), cotangent Laplacian of each mesh, or "
+        "the Laplacian regularised by an identity term",
+    )
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bars")

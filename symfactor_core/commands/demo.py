@@ -1,0 +1,101 @@
+"""``symfactor demo``: build a model on the embedded data, write it with a summary, show it."""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "demo",
+        help="build a model on the embedded ict_head data and show or render it",
+        description=(
+            "Generate a seeded population from the shipped ICT-FaceKit head (random identity, "
+            "asymmetry and pose, with known ground truth), run the whole pipeline, and write "
+            "DIR/model.npz, DIR/summary.md and example meshes. Then open the viewer when a "
+            "display exists, or write the standard views as PNG files."
+        ),
+    )
+    p.add_argument("-o", "--output", default="symfactor-demo", metavar="DIR",
+                   help="folder for the outputs (default ./symfactor-demo; its demo files are replaced)")
+    p.add_argument("--subjects", type=int, default=200, help="population size (paper: 1212; default 200)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--symmetrisation", choices=("euclidean", "laplacian", "regularised"), default="euclidean")
+    p.add_argument("--noise", type=float, default=0.0, metavar="MM", help="per-vertex noise SD, mm")
+    p.add_argument("--no-view", action="store_true", help="do not open the viewer or render views")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from ..datasets import generate_ict_population
+    from ..io import write_mesh
+    from ..modelfile import save_model
+    from ..pipeline import build_model
+    from ._common import StageBars
+
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    pop = generate_ict_population(args.subjects, seed=args.seed, noise_mm=args.noise)
+    bars = StageBars(args.quiet)
+    result = build_model(pop.vertices, pop.topology, faces=pop.faces, progress=bars,
+                         symmetrisation=args.symmetrisation)
+    bars.close()
+    model = result.model
+    meta = {"template": "ict_head", "demo": True, "seed": args.seed, "noise_mm": args.noise,
+            "subjects": result.names, **result.config.as_dict()}
+    model_path = out / "model.npz"
+    save_model(model_path, model, overwrite=True, metadata=meta)
+    for name in ("gpa_pca", "sgpa_pca"):
+        save_model(out / f"model.{name}.npz", getattr(result, name), overwrite=True,
+                   metadata={**meta, "baseline": name})
+    for k in range(min(3, result.n_subjects)):
+        write_mesh(out / f"subject_{k:04d}.ply", pop.vertices[k], pop.faces, overwrite=True)
+        write_mesh(out / f"subject_{k:04d}_symmetrised.ply", result.symmetrised[k], pop.faces, overwrite=True)
+
+    # Ground truth: the recovered asymmetry against the generator's, after rigid alignment
+    # of the truth onto the model frame (the frames differ by the pose and the plane fit).
+    asym_est = result.aligned - result.symmetrised
+    err = []
+    for k in range(result.n_subjects):
+        r = result.subject_transform(k).rotation @ pop.rotations[k]
+        truth = pop.asymmetric[k] @ r.T
+        err.append(np.sqrt(np.mean(np.sum((asym_est[k] - truth) ** 2, axis=1))))
+    vs, va = model.variance_sym_, model.variance_asym_
+    tot = vs.sum() + va.sum()
+    lines = [
+        "# symfactor demo",
+        "",
+        f"- subjects: {result.n_subjects} generated from `ict_head` (seed {args.seed}, noise {args.noise} mm, "
+        "random pose up to 30 deg / 50 mm)",
+        f"- vertices: {pop.topology.n_vertices} ({pop.topology.n_pairs} pairs + {pop.topology.n_midline} midline)",
+        f"- symmetrisation: {args.symmetrisation}; time per stage (s): "
+        + ", ".join(f"{k} {v:.2f}" for k, v in result.timings.items()),
+        f"- symmetric modes: {vs.size}, asymmetric modes: {va.size}",
+        f"- share of variance that is asymmetric: {100 * va.sum() / tot:.1f} %",
+        f"- recovered asymmetry vs ground truth: rms error {np.mean(err):.4f} mm (mean over subjects), "
+        f"max {np.max(err):.4f} mm",
+        "",
+        "| mode | symmetric SD (mm) | symmetric % | asymmetric SD (mm) | asymmetric % |",
+        "|---:|---:|---:|---:|---:|",
+    ]
+    for i in range(min(10, max(vs.size, va.size))):
+        s = f"{np.sqrt(vs[i]):.3f} | {100 * vs[i] / vs.sum():.1f}" if i < vs.size else " | "
+        a = f"{np.sqrt(va[i]):.3f} | {100 * va[i] / va.sum():.1f}" if i < va.size else " | "
+        lines.append(f"| {i} | {s} | {a} |")
+    lines += ["", "SD is the square root of the mode's variance in the model's own units (mm).", ""]
+    (out / "summary.md").write_text("\n".join(lines))
+    print("\n".join(lines[2:9]))
+    print(f"wrote {model_path}, {out / 'summary.md'}, baseline models and example meshes in {out}/")
+    if args.no_view:
+        return 0
+    try:
+        from app.commands import demo_view
+    except ModuleNotFoundError:
+        print("the viewer is not installed (pip install -e '.[app]'); skipping the views")
+        return 0
+    return int(demo_view(model_path, out) or 0)

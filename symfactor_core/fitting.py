@@ -1,0 +1,283 @@
+"""Fitting linear shape models to meshes: full, partial and half-head (paper §6.2, §6.4).
+
+A linear model is ``x = mean + basis.T @ b`` with ``mean (3N,)`` and ``basis (k, 3N)``
+(vertex-interleaved flat vectors, mm); the rows need not be orthonormal (the symmetric rows
+of a :class:`~symfactor_core.model.SymmetryFactoredModel` are ``T p`` and have norms between
+1 and sqrt(2)). :func:`fit_linear` finds the coefficients ``b`` (the model's raw scores, mm)
+by least squares on all or a subset of the vertices, optionally with the Tikhonov prior of
+statismo's posterior model::
+
+    b = argmin ||A b - (s - mu)||^2 + sigma^2 * sum_i b_i^2 / lambda_i
+      = (A^T A + sigma^2 diag(1 / lambda))^-1 A^T (s - mu)
+
+(A = basis rows restricted to the observed coordinates, ``sigma^2 = regularisation`` in mm^2,
+``lambda`` the model variances). In statismo's SD units ``alpha = b / sqrt(lambda)`` this is
+``alpha = (Q^T Q + sigma^2 I)^-1 Q^T (s - mu)`` with ``Q = A diag(sqrt(lambda))``.
+Only k x k systems are formed and solved.
+
+:func:`fit_two_step` is the half-head completion of §6.4: (i) fit the symmetric coefficients
+with the symmetric basis alone, (ii) fit the asymmetric coefficients to the residual.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .errors import FittingError, MeshInputError
+from .topology import SymmetricTopology
+
+__all__ = [
+    "fit_linear",
+    "fit_two_step",
+    "reconstruct_linear",
+    "half_head_mask",
+    "complete_from_subset",
+    "observed_columns",
+]
+
+#: Smallest allowed ratio of the smallest to the largest eigenvalue of the k x k normal
+#: matrix; below it the observed vertices do not determine the coefficients.
+MIN_RCOND = 1e-12
+
+
+def observed_columns(vertex_mask: ArrayLike | None, n_vertices: int) -> NDArray[np.int64]:
+    """Flat coordinate indices (3 per vertex) of the observed vertices.
+
+    Parameters
+    ----------
+    vertex_mask : (N,) bool, or (m,) int vertex indices, or None (all vertices)
+    n_vertices : int
+
+    Returns
+    -------
+    (3m,) int64, ascending.
+
+    Raises
+    ------
+    FittingError
+        For a mask of the wrong length, an index out of range, or no observed vertex.
+    """
+    if vertex_mask is None:
+        return np.arange(3 * n_vertices, dtype=np.int64)
+    m = np.asarray(vertex_mask)
+    if m.dtype == bool:
+        if m.shape != (n_vertices,):
+            raise FittingError(
+                f"the vertex mask has shape {m.shape}; a boolean mask needs one entry per vertex ({n_vertices},)"
+            )
+        idx = np.flatnonzero(m)
+    elif m.dtype.kind in "iu":
+        idx = np.unique(m.ravel()).astype(np.int64)
+        if idx.size and (idx[0] < 0 or idx[-1] >= n_vertices):
+            raise FittingError(f"the vertex list names a vertex outside 0..{n_vertices - 1}")
+    else:
+        raise FittingError(f"the vertex mask must be booleans or vertex indices, got dtype {m.dtype}")
+    if idx.size == 0:
+        raise FittingError("the vertex mask selects no vertex; nothing to fit")
+    return (3 * idx[:, None] + np.arange(3)).ravel()
+
+
+def _flat(a: ArrayLike, n3: int, what: str) -> NDArray[np.float64]:
+    x = np.asarray(a)
+    if x.dtype.kind not in "fiu":
+        raise MeshInputError(f"{what} must hold numbers, got dtype {x.dtype}")
+    if x.ndim >= 2 and x.shape[-2:] == (n3 // 3, 3):
+        x = x.reshape(*x.shape[:-2], n3)
+    if x.ndim < 1 or x.shape[-1] != n3:
+        raise MeshInputError(
+            f"{what} has shape {x.shape}; the model has {n3 // 3} vertices, so (..., {n3 // 3}, 3) "
+            f"or (..., {n3}) is needed"
+        )
+    return x.astype(np.float64, copy=False)
+
+
+def fit_linear(
+    mean: ArrayLike,
+    basis: ArrayLike,
+    target: ArrayLike,
+    vertex_mask: ArrayLike | None = None,
+    regularisation: float = 0.0,
+    variances: ArrayLike | None = None,
+) -> NDArray[np.float64]:
+    """Least-squares coefficients of a linear model for one or more target meshes.
+
+    Parameters
+    ----------
+    mean : (3N,) or (N, 3) float, mm
+        Model mean (or one mean per target, (..., 3N), broadcast against ``target``).
+    basis : (k, 3N) float
+        Model basis, one flat vector per row; need not be orthonormal.
+    target : (N, 3) or (..., N, 3) float, mm
+        Mesh(es) in correspondence with the model. Only the observed vertices are read, so
+        the others may be NaN.
+    vertex_mask : (N,) bool or (m,) int, optional
+        Observed vertices; default all.
+    regularisation : float, mm^2
+        ``sigma^2`` of the prior ``sigma^2 * sum b_i^2 / lambda_i`` (0 = plain least squares).
+    variances : (k,) float, mm^2
+        ``lambda_i``, the variance of each coefficient; required when ``regularisation > 0``.
+
+    Returns
+    -------
+    (k,) or (..., k) float64
+        Coefficients b (raw scores, mm), such that ``mean + b @ basis`` is the fit.
+
+    Raises
+    ------
+    FittingError
+        Bad mask or regularisation, or observed vertices that do not determine the
+        coefficients (then observe more vertices, use fewer modes or regularise).
+    MeshInputError
+        Mis-shaped arrays, or non-finite coordinates at observed vertices.
+    """
+    p = np.asarray(basis)
+    if p.ndim != 2:
+        raise MeshInputError(f"the model basis must be (k, 3N), got shape {p.shape}")
+    k, n3 = p.shape
+    if n3 % 3:
+        raise MeshInputError(f"the model basis rows have length {n3}, not a multiple of 3")
+    mu = _flat(mean, n3, "the model mean")
+    tgt = _flat(target, n3, "the target mesh")
+    cols = observed_columns(vertex_mask, n3 // 3)
+    r = tgt[..., cols] - mu[..., cols]
+    if not np.all(np.isfinite(r)):
+        raise MeshInputError(
+            "the target mesh has non-finite (NaN or infinite) coordinates at observed vertices; "
+            "leave those vertices out of the vertex mask"
+        )
+    reg = float(regularisation)
+    if not np.isfinite(reg) or reg < 0:
+        raise FittingError(f"regularisation must be a non-negative number (mm^2), got {regularisation}")
+    if k == 0:
+        return np.zeros(r.shape[:-1] + (0,))
+    a = np.asarray(p[:, cols], dtype=np.float64)
+    gram = a @ a.T
+    rhs = r @ a.T
+    if reg > 0:
+        if variances is None:
+            raise FittingError("regularisation needs the model variances (one per basis row)")
+        lam = np.asarray(variances, dtype=np.float64)
+        if lam.shape != (k,) or not np.all(lam > 0):
+            raise FittingError(f"the variances must be {k} positive numbers, got shape {lam.shape}")
+        gram = gram + np.diag(reg / lam)
+    evals, evecs = np.linalg.eigh(gram)
+    if evals[-1] <= 0 or evals[0] <= MIN_RCOND * evals[-1]:
+        raise FittingError(
+            f"the {cols.size // 3} observed vertices do not determine the {k} model coefficients "
+            "(the fit is ill-posed); observe more vertices, use fewer modes or set regularisation > 0"
+        )
+    return ((rhs @ evecs) / evals) @ evecs.T
+
+
+def reconstruct_linear(mean: ArrayLike, basis: ArrayLike, coefficients: ArrayLike) -> NDArray[np.float64]:
+    """``mean + coefficients @ basis`` as meshes.
+
+    Parameters
+    ----------
+    mean : (3N,) float, mm
+    basis : (k, 3N) float
+    coefficients : (k,) or (..., k) float
+
+    Returns
+    -------
+    (N, 3) or (..., N, 3) float64, mm
+    """
+    mu = np.asarray(mean, dtype=np.float64).reshape(-1)
+    p = np.asarray(basis, dtype=np.float64)
+    b = np.asarray(coefficients, dtype=np.float64)
+    if b.shape[-1:] != (p.shape[0],):
+        raise FittingError(f"got {b.shape[-1:]} coefficients for a model with {p.shape[0]} modes")
+    x = mu + b @ p
+    return x.reshape(*b.shape[:-1], mu.size // 3, 3)
+
+
+def fit_two_step(
+    mean: ArrayLike,
+    basis_sym: ArrayLike,
+    basis_asym: ArrayLike,
+    target: ArrayLike,
+    vertex_mask: ArrayLike | None = None,
+    regularisation: float = 0.0,
+    variances_sym: ArrayLike | None = None,
+    variances_asym: ArrayLike | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Two-step symmetric-then-asymmetric fit of §6.4.
+
+    (i) ``b_sym`` by least squares with the symmetric basis alone on the observed vertices;
+    (ii) ``b_asym`` by least squares of the residual ``target - (mean + b_sym @ basis_sym)``
+    on the same vertices.
+
+    Parameters
+    ----------
+    mean : (3N,) float, mm
+    basis_sym : (ks, 3N) float
+        Full-space symmetric basis (rows ``T p_sym``).
+    basis_asym : (ka, 3N) float
+    target : (N, 3) or (..., N, 3) float, mm
+    vertex_mask, regularisation
+        As for :func:`fit_linear`, used in both steps.
+    variances_sym, variances_asym : (ks,), (ka,) float, mm^2
+        Needed when ``regularisation > 0``.
+
+    Returns
+    -------
+    b_sym : (ks,) or (..., ks) float64
+    b_asym : (ka,) or (..., ka) float64
+    """
+    ps = np.asarray(basis_sym)
+    pa = np.asarray(basis_asym)
+    b_sym = fit_linear(mean, ps, target, vertex_mask, regularisation, variances_sym)
+    mu = _flat(mean, ps.shape[1], "the model mean")
+    sym_fit = mu + b_sym @ ps if ps.shape[0] else np.broadcast_to(mu, b_sym.shape[:-1] + mu.shape)
+    b_asym = fit_linear(sym_fit, pa, target, vertex_mask, regularisation, variances_asym)
+    return b_sym, b_asym
+
+
+def half_head_mask(topology: SymmetricTopology, side: str = "left") -> NDArray[np.bool_]:
+    """Vertices of one half of the head plus the midline.
+
+    Parameters
+    ----------
+    topology : SymmetricTopology
+    side : {"left", "right"}
+        The subject's left is +x.
+
+    Returns
+    -------
+    (N,) bool
+    """
+    if side not in ("left", "right"):
+        raise FittingError(f"side must be 'left' or 'right', got {side!r}")
+    mask = np.zeros(topology.n_vertices, dtype=bool)
+    mask[topology.left if side == "left" else topology.right] = True
+    mask[topology.midline] = True
+    return mask
+
+
+def complete_from_subset(
+    model, target: ArrayLike, vertex_mask: ArrayLike, regularisation: float = 0.0
+) -> NDArray[np.float64]:
+    """Whole mesh from a partial observation (e.g. a half head).
+
+    A :class:`~symfactor_core.model.SymmetryFactoredModel` uses the two-step fit
+    (``model.fit_partial``); any other model (a ``PCAModel``) its joint least-squares
+    ``model.fit_shape``.
+
+    Parameters
+    ----------
+    model : fitted PCAModel or SymmetryFactoredModel
+    target : (N, 3) float, mm; unobserved vertices may be NaN
+    vertex_mask : (N,) bool or (m,) int
+    regularisation : float, mm^2
+
+    Returns
+    -------
+    (N, 3) float64, mm
+        The model's reconstruction of the whole mesh.
+    """
+    if hasattr(model, "fit_partial"):
+        b = model.fit_partial(target, vertex_mask, regularisation=regularisation)
+    else:
+        b = model.fit_shape(target, regularisation=regularisation, vertex_mask=vertex_mask)
+    return model.inverse_transform(b)

@@ -1,0 +1,297 @@
+"""The whole symmetry-factored modelling flow, written out in one place.
+
+::
+
+    meshes (K, N, 3) in any pose, one symmetric topology
+      -> §5.2  symmetry plane of each mesh, rigid transform onto x = 0   (alignment.py)
+      -> §5.3  symmetrise each aligned mesh (euclidean | laplacian | regularised)  (symmetrise.py)
+      -> §5.4  symmetry-aware GPA of the symmetrised meshes; the same per-subject transforms
+               are applied to the aligned originals                       (procrustes.py)
+      -> §5.5  symmetric PCA of the reduced symmetrised meshes, uncentred PCA of the
+               asymmetric displacements (eq. 10)                           (model.py)
+      -> baselines from the same data: GPA + PCA of the raw meshes, SGPA + PCA of the
+               SGPA-aligned originals
+      -> §6    evaluation (evaluation.py) takes a :class:`PipelineResult`
+
+Rotations about x, translations in y and z and scaling commute with reflection about
+x = 0, and the cotangent Laplacian is invariant under them, so applying the SGPA transforms of
+the symmetrised meshes to the originals keeps every subject's original and symmetrised version
+in one frame, and the symmetrised ones stay exactly symmetric.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .alignment import RigidTransform, SymmetryPlane, align_to_symmetry_plane
+from .errors import Cancelled, FittingError, MeshInputError
+from .model import PCAModel, SymmetryFactoredModel
+from .procrustes import ProcrustesResult, generalized_procrustes, symmetric_procrustes
+from .symmetrise import Symmetriser
+from .topology import SymmetricTopology
+
+__all__ = ["PipelineConfig", "PipelineResult", "build_model", "SYMMETRISATION_METHODS", "Progress"]
+
+#: Accepted values of ``symmetrisation``.
+SYMMETRISATION_METHODS = ("euclidean", "laplacian", "regularised")
+
+#: ``progress(stage, done, total)``; stage is one of "align", "symmetrise", "sgpa", "model",
+#: "baselines".
+Progress = Callable[[str, int, int], None]
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Build settings of :func:`build_model` (stored in model files).
+
+    Attributes
+    ----------
+    symmetrisation : {"euclidean", "laplacian", "regularised"}
+        §5.3 operator: left-right average, the cotangent Laplacian of each input, or the
+        Laplacian stacked with ``sqrt(weight) I``.
+    laplacian : {"per_mesh", "template"}
+        Laplacian of each input mesh (exact, the paper) or of the template once (faster).
+    weight : float or None
+        Weight of the identity term of the regularised operator (None: the module default).
+    scale : bool
+        Allow scaling in (S)GPA.
+    n_sym, n_asym, n_components : int or None
+        Modes kept by the symmetric, asymmetric and baseline PCA models (None: all).
+    tol : float
+        Procrustes convergence tolerance, mm rms change of the mean.
+    baselines : bool
+        Also fit GPA + PCA and SGPA + PCA.
+    """
+
+    symmetrisation: str = "euclidean"
+    laplacian: str = "per_mesh"
+    weight: float | None = None
+    scale: bool = False
+    n_sym: int | None = None
+    n_asym: int | None = None
+    n_components: int | None = None
+    tol: float = 1e-6
+    baselines: bool = True
+
+    def __post_init__(self) -> None:
+        if self.symmetrisation not in SYMMETRISATION_METHODS:
+            raise MeshInputError(
+                f"unknown symmetrisation {self.symmetrisation!r}; choose one of "
+                f"{', '.join(SYMMETRISATION_METHODS)}"
+            )
+        if self.laplacian not in ("per_mesh", "template"):
+            raise MeshInputError(f"unknown laplacian {self.laplacian!r}; choose per_mesh or template")
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+@dataclass(eq=False)
+class PipelineResult:
+    """Everything :func:`build_model` computed, stage by stage.
+
+    Attributes
+    ----------
+    config : PipelineConfig
+    topology : SymmetricTopology
+    faces : (F, 3) int64 or None
+    names : list of str
+        One per subject (file names when read from files).
+    planes : list of SymmetryPlane
+        Each input's symmetry plane in its own frame (§5.2).
+    plane_transforms : list of RigidTransform
+        Input frame -> x = 0 frame, per subject.
+    symmetrised : (K, N, 3) float64
+        SGPA-aligned symmetrised meshes (exactly symmetric), mm.
+    aligned : (K, N, 3) float64
+        SGPA-aligned originals, in the same frame as ``symmetrised``, mm.
+    sgpa : ProcrustesResult
+        Symmetry-aware GPA of the plane-aligned symmetrised meshes.
+    model : SymmetryFactoredModel
+    gpa : ProcrustesResult or None
+        Standard GPA of the raw inputs (baseline).
+    gpa_pca, sgpa_pca : PCAModel or None
+        Baseline models: PCA of ``gpa.aligned``, PCA of ``aligned``.
+    timings : dict of str -> float
+        Seconds per stage.
+    """
+
+    config: PipelineConfig
+    topology: SymmetricTopology
+    faces: NDArray[np.int64] | None
+    names: list[str]
+    planes: list[SymmetryPlane]
+    plane_transforms: list[RigidTransform]
+    symmetrised: NDArray[np.float64]
+    aligned: NDArray[np.float64]
+    sgpa: ProcrustesResult
+    model: SymmetryFactoredModel
+    gpa: ProcrustesResult | None = None
+    gpa_pca: PCAModel | None = None
+    sgpa_pca: PCAModel | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def n_subjects(self) -> int:
+        return int(self.aligned.shape[0])
+
+    def subject_transform(self, k: int) -> RigidTransform:
+        """Input frame of subject ``k`` -> the model frame (plane alignment, then SGPA)."""
+        s = self.sgpa
+        sgpa_k = RigidTransform(s.rotations[k], s.translations[k], float(s.scales[k]))
+        return sgpa_k.compose(self.plane_transforms[k])
+
+
+def _stack(meshes: ArrayLike | Sequence, topology: SymmetricTopology) -> tuple[NDArray, list[str]]:
+    """Meshes as a (K, N, 3) float64 array plus names; accepts arrays or io.Mesh objects."""
+    if isinstance(meshes, np.ndarray):
+        arr = topology.check_vertices(meshes, "input meshes")
+        if arr.ndim != 3:
+            raise MeshInputError(f"expected a stack of meshes (K, N, 3), got shape {arr.shape}")
+        return np.asarray(arr, dtype=np.float64), [f"subject_{k:04d}" for k in range(arr.shape[0])]
+    items = list(meshes)
+    names: list[str] = []
+    out = np.empty((len(items), topology.n_vertices, 3))
+    for k, m in enumerate(items):
+        path = getattr(m, "path", None)
+        name = Path(path).stem if path is not None else f"subject_{k:04d}"
+        v = getattr(m, "vertices", m)
+        out[k] = topology.check_vertices(v, f"{path}" if path is not None else f"mesh {k}")
+        names.append(name)
+    return out, names
+
+
+def _check_cancel(cancel: Callable[[], bool] | None) -> None:
+    if cancel is not None and cancel():
+        raise Cancelled("model building was cancelled")
+
+
+def build_model(
+    meshes: ArrayLike | Sequence,
+    topology: SymmetricTopology,
+    faces: ArrayLike | None = None,
+    config: PipelineConfig | None = None,
+    progress: Progress | None = None,
+    cancel: Callable[[], bool] | None = None,
+    template: ArrayLike | None = None,
+    names: Sequence[str] | None = None,
+    **settings,
+) -> PipelineResult:
+    """Run align -> symmetrise -> SGPA -> symmetry-factored model (+ baselines).
+
+    Parameters
+    ----------
+    meshes : (K, N, 3) float array, or a sequence of (N, 3) arrays or ``io.Mesh``
+        Meshes in correspondence with ``topology``, any pose, mm. Not modified.
+    topology : SymmetricTopology
+    faces : (F, 3) int, optional
+        Triangles; needed by the Laplacian methods (and stored in the models).
+    config : PipelineConfig, optional
+        Build settings; keyword ``settings`` (e.g. ``symmetrisation="laplacian"``,
+        ``scale=True``) override or replace it.
+    progress : callable, optional
+        ``progress(stage, done, total)``, called as work is done.
+    cancel : callable, optional
+        Polled between subjects; returning True raises :class:`~symfactor_core.errors.Cancelled`.
+    template : (N, 3) float, optional
+        Mesh whose Laplacian is used with ``laplacian="template"`` (default: the first
+        plane-aligned input).
+    names : sequence of str, optional
+        Subject names (default: file stems or ``subject_0000``...).
+
+    Returns
+    -------
+    PipelineResult
+
+    Raises
+    ------
+    MeshInputError
+        For meshes that do not match the topology or are not finite.
+    FittingError
+        For fewer than two meshes.
+    Cancelled
+        When ``cancel()`` returned True.
+    """
+    if config is None:
+        config = PipelineConfig(**settings)
+    elif settings:
+        config = PipelineConfig(**{**config.as_dict(), **settings})
+    report = progress or (lambda stage, done, total: None)
+    raw, default_names = _stack(meshes, topology)
+    k_subjects = raw.shape[0]
+    if k_subjects < 2:
+        raise FittingError(f"a model needs at least two meshes, got {k_subjects}")
+    names = list(names) if names is not None else default_names
+    if len(names) != k_subjects:
+        raise MeshInputError(f"{len(names)} names given for {k_subjects} meshes")
+    face_arr = None if faces is None else np.asarray(faces, dtype=np.int64)
+    timings: dict[str, float] = {}
+
+    # §5.2: symmetry plane of each mesh, transform onto x = 0.
+    t0 = time.perf_counter()
+    plane_aligned = np.empty_like(raw)
+    planes: list[SymmetryPlane] = []
+    transforms: list[RigidTransform] = []
+    for k in range(k_subjects):
+        _check_cancel(cancel)
+        plane_aligned[k], plane, transform = align_to_symmetry_plane(raw[k], topology)
+        planes.append(plane)
+        transforms.append(transform)
+        report("align", k + 1, k_subjects)
+    timings["align"] = time.perf_counter() - t0
+
+    # §5.3: symmetrise each aligned mesh (exactly symmetric output).
+    t0 = time.perf_counter()
+    symmetriser = Symmetriser(
+        topology,
+        method=config.symmetrisation,
+        faces=face_arr,
+        laplacian=config.laplacian,
+        template=plane_aligned[0] if template is None and config.laplacian == "template" else template,
+        **({} if config.weight is None else {"weight": config.weight}),
+    )
+    symmetrised = symmetriser.symmetrise_many(
+        plane_aligned, progress=lambda i, n: report("symmetrise", i, n), cancel=cancel
+    )
+    timings["symmetrise"] = time.perf_counter() - t0
+
+    # §5.4: symmetry-aware GPA of the symmetrised meshes; same transforms for the originals.
+    t0 = time.perf_counter()
+    _check_cancel(cancel)
+    sgpa = symmetric_procrustes(symmetrised, scale=config.scale, tol=config.tol)
+    symmetrised = sgpa.aligned
+    aligned = np.einsum("k,knj,kij->kni", sgpa.scales, plane_aligned, sgpa.rotations)
+    aligned += sgpa.translations[:, None, :]
+    del plane_aligned
+    report("sgpa", 1, 1)
+    timings["sgpa"] = time.perf_counter() - t0
+
+    # §5.5: the symmetry-factored model.
+    t0 = time.perf_counter()
+    _check_cancel(cancel)
+    model = SymmetryFactoredModel(topology, n_sym=config.n_sym, n_asym=config.n_asym)
+    model.fit(aligned, symmetrised=symmetrised, faces=face_arr)
+    report("model", 1, 1)
+    timings["model"] = time.perf_counter() - t0
+
+    result = PipelineResult(
+        config=config, topology=topology, faces=face_arr, names=names, planes=planes,
+        plane_transforms=transforms, symmetrised=symmetrised, aligned=aligned, sgpa=sgpa,
+        model=model, timings=timings,
+    )
+    if config.baselines:
+        t0 = time.perf_counter()
+        _check_cancel(cancel)
+        result.sgpa_pca = PCAModel(n_components=config.n_components).fit(aligned, faces=face_arr)
+        result.gpa = generalized_procrustes(raw, scale=config.scale, tol=config.tol)
+        _check_cancel(cancel)
+        result.gpa_pca = PCAModel(n_components=config.n_components).fit(result.gpa.aligned, faces=face_arr)
+        report("baselines", 1, 1)
+        timings["baselines"] = time.perf_counter() - t0
+    return result

@@ -1,0 +1,342 @@
+"""Generalised Procrustes analysis and symmetry-aware GPA (paper §5.4).
+
+Both functions align a stack of meshes in correspondence, ``shapes (K, N, 3)`` in mm, to
+their common mean and return a :class:`ProcrustesResult` whose transforms reproduce the
+aligned meshes exactly::
+
+    aligned[k] == scales[k] * shapes[k] @ rotations[k].T + translations[k]
+
+* :func:`generalized_procrustes` (GPA): full rotation (proper, ``det R = +1``, Kabsch / SVD),
+  translation, optional isotropic scale.
+* :func:`symmetric_procrustes` (SGPA): for meshes whose symmetry plane is already x = 0
+  (§5.2): translation in y and z only (eqs. 7-8), rotation about the x axis by the closed
+  form ``theta = atan2(F1, F2)`` (eq. 6 and below), optional scale (closed-form least
+  squares). The x = 0 plane is kept, so symmetric meshes stay exactly symmetric.
+
+Every iteration is vectorised over the K meshes: the cross-covariances of all meshes with
+the mean are one matrix product of the (N, 3K) centred data with the (N, 3) mean, and the
+new mean is one product of the same data with the stacked (3K, 3) transforms.
+
+With ``scale=True`` the results stay in mm: the mean is normalised after every iteration so
+that its centroid size equals the average centroid size of the input meshes (centroid size
+= sqrt of the sum of squared distances of the vertices from the centroid; for SGPA, x is
+measured from the plane x = 0, which is not moved).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .errors import FittingError, MeshInputError
+
+__all__ = ["ProcrustesResult", "generalized_procrustes", "symmetric_procrustes", "rotation_about_x"]
+
+
+@dataclass(frozen=True, eq=False)
+class ProcrustesResult:
+    """Output of :func:`generalized_procrustes` and :func:`symmetric_procrustes`.
+
+    Attributes
+    ----------
+    aligned : (K, N, 3) float64
+        The aligned meshes, mm: ``aligned[k] = scales[k] * shapes[k] @ rotations[k].T +
+        translations[k]``.
+    mean : (N, 3) float64
+        The Procrustes mean, mm; equal to ``aligned.mean(axis=0)``.
+    rotations : (K, 3, 3) float64
+        Proper rotations (``det = +1``).
+    translations : (K, 3) float64
+        mm. For SGPA the x component is exactly 0.
+    scales : (K,) float64
+        All ones unless ``scale=True``.
+    n_iter : int
+        Iterations done (mean updates).
+    converged : bool
+        Whether the mean moved by less than ``tol`` mm rms in the last iteration.
+    angles : (K,) float64 or None
+        SGPA only: the rotation angle about x of each mesh, radians
+        (``rotations[k] == rotation_about_x(angles[k])``).
+    """
+
+    aligned: NDArray[np.float64]
+    mean: NDArray[np.float64]
+    rotations: NDArray[np.float64]
+    translations: NDArray[np.float64]
+    scales: NDArray[np.float64]
+    n_iter: int
+    converged: bool
+    angles: NDArray[np.float64] | None = None
+
+
+def rotation_about_x(theta: ArrayLike) -> NDArray[np.float64]:
+    """Rotation matrices ``R_x(theta)`` of eq. (6).
+
+    Parameters
+    ----------
+    theta : float or (K,) float, radians
+
+    Returns
+    -------
+    (3, 3) or (K, 3, 3) float64
+    """
+    t = np.asarray(theta, dtype=np.float64)
+    c, s = np.cos(t), np.sin(t)
+    out = np.zeros(t.shape + (3, 3))
+    out[..., 0, 0] = 1.0
+    out[..., 1, 1] = c
+    out[..., 1, 2] = -s
+    out[..., 2, 1] = s
+    out[..., 2, 2] = c
+    return out
+
+
+# ---------------------------------------------------------------------- validation
+def _check_stack(shapes: ArrayLike, min_vertices: int) -> NDArray[np.float64]:
+    x = np.asarray(shapes)
+    if x.dtype.kind not in "fiu":
+        raise MeshInputError(f"the meshes to align must hold numbers, got dtype {x.dtype}")
+    if x.ndim != 3 or x.shape[2] != 3:
+        raise MeshInputError(
+            f"the meshes to align must be a (K, N, 3) stack of vertex arrays, got shape {x.shape}"
+        )
+    if x.shape[0] < 2:
+        raise FittingError(f"Procrustes alignment needs at least 2 meshes, got {x.shape[0]}")
+    if x.shape[1] < min_vertices:
+        raise MeshInputError(
+            f"the meshes have {x.shape[1]} vertices; at least {min_vertices} are needed to align them"
+        )
+    x = x.astype(np.float64, copy=False)
+    finite = np.isfinite(x).all(axis=(1, 2))
+    if not finite.all():
+        bad = np.flatnonzero(~finite)
+        raise MeshInputError(
+            f"mesh {int(bad[0])} (of {bad.size} affected) has non-finite (NaN or infinite) "
+            "vertex coordinates; fix or drop it before alignment"
+        )
+    return x
+
+
+def _check_reference(reference: ArrayLike | None, n: int) -> NDArray[np.float64] | None:
+    if reference is None:
+        return None
+    r = np.asarray(reference)
+    if r.dtype.kind not in "fiu" or r.shape != (n, 3):
+        raise MeshInputError(
+            f"the reference mesh has shape {r.shape} (dtype {r.dtype}); ({n}, 3) numbers are needed"
+        )
+    r = r.astype(np.float64)
+    if not np.all(np.isfinite(r)):
+        raise MeshInputError("the reference mesh has non-finite (NaN or infinite) coordinates")
+    return r
+
+
+def _check_params(tol: float, max_iter: int) -> None:
+    if not (np.isfinite(tol) and tol > 0):
+        raise FittingError(f"tol must be a positive number of mm, got {tol}")
+    if int(max_iter) < 1:
+        raise FittingError(f"max_iter must be at least 1, got {max_iter}")
+
+
+def _rms(d: NDArray[np.float64]) -> float:
+    """Root mean square vertex distance of an (N, 3) difference, mm."""
+    return float(np.sqrt(np.einsum("ij,ij->", d, d) / d.shape[0]))
+
+
+def _pose(
+    x: NDArray[np.float64], rot: NDArray[np.float64], s: NDArray[np.float64], t: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    out = np.matmul(x, rot.transpose(0, 2, 1))
+    out *= s[:, None, None]
+    out += t[:, None, :]
+    return out
+
+
+def _iterate(
+    z: NDArray[np.float64],
+    norms2: NDArray[np.float64],
+    mean0: NDArray[np.float64],
+    solve,
+    scale: bool,
+    tol: float,
+    max_iter: int,
+):
+    """Shared GPA / SGPA loop on centred data ``z (N, K, 3)``.
+
+    ``solve(C (K, 3, 3)) -> (R (K, 3, 3), tr (K,))`` gives the optimal rotations for the
+    cross-covariances ``C[k] = z_k^T M`` and ``tr(R_k C_k)``.
+    """
+    n, k, _ = z.shape
+    zf = z.reshape(n, 3 * k)
+    target = float(np.mean(np.sqrt(norms2)))
+    mean = mean0
+    if scale:
+        mean = mean * (target / np.sqrt(np.einsum("ij,ij->", mean, mean)))
+    converged = False
+    it = 0
+    for it in range(1, int(max_iter) + 1):
+        cov = (zf.T @ mean).reshape(k, 3, 3)
+        rot, tr = solve(cov)
+        s = tr / norms2 if scale else np.ones(k)
+        w = (s[:, None, None] * rot.transpose(0, 2, 1)).reshape(3 * k, 3)
+        new = zf @ w
+        new /= k
+        if scale:
+            f = target / np.sqrt(np.einsum("ij,ij->", new, new))
+            new *= f
+            s = s * f
+        change = _rms(new - mean)
+        mean = new
+        if change < tol:
+            converged = True
+            break
+    return mean, rot, s, it, converged
+
+
+# ---------------------------------------------------------------------- GPA
+def _kabsch(cov: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    u, sv, vt = np.linalg.svd(cov)
+    d = np.sign(np.linalg.det(u) * np.linalg.det(vt))
+    d[d == 0] = 1.0
+    dd = np.ones_like(sv)
+    dd[:, 2] = d
+    v = vt.transpose(0, 2, 1)
+    rot = (v * dd[:, None, :]) @ u.transpose(0, 2, 1)
+    return rot, np.sum(sv * dd, axis=1)
+
+
+def generalized_procrustes(
+    shapes: ArrayLike,
+    scale: bool = False,
+    tol: float = 1e-6,
+    max_iter: int = 100,
+    reference: ArrayLike | None = None,
+) -> ProcrustesResult:
+    """Generalised Procrustes analysis: align K meshes to their common mean.
+
+    Parameters
+    ----------
+    shapes : (K, N, 3) float, mm
+        Meshes in correspondence, K >= 2. Not modified.
+    scale : bool
+        Also estimate an isotropic scale per mesh. The mean is then normalised to the
+        average centroid size of the inputs, so the results stay in mm.
+    tol : float, mm
+        Stop when the mean moves by less than this, root mean square over the vertices.
+    max_iter : int
+        At most this many mean updates; ``converged`` is False if ``tol`` was not reached.
+    reference : (N, 3) float, optional
+        Initial mean (its orientation fixes the frame of the result); default the first
+        mesh. It is centred before use.
+
+    Returns
+    -------
+    ProcrustesResult
+        ``angles`` is None.
+
+    Raises
+    ------
+    FittingError
+        Fewer than two meshes, a mesh collapsed to a point, or bad ``tol`` / ``max_iter``.
+    MeshInputError
+        Not a (K, N, 3) numeric stack, or non-finite coordinates.
+    """
+    _check_params(tol, max_iter)
+    x = _check_stack(shapes, min_vertices=3)
+    k, n, _ = x.shape
+    ref = _check_reference(reference, n)
+    cent = x.mean(axis=1)
+    z = np.ascontiguousarray(x.transpose(1, 0, 2)) - cent[None]
+    norms2 = np.einsum("nki,nki->k", z, z)
+    if np.any(norms2 <= 0):
+        bad = int(np.flatnonzero(norms2 <= 0)[0])
+        raise FittingError(f"mesh {bad} has all its vertices at one point; it cannot be aligned")
+    mean0 = z[:, 0, :].copy() if ref is None else ref - ref.mean(axis=0)
+    if not np.any(mean0):
+        raise FittingError("the reference mesh has all its vertices at one point")
+    mean, rot, s, it, conv = _iterate(z, norms2, mean0, _kabsch, scale, tol, max_iter)
+    t = -s[:, None] * np.einsum("kij,kj->ki", rot, cent)
+    return ProcrustesResult(
+        aligned=_pose(x, rot, s, t), mean=mean, rotations=rot, translations=t, scales=s,
+        n_iter=it, converged=conv,
+    )
+
+
+# ---------------------------------------------------------------------- SGPA
+def symmetric_procrustes(
+    shapes: ArrayLike,
+    scale: bool = False,
+    tol: float = 1e-6,
+    max_iter: int = 100,
+    reference: ArrayLike | None = None,
+) -> ProcrustesResult:
+    """Symmetry-aware GPA (SGPA) of meshes already aligned to the x = 0 plane (§5.4).
+
+    Only the degrees of freedom that keep the symmetry plane at x = 0 are estimated:
+    translation in y and z (the y, z centre of mass is subtracted, eqs. 7-8), rotation about
+    the x axis by ``theta = atan2(F1, F2)`` with ``F1 = sum(X2 M3 - X3 M2)`` and ``F2 =
+    sum(X2 M2 + X3 M3)`` against the current mean M, and optionally an isotropic scale (the
+    closed-form least-squares scale, x included, about the plane x = 0). The x coordinates are
+    only scaled, never shifted or mixed with y, z.
+
+    Parameters
+    ----------
+    shapes : (K, N, 3) float, mm
+        Meshes with their symmetry plane at x = 0 (see ``alignment.align_to_symmetry_plane``).
+    scale : bool
+        Also estimate a scale per mesh; the mean is normalised to the average centroid size
+        of the inputs (x measured from the plane x = 0), so the results stay in mm.
+    tol : float, mm
+        Stop when the mean moves by less than this, root mean square over the vertices.
+    max_iter : int
+        At most this many mean updates.
+    reference : (N, 3) float, optional
+        Initial mean (default the first mesh); its y, z centroid is subtracted.
+
+    Returns
+    -------
+    ProcrustesResult
+        With ``angles (K,)`` in radians, ``rotations[k] = rotation_about_x(angles[k])`` and
+        ``translations[k, 0] == 0``.
+
+    Raises
+    ------
+    FittingError
+        Fewer than two meshes, a mesh with no extent in y, z, or bad ``tol`` / ``max_iter``.
+    MeshInputError
+        Not a (K, N, 3) numeric stack, or non-finite coordinates.
+    """
+    _check_params(tol, max_iter)
+    x = _check_stack(shapes, min_vertices=2)
+    k, n, _ = x.shape
+    ref = _check_reference(reference, n)
+    cent = x.mean(axis=1)
+    cent[:, 0] = 0.0
+    z = np.ascontiguousarray(x.transpose(1, 0, 2)) - cent[None]
+    yz2 = np.einsum("nki,nki->k", z[:, :, 1:], z[:, :, 1:])
+    if np.any(yz2 <= 0):
+        bad = int(np.flatnonzero(yz2 <= 0)[0])
+        raise FittingError(f"mesh {bad} has no extent in y and z; it cannot be aligned")
+    norms2 = yz2 + np.einsum("nk,nk->k", z[:, :, 0], z[:, :, 0])
+    if ref is None:
+        mean0 = z[:, 0, :].copy()
+    else:
+        mean0 = ref.copy()
+        mean0[:, 1:] -= ref[:, 1:].mean(axis=0)
+    theta = np.zeros(k)
+
+    def solve(cov: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        f1 = cov[:, 1, 2] - cov[:, 2, 1]
+        f2 = cov[:, 1, 1] + cov[:, 2, 2]
+        theta[:] = np.arctan2(f1, f2)
+        return rotation_about_x(theta), cov[:, 0, 0] + np.hypot(f1, f2)
+
+    mean, rot, s, it, conv = _iterate(z, norms2, mean0, solve, scale, tol, max_iter)
+    t = -s[:, None] * np.einsum("kij,kj->ki", rot, cent)
+    t[:, 0] = 0.0
+    return ProcrustesResult(
+        aligned=_pose(x, rot, s, t), mean=mean, rotations=rot, translations=t, scales=s,
+        n_iter=it, converged=conv, angles=theta.copy(),
+    )
