@@ -1,0 +1,866 @@
+"""Symmetric template construction and template morphing onto raw scans (paper §5.1).
+
+Two steps of the pipeline's stage (i):
+
+* :func:`make_symmetric_template` turns a roughly symmetric mesh into a template whose
+  topology is exactly symmetric: find the plane, pair vertices by reflection (mutual nearest
+  neighbours within a tolerance), and, where the pairing is not complete, keep the left half,
+  mirror it and weld the midline.
+* :func:`morph_template` puts such a template onto a raw scan of any topology and resolution:
+  a similarity initialisation (Umeyama on landmarks, or principal axes and a short ICP without
+  them), then optimal-step non-rigid ICP (Amberg et al. 2007) with a stiffness schedule, a
+  landmark term, and rejection of matches on the scan boundary and by normal disagreement.
+
+The non-rigid step solves for one translation per template vertex with a membrane
+regulariser, ``alpha^2 ||E d||^2 + sum_i w_i ||x_i + d_i - u_i||^2 + beta^2 sum_l ||...||^2``
+(``E`` the edge-difference operator of the template, ``u_i`` the match of vertex i on the
+scan). Its matrix is ``alpha^2 E^T E + diag(w^2) + ...``: the same sparsity at every
+iteration, and within one stiffness step only the diagonal changes with the rejections. So
+each stiffness step factorises once (scipy ``splu``) and every further iteration is a few
+preconditioned conjugate-gradient steps that reuse that factorisation. x, y and z share the
+matrix.
+
+With ``symmetric=True`` the displacement is split into its mirror-symmetric and
+antisymmetric parts with respect to the template's topology (``d = d_s + d_a``,
+``d_s = (d + d*)/2``): the antisymmetric part, which is what moves the symmetry contour off
+the plane (the drift of the paper's Fig. 2), gets ``asym_stiffness`` times the stiffness and
+a small ridge penalty, so symmetric partners stay mirror-consistent while real asymmetry is
+still fitted. The matrix then differs for x (where the reflection flips the sign) and for
+y, z, so two factorisations are kept.
+
+Never imports Qt, VTK or pyvista.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import ArrayLike, NDArray
+from scipy.sparse.linalg import splu
+from scipy.spatial import cKDTree
+
+from .errors import Cancelled, LandmarkError, MeshInputError, TopologyError
+from .topology import REFLECT, SymmetricTopology
+
+__all__ = [
+    "MorphResult",
+    "SymmetricTemplateReport",
+    "make_symmetric_template",
+    "morph_template",
+    "similarity_from_points",
+    "closest_points_on_mesh",
+    "surface_distance",
+    "mesh_boundary_vertices",
+    "DEFAULT_STIFFNESS",
+    "DEFAULT_LANDMARK_WEIGHTS",
+]
+
+#: Stiffness schedule of the optimal-step NICP (menpo3d / LSFM defaults).
+DEFAULT_STIFFNESS = (50.0, 20.0, 5.0, 2.0, 0.8, 0.5, 0.35, 0.2)
+#: Landmark weight of each stiffness step (menpo3d / LSFM defaults).
+DEFAULT_LANDMARK_WEIGHTS = (5.0, 2.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+ProgressFn = Callable[[float, str], None]
+CancelFn = Callable[[], bool]
+
+
+# ====================================================================== small geometry helpers
+def _check_mesh(vertices: ArrayLike, faces: ArrayLike, what: str) -> tuple[NDArray, NDArray]:
+    v = np.asarray(vertices)
+    f = np.asarray(faces)
+    if v.dtype.kind not in "fiu" or v.ndim != 2 or v.shape[1] != 3 or len(v) < 3:
+        raise MeshInputError(f"{what}: vertices must be an (N, 3) array of numbers, got shape {v.shape}")
+    v = v.astype(np.float64)
+    if not np.all(np.isfinite(v)):
+        raise MeshInputError(f"{what}: some vertex coordinates are NaN or infinite")
+    if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0 or f.dtype.kind not in "iu":
+        raise MeshInputError(f"{what}: faces must be a non-empty (F, 3) array of triangle vertex indices")
+    f = f.astype(np.int64)
+    if f.min() < 0 or f.max() >= len(v):
+        raise MeshInputError(f"{what}: a face refers to a vertex outside 0..{len(v) - 1}")
+    return v, f
+
+
+def _vertex_normals(v: NDArray, f: NDArray) -> NDArray:
+    """Area-weighted unit vertex normals, (N, 3)."""
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    vn = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(vn, f[:, k], fn)
+    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
+
+
+def _edges(f: NDArray) -> NDArray:
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    return np.unique(np.sort(e, axis=1), axis=0)
+
+
+def mesh_boundary_vertices(faces: ArrayLike, n_vertices: int) -> NDArray[np.bool_]:
+    """(N,) bool, True on vertices of edges used by exactly one triangle (open boundaries)."""
+    f = np.asarray(faces, dtype=np.int64)
+    e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    uniq, counts = np.unique(e, axis=0, return_counts=True)
+    out = np.zeros(int(n_vertices), dtype=bool)
+    out[uniq[counts == 1].ravel()] = True
+    return out
+
+
+def similarity_from_points(
+    source: ArrayLike, target: ArrayLike, scale: bool = True, weights: ArrayLike | None = None
+) -> tuple[float, NDArray[np.float64], NDArray[np.float64]]:
+    """Least-squares similarity (Umeyama 1991) mapping ``source`` onto ``target``.
+
+    Parameters
+    ----------
+    source, target : (K, 3) float
+        Corresponding points, mm.
+    scale : bool
+        Estimate a scale; otherwise a rigid transform.
+    weights : (K,) float, optional
+        Non-negative weight of each pair.
+
+    Returns
+    -------
+    s : float
+    R : (3, 3) float, proper rotation
+    t : (3,) float, mm
+        ``target ~= s * source @ R.T + t``.
+    """
+    a = np.asarray(source, dtype=float)
+    b = np.asarray(target, dtype=float)
+    w = np.ones(len(a)) if weights is None else np.asarray(weights, dtype=float)
+    w = w / w.sum()
+    ma, mb = w @ a, w @ b
+    ac, bc = a - ma, b - mb
+    cov = (bc * w[:, None]).T @ ac
+    u, sig, vt = np.linalg.svd(cov)
+    dfix = np.ones(3)
+    if np.linalg.det(u @ vt) < 0:
+        dfix[-1] = -1.0
+    r = u @ np.diag(dfix) @ vt
+    s = 1.0
+    if scale:
+        var = float(w @ np.sum(ac * ac, axis=1))
+        s = float(np.sum(sig * dfix) / var) if var > 0 else 1.0
+    t = mb - s * ma @ r.T
+    return s, r, t
+
+
+class _SurfaceQuery:
+    """Closest points on a triangle mesh: a KD-tree of its vertices + their incident faces."""
+
+    def __init__(self, vertices: NDArray, faces: NDArray) -> None:
+        self.v = vertices
+        self.f = faces
+        self.tree = cKDTree(vertices)
+        self.normals = _vertex_normals(vertices, faces)
+        self.boundary = mesh_boundary_vertices(faces, len(vertices))
+        # vertex -> incident faces, padded with -1
+        nf = len(faces)
+        vid = faces.ravel()
+        fid = np.repeat(np.arange(nf), 3)
+        order = np.argsort(vid, kind="stable")
+        vid, fid = vid[order], fid[order]
+        counts = np.bincount(vid, minlength=len(vertices))
+        start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        width = max(int(counts.max()), 1)
+        pos = np.arange(len(vid)) - start[vid]
+        inc = np.full((len(vertices), width), -1, dtype=np.int64)
+        inc[vid, pos] = fid
+        self.incident = inc
+        el = np.linalg.norm(vertices[faces[:, 0]] - vertices[faces[:, 1]], axis=1)
+        self.spacing = float(np.median(el)) if len(el) else 1.0
+
+    def nearest_vertex(self, points: NDArray) -> tuple[NDArray, NDArray]:
+        d, i = self.tree.query(points, k=1)
+        return d, i
+
+    def projected(self, points: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+        """Fast matches: nearest vertex, then onto its tangent plane (clipped to 1 spacing).
+
+        Returns (matches (n,3), index of the nearest scan vertex (n,), its normal (n,3)).
+        """
+        _, idx = self.tree.query(points, k=1)
+        p = self.v[idx]
+        n = self.normals[idx]
+        diff = points - p
+        normal_part = np.sum(diff * n, axis=1, keepdims=True)
+        tang = diff - normal_part * n
+        tl = np.linalg.norm(tang, axis=1, keepdims=True)
+        tang *= np.minimum(1.0, self.spacing / np.maximum(tl, 1e-12))
+        return p + tang, idx, n
+
+    def closest(self, points: NDArray, k: int = 3) -> tuple[NDArray, NDArray, NDArray]:
+        """Exact closest points on the faces incident to the ``k`` nearest vertices.
+
+        Returns (closest points (n,3), distances (n,), face index (n,)).
+        """
+        from trimesh.triangles import closest_point
+
+        k = min(k, len(self.v))
+        _, idx = self.tree.query(points, k=k)
+        idx = np.asarray(idx).reshape(len(points), k)
+        cand = self.incident[idx].reshape(len(points), -1)
+        cand = np.sort(cand, axis=1)
+        rows, cols = np.nonzero(cand >= 0)
+        fids = cand[rows, cols]
+        # drop duplicates of (row, face)
+        key = rows.astype(np.int64) * (len(self.f) + 1) + fids
+        _, first = np.unique(key, return_index=True)
+        rows, fids = rows[first], fids[first]
+        cp = closest_point(self.v[self.f[fids]], points[rows])
+        dist = np.linalg.norm(cp - points[rows], axis=1)
+        best = np.full(len(points), np.inf)
+        np.minimum.at(best, rows, dist)
+        is_best = dist <= best[rows]
+        sel_rows = rows[is_best]
+        out = np.empty_like(points)
+        out_face = np.empty(len(points), dtype=np.int64)
+        out[sel_rows] = cp[is_best]
+        out_face[sel_rows] = fids[is_best]
+        return out, best, out_face
+
+
+def closest_points_on_mesh(
+    points: ArrayLike, vertices: ArrayLike, faces: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Closest points of a triangle mesh to query points.
+
+    Parameters
+    ----------
+    points : (P, 3) float, mm
+    vertices : (V, 3) float, mm
+    faces : (F, 3) int
+
+    Returns
+    -------
+    closest : (P, 3) float, mm
+    distance : (P,) float, mm
+        Searched among the triangles around the 3 nearest mesh vertices, which is exact on
+        meshes with reasonably shaped triangles.
+    """
+    v, f = _check_mesh(vertices, faces, "mesh")
+    q = _SurfaceQuery(v, f)
+    cp, d, _ = q.closest(np.asarray(points, dtype=float))
+    return cp, d
+
+
+def surface_distance(points: ArrayLike, vertices: ArrayLike, faces: ArrayLike) -> NDArray[np.float64]:
+    """(P,) distance in mm from each point to the surface of a triangle mesh."""
+    return closest_points_on_mesh(points, vertices, faces)[1]
+
+
+# ====================================================================== symmetric template
+@dataclass(frozen=True)
+class SymmetricTemplateReport:
+    """What :func:`make_symmetric_template` changed.
+
+    Attributes
+    ----------
+    remeshed : bool
+        False when every vertex paired with its reflection and the faces map onto faces
+        (the input was kept, only moved to x = 0 and symmetrised).
+    n_input_vertices, n_output_vertices : int
+    n_pairs, n_midline : int
+        Of the output topology.
+    n_paired_input : int
+        Input vertices that found a mutual partner (including self-partners on the plane).
+    n_unpaired_input : int
+        Input vertices without one.
+    plane_normal : (3,) float
+        Normal of the fitted plane in the input frame (towards the subject's left).
+    plane_offset : float
+        ``normal . p = offset`` on the plane, mm.
+    rotation, translation : (3, 3), (3,) float
+        The rigid transform applied: output ~ input @ rotation.T + translation.
+    max_symmetrisation_mm : float
+        Largest distance a kept vertex moved when the mesh was made exactly symmetric
+        (left-right averaging, or snapping a vertex onto the midline), mm.
+    source_index : (N_out,) int
+        Input vertex each output vertex comes from (a mirrored vertex: the one it mirrors).
+    mirrored : (N_out,) bool
+        True for output vertices made by mirroring the other half.
+    """
+
+    remeshed: bool
+    n_input_vertices: int
+    n_output_vertices: int
+    n_pairs: int
+    n_midline: int
+    n_paired_input: int
+    n_unpaired_input: int
+    plane_normal: NDArray[np.float64] = field(repr=False)
+    plane_offset: float = 0.0
+    rotation: NDArray[np.float64] = field(default_factory=lambda: np.eye(3), repr=False)
+    translation: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3), repr=False)
+    max_symmetrisation_mm: float = 0.0
+    source_index: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64), repr=False)
+    mirrored: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool), repr=False)
+
+    def summary(self) -> str:
+        """One line for logs and the viewer's status bar."""
+        what = "remeshed (left half kept and mirrored)" if self.remeshed else "kept (already symmetric)"
+        return (
+            f"{what}: {self.n_input_vertices} -> {self.n_output_vertices} vertices, "
+            f"{self.n_pairs} pairs + {self.n_midline} midline; {self.n_unpaired_input} input "
+            f"vertices had no mirror partner; largest move {self.max_symmetrisation_mm:.3g} mm"
+        )
+
+
+def _mutual_mirror_pairs(v: NDArray, tol: float) -> tuple[NDArray, NDArray]:
+    """Mirror candidates of vertices in the x = 0 frame: ``mirror (N,)`` (-1: none), distances."""
+    tree = cKDTree(v)
+    d, j = tree.query(v * REFLECT, k=1)
+    back = j[j]
+    ok = (back == np.arange(len(v))) & (d <= tol)
+    mirror = np.where(ok, j, -1)
+    return mirror, d
+
+
+def _initial_plane(v: NDArray) -> tuple[NDArray, float]:
+    """Plane guess: for each principal axis as normal, score the reflection; keep the best."""
+    c = v.mean(axis=0)
+    _, _, vt = np.linalg.svd(v - c, full_matrices=False)
+    tree = cKDTree(v)
+    best = (np.inf, vt[0], float(vt[0] @ c))
+    for n in vt:
+        refl = v - 2.0 * ((v - c) @ n)[:, None] * n
+        d, _ = tree.query(refl, k=1)
+        score = float(np.median(d))
+        if score < best[0]:
+            best = (score, n, float(n @ c))
+    return best[1], best[2]
+
+
+def _plane_transform(normal: NDArray, offset: float, v: NDArray) -> tuple[NDArray, NDArray]:
+    """Rotation + translation taking the plane ``normal . p = offset`` onto x = 0, normal to +x."""
+    n = normal / np.linalg.norm(normal)
+    # complete a frame: keep the input's up (+y) as far as possible
+    up = np.array([0.0, 1.0, 0.0])
+    if abs(n @ up) > 0.9:
+        up = np.array([0.0, 0.0, 1.0])
+    y = up - (up @ n) * n
+    y /= np.linalg.norm(y)
+    z = np.cross(n, y)
+    r = np.stack([n, y, z])  # rows: new axes
+    c = v.mean(axis=0)
+    c_on_plane = c - (n @ c - offset) * n
+    t = -r @ c_on_plane
+    return r, t
+
+
+def make_symmetric_template(
+    vertices: ArrayLike,
+    faces: ArrayLike,
+    tol: float | None = None,
+    max_iter: int = 10,
+) -> tuple[NDArray[np.float64], NDArray[np.int64], SymmetricTopology, SymmetricTemplateReport]:
+    """Make a template with an exactly symmetric topology from a roughly symmetric mesh.
+
+    1. Find the symmetry plane: a first guess from the principal axes, then alternate
+       pairing vertices with their reflection (mutual nearest neighbours within ``tol``) and
+       the closed-form plane of §5.2 (:func:`symfactor_core.alignment.fit_symmetry_plane`) on
+       the paired vertices.
+    2. Move the mesh so that the plane is x = 0 (normal to +x, the subject's left).
+    3. If every vertex pairs and the faces map onto faces under the pairing, keep the mesh and
+       make it exactly symmetric by left-right averaging. Otherwise keep the faces of the left
+       half (centroid x >= 0), snap the vertices of that half lying within ``tol`` of the plane
+       or across it onto x = 0 (they become the midline), mirror the half and weld the
+       midline.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float
+        A roughly symmetric mesh, mm.
+    faces : (F, 3) int
+        Its triangles.
+    tol : float, optional
+        Pairing and midline tolerance in mm; default half the median edge length.
+    max_iter : int
+        Plane refinement iterations.
+
+    Returns
+    -------
+    vertices : (N', 3) float
+        The template, exactly symmetric about x = 0, mm.
+    faces : (F', 3) int
+    topology : SymmetricTopology
+        Exactly symmetric: ``topology.reflect(vertices) == vertices``.
+    report : SymmetricTemplateReport
+
+    Raises
+    ------
+    MeshInputError
+        If the arrays are not a triangle mesh, or no symmetry plane is found (too few vertices
+        pair with their reflection).
+    """
+    from .alignment import fit_symmetry_plane
+
+    v, f = _check_mesh(vertices, faces, "template mesh")
+    n = len(v)
+    el = np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1)
+    h = float(np.median(el))
+    tol = 0.5 * h if tol is None else float(tol)
+
+    normal, offset = _initial_plane(v)
+    mirror = np.full(n, -1)
+    pair_tol = max(tol, 4.0 * h)  # wide at first, tightened once the plane is close
+    for it in range(max_iter):
+        r, t = _plane_transform(normal, offset, v)
+        vx = v @ r.T + t
+        mirror, _ = _mutual_mirror_pairs(vx, pair_tol)
+        sub = np.flatnonzero(mirror >= 0)
+        if sub.size < max(10, n // 10):
+            raise MeshInputError(
+                f"no symmetry plane found: only {sub.size} of {n} vertices pair with their "
+                "reflection. Is the mesh a roughly symmetric head, in mm?"
+            )
+        remap = np.full(n, -1)
+        remap[sub] = np.arange(sub.size)
+        topo_sub = SymmetricTopology.from_mirror(remap[mirror[sub]])
+        plane = fit_symmetry_plane(v[sub], topo_sub)
+        new_normal = np.asarray(plane.normal, dtype=float)
+        if new_normal @ normal < 0:
+            new_normal = -new_normal
+        new_offset = float(new_normal @ np.asarray(plane.point, dtype=float))
+        moved = abs(new_offset - offset) + np.linalg.norm(new_normal - normal) * 100.0
+        normal, offset = new_normal, new_offset
+        pair_tol = max(tol, pair_tol * 0.5)
+        if moved < 1e-6 and pair_tol <= tol:
+            break
+    r, t = _plane_transform(normal, offset, v)
+    vx = v @ r.T + t
+    mirror, _ = _mutual_mirror_pairs(vx, tol)
+    n_paired = int(np.sum(mirror >= 0))
+
+    complete = n_paired == n
+    if complete:
+        fm = mirror[f]
+        s1 = {tuple(x) for x in np.sort(f, axis=1)}
+        complete = all(tuple(x) in s1 for x in np.sort(fm, axis=1))
+    if complete:
+        topo = SymmetricTopology.from_mirror(mirror, vx)
+        out = topo.symmetric_part(vx)
+        out[topo.midline, 0] = 0.0
+        report = SymmetricTemplateReport(
+            remeshed=False, n_input_vertices=n, n_output_vertices=n, n_pairs=topo.n_pairs,
+            n_midline=topo.n_midline, n_paired_input=n_paired, n_unpaired_input=n - n_paired,
+            plane_normal=normal, plane_offset=offset, rotation=r, translation=t,
+            max_symmetrisation_mm=float(np.max(np.linalg.norm(out - vx, axis=1))),
+            source_index=np.arange(n), mirrored=np.zeros(n, bool),
+        )
+        return out, f.copy(), topo, report
+
+    # ---- remesh: keep the left half, snap its plane-side vertices to x = 0, mirror, weld
+    cen_x = vx[f].mean(axis=1)[:, 0]
+    keep_f = f[cen_x >= 0]
+    if len(keep_f) == 0:
+        raise MeshInputError("the mesh has no triangles on the left (+x) side of its symmetry plane")
+    used = np.unique(keep_f)
+    is_mid = vx[used, 0] <= tol
+    half = vx[used].copy()
+    snap = np.where(is_mid, np.abs(half[:, 0]), 0.0)
+    half[is_mid, 0] = 0.0
+    # new numbering: left vertices first, then midline, then mirrored right vertices
+    left_src = used[~is_mid]
+    mid_src = used[is_mid]
+    n_l, n_m = left_src.size, mid_src.size
+    new_of_old = np.full(n, -1)
+    new_of_old[left_src] = np.arange(n_l)
+    new_of_old[mid_src] = n_l + np.arange(n_m)
+    left_v = half[~is_mid]
+    mid_v = half[is_mid]
+    out = np.concatenate([left_v, mid_v, left_v * REFLECT])
+    fl = new_of_old[keep_f]
+    mirror_new = np.concatenate([np.arange(n_l) + n_l + n_m, n_l + np.arange(n_m), np.arange(n_l)])
+    fr = mirror_new[fl][:, ::-1]  # mirrored faces, orientation reversed to keep normals outward
+    # drop faces that collapsed (all three on the midline would duplicate themselves)
+    fl_mid = np.all((fl >= n_l) & (fl < n_l + n_m), axis=1)
+    new_f = np.concatenate([fl, fr[~fl_mid]])
+    deg = (new_f[:, 0] == new_f[:, 1]) | (new_f[:, 1] == new_f[:, 2]) | (new_f[:, 0] == new_f[:, 2])
+    new_f = new_f[~deg]
+    topo = SymmetricTopology.from_pairs(
+        np.stack([np.arange(n_l), np.arange(n_l) + n_l + n_m], axis=1), len(out),
+        midline=n_l + np.arange(n_m),
+    )
+    src = np.concatenate([left_src, mid_src, left_src])
+    report = SymmetricTemplateReport(
+        remeshed=True, n_input_vertices=n, n_output_vertices=len(out), n_pairs=topo.n_pairs,
+        n_midline=topo.n_midline, n_paired_input=n_paired, n_unpaired_input=n - n_paired,
+        plane_normal=normal, plane_offset=offset, rotation=r, translation=t,
+        max_symmetrisation_mm=float(snap.max()) if snap.size else 0.0,
+        source_index=src, mirrored=np.concatenate([np.zeros(n_l + n_m, bool), np.ones(n_l, bool)]),
+    )
+    return out, new_f, topo, report
+
+
+# ====================================================================== morphing
+@dataclass(frozen=True)
+class MorphResult:
+    """Output of :func:`morph_template`.
+
+    Attributes
+    ----------
+    vertices : (N, 3) float64
+        The morphed template in the scan's frame, mm; same topology as the template.
+    residual : (N,) float64
+        Distance of each morphed vertex to the scan surface, mm.
+    report : dict
+        ``initialisation`` ("landmarks" or "axes"), ``similarity`` (s, R (3,3), t (3,)
+        mapping the template into the scan frame), ``iterations`` (per stiffness step),
+        ``residuals`` (median match distance after each stiffness step, mm),
+        ``rejected`` (rejected matches at the last iteration of each step: boundary, normal),
+        ``landmark_error_mm`` (rms distance of the template landmarks to the scan landmarks
+        at the end, or None), ``seconds``, ``stiffness``, ``symmetric``.
+    """
+
+    vertices: NDArray[np.float64] = field(repr=False)
+    residual: NDArray[np.float64] = field(repr=False)
+    report: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def median_residual(self) -> float:
+        return float(np.median(self.residual))
+
+
+def _emit(progress: ProgressFn | None, frac: float, msg: str) -> None:
+    if progress is not None:
+        progress(float(min(max(frac, 0.0), 1.0)), msg)
+
+
+def _check_cancel(cancel: CancelFn | None) -> None:
+    if cancel is not None and cancel():
+        raise Cancelled("template morphing was cancelled")
+
+
+def _axes_initialisation(
+    tv: NDArray, tf: NDArray, scan: _SurfaceQuery, n_icp: int = 15
+) -> tuple[float, NDArray, NDArray]:
+    """Similarity from principal axes (4 proper sign choices), each refined by a short ICP."""
+    tc, sc = tv.mean(axis=0), scan.v.mean(axis=0)
+    _, ts, tvt = np.linalg.svd(tv - tc, full_matrices=False)
+    _, ss, svt = np.linalg.svd(scan.v - sc, full_matrices=False)
+    s0 = float(np.sqrt(np.sum(ss**2) / len(scan.v)) / np.sqrt(np.sum(ts**2) / len(tv)))
+    tnorm = _vertex_normals(tv, tf)
+    best = None
+    sub = np.linspace(0, len(tv) - 1, min(len(tv), 3000)).astype(int)
+    for signs in ([1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]):
+        r = svt.T @ np.diag(signs) @ tvt  # template axes -> scan axes
+        s, t = s0, sc - s0 * tc @ r.T
+        s, r, t, score = _icp_similarity(tv[sub], tnorm[sub], scan, s, r, t, n_icp)
+        if best is None or score < best[3]:
+            best = (s, r, t, score)
+    return best[0], best[1], best[2]
+
+
+def _icp_similarity(
+    pts: NDArray, normals: NDArray, scan: _SurfaceQuery, s: float, r: NDArray, t: NDArray,
+    n_iter: int, fixed: tuple[NDArray, NDArray, float] | None = None,
+) -> tuple[float, NDArray, NDArray, float]:
+    """Similarity ICP of ``pts`` onto the scan with boundary / normal / distance rejection."""
+    score = np.inf
+    for _ in range(n_iter):
+        x = s * pts @ r.T + t
+        xn = normals @ r.T
+        u, idx, un = scan.projected(x)
+        d = np.linalg.norm(u - x, axis=1)
+        ok = (~scan.boundary[idx]) & (np.sum(xn * un, axis=1) > 0.5)
+        if ok.sum() < 10:
+            break
+        cut = 3.0 * np.median(d[ok]) + 1e-9
+        ok &= d <= cut
+        score = float(np.mean(d[ok])) + 10.0 * float(np.mean(~ok))
+        src, dst, w = pts[ok], u[ok], np.ones(int(ok.sum()))
+        if fixed is not None:
+            src = np.concatenate([src, fixed[0]])
+            dst = np.concatenate([dst, fixed[1]])
+            w = np.concatenate([w, np.full(len(fixed[0]), fixed[2])])
+        s, r, t = similarity_from_points(src, dst, weights=w)
+    return s, r, t, score
+
+
+def _reflection_permutation(topology: SymmetricTopology) -> sp.csr_matrix:
+    n = topology.n_vertices
+    return sp.csr_matrix((np.ones(n), (np.arange(n), topology.mirror)), shape=(n, n))
+
+
+def _pcg(a: sp.csr_matrix, b: NDArray, x0: NDArray, solve: Callable, tol: float, max_iter: int = 50) -> NDArray:
+    """Preconditioned conjugate gradients, column-wise vectorised over the RHS columns of b."""
+    x = x0.copy()
+    rr = b - a @ x
+    z = solve(rr)
+    p = z.copy()
+    rz = np.sum(rr * z, axis=0)
+    bnorm = np.maximum(np.linalg.norm(b, axis=0), 1e-30)
+    for _ in range(max_iter):
+        if np.all(np.linalg.norm(rr, axis=0) <= tol * bnorm):
+            break
+        ap = a @ p
+        alpha = rz / np.maximum(np.sum(p * ap, axis=0), 1e-300)
+        x += p * alpha
+        rr -= ap * alpha
+        z = solve(rr)
+        rz_new = np.sum(rr * z, axis=0)
+        p = z + p * (rz_new / np.maximum(rz, 1e-300))
+        rz = rz_new
+    return x
+
+
+class _Solver:
+    """``(reg + diag(w)) d = rhs`` for each coordinate block, one factorisation per step."""
+
+    def __init__(self, blocks: list[tuple[list[int], sp.csr_matrix]]) -> None:
+        self.blocks = blocks  # (coordinate columns, regulariser matrix)
+        self.factors: list = [None] * len(blocks)
+        self.diag_at_factor: list = [None] * len(blocks)
+
+    def refactor(self) -> None:
+        self.factors = [None] * len(self.blocks)
+
+    def solve(self, diag: NDArray, rhs: NDArray, x0: NDArray) -> NDArray:
+        out = np.empty_like(rhs)
+        for k, (cols, reg) in enumerate(self.blocks):
+            a = (reg + sp.diags(diag)).tocsc()
+            if self.factors[k] is None:
+                self.factors[k] = splu(
+                    a, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                    options={"SymmetricMode": True},
+                )
+                out[:, cols] = self.factors[k].solve(np.ascontiguousarray(rhs[:, cols]))
+            else:
+                out[:, cols] = _pcg(a.tocsr(), rhs[:, cols], x0[:, cols], self.factors[k].solve, 1e-7)
+        return out
+
+
+def morph_template(
+    template_vertices: ArrayLike,
+    template_faces: ArrayLike,
+    topology: SymmetricTopology | None,
+    scan_vertices: ArrayLike,
+    scan_faces: ArrayLike,
+    template_landmarks: ArrayLike | None = None,
+    scan_landmarks: ArrayLike | None = None,
+    symmetric: bool = True,
+    stiffness: Sequence[float] = DEFAULT_STIFFNESS,
+    landmark_weights: Sequence[float] = DEFAULT_LANDMARK_WEIGHTS,
+    progress: ProgressFn | None = None,
+    cancel: CancelFn | None = None,
+    *,
+    max_iter: int = 15,
+    eps: float = 1e-3,
+    normal_threshold: float = 0.9,
+    max_match_distance_mm: float | None = None,
+    asym_stiffness: float = 3.0,
+    asym_ridge: float = 0.02,
+) -> MorphResult:
+    """Morph a template with symmetric topology onto a raw scan (optimal-step NICP).
+
+    Parameters
+    ----------
+    template_vertices : (N, 3) float
+        The template, mm. With ``symmetric=True`` it must be symmetric about x = 0 with
+        ``topology`` (as :func:`make_symmetric_template` returns it).
+    template_faces : (F, 3) int
+    topology : SymmetricTopology or None
+        The template's symmetric topology; needed for ``symmetric=True``.
+    scan_vertices : (V, 3) float
+        The raw scan, mm, any frame, topology and resolution.
+    scan_faces : (G, 3) int
+    template_landmarks : (L,) int, optional
+        Template vertex index of each landmark.
+    scan_landmarks : (L, 3) float, optional
+        The same landmarks on the scan, mm, in the scan's frame (NaN rows are ignored).
+        With at least 3 landmarks the initialisation is a similarity (Umeyama) on them;
+        otherwise principal axes plus a short ICP.
+    symmetric : bool
+        Keep symmetric partners mirror-consistent: the antisymmetric part of the displacement
+        gets ``asym_stiffness`` times the stiffness plus a ridge of ``asym_ridge`` (relative to
+        the weight of a match), so the symmetry contour does not drift.
+    stiffness : sequence of float
+        Stiffness of each step (membrane weight ``alpha``; dimensionless).
+    landmark_weights : sequence of float
+        Landmark weight ``beta`` of each step (same length as ``stiffness``).
+    progress : callable(fraction, message), optional
+        Called after every iteration with the fraction done in [0, 1].
+    cancel : callable() -> bool, optional
+        Polled after every iteration; when it returns True, :class:`Cancelled` is raised.
+    max_iter : int
+        Iteration cap per stiffness step.
+    eps : float
+        A step stops when the rms vertex change falls below ``eps`` times the template's
+        bounding-box diagonal (1e-3 of the diagonal, as menpo3d on a unit-diagonal template).
+    normal_threshold : float
+        Reject a match when the dot product of the template and scan normals is below this.
+    max_match_distance_mm : float, optional
+        Also reject matches farther than this, mm.
+
+    Returns
+    -------
+    MorphResult
+
+    Raises
+    ------
+    MeshInputError
+        If an array is not a mesh.
+    LandmarkError
+        If the landmark arrays do not match or name vertices outside the template.
+    TopologyError
+        If ``symmetric=True`` and the topology is missing or does not fit the template.
+    Cancelled
+        If ``cancel()`` returned True.
+    """
+    t_start = time.perf_counter()
+    tv, tf = _check_mesh(template_vertices, template_faces, "template")
+    sv, sf = _check_mesh(scan_vertices, scan_faces, "scan")
+    nt = len(tv)
+    stiffness = [float(a) for a in stiffness]
+    landmark_weights = [float(b) for b in landmark_weights]
+    if len(landmark_weights) != len(stiffness):
+        raise MeshInputError(
+            f"landmark_weights has {len(landmark_weights)} entries but stiffness has {len(stiffness)}"
+        )
+    if symmetric:
+        if topology is None:
+            raise TopologyError("symmetric morphing needs the template's symmetric topology")
+        if topology.n_vertices != nt:
+            raise TopologyError(
+                f"the topology is for {topology.n_vertices} vertices but the template has {nt}"
+            )
+
+    lm_t = lm_s = None
+    if template_landmarks is not None or scan_landmarks is not None:
+        if template_landmarks is None or scan_landmarks is None:
+            raise LandmarkError("landmarks must be given for both the template and the scan")
+        lm_t = np.asarray(template_landmarks).reshape(-1)
+        lm_s = np.asarray(scan_landmarks, dtype=float).reshape(-1, 3)
+        if lm_t.dtype.kind not in "iu":
+            raise LandmarkError("template landmarks must be vertex indices (integers)")
+        lm_t = lm_t.astype(np.int64)
+        if len(lm_t) != len(lm_s):
+            raise LandmarkError(
+                f"{len(lm_t)} template landmarks but {len(lm_s)} scan landmarks; they must match one to one"
+            )
+        if len(lm_t) and (lm_t.min() < 0 or lm_t.max() >= nt):
+            raise LandmarkError(f"a template landmark index lies outside 0..{nt - 1}")
+        good = np.all(np.isfinite(lm_s), axis=1)
+        lm_t, lm_s = lm_t[good], lm_s[good]
+        if len(lm_t) == 0:
+            lm_t = lm_s = None
+
+    _emit(progress, 0.0, "initialising")
+    scan = _SurfaceQuery(sv, sf)
+    tnorm0 = _vertex_normals(tv, tf)
+    if lm_t is not None and len(lm_t) >= 3:
+        s, r, t = similarity_from_points(tv[lm_t], lm_s)
+        sub = np.linspace(0, nt - 1, min(nt, 4000)).astype(int)
+        s, r, t, _ = _icp_similarity(
+            tv[sub], tnorm0[sub], scan, s, r, t, 10, fixed=(tv[lm_t], lm_s, 0.05 * len(sub) / len(lm_t))
+        )
+        init = "landmarks"
+    else:
+        s, r, t = _axes_initialisation(tv, tf, scan)
+        init = "axes"
+    _check_cancel(cancel)
+
+    # work in the template's frame: the scan is mapped by the inverse similarity
+    scan_t = _SurfaceQuery((sv - t) @ r / s, sf)
+    lm_target = None if lm_t is None else (lm_s - t) @ r / s
+
+    # regulariser: membrane energy on the (mirror-closed) edge graph of the template
+    e = _edges(tf)
+    if topology is not None and topology.n_vertices == nt:
+        e = np.unique(np.sort(np.concatenate([e, topology.mirror[e]]), axis=1), axis=0)
+    ne = len(e)
+    emat = sp.csr_matrix(
+        (np.r_[np.ones(ne), -np.ones(ne)], (np.r_[np.arange(ne), np.arange(ne)], np.r_[e[:, 0], e[:, 1]])),
+        shape=(ne, nt),
+    )
+    lap = (emat.T @ emat).tocsr()
+    if symmetric:
+        pm = _reflection_permutation(topology)
+        eye = sp.identity(nt, format="csr")
+        pa = {sgn: 0.5 * (eye - sgn * pm) for sgn in (-1.0, 1.0)}  # antisymmetric projectors
+        pkp = {sgn: (pa[sgn] @ lap @ pa[sgn]).tocsr() for sgn in (-1.0, 1.0)}
+
+    diag = float(np.linalg.norm(tv.max(axis=0) - tv.min(axis=0)))
+    tol_step = eps * diag
+    d = np.zeros((nt, 3))
+    lm_mask = np.zeros(nt)
+    report_iters: list[int] = []
+    report_res: list[float] = []
+    report_rej: list[dict] = []
+    total = sum(max_iter for _ in stiffness)
+    done = 0
+    boundary_t = mesh_boundary_vertices(tf, nt)
+    for step, (alpha, beta) in enumerate(zip(stiffness, landmark_weights)):
+        a2 = alpha * alpha
+        if symmetric:
+            # x flips sign under reflection (sign -1 in the projector), y and z do not
+            blocks = []
+            for cols, sgn in (([0], -1.0), ([1, 2], 1.0)):
+                reg = a2 * lap + (a2 * (asym_stiffness**2 - 1.0)) * pkp[sgn] + asym_ridge * pa[sgn]
+                blocks.append((cols, reg.tocsr()))
+        else:
+            blocks = [([0, 1, 2], (a2 * lap).tocsr())]
+        solver = _Solver(blocks)
+        n_it = 0
+        for it in range(max_iter):
+            x = tv + d
+            xn = _vertex_normals(x, tf)
+            u, idx, un = scan_t.projected(x)
+            on_b = scan_t.boundary[idx]
+            bad_n = np.sum(xn * un, axis=1) < normal_threshold
+            w = (~on_b) & (~bad_n)
+            if max_match_distance_mm is not None:
+                w &= np.linalg.norm(u - x, axis=1) <= max_match_distance_mm / s
+            wf = w.astype(float)
+            rhs = wf[:, None] * (u - tv)
+            dg = wf.copy()
+            if lm_t is not None and beta > 0:
+                b2 = beta * beta
+                lm_mask[:] = 0.0
+                np.add.at(lm_mask, lm_t, b2)
+                dg += lm_mask
+                np.add.at(rhs, lm_t, b2 * (lm_target - tv[lm_t]))
+            d_new = solver.solve(dg, rhs, d)
+            change = float(np.sqrt(np.mean((d_new - d) ** 2)))
+            d = d_new
+            n_it += 1
+            done += 1
+            _emit(progress, 0.05 + 0.9 * done / total, f"stiffness {alpha:g}: iteration {it + 1}")
+            _check_cancel(cancel)
+            if change < tol_step:
+                break
+        done += max_iter - n_it
+        dist = np.linalg.norm(u - x, axis=1) * s
+        report_iters.append(n_it)
+        report_res.append(float(np.median(dist[w])) if w.any() else float("nan"))
+        report_rej.append({"boundary": int(on_b.sum()), "normal": int((bad_n & ~on_b).sum())})
+
+    x = tv + d
+    out = s * x @ r.T + t
+    _emit(progress, 0.97, "measuring residuals")
+    _, residual, _ = scan.closest(out)
+    lm_err = None
+    if lm_t is not None:
+        lm_err = float(np.sqrt(np.mean(np.sum((out[lm_t] - lm_s) ** 2, axis=1))))
+    report = {
+        "initialisation": init,
+        "similarity": {"scale": s, "rotation": r, "translation": t},
+        "iterations": report_iters,
+        "residuals": report_res,
+        "rejected": report_rej,
+        "landmark_error_mm": lm_err,
+        "median_residual_mm": float(np.median(residual)),
+        "template_boundary_vertices": int(boundary_t.sum()),
+        "seconds": time.perf_counter() - t_start,
+        "stiffness": list(stiffness),
+        "landmark_weights": list(landmark_weights),
+        "symmetric": bool(symmetric),
+    }
+    _emit(progress, 1.0, "done")
+    return MorphResult(vertices=out, residual=residual, report=report)
