@@ -20,7 +20,7 @@ from .state import SymmetryAnalysis, ViewerState, ViewModel
 
 __all__ = [
     "MeshItem", "LinesItem", "Camera", "Scene",
-    "midline_segments", "pair_segments", "plane_quad", "front_camera", "vertex_normals",
+    "midline_segments", "pair_segments", "lifted", "plane_quad", "front_camera", "vertex_normals",
     "contour_scene", "compare_scene", "mode_scene", "build_scene", "auto_range",
     "CONTOUR_COLOR", "SURFACE_COLOR",
 ]
@@ -187,6 +187,12 @@ def _incidence(fk: _FacesKey, n: int) -> sp.csr_matrix:
     return sp.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(n, f.shape[0]))
 
 
+def lifted(points: NDArray, faces: NDArray[np.int64], lift_mm: float = 0.4) -> NDArray[np.float64]:
+    """Points moved ``lift_mm`` along their vertex normals (lines drawn on a surface stay visible)."""
+    p = np.asarray(points, dtype=np.float64)
+    return p + lift_mm * vertex_normals(p, faces)
+
+
 def auto_range(*values: NDArray | None) -> tuple[float, float]:
     """(0, max) over the given per-vertex values, mm; (0, 1) if all are empty or zero."""
     m = max((float(np.max(v)) for v in values if v is not None and np.size(v)), default=0.0)
@@ -213,7 +219,8 @@ def contour_scene(vertices: NDArray, faces: NDArray[np.int64], topology: Symmetr
     sc = Scene(view="contour", camera=front_camera(v))
     sc.meshes.append(MeshItem("surface", v, faces))
     if topology is not None and show_contour:
-        sc.lines.append(LinesItem("contour", v, midline_segments(faces, topology), CONTOUR_COLOR, 5.0))
+        sc.lines.append(LinesItem("contour", lifted(v, faces), midline_segments(faces, topology),
+                                  CONTOUR_COLOR, 5.0))
     if topology is not None and show_pairs:
         sc.lines.append(LinesItem("pairs", v, pair_segments(topology, n_pairs), PAIRS_COLOR, 2.0))
     if plane is not None:
@@ -257,9 +264,9 @@ def compare_scene(analysis: SymmetryAnalysis, faces: NDArray[np.int64],
         sc.meshes.append(MeshItem("original", analysis.aligned, faces, d, clim, scalar_title=title_bar))
         sc.meshes.append(MeshItem("symmetrised", analysis.symmetrised, faces, d, clim, viewport=1))
         if topology is not None:
-            sc.lines.append(LinesItem("contour", analysis.aligned, midline_segments(faces, topology),
-                                      CONTOUR_COLOR, 3.0, 0))
-            sc.lines.append(LinesItem("contour_sym", analysis.symmetrised,
+            sc.lines.append(LinesItem("contour", lifted(analysis.aligned, faces),
+                                      midline_segments(faces, topology), CONTOUR_COLOR, 3.0, 0))
+            sc.lines.append(LinesItem("contour_sym", lifted(analysis.symmetrised, faces),
                                       midline_segments(faces, topology), CONTOUR_COLOR, 3.0, 1))
     sc.texts.append((0, f"{title}\noriginal (aligned to x = 0)\n{analysis.method}: mean "
                         f"{analysis.mean_distance:.2f} mm, max {analysis.max_distance:.2f} mm"))
@@ -280,9 +287,9 @@ def mode_scene(model: ViewModel, scores: dict[str, NDArray] | None = None,
     clim = color_range or auto_range(disp)
     sc = Scene(view="mode", camera=front_camera(model.mean))
     sc.meshes.append(MeshItem("model", pts, model.faces, disp, clim,
-                              scalar_title="displacement (mm)", cmap="magma"))
+                              scalar_title="displacement (mm)", cmap="YlGnBu"))
     if show_contour and model.topology is not None:
-        sc.lines.append(LinesItem("contour", pts, midline_segments(model.faces, model.topology),
+        sc.lines.append(LinesItem("contour", lifted(pts, model.faces), midline_segments(model.faces, model.topology),
                                   CONTOUR_COLOR, 4.0))
     sc.texts.append((0, title if title is not None else describe_scores(scores)))
     return sc

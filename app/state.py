@@ -155,6 +155,7 @@ class ViewModel:
     groups: dict[str, ModeGroup]
     mean_reduced: NDArray[np.float64] | None = None
     path: Path | None = None
+    source: Any = field(default=None, repr=False)  # the fitted core model, if any
     _gram: Any = field(default=None, repr=False)
 
     @property
@@ -226,11 +227,13 @@ class ViewModel:
                 raise ModelFileError(f"model {name!r} has no symmetric topology")
             mean_sym = np.asarray(model.mean_sym_, dtype=np.float64)
             mean = topo.expand(mean_sym)
-            return cls.from_arrays(
+            vm = cls.from_arrays(
                 mean, f,
                 {"sym": (model.components_sym_, model.variance_sym_),
                  "asym": (model.components_asym_, model.variance_asym_)},
                 topology=topo, mean_reduced=mean_sym, name=name)
+            vm.source = model
+            return vm
         if hasattr(model, "components_") and hasattr(model, "explained_variance_"):
             vm = cls.from_arrays(model.mean_, f, {"pca": (model.components_, model.explained_variance_)},
                                  topology=topo, name=name)
@@ -238,6 +241,7 @@ class ViewModel:
             if ratio is not None and np.size(ratio) == vm.groups["pca"].n_modes:
                 g = vm.groups["pca"]
                 vm.groups["pca"] = ModeGroup(g.name, g.basis, g.std, np.asarray(ratio, float), False)
+            vm.source = model
             return vm
         raise ModelFileError(f"{name}: not a fitted PCAModel or SymmetryFactoredModel")
 

@@ -610,29 +610,112 @@ def _pcg(a: sp.csr_matrix, b: NDArray, x0: NDArray, solve: Callable, tol: float,
     return x
 
 
+class _Parameterisation:
+    """Unknowns of the NICP and their regulariser.
+
+    ``regulariser="membrane"`` or ``"bending"``: one translation per vertex, ``x = v + d``,
+    penalised by ``||E d||^2`` (edge differences) or by ``||L d||^2`` (uniform Laplacian).
+    ``"affine"``: one affine map per vertex (Amberg 2007), ``x_i = [v_i, 1] X_i`` with
+    ``X_i`` (4, 3), penalised by ``||(E kron G) X||^2``, ``G = diag(1, 1, 1, 1)``.
+    With a topology, the antisymmetric part of the unknowns (with respect to the mirror)
+    gets an extra penalty: see :func:`morph_template`.
+    """
+
+    def __init__(
+        self, v: NDArray, edges: NDArray, topology: SymmetricTopology | None, kind: str, bending_weight: float
+    ) -> None:
+        n = len(v)
+        ne = len(edges)
+        self.v = v
+        self.kind = kind
+        emat = sp.csr_matrix(
+            (np.r_[np.ones(ne), -np.ones(ne)], (np.r_[np.arange(ne), np.arange(ne)], np.r_[edges[:, 0], edges[:, 1]])),
+            shape=(ne, n),
+        )
+        lap = (emat.T @ emat).tocsr()
+        if kind == "bending":
+            deg = np.asarray(lap.diagonal())
+            lu = sp.diags(1.0 / np.maximum(deg, 1.0)) @ lap
+            lap = (bending_weight * (lu.T @ lu)).tocsr()
+        elif kind not in ("membrane", "affine"):
+            raise MeshInputError(f"unknown regulariser {kind!r}; use 'affine', 'membrane' or 'bending'")
+        self.k = 4 if kind == "affine" else 1
+        k = self.k
+        self.reg = sp.kron(lap, sp.identity(k), format="csr") if k > 1 else lap
+        if k > 1:
+            rows = np.repeat(np.arange(n), 4)
+            cols = np.arange(4 * n)
+            vals = np.concatenate([v, np.ones((n, 1))], axis=1).ravel()
+            self.b = sp.csr_matrix((vals, (rows, cols)), shape=(n, 4 * n))
+        else:
+            self.b = None
+        self.topology = topology
+        if topology is not None:
+            # reflection of the unknowns of output column c: permutation with sign
+            # F_cc (output) * F_kk (input, affine only; translation entry k=3 keeps its sign)
+            perm = np.repeat(topology.mirror * k, k) + np.tile(np.arange(k), n)
+            in_sign = np.tile(np.array([-1.0, 1.0, 1.0, 1.0]) if k > 1 else np.ones(1), n)
+            self.proj = {}
+            for sgn in (-1.0, 1.0):
+                refl = sp.csr_matrix((sgn * in_sign, (np.arange(k * n), perm)), shape=(k * n, k * n))
+                pa = 0.5 * (sp.identity(k * n, format="csr") - refl)
+                self.proj[sgn] = (pa, (pa.T @ self.reg @ pa).tocsr())
+
+    def initial(self) -> NDArray:
+        n = len(self.v)
+        if self.k == 1:
+            return np.zeros((n, 3))
+        p = np.zeros((n, 4, 3))
+        p[:, 0, 0] = p[:, 1, 1] = p[:, 2, 2] = 1.0
+        return p.reshape(4 * n, 3)
+
+    def vertices(self, p: NDArray) -> NDArray:
+        return self.v + p if self.k == 1 else self.b @ p
+
+    def solver(self, alpha: float, asym_stiffness: float, asym_ridge: float) -> "_Solver":
+        a2 = alpha * alpha
+        if self.topology is None:
+            blocks = [([0, 1, 2], (a2 * self.reg).tocsr())]
+        else:
+            blocks = []
+            for cols, sgn in (([0], -1.0), ([1, 2], 1.0)):
+                pa, pkp = self.proj[sgn]
+                reg = a2 * self.reg + (a2 * (asym_stiffness**2 - 1.0)) * pkp + asym_ridge * pa
+                blocks.append((cols, reg.tocsr()))
+        return _Solver(blocks, self)
+
+
 class _Solver:
-    """``(reg + diag(w)) d = rhs`` for each coordinate block, one factorisation per step."""
+    """Normal equations ``(reg + B^T W B) p = B^T W u`` per coordinate block.
 
-    def __init__(self, blocks: list[tuple[list[int], sp.csr_matrix]]) -> None:
-        self.blocks = blocks  # (coordinate columns, regulariser matrix)
+    Factorised (scipy ``splu``) at the first solve of a stiffness step; later solves, where
+    only the match weights W changed, run preconditioned CG with that factorisation.
+    """
+
+    def __init__(self, blocks: list[tuple[list[int], sp.csr_matrix]], param: "_Parameterisation") -> None:
+        self.blocks = blocks
+        self.param = param
         self.factors: list = [None] * len(blocks)
-        self.diag_at_factor: list = [None] * len(blocks)
 
-    def refactor(self) -> None:
-        self.factors = [None] * len(self.blocks)
-
-    def solve(self, diag: NDArray, rhs: NDArray, x0: NDArray) -> NDArray:
-        out = np.empty_like(rhs)
-        for k, (cols, reg) in enumerate(self.blocks):
-            a = (reg + sp.diags(diag)).tocsc()
-            if self.factors[k] is None:
-                self.factors[k] = splu(
+    def solve(self, w: NDArray, target: NDArray, p0: NDArray) -> NDArray:
+        par = self.param
+        if par.k == 1:
+            data = sp.diags(w)
+            rhs = target - w[:, None] * par.v
+        else:
+            data = (par.b.T @ sp.diags(w) @ par.b).tocsr()
+            rhs = par.b.T @ target
+        out = np.empty_like(p0)
+        for j, (cols, reg) in enumerate(self.blocks):
+            a = (reg + data).tocsc()
+            if self.factors[j] is None:
+                self.factors[j] = splu(
                     a, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                     options={"SymmetricMode": True},
                 )
-                out[:, cols] = self.factors[k].solve(np.ascontiguousarray(rhs[:, cols]))
+                out[:, cols] = self.factors[j].solve(np.ascontiguousarray(rhs[:, cols]))
             else:
-                out[:, cols] = _pcg(a.tocsr(), rhs[:, cols], x0[:, cols], self.factors[k].solve, 1e-7)
+                out[:, cols] = _pcg(a.tocsr(), rhs[:, cols], p0[:, cols], self.factors[j].solve, 1e-8)
         return out
 
 
@@ -656,6 +739,8 @@ def morph_template(
     max_match_distance_mm: float | None = None,
     asym_stiffness: float = 3.0,
     asym_ridge: float = 0.02,
+    regulariser: str = "affine",
+    bending_weight: float = 10.0,
 ) -> MorphResult:
     """Morph a template with symmetric topology onto a raw scan (optimal-step NICP).
 
@@ -766,82 +851,65 @@ def morph_template(
         init = "axes"
     _check_cancel(cancel)
 
-    # work in the template's frame: the scan is mapped by the inverse similarity
-    scan_t = _SurfaceQuery((sv - t) @ r / s, sf)
-    lm_target = None if lm_t is None else (lm_s - t) @ r / s
+    # Work in the template's frame, normalised to a unit bounding-box diagonal about the
+    # template's centre on the plane (x stays 0 there): the scan is mapped by the inverse
+    # similarity. The stiffness values then mean what they mean in menpo3d.
+    diag = float(np.linalg.norm(tv.max(axis=0) - tv.min(axis=0)))
+    centre = tv.mean(axis=0) * (np.array([0.0, 1.0, 1.0]) if symmetric else 1.0)
+    q = 1.0 / diag
+    tvn = (tv - centre) * q
+    scan_t = _SurfaceQuery(((sv - t) @ r / s - centre) * q, sf)
+    lm_target = None if lm_t is None else ((lm_s - t) @ r / s - centre) * q
 
-    # regulariser: membrane energy on the (mirror-closed) edge graph of the template
     e = _edges(tf)
     if topology is not None and topology.n_vertices == nt:
         e = np.unique(np.sort(np.concatenate([e, topology.mirror[e]]), axis=1), axis=0)
-    ne = len(e)
-    emat = sp.csr_matrix(
-        (np.r_[np.ones(ne), -np.ones(ne)], (np.r_[np.arange(ne), np.arange(ne)], np.r_[e[:, 0], e[:, 1]])),
-        shape=(ne, nt),
-    )
-    lap = (emat.T @ emat).tocsr()
-    if symmetric:
-        pm = _reflection_permutation(topology)
-        eye = sp.identity(nt, format="csr")
-        pa = {sgn: 0.5 * (eye - sgn * pm) for sgn in (-1.0, 1.0)}  # antisymmetric projectors
-        pkp = {sgn: (pa[sgn] @ lap @ pa[sgn]).tocsr() for sgn in (-1.0, 1.0)}
+    param = _Parameterisation(tvn, e, topology if symmetric else None, regulariser, bending_weight)
 
-    diag = float(np.linalg.norm(tv.max(axis=0) - tv.min(axis=0)))
-    tol_step = eps * diag
-    d = np.zeros((nt, 3))
-    lm_mask = np.zeros(nt)
+    p = param.initial()
+    x = param.vertices(p)
     report_iters: list[int] = []
     report_res: list[float] = []
     report_rej: list[dict] = []
-    total = sum(max_iter for _ in stiffness)
+    total = len(stiffness) * max_iter
     done = 0
     boundary_t = mesh_boundary_vertices(tf, nt)
+    lm_w = np.zeros(nt)
     for step, (alpha, beta) in enumerate(zip(stiffness, landmark_weights)):
-        a2 = alpha * alpha
-        if symmetric:
-            # x flips sign under reflection (sign -1 in the projector), y and z do not
-            blocks = []
-            for cols, sgn in (([0], -1.0), ([1, 2], 1.0)):
-                reg = a2 * lap + (a2 * (asym_stiffness**2 - 1.0)) * pkp[sgn] + asym_ridge * pa[sgn]
-                blocks.append((cols, reg.tocsr()))
-        else:
-            blocks = [([0, 1, 2], (a2 * lap).tocsr())]
-        solver = _Solver(blocks)
+        solver = param.solver(alpha, asym_stiffness, asym_ridge)
         n_it = 0
         for it in range(max_iter):
-            x = tv + d
             xn = _vertex_normals(x, tf)
             u, idx, un = scan_t.projected(x)
             on_b = scan_t.boundary[idx]
             bad_n = np.sum(xn * un, axis=1) < normal_threshold
             w = (~on_b) & (~bad_n)
             if max_match_distance_mm is not None:
-                w &= np.linalg.norm(u - x, axis=1) <= max_match_distance_mm / s
+                w &= np.linalg.norm(u - x, axis=1) * diag * s <= max_match_distance_mm
             wf = w.astype(float)
-            rhs = wf[:, None] * (u - tv)
-            dg = wf.copy()
+            target = u * wf[:, None]
             if lm_t is not None and beta > 0:
-                b2 = beta * beta
-                lm_mask[:] = 0.0
-                np.add.at(lm_mask, lm_t, b2)
-                dg += lm_mask
-                np.add.at(rhs, lm_t, b2 * (lm_target - tv[lm_t]))
-            d_new = solver.solve(dg, rhs, d)
-            change = float(np.sqrt(np.mean((d_new - d) ** 2)))
-            d = d_new
+                lm_w[:] = 0.0
+                np.add.at(lm_w, lm_t, beta * beta)
+                np.add.at(target, lm_t, beta * beta * lm_target)
+                wf = wf + lm_w
+            p_new = solver.solve(wf, target, p)
+            x_new = param.vertices(p_new)
+            change = float(np.sqrt(np.mean((x_new - x) ** 2)))
+            p, x = p_new, x_new
             n_it += 1
             done += 1
             _emit(progress, 0.05 + 0.9 * done / total, f"stiffness {alpha:g}: iteration {it + 1}")
             _check_cancel(cancel)
-            if change < tol_step:
+            if change < eps:
                 break
         done += max_iter - n_it
-        dist = np.linalg.norm(u - x, axis=1) * s
+        dist = np.linalg.norm(u - (x if n_it == 0 else x), axis=1) * diag * s
         report_iters.append(n_it)
         report_res.append(float(np.median(dist[w])) if w.any() else float("nan"))
         report_rej.append({"boundary": int(on_b.sum()), "normal": int((bad_n & ~on_b).sum())})
 
-    x = tv + d
+    x = x / q + centre
     out = s * x @ r.T + t
     _emit(progress, 0.97, "measuring residuals")
     _, residual, _ = scan.closest(out)

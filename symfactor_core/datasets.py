@@ -115,7 +115,12 @@ class Population:
         True symmetric shape of each subject in the canonical x = 0 frame, mm.
     asymmetric : (n, N, 3) float
         True asymmetric displacement in the canonical frame, mm (antisymmetric:
-        ``topology.reflect(a) == -a``).
+        ``topology.reflect(a) == -a``). Antisymmetric displacements with a sideways
+        component move the midpoints of the pairs in x, so the best-fit symmetry plane of a
+        subject (§5.2) is not exactly the canonical x = 0 plane: the asymmetry the pipeline
+        recovers is the one relative to the best-fit plane (for ``ict_head`` at unit scale,
+        within about 0.5 mm mean, several mm at most where a head-neck tilt is absorbed by
+        the plane).
     faces : (F, 3) int64
     topology : SymmetricTopology
     labels : (n,) int or None

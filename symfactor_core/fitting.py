@@ -153,7 +153,8 @@ def fit_linear(
         return np.zeros(r.shape[:-1] + (0,))
     a = np.asarray(p[:, cols], dtype=np.float64)
     gram = a @ a.T
-    rhs = r @ a.T
+    # (k, m) @ (m, K) then transpose: OpenBLAS is much slower on the (K, m) @ (m, k) form here
+    rhs = (a @ r.reshape(-1, r.shape[-1]).T).T.reshape(r.shape[:-1] + (k,))
     if reg > 0:
         if variances is None:
             raise FittingError("regularisation needs the model variances (one per basis row)")

@@ -57,14 +57,21 @@ def run(args: argparse.Namespace) -> int:
         write_mesh(out / f"subject_{k:04d}.ply", pop.vertices[k], pop.faces, overwrite=True)
         write_mesh(out / f"subject_{k:04d}_symmetrised.ply", result.symmetrised[k], pop.faces, overwrite=True)
 
-    # Ground truth: the recovered asymmetry against the generator's, after rigid alignment
-    # of the truth onto the model frame (the frames differ by the pose and the plane fit).
-    asym_est = result.aligned - result.symmetrised
-    err = []
+    # Ground truth. The asymmetry map (per-vertex distance between a mesh and its
+    # symmetrised self) does not depend on pose, so it can be compared with the generator's
+    # directly: against the asymmetry relative to each subject's best-fit plane (§5.2, what
+    # the pipeline recovers) and against the generator's own antisymmetric modes, part of
+    # which (for example a sideways head-neck tilt) a plane fit takes as a tilt of the plane.
+    from ..alignment import align_to_symmetry_plane
+
+    est_map = np.linalg.norm(result.aligned - result.symmetrised, axis=2)
+    plane_map = np.empty_like(est_map)
     for k in range(result.n_subjects):
-        r = result.subject_transform(k).rotation @ pop.rotations[k]
-        truth = pop.asymmetric[k] @ r.T
-        err.append(np.sqrt(np.mean(np.sum((asym_est[k] - truth) ** 2, axis=1))))
+        canon, _, _ = align_to_symmetry_plane(pop.canonical[k], pop.topology)
+        plane_map[k] = np.linalg.norm(pop.topology.asymmetric_part(canon), axis=1)
+    gen_map = np.linalg.norm(pop.asymmetric, axis=2)
+    err_plane = np.abs(est_map - plane_map)
+    err_gen = np.abs(est_map - gen_map)
     vs, va = model.variance_sym_, model.variance_asym_
     tot = vs.sum() + va.sum()
     lines = [
@@ -77,8 +84,11 @@ def run(args: argparse.Namespace) -> int:
         + ", ".join(f"{k} {v:.2f}" for k, v in result.timings.items()),
         f"- symmetric modes: {vs.size}, asymmetric modes: {va.size}",
         f"- share of variance that is asymmetric: {100 * va.sum() / tot:.1f} %",
-        f"- recovered asymmetry vs ground truth: rms error {np.mean(err):.4f} mm (mean over subjects), "
-        f"max {np.max(err):.4f} mm",
+        f"- asymmetry map (mm from each mesh to its symmetrised self): mean {est_map.mean():.3f} mm, "
+        f"max {est_map.max():.3f} mm",
+        f"- its error against the ground truth relative to the best-fit plane: mean {err_plane.mean():.2g} mm, "
+        f"max {err_plane.max():.2g} mm; against the generator's antisymmetric modes: mean "
+        f"{err_gen.mean():.3f} mm, max {err_gen.max():.3f} mm",
         "",
         "| mode | symmetric SD (mm) | symmetric % | asymmetric SD (mm) | asymmetric % |",
         "|---:|---:|---:|---:|---:|",
@@ -89,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
         lines.append(f"| {i} | {s} | {a} |")
     lines += ["", "SD is the square root of the mode's variance in the model's own units (mm).", ""]
     (out / "summary.md").write_text("\n".join(lines))
-    print("\n".join(lines[2:9]))
+    print("\n".join(lines[2:10]))
     print(f"wrote {model_path}, {out / 'summary.md'}, baseline models and example meshes in {out}/")
     if args.no_view:
         return 0

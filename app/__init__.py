@@ -1,0 +1,5 @@
+"""The symfactor desktop viewer (Qt, pyvista) and the shared offscreen rendering path.
+
+``app.state`` and ``app.scene`` import neither Qt nor VTK; ``app.render`` imports pyvista when
+used; ``app.qt`` holds the widgets. Importing ``app`` or ``app.commands`` imports neither.
+"""

@@ -1,0 +1,113 @@
+"""``symfactor view``, ``symfactor render`` and ``symfactor compare-images``.
+
+:func:`register` is called by ``symfactor_core.cli``; importing this module imports neither Qt
+nor VTK (each handler imports them when it runs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+__all__ = ["register", "demo_view", "has_display", "cmd_view", "cmd_render", "cmd_compare_images"]
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the viewer and rendering subcommands to the ``symfactor`` parser."""
+    p = subparsers.add_parser("view", help="open the desktop viewer (scans and/or a model file)",
+                              description="Open the symfactor viewer on mesh files and/or a model file.")
+    p.add_argument("files", nargs="*", metavar="FILE", help="mesh files (OBJ/PLY/STL/OFF/VTK/VTP) or a model .npz")
+    p.add_argument("--demo", action="store_true", help="also load the demo model and subject")
+    p.add_argument("--exit-after-first-frame", action="store_true", help=argparse.SUPPRESS)
+    p.set_defaults(func=cmd_view)
+
+    p = subparsers.add_parser(
+        "render", help="render a standard view offscreen to a PNG (no display needed)",
+        description="Render a model or mesh offscreen (EGL) with the viewer's fixed camera; "
+                    "deterministic pixel for pixel on one machine.")
+    p.add_argument("source", metavar="MODEL|MESH", help="a model .npz, a mesh file, or 'demo'")
+    p.add_argument("--view", choices=("contour", "compare", "mode"), default="mode")
+    p.add_argument("--mode", dest="mode_spec", default=None, metavar="SPEC",
+                   help="mode scores in SD, e.g. sym:0=+3,asym:1=-2")
+    p.add_argument("--method", choices=("euclidean", "laplacian", "regularised"), default="euclidean",
+                   help="symmetrisation method of the compare view")
+    p.add_argument("--size", default="800x600", metavar="WxH")
+    p.add_argument("-o", "--output", default="shot.png", metavar="PNG")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    p.set_defaults(func=cmd_render)
+
+    p = subparsers.add_parser(
+        "compare-images", help="compare two PNG renders; non-zero exit when they differ",
+        description="Print the pyvista.compare_images error between two images; exit 1 when it "
+                    "exceeds the tolerance.")
+    p.add_argument("a", metavar="A.png")
+    p.add_argument("b", metavar="B.png")
+    p.add_argument("--tolerance", type=float, default=500.0,
+                   help="largest allowed error (default 500; 0 = identical)")
+    p.set_defaults(func=cmd_compare_images)
+
+
+def has_display() -> bool:
+    """True when a Qt window can be shown (an X or Wayland display is set)."""
+    if sys.platform in ("win32", "darwin"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    from .qt.main_window import run_viewer
+
+    return run_viewer(list(args.files), demo=bool(getattr(args, "demo", False)),
+                      exit_after_first_frame=bool(getattr(args, "exit_after_first_frame", False)))
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from symfactor_core.errors import SymfactorError
+
+    from .render import parse_size, render_view
+
+    out = Path(args.output)
+    if out.exists() and not args.overwrite:
+        raise SymfactorError(f"{out}: the file exists; pass --overwrite or choose another name")
+    path = render_view(args.source, args.view, args.mode_spec, parse_size(args.size), out, args.method)
+    print(path)
+    return 0
+
+
+def cmd_compare_images(args: argparse.Namespace) -> int:
+    from .render import compare_image_files
+
+    err = compare_image_files(args.a, args.b)
+    if err > args.tolerance:
+        print(f"images differ: error {err:.1f} > tolerance {args.tolerance:g}")
+        return 1
+    print(f"images match: error {err:.1f} <= tolerance {args.tolerance:g}")
+    return 0
+
+
+def demo_view(model_path: str | Path | None, out_dir: str | Path) -> int:
+    """``symfactor demo``: open the viewer on the model if a display exists, else write PNGs.
+
+    Parameters
+    ----------
+    model_path : path of a saved model, or None for the built-in demo model
+    out_dir : where the standard views go when there is no display
+
+    Returns
+    -------
+    int
+        Exit status (0 on success).
+    """
+    if has_display():
+        from .qt.main_window import run_viewer
+
+        return run_viewer([str(model_path)] if model_path else [], demo=model_path is None)
+    from .render import render_standard_views
+
+    paths = render_standard_views(model_path if model_path else "demo", out_dir)
+    print(f"no display: wrote {len(paths)} standard views to {Path(out_dir).resolve()}:")
+    for p in paths:
+        print(f"  {p}")
+    return 0

@@ -1,0 +1,1 @@
+"""Qt widgets of the viewer (PySide6 + pyvistaqt). They only bind to :class:`app.state.ViewerState`."""

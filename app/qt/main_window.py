@@ -1,0 +1,614 @@
+"""The viewer's main window: a pyvistaqt interactor drawn by :class:`app.render.SceneRenderer`
+and panels bound to one :class:`app.state.ViewerState`."""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+os.environ.setdefault("QT_API", "pyside6")
+
+import numpy as np
+from PySide6.QtCore import Qt, QTimer, Slot
+from PySide6.QtGui import QAction, QKeySequence
+from PySide6.QtWidgets import (
+    QApplication, QDockWidget, QFileDialog, QInputDialog, QLabel, QMainWindow, QMessageBox,
+    QProgressBar, QPushButton, QTabWidget, QVBoxLayout, QWidget,
+)
+
+from symfactor_core.errors import Cancelled, SymfactorError
+
+from ..loading import MESH_SUFFIXES, is_model_file, load_subject, load_view_model, save_mesh
+from ..render import SceneRenderer, parse_size, render_scene
+from ..scene import Camera, Scene, build_scene, contour_scene
+from ..state import Subject, ViewerState, ViewModel, analyse_subject
+from .panels import ComparePanel, EvaluationPanel, ModelPanel, SubjectPanel, SymmetryPanel
+from .workers import Worker, start_worker
+
+__all__ = ["MainWindow", "run_viewer"]
+
+_VIEW_TABS = ("contour", "compare", "mode")
+_MESH_FILTER = "Meshes (" + " ".join(f"*{s}" for s in MESH_SUFFIXES) + ")"
+
+
+def _template_topology(n_vertices: int):
+    """The shipped ICT template's topology when a scan has its vertex count, else None."""
+    from ..demo import _demo_topology, demo_arrays
+
+    try:
+        if len(demo_arrays()["vertices"]) == n_vertices:
+            return _demo_topology()
+    except SymfactorError:
+        pass
+    return None
+
+
+class MainWindow(QMainWindow):
+    """The symfactor viewer.
+
+    Parameters
+    ----------
+    state : ViewerState, optional
+        The state to bind to (a new one by default).
+    """
+
+    def __init__(self, state: ViewerState | None = None, parent: QWidget | None = None) -> None:
+        super().__init__(parent)
+        from pyvistaqt import QtInteractor
+
+        from ..render import _pyvista
+
+        _pyvista()
+        self.setWindowTitle("symfactor viewer")
+        self.resize(1400, 900)
+        self.state = state or ViewerState()
+        self.plotter = QtInteractor(self, shape=(1, 2), auto_update=False, border=False)
+        self.interactors = [self.plotter]
+        self.renderer = SceneRenderer(self.plotter)
+        self._camera_key: tuple | None = None
+        self._job: tuple[Worker, Any, str] | None = None
+        self._closing = False
+        self.last_error: str | None = None
+        self.first_frame_callbacks: list[Callable[[], None]] = []
+
+        central = QWidget()
+        lay = QVBoxLayout(central)
+        lay.setContentsMargins(0, 0, 0, 0)
+        lay.addWidget(self.plotter.interactor)
+        self.setCentralWidget(central)
+
+        self.subject_panel = SubjectPanel(self.state)
+        self.symmetry_panel = SymmetryPanel(self.state)
+        self.compare_panel = ComparePanel(self.state)
+        self.model_panel = ModelPanel(self.state)
+        self.evaluation_panel = EvaluationPanel()
+        self.panels = [self.subject_panel, self.symmetry_panel, self.compare_panel, self.model_panel]
+
+        left = QDockWidget("Data", self)
+        left.setObjectName("data_dock")
+        left.setWidget(self.subject_panel)
+        left.setFeatures(QDockWidget.DockWidgetMovable)
+        self.addDockWidget(Qt.LeftDockWidgetArea, left)
+        self.tabs = QTabWidget()
+        self.tabs.addTab(self.symmetry_panel, "Symmetry")
+        self.tabs.addTab(self.compare_panel, "Symmetrisation")
+        self.tabs.addTab(self.model_panel, "Model explorer")
+        self.tabs.addTab(self.evaluation_panel, "Evaluation")
+        right = QDockWidget("View", self)
+        right.setObjectName("view_dock")
+        right.setWidget(self.tabs)
+        right.setFeatures(QDockWidget.DockWidgetMovable)
+        right.setMinimumWidth(430)
+        self.addDockWidget(Qt.RightDockWidgetArea, right)
+
+        self.progress = QProgressBar()
+        self.progress.setMaximumWidth(260)
+        self.cancel_button = QPushButton("Cancel")
+        self.status_label = QLabel("")
+        self.statusBar().addWidget(self.status_label, 1)
+        self.statusBar().addPermanentWidget(self.progress)
+        self.statusBar().addPermanentWidget(self.cancel_button)
+        self.progress.hide()
+        self.cancel_button.hide()
+        self.cancel_button.clicked.connect(self.cancel_job)
+
+        self._build_menus()
+        self.setAcceptDrops(True)
+
+        self.subject_panel.open_requested.connect(self.open_dialog)
+        self.subject_panel.open_model_requested.connect(self.open_model_dialog)
+        self.subject_panel.demo_requested.connect(self.load_demo)
+        self.subject_panel.recent_requested.connect(lambda p: self.open_files([p]))
+        self.compare_panel.symmetrise_all_requested.connect(self.symmetrise_all)
+        self.evaluation_panel.choose_requested.connect(self.open_evaluation_dialog)
+        self.tabs.currentChanged.connect(self._tab_changed)
+
+        ev = self.state.events
+        self._state_connections: list[tuple[Any, Callable]] = []
+        for sig in (ev.subjects, ev.selected, ev.model, ev.method, ev.color_range, ev.show_plane,
+                    ev.show_pairs, ev.show_contour, ev.overlay, ev.analysis):
+            self._connect(sig, self._redraw_event)
+        self._connect(ev.scores, self._scores_changed)
+        self._connect(ev.view, self._view_changed)
+        self._connect(ev.error, self._error_event)
+        self._connect(ev.recent, self._sync_recent_menu)
+        self._view_changed(self.state.view)
+        self.redraw()
+
+    # ------------------------------------------------------------------ wiring
+    def _connect(self, signal, cb: Callable) -> None:
+        signal.connect(cb)
+        self._state_connections.append((signal, cb))
+
+    def _build_menus(self) -> None:
+        m = self.menuBar().addMenu("&File")
+        self.action_open = QAction("Open scans…", self, shortcut=QKeySequence.Open, triggered=self.open_dialog)
+        self.action_open_model = QAction("Open model…", self, triggered=self.open_model_dialog)
+        self.action_demo = QAction("Load demo", self, triggered=self.load_demo)
+        self.recent_menu = m.addMenu("Recent files")
+        self.action_build = QAction("Build model from subjects", self, triggered=self.build_model)
+        self.action_export_mesh = QAction("Export mesh…", self, triggered=lambda: self.export_mesh())
+        self.action_screenshot = QAction("Export screenshot…", self, triggered=lambda: self.export_screenshot())
+        self.action_save_model = QAction("Save model…", self, triggered=lambda: self.save_model())
+        self.action_quit = QAction("Quit", self, shortcut=QKeySequence.Quit, triggered=self.close)
+        m.insertAction(self.recent_menu.menuAction(), self.action_open)
+        m.insertAction(self.recent_menu.menuAction(), self.action_open_model)
+        m.insertAction(self.recent_menu.menuAction(), self.action_demo)
+        m.addSeparator()
+        for a in (self.action_build, self.action_export_mesh, self.action_screenshot, self.action_save_model):
+            m.addAction(a)
+        m.addSeparator()
+        m.addAction(self.action_quit)
+        v = self.menuBar().addMenu("&View")
+        for i, (name, label) in enumerate((("contour", "Symmetry"), ("compare", "Symmetrisation"),
+                                           ("mode", "Model explorer"))):
+            v.addAction(QAction(label, self, shortcut=f"Ctrl+{i + 1}",
+                                triggered=lambda _=False, n=name: setattr(self.state, "view", n)))
+        v.addAction(QAction("Reset camera", self, shortcut="R", triggered=lambda: self.redraw(reset_camera=True)))
+
+    def _sync_recent_menu(self, *_: object) -> None:
+        self.recent_menu.clear()
+        for p in self.state.recent:
+            self.recent_menu.addAction(QAction(str(p), self, triggered=lambda _=False, q=str(p): self.open_files([q])))
+
+    def _tab_changed(self, index: int) -> None:
+        if index < len(_VIEW_TABS):
+            self.state.view = _VIEW_TABS[index]
+
+    def _view_changed(self, view: str) -> None:
+        old = self.tabs.blockSignals(True)
+        if self.tabs.currentIndex() >= len(_VIEW_TABS) or _VIEW_TABS[self.tabs.currentIndex()] != view:
+            self.tabs.setCurrentIndex(_VIEW_TABS.index(view))
+        self.tabs.blockSignals(old)
+        self.redraw()
+
+    def _redraw_event(self, *_: object) -> None:
+        self.redraw()
+
+    def _scores_changed(self, *_: object) -> None:
+        if self.state.view == "mode":
+            self.redraw()
+
+    def _error_event(self, message: str) -> None:
+        self.show_error(message)
+
+    # ------------------------------------------------------------------ drawing
+    def current_scene(self) -> Scene:
+        """The scene of the current view (starting the symmetrisation off-thread if needed)."""
+        st = self.state
+        subj = st.subject
+        if st.view == "compare" and subj is not None and subj.topology is not None \
+                and st.analysis(compute=False) is None:
+            self._start_analysis()
+            sc = contour_scene(subj.vertices, subj.faces, subj.topology, show_plane=False,
+                               title=f"{subj.name}\nsymmetrising ({st.method})…")
+            sc.view = "compare-pending"
+            return sc
+        try:
+            return build_scene(st)
+        except SymfactorError as exc:
+            return Scene(view=f"{st.view}-error", texts=[(0, str(exc))])
+
+    def redraw(self, reset_camera: bool | None = None) -> str:
+        """Rebuild or update the 3D view from the state; returns ``"update"`` or ``"rebuild"``."""
+        if self._closing:
+            return "closed"
+        scene = self.current_scene()
+        key = (scene.view, self.state.selected, id(self.state.model), self.state.overlay)
+        if reset_camera is None:
+            reset_camera = key != self._camera_key
+        self._camera_key = key
+        kind = self.renderer.show(scene, reset_camera=reset_camera)
+        self.plotter.render()
+        self._update_texts()
+        if self.first_frame_callbacks and scene.meshes:
+            cbs, self.first_frame_callbacks = self.first_frame_callbacks, []
+            for cb in cbs:
+                cb()
+        return kind
+
+    def _update_texts(self) -> None:
+        st = self.state
+        subj = st.subject
+        a = st.analysis(compute=False) if subj is not None else None
+        if a is not None:
+            tilt = float(np.degrees(np.arccos(np.clip(abs(a.plane_normal[0]), 0, 1))))
+            self.symmetry_panel.set_plane_text(
+                f"plane normal ({a.plane_normal[0]:+.4f}, {a.plane_normal[1]:+.4f}, {a.plane_normal[2]:+.4f})\n"
+                f"offset d = {a.plane_offset:+.2f} mm, tilt from x axis {tilt:.2f}°")
+            self.compare_panel.set_summary(
+                f"{a.method}: distance original ↔ symmetrised mean {a.mean_distance:.3f} mm, "
+                f"max {a.max_distance:.3f} mm")
+        elif subj is not None and subj.topology is not None:
+            from ..state import fit_plane
+
+            n, d, _ = fit_plane(subj.vertices, subj.topology)
+            tilt = float(np.degrees(np.arccos(np.clip(abs(n[0]), 0, 1))))
+            self.symmetry_panel.set_plane_text(
+                f"plane normal ({n[0]:+.4f}, {n[1]:+.4f}, {n[2]:+.4f})\noffset d = {d:+.2f} mm, "
+                f"tilt from x axis {tilt:.2f}°")
+            self.compare_panel.set_summary("")
+        else:
+            msg = "" if subj is None else "no symmetric topology: not in correspondence with a template"
+            self.symmetry_panel.set_plane_text(msg)
+            self.compare_panel.set_summary(msg)
+
+    def current_camera(self) -> Camera:
+        cam = self.plotter.renderers[0].GetActiveCamera()
+        return Camera(tuple(cam.GetPosition()), tuple(cam.GetFocalPoint()), tuple(cam.GetViewUp()))
+
+    # ------------------------------------------------------------------ jobs
+    @property
+    def busy(self) -> bool:
+        return self._job is not None
+
+    def run_job(self, name: str, fn: Callable, on_result: Callable[[Any], None]) -> bool:
+        """Run ``fn(progress, cancel)`` off the UI thread; ``on_result`` gets its return value."""
+        if self._job is not None:
+            self.status_label.setText(f"busy with {self._job[2]}; try again when it is done")
+            return False
+        w = Worker(fn, name)
+        w.on_result = on_result  # type: ignore[attr-defined]
+        w.progressed.connect(self._job_progress)
+        w.finished.connect(self._job_finished)
+        w.failed.connect(self._job_failed)
+        w.cancelled.connect(self._job_cancelled)
+        w.done.connect(self._job_done)
+        self.progress.setRange(0, 0)
+        self.progress.show()
+        self.cancel_button.show()
+        self.status_label.setText(f"{name}…")
+        thread = start_worker(self, w)
+        self._job = (w, thread, name)
+        return True
+
+    def cancel_job(self) -> None:
+        if self._job is not None:
+            self._job[0].request_cancel()
+            self.status_label.setText(f"cancelling {self._job[2]}…")
+
+    def wait_job(self, timeout_ms: int = 30000) -> None:
+        """Block until the running job ends (tests, closing)."""
+        if self._job is not None:
+            self._job[1].wait(timeout_ms)
+            QApplication.processEvents()
+
+    @Slot(int, int, str)
+    def _job_progress(self, done: int, total: int, text: str) -> None:
+        self.progress.setRange(0, max(total, 1))
+        self.progress.setValue(done)
+        if text:
+            self.status_label.setText(text)
+
+    @Slot(object)
+    def _job_finished(self, result: object) -> None:
+        w = self._job[0] if self._job else None
+        if w is not None and not self._closing:
+            try:
+                w.on_result(result)  # type: ignore[attr-defined]
+            except SymfactorError as exc:
+                self.show_error(str(exc))
+
+    @Slot(str)
+    def _job_failed(self, message: str) -> None:
+        if not self._closing:
+            self.show_error(message)
+
+    @Slot()
+    def _job_cancelled(self) -> None:
+        self.status_label.setText("cancelled; the data already loaded is kept")
+
+    @Slot()
+    def _job_done(self) -> None:
+        name = self._job[2] if self._job else ""
+        self._job = None
+        self.progress.hide()
+        self.cancel_button.hide()
+        if self.status_label.text().endswith("…") and not self.status_label.text().startswith("cancelling"):
+            self.status_label.setText(f"{name}: done")
+        if not self._closing:
+            QTimer.singleShot(0, self.redraw)  # a pending compare view may now start its own job
+
+    # ------------------------------------------------------------------ loading
+    def open_dialog(self) -> None:
+        files, _ = QFileDialog.getOpenFileNames(self, "Open scans or a model", "",
+                                                f"{_MESH_FILTER};;Models (*.npz);;All files (*)")
+        if files:
+            self.open_files(files)
+
+    def open_model_dialog(self) -> None:
+        f, _ = QFileDialog.getOpenFileName(self, "Open a model", "", "Models (*.npz)")
+        if f:
+            self.open_files([f])
+
+    def open_evaluation_dialog(self) -> None:
+        d = QFileDialog.getExistingDirectory(self, "Evaluation report folder")
+        if d:
+            self.evaluation_panel.show_report(d)
+            self.tabs.setCurrentWidget(self.evaluation_panel)
+
+    def open_files(self, paths: Sequence[str | Path]) -> bool:
+        """Load mesh and model files off the UI thread; bad files are reported, the rest kept."""
+        paths = [Path(p) for p in paths]
+        known = [s.topology for s in self.state.subjects if s.topology is not None]
+        if self.state.model is not None and self.state.model.topology is not None:
+            known.insert(0, self.state.model.topology)
+
+        def work(progress, cancel):
+            loaded, errors = [], []
+            for i, p in enumerate(paths):
+                if cancel():
+                    raise Cancelled("loading stopped")
+                progress(i, len(paths), f"reading {p.name}")
+                try:
+                    if is_model_file(p):
+                        loaded.append(("model", load_view_model(p)))
+                    else:
+                        s = load_subject(p)
+                        topo = next((t for t in known if t.n_vertices == s.n_vertices), None) \
+                            or _template_topology(s.n_vertices)
+                        s.topology = topo
+                        loaded.append(("subject", s))
+                except SymfactorError as exc:
+                    errors.append(str(exc))
+            progress(len(paths), len(paths), "")
+            return loaded, errors
+
+        return self.run_job(f"loading {len(paths)} file(s)", work, self._files_loaded)
+
+    def _files_loaded(self, result: tuple[list, list[str]]) -> None:
+        loaded, errors = result
+        for kind, obj in loaded:
+            if kind == "model":
+                self.state.model = obj
+                self._find_evaluation(obj)
+                if self.state.subject is None:
+                    self.state.view = "mode"
+            else:
+                self.state.add_subject(obj)
+        if errors:
+            self.show_error("Could not open:\n\n" + "\n\n".join(errors))
+
+    def _find_evaluation(self, model: ViewModel) -> None:
+        if model.path is None:
+            return
+        for cand in (model.path.with_suffix(""), model.path.parent / "evaluation",
+                     model.path.parent / f"{model.path.stem}_evaluation"):
+            if cand.is_dir() and any(cand.glob("*.png")):
+                self.evaluation_panel.show_report(cand)
+                return
+
+    def load_demo(self) -> None:
+        """The demo model (ICT identity modes split by symmetry) and a demo subject."""
+        from ..demo import demo_model, demo_subject
+
+        try:
+            self.state.model = demo_model()
+            self.state.add_subject(demo_subject())
+        except SymfactorError as exc:
+            self.show_error(str(exc))
+
+    def symmetrise_all(self) -> None:
+        st = self.state
+        method = st.method
+        todo = [(i, s) for i, s in enumerate(st.subjects)
+                if s.topology is not None and st.analysis(i, method, compute=False) is None]
+        if not todo:
+            self.status_label.setText("every subject with a symmetric topology is symmetrised")
+            return
+
+        def work(progress, cancel):
+            out = []
+            for k, (i, s) in enumerate(todo):
+                if cancel():
+                    raise Cancelled("symmetrisation stopped")
+                progress(k, len(todo), f"symmetrising {s.name} ({method})")
+                out.append((i, analyse_subject(s, method)))
+            return out
+
+        self.run_job(f"symmetrising {len(todo)} subjects", work, self._analyses_done)
+
+    def _start_analysis(self) -> None:
+        if self._job is not None:
+            return
+        st = self.state
+        i, s, method = st.selected, st.subject, st.method
+        self.run_job(f"symmetrising {s.name}", lambda progress, cancel: [(i, analyse_subject(s, method))],
+                     self._analyses_done)
+
+    def _analyses_done(self, results: list) -> None:
+        for i, a in results:
+            if i < len(self.state.subjects):
+                self.state.store_analysis(i, a)
+
+    def build_model(self) -> None:
+        """Build a symmetry-factored model from the loaded subjects (pipeline.build_model)."""
+        subs = [s for s in self.state.subjects if s.topology is not None]
+        if len(subs) < 3:
+            self.show_error("Building a model needs at least 3 subjects in correspondence with the template.")
+            return
+        topo, faces, method = subs[0].topology, subs[0].faces, self.state.method
+        subs = [s for s in subs if s.topology.n_vertices == topo.n_vertices]
+
+        def work(progress, cancel):
+            from symfactor_core.pipeline import build_model
+
+            res = build_model(np.stack([s.vertices for s in subs]), topo, faces,
+                              symmetrisation=method, names=[s.name for s in subs],
+                              progress=lambda stage, done, total: progress(done, total, f"{stage} {done}/{total}"),
+                              cancel=cancel)
+            return ViewModel.from_model(res.model, topology=topo, faces=faces, name=f"model of {len(subs)} subjects")
+
+        self.run_job("building the model", work, self._model_built)
+
+    def _model_built(self, vm: ViewModel) -> None:
+        self.state.model = vm
+        self.state.view = "mode"
+
+    # ------------------------------------------------------------------ export
+    def _ask_overwrite(self, path: Path) -> bool:
+        if not path.exists():
+            return True
+        ans = QMessageBox.question(self, "symfactor", f"{path} exists. Replace it?",
+                                   QMessageBox.Yes | QMessageBox.No, QMessageBox.No)
+        return ans == QMessageBox.Yes
+
+    def current_mesh(self) -> tuple[np.ndarray, np.ndarray] | None:
+        st = self.state
+        if st.view == "mode" and st.model is not None:
+            return st.model_shape(), st.model.faces
+        s = st.subject
+        if s is None:
+            return None
+        if st.view == "compare":
+            a = st.analysis(compute=False)
+            if a is not None:
+                return a.symmetrised, s.faces
+        return s.vertices, s.faces
+
+    def export_mesh(self, path: str | Path | None = None) -> Path | None:
+        mesh = self.current_mesh()
+        if mesh is None:
+            self.show_error("There is no mesh to export: open a scan or a model first.")
+            return None
+        if path is None:
+            f, _ = QFileDialog.getSaveFileName(self, "Export mesh", "mesh.ply", "PLY (*.ply);;OBJ (*.obj);;STL (*.stl)")
+            if not f:
+                return None
+            path = Path(f)  # the dialog has already asked about overwriting
+        else:
+            path = Path(path)
+            if not self._ask_overwrite(path):
+                return None
+        try:
+            save_mesh(path, mesh[0], mesh[1], overwrite=True)
+        except SymfactorError as exc:
+            self.show_error(str(exc))
+            return None
+        self.status_label.setText(f"wrote {path}")
+        return path
+
+    def export_screenshot(self, path: str | Path | None = None, size: tuple[int, int] | None = None) -> Path | None:
+        """Write the current view as a PNG of the chosen size (offscreen, current camera)."""
+        if size is None:
+            text, ok = QInputDialog.getText(self, "Screenshot size", "width x height (pixels):", text="1600x1200")
+            if not ok:
+                return None
+            try:
+                size = parse_size(text)
+            except SymfactorError as exc:
+                self.show_error(str(exc))
+                return None
+        if path is None:
+            f, _ = QFileDialog.getSaveFileName(self, "Export screenshot", "view.png", "PNG (*.png)")
+            if not f:
+                return None
+            path = Path(f)
+        else:
+            path = Path(path)
+            if not self._ask_overwrite(path):
+                return None
+        scene = self.current_scene()
+        scene.camera = self.current_camera()
+        render_scene(scene, size, path)
+        self.status_label.setText(f"wrote {path}")
+        return path
+
+    def save_model(self, path: str | Path | None = None) -> Path | None:
+        m = self.state.model
+        if m is None or m.source is None:
+            self.show_error("There is no built model to save (the demo model is made from the shipped "
+                            "data; use File > Build model from subjects).")
+            return None
+        if path is None:
+            f, _ = QFileDialog.getSaveFileName(self, "Save model", "model.npz", "Models (*.npz)")
+            if not f:
+                return None
+            path = Path(f)
+        else:
+            path = Path(path)
+            if not self._ask_overwrite(path):
+                return None
+        from symfactor_core.modelfile import save_model
+
+        try:
+            save_model(path, m.source, overwrite=True)
+        except SymfactorError as exc:
+            self.show_error(str(exc))
+            return None
+        self.status_label.setText(f"wrote {path}")
+        return path
+
+    # ------------------------------------------------------------------ errors, drag and drop, close
+    def show_error(self, message: str) -> None:
+        """An error dialog naming the file and the problem; loaded data is untouched."""
+        self.last_error = message
+        self.status_label.setText(message.splitlines()[0] if message else "")
+        QMessageBox.critical(self, "symfactor", message)
+
+    def dragEnterEvent(self, event) -> None:  # noqa: N802 (Qt name)
+        if event.mimeData().hasUrls():
+            event.acceptProposedAction()
+
+    def dropEvent(self, event) -> None:  # noqa: N802
+        paths = [u.toLocalFile() for u in event.mimeData().urls() if u.isLocalFile()]
+        if paths:
+            self.open_files(paths)
+            event.acceptProposedAction()
+
+    def closeEvent(self, event) -> None:  # noqa: N802
+        self._closing = True
+        if self._job is not None:
+            self._job[0].request_cancel()
+            self._job[1].wait(10000)
+        for sig, cb in self._state_connections:
+            sig.disconnect(cb)
+        self._state_connections.clear()
+        for p in self.panels:
+            p.unbind()
+        for it in self.interactors:
+            it.close()
+        super().closeEvent(event)
+
+
+def run_viewer(files: Sequence[str] = (), demo: bool = False, exit_after_first_frame: bool = False) -> int:
+    """Start the viewer (``symfactor view``, ``python -m app``); returns the exit status."""
+    t0 = time.perf_counter()
+    app = QApplication.instance() or QApplication(sys.argv[:1])
+    w = MainWindow()
+    w.show()
+    if exit_after_first_frame:
+        def done() -> None:
+            print(f"first frame after {time.perf_counter() - t0:.3f} s in run_viewer", flush=True)
+            QTimer.singleShot(0, w.close)
+        w.first_frame_callbacks.append(done)
+    if demo:
+        w.load_demo()
+    if files:
+        w.open_files(list(files))
+    elif exit_after_first_frame and not demo:
+        QTimer.singleShot(0, w.close)
+    return int(app.exec())

@@ -1,0 +1,444 @@
+"""Side panels of the viewer. Each binds to a :class:`~app.state.ViewerState` both ways.
+
+Widget -> state: Qt signals call the state's setters. State -> widget: state events call
+``_sync_*`` methods, which set widgets with their signals blocked (no feedback loops).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from PySide6.QtCore import Qt, Signal
+from PySide6.QtGui import QPixmap
+from PySide6.QtWidgets import (
+    QCheckBox, QComboBox, QDoubleSpinBox, QFormLayout, QGridLayout, QHBoxLayout, QLabel,
+    QListWidget, QPushButton, QScrollArea, QSlider, QSpinBox, QVBoxLayout, QWidget,
+)
+
+from ..state import METHODS, ViewerState
+
+__all__ = ["SubjectPanel", "SymmetryPanel", "ComparePanel", "ModelPanel", "EvaluationPanel",
+           "set_blocked", "SLIDER_STEPS"]
+
+#: Slider ticks per side: the slider runs -SLIDER_STEPS..+SLIDER_STEPS for -k..+k SD.
+SLIDER_STEPS = 300
+
+
+def set_blocked(widget: QWidget, setter: Callable, *value) -> None:
+    """Call ``setter(*value)`` with the widget's signals blocked."""
+    old = widget.blockSignals(True)
+    try:
+        setter(*value)
+    finally:
+        widget.blockSignals(old)
+
+
+class _Bound(QWidget):
+    """A panel that connects to state events and disconnects them on :meth:`unbind`."""
+
+    def __init__(self, state: ViewerState, parent: QWidget | None = None) -> None:
+        super().__init__(parent)
+        self.state = state
+        self._connections: list[tuple[object, Callable]] = []
+
+    def _on(self, signal, cb: Callable) -> None:
+        signal.connect(cb)
+        self._connections.append((signal, cb))
+
+    def unbind(self) -> None:
+        for sig, cb in self._connections:
+            sig.disconnect(cb)
+        self._connections.clear()
+
+
+# ---------------------------------------------------------------------------- subjects
+class SubjectPanel(_Bound):
+    """Subject list, open / demo buttons and recent files."""
+
+    open_requested = Signal()
+    open_model_requested = Signal()
+    demo_requested = Signal()
+    recent_requested = Signal(str)
+
+    def __init__(self, state: ViewerState, parent: QWidget | None = None) -> None:
+        super().__init__(state, parent)
+        lay = QVBoxLayout(self)
+        row = QHBoxLayout()
+        self.open_button = QPushButton("Open scans…")
+        self.model_button = QPushButton("Open model…")
+        self.demo_button = QPushButton("Demo")
+        self.demo_button.setToolTip("Load the demo model and a demo subject")
+        for b in (self.open_button, self.model_button, self.demo_button):
+            row.addWidget(b)
+        lay.addLayout(row)
+        lay.addWidget(QLabel("Subjects (drop mesh files on the window):"))
+        self.list = QListWidget()
+        lay.addWidget(self.list)
+        self.remove_button = QPushButton("Remove selected")
+        lay.addWidget(self.remove_button)
+        lay.addWidget(QLabel("Recent files:"))
+        self.recent = QListWidget()
+        self.recent.setMaximumHeight(90)
+        lay.addWidget(self.recent)
+        self.model_label = QLabel("model: none")
+        self.model_label.setWordWrap(True)
+        lay.addWidget(self.model_label)
+
+        self.open_button.clicked.connect(self.open_requested)
+        self.model_button.clicked.connect(self.open_model_requested)
+        self.demo_button.clicked.connect(self.demo_requested)
+        self.list.currentRowChanged.connect(self._row_changed)
+        self.remove_button.clicked.connect(self._remove)
+        self.recent.itemActivated.connect(lambda item: self.recent_requested.emit(item.text()))
+        self._on(state.events.subjects, self._sync_subjects)
+        self._on(state.events.selected, self._sync_selected)
+        self._on(state.events.recent, self._sync_recent)
+        self._on(state.events.model, self._sync_model)
+        self._sync_subjects()
+        self._sync_recent()
+
+    def _row_changed(self, row: int) -> None:
+        if 0 <= row < len(self.state.subjects):
+            self.state.selected = row
+
+    def _remove(self) -> None:
+        row = self.list.currentRow()
+        if 0 <= row < len(self.state.subjects):
+            self.state.remove_subject(row)
+
+    def _sync_subjects(self, *_: object) -> None:
+        def fill() -> None:
+            self.list.clear()
+            for s in self.state.subjects:
+                tag = "" if s.topology is not None else "  (no correspondence)"
+                self.list.addItem(f"{s.name}  [{s.n_vertices} v]{tag}")
+        set_blocked(self.list, fill)
+        self._sync_selected()
+
+    def _sync_selected(self, *_: object) -> None:
+        set_blocked(self.list, self.list.setCurrentRow, -1 if self.state.selected is None else self.state.selected)
+
+    def _sync_recent(self, *_: object) -> None:
+        self.recent.clear()
+        for p in self.state.recent:
+            self.recent.addItem(str(p))
+
+    def _sync_model(self, *_: object) -> None:
+        m = self.state.model
+        if m is None:
+            self.model_label.setText("model: none")
+        else:
+            groups = ", ".join(f"{g.n_modes} {n}" for n, g in m.groups.items())
+            self.model_label.setText(f"model: {m.name} ({m.n_vertices} vertices; {groups} modes)")
+
+
+# ---------------------------------------------------------------------------- symmetry view
+class SymmetryPanel(_Bound):
+    """Toggles of the symmetry view and the plane's numbers."""
+
+    def __init__(self, state: ViewerState, parent: QWidget | None = None) -> None:
+        super().__init__(state, parent)
+        lay = QVBoxLayout(self)
+        self.contour = QCheckBox("Symmetry contour (midline)")
+        self.plane = QCheckBox("Fitted symmetry plane")
+        self.pairs = QCheckBox("Lines joining a sample of symmetric pairs")
+        self.n_pairs = QSpinBox()
+        self.n_pairs.setRange(1, 2000)
+        self.n_pairs.setValue(state.n_pairs_shown)
+        for w in (self.contour, self.plane, self.pairs):
+            lay.addWidget(w)
+        form = QFormLayout()
+        form.addRow("pairs shown", self.n_pairs)
+        lay.addLayout(form)
+        self.numbers = QLabel("")
+        self.numbers.setWordWrap(True)
+        self.numbers.setTextInteractionFlags(Qt.TextSelectableByMouse)
+        lay.addWidget(self.numbers)
+        lay.addStretch(1)
+        for name, w in (("show_contour", self.contour), ("show_plane", self.plane), ("show_pairs", self.pairs)):
+            w.toggled.connect(lambda v, n=name: self.state.set_toggle(n, v))
+            self._on(getattr(state.events, name), lambda v, w=w: set_blocked(w, w.setChecked, v))
+            w.setChecked(state.toggle(name))
+        self.n_pairs.valueChanged.connect(self._n_pairs_changed)
+
+    def _n_pairs_changed(self, n: int) -> None:
+        self.state.n_pairs_shown = int(n)
+        self.state.events.show_pairs.emit(self.state.show_pairs)
+
+    def set_plane_text(self, text: str) -> None:
+        self.numbers.setText(text)
+
+
+# ---------------------------------------------------------------------------- compare view
+class ComparePanel(_Bound):
+    """Method chooser, overlay, shared fixed colour range and the summary numbers."""
+
+    symmetrise_all_requested = Signal()
+
+    def __init__(self, state: ViewerState, parent: QWidget | None = None) -> None:
+        super().__init__(state, parent)
+        lay = QVBoxLayout(self)
+        form = QFormLayout()
+        self.method = QComboBox()
+        self.method.addItems([m.capitalize() for m in METHODS])
+        form.addRow("Symmetrisation", self.method)
+        lay.addLayout(form)
+        self.overlay = QCheckBox("Overlay (symmetrised as wireframe over the original)")
+        lay.addWidget(self.overlay)
+        self.fixed = QCheckBox("Fixed colour range, shared by all maps (mm)")
+        lay.addWidget(self.fixed)
+        rng = QHBoxLayout()
+        self.lo = QDoubleSpinBox()
+        self.hi = QDoubleSpinBox()
+        for sb in (self.lo, self.hi):
+            sb.setRange(0.0, 1000.0)
+            sb.setDecimals(2)
+            sb.setSuffix(" mm")
+            rng.addWidget(sb)
+        self.lo.setValue(0.0)
+        self.hi.setValue(10.0)
+        lay.addLayout(rng)
+        self.summary = QLabel("")
+        self.summary.setWordWrap(True)
+        lay.addWidget(self.summary)
+        self.all_button = QPushButton("Symmetrise all subjects")
+        lay.addWidget(self.all_button)
+        lay.addStretch(1)
+
+        self.method.currentIndexChanged.connect(lambda i: setattr(self.state, "method", METHODS[i]))
+        self.overlay.toggled.connect(lambda v: self.state.set_toggle("overlay", v))
+        self.fixed.toggled.connect(self._range_edited)
+        self.lo.valueChanged.connect(self._range_edited)
+        self.hi.valueChanged.connect(self._range_edited)
+        self.all_button.clicked.connect(self.symmetrise_all_requested)
+        self._on(state.events.method, self._sync_method)
+        self._on(state.events.overlay, lambda v: set_blocked(self.overlay, self.overlay.setChecked, v))
+        self._on(state.events.color_range, self._sync_range)
+        self._sync_method()
+        self._sync_range()
+
+    def _range_edited(self, *_: object) -> None:
+        if not self.fixed.isChecked():
+            self.state.color_range = None
+            return
+        lo, hi = self.lo.value(), self.hi.value()
+        if hi > lo:
+            self.state.color_range = (lo, hi)
+
+    def _sync_method(self, *_: object) -> None:
+        set_blocked(self.method, self.method.setCurrentIndex, METHODS.index(self.state.method))
+
+    def _sync_range(self, *_: object) -> None:
+        cr = self.state.color_range
+        set_blocked(self.fixed, self.fixed.setChecked, cr is not None)
+        if cr is not None:
+            set_blocked(self.lo, self.lo.setValue, cr[0])
+            set_blocked(self.hi, self.hi.setValue, cr[1])
+
+    def set_summary(self, text: str) -> None:
+        self.summary.setText(text)
+
+
+# ---------------------------------------------------------------------------- model explorer
+class ModelPanel(_Bound):
+    """±k SD sliders for the first n symmetric and asymmetric modes, and what they mean."""
+
+    def __init__(self, state: ViewerState, parent: QWidget | None = None) -> None:
+        super().__init__(state, parent)
+        lay = QVBoxLayout(self)
+        form = QFormLayout()
+        self.k = QDoubleSpinBox()
+        self.k.setRange(0.5, 10.0)
+        self.k.setSingleStep(0.5)
+        self.k.setSuffix(" SD")
+        self.n = QSpinBox()
+        self.n.setRange(1, 50)
+        form.addRow("Slider range ±", self.k)
+        form.addRow("Modes per group", self.n)
+        lay.addLayout(form)
+        row = QHBoxLayout()
+        self.reset_button = QPushButton("Reset")
+        self.random_button = QPushButton("Random sample")
+        row.addWidget(self.reset_button)
+        row.addWidget(self.random_button)
+        lay.addLayout(row)
+        self.slider_box = QWidget()
+        self.grid = QGridLayout(self.slider_box)
+        self.grid.setContentsMargins(0, 0, 0, 0)
+        scroll = QScrollArea()
+        scroll.setWidgetResizable(True)
+        scroll.setWidget(self.slider_box)
+        lay.addWidget(scroll, 1)
+        self.score_label = QLabel("")
+        self.score_label.setWordWrap(True)
+        self.score_label.setTextInteractionFlags(Qt.TextSelectableByMouse)
+        lay.addWidget(self.score_label)
+        form2 = QFormLayout()
+        self.mode_choice = QComboBox()
+        form2.addRow("Subjects along", self.mode_choice)
+        lay.addLayout(form2)
+        self.positions = QLabel("")
+        self.positions.setWordWrap(True)
+        lay.addWidget(self.positions)
+        self.sliders: dict[tuple[str, int], QSlider] = {}
+        self.value_labels: dict[tuple[str, int], QLabel] = {}
+        self._rng = np.random.default_rng()
+
+        self.k.valueChanged.connect(lambda v: setattr(self.state, "k_sd", v))
+        self.n.valueChanged.connect(lambda v: setattr(self.state, "n_sliders", v))
+        self.reset_button.clicked.connect(self.state.reset_scores)
+        self.random_button.clicked.connect(lambda: self.state.random_scores(self._rng))
+        self.mode_choice.currentIndexChanged.connect(self._mode_chosen)
+        self._on(state.events.model, self._rebuild)
+        self._on(state.events.n_sliders, self._rebuild)
+        self._on(state.events.k_sd, self._sync_k)
+        self._on(state.events.scores, self._sync_scores)
+        self._on(state.events.selected_mode, self._sync_mode_choice)
+        self._on(state.events.subjects, self._sync_positions)
+        self._on(state.events.analysis, self._sync_positions)
+        self._sync_k()
+        self._rebuild()
+
+    # ---- building
+    def _rebuild(self, *_: object) -> None:
+        while self.grid.count():
+            item = self.grid.takeAt(0)
+            w = item.widget()
+            if w is not None:
+                w.hide()
+                w.setParent(None)
+                w.deleteLater()
+        self.sliders.clear()
+        self.value_labels.clear()
+        set_blocked(self.n, self.n.setValue, self.state.n_sliders)
+        m = self.state.model
+        set_blocked(self.mode_choice, self.mode_choice.clear)
+        if m is None:
+            self.grid.addWidget(QLabel("Open a model (or the demo) to explore its modes."), 0, 0)
+            self._sync_scores()
+            return
+        row = 0
+        for gname, g in m.groups.items():
+            title = {"sym": "Symmetric modes", "asym": "Asymmetric modes", "pca": "PCA modes"}.get(gname, gname)
+            self.grid.addWidget(QLabel(f"<b>{title}</b>  (SD, % variance)"), row, 0, 1, 3)
+            row += 1
+            for i in range(self.state.slider_count(gname)):
+                name = QLabel(f"{gname} {i}  ({100 * g.ratio[i]:.1f}%)")
+                name.setToolTip(f"SD {g.std[i]:.3g} mm; explains {100 * g.ratio[i]:.2f}% of the {gname} variance")
+                sl = QSlider(Qt.Horizontal)
+                sl.setRange(-SLIDER_STEPS, SLIDER_STEPS)
+                sl.setObjectName(f"slider_{gname}_{i}")
+                val = QLabel("+0.00")
+                val.setMinimumWidth(42)
+                sl.valueChanged.connect(lambda v, gn=gname, ii=i: self._slider_moved(gn, ii, v))
+                sl.sliderPressed.connect(lambda gn=gname, ii=i: self._select_mode(gn, ii))
+                self.grid.addWidget(name, row, 0)
+                self.grid.addWidget(sl, row, 1)
+                self.grid.addWidget(val, row, 2)
+                self.sliders[(gname, i)] = sl
+                self.value_labels[(gname, i)] = val
+                row += 1
+                set_blocked(self.mode_choice, self.mode_choice.addItem, f"{gname} {i}", (gname, i))
+        self.grid.setRowStretch(row, 1)
+        self._sync_scores()
+        self._sync_mode_choice()
+
+    # ---- widget -> state
+    def _slider_moved(self, group: str, index: int, value: int) -> None:
+        self.state.set_score(group, index, value / SLIDER_STEPS * self.state.k_sd)
+
+    def _select_mode(self, group: str, index: int) -> None:
+        self.state.selected_mode = (group, index)
+
+    def _mode_chosen(self, i: int) -> None:
+        data = self.mode_choice.itemData(i)
+        if data is not None:
+            self.state.selected_mode = tuple(data)
+
+    # ---- state -> widget
+    def _sync_k(self, *_: object) -> None:
+        set_blocked(self.k, self.k.setValue, self.state.k_sd)
+        self._sync_scores()
+
+    def _sync_scores(self, *_: object) -> None:
+        scores = self.state.scores
+        k = self.state.k_sd
+        for (g, i), sl in self.sliders.items():
+            v = float(scores[g][i])
+            set_blocked(sl, sl.setValue, int(round(v / k * SLIDER_STEPS)))
+            self.value_labels[(g, i)].setText(f"{v:+.2f}")
+        parts = []
+        for g, s in scores.items():
+            n = self.state.slider_count(g)
+            parts.append(f"b_{g} = [" + ", ".join(f"{x:+.2f}" for x in s[:n]) + (", …]" if s.size > n else "]"))
+        self.score_label.setText("scores (SD): " + "; ".join(parts) if parts else "")
+
+    def _sync_mode_choice(self, *_: object) -> None:
+        for i in range(self.mode_choice.count()):
+            if tuple(self.mode_choice.itemData(i)) == tuple(self.state.selected_mode):
+                set_blocked(self.mode_choice, self.mode_choice.setCurrentIndex, i)
+                break
+        self._sync_positions()
+
+    def _sync_positions(self, *_: object) -> None:
+        try:
+            pos = self.state.subject_positions()
+        except Exception as exc:  # positions are informative only
+            self.positions.setText(f"(positions unavailable: {exc})")
+            return
+        if not pos:
+            self.positions.setText("no loaded subject fits the model")
+            return
+        g, i = self.state.selected_mode
+        self.positions.setText(f"along {g} {i}: " + ", ".join(f"{n} {v:+.2f} SD" for n, v in pos))
+
+
+# ---------------------------------------------------------------------------- evaluation
+class EvaluationPanel(QWidget):
+    """Shows the PNG plots of an evaluation report directory, if there is one."""
+
+    choose_requested = Signal()
+
+    def __init__(self, parent: QWidget | None = None) -> None:
+        super().__init__(parent)
+        lay = QVBoxLayout(self)
+        self.button = QPushButton("Open evaluation report folder…")
+        lay.addWidget(self.button)
+        self.info = QLabel("No evaluation report loaded. Run `symfactor evaluate` and open its output folder.")
+        self.info.setWordWrap(True)
+        lay.addWidget(self.info)
+        self.box = QWidget()
+        self.vbox = QVBoxLayout(self.box)
+        scroll = QScrollArea()
+        scroll.setWidgetResizable(True)
+        scroll.setWidget(self.box)
+        lay.addWidget(scroll, 1)
+        self.images: list[Path] = []
+        self.button.clicked.connect(self.choose_requested)
+
+    def show_report(self, folder: str | Path) -> int:
+        """Show every PNG in ``folder`` (sorted); returns how many."""
+        while self.vbox.count():
+            w = self.vbox.takeAt(0).widget()
+            if w is not None:
+                w.hide()
+                w.setParent(None)
+                w.deleteLater()
+        folder = Path(folder)
+        self.images = sorted(folder.glob("*.png"))
+        if not self.images:
+            self.info.setText(f"{folder}: no PNG plots in this folder")
+            return 0
+        self.info.setText(f"{folder}: {len(self.images)} plots")
+        for p in self.images:
+            title = QLabel(p.stem)
+            img = QLabel()
+            pix = QPixmap(str(p))
+            if not pix.isNull():
+                img.setPixmap(pix.scaledToWidth(min(480, pix.width()), Qt.SmoothTransformation))
+            self.vbox.addWidget(title)
+            self.vbox.addWidget(img)
+        self.vbox.addStretch(1)
+        return len(self.images)

@@ -1,0 +1,418 @@
+"""The one pyvista rendering path: a :class:`~app.scene.Scene` onto a plotter.
+
+:class:`SceneRenderer` draws a scene on any pyvista plotter made with ``shape=(1, 2)`` — the
+offscreen ``pv.Plotter`` used by ``symfactor render`` and the screenshot tests, or the Qt
+``QtInteractor`` of the viewer — and updates points and scalars *in place* when only they
+changed (slider drags). Offscreen rendering uses EGL (no display, no Qt); multisampling is
+off, the camera is fixed per view, so renders are deterministic pixel for pixel on one machine.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from symfactor_core.errors import SymfactorError
+
+from .scene import Camera, LinesItem, MeshItem, Scene, compare_scene, contour_scene, mode_scene, vertex_normals
+from .state import Subject, ViewModel, analyse_subject, fit_plane, parse_mode_spec
+
+__all__ = [
+    "SceneRenderer", "offscreen_plotter", "render_scene", "render_standard_views", "standard_scenes",
+    "render_view", "compare_image_files", "parse_size", "DEFAULT_SIZE", "BACKGROUND",
+]
+
+DEFAULT_SIZE = (800, 600)
+BACKGROUND = "white"
+VIEW_ANGLE = 30.0
+
+
+def _pyvista():
+    """Import pyvista configured for deterministic software rendering."""
+    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+    import pyvista as pv
+
+    pv.global_theme.multi_samples = 0
+    pv.global_theme.smooth_shading = False
+    pv.global_theme.anti_aliasing = None
+    pv.global_theme.font.color = "black"
+    return pv
+
+
+def _faces_vtk(faces: np.ndarray) -> np.ndarray:
+    f = np.asarray(faces, dtype=np.int64)
+    return np.hstack([np.full((len(f), 1), f.shape[1], dtype=np.int64), f]).ravel()
+
+
+class SceneRenderer:
+    """Draw :class:`Scene` objects on a pyvista plotter with two renderers (``shape=(1, 2)``).
+
+    Parameters
+    ----------
+    plotter : pyvista.Plotter or pyvistaqt.QtInteractor
+        Made with ``shape=(1, 2)``; the two renderers share one camera (linked views).
+    """
+
+    def __init__(self, plotter: Any) -> None:
+        self.plotter = plotter
+        self._pv = _pyvista()
+        self._items: dict[str, tuple[Any, Any]] = {}
+        self._texts: dict[int, Any] = {}
+        self._signature: tuple | None = None
+        self._n_viewports = 0
+        self.n_rebuilds = 0
+        self.n_updates = 0
+        plotter.set_background(BACKGROUND)
+        r0, r1 = plotter.renderers[0], plotter.renderers[1]
+        r1.SetActiveCamera(r0.GetActiveCamera())
+        r0.GetActiveCamera().SetViewAngle(VIEW_ANGLE)
+        self._set_viewports(1)
+
+    # -------------------------------------------------------------- layout
+    def _set_viewports(self, n: int) -> None:
+        if n == self._n_viewports:
+            return
+        r0, r1 = self.plotter.renderers[0], self.plotter.renderers[1]
+        if n == 1:
+            r0.SetViewport(0.0, 0.0, 1.0, 1.0)
+            r1.SetViewport(0.0, 0.0, 0.0, 0.0)
+            r1.SetDraw(False)
+        else:
+            r0.SetViewport(0.0, 0.0, 0.5, 1.0)
+            r1.SetViewport(0.5, 0.0, 1.0, 1.0)
+            r1.SetDraw(True)
+        self._n_viewports = n
+
+    def set_camera(self, camera: Camera) -> None:
+        r0 = self.plotter.renderers[0]
+        cam = r0.GetActiveCamera()
+        cam.SetPosition(*camera.position)
+        cam.SetFocalPoint(*camera.focal_point)
+        cam.SetViewUp(*camera.up)
+        cam.SetViewAngle(VIEW_ANGLE)
+        for r in self.plotter.renderers:
+            r.camera_set = True  # stop pyvista resetting to its default view on first render
+            r.ResetCameraClippingRange()
+
+    # -------------------------------------------------------------- drawing
+    def show(self, scene: Scene, reset_camera: bool | None = None) -> str:
+        """Draw ``scene``; returns ``"update"`` (in place) or ``"rebuild"`` (actors re-added).
+
+        The camera is set from ``scene.camera`` on a rebuild (or when ``reset_camera``), and
+        kept otherwise, so sliders do not move the view.
+        """
+        sig = scene.signature()
+        if sig == self._signature:
+            self._update(scene)
+            self.n_updates += 1
+            kind = "update"
+            if reset_camera and scene.camera is not None:
+                self.set_camera(scene.camera)
+        else:
+            self._rebuild(scene)
+            self._signature = sig
+            self.n_rebuilds += 1
+            kind = "rebuild"
+            if scene.camera is not None and reset_camera is not False:
+                self.set_camera(scene.camera)
+        for r in self.plotter.renderers:
+            r.ResetCameraClippingRange()
+        return kind
+
+    def _rebuild(self, scene: Scene) -> None:
+        p = self.plotter
+        for r in p.renderers:
+            r.clear_actors() if hasattr(r, "clear_actors") else r.RemoveAllViewProps()
+        try:
+            p.scalar_bars.clear()
+        except Exception:  # older pyvista
+            for title in list(getattr(p, "scalar_bars", {}).keys()):
+                p.remove_scalar_bar(title)
+        self._items.clear()
+        self._texts.clear()
+        self._set_viewports(scene.n_viewports)
+        for m in scene.meshes:
+            self._add_mesh(m)
+        for ln in scene.lines:
+            self._add_lines(ln)
+        for vp, text in scene.texts:
+            p.subplot(0, vp)
+            self._texts[vp] = p.add_text(text, position="upper_left", font_size=9, color="black",
+                                         name=f"text{vp}")
+        p.subplot(0, 0)
+
+    def _add_mesh(self, m: MeshItem) -> None:
+        pv = self._pv
+        p = self.plotter
+        poly = pv.PolyData(np.array(m.points, dtype=np.float64), _faces_vtk(m.faces))
+        if m.style == "surface" and len(m.faces) > 2:
+            poly.point_data.set_array(vertex_normals(m.points, m.faces), "Normals")
+            poly.point_data.active_normals_name = "Normals"
+        kw: dict[str, Any] = {}
+        if m.scalars is not None:
+            poly.point_data.set_array(np.asarray(m.scalars, dtype=np.float64), "scalars")
+            kw = dict(scalars="scalars", clim=m.clim, cmap=m.cmap, show_scalar_bar=m.scalar_title is not None)
+            if m.scalar_title is not None:
+                kw["scalar_bar_args"] = dict(title=m.scalar_title, fmt="%.1f", color="black",
+                                             position_x=0.3, position_y=0.02, width=0.4, height=0.09,
+                                             n_labels=5, title_font_size=14, label_font_size=12)
+        else:
+            kw = dict(color=m.color)
+        p.subplot(0, m.viewport)
+        actor = p.add_mesh(poly, opacity=m.opacity, style=m.style, name=m.key, lighting=True,
+                           show_edges=False, reset_camera=False, line_width=1, **kw)
+        if m.style == "surface":
+            actor.prop.interpolation = "gouraud"
+        actor.mapper.SetResolveCoincidentTopologyToPolygonOffset()
+        self._items[m.key] = (poly, actor)
+
+    def _add_lines(self, ln: LinesItem) -> None:
+        pv = self._pv
+        p = self.plotter
+        seg = np.asarray(ln.segments, dtype=np.int64)
+        poly = pv.PolyData(np.array(ln.points, dtype=np.float64),
+                           lines=np.hstack([np.full((len(seg), 1), 2), seg]).ravel() if len(seg) else None)
+        p.subplot(0, ln.viewport)
+        actor = p.add_mesh(poly, color=ln.color, line_width=ln.width, name=f"{ln.key}@{ln.viewport}",
+                           lighting=False, reset_camera=False)
+        self._items[f"{ln.key}@{ln.viewport}"] = (poly, actor)
+
+    def _update(self, scene: Scene) -> None:
+        for m in scene.meshes:
+            poly, actor = self._items[m.key]
+            poly.points[:] = m.points
+            if "Normals" in poly.point_data:
+                poly.point_data["Normals"][:] = vertex_normals(m.points, m.faces)
+            if m.scalars is not None:
+                poly.point_data["scalars"][:] = m.scalars
+                actor.mapper.scalar_range = m.clim
+            poly.Modified()
+        for ln in scene.lines:
+            poly, _ = self._items[f"{ln.key}@{ln.viewport}"]
+            poly.points[:] = ln.points
+            poly.Modified()
+        for vp, text in scene.texts:
+            t = self._texts.get(vp)
+            if t is not None:
+                if hasattr(t, "SetText"):
+                    t.SetText(2, text)  # vtkCornerAnnotation, upper left
+                else:
+                    t.SetInput(text)
+
+    def render(self) -> None:
+        self.plotter.render()
+
+    def screenshot(self, path: str | Path | None = None) -> np.ndarray:
+        """Render and return the (H, W, 3) uint8 image (also written to ``path`` if given)."""
+        self.plotter.render()
+        img = self.plotter.screenshot(None, return_img=True)
+        if path is not None:
+            _write_png(path, img)
+        return img
+
+
+def _write_png(path: str | Path, img: np.ndarray) -> None:
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    _save_with_vtk(path, img)
+
+
+def _save_with_vtk(path: str | Path, img: np.ndarray) -> None:
+    from vtkmodules.util.numpy_support import numpy_to_vtk
+    from vtkmodules.vtkCommonDataModel import vtkImageData
+    from vtkmodules.vtkIOImage import vtkPNGWriter
+
+    h, w = img.shape[:2]
+    data = vtkImageData()
+    data.SetDimensions(w, h, 1)
+    arr = numpy_to_vtk(np.ascontiguousarray(img[::-1]).reshape(-1, img.shape[2]), deep=True)
+    data.GetPointData().SetScalars(arr)
+    wr = vtkPNGWriter()
+    wr.SetFileName(str(path))
+    wr.SetInputData(data)
+    wr.Write()
+
+
+def offscreen_plotter(size: tuple[int, int] = DEFAULT_SIZE):
+    """An offscreen (EGL) pyvista plotter with the two linked renderers the renderer expects."""
+    pv = _pyvista()
+    return pv.Plotter(off_screen=True, window_size=list(size), shape=(1, 2), border=False)
+
+
+def render_scene(scene: Scene, size: tuple[int, int] = DEFAULT_SIZE, path: str | Path | None = None) -> np.ndarray:
+    """Render one scene offscreen; returns the (H, W, 3) uint8 image, written to ``path`` if given."""
+    p = offscreen_plotter(size)
+    try:
+        r = SceneRenderer(p)
+        r.show(scene)
+        return r.screenshot(path)
+    finally:
+        p.close()
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"800x600"`` -> (800, 600)."""
+    try:
+        w, h = (int(t) for t in text.lower().split("x"))
+    except ValueError:
+        raise SymfactorError(f"size {text!r} is not WIDTHxHEIGHT, e.g. 800x600") from None
+    if not (16 <= w <= 8192 and 16 <= h <= 8192):
+        raise SymfactorError(f"size {text!r} is out of range (16..8192 pixels a side)")
+    return w, h
+
+
+# ---------------------------------------------------------------------------- standard views
+def _sample_subject(model: ViewModel, seed: int = 0) -> Subject:
+    """A seeded posed sample of the model (for the contour / compare views of a model)."""
+    from .demo import demo_pose
+
+    rng = np.random.default_rng(seed)
+    scores = {g: np.clip(rng.standard_normal(m.n_modes) * (1.0 if g != "asym" else 2.0), -3, 3)
+              for g, m in model.groups.items()}
+    r, t = demo_pose()
+    v = model.shape(scores) @ r.T + t
+    return Subject(name=f"{model.name} sample {seed}", vertices=v, faces=model.faces, topology=model.topology)
+
+
+def _resolve_model(model_or_path: ViewModel | str | Path | None) -> tuple[ViewModel, Subject | None]:
+    from .demo import demo_model, demo_subject
+
+    if model_or_path is None or (isinstance(model_or_path, str) and model_or_path == "demo"):
+        return demo_model(), demo_subject()
+    if isinstance(model_or_path, ViewModel):
+        return model_or_path, None
+    from .loading import load_view_model
+
+    return load_view_model(model_or_path), None
+
+
+def standard_scenes(model_or_path: ViewModel | str | Path | None = None,
+                    subject: Subject | None = None, k_sd: float = 3.0,
+                    method: str = "euclidean") -> dict[str, Scene]:
+    """The standard views: name -> scene.
+
+    ``contour`` and ``compare`` show ``subject`` (default: the demo subject for the demo model,
+    else a seeded posed sample of the model); ``sym0_plus3``, ``sym0_minus3``, ``asym0_plus3``,
+    ``asym0_minus3`` show the first mode of each group at +-k SD (``pca0_...`` for a PCA model).
+    """
+    model, default_subject = _resolve_model(model_or_path)
+    subj = subject or default_subject or _sample_subject(model)
+    out: dict[str, Scene] = {}
+    if subj.topology is not None:
+        out["contour"] = contour_scene(subj.vertices, subj.faces, subj.topology,
+                                       fit_plane(subj.vertices, subj.topology), title=subj.name)
+        out["compare"] = compare_scene(analyse_subject(subj, method), subj.faces,
+                                       topology=subj.topology, title=subj.name)
+    ktxt = f"{k_sd:g}".replace(".", "p")
+    for g in model.groups:
+        for sign, word in ((1, "plus"), (-1, "minus")):
+            s = {name: np.zeros(grp.n_modes) for name, grp in model.groups.items()}
+            s[g][0] = sign * k_sd
+            out[f"{g}0_{word}{ktxt}"] = mode_scene(model, s)
+    return out
+
+
+def render_standard_views(model_or_path: ViewModel | str | Path | None, out_dir: str | Path,
+                          size: tuple[int, int] = DEFAULT_SIZE, subject: Subject | None = None) -> list[Path]:
+    """Write the standard views as PNG files into ``out_dir``; returns their paths.
+
+    Parameters
+    ----------
+    model_or_path : ViewModel, path of a model file, or None / ``"demo"`` for the demo model
+    out_dir : directory, created if needed
+    size : (width, height) pixels
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    scenes = standard_scenes(model_or_path, subject)
+    p = offscreen_plotter(size)
+    paths = []
+    try:
+        r = SceneRenderer(p)
+        for name, sc in scenes.items():
+            r.show(sc, reset_camera=True)
+            path = out / f"{name}.png"
+            r.screenshot(path)
+            paths.append(path)
+    finally:
+        p.close()
+    return paths
+
+
+def render_view(source: str | Path | None, view: str, mode_spec: str | None = None,
+                size: tuple[int, int] = DEFAULT_SIZE, out: str | Path = "shot.png",
+                method: str = "euclidean") -> Path:
+    """``symfactor render``: one view of a model file or a mesh file (or the demo) to a PNG.
+
+    A mesh must have the demo template's vertex count to get its symmetric topology.
+    """
+    from .demo import demo_model, demo_subject
+    from .loading import is_model_file, load_subject
+
+    model: ViewModel | None = None
+    subj: Subject | None = None
+    if source is None or str(source) == "demo":
+        model, subj = demo_model(), demo_subject()
+    elif is_model_file(source):
+        from .loading import load_view_model
+
+        model = load_view_model(source)
+    else:
+        topo = demo_model().topology
+        subj = load_subject(source, topo)
+    if view == "mode":
+        if model is None:
+            raise SymfactorError(f"{source}: the mode view needs a model file, not a mesh")
+        scores = {g: np.zeros(m.n_modes) for g, m in model.groups.items()}
+        for g, vals in parse_mode_spec(mode_spec).items():
+            if g not in scores:
+                raise SymfactorError(f"the model has no {g!r} modes (it has {', '.join(scores)})")
+            for i, v in vals.items():
+                if not 0 <= i < scores[g].size:
+                    raise SymfactorError(f"{g} mode {i} does not exist ({scores[g].size} modes)")
+                scores[g][i] = v
+        scene = mode_scene(model, scores)
+    else:
+        if subj is None:
+            assert model is not None
+            scores = {g: np.zeros(m.n_modes) for g, m in model.groups.items()}
+            for g, vals in parse_mode_spec(mode_spec).items():
+                for i, v in vals.items():
+                    scores[g][i] = v
+            subj = Subject(model.name, model.shape(scores), model.faces, topology=model.topology) \
+                if mode_spec else _sample_subject(model)
+        if subj.topology is None:
+            raise SymfactorError(
+                f"{source}: this mesh has {subj.n_vertices} vertices and is not in correspondence "
+                "with the template, so it has no symmetry contour or symmetrisation")
+        if view == "contour":
+            scene = contour_scene(subj.vertices, subj.faces, subj.topology,
+                                  fit_plane(subj.vertices, subj.topology), title=subj.name)
+        elif view == "compare":
+            scene = compare_scene(analyse_subject(subj, method), subj.faces, topology=subj.topology,
+                                  title=subj.name)
+        else:
+            raise SymfactorError(f"unknown view {view!r}; use contour, compare or mode")
+    out = Path(out)
+    render_scene(scene, size, out)
+    return out
+
+
+def compare_image_files(a: str | Path, b: str | Path) -> float:
+    """``pyvista.compare_images`` error between two PNG files (0 when identical).
+
+    Raises
+    ------
+    SymfactorError
+        If a file is missing or the sizes differ.
+    """
+    pv = _pyvista()
+    for f in (a, b):
+        if not Path(f).exists():
+            raise SymfactorError(f"{f}: image file not found")
+    ia, ib = pv.read(str(a)), pv.read(str(b))
+    if ia.dimensions != ib.dimensions:
+        raise SymfactorError(f"{a} is {ia.dimensions[:2]} pixels but {b} is {ib.dimensions[:2]}")
+    return float(pv.compare_images(ia, ib))

@@ -1,0 +1,404 @@
+"""Symmetry plane alignment (paper §5.2).
+
+The plane minimising ``sum_i ||Ref_p(v_i) - v_sym(i)||^2`` (eq. 3) is found in closed form:
+take the midpoint of every vertex and its partner (all vertices; a midline vertex is its own
+midpoint), fit a plane to the midpoints by PCA (normal = eigenvector of the smallest
+eigenvalue of their covariance, point = their centroid), and orient the normal so that the
+left vertices (``topology.left``, the subject's left) lie on its + side.
+
+What the closed form recovers: write a mesh in its canonical frame as ``S + A``, S exactly
+symmetric about x = 0 and A antisymmetric (``A = topology.asymmetric_part``). The midpoints
+are then ``(A_x, S_y, S_z)`` per vertex, so the recovered plane is x = 0 *exactly* when the
+x component of A has zero mean and is uncorrelated with S_y and S_z (a linear part of A_x in
+y, z is an infinitesimal rotation about z or y, indistinguishable from pose), and in general
+it is the PCA plane of those midpoints, carried rigidly with any pose.
+
+The rigid transform onto x = 0 (normal -> +x, plane point -> origin) leaves one in-plane
+rotation free. By default it is the rotation of least angle taking the normal to +x (no
+in-plane twist is added; symmetry-aware GPA resolves the rest). Optionally, an ``up``
+direction can be given, whose projection onto the plane is sent to +y; and
+``align_to_symmetry_plane(..., upright=True)`` uses the principal axis of the midpoints
+(largest variance) as ``up``, with the sign that keeps it closest to the input's +y.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .errors import MeshInputError
+from .topology import SymmetricTopology
+
+__all__ = [
+    "SymmetryPlane",
+    "RigidTransform",
+    "fit_symmetry_plane",
+    "plane_to_x0_transform",
+    "align_to_symmetry_plane",
+    "rotation_between",
+]
+
+
+def _vec3(a: ArrayLike, name: str) -> NDArray[np.float64]:
+    v = np.asarray(a, dtype=float)
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise MeshInputError(f"{name} must be a finite 3-vector, got {np.asarray(a).tolist()!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class SymmetryPlane:
+    """A plane ``normal . p = offset`` (eq. 2 with ``[a, b, c] = normal``, ``d = offset``).
+
+    Attributes
+    ----------
+    normal : (3,) float
+        Unit normal, pointing to the subject's left.
+    offset : float
+        d, mm: ``normal . p = d`` for every point p of the plane.
+    point : (3,) float
+        A point of the plane (the centroid of the midpoints for a fitted plane), mm.
+    """
+
+    normal: NDArray[np.float64]
+    offset: float
+    point: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        n = _vec3(self.normal, "plane normal")
+        norm = np.linalg.norm(n)
+        if not norm > 0:
+            raise MeshInputError("plane normal is the zero vector")
+        n = n / norm
+        n.setflags(write=False)
+        p = _vec3(self.point, "plane point").copy()
+        p.setflags(write=False)
+        object.__setattr__(self, "normal", n)
+        object.__setattr__(self, "point", p)
+        object.__setattr__(self, "offset", float(self.offset))
+
+    @classmethod
+    def from_point_normal(cls, point: ArrayLike, normal: ArrayLike) -> "SymmetryPlane":
+        """Plane through ``point`` (3,) mm with ``normal`` (3,) (normalised here)."""
+        n = _vec3(normal, "plane normal")
+        n = n / np.linalg.norm(n)
+        p = _vec3(point, "plane point")
+        return cls(normal=n, offset=float(n @ p), point=p)
+
+    @property
+    def abcd(self) -> NDArray[np.float64]:
+        """(4,) ``[a, b, c, d]`` of eq. (2)."""
+        return np.r_[self.normal, self.offset]
+
+    def signed_distance(self, points: ArrayLike) -> NDArray[np.float64]:
+        """Signed distance (mm) of points (..., 3) to the plane; + on the normal's side."""
+        return np.asarray(points, dtype=float) @ self.normal - self.offset
+
+    def reflect(self, points: ArrayLike) -> NDArray[np.float64]:
+        """``Ref_p`` of eq. (3): mirror image of points (..., 3) about the plane, mm."""
+        p = np.asarray(points, dtype=float)
+        return p - 2.0 * self.signed_distance(p)[..., None] * self.normal
+
+    def angle_to(self, other: "SymmetryPlane") -> float:
+        """Angle between the two normals, degrees (0..180)."""
+        c = np.clip(self.normal @ other.normal, -1.0, 1.0)
+        return float(np.degrees(np.arccos(c)))
+
+
+@dataclass(frozen=True)
+class RigidTransform:
+    """Similarity ``y = s * x @ R.T + t``.
+
+    Attributes
+    ----------
+    rotation : (3, 3) float
+        Proper rotation R (orthonormal, det +1).
+    translation : (3,) float
+        t, mm.
+    scale : float
+        s > 0 (1 for a rigid transform).
+    """
+
+    rotation: NDArray[np.float64]
+    translation: NDArray[np.float64]
+    scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        r = np.array(self.rotation, dtype=float)
+        if r.shape != (3, 3) or not np.all(np.isfinite(r)):
+            raise MeshInputError(f"rotation must be a finite (3, 3) matrix, got shape {r.shape}")
+        if not np.allclose(r @ r.T, np.eye(3), atol=1e-8) or np.linalg.det(r) < 0:
+            raise MeshInputError("rotation is not a proper rotation matrix (R R^T != I or det R < 0)")
+        t = _vec3(self.translation, "translation").copy()
+        s = float(self.scale)
+        if not (np.isfinite(s) and s > 0):
+            raise MeshInputError(f"scale must be a positive number, got {self.scale}")
+        r.setflags(write=False)
+        t.setflags(write=False)
+        object.__setattr__(self, "rotation", r)
+        object.__setattr__(self, "translation", t)
+        object.__setattr__(self, "scale", s)
+
+    @classmethod
+    def identity(cls) -> "RigidTransform":
+        return cls(np.eye(3), np.zeros(3), 1.0)
+
+    @classmethod
+    def from_matrix(cls, matrix: ArrayLike) -> "RigidTransform":
+        """From a (4, 4) homogeneous matrix ``[[s R, t], [0, 1]]``."""
+        a = np.asarray(matrix, dtype=float)
+        if a.shape != (4, 4):
+            raise MeshInputError(f"a homogeneous transform is (4, 4), got {a.shape}")
+        sr = a[:3, :3]
+        s = float(np.cbrt(np.linalg.det(sr)))
+        if not s > 0:
+            raise MeshInputError("the (4, 4) matrix has no positive scale (det <= 0)")
+        return cls(sr / s, a[:3, 3], s)
+
+    def apply(self, points: ArrayLike) -> NDArray[np.float64]:
+        """Transform points (..., 3) mm: ``s * p @ R.T + t``. Returns a new array."""
+        p = np.asarray(points, dtype=float)
+        if p.shape[-1:] != (3,):
+            raise MeshInputError(f"points must have shape (..., 3), got {p.shape}")
+        return self.scale * (p @ self.rotation.T) + self.translation
+
+    def inverse(self) -> "RigidTransform":
+        """The transform ``x = (y - t) @ R / s``."""
+        rt = self.rotation.T
+        return RigidTransform(rt, -(self.translation @ self.rotation) / self.scale, 1.0 / self.scale)
+
+    def compose(self, other: "RigidTransform") -> "RigidTransform":
+        """``self ∘ other``: apply ``other`` first, then ``self`` (like ``A @ B`` of matrices)."""
+        r = self.rotation @ other.rotation
+        t = self.scale * (other.translation @ self.rotation.T) + self.translation
+        return RigidTransform(r, t, self.scale * other.scale)
+
+    def as_matrix(self) -> NDArray[np.float64]:
+        """(4, 4) homogeneous matrix ``[[s R, t], [0, 1]]`` acting on column vectors."""
+        a = np.eye(4)
+        a[:3, :3] = self.scale * self.rotation
+        a[:3, 3] = self.translation
+        return a
+
+    @property
+    def angle_deg(self) -> float:
+        """Rotation angle of R, degrees."""
+        c = np.clip((np.trace(self.rotation) - 1.0) / 2.0, -1.0, 1.0)
+        return float(np.degrees(np.arccos(c)))
+
+
+def _midpoints(vertices: ArrayLike, topology: SymmetricTopology) -> NDArray[np.float64]:
+    v = topology.check_vertices(vertices, "mesh")
+    if v.ndim != 2:
+        raise MeshInputError(f"mesh has vertex array of shape {v.shape}; expected one (N, 3) mesh")
+    v = v.astype(np.float64, copy=False)
+    if topology.n_vertices < 3:
+        raise MeshInputError(
+            f"mesh has {topology.n_vertices} vertices; a symmetry plane needs at least 3"
+        )
+    if topology.n_pairs == 0:
+        raise MeshInputError(
+            "mesh has no symmetric vertex pairs (every vertex is on the midline), so the side "
+            "of the subject's left is undefined; check the pairs file"
+        )
+    return 0.5 * (v + v[topology.mirror])
+
+
+def fit_symmetry_plane(
+    vertices: ArrayLike,
+    topology: SymmetricTopology,
+    method: str = "midpoints",
+) -> SymmetryPlane:
+    """Best-fit symmetry plane of a mesh, closed form of §5.2 (eq. 3).
+
+    Parameters
+    ----------
+    vertices : (N, 3) float
+        Mesh in any pose, mm.
+    topology : SymmetricTopology
+        Its symmetric topology (pairs, midline).
+    method : {"midpoints", "eq3"}
+        "midpoints" (default, the paper's recipe): PCA of the pair midpoints ``m_i``.
+        "eq3": the exact minimiser of eq. (3). With ``d_i = v_i - v_sym(i)`` and
+        ``e_i = n . m_i - d`` the objective equals
+        ``sum |d_i|^2 - sum (n . d_i)^2 + 4 sum e_i^2``, so the optimal offset is
+        ``n . mean(m)`` and the optimal normal the eigenvector of the smallest eigenvalue of
+        ``4 C_m - C_d`` (C_m the scatter of the midpoints about their centroid, C_d the
+        second moment of the differences). The two agree exactly for a symmetric mesh; for
+        an asymmetric one the midpoint PCA is only an approximation of eq. (3).
+
+    Returns
+    -------
+    SymmetryPlane
+        Unit normal towards the subject's left (the side of ``topology.left``), the centroid
+        of the midpoints as point, and its offset.
+
+    Raises
+    ------
+    MeshInputError
+        Wrong shape, non-finite coordinates, fewer than 3 vertices, no pairs, or a
+        degenerate configuration (all midpoints on a line, or every pair coincident).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from symfactor_core.topology import SymmetricTopology
+    >>> top = SymmetricTopology.from_pairs([[0, 1], [2, 3]], 5)
+    >>> X = np.array([[1., 0, 0], [-1, 0, 0], [2, 1, 1], [-2, 1, 1], [0, 2, -1]]) + [5, 0, 0]
+    >>> p = fit_symmetry_plane(X, top)
+    >>> np.round(p.normal, 12) + 0.0, round(p.offset, 12)
+    (array([1., 0., 0.]), 5.0)
+    """
+    if method not in ("midpoints", "eq3"):
+        raise MeshInputError(f"plane fitting method '{method}' is unknown; use 'midpoints' or 'eq3'")
+    mid = _midpoints(vertices, topology)
+    v = np.asarray(vertices, dtype=float)
+    centroid = mid.mean(axis=0)
+    c = mid - centroid
+    cov = c.T @ c / mid.shape[0]
+    evals, evecs = np.linalg.eigh(cov)  # ascending
+    scale = max(evals[2], np.finfo(float).tiny)
+    if evals[1] <= 1e-12 * scale or evals[2] <= 0:
+        raise MeshInputError(
+            "the midpoints of the vertex pairs lie on a line or a point, so the symmetry plane "
+            "is undefined; the mesh is degenerate or the pairs file does not match the mesh"
+        )
+    across = v[topology.left] - v[topology.right]  # left minus right partner
+    if method == "eq3":
+        # every pair contributes d and -d (both orders of i, sym(i)): 2 sum over pairs
+        cd = 2.0 * (across.T @ across) / mid.shape[0]
+        evals, evecs = np.linalg.eigh(4.0 * cov - cd)
+    normal = evecs[:, 0]
+    span = np.sqrt(np.mean(np.sum(across**2, axis=1)))
+    if not span > 1e-9 * np.sqrt(scale):
+        raise MeshInputError(
+            "every vertex coincides with its symmetric partner, so the symmetry plane is "
+            "undefined; the pairs file does not match the mesh"
+        )
+    side = float(np.sum(across @ normal))
+    if side < 0:
+        normal = -normal
+    elif side == 0:
+        raise MeshInputError(
+            "the left and right vertices are not separated by the fitted plane; the pairs file "
+            "does not match the mesh"
+        )
+    return SymmetryPlane(normal=normal, offset=float(normal @ centroid), point=centroid)
+
+
+def rotation_between(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
+    """Rotation of least angle taking direction ``a`` (3,) onto direction ``b`` (3,).
+
+    Axis-angle (Rodrigues) form ``R = cos I + sin [k]x + (1 - cos) k k^T`` with the angle from
+    ``atan2(|a x b|, a . b)``: no division by ``1 + cos``, so it is exact and orthonormal near
+    ``a = -b``. For ``a = -b`` exactly (rotation by 180 degrees about any perpendicular axis)
+    the axis perpendicular to ``a`` closest to the coordinate axis least aligned with ``a`` is used.
+
+    Returns
+    -------
+    (3, 3) float
+        Proper rotation with ``R @ a_hat == b_hat``.
+    """
+    a = _vec3(a, "direction")
+    b = _vec3(b, "direction")
+    a = a / np.linalg.norm(a)
+    b = b / np.linalg.norm(b)
+    axis = np.cross(a, b)
+    s = np.linalg.norm(axis)
+    c = float(a @ b)
+    if s == 0.0:
+        if c > 0:
+            return np.eye(3)
+        e = np.eye(3)[np.argmin(np.abs(a))]
+        k = e - (e @ a) * a
+        k /= np.linalg.norm(k)
+        return 2.0 * np.outer(k, k) - np.eye(3)
+    k = axis / s
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    r = c * np.eye(3) + s * kx + (1.0 - c) * np.outer(k, k)
+    # re-orthonormalise against rounding (polar factor via SVD)
+    u, _, vt = np.linalg.svd(r)
+    return u @ vt
+
+
+def plane_to_x0_transform(plane: SymmetryPlane, up: ArrayLike | None = None) -> RigidTransform:
+    """Rigid transform mapping ``plane`` onto x = 0, its normal to +x and its point to 0.
+
+    Parameters
+    ----------
+    plane : SymmetryPlane
+    up : (3,) float, optional
+        A direction whose projection onto the plane is sent to +y (so the in-plane rotation
+        is fixed by it). If omitted, the rotation of least angle taking the normal to +x is
+        used: no in-plane twist is added, and the remaining rotation about x is left to
+        symmetry-aware GPA (§5.4).
+
+    Returns
+    -------
+    RigidTransform
+        ``y = x @ R.T + t`` with ``R @ normal = [1, 0, 0]`` and ``R @ point + t = 0``.
+
+    Raises
+    ------
+    MeshInputError
+        If ``up`` is (nearly) parallel to the normal.
+    """
+    n = plane.normal
+    if up is None:
+        r = rotation_between(n, [1.0, 0.0, 0.0])
+    else:
+        u = _vec3(up, "up direction")
+        u = u - (u @ n) * n
+        nu = np.linalg.norm(u)
+        if not nu > 1e-9 * max(1.0, np.linalg.norm(up)):
+            raise MeshInputError("the 'up' direction is parallel to the symmetry-plane normal")
+        u /= nu
+        w = np.cross(n, u)
+        r = np.stack([n, u, w])  # rows: images of x, y, z axes' preimages
+    return RigidTransform(r, -(r @ plane.point), 1.0)
+
+
+def align_to_symmetry_plane(
+    vertices: ArrayLike,
+    topology: SymmetricTopology,
+    upright: bool = False,
+    method: str = "midpoints",
+) -> tuple[NDArray[np.float64], SymmetryPlane, RigidTransform]:
+    """Fit the symmetry plane (§5.2) and move the mesh so that it is x = 0.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float
+        Mesh in any pose, mm. Not modified.
+    topology : SymmetricTopology
+    upright : bool
+        False (default): least-angle rotation of the normal onto +x. True: also turn the
+        plane so that the principal axis of the midpoints (largest spread, for a head
+        usually the vertical) is +y, signed to stay closest to the input's +y.
+    method : {"midpoints", "eq3"}
+        Plane fit, see :func:`fit_symmetry_plane`.
+
+    Returns
+    -------
+    aligned : (N, 3) float64
+        ``transform.apply(vertices)``, symmetry plane at x = 0, left on +x, mm.
+    plane : SymmetryPlane
+        The fitted plane in the input's frame.
+    transform : RigidTransform
+        The input-to-aligned transform.
+    """
+    plane = fit_symmetry_plane(vertices, topology, method=method)
+    up = None
+    if upright:
+        mid = _midpoints(vertices, topology)
+        c = mid - mid.mean(axis=0)
+        _, evecs = np.linalg.eigh(c.T @ c)
+        up = evecs[:, 2]
+        base = rotation_between(plane.normal, [1.0, 0.0, 0.0])
+        if (base @ up)[1] < 0:
+            up = -up
+    transform = plane_to_x0_transform(plane, up=up)
+    aligned = transform.apply(np.asarray(vertices, dtype=float))
+    return aligned, plane, transform

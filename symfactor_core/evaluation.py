@@ -1,0 +1,910 @@
+"""Model evaluation of §6: spectra, compactness, generalisation, specificity, fitting,
+half-head and region completion, and age classification.
+
+Everything works on plain arrays ``(K, N, 3)`` in mm and on fitted models of
+:mod:`symfactor_core.model` (their ``mean_``, ``components_`` and variances); nothing here
+builds a model differently from :mod:`symfactor_core.model`, except the exact fast
+leave-one-out of :func:`generalisation`, which needs every leave-one-out model at once.
+
+Conventions
+-----------
+* Errors are per-vertex Euclidean distances in mm; "error" of a mesh is the mean of them.
+* The fair component count of §6.3: ``m`` components of a PCA model against
+  ``ceil(m / 2)`` symmetric + ``floor(m / 2)`` asymmetric components of the symmetry-factored
+  model (:func:`split_components`).
+
+Fast exact leave-one-out
+------------------------
+Let ``C`` (K, D) be the centred data and ``C = U S V^T`` its thin SVD. Every training set
+without subject i, centred at its own mean, and the held-out vector ``x_i - mean_{-i}`` lie in
+the row space of ``C``, so in the coordinates ``A = U S`` (K, r) everything is r-dimensional.
+The scatter matrix of the training set is a rank-one downdate of a diagonal matrix:
+``S^2 - rho a_i a_i^T`` with ``rho = K / (K - 1)`` (``rho = 1`` for uncentred models); its top
+eigenpairs are the roots of the secular equation ``1 = rho sum_j a_ij^2 / (s_j^2 - mu)``, one
+in each interval between consecutive ``s_j^2``, with eigenvectors ``(S^2 - mu)^-1 a_i``. Each
+fold costs O(r m) instead of an O(r^3) eigen-decomposition; a fold whose eigenvectors fail an
+orthonormality check (clustered eigenvalues) falls back to ``numpy.linalg.eigh``. The residuals
+for 0..m components are mapped back to mesh space with one matrix product per batch of folds,
+which is where the time goes (``dtype=np.float32`` halves it; the coordinates stay float64).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .errors import FittingError, MeshInputError
+from .topology import SymmetricTopology
+
+__all__ = [
+    "split_components",
+    "per_vertex_error",
+    "mean_vertex_error",
+    "error_cdf",
+    "compactness",
+    "compactness_symmetry_factored",
+    "ModelBasis",
+    "pca_basis",
+    "symmetry_factored_basis",
+    "GeneralisationResult",
+    "generalisation",
+    "generalisation_symmetry_factored",
+    "SpecificityResult",
+    "specificity",
+    "fit_shapes",
+    "fit_shapes_two_step",
+    "complete_by_mirroring",
+    "complete_partial",
+    "complete_two_step",
+    "half_mask",
+    "region_mask",
+    "symmetry_factored_scores",
+    "ClassificationResult",
+    "classify",
+]
+
+_LAST_ITERS = 0
+_FALLBACKS = 0
+
+#: ``progress(done, total)`` callback type used by the long loops.
+Progress = Callable[[int, int], None]
+
+
+# ----------------------------------------------------------------------------- helpers
+def split_components(m: int) -> tuple[int, int]:
+    """Fair split of §6.3: ``m`` PCA components <-> (``ceil(m/2)`` sym, ``floor(m/2)`` asym)."""
+    m = int(m)
+    if m < 0:
+        raise FittingError(f"the number of components must be >= 0, got {m}")
+    return (m + 1) // 2, m // 2
+
+
+def _as_stack(shapes: ArrayLike, what: str = "shapes", min_count: int = 1) -> NDArray[np.float64]:
+    x = np.asarray(shapes)
+    if x.dtype.kind not in "fiu":
+        raise MeshInputError(f"{what}: coordinates must be numbers, got dtype {x.dtype}")
+    if x.ndim != 3 or x.shape[-1] != 3:
+        raise MeshInputError(f"{what} must be a (K, N, 3) stack of meshes in mm, got shape {x.shape}")
+    if not np.all(np.isfinite(x)):
+        raise MeshInputError(f"{what} contain non-finite (NaN or infinite) coordinates")
+    if x.shape[0] < min_count:
+        raise FittingError(f"{what}: {x.shape[0]} meshes given, at least {min_count} are needed")
+    return np.asarray(x, dtype=np.float64)
+
+
+def per_vertex_error(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
+    """Euclidean distance between corresponding vertices.
+
+    Parameters
+    ----------
+    a, b : (..., N, 3) float, mm
+
+    Returns
+    -------
+    (..., N) float, mm
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    if a.shape != b.shape:
+        raise MeshInputError(f"meshes of shapes {a.shape} and {b.shape} are not in correspondence")
+    return np.sqrt(np.sum((a - b) ** 2, axis=-1))
+
+
+def mean_vertex_error(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64] | float:
+    """Mean per-vertex distance (mm), (...,) or a float for single meshes."""
+    e = per_vertex_error(a, b).mean(axis=-1)
+    return float(e) if np.ndim(e) == 0 else e
+
+
+def error_cdf(errors: ArrayLike, thresholds: ArrayLike | None = None, n: int = 200
+              ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Cumulative distribution of errors (Fig. 3 and 8).
+
+    Parameters
+    ----------
+    errors : array of float, mm
+        Any shape; flattened.
+    thresholds : (T,) float, mm, optional
+        Default: ``n`` points from 0 to the 99.5th percentile.
+
+    Returns
+    -------
+    thresholds : (T,) float, mm
+    fraction : (T,) float
+        Share of errors <= each threshold, in [0, 1].
+    """
+    e = np.sort(np.asarray(errors, dtype=float).ravel())
+    if e.size == 0:
+        raise FittingError("no errors to summarise")
+    if thresholds is None:
+        top = float(np.percentile(e, 99.5)) or 1.0
+        thresholds = np.linspace(0.0, top, n)
+    t = np.asarray(thresholds, dtype=float)
+    return t, np.searchsorted(e, t, side="right") / e.size
+
+
+# ----------------------------------------------------------------------------- compactness
+def compactness(variance: ArrayLike) -> NDArray[np.float64]:
+    """Cumulative share of variance of the first m modes, m = 1..k (ShapeWorks).
+
+    Parameters
+    ----------
+    variance : (k,) float, mm^2
+        Eigenvalues, largest first.
+
+    Returns
+    -------
+    (k,) float in [0, 1]
+    """
+    v = np.asarray(variance, dtype=float).ravel()
+    if v.size == 0 or np.any(v < 0) or v.sum() <= 0:
+        raise FittingError("compactness needs at least one positive eigenvalue")
+    return np.cumsum(v) / v.sum()
+
+
+def compactness_symmetry_factored(variance_sym: ArrayLike, variance_asym: ArrayLike,
+                                  n_components: int | None = None) -> NDArray[np.float64]:
+    """Compactness of the symmetry-factored model with the fair count of §6.3.
+
+    Entry ``m - 1`` is the share of the model's total variance (symmetric + asymmetric, mm^2)
+    carried by ``ceil(m/2)`` symmetric and ``floor(m/2)`` asymmetric modes.
+
+    Parameters
+    ----------
+    variance_sym : (ks,) float, mm^2
+    variance_asym : (ka,) float, mm^2
+    n_components : int, optional
+        Largest m; default ``ks + ka`` limited so that both splits exist (``2 min(ks, ka)``).
+    """
+    vs = np.asarray(variance_sym, dtype=float).ravel()
+    va = np.asarray(variance_asym, dtype=float).ravel()
+    total = vs.sum() + va.sum()
+    if total <= 0:
+        raise FittingError("compactness needs at least one positive eigenvalue")
+    mmax = 2 * min(vs.size, va.size) if n_components is None else int(n_components)
+    cs = np.concatenate([[0.0], np.cumsum(vs)])
+    ca = np.concatenate([[0.0], np.cumsum(va)])
+    out = np.empty(mmax)
+    for m in range(1, mmax + 1):
+        s, a = split_components(m)
+        out[m - 1] = (cs[min(s, vs.size)] + ca[min(a, va.size)]) / total
+    return out
+
+
+# ----------------------------------------------------------------------------- model bases
+@dataclass(frozen=True)
+class ModelBasis:
+    """A linear model reduced to what evaluation needs: ``x = mean + b @ components``.
+
+    Attributes
+    ----------
+    mean : (3N,) float, mm
+    components : (k, 3N) float
+        Rows; not necessarily orthonormal (the symmetric rows of the symmetry-factored model are
+        ``T p_sym``).
+    variance : (k,) float, mm^2
+        Variance of each coefficient.
+    n_sym : int
+        How many of the first rows are symmetric modes (0 for a PCA model).
+    """
+
+    mean: NDArray[np.float64]
+    components: NDArray[np.float64]
+    variance: NDArray[np.float64]
+    n_sym: int = 0
+
+    @property
+    def n_vertices(self) -> int:
+        return self.mean.size // 3
+
+
+def pca_basis(model: Any, n_components: int | None = None) -> ModelBasis:
+    """First ``n_components`` modes of a fitted :class:`~symfactor_core.model.PCAModel`."""
+    k = model.components_.shape[0] if n_components is None else int(n_components)
+    if k > model.components_.shape[0]:
+        raise FittingError(f"the PCA model has {model.components_.shape[0]} components, {k} were asked for")
+    return ModelBasis(np.asarray(model.mean_, float), np.asarray(model.components_[:k], float),
+                      np.asarray(model.explained_variance_[:k], float), 0)
+
+
+def symmetry_factored_basis(model: Any, n_sym: int, n_asym: int) -> ModelBasis:
+    """``n_sym`` symmetric + ``n_asym`` asymmetric modes of a fitted
+    :class:`~symfactor_core.model.SymmetryFactoredModel` (eq. 12-14)."""
+    ks = model.components_sym_.shape[0]
+    ka = model.components_asym_.shape[0]
+    if n_sym > ks or n_asym > ka:
+        raise FittingError(
+            f"the symmetry-factored model has {ks} symmetric and {ka} asymmetric components; "
+            f"{n_sym} + {n_asym} were asked for")
+    comps = np.concatenate([model.components_[:n_sym], model.components_[ks:ks + n_asym]])
+    var = np.concatenate([model.variance_[:n_sym], model.variance_[ks:ks + n_asym]])
+    return ModelBasis(np.asarray(model.mean_, float), np.asarray(comps, float), np.asarray(var, float), int(n_sym))
+
+
+# ----------------------------------------------------------------------------- fast LOO core
+def _svd_span(c: NDArray[np.float64]):
+    import scipy.linalg
+
+    try:
+        u, s, vt = scipy.linalg.svd(c, full_matrices=False, lapack_driver="gesdd")
+    except np.linalg.LinAlgError:  # pragma: no cover - gesdd rarely fails to converge
+        u, s, vt = scipy.linalg.svd(c, full_matrices=False, lapack_driver="gesvd")
+    tol = s[0] * max(c.shape) * np.finfo(float).eps if s.size and s[0] > 0 else 0.0
+    r = int(np.sum(s > tol))
+    return u[:, :r] * s[:r], s[:r] ** 2, vt[:r]
+
+
+def _span(data: NDArray[np.float64], centre: bool):
+    """Orthonormal basis of the (centred) data: mean (D,), coords A (K, r), lam (r,), Vt (r, D).
+
+    ``A = C Vt^T`` with ``A^T A = diag(lam)`` (lam descending) and ``C = A Vt`` to rounding.
+    Large sets go through the K x K Gram matrix (one product instead of an SVD of C), with
+    the basis re-orthonormalised twice (Cholesky QR2) and checked; small or awkward sets take
+    the SVD of C directly.
+    """
+    import scipy.linalg
+
+    mean = data.mean(axis=0) if centre else np.zeros(data.shape[1])
+    c = data - mean
+    K, D = c.shape
+    if K * K * D > 5e7 and D > 4 * K:
+        g = c @ c.T
+        w, u = np.linalg.eigh(g)
+        w, u = w[::-1], u[:, ::-1]
+        if w[0] > 0:
+            r = int(np.sum(w > w[0] * 1e-13))
+            vt = (u[:, :r].T @ c) / np.sqrt(w[:r])[:, None]
+            try:
+                for _ in range(2):
+                    low = np.linalg.cholesky(vt @ vt.T)
+                    vt = scipy.linalg.solve_triangular(low, vt, lower=True)
+                a = c @ vt.T
+                cn = np.linalg.norm(c)
+                if np.linalg.norm(c - a @ vt) <= 1e-10 * cn:
+                    ua, sa, wat = np.linalg.svd(a, full_matrices=False)
+                    keep = sa > sa[0] * max(K, D) * np.finfo(float).eps
+                    return mean, ua[:, keep] * sa[keep], sa[keep] ** 2, wat[keep] @ vt
+            except np.linalg.LinAlgError:
+                pass
+    a, lam, vt = _svd_span(c)
+    return mean, a, lam, vt
+
+
+def _downdate_eig(lam: NDArray, z: NDArray, rho: float, m: int) -> NDArray[np.float64]:
+    """Top ``m`` eigenvectors (r, m) of ``diag(lam) - rho z z^T`` (lam descending, > 0)."""
+    r = lam.size
+    m = min(m, r)
+    z2 = rho * z * z
+    upper = lam[:m]
+    lower = np.empty(m)
+    nb = min(m, r - 1)
+    lower[:nb] = lam[1:nb + 1]
+    if m == r:
+        lower[r - 1] = min(0.0, lam[r - 1] - z2.sum())
+    # origin at the nearer pole (accurate lam_j - mu); f decreasing between poles
+    mid = 0.5 * (lower + upper)
+    f_mid = 1.0 - np.sum(z2[None, :] / (lam[None, :] - mid[:, None]), axis=1)
+    at_upper = f_mid > 0
+    if m == r:
+        at_upper[r - 1] = True
+    k = np.arange(m)
+    origin = np.where(at_upper, k, np.minimum(k + 1, r - 1))
+    shift = lam[origin]
+    delta = lam[None, :] - shift[:, None]                     # (m, r)
+    lo = np.where(at_upper, mid - upper, 0.0)
+    hi = np.where(at_upper, 0.0, mid - lower)
+    tau = 0.5 * (lo + hi)
+    scale = np.maximum(np.abs(lo), np.abs(hi))
+    # two-pole rational interpolation (the "middle way" of LAPACK's dlaed4), safeguarded by
+    # the bracket [lo, hi], which every evaluation of f tightens
+    d_u = lam[:m] - shift                                     # pole above the root
+    d_l = lower - shift                                       # pole (or bound) below
+    above = np.arange(r)[None, :] <= k[:, None]               # (m, r) poles >= upper pole
+    eps = np.finfo(float).eps
+    global _LAST_ITERS
+    for _LAST_ITERS in range(100):
+        d = delta - tau[:, None]
+        t1 = z2[None, :] / d
+        t2 = t1 / d
+        psi_u = np.where(above, t1, 0.0).sum(axis=1)
+        psi_l = t1.sum(axis=1) - psi_u
+        dpsi_u = np.where(above, t2, 0.0).sum(axis=1)
+        dpsi_l = t2.sum(axis=1) - dpsi_u
+        f = 1.0 - psi_u - psi_l
+        conv = np.abs(f) <= 16 * eps * (1.0 + psi_u - psi_l)
+        pos = f > 0
+        lo = np.where(pos, tau, lo)
+        hi = np.where(pos, hi, tau)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            b_u = dpsi_u * (d_u - tau) ** 2
+            b_l = dpsi_l * (d_l - tau) ** 2
+            c = 1.0 - (psi_u - b_u / (d_u - tau)) - (psi_l - b_l / (d_l - tau))
+            qa = c
+            qb = -(c * (d_u + d_l) - b_u - b_l)
+            qc = c * d_u * d_l - b_u * d_l - b_l * d_u
+            disc = np.sqrt(np.maximum(qb * qb - 4 * qa * qc, 0.0))
+            qq = -0.5 * (qb + np.where(qb >= 0, disc, -disc))
+            r1 = qq / qa
+            r2 = qc / qq
+        in1 = (r1 > lo) & (r1 < hi)
+        in2 = (r2 > lo) & (r2 < hi)
+        tn = np.where(in1, r1, np.where(in2, r2, 0.5 * (lo + hi)))
+        done = conv | (np.abs(tn - tau) <= 4 * eps * np.maximum(np.abs(tau), 1e-300)) | \
+               (hi - lo <= 4 * eps * scale)
+        tau = np.where(conv, tau, tn)
+        if np.all(done):
+            break
+    d = delta - tau[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        q = (z[None, :] / d).T                                  # (r, m)
+        q /= np.linalg.norm(q, axis=0)
+    ok = np.all(np.isfinite(q))
+    if ok:
+        err = np.abs(q.T @ q - np.eye(m)).max()
+        ok = err < 1e-10
+    if not ok:
+        global _FALLBACKS
+        _FALLBACKS += 1
+        mat = np.diag(lam) - rho * np.outer(z, z)
+        w, vec = np.linalg.eigh(mat)
+        q = vec[:, ::-1][:, :m]
+    return q
+
+
+def _residual_coords(q: NDArray, e: NDArray, m: int) -> NDArray[np.float64]:
+    """Residual of ``e`` after projection on the first 0..m columns of q, (r, m + 1)."""
+    out = np.empty((e.size, m + 1))
+    out[:, 0] = e
+    mq = min(m, q.shape[1])
+    if mq:
+        b = q[:, :mq].T @ e
+        out[:, 1:mq + 1] = e[:, None] - np.cumsum(q[:, :mq] * b[None, :], axis=1)
+    if m > mq:
+        out[:, mq + 1:] = out[:, mq:mq + 1]
+    return out
+
+
+def _fold_residuals(data: NDArray[np.float64], centre: bool, m: int, folds: list[NDArray] | None,
+                    ) -> tuple[NDArray, list[tuple[NDArray, NDArray]]]:
+    """Residual coordinates of every held-out subject for 0..m components.
+
+    Returns ``Vt (r, D)`` and a list of (subject indices, residual coords (n_i, r, m+1)).
+    """
+    K = data.shape[0]
+    mean, A, lam, vt = _span(data, centre)
+    out = []
+    if folds is None:
+        rho = K / (K - 1) if centre else 1.0
+        gain = K / (K - 1) if centre else 1.0
+        for i in range(K):
+            q = _downdate_eig(lam, A[i], rho, m) if lam.size else np.zeros((0, 0))
+            out.append((np.array([i]), _residual_coords(q, gain * A[i], m)[None]))
+    else:
+        for test in folds:
+            train = np.setdiff1d(np.arange(K), test)
+            at = A[train]
+            mu = at.mean(axis=0) if centre else np.zeros(A.shape[1])
+            _, s, wt = np.linalg.svd(at - mu, full_matrices=False)
+            q = wt.T
+            res = np.stack([_residual_coords(q, A[i] - mu, m) for i in test])
+            out.append((np.asarray(test), res))
+    return vt, out
+
+
+def _check_m(m: int, limit: int, what: str) -> int:
+    m = int(m)
+    if m < 1:
+        raise FittingError(f"{what}: the number of components must be >= 1, got {m}")
+    if m > limit:
+        raise FittingError(
+            f"{what}: {m} components were asked for but each training set supports at most {limit}; "
+            "use fewer components or more subjects")
+    return m
+
+
+def _make_folds(K: int, n_folds: int | None, seed: int) -> list[NDArray] | None:
+    if n_folds is None or n_folds >= K:
+        return None
+    if n_folds < 2:
+        raise FittingError(f"k-fold generalisation needs at least 2 folds, got {n_folds}")
+    perm = np.random.default_rng(seed).permutation(K)
+    return [np.sort(f) for f in np.array_split(perm, n_folds)]
+
+
+@dataclass
+class GeneralisationResult:
+    """Generalisation error curve.
+
+    Attributes
+    ----------
+    n_components : (m,) int
+        1..m (total components; for the symmetry-factored model split by
+        :func:`split_components`).
+    mean_error : (m,) float, mm
+        Mean over held-out subjects of their mean per-vertex distance.
+    std_error : (m,) float, mm
+    per_subject : (K, m) float, mm
+    method : str
+        "loo" or "k-fold".
+    n_folds : int
+    """
+
+    n_components: NDArray[np.int64]
+    mean_error: NDArray[np.float64]
+    std_error: NDArray[np.float64]
+    per_subject: NDArray[np.float64]
+    method: str
+    n_folds: int
+
+    def as_dict(self) -> dict:
+        return {"n_components": self.n_components.tolist(), "mean_error_mm": self.mean_error.tolist(),
+                "std_error_mm": self.std_error.tolist(), "method": self.method, "n_folds": self.n_folds}
+
+
+def _result(per: NDArray, folds, K: int) -> GeneralisationResult:
+    m = per.shape[1]
+    return GeneralisationResult(np.arange(1, m + 1), per.mean(axis=0), per.std(axis=0), per,
+                                "loo" if folds is None else "k-fold", K if folds is None else len(folds))
+
+
+def _batches(items: list, size: int):
+    for i in range(0, len(items), size):
+        yield items[i:i + size]
+
+
+def generalisation(shapes: ArrayLike, n_components: int, n_folds: int | None = None, seed: int = 0,
+                   dtype: type = np.float64, batch: int = 8, progress: Progress | None = None,
+                   ) -> GeneralisationResult:
+    """Generalisation error of a PCA model (§6.3), exact leave-one-out or k-fold.
+
+    For each held-out subject i and m = 1..``n_components``: build the PCA model of the other
+    subjects (centred at their mean), reconstruct ``x_i`` with its first m modes by orthogonal
+    projection, and take the mean per-vertex distance (mm).
+
+    Parameters
+    ----------
+    shapes : (K, N, 3) float, mm
+        Aligned meshes (GPA or SGPA output). Not modified.
+    n_components : int
+        Largest m; at most ``K - 2`` for leave-one-out (a training set of K - 1 shapes has
+        K - 2 modes).
+    n_folds : int, optional
+        None (default) = leave-one-out; otherwise shuffled k-fold with ``seed``.
+    dtype : numpy dtype
+        Precision of the final mesh-space product (float32 is about twice as fast; the
+        error in mm changes by ~1e-6 relative).
+    batch : int
+        Folds per matrix product.
+    progress : callable(done, total), optional
+
+    Returns
+    -------
+    GeneralisationResult
+
+    Raises
+    ------
+    FittingError
+        Fewer than 3 subjects, or too many components for the training sets.
+    """
+    x = _as_stack(shapes, "shapes", 3)
+    K, N, _ = x.shape
+    folds = _make_folds(K, n_folds, seed)
+    n_train_min = K - 1 if folds is None else K - max(len(f) for f in folds)
+    m = _check_m(n_components, n_train_min - 1, "generalisation")
+    vt, res = _fold_residuals(x.reshape(K, 3 * N), True, m, folds)
+    per = np.empty((K, m))
+    vtd = vt.astype(dtype)
+    done = 0
+    for chunk in _batches(res, batch):
+        idx = np.concatenate([c[0] for c in chunk])
+        R = np.concatenate([c[1] for c in chunk])             # (b, r, m+1)
+        b = R.shape[0]
+        Rm = R[:, :, 1:].transpose(0, 2, 1).reshape(b * m, -1).astype(dtype)
+        full = (Rm @ vtd).reshape(b, m, N, 3)
+        per[idx] = np.sqrt(np.einsum("bmvk,bmvk->bmv", full, full)).mean(axis=-1, dtype=np.float64)
+        done += b
+        if progress is not None:
+            progress(done, K)
+    return _result(per, folds, K)
+
+
+def generalisation_symmetry_factored(shapes: ArrayLike, symmetrised: ArrayLike, topology: SymmetricTopology,
+                                     n_components: int, n_folds: int | None = None, seed: int = 0,
+                                     dtype: type = np.float64, batch: int = 8,
+                                     progress: Progress | None = None) -> GeneralisationResult:
+    """Generalisation error of the symmetry-factored model with the fair count (§6.3).
+
+    For m total components the held-out subject is reconstructed with ``ceil(m/2)`` symmetric
+    modes (centred PCA of the reduced symmetrised meshes of the other subjects, projection in the
+    reduced space, eq. 9) plus ``floor(m/2)`` asymmetric modes (uncentred PCA of their
+    displacements ``x - T x_sym``, eq. 10, orthogonal projection). The error is the mean
+    per-vertex distance to the held-out mesh ``x_i`` (mm).
+
+    Parameters
+    ----------
+    shapes : (K, N, 3) float, mm
+        SGPA-aligned meshes in the x = 0 frame.
+    symmetrised : (K, N, 3) float, mm
+        Their symmetrised versions (exactly symmetric), same frame.
+    topology : SymmetricTopology
+    n_components : int
+        Largest total m; ``ceil(m/2) <= K - 2`` and ``floor(m/2) <= K - 1`` for leave-one-out.
+    n_folds, seed, dtype, batch, progress
+        As in :func:`generalisation`.
+    """
+    x = _as_stack(shapes, "shapes", 3)
+    xs = _as_stack(symmetrised, "symmetrised shapes", 3)
+    if xs.shape != x.shape:
+        raise MeshInputError(f"symmetrised shapes {xs.shape} do not match the shapes {x.shape}")
+    topology.check_vertices(x, "shapes")
+    K, N, _ = x.shape
+    folds = _make_folds(K, n_folds, seed)
+    n_train = K - 1 if folds is None else K - max(len(f) for f in folds)
+    m = _check_m(n_components, 2 * (n_train - 1), "symmetry-factored generalisation")
+    ms, ma = split_components(m)
+    red = topology.reduce(xs)
+    asym = (x - topology.expand(red)).reshape(K, 3 * N)
+    vts, res_s = _fold_residuals(red, True, ms, folds)
+    vta, res_a = _fold_residuals(asym, False, ma, folds)
+    vts_d, vta_d = vts.astype(dtype), vta.astype(dtype)
+    splits = np.array([split_components(j) for j in range(1, m + 1)])  # (m, 2)
+    per = np.empty((K, m))
+    done = 0
+    for cs, ca in zip(_batches(res_s, batch), _batches(res_a, batch)):
+        idx = np.concatenate([c[0] for c in cs])
+        Rs = np.concatenate([c[1] for c in cs])               # (b, rs, ms+1)
+        Ra = np.concatenate([c[1] for c in ca])               # (b, ra, ma+1)
+        b = Rs.shape[0]
+        fs = (Rs.transpose(0, 2, 1).reshape(b * (ms + 1), -1).astype(dtype) @ vts_d)
+        fs = topology.expand(fs.astype(np.float64)).reshape(b, ms + 1, N, 3)
+        fa = (Ra.transpose(0, 2, 1).reshape(b * (ma + 1), -1).astype(dtype) @ vta_d)
+        fa = fa.astype(np.float64).reshape(b, ma + 1, N, 3)
+        full = fs[:, splits[:, 0]] + fa[:, splits[:, 1]]      # (b, m, N, 3)
+        per[idx] = np.sqrt(np.sum(full ** 2, axis=-1)).mean(axis=-1)
+        done += b
+        if progress is not None:
+            progress(done, K)
+    return _result(per, folds, K)
+
+
+# ----------------------------------------------------------------------------- specificity
+@dataclass
+class SpecificityResult:
+    """Specificity curve: mean distance (mm) of model samples to the nearest training shape.
+
+    Attributes
+    ----------
+    n_components : (j,) int
+    mean_error, std_error : (j,) float, mm
+    n_samples : int
+    """
+
+    n_components: NDArray[np.int64]
+    mean_error: NDArray[np.float64]
+    std_error: NDArray[np.float64]
+    n_samples: int
+
+    def as_dict(self) -> dict:
+        return {"n_components": self.n_components.tolist(), "mean_error_mm": self.mean_error.tolist(),
+                "std_error_mm": self.std_error.tolist(), "n_samples": self.n_samples}
+
+
+def specificity(basis_for: Callable[[int], ModelBasis], training: ArrayLike, n_components: Sequence[int],
+                n_samples: int = 200, rng: np.random.Generator | int | None = 0, n_candidates: int = 5,
+                progress: Progress | None = None) -> SpecificityResult:
+    """Specificity (ShapeWorks): random samples against the nearest training shape.
+
+    For each m, ``n_samples`` shapes ``mean + sum_k sqrt(var_k) alpha_k p_k`` with
+    ``alpha ~ N(0, 1)`` are drawn from the first m modes; each sample's error is the smallest
+    mean per-vertex distance (mm) to a training shape. The nearest shape is searched among the
+    ``n_candidates`` training shapes closest in rms distance (computed through one matrix
+    product), then measured exactly.
+
+    Parameters
+    ----------
+    basis_for : callable(m) -> ModelBasis
+        E.g. ``lambda m: pca_basis(model, m)`` or, with the fair count,
+        ``lambda m: symmetry_factored_basis(sf, *split_components(m))``.
+    training : (K, N, 3) float, mm
+        The training shapes, in the model's frame.
+    n_components : sequence of int
+    n_samples : int
+    rng : Generator or seed
+    """
+    t = _as_stack(training, "training shapes", 1)
+    K, N, _ = t.shape
+    if n_samples < 1:
+        raise FittingError(f"specificity needs at least one sample, got {n_samples}")
+    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    tf = t.reshape(K, 3 * N)
+    tn = np.sum(tf ** 2, axis=1)
+    nc = min(n_candidates, K)
+    ms = [int(v) for v in n_components]
+    means, stds = [], []
+    for j, m in enumerate(ms):
+        basis = basis_for(m)
+        if basis.mean.size != 3 * N:
+            raise MeshInputError(f"the model has {basis.mean.size // 3} vertices, the training shapes {N}")
+        alpha = gen.standard_normal((n_samples, basis.components.shape[0]))
+        samples = basis.mean + (alpha * np.sqrt(np.maximum(basis.variance, 0))) @ basis.components
+        d2 = np.sum(samples ** 2, axis=1)[:, None] + tn[None, :] - 2 * samples @ tf.T
+        cand = np.argpartition(d2, nc - 1, axis=1)[:, :nc] if nc < K else np.tile(np.arange(K), (n_samples, 1))
+        s3 = samples.reshape(n_samples, 1, N, 3)
+        err = per_vertex_error(np.broadcast_to(s3, (n_samples, cand.shape[1], N, 3)), t[cand]).mean(axis=-1)
+        best = err.min(axis=1)
+        means.append(best.mean())
+        stds.append(best.std())
+        if progress is not None:
+            progress(j + 1, len(ms))
+    return SpecificityResult(np.array(ms), np.array(means), np.array(stds), int(n_samples))
+
+
+# ----------------------------------------------------------------------------- fitting
+def _check_basis(basis: ModelBasis, N: int) -> None:
+    if basis.mean.size != 3 * N:
+        raise MeshInputError(f"the model has {basis.mean.size // 3} vertices, the meshes have {N}")
+
+
+def fit_shapes(basis: ModelBasis, shapes: ArrayLike) -> NDArray[np.float64]:
+    """Least-squares fit of a linear model to meshes in its frame (§6.2): ``(K, N, 3)`` mm.
+
+    ``b = argmin || mean + b @ components - x ||^2`` for each mesh; returns the fitted meshes.
+    """
+    x = _as_stack(shapes, "shapes to fit", 1)
+    K, N, _ = x.shape
+    _check_basis(basis, N)
+    d = (x.reshape(K, 3 * N) - basis.mean).T
+    if basis.components.shape[0] == 0:
+        return np.broadcast_to(basis.mean.reshape(N, 3), x.shape).copy()
+    b, *_ = np.linalg.lstsq(basis.components.T, d, rcond=None)
+    return (basis.mean + b.T @ basis.components).reshape(K, N, 3)
+
+
+def half_mask(topology: SymmetricTopology, side: str = "left") -> NDArray[np.bool_]:
+    """(N,) bool, True on one side plus the midline (what a profile view sees, §6.4)."""
+    if side not in ("left", "right"):
+        raise FittingError(f"side must be 'left' or 'right', got {side!r}")
+    mask = np.zeros(topology.n_vertices, dtype=bool)
+    mask[topology.left if side == "left" else topology.right] = True
+    mask[topology.midline] = True
+    return mask
+
+
+def region_mask(region: ArrayLike | None, names: Sequence[str], keep: str | int,
+                n_vertices: int | None = None) -> NDArray[np.bool_]:
+    """(N,) bool, True on the vertices of region ``keep`` (a name from ``names`` or an id).
+
+    Raises
+    ------
+    MeshInputError
+        If the data has no regions or the region is unknown.
+    """
+    if region is None:
+        raise MeshInputError("this dataset has no vertex regions; region completion needs a 'region' array")
+    reg = np.asarray(region).ravel()
+    if n_vertices is not None and reg.size != n_vertices:
+        raise MeshInputError(f"the region array has {reg.size} entries, the mesh has {n_vertices} vertices")
+    if isinstance(keep, str):
+        if keep not in list(names):
+            raise MeshInputError(f"unknown region {keep!r}; the regions are {', '.join(map(str, names))}")
+        rid = list(names).index(keep)
+    else:
+        rid = int(keep)
+        if rid not in set(reg.tolist()):
+            raise MeshInputError(f"unknown region id {rid}; the ids present are {sorted(set(reg.tolist()))}")
+    return reg == rid
+
+
+def complete_by_mirroring(shapes: ArrayLike, topology: SymmetricTopology, side: str = "left") -> NDArray[np.float64]:
+    """Complete meshes seen from one side by reflecting that side about x = 0 (§6.4 (a)).
+
+    Parameters
+    ----------
+    shapes : (..., N, 3) float, mm, in the x = 0 frame
+        Only the observed side and the midline are used.
+    side : {"left", "right"}
+        The observed side.
+
+    Returns
+    -------
+    (..., N, 3) float: observed vertices unchanged, the other side the mirror image.
+    """
+    x = topology.check_vertices(shapes, "shapes").astype(float)
+    out = x.copy()
+    src, dst = (topology.left, topology.right) if side == "left" else (topology.right, topology.left)
+    if side not in ("left", "right"):
+        raise FittingError(f"side must be 'left' or 'right', got {side!r}")
+    out[..., dst, :] = x[..., src, :] * np.array([-1.0, 1.0, 1.0])
+    return out
+
+
+def _observed_rows(mask: NDArray[np.bool_], N: int) -> NDArray[np.bool_]:
+    m = np.asarray(mask, dtype=bool).ravel()
+    if m.size != N:
+        raise MeshInputError(f"the observed-vertex mask has {m.size} entries, the mesh has {N} vertices")
+    if not m.any():
+        raise FittingError("no vertex is observed; nothing to fit")
+    return np.repeat(m, 3)
+
+
+def complete_partial(basis: ModelBasis, shapes: ArrayLike, observed: ArrayLike) -> NDArray[np.float64]:
+    """Complete meshes from their observed vertices by a least-squares model fit (§6.4 (b)).
+
+    ``b = argmin || (mean + b @ components - x)[observed] ||^2``; returns
+    ``mean + b @ components`` everywhere, (K, N, 3) mm.
+    """
+    x = _as_stack(shapes, "shapes to complete", 1)
+    K, N, _ = x.shape
+    _check_basis(basis, N)
+    rows = _observed_rows(np.asarray(observed), N)
+    if basis.components.shape[0] > rows.sum():
+        raise FittingError(f"{basis.components.shape[0]} components cannot be fitted to {rows.sum()} observed values")
+    d = (x.reshape(K, 3 * N) - basis.mean)[:, rows].T
+    b, *_ = np.linalg.lstsq(basis.components[:, rows].T, d, rcond=None)
+    return (basis.mean + b.T @ basis.components).reshape(K, N, 3)
+
+
+def complete_two_step(basis: ModelBasis, shapes: ArrayLike, observed: ArrayLike | None = None) -> NDArray[np.float64]:
+    """Two-step symmetry-factored fit of §6.4 (c), also used for full fitting.
+
+    (i) the symmetric parameters by least squares on the observed vertices, (ii) the asymmetric
+    parameters by least squares on what the symmetric fit leaves. ``basis.n_sym`` tells which
+    rows are symmetric (see :func:`symmetry_factored_basis`).
+
+    Parameters
+    ----------
+    basis : ModelBasis with n_sym > 0 or a purely asymmetric part
+    shapes : (K, N, 3) float, mm, in the model frame
+    observed : (N,) bool, optional (default: every vertex)
+
+    Returns
+    -------
+    (K, N, 3) float, mm
+    """
+    x = _as_stack(shapes, "shapes to complete", 1)
+    K, N, _ = x.shape
+    _check_basis(basis, N)
+    rows = np.ones(3 * N, bool) if observed is None else _observed_rows(np.asarray(observed), N)
+    ps = basis.components[:basis.n_sym]
+    pa = basis.components[basis.n_sym:]
+    d = (x.reshape(K, 3 * N) - basis.mean)
+    fit = np.broadcast_to(basis.mean, d.shape).copy()
+    if ps.shape[0]:
+        bs, *_ = np.linalg.lstsq(ps[:, rows].T, d[:, rows].T, rcond=None)
+        step = bs.T @ ps
+        fit += step
+        d = d - step
+    if pa.shape[0]:
+        ba, *_ = np.linalg.lstsq(pa[:, rows].T, d[:, rows].T, rcond=None)
+        fit += ba.T @ pa
+    return fit.reshape(K, N, 3)
+
+
+def fit_shapes_two_step(basis: ModelBasis, shapes: ArrayLike) -> NDArray[np.float64]:
+    """Full-mesh two-step fit (symmetric, then asymmetric), (K, N, 3) mm."""
+    return complete_two_step(basis, shapes, None)
+
+
+# ----------------------------------------------------------------------------- scores + SVM
+def symmetry_factored_scores(model: Any, shapes: ArrayLike, symmetrised: ArrayLike,
+                             topology: SymmetricTopology) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Symmetric and asymmetric parameters of meshes (eq. 9-11).
+
+    ``b_sym = P_sym^T (x_sym - mean_sym)`` of the reduced symmetrised mesh and
+    ``b_asym = P_asym^T (x - T x_sym)``.
+
+    Returns
+    -------
+    b_sym : (K, ks) float, mm
+    b_asym : (K, ka) float, mm
+    """
+    x = _as_stack(shapes, "shapes", 1)
+    xs = _as_stack(symmetrised, "symmetrised shapes", 1)
+    if x.shape != xs.shape:
+        raise MeshInputError(f"symmetrised shapes {xs.shape} do not match the shapes {x.shape}")
+    red = topology.reduce(xs)
+    b_sym = (red - model.mean_sym_) @ np.asarray(model.components_sym_).T
+    asym = (x - topology.expand(red)).reshape(x.shape[0], -1)
+    b_asym = asym @ np.asarray(model.components_asym_).T
+    return b_sym, b_asym
+
+
+@dataclass
+class ClassificationResult:
+    """Cross-validated classification scores (Table 1), macro averages over classes.
+
+    Attributes
+    ----------
+    precision, recall, f_score, accuracy : float
+    confusion : (C, C) int, rows = true class
+    n_folds : int
+    """
+
+    precision: float
+    recall: float
+    f_score: float
+    accuracy: float
+    confusion: NDArray[np.int64]
+    n_folds: int
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        d["confusion"] = np.asarray(self.confusion).tolist()
+        return d
+
+
+def classify(features: ArrayLike, labels: ArrayLike, n_folds: int = 10, seed: int = 0,
+             C: float = 1.0) -> ClassificationResult:
+    """Linear SVM with stratified k-fold cross-validation (§6.5).
+
+    Features are standardised inside each training fold (``StandardScaler`` + ``LinearSVC``);
+    the predictions of all folds give macro-averaged precision, recall and F-score.
+
+    Parameters
+    ----------
+    features : (K, f) float
+        E.g. the first 10 PCA parameters of each subject.
+    labels : (K,) int
+        Class of each subject (age group).
+    n_folds : int
+    seed : int
+        Shuffling of the folds.
+
+    Raises
+    ------
+    FittingError
+        If the labels do not match the subjects or a class has fewer than ``n_folds`` members.
+    """
+    from sklearn.metrics import confusion_matrix, precision_recall_fscore_support
+    from sklearn.model_selection import StratifiedKFold, cross_val_predict
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+    from sklearn.svm import LinearSVC
+
+    X = np.asarray(features, dtype=float)
+    y = np.asarray(labels).ravel()
+    if X.ndim != 2:
+        raise FittingError(f"features must be a (subjects, features) table, got shape {X.shape}")
+    if y.size != X.shape[0]:
+        raise FittingError(f"{y.size} labels were given for {X.shape[0]} subjects; give one label per subject")
+    if not np.all(np.isfinite(X)):
+        raise FittingError("the features contain NaN or infinite values")
+    classes, counts = np.unique(y, return_counts=True)
+    if classes.size < 2:
+        raise FittingError("classification needs at least two classes")
+    if counts.min() < n_folds:
+        c = classes[np.argmin(counts)]
+        raise FittingError(
+            f"class {c} has only {counts.min()} subjects, fewer than the {n_folds} folds; "
+            "use fewer folds or more subjects")
+    clf = make_pipeline(StandardScaler(), LinearSVC(C=C, max_iter=20000))
+    cv = StratifiedKFold(n_splits=n_folds, shuffle=True, random_state=seed)
+    pred = cross_val_predict(clf, X, y, cv=cv)
+    p, r, f, _ = precision_recall_fscore_support(y, pred, average="macro", zero_division=0)
+    return ClassificationResult(float(p), float(r), float(f), float(np.mean(pred == y)),
+                                confusion_matrix(y, pred, labels=classes), int(n_folds))

@@ -1,0 +1,643 @@
+"""Linear shape models: PCA and the symmetry-factored model (paper §5.5).
+
+Both are scikit-learn style estimators: ``__init__`` stores the hyperparameters, ``fit``
+returns ``self``, fitted attributes end in ``_``. Meshes are ``(K, N, 3)`` stacks in mm;
+flat vectors are vertex-interleaved ``[x1, y1, z1, x2, ...]`` of length 3N.
+
+PCA is computed exactly through the K x K Gram matrix (K << 3N), in float64, with
+deterministic signs (the entry of largest magnitude of each component is positive, as
+scikit-learn's ``svd_flip``). Components whose eigenvalue is below ``RANK_RTOL`` times the
+total energy of the data are numerically zero and dropped, so ``n_components_`` can be lower
+than requested.
+
+Scores (coefficients) ``b`` are raw, in mm: ``x = mean + b @ components``. A score in SD units
+is ``b / sqrt(variance)``; :meth:`SymmetryFactoredModel.shape_from_sd` and
+:meth:`PCAModel.shape_from_sd` take those (slider values).
+
+The symmetry-factored model (eqs. 9-14):
+
+* symmetric PCA, centred, on the reduced vectors ``x_sym = topology.reduce(symmetrised)``
+  (length R = 3M + 2S): ``mean_sym_``, ``components_sym_`` (orthonormal in R^R),
+  ``variance_sym_`` (ddof = 1);
+* asymmetric PCA, **not centred**, of ``D_asym,i = x_i - T x_sym,i`` (eq. 10):
+  ``components_asym_`` (orthonormal in R^3N), ``variance_asym_ = sum_i b_i^2 / (K - 1)``
+  (the second moment, so the first asymmetric mode carries the directional asymmetry);
+* combined (eq. 12-14): ``mean_ = T mean_sym_`` and ``components_`` rows ``T p_sym,i`` then
+  ``p_asym,j``, ``variance_`` the two variance vectors. The rows ``T p_sym,i`` are **not unit
+  norm** in full space (``||T p||^2 = sum(reduced_weights * p^2)``, between 1 and 2) and are
+  orthogonal only up to the midline weighting; ``variance_full_`` is the full-space variance
+  each mode contributes, ``variance_ * ||row||^2``. Fitting (``fit_shape``) solves the normal
+  equations of the actual rows, so it is exact whatever their norms.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from . import fitting
+from .errors import FittingError, MeshInputError
+from .topology import SymmetricTopology
+
+__all__ = ["PCAModel", "SymmetryFactoredModel", "gram_pca", "RANK_RTOL"]
+
+#: Eigenvalues below this fraction of the total energy of the data are treated as zero.
+RANK_RTOL = 1e-10
+
+
+# ---------------------------------------------------------------------- helpers
+def gram_pca(
+    data: NDArray[np.float64],
+    center: bool = True,
+    n_components: int | None = None,
+    energy_ref: float | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], float]:
+    """Exact PCA of K row vectors through the K x K Gram matrix.
+
+    Parameters
+    ----------
+    data : (K, D) float
+        One sample per row.
+    center : bool
+        Subtract the mean row first (False: PCA of the second-moment matrix).
+    n_components : int, optional
+        Keep at most this many components.
+    energy_ref : float, optional
+        Energy (sum of squares) that sets the rank threshold, default that of the (centred)
+        data; components with eigenvalue <= ``RANK_RTOL * energy_ref`` are dropped.
+
+    Returns
+    -------
+    mean : (D,) float64
+        Zero when ``center`` is False.
+    components : (k, D) float64
+        Orthonormal rows, signs fixed (largest-|value| entry positive).
+    eigenvalues : (k,) float64
+        Eigenvalues of the Gram matrix, descending (``variance * (K - 1)``).
+    energy : float
+        Sum of squares of the (centred) data, the trace of the Gram matrix.
+    """
+    x = np.asarray(data, dtype=np.float64)
+    n = x.shape[0]
+    if center:
+        mean = x.mean(axis=0)
+        x = x - mean
+    else:
+        mean = np.zeros(x.shape[1])
+    gram = x @ x.T
+    data_energy = float(np.trace(gram))
+    energy = data_energy if energy_ref is None else float(energy_ref)
+    w, u = np.linalg.eigh(gram)
+    w, u = w[::-1], u[:, ::-1]
+    keep = int(np.sum(w > RANK_RTOL * energy)) if energy > 0 else 0
+    keep = min(keep, n - 1 if center else n)
+    if n_components is not None:
+        keep = min(keep, int(n_components))
+    w, u = w[:keep], u[:, :keep]
+    comps = u.T @ x
+    comps /= np.sqrt(w)[:, None]
+    if keep:
+        big = np.argmax(np.abs(comps), axis=1)
+        signs = np.sign(comps[np.arange(keep), big])
+        comps *= signs[:, None]
+    return mean, comps, w, data_energy
+
+
+def _check_n(value: int | None, name: str) -> None:
+    if value is not None and (int(value) != value or value < 0):
+        raise FittingError(f"{name} must be None or a non-negative whole number, got {value!r}")
+
+
+def _check_stack(shapes: ArrayLike, n_vertices: int | None = None, what: str = "the training meshes") -> NDArray[np.float64]:
+    x = np.asarray(shapes)
+    if x.dtype.kind not in "fiu":
+        raise MeshInputError(f"{what} must hold numbers, got dtype {x.dtype}")
+    if x.ndim != 3 or x.shape[2] != 3:
+        raise MeshInputError(f"{what} must be a (K, N, 3) stack of vertex arrays, got shape {x.shape}")
+    if n_vertices is not None and x.shape[1] != n_vertices:
+        raise MeshInputError(f"{what} have {x.shape[1]} vertices; the model has {n_vertices}")
+    if x.shape[0] < 2:
+        raise FittingError(f"a shape model needs at least 2 training meshes, got {x.shape[0]}")
+    x = x.astype(np.float64, copy=False)
+    finite = np.isfinite(x).all(axis=(1, 2))
+    if not finite.all():
+        raise MeshInputError(
+            f"training mesh {int(np.flatnonzero(~finite)[0])} has non-finite (NaN or infinite) coordinates"
+        )
+    return x
+
+
+def _check_faces(faces: ArrayLike | None, n_vertices: int) -> NDArray[np.int64] | None:
+    if faces is None:
+        return None
+    f = np.asarray(faces)
+    if f.dtype.kind not in "iu" or f.ndim != 2 or f.shape[1] != 3:
+        raise MeshInputError(f"faces must be an (F, 3) integer array of triangles, got shape {f.shape}")
+    if f.size and (f.min() < 0 or f.max() >= n_vertices):
+        raise MeshInputError(f"a face names a vertex outside 0..{n_vertices - 1}")
+    return f.astype(np.int64, copy=True)
+
+
+def _as_meshes(shapes: ArrayLike, n_vertices: int, what: str) -> tuple[NDArray[np.float64], bool]:
+    """(K, N, 3) float64 and whether the input was a single (N, 3) mesh."""
+    x = np.asarray(shapes)
+    single = x.ndim == 2
+    if single:
+        x = x[None]
+    if x.dtype.kind not in "fiu" or x.ndim != 3 or x.shape[1:] != (n_vertices, 3):
+        raise MeshInputError(f"{what} has shape {np.shape(shapes)}; ({n_vertices}, 3) or (K, {n_vertices}, 3) is needed")
+    x = x.astype(np.float64, copy=False)
+    if not np.all(np.isfinite(x)):
+        raise MeshInputError(f"{what} has non-finite (NaN or infinite) coordinates")
+    return x, single
+
+
+def _scores(b: ArrayLike | None, k: int, what: str) -> NDArray[np.float64]:
+    """Scores as (..., k), zero-padded when fewer than k are given."""
+    if b is None:
+        return np.zeros(k)
+    a = np.asarray(b, dtype=np.float64)
+    if a.ndim == 0 or a.shape[-1] > k:
+        raise FittingError(f"got {a.shape[-1] if a.ndim else 'a scalar'} {what} scores; the model has {k} modes")
+    if a.shape[-1] < k:
+        a = np.concatenate([a, np.zeros(a.shape[:-1] + (k - a.shape[-1],))], axis=-1)
+    if not np.all(np.isfinite(a)):
+        raise FittingError(f"the {what} scores are not all finite")
+    return a
+
+
+class _Fitted:
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "n_samples_"):
+            raise FittingError(f"this {type(self).__name__} is not fitted yet; call fit(shapes) first")
+
+
+# ---------------------------------------------------------------------- PCA model
+class PCAModel(_Fitted):
+    """Standard linear PCA shape model of meshes in correspondence.
+
+    Parameters
+    ----------
+    n_components : int, optional
+        Keep at most this many components (default: all, at most K - 1).
+
+    Attributes
+    ----------
+    mean_ : (3N,) float64, mm
+    components_ : (k, 3N) float64
+        Orthonormal rows, deterministic signs.
+    explained_variance_ : (k,) float64, mm^2
+        Variance of the scores (ddof = 1).
+    explained_variance_ratio_ : (k,) float64
+        Share of ``total_variance_``.
+    total_variance_ : float, mm^2
+        Sum over all 3N coordinates of the training variance (ddof = 1).
+    n_components_, n_samples_, n_vertices_ : int
+    faces_ : (F, 3) int64 or None
+    """
+
+    kind = "pca"
+
+    def __init__(self, n_components: int | None = None) -> None:
+        self.n_components = n_components
+
+    def fit(self, shapes: ArrayLike, faces: ArrayLike | None = None) -> "PCAModel":
+        """Fit the model.
+
+        Parameters
+        ----------
+        shapes : (K, N, 3) float, mm
+            Aligned training meshes, K >= 2.
+        faces : (F, 3) int, optional
+            Stored as ``faces_`` for display and export.
+
+        Returns
+        -------
+        self
+        """
+        _check_n(self.n_components, "n_components")
+        x = _check_stack(shapes)
+        k, n, _ = x.shape
+        f = _check_faces(faces, n)
+        mean, comps, w, energy = gram_pca(x.reshape(k, 3 * n), center=True, n_components=self.n_components)
+        total = energy / (k - 1)
+        self._set_fitted(mean, comps, w / (k - 1), total, k, f)
+        return self
+
+    def _set_fitted(self, mean, components, variance, total_variance, n_samples, faces) -> None:
+        self.mean_ = np.asarray(mean, dtype=np.float64)
+        self.components_ = np.asarray(components, dtype=np.float64)
+        self.explained_variance_ = np.asarray(variance, dtype=np.float64)
+        self.total_variance_ = float(total_variance)
+        self.explained_variance_ratio_ = (
+            self.explained_variance_ / self.total_variance_ if self.total_variance_ > 0
+            else np.zeros_like(self.explained_variance_)
+        )
+        self.n_components_ = int(self.components_.shape[0])
+        self.n_vertices_ = int(self.mean_.size // 3)
+        self.faces_ = None if faces is None else np.asarray(faces, dtype=np.int64)
+        self.n_samples_ = int(n_samples)
+
+    # -- scores and shapes
+    def transform(self, shapes: ArrayLike) -> NDArray[np.float64]:
+        """Raw scores (mm) of meshes: orthogonal projection onto the components.
+
+        Parameters
+        ----------
+        shapes : (N, 3) or (K, N, 3) float, mm
+
+        Returns
+        -------
+        (k,) or (K, k) float64
+        """
+        self._check_fitted()
+        x, single = _as_meshes(shapes, self.n_vertices_, "the mesh to project")
+        b = (x.reshape(x.shape[0], -1) - self.mean_) @ self.components_.T
+        return b[0] if single else b
+
+    def inverse_transform(self, scores: ArrayLike) -> NDArray[np.float64]:
+        """Meshes from raw scores: ``mean_ + scores @ components_``.
+
+        Parameters
+        ----------
+        scores : (k,) or (K, k) float, mm (fewer than k: the rest are zero)
+
+        Returns
+        -------
+        (N, 3) or (K, N, 3) float64, mm
+        """
+        self._check_fitted()
+        b = _scores(scores, self.n_components_, "PCA")
+        return fitting.reconstruct_linear(self.mean_, self.components_, b)
+
+    reconstruct = inverse_transform
+    shape_from_scores = inverse_transform
+
+    def shape_from_sd(self, sd: ArrayLike) -> NDArray[np.float64]:
+        """Mesh(es) from scores in SD units (slider values), (k,) or (K, k)."""
+        self._check_fitted()
+        a = _scores(sd, self.n_components_, "PCA")
+        return self.inverse_transform(a * np.sqrt(self.explained_variance_))
+
+    def mode_shape(self, i: int, k_sd: float) -> NDArray[np.float64]:
+        """``mean + k_sd * sqrt(variance_i) * component_i`` as an (N, 3) mesh, mm."""
+        self._check_fitted()
+        if not 0 <= int(i) < self.n_components_:
+            raise FittingError(f"mode {i} does not exist; the model has {self.n_components_} modes")
+        x = self.mean_ + float(k_sd) * np.sqrt(self.explained_variance_[i]) * self.components_[i]
+        return x.reshape(self.n_vertices_, 3)
+
+    def sample(self, n: int, rng: np.random.Generator | int | None = None) -> NDArray[np.float64]:
+        """``n`` random meshes, scores ~ N(0, explained_variance_), (n, N, 3) mm."""
+        self._check_fitted()
+        g = np.random.default_rng(rng)
+        b = g.standard_normal((int(n), self.n_components_)) * np.sqrt(self.explained_variance_)
+        return fitting.reconstruct_linear(self.mean_, self.components_, b)
+
+    # -- fitting
+    def fit_shape(
+        self, target: ArrayLike, regularisation: float = 0.0, vertex_mask: ArrayLike | None = None
+    ) -> NDArray[np.float64]:
+        """Least-squares raw scores of a target mesh; see :func:`fitting.fit_linear`.
+
+        Parameters
+        ----------
+        target : (N, 3) or (K, N, 3) float, mm (unobserved vertices may be NaN)
+        regularisation : float, mm^2 (sigma^2 of the prior)
+        vertex_mask : (N,) bool or (m,) int, optional
+
+        Returns
+        -------
+        (k,) or (K, k) float64; ``inverse_transform`` gives the fitted mesh.
+        """
+        self._check_fitted()
+        return fitting.fit_linear(
+            self.mean_, self.components_, target, vertex_mask, regularisation, self.explained_variance_
+        )
+
+    def __repr__(self) -> str:
+        fitted = f", n_components_={self.n_components_}, n_samples_={self.n_samples_}" if hasattr(self, "n_samples_") else ""
+        return f"PCAModel(n_components={self.n_components!r}{fitted})"
+
+
+# ---------------------------------------------------------------------- symmetry-factored model
+class SymmetryFactoredModel(_Fitted):
+    """Symmetry-factored linear shape model (§5.5, eqs. 9-14).
+
+    Parameters
+    ----------
+    topology : SymmetricTopology
+        Symmetric topology of the meshes.
+    n_sym, n_asym : int, optional
+        Keep at most this many symmetric / asymmetric modes (default: all).
+
+    Attributes
+    ----------
+    mean_sym_ : (R,) float64, mm
+        Mean of the reduced symmetric vectors, R = 3M + 2S.
+    components_sym_ : (ks, R) float64
+        Orthonormal in reduced space.
+    variance_sym_ : (ks,) float64, mm^2 (ddof = 1)
+    components_asym_ : (ka, 3N) float64
+        Orthonormal in full space.
+    variance_asym_ : (ka,) float64, mm^2
+        Uncentred: ``sum_i b_i^2 / (K - 1)``.
+    mean_ : (3N,) float64
+        ``T mean_sym_`` (eq. 13).
+    components_ : (ks + ka, 3N) float64
+        Rows ``T p_sym,i`` then ``p_asym,j`` (eq. 14); computed on first access.
+    variance_ : (ks + ka,) float64
+        ``[variance_sym_, variance_asym_]``: variance of the raw scores.
+    variance_full_ : (ks + ka,) float64, mm^2
+        Full-space variance of each mode, ``variance_ * ||components_ row||^2``.
+    total_variance_ : float, mm^2
+        ``sum_i ||x_i - mean_||^2 / (K - 1)`` of the training meshes.
+    n_sym_, n_asym_, n_samples_, n_vertices_ : int
+    faces_ : (F, 3) int64 or None
+    """
+
+    kind = "symmetry_factored"
+
+    def __init__(self, topology: SymmetricTopology, n_sym: int | None = None, n_asym: int | None = None) -> None:
+        self.topology = topology
+        self.n_sym = n_sym
+        self.n_asym = n_asym
+
+    def fit(
+        self,
+        shapes: ArrayLike,
+        symmetrised: ArrayLike | None = None,
+        faces: ArrayLike | None = None,
+    ) -> "SymmetryFactoredModel":
+        """Fit the symmetric and asymmetric PCA models.
+
+        Parameters
+        ----------
+        shapes : (K, N, 3) float, mm
+            Training meshes aligned to x = 0 (and SGPA-aligned), K >= 2.
+        symmetrised : (K, N, 3) float, mm, optional
+            Their exactly symmetric versions (``Symmetriser.symmetrise_many``); default the
+            left-right average ``topology.symmetric_part(shapes)``.
+        faces : (F, 3) int, optional
+
+        Returns
+        -------
+        self
+
+        Raises
+        ------
+        MeshInputError
+            Mis-shaped or non-finite meshes, or ``symmetrised`` meshes that are not symmetric
+            about x = 0 (to 1e-6 mm).
+        FittingError
+            Fewer than two meshes, bad ``n_sym`` / ``n_asym``.
+        """
+        if not isinstance(self.topology, SymmetricTopology):
+            raise FittingError("SymmetryFactoredModel needs a SymmetricTopology as its topology")
+        _check_n(self.n_sym, "n_sym")
+        _check_n(self.n_asym, "n_asym")
+        topo = self.topology
+        x = _check_stack(shapes, topo.n_vertices)
+        k, n, _ = x.shape
+        f = _check_faces(faces, n)
+        if symmetrised is None:
+            sym = topo.symmetric_part(x)
+        else:
+            sym = _check_stack(symmetrised, n, "the symmetrised meshes")
+            if sym.shape != x.shape:
+                raise MeshInputError(
+                    f"got {sym.shape[0]} symmetrised meshes for {k} training meshes; one each is needed"
+                )
+            dev = np.abs(topo.reflect(sym) - sym).max(axis=(1, 2))
+            if np.any(dev > 1e-6):
+                i = int(np.argmax(dev))
+                raise MeshInputError(
+                    f"symmetrised mesh {i} is not symmetric about x = 0 (off by {dev[i]:.3g} mm); "
+                    "pass the output of the symmetriser, aligned to x = 0"
+                )
+        xs = topo.reduce(sym)
+        del sym
+        flat = x.reshape(k, 3 * n)
+        sq = float(np.einsum("ij,ij->", flat, flat))
+        col_sum = flat.sum(axis=0)
+        energy = max(sq - float(col_sum @ col_sum) / k, 0.0)
+        mean_sym, comps_sym, w_sym, _ = gram_pca(xs, center=True, n_components=self.n_sym, energy_ref=energy)
+        d_asym = flat - topo.expand(xs).reshape(k, 3 * n)
+        _, comps_asym, w_asym, _ = gram_pca(d_asym, center=False, n_components=self.n_asym, energy_ref=energy)
+        del d_asym
+        mean_full = topo.expand(mean_sym).reshape(3 * n)
+        total = max(sq - 2.0 * float(mean_full @ col_sum) + k * float(mean_full @ mean_full), 0.0) / (k - 1)
+        self._set_fitted(mean_sym, comps_sym, w_sym / (k - 1), comps_asym, w_asym / (k - 1), total, k, f)
+        return self
+
+    def _set_fitted(
+        self, mean_sym, components_sym, variance_sym, components_asym, variance_asym,
+        total_variance, n_samples, faces,
+    ) -> None:
+        topo = self.topology
+        self.mean_sym_ = np.asarray(mean_sym, dtype=np.float64)
+        self.components_sym_ = np.asarray(components_sym, dtype=np.float64).reshape(-1, topo.n_reduced)
+        self.variance_sym_ = np.asarray(variance_sym, dtype=np.float64)
+        self.components_asym_ = np.asarray(components_asym, dtype=np.float64).reshape(-1, 3 * topo.n_vertices)
+        self.variance_asym_ = np.asarray(variance_asym, dtype=np.float64)
+        self.n_sym_ = int(self.components_sym_.shape[0])
+        self.n_asym_ = int(self.components_asym_.shape[0])
+        self.n_vertices_ = int(topo.n_vertices)
+        self.mean_ = topo.expand(self.mean_sym_).reshape(3 * topo.n_vertices)
+        self.variance_ = np.concatenate([self.variance_sym_, self.variance_asym_])
+        sym_norm2 = self.components_sym_ ** 2 @ topo.reduced_weights()
+        self.variance_full_ = self.variance_ * np.concatenate([sym_norm2, np.ones(self.n_asym_)])
+        self.total_variance_ = float(total_variance)
+        self.faces_ = None if faces is None else np.asarray(faces, dtype=np.int64)
+        self._components_cache = None
+        self.n_samples_ = int(n_samples)
+
+    @property
+    def n_components_(self) -> int:
+        """ks + ka."""
+        self._check_fitted()
+        return self.n_sym_ + self.n_asym_
+
+    @property
+    def components_sym_full_(self) -> NDArray[np.float64]:
+        """(ks, 3N) the symmetric rows ``T p_sym,i`` in full space (first rows of components_)."""
+        return self.components_[: self.n_sym_]
+
+    @property
+    def components_(self) -> NDArray[np.float64]:
+        """(ks + ka, 3N) combined basis P of eq. (14); the first ks rows are not unit norm."""
+        self._check_fitted()
+        if self._components_cache is None:
+            comb = np.empty((self.n_sym_ + self.n_asym_, 3 * self.n_vertices_))
+            if self.n_sym_:
+                comb[: self.n_sym_] = self.topology.expand_basis(self.components_sym_)
+            comb[self.n_sym_:] = self.components_asym_
+            comb.setflags(write=False)
+            self._components_cache = comb
+        return self._components_cache
+
+    # -- scores and shapes
+    def transform(self, shapes: ArrayLike, symmetrised: ArrayLike | None = None) -> NDArray[np.float64]:
+        """Raw scores by the model's own decomposition (how the training scores arise).
+
+        ``b_sym = (reduce(symmetrised) - mean_sym_) @ components_sym_.T`` and
+        ``b_asym = (x - T reduce(symmetrised)) @ components_asym_.T``; the symmetrised mesh
+        defaults to the left-right average. For a least-squares fit use :meth:`fit_shape`.
+
+        Parameters
+        ----------
+        shapes : (N, 3) or (K, N, 3) float, mm, aligned like the training meshes
+        symmetrised : same shape, optional
+
+        Returns
+        -------
+        (ks + ka,) or (K, ks + ka) float64: ``[b_sym, b_asym]``.
+        """
+        self._check_fitted()
+        topo = self.topology
+        x, single = _as_meshes(shapes, self.n_vertices_, "the mesh to project")
+        if symmetrised is None:
+            sym = topo.symmetric_part(x)
+        else:
+            sym, _ = _as_meshes(symmetrised, self.n_vertices_, "the symmetrised mesh")
+            if sym.shape != x.shape:
+                raise MeshInputError("shapes and symmetrised must have the same shape")
+        xs = topo.reduce(sym)
+        b_sym = (xs - self.mean_sym_) @ self.components_sym_.T
+        d = (x - topo.expand(xs)).reshape(x.shape[0], -1)
+        b = np.concatenate([b_sym, d @ self.components_asym_.T], axis=1)
+        return b[0] if single else b
+
+    def shape_from_scores(self, b_sym: ArrayLike | None = None, b_asym: ArrayLike | None = None) -> NDArray[np.float64]:
+        """Mesh(es) from raw scores (eq. 11): ``T(mean_sym_ + P_sym b_sym) + P_asym b_asym``.
+
+        Parameters
+        ----------
+        b_sym : (ks',) or (K, ks') float, mm, ks' <= ks (missing trailing scores are 0)
+        b_asym : (ka',) or (K, ka') float, mm, ka' <= ka
+
+        Returns
+        -------
+        (N, 3) or (K, N, 3) float64, mm. With ``b_asym`` zero the mesh is exactly symmetric.
+        """
+        self._check_fitted()
+        bs = _scores(b_sym, self.n_sym_, "symmetric")
+        ba = _scores(b_asym, self.n_asym_, "asymmetric")
+        lead = np.broadcast_shapes(bs.shape[:-1], ba.shape[:-1])
+        out = self.topology.expand(self.mean_sym_ + bs @ self.components_sym_)
+        out = np.broadcast_to(out, lead + out.shape[-2:]).copy()
+        if self.n_asym_:
+            out += (ba @ self.components_asym_).reshape(ba.shape[:-1] + (self.n_vertices_, 3))
+        return out
+
+    def shape_from_sd(self, sd_sym: ArrayLike | None = None, sd_asym: ArrayLike | None = None) -> NDArray[np.float64]:
+        """Like :meth:`shape_from_scores` with scores in SD units (slider values)."""
+        self._check_fitted()
+        bs = _scores(sd_sym, self.n_sym_, "symmetric") * np.sqrt(self.variance_sym_)
+        ba = _scores(sd_asym, self.n_asym_, "asymmetric") * np.sqrt(self.variance_asym_)
+        return self.shape_from_scores(bs, ba)
+
+    def inverse_transform(self, scores: ArrayLike) -> NDArray[np.float64]:
+        """Mesh(es) from combined raw scores ``[b_sym, b_asym]``, (ks + ka,) or (K, ks + ka)."""
+        self._check_fitted()
+        b = np.asarray(scores, dtype=np.float64)
+        if b.ndim == 0 or b.shape[-1] != self.n_components_:
+            raise FittingError(f"got scores of shape {b.shape}; the model has {self.n_components_} modes")
+        return self.shape_from_scores(b[..., : self.n_sym_], b[..., self.n_sym_:])
+
+    reconstruct = inverse_transform
+
+    def mode_shape(self, kind: str, i: int, k_sd: float) -> NDArray[np.float64]:
+        """Mean +- ``k_sd`` SD along one mode, (N, 3) mm (Fig. 1).
+
+        ``kind="sym"``: ``T(mean_sym_ + k_sd sqrt(variance_sym_[i]) p_sym,i)``, exactly symmetric.
+        ``kind="asym"``: ``mean_ + k_sd sqrt(variance_asym_[i]) p_asym,i`` (the symmetric mean
+        plus the asymmetric variation, as in §6.1).
+        """
+        self._check_fitted()
+        if kind not in ("sym", "asym"):
+            raise FittingError(f"kind must be 'sym' or 'asym', got {kind!r}")
+        n = self.n_sym_ if kind == "sym" else self.n_asym_
+        if not 0 <= int(i) < n:
+            raise FittingError(f"{kind} mode {i} does not exist; the model has {n} {kind} modes")
+        b = np.zeros(n)
+        var = self.variance_sym_ if kind == "sym" else self.variance_asym_
+        b[int(i)] = float(k_sd) * np.sqrt(var[int(i)])
+        return self.shape_from_scores(b_sym=b) if kind == "sym" else self.shape_from_scores(b_asym=b)
+
+    def sample(self, n: int, rng: np.random.Generator | int | None = None) -> NDArray[np.float64]:
+        """``n`` random meshes, (n, N, 3) mm, scores ~ N(0, variance_).
+
+        The asymmetric scores are drawn with zero mean and the uncentred variance, as the
+        paper's model does.
+        """
+        self._check_fitted()
+        g = np.random.default_rng(rng)
+        bs = g.standard_normal((int(n), self.n_sym_)) * np.sqrt(self.variance_sym_)
+        ba = g.standard_normal((int(n), self.n_asym_)) * np.sqrt(self.variance_asym_)
+        return self.shape_from_scores(bs, ba)
+
+    # -- fitting
+    def fit_shape(
+        self, target: ArrayLike, regularisation: float = 0.0, vertex_mask: ArrayLike | None = None
+    ) -> NDArray[np.float64]:
+        """Joint least-squares raw scores ``[b_sym, b_asym]`` of eq. (12) for a target mesh.
+
+        See :func:`fitting.fit_linear`; the prior uses ``variance_``. For a partial
+        observation (e.g. half a head) use :meth:`fit_partial`.
+
+        Returns
+        -------
+        (ks + ka,) or (K, ks + ka) float64
+        """
+        self._check_fitted()
+        return fitting.fit_linear(self.mean_, self.components_, target, vertex_mask, regularisation, self.variance_)
+
+    def fit_partial(
+        self, target: ArrayLike, vertex_mask: ArrayLike | None, regularisation: float = 0.0
+    ) -> NDArray[np.float64]:
+        """Two-step fit of §6.4 on the observed vertices: symmetric first, then asymmetric.
+
+        Parameters
+        ----------
+        target : (N, 3) or (K, N, 3) float, mm; unobserved vertices may be NaN
+        vertex_mask : (N,) bool or (m,) int, e.g. ``fitting.half_head_mask(topology)``
+        regularisation : float, mm^2
+
+        Returns
+        -------
+        (ks + ka,) or (K, ks + ka) float64: ``[b_sym, b_asym]``; ``inverse_transform`` gives
+        the completed mesh.
+        """
+        self._check_fitted()
+        comps = self.components_
+        bs, ba = fitting.fit_two_step(
+            self.mean_, comps[: self.n_sym_], comps[self.n_sym_:], target, vertex_mask,
+            regularisation, self.variance_sym_, self.variance_asym_,
+        )
+        return np.concatenate([bs, ba], axis=-1)
+
+    def __repr__(self) -> str:
+        fitted = (
+            f", n_sym_={self.n_sym_}, n_asym_={self.n_asym_}, n_samples_={self.n_samples_}"
+            if hasattr(self, "n_samples_") else ""
+        )
+        return f"SymmetryFactoredModel({self.topology!r}, n_sym={self.n_sym!r}, n_asym={self.n_asym!r}{fitted})"
+
+
+def model_arrays(model: Any) -> dict:
+    """Internal: the arrays that define a fitted model (used by :mod:`modelfile`)."""
+    model._check_fitted()
+    if isinstance(model, PCAModel):
+        return {
+            "mean": model.mean_, "components": model.components_,
+            "explained_variance": model.explained_variance_,
+            "total_variance": np.array(model.total_variance_),
+        }
+    return {
+        "mean_sym": model.mean_sym_, "components_sym": model.components_sym_,
+        "variance_sym": model.variance_sym_, "components_asym": model.components_asym_,
+        "variance_asym": model.variance_asym_, "total_variance": np.array(model.total_variance_),
+    }

@@ -1,0 +1,689 @@
+"""Symmetrisation of a mesh with symmetric topology (paper §5.3, eq. 4-5).
+
+Given a mesh ``X`` (N, 3) in mm whose symmetry plane is already x = 0 (see
+:mod:`symfactor_core.alignment`), find the exactly symmetric mesh ``T x_sym`` (eq. 1) that
+minimises a distortion ``||M_a T x_sym - M_b x||^2``. Three choices of operator:
+
+``"euclidean"``
+    ``M_a = M_b = I``: the left-right average ``(X + X*) / 2``
+    (:meth:`SymmetricTopology.symmetric_part`), closed form and vectorised over a stack.
+    The moment rows of eq. (5) are *not* appended here: with ``M = I`` there is no
+    translational ambiguity to resolve and they would bias the average.
+``"laplacian"``
+    ``M_a = M_b = L`` applied to each coordinate (``vec(L X) = M vec(X)``), L the cotangent
+    Laplacian of the *input* mesh (or of a template, see below). This is eq. (4) exactly.
+    ``L 1 = 0``, so the solution is defined up to a y, z translation (one per connected
+    component of the mesh-plus-mirror graph; for a mesh component that is not its own mirror
+    image also an x shift of the pair). Eq. (5) resolves it with the zeroth-moment rows; we
+    resolve it equivalently by grounding one unknown per null vector, then choose the null
+    component that is closest to the input in the Euclidean sense. For a connected mesh this
+    means: **the output is translated so that its y, z centroid equals the input's** (the
+    Euclidean output satisfies the same convention). The paper's convention (sum of the
+    reduced y, z = 0) differs from ours by a pure y, z translation.
+``"regularised"``
+    The stacked operator ``M = [L; sqrt(w) I]``: minimises ``||L (Y - X)||^2 + w ||Y - X||^2``
+    over symmetric ``Y``. Pure Laplacian symmetrisation of an open head mesh is badly
+    conditioned (low-frequency bends are almost free in ``||L d||``) and drifts several mm
+    from the input; a small identity term pins those frequencies. ``L`` is symmetric, so the
+    y, z centroid of the output equals the input's with no extra step.
+
+Both the x system and the (shared) y, z system are solved separately: the unknowns are the
+x of the left vertices (right x = -left x, midline x = 0) and the y, z of left + midline
+vertices (right = left), about 5.7k each at paper scale, and y and z share one matrix. The
+normal equations ``B^T B`` (``B = L T`` folded by columns) are SPD after grounding and are
+factorised by CHOLMOD when scikit-sparse is installed (symbolic analysis done once per
+sparsity pattern and reused), otherwise by SuperLU in symmetric mode with a minimum-degree
+ordering (pure scipy). No 3N x 3N matrix is ever formed.
+
+``laplacian="per_mesh"`` (default) uses the exact L of each input mesh and factorises per
+mesh. ``laplacian="template"`` computes L once on a template mesh and factorises once; every
+mesh is then a pair of triangular solves (and a stack is solved with all right-hand sides at
+once).
+
+Measured choice of the regularisation weight ``w`` (``DEFAULT_WEIGHT``): one generated subject
+of ict_head (neutral + 100 identity modes, N(0, 1) weights, seed 0, 11,248 vertices), per-mesh
+L; ``drift`` is the rms distance output - input (mm), ``||L d||`` the Frobenius norm of
+``L (output - input)`` (mm), and ``asym`` the rms of the input's antisymmetric part
+(1.29 mm here: the distance of the Euclidean average):
+
+=========== ============ =========== ===================================================
+w           drift (mm)   ||L d||     note
+=========== ============ =========== ===================================================
+0 (Lapl.)   6.98         18.76       pure eq. (4): drifts far from the input
+1e-4        2.22         18.92
+1e-3        1.54         19.08
+1e-2        1.34         19.20       default: 4% above the Euclidean drift, keeps most
+                                     of the bending gain at high frequencies
+1e-1        1.30         19.24
+1           1.29         19.26
+euclidean   1.29         19.26       left-right average
+=========== ============ =========== ===================================================
+
+(``python bench/bench_symmetrise.py --weights``; the table is reproduced by that command.)
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Callable, Literal
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from numpy.typing import ArrayLike, NDArray
+from scipy.sparse.csgraph import connected_components
+
+from .errors import Cancelled, MeshInputError
+from .topology import SymmetricTopology
+
+__all__ = [
+    "cotangent_laplacian",
+    "Symmetriser",
+    "symmetrise",
+    "METHODS",
+    "DEFAULT_WEIGHT",
+    "HAVE_CHOLMOD",
+]
+
+METHODS = ("euclidean", "laplacian", "regularised")
+
+#: Default weight w of the identity term of the "regularised" method (dimensionless: the
+#: cotangent Laplacian maps mm to mm). Measured, see the module docstring.
+DEFAULT_WEIGHT = 1e-2
+
+try:  # optional accelerator
+    from sksparse.cholmod import analyze as _cholmod_analyze
+
+    HAVE_CHOLMOD = True
+except Exception:  # pragma: no cover - depends on the machine
+    _cholmod_analyze = None
+    HAVE_CHOLMOD = False
+
+ProgressFn = Callable[[int, int], None]
+CancelFn = Callable[[], bool]
+
+
+# ---------------------------------------------------------------------------------- Laplacian
+def _check_faces(faces: ArrayLike, n_vertices: int, what: str = "mesh") -> NDArray[np.int64]:
+    f = np.asarray(faces)
+    if f.ndim != 2 or f.shape[1] != 3:
+        raise MeshInputError(
+            f"{what}: faces must be an (F, 3) array of triangles, got shape {f.shape}"
+            + ("; split quads into triangles first" if f.ndim == 2 and f.shape[1] == 4 else "")
+        )
+    if f.shape[0] == 0:
+        raise MeshInputError(f"{what}: the mesh has no faces")
+    if f.dtype.kind not in "iu":
+        if f.dtype.kind == "f" and np.all(np.mod(f, 1) == 0):
+            f = f.astype(np.int64)
+        else:
+            raise MeshInputError(f"{what}: face indices must be integers, got dtype {f.dtype}")
+    f = f.astype(np.int64, copy=False)
+    if f.min() < 0 or f.max() >= n_vertices:
+        raise MeshInputError(
+            f"{what}: a face refers to vertex {int(f.max() if f.max() >= n_vertices else f.min())},"
+            f" outside 0..{n_vertices - 1}"
+        )
+    return f
+
+
+def _check_vertices_plain(vertices: ArrayLike, what: str = "mesh") -> NDArray[np.float64]:
+    v = np.asarray(vertices)
+    if v.dtype.kind not in "fiu":
+        raise MeshInputError(f"{what}: vertex coordinates must be numbers, got dtype {v.dtype}")
+    if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] == 0:
+        raise MeshInputError(f"{what}: vertices must be an (N, 3) array, got shape {v.shape}")
+    v = v.astype(np.float64, copy=False)
+    if not np.all(np.isfinite(v)):
+        raise MeshInputError(f"{what} has non-finite (NaN or infinite) coordinates")
+    return v
+
+
+class _LaplacianPattern:
+    """Fixed CSR sparsity pattern of the cotangent Laplacian of one face array.
+
+    Every mesh with these faces gets its L with exactly the same ``indptr`` / ``indices``
+    (entries are never dropped), so factorisation analyses can be reused.
+    """
+
+    def __init__(self, faces: NDArray[np.int64], n_vertices: int) -> None:
+        f = faces
+        # edge (j, k) opposite corner i, for the three corners of each face
+        i_ = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
+        j_ = np.concatenate([f[:, 2], f[:, 0], f[:, 1]])
+        ar = np.arange(n_vertices)
+        rows = np.concatenate([i_, j_, i_, j_, ar])
+        cols = np.concatenate([j_, i_, i_, j_, ar])
+        key = rows * n_vertices + cols
+        uniq, slot = np.unique(key, return_inverse=True)
+        self.n = n_vertices
+        self.n_faces = f.shape[0]
+        self.slot = slot
+        self.nnz = uniq.size
+        r = uniq // n_vertices
+        self.indices = (uniq % n_vertices).astype(np.int32)
+        self.indptr = np.searchsorted(r, np.arange(n_vertices + 1)).astype(np.int32)
+
+    def matrix(self, w: NDArray[np.float64]) -> sp.csr_matrix:
+        """L = D - W from the (3F,) half-cotangent weights of edges (j, k)."""
+        vals = np.concatenate([-w, -w, w, w, np.zeros(self.n)])
+        data = np.bincount(self.slot, weights=vals, minlength=self.nnz)
+        return sp.csr_matrix((data, self.indices.copy(), self.indptr.copy()), shape=(self.n, self.n))
+
+
+def _cot_weights(v: NDArray[np.float64], f: NDArray[np.int64], what: str) -> NDArray[np.float64]:
+    """(3F,) weights 0.5 * cot of the angle at corner 0, 1, 2 of each face (edge opposite)."""
+    p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    e01, e02, e12 = p1 - p0, p2 - p0, p2 - p1
+    cr = np.cross(e01, e02)
+    dbl_area = np.sqrt(np.einsum("ij,ij->i", cr, cr))
+    scale = np.max(
+        [np.einsum("ij,ij->i", e, e) for e in (e01, e02, e12)], axis=0
+    )  # squared longest edge
+    bad = ~(dbl_area > 1e-12 * scale)
+    if np.any(bad):
+        k = np.flatnonzero(bad)
+        raise MeshInputError(
+            f"{what} has {k.size} degenerate triangle(s) with zero area (first: face {int(k[0])}, "
+            f"vertices {f[k[0]].tolist()}); the cotangent Laplacian is undefined there. Repair "
+            "or remove the collapsed faces, or use method='euclidean'."
+        )
+    c0 = np.einsum("ij,ij->i", e01, e02) / dbl_area
+    c1 = np.einsum("ij,ij->i", -e01, e12) / dbl_area
+    c2 = np.einsum("ij,ij->i", e02, e12) / dbl_area
+    return 0.5 * np.concatenate([c0, c1, c2])
+
+
+def cotangent_laplacian(vertices: ArrayLike, faces: ArrayLike) -> sp.csr_matrix:
+    """Cotangent Laplacian ``L = D - W`` of a triangle mesh.
+
+    ``W_jk = (cot a + cot b) / 2`` summed over the (one or two) triangles that share the edge
+    (j, k), ``a, b`` the angles opposite it, and ``D = diag(W 1)``. With this sign L is
+    symmetric positive semi-definite and ``L 1 = 0`` (libigl's ``cotmatrix`` is ``-L``). It is
+    not normalised by vertex areas, so it is dimensionless: ``L X`` is in mm when X is.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float
+        Vertex positions, mm.
+    faces : (F, 3) int
+        Triangles (0-based vertex indices).
+
+    Returns
+    -------
+    scipy.sparse.csr_matrix (N, N)
+
+    Raises
+    ------
+    MeshInputError
+        Wrong shapes, indices out of range, non-finite coordinates, or a degenerate
+        (zero-area) triangle.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> v = np.array([[0., 0, 0], [1, 0, 0], [0, 1, 0]])
+    >>> L = cotangent_laplacian(v, [[0, 1, 2]])
+    >>> np.allclose(L @ np.ones(3), 0)
+    True
+    """
+    v = _check_vertices_plain(vertices)
+    f = _check_faces(faces, v.shape[0])
+    pattern = _LaplacianPattern(f, v.shape[0])
+    return pattern.matrix(_cot_weights(v, f, "mesh"))
+
+
+# ---------------------------------------------------------------------------------- solvers
+class _SPDSolver:
+    """Factorisation of SPD matrices sharing one sparsity pattern.
+
+    CHOLMOD (simplicial, symbolic analysis once per pattern) when available, else SuperLU
+    in symmetric mode with a minimum-degree ordering on A + A^T and no pivoting.
+    """
+
+    def __init__(self, backend: str = "auto") -> None:
+        if backend not in ("auto", "cholmod", "scipy"):
+            raise MeshInputError(f"solver backend '{backend}' is unknown; use 'auto', 'cholmod' or 'scipy'")
+        if backend == "cholmod" and not HAVE_CHOLMOD:
+            raise MeshInputError(
+                "solver backend 'cholmod' needs scikit-sparse (pip install scikit-sparse, with "
+                "libsuitesparse-dev); use backend='auto' to fall back to scipy"
+            )
+        self.use_cholmod = HAVE_CHOLMOD and backend in ("auto", "cholmod")
+        self._analysis = None
+        self._pattern: tuple[NDArray, NDArray] | None = None
+
+    def factor(self, A: sp.csc_matrix) -> Callable[[NDArray], NDArray]:
+        A = sp.csc_matrix(A)
+        A.sort_indices()
+        if self.use_cholmod:
+            same = (
+                self._pattern is not None
+                and self._pattern[0].shape == A.indptr.shape
+                and self._pattern[1].shape == A.indices.shape
+                and np.array_equal(self._pattern[0], A.indptr)
+                and np.array_equal(self._pattern[1], A.indices)
+            )
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                if not same:
+                    self._analysis = _cholmod_analyze(A, mode="simplicial", ordering_method="amd")
+                    self._pattern = (A.indptr.copy(), A.indices.copy())
+                fac = self._analysis.cholesky(A)
+            return fac
+        lu = spla.splu(
+            A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True)
+        )
+        return lu.solve
+
+
+# ---------------------------------------------------------------------------------- symmetriser
+class _System:
+    """Factorised normal equations of one operator (x system and shared y, z system)."""
+
+    def __init__(self, solve_x, solve_yz, keep_x, keep_y) -> None:
+        self.solve_x = solve_x
+        self.solve_yz = solve_yz
+        self.keep_x = keep_x
+        self.keep_y = keep_y
+
+
+class Symmetriser:
+    """Symmetrise meshes of one symmetric topology (eq. 4-5), factorising once where possible.
+
+    Parameters
+    ----------
+    topology : SymmetricTopology
+    method : {"euclidean", "laplacian", "regularised"}
+        See the module docstring.
+    faces : (F, 3) int, optional
+        Triangles; required by "laplacian" and "regularised".
+    weight : float
+        w of ``M = [L; sqrt(w) I]`` for "regularised" (dimensionless, > 0). Ignored otherwise.
+    laplacian : {"per_mesh", "template"}
+        "per_mesh": exact, L of each input mesh, one factorisation per mesh.
+        "template": L of ``template`` only, factorised here once and reused for every mesh.
+    template : (N, 3) float, optional
+        The mesh whose L is used with ``laplacian="template"`` (mm).
+    backend : {"auto", "cholmod", "scipy"}
+        Sparse Cholesky: CHOLMOD via scikit-sparse if installed ("auto"), or pure scipy.
+
+    Notes
+    -----
+    Inputs must already be aligned to the x = 0 plane. Output is exactly symmetric: it is
+    built by :meth:`SymmetricTopology.expand` from the solved reduced vector, so partners
+    mirror to rounding and midline x is exactly 0. Inputs are never modified.
+
+    Examples
+    --------
+    >>> s = Symmetriser(topology, "regularised", faces=faces)   # doctest: +SKIP
+    >>> Y = s.symmetrise(X)                                      # doctest: +SKIP
+    """
+
+    def __init__(
+        self,
+        topology: SymmetricTopology,
+        method: Literal["euclidean", "laplacian", "regularised"] = "euclidean",
+        faces: ArrayLike | None = None,
+        weight: float = DEFAULT_WEIGHT,
+        laplacian: Literal["per_mesh", "template"] = "per_mesh",
+        template: ArrayLike | None = None,
+        backend: Literal["auto", "cholmod", "scipy"] = "auto",
+    ) -> None:
+        if not isinstance(topology, SymmetricTopology):
+            raise MeshInputError("topology must be a SymmetricTopology")
+        if method not in METHODS:
+            raise MeshInputError(f"symmetrisation method '{method}' is unknown; use one of {METHODS}")
+        if laplacian not in ("per_mesh", "template"):
+            raise MeshInputError(f"laplacian='{laplacian}' is unknown; use 'per_mesh' or 'template'")
+        w = float(weight)
+        if method == "regularised" and not (np.isfinite(w) and w > 0):
+            raise MeshInputError(f"the regularisation weight must be a positive number, got {weight}")
+        self.topology = topology
+        self.method = method
+        self.weight = w
+        self.laplacian = laplacian
+        self.backend = backend
+        self._solver_x = _SPDSolver(backend)  # one per pattern: the analysis is reused
+        self._solver_y = _SPDSolver(backend)
+        self.faces = None
+        self._template_system: _System | None = None
+        if method == "euclidean":
+            return
+        if faces is None:
+            raise MeshInputError(
+                f"the '{method}' symmetrisation needs the mesh faces (triangles); pass faces="
+            )
+        n = topology.n_vertices
+        self.faces = _check_faces(faces, n)
+        self.faces.setflags(write=False)
+        self._pattern = _LaplacianPattern(self.faces, n)
+        self._build_folds()
+        self._build_nullspace()
+        if laplacian == "template":
+            if template is None:
+                raise MeshInputError("laplacian='template' needs the template mesh; pass template=")
+            tv = topology.check_vertices(template, "template").astype(np.float64)
+            if tv.ndim != 2:
+                raise MeshInputError(f"template must be one (N, 3) mesh, got shape {tv.shape}")
+            L = self._pattern.matrix(_cot_weights(tv, self.faces, "template"))
+            self._template_L = L
+            self._template_system = self._factorise(L)
+
+    # ------------------------------------------------------------------ setup
+    def _build_folds(self) -> None:
+        t = self.topology
+        n, m, s = t.n_vertices, t.n_pairs, t.n_midline
+        ar_m = np.arange(m)
+        # Tx: N x M, +1 at left, -1 at right.  Ty: N x (M + S), 1 at left, right and midline.
+        self._Tx = sp.csr_matrix(
+            (np.r_[np.ones(m), -np.ones(m)], (np.r_[t.left, t.right], np.r_[ar_m, ar_m])), shape=(n, m)
+        )
+        self._Ty = sp.csr_matrix(
+            (np.ones(n), (np.r_[t.left, t.right, t.midline], np.r_[ar_m, ar_m, m + np.arange(s)])),
+            shape=(n, m + s),
+        )
+        self._wx = np.full(m, 2.0)  # diag Tx^T Tx
+        self._wy = np.r_[np.full(m, 2.0), np.ones(s)]  # diag Ty^T Ty
+
+    def _build_nullspace(self) -> None:
+        """Null vectors of L T: y, z constants per class, x +-constants per split class."""
+        t = self.topology
+        n, m = t.n_vertices, t.n_pairs
+        f = self.faces
+        e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+        g = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+        n_comp, comp = connected_components(g, directed=False)
+        mir = sp.coo_matrix((np.ones(n), (np.arange(n), t.mirror)), shape=(n, n))
+        n_cls, cls = connected_components(g + mir, directed=False)
+        # y unknowns: [left pairs, midline]; their class
+        y_vert = np.r_[t.left, t.midline]
+        y_cls = cls[y_vert]
+        self._null_y = []  # (reduced index to ground, (N,) bool vertex mask)
+        for c in range(n_cls):
+            idx = np.flatnonzero(y_cls == c)
+            self._null_y.append((int(idx[0]), cls == c))
+        # x unknowns: Tx u piecewise constant with x[right] = -x[left] and x = 0 on the
+        # midline. Per class, 2-colour the components joined by pairs; an odd cycle (e.g. a
+        # component that is its own mirror image) or a midline vertex leaves no null vector.
+        self._null_x = []  # (ground index, (M,) sign vector, (N,) full image)
+        comp_l, comp_r = comp[t.left], comp[t.right]
+        for c in range(n_cls):
+            in_c = cls[t.left] == c
+            if np.any(cls[t.midline] == c) or not np.any(in_c):
+                continue
+            edges = np.unique(np.stack([comp_l[in_c], comp_r[in_c]], axis=1), axis=0)
+            if np.any(edges[:, 0] == edges[:, 1]):
+                continue
+            colour: dict[int, float] = {int(edges[0, 0]): 1.0}
+            ok, changed = True, True
+            while changed and ok:
+                changed = False
+                for a, b in edges.tolist():
+                    for p, q in ((a, b), (b, a)):
+                        if p in colour:
+                            if q not in colour:
+                                colour[q] = -colour[p]
+                                changed = True
+                            elif colour[q] != -colour[p]:
+                                ok = False
+            if not ok:
+                continue
+            sign = np.zeros(m)
+            sign[in_c] = [colour[int(a)] for a in comp_l[in_c]]
+            image = np.zeros(n)
+            members = np.flatnonzero(cls == c)
+            image[members] = [colour[int(a)] for a in comp[members]]
+            self._null_x.append((int(np.flatnonzero(in_c)[0]), sign, image))
+        self.n_components_ = int(n_comp)
+        self._ground_x = np.array(sorted(i for i, _, _ in self._null_x), dtype=np.int64)
+        self._ground_y = np.array(sorted(i for i, _ in self._null_y), dtype=np.int64)
+
+    def _factorise(self, L: sp.csr_matrix) -> _System:
+        Bx = (L @ self._Tx).tocsc()
+        By = (L @ self._Ty).tocsc()
+        Ax = (Bx.T @ Bx).tocsc()
+        Ay = (By.T @ By).tocsc()
+        m, ny = Ax.shape[0], Ay.shape[0]
+        if self.method == "regularised":
+            Ax = (Ax + sp.diags(self.weight * self._wx)).tocsc()
+            Ay = (Ay + sp.diags(self.weight * self._wy)).tocsc()
+            keep_x = keep_y = None
+        else:
+            keep_x = np.setdiff1d(np.arange(m), self._ground_x) if self._ground_x.size else None
+            keep_y = np.setdiff1d(np.arange(ny), self._ground_y)
+            if keep_x is not None:
+                Ax = Ax[keep_x][:, keep_x]
+            Ay = Ay[keep_y][:, keep_y]
+        return _System(self._solver_x.factor(Ax), self._solver_y.factor(Ay), keep_x, keep_y)
+
+    # ------------------------------------------------------------------ solving
+    def _solve(self, system: _System, L: sp.csr_matrix, V: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Reduced solution for a stack V (K, N, 3) with one operator L -> (K, 3M + 2S)."""
+        t = self.topology
+        k, n = V.shape[0], V.shape[1]
+        m, s = t.n_pairs, t.n_midline
+        X = V[:, :, 0].T  # (N, K)
+        YZ = V[:, :, 1:].transpose(1, 2, 0).reshape(n, 2 * k)  # (N, 2K): y of each mesh, then z
+        LX = L @ X
+        LYZ = L @ YZ
+        bx = self._Tx.T @ (L.T @ LX)
+        by = self._Ty.T @ (L.T @ LYZ)
+        if self.method == "regularised":
+            bx = bx + self.weight * (self._Tx.T @ X)
+            by = by + self.weight * (self._Ty.T @ YZ)
+        u = np.zeros((m, k))
+        wyz = np.zeros((m + s, 2 * k))
+        if system.keep_x is None:
+            u[:] = np.asarray(system.solve_x(np.asarray(bx))).reshape(m, k)
+        else:
+            u[system.keep_x] = np.asarray(system.solve_x(np.asarray(bx)[system.keep_x])).reshape(-1, k)
+        if system.keep_y is None:
+            wyz[:] = np.asarray(system.solve_yz(np.asarray(by))).reshape(m + s, 2 * k)
+        else:
+            wyz[system.keep_y] = np.asarray(system.solve_yz(np.asarray(by)[system.keep_y])).reshape(-1, 2 * k)
+        if self.method == "laplacian":
+            # choose the null-space component closest to the input (Euclidean)
+            out_yz = self._Ty @ wyz  # (N, 2K)
+            for g, mask in self._null_y:
+                shift = (YZ[mask] - out_yz[mask]).mean(axis=0)
+                sel = np.r_[np.flatnonzero(mask[t.left]), m + np.flatnonzero(mask[t.midline])]
+                wyz[sel] += shift
+            if self._null_x:
+                out_x = self._Tx @ u
+                for g, sign, image in self._null_x:
+                    nz = image != 0
+                    alpha = (image[nz] @ (X[nz] - out_x[nz])) / np.count_nonzero(nz)
+                    u += np.outer(sign, alpha)
+        wyz = wyz.reshape(m + s, 2, k)
+        left = np.stack([u, wyz[:m, 0], wyz[:m, 1]], axis=-1)  # (M, K, 3)
+        mid = np.stack([wyz[m:, 0], wyz[m:, 1]], axis=-1)  # (S, K, 2)
+        return np.concatenate(
+            [left.transpose(1, 0, 2).reshape(k, 3 * m), mid.transpose(1, 0, 2).reshape(k, 2 * s)], axis=1
+        )
+
+    def _mesh_L(self, v: NDArray[np.float64], what: str) -> sp.csr_matrix:
+        return self._pattern.matrix(_cot_weights(v, self.faces, what))
+
+    def symmetrise(self, vertices: ArrayLike) -> NDArray[np.float64]:
+        """Symmetrise one mesh.
+
+        Parameters
+        ----------
+        vertices : (N, 3) float
+            Mesh aligned to the x = 0 plane, mm. Not modified.
+
+        Returns
+        -------
+        (N, 3) float64
+            Exactly symmetric mesh (pairs mirror, midline x == 0), mm.
+
+        Raises
+        ------
+        MeshInputError
+            Wrong shape, non-finite coordinates, or (Laplacian methods) a degenerate triangle.
+        """
+        v = self.topology.check_vertices(vertices, "mesh")
+        if v.ndim != 2:
+            raise MeshInputError(
+                f"mesh has vertex array of shape {v.shape}; symmetrise() takes one (N, 3) mesh, "
+                "use symmetrise_many() for a stack"
+            )
+        return self._symmetrise_block(v[None].astype(np.float64), "mesh")[0]
+
+    def symmetrise_many(
+        self,
+        stack: ArrayLike,
+        progress: ProgressFn | None = None,
+        cancel: CancelFn | None = None,
+    ) -> NDArray[np.float64]:
+        """Symmetrise a stack of meshes.
+
+        Parameters
+        ----------
+        stack : (K, N, 3) float
+            Meshes aligned to x = 0, mm. Not modified.
+        progress : callable(done, total), optional
+            Called after each mesh (or block of meshes) with the number done so far.
+        cancel : callable() -> bool, optional
+            Polled before each mesh (or block); returning True raises :class:`Cancelled`.
+
+        Returns
+        -------
+        (K, N, 3) float64
+        """
+        v = self.topology.check_vertices(stack, "mesh stack")
+        if v.ndim != 3:
+            raise MeshInputError(f"mesh stack has shape {v.shape}; expected (K, N, 3)")
+        k = v.shape[0]
+        out = np.empty(v.shape, dtype=np.float64)
+        block = 1 if (self.method != "euclidean" and self.laplacian == "per_mesh") else 64
+        done = 0
+        while done < k:
+            if cancel is not None and cancel():
+                raise Cancelled(f"symmetrisation cancelled after {done} of {k} meshes")
+            stop = min(k, done + block)
+            out[done:stop] = self._symmetrise_block(
+                v[done:stop].astype(np.float64), f"mesh {done}" if stop - done == 1 else "mesh stack"
+            )
+            done = stop
+            if progress is not None:
+                progress(done, k)
+        return out
+
+    def _symmetrise_block(self, V: NDArray[np.float64], what: str) -> NDArray[np.float64]:
+        t = self.topology
+        if self.method == "euclidean":
+            return t.expand(t.reduce(t.symmetric_part(V)))
+        if self._template_system is not None:
+            return t.expand(self._solve(self._template_system, self._template_L, V))
+        out = np.empty_like(V)
+        for i in range(V.shape[0]):
+            L = self._mesh_L(V[i], what)
+            out[i] = t.expand(self._solve(self._factorise(L), L, V[i : i + 1])[0])
+        return out
+
+
+def symmetrise(
+    vertices: ArrayLike,
+    topology: SymmetricTopology,
+    method: Literal["euclidean", "laplacian", "regularised"] = "euclidean",
+    faces: ArrayLike | None = None,
+    **kw,
+) -> NDArray[np.float64]:
+    """Symmetrise one mesh (N, 3) or a stack (K, N, 3) aligned to x = 0.
+
+    One-off form of :class:`Symmetriser`; ``kw`` are its other parameters (``weight``,
+    ``laplacian``, ``template``, ``backend``). Returns float64 of the input's shape, mm,
+    exactly symmetric.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from symfactor_core.topology import SymmetricTopology
+    >>> top = SymmetricTopology.from_pairs([[0, 1]], 3)
+    >>> X = np.array([[1.0, 0, 0], [-3.0, 2, 0], [0.5, 1, 1]])
+    >>> symmetrise(X, top)
+    array([[ 2.,  1.,  0.],
+           [-2.,  1.,  0.],
+           [ 0.,  1.,  1.]])
+    """
+    s = Symmetriser(topology, method, faces=faces, **kw)
+    v = topology.check_vertices(vertices, "mesh")
+    if v.ndim == 2:
+        return s.symmetrise(v)
+    lead = v.shape[:-2]
+    return s.symmetrise_many(v.reshape(-1, *v.shape[-2:])).reshape(*lead, *v.shape[-2:])
+
+
+# ---------------------------------------------------------------------------------- literal eq. 4
+def _paper_T(topology: SymmetricTopology) -> sp.csr_matrix:
+    """T of eq. (1) in the paper's vertex order (left, self, right), as printed."""
+    m, s = topology.n_pairs, topology.n_midline
+    F = sp.diags([-1.0, 1.0, 1.0])
+    G = sp.kron(sp.identity(m), F)
+    S_minus_self = sp.hstack([sp.identity(3 * m), sp.csr_matrix((3 * m, 3 * s))])
+    top = sp.vstack([sp.identity(3 * m + 3 * s), G @ S_minus_self])
+    E = sp.csr_matrix(np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]))
+    right = sp.bmat([[sp.identity(3 * m), None], [None, sp.kron(sp.identity(s), E)]])
+    return (top @ right).tocsr()
+
+
+def _paper_M(L: sp.spmatrix, literal_index_formula: bool = False) -> sp.csr_matrix:
+    """M with vec(L X) = M vec(X) for the vertex-interleaved vec.
+
+    With ``literal_index_formula`` the matrix is built from the printed formula
+    ``M_ij = L_{ceil(i/3), (j-1 mod N)+1}`` (which does *not* satisfy that property: each row
+    triple is identical); otherwise it is ``kron(L, I_3)``, which does.
+    """
+    L = sp.csr_matrix(L)
+    n = L.shape[0]
+    if not literal_index_formula:
+        return sp.kron(L, sp.identity(3), format="csr")
+    Lc = L.tocoo()
+    rows, cols, vals = [], [], []
+    for r_off in range(3):  # i = 3*(row) + r_off  (0-based: ceil(i/3) -> i // 3)
+        for c_off in range(3):  # j = col + c_off * N  ((j mod N) -> col)
+            rows.append(3 * Lc.row + r_off)
+            cols.append(Lc.col + c_off * n)
+            vals.append(Lc.data)
+    return sp.csr_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(3 * n, 3 * n)
+    )
+
+
+def _symmetrise_literal(
+    vertices: ArrayLike,
+    topology: SymmetricTopology,
+    faces: ArrayLike,
+    atol: float = 1e-14,
+    iter_lim: int = 200000,
+) -> tuple[NDArray[np.float64], int]:
+    """Eq. (4)-(5) for M_a = M_b = M(L) exactly as printed, solved with LSQR (reference only).
+
+    Q = [M T; moment rows] in the paper's vertex order, rhs [M x; 0; 0]. Returns the full mesh
+    (N, 3) in the input's vertex order with the paper's translation convention (sum of the
+    reduced y, z = 0), and the LSQR iteration count. Slow: for benchmarks and tests only.
+    """
+    v = _check_vertices_plain(vertices)
+    order = topology.order
+    L = cotangent_laplacian(v, faces)
+    Lp = L[order][:, order]
+    M = _paper_M(Lp)
+    T = _paper_T(topology)
+    m, s = topology.n_pairs, topology.n_midline
+    mom = sp.hstack(
+        [
+            sp.kron(np.ones((1, m)), sp.csr_matrix(np.array([[0.0, 1, 0], [0, 0, 1]]))),
+            sp.kron(np.ones((1, s)), sp.identity(2)),
+        ]
+    )
+    Q = sp.vstack([M @ T, mom]).tocsr()
+    x = v[order].reshape(-1)
+    rhs = np.concatenate([M @ x, np.zeros(2)])
+    res = spla.lsqr(Q, rhs, atol=atol, btol=atol, iter_lim=iter_lim)
+    x_sym = res[0]
+    full_p = (T @ x_sym).reshape(-1, 3)
+    out = np.empty_like(full_p)
+    out[order] = full_p
+    return out, int(res[2])

@@ -1,0 +1,99 @@
+"""The whole flow (pipeline.py) against a generated population's ground truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from symfactor_core.alignment import align_to_symmetry_plane
+from symfactor_core.datasets import generate_ict_population
+from symfactor_core.errors import Cancelled, FittingError, MeshInputError
+from symfactor_core.pipeline import PipelineConfig, build_model
+
+
+@pytest.fixture(scope="module")
+def pop():
+    return generate_ict_population(12, seed=5)
+
+
+@pytest.fixture(scope="module")
+def result(pop):
+    return build_model(pop.vertices, pop.topology, faces=pop.faces)
+
+
+def test_outputs_are_symmetric_and_consistent(pop, result):
+    top = pop.topology
+    assert result.n_subjects == 12
+    for k in range(12):
+        assert top.is_symmetric(result.symmetrised[k], atol=1e-9)
+        # the model frame is a rigid motion of the input frame
+        moved = result.subject_transform(k).apply(pop.vertices[k])
+        np.testing.assert_allclose(moved, result.aligned[k], atol=1e-8)
+
+
+def test_asymmetry_matches_ground_truth_about_the_best_fit_plane(pop, result):
+    """The recovered asymmetry map equals the truth relative to each subject's best-fit plane."""
+    top = pop.topology
+    est = np.linalg.norm(result.aligned - result.symmetrised, axis=2)
+    for k in range(12):
+        canon, _, _ = align_to_symmetry_plane(pop.canonical[k], top)
+        truth = np.linalg.norm(top.asymmetric_part(canon), axis=1)
+        np.testing.assert_allclose(est[k], truth, atol=1e-9)  # mm
+
+
+def test_models_and_baselines(pop, result):
+    m = result.model
+    k = result.n_subjects
+    assert m.variance_sym_.shape[0] <= k - 1 and m.variance_asym_.shape[0] <= k
+    assert np.all(np.diff(m.variance_sym_) <= 1e-9) and np.all(m.variance_asym_ >= 0)
+    for baseline in (result.gpa_pca, result.sgpa_pca):
+        assert baseline.mean_.shape == (3 * pop.topology.n_vertices,)
+    # total variance: the factored model and SGPA + PCA describe the same aligned data
+    tot_pca = np.sum(np.var(result.aligned.reshape(k, -1), axis=0, ddof=1))
+    np.testing.assert_allclose(result.sgpa_pca.explained_variance_.sum(), tot_pca, rtol=1e-8)
+
+
+def test_symmetric_only_population_has_no_asymmetric_variance():
+    pop = generate_ict_population(8, seed=1, asym_scale=0.0)
+    r = build_model(pop.vertices, pop.topology, baselines=False)
+    # modes of zero variance may be dropped: what is kept must carry (almost) nothing
+    assert r.model.variance_asym_.sum() < 1e-12 * r.model.variance_sym_.sum()
+    assert np.abs(r.aligned - r.symmetrised).max() < 1e-9  # mm
+
+
+def test_input_is_not_modified(pop):
+    before = pop.vertices.copy()
+    build_model(pop.vertices[:3], pop.topology, baselines=False)
+    np.testing.assert_array_equal(pop.vertices, before)
+
+
+def test_progress_and_cancel(pop):
+    seen = []
+    build_model(pop.vertices[:4], pop.topology, progress=lambda s, d, t: seen.append((s, d, t)))
+    stages = {s for s, _, _ in seen}
+    assert {"align", "symmetrise", "sgpa", "model", "baselines"} <= stages
+    assert ("align", 4, 4) in seen
+    calls = []
+
+    def cancel():
+        calls.append(1)
+        return len(calls) > 2
+
+    with pytest.raises(Cancelled):
+        build_model(pop.vertices[:4], pop.topology, cancel=cancel)
+
+
+def test_laplacian_pipeline_needs_faces_and_is_symmetric(pop):
+    r = build_model(pop.vertices[:4], pop.topology, faces=pop.faces, symmetrisation="laplacian", baselines=False)
+    assert all(pop.topology.is_symmetric(s, atol=1e-9) for s in r.symmetrised)
+    with pytest.raises(MeshInputError):
+        build_model(pop.vertices[:4], pop.topology, symmetrisation="laplacian", baselines=False)
+
+
+def test_bad_inputs(pop):
+    with pytest.raises(FittingError, match="at least two"):
+        build_model(pop.vertices[:1], pop.topology)
+    with pytest.raises(MeshInputError, match="unknown symmetrisation"):
+        PipelineConfig(symmetrisation="magic")
+    with pytest.raises(MeshInputError, match="11248"):
+        build_model(np.zeros((3, 10, 3)), pop.topology)
