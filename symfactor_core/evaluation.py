@@ -671,18 +671,16 @@ def _check_basis(basis: ModelBasis, N: int) -> None:
 
 
 def fit_shapes(basis: ModelBasis, shapes: ArrayLike) -> NDArray[np.float64]:
-    """Least-squares fit of a linear model to meshes in its frame (§6.2): ``(K, N, 3)`` mm.
+    """Joint least-squares fit of a linear model to meshes in its frame (§6.2), (K, N, 3) mm.
 
-    ``b = argmin || mean + b @ components - x ||^2`` for each mesh; returns the fitted meshes.
+    ``b = argmin || mean + b @ components - x ||^2`` (:func:`fitting.fit_linear`).
     """
+    from .fitting import fit_linear, reconstruct_linear
+
     x = _as_stack(shapes, "shapes to fit", 1)
-    K, N, _ = x.shape
-    _check_basis(basis, N)
-    d = (x.reshape(K, 3 * N) - basis.mean).T
-    if basis.components.shape[0] == 0:
-        return np.broadcast_to(basis.mean.reshape(N, 3), x.shape).copy()
-    b, *_ = np.linalg.lstsq(basis.components.T, d, rcond=None)
-    return (basis.mean + b.T @ basis.components).reshape(K, N, 3)
+    _check_basis(basis, x.shape[1])
+    b = fit_linear(basis.mean, basis.components, x)
+    return reconstruct_linear(basis.mean, basis.components, b)
 
 
 def half_mask(topology: SymmetricTopology, side: str = "left") -> NDArray[np.bool_]:
@@ -753,24 +751,23 @@ def _observed_rows(mask: NDArray[np.bool_], N: int) -> NDArray[np.bool_]:
 
 
 def complete_partial(basis: ModelBasis, shapes: ArrayLike, observed: ArrayLike) -> NDArray[np.float64]:
-    """Complete meshes from their observed vertices by a least-squares model fit (§6.4 (b)).
+    """Complete meshes from their observed vertices by a joint least-squares fit (§6.4 (b)).
 
-    ``b = argmin || (mean + b @ components - x)[observed] ||^2``; returns
-    ``mean + b @ components`` everywhere, (K, N, 3) mm.
+    ``b = argmin || (mean + b @ components - x)[observed] ||^2`` (:func:`fitting.fit_linear`);
+    returns ``mean + b @ components`` everywhere, (K, N, 3) mm.
     """
+    from .fitting import fit_linear, reconstruct_linear
+
     x = _as_stack(shapes, "shapes to complete", 1)
     K, N, _ = x.shape
     _check_basis(basis, N)
-    rows = _observed_rows(np.asarray(observed), N)
-    if basis.components.shape[0] > rows.sum():
-        raise FittingError(f"{basis.components.shape[0]} components cannot be fitted to {rows.sum()} observed values")
-    d = (x.reshape(K, 3 * N) - basis.mean)[:, rows].T
-    b, *_ = np.linalg.lstsq(basis.components[:, rows].T, d, rcond=None)
-    return (basis.mean + b.T @ basis.components).reshape(K, N, 3)
+    _observed_rows(np.asarray(observed), N)
+    b = fit_linear(basis.mean, basis.components, x, np.asarray(observed, dtype=bool))
+    return reconstruct_linear(basis.mean, basis.components, b)
 
 
 def complete_two_step(basis: ModelBasis, shapes: ArrayLike, observed: ArrayLike | None = None) -> NDArray[np.float64]:
-    """Two-step symmetry-factored fit of §6.4 (c), also used for full fitting.
+    """Two-step symmetry-factored fit of §6.4 (c) (:func:`fitting.fit_two_step`).
 
     (i) the symmetric parameters by least squares on the observed vertices, (ii) the asymmetric
     parameters by least squares on what the symmetric fit leaves. ``basis.n_sym`` tells which
@@ -778,7 +775,7 @@ def complete_two_step(basis: ModelBasis, shapes: ArrayLike, observed: ArrayLike 
 
     Parameters
     ----------
-    basis : ModelBasis with n_sym > 0 or a purely asymmetric part
+    basis : ModelBasis
     shapes : (K, N, 3) float, mm, in the model frame
     observed : (N,) bool, optional (default: every vertex)
 
@@ -786,23 +783,18 @@ def complete_two_step(basis: ModelBasis, shapes: ArrayLike, observed: ArrayLike 
     -------
     (K, N, 3) float, mm
     """
+    from .fitting import fit_two_step, reconstruct_linear
+
     x = _as_stack(shapes, "shapes to complete", 1)
     K, N, _ = x.shape
     _check_basis(basis, N)
-    rows = np.ones(3 * N, bool) if observed is None else _observed_rows(np.asarray(observed), N)
-    ps = basis.components[:basis.n_sym]
-    pa = basis.components[basis.n_sym:]
-    d = (x.reshape(K, 3 * N) - basis.mean)
-    fit = np.broadcast_to(basis.mean, d.shape).copy()
-    if ps.shape[0]:
-        bs, *_ = np.linalg.lstsq(ps[:, rows].T, d[:, rows].T, rcond=None)
-        step = bs.T @ ps
-        fit += step
-        d = d - step
-    if pa.shape[0]:
-        ba, *_ = np.linalg.lstsq(pa[:, rows].T, d[:, rows].T, rcond=None)
-        fit += ba.T @ pa
-    return fit.reshape(K, N, 3)
+    mask = None
+    if observed is not None:
+        _observed_rows(np.asarray(observed), N)
+        mask = np.asarray(observed, dtype=bool)
+    ns = basis.n_sym
+    bs, ba = fit_two_step(basis.mean, basis.components[:ns], basis.components[ns:], x, mask)
+    return reconstruct_linear(basis.mean, basis.components, np.concatenate([bs, ba], axis=-1))
 
 
 def fit_shapes_two_step(basis: ModelBasis, shapes: ArrayLike) -> NDArray[np.float64]:
@@ -823,15 +815,8 @@ def symmetry_factored_scores(model: Any, shapes: ArrayLike, symmetrised: ArrayLi
     b_sym : (K, ks) float, mm
     b_asym : (K, ka) float, mm
     """
-    x = _as_stack(shapes, "shapes", 1)
-    xs = _as_stack(symmetrised, "symmetrised shapes", 1)
-    if x.shape != xs.shape:
-        raise MeshInputError(f"symmetrised shapes {xs.shape} do not match the shapes {x.shape}")
-    red = topology.reduce(xs)
-    b_sym = (red - model.mean_sym_) @ np.asarray(model.components_sym_).T
-    asym = (x - topology.expand(red)).reshape(x.shape[0], -1)
-    b_asym = asym @ np.asarray(model.components_asym_).T
-    return b_sym, b_asym
+    b = np.asarray(model.transform(_as_stack(shapes, "shapes", 1), _as_stack(symmetrised, "symmetrised shapes", 1)))
+    return b[:, :model.n_sym_], b[:, model.n_sym_:]
 
 
 @dataclass

@@ -735,7 +735,9 @@ def _read_vtk(path: Path) -> tuple[NDArray, NDArray]:
         raise MeshInputError("no DATASET line found", path)
     if ds[1].upper() != "POLYDATA":
         raise MeshInputError(
-            f"holds a {ds[1]} dataset; only POLYDATA (surface meshes) can be read", path
+            f"holds a {ds[1]} dataset; only POLYDATA (surface meshes) can be read. Extract "
+            "its surface (e.g. ParaView's Extract Surface) and save that",
+            path,
         )
     points = None
     polys: list[NDArray] = []
@@ -957,7 +959,9 @@ def _read_vtp(path: Path) -> tuple[NDArray, NDArray]:
         raise MeshInputError(f"is not a VTK XML file (root element <{root.tag}>)", path)
     if root.get("type") != "PolyData":
         raise MeshInputError(
-            f"holds a {root.get('type')} dataset; only PolyData (surface meshes) can be read", path
+            f"holds a {root.get('type')} dataset; only PolyData (surface meshes) can be read. "
+            "Extract its surface (e.g. ParaView's Extract Surface) and save it as .vtp",
+            path,
         )
     dec = _VtpDecoder(root, appended, encoding, path)
     if appended is not None and encoding != "raw":

@@ -41,7 +41,7 @@ from . import fitting
 from .errors import FittingError, MeshInputError
 from .topology import SymmetricTopology
 
-__all__ = ["PCAModel", "SymmetryFactoredModel", "gram_pca", "RANK_RTOL"]
+__all__ = ["PCAModel", "SymmetryFactoredModel", "gram_pca", "save_model", "load_model", "RANK_RTOL"]
 
 #: Eigenvalues below this fraction of the total energy of the data are treated as zero.
 RANK_RTOL = 1e-10
@@ -625,6 +625,20 @@ class SymmetryFactoredModel(_Fitted):
             if hasattr(self, "n_samples_") else ""
         )
         return f"SymmetryFactoredModel({self.topology!r}, n_sym={self.n_sym!r}, n_asym={self.n_asym!r}{fitted})"
+
+
+def save_model(path, model, overwrite: bool = False, metadata: dict | None = None):
+    """Write a model file; see :func:`symfactor_core.modelfile.save_model`."""
+    from .modelfile import save_model as _save
+
+    return _save(path, model, overwrite=overwrite, metadata=metadata)
+
+
+def load_model(path):
+    """Read a model file; see :func:`symfactor_core.modelfile.load_model`."""
+    from .modelfile import load_model as _load
+
+    return _load(path)
 
 
 def model_arrays(model: Any) -> dict:

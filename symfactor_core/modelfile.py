@@ -167,6 +167,13 @@ class _Reader:
             raise ModelFileError(f"the model file has no '{name}' array; it is incomplete or damaged", self.path)
         try:
             a = self.npz[name]
+        except ValueError as exc:
+            if "allow_pickle" in str(exc):
+                raise ModelFileError(
+                    f"the '{name}' array holds Python objects (pickled data), which symfactor never "
+                    "loads; this is not a model file written by symfactor", self.path,
+                ) from exc
+            raise ModelFileError(f"the '{name}' array cannot be read; the file is damaged or truncated ({exc})", self.path) from exc
         except Exception as exc:  # truncated or corrupt member
             raise ModelFileError(f"the '{name}' array cannot be read; the file is damaged or truncated ({exc})", self.path) from exc
         if kind == "f" and a.dtype.kind not in "f":
@@ -178,7 +185,8 @@ class _Reader:
         if shape is not None:
             ok = a.ndim == len(shape) and all(s is None or s == d for s, d in zip(shape, a.shape))
             if not ok:
-                want = "(" + ", ".join("any" if s is None else str(s) for s in shape) + ")"
+                parts = ["any" if s is None else str(s) for s in shape]
+                want = "(" + ", ".join(parts) + ("," if len(parts) == 1 else "") + ")"
                 raise ModelFileError(f"the '{name}' array has shape {a.shape}, expected {want}", self.path)
         if kind == "f" and not np.all(np.isfinite(a)):
             raise ModelFileError(f"the '{name}' array holds non-finite values (NaN or infinite)", self.path)

@@ -148,8 +148,16 @@ class PipelineResult:
         return sgpa_k.compose(self.plane_transforms[k])
 
 
-def _stack(meshes: ArrayLike | Sequence, topology: SymmetricTopology) -> tuple[NDArray, list[str]]:
-    """Meshes as a (K, N, 3) float64 array plus names; accepts arrays or io.Mesh objects."""
+def _stack(meshes, topology: SymmetricTopology) -> tuple[NDArray, list[str]]:
+    """Meshes as a (K, N, 3) float64 array plus names.
+
+    Accepts a (K, N, 3) array, a sequence of (N, 3) arrays or ``io.Mesh`` objects, or a
+    folder of mesh files.
+    """
+    if isinstance(meshes, (str, Path)):
+        from .io import read_meshes
+
+        meshes = read_meshes(meshes)
     if isinstance(meshes, np.ndarray):
         arr = topology.check_vertices(meshes, "input meshes")
         if arr.ndim != 3:
@@ -173,7 +181,7 @@ def _check_cancel(cancel: Callable[[], bool] | None) -> None:
 
 
 def build_model(
-    meshes: ArrayLike | Sequence,
+    meshes: ArrayLike | Sequence | str | Path,
     topology: SymmetricTopology,
     faces: ArrayLike | None = None,
     config: PipelineConfig | None = None,
@@ -187,8 +195,9 @@ def build_model(
 
     Parameters
     ----------
-    meshes : (K, N, 3) float array, or a sequence of (N, 3) arrays or ``io.Mesh``
-        Meshes in correspondence with ``topology``, any pose, mm. Not modified.
+    meshes : (K, N, 3) float array, a sequence of (N, 3) arrays or ``io.Mesh``, or a folder
+        Meshes in correspondence with ``topology``, any pose, mm (a folder: every mesh file
+        in it, sorted by name). Not modified.
     topology : SymmetricTopology
     faces : (F, 3) int, optional
         Triangles; needed by the Laplacian methods (and stored in the models).

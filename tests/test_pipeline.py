@@ -97,3 +97,13 @@ def test_bad_inputs(pop):
         PipelineConfig(symmetrisation="magic")
     with pytest.raises(MeshInputError, match="11248"):
         build_model(np.zeros((3, 10, 3)), pop.topology)
+
+
+def test_folder_of_scans(tmp_path, pop):
+    from symfactor_core.io import write_mesh
+
+    for k in range(3):
+        write_mesh(tmp_path / f"s{k}.obj", pop.vertices[k], pop.faces)
+    r = build_model(tmp_path, pop.topology, faces=pop.faces, baselines=False)
+    assert r.names == ["s0", "s1", "s2"]
+    np.testing.assert_allclose(r.subject_transform(1).apply(pop.vertices[1]), r.aligned[1], atol=1e-4)

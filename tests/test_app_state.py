@@ -1,0 +1,249 @@
+"""Viewer state and model view without Qt or VTK: ground truth for what the sliders show."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.state import (
+    Signal, Subject, ViewerState, ViewModel, analyse_subject, parse_mode_spec,
+)
+from symfactor_core.errors import MeshInputError, SymfactorError
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# ---------------------------------------------------------------------------- fixtures
+@pytest.fixture(scope="module")
+def small_factored(ict_npz, ict_topology, ict_faces):
+    """A symmetry-factored ViewModel with known orthonormal reduced modes and variances."""
+    rng = np.random.default_rng(7)
+    topo = ict_topology
+    mean = topo.symmetric_part(ict_npz["vertices"].astype(float))
+    q, _ = np.linalg.qr(rng.standard_normal((topo.n_reduced, 6)))
+    lam_s = np.array([400.0, 250.0, 90.0, 40.0, 10.0, 2.0])  # mm^2
+    qa, _ = np.linalg.qr(topo.asymmetric_part(rng.standard_normal((4, topo.n_vertices, 3))).reshape(4, -1).T)
+    lam_a = np.array([30.0, 12.0, 5.0, 1.0])
+    vm = ViewModel.from_arrays(mean, ict_faces, {"sym": (q.T, lam_s), "asym": (qa.T, lam_a)},
+                               topology=topo, mean_reduced=topo.reduce(mean))
+    return vm, q.T, lam_s, qa.T, lam_a
+
+
+@pytest.fixture(scope="module")
+def demo():
+    from app.demo import demo_model
+
+    return demo_model()
+
+
+# ---------------------------------------------------------------------------- events
+def test_signal_connect_emit_block_disconnect():
+    s = Signal()
+    seen: list[int] = []
+    s.connect(seen.append)
+    s.connect(seen.append)  # connecting twice does not double-call
+    s.emit(1)
+    with s.blocked():
+        s.emit(2)
+    s.disconnect(seen.append)
+    s.emit(3)
+    assert seen == [1]
+
+
+# ---------------------------------------------------------------------------- model view
+def test_symmetric_mode_2_at_plus_3_sd_is_mean_plus_3_sqrt_lambda_p2(small_factored):
+    vm, p_sym, lam_s, _, _ = small_factored
+    topo = vm.topology
+    got = vm.shape({"sym": np.array([0, 0, 3.0, 0, 0, 0])})
+    want = topo.expand(topo.reduce(vm.mean) + 3 * np.sqrt(lam_s[2]) * p_sym[2])
+    # basis is stored as float32: 1e-4 mm on a head of 250 mm
+    np.testing.assert_allclose(got, want, atol=1e-4)
+    assert np.abs(got - vm.mean).max() > 0.3  # mm: the mode does move the mesh
+
+
+def test_asymmetric_mode_at_minus_2_sd(small_factored):
+    vm, _, _, p_asym, lam_a = small_factored
+    got = vm.shape({"asym": np.array([0, -2.0, 0, 0])})
+    want = vm.mean + (-2 * np.sqrt(lam_a[1]) * p_asym[1]).reshape(-1, 3)
+    np.testing.assert_allclose(got, want, atol=1e-4)
+
+
+def test_any_symmetric_slider_setting_is_exactly_symmetric(small_factored, rng):
+    vm = small_factored[0]
+    for _ in range(5):
+        s = rng.uniform(-3, 3, 6)
+        x = vm.shape({"sym": s, "asym": np.zeros(4)})
+        assert vm.topology.is_symmetric(x, atol=0.0)  # exact, not approximately
+    x = vm.shape({"sym": rng.uniform(-3, 3, 6), "asym": np.array([1.0, 0, 0, 0])})
+    assert not vm.topology.is_symmetric(x, atol=1e-3)
+
+
+def test_project_recovers_known_scores(small_factored):
+    vm = small_factored[0]
+    s = {"sym": np.array([1.5, -2.0, 0.5, 0, 0, 0.7]), "asym": np.array([0, 2.5, -1.0, 0])}
+    got = vm.project(vm.shape(s))
+    for g in s:
+        np.testing.assert_allclose(got[g], s[g], atol=1e-3)  # SD units
+
+
+def test_from_core_model_matches_core_mode_shape(ict_npz, ict_topology, ict_faces):
+    model_mod = pytest.importorskip("symfactor_core.model")
+    rng = np.random.default_rng(3)
+    modes = ict_npz["identity_modes"][:30].astype(float)
+    shapes = ict_npz["vertices"].astype(float) + np.tensordot(rng.standard_normal((12, 30)), modes, axes=1)
+    m = model_mod.SymmetryFactoredModel(ict_topology, n_sym=5, n_asym=4).fit(shapes, faces=ict_faces)
+    vm = ViewModel.from_model(m, topology=ict_topology, faces=ict_faces)
+    for kind, i, k in (("sym", 2, 3.0), ("asym", 0, -3.0), ("asym", 3, 2.0)):
+        s = {g: np.zeros(grp.n_modes) for g, grp in vm.groups.items()}
+        s[kind][i] = k
+        np.testing.assert_allclose(vm.shape(s), m.mode_shape(kind, i, k), atol=1e-3)
+
+
+def test_demo_model_modes_are_the_ict_modes(demo, ict_npz):
+    """+1 SD of each demo mode is one of ICT's 1 SD identity modes (split by symmetry)."""
+    modes = ict_npz["identity_modes"].astype(float)
+    energy = ict_npz["identity_mode_asym_energy"]
+    for g, ids in (("sym", np.flatnonzero(energy == 0)), ("asym", np.flatnonzero(energy == 1))):
+        grp = demo.groups[g]
+        for i in range(3):
+            s = {name: np.zeros(m.n_modes) for name, m in demo.groups.items()}
+            s[g][i] = 1.0
+            d = demo.shape(s) - demo.mean
+            err = np.abs(modes[ids] - d).max(axis=(1, 2))
+            assert err.min() < 1e-3, f"{g} mode {i} matches no ICT mode (closest {err.min():.3g} mm)"
+        assert np.all(np.diff(grp.std) <= 0)
+
+
+def test_parse_mode_spec():
+    assert parse_mode_spec("sym:0=+3,asym:1=-2") == {"sym": {0: 3.0}, "asym": {1: -2.0}}
+    assert parse_mode_spec("") == {}
+    with pytest.raises(SymfactorError, match="sym0"):
+        parse_mode_spec("sym0=3")
+
+
+# ---------------------------------------------------------------------------- viewer state
+def test_scores_are_clipped_to_k_sd_and_emit_once(small_factored):
+    st = ViewerState(n_sliders=3, k_sd=3.0)
+    st.model = small_factored[0]
+    seen = []
+    st.events.scores.connect(seen.append)
+    st.set_score("sym", 1, 5.0)
+    assert st.score("sym", 1) == 3.0 and len(seen) == 1
+    st.set_score("sym", 1, 3.0)  # no change, no event
+    assert len(seen) == 1
+    st.k_sd = 2.0
+    assert st.score("sym", 1) == 2.0
+    with pytest.raises(KeyError):
+        st.set_score("pca", 0, 1.0)
+    with pytest.raises(ValueError):
+        st.k_sd = 0
+
+
+def test_random_sample_and_reset(small_factored):
+    st = ViewerState(n_sliders=3, k_sd=1.0)
+    st.model = small_factored[0]
+    st.random_scores(0)
+    s = st.scores
+    assert np.all(np.abs(s["sym"]) <= 1.0) and np.any(s["sym"][:3] != 0)
+    assert np.all(s["sym"][3:] == 0)  # only the slider modes move
+    st.set_scores({"asym": {2: -0.5}})
+    assert st.score("asym", 2) == -0.5
+    st.reset_scores()
+    assert all(np.all(v == 0) for v in st.scores.values())
+    np.testing.assert_array_equal(st.model_shape(), small_factored[0].shape(None))
+
+
+def test_state_fields_validate_and_notify(tmp_path):
+    st = ViewerState()
+    views = []
+    st.events.view.connect(views.append)
+    st.view = "compare"
+    st.view = "compare"
+    assert views == ["compare"]
+    with pytest.raises(ValueError):
+        st.view = "nope"
+    with pytest.raises(ValueError):
+        st.method = "magic"
+    with pytest.raises(ValueError):
+        st.color_range = (3.0, 1.0)
+    st.color_range = (0, 5)
+    assert st.color_range == (0.0, 5.0)
+    for i in range(12):
+        st.add_recent(tmp_path / f"{i}.ply")
+    st.add_recent(tmp_path / "3.ply")
+    assert len(st.recent) == st.max_recent and st.recent[0] == tmp_path / "3.ply"
+    assert len(set(st.recent)) == len(st.recent)
+
+
+def test_subjects_get_the_model_topology(small_factored, ict_npz):
+    vm = small_factored[0]
+    st = ViewerState()
+    st.add_subject(Subject("a", ict_npz["vertices"].astype(float), vm.faces))
+    assert st.subject.topology is None
+    st.model = vm
+    assert st.subject.topology is vm.topology
+    st.add_subject(Subject("b", np.zeros((4, 3)), np.array([[0, 1, 2]])))
+    assert st.selected == 1 and st.subject.topology is None
+    assert [n for n, _ in st.subject_positions("sym", 0)] == ["a"]
+    st.remove_subject(1)
+    assert st.selected == 0 and len(st.subjects) == 1
+
+
+def test_subject_positions_along_a_mode(small_factored):
+    vm = small_factored[0]
+    st = ViewerState()
+    st.model = vm
+    for k in (-2.0, 0.5):
+        st.add_subject(Subject(f"s{k}", vm.shape({"sym": np.array([0, k, 0, 0, 0, 0])}), vm.faces))
+    pos = dict(st.subject_positions("sym", 1))
+    assert pos["s-2.0"] == pytest.approx(-2.0, abs=1e-3) and pos["s0.5"] == pytest.approx(0.5, abs=1e-3)
+
+
+# ---------------------------------------------------------------------------- symmetry analysis
+def _rot(axis: int, deg: float) -> np.ndarray:
+    a = np.radians(deg)
+    c, s = np.cos(a), np.sin(a)
+    i, j = [k for k in range(3) if k != axis]
+    r = np.eye(3)
+    r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
+    return r
+
+
+def test_analysis_recovers_known_plane_of_a_posed_symmetric_head(ict_npz, ict_topology, ict_faces):
+    sym = ict_topology.symmetric_part(ict_npz["vertices"].astype(float))
+    r = _rot(2, 7.0) @ _rot(1, -15.0)
+    t = np.array([12.0, -30.0, 5.0])
+    a = analyse_subject(Subject("p", sym @ r.T + t, ict_faces, topology=ict_topology))
+    n_true = r @ np.array([1.0, 0, 0])
+    angle = np.degrees(np.arccos(np.clip(abs(a.plane_normal @ n_true), -1, 1)))
+    assert angle < 1e-6  # degrees
+    assert a.plane_normal @ n_true > 0  # normal points to the subject's left
+    assert a.max_distance < 1e-6  # mm: a symmetric head needs no symmetrisation
+    assert ict_topology.is_symmetric(a.symmetrised, atol=1e-9)
+
+
+def test_distance_map_is_invariant_to_pose(ict_npz, ict_topology, ict_faces):
+    v = ict_npz["vertices"].astype(float) + 3.0 * ict_npz["identity_modes"][9].astype(float)  # asym mode
+    a0 = analyse_subject(Subject("x", v, ict_faces, topology=ict_topology))
+    r = _rot(1, 20.0) @ _rot(0, 5.0)
+    a1 = analyse_subject(Subject("x", v @ r.T + [40.0, 2.0, -9.0], ict_faces, topology=ict_topology))
+    assert a0.max_distance > 1.0  # mm: there is asymmetry to see
+    np.testing.assert_allclose(a1.distance, a0.distance, atol=1e-6)
+
+
+def test_analysis_of_a_mesh_without_topology_names_it():
+    s = Subject("scan", np.random.default_rng(0).normal(size=(5, 3)), np.array([[0, 1, 2]]), path=Path("/x/scan.ply"))
+    with pytest.raises(MeshInputError, match="scan.ply"):
+        analyse_subject(s)
+
+
+def test_headless_modules_import_neither_qt_nor_vtk():
+    code = ("import sys, app, app.state, app.scene, app.demo, app.loading, app.commands; "
+            "bad = [m for m in ('PySide6', 'vtk', 'vtkmodules', 'pyvista', 'pyvistaqt') if m in sys.modules]; "
+            "print(bad); sys.exit(1 if bad else 0)")
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode == 0, f"Qt/VTK imported by headless app modules: {r.stdout} {r.stderr}"

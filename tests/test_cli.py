@@ -1,0 +1,94 @@
+"""The ``symfactor`` command: build, symmetrise, demo, info, --help, failures."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from symfactor_core.cli import main, make_parser
+from symfactor_core.datasets import generate_ict_population
+from symfactor_core.io import read_mesh, write_mesh
+from symfactor_core.modelfile import load_model
+
+
+@pytest.fixture(scope="module")
+def scans(tmp_path_factory):
+    """Five generated heads written as PLY files in a folder."""
+    folder = tmp_path_factory.mktemp("scans")
+    pop = generate_ict_population(5, seed=11)
+    for k in range(5):
+        write_mesh(folder / f"head_{k}.ply", pop.vertices[k], pop.faces)
+    return folder, pop
+
+
+def test_every_command_has_help(capsys):
+    parser = make_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    names = set(sub.choices)
+    assert {"build", "symmetrise", "demo", "info"} <= names
+    for name in sorted(names):
+        with pytest.raises(SystemExit) as exc:
+            main([name, "--help"])
+        assert exc.value.code == 0
+        assert "usage" in capsys.readouterr().out
+
+
+def test_build_and_info(scans, tmp_path, capsys):
+    folder, pop = scans
+    out = tmp_path / "model.npz"
+    assert main(["build", str(folder), "-q", "-o", str(out)]) == 0
+    model = load_model(out)
+    assert model.topology == pop.topology
+    assert model.mean_.shape == (3 * 11248,)
+    assert main(["info", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "symmetric" in text and "asymmetric" in text
+    # refuses to overwrite; exits 2 with a one-line reason naming the file
+    assert main(["build", str(folder), "-q", "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(out) in err[0] and "--overwrite" in err[0]
+
+
+def test_symmetrise_one_file_and_a_folder(scans, tmp_path):
+    folder, pop = scans
+    one = tmp_path / "one.ply"
+    assert main(["symmetrise", str(folder / "head_0.ply"), "-o", str(one)]) == 0
+    mesh = read_mesh(one)
+    assert pop.topology.is_symmetric(mesh.vertices, atol=1e-5)  # PLY stores float32
+    np.testing.assert_array_equal(mesh.faces, pop.faces)
+    outdir = tmp_path / "many"
+    assert main(["symmetrise", str(folder), "-q", "--symmetrisation", "laplacian", "-o", str(outdir)]) == 0
+    written = sorted(p.name for p in outdir.iterdir())
+    assert written == [f"head_{k}_sym.ply" for k in range(5)]
+    # input files are never overwritten
+    assert main(["symmetrise", str(folder / "head_1.ply"), "-o", str(folder / "head_1.ply"), "--overwrite"]) == 2
+
+
+def test_failures_are_one_line(tmp_path, capsys):
+    assert main(["build", str(tmp_path / "missing.ply"), "-o", str(tmp_path / "m.npz")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "missing.ply" in err[0]
+    bad = tmp_path / "garbage.obj"
+    bad.write_text("this is not a mesh\n")
+    assert main(["symmetrise", str(bad), "-o", str(tmp_path / "o.ply")]) == 2
+    assert "garbage.obj" in capsys.readouterr().err
+    assert main(["info", str(bad)]) == 2
+
+
+def test_demo_writes_model_and_summary(tmp_path):
+    out = tmp_path / "demo"
+    assert main(["demo", "-o", str(out), "--subjects", "6", "--no-view", "-q"]) == 0
+    assert (out / "model.npz").is_file() and (out / "summary.md").is_file()
+    summary = (out / "summary.md").read_text()
+    assert "ground truth" in summary
+    load_model(out / "model.npz")
+
+
+def test_console_entry_point_exit_status(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "symfactor_core", "info", str(tmp_path / "none.npz")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2
+    assert r.stderr.startswith("symfactor: error:") and "none.npz" in r.stderr
