@@ -158,7 +158,7 @@ class SceneRenderer:
             if m.scalar_title is not None:
                 kw["scalar_bar_args"] = dict(title=m.scalar_title, fmt="%.1f", color="black",
                                              position_x=0.3, position_y=0.02, width=0.4, height=0.09,
-                                             n_labels=5, title_font_size=14, label_font_size=12)
+                                             n_labels=3, title_font_size=14, label_font_size=12)
         else:
             kw = dict(color=m.color)
         p.subplot(0, m.viewport)

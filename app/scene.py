@@ -155,11 +155,16 @@ def plane_quad(normal: NDArray, point: NDArray, half_size: float) -> NDArray[np.
     return np.array([p + s * (u + w), p + s * (u - w), p + s * (-u - w), p + s * (-u + w)])
 
 
-def front_camera(points: NDArray, distance_factor: float = 2.0) -> Camera:
-    """Camera looking at the face (-z direction, from +z), fitted to the points' bounds."""
+def front_camera(points: NDArray, distance_factor: float = 1.5, drop: float = 0.05) -> Camera:
+    """Camera looking at the face (-z direction, from +z), fitted to the points' bounds.
+
+    ``drop`` lowers the focal point by that fraction of the height, lifting the object clear of
+    the scalar bar at the bottom of the image.
+    """
     p = np.asarray(points, float)
     lo, hi = p.min(axis=0), p.max(axis=0)
     c = 0.5 * (lo + hi)
+    c[1] -= drop * float(hi[1] - lo[1])
     radius = 0.5 * float(np.max(hi - lo))
     d = distance_factor * radius / np.tan(np.radians(15.0))
     d = max(d, 1.0)
@@ -220,7 +225,7 @@ def contour_scene(vertices: NDArray, faces: NDArray[np.int64], topology: Symmetr
     sc.meshes.append(MeshItem("surface", v, faces))
     if topology is not None and show_contour:
         sc.lines.append(LinesItem("contour", lifted(v, faces), midline_segments(faces, topology),
-                                  CONTOUR_COLOR, 5.0))
+                                  CONTOUR_COLOR, 3.0))
     if topology is not None and show_pairs:
         sc.lines.append(LinesItem("pairs", v, pair_segments(topology, n_pairs), PAIRS_COLOR, 2.0))
     if plane is not None:
@@ -285,12 +290,12 @@ def mode_scene(model: ViewModel, scores: dict[str, NDArray] | None = None,
     pts = model.shape(scores)
     disp = np.linalg.norm(pts - model.mean, axis=1)
     clim = color_range or auto_range(disp)
-    sc = Scene(view="mode", camera=front_camera(model.mean))
+    sc = Scene(view="mode", camera=front_camera(model.mean, 1.6, 0.09))
     sc.meshes.append(MeshItem("model", pts, model.faces, disp, clim,
                               scalar_title="displacement (mm)", cmap="YlGnBu"))
     if show_contour and model.topology is not None:
         sc.lines.append(LinesItem("contour", lifted(pts, model.faces), midline_segments(model.faces, model.topology),
-                                  CONTOUR_COLOR, 4.0))
+                                  CONTOUR_COLOR, 3.0))
     sc.texts.append((0, title if title is not None else describe_scores(scores)))
     return sc
 

@@ -11,10 +11,14 @@ Two steps of the pipeline's stage (i):
   them), then optimal-step non-rigid ICP (Amberg et al. 2007) with a stiffness schedule, a
   landmark term, and rejection of matches on the scan boundary and by normal disagreement.
 
-The non-rigid step solves for one translation per template vertex with a membrane
-regulariser, ``alpha^2 ||E d||^2 + sum_i w_i ||x_i + d_i - u_i||^2 + beta^2 sum_l ||...||^2``
-(``E`` the edge-difference operator of the template, ``u_i`` the match of vertex i on the
-scan). Its matrix is ``alpha^2 E^T E + diag(w^2) + ...``: the same sparsity at every
+The non-rigid step solves for one translation ``d_i`` per template vertex,
+``alpha^2 c ||L d||^2 + sum_i w_i ||v_i + d_i - u_i||^2 + beta^2 sum_l ||v_l + d_l - p_l||^2``
+(``L`` the uniform Laplacian of the template's edge graph, closed under the mirror; ``c`` the
+``bending_weight``; ``u_i`` the match of vertex i on the scan, ``p_l`` the scan landmarks),
+in the template's frame scaled to a unit bounding-box diagonal, so that the stiffness values
+mean what they mean in menpo3d. A bending (Laplacian) rather than membrane (edge difference)
+penalty was measured more accurate on ``ict_head`` scans: it leaves smooth stretches free.
+Its matrix is ``alpha^2 c L^T L + diag(w) + ...``: the same sparsity at every
 iteration, and within one stiffness step only the diagonal changes with the rejections. So
 each stiffness step factorises once (scipy ``splu``) and every further iteration is a few
 preconditioned conjugate-gradient steps that reuse that factorisation. x, y and z share the
@@ -365,12 +369,14 @@ def make_symmetric_template(
        pairing vertices with their reflection (mutual nearest neighbours within ``tol``) and
        the closed-form plane of §5.2 (:func:`symfactor_core.alignment.fit_symmetry_plane`) on
        the paired vertices.
-    2. Move the mesh so that the plane is x = 0 (normal to +x, the subject's left).
+    2. Move the mesh so that the plane is x = 0, its normal to +x. Geometry cannot tell the
+       subject's left from the right, so the side towards the input's +x is taken as left.
     3. If every vertex pairs and the faces map onto faces under the pairing, keep the mesh and
-       make it exactly symmetric by left-right averaging. Otherwise keep the faces of the left
-       half (centroid x >= 0), snap the vertices of that half lying within ``tol`` of the plane
-       or across it onto x = 0 (they become the midline), mirror the half and weld the
-       midline.
+       make it exactly symmetric by left-right averaging (the faces need not map onto
+       faces: the topology of §4 is the vertex pairing). Otherwise keep the faces of the left
+       half (centroid x >= 0), snap the vertices they share with the dropped half (and any
+       kept vertex on or across the plane) onto x = 0 (they become the midline), mirror the
+       half and weld the midline.
 
     Parameters
     ----------
@@ -432,17 +438,14 @@ def make_symmetric_template(
         pair_tol = max(tol, pair_tol * 0.5)
         if moved < 1e-6 and pair_tol <= tol:
             break
+    if normal[0] < 0:  # geometry cannot tell left from right: the input's +x side is left
+        normal, offset = -normal, -offset
     r, t = _plane_transform(normal, offset, v)
     vx = v @ r.T + t
     mirror, _ = _mutual_mirror_pairs(vx, tol)
     n_paired = int(np.sum(mirror >= 0))
 
-    complete = n_paired == n
-    if complete:
-        fm = mirror[f]
-        s1 = {tuple(x) for x in np.sort(f, axis=1)}
-        complete = all(tuple(x) in s1 for x in np.sort(fm, axis=1))
-    if complete:
+    if n_paired == n:
         topo = SymmetricTopology.from_mirror(mirror, vx)
         out = topo.symmetric_part(vx)
         out[topo.midline, 0] = 0.0
@@ -457,11 +460,15 @@ def make_symmetric_template(
 
     # ---- remesh: keep the left half, snap its plane-side vertices to x = 0, mirror, weld
     cen_x = vx[f].mean(axis=1)[:, 0]
-    keep_f = f[cen_x >= 0]
+    kept = cen_x >= 0
+    keep_f = f[kept]
     if len(keep_f) == 0:
         raise MeshInputError("the mesh has no triangles on the left (+x) side of its symmetry plane")
     used = np.unique(keep_f)
-    is_mid = vx[used, 0] <= tol
+    on_cut = np.zeros(n, dtype=bool)
+    on_cut[np.intersect1d(used, np.unique(f[~kept]))] = True
+    # the midline: vertices shared with the dropped half, and kept vertices on or across the plane
+    is_mid = on_cut[used] | (vx[used, 0] <= 1e-9 * max(h, 1.0))
     half = vx[used].copy()
     snap = np.where(is_mid, np.abs(half[:, 0]), 0.0)
     half[is_mid, 0] = 0.0
@@ -613,10 +620,10 @@ def _pcg(a: sp.csr_matrix, b: NDArray, x0: NDArray, solve: Callable, tol: float,
 class _Parameterisation:
     """Unknowns of the NICP and their regulariser.
 
-    ``regulariser="membrane"`` or ``"bending"``: one translation per vertex, ``x = v + d``,
-    penalised by ``||E d||^2`` (edge differences) or by ``||L d||^2`` (uniform Laplacian).
-    ``"affine"``: one affine map per vertex (Amberg 2007), ``x_i = [v_i, 1] X_i`` with
-    ``X_i`` (4, 3), penalised by ``||(E kron G) X||^2``, ``G = diag(1, 1, 1, 1)``.
+    One translation per vertex, ``x = v + d``, penalised by ``||E d||^2`` (membrane: edge
+    differences) or ``bending_weight * ||L d||^2`` (bending: uniform Laplacian ``L``).
+    (A per-vertex affine variant as in Amberg 2007 was measured slower and less accurate on
+    ``ict_head`` scans; ``trimesh.registration.nricp_amberg`` is that reference.)
     With a topology, the antisymmetric part of the unknowns (with respect to the mirror)
     gets an extra penalty: see :func:`morph_template`.
     """
@@ -637,40 +644,24 @@ class _Parameterisation:
             deg = np.asarray(lap.diagonal())
             lu = sp.diags(1.0 / np.maximum(deg, 1.0)) @ lap
             lap = (bending_weight * (lu.T @ lu)).tocsr()
-        elif kind not in ("membrane", "affine"):
-            raise MeshInputError(f"unknown regulariser {kind!r}; use 'affine', 'membrane' or 'bending'")
-        self.k = 4 if kind == "affine" else 1
-        k = self.k
-        self.reg = sp.kron(lap, sp.identity(k), format="csr") if k > 1 else lap
-        if k > 1:
-            rows = np.repeat(np.arange(n), 4)
-            cols = np.arange(4 * n)
-            vals = np.concatenate([v, np.ones((n, 1))], axis=1).ravel()
-            self.b = sp.csr_matrix((vals, (rows, cols)), shape=(n, 4 * n))
-        else:
-            self.b = None
+        elif kind != "membrane":
+            raise MeshInputError(f"unknown regulariser {kind!r}; use 'bending' or 'membrane'")
+        self.reg = lap
         self.topology = topology
         if topology is not None:
-            # reflection of the unknowns of output column c: permutation with sign
-            # F_cc (output) * F_kk (input, affine only; translation entry k=3 keeps its sign)
-            perm = np.repeat(topology.mirror * k, k) + np.tile(np.arange(k), n)
-            in_sign = np.tile(np.array([-1.0, 1.0, 1.0, 1.0]) if k > 1 else np.ones(1), n)
+            # reflection of a displacement column: d*_i = s_c d_sym(i), s = -1 for x, +1 for y, z;
+            # pa = (I - s P) / 2 projects onto the antisymmetric part
+            refl = _reflection_permutation(topology)
             self.proj = {}
             for sgn in (-1.0, 1.0):
-                refl = sp.csr_matrix((sgn * in_sign, (np.arange(k * n), perm)), shape=(k * n, k * n))
-                pa = 0.5 * (sp.identity(k * n, format="csr") - refl)
-                self.proj[sgn] = (pa, (pa.T @ self.reg @ pa).tocsr())
+                pa = (0.5 * (sp.identity(n, format="csr") - sgn * refl)).tocsr()
+                self.proj[sgn] = (pa, (pa @ lap @ pa).tocsr())
 
     def initial(self) -> NDArray:
-        n = len(self.v)
-        if self.k == 1:
-            return np.zeros((n, 3))
-        p = np.zeros((n, 4, 3))
-        p[:, 0, 0] = p[:, 1, 1] = p[:, 2, 2] = 1.0
-        return p.reshape(4 * n, 3)
+        return np.zeros((len(self.v), 3))
 
     def vertices(self, p: NDArray) -> NDArray:
-        return self.v + p if self.k == 1 else self.b @ p
+        return self.v + p
 
     def solver(self, alpha: float, asym_stiffness: float, asym_ridge: float) -> "_Solver":
         a2 = alpha * alpha
@@ -686,7 +677,7 @@ class _Parameterisation:
 
 
 class _Solver:
-    """Normal equations ``(reg + B^T W B) p = B^T W u`` per coordinate block.
+    """Normal equations ``(reg + W) d = W (u - v)`` per coordinate block.
 
     Factorised (scipy ``splu``) at the first solve of a stiffness step; later solves, where
     only the match weights W changed, run preconditioned CG with that factorisation.
@@ -699,12 +690,8 @@ class _Solver:
 
     def solve(self, w: NDArray, target: NDArray, p0: NDArray) -> NDArray:
         par = self.param
-        if par.k == 1:
-            data = sp.diags(w)
-            rhs = target - w[:, None] * par.v
-        else:
-            data = (par.b.T @ sp.diags(w) @ par.b).tocsr()
-            rhs = par.b.T @ target
+        data = sp.diags(w)
+        rhs = target - w[:, None] * par.v
         out = np.empty_like(p0)
         for j, (cols, reg) in enumerate(self.blocks):
             a = (reg + data).tocsc()
@@ -733,13 +720,13 @@ def morph_template(
     progress: ProgressFn | None = None,
     cancel: CancelFn | None = None,
     *,
-    max_iter: int = 15,
-    eps: float = 1e-3,
+    max_iter: int = 30,
+    eps: float = 1e-4,
     normal_threshold: float = 0.9,
     max_match_distance_mm: float | None = None,
     asym_stiffness: float = 3.0,
     asym_ridge: float = 0.02,
-    regulariser: str = "affine",
+    regulariser: str = "bending",
     bending_weight: float = 10.0,
 ) -> MorphResult:
     """Morph a template with symmetric topology onto a raw scan (optimal-step NICP).
@@ -766,7 +753,8 @@ def morph_template(
         gets ``asym_stiffness`` times the stiffness plus a ridge of ``asym_ridge`` (relative to
         the weight of a match), so the symmetry contour does not drift.
     stiffness : sequence of float
-        Stiffness of each step (membrane weight ``alpha``; dimensionless).
+        Stiffness ``alpha`` of each step (dimensionless; the template is scaled to a unit
+        bounding-box diagonal).
     landmark_weights : sequence of float
         Landmark weight ``beta`` of each step (same length as ``stiffness``).
     progress : callable(fraction, message), optional
@@ -777,11 +765,18 @@ def morph_template(
         Iteration cap per stiffness step.
     eps : float
         A step stops when the rms vertex change falls below ``eps`` times the template's
-        bounding-box diagonal (1e-3 of the diagonal, as menpo3d on a unit-diagonal template).
+        bounding-box diagonal (menpo3d uses 1e-3 on its affine unknowns; 1e-4 on the
+        vertices was measured to be needed here, about 0.04 mm on a head).
     normal_threshold : float
         Reject a match when the dot product of the template and scan normals is below this.
     max_match_distance_mm : float, optional
         Also reject matches farther than this, mm.
+    asym_stiffness, asym_ridge : float
+        Extra penalty on the antisymmetric part of the displacement (``symmetric=True``).
+    regulariser : {"bending", "membrane"}
+        ``||L d||^2`` (default) or ``||E d||^2``.
+    bending_weight : float
+        ``c`` above, for ``regulariser="bending"``.
 
     Returns
     -------

@@ -69,6 +69,8 @@ __all__ = [
 ]
 
 _LAST_ITERS = 0
+#: Problems with K * K * D above this use the Gram route in :func:`_span`.
+_GRAM_MIN = 5e7
 _FALLBACKS = 0
 
 #: ``progress(done, total)`` callback type used by the long loops.
@@ -260,37 +262,25 @@ def _svd_span(c: NDArray[np.float64]):
 
 
 def _span(data: NDArray[np.float64], centre: bool):
-    """Orthonormal basis of the (centred) data: mean (D,), coords A (K, r), lam (r,), Vt (r, D).
+    """Coordinates of the (centred) data in an orthonormal basis of its row space.
 
-    ``A = C Vt^T`` with ``A^T A = diag(lam)`` (lam descending) and ``C = A Vt`` to rounding.
-    Large sets go through the K x K Gram matrix (one product instead of an SVD of C), with
-    the basis re-orthonormalised twice (Cholesky QR2) and checked; small or awkward sets take
-    the SVD of C directly.
+    Returns mean (D,), coords A (K, r) with ``A^T A = diag(lam)`` (lam descending), lam (r,)
+    and Vt (r, D) with ``C = A Vt``. Large sets go through the K x K Gram matrix ``C C^T =
+    U diag(lam) U^T``: ``A = U sqrt(lam)`` and ``Vt = diag(lam^-1/2) U^T C``. ``Vt`` is only
+    used to map residual coordinates back to mesh space, where its error on the direction j is
+    bounded by that direction's share of the data, so mesh-space residuals are accurate to
+    about ``eps * ||C||_2`` mm. Small sets take the SVD of C.
     """
-    import scipy.linalg
-
     mean = data.mean(axis=0) if centre else np.zeros(data.shape[1])
     c = data - mean
     K, D = c.shape
-    if K * K * D > 5e7 and D > 4 * K:
-        g = c @ c.T
-        w, u = np.linalg.eigh(g)
+    if K * K * D > _GRAM_MIN and D > 4 * K:
+        w, u = np.linalg.eigh(c @ c.T)
         w, u = w[::-1], u[:, ::-1]
         if w[0] > 0:
-            r = int(np.sum(w > w[0] * 1e-13))
-            vt = (u[:, :r].T @ c) / np.sqrt(w[:r])[:, None]
-            try:
-                for _ in range(2):
-                    low = np.linalg.cholesky(vt @ vt.T)
-                    vt = scipy.linalg.solve_triangular(low, vt, lower=True)
-                a = c @ vt.T
-                cn = np.linalg.norm(c)
-                if np.linalg.norm(c - a @ vt) <= 1e-10 * cn:
-                    ua, sa, wat = np.linalg.svd(a, full_matrices=False)
-                    keep = sa > sa[0] * max(K, D) * np.finfo(float).eps
-                    return mean, ua[:, keep] * sa[keep], sa[keep] ** 2, wat[keep] @ vt
-            except np.linalg.LinAlgError:
-                pass
+            r = int(np.sum(w > w[0] * 1e-14))
+            s = np.sqrt(w[:r])
+            return mean, u[:, :r] * s, w[:r], (u[:, :r].T @ c) / s[:, None]
     a, lam, vt = _svd_span(c)
     return mean, a, lam, vt
 
@@ -442,13 +432,17 @@ class GeneralisationResult:
 
     Attributes
     ----------
-    n_components : (m,) int
-        1..m (total components; for the symmetry-factored model split by
-        :func:`split_components`).
-    mean_error : (m,) float, mm
+    n_components : (j,) int
+        Component counts m at which the mean per-vertex error was computed (total components;
+        for the symmetry-factored model split by :func:`split_components`).
+    mean_error : (j,) float, mm
         Mean over held-out subjects of their mean per-vertex distance.
-    std_error : (m,) float, mm
-    per_subject : (K, m) float, mm
+    std_error : (j,) float, mm
+        Standard deviation of that over the held-out subjects.
+    per_subject : (K, j) float, mm
+    rms_error : (mmax,) float, mm
+        Mean over held-out subjects of the root-mean-square per-vertex distance, for every
+        m = 1..mmax (cheap: computed in the coordinates of the data span).
     method : str
         "loo" or "k-fold".
     n_folds : int
@@ -458,17 +452,18 @@ class GeneralisationResult:
     mean_error: NDArray[np.float64]
     std_error: NDArray[np.float64]
     per_subject: NDArray[np.float64]
+    rms_error: NDArray[np.float64]
     method: str
     n_folds: int
 
     def as_dict(self) -> dict:
         return {"n_components": self.n_components.tolist(), "mean_error_mm": self.mean_error.tolist(),
-                "std_error_mm": self.std_error.tolist(), "method": self.method, "n_folds": self.n_folds}
+                "std_error_mm": self.std_error.tolist(), "rms_error_mm": self.rms_error.tolist(),
+                "method": self.method, "n_folds": self.n_folds}
 
 
-def _result(per: NDArray, folds, K: int) -> GeneralisationResult:
-    m = per.shape[1]
-    return GeneralisationResult(np.arange(1, m + 1), per.mean(axis=0), per.std(axis=0), per,
+def _result(ms: NDArray, per: NDArray, rms: NDArray, folds, K: int) -> GeneralisationResult:
+    return GeneralisationResult(np.asarray(ms), per.mean(axis=0), per.std(axis=0), per, rms.mean(axis=0),
                                 "loo" if folds is None else "k-fold", K if folds is None else len(folds))
 
 
@@ -477,27 +472,42 @@ def _batches(items: list, size: int):
         yield items[i:i + size]
 
 
-def generalisation(shapes: ArrayLike, n_components: int, n_folds: int | None = None, seed: int = 0,
-                   dtype: type = np.float64, batch: int = 8, progress: Progress | None = None,
-                   ) -> GeneralisationResult:
+def _component_list(n_components: int | Sequence[int], limit: int, what: str) -> NDArray[np.int64]:
+    if np.ndim(n_components) == 0:
+        m = _check_m(int(n_components), limit, what)
+        return np.arange(1, m + 1)
+    ms = np.unique(np.asarray(n_components, dtype=np.int64).ravel())
+    if ms.size == 0:
+        raise FittingError(f"{what}: no component counts were given")
+    _check_m(int(ms[0]), limit, what)
+    _check_m(int(ms[-1]), limit, what)
+    return ms
+
+
+def generalisation(shapes: ArrayLike, n_components: int | Sequence[int], n_folds: int | None = None,
+                   seed: int = 0, dtype: type = np.float64, batch: int = 8,
+                   progress: Progress | None = None) -> GeneralisationResult:
     """Generalisation error of a PCA model (§6.3), exact leave-one-out or k-fold.
 
-    For each held-out subject i and m = 1..``n_components``: build the PCA model of the other
-    subjects (centred at their mean), reconstruct ``x_i`` with its first m modes by orthogonal
-    projection, and take the mean per-vertex distance (mm).
+    For each held-out subject i and each m: build the PCA model of the other subjects (centred
+    at their mean), reconstruct ``x_i`` with its first m modes by orthogonal projection, and take
+    the mean per-vertex distance (mm). See the module docstring for how every leave-one-out
+    model is obtained without an SVD per fold.
 
     Parameters
     ----------
     shapes : (K, N, 3) float, mm
         Aligned meshes (GPA or SGPA output). Not modified.
-    n_components : int
-        Largest m; at most ``K - 2`` for leave-one-out (a training set of K - 1 shapes has
-        K - 2 modes).
+    n_components : int or sequence of int
+        An int m gives the curve for 1..m; a sequence gives those counts only (the mean
+        per-vertex error costs one mesh-space product per count; ``rms_error`` is always
+        computed for every count up to the largest). At most ``K - 2`` for leave-one-out (a
+        training set of K - 1 shapes has K - 2 modes).
     n_folds : int, optional
         None (default) = leave-one-out; otherwise shuffled k-fold with ``seed``.
     dtype : numpy dtype
-        Precision of the final mesh-space product (float32 is about twice as fast; the
-        error in mm changes by ~1e-6 relative).
+        Precision of the mesh-space product (float32 is about twice as fast; errors in mm
+        change by ~1e-6 relative). The coordinates are always float64.
     batch : int
         Folds per matrix product.
     progress : callable(done, total), optional
@@ -510,32 +520,46 @@ def generalisation(shapes: ArrayLike, n_components: int, n_folds: int | None = N
     ------
     FittingError
         Fewer than 3 subjects, or too many components for the training sets.
+
+    Examples
+    --------
+    Data on an exact 2-dimensional affine subspace is reproduced exactly by 2 modes:
+
+    >>> import numpy as np
+    >>> rng = np.random.default_rng(0)
+    >>> X = (rng.normal(size=(8, 2)) @ rng.normal(size=(2, 30))).reshape(8, 10, 3) + 5.0
+    >>> g = generalisation(X, 3)
+    >>> bool(g.mean_error[0] > 0.01), bool(g.mean_error[1] < 1e-9)
+    (True, True)
     """
     x = _as_stack(shapes, "shapes", 3)
     K, N, _ = x.shape
     folds = _make_folds(K, n_folds, seed)
     n_train_min = K - 1 if folds is None else K - max(len(f) for f in folds)
-    m = _check_m(n_components, n_train_min - 1, "generalisation")
+    ms = _component_list(n_components, n_train_min - 1, "generalisation")
+    m = int(ms[-1])
     vt, res = _fold_residuals(x.reshape(K, 3 * N), True, m, folds)
-    per = np.empty((K, m))
+    per = np.empty((K, ms.size))
+    rms = np.empty((K, m))
     vtd = vt.astype(dtype)
     done = 0
     for chunk in _batches(res, batch):
         idx = np.concatenate([c[0] for c in chunk])
         R = np.concatenate([c[1] for c in chunk])             # (b, r, m+1)
         b = R.shape[0]
-        Rm = R[:, :, 1:].transpose(0, 2, 1).reshape(b * m, -1).astype(dtype)
-        full = (Rm @ vtd).reshape(b, m, N, 3)
+        rms[idx] = np.sqrt(np.sum(R[:, :, 1:] ** 2, axis=1) / N)
+        Rm = R[:, :, ms].transpose(0, 2, 1).reshape(b * ms.size, -1).astype(dtype)
+        full = (Rm @ vtd).reshape(b, ms.size, N, 3)
         per[idx] = np.sqrt(np.einsum("bmvk,bmvk->bmv", full, full)).mean(axis=-1, dtype=np.float64)
         done += b
         if progress is not None:
             progress(done, K)
-    return _result(per, folds, K)
+    return _result(ms, per, rms, folds, K)
 
 
 def generalisation_symmetry_factored(shapes: ArrayLike, symmetrised: ArrayLike, topology: SymmetricTopology,
-                                     n_components: int, n_folds: int | None = None, seed: int = 0,
-                                     dtype: type = np.float64, batch: int = 8,
+                                     n_components: int | Sequence[int], n_folds: int | None = None,
+                                     seed: int = 0, dtype: type = np.float64, batch: int = 8,
                                      progress: Progress | None = None) -> GeneralisationResult:
     """Generalisation error of the symmetry-factored model with the fair count (§6.3).
 
@@ -552,8 +576,8 @@ def generalisation_symmetry_factored(shapes: ArrayLike, symmetrised: ArrayLike, 
     symmetrised : (K, N, 3) float, mm
         Their symmetrised versions (exactly symmetric), same frame.
     topology : SymmetricTopology
-    n_components : int
-        Largest total m; ``ceil(m/2) <= K - 2`` and ``floor(m/2) <= K - 1`` for leave-one-out.
+    n_components : int or sequence of int
+        Total m (see :func:`generalisation`); ``ceil(m/2) <= K - 2`` for leave-one-out.
     n_folds, seed, dtype, batch, progress
         As in :func:`generalisation`.
     """
@@ -565,31 +589,49 @@ def generalisation_symmetry_factored(shapes: ArrayLike, symmetrised: ArrayLike, 
     K, N, _ = x.shape
     folds = _make_folds(K, n_folds, seed)
     n_train = K - 1 if folds is None else K - max(len(f) for f in folds)
-    m = _check_m(n_components, 2 * (n_train - 1), "symmetry-factored generalisation")
+    mlist = _component_list(n_components, 2 * (n_train - 2) + 1, "symmetry-factored generalisation")
+    m = int(mlist[-1])
     ms, ma = split_components(m)
     red = topology.reduce(xs)
     asym = (x - topology.expand(red)).reshape(K, 3 * N)
     vts, res_s = _fold_residuals(red, True, ms, folds)
     vta, res_a = _fold_residuals(asym, False, ma, folds)
+    # Gram matrices of the two bases in mesh space, for the rms error at every m
+    full_s = topology.expand_basis(vts) if vts.shape[0] else np.zeros((0, 3 * N))
+    g_ss = full_s @ full_s.T
+    g_sa = full_s @ vta.T
+    g_aa = vta @ vta.T
+    del full_s
+    splits_all = np.array([split_components(j) for j in range(1, m + 1)])   # (m, 2)
+    splits = np.array([split_components(int(j)) for j in mlist])              # (j, 2)
+    col_s = np.unique(splits[:, 0])
+    col_a = np.unique(splits[:, 1])
+    pos_s = np.searchsorted(col_s, splits[:, 0])
+    pos_a = np.searchsorted(col_a, splits[:, 1])
     vts_d, vta_d = vts.astype(dtype), vta.astype(dtype)
-    splits = np.array([split_components(j) for j in range(1, m + 1)])  # (m, 2)
-    per = np.empty((K, m))
+    per = np.empty((K, mlist.size))
+    rms = np.empty((K, m))
     done = 0
     for cs, ca in zip(_batches(res_s, batch), _batches(res_a, batch)):
         idx = np.concatenate([c[0] for c in cs])
         Rs = np.concatenate([c[1] for c in cs])               # (b, rs, ms+1)
         Ra = np.concatenate([c[1] for c in ca])               # (b, ra, ma+1)
         b = Rs.shape[0]
-        fs = (Rs.transpose(0, 2, 1).reshape(b * (ms + 1), -1).astype(dtype) @ vts_d)
-        fs = topology.expand(fs.astype(np.float64)).reshape(b, ms + 1, N, 3)
-        fa = (Ra.transpose(0, 2, 1).reshape(b * (ma + 1), -1).astype(dtype) @ vta_d)
-        fa = fa.astype(np.float64).reshape(b, ma + 1, N, 3)
-        full = fs[:, splits[:, 0]] + fa[:, splits[:, 1]]      # (b, m, N, 3)
-        per[idx] = np.sqrt(np.sum(full ** 2, axis=-1)).mean(axis=-1)
+        S = Rs[:, :, splits_all[:, 0]]
+        A = Ra[:, :, splits_all[:, 1]]
+        sq = (np.einsum("brm,rq,bqm->bm", S, g_ss, S) + 2 * np.einsum("brm,rq,bqm->bm", S, g_sa, A)
+              + np.einsum("brm,rq,bqm->bm", A, g_aa, A))
+        rms[idx] = np.sqrt(np.maximum(sq, 0) / N)
+        fs = (Rs[:, :, col_s].transpose(0, 2, 1).reshape(b * col_s.size, -1).astype(dtype) @ vts_d)
+        fs = topology.expand(fs).reshape(b, col_s.size, N, 3)
+        fa = (Ra[:, :, col_a].transpose(0, 2, 1).reshape(b * col_a.size, -1).astype(dtype) @ vta_d)
+        fa = fa.reshape(b, col_a.size, N, 3)
+        full = fs[:, pos_s] + fa[:, pos_a]                    # (b, j, N, 3)
+        per[idx] = np.sqrt(np.einsum("bmvk,bmvk->bmv", full, full)).mean(axis=-1, dtype=np.float64)
         done += b
         if progress is not None:
             progress(done, K)
-    return _result(per, folds, K)
+    return _result(mlist, per, rms, folds, K)
 
 
 # ----------------------------------------------------------------------------- specificity

@@ -392,10 +392,54 @@ def _obj_lineno(raw: bytes, pos: int) -> int:
     return raw.count(b"\n", 0, pos) + 1
 
 
+def _read_obj_fast(raw: bytes) -> tuple[NDArray, NDArray] | None:
+    """Vectorised reading of the common case: 'v x y z' and 'f a b c' lines, positive indices.
+
+    Returns None whenever the file is not that simple; the general parser then reads it.
+    """
+    split = raw.splitlines()
+    if not split or max(map(len, split)) > 200:  # keep the fixed-width array small
+        return None
+    lines = np.array(split)
+    if lines.dtype.itemsize < 2:
+        return None
+    head = lines.view(np.uint8).reshape(lines.size, -1)[:, :2]
+    first, second = head[:, 0], head[:, 1]
+    is_v = (first == ord("v")) & (second == ord(" "))
+    is_f = (first == ord("f")) & (second == ord(" "))
+    other = np.isin(first, list(b"#ogslumpc\0")) | (
+        (first == ord("v")) & np.isin(second, list(b"tnp"))  # vt, vn, vp
+    )
+    if not np.all(is_v | is_f | other):
+        return None  # leading whitespace, tabs or unusual statements
+    vtok = b" ".join(lines[is_v].tolist()).split()
+    ftext = b" ".join(lines[is_f].tolist())
+    nv, nf = int(is_v.sum()), int(is_f.sum())
+    if len(vtok) != 4 * nv or b"-" in ftext or b"#" in ftext:
+        return None
+    ftok = ftext.split()
+    if len(ftok) != 4 * nf:
+        return None
+    try:
+        v = np.array(vtok, dtype="S").reshape(nv, 4)[:, 1:].astype(np.float64)
+        corners = np.array(ftok, dtype="S").reshape(nf, 4)[:, 1:]
+        if b"/" in ftext:
+            corners = np.char.partition(corners, b"/")[..., 0]
+        f = corners.astype(np.int64)
+    except ValueError:
+        return None
+    if f.size and f.min() < 1:
+        return None
+    return v, f - 1
+
+
 def _read_obj(path: Path) -> tuple[NDArray, NDArray]:
     raw = path.read_bytes()
     if b"\0" in raw[:4096]:
         raise MeshInputError("is a binary file, not a text OBJ file", path)
+    fast = _read_obj_fast(raw)
+    if fast is not None:
+        return fast
     vm = list(_OBJ_V.finditer(raw))
     if len(vm) != len(_OBJ_ANY_V.findall(raw)):
         full = {m.start() for m in vm}
@@ -1089,11 +1133,9 @@ def _bytes_vtk(v: NDArray, f: NDArray) -> bytes:
 def _vtp_binary(arr: NDArray, block: int = 1 << 15) -> str:
     """Inline base64 of a zlib-compressed array with a UInt64 block header (VTK's layout)."""
     raw = np.ascontiguousarray(arr).tobytes()
-    chunks = [raw[i : i + block] for i in range(0, len(raw), block)] or [b""]
+    chunks = [raw[i : i + block] for i in range(0, len(raw), block)]
     comp = [zlib.compress(c, 6) for c in chunks]
-    last = len(chunks[-1]) if len(chunks[-1]) < block else block
-    if not raw:
-        last = 0
+    last = len(raw) % block  # size of the last, partial block; 0 when it is full
     head = np.array([len(chunks), block, last] + [len(c) for c in comp], dtype="<u8")
     return base64.b64encode(head.tobytes()).decode() + base64.b64encode(b"".join(comp)).decode()
 

@@ -403,7 +403,9 @@ class SymmetryFactoredModel(_Fitted):
         k, n, _ = x.shape
         f = _check_faces(faces, n)
         if symmetrised is None:
-            sym = topo.symmetric_part(x)
+            # reduce(symmetric_part(x)) without forming the full symmetric meshes:
+            # left entries (x_l + F x_r) / 2, midline y, z as they are = T^T x / diag(T^T T)
+            xs = topo.expand_adjoint(x) / topo.reduced_weights()
         else:
             sym = _check_stack(symmetrised, n, "the symmetrised meshes")
             if sym.shape != x.shape:
@@ -417,8 +419,8 @@ class SymmetryFactoredModel(_Fitted):
                     f"symmetrised mesh {i} is not symmetric about x = 0 (off by {dev[i]:.3g} mm); "
                     "pass the output of the symmetriser, aligned to x = 0"
                 )
-        xs = topo.reduce(sym)
-        del sym
+            xs = topo.reduce(sym)
+            del sym
         flat = x.reshape(k, 3 * n)
         sq = float(np.einsum("ij,ij->", flat, flat))
         col_sum = flat.sum(axis=0)
@@ -498,13 +500,11 @@ class SymmetryFactoredModel(_Fitted):
         self._check_fitted()
         topo = self.topology
         x, single = _as_meshes(shapes, self.n_vertices_, "the mesh to project")
-        if symmetrised is None:
-            sym = topo.symmetric_part(x)
-        else:
+        if symmetrised is not None:
             sym, _ = _as_meshes(symmetrised, self.n_vertices_, "the symmetrised mesh")
             if sym.shape != x.shape:
                 raise MeshInputError("shapes and symmetrised must have the same shape")
-        xs = topo.reduce(sym)
+        xs = topo.reduce(sym) if symmetrised is not None else topo.expand_adjoint(x) / topo.reduced_weights()
         b_sym = (xs - self.mean_sym_) @ self.components_sym_.T
         d = (x - topo.expand(xs)).reshape(x.shape[0], -1)
         b = np.concatenate([b_sym, d @ self.components_asym_.T], axis=1)

@@ -145,6 +145,14 @@ def _rms(d: NDArray[np.float64]) -> float:
     return float(np.sqrt(np.einsum("ij,ij->", d, d) / d.shape[0]))
 
 
+def _centred_nk3(x: NDArray[np.float64], cent: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``x - cent`` in the (N, K, 3) layout, one pass, so that ``z.reshape(N, 3K)`` is free."""
+    k, n, _ = x.shape
+    z = np.empty((n, k, 3))
+    np.subtract(x.transpose(1, 0, 2), cent[None], out=z)
+    return z
+
+
 def _pose(
     x: NDArray[np.float64], rot: NDArray[np.float64], s: NDArray[np.float64], t: NDArray[np.float64]
 ) -> NDArray[np.float64]:
@@ -248,7 +256,7 @@ def generalized_procrustes(
     k, n, _ = x.shape
     ref = _check_reference(reference, n)
     cent = x.mean(axis=1)
-    z = np.ascontiguousarray(x.transpose(1, 0, 2)) - cent[None]
+    z = _centred_nk3(x, cent)
     norms2 = np.einsum("nki,nki->k", z, z)
     if np.any(norms2 <= 0):
         bad = int(np.flatnonzero(norms2 <= 0)[0])
@@ -314,7 +322,7 @@ def symmetric_procrustes(
     ref = _check_reference(reference, n)
     cent = x.mean(axis=1)
     cent[:, 0] = 0.0
-    z = np.ascontiguousarray(x.transpose(1, 0, 2)) - cent[None]
+    z = _centred_nk3(x, cent)
     yz2 = np.einsum("nki,nki->k", z[:, :, 1:], z[:, :, 1:])
     if np.any(yz2 <= 0):
         bad = int(np.flatnonzero(yz2 <= 0)[0])

@@ -103,18 +103,21 @@ def test_from_core_model_matches_core_mode_shape(ict_npz, ict_topology, ict_face
         np.testing.assert_allclose(vm.shape(s), m.mode_shape(kind, i, k), atol=1e-3)
 
 
-def test_demo_model_modes_are_the_ict_modes(demo, ict_npz):
-    """+1 SD of each demo mode is one of ICT's 1 SD identity modes (split by symmetry)."""
-    modes = ict_npz["identity_modes"].astype(float)
+def test_demo_model_modes_are_the_ict_modes(demo, ict_npz, ict_topology):
+    """+1 SD of each demo mode is one of ICT's 1 SD identity modes (their symmetric part for
+    the symmetric group, antisymmetric part for the asymmetric one; ICT stores float16)."""
+    raw = ict_npz["identity_modes"].astype(float)
     energy = ict_npz["identity_mode_asym_energy"]
-    for g, ids in (("sym", np.flatnonzero(energy == 0)), ("asym", np.flatnonzero(energy == 1))):
+    for g, ids in (("sym", np.flatnonzero(energy < 1e-3)), ("asym", np.flatnonzero(energy > 1 - 1e-3))):
         grp = demo.groups[g]
         for i in range(3):
             s = {name: np.zeros(m.n_modes) for name, m in demo.groups.items()}
             s[g][i] = 1.0
             d = demo.shape(s) - demo.mean
-            err = np.abs(modes[ids] - d).max(axis=(1, 2))
-            assert err.min() < 1e-3, f"{g} mode {i} matches no ICT mode (closest {err.min():.3g} mm)"
+            part = ict_topology.symmetric_part if g == "sym" else ict_topology.asymmetric_part
+            err = np.abs(part(raw[ids]) - d).max(axis=(1, 2))
+            assert np.abs(raw[ids[np.argmin(err)]] - d).max() < 0.05  # mm, float16 storage
+            assert err.min() < 1e-4, f"{g} mode {i} matches no ICT mode (closest {err.min():.3g} mm)"
         assert np.all(np.diff(grp.std) <= 0)
 
 

@@ -606,3 +606,34 @@ def test_read_pairs_numpy_errors(tmp_path):
     (tmp_path / "bad.npz").write_bytes(b"PK garbage")
     with pytest.raises(PairsFileError, match="bad.npz"):
         read_pairs(tmp_path / "bad.npz", 4)
+
+
+@pytest.mark.parametrize("ext", [".off", ".obj", ".ply"])
+def test_files_we_write_are_read_identically_by_trimesh(tmp_path, head, ext):
+    trimesh = pytest.importorskip("trimesh")
+    v, f, _ = head
+    path = write_mesh(tmp_path / f"head{ext}", v, f)
+    theirs = trimesh.load(path, process=False, maintain_order=True)
+    np.testing.assert_array_equal(theirs.vertices, v)
+    np.testing.assert_array_equal(theirs.faces, f)
+
+
+OBJ_VARIANTS = {
+    "plain": "v {v}\n", "crlf": "v {v}\r\n", "tab": "v\t{v}\n", "indented": "  v {v}\n",
+    "colour": "v {v} 0.5 0.5 0.5\n",
+}
+
+
+@pytest.mark.parametrize("vline", list(OBJ_VARIANTS))
+@pytest.mark.parametrize("fstyle", ["{a} {b} {c}", "{a}/{a} {b}/{b} {c}/{c}", "{a}//1 {b}//1 {c}//1"])
+def test_obj_spellings_read_the_same(tmp_path, vline, fstyle):
+    v, f = _small()
+    text = "# test\nmtllib x.mtl\no thing\n"
+    text += "".join(OBJ_VARIANTS[vline].format(v=" ".join(repr(float(x)) for x in row)) for row in v)
+    text += "vt 0 0\nvn 0 0 1\ns off\ng part\nusemtl m\n"
+    text += "".join("f " + fstyle.format(a=a + 1, b=b + 1, c=c + 1) + "\n" for a, b, c in f)
+    p = tmp_path / "m.obj"
+    p.write_bytes(text.encode())
+    mesh = read_mesh(p)
+    np.testing.assert_array_equal(mesh.vertices, v)
+    np.testing.assert_array_equal(mesh.faces, f)

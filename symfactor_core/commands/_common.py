@@ -14,7 +14,7 @@ from ..datasets import DATASETS, load_dataset
 from ..errors import MeshInputError
 from ..topology import SymmetricTopology
 
-__all__ = ["StageBars", "read_inputs", "Template", "resolve_template", "add_template_arguments"]
+__all__ = ["StageBars", "read_inputs", "Template", "resolve_template", "load_scans", "add_template_arguments"]
 
 
 class StageBars:
@@ -57,13 +57,11 @@ def read_inputs(paths: Sequence[str], progress=None) -> list:
     from ..io import read_mesh, read_meshes
 
     meshes = []
-    files: list[Path] = []
     for p in paths:
         path = Path(p)
         if path.is_dir():
             meshes.extend(read_meshes(path))
         else:
-            files.append(path)
             meshes.append(read_mesh(path))
         if progress is not None:
             progress("read", len(meshes), len(meshes))
@@ -127,6 +125,11 @@ def resolve_template(
         )
     topology = read_pairs(pairs, n_vertices)
     if template is not None:
+        if Path(template).suffix.lower() == ".stl":
+            raise MeshInputError(
+                "an STL file cannot define a template: it does not store shared vertices, so "
+                "its vertex order is lost; export the template as PLY or OBJ", template
+            )
         mesh = read_mesh(template)
         if mesh.vertices.shape[0] != n_vertices:
             raise MeshInputError(
@@ -155,3 +158,18 @@ def add_template_arguments(parser) -> None:
         "the Laplacian regularised by an identity term",
     )
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+
+
+def load_scans(paths: Sequence[str], template: str | None, pairs: str | None) -> tuple[list, Template]:
+    """Read the input meshes and the template, and check every mesh against the template.
+
+    Each mesh must have the template's vertex count and, where it has faces, the template's
+    triangles; STL meshes are put back into the template's vertex order.
+    """
+    from ..io import check_mesh_against_template
+
+    meshes = read_inputs(paths)
+    tmpl = resolve_template(meshes[0].vertices.shape[0], template, pairs, meshes[0])
+    n = tmpl.topology.n_vertices
+    meshes = [check_mesh_against_template(m, n, tmpl.faces) for m in meshes]
+    return meshes, tmpl

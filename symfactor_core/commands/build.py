@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ._common import StageBars, add_template_arguments, read_inputs, resolve_template
+from ._common import StageBars, add_template_arguments, load_scans
 
 
 def add_parser(sub) -> None:
@@ -43,8 +43,7 @@ def run(args: argparse.Namespace) -> int:
     if out.exists() and not args.overwrite:
         raise MeshInputError("the output file exists; pass --overwrite to replace it", out)
     bars = StageBars(args.quiet)
-    meshes = read_inputs(args.scans)
-    template = resolve_template(meshes[0].vertices.shape[0], args.template, args.pairs, meshes[0])
+    meshes, template = load_scans(args.scans, args.template, args.pairs)
     result = build_model(
         meshes, template.topology, faces=template.faces, progress=bars,
         template=template.vertices if args.laplacian == "template" else None,

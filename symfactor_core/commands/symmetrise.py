@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import add_template_arguments, read_inputs, resolve_template
+from ._common import add_template_arguments, load_scans
 
 
 def add_parser(sub) -> None:
@@ -37,8 +37,7 @@ def run(args: argparse.Namespace) -> int:
     from ..io import write_mesh
     from ..symmetrise import Symmetriser
 
-    meshes = read_inputs(args.inputs)
-    template = resolve_template(meshes[0].vertices.shape[0], args.template, args.pairs, meshes[0])
+    meshes, template = load_scans(args.inputs, args.template, args.pairs)
     out = Path(args.output)
     if len(meshes) == 1 and not out.is_dir():
         targets = [out]

@@ -1,0 +1,238 @@
+"""The Qt viewer under Xvfb (pytest-qt + pytest-xvfb): widgets <-> state in both directions,
+errors as dialogs that keep the loaded data, in-place slider updates, clean close.
+
+Skips (does not fail) only when PySide6 / pyvistaqt are not installed or no X server can be
+had (pytest-xvfb starts Xvfb itself when DISPLAY is unset and Xvfb is installed).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("PySide6", reason="PySide6 is not installed (pip install symfactor[app])")
+pytest.importorskip("pyvistaqt", reason="pyvistaqt is not installed (pip install symfactor[app])")
+if not os.environ.get("DISPLAY"):
+    pytest.skip("no X server: install xvfb and pytest-xvfb to run the GUI tests", allow_module_level=True)
+
+from PySide6.QtWidgets import QMessageBox  # noqa: E402
+
+from app.qt.main_window import MainWindow  # noqa: E402
+from app.qt.panels import SLIDER_STEPS  # noqa: E402
+from app.state import METHODS  # noqa: E402
+
+pytestmark = pytest.mark.gui
+
+BASELINES = Path(__file__).resolve().parent / "baselines"
+FAILED = Path(__file__).resolve().parent / "_failed_images"
+
+
+@pytest.fixture
+def errors(monkeypatch):
+    """Record error dialogs instead of blocking on them."""
+    seen: list[str] = []
+    monkeypatch.setattr(QMessageBox, "critical", staticmethod(lambda parent, title, text, *a, **k: seen.append(text)))
+    return seen
+
+
+@pytest.fixture
+def window(qtbot, errors):
+    w = MainWindow()
+    qtbot.addWidget(w)
+    w.show()
+    qtbot.waitExposed(w)
+    w.load_demo()
+    yield w
+    w.close()
+
+
+def wait_idle(qtbot, w, timeout=20000):
+    qtbot.waitUntil(lambda: not w.busy, timeout=timeout)
+
+
+def test_widgets_write_to_the_state(window):
+    st, mp, cp = window.state, window.model_panel, window.compare_panel
+    mp.sliders[("sym", 0)].setValue(SLIDER_STEPS // 2)
+    assert st.score("sym", 0) == pytest.approx(0.5 * st.k_sd)
+    mp.sliders[("asym", 1)].setValue(-SLIDER_STEPS)
+    assert st.score("asym", 1) == pytest.approx(-st.k_sd)
+    cp.method.setCurrentIndex(2)
+    assert st.method == METHODS[2]
+    cp.overlay.setChecked(True)
+    assert st.overlay is True
+    cp.hi.setValue(4.0)
+    cp.fixed.setChecked(True)
+    assert st.color_range == (0.0, 4.0)
+    window.tabs.setCurrentIndex(2)
+    assert st.view == "mode"
+    window.symmetry_panel.plane.setChecked(False)
+    assert st.show_plane is False
+    mp.k.setValue(2.0)
+    assert st.k_sd == 2.0 and st.score("asym", 1) == -2.0
+    mp.reset_button.click()
+    assert all(np.all(v == 0) for v in st.scores.values())
+
+
+def test_state_writes_to_the_widgets(window):
+    st, mp, cp = window.state, window.model_panel, window.compare_panel
+    st.set_score("asym", 1, -2.0)
+    assert mp.sliders[("asym", 1)].value() == round(-2.0 / st.k_sd * SLIDER_STEPS)
+    assert mp.value_labels[("asym", 1)].text() == "-2.00"
+    assert "-2.00" in mp.score_label.text()
+    st.method = "regularised"
+    assert cp.method.currentIndex() == METHODS.index("regularised")
+    st.view = "mode"
+    assert window.tabs.currentIndex() == 2
+    st.color_range = (1.0, 5.0)
+    assert cp.fixed.isChecked() and cp.lo.value() == 1.0 and cp.hi.value() == 5.0
+    st.color_range = None
+    assert not cp.fixed.isChecked()
+    st.show_pairs = True
+    assert window.symmetry_panel.pairs.isChecked()
+    st.n_sliders = 3
+    assert len(mp.sliders) == 6 and ("sym", 3) not in mp.sliders
+    st.random_scores(1)
+    assert mp.sliders[("sym", 2)].value() == round(st.score("sym", 2) / st.k_sd * SLIDER_STEPS)
+    st.selected_mode = ("asym", 2)
+    assert mp.mode_choice.currentData() == ("asym", 2)
+    assert "along asym 2" in mp.positions.text()
+
+
+def test_slider_drag_updates_the_mesh_in_place(window):
+    st = window.state
+    st.view = "mode"
+    rebuilds = window.renderer.n_rebuilds
+    poly, actor = window.renderer._items["model"]
+    for v in (50, 120, -300):
+        window.model_panel.sliders[("sym", 1)].setValue(v)
+    assert window.renderer.n_rebuilds == rebuilds  # no actor was re-added
+    assert window.renderer._items["model"] == (poly, actor)
+    np.testing.assert_allclose(poly.points, st.model_shape())
+    assert st.model.topology.is_symmetric(np.asarray(poly.points), atol=0.0)
+
+
+def test_bad_file_shows_an_error_and_keeps_the_data(window, qtbot, errors, tmp_path):
+    bad = tmp_path / "broken_scan.ply"
+    bad.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 3\nend_header\n1 2\n")
+    missing = tmp_path / "missing.obj"
+    n_subjects, model = len(window.state.subjects), window.state.model
+    window.open_files([bad, missing])
+    wait_idle(qtbot, window)
+    qtbot.waitUntil(lambda: bool(errors))
+    assert "broken_scan.ply" in errors[-1] and "missing.obj" in errors[-1]
+    assert len(window.state.subjects) == n_subjects and window.state.model is model
+    assert window.state.selected == 0
+
+
+def test_open_a_mesh_file(window, qtbot, tmp_path, errors):
+    from app.demo import demo_subject
+    from app.loading import save_mesh
+
+    s = demo_subject(seed=3)
+    path = save_mesh(tmp_path / "scan3.ply", s.vertices, s.faces)
+    window.open_files([path])
+    wait_idle(qtbot, window)
+    assert errors == []
+    assert window.state.subject.name == "scan3" and window.state.subject.topology is not None
+    np.testing.assert_allclose(window.state.subject.vertices, s.vertices, atol=1e-5)
+    assert window.state.recent[0] == path
+
+
+def test_compare_view_runs_off_thread_and_shows_numbers(window, qtbot):
+    window.state.view = "compare"
+    wait_idle(qtbot, window)
+    qtbot.waitUntil(lambda: window.state.analysis(compute=False) is not None, timeout=20000)
+    qtbot.waitUntil(lambda: "mean" in window.compare_panel.summary.text())
+    a = window.state.analysis(compute=False)
+    assert f"{a.max_distance:.3f}" in window.compare_panel.summary.text()
+    assert {"original", "symmetrised"} <= set(window.renderer._items)
+
+
+def test_interactor_shows_the_same_pixels_as_the_offscreen_path(window, qtbot):
+    """The Qt view and `symfactor render` share SceneRenderer: same scene, same image."""
+    from app.render import compare_image_files, render_scene
+
+    st = window.state
+    st.view = "mode"
+    st.set_score("sym", 0, 3.0)
+    window.redraw(reset_camera=True)
+    shot = window.plotter.screenshot(None, return_img=True)
+    h, w = shot.shape[:2]
+    scene = window.current_scene()
+    ref = render_scene(scene, (w, h))
+    import pyvista as pv
+
+    err = pv.compare_images(pv.wrap(shot), pv.wrap(ref))
+    if err > 150:
+        FAILED.mkdir(exist_ok=True)
+        from app.render import _save_with_vtk
+
+        _save_with_vtk(FAILED / "qt_mode.png", shot)
+        _save_with_vtk(FAILED / "qt_mode_offscreen.png", ref)
+        pytest.fail(f"Qt interactor and offscreen render differ (error {err:.1f} > 150); see {FAILED}")
+
+
+def test_export_asks_before_overwriting(window, monkeypatch, tmp_path):
+    target = tmp_path / "out.ply"
+    target.write_text("keep me")
+    monkeypatch.setattr(QMessageBox, "question", staticmethod(lambda *a, **k: QMessageBox.No))
+    assert window.export_mesh(target) is None
+    assert target.read_text() == "keep me"
+    monkeypatch.setattr(QMessageBox, "question", staticmethod(lambda *a, **k: QMessageBox.Yes))
+    assert window.export_mesh(target) == target
+    from app.loading import load_subject
+
+    np.testing.assert_allclose(load_subject(target).vertices, window.state.subject.vertices, atol=1e-5)
+    shot = window.export_screenshot(tmp_path / "view.png", (320, 240))
+    from PySide6.QtGui import QImage
+
+    img = QImage(str(shot))
+    assert (img.width(), img.height()) == (320, 240)
+
+
+def test_evaluation_panel_shows_report_pngs(window, tmp_path):
+    for n in ("compactness", "generalisation"):
+        shutil.copy(BASELINES / "sym0_plus3.png", tmp_path / f"{n}.png")
+    assert window.evaluation_panel.show_report(tmp_path) == 2
+    assert window.evaluation_panel.show_report(tmp_path / "none") == 0
+
+
+def test_cancel_long_work_keeps_loaded_data(window, qtbot):
+    import time
+
+    from symfactor_core.errors import Cancelled
+
+    results = []
+
+    def slow(progress, cancel):
+        for i in range(200):
+            if cancel():
+                raise Cancelled("stopped")
+            progress(i, 200, "working")
+            time.sleep(0.01)
+        return "finished"
+
+    n = len(window.state.subjects)
+    assert window.run_job("slow work", slow, results.append)
+    qtbot.waitUntil(lambda: window.progress.isVisible())
+    window.cancel_button.click()
+    wait_idle(qtbot, window)
+    assert results == [] and "cancelled" in window.status_label.text()
+    assert len(window.state.subjects) == n
+
+
+def test_closing_frees_every_interactor(qtbot, errors):
+    w = MainWindow()
+    qtbot.addWidget(w)
+    w.show()
+    qtbot.waitExposed(w)
+    w.load_demo()
+    st = w.state
+    assert st.events.n_connections() > 0
+    w.close()
+    assert all(getattr(it, "_closed", False) for it in w.interactors)
+    assert st.events.n_connections() == 0  # the window and panels let go of the state

@@ -1,0 +1,151 @@
+"""State -> scene without VTK: contour, pairs, plane quad, colour ranges, in-place updates."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.scene import (
+    auto_range, build_scene, compare_scene, contour_scene, front_camera, midline_segments,
+    mode_scene, pair_segments, plane_quad, vertex_normals,
+)
+from app.state import Subject, ViewerState, ViewModel, analyse_subject
+
+
+@pytest.fixture(scope="module")
+def sym_head(ict_npz, ict_topology):
+    return ict_topology.symmetric_part(ict_npz["vertices"].astype(float))
+
+
+@pytest.fixture(scope="module")
+def asym_subject(ict_npz, ict_topology, ict_faces):
+    v = ict_npz["vertices"].astype(float) + 4.0 * ict_npz["identity_modes"][9].astype(float)
+    return Subject("asym", v, ict_faces, topology=ict_topology)
+
+
+@pytest.fixture(scope="module")
+def model(ict_npz, ict_topology, ict_faces, sym_head):
+    rng = np.random.default_rng(1)
+    q, _ = np.linalg.qr(rng.standard_normal((ict_topology.n_reduced, 3)))
+    qa = ict_topology.asymmetric_part(rng.standard_normal((2, ict_topology.n_vertices, 3))).reshape(2, -1)
+    return ViewModel.from_arrays(sym_head, ict_faces, {"sym": (q.T, [900.0, 400.0, 100.0]),
+                                                       "asym": (qa, [1.0, 0.5])},
+                                 topology=ict_topology, mean_reduced=ict_topology.reduce(sym_head))
+
+
+def test_contour_is_the_midline_edges_and_lies_on_x0(ict_faces, ict_topology, sym_head):
+    seg = midline_segments(ict_faces, ict_topology)
+    mid = set(ict_topology.midline.tolist())
+    assert len(seg) > 150 and all(a in mid and b in mid for a, b in seg)
+    # every midline vertex is on the contour except isolated ones; endpoints at x = 0 exactly
+    assert np.all(sym_head[seg.ravel(), 0] == 0.0)
+    # the contour is a chain: no vertex has more than two contour edges
+    assert np.bincount(seg.ravel()).max() <= 2
+
+
+def test_pair_sample_and_midpoints_on_the_plane(ict_topology, sym_head):
+    seg = pair_segments(ict_topology, 50)
+    assert seg.shape == (50, 2) and len(np.unique(seg[:, 0])) == 50
+    np.testing.assert_array_equal(ict_topology.sym(seg[:, 0]), seg[:, 1])
+    mids = 0.5 * (sym_head[seg[:, 0]] + sym_head[seg[:, 1]])
+    np.testing.assert_allclose(mids[:, 0], 0.0, atol=1e-9)
+
+
+def test_plane_quad_corners_lie_on_the_plane():
+    n = np.array([0.9, 0.1, -0.3])
+    n /= np.linalg.norm(n)
+    p = np.array([3.0, -2.0, 10.0])
+    q = plane_quad(n, p, 100.0)
+    np.testing.assert_allclose(q @ n, p @ n, atol=1e-9)
+    side = np.linalg.norm(q[1] - q[0])
+    assert side == pytest.approx(200.0) and np.linalg.norm(q[2] - q[1]) == pytest.approx(200.0)
+    np.testing.assert_allclose(q.mean(axis=0), p, atol=1e-9)
+
+
+def test_vertex_normals_of_a_flat_grid_and_rotation():
+    x, y = np.meshgrid(np.arange(4.0), np.arange(4.0))
+    pts = np.c_[x.ravel(), y.ravel(), np.zeros(16)]
+    f = []
+    for i in range(3):
+        for j in range(3):
+            a = 4 * i + j
+            f += [[a, a + 1, a + 5], [a, a + 5, a + 4]]
+    f = np.array(f)
+    n = vertex_normals(pts, f)
+    np.testing.assert_allclose(n, np.tile([0, 0, 1.0], (16, 1)), atol=1e-6)
+    r = np.linalg.qr(np.random.default_rng(0).normal(size=(3, 3)))[0]
+    r *= np.sign(np.linalg.det(r))
+    np.testing.assert_allclose(vertex_normals(pts @ r.T, f), n @ r.T, atol=1e-6)
+
+
+def test_compare_scene_shares_one_colour_range(asym_subject):
+    a = analyse_subject(asym_subject)
+    sc = compare_scene(a, asym_subject.faces, topology=asym_subject.topology)
+    assert sc.n_viewports == 2
+    orig, sym = sc.meshes
+    assert orig.viewport == 0 and sym.viewport == 1
+    assert orig.clim == sym.clim == (0.0, pytest.approx(a.max_distance))
+    np.testing.assert_array_equal(orig.scalars, a.distance)
+    assert asym_subject.topology.is_symmetric(sym.points, atol=1e-9)
+    fixed = compare_scene(a, asym_subject.faces, color_range=(0.0, 2.5))
+    assert all(m.clim == (0.0, 2.5) for m in fixed.meshes if m.scalars is not None)
+    over = compare_scene(a, asym_subject.faces, overlay=True)
+    assert over.n_viewports == 1 and {m.style for m in over.meshes} == {"surface", "wireframe"}
+    assert "mean" in sc.texts[0][1] and f"{a.max_distance:.2f}" in sc.texts[0][1]
+
+
+def test_mode_scene_points_scalars_and_fixed_camera(model):
+    s_plus = {"sym": np.array([3.0, 0, 0]), "asym": np.zeros(2)}
+    s_minus = {"sym": np.array([-3.0, 0, 0]), "asym": np.zeros(2)}
+    a, b = mode_scene(model, s_plus), mode_scene(model, s_minus)
+    np.testing.assert_array_equal(a.meshes[0].points, model.shape(s_plus))
+    np.testing.assert_allclose(a.meshes[0].scalars, np.linalg.norm(model.shape(s_plus) - model.mean, axis=1))
+    assert a.camera == b.camera == front_camera(model.mean, 1.6, 0.09)
+    assert a.signature() == b.signature()  # a slider move is an in-place update
+    assert "sym 0 = +3.0 SD" in a.texts[0][1]
+    # the contour is drawn 0.4 mm off the surface (along the normals) so it is not hidden
+    d = np.linalg.norm(a.lines[0].points - a.meshes[0].points, axis=1)
+    np.testing.assert_allclose(d, 0.4, atol=1e-6)
+
+
+def test_build_scene_follows_the_state(model, asym_subject):
+    st = ViewerState()
+    assert build_scene(st).meshes == []
+    st.model = model
+    st.add_subject(asym_subject)
+    sc = build_scene(st)
+    assert sc.view == "contour" and {ln.key for ln in sc.lines} == {"contour"}
+    assert any(m.key == "plane" for m in sc.meshes)
+    st.show_plane = False
+    st.show_pairs = True
+    sc2 = build_scene(st)
+    assert not any(m.key == "plane" for m in sc2.meshes) and {ln.key for ln in sc2.lines} == {"contour", "pairs"}
+    st.view = "compare"
+    assert build_scene(st).n_viewports == 2
+    st.view = "mode"
+    before = build_scene(st)
+    st.set_score("sym", 1, 2.0)
+    after = build_scene(st)
+    assert before.signature() == after.signature()
+    assert not np.array_equal(before.meshes[0].points, after.meshes[0].points)
+    st.color_range = (0.0, 7.0)
+    assert build_scene(st).meshes[0].clim == (0.0, 7.0)
+
+
+def test_scenes_are_deterministic(model):
+    s = {"sym": np.array([1.0, -2.0, 0.5]), "asym": np.array([0.3, 0])}
+    a, b = mode_scene(model, s), mode_scene(model, s)
+    np.testing.assert_array_equal(a.meshes[0].points, b.meshes[0].points)
+    np.testing.assert_array_equal(a.lines[0].points, b.lines[0].points)
+
+
+def test_auto_range():
+    assert auto_range(np.array([0.5, 2.0])) == (0.0, 2.0)
+    assert auto_range(np.zeros(3)) == (0.0, 1.0)
+    assert auto_range(None) == (0.0, 1.0)
+
+
+def test_contour_scene_without_topology_draws_only_the_surface():
+    v = np.random.default_rng(0).normal(size=(10, 3))
+    sc = contour_scene(v, np.array([[0, 1, 2]]), None)
+    assert len(sc.meshes) == 1 and sc.lines == []

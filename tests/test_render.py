@@ -1,0 +1,155 @@
+"""The one offscreen rendering path (EGL, no Qt): screenshot regression against committed
+baselines, in-place updates, and the ``render`` / ``compare-images`` commands.
+
+Baselines: tests/baselines/*.png, the standard views of the demo data at 400x300, made by
+``SYMFACTOR_UPDATE_BASELINES=1 python -m pytest tests/test_render.py`` and inspected by eye.
+Tolerance: ``pyvista.compare_images`` error <= 150 (0 on the machine that made them; a 1 %
+stretch of the head gives about 100, a +3 SD vs -3 SD mode several thousand). Failing renders
+are saved in tests/_failed_images/ and named in the assertion message.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pv = pytest.importorskip("pyvista")
+
+from app.render import (  # noqa: E402
+    SceneRenderer, compare_image_files, offscreen_plotter, render_scene, render_standard_views,
+)
+
+pytestmark = pytest.mark.render
+
+ROOT = Path(__file__).resolve().parents[1]
+BASELINES = Path(__file__).resolve().parent / "baselines"
+FAILED = Path(__file__).resolve().parent / "_failed_images"
+SIZE = (400, 300)
+TOLERANCE = 150.0
+NAMES = ("contour", "compare", "sym0_plus3", "sym0_minus3", "asym0_plus3", "asym0_minus3")
+
+
+@pytest.fixture(scope="module")
+def standard_views(tmp_path_factory):
+    out = tmp_path_factory.mktemp("views")
+    paths = render_standard_views("demo", out, SIZE)
+    return {p.stem: p for p in paths}
+
+
+def check_against_baseline(path: Path, name: str) -> float:
+    baseline = BASELINES / f"{name}.png"
+    if os.environ.get("SYMFACTOR_UPDATE_BASELINES"):
+        BASELINES.mkdir(exist_ok=True)
+        shutil.copy(path, baseline)
+    assert baseline.exists(), f"no baseline {baseline}; make it with SYMFACTOR_UPDATE_BASELINES=1"
+    err = compare_image_files(path, baseline)
+    if err > TOLERANCE:
+        FAILED.mkdir(exist_ok=True)
+        kept = FAILED / f"{name}.png"
+        shutil.copy(path, kept)
+        pytest.fail(f"{name}: render differs from {baseline} (error {err:.1f} > {TOLERANCE}); "
+                    f"look at {kept}")
+    return err
+
+
+def test_standard_views_are_written(standard_views):
+    assert set(standard_views) == set(NAMES)
+    for p in standard_views.values():
+        img = pv.read(str(p))
+        assert img.dimensions[:2] == SIZE
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_standard_view_matches_baseline(standard_views, name):
+    check_against_baseline(standard_views[name], name)
+
+
+def test_the_comparison_can_fail(standard_views):
+    """+3 SD and -3 SD of the first symmetric mode are far apart under the tolerance."""
+    assert compare_image_files(standard_views["sym0_plus3"], BASELINES / "sym0_minus3.png") > 10 * TOLERANCE
+    assert compare_image_files(standard_views["asym0_plus3"], BASELINES / "asym0_minus3.png") > TOLERANCE
+
+
+def test_renders_are_deterministic(tmp_path):
+    from app.demo import demo_model
+    from app.scene import mode_scene
+
+    m = demo_model()
+    s = {"sym": np.r_[0, 2.0, np.zeros(m.groups["sym"].n_modes - 2)], "asym": np.zeros(m.groups["asym"].n_modes)}
+    a = render_scene(mode_scene(m, s), SIZE)
+    b = render_scene(mode_scene(m, s), SIZE)
+    assert a.shape == (SIZE[1], SIZE[0], 3)
+    np.testing.assert_array_equal(a, b)
+
+
+def test_slider_change_updates_points_in_place():
+    from app.demo import demo_model
+    from app.scene import mode_scene
+
+    m = demo_model()
+    zero = {g: np.zeros(grp.n_modes) for g, grp in m.groups.items()}
+    p = offscreen_plotter(SIZE)
+    try:
+        r = SceneRenderer(p)
+        assert r.show(mode_scene(m, zero)) == "rebuild"
+        img0 = r.screenshot()
+        poly, actor = r._items["model"]
+        s = {g: v.copy() for g, v in zero.items()}
+        s["asym"][0] = 3.0
+        assert r.show(mode_scene(m, s)) == "update"
+        assert r._items["model"] == (poly, actor)  # same actor, same dataset
+        np.testing.assert_allclose(poly.points, m.shape(s))
+        np.testing.assert_allclose(poly.point_data["scalars"], np.linalg.norm(m.shape(s) - m.mean, axis=1))
+        img1 = r.screenshot()
+        assert np.abs(img1.astype(int) - img0.astype(int)).sum() > 0
+        assert r.n_rebuilds == 1 and r.n_updates == 1
+    finally:
+        p.close()
+
+
+def test_render_command_shares_the_rendering_path(tmp_path):
+    """One real ``symfactor render`` process; the other commands run in-process (faster)."""
+    from symfactor_core.cli import main
+
+    out = tmp_path / "shot.png"
+    r = subprocess.run([sys.executable, "-m", "symfactor_core", "render", "demo", "--view", "mode",
+                        "--mode", "sym:0=+3", "--size", "400x300", "-o", str(out)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert compare_image_files(out, BASELINES / "sym0_plus3.png") <= TOLERANCE
+    assert main(["compare-images", str(out), str(BASELINES / "sym0_plus3.png"),
+                 "--tolerance", str(TOLERANCE)]) == 0
+    assert main(["compare-images", str(out), str(BASELINES / "sym0_minus3.png"),
+                 "--tolerance", str(TOLERANCE)]) == 1
+
+
+def test_render_command_errors(tmp_path, capsys):
+    from symfactor_core.cli import main
+
+    out = tmp_path / "x.png"
+    out.write_bytes(b"")
+    assert main(["render", "demo", "-o", str(out)]) == 2
+    assert "exists" in capsys.readouterr().err
+    assert main(["render", "demo", "--mode", "sym:999=+1", "-o", str(tmp_path / "y.png")]) == 2
+    assert "sym mode 999" in capsys.readouterr().err
+    assert main(["compare-images", str(tmp_path / "nope.png"), str(out)]) == 2
+    assert "nope.png" in capsys.readouterr().err
+    assert main(["render", str(tmp_path / "missing.ply"), "--view", "contour", "-o", str(tmp_path / "z.png")]) == 2
+    assert "missing.ply" in capsys.readouterr().err
+
+
+def test_demo_view_without_display_writes_pngs(tmp_path, monkeypatch, capsys):
+    from app.commands import demo_view
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert demo_view(None, tmp_path / "views") == 0
+    out = capsys.readouterr().out
+    assert "no display" in out and str((tmp_path / "views").resolve()) in out
+    assert {p.stem for p in (tmp_path / "views").glob("*.png")} == set(NAMES)
