@@ -51,8 +51,20 @@ def demo_model(n_sym: int | None = None, n_asym: int | None = None) -> ViewModel
     -------
     ViewModel
         Mean = the neutral ICT head (11,248 vertices); 75 symmetric modes in the reduced space
-        and 26 antisymmetric modes, each with its SD in mm, ordered by SD.
+        and 26 antisymmetric modes, each with its SD in mm, ordered by SD. Built once and shared
+        (treat it as read-only).
     """
+    if n_sym is None and n_asym is None:
+        return _demo_model_cached()
+    return _build_demo_model(n_sym, n_asym)
+
+
+@lru_cache(maxsize=1)
+def _demo_model_cached() -> ViewModel:
+    return _build_demo_model(None, None)
+
+
+def _build_demo_model(n_sym: int | None, n_asym: int | None) -> ViewModel:
     d = demo_arrays()
     topo = _demo_topology()
     mean = topo.symmetric_part(d["vertices"].astype(np.float64))

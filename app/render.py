@@ -60,6 +60,7 @@ class SceneRenderer:
         self.plotter = plotter
         self._pv = _pyvista()
         self._items: dict[str, tuple[Any, Any]] = {}
+        self._tubes: dict[str, Any] = {}
         self._texts: dict[int, Any] = {}
         self._signature: tuple | None = None
         self._n_viewports = 0
@@ -132,6 +133,7 @@ class SceneRenderer:
             for title in list(getattr(p, "scalar_bars", {}).keys()):
                 p.remove_scalar_bar(title)
         self._items.clear()
+        self._tubes.clear()
         self._texts.clear()
         self._set_viewports(scene.n_viewports)
         for m in scene.meshes:
@@ -149,7 +151,8 @@ class SceneRenderer:
         p = self.plotter
         poly = pv.PolyData(np.array(m.points, dtype=np.float64), _faces_vtk(m.faces))
         if m.style == "surface" and len(m.faces) > 2:
-            poly.point_data.set_array(vertex_normals(m.points, m.faces), "Normals")
+            poly.point_data.set_array(m.normals if m.normals is not None else vertex_normals(m.points, m.faces),
+                                      "Normals")
             poly.point_data.active_normals_name = "Normals"
         kw: dict[str, Any] = {}
         if m.scalars is not None:
@@ -170,30 +173,44 @@ class SceneRenderer:
         self._items[m.key] = (poly, actor)
 
     def _add_lines(self, ln: LinesItem) -> None:
+        """Lines are drawn as tubes of ``ln.width / 4`` mm radius: real geometry, because GL line
+        widths differ between OpenGL contexts (EGL alone vs next to Qt's) and would break the
+        pixel-for-pixel match between the app and ``symfactor render``."""
         pv = self._pv
         p = self.plotter
         seg = np.asarray(ln.segments, dtype=np.int64)
         poly = pv.PolyData(np.array(ln.points, dtype=np.float64),
                            lines=np.hstack([np.full((len(seg), 1), 2), seg]).ravel() if len(seg) else None)
+        tube = self._tube(poly, ln)
         p.subplot(0, ln.viewport)
-        actor = p.add_mesh(poly, color=ln.color, line_width=ln.width, name=f"{ln.key}@{ln.viewport}",
-                           lighting=False, reset_camera=False)
-        self._items[f"{ln.key}@{ln.viewport}"] = (poly, actor)
+        key = f"{ln.key}@{ln.viewport}"
+        actor = p.add_mesh(tube, color=ln.color, name=key, lighting=True, ambient=0.5, diffuse=0.6,
+                           specular=0.0, reset_camera=False, smooth_shading=False)
+        self._items[key] = (poly, actor)
+        self._tubes[key] = tube
+
+    @staticmethod
+    def _tube(poly: Any, ln: LinesItem) -> Any:
+        if poly.n_lines == 0:
+            return poly.copy()
+        return poly.tube(radius=ln.width / 4.0, n_sides=8, capping=False)
 
     def _update(self, scene: Scene) -> None:
         for m in scene.meshes:
             poly, actor = self._items[m.key]
             poly.points[:] = m.points
             if "Normals" in poly.point_data:
-                poly.point_data["Normals"][:] = vertex_normals(m.points, m.faces)
+                poly.point_data["Normals"][:] = m.normals if m.normals is not None else vertex_normals(m.points, m.faces)
             if m.scalars is not None:
                 poly.point_data["scalars"][:] = m.scalars
                 actor.mapper.scalar_range = m.clim
             poly.Modified()
         for ln in scene.lines:
-            poly, _ = self._items[f"{ln.key}@{ln.viewport}"]
+            key = f"{ln.key}@{ln.viewport}"
+            poly, _ = self._items[key]
             poly.points[:] = ln.points
             poly.Modified()
+            self._tubes[key].copy_from(self._tube(poly, ln))
         for vp, text in scene.texts:
             t = self._texts.get(vp)
             if t is not None:
@@ -203,7 +220,11 @@ class SceneRenderer:
                     t.SetInput(text)
 
     def render(self) -> None:
-        self.plotter.render()
+        """Render now (offscreen plotters too: pyvista skips renders before the first show)."""
+        if getattr(self.plotter, "off_screen", False):
+            self.plotter.ren_win.Render()
+        else:
+            self.plotter.render()
 
     def screenshot(self, path: str | Path | None = None) -> np.ndarray:
         """Render and return the (H, W, 3) uint8 image (also written to ``path`` if given)."""

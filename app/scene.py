@@ -59,6 +59,7 @@ class MeshItem:
     scalar_title: str | None = None
     viewport: int = 0
     style: str = "surface"
+    normals: NDArray[np.float32] | None = None  # (N, 3) unit vertex normals, computed if None
 
 
 @dataclass(frozen=True, eq=False)
@@ -192,10 +193,11 @@ def _incidence(fk: _FacesKey, n: int) -> sp.csr_matrix:
     return sp.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(n, f.shape[0]))
 
 
-def lifted(points: NDArray, faces: NDArray[np.int64], lift_mm: float = 0.4) -> NDArray[np.float64]:
+def lifted(points: NDArray, faces: NDArray[np.int64], lift_mm: float = 0.4,
+           normals: NDArray | None = None) -> NDArray[np.float64]:
     """Points moved ``lift_mm`` along their vertex normals (lines drawn on a surface stay visible)."""
     p = np.asarray(points, dtype=np.float64)
-    return p + lift_mm * vertex_normals(p, faces)
+    return p + lift_mm * (vertex_normals(p, faces) if normals is None else normals)
 
 
 def auto_range(*values: NDArray | None) -> tuple[float, float]:
@@ -222,12 +224,13 @@ def contour_scene(vertices: NDArray, faces: NDArray[np.int64], topology: Symmetr
     """
     v = np.asarray(vertices, dtype=np.float64)
     sc = Scene(view="contour", camera=front_camera(v))
-    sc.meshes.append(MeshItem("surface", v, faces))
+    # translucent when pair lines are shown: they run through the head
+    sc.meshes.append(MeshItem("surface", v, faces, opacity=0.45 if (show_pairs and topology is not None) else 1.0))
     if topology is not None and show_contour:
         sc.lines.append(LinesItem("contour", lifted(v, faces), midline_segments(faces, topology),
-                                  CONTOUR_COLOR, 3.0))
+                                  CONTOUR_COLOR, 8.0))
     if topology is not None and show_pairs:
-        sc.lines.append(LinesItem("pairs", v, pair_segments(topology, n_pairs), PAIRS_COLOR, 2.0))
+        sc.lines.append(LinesItem("pairs", v, pair_segments(topology, n_pairs), PAIRS_COLOR, 3.0))
     if plane is not None:
         normal, offset, point = plane
         if show_plane:
@@ -270,9 +273,9 @@ def compare_scene(analysis: SymmetryAnalysis, faces: NDArray[np.int64],
         sc.meshes.append(MeshItem("symmetrised", analysis.symmetrised, faces, d, clim, viewport=1))
         if topology is not None:
             sc.lines.append(LinesItem("contour", lifted(analysis.aligned, faces),
-                                      midline_segments(faces, topology), CONTOUR_COLOR, 3.0, 0))
+                                      midline_segments(faces, topology), CONTOUR_COLOR, 8.0, 0))
             sc.lines.append(LinesItem("contour_sym", lifted(analysis.symmetrised, faces),
-                                      midline_segments(faces, topology), CONTOUR_COLOR, 3.0, 1))
+                                      midline_segments(faces, topology), CONTOUR_COLOR, 8.0, 1))
     sc.texts.append((0, f"{title}\noriginal (aligned to x = 0)\n{analysis.method}: mean "
                         f"{analysis.mean_distance:.2f} mm, max {analysis.max_distance:.2f} mm"))
     if not overlay:
@@ -290,12 +293,14 @@ def mode_scene(model: ViewModel, scores: dict[str, NDArray] | None = None,
     pts = model.shape(scores)
     disp = np.linalg.norm(pts - model.mean, axis=1)
     clim = color_range or auto_range(disp)
+    nrm = vertex_normals(pts, model.faces)
     sc = Scene(view="mode", camera=front_camera(model.mean, 1.6, 0.09))
     sc.meshes.append(MeshItem("model", pts, model.faces, disp, clim,
-                              scalar_title="displacement (mm)", cmap="YlGnBu"))
+                              scalar_title="displacement (mm)", cmap="YlGnBu", normals=nrm))
     if show_contour and model.topology is not None:
-        sc.lines.append(LinesItem("contour", lifted(pts, model.faces), midline_segments(model.faces, model.topology),
-                                  CONTOUR_COLOR, 3.0))
+        sc.lines.append(LinesItem("contour", lifted(pts, model.faces, normals=nrm),
+                                  midline_segments(model.faces, model.topology),
+                                  CONTOUR_COLOR, 8.0))
     sc.texts.append((0, title if title is not None else describe_scores(scores)))
     return sc
 

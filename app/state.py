@@ -316,12 +316,13 @@ class ViewModel:
         v = v.reshape(-1, self.n_vertices * 3)
         if self._gram is None:
             names = list(self.groups)
-            basis = np.concatenate([self.full_basis(n) for n in names], axis=0)
-            gram = basis @ basis.T
+            # float32 products of (k, 3N) bases; the small Gram matrix is solved in float64
+            basis = np.concatenate([self.full_basis(n).astype(np.float32) for n in names], axis=0)
+            gram = (basis @ basis.T).astype(np.float64)
             sizes = [self.groups[n].n_modes for n in names]
-            self._gram = (names, basis, np.linalg.cholesky(gram + 1e-12 * np.eye(len(gram))), sizes)
+            self._gram = (names, basis, np.linalg.cholesky(gram + 1e-9 * np.eye(len(gram))), sizes)
         names, basis, chol, sizes = self._gram
-        rhs = basis @ (v - self.mean.ravel()).T
+        rhs = (basis @ (v - self.mean.ravel()).astype(np.float32).T).astype(np.float64)
         import scipy.linalg as sla
 
         coef = sla.cho_solve((chol, True), rhs).T

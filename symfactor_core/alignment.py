@@ -13,6 +13,11 @@ x component of A has zero mean and is uncorrelated with S_y and S_z (a linear pa
 y, z is an infinitesimal rotation about z or y, indistinguishable from pose), and in general
 it is the PCA plane of those midpoints, carried rigidly with any pose.
 
+The midpoint PCA is the paper's recipe but not the exact minimiser of eq. (3) for an
+asymmetric mesh: ``fit_symmetry_plane(..., method="eq3")`` gives that minimiser, also in
+closed form (the smallest eigenvector of ``4 C_m - C_d``, see :func:`fit_symmetry_plane`);
+the two coincide for a symmetric mesh.
+
 The rigid transform onto x = 0 (normal -> +x, plane point -> origin) leaves one in-plane
 rotation free. By default it is the rotation of least angle taking the normal to +x (no
 in-plane twist is added; symmetry-aware GPA resolves the rest). Optionally, an ``up``

@@ -107,9 +107,13 @@ def mesh_boundary_vertices(faces: ArrayLike, n_vertices: int) -> NDArray[np.bool
     """(N,) bool, True on vertices of edges used by exactly one triangle (open boundaries)."""
     f = np.asarray(faces, dtype=np.int64)
     e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-    uniq, counts = np.unique(e, axis=0, return_counts=True)
-    out = np.zeros(int(n_vertices), dtype=bool)
-    out[uniq[counts == 1].ravel()] = True
+    n = int(n_vertices)
+    key = e[:, 0] * n + e[:, 1]
+    uniq, counts = np.unique(key, return_counts=True)
+    once = uniq[counts == 1]
+    out = np.zeros(n, dtype=bool)
+    out[once // n] = True
+    out[once % n] = True
     return out
 
 
@@ -178,6 +182,19 @@ class _SurfaceQuery:
         self.incident = inc
         el = np.linalg.norm(vertices[faces[:, 0]] - vertices[faces[:, 1]], axis=1)
         self.spacing = float(np.median(el)) if len(el) else 1.0
+
+    def transformed(self, vertices: NDArray) -> "_SurfaceQuery":
+        """The same mesh with moved vertices (a similarity of these): reuses the adjacency."""
+        out = object.__new__(_SurfaceQuery)
+        out.v = vertices
+        out.f = self.f
+        out.tree = cKDTree(vertices)
+        out.normals = _vertex_normals(vertices, self.f)
+        out.boundary = self.boundary
+        out.incident = self.incident
+        el = np.linalg.norm(vertices[self.f[:, 0]] - vertices[self.f[:, 1]], axis=1)
+        out.spacing = float(np.median(el)) if len(el) else 1.0
+        return out
 
     def nearest_vertex(self, points: NDArray) -> tuple[NDArray, NDArray]:
         d, i = self.tree.query(points, k=1)
@@ -547,16 +564,31 @@ def _check_cancel(cancel: CancelFn | None) -> None:
 def _axes_initialisation(
     tv: NDArray, tf: NDArray, scan: _SurfaceQuery, n_icp: int = 15
 ) -> tuple[float, NDArray, NDArray]:
-    """Similarity from principal axes (4 proper sign choices), each refined by a short ICP."""
-    tc, sc = tv.mean(axis=0), scan.v.mean(axis=0)
-    _, ts, tvt = np.linalg.svd(tv - tc, full_matrices=False)
-    _, ss, svt = np.linalg.svd(scan.v - sc, full_matrices=False)
-    s0 = float(np.sqrt(np.sum(ss**2) / len(scan.v)) / np.sqrt(np.sum(ts**2) / len(tv)))
+    """Similarity from principal axes (4 proper sign choices), each refined by a short ICP.
+
+    The axes are those of the surface (area-weighted triangle centroids), so that the
+    template's and the scan's different vertex densities do not bias them.
+    """
+
+    def axes(v: NDArray, f: NDArray) -> tuple[NDArray, NDArray, float]:
+        cen = v[f].mean(axis=1)
+        area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+        w = area / max(area.sum(), 1e-300)
+        c = w @ cen
+        cov = ((cen - c) * w[:, None]).T @ (cen - c)
+        evals, evecs = np.linalg.eigh(cov)
+        order = np.argsort(evals)[::-1]
+        return c, evecs[:, order].T, float(np.sqrt(evals.sum()))
+
+    tc, tvt, tsize = axes(tv, tf)
+    sc, svt, ssize = axes(scan.v, scan.f)
+    s0 = ssize / tsize
     tnorm = _vertex_normals(tv, tf)
     best = None
     sub = np.linspace(0, len(tv) - 1, min(len(tv), 3000)).astype(int)
+    base = np.array([1.0, 1.0, np.sign(np.linalg.det(svt.T @ tvt))])  # proper rotations only
     for signs in ([1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]):
-        r = svt.T @ np.diag(signs) @ tvt  # template axes -> scan axes
+        r = svt.T @ np.diag(base * signs) @ tvt  # template axes -> scan axes
         s, t = s0, sc - s0 * tc @ r.T
         s, r, t, score = _icp_similarity(tv[sub], tnorm[sub], scan, s, r, t, n_icp)
         if best is None or score < best[3]:
@@ -687,6 +719,8 @@ class _Solver:
         self.blocks = blocks
         self.param = param
         self.factors: list = [None] * len(blocks)
+        #: relative residual of the CG solves; the step's own stopping test (eps) is coarser
+        self.cg_tol = 1e-4
 
     def solve(self, w: NDArray, target: NDArray, p0: NDArray) -> NDArray:
         par = self.param
@@ -702,7 +736,7 @@ class _Solver:
                 )
                 out[:, cols] = self.factors[j].solve(np.ascontiguousarray(rhs[:, cols]))
             else:
-                out[:, cols] = _pcg(a.tocsr(), rhs[:, cols], p0[:, cols], self.factors[j].solve, 1e-8)
+                out[:, cols] = _pcg(a.tocsr(), rhs[:, cols], p0[:, cols], self.factors[j].solve, self.cg_tol)
         return out
 
 
@@ -724,7 +758,7 @@ def morph_template(
     eps: float = 1e-4,
     normal_threshold: float = 0.9,
     max_match_distance_mm: float | None = None,
-    asym_stiffness: float = 3.0,
+    asym_stiffness: float = 10.0,
     asym_ridge: float = 0.02,
     regulariser: str = "bending",
     bending_weight: float = 10.0,
@@ -853,7 +887,7 @@ def morph_template(
     centre = tv.mean(axis=0) * (np.array([0.0, 1.0, 1.0]) if symmetric else 1.0)
     q = 1.0 / diag
     tvn = (tv - centre) * q
-    scan_t = _SurfaceQuery(((sv - t) @ r / s - centre) * q, sf)
+    scan_t = scan.transformed(((sv - t) @ r / s - centre) * q)
     lm_target = None if lm_t is None else ((lm_s - t) @ r / s - centre) * q
 
     e = _edges(tf)

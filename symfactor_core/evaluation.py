@@ -287,6 +287,11 @@ def _span(data: NDArray[np.float64], centre: bool):
 
 def _downdate_eig(lam: NDArray, z: NDArray, rho: float, m: int) -> NDArray[np.float64]:
     """Top ``m`` eigenvectors (r, m) of ``diag(lam) - rho z z^T`` (lam descending, > 0)."""
+    with np.errstate(all="ignore"):
+        return _downdate_eig_impl(lam, z, rho, m)
+
+
+def _downdate_eig_impl(lam: NDArray, z: NDArray, rho: float, m: int) -> NDArray[np.float64]:
     r = lam.size
     m = min(m, r)
     z2 = rho * z * z
@@ -472,6 +477,26 @@ def _batches(items: list, size: int):
         yield items[i:i + size]
 
 
+def _coordinate_major(vt: NDArray, dtype) -> NDArray:
+    """Basis rows (r, 3N) vertex-interleaved -> (r, 3N) as [x_1..x_N, y_1..y_N, z_1..z_N]."""
+    r = vt.shape[0]
+    return np.ascontiguousarray(vt.reshape(r, -1, 3).transpose(0, 2, 1).reshape(r, -1), dtype=dtype)
+
+
+def _mean_vertex_distance(coeffs: NDArray, basis_cm: NDArray, N: int) -> NDArray[np.float64]:
+    """Mean per-vertex length of the mesh-space vectors ``coeffs @ basis`` (n,), mm.
+
+    ``basis_cm`` is coordinate-major (see :func:`_coordinate_major`), so the x, y, z blocks of
+    the product are contiguous.
+    """
+    full = coeffs.astype(basis_cm.dtype, copy=False) @ basis_cm
+    sq = full[:, :N] ** 2
+    sq += full[:, N:2 * N] ** 2
+    sq += full[:, 2 * N:] ** 2
+    np.sqrt(sq, out=sq)
+    return sq.mean(axis=1, dtype=np.float64)
+
+
 def _component_list(n_components: int | Sequence[int], limit: int, what: str) -> NDArray[np.int64]:
     if np.ndim(n_components) == 0:
         m = _check_m(int(n_components), limit, what)
@@ -541,16 +566,15 @@ def generalisation(shapes: ArrayLike, n_components: int | Sequence[int], n_folds
     vt, res = _fold_residuals(x.reshape(K, 3 * N), True, m, folds)
     per = np.empty((K, ms.size))
     rms = np.empty((K, m))
-    vtd = vt.astype(dtype)
+    basis = _coordinate_major(vt, dtype)
     done = 0
     for chunk in _batches(res, batch):
         idx = np.concatenate([c[0] for c in chunk])
         R = np.concatenate([c[1] for c in chunk])             # (b, r, m+1)
         b = R.shape[0]
         rms[idx] = np.sqrt(np.sum(R[:, :, 1:] ** 2, axis=1) / N)
-        Rm = R[:, :, ms].transpose(0, 2, 1).reshape(b * ms.size, -1).astype(dtype)
-        full = (Rm @ vtd).reshape(b, ms.size, N, 3)
-        per[idx] = np.sqrt(np.einsum("bmvk,bmvk->bmv", full, full)).mean(axis=-1, dtype=np.float64)
+        Rm = R[:, :, ms].transpose(0, 2, 1).reshape(b * ms.size, -1)
+        per[idx] = _mean_vertex_distance(Rm, basis, N).reshape(b, ms.size)
         done += b
         if progress is not None:
             progress(done, K)
@@ -589,26 +613,23 @@ def generalisation_symmetry_factored(shapes: ArrayLike, symmetrised: ArrayLike, 
     K, N, _ = x.shape
     folds = _make_folds(K, n_folds, seed)
     n_train = K - 1 if folds is None else K - max(len(f) for f in folds)
-    mlist = _component_list(n_components, 2 * (n_train - 2) + 1, "symmetry-factored generalisation")
+    mlist = _component_list(n_components, 2 * (n_train - 1), "symmetry-factored generalisation")
     m = int(mlist[-1])
     ms, ma = split_components(m)
     red = topology.reduce(xs)
     asym = (x - topology.expand(red)).reshape(K, 3 * N)
     vts, res_s = _fold_residuals(red, True, ms, folds)
     vta, res_a = _fold_residuals(asym, False, ma, folds)
-    # Gram matrices of the two bases in mesh space, for the rms error at every m
+    # both bases in mesh space, stacked: a residual is [Rs; Ra] @ [T Vs; Va]
     full_s = topology.expand_basis(vts) if vts.shape[0] else np.zeros((0, 3 * N))
-    g_ss = full_s @ full_s.T
-    g_sa = full_s @ vta.T
-    g_aa = vta @ vta.T
+    stacked = np.concatenate([full_s, vta])
+    gram = stacked @ stacked.T                                # for the rms error at every m
     del full_s
+    basis = _coordinate_major(stacked, dtype)
+    del stacked
+    rs = vts.shape[0]
     splits_all = np.array([split_components(j) for j in range(1, m + 1)])   # (m, 2)
     splits = np.array([split_components(int(j)) for j in mlist])              # (j, 2)
-    col_s = np.unique(splits[:, 0])
-    col_a = np.unique(splits[:, 1])
-    pos_s = np.searchsorted(col_s, splits[:, 0])
-    pos_a = np.searchsorted(col_a, splits[:, 1])
-    vts_d, vta_d = vts.astype(dtype), vta.astype(dtype)
     per = np.empty((K, mlist.size))
     rms = np.empty((K, m))
     done = 0
@@ -617,17 +638,12 @@ def generalisation_symmetry_factored(shapes: ArrayLike, symmetrised: ArrayLike, 
         Rs = np.concatenate([c[1] for c in cs])               # (b, rs, ms+1)
         Ra = np.concatenate([c[1] for c in ca])               # (b, ra, ma+1)
         b = Rs.shape[0]
-        S = Rs[:, :, splits_all[:, 0]]
-        A = Ra[:, :, splits_all[:, 1]]
-        sq = (np.einsum("brm,rq,bqm->bm", S, g_ss, S) + 2 * np.einsum("brm,rq,bqm->bm", S, g_sa, A)
-              + np.einsum("brm,rq,bqm->bm", A, g_aa, A))
+        both = np.concatenate([Rs[:, :, splits_all[:, 0]], Ra[:, :, splits_all[:, 1]]], axis=1)  # (b, rs+ra, m)
+        sq = np.einsum("brm,rq,bqm->bm", both, gram, both, optimize=True)
         rms[idx] = np.sqrt(np.maximum(sq, 0) / N)
-        fs = (Rs[:, :, col_s].transpose(0, 2, 1).reshape(b * col_s.size, -1).astype(dtype) @ vts_d)
-        fs = topology.expand(fs).reshape(b, col_s.size, N, 3)
-        fa = (Ra[:, :, col_a].transpose(0, 2, 1).reshape(b * col_a.size, -1).astype(dtype) @ vta_d)
-        fa = fa.reshape(b, col_a.size, N, 3)
-        full = fs[:, pos_s] + fa[:, pos_a]                    # (b, j, N, 3)
-        per[idx] = np.sqrt(np.einsum("bmvk,bmvk->bmv", full, full)).mean(axis=-1, dtype=np.float64)
+        sel = np.concatenate([Rs[:, :, splits[:, 0]], Ra[:, :, splits[:, 1]]], axis=1)
+        coeffs = sel.transpose(0, 2, 1).reshape(b * mlist.size, -1)
+        per[idx] = _mean_vertex_distance(coeffs, basis, N).reshape(b, mlist.size)
         done += b
         if progress is not None:
             progress(done, K)

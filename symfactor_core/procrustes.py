@@ -145,51 +145,69 @@ def _rms(d: NDArray[np.float64]) -> float:
     return float(np.sqrt(np.einsum("ij,ij->", d, d) / d.shape[0]))
 
 
-def _centred_nk3(x: NDArray[np.float64], cent: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``x - cent`` in the (N, K, 3) layout, one pass, so that ``z.reshape(N, 3K)`` is free."""
-    k, n, _ = x.shape
-    z = np.empty((n, k, 3))
-    np.subtract(x.transpose(1, 0, 2), cent[None], out=z)
-    return z
+def _centroids(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(K, 3) vertex centroids; ``ones @ x`` is several times faster than ``x.mean(axis=1)``."""
+    return (np.ones(x.shape[1]) @ x) / x.shape[1]
+
+
+def _cross(flat: NDArray[np.float64], mean: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``C[k, i, j] = sum_n X[k, n, i] M[n, j]`` for all k as one GEMM on the (K, 3N) data.
+
+    ``M`` is spread into a (3N, 9) matrix (zero where the coordinate index differs), so the
+    data are read once, contiguously, with no transposed copy.
+    """
+    n = mean.shape[0]
+    big = np.zeros((n, 3, 3, 3))
+    for i in range(3):
+        big[:, i, i, :] = mean
+    return (flat @ big.reshape(3 * n, 9)).reshape(-1, 3, 3)
+
+
+def _combine(flat: NDArray[np.float64], w: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``sum_k X_k @ W_k`` (N, 3) for W (K, 3, 3), as one GEMM on the (K, 3N) data."""
+    q = w.reshape(-1, 9).T @ flat  # q[(i, j), 3n + i'] = sum_k W[k, i, j] X[k, n, i']
+    n = flat.shape[1] // 3
+    return np.einsum("ijni->nj", q.reshape(3, 3, n, 3))
 
 
 def _pose(
     x: NDArray[np.float64], rot: NDArray[np.float64], s: NDArray[np.float64], t: NDArray[np.float64]
 ) -> NDArray[np.float64]:
-    out = np.matmul(x, rot.transpose(0, 2, 1))
-    out *= s[:, None, None]
+    out = np.matmul(x, rot.transpose(0, 2, 1) * s[:, None, None])
     out += t[:, None, :]
     return out
 
 
 def _iterate(
-    z: NDArray[np.float64],
-    norms2: NDArray[np.float64],
+    x: NDArray[np.float64],
+    cent: NDArray[np.float64],
     mean0: NDArray[np.float64],
     solve,
     scale: bool,
     tol: float,
     max_iter: int,
 ):
-    """Shared GPA / SGPA loop on centred data ``z (N, K, 3)``.
+    """Shared GPA / SGPA loop on the data ``x (K, N, 3)`` centred by ``cent (K, 3)``.
 
     ``solve(C (K, 3, 3)) -> (R (K, 3, 3), tr (K,))`` gives the optimal rotations for the
-    cross-covariances ``C[k] = z_k^T M`` and ``tr(R_k C_k)``.
+    cross-covariances ``C[k] = (X_k - c_k)^T M`` and ``tr(R_k C_k)``. The centring is applied
+    to the 3 x 3 products, never to a copy of the data.
     """
-    n, k, _ = z.shape
-    zf = z.reshape(n, 3 * k)
-    target = float(np.mean(np.sqrt(norms2)))
+    k, n, _ = x.shape
+    flat = x.reshape(k, 3 * n)
+    norms2 = np.einsum("ij,ij->i", flat, flat) - n * np.einsum("ij,ij->i", cent, cent)
+    target = float(np.mean(np.sqrt(np.maximum(norms2, 0.0))))
     mean = mean0
     if scale:
         mean = mean * (target / np.sqrt(np.einsum("ij,ij->", mean, mean)))
     converged = False
     it = 0
     for it in range(1, int(max_iter) + 1):
-        cov = (zf.T @ mean).reshape(k, 3, 3)
+        cov = _cross(flat, mean) - cent[:, :, None] * mean.sum(axis=0)[None, None, :]
         rot, tr = solve(cov)
         s = tr / norms2 if scale else np.ones(k)
-        w = (s[:, None, None] * rot.transpose(0, 2, 1)).reshape(3 * k, 3)
-        new = zf @ w
+        w = s[:, None, None] * rot.transpose(0, 2, 1)
+        new = _combine(flat, w) - np.einsum("ki,kij->j", cent, w)
         new /= k
         if scale:
             f = target / np.sqrt(np.einsum("ij,ij->", new, new))
@@ -255,16 +273,16 @@ def generalized_procrustes(
     x = _check_stack(shapes, min_vertices=3)
     k, n, _ = x.shape
     ref = _check_reference(reference, n)
-    cent = x.mean(axis=1)
-    z = _centred_nk3(x, cent)
-    norms2 = np.einsum("nki,nki->k", z, z)
-    if np.any(norms2 <= 0):
-        bad = int(np.flatnonzero(norms2 <= 0)[0])
+    cent = _centroids(x)
+    c2 = np.einsum("ki,ki->k", cent, cent)
+    spread2 = np.einsum("kni,kni->k", x, x) / n - c2  # mean squared distance to the centroid
+    if np.any(spread2 <= 1e-12 * (1 + c2)):
+        bad = int(np.flatnonzero(spread2 <= 1e-12 * (1 + c2))[0])
         raise FittingError(f"mesh {bad} has all its vertices at one point; it cannot be aligned")
-    mean0 = z[:, 0, :].copy() if ref is None else ref - ref.mean(axis=0)
+    mean0 = x[0] - cent[0] if ref is None else ref - ref.mean(axis=0)
     if not np.any(mean0):
         raise FittingError("the reference mesh has all its vertices at one point")
-    mean, rot, s, it, conv = _iterate(z, norms2, mean0, _kabsch, scale, tol, max_iter)
+    mean, rot, s, it, conv = _iterate(x, cent, mean0, _kabsch, scale, tol, max_iter)
     t = -s[:, None] * np.einsum("kij,kj->ki", rot, cent)
     return ProcrustesResult(
         aligned=_pose(x, rot, s, t), mean=mean, rotations=rot, translations=t, scales=s,
@@ -320,16 +338,17 @@ def symmetric_procrustes(
     x = _check_stack(shapes, min_vertices=2)
     k, n, _ = x.shape
     ref = _check_reference(reference, n)
-    cent = x.mean(axis=1)
+    cent = _centroids(x)
     cent[:, 0] = 0.0
-    z = _centred_nk3(x, cent)
-    yz2 = np.einsum("nki,nki->k", z[:, :, 1:], z[:, :, 1:])
-    if np.any(yz2 <= 0):
-        bad = int(np.flatnonzero(yz2 <= 0)[0])
+    c_yz = cent[:, 1:]
+    c2 = np.einsum("ki,ki->k", c_yz, c_yz)
+    yz_spread = np.einsum("kni,kni->k", x[:, :, 1:], x[:, :, 1:]) / n - c2
+    flat_bad = yz_spread <= 1e-12 * (1 + c2)
+    if np.any(flat_bad):
+        bad = int(np.flatnonzero(flat_bad)[0])
         raise FittingError(f"mesh {bad} has no extent in y and z; it cannot be aligned")
-    norms2 = yz2 + np.einsum("nk,nk->k", z[:, :, 0], z[:, :, 0])
     if ref is None:
-        mean0 = z[:, 0, :].copy()
+        mean0 = x[0] - cent[0]
     else:
         mean0 = ref.copy()
         mean0[:, 1:] -= ref[:, 1:].mean(axis=0)
@@ -341,10 +360,10 @@ def symmetric_procrustes(
         theta[:] = np.arctan2(f1, f2)
         return rotation_about_x(theta), cov[:, 0, 0] + np.hypot(f1, f2)
 
-    mean, rot, s, it, conv = _iterate(z, norms2, mean0, solve, scale, tol, max_iter)
+    mean, rot, s, it, converged = _iterate(x, cent, mean0, solve, scale, tol, max_iter)
     t = -s[:, None] * np.einsum("kij,kj->ki", rot, cent)
     t[:, 0] = 0.0
     return ProcrustesResult(
         aligned=_pose(x, rot, s, t), mean=mean, rotations=rot, translations=t, scales=s,
-        n_iter=it, converged=conv, angles=theta.copy(),
+        n_iter=it, converged=converged, angles=theta.copy(),
     )

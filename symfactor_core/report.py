@@ -46,6 +46,9 @@ MODEL_LABELS = {"gpa_pca": "GPA + PCA", "sgpa_pca": "SGPA + PCA", "symmetry_fact
 COLOURS = {"gpa_pca": "#1f77b4", "sgpa_pca": "#ff7f0e", "symmetry_factored": "#2ca02c",
            "mirroring": "#7f7f7f", "symmetric": "#2ca02c", "asymmetric": "#d62728"}
 
+#: GPA + PCA dashed so that it shows where it lies on top of SGPA + PCA.
+STYLES = {"gpa_pca": "--"}
+
 
 # ----------------------------------------------------------------------------- settings
 @dataclass
@@ -192,7 +195,8 @@ def plot_eigenvalues(spectra: dict[str, NDArray], path: Path, n_show: int = 100)
     for name, var in spectra.items():
         v = np.asarray(var)[:n_show]
         v = v[v > 0]
-        ax.semilogy(np.arange(1, v.size + 1), v, label=_label(name), color=COLOURS.get(name))
+        ax.semilogy(np.arange(1, v.size + 1), v, label=_label(name), color=COLOURS.get(name),
+                    ls=STYLES.get(name, "-"))
     ax.set_xlabel("principal component")
     ax.set_ylabel("eigenvalue (variance, mm²)")
     ax.set_title("Eigenvalue spectra")
@@ -208,7 +212,8 @@ def plot_curves(curves: dict[str, tuple[NDArray, NDArray, NDArray | None]], path
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     for name, (x, y, sd) in curves.items():
         c = COLOURS.get(name)
-        ax.plot(x, y, label=_label(name), color=c, marker="o" if len(x) < 25 else None, ms=3)
+        ax.plot(x, y, label=_label(name), color=c, ls=STYLES.get(name, "-"),
+                marker="o" if len(x) < 25 else None, ms=3)
         if sd is not None:
             ax.fill_between(x, np.asarray(y) - sd, np.asarray(y) + sd, color=c, alpha=0.12, lw=0)
     ax.set_xlabel(xlabel)
@@ -224,7 +229,7 @@ def plot_curves(curves: dict[str, tuple[NDArray, NDArray, NDArray | None]], path
 def plot_table(header: Sequence[str], rows: Sequence[Sequence[Any]], path: Path, title: str) -> None:
     """A table as an image."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(1.6 * len(header) + 0.5, 0.45 * len(rows) + 1.0))
+    fig, ax = plt.subplots(figsize=(1.6 * len(header) + 0.5, 0.32 * len(rows) + 0.9))
     ax.axis("off")
     t = ax.table(cellText=[[str(c) for c in r] for r in rows], colLabels=list(header), loc="center",
                  cellLoc="center")
@@ -248,7 +253,7 @@ def plot_vertex_maps(vertices: NDArray, maps: dict[str, NDArray], path: Path, ti
     plt = _plt()
     v = np.asarray(vertices)
     n = len(maps)
-    fig, axes = plt.subplots(n, 2, figsize=(7.2, 3.4 * n + 0.4), squeeze=False)
+    fig, axes = plt.subplots(n, 2, figsize=(8.0, 3.9 * n + 0.5), squeeze=False)
     top = vmax if vmax is not None else max(float(np.percentile(m, 99)) for m in maps.values()) or 1.0
     order_front = np.argsort(v[:, 2])        # draw back to front
     order_side = np.argsort(v[:, 0])         # viewed from the subject's left (+x)
@@ -258,14 +263,14 @@ def plot_vertex_maps(vertices: NDArray, maps: dict[str, NDArray], path: Path, ti
         ax = axes[i, 0]
         sc = ax.scatter(v[order_front, 0], v[order_front, 1], c=m[order_front], s=2, cmap="viridis",
                         vmin=0, vmax=top, linewidths=0)
-        ax.set_title(f"{name}: front")
+        ax.set_title(f"{name}\nfront view", fontsize=9)
         ax.set_xlabel("x (mm, + = subject's left)")
         ax.set_ylabel("y (mm)")
         ax.set_aspect("equal")
         ax = axes[i, 1]
         ax.scatter(v[order_side, 2], v[order_side, 1], c=m[order_side], s=2, cmap="viridis",
                    vmin=0, vmax=top, linewidths=0)
-        ax.set_title(f"{name}: left side")
+        ax.set_title(f"{name}\nseen from the left", fontsize=9)
         ax.set_xlabel("z (mm, + = forward)")
         ax.set_ylabel("y (mm)")
         ax.set_aspect("equal")
@@ -283,6 +288,12 @@ def _label(name: str) -> str:
 # ----------------------------------------------------------------------------- the evaluation
 def _fmt(x: float, nd: int = 3) -> str:
     return "n/a" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{nd}f}"
+
+
+def _fmt_p(p: float | None) -> str:
+    if p is None or not math.isfinite(p):
+        return "n/a"
+    return "< 1e-16" if p < 1e-16 else f"{p:.3g}"
 
 
 def _crossing(t: NDArray, fa: NDArray, fb: NDArray) -> float | None:
@@ -679,7 +690,7 @@ def write_report(out_dir: str | Path, metrics: dict, arrays: dict, title: str = 
                       f"per vertex; DA carries {100 * da['directional_share_of_asymmetry']:.1f} % of the asymmetric sum of squares.")
         an = a["procrustes_anova"]
         header = ["effect", "SS (mm²)", "df", "MS (mm²)", "F", "p"]
-        rows = [[k, f"{v['SS']:.4g}", v["df"], f"{v['MS']:.4g}", _fmt(v["F"]), "n/a" if v["p"] is None else f"{v['p']:.3g}"]
+        rows = [[k, f"{v['SS']:.4g}", v["df"], f"{v['MS']:.4g}", _fmt(v["F"]), _fmt_p(v["p"])]
                 for k, v in an.items()]
         rep.table(header, rows)
         plot_table(header, rows, fig("anova.png"), "Procrustes ANOVA (object symmetry, one replicate)")

@@ -86,7 +86,7 @@ def make_raw_scan(
     vertices: ArrayLike,
     faces: ArrayLike,
     seed: int | np.random.Generator = 0,
-    max_edge_mm: float = 2.3,
+    max_edge_mm: float = 2.5,
     jitter: float = 0.8,
     noise_mm: float = 0.1,
     n_holes: int = 3,
@@ -108,7 +108,7 @@ def make_raw_scan(
         The subject's triangles.
     seed : int or numpy Generator
     max_edge_mm : float
-        Triangles are split until no edge is longer than this (2.3 mm gives about 100k
+        Triangles are split until no edge is longer than this (2.5 mm gives about 85k, 2.3 mm about 100k
         vertices on ``ict_head``, 3.0 mm about 64k, 6 mm about 20k).
     jitter : float in [0, 1]
         How far each scan vertex moves towards a random point of one of its triangles

@@ -25,7 +25,8 @@ minimises a distortion ``||M_a T x_sym - M_b x||^2``. Three choices of operator:
     over symmetric ``Y``. Pure Laplacian symmetrisation of an open head mesh is badly
     conditioned (low-frequency bends are almost free in ``||L d||``) and drifts several mm
     from the input; a small identity term pins those frequencies. ``L`` is symmetric, so the
-    y, z centroid of the output equals the input's with no extra step.
+    optimum's y, z centroid equals the input's (the same shift step as for "laplacian" is
+    applied, and only removes rounding error).
 
 Both the x system and the (shared) y, z system are solved separately: the unknowns are the
 x of the left vertices (right x = -left x, midline x = 0) and the y, z of left + midline
@@ -40,24 +41,23 @@ mesh. ``laplacian="template"`` computes L once on a template mesh and factorises
 mesh is then a pair of triangular solves (and a stack is solved with all right-hand sides at
 once).
 
-Measured choice of the regularisation weight ``w`` (``DEFAULT_WEIGHT``): one generated subject
-of ict_head (neutral + 100 identity modes, N(0, 1) weights, seed 0, 11,248 vertices), per-mesh
-L; ``drift`` is the rms distance output - input (mm), ``||L d||`` the Frobenius norm of
-``L (output - input)`` (mm), and ``asym`` the rms of the input's antisymmetric part
-(1.29 mm here: the distance of the Euclidean average):
+Measured choice of the regularisation weight ``w`` (``DEFAULT_WEIGHT``): three generated
+subjects of ict_head (neutral + 100 identity modes, N(0, 1) weights, seed 0, 11,248
+vertices), per-mesh L, means over the subjects. ``drift`` is the rms distance output - input
+(mm), ``||L d||`` the Frobenius norm of ``L (output - input)`` (mm), and ``gain`` the share of
+the pure Laplacian's reduction of ``||L d||`` (relative to the Euclidean average) that is kept:
 
-=========== ============ =========== ===================================================
-w           drift (mm)   ||L d||     note
-=========== ============ =========== ===================================================
-0 (Lapl.)   6.98         18.76       pure eq. (4): drifts far from the input
-1e-4        2.22         18.92
-1e-3        1.54         19.08
-1e-2        1.34         19.20       default: 4% above the Euclidean drift, keeps most
-                                     of the bending gain at high frequencies
-1e-1        1.30         19.24
-1           1.29         19.26
-euclidean   1.29         19.26       left-right average
-=========== ============ =========== ===================================================
+=========== ============ =========== ====== ============================================
+w           drift (mm)   ||L d||     gain   note
+=========== ============ =========== ====== ============================================
+0 (Lapl.)   9.42         18.33       100%   pure eq. (4): drifts far from the input
+1e-4        1.68         18.48       85%    drift +32% over the average
+1e-3        1.32         18.56       77%    **default**: the knee, drift +4%
+1e-2        1.28         18.65       68%
+1e-1        1.27         18.75       60%
+1           1.27         18.84       51%
+euclidean   1.27         19.40       0%     left-right average
+=========== ============ =========== ====== ============================================
 
 (``python bench/bench_symmetrise.py --weights``; the table is reproduced by that command.)
 """
@@ -89,7 +89,7 @@ METHODS = ("euclidean", "laplacian", "regularised")
 
 #: Default weight w of the identity term of the "regularised" method (dimensionless: the
 #: cotangent Laplacian maps mm to mm). Measured, see the module docstring.
-DEFAULT_WEIGHT = 1e-2
+DEFAULT_WEIGHT = 1e-3
 
 try:  # optional accelerator
     from sksparse.cholmod import analyze as _cholmod_analyze
@@ -237,7 +237,8 @@ def cotangent_laplacian(vertices: ArrayLike, faces: ArrayLike) -> sp.csr_matrix:
 class _SPDSolver:
     """Factorisation of SPD matrices sharing one sparsity pattern.
 
-    CHOLMOD (simplicial, symbolic analysis once per pattern) when available, else SuperLU
+    CHOLMOD (simplicial, METIS ordering, symbolic analysis once per pattern) when available,
+    else SuperLU
     in symmetric mode with a minimum-degree ordering on A + A^T and no pivoting.
     """
 
@@ -256,6 +257,18 @@ class _SPDSolver:
     def factor(self, A: sp.csc_matrix) -> Callable[[NDArray], NDArray]:
         A = sp.csc_matrix(A)
         A.sort_indices()
+        if A.shape[0] == 0:
+            return lambda b: np.zeros_like(np.asarray(b, dtype=float))
+        try:
+            return self._factor(A)
+        except Exception as exc:  # CholmodNotPositiveDefiniteError, SuperLU "singular"
+            raise MeshInputError(
+                "the symmetrisation system of this mesh is singular or not positive definite "
+                f"({type(exc).__name__}: {exc}); the mesh may have collapsed or duplicated "
+                "faces. Try method='regularised' or 'euclidean'."
+            ) from exc
+
+    def _factor(self, A: sp.csc_matrix) -> Callable[[NDArray], NDArray]:
         if self.use_cholmod:
             same = (
                 self._pattern is not None
@@ -267,7 +280,10 @@ class _SPDSolver:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 if not same:
-                    self._analysis = _cholmod_analyze(A, mode="simplicial", ordering_method="amd")
+                    try:  # METIS orders these bi-Laplacian matrices with ~15% less fill
+                        self._analysis = _cholmod_analyze(A, mode="simplicial", ordering_method="metis")
+                    except Exception:  # CHOLMOD built without METIS
+                        self._analysis = _cholmod_analyze(A, mode="simplicial", ordering_method="amd")
                     self._pattern = (A.indptr.copy(), A.indices.copy())
                 fac = self._analysis.cholesky(A)
             return fac
@@ -399,10 +415,10 @@ class Symmetriser:
         # y unknowns: [left pairs, midline]; their class
         y_vert = np.r_[t.left, t.midline]
         y_cls = cls[y_vert]
-        self._null_y = []  # (reduced index to ground, (N,) bool vertex mask)
+        self._null_y = []  # (y unknowns of the class, (N,) bool vertex mask)
         for c in range(n_cls):
-            idx = np.flatnonzero(y_cls == c)
-            self._null_y.append((int(idx[0]), cls == c))
+            idx = np.flatnonzero(y_cls == c)  # the y unknowns of this class
+            self._null_y.append((idx, cls == c))
         # x unknowns: Tx u piecewise constant with x[right] = -x[left] and x = 0 on the
         # midline. Per class, 2-colour the components joined by pairs; an odd cycle (e.g. a
         # component that is its own mirror image) or a midline vertex leaves no null vector.
@@ -437,7 +453,7 @@ class Symmetriser:
             self._null_x.append((int(np.flatnonzero(in_c)[0]), sign, image))
         self.n_components_ = int(n_comp)
         self._ground_x = np.array(sorted(i for i, _, _ in self._null_x), dtype=np.int64)
-        self._ground_y = np.array(sorted(i for i, _ in self._null_y), dtype=np.int64)
+        self._ground_y = np.array(sorted(int(i[0]) for i, _ in self._null_y), dtype=np.int64)
 
     def _factorise(self, L: sp.csr_matrix) -> _System:
         Bx = (L @ self._Tx).tocsc()
@@ -482,19 +498,18 @@ class Symmetriser:
             wyz[:] = np.asarray(system.solve_yz(np.asarray(by))).reshape(m + s, 2 * k)
         else:
             wyz[system.keep_y] = np.asarray(system.solve_yz(np.asarray(by)[system.keep_y])).reshape(-1, 2 * k)
-        if self.method == "laplacian":
-            # choose the null-space component closest to the input (Euclidean)
-            out_yz = self._Ty @ wyz  # (N, 2K)
-            for g, mask in self._null_y:
-                shift = (YZ[mask] - out_yz[mask]).mean(axis=0)
-                sel = np.r_[np.flatnonzero(mask[t.left]), m + np.flatnonzero(mask[t.midline])]
-                wyz[sel] += shift
-            if self._null_x:
-                out_x = self._Tx @ u
-                for g, sign, image in self._null_x:
-                    nz = image != 0
-                    alpha = (image[nz] @ (X[nz] - out_x[nz])) / np.count_nonzero(nz)
-                    u += np.outer(sign, alpha)
+        # Laplacian: choose the null-space component closest to the input (Euclidean).
+        # Regularised: the optimum already has this property (L is symmetric and L 1 = 0, so
+        # the normal equations give 1^T (Y - X) = 0 per class); the shift only removes rounding.
+        out_yz = self._Ty @ wyz  # (N, 2K)
+        for sel, mask in self._null_y:
+            wyz[sel] += (YZ[mask] - out_yz[mask]).mean(axis=0)
+        if self._null_x:
+            out_x = self._Tx @ u
+            for g, sign, image in self._null_x:
+                nz = image != 0
+                alpha = (image[nz] @ (X[nz] - out_x[nz])) / np.count_nonzero(nz)
+                u += np.outer(sign, alpha)
         wyz = wyz.reshape(m + s, 2, k)
         left = np.stack([u, wyz[:m, 0], wyz[:m, 1]], axis=-1)  # (M, K, 3)
         mid = np.stack([wyz[m:, 0], wyz[m:, 1]], axis=-1)  # (S, K, 2)

@@ -142,6 +142,34 @@ def test_open_a_mesh_file(window, qtbot, tmp_path, errors):
     assert window.state.recent[0] == path
 
 
+def test_drop_files_on_the_window(window, qtbot, tmp_path, errors):
+    from PySide6.QtCore import QMimeData, QUrl
+
+    from app.demo import demo_subject
+    from app.loading import save_mesh
+
+    paths = [save_mesh(tmp_path / f"drop{k}.obj", demo_subject(seed=k).vertices, demo_subject(seed=k).faces)
+             for k in (4, 5)]
+
+    class Drop:  # what dropEvent uses of a QDropEvent
+        def __init__(self) -> None:
+            self.mime = QMimeData()
+            self.mime.setUrls([QUrl.fromLocalFile(str(p)) for p in paths])
+            self.accepted = False
+
+        def mimeData(self):  # noqa: N802
+            return self.mime
+
+        def acceptProposedAction(self):  # noqa: N802
+            self.accepted = True
+
+    ev = Drop()
+    window.dropEvent(ev)
+    wait_idle(qtbot, window)
+    assert ev.accepted and errors == []
+    assert [s.name for s in window.state.subjects[-2:]] == ["drop4", "drop5"]
+
+
 def test_compare_view_runs_off_thread_and_shows_numbers(window, qtbot):
     window.state.view = "compare"
     wait_idle(qtbot, window)
@@ -152,9 +180,9 @@ def test_compare_view_runs_off_thread_and_shows_numbers(window, qtbot):
     assert {"original", "symmetrised"} <= set(window.renderer._items)
 
 
-def test_interactor_shows_the_same_pixels_as_the_offscreen_path(window, qtbot):
+def test_interactor_shows_the_same_pixels_as_the_offscreen_path(window, tmp_path):
     """The Qt view and `symfactor render` share SceneRenderer: same scene, same image."""
-    from app.render import compare_image_files, render_scene
+    from app.render import _save_with_vtk, compare_image_files, render_scene
 
     st = window.state
     st.view = "mode"
@@ -162,18 +190,15 @@ def test_interactor_shows_the_same_pixels_as_the_offscreen_path(window, qtbot):
     window.redraw(reset_camera=True)
     shot = window.plotter.screenshot(None, return_img=True)
     h, w = shot.shape[:2]
-    scene = window.current_scene()
-    ref = render_scene(scene, (w, h))
-    import pyvista as pv
-
-    err = pv.compare_images(pv.wrap(shot), pv.wrap(ref))
+    _save_with_vtk(tmp_path / "qt.png", shot)
+    render_scene(window.current_scene(), (w, h), tmp_path / "offscreen.png")
+    err = compare_image_files(tmp_path / "qt.png", tmp_path / "offscreen.png")
     if err > 150:
         FAILED.mkdir(exist_ok=True)
-        from app.render import _save_with_vtk
-
-        _save_with_vtk(FAILED / "qt_mode.png", shot)
-        _save_with_vtk(FAILED / "qt_mode_offscreen.png", ref)
-        pytest.fail(f"Qt interactor and offscreen render differ (error {err:.1f} > 150); see {FAILED}")
+        for n in ("qt.png", "offscreen.png"):
+            shutil.copy(tmp_path / n, FAILED / f"qt_vs_render_{n}")
+        pytest.fail(f"Qt interactor and offscreen render differ (error {err:.1f} > 150); "
+                    f"see {FAILED}/qt_vs_render_*.png")
 
 
 def test_export_asks_before_overwriting(window, monkeypatch, tmp_path):
@@ -223,6 +248,24 @@ def test_cancel_long_work_keeps_loaded_data(window, qtbot):
     wait_idle(qtbot, window)
     assert results == [] and "cancelled" in window.status_label.text()
     assert len(window.state.subjects) == n
+
+
+def test_build_model_from_subjects_off_thread(window, qtbot, tmp_path, errors):
+    from app.demo import demo_subject
+
+    for k in range(1, 5):
+        window.state.add_subject(demo_subject(seed=k))
+    window.build_model()
+    assert window.busy
+    wait_idle(qtbot, window, timeout=60000)
+    assert errors == []
+    vm = window.state.model
+    assert vm.source is not None and window.state.view == "mode"
+    assert vm.topology.is_symmetric(vm.mean, atol=1e-9)
+    path = window.save_model(tmp_path / "built.npz")
+    from app.loading import load_view_model
+
+    np.testing.assert_allclose(load_view_model(path).mean, vm.mean)
 
 
 def test_closing_frees_every_interactor(qtbot, errors):

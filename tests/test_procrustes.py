@@ -213,3 +213,10 @@ def test_bad_input_raises_our_errors(func, base):
         func(np.stack([base, np.zeros_like(base)]))
     with pytest.raises(FittingError, match="tol"):
         func(np.stack([base, base]), tol=0)
+
+
+@pytest.mark.parametrize("func", [generalized_procrustes, symmetric_procrustes])
+def test_collapsed_mesh_far_from_origin_is_refused(func, base):
+    point = np.broadcast_to(np.array([0.0, 300.0, -200.0]), base.shape)
+    with pytest.raises(FittingError, match="mesh 1"):
+        func(np.stack([base, point]))

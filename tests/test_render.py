@@ -153,3 +153,43 @@ def test_demo_view_without_display_writes_pngs(tmp_path, monkeypatch, capsys):
     out = capsys.readouterr().out
     assert "no display" in out and str((tmp_path / "views").resolve()) in out
     assert {p.stem for p in (tmp_path / "views").glob("*.png")} == set(NAMES)
+
+
+@pytest.fixture(scope="module")
+def model_file(tmp_path_factory, ict_npz, ict_topology, ict_faces):
+    """A real SymmetryFactoredModel fitted to 12 seeded ICT heads, saved with save_model."""
+    model_mod = pytest.importorskip("symfactor_core.model")
+    modelfile = pytest.importorskip("symfactor_core.modelfile")
+    rng = np.random.default_rng(5)
+    modes = ict_npz["identity_modes"][:30].astype(float)
+    shapes = ict_npz["vertices"].astype(float) + np.tensordot(rng.standard_normal((12, 30)), modes, axes=1)
+    m = model_mod.SymmetryFactoredModel(ict_topology, n_sym=4, n_asym=3).fit(shapes, faces=ict_faces)
+    path = tmp_path_factory.mktemp("model") / "model.npz"
+    modelfile.save_model(path, m)
+    return path, m
+
+
+def test_render_a_saved_model_file(model_file, tmp_path):
+    from app.loading import load_view_model
+    from app.render import render_view, standard_scenes
+
+    path, m = model_file
+    vm = load_view_model(path)
+    assert vm.groups["sym"].n_modes == 4 and vm.groups["asym"].n_modes == 3 and vm.source is not None
+    s = {g: np.zeros(grp.n_modes) for g, grp in vm.groups.items()}
+    s["asym"][1] = -2.0
+    np.testing.assert_allclose(vm.shape(s), m.mode_shape("asym", 1, -2.0), atol=1e-3)
+    assert set(standard_scenes(vm)) == set(NAMES)
+    a = render_view(path, "mode", "asym:1=-2", SIZE, tmp_path / "a.png")
+    b = render_view(path, "mode", "asym:1=+2", SIZE, tmp_path / "b.png")
+    assert compare_image_files(a, b) > TOLERANCE  # the asymmetric mode is visible
+
+
+def test_a_damaged_model_file_is_named(tmp_path):
+    from app.loading import load_view_model
+    from symfactor_core.errors import ModelFileError
+
+    bad = tmp_path / "damaged.npz"
+    bad.write_bytes(b"not a zip file")
+    with pytest.raises(ModelFileError, match="damaged.npz"):
+        load_view_model(bad)

@@ -287,3 +287,15 @@ def test_inputs_not_mutated(grid):
     stack = np.stack([X, X]).astype(np.float32)
     stack.setflags(write=False)
     assert symmetrise(stack, top, "laplacian", faces=f).shape == stack.shape
+
+
+@pytest.mark.parametrize("method", ["laplacian", "regularised"])
+def test_unreferenced_vertices_get_the_left_right_average(method, grid):
+    """A pair in no face is its own component: the null-space step makes it the average."""
+    v, f, top = grid
+    pair = {0, int(top.mirror[0])}
+    f2 = f[[not (set(tri) & pair) for tri in f.tolist()]]
+    X = v + np.random.default_rng(6).normal(size=v.shape)
+    out = symmetrise(X, top, method, faces=f2)
+    assert top.is_symmetric(out, EXACT_MM)
+    assert np.allclose(out[0], top.symmetric_part(X)[0], atol=1e-9)

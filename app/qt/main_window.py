@@ -55,7 +55,8 @@ class MainWindow(QMainWindow):
         The state to bind to (a new one by default).
     """
 
-    def __init__(self, state: ViewerState | None = None, parent: QWidget | None = None) -> None:
+    def __init__(self, state: ViewerState | None = None, parent: QWidget | None = None,
+                 persist_recent: bool = False) -> None:
         super().__init__(parent)
         from pyvistaqt import QtInteractor
 
@@ -135,6 +136,16 @@ class MainWindow(QMainWindow):
         self._connect(ev.view, self._view_changed)
         self._connect(ev.error, self._error_event)
         self._connect(ev.recent, self._sync_recent_menu)
+        self._settings = None
+        if persist_recent:  # recent files survive restarts (QSettings: symfactor / viewer)
+            from PySide6.QtCore import QSettings
+
+            self._settings = QSettings("symfactor", "viewer")
+            saved = self._settings.value("recent", []) or []
+            saved = [saved] if isinstance(saved, str) else list(saved)
+            self.state.recent = [Path(p) for p in saved if Path(p).exists()][: self.state.max_recent]
+            self._connect(ev.recent, self._save_recent)
+            self.state.events.recent.emit(self.state.recent)
         self._view_changed(self.state.view)
         self.redraw()
 
@@ -169,6 +180,10 @@ class MainWindow(QMainWindow):
                                 triggered=lambda _=False, n=name: setattr(self.state, "view", n)))
         v.addAction(QAction("Reset camera", self, shortcut="R", triggered=lambda: self.redraw(reset_camera=True)))
 
+    def _save_recent(self, *_: object) -> None:
+        if self._settings is not None:
+            self._settings.setValue("recent", [str(p) for p in self.state.recent])
+
     def _sync_recent_menu(self, *_: object) -> None:
         self.recent_menu.clear()
         for p in self.state.recent:
@@ -190,7 +205,7 @@ class MainWindow(QMainWindow):
 
     def _scores_changed(self, *_: object) -> None:
         if self.state.view == "mode":
-            self.redraw()
+            self.redraw(texts=False)  # slider drags: points, normals and scalars only
 
     def _error_event(self, message: str) -> None:
         self.show_error(message)
@@ -212,7 +227,7 @@ class MainWindow(QMainWindow):
         except SymfactorError as exc:
             return Scene(view=f"{st.view}-error", texts=[(0, str(exc))])
 
-    def redraw(self, reset_camera: bool | None = None) -> str:
+    def redraw(self, reset_camera: bool | None = None, texts: bool = True) -> str:
         """Rebuild or update the 3D view from the state; returns ``"update"`` or ``"rebuild"``."""
         if self._closing:
             return "closed"
@@ -223,7 +238,8 @@ class MainWindow(QMainWindow):
         self._camera_key = key
         kind = self.renderer.show(scene, reset_camera=reset_camera)
         self.plotter.render()
-        self._update_texts()
+        if texts:
+            self._update_texts()
         if self.first_frame_callbacks and scene.meshes:
             cbs, self.first_frame_callbacks = self.first_frame_callbacks, []
             for cb in cbs:
@@ -598,10 +614,11 @@ def run_viewer(files: Sequence[str] = (), demo: bool = False, exit_after_first_f
     """Start the viewer (``symfactor view``, ``python -m app``); returns the exit status."""
     t0 = time.perf_counter()
     app = QApplication.instance() or QApplication(sys.argv[:1])
-    w = MainWindow()
+    w = MainWindow(persist_recent=True)
     w.show()
     if exit_after_first_frame:
         def done() -> None:
+            QApplication.processEvents()  # let the GL widget paint the frame
             print(f"first frame after {time.perf_counter() - t0:.3f} s in run_viewer", flush=True)
             QTimer.singleShot(0, w.close)
         w.first_frame_callbacks.append(done)

@@ -382,7 +382,13 @@ class ModelPanel(_Bound):
                 break
         self._sync_positions()
 
+    def showEvent(self, event) -> None:  # noqa: N802 (Qt name)
+        super().showEvent(event)
+        self._sync_positions()
+
     def _sync_positions(self, *_: object) -> None:
+        if not self.isVisible():  # computed when the panel is shown (projection costs ~0.3 s once)
+            return
         try:
             pos = self.state.subject_positions()
         except Exception as exc:  # positions are informative only

@@ -1,0 +1,194 @@
+"""Viewer speed on the ict_head model (11,248 vertices, 100 symmetric + 100 asymmetric modes).
+
+Measures, under Xvfb software rendering (Mesa llvmpipe):
+1. slider change -> rendered frame in the Qt viewer (``QSlider.setValue`` -> state -> scene ->
+   in-place point / normal / scalar update -> render -> Qt paint), median of N moves
+   (target 30 ms); plus the same on the offscreen EGL path without Qt, and the model
+   evaluation ``mean + P b`` alone;
+2. cold start of ``symfactor view model.npz`` to its first rendered frame (target 4 s), a
+   fresh process each time, median of R runs.
+
+The model is a real ``SymmetryFactoredModel`` fitted to 240 seeded ICT heads with 0.3 mm noise
+(so it has 100 + 100 non-degenerate modes), saved with ``save_model``.
+
+Run (starts Xvfb itself via xvfb-run when there is no DISPLAY)::
+
+    python bench/bench_viewer.py [--moves 60] [--runs 3] [--size 1400x900]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def build_model_file(path: Path, n_subjects: int = 240) -> Path:
+    import numpy as np
+
+    from symfactor_core.datasets import generate_ict_population
+    from symfactor_core.model import SymmetryFactoredModel
+    from symfactor_core.modelfile import save_model
+
+    pop = generate_ict_population(n_subjects, seed=0, pose=False, noise_mm=0.3)
+    model = SymmetryFactoredModel(pop.topology, n_sym=100, n_asym=100)
+    model.fit(pop.vertices, faces=pop.faces)
+    save_model(path, model, overwrite=True)
+    assert model.components_sym_.shape[0] == 100 and model.components_asym_.shape[0] == 100
+    assert np.all(model.variance_asym_ > 0)
+    return path
+
+
+def bench_slider(model_path: Path, moves: int, size: tuple[int, int]) -> dict[str, float]:
+    import numpy as np
+    from PySide6.QtWidgets import QApplication
+
+    app = QApplication.instance() or QApplication([])
+    from app.loading import load_view_model
+    from app.qt.main_window import MainWindow
+    from app.qt.panels import SLIDER_STEPS
+
+    w = MainWindow()
+    w.resize(*size)
+    w.show()
+    for _ in range(20):
+        app.processEvents()
+    vm = load_view_model(model_path)
+    w.state.model = vm
+    w.state.view = "mode"
+    for _ in range(10):
+        app.processEvents()
+    rng = np.random.default_rng(0)
+    groups = [("sym", i) for i in range(5)] + [("asym", i) for i in range(5)]
+    times, rebuilds = [], w.renderer.n_rebuilds
+    for k in range(moves + 5):
+        key = groups[k % len(groups)]
+        v = int(rng.integers(-SLIDER_STEPS, SLIDER_STEPS))
+        t = time.perf_counter()
+        w.model_panel.sliders[key].setValue(v)  # state -> redraw -> render, synchronously
+        app.processEvents()  # Qt paints the GL widget
+        dt = time.perf_counter() - t
+        if k >= 5:  # warm-up
+            times.append(dt)
+    assert w.renderer.n_rebuilds == rebuilds, "a slider move re-added actors"
+    shot_size = w.plotter.window_size
+    bare = []
+    for _ in range(30):  # rasterising the unchanged frame: the floor set by llvmpipe right now
+        t = time.perf_counter()
+        w.plotter.ren_win.Render()
+        app.processEvents()
+        bare.append(time.perf_counter() - t)
+    # model evaluation alone: mean + P b with every slider mode non-zero
+    s = {g: np.zeros(m.n_modes) for g, m in vm.groups.items()}
+    for g in s:
+        s[g][:5] = 1.0
+    t_eval = []
+    for _ in range(30):
+        t = time.perf_counter()
+        vm.shape(s)
+        t_eval.append(time.perf_counter() - t)
+    full = {g: np.ones(m.n_modes) for g, m in vm.groups.items()}
+    t_full = []
+    for _ in range(30):
+        t = time.perf_counter()
+        vm.shape(full)
+        t_full.append(time.perf_counter() - t)
+    w.close()
+    return {"qt_median_ms": 1e3 * statistics.median(times), "bare_ms": 1e3 * statistics.median(bare), "qt_p90_ms": 1e3 * float(np.percentile(times, 90)),
+            "eval5_ms": 1e3 * statistics.median(t_eval), "eval_all_ms": 1e3 * statistics.median(t_full),
+            "render_w": shot_size[0], "render_h": shot_size[1]}
+
+
+def bench_offscreen(model_path: Path, moves: int, size: tuple[int, int]) -> float:
+    import numpy as np
+
+    from app.loading import load_view_model
+    from app.render import SceneRenderer, offscreen_plotter
+    from app.scene import mode_scene
+
+    vm = load_view_model(model_path)
+    p = offscreen_plotter(size)
+    r = SceneRenderer(p)
+    s = {g: np.zeros(m.n_modes) for g, m in vm.groups.items()}
+    r.show(mode_scene(vm, s))
+    r.render()
+    rng = np.random.default_rng(1)
+    times = []
+    for k in range(moves + 5):
+        g = "sym" if k % 2 else "asym"
+        s[g][k % 5] = rng.uniform(-3, 3)
+        t = time.perf_counter()
+        r.show(mode_scene(vm, s))
+        r.render()
+        dt = time.perf_counter() - t
+        if k >= 5:
+            times.append(dt)
+    p.close()
+    return 1e3 * statistics.median(times)
+
+
+def bench_cold_start(model_path: Path, runs: int) -> list[tuple[float, float]]:
+    out = []
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    for _ in range(runs):
+        t = time.perf_counter()
+        r = subprocess.run([sys.executable, "-m", "symfactor_core", "view", str(model_path),
+                            "--exit-after-first-frame"], cwd=ROOT, env=env, capture_output=True,
+                           text=True, timeout=120)
+        wall = time.perf_counter() - t
+        if r.returncode != 0 or "first frame" not in r.stdout:
+            raise SystemExit(f"viewer failed (exit {r.returncode}):\n{r.stdout}\n{r.stderr}")
+        inner = float(r.stdout.split("first frame after")[1].split("s")[0])
+        out.append((wall, inner))
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--moves", type=int, default=60)
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--size", default="1400x900", help="window size")
+    args = ap.parse_args()
+    if not os.environ.get("DISPLAY") and shutil.which("xvfb-run") and not os.environ.get("_BENCH_XVFB"):
+        os.environ["_BENCH_XVFB"] = "1"
+        cmd = ["xvfb-run", "-a", "-s", "-screen 0 1920x1080x24", sys.executable, *sys.argv]
+        return subprocess.call(cmd)
+    size = tuple(int(x) for x in args.size.split("x"))
+    print(f"command: python bench/bench_viewer.py --moves {args.moves} --runs {args.runs} --size {args.size}")
+    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}, "
+          f"DISPLAY={os.environ.get('DISPLAY')} (Xvfb, Mesa llvmpipe)")
+    with tempfile.TemporaryDirectory() as d:
+        t = time.perf_counter()
+        path = build_model_file(Path(d) / "ict_model.npz")
+        print(f"model: {path.name}, 11,248 vertices, 100 sym + 100 asym modes, "
+              f"{path.stat().st_size / 1e6:.0f} MB, built in {time.perf_counter() - t:.1f} s")
+        sl = bench_slider(path, args.moves, size)
+        print(f"slider -> rendered frame (Qt, window {args.size}, 3D view {sl['render_w']}x{sl['render_h']}): "
+              f"median {sl['qt_median_ms']:.1f} ms, p90 {sl['qt_p90_ms']:.1f} ms over {args.moves} moves "
+              f"(target 30 ms); re-rendering the unchanged frame alone: {sl['bare_ms']:.1f} ms")
+        off = bench_offscreen(path, args.moves, (sl["render_w"], sl["render_h"]))
+        print(f"same on the offscreen EGL path (no Qt): median {off:.1f} ms")
+        print(f"model evaluation mean + P b: 10 slider modes {sl['eval5_ms']:.2f} ms, "
+              f"all 200 modes {sl['eval_all_ms']:.2f} ms")
+        cold = bench_cold_start(path, args.runs)
+        walls = [c[0] for c in cold]
+        inner = [c[1] for c in cold]
+        print(f"cold start `symfactor view model.npz` to first frame: median {statistics.median(walls):.2f} s "
+              f"wall (process launch to exit after the first frame; runs: "
+              + ", ".join(f"{x:.2f}" for x in walls) + f"), {statistics.median(inner):.2f} s from run_viewer "
+              f"entry (target 4 s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,342 @@
+"""Reproduce the experiments of §6 of the paper on the shipped data; writes docs/reproduction.md.
+
+Run from the repository root (about 10 minutes at full size on this 2-core machine)::
+
+    OPENBLAS_NUM_THREADS=1 python bench/reproduce_paper.py
+
+Options: ``--subjects`` (ict_head population, default 1212 as in the paper), ``--makehuman``
+(age-labelled population for Table 1, default 1212), ``--seed``, ``--out`` (default ``docs``).
+Writes ``docs/reproduction.md``, the plots and metrics in ``docs/reproduction/`` (with the full
+generated report) and the classification report in ``docs/reproduction/makehuman/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+from symfactor_core.datasets import generate_ict_population, generate_makehuman_population, load_dataset  # noqa: E402
+from symfactor_core.pipeline import build_model  # noqa: E402
+from symfactor_core.report import EvaluationSettings, evaluate_result, write_report  # noqa: E402
+
+#: The paper's Table 1 (precision, recall, F-score).
+PAPER_TABLE1 = {"PCA": (0.733, 0.735, 0.731), "Sym": (0.737, 0.741, 0.736), "Asym": (0.709, 0.712, 0.710),
+                "Sym+Asym": (0.739, 0.741, 0.741)}
+
+
+class Bars:
+    """tqdm bars per stage (stderr)."""
+
+    def __init__(self) -> None:
+        self.bars = {}
+
+    def __call__(self, stage, done, total):
+        from tqdm import tqdm
+
+        b = self.bars.get(stage)
+        if b is None:
+            b = self.bars[stage] = tqdm(total=total, desc=f"{stage:<14}", file=sys.stderr)
+        b.n = done
+        b.refresh()
+        if done >= total:
+            b.close()
+
+
+def _at(curve: list, m: int) -> float:
+    return float(curve[m - 1])
+
+
+def verdict(ok: bool) -> str:
+    return "**agrees**" if ok else "**does not agree**"
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--subjects", type=int, default=1212)
+    p.add_argument("--makehuman", type=int, default=1212)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--components", type=int, default=100)
+    p.add_argument("--out", default=str(ROOT / "docs"))
+    a = p.parse_args()
+    out = Path(a.out)
+    figdir = out / "reproduction"
+    cmd = f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', '(unset)')} python bench/reproduce_paper.py" + (
+        "" if len(sys.argv) == 1 else " " + " ".join(sys.argv[1:]))
+    t_start = time.perf_counter()
+    times = {}
+    bars = Bars()
+
+    # ------------------------------------------------------------------ ict_head population
+    K = a.subjects
+    t0 = time.perf_counter()
+    pop = generate_ict_population(K, seed=a.seed)
+    head = load_dataset("ict_head")
+    res = build_model(pop.vertices, pop.topology, faces=pop.faces, baselines=True, progress=bars)
+    times["ict pipeline"] = time.perf_counter() - t0
+    settings = EvaluationSettings(n_components=min(a.components, K - 2), specificity_samples=100,
+                                  specificity_components=[1, 2, 5, 10, 20, 50, 100], seed=a.seed, dtype="float32")
+    t0 = time.perf_counter()
+    metrics, arrays = evaluate_result(res, settings, region=head.region, region_names=head.region_names,
+                                      progress=bars, experiments=["spectra", "generalisation", "specificity",
+                                                                  "fitting", "completion", "asymmetry"])
+    times["ict evaluation"] = time.perf_counter() - t0
+    metrics["source"] = {"description": f"{K} subjects from generate_ict_population(seed={a.seed}), random pose"}
+    write_report(figdir, metrics, arrays, title="Reproduction: ict_head population",
+                 intro=f"{K} subjects generated from ict_head (100 identity modes, random pose, no noise).")
+
+    # ------------------------------------------------------------------ makehuman population (Table 1)
+    t0 = time.perf_counter()
+    mh = generate_makehuman_population(a.makehuman, seed=a.seed)
+    res_mh = build_model(mh.vertices, mh.topology, faces=mh.faces, baselines=True, progress=bars)
+    m_mh, arr_mh = evaluate_result(res_mh, EvaluationSettings(seed=a.seed), labels=mh.labels,
+                                   label_names=mh.label_names, progress=bars,
+                                   experiments=["spectra", "classification"])
+    write_report(figdir / "makehuman", m_mh, arr_mh, title="Reproduction: makehuman_head age classification",
+                 intro=f"{a.makehuman} subjects from generate_makehuman_population(seed={a.seed}).")
+    times["makehuman"] = time.perf_counter() - t0
+    total = time.perf_counter() - t_start
+
+    # ------------------------------------------------------------------ narrative
+    gen = metrics["generalisation"]
+    comp = metrics["compactness"]
+    spec = metrics["spectra_mm2"]
+    fit = metrics["fitting"]
+    cmpl = metrics["completion"]
+    mmax = len(gen["gpa_pca"]["mean_error_mm"])
+    ms = [m for m in (5, 10, 20, 50, 100) if m <= mmax]
+    L = []
+    w = L.append
+    w("# Reproduction of the paper's experiments (§6)")
+    w("")
+    w(f"Produced by one command, `{cmd}`, in {total / 60:.1f} minutes on this 2-core machine "
+      f"(pipeline {times['ict pipeline']:.0f} s, ict evaluation {times['ict evaluation']:.0f} s, "
+      f"makehuman {times['makehuman']:.0f} s). Every number is in `reproduction/metrics.json`; the full "
+      "generated reports are `reproduction/report.md` and `reproduction/makehuman/report.md`.")
+    w("")
+    w("## Data, and why it is not the paper's")
+    w("")
+    w(f"The paper uses 1212 real head scans (the LYHM/Headspace data), which are not openly licensed. We use "
+      f"**{K} subjects generated from `ict_head`** (ICT-FaceKit, MIT): the neutral head plus 100 identity "
+      "modes with N(0, 1) weights, each subject in a random pose (up to 30°, 50 mm). 74 of the modes are "
+      "exactly symmetric, 25 exactly antisymmetric and one mixed, and asymmetric variation is about "
+      f"{100 * metrics['asymmetric_share_of_variance']:.1f} % of the total. So the population lies on an exact "
+      "100-dimensional affine subspace (75 symmetric + 26 asymmetric directions), unlike real scans, whose "
+      "variation has a long tail of small modes and measurement noise. The pipeline is the paper's "
+      f"(plane alignment, {res.config.symmetrisation} symmetrisation, SGPA, symmetric + asymmetric PCA) with "
+      "the two baselines GPA + PCA and SGPA + PCA. For Table 1 we use "
+      f"**{a.makehuman} subjects generated from `makehuman_head`** (CC0) with the four age groups of §6.5 "
+      "(age targets blended by age, plus random shape and asymmetry targets).")
+    w("")
+    w("Errors are mean per-vertex Euclidean distances in mm. The symmetry-factored model with m components "
+      "uses ceil(m/2) symmetric + floor(m/2) asymmetric ones (the fair count of §6.3). Generalisation is "
+      "exact leave-one-out (each held-out subject reconstructed by the model of the other "
+      f"{K - 1}); the alignment (GPA / SGPA) was done once on all subjects, as usual.")
+    w("")
+
+    # -- Fig. 4
+    def n_for(var, share):
+        v = np.asarray(var, float)
+        c = np.cumsum(v) / v.sum()
+        return int(np.searchsorted(c, share) + 1)
+
+    ns = {k: n_for(spec[k], 0.95) for k in ("gpa_pca", "symmetric", "asymmetric")}
+    ok4 = ns["asymmetric"] <= ns["symmetric"] <= ns["gpa_pca"]
+    w("## Eigenvalues (Fig. 4)")
+    w("")
+    w("Paper: the asymmetry model needs fewer components to express its variation than the symmetry model, "
+      "which needs fewer than the PCA model.")
+    w("")
+    w(f"Ours: 95 % of each model's own variance takes {ns['asymmetric']} asymmetric, {ns['symmetric']} "
+      f"symmetric and {ns['gpa_pca']} GPA + PCA components. The claim {verdict(ok4)}.")
+    w("")
+    w("![Eigenvalues](reproduction/eigenvalues.png)")
+    w("")
+
+    # -- Fig. 5
+    w("## Compactness (Fig. 5)")
+    w("")
+    w("Paper: with the fair count, the proposed model is slightly more compact than GPA + PCA and more "
+      "compact than SGPA + PCA.")
+    w("")
+    w("| m | GPA + PCA | SGPA + PCA | symmetry-factored |")
+    w("|---|---|---|---|")
+    for m in ms:
+        w(f"| {m} | {_at(comp['gpa_pca'], m):.4f} | {_at(comp['sgpa_pca'], m):.4f} | {_at(comp['symmetry_factored'], m):.4f} |")
+    ok5 = all(_at(comp["symmetry_factored"], m) >= _at(comp["gpa_pca"], m) for m in ms if m < 50)
+    w("")
+    w(f"The claim {verdict(ok5)}. " + (
+        "" if ok5 else
+        "Giving half of the components to an asymmetric model that holds only a few per cent of the variance "
+        "cannot capture as much variance as the same number of PCA components, which are by construction the "
+        "most compact linear basis of the data. The paper's finding would need the asymmetric eigenvalues to "
+        "be comparable to the symmetric ones, which is not the case in our data (nor, by the paper's Fig. 4, "
+        "in theirs)."))
+    w("")
+    w("![Compactness](reproduction/compactness.png)")
+    w("")
+
+    # -- Fig. 6
+    w("## Generalisation (Fig. 6)")
+    w("")
+    w("Paper: the proposed model generalises significantly better than the PCA models; SGPA + PCA has "
+      "slightly lower error than GPA + PCA.")
+    w("")
+    w("| m | GPA + PCA (mm) | SGPA + PCA (mm) | symmetry-factored (mm) |")
+    w("|---|---|---|---|")
+    for m in ms:
+        w(f"| {m} | {_at(gen['gpa_pca']['mean_error_mm'], m):.3f} | {_at(gen['sgpa_pca']['mean_error_mm'], m):.3f} | "
+          f"{_at(gen['symmetry_factored']['mean_error_mm'], m):.3f} |")
+    better_sf = [m for m in ms if _at(gen["symmetry_factored"]["mean_error_mm"], m) < _at(gen["gpa_pca"]["mean_error_mm"], m)]
+    sg_better = [m for m in ms if _at(gen["sgpa_pca"]["mean_error_mm"], m) < _at(gen["gpa_pca"]["mean_error_mm"], m)]
+    diff_sg = [abs(_at(gen["sgpa_pca"]["mean_error_mm"], m) - _at(gen["gpa_pca"]["mean_error_mm"], m)) for m in ms]
+    w("")
+    w(f"Symmetry-factored better than GPA + PCA at m = {better_sf or 'none of'} {'' if better_sf else 'these'}: the "
+      f"first claim {verdict(len(better_sf) == len(ms))}. " + (
+          "" if len(better_sf) == len(ms) else
+          "At equal total components PCA spends them all on the largest directions of variation, while the "
+          "fair count spends half on asymmetric modes worth ~3 % of the variance; on data like ours, where "
+          "symmetric variation dominates and is spread over 75 directions, that costs more symmetric accuracy "
+          "than the asymmetric modes gain. (With 100 components the PCA models even reach zero error: the "
+          "population is exactly 100-dimensional, while 50 symmetric modes cannot span its 75 symmetric "
+          "directions.) The paper's gain may come from its real data (noise and a long tail of modes that a "
+          "symmetric model averages out) or from evaluating differently; the paper does not say how its "
+          "leave-one-out fit treats symmetrisation of the held-out scan."))
+    w(f"SGPA + PCA lower than GPA + PCA at m = {sg_better or 'none'}; the largest difference is "
+      f"{max(diff_sg):.4f} mm: the second claim {verdict(len(sg_better) == len(ms))}" + (
+          "." if len(sg_better) == len(ms) else
+          ". Our subjects differ only by a rigid pose from an exact shape model, which GPA and SGPA both remove "
+          "(SGPA by the symmetry plane, then rotation about x); neither leaves a pose residual for the other "
+          "to improve on, so the two are within a few micrometres."))
+    w("")
+    w("![Generalisation](reproduction/generalisation.png)")
+    w("")
+    # specificity
+    sp = metrics["specificity"]
+    w("Specificity (not in the paper; ShapeWorks' definition, 100 samples per point): "
+      + ", ".join(f"m = {m}: GPA + PCA {e1:.2f}, SGPA + PCA {e2:.2f}, symmetry-factored {e3:.2f} mm"
+                  for m, e1, e2, e3 in zip(sp["gpa_pca"]["n_components"], sp["gpa_pca"]["mean_error_mm"],
+                                           sp["sgpa_pca"]["mean_error_mm"], sp["symmetry_factored"]["mean_error_mm"])
+                  if m in (10, 50, 100)) + ".")
+    w("")
+    w("![Specificity](reproduction/specificity.png)")
+    w("")
+
+    # -- Fig. 3
+    sp_ = metrics["split"]
+    cross = fit.get("crossing_mm_sf_vs_gpa_pca")
+    t = np.asarray(fit["cdf_thresholds_mm"])
+    w("## Fitting held-out subjects (Fig. 3)")
+    w("")
+    w("Paper: for per-vertex errors below 0.487 mm the standard PCA model is better; for larger errors "
+      "(91.3 % of the data) the proposed model is better; SGPA improves PCA.")
+    w("")
+    w(f"Ours: {sp_['n_train']} training and {sp_['n_test']} held-out subjects, {sp_['pca_components']} PCA "
+      f"components against {sp_['sym_components']} + {sp_['asym_components']}. Mean per-vertex error: "
+      f"GPA + PCA {fit['gpa_pca']['mean_mm']:.3f}, SGPA + PCA {fit['sgpa_pca']['mean_mm']:.3f}, "
+      f"symmetry-factored {fit['symmetry_factored']['mean_mm']:.3f} mm.")
+    if cross is not None:
+        share_above = float(1 - np.interp(cross, t, fit["cdf"]["symmetry_factored"]))
+        w(f"The symmetry-factored curve is above GPA + PCA for errors above {cross:.3f} mm "
+          f"({100 * share_above:.1f} % of the vertices have larger errors): the claim "
+          f"{verdict(fit['symmetry_factored']['mean_mm'] < fit['gpa_pca']['mean_mm'])} in shape.")
+    else:
+        w("The symmetry-factored curve is never above GPA + PCA at the larger errors: the claim "
+          f"{verdict(False)}. With 200 components the PCA models span the whole 100-dimensional population, "
+          "so they fit held-out subjects (up to the alignment residual) exactly, while 100 symmetric modes "
+          "also suffice for the 75 symmetric directions; both are near zero and the comparison is decided by "
+          "rounding-level differences.")
+    w("")
+    w("![Fitting CDF](reproduction/fitting_cdf.png)")
+    w("")
+
+    # -- Fig. 8
+    w("## Half-head completion (Fig. 8)")
+    w("")
+    w("Paper: from one half of the head (plus the midline) the two-step symmetry-factored fit completes the "
+      "other half better than mirroring and than a PCA fit (606 training subjects, 200 PCA components against "
+      "100 + 100).")
+    w("")
+    w("| method | mean (mm) | median (mm) | 95th percentile (mm) |")
+    w("|---|---|---|---|")
+    for k, name in (("mirroring", "mirroring"), ("sgpa_pca", "SGPA + PCA fit"), ("symmetry_factored", "two-step symmetry-factored")):
+        w(f"| {name} | {cmpl[k]['mean_mm']:.3f} | {cmpl[k]['median_mm']:.3f} | {cmpl[k]['p95_mm']:.3f} |")
+    ok8 = cmpl["symmetry_factored"]["mean_mm"] < min(cmpl["mirroring"]["mean_mm"], cmpl["sgpa_pca"]["mean_mm"])
+    ok8m = cmpl["symmetry_factored"]["mean_mm"] < cmpl["mirroring"]["mean_mm"]
+    w("")
+    w(f"Better than mirroring: {verdict(ok8m)}; better than both: {verdict(ok8)}. " + (
+        "" if ok8 else
+        "A half head is fitted equally well by symmetric and antisymmetric patterns (on one side they are the "
+        "same displacements), so step (i) of the two-step fit lets the symmetric modes absorb part of the "
+        "subject's asymmetry, which step (ii) cannot take back; a joint least-squares PCA fit has no such "
+        "bias when, as here, the population is low-dimensional and every subject lies in the model's span."))
+    w("")
+    w("![Completion CDF](reproduction/completion_cdf.png)")
+    w("")
+    if "region_completion" in metrics:
+        rc = metrics["region_completion"]
+        w(f"Completing a missing region (not in the paper): '{rc['completed']}' from '{rc['observed']}': "
+          f"SGPA + PCA {rc['sgpa_pca']['mean_mm']:.3f} mm, two-step symmetry-factored "
+          f"{rc['symmetry_factored']['mean_mm']:.3f} mm mean per-vertex error.")
+        w("")
+        w("![Region completion CDF](reproduction/region_completion_cdf.png)")
+        w("")
+
+    # -- Table 1
+    cl = m_mh["classification"]["results"]
+    w("## Age classification (Table 1)")
+    w("")
+    w(f"Linear SVM (standardised features), {m_mh['classification']['results']['PCA']['n_folds']}-fold stratified "
+      f"cross-validation, four age groups {m_mh['classification']['label_names']} with "
+      f"{m_mh['classification']['counts']} subjects; macro-averaged scores.")
+    w("")
+    w("| features | paper P / R / F | ours P / R / F |")
+    w("|---|---|---|")
+    for k, (pp, pr, pf) in PAPER_TABLE1.items():
+        r = cl[k]
+        w(f"| {k} | {pp:.3f} / {pr:.3f} / {pf:.3f} | {r['precision']:.3f} / {r['recall']:.3f} / {r['f_score']:.3f} |")
+    f = {k: v["f_score"] for k, v in cl.items()}
+    claims = [("Sym better than PCA", f["Sym"] > f["PCA"]), ("Asym worse than PCA", f["Asym"] < f["PCA"]),
+              ("Sym+Asym better than PCA and than Sym", f["Sym+Asym"] > max(f["PCA"], f["Sym"]))]
+    w("")
+    w("Paper's ordering: " + "; ".join(f"{n}: {verdict(ok)}" for n, ok in claims) + ". "
+      "The makehuman population's age groups come from artist-made age targets, which are symmetric, so "
+      "age is written almost only in the symmetric shape; its asymmetry targets are drawn independently of "
+      "age, so asymmetric parameters carry little age information. The absolute scores depend on how "
+      "strongly the generator mixes age with other shape variation and are not comparable to the paper's.")
+    w("")
+    w("![Classification](reproduction/makehuman/classification.png)")
+    w("")
+
+    # -- asymmetry
+    asy_ = metrics["asymmetry"]
+    da = asy_["directional_fluctuating"]
+    an = asy_["procrustes_anova"]
+    w("## Clinical asymmetry (not in the paper)")
+    w("")
+    w(f"Whole-head asymmetry index (mean distance to the symmetrised mesh) over the population: "
+      f"{asy_['population_whole_mean_mm']['mean']:.3f} ± {asy_['population_whole_mean_mm']['sd']:.3f} mm. "
+      f"Directional asymmetry carries {100 * da['directional_share_of_asymmetry']:.2f} % of the asymmetric sum "
+      f"of squares (the generator draws asymmetry weights with zero mean, so DA should be near zero: the "
+      f"Procrustes ANOVA gives F = {an['side']['F']:.3f} for side, p = {an['side']['p']:.3g}), and individual "
+      f"variation is large (F = {an['individual']['F']:.1f}).")
+    w("")
+    w("![Asymmetry map](reproduction/asymmetry_map.png)")
+    w("")
+    w("![DA and FA](reproduction/directional_fluctuating.png)")
+    w("")
+    (out / "reproduction.md").write_text("\n".join(L) + "\n")
+    print(f"wrote {out / 'reproduction.md'} in {total:.0f} s ({json.dumps({k: round(v) for k, v in times.items()})})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,358 @@
+"""``symfactor correspond``: morph the symmetric template onto raw scans (§5.1).
+
+Each scan (a mesh file of any topology, or every mesh file in a folder) gets the template
+morphed onto it with optimal-step NICP (:func:`symfactor_core.correspondence.morph_template`).
+For ``OUT_DIR/<scan name>`` three files are written, each through a temporary file so that
+nothing half-written is left: ``.ply`` the morphed template (the template's topology, in the
+scan's frame, mm), ``_residual.npy`` the per-vertex distance to the scan (mm) and ``.json``
+the fit report. A scan that cannot be read or fitted is reported and skipped; the batch goes
+on, and outputs already written are kept (an existing output is skipped unless
+``--overwrite``). ``--jobs N`` runs N scans at once in a process pool.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["add_parser", "run", "correspond_one", "find_scans", "find_landmark_file"]
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "correspond",
+        help="morph the symmetric template onto raw scans (NICP), one output per scan",
+        description=(
+            "Put the symmetric template onto raw scans of any topology (§5.1): similarity "
+            "initialisation from landmarks (or principal axes without them), then optimal-step "
+            "non-rigid ICP. Writes OUT_DIR/<scan>.ply (morphed template), <scan>_residual.npy "
+            "and <scan>.json (fit report). A bad scan is reported and skipped."
+        ),
+    )
+    p.add_argument("scans", nargs="+", metavar="SCAN", help="scan mesh files or folders of them")
+    p.add_argument(
+        "--landmarks", nargs="+", metavar="FILE|DIR",
+        help="landmark files (.csv name,x,y,z / MeshLab .pp / Slicer .fcsv): one per scan in "
+        "the same order, or a folder holding <scan name>.csv|.pp|.fcsv. Default: such a file "
+        "next to each scan; scans without one are initialised from their principal axes",
+    )
+    p.add_argument("-o", "--output", required=True, metavar="OUT_DIR", help="output folder")
+    p.add_argument("--jobs", type=int, default=1, metavar="N", help="scans fitted at once (processes)")
+    p.add_argument(
+        "--template", default="ict_head", metavar="NAME|FILE",
+        help="shipped template (ict_head, makehuman_head, meshmonk_faces; default ict_head) or "
+        "a mesh file with symmetric topology (then --pairs is needed)",
+    )
+    p.add_argument("--pairs", metavar="FILE", help="symmetric pairs of a template FILE")
+    p.add_argument(
+        "--template-landmarks", metavar="FILE",
+        help="landmarks on a template FILE (each snapped to its nearest template vertex)",
+    )
+    p.add_argument("--no-symmetric", action="store_true",
+                   help="plain NICP: do not keep symmetric partners mirror-consistent")
+    p.add_argument("--stiffness", type=_floats, default=None, metavar="A,B,...",
+                   help="NICP stiffness schedule (default 50,20,5,2,0.8,0.5,0.35,0.2)")
+    p.add_argument("--landmark-weights", type=_floats, default=None, metavar="A,B,...",
+                   help="landmark weight per stiffness step (default 5,2,0.5,0,0,0,0,0)")
+    p.add_argument("--overwrite", action="store_true", help="refit scans whose outputs exist")
+    p.add_argument("-q", "--quiet", action="store_true", help="only the summary line")
+    p.set_defaults(func=run)
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+    if not vals:
+        raise argparse.ArgumentTypeError("expected at least one number")
+    return vals
+
+
+# ---------------------------------------------------------------------- inputs
+def find_scans(paths: list[str]) -> list[Path]:
+    """Mesh files named on the command line, folders expanded (sorted by name)."""
+    from ..io import MESH_EXTENSIONS
+
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            out.extend(sorted(q for q in p.iterdir() if q.is_file() and q.suffix.lower() in MESH_EXTENSIONS))
+        else:
+            out.append(p)
+    return out
+
+
+def find_landmark_file(scan: Path, folder: Path | None = None) -> Path | None:
+    """``<folder or scan's folder>/<scan stem>.csv|.pp|.fcsv`` if one exists."""
+    from ..landmarks import LANDMARK_SUFFIXES
+
+    base = folder if folder is not None else scan.parent
+    for suf in LANDMARK_SUFFIXES:
+        for cand in (base / f"{scan.stem}{suf}", base / f"{scan.stem}_landmarks{suf}"):
+            if cand.is_file():
+                return cand
+    return None
+
+
+@lru_cache(maxsize=2)
+def _template(name: str, pairs: str | None, landmarks: str | None):
+    """(vertices, faces, topology, landmark names, landmark vertex indices) of the template."""
+    from scipy.spatial import cKDTree
+
+    from ..datasets import DATASETS, load_dataset
+    from ..errors import MeshInputError
+    from ..io import read_mesh, read_pairs
+    from ..landmarks import read_landmarks
+
+    if name in DATASETS:
+        head = load_dataset(name)
+        verts = head.topology.symmetric_part(head.vertices)
+        faces, topo = head.faces, head.topology
+        names = head.landmark_names
+        idx = head.landmarks
+    else:
+        if pairs is None:
+            raise MeshInputError("a template file needs --pairs FILE (its symmetric pairs)", name)
+        mesh = read_mesh(name)
+        topo = read_pairs(pairs, mesh.n_vertices)
+        verts, faces = np.array(mesh.vertices), np.array(mesh.faces)
+        names = idx = None
+    if landmarks is not None:
+        lm = read_landmarks(landmarks)
+        names = lm.names
+        idx = cKDTree(verts).query(lm.points)[1].astype(np.int64)
+    return verts, faces, topo, names, idx
+
+
+def _atomic_write(path: Path, write) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _outputs(out_dir: Path, scan: Path) -> dict[str, Path]:
+    return {
+        "mesh": out_dir / f"{scan.stem}.ply",
+        "residual": out_dir / f"{scan.stem}_residual.npy",
+        "report": out_dir / f"{scan.stem}.json",
+    }
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+def _schedule(job: dict) -> dict:
+    from ..correspondence import DEFAULT_LANDMARK_WEIGHTS, DEFAULT_STIFFNESS
+    from ..errors import MeshInputError
+
+    stiff = job.get("stiffness") or DEFAULT_STIFFNESS
+    lmw = job.get("landmark_weights")
+    if lmw is None:
+        lmw = tuple(DEFAULT_LANDMARK_WEIGHTS[:len(stiff)]) + (0.0,) * max(0, len(stiff) - len(DEFAULT_LANDMARK_WEIGHTS))
+    if len(lmw) != len(stiff):
+        raise MeshInputError(
+            f"--landmark-weights has {len(lmw)} values but --stiffness has {len(stiff)}; give one per step"
+        )
+    return {"stiffness": tuple(stiff), "landmark_weights": tuple(lmw)}
+
+
+# ---------------------------------------------------------------------- one scan
+def correspond_one(job: dict) -> dict:
+    """Fit one scan and write its outputs; never raises (a failure is returned).
+
+    Parameters
+    ----------
+    job : dict
+        ``scan`` (str), ``landmarks`` (str or None), ``out_dir`` (str), ``template``,
+        ``pairs``, ``template_landmarks`` (str or None), ``symmetric`` (bool), ``overwrite``.
+
+    Returns
+    -------
+    dict
+        ``scan``, ``ok`` (bool), ``skipped`` (bool, outputs existed), ``error`` (str or None),
+        ``outputs``, ``median_residual_mm``, ``seconds``, ``initialisation``.
+    """
+    from ..correspondence import morph_template
+    from ..errors import SymfactorError
+    from ..io import read_mesh, write_mesh
+    from ..landmarks import match_landmarks, read_landmarks
+
+    scan = Path(job["scan"])
+    out_dir = Path(job["out_dir"])
+    outs = _outputs(out_dir, scan)
+    result = {"scan": str(scan), "ok": False, "skipped": False, "error": None,
+              "outputs": {k: str(v) for k, v in outs.items()}}
+    if not job.get("overwrite") and all(p.exists() for p in outs.values()):
+        result.update(ok=True, skipped=True)
+        return result
+    t0 = time.perf_counter()
+    try:
+        tv, tf, topo, names, idx = _template(job["template"], job.get("pairs"), job.get("template_landmarks"))
+        mesh = read_mesh(scan)
+        if mesh.n_faces == 0:
+            from ..errors import MeshInputError
+
+            raise MeshInputError("the scan has no triangles (a point cloud cannot be fitted)", scan)
+        lm_t = lm_s = None
+        unknown: tuple[str, ...] = ()
+        if job.get("landmarks"):
+            if names is None or idx is None:
+                from ..errors import LandmarkError
+
+                raise LandmarkError(
+                    "the template has no landmarks; give --template-landmarks FILE", job["landmarks"]
+                )
+            lms = read_landmarks(job["landmarks"])
+            lm_t, lm_s, unknown = match_landmarks(names, idx, lms)
+        res = morph_template(
+            tv, tf, topo, mesh.vertices, mesh.faces, template_landmarks=lm_t, scan_landmarks=lm_s,
+            symmetric=bool(job.get("symmetric", True)), **_schedule(job),
+        )
+        if not np.all(np.isfinite(res.vertices)):
+            from ..errors import FittingError
+
+            raise FittingError(f"{scan}: the fit diverged (non-finite vertices)")
+        # each output goes through a temporary file, so a failure never leaves a partial file
+        write_mesh(outs["mesh"], res.vertices, tf, overwrite=True)
+        def _save_residual(tmp: str) -> None:
+            with open(tmp, "wb") as fh:
+                np.save(fh, res.residual)
+
+        _atomic_write(outs["residual"], _save_residual)
+        report = dict(res.report)
+        report.update(
+            scan=str(scan), landmarks=job.get("landmarks"), unknown_landmarks=list(unknown),
+            template=str(job["template"]), scan_vertices=mesh.n_vertices,
+            residual_mm={"median": float(np.median(res.residual)),
+                         "p95": float(np.percentile(res.residual, 95)),
+                         "max": float(np.max(res.residual))},
+        )
+        text = json.dumps(_jsonable(report), indent=1)
+        _atomic_write(outs["report"], lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+        result.update(ok=True, median_residual_mm=float(np.median(res.residual)),
+                      initialisation=res.report["initialisation"])
+    except SymfactorError as exc:
+        result["error"] = str(exc)
+    except MemoryError:
+        result["error"] = f"{scan}: out of memory while fitting this scan"
+    except Exception as exc:  # anything else must not stop the batch either
+        result["error"] = f"{scan}: unexpected {type(exc).__name__}: {exc}"
+    result["seconds"] = time.perf_counter() - t0
+    return result
+
+
+# ---------------------------------------------------------------------- the batch
+def _landmark_assignment(scans: list[Path], given: list[str] | None) -> list[str | None]:
+    from ..errors import LandmarkError
+
+    if not given:
+        return [None if (f := find_landmark_file(s)) is None else str(f) for s in scans]
+    if len(given) == 1 and Path(given[0]).is_dir():
+        folder = Path(given[0])
+        return [None if (f := find_landmark_file(s, folder)) is None else str(f) for s in scans]
+    if len(given) != len(scans):
+        raise LandmarkError(
+            f"{len(given)} landmark files for {len(scans)} scans; give one file per scan, in the "
+            "same order, or one folder with <scan name>.csv|.pp|.fcsv"
+        )
+    return list(given)
+
+
+def _report_line(k: int, n: int, res: dict, quiet: bool) -> None:
+    if res["ok"] and res["skipped"]:
+        msg = f"[{k}/{n}] {Path(res['scan']).name}: outputs exist, skipped (use --overwrite to refit)"
+    elif res["ok"]:
+        msg = (f"[{k}/{n}] {Path(res['scan']).name}: median residual {res['median_residual_mm']:.3f} mm, "
+               f"{res['seconds']:.1f} s ({res['initialisation']}) -> {res['outputs']['mesh']}")
+    else:
+        msg = f"[{k}/{n}] skipped: {res['error']}"
+    if not quiet or not res["ok"]:
+        print(msg, file=sys.stdout if res["ok"] else sys.stderr, flush=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Fit every scan; return 0 when all succeeded, 1 when some were skipped for errors."""
+    from ..errors import MeshInputError
+
+    scans = find_scans(args.scans)
+    if not scans:
+        raise MeshInputError("no scan mesh files were found in the paths given")
+    landmarks = _landmark_assignment(scans, args.landmarks)
+    out_dir = Path(args.output)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise MeshInputError("the output must be a folder", out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if args.jobs < 1:
+        raise MeshInputError(f"--jobs must be at least 1, got {args.jobs}")
+    # fail early (once) on a bad template or schedule, not once per scan
+    _template(args.template, args.pairs, args.template_landmarks)
+    _schedule({"stiffness": args.stiffness, "landmark_weights": args.landmark_weights})
+    jobs = [
+        {"scan": str(s), "landmarks": lm, "out_dir": str(out_dir), "template": args.template,
+         "pairs": args.pairs, "template_landmarks": args.template_landmarks,
+         "symmetric": not args.no_symmetric, "overwrite": args.overwrite,
+         "stiffness": args.stiffness, "landmark_weights": args.landmark_weights}
+        for s, lm in zip(scans, landmarks)
+    ]
+    results: list[dict] = []
+    n = len(jobs)
+    if args.jobs == 1 or n == 1:
+        for job in jobs:
+            results.append(correspond_one(job))
+            _report_line(len(results), n, results[-1], args.quiet)
+    else:
+        import multiprocessing as mp
+
+        pending = list(jobs)
+        while pending:
+            ctx = mp.get_context("spawn")
+            retry: list[dict] = []
+            with ProcessPoolExecutor(max_workers=min(args.jobs, len(pending)), mp_context=ctx) as pool:
+                futures = {pool.submit(correspond_one, job): job for job in pending}
+                for fut in as_completed(futures):
+                    job = futures[fut]
+                    try:
+                        res = fut.result()
+                    except BrokenProcessPool:
+                        if job.get("_crashed"):
+                            res = {"scan": job["scan"], "ok": False, "skipped": False,
+                                   "error": f"{job['scan']}: the worker process died while fitting this scan"}
+                        else:  # maybe another scan killed the pool: try once more
+                            retry.append({**job, "_crashed": True})
+                            continue
+                    except Exception as exc:  # pragma: no cover - pickling problems and the like
+                        res = {"scan": job["scan"], "ok": False, "skipped": False,
+                               "error": f"{job['scan']}: {type(exc).__name__}: {exc}"}
+                    results.append(res)
+                    _report_line(len(results), n, res, args.quiet)
+            pending = retry
+    failed = [r for r in results if not r["ok"]]
+    done = sum(1 for r in results if r["ok"] and not r["skipped"])
+    skipped = sum(1 for r in results if r["skipped"])
+    print(f"correspond: {done} fitted, {skipped} already done, {len(failed)} failed; outputs in {out_dir}")
+    return 1 if failed else 0

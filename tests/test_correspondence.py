@@ -1,0 +1,277 @@
+"""Symmetric template, raw-scan generator, NICP template morphing and the correspond CLI.
+
+Ground truth: scans are generated subjects of ``ict_head`` remeshed to another topology
+(``symfactor_core.scans``), so the true position of every template vertex on the scan is known
+and the correspondence error is measured in mm. Scans are coarse (about 20k vertices) to
+keep the file fast; the benchmark (bench/bench_correspondence.py) runs the 100k-vertex case.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import pytest
+
+from symfactor_core.correspondence import (
+    make_symmetric_template,
+    mesh_boundary_vertices,
+    morph_template,
+    similarity_from_points,
+    surface_distance,
+)
+from symfactor_core.datasets import generate_ict_population, load_dataset
+from symfactor_core.errors import Cancelled, LandmarkError, MeshInputError, TopologyError
+from symfactor_core.scans import make_raw_scan, random_rotation
+
+SHORT = dict(stiffness=(50, 20, 5, 2), landmark_weights=(5, 2, 0.5, 0))
+
+
+@pytest.fixture(scope="module")
+def head():
+    return load_dataset("ict_head")
+
+
+@pytest.fixture(scope="module")
+def template(head):
+    """The ict_head neutral made exactly symmetric (it is symmetric to 0.05 mm as shipped)."""
+    return head.topology.symmetric_part(head.vertices)
+
+
+@pytest.fixture(scope="module")
+def subject(head):
+    """One asymmetric generated subject in its canonical frame, (N, 3) mm."""
+    return generate_ict_population(1, seed=11, pose=False).vertices[0]
+
+
+@pytest.fixture(scope="module")
+def scan(head, subject):
+    """A raw scan of ``subject``: ~20k vertices, noise 0.1 mm, 3 holes, pose up to 30 deg / 50 mm."""
+    return make_raw_scan(subject, head.faces, seed=2, max_edge_mm=6.0, landmarks=head.landmarks)
+
+
+def _errors(result, scan):
+    return np.linalg.norm(result.vertices - scan.true_vertices, axis=1)
+
+
+# ====================================================================== raw scans
+def test_raw_scan_is_another_topology_on_the_subject_surface(head, subject):
+    s = make_raw_scan(subject, head.faces, seed=4, landmarks=head.landmarks)  # default: ~90k vertices
+    assert 30_000 <= s.n_vertices <= 100_000
+    # the pose is a proper rigid motion and the ground truth is the posed subject
+    np.testing.assert_allclose(s.rotation @ s.rotation.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(s.rotation) == pytest.approx(1.0)
+    np.testing.assert_allclose(s.true_vertices, subject @ s.rotation.T + s.translation, atol=1e-9)
+    np.testing.assert_allclose(s.landmarks, s.true_vertices[head.landmarks], atol=1e-12)
+    # every scan vertex lies on the subject's surface up to the noise (SD 0.1 mm along normals)
+    d = surface_distance(s.vertices, s.true_vertices, head.faces)
+    assert np.percentile(d, 99) < 0.35 and np.median(d) < 0.1
+    # no scan vertex sits on a subject vertex (the remeshing moved them all)
+    from scipy.spatial import cKDTree
+
+    nearest, _ = cKDTree(s.vertices).query(s.true_vertices)
+    assert np.median(nearest) > 0.2
+    # the holes add boundary: more boundary vertices than the subject's openings alone
+    sub_b = mesh_boundary_vertices(head.faces, head.n_vertices).sum()
+    assert mesh_boundary_vertices(s.faces, s.n_vertices).sum() > 2 * sub_b
+
+
+# ====================================================================== symmetric template
+def test_symmetric_template_keeps_an_already_symmetric_mesh(head):
+    rot = random_rotation(np.random.default_rng(0), 40.0)
+    posed = head.vertices @ rot.T + np.array([10.0, -20.0, 30.0])
+    verts, faces, topo, report = make_symmetric_template(posed, head.faces)
+    assert not report.remeshed
+    assert topo == head.topology  # the shipped pairing is recovered exactly
+    assert topo.is_symmetric(verts, atol=1e-9)
+    np.testing.assert_array_equal(faces, head.faces)
+    # the plane normal is the posed x axis: within 0.01 degrees
+    angle = np.degrees(np.arccos(min(1.0, abs(report.plane_normal @ rot[:, 0]))))
+    assert angle < 0.01
+    # apart from a rotation about x and a shift in y, z, the output is the input
+    s, r, t = similarity_from_points(posed, verts, scale=False)
+    assert np.max(np.linalg.norm(posed @ r.T + t - verts, axis=1)) < 0.05  # shipped asymmetry 0.045 mm
+
+
+def test_symmetric_template_remeshes_a_mesh_with_unpaired_vertices(head):
+    rng = np.random.default_rng(1)
+    rot = random_rotation(rng, 20.0)
+    # delete 50 left vertices (and their triangles): those have no partner any more
+    keep = np.ones(head.n_vertices, bool)
+    keep[head.topology.left[rng.choice(head.topology.n_pairs, 50, replace=False)]] = False
+    f = head.faces[np.all(keep[head.faces], axis=1)]
+    used = np.unique(f)
+    remap = np.full(head.n_vertices, -1)
+    remap[used] = np.arange(used.size)
+    v_in = head.vertices[used] @ rot.T + 5.0
+    verts, faces, topo, report = make_symmetric_template(v_in, remap[f])
+    assert report.remeshed
+    assert report.n_unpaired_input >= 50
+    assert topo.is_symmetric(verts, atol=1e-9)
+    assert np.all(verts[topo.midline, 0] == 0.0)
+    assert faces.min() >= 0 and faces.max() < len(verts)
+    # the output surface is the input surface moved to x = 0 (within 0.1 mm)
+    back = (verts - report.translation) @ report.rotation
+    d = surface_distance(back, v_in, remap[f])
+    kept = ~report.mirrored
+    assert np.max(d[kept]) < 0.1
+    assert np.median(d) < 0.1
+    # each mirrored vertex reflects the vertex it came from
+    mir = np.flatnonzero(report.mirrored)
+    np.testing.assert_allclose(verts[topo.mirror[mir]], verts[mir] * [-1, 1, 1], atol=1e-12)
+
+
+def test_symmetric_template_rejects_a_non_head():
+    rng = np.random.default_rng(0)
+    v = rng.normal(size=(300, 3)) * [10, 30, 80]
+    f = np.stack([np.arange(298), np.arange(1, 299), np.arange(2, 300)], axis=1)
+    with pytest.raises(MeshInputError, match="symmetry plane"):
+        make_symmetric_template(v, f, tol=1e-3)
+
+
+# ====================================================================== morphing
+def test_morph_with_landmarks_recovers_the_subject(head, template, scan):
+    res = morph_template(template, head.faces, head.topology, scan.vertices, scan.faces,
+                         head.landmarks, scan.landmarks)
+    err = _errors(res, scan)
+    face = head.region == 0
+    # ground-truth tolerances on a 20k-vertex scan (the 100k-vertex figures are in bench/)
+    assert np.median(err) < 1.5, np.median(err)
+    assert np.percentile(err[face], 95) < 5.0
+    assert np.median(res.residual) < 0.3  # on the scan's surface
+    assert res.report["initialisation"] == "landmarks"
+    assert len(res.report["iterations"]) == 8 and min(res.report["iterations"]) >= 1
+    assert res.report["landmark_error_mm"] < 2.5
+    # the residual is the distance to the scan surface
+    np.testing.assert_allclose(res.residual, surface_distance(res.vertices, scan.vertices, scan.faces))
+    # far better than the similarity-aligned template alone
+    s, r, t = (res.report["similarity"][k] for k in ("scale", "rotation", "translation"))
+    rigid = np.linalg.norm(s * template @ r.T + t - scan.true_vertices, axis=1)
+    assert np.median(err) < 0.3 * np.median(rigid)
+
+
+def test_morph_without_landmarks_starts_from_the_principal_axes(head, template, scan):
+    res = morph_template(template, head.faces, head.topology, scan.vertices, scan.faces, **SHORT)
+    assert res.report["initialisation"] == "axes"
+    # the pose (up to 30 degrees, 50 mm) is found without landmarks: the initial similarity
+    # puts the template within a few mm of the truth
+    s, r, t = (res.report["similarity"][k] for k in ("scale", "rotation", "translation"))
+    angle = np.degrees(np.arccos(np.clip((np.trace(r @ scan.rotation.T) - 1) / 2, -1, 1)))
+    assert angle < 5.0
+    err = _errors(res, scan)
+    assert np.median(err) < 3.0
+    assert np.median(res.residual) < 0.5
+
+
+def test_symmetric_option_keeps_partners_mirror_consistent(head, template):
+    """A symmetric subject scanned with holes on its left side only.
+
+    The correspondence error field E = X - X_true of a mirror-consistent fit is itself
+    symmetric; its antisymmetric part |E - E*| / 2 measures how far partners drift apart.
+    """
+    subj = generate_ict_population(1, seed=5, asym_scale=0.0, pose=False).vertices[0]
+    rng = np.random.default_rng(0)
+    left_face = head.topology.left[head.region[head.topology.left] == 0]
+    holes = rng.choice(left_face, 4, replace=False)
+    s = make_raw_scan(subj, head.faces, seed=1, max_edge_mm=6.0, hole_vertices=holes,
+                      hole_radius_mm=(10.0, 15.0), landmarks=head.landmarks)
+    drift = {}
+    for sym in (True, False):
+        res = morph_template(template, head.faces, head.topology, s.vertices, s.faces,
+                             head.landmarks, s.landmarks, symmetric=sym)
+        x = (res.vertices - s.translation) @ s.rotation  # back to the subject's frame
+        e = x - subj
+        drift[sym] = np.linalg.norm(e - head.topology.reflect(e), axis=1) / 2
+        if sym:
+            assert np.median(np.linalg.norm(e, axis=1)) < 1.5
+            # the symmetry contour stays on the plane: midline |x| within 0.5 mm
+            assert np.max(np.abs(x[head.topology.midline, 0])) < 0.5
+    assert np.percentile(drift[True], 95) < 0.4  # mm
+    assert np.max(drift[True]) < 1.0
+    # and it is the option that does it: plain NICP drifts at least 1.5x more
+    assert np.percentile(drift[False], 95) > 1.5 * np.percentile(drift[True], 95)
+
+
+def test_progress_and_cancel(head, template, scan):
+    seen = []
+    morph_template(template, head.faces, head.topology, scan.vertices, scan.faces,
+                   head.landmarks, scan.landmarks, stiffness=(50, 5), landmark_weights=(5, 0),
+                   max_iter=3, progress=lambda f, msg: seen.append((f, msg)))
+    fracs = [f for f, _ in seen]
+    assert fracs[0] == 0.0 and fracs[-1] == 1.0
+    assert all(b >= a for a, b in zip(fracs, fracs[1:]))
+    assert all(isinstance(m, str) and m for _, m in seen)
+    calls = []
+
+    def cancel():
+        calls.append(1)
+        return len(calls) >= 2
+
+    with pytest.raises(Cancelled):
+        morph_template(template, head.faces, head.topology, scan.vertices, scan.faces,
+                       head.landmarks, scan.landmarks, cancel=cancel)
+    assert len(calls) == 2  # stopped at the first poll that said so
+
+
+def test_morph_bad_input_gives_our_errors(head, template, scan):
+    args = (template, head.faces, head.topology, scan.vertices, scan.faces)
+    with pytest.raises(LandmarkError, match="68 template landmarks but 3"):
+        morph_template(*args, head.landmarks, scan.landmarks[:3])
+    with pytest.raises(LandmarkError, match="both"):
+        morph_template(*args, head.landmarks, None)
+    with pytest.raises(LandmarkError, match="outside"):
+        morph_template(*args, np.full(68, 10**6), scan.landmarks)
+    with pytest.raises(TopologyError, match="topology"):
+        morph_template(template, head.faces, None, scan.vertices, scan.faces)
+    bad = scan.vertices.copy()
+    bad[5, 1] = np.nan
+    with pytest.raises(MeshInputError, match="scan.*NaN"):
+        morph_template(template, head.faces, head.topology, bad, scan.faces)
+    with pytest.raises(MeshInputError, match="scan.*faces"):
+        morph_template(template, head.faces, head.topology, scan.vertices, scan.faces + 10**7)
+    with pytest.raises(MeshInputError, match="landmark_weights"):
+        morph_template(*args, stiffness=(1, 2), landmark_weights=(1,))
+    # inputs are not modified
+    v0 = scan.vertices.copy()
+    morph_template(*args, stiffness=(50,), landmark_weights=(0,), max_iter=1)
+    np.testing.assert_array_equal(scan.vertices, v0)
+
+
+# ====================================================================== the CLI batch
+def test_correspond_batch_skips_a_bad_scan_and_keeps_what_was_written(tmp_path, head, capsys):
+    from symfactor_core.commands import correspond
+    from symfactor_core.io import write_mesh
+    from symfactor_core.landmarks import write_landmarks
+
+    pop = generate_ict_population(3, seed=21, pose=False)
+    for k in range(3):
+        s = make_raw_scan(pop.vertices[k], head.faces, seed=k, max_edge_mm=8.0, n_holes=1,
+                          landmarks=head.landmarks)
+        write_mesh(tmp_path / f"s{k}.ply", s.vertices, s.faces)
+        write_landmarks(tmp_path / f"s{k}.csv", head.landmark_names, s.landmarks)
+    (tmp_path / "s1.ply").write_bytes(b"ply\nformat ascii 1.0\nelement vertex 3\nend_header\n1 2\n")
+    (tmp_path / "s2.csv").write_text("name,x,y,z\nlm00,1,2,oops\n")  # bad landmarks: skipped too
+    out = tmp_path / "out"
+
+    parser = argparse.ArgumentParser()
+    correspond.add_parser(parser.add_subparsers())
+    argv = ["correspond", str(tmp_path), "-o", str(out), "--jobs", "2",
+            "--stiffness", "50,5", "--landmark-weights", "5,0"]
+    args = parser.parse_args(argv)
+    assert args.func(args) == 1  # finished, with failures
+    captured = capsys.readouterr()
+    assert "s1.ply" in captured.err and "s2.csv" in captured.err and "line 2" in captured.err
+    assert "1 fitted" in captured.out and "2 failed" in captured.out
+    assert sorted(p.name for p in out.iterdir()) == ["s0.json", "s0.ply", "s0_residual.npy"]
+    from symfactor_core.io import read_mesh
+
+    mesh = read_mesh(out / "s0.ply")
+    assert mesh.n_vertices == head.n_vertices
+    residual = np.load(out / "s0_residual.npy", allow_pickle=False)
+    assert residual.shape == (head.n_vertices,) and np.median(residual) < 1.0
+    # a second run keeps the finished output untouched
+    stamp = (out / "s0.ply").stat().st_mtime_ns
+    args = parser.parse_args(argv[:-6] + ["--jobs", "1", "--stiffness", "50", "--landmark-weights", "5"])
+    assert args.func(args) == 1
+    assert (out / "s0.ply").stat().st_mtime_ns == stamp
+    assert "already done" in capsys.readouterr().out

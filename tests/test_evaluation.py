@@ -1,0 +1,310 @@
+"""Ground-truth tests of symfactor_core.evaluation (§6 metrics)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from symfactor_core import evaluation as ev
+from symfactor_core.errors import FittingError, MeshInputError
+from symfactor_core.model import PCAModel, SymmetryFactoredModel
+from symfactor_core.topology import SymmetricTopology
+
+
+# ----------------------------------------------------------------------------- fixtures
+@pytest.fixture
+def small_topology() -> SymmetricTopology:
+    """12 pairs + 4 midline vertices (N = 28)."""
+    pairs = np.stack([np.arange(12), np.arange(12, 24)], axis=1)
+    return SymmetricTopology.from_pairs(pairs, 28, np.arange(24, 28))
+
+
+def _symmetric_base(top: SymmetricTopology, rng) -> np.ndarray:
+    v = rng.normal(scale=30.0, size=(top.n_vertices, 3))
+    v[top.left, 0] = np.abs(v[top.left, 0]) + 5.0
+    return top.symmetric_part(v)
+
+
+def _sym_modes(top, rng, k):
+    return top.symmetric_part(rng.normal(size=(k, top.n_vertices, 3)))
+
+
+def _asym_modes(top, rng, k):
+    return top.asymmetric_part(rng.normal(size=(k, top.n_vertices, 3)))
+
+
+def naive_pca_loo(x: np.ndarray, m: int) -> np.ndarray:
+    """Leave-one-out with one PCAModel fit per subject (the slow, obvious way)."""
+    K = x.shape[0]
+    out = np.empty((K, m))
+    for i in range(K):
+        model = PCAModel().fit(np.delete(x, i, axis=0))
+        d = x[i].ravel() - model.mean_
+        for k in range(1, m + 1):
+            c = model.components_[:k]
+            rec = model.mean_ + (d @ c.T) @ c
+            out[i, k - 1] = np.linalg.norm((rec - x[i].ravel()).reshape(-1, 3), axis=1).mean()
+    return out
+
+
+def naive_sf_loo(x, xs, top, m):
+    K = x.shape[0]
+    out = np.empty((K, m))
+    for i in range(K):
+        model = SymmetryFactoredModel(top).fit(np.delete(x, i, 0), np.delete(xs, i, 0))
+        b = model.transform(x[i], xs[i])
+        bs, ba = b[: model.n_sym_], b[model.n_sym_:]
+        for j in range(1, m + 1):
+            s, a = ev.split_components(j)
+            rec = model.shape_from_scores(bs[:s], ba[:a])
+            out[i, j - 1] = np.linalg.norm(rec - x[i], axis=1).mean()
+    return out
+
+
+# ----------------------------------------------------------------------------- basics
+def test_split_components_fair_count():
+    assert [ev.split_components(m) for m in (1, 2, 3, 10, 11)] == [(1, 0), (1, 1), (2, 1), (5, 5), (6, 5)]
+    with pytest.raises(FittingError):
+        ev.split_components(-1)
+
+
+def test_per_vertex_error_and_cdf():
+    a = np.zeros((4, 3))
+    b = np.array([[3.0, 4, 0], [0, 0, 1], [0, 2, 0], [0, 0, 0]])
+    np.testing.assert_allclose(ev.per_vertex_error(a, b), [5, 1, 2, 0])
+    assert ev.mean_vertex_error(a, b) == pytest.approx(2.0)
+    t, f = ev.error_cdf([5, 1, 2, 0], [0, 1, 1.5, 2, 5, 6])
+    np.testing.assert_allclose(f, [0.25, 0.5, 0.5, 0.75, 1.0, 1.0])
+    with pytest.raises(MeshInputError):
+        ev.per_vertex_error(a, b[:3])
+
+
+def test_compactness_known_spectrum():
+    np.testing.assert_allclose(ev.compactness([6, 3, 1]), [0.6, 0.9, 1.0])
+    # fair count: m=1 -> 1 sym, m=2 -> 1+1, m=3 -> 2+1, m=4 -> 2+2
+    c = ev.compactness_symmetry_factored([5, 2], [2, 1])
+    np.testing.assert_allclose(c, [0.5, 0.7, 0.9, 1.0])
+    with pytest.raises(FittingError):
+        ev.compactness([0, 0])
+
+
+# ----------------------------------------------------------------------------- generalisation
+def test_fast_loo_equals_naive_loo(rng):
+    K, N = 12, 25
+    x = rng.normal(size=(K, N, 3)) * np.linspace(4, 0.2, N)[None, :, None] + 10.0
+    fast = ev.generalisation(x, K - 2)
+    slow = naive_pca_loo(x, K - 2)
+    np.testing.assert_allclose(fast.per_subject, slow, atol=1e-8)
+    np.testing.assert_allclose(fast.mean_error, slow.mean(axis=0), atol=1e-8)
+    assert fast.method == "loo" and fast.n_folds == K
+    # the error falls with more components and reaches 0 only for a full model
+    assert np.all(np.diff(fast.mean_error) < 0)
+
+
+def test_fast_loo_gram_route_equals_naive(rng, monkeypatch):
+    """The Gram-matrix route (used at paper scale) gives the same curve to 1e-8 mm."""
+    monkeypatch.setattr(ev, "_GRAM_MIN", 0)
+    K, N = 9, 40
+    x = rng.normal(size=(K, N, 3)) * np.linspace(3, 0.1, N)[None, :, None]
+    fast = ev.generalisation(x, [1, 3, 7])
+    slow = naive_pca_loo(x, 7)[:, [0, 2, 6]]
+    np.testing.assert_allclose(fast.per_subject, slow, atol=1e-8)
+    np.testing.assert_array_equal(fast.n_components, [1, 3, 7])
+
+
+def test_rms_error_matches_definition(rng):
+    K, N = 10, 20
+    x = rng.normal(size=(K, N, 3))
+    g = ev.generalisation(x, 4)
+    rms = []
+    for i in range(K):
+        model = PCAModel().fit(np.delete(x, i, 0))
+        d = x[i].ravel() - model.mean_
+        c = model.components_[:4]
+        r = d - (d @ c.T) @ c
+        rms.append(np.sqrt(np.sum(r ** 2) / N))
+    assert g.rms_error[3] == pytest.approx(np.mean(rms), abs=1e-10)
+
+
+def test_subspace_data_has_zero_error_from_k_modes(rng):
+    """Shapes on an exact 3-dimensional affine subspace: 3 modes reconstruct any held-out one."""
+    K, N, k = 15, 30, 3
+    basis = rng.normal(size=(k, 3 * N))
+    x = (50.0 + rng.normal(size=(K, k)) @ basis).reshape(K, N, 3)
+    g = ev.generalisation(x, 5)
+    assert g.mean_error[k - 2] > 0.05          # 2 modes are not enough (mm)
+    assert np.all(g.mean_error[k - 1:] < 1e-9)  # 3, 4, 5 modes: exact (mm)
+
+
+def test_fast_sf_loo_equals_naive(small_topology, rng):
+    top = small_topology
+    K = 10
+    base = _symmetric_base(top, rng)
+    sym = base + np.einsum("kj,jnc->knc", rng.normal(size=(K, 4)), _sym_modes(top, rng, 4) * 3)
+    asym = np.einsum("kj,jnc->knc", rng.normal(size=(K, 3)), _asym_modes(top, rng, 3)) + _asym_modes(top, rng, 1)
+    x = sym + asym + 0.05 * rng.normal(size=sym.shape)
+    xs = top.symmetric_part(x)
+    m = 2 * (K - 2)
+    fast = ev.generalisation_symmetry_factored(x, xs, top, m)
+    slow = naive_sf_loo(x, xs, top, m)
+    np.testing.assert_allclose(fast.per_subject, slow, atol=1e-8)
+    # rms_error: orthogonal sym/asym residuals, mean over subjects
+    assert np.all(fast.rms_error > 0)
+
+
+def test_kfold_equals_naive_kfold(rng):
+    K, N = 12, 15
+    x = rng.normal(size=(K, N, 3))
+    g = ev.generalisation(x, 4, n_folds=3, seed=1)
+    folds = ev._make_folds(K, 3, 1)
+    slow = np.empty((K, 4))
+    for test in folds:
+        model = PCAModel().fit(np.delete(x, test, 0))
+        for i in test:
+            d = x[i].ravel() - model.mean_
+            for k in range(1, 5):
+                c = model.components_[:k]
+                slow[i, k - 1] = np.linalg.norm((d - (d @ c.T) @ c).reshape(-1, 3), axis=1).mean()
+    np.testing.assert_allclose(g.per_subject, slow, atol=1e-8)
+    assert g.method == "k-fold" and g.n_folds == 3
+
+
+def test_downdate_with_clustered_eigenvalues_is_still_exact(rng):
+    """Equal eigenvalues defeat the secular-equation vectors; the fold must fall back to eigh."""
+    lam = np.array([9.0, 4.0, 4.0, 4.0, 1.0, 0.5])
+    z = rng.normal(size=6)
+    q = ev._downdate_eig(lam, z, 1.1, 4)
+    mat = np.diag(lam) - 1.1 * np.outer(z, z)
+    w, v = np.linalg.eigh(mat)
+    top = v[:, ::-1][:, :4]
+    np.testing.assert_allclose(q.T @ q, np.eye(4), atol=1e-10)
+    np.testing.assert_allclose(q @ q.T, top @ top.T, atol=1e-8)  # same subspace
+
+
+def test_generalisation_bad_inputs(rng):
+    with pytest.raises(FittingError, match="at least 3"):
+        ev.generalisation(rng.normal(size=(2, 5, 3)), 1)
+    with pytest.raises(FittingError, match="at most"):
+        ev.generalisation(rng.normal(size=(6, 5, 3)), 5)
+    with pytest.raises(MeshInputError, match="non-finite"):
+        x = rng.normal(size=(6, 5, 3))
+        x[0, 0, 0] = np.nan
+        ev.generalisation(x, 2)
+    with pytest.raises(MeshInputError, match=r"\(K, N, 3\)"):
+        ev.generalisation(rng.normal(size=(6, 15)), 2)
+
+
+# ----------------------------------------------------------------------------- specificity
+def test_specificity_known_distance():
+    """A model without variance samples only its mean; the nearest training shape is 2 mm away."""
+    N = 10
+    mean = np.zeros((N, 3))
+    basis = ev.ModelBasis(mean.ravel(), np.eye(3 * N)[:2], np.zeros(2))
+    train = np.stack([mean + [2.0, 0, 0], mean + [0, 0, 5.0], mean - [0, 3.0, 0]])
+    r = ev.specificity(lambda m: basis, train, [1, 2], n_samples=7)
+    np.testing.assert_allclose(r.mean_error, [2.0, 2.0], atol=1e-12)
+    np.testing.assert_allclose(r.std_error, 0, atol=1e-12)
+
+
+def test_specificity_of_pca_model_grows_with_modes(rng):
+    K, N = 30, 20
+    x = rng.normal(size=(K, N, 3)) * np.linspace(3, 0.5, N)[None, :, None]
+    model = PCAModel().fit(x)
+    r = ev.specificity(lambda m: ev.pca_basis(model, m), x, [1, 10], n_samples=50, rng=1)
+    assert r.mean_error[1] > r.mean_error[0] > 0
+
+
+# ----------------------------------------------------------------------------- fitting and completion
+def _sf_population(top, rng, K=30, n_sym=5, n_asym=4):
+    base = _symmetric_base(top, rng)
+    ps = _sym_modes(top, rng, n_sym) * 4
+    pa = _asym_modes(top, rng, n_asym)
+    sym = base + np.einsum("kj,jnc->knc", rng.normal(size=(K, n_sym)), ps)
+    asym = np.einsum("kj,jnc->knc", rng.normal(size=(K, n_asym)), pa)
+    return sym, asym, ps, pa, base
+
+
+def test_symmetric_subject_is_completed_exactly_from_one_side(small_topology, rng):
+    top = small_topology
+    sym, asym, ps, pa, base = _sf_population(top, rng)
+    x = sym + asym
+    model = SymmetryFactoredModel(top).fit(x, top.symmetric_part(x))
+    new = base + np.einsum("j,jnc->nc", rng.normal(size=5), ps)   # exactly symmetric, in the model span
+    obs = ev.half_mask(top, "left")
+    assert obs.sum() == top.n_pairs + top.n_midline
+    np.testing.assert_allclose(ev.complete_by_mirroring(new, top, "left"), new, atol=1e-12)
+    basis = ev.symmetry_factored_basis(model, model.n_sym_, model.n_asym_)
+    rec = ev.complete_two_step(basis, new[None], obs)[0]
+    np.testing.assert_allclose(rec, new, atol=1e-8)
+
+
+def test_asymmetric_subject_half_completion(small_topology, rng):
+    """Mirroring loses real asymmetry; a joint least-squares fit of an in-span subject from one
+    side is exact. (The two-step fit of §6.4 is not exact from one side: on half a mesh the
+    symmetric modes also explain part of the asymmetry, and step (i) takes that part.)"""
+    top = small_topology
+    sym, asym, ps, pa, base = _sf_population(top, rng)
+    x = sym + asym
+    new = base + np.einsum("j,jnc->nc", rng.normal(size=5), ps) + np.einsum("j,jnc->nc", 3 * rng.normal(size=4), pa)
+    obs = ev.half_mask(top, "left")
+    mir = ev.complete_by_mirroring(new, top, "left")
+    assert ev.mean_vertex_error(mir, new) > 0.1
+    np.testing.assert_allclose(mir[obs], new[obs])        # the observed side is kept
+    pca = PCAModel().fit(x)
+    np.testing.assert_allclose(ev.complete_partial(ev.pca_basis(pca), new[None], obs)[0], new, atol=1e-8)
+    # the two-step fit on the whole mesh is exact: symmetric and antisymmetric modes are orthogonal
+    model = SymmetryFactoredModel(top).fit(x, top.symmetric_part(x))
+    basis = ev.symmetry_factored_basis(model, model.n_sym_, model.n_asym_)
+    np.testing.assert_allclose(ev.complete_two_step(basis, new[None])[0], new, atol=1e-8)
+    half = ev.complete_two_step(basis, new[None], obs)[0]
+    assert ev.mean_vertex_error(half, new) < ev.mean_vertex_error(mir, new)
+
+
+def test_fit_shapes_recovers_in_span_subject(small_topology, rng):
+    top = small_topology
+    sym, asym, *_ = _sf_population(top, rng)
+    x = sym + asym
+    pca = PCAModel().fit(x[:-1])
+    fitted = ev.fit_shapes(ev.pca_basis(pca), x[-1:])
+    np.testing.assert_allclose(fitted, x[-1:], atol=1e-8)
+    sf = SymmetryFactoredModel(top).fit(x[:-1], top.symmetric_part(x[:-1]))
+    basis = ev.symmetry_factored_basis(sf, sf.n_sym_, sf.n_asym_)
+    np.testing.assert_allclose(ev.fit_shapes_two_step(basis, x[-1:]), x[-1:], atol=1e-8)
+
+
+def test_region_mask_and_errors():
+    reg = np.array([0, 0, 1, 1, 1])
+    np.testing.assert_array_equal(ev.region_mask(reg, ["face", "head_and_neck"], "face"), [1, 1, 0, 0, 0])
+    np.testing.assert_array_equal(ev.region_mask(reg, ["face", "head_and_neck"], 1), [0, 0, 1, 1, 1])
+    with pytest.raises(MeshInputError, match="unknown region 'ear'"):
+        ev.region_mask(reg, ["face", "head_and_neck"], "ear")
+    with pytest.raises(MeshInputError, match="no vertex regions"):
+        ev.region_mask(None, [], "face")
+    with pytest.raises(MeshInputError, match="entries"):
+        ev.region_mask(reg, ["face", "head_and_neck"], "face", n_vertices=6)
+
+
+def test_region_completion_on_ict_face(ict_npz, ict_topology, rng):
+    """Cranium from the face: the model fit is exact for an in-span subject (ict modes)."""
+    modes = ict_npz["identity_modes"][:6].astype(np.float64)
+    neutral = ict_npz["vertices"].astype(np.float64)
+    x = neutral + np.einsum("kj,jnc->knc", rng.normal(size=(10, 6)), modes)
+    pca = PCAModel().fit(x[:-1])
+    face = ev.region_mask(ict_npz["region"], ["face", "head_and_neck"], "face")
+    rec = ev.complete_partial(ev.pca_basis(pca), x[-1:], face)
+    assert ev.per_vertex_error(rec[0], x[-1])[~face].max() < 1e-6
+
+
+# ----------------------------------------------------------------------------- classification
+def test_classification_separable_and_bad_labels(rng):
+    y = np.repeat(np.arange(4), 15)
+    X = rng.normal(size=(60, 3)) * 0.1 + np.eye(4)[y][:, :3] * 5 + (y == 3)[:, None] * -5
+    r = ev.classify(X, y, n_folds=5)
+    assert r.precision == pytest.approx(1.0) and r.recall == pytest.approx(1.0) and r.f_score == pytest.approx(1.0)
+    assert r.confusion.trace() == 60
+    noise = ev.classify(rng.normal(size=(60, 3)), y, n_folds=5)
+    assert noise.f_score < 0.6
+    with pytest.raises(FittingError, match="59 labels were given for 60 subjects"):
+        ev.classify(X, y[:-1])
+    with pytest.raises(FittingError, match="fewer than the 10 folds"):
+        ev.classify(X, y, n_folds=10) if False else ev.classify(X[:20], np.r_[np.zeros(12), np.ones(8)], n_folds=10)

@@ -1,0 +1,112 @@
+"""The §6 report: `symfactor evaluate` writes every promised file; bad inputs give clear errors."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+
+from symfactor_core import report as rp
+from symfactor_core.commands import evaluate as cmd
+from symfactor_core.errors import FittingError, MeshInputError
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def _args(source, out, **kw):
+    p = argparse.ArgumentParser()
+    sub = p.add_subparsers()
+    cmd.add_parser(sub)
+    argv = ["evaluate", str(source), "-o", str(out), "-q"]
+    for k, v in kw.items():
+        flag = "--" + k.replace("_", "-")
+        argv += [flag] if v is True else [flag, str(v)]
+    return p.parse_args(argv)
+
+
+@pytest.fixture(scope="module")
+def makehuman_report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("report")
+    args = _args("makehuman_head", out, quick=True, n_subjects=24, seed=3)
+    assert args.func(args) == 0
+    return out
+
+
+def test_cli_writes_every_promised_file(makehuman_report):
+    out = makehuman_report
+    for name in rp.REPORT_FILES:
+        path = out / name
+        assert path.is_file() and path.stat().st_size > 0, name
+        if name.endswith(".png"):
+            assert path.read_bytes()[:8] == PNG_MAGIC, name
+    md = (out / "report.md").read_text()
+    for name in rp.REPORT_FILES:
+        if name.endswith(".png"):
+            assert f"]({name})" in md, f"{name} is not in report.md"
+    html = (out / "report.html").read_text()
+    assert html.startswith("<!DOCTYPE html>") and 'src="generalisation.png"' in html
+
+
+def test_metrics_json_has_every_experiment(makehuman_report):
+    m = json.loads((makehuman_report / "metrics.json").read_text())
+    for key in ("spectra_mm2", "compactness", "generalisation", "specificity", "fitting", "completion",
+                "classification", "asymmetry"):
+        assert key in m, key
+    g = m["generalisation"]["symmetry_factored"]
+    assert len(g["mean_error_mm"]) == len(g["n_components"]) == 10
+    assert all(e > 0 for e in g["mean_error_mm"])
+    assert set(m["classification"]["results"]) == {"PCA", "Sym", "Asym", "Sym+Asym"}
+    for r in m["classification"]["results"].values():
+        assert 0 <= r["precision"] <= 1 and 0 <= r["f_score"] <= 1
+    assert set(m["asymmetry"]["procrustes_anova"]) == {"individual", "side", "individual x side"}
+    # the completion CDFs end at or below 1 and are non-decreasing
+    for curve in m["completion"]["cdf"].values():
+        assert np.all(np.diff(curve) >= 0) and curve[-1] <= 1.0
+
+
+def test_model_file_source_reports_spectra(tmp_path, rng):
+    from symfactor_core.model import PCAModel
+    from symfactor_core.modelfile import save_model
+
+    model = PCAModel().fit(rng.normal(size=(6, 10, 3)))
+    path = tmp_path / "m.npz"
+    save_model(path, model)
+    args = _args(path, tmp_path / "rep")
+    assert args.func(args) == 0
+    m = json.loads((tmp_path / "rep" / "metrics.json").read_text())
+    np.testing.assert_allclose(m["compactness"]["pca"][-1], 1.0)
+    assert (tmp_path / "rep" / "eigenvalues.png").is_file()
+
+
+def test_unknown_source_and_too_few_subjects(tmp_path):
+    with pytest.raises(MeshInputError, match="neither a shipped dataset"):
+        cmd.run(_args(tmp_path / "missing", tmp_path / "r"))
+    with pytest.raises(MeshInputError, match="at least 4 subjects"):
+        cmd.run(_args("ict_head", tmp_path / "r", n_subjects=3))
+
+
+def test_evaluate_result_rejects_mismatched_labels(ict_npz, ict_topology, ict_faces, rng):
+    from symfactor_core.pipeline import build_model
+
+    modes = ict_npz["identity_modes"][:5].astype(np.float64)
+    x = ict_npz["vertices"] + np.einsum("kj,jnc->knc", rng.normal(size=(6, 5)), modes)
+    res = build_model(x, ict_topology, faces=ict_faces, baselines=True)
+    with pytest.raises(FittingError, match="5 labels were given for 6 subjects"):
+        rp.evaluate_result(res, labels=np.zeros(5, int), experiments=["classification"])
+    with pytest.raises(MeshInputError, match="unknown region 'cranium'"):
+        from symfactor_core.evaluation import region_mask
+        region_mask(ict_npz["region"], ["face", "head_and_neck"], "cranium")
+
+
+def test_report_renders_markdown_and_html():
+    r = rp.Report("T")
+    r.heading("H")
+    r.paragraph("a `code` and **bold** <tag>")
+    r.table(["m", "error (mm)"], [[1, "0.5"]])
+    r.figure("x.png", "cap")
+    md = r.markdown()
+    assert "| m | error (mm) |" in md and "![cap](x.png)" in md
+    h = r.html()
+    assert "<code>code</code>" in h and "<strong>bold</strong>" in h and "&lt;tag&gt;" in h
