@@ -31,6 +31,7 @@ __all__ = [
     "parse_mode_spec",
     "analyse_subject",
     "fit_plane",
+    "rigid_onto",
     "VIEWS",
     "METHODS",
 ]
@@ -434,6 +435,17 @@ def fit_plane(vertices: ArrayLike, topology: SymmetricTopology) -> tuple[np.ndar
     return n, float(n @ c), c
 
 
+def rigid_onto(source: ArrayLike, target: ArrayLike) -> NDArray[np.float64]:
+    """``source`` (N, 3) moved by the rigid transform (Kabsch, no scale) closest to ``target``."""
+    a = np.asarray(source, dtype=np.float64)
+    b = np.asarray(target, dtype=np.float64)
+    ca, cb = a.mean(axis=0), b.mean(axis=0)
+    u, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
+    d = np.sign(np.linalg.det(u @ vt))
+    r = u @ np.diag([1.0, 1.0, d]) @ vt  # a @ r maps onto b
+    return (a - ca) @ r + cb
+
+
 def _rotation_onto_x(n: np.ndarray) -> np.ndarray:
     """Smallest rotation R with R n = +x."""
     ex = np.array([1.0, 0.0, 0.0])
@@ -556,11 +568,18 @@ class ViewerState:
         return out
 
     def remove_subject(self, index: int) -> None:
+        """Remove a subject; the selection moves to its neighbour (None when none is left)."""
         del self.subjects[index]
         self._analyses.clear()
         self._subject_scores.clear()
+        old = self._selected
+        if not self.subjects:
+            self._selected = None
+        elif old is not None and (old > index or old >= len(self.subjects)):
+            self._selected = old - 1 if old > index else len(self.subjects) - 1
         self.events.subjects.emit(self.subjects)
-        self.selected = None if not self.subjects else min(index, len(self.subjects) - 1)
+        if self._selected != old or old == index:
+            self.events.selected.emit(self._selected)
 
     @property
     def selected(self) -> int | None:
@@ -780,8 +799,8 @@ class ViewerState:
     def subject_positions(self, group: str | None = None, index: int | None = None) -> list[tuple[str, float]]:
         """Where each loaded subject falls along a mode, SD units (subjects that fit the model).
 
-        Subjects with a topology are first aligned to x = 0 (their fitted plane); no further
-        Procrustes step is applied.
+        Each subject is first moved onto the model mean by the least-squares rigid transform
+        (rotation + translation, no scale), then projected onto the modes.
         """
         if self._model is None:
             return []
@@ -791,10 +810,7 @@ class ViewerState:
             if s.n_vertices != self._model.n_vertices:
                 continue
             if k not in self._subject_scores:
-                v = s.vertices
-                a = self._analyses.get((k, self._method))
-                if a is not None:
-                    v = a.aligned
+                v = rigid_onto(s.vertices, self._model.mean)
                 self._subject_scores[k] = self._model.project(v)
             out.append((s.name, float(self._subject_scores[k][g][i])))
         return out

@@ -10,13 +10,16 @@ Usage (from the repository root)::
     PYTHONPATH=. python bench/bench_model.py            # paper scale, K = 1212
     PYTHONPATH=. python bench/bench_model.py --k 300    # quicker
 
-Prints one line per step with wall time, and the command line that produced them. Numbers
-vary up to 2x between runs on shared machines.
+Prints one line per step with wall and CPU time, and the command line that produced them.
+Numbers vary up to 2x between runs on shared machines (compare the CPU column there). On a
+busy 2-core machine OpenBLAS threads can make the Gram products several times slower;
+``OPENBLAS_NUM_THREADS=1`` then helps.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import sys
 import tempfile
@@ -53,10 +56,14 @@ def make_population(k: int, seed: int) -> tuple[np.ndarray, SymmetricTopology, n
 
 
 def timed(label: str, func, *args, **kwargs):
-    t0 = time.perf_counter()
+    """Run once; print wall time and this process's CPU time (user + sys, all threads).
+
+    On a shared machine the wall time includes waiting for a core; CPU time does not.
+    """
+    t0, c0 = time.perf_counter(), time.process_time()
     out = func(*args, **kwargs)
-    dt = time.perf_counter() - t0
-    print(f"{label:<48s} {dt:8.2f} s", flush=True)
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
+    print(f"{label:<48s} {dt:8.2f} s wall {dc:8.2f} s cpu", flush=True)
     return out, dt
 
 
@@ -65,7 +72,9 @@ def main() -> None:
     ap.add_argument("--k", type=int, default=1212, help="number of heads (default 1212)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
-    print("command:", "PYTHONPATH=. python", " ".join(["bench/bench_model.py"] + sys.argv[1:]))
+    env = " ".join(f"{v}={os.environ[v]}" for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS") if v in os.environ)
+    print("command:", (env + " " if env else "") + "PYTHONPATH=. python", " ".join(["bench/bench_model.py"] + sys.argv[1:]))
+    print(f"cores: {os.cpu_count()}, load average {os.getloadavg()[0]:.1f} at start")
     print(f"python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}, "
           f"{time.strftime('%Y-%m-%d %H:%M:%S %Z')}")
     x, topo, faces = make_population(args.k, args.seed)

@@ -33,6 +33,10 @@ PAPER_TABLE1 = {"PCA": (0.733, 0.735, 0.731), "Sym": (0.737, 0.741, 0.736), "Asy
                 "Sym+Asym": (0.739, 0.741, 0.741)}
 
 
+#: Component counts of the mean per-vertex generalisation curve (the rms curve has every count).
+GRID = (1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 12, 15, 20, 25, 30, 40, 50, 60, 70, 80, 90, 100)
+
+
 class Bars:
     """tqdm bars per stage (stderr)."""
 
@@ -51,8 +55,9 @@ class Bars:
             b.close()
 
 
-def _at(curve: list, m: int) -> float:
-    return float(curve[m - 1])
+def _at(curve: list, m: int, ms: list | None = None) -> float:
+    """Value at m of a curve over 1..len (ms None) or over the counts ms."""
+    return float(curve[m - 1] if ms is None else curve[list(ms).index(m)])
 
 
 def verdict(ok: bool) -> str:
@@ -82,7 +87,8 @@ def main() -> int:
     head = load_dataset("ict_head")
     res = build_model(pop.vertices, pop.topology, faces=pop.faces, baselines=True, progress=bars)
     times["ict pipeline"] = time.perf_counter() - t0
-    settings = EvaluationSettings(n_components=min(a.components, K - 2), specificity_samples=100,
+    grid = [m for m in GRID if m <= min(a.components, K - 2)]
+    settings = EvaluationSettings(n_components=grid, specificity_samples=100,
                                   specificity_components=[1, 2, 5, 10, 20, 50, 100], seed=a.seed, dtype="float32")
     t0 = time.perf_counter()
     metrics, arrays = evaluate_result(res, settings, region=head.region, region_names=head.region_names,
@@ -111,8 +117,8 @@ def main() -> int:
     spec = metrics["spectra_mm2"]
     fit = metrics["fitting"]
     cmpl = metrics["completion"]
-    mmax = len(gen["gpa_pca"]["mean_error_mm"])
-    ms = [m for m in (5, 10, 20, 50, 100) if m <= mmax]
+    gms = gen["gpa_pca"]["n_components"]
+    ms = [m for m in (5, 10, 20, 50, 100) if m in gms]
     L = []
     w = L.append
     w("# Reproduction of the paper's experiments (§6)")
@@ -128,15 +134,18 @@ def main() -> int:
       f"**{K} subjects generated from `ict_head`** (ICT-FaceKit, MIT): the neutral head plus 100 identity "
       "modes with N(0, 1) weights, each subject in a random pose (up to 30°, 50 mm). 74 of the modes are "
       "exactly symmetric, 25 exactly antisymmetric and one mixed, and asymmetric variation is about "
-      f"{100 * metrics['asymmetric_share_of_variance']:.1f} % of the total. So the population lies on an exact "
-      "100-dimensional affine subspace (75 symmetric + 26 asymmetric directions), unlike real scans, whose "
-      "variation has a long tail of small modes and measurement noise. The pipeline is the paper's "
+      f"{100 * metrics['asymmetric_share_of_variance']:.1f} % of the total. So before posing the population lies on an exact "
+      "100-dimensional affine subspace (75 symmetric + 26 asymmetric directions); after alignment a small "
+      "pose residual spreads over many more directions. Real scans instead have a long tail of small modes "
+      "and measurement noise. The pipeline is the paper's "
       f"(plane alignment, {res.config.symmetrisation} symmetrisation, SGPA, symmetric + asymmetric PCA) with "
       "the two baselines GPA + PCA and SGPA + PCA. For Table 1 we use "
       f"**{a.makehuman} subjects generated from `makehuman_head`** (CC0) with the four age groups of §6.5 "
       "(age targets blended by age, plus random shape and asymmetry targets).")
     w("")
-    w("Errors are mean per-vertex Euclidean distances in mm. The symmetry-factored model with m components "
+    w("Errors are mean per-vertex Euclidean distances in mm (the generalisation curve at the counts "
+      f"{', '.join(map(str, grid))} to keep the run short; `metrics.json` also has the root-mean-square "
+      "error at every count). The symmetry-factored model with m components "
       "uses ceil(m/2) symmetric + floor(m/2) asymmetric ones (the fair count of §6.3). Generalisation is "
       "exact leave-one-out (each held-out subject reconstructed by the model of the other "
       f"{K - 1}); the alignment (GPA / SGPA) was done once on all subjects, as usual.")
@@ -193,11 +202,16 @@ def main() -> int:
     w("| m | GPA + PCA (mm) | SGPA + PCA (mm) | symmetry-factored (mm) |")
     w("|---|---|---|---|")
     for m in ms:
-        w(f"| {m} | {_at(gen['gpa_pca']['mean_error_mm'], m):.3f} | {_at(gen['sgpa_pca']['mean_error_mm'], m):.3f} | "
-          f"{_at(gen['symmetry_factored']['mean_error_mm'], m):.3f} |")
-    better_sf = [m for m in ms if _at(gen["symmetry_factored"]["mean_error_mm"], m) < _at(gen["gpa_pca"]["mean_error_mm"], m)]
-    sg_better = [m for m in ms if _at(gen["sgpa_pca"]["mean_error_mm"], m) < _at(gen["gpa_pca"]["mean_error_mm"], m)]
-    diff_sg = [abs(_at(gen["sgpa_pca"]["mean_error_mm"], m) - _at(gen["gpa_pca"]["mean_error_mm"], m)) for m in ms]
+        w(f"| {m} | {_at(gen['gpa_pca']['mean_error_mm'], m, gms):.3f} | {_at(gen['sgpa_pca']['mean_error_mm'], m, gms):.3f} | "
+          f"{_at(gen['symmetry_factored']['mean_error_mm'], m, gms):.3f} |")
+    def ge(name, m):
+        return _at(gen[name]["mean_error_mm"], m, gms)
+
+    better_sf = [m for m in ms if ge("symmetry_factored", m) < ge("gpa_pca", m)]
+    sg_better = [m for m in ms if ge("sgpa_pca", m) < ge("gpa_pca", m)]
+    diff_sg = [abs(ge("sgpa_pca", m) - ge("gpa_pca", m)) for m in ms]
+    m_last = max(gms)
+    pca_last = ge("gpa_pca", m_last)
     w("")
     w(f"Symmetry-factored better than GPA + PCA at m = {better_sf or 'none of'} {'' if better_sf else 'these'}: the "
       f"first claim {verdict(len(better_sf) == len(ms))}. " + (
@@ -205,9 +219,10 @@ def main() -> int:
           "At equal total components PCA spends them all on the largest directions of variation, while the "
           "fair count spends half on asymmetric modes worth ~3 % of the variance; on data like ours, where "
           "symmetric variation dominates and is spread over 75 directions, that costs more symmetric accuracy "
-          "than the asymmetric modes gain. (With 100 components the PCA models even reach zero error: the "
-          "population is exactly 100-dimensional, while 50 symmetric modes cannot span its 75 symmetric "
-          "directions.) The paper's gain may come from its real data (noise and a long tail of modes that a "
+          "than the asymmetric modes gain" + (
+              f" (with {m_last} components GPA + PCA is down to {pca_last:.3f} mm: the population is "
+              "100-dimensional up to the alignment residual, while 50 symmetric modes cannot span its 75 "
+              "symmetric directions)" if m_last >= 100 else "") + ". The paper's gain may come from its real data (noise and a long tail of modes that a "
           "symmetric model averages out) or from evaluating differently; the paper does not say how its "
           "leave-one-out fit treats symmetrisation of the held-out scan."))
     w(f"SGPA + PCA lower than GPA + PCA at m = {sg_better or 'none'}; the largest difference is "

@@ -13,6 +13,8 @@ APT_PACKAGES=(
   libxkbcommon0 libxkbcommon-x11-0 libxcb-cursor0 libxcb-icccm4 libxcb-image0 libxcb-keysyms1
   libxcb-randr0 libxcb-render-util0 libxcb-shape0 libxcb-xfixes0 libxcb-xkb1 libxcb-sync1
   libxcb-shm0 libxcb-util1 libx11-xcb1
+  # CHOLMOD headers for the optional scikit-sparse accelerator
+  libsuitesparse-dev
 )
 
 missing=()
@@ -35,6 +37,9 @@ fi
 PY=${PYTHON:-python3}
 echo "setup: installing symfactor with the app and test extras ($($PY --version))"
 PIP_ROOT_USER_ACTION=ignore $PY -m pip install -q --disable-pip-version-check -e ".[app,test]"
+# Optional: CHOLMOD makes the per-mesh Laplacian symmetrisation faster; scipy is the fallback.
+PIP_ROOT_USER_ACTION=ignore $PY -m pip install -q --disable-pip-version-check "scikit-sparse>=0.4.16,<0.5" \
+  || echo "setup: scikit-sparse did not build; symmetrisation falls back to scipy (slower, same results)"
 $PY -c "import symfactor_core, app" >/dev/null
 command -v pyenv >/dev/null 2>&1 && pyenv rehash || true
 echo "setup: done"

@@ -30,9 +30,8 @@ which is where the time goes (``dtype=np.float32`` halves it; the coordinates st
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -68,9 +67,9 @@ __all__ = [
     "classify",
 ]
 
-_LAST_ITERS = 0
 #: Problems with K * K * D above this use the Gram route in :func:`_span`.
 _GRAM_MIN = 5e7
+#: How many leave-one-out folds fell back to numpy.linalg.eigh (clustered eigenvalues).
 _FALLBACKS = 0
 
 #: ``progress(done, total)`` callback type used by the long loops.
@@ -321,8 +320,7 @@ def _downdate_eig_impl(lam: NDArray, z: NDArray, rho: float, m: int) -> NDArray[
     d_l = lower - shift                                       # pole (or bound) below
     above = np.arange(r)[None, :] <= k[:, None]               # (m, r) poles >= upper pole
     eps = np.finfo(float).eps
-    global _LAST_ITERS
-    for _LAST_ITERS in range(100):
+    for _ in range(100):
         d = delta - tau[:, None]
         t1 = z2[None, :] / d
         t2 = t1 / d

@@ -41,7 +41,7 @@ from . import fitting
 from .errors import FittingError, MeshInputError
 from .topology import SymmetricTopology
 
-__all__ = ["PCAModel", "SymmetryFactoredModel", "gram_pca", "save_model", "load_model", "RANK_RTOL"]
+__all__ = ["PCAModel", "SymmetryFactoredModel", "NotFittedError", "gram_pca", "save_model", "load_model", "RANK_RTOL"]
 
 #: Eigenvalues below this fraction of the total energy of the data are treated as zero.
 RANK_RTOL = 1e-10
@@ -230,10 +230,14 @@ def _scores(b: ArrayLike | None, k: int, what: str) -> NDArray[np.float64]:
     return a
 
 
+class NotFittedError(FittingError, AttributeError):
+    """A model was used before ``fit``; also an AttributeError, so ``hasattr`` stays False."""
+
+
 class _Fitted:
     def _check_fitted(self) -> None:
-        if not hasattr(self, "n_samples_"):
-            raise FittingError(f"this {type(self).__name__} is not fitted yet; call fit(shapes) first")
+        if "n_samples_" not in self.__dict__:
+            raise NotFittedError(f"this {type(self).__name__} is not fitted yet; call fit(shapes) first")
 
 
 # ---------------------------------------------------------------------- PCA model

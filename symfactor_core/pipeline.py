@@ -209,8 +209,8 @@ def build_model(
     cancel : callable, optional
         Polled between subjects; returning True raises :class:`~symfactor_core.errors.Cancelled`.
     template : (N, 3) float, optional
-        Mesh whose Laplacian is used with ``laplacian="template"`` (default: the first
-        plane-aligned input).
+        Mesh whose Laplacian is used with ``laplacian="template"`` (default: the left-right
+        average of the first plane-aligned input).
     names : sequence of str, optional
         Subject names (default: file stems or ``subject_0000``...).
 
@@ -262,7 +262,7 @@ def build_model(
         method=config.symmetrisation,
         faces=face_arr,
         laplacian=config.laplacian,
-        template=plane_aligned[0] if template is None and config.laplacian == "template" else template,
+        template=topology.symmetric_part(plane_aligned[0]) if template is None else template,
         **({} if config.weight is None else {"weight": config.weight}),
     )
     symmetrised = symmetriser.symmetrise_many(

@@ -13,9 +13,11 @@ aligned meshes exactly::
   form ``theta = atan2(F1, F2)`` (eq. 6 and below), optional scale (closed-form least
   squares). The x = 0 plane is kept, so symmetric meshes stay exactly symmetric.
 
-Every iteration is vectorised over the K meshes: the cross-covariances of all meshes with
-the mean are one matrix product of the (N, 3K) centred data with the (N, 3) mean, and the
-new mean is one product of the same data with the stacked (3K, 3) transforms.
+Every iteration is vectorised over the K meshes and reads the data twice, contiguously, as
+a (K, 3N) matrix with no copy: the cross-covariances of all meshes with the mean are one
+matrix product with a (3N, 9) spread of the mean, and the new mean one product with the
+(K, 9) stacked transforms; the centring is applied to the 3 x 3 results. At paper scale
+(1212 x 11,248) an SGPA or GPA iteration takes about 0.1-0.2 s (bench/bench_model.py).
 
 With ``scale=True`` the results stay in mm: the mean is normalised after every iteration so
 that its centroid size equals the average centroid size of the input meshes (centroid size

@@ -12,7 +12,7 @@ import html
 import json
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -57,8 +57,9 @@ class EvaluationSettings:
 
     Attributes
     ----------
-    n_components : int or None
-        Largest component count of the generalisation curves (default ``min(100, K - 2)``).
+    n_components : int, sequence of int, or None
+        Generalisation curve: 1..n (an int; default ``min(100, K - 2)``) or the given counts
+        (the root-mean-square error is always reported for every count up to the largest).
     n_folds : int or None
         None = leave-one-out; else k-fold.
     specificity_components : sequence of int or None
@@ -77,7 +78,7 @@ class EvaluationSettings:
         Subject whose asymmetry map is drawn.
     """
 
-    n_components: int | None = None
+    n_components: int | Sequence[int] | None = None
     n_folds: int | None = None
     specificity_components: Sequence[int] | None = None
     specificity_samples: int = 200
@@ -384,14 +385,20 @@ def evaluate_result(result: Any, settings: EvaluationSettings | None = None, lab
         if progress:
             progress("spectra", 1, 1)
 
-    mmax = min(100, K - 2) if s.n_components is None else int(s.n_components)
+    if s.n_components is None:
+        gen_ms: Any = min(100, K - 2)
+    elif np.ndim(s.n_components) == 0:
+        gen_ms = int(s.n_components)
+    else:
+        gen_ms = sorted({int(m) for m in s.n_components if 1 <= int(m) <= K - 2})
+    mmax = gen_ms if isinstance(gen_ms, int) else max(gen_ms)
     # -------- generalisation (§6.3, Fig. 6)
     if "generalisation" in todo:
         gen = {
-            "gpa_pca": ev.generalisation(data["gpa_pca"], mmax, s.n_folds, s.seed, dtype, progress=bar("LOO GPA+PCA")),
-            "sgpa_pca": ev.generalisation(data["sgpa_pca"], mmax, s.n_folds, s.seed, dtype, progress=bar("LOO SGPA+PCA")),
+            "gpa_pca": ev.generalisation(data["gpa_pca"], gen_ms, s.n_folds, s.seed, dtype, progress=bar("LOO GPA+PCA")),
+            "sgpa_pca": ev.generalisation(data["sgpa_pca"], gen_ms, s.n_folds, s.seed, dtype, progress=bar("LOO SGPA+PCA")),
             "symmetry_factored": ev.generalisation_symmetry_factored(
-                result.aligned, result.symmetrised, topo, mmax, s.n_folds, s.seed, dtype, progress=bar("LOO sym-fact")),
+                result.aligned, result.symmetrised, topo, gen_ms, s.n_folds, s.seed, dtype, progress=bar("LOO sym-fact")),
         }
         arrays["generalisation"] = gen
         metrics["generalisation"] = {k: v.as_dict() for k, v in gen.items()}
@@ -589,9 +596,10 @@ def write_report(out_dir: str | Path, metrics: dict, arrays: dict, title: str = 
                     "mean per-vertex error (mm)",
                     f"Generalisation ({'leave-one-out' if g0.method == 'loo' else f'{g0.n_folds}-fold'})")
         rep.figure("generalisation.png", "Generalisation error: held-out reconstruction, mean per-vertex distance (mm); lower is better.")
-        ms = [m for m in (1, 2, 5, 10, 20, 50, 100) if m <= len(g0.mean_error)]
+        ms = [m for m in (1, 2, 5, 10, 20, 50, 100) if m in set(g0.n_components.tolist())]
+        pos = {int(m): i for i, m in enumerate(g0.n_components)}
         rep.table(["m"] + [_label(k) + " (mm)" for k in gen],
-                  [[m] + [_fmt(float(v.mean_error[m - 1])) for v in gen.values()] for m in ms])
+                  [[m] + [_fmt(float(v.mean_error[pos[m]])) for v in gen.values()] for m in ms])
 
     if "specificity" in arrays:
         spec = arrays["specificity"]
@@ -665,9 +673,9 @@ def write_report(out_dir: str | Path, metrics: dict, arrays: dict, title: str = 
         a = metrics["asymmetry"]
         ar = arrays["asymmetry"]
         rep.heading("Asymmetry")
-        plot_vertex_maps(ar["vertices"], {f"subject {a['subject_name']}": ar["map"]}, fig("asymmetry_map.png"),
+        plot_vertex_maps(ar["vertices"], {str(a["subject_name"]): ar["map"]}, fig("asymmetry_map.png"),
                          "Asymmetry map: distance to the symmetrised mesh (mm)")
-        rep.figure("asymmetry_map.png", f"Asymmetry map of subject {a['subject_name']}: per-vertex distance (mm) "
+        rep.figure("asymmetry_map.png", f"Asymmetry map of {a['subject_name']}: per-vertex distance (mm) "
                    "from the mesh to its symmetrised version, in the x = 0 frame.")
         w = a["subject_indices"]["whole"]
         rows = [["whole head", _fmt(w["mean_mm"]), _fmt(w["rms_mm"]), _fmt(w["p95_mm"]), _fmt(w["max_mm"])]]

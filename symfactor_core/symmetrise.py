@@ -332,8 +332,14 @@ class Symmetriser:
 
     Examples
     --------
-    >>> s = Symmetriser(topology, "regularised", faces=faces)   # doctest: +SKIP
-    >>> Y = s.symmetrise(X)                                      # doctest: +SKIP
+    >>> import numpy as np
+    >>> from symfactor_core.topology import SymmetricTopology
+    >>> top = SymmetricTopology.from_pairs([[0, 1]], 4)          # vertices 2, 3 on the midline
+    >>> X = np.array([[10.0, 0, 0], [-11, 1, 0], [0.5, 5, 2], [0, -5, 2]])
+    >>> s = Symmetriser(top, "laplacian", faces=[[0, 2, 3], [1, 3, 2]])
+    >>> Y = s.symmetrise(X)
+    >>> bool(top.is_symmetric(Y)), float(Y[2, 0])
+    (True, 0.0)
     """
 
     def __init__(

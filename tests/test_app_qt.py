@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("PySide6", reason="PySide6 is not installed (pip install symfactor[app])")
+pytest.importorskip("PySide6.QtWidgets", reason="PySide6 (or the X libraries Qt needs) is not installed")
 pytest.importorskip("pyvistaqt", reason="pyvistaqt is not installed (pip install symfactor[app])")
 if not os.environ.get("DISPLAY"):
     pytest.skip("no X server: install xvfb and pytest-xvfb to run the GUI tests", allow_module_level=True)
@@ -39,15 +39,37 @@ def errors(monkeypatch):
     return seen
 
 
-@pytest.fixture
-def window(qtbot, errors):
+@pytest.fixture(scope="module")
+def _shared_window(qapp):
+    """One window for the module (creating a GL window costs about a second); reset per test."""
+    from PySide6.QtTest import QTest
+
     w = MainWindow()
-    qtbot.addWidget(w)
     w.show()
-    qtbot.waitExposed(w)
+    QTest.qWaitForWindowExposed(w)
     w.load_demo()
     yield w
     w.close()
+
+
+@pytest.fixture
+def window(_shared_window, errors):
+    from app.demo import demo_model
+
+    w = _shared_window
+    w.wait_job()
+    st = w.state
+    while len(st.subjects) > 1:
+        st.remove_subject(len(st.subjects) - 1)
+    st.model = demo_model()  # also zeroes the scores
+    st.selected = 0
+    st.view, st.method, st.color_range = "contour", "euclidean", None
+    for name, value in (("show_plane", True), ("show_contour", True), ("show_pairs", False), ("overlay", False)):
+        st.set_toggle(name, value)
+    st.n_sliders, st.k_sd = 5, 3.0
+    w.last_error = None
+    yield w
+    w.wait_job()
 
 
 def wait_idle(qtbot, w, timeout=20000):
@@ -193,6 +215,7 @@ def test_interactor_shows_the_same_pixels_as_the_offscreen_path(window, tmp_path
     _save_with_vtk(tmp_path / "qt.png", shot)
     render_scene(window.current_scene(), (w, h), tmp_path / "offscreen.png")
     err = compare_image_files(tmp_path / "qt.png", tmp_path / "offscreen.png")
+    print(f"Qt vs offscreen compare_images error: {err:.1f}")
     if err > 150:
         FAILED.mkdir(exist_ok=True)
         for n in ("qt.png", "offscreen.png"):
@@ -250,6 +273,7 @@ def test_cancel_long_work_keeps_loaded_data(window, qtbot):
     assert len(window.state.subjects) == n
 
 
+@pytest.mark.slow
 def test_build_model_from_subjects_off_thread(window, qtbot, tmp_path, errors):
     from app.demo import demo_subject
 

@@ -197,13 +197,17 @@ def test_subjects_get_the_model_topology(small_factored, ict_npz):
 
 
 def test_subject_positions_along_a_mode(small_factored):
+    """Known scores are recovered from posed subjects (rigid pose removed first)."""
     vm = small_factored[0]
     st = ViewerState()
     st.model = vm
+    r = _rot(1, 25.0) @ _rot(0, -10.0)
     for k in (-2.0, 0.5):
-        st.add_subject(Subject(f"s{k}", vm.shape({"sym": np.array([0, k, 0, 0, 0, 0])}), vm.faces))
+        x = vm.shape({"sym": np.array([0, k, 0, 0, 0, 0]), "asym": np.array([0, 0, 1.5, 0])})
+        st.add_subject(Subject(f"s{k}", x @ r.T + [30.0, -5.0, 12.0], vm.faces))
     pos = dict(st.subject_positions("sym", 1))
-    assert pos["s-2.0"] == pytest.approx(-2.0, abs=1e-3) and pos["s0.5"] == pytest.approx(0.5, abs=1e-3)
+    assert pos["s-2.0"] == pytest.approx(-2.0, abs=0.02) and pos["s0.5"] == pytest.approx(0.5, abs=0.02)
+    assert dict(st.subject_positions("asym", 2))["s0.5"] == pytest.approx(1.5, abs=0.02)
 
 
 # ---------------------------------------------------------------------------- symmetry analysis
@@ -250,3 +254,18 @@ def test_headless_modules_import_neither_qt_nor_vtk():
             "print(bad); sys.exit(1 if bad else 0)")
     r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
     assert r.returncode == 0, f"Qt/VTK imported by headless app modules: {r.stdout} {r.stderr}"
+
+
+def test_removing_subjects_keeps_a_valid_selection(ict_npz, ict_faces):
+    st = ViewerState()
+    for n in "abc":
+        st.add_subject(Subject(n, ict_npz["vertices"].astype(float), ict_faces))
+    seen = []
+    st.events.subjects.connect(lambda _: seen.append(st.subject.name if st.subject else None))
+    st.remove_subject(2)  # the selected one, at the end
+    assert st.subject.name == "b" and seen == ["b"]
+    st.selected = 0
+    st.remove_subject(1)
+    assert st.subject.name == "a"
+    st.remove_subject(0)
+    assert st.selected is None and st.subject is None

@@ -257,3 +257,12 @@ def test_fast_flat_symmetry_ops_match_topology_bit_for_bit(pop, ict_topology, rn
     assert np.array_equal(fs.reduce(flat), ict_topology.reduce(x))
     expected = (x - ict_topology.expand(xs)).reshape(5, -1)
     assert np.array_equal(fs.residual(flat, xs), expected)
+
+
+def test_unfitted_models_have_no_fitted_attributes(ict_topology):
+    m = SymmetryFactoredModel(ict_topology)
+    assert not hasattr(m, "components_") and not hasattr(m, "n_components_")
+    assert not hasattr(PCAModel(), "components_")
+    with pytest.raises(FittingError, match="not fitted"):
+        _ = m.components_
+    assert "n_sym=None" in repr(m)

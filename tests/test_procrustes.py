@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.linalg import expm
 
 from symfactor_core.errors import FittingError, MeshInputError
 from symfactor_core.procrustes import (
@@ -115,7 +116,6 @@ def test_gpa_optimal_against_perturbation(sym_heads, rng):
     shapes = sym_heads[:2] + rng.normal(0, 3.0, size=(2,) + sym_heads.shape[1:])
     ref = sym_heads[2] - sym_heads[2].mean(axis=0)
     res = generalized_procrustes(shapes, reference=ref, max_iter=1)
-    k0 = res.aligned[0]
 
     def cost(r):
         y = (shapes[0] - shapes[0].mean(axis=0)) @ r.T
@@ -125,10 +125,7 @@ def test_gpa_optimal_against_perturbation(sym_heads, rng):
     for axis in np.eye(3):
         for d in (-1e-3, 1e-3):
             kx = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-            from scipy.linalg import expm
-
             assert cost(expm(d * kx) @ res.rotations[0]) > base_cost
-    assert np.isfinite(k0).all()
 
 
 def test_sgpa_recovers_angles_shifts_and_scales(base, rng):
@@ -146,6 +143,8 @@ def test_sgpa_recovers_angles_shifts_and_scales(base, rng):
     assert np.all(res.translations[:, 0] == 0)
     np.testing.assert_allclose(res.aligned[:, :, 0], shapes[:, :, 0], atol=0)  # x untouched
     np.testing.assert_allclose(res.aligned[:, :, 1:].mean(axis=1), 0.0, atol=1e-9)  # eqs. 7-8
+    # the y, z shifts are undone: translations = -R_k t_k, mm
+    np.testing.assert_allclose(res.translations, -np.einsum("kij,kj->ki", res.rotations, t), atol=1e-9)
 
     res = symmetric_procrustes(shapes, scale=True, reference=base)
     assert np.abs(np.degrees(res.angles + theta)).max() < 1e-9
@@ -220,3 +219,36 @@ def test_collapsed_mesh_far_from_origin_is_refused(func, base):
     point = np.broadcast_to(np.array([0.0, 300.0, -200.0]), base.shape)
     with pytest.raises(FittingError, match="mesh 1"):
         func(np.stack([base, point]))
+
+
+def _register(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The rigid transform (Kabsch) of the stack b that best maps b's mean onto a's mean."""
+    res = generalized_procrustes(np.stack([a.mean(axis=0), b.mean(axis=0)]), reference=a.mean(axis=0), max_iter=1)
+    r, t = res.rotations[1], res.translations[1]
+    shift = a.mean(axis=(0, 1)) - (b.mean(axis=(0, 1)) @ r.T + t)
+    return b @ r.T + t + shift
+
+
+@pytest.mark.parametrize("func", [generalized_procrustes, symmetric_procrustes])
+def test_result_does_not_depend_on_the_input_poses(func, ict_npz, ict_topology, rng):
+    """A realistic population (symmetric + antisymmetric modes, 0.2 mm noise): GPA / SGPA of
+    the posed meshes equals GPA / SGPA of the unposed meshes up to one common rigid motion.
+    (The true poses themselves are not recoverable: the identity modes contain rotation-like
+    shape changes, which Procrustes removes.)"""
+    e = ict_npz["identity_mode_asym_energy"]
+    modes = ict_npz["identity_modes"].astype(np.float64)
+    k = 10
+    heads = ict_npz["vertices"] + np.einsum("kj,jnd->knd", rng.normal(size=(k, 100)), modes)
+    heads = heads + rng.normal(0, 0.2, size=heads.shape)
+    if func is generalized_procrustes:
+        rot = random_rotations(k, rng)
+        shift = rng.uniform(-50, 50, size=(k, 1, 3))
+    else:
+        rot = rotation_about_x(np.radians(rng.uniform(-30, 30, size=k)))
+        shift = np.zeros((k, 1, 3))
+        shift[:, 0, 1:] = rng.uniform(-50, 50, size=(k, 2))
+    posed = heads @ rot.transpose(0, 2, 1) + shift
+    a = func(heads, tol=1e-10)
+    b = func(posed, tol=1e-10)
+    assert a.converged and b.converged
+    assert np.abs(_register(a.aligned, b.aligned) - a.aligned).max() < 1e-6  # mm

@@ -24,7 +24,7 @@ from symfactor_core.errors import Cancelled, SymfactorError
 from ..loading import MESH_SUFFIXES, is_model_file, load_subject, load_view_model, save_mesh
 from ..render import SceneRenderer, parse_size, render_scene
 from ..scene import Camera, Scene, build_scene, contour_scene
-from ..state import Subject, ViewerState, ViewModel, analyse_subject
+from ..state import ViewerState, ViewModel, analyse_subject
 from .panels import ComparePanel, EvaluationPanel, ModelPanel, SubjectPanel, SymmetryPanel
 from .workers import Worker, start_worker
 

@@ -82,9 +82,8 @@ def _source(args: argparse.Namespace, bars) -> dict:
 
         meshes = read_inputs([str(path)])
         tpl = resolve_template(meshes[0].vertices.shape[0], args.template, args.pairs, meshes[0])
-        names = [getattr(m, "name", None) or str(i) for i, m in enumerate(meshes)]
         return {"kind": "folder", "meshes": meshes, "topology": tpl.topology, "faces": tpl.faces, "region": None,
-                "region_names": (), "labels": None, "label_names": (), "names": names,
+                "region_names": (), "labels": None, "label_names": (), "names": None,
                 "what": f"{len(meshes)} meshes from {path}"}
     if path.is_file():
         return {"kind": "model", "path": path}
