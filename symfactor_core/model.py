@@ -160,60 +160,11 @@ def _as_meshes(shapes: ArrayLike, n_vertices: int, what: str) -> tuple[NDArray[n
     return x, single
 
 
-class _FlatSymmetry:
-    """Gather-index forms of ``reduce`` / ``expand`` on (K, 3N) flat stacks.
-
-    Bit-identical to :meth:`SymmetricTopology.reduce` of the left-right average and to
-    :meth:`SymmetricTopology.expand`, but several times faster on large stacks: column
-    gathers (``np.take``) on contiguous rows instead of fancy indexing along the vertex axis,
-    and one output allocation.
-    """
-
-    def __init__(self, topo: SymmetricTopology) -> None:
-        m3 = 3 * topo.n_pairs
-        self.m3 = m3
-        self.r = topo.n_reduced
-        xyz = np.arange(3)
-        self.left3 = (3 * topo.left[:, None] + xyz).ravel()
-        self.right3 = (3 * topo.right[:, None] + xyz).ravel()
-        self.mid2 = (3 * topo.midline[:, None] + xyz[1:]).ravel()
-        self.sign = np.tile(np.array([-1.0, 1.0, 1.0]), topo.n_pairs)
-        n3 = 3 * topo.n_vertices
-        g = np.empty(n3, dtype=np.int64)
-        sg = np.ones(n3)
-        g[self.left3] = np.arange(m3)
-        g[self.right3] = np.arange(m3)
-        sg[self.right3] = self.sign
-        g[self.mid2] = m3 + np.arange(2 * topo.n_midline)
-        g[3 * topo.midline] = self.r  # a zero column appended to x_sym
-        sg[3 * topo.midline] = 0.0
-        self.gather, self.gsign = g, sg
-
-    def reduce_average(self, flat: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``reduce(symmetric_part(X))``, (K, R): (x_l + F x_r) / 2 and midline y, z."""
-        out = np.empty((flat.shape[0], self.r))
-        left = out[:, : self.m3]
-        np.take(flat, self.left3, axis=1, out=left)
-        right = np.take(flat, self.right3, axis=1)
-        right *= self.sign
-        left += right
-        left *= 0.5
-        del right
-        np.take(flat, self.mid2, axis=1, out=out[:, self.m3:])
-        return out
-
-    def reduce(self, flat: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``reduce(X)``, (K, R): left x, y, z and midline y, z."""
-        return np.concatenate([np.take(flat, self.left3, axis=1), np.take(flat, self.mid2, axis=1)], axis=1)
-
-    def residual(self, flat: NDArray[np.float64], xs: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``X - T x_sym`` as (K, 3N), one allocation."""
-        ext = np.concatenate([xs, np.zeros((xs.shape[0], 1))], axis=1)
-        out = np.take(ext, self.gather, axis=1)
-        del ext
-        out *= -self.gsign
-        out += flat
-        return out
+def _residual(topo: SymmetricTopology, flat: NDArray[np.float64], xs: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``X - T x_sym`` (eq. 10) as (K, 3N), with one allocation."""
+    out = topo.expand(xs).reshape(flat.shape)
+    np.subtract(flat, out, out=out)
+    return out
 
 
 def _scores(b: ArrayLike | None, k: int, what: str) -> NDArray[np.float64]:
@@ -468,11 +419,9 @@ class SymmetryFactoredModel(_Fitted):
         x = _check_stack(shapes, topo.n_vertices)
         k, n, _ = x.shape
         f = _check_faces(faces, n)
-        fs = _FlatSymmetry(topo)
         if symmetrised is None:
-            # reduce(symmetric_part(x)) without forming the full symmetric meshes:
-            # left entries (x_l + F x_r) / 2, midline y, z as they are = T^T x / diag(T^T T)
-            xs = fs.reduce_average(x.reshape(k, 3 * n))
+            # reduce(symmetric_part(x)) without forming the full symmetric meshes
+            xs = topo.reduce_symmetric(x)
         else:
             sym = _check_stack(symmetrised, n, "the symmetrised meshes")
             if sym.shape != x.shape:
@@ -486,14 +435,14 @@ class SymmetryFactoredModel(_Fitted):
                     f"symmetrised mesh {i} is not symmetric about x = 0 (off by {dev[i]:.3g} mm); "
                     "pass the output of the symmetriser, aligned to x = 0"
                 )
-            xs = fs.reduce(sym.reshape(k, 3 * n))
+            xs = topo.reduce(sym)
             del sym
         flat = x.reshape(k, 3 * n)
         sq = float(np.einsum("ij,ij->", flat, flat))
         col_sum = flat.sum(axis=0)
         energy = max(sq - float(col_sum @ col_sum) / k, 0.0)
         mean_sym, comps_sym, w_sym, _ = gram_pca(xs, center=True, n_components=self.n_sym, energy_ref=energy)
-        d_asym = fs.residual(flat, xs)
+        d_asym = _residual(topo, flat, xs)
         _, comps_asym, w_asym, _ = gram_pca(d_asym, center=False, n_components=self.n_asym, energy_ref=energy)
         del d_asym
         mean_full = topo.expand(mean_sym).reshape(3 * n)
@@ -571,11 +520,10 @@ class SymmetryFactoredModel(_Fitted):
             sym, _ = _as_meshes(symmetrised, self.n_vertices_, "the symmetrised mesh")
             if sym.shape != x.shape:
                 raise MeshInputError("shapes and symmetrised must have the same shape")
-        fs = _FlatSymmetry(topo)
         flat = x.reshape(x.shape[0], -1)
-        xs = fs.reduce(sym.reshape(flat.shape)) if symmetrised is not None else fs.reduce_average(flat)
+        xs = topo.reduce(sym) if symmetrised is not None else topo.reduce_symmetric(x)
         b_sym = (xs - self.mean_sym_) @ self.components_sym_.T
-        d = fs.residual(flat, xs)
+        d = _residual(topo, flat, xs)
         b = np.concatenate([b_sym, d @ self.components_asym_.T], axis=1)
         return b[0] if single else b
 

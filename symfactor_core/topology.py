@@ -20,6 +20,7 @@ and a flat vector of a mesh is ``vec(X) = [x1, y1, z1, x2, ...]`` (vertex-interl
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -240,6 +241,54 @@ class SymmetricTopology:
 
     __hash__ = None  # type: ignore[assignment]
 
+    # ------------------------------------------------------------------ flat index tables
+    # The operators below gather columns of (..., 3N) flat stacks with np.take, which is
+    # several times faster on a paper-scale stack (1212 x 33,744) than fancy indexing along
+    # the vertex axis of (..., N, 3).
+    @cached_property
+    def _left3(self) -> NDArray[np.int64]:
+        return (3 * self.left[:, None] + np.arange(3)).ravel()
+
+    @cached_property
+    def _right3(self) -> NDArray[np.int64]:
+        return (3 * self.right[:, None] + np.arange(3)).ravel()
+
+    @cached_property
+    def _mid2(self) -> NDArray[np.int64]:
+        return (3 * self.midline[:, None] + np.arange(1, 3)).ravel()
+
+    @cached_property
+    def _mirror3(self) -> NDArray[np.int64]:
+        return (3 * self.mirror[:, None] + np.arange(3)).ravel()
+
+    @cached_property
+    def _sign3(self) -> NDArray[np.float64]:
+        return np.tile(REFLECT, self.n_vertices)
+
+    @cached_property
+    def _gather(self) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+        """Index into ``[x_sym, 0]`` and sign of each entry of ``vec(T x_sym)``."""
+        m3 = 3 * self.n_pairs
+        g = np.empty(3 * self.n_vertices, dtype=np.int64)
+        sign = np.ones(3 * self.n_vertices)
+        g[self._left3] = np.arange(m3)
+        g[self._right3] = np.arange(m3)
+        sign[self._right3] = np.tile(REFLECT, self.n_pairs)
+        g[self._mid2] = m3 + np.arange(2 * self.n_midline)
+        g[3 * self.midline] = self.n_reduced  # the appended zero
+        sign[3 * self.midline] = 0.0
+        return g, sign
+
+    def _flat(self, vertices: ArrayLike) -> tuple[NDArray[np.float64], tuple[int, ...]]:
+        v = np.asarray(vertices, dtype=float)
+        if v.ndim < 2 or v.shape[-2:] != (self.n_vertices, 3):
+            raise MeshInputError(
+                f"vertex array of shape {v.shape} does not match the topology's "
+                f"{self.n_vertices} vertices; (..., {self.n_vertices}, 3) is needed"
+            )
+        lead = v.shape[:-2]
+        return v.reshape(*lead, 3 * self.n_vertices), lead
+
     # ------------------------------------------------------------------ checks
     def check_vertices(self, vertices: ArrayLike, what: str = "mesh") -> NDArray[np.float64]:
         """Return ``vertices`` as a float array of shape (..., N, 3), or raise.
@@ -282,8 +331,10 @@ class SymmetricTopology:
             The mesh reflected about x = 0 and relabelled, so that it is in correspondence
             with the input. A mesh is symmetric iff ``reflect(X) == X``.
         """
-        v = np.asarray(vertices)
-        return v[..., self.mirror, :] * REFLECT
+        flat, lead = self._flat(vertices)
+        out = np.take(flat, self._mirror3, axis=-1)
+        out *= self._sign3
+        return out.reshape(*lead, self.n_vertices, 3)
 
     def symmetric_part(self, vertices: ArrayLike) -> NDArray[np.float64]:
         """Left-right average ``(X + X*) / 2``, (..., N, 3): Euclidean symmetrisation."""
@@ -300,18 +351,34 @@ class SymmetricTopology:
         """Reduced representation ``x_sym`` of a mesh, (..., 3M + 2S).
 
         For a symmetric mesh this is lossless (``expand(reduce(X)) == X``). For any other mesh
-        it is the selection of §4 (left vertices, midline y, z); use
-        ``reduce(symmetric_part(X))`` for the reduced form of its Euclidean symmetrisation.
+        it is the selection of §4 (left vertices, midline y, z); use :meth:`reduce_symmetric`
+        for the reduced form of its Euclidean symmetrisation.
 
         Parameters
         ----------
         vertices : (..., N, 3) float, mm
         """
-        v = np.asarray(vertices, dtype=float)
-        lead = v.shape[:-2]
-        left = v[..., self.left, :].reshape(*lead, 3 * self.n_pairs)
-        mid = v[..., self.midline, 1:].reshape(*lead, 2 * self.n_midline)
-        return np.concatenate([left, mid], axis=-1)
+        flat, _ = self._flat(vertices)
+        return np.concatenate([np.take(flat, self._left3, axis=-1), np.take(flat, self._mid2, axis=-1)], axis=-1)
+
+    def reduce_symmetric(self, vertices: ArrayLike) -> NDArray[np.float64]:
+        """``reduce(symmetric_part(X))`` in one pass, (..., 3M + 2S).
+
+        The left entries are ``(v_l + F v_r) / 2``; the midline entries are y, z (the
+        midline x of the symmetric part is 0).
+        """
+        flat, lead = self._flat(vertices)
+        m3 = 3 * self.n_pairs
+        out = np.empty((*lead, self.n_reduced))
+        left = out[..., :m3]
+        np.take(flat, self._left3, axis=-1, out=left)
+        right = np.take(flat, self._right3, axis=-1)
+        right *= self._sign3[: m3]
+        left += right
+        left *= 0.5
+        del right
+        np.take(flat, self._mid2, axis=-1, out=out[..., m3:])
+        return out
 
     def expand(self, x_sym: ArrayLike) -> NDArray[np.float64]:
         """Full symmetric mesh ``T x_sym`` (eq. 1) as (..., N, 3).
@@ -326,28 +393,29 @@ class SymmetricTopology:
                 f"reduced vector has length {xs.shape[-1]}, expected 3M + 2S = {self.n_reduced}"
             )
         lead = xs.shape[:-1]
-        m3 = 3 * self.n_pairs
-        left = xs[..., :m3].reshape(*lead, self.n_pairs, 3)
-        mid = xs[..., m3:].reshape(*lead, self.n_midline, 2)
-        out = np.empty((*lead, self.n_vertices, 3))
-        out[..., self.left, :] = left
-        out[..., self.right, :] = left * REFLECT
-        out[..., self.midline, 0] = 0.0
-        out[..., self.midline, 1:] = mid
-        return out
+        gather, sign = self._gather
+        ext = np.concatenate([xs, np.zeros((*lead, 1))], axis=-1)
+        out = np.take(ext, gather, axis=-1)
+        out *= sign
+        out[..., 3 * self.midline] = 0.0  # exact zeros (no -0.0)
+        return out.reshape(*lead, self.n_vertices, 3)
 
     def expand_adjoint(self, vertices: ArrayLike) -> NDArray[np.float64]:
         """``T^T vec(X)``, (..., 3M + 2S): the adjoint of :meth:`expand`.
 
         ``expand_adjoint(X) . x_sym == vec(X) . vec(expand(x_sym))`` for all X, x_sym.
         """
-        v = np.asarray(vertices, dtype=float)
-        lead = v.shape[:-2]
-        left = v[..., self.left, :] + v[..., self.right, :] * REFLECT
-        mid = v[..., self.midline, 1:]
-        return np.concatenate(
-            [left.reshape(*lead, 3 * self.n_pairs), mid.reshape(*lead, 2 * self.n_midline)], axis=-1
-        )
+        flat, lead = self._flat(vertices)
+        m3 = 3 * self.n_pairs
+        out = np.empty((*lead, self.n_reduced))
+        left = out[..., :m3]
+        np.take(flat, self._left3, axis=-1, out=left)
+        right = np.take(flat, self._right3, axis=-1)
+        right *= self._sign3[: m3]
+        left += right
+        del right
+        np.take(flat, self._mid2, axis=-1, out=out[..., m3:])
+        return out
 
     def reduced_weights(self) -> NDArray[np.float64]:
         """(3M + 2S,) diagonal of ``T^T T``: 2 for left entries, 1 for midline y, z.

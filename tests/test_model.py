@@ -246,19 +246,6 @@ def test_mode_caps_and_no_input_mutation(pop, ict_topology):
         SymmetryFactoredModel(ict_topology, n_sym=-1).fit(x)
 
 
-def test_fast_flat_symmetry_ops_match_topology_bit_for_bit(pop, ict_topology, rng):
-    from symfactor_core.model import _FlatSymmetry
-
-    x = pop[0][:5] + pop[1][:5] + rng.normal(0, 1.0, size=pop[0][:5].shape)
-    flat = x.reshape(5, -1)
-    fs = _FlatSymmetry(ict_topology)
-    xs = fs.reduce_average(flat)
-    assert np.array_equal(xs, ict_topology.reduce(ict_topology.symmetric_part(x)))
-    assert np.array_equal(fs.reduce(flat), ict_topology.reduce(x))
-    expected = (x - ict_topology.expand(xs)).reshape(5, -1)
-    assert np.array_equal(fs.residual(flat, xs), expected)
-
-
 def test_unfitted_models_have_no_fitted_attributes(ict_topology):
     m = SymmetryFactoredModel(ict_topology)
     assert not hasattr(m, "components_") and not hasattr(m, "n_components_")

@@ -126,3 +126,10 @@ def test_check_vertices_errors(ict_topology):
 
 def test_serialisation_round_trip(ict_topology):
     assert SymmetricTopology.from_arrays(ict_topology.to_arrays()) == ict_topology
+
+
+def test_one_pass_reduce_symmetric_is_bit_identical(ict_topology, rng):
+    t = ict_topology
+    x = rng.normal(0, 50.0, size=(3, t.n_vertices, 3))
+    assert np.array_equal(t.reduce_symmetric(x), t.reduce(t.symmetric_part(x)))
+    assert np.array_equal(t.reduce_symmetric(x[0]), t.reduce(t.symmetric_part(x[0])))
