@@ -4,7 +4,8 @@ For each generated subject a raw scan is made (symfactor_core.scans.make_raw_sca
 ~100k vertices, 0.1 mm noise, 3 holes, pose up to 30 degrees / 50 mm), the shipped symmetric
 template (11,248 vertices) is morphed onto it, and the per-vertex correspondence error against
 the known subject (mm), the surface distance to the scan (mm) and the wall time are printed.
-Methods: ours with and without the symmetry-aware option, with landmarks and without, and
+Methods: ours with and without the symmetry-aware option, with landmarks (default weights
+5,2,0.5,0,... and stronger early weights 20,10,2,0,...) and without, and
 trimesh.registration.nricp_amberg (from the same landmark similarity initialisation, its
 default steps) on the first ``--trimesh`` scans.
 
@@ -77,6 +78,9 @@ def main(argv=None) -> int:
             ("ours, symmetric, landmarks", dict(template_landmarks=head.landmarks, scan_landmarks=scan.landmarks)),
             ("ours, plain, landmarks", dict(template_landmarks=head.landmarks, scan_landmarks=scan.landmarks,
                                             symmetric=False)),
+            ("ours, symmetric, landmarks 20,10,2", dict(template_landmarks=head.landmarks,
+                                                       scan_landmarks=scan.landmarks,
+                                                       landmark_weights=(20, 10, 2, 0, 0, 0, 0, 0))),
             ("ours, symmetric, no landmarks", dict()),
         ]
         for name, kw in runs:
@@ -84,12 +88,12 @@ def main(argv=None) -> int:
             res = morph_template(template, head.faces, head.topology, scan.vertices, scan.faces, **kw)
             m = metrics(res.vertices, scan, head, time.perf_counter() - t0)
             rows.append((k, name, m))
-            print(f"  {name:32s} " + "  ".join(f"{a} {v:.3f}" for a, v in m.items()), flush=True)
+            print(f"  {name:36s} " + "  ".join(f"{a} {v:.3f}" for a, v in m.items()), flush=True)
         if k < args.trimesh:
             x, secs = run_trimesh(template, head, scan, scan.landmarks)
             m = metrics(x, scan, head, secs)
             rows.append((k, "trimesh nricp_amberg, landmarks", m))
-            print(f"  {'trimesh nricp_amberg, landmarks':32s} " + "  ".join(f"{a} {v:.3f}" for a, v in m.items()),
+            print(f"  {'trimesh nricp_amberg, landmarks':36s} " + "  ".join(f"{a} {v:.3f}" for a, v in m.items()),
                   flush=True)
 
     print("\nmedian over scans (mm, s):")

@@ -37,6 +37,10 @@ PAPER_TABLE1 = {"PCA": (0.733, 0.735, 0.731), "Sym": (0.737, 0.741, 0.736), "Asy
 GRID = (1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 12, 15, 20, 25, 30, 40, 50, 60, 70, 80, 90, 100)
 
 
+#: Component count of the second, low-count fitting and completion run.
+LOW = 20
+
+
 class Bars:
     """tqdm bars per stage (stderr)."""
 
@@ -94,6 +98,10 @@ def main() -> int:
     metrics, arrays = evaluate_result(res, settings, region=head.region, region_names=head.region_names,
                                       progress=bars, experiments=["spectra", "generalisation", "specificity",
                                                                   "fitting", "completion", "asymmetry"])
+    # the same fitting and completion with few components (the paper's sizes leave no error to compare)
+    m_low, _ = evaluate_result(res, EvaluationSettings(fit_components=LOW, seed=a.seed), experiments=["fitting", "completion"])
+    metrics["fitting_low"], metrics["completion_low"] = m_low["fitting"], m_low["completion"]
+    metrics["split_low"] = m_low["split"]
     times["ict evaluation"] = time.perf_counter() - t0
     metrics["source"] = {"description": f"{K} subjects from generate_ict_population(seed={a.seed}), random pose"}
     write_report(figdir, metrics, arrays, title="Reproduction: ict_head population",
@@ -186,9 +194,8 @@ def main() -> int:
         "" if ok5 else
         "Giving half of the components to an asymmetric model that holds only a few per cent of the variance "
         "cannot capture as much variance as the same number of PCA components, which are by construction the "
-        "most compact linear basis of the data. The paper's finding would need the asymmetric eigenvalues to "
-        "be comparable to the symmetric ones, which is not the case in our data (nor, by the paper's Fig. 4, "
-        "in theirs)."))
+        "most compact linear basis of the data. The paper's finding would need asymmetric eigenvalues comparable to the "
+        "symmetric ones at the same rank, which is not the case in our data."))
     w("")
     w("![Compactness](reproduction/compactness.png)")
     w("")
@@ -228,9 +235,11 @@ def main() -> int:
     w(f"SGPA + PCA lower than GPA + PCA at m = {sg_better or 'none'}; the largest difference is "
       f"{max(diff_sg):.4f} mm: the second claim {verdict(len(sg_better) == len(ms))}" + (
           "." if len(sg_better) == len(ms) else
-          ". Our subjects differ only by a rigid pose from an exact shape model, which GPA and SGPA both remove "
-          "(SGPA by the symmetry plane, then rotation about x); neither leaves a pose residual for the other "
-          "to improve on, so the two are within a few micrometres."))
+          f". The two stay within {max(diff_sg):.3f} mm. GPA minimises exactly the squared distances that PCA "
+          "then models; SGPA fixes three of the six rigid degrees of freedom by each subject's own symmetry "
+          "plane, which the subject's asymmetry tilts slightly, so it leaves a little more pose variation for "
+          "PCA to model. Our subjects differ from an exact shape model only by a rigid pose, so there is no "
+          "scanning noise or non-rigid misalignment for SGPA's constraint to protect against."))
     w("")
     w("![Generalisation](reproduction/generalisation.png)")
     w("")
@@ -265,10 +274,21 @@ def main() -> int:
           f"{verdict(fit['symmetry_factored']['mean_mm'] < fit['gpa_pca']['mean_mm'])} in shape.")
     else:
         w("The symmetry-factored curve is never above GPA + PCA at the larger errors: the claim "
-          f"{verdict(False)}. With 200 components the PCA models span the whole 100-dimensional population, "
-          "so they fit held-out subjects (up to the alignment residual) exactly, while 100 symmetric modes "
-          "also suffice for the 75 symmetric directions; both are near zero and the comparison is decided by "
-          "rounding-level differences.")
+          f"{verdict(False)} at this size. With 200 components the PCA models span the whole "
+          "100-dimensional population and fit held-out subjects up to the alignment residual; 100 symmetric "
+          "modes also span its 75 symmetric directions, so all errors are a few hundredths of a millimetre "
+          "and what is left is the alignment residual, which 200 free modes absorb slightly better than "
+          "100 + 100 constrained ones.")
+    fl, sl = metrics["fitting_low"], metrics["split_low"]
+    cross_l = fl.get("crossing_mm_sf_vs_gpa_pca")
+    ok3 = fl["symmetry_factored"]["mean_mm"] < fl["gpa_pca"]["mean_mm"]
+    w("")
+    w(f"With few components ({sl['pca_components']} PCA against {sl['sym_components']} + {sl['asym_components']}, "
+      "same split), where the models cannot span the population: mean per-vertex error GPA + PCA "
+      f"{fl['gpa_pca']['mean_mm']:.3f}, SGPA + PCA {fl['sgpa_pca']['mean_mm']:.3f}, symmetry-factored "
+      f"{fl['symmetry_factored']['mean_mm']:.3f} mm"
+      + (f"; the symmetry-factored curve is above GPA + PCA for errors above {cross_l:.3f} mm" if cross_l is not None else "")
+      + f". Here the claim {verdict(ok3)} (a joint least-squares fit of all components, eq. 12).")
     w("")
     w("![Fitting CDF](reproduction/fitting_cdf.png)")
     w("")
@@ -293,6 +313,12 @@ def main() -> int:
         "same displacements), so step (i) of the two-step fit lets the symmetric modes absorb part of the "
         "subject's asymmetry, which step (ii) cannot take back; a joint least-squares PCA fit has no such "
         "bias when, as here, the population is low-dimensional and every subject lies in the model's span."))
+    w("")
+    cl_ = metrics["completion_low"]
+    w(f"With {metrics['split_low']['pca_components']} PCA components against "
+      f"{metrics['split_low']['sym_components']} + {metrics['split_low']['asym_components']}: mirroring "
+      f"{cl_['mirroring']['mean_mm']:.3f}, SGPA + PCA {cl_['sgpa_pca']['mean_mm']:.3f}, two-step "
+      f"symmetry-factored {cl_['symmetry_factored']['mean_mm']:.3f} mm.")
     w("")
     w("![Completion CDF](reproduction/completion_cdf.png)")
     w("")
@@ -339,10 +365,21 @@ def main() -> int:
     w("")
     w(f"Whole-head asymmetry index (mean distance to the symmetrised mesh) over the population: "
       f"{asy_['population_whole_mean_mm']['mean']:.3f} ± {asy_['population_whole_mean_mm']['sd']:.3f} mm. "
-      f"Directional asymmetry carries {100 * da['directional_share_of_asymmetry']:.2f} % of the asymmetric sum "
-      f"of squares (the generator draws asymmetry weights with zero mean, so DA should be near zero: the "
-      f"Procrustes ANOVA gives F = {an['side']['F']:.3f} for side, p = {an['side']['p']:.3g}), and individual "
-      f"variation is large (F = {an['individual']['F']:.1f}).")
+      f"Directional asymmetry (object symmetry, Morpho's definitions) carries "
+      f"{100 * da['directional_share_of_asymmetry']:.2f} % of the asymmetric sum of squares, "
+      f"{da['directional_vertex_mean_mm']:.3f} mm per vertex on average against "
+      f"{da['fluctuating_vertex_rms_mean_mm']:.3f} mm of fluctuating asymmetry. The generator draws the "
+      "asymmetric weights with zero mean and the template is symmetric (0.00006 mm), so the true DA is zero "
+      "and what we see is the sampling mean of the subjects' asymmetry. The Procrustes ANOVA gives "
+      f"F = {an['side']['F']:.3f} for side with a nominal p = {an['side']['p']:.3g}, and F = "
+      f"{an['individual']['F']:.1f} for individual. Read the side test with care: its degrees of freedom "
+      f"({an['side']['df']} and {an['individual x side']['df']}) count every vertex coordinate as varying "
+      "independently, but the asymmetry of this population lives in about 26 directions; the sampling spread "
+      "of F around 1 is then about sqrt(2/26) = 0.28, so " + (
+          f"F = {an['side']['F']:.2f} is ordinary noise even though the nominal p-value is tiny"
+          if abs(an['side']['F'] - 1) < 3 * 0.28 else
+          f"F = {an['side']['F']:.2f} does point to a real DA") + ". The same caveat applies to dense meshes of real heads, whose neighbouring vertices "
+      "move together.")
     w("")
     w("![Asymmetry map](reproduction/asymmetry_map.png)")
     w("")

@@ -7,8 +7,8 @@ Two steps of the pipeline's stage (i):
   neighbours within a tolerance), and, where the pairing is not complete, keep the left half,
   mirror it and weld the midline.
 * :func:`morph_template` puts such a template onto a raw scan of any topology and resolution:
-  a similarity initialisation (Umeyama on landmarks, or principal axes and a short ICP without
-  them), then optimal-step non-rigid ICP (Amberg et al. 2007) with a stiffness schedule, a
+  a similarity initialisation (Umeyama on landmarks refined by a short ICP that keeps them,
+  or area-weighted principal axes and a short ICP without them), then optimal-step non-rigid ICP (Amberg et al. 2007) with a stiffness schedule, a
   landmark term, and rejection of matches on the scan boundary and by normal disagreement.
 
 The non-rigid step solves for one translation ``d_i`` per template vertex,
@@ -30,7 +30,10 @@ antisymmetric parts with respect to the template's topology (``d = d_s + d_a``,
 the plane (the drift of the paper's Fig. 2), gets ``asym_stiffness`` times the stiffness and
 a small ridge penalty, so symmetric partners stay mirror-consistent while real asymmetry is
 still fitted. The matrix then differs for x (where the reflection flips the sign) and for
-y, z, so two factorisations are kept.
+y, z. Both are block-diagonal in the reduced symmetric / antisymmetric basis (pairs
+``(e_l +- e_r)/sqrt 2``, midline vertices) when the weights are mirror-symmetric, so each step
+factorises the four half-size blocks once with left-right averaged weights and conjugate
+gradients on the true system absorb the one-sided rejections (holes on one side).
 
 Never imports Qt, VTK or pyvista.
 """
@@ -890,6 +893,14 @@ def morph_template(
             raise TopologyError(
                 f"the topology is for {topology.n_vertices} vertices but the template has {nt}"
             )
+        asym = float(np.max(np.linalg.norm(topology.reflect(tv) - tv, axis=1)))
+        size = float(np.linalg.norm(tv.max(axis=0) - tv.min(axis=0)))
+        if asym > 0.01 * size:
+            raise TopologyError(
+                f"symmetric morphing needs a template symmetric about x = 0, but partners are up "
+                f"to {asym:.1f} mm from mirror images; build it with make_symmetric_template "
+                "(or align it to its symmetry plane and symmetrise it), or pass symmetric=False"
+            )
 
     lm_t = lm_s = None
     if template_landmarks is not None or scan_landmarks is not None:
@@ -914,9 +925,14 @@ def morph_template(
     _emit(progress, 0.0, "initialising")
     scan = _SurfaceQuery(sv, sf)
     if lm_t is not None and len(lm_t) >= 3:
-        # the landmark similarity alone: refining it by a rigid ICP was measured to make the
-        # final correspondence worse (median 1.13 -> 1.24 mm on an ict_head scan)
+        # the landmark similarity, refined by a similarity ICP that keeps the landmarks as
+        # weighted pairs (on four ict_head scans: medians equal, p95 lower on three)
         s, r, t = similarity_from_points(tv[lm_t], lm_s)
+        sub = np.linspace(0, nt - 1, min(nt, 4000)).astype(int)
+        s, r, t, _ = _icp_similarity(
+            tv[sub], _vertex_normals(tv, tf)[sub], scan, s, r, t, 10,
+            fixed=(tv[lm_t], lm_s, 0.05 * len(sub) / len(lm_t)),
+        )
         init = "landmarks"
     else:
         s, r, t = _axes_initialisation(tv, tf, scan)
@@ -976,7 +992,7 @@ def morph_template(
             if change < eps:
                 break
         done += max_iter - n_it
-        dist = np.linalg.norm(u - (x if n_it == 0 else x), axis=1) * diag * s
+        dist = np.linalg.norm(u - x, axis=1) * diag * s
         report_iters.append(n_it)
         report_res.append(float(np.median(dist[w])) if w.any() else float("nan"))
         report_rej.append({"boundary": int(on_b.sum()), "normal": int((bad_n & ~on_b).sum())})

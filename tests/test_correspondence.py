@@ -230,6 +230,9 @@ def test_morph_bad_input_gives_our_errors(head, template, scan):
         morph_template(*args, np.full(68, 10**6), scan.landmarks)
     with pytest.raises(TopologyError, match="topology"):
         morph_template(template, head.faces, None, scan.vertices, scan.faces)
+    with pytest.raises(TopologyError, match="symmetric about x = 0"):  # a posed template
+        morph_template(template @ random_rotation(np.random.default_rng(3), 20.0).T + 30.0,
+                       head.faces, head.topology, scan.vertices, scan.faces)
     bad = scan.vertices.copy()
     bad[5, 1] = np.nan
     with pytest.raises(MeshInputError, match="scan.*NaN"):
