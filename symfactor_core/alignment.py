@@ -37,6 +37,7 @@ from .errors import MeshInputError
 from .topology import SymmetricTopology
 
 __all__ = [
+    "align_many",
     "SymmetryPlane",
     "RigidTransform",
     "fit_symmetry_plane",
@@ -195,19 +196,7 @@ class RigidTransform:
 
 
 def _midpoints(vertices: ArrayLike, topology: SymmetricTopology) -> NDArray[np.float64]:
-    v = topology.check_vertices(vertices, "mesh")
-    if v.ndim != 2:
-        raise MeshInputError(f"mesh has vertex array of shape {v.shape}; expected one (N, 3) mesh")
-    v = v.astype(np.float64, copy=False)
-    if topology.n_vertices < 3:
-        raise MeshInputError(
-            f"mesh has {topology.n_vertices} vertices; a symmetry plane needs at least 3"
-        )
-    if topology.n_pairs == 0:
-        raise MeshInputError(
-            "mesh has no symmetric vertex pairs (every vertex is on the midline), so the side "
-            "of the subject's left is undefined; check the pairs file"
-        )
+    v = _single(vertices, topology)
     return 0.5 * (v + v[topology.mirror])
 
 
@@ -256,41 +245,73 @@ def fit_symmetry_plane(
     >>> np.round(p.normal, 12) + 0.0, round(p.offset, 12)
     (array([1., 0., 0.]), 5.0)
     """
+    return _fit_planes(_single(vertices, topology)[None], topology, method, what="mesh")[0]
+
+
+def _single(vertices: ArrayLike, topology: SymmetricTopology) -> NDArray[np.float64]:
+    v = topology.check_vertices(vertices, "mesh")
+    if v.ndim != 2:
+        raise MeshInputError(f"mesh has vertex array of shape {v.shape}; expected one (N, 3) mesh")
+    return v.astype(np.float64, copy=False)
+
+
+def _fit_planes(
+    stack: NDArray[np.float64], topology: SymmetricTopology, method: str, what: str = "mesh"
+) -> list[SymmetryPlane]:
+    """Closed-form planes of a (K, N, 3) stack, vectorised over K (see fit_symmetry_plane)."""
     if method not in ("midpoints", "eq3"):
         raise MeshInputError(f"plane fitting method '{method}' is unknown; use 'midpoints' or 'eq3'")
-    mid = _midpoints(vertices, topology)
-    v = np.asarray(vertices, dtype=float)
-    centroid = mid.mean(axis=0)
-    c = mid - centroid
-    cov = c.T @ c / mid.shape[0]
+    if topology.n_vertices < 3:
+        raise MeshInputError(
+            f"{what} has {topology.n_vertices} vertices; a symmetry plane needs at least 3"
+        )
+    if topology.n_pairs == 0:
+        raise MeshInputError(
+            f"{what} has no symmetric vertex pairs (every vertex is on the midline), so the side "
+            "of the subject's left is undefined; check the pairs file"
+        )
+    k, n, _ = stack.shape
+    name = (lambda i: what) if k == 1 else (lambda i: f"{what} {i}")
+    # midpoints m_i = (v_i + v_sym(i)) / 2 of all vertices (every pair counted twice)
+    mid = stack + stack[:, topology.mirror]
+    mid *= 0.5
+    centroid = mid.mean(axis=1)
+    mid -= centroid[:, None]
+    cov = np.einsum("kni,knj->kij", mid, mid) / n
+    del mid
     evals, evecs = np.linalg.eigh(cov)  # ascending
-    scale = max(evals[2], np.finfo(float).tiny)
-    if evals[1] <= 1e-12 * scale or evals[2] <= 0:
+    scale = np.maximum(evals[:, 2], np.finfo(float).tiny)
+    bad = (evals[:, 1] <= 1e-12 * scale) | (evals[:, 2] <= 0)
+    if np.any(bad):
         raise MeshInputError(
-            "the midpoints of the vertex pairs lie on a line or a point, so the symmetry plane "
-            "is undefined; the mesh is degenerate or the pairs file does not match the mesh"
-        )
-    across = v[topology.left] - v[topology.right]  # left minus right partner
-    if method == "eq3":
-        # every pair contributes d and -d (both orders of i, sym(i)): 2 sum over pairs
-        cd = 2.0 * (across.T @ across) / mid.shape[0]
-        evals, evecs = np.linalg.eigh(4.0 * cov - cd)
-    normal = evecs[:, 0]
-    span = np.sqrt(np.mean(np.sum(across**2, axis=1)))
-    if not span > 1e-9 * np.sqrt(scale):
-        raise MeshInputError(
-            "every vertex coincides with its symmetric partner, so the symmetry plane is "
-            "undefined; the pairs file does not match the mesh"
-        )
-    side = float(np.sum(across @ normal))
-    if side < 0:
-        normal = -normal
-    elif side == 0:
-        raise MeshInputError(
-            "the left and right vertices are not separated by the fitted plane; the pairs file "
+            f"{name(int(np.argmax(bad)))}: the midpoints of the vertex pairs lie on a line or a "
+            "point, so the symmetry plane is undefined; the mesh is degenerate or the pairs file "
             "does not match the mesh"
         )
-    return SymmetryPlane(normal=normal, offset=float(normal @ centroid), point=centroid)
+    across = stack[:, topology.left] - stack[:, topology.right]  # left minus right partner
+    if method == "eq3":
+        # every pair contributes d and -d (both orders of i, sym(i)): 2 sum over pairs
+        cd = 2.0 * np.einsum("kpi,kpj->kij", across, across) / n
+        evals, evecs = np.linalg.eigh(4.0 * cov - cd)
+    normal = evecs[:, :, 0]
+    span = np.sqrt(np.mean(np.sum(across**2, axis=2), axis=1))
+    flat = ~(span > 1e-9 * np.sqrt(scale))
+    if np.any(flat):
+        raise MeshInputError(
+            f"{name(int(np.argmax(flat)))}: every vertex coincides with its symmetric partner, so "
+            "the symmetry plane is undefined; the pairs file does not match the mesh"
+        )
+    side = np.einsum("ki,ki->k", across.sum(axis=1), normal)
+    if np.any(side == 0):
+        raise MeshInputError(
+            f"{name(int(np.argmax(side == 0)))}: the left and right vertices are not separated by "
+            "the fitted plane; the pairs file does not match the mesh"
+        )
+    normal = normal * np.sign(side)[:, None]
+    return [
+        SymmetryPlane(normal=normal[i], offset=float(normal[i] @ centroid[i]), point=centroid[i])
+        for i in range(k)
+    ]
 
 
 def rotation_between(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
@@ -407,3 +428,39 @@ def align_to_symmetry_plane(
     transform = plane_to_x0_transform(plane, up=up)
     aligned = transform.apply(np.asarray(vertices, dtype=float))
     return aligned, plane, transform
+
+
+def align_many(
+    stack: ArrayLike,
+    topology: SymmetricTopology,
+    method: str = "midpoints",
+) -> tuple[NDArray[np.float64], list[SymmetryPlane], list[RigidTransform]]:
+    """:func:`align_to_symmetry_plane` of every mesh of a stack, vectorised.
+
+    Parameters
+    ----------
+    stack : (K, N, 3) float
+        Meshes in any pose, mm. Not modified.
+    topology : SymmetricTopology
+    method : {"midpoints", "eq3"}
+
+    Returns
+    -------
+    aligned : (K, N, 3) float64
+        Each mesh with its symmetry plane at x = 0 (least-angle rotation of its normal).
+    planes : list of SymmetryPlane
+        In each input's frame.
+    transforms : list of RigidTransform
+        Input-to-aligned, per mesh.
+    """
+    x = topology.check_vertices(stack, "meshes")
+    if x.ndim != 3:
+        raise MeshInputError(f"expected a stack of meshes (K, N, 3), got shape {x.shape}")
+    x = x.astype(np.float64, copy=False)
+    planes = _fit_planes(x, topology, method, what="mesh")
+    transforms = [plane_to_x0_transform(p) for p in planes]
+    rot = np.stack([t.rotation for t in transforms])
+    trans = np.stack([t.translation for t in transforms])
+    aligned = np.matmul(x, rot.transpose(0, 2, 1))
+    aligned += trans[:, None, :]
+    return aligned, planes, transforms

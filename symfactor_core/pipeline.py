@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .alignment import RigidTransform, SymmetryPlane, align_to_symmetry_plane
+from .alignment import RigidTransform, SymmetryPlane, align_many
 from .errors import Cancelled, FittingError, MeshInputError
 from .model import PCAModel, SymmetryFactoredModel
 from .procrustes import ProcrustesResult, generalized_procrustes, symmetric_procrustes
@@ -40,6 +40,9 @@ __all__ = ["PipelineConfig", "PipelineResult", "build_model", "SYMMETRISATION_ME
 
 #: Accepted values of ``symmetrisation``.
 SYMMETRISATION_METHODS = ("euclidean", "laplacian", "regularised")
+
+#: Meshes aligned per vectorised block.
+_BLOCK = 64
 
 #: ``progress(stage, done, total)``; stage is one of "align", "symmetrise", "sgpa", "model",
 #: "baselines".
@@ -242,17 +245,19 @@ def build_model(
     face_arr = None if faces is None else np.asarray(faces, dtype=np.int64)
     timings: dict[str, float] = {}
 
-    # §5.2: symmetry plane of each mesh, transform onto x = 0.
+    # §5.2: symmetry plane of each mesh, transform onto x = 0 (vectorised, in blocks so that
+    # progress and cancel stay responsive).
     t0 = time.perf_counter()
     plane_aligned = np.empty_like(raw)
     planes: list[SymmetryPlane] = []
     transforms: list[RigidTransform] = []
-    for k in range(k_subjects):
+    for start in range(0, k_subjects, _BLOCK):
         _check_cancel(cancel)
-        plane_aligned[k], plane, transform = align_to_symmetry_plane(raw[k], topology)
-        planes.append(plane)
-        transforms.append(transform)
-        report("align", k + 1, k_subjects)
+        stop = min(start + _BLOCK, k_subjects)
+        plane_aligned[start:stop], p, t = align_many(raw[start:stop], topology)
+        planes += p
+        transforms += t
+        report("align", stop, k_subjects)
     timings["align"] = time.perf_counter() - t0
 
     # §5.3: symmetrise each aligned mesh (exactly symmetric output).
@@ -275,7 +280,8 @@ def build_model(
     _check_cancel(cancel)
     sgpa = symmetric_procrustes(symmetrised, scale=config.scale, tol=config.tol)
     symmetrised = sgpa.aligned
-    aligned = np.einsum("k,knj,kij->kni", sgpa.scales, plane_aligned, sgpa.rotations)
+    aligned = np.matmul(plane_aligned, sgpa.rotations.transpose(0, 2, 1))
+    aligned *= sgpa.scales[:, None, None]
     aligned += sgpa.translations[:, None, :]
     del plane_aligned
     report("sgpa", 1, 1)

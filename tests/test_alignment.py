@@ -256,3 +256,20 @@ def test_inputs_not_mutated(subject, ict_topology):
     v.setflags(write=False)
     aligned, _, _ = align_to_symmetry_plane(v, ict_topology)
     assert aligned.dtype == np.float64
+
+
+def test_align_many_equals_one_by_one(ict_topology):
+    from symfactor_core.alignment import align_many
+    from symfactor_core.datasets import generate_ict_population
+
+    pop = generate_ict_population(5, seed=21)
+    aligned, planes, transforms = align_many(pop.vertices, ict_topology)
+    for k in range(5):
+        a, p, t = align_to_symmetry_plane(pop.vertices[k], ict_topology)
+        np.testing.assert_allclose(aligned[k], a, atol=1e-9)  # mm
+        np.testing.assert_allclose(planes[k].normal, p.normal, atol=1e-12)
+        np.testing.assert_allclose(transforms[k].as_matrix(), t.as_matrix(), atol=1e-12)
+    bad = pop.vertices.copy()
+    bad[3] = bad[3].mean(axis=0)  # every vertex at one point
+    with pytest.raises(MeshInputError, match="mesh 3"):
+        align_many(bad, ict_topology)
