@@ -87,13 +87,16 @@ def cmd_compare_images(args: argparse.Namespace) -> int:
     return 0
 
 
-def demo_view(model_path: str | Path | None, out_dir: str | Path) -> int:
+def demo_view(model_path: str | Path | None, out_dir: str | Path, *,
+              exit_after_first_frame: bool = False) -> int:
     """``symfactor demo``: open the viewer on the model if a display exists, else write PNGs.
 
     Parameters
     ----------
-    model_path : path of a saved model, or None for the built-in demo model
+    model_path : path of a saved model, or None for the built-in demo model (``app.demo``)
     out_dir : where the standard views go when there is no display
+    exit_after_first_frame : bool
+        Close the viewer once it has drawn the model (tests, benchmarks).
 
     Returns
     -------
@@ -103,11 +106,13 @@ def demo_view(model_path: str | Path | None, out_dir: str | Path) -> int:
     if has_display():
         from .qt.main_window import run_viewer
 
-        return run_viewer([str(model_path)] if model_path else [], demo=model_path is None)
+        if model_path is None:
+            return run_viewer([], demo=True, exit_after_first_frame=exit_after_first_frame)
+        return run_viewer([str(model_path)], start_view="mode", exit_after_first_frame=exit_after_first_frame)
     from .render import render_standard_views
 
     paths = render_standard_views(model_path if model_path else "demo", out_dir)
     print(f"no display: wrote {len(paths)} standard views to {Path(out_dir).resolve()}:")
     for p in paths:
-        print(f"  {p}")
+        print(f"  {p.resolve()}")
     return 0

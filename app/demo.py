@@ -1,123 +1,158 @@
-"""The demo data of the viewer, built only from the shipped ``ict_head.npz`` (no Qt, no VTK).
+"""The viewer's demo data: the product's real demo model, built by the pipeline (no Qt, no VTK).
 
-The demo model is the ICT-FaceKit identity model split into its symmetric and antisymmetric
-modes (``identity_mode_asym_energy`` 0 / 1; the one mixed mode is split into both), so it is
-deterministic and needs no model building. The demo subject is a seeded head drawn from it with
-its asymmetry exaggerated and a known pose, so the symmetry and compare views show something.
+The demo model is what ``symfactor demo`` makes, at a size that builds in about two seconds:
+a :class:`~symfactor_core.model.SymmetryFactoredModel` fitted by
+:func:`symfactor_core.pipeline.build_model` (euclidean symmetrisation, symmetry-aware GPA) to
+``generate_ict_population(DEMO_SUBJECTS, seed=DEMO_SEED)`` — seeded ICT-FaceKit heads with
+random identity, asymmetry and pose. It is deterministic and built once per process.
+
+The demo subjects are heads from the same generator that are *not* in the training
+population (generator seed ``DEMO_SUBJECT_SEED + k``), with their asymmetry scaled up
+(``asym_scale``, default 3) so the symmetry and compare views show something; their names
+say so, and the names are the views' captions. :func:`training_subject` gives members of the
+training population itself.
 """
 
 from __future__ import annotations
 
 from functools import lru_cache
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
-from symfactor_core.errors import MeshInputError
 from symfactor_core.topology import SymmetricTopology
 
 from .state import Subject, ViewModel
 
-__all__ = ["DATA_DIR", "demo_arrays", "demo_model", "demo_subject", "demo_pose"]
+__all__ = [
+    "DEMO_SUBJECTS", "DEMO_SEED", "DEMO_SUBJECT_SEED", "DEMO_ASYM_SCALE",
+    "template", "template_topology", "demo_population", "demo_result", "demo_model",
+    "demo_subject", "training_subject", "demo_pose",
+]
 
-DATA_DIR = Path(__file__).resolve().parents[1] / "resources" / "data"
-
-
-@lru_cache(maxsize=1)
-def demo_arrays() -> dict[str, np.ndarray]:
-    """Read-only arrays of ``resources/data/ict_head.npz``."""
-    path = DATA_DIR / "ict_head.npz"
-    if not path.exists():
-        raise MeshInputError("the demo data file is missing; reinstall symfactor", path)
-    with np.load(path, allow_pickle=False) as d:
-        out = {k: d[k] for k in ("vertices", "triangles", "pairs", "midline", "identity_modes",
-                                  "identity_mode_asym_energy")}
-    for a in out.values():
-        a.setflags(write=False)
-    return out
+#: Size and seed of the demo training population (``symfactor demo`` uses 200 by default).
+DEMO_SUBJECTS = 60
+DEMO_SEED = 0
+#: Demo subject k is ``generate_ict_population(1, seed=DEMO_SUBJECT_SEED + k, ...)``.
+DEMO_SUBJECT_SEED = 1000
+#: Factor on the demo subjects' asymmetry weights (the population itself uses 1).
+DEMO_ASYM_SCALE = 3.0
 
 
 @lru_cache(maxsize=1)
-def _demo_topology() -> SymmetricTopology:
-    d = demo_arrays()
-    return SymmetricTopology.from_pairs(d["pairs"], len(d["vertices"]), d["midline"])
+def template():
+    """The shipped ``ict_head`` dataset (``symfactor_core.datasets.load_dataset``)."""
+    from symfactor_core.datasets import load_dataset
+
+    return load_dataset("ict_head")
+
+
+def template_topology() -> SymmetricTopology:
+    """Symmetric topology of the ``ict_head`` template (11,248 vertices)."""
+    return template().topology
+
+
+@lru_cache(maxsize=1)
+def demo_population():
+    """``generate_ict_population(DEMO_SUBJECTS, seed=DEMO_SEED)`` (cached; treat as read-only)."""
+    from symfactor_core.datasets import generate_ict_population
+
+    return generate_ict_population(DEMO_SUBJECTS, seed=DEMO_SEED)
+
+
+@lru_cache(maxsize=1)
+def demo_result():
+    """The :class:`~symfactor_core.pipeline.PipelineResult` of the demo model (cached).
+
+    ``build_model`` on :func:`demo_population` with euclidean symmetrisation, no baselines.
+    """
+    from symfactor_core.pipeline import build_model
+
+    pop = demo_population()
+    return build_model(pop.vertices, pop.topology, faces=pop.faces, symmetrisation="euclidean",
+                       baselines=False, names=[f"training head {k}" for k in range(len(pop))])
 
 
 def demo_model(n_sym: int | None = None, n_asym: int | None = None) -> ViewModel:
-    """The demo symmetry-factored model (ICT identity modes split by symmetry).
+    """The demo symmetry-factored model as the viewer draws it.
+
+    Parameters
+    ----------
+    n_sym, n_asym : int, optional
+        Keep only the first so many symmetric / asymmetric modes.
 
     Returns
     -------
     ViewModel
-        Mean = the neutral ICT head (11,248 vertices); 75 symmetric modes in the reduced space
-        and 26 antisymmetric modes, each with its SD in mm, ordered by SD. Built once and shared
-        (treat it as read-only).
+        11,248 vertices; ``source`` is the fitted ``SymmetryFactoredModel`` (so it can be
+        saved). Without arguments the same object is returned each call (treat it as
+        read-only).
     """
     if n_sym is None and n_asym is None:
         return _demo_model_cached()
-    return _build_demo_model(n_sym, n_asym)
+    vm = _build_view_model()
+    from .state import ModeGroup
+
+    for g, n in (("sym", n_sym), ("asym", n_asym)):
+        if n is not None:
+            m = vm.groups[g]
+            vm.groups[g] = ModeGroup(g, m.basis[:n], m.std[:n], m.ratio[:n], m.reduced)
+    return vm
 
 
 @lru_cache(maxsize=1)
 def _demo_model_cached() -> ViewModel:
-    return _build_demo_model(None, None)
+    return _build_view_model()
 
 
-def _build_demo_model(n_sym: int | None, n_asym: int | None) -> ViewModel:
-    d = demo_arrays()
-    topo = _demo_topology()
-    mean = topo.symmetric_part(d["vertices"].astype(np.float64))
-    modes = d["identity_modes"].astype(np.float64)
-    sym = topo.symmetric_part(modes)
-    asym = topo.asymmetric_part(modes)
-    energy = d["identity_mode_asym_energy"]
-    keep_s = energy < 0.99  # 74 symmetric modes + the symmetric part of the mixed one
-    keep_a = energy > 0.01  # 25 antisymmetric modes + the antisymmetric part of the mixed one
-    red = topo.reduce(sym[keep_s])  # (ks, R); T red == sym exactly, so +1 SD is the ICT mode
-    flat_a = asym[keep_a].reshape(int(keep_a.sum()), -1)
-    vm = ViewModel.from_arrays(
-        mean, d["triangles"].astype(np.int64),
-        {"sym": (red, np.ones(red.shape[0])), "asym": (flat_a, np.ones(flat_a.shape[0]))},
-        topology=topo, mean_reduced=topo.reduce(mean), name="demo (ICT identity modes)",
-    )
-    if n_sym is not None or n_asym is not None:
-        from .state import ModeGroup
-
-        for g, n in (("sym", n_sym), ("asym", n_asym)):
-            if n is not None:
-                m = vm.groups[g]
-                vm.groups[g] = ModeGroup(g, m.basis[:n], m.std[:n], m.ratio[:n], m.reduced)
-    return vm
+def _build_view_model() -> ViewModel:
+    res = demo_result()
+    return ViewModel.from_model(res.model, topology=res.topology, faces=res.faces,
+                                name=f"demo model ({DEMO_SUBJECTS} generated ICT heads, seed {DEMO_SEED})")
 
 
 def demo_pose() -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Known pose of the demo subject: (R (3, 3), t (3,) mm), posed = canonical @ R.T + t."""
+    """A fixed pose for samples of a model: (R (3, 3), t (3,) mm), posed = x @ R.T + t.
+
+    Rotation 12 degrees about y then 6 degrees about z; translation (8, -4, 3) mm.
+    """
     ay, az = np.radians(12.0), np.radians(6.0)
     ry = np.array([[np.cos(ay), 0, np.sin(ay)], [0, 1, 0], [-np.sin(ay), 0, np.cos(ay)]])
     rz = np.array([[np.cos(az), -np.sin(az), 0], [np.sin(az), np.cos(az), 0], [0, 0, 1]])
     return rz @ ry, np.array([8.0, -4.0, 3.0])
 
 
-def demo_subject(seed: int = 0, asym_gain: float = 4.0, posed: bool = True) -> Subject:
-    """A seeded demo head: neutral + identity modes with N(0, 1) weights (asymmetric ones x gain).
+def demo_subject(seed: int = 0, asym_scale: float = DEMO_ASYM_SCALE, posed: bool = True) -> Subject:
+    """An unseen head from the demo generator, its asymmetry scaled up to be visible.
 
     Parameters
     ----------
     seed : int
-    asym_gain : float
-        Factor on the antisymmetric modes' weights, to make the asymmetry visible.
+        Demo subject number k; the generator seed is ``DEMO_SUBJECT_SEED + k``.
+    asym_scale : float
+        SD of the asymmetric mode weights (the training population uses 1).
     posed : bool
-        Apply :func:`demo_pose` (rotation 12 deg about y then 6 deg about z, translation).
+        Random pose up to 15 degrees about each axis and 10 mm along each axis (seeded).
+
+    Returns
+    -------
+    Subject
+        In correspondence with the ``ict_head`` template; its name (the view caption) says
+        where it comes from and how much its asymmetry was scaled.
     """
-    d = demo_arrays()
-    topo = _demo_topology()
-    rng = np.random.default_rng(seed)
-    c = rng.standard_normal(d["identity_modes"].shape[0])
-    c = np.where(d["identity_mode_asym_energy"] > 0.5, asym_gain * c, c)
-    v = d["vertices"].astype(np.float64) + np.tensordot(c, d["identity_modes"].astype(np.float64), axes=1)
-    if posed:
-        r, t = demo_pose()
-        v = v @ r.T + t
-    return Subject(name=f"demo subject {seed}", vertices=v, faces=d["triangles"].astype(np.int64),
-                   path=None, topology=topo)
+    from symfactor_core.datasets import generate_ict_population
+
+    pop = generate_ict_population(1, seed=DEMO_SUBJECT_SEED + int(seed), asym_scale=float(asym_scale),
+                                  pose=posed, max_rotation_deg=15.0, max_translation_mm=10.0)
+    return Subject(name=f"demo head {seed} (unseen, asymmetry x{asym_scale:g})",
+                   vertices=np.array(pop.vertices[0], dtype=np.float64), faces=pop.faces,
+                   path=None, topology=pop.topology)
+
+
+def training_subject(k: int) -> Subject:
+    """Member ``k`` of the demo training population, posed as generated (asymmetry x1)."""
+    pop = demo_population()
+    if not 0 <= k < len(pop):
+        raise IndexError(f"the demo population has {len(pop)} heads; there is no head {k}")
+    return Subject(name=f"training head {k}", vertices=np.array(pop.vertices[k], dtype=np.float64),
+                   faces=pop.faces, path=None, topology=pop.topology)

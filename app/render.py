@@ -306,7 +306,21 @@ def _resolve_model(model_or_path: ViewModel | str | Path | None) -> tuple[ViewMo
         return model_or_path, None
     from .loading import load_view_model
 
-    return load_view_model(model_or_path), None
+    vm = load_view_model(model_or_path)
+    return vm, _template_subject_for(vm)
+
+
+def _template_subject_for(vm: ViewModel) -> Subject | None:
+    """The demo head for a model on the ``ict_head`` template (e.g. ``symfactor demo``'s)."""
+    from .demo import demo_subject, template_topology
+
+    try:
+        topo = template_topology()
+    except SymfactorError:
+        return None
+    if vm.n_vertices != topo.n_vertices or vm.topology is None or vm.topology.n_pairs != topo.n_pairs:
+        return None
+    return demo_subject()
 
 
 def standard_scenes(model_or_path: ViewModel | str | Path | None = None,
@@ -367,9 +381,9 @@ def render_view(source: str | Path | None, view: str, mode_spec: str | None = No
                 method: str = "euclidean") -> Path:
     """``symfactor render``: one view of a model file or a mesh file (or the demo) to a PNG.
 
-    A mesh must have the demo template's vertex count to get its symmetric topology.
+    A mesh must have the ``ict_head`` template's vertex count to get its symmetric topology.
     """
-    from .demo import demo_model, demo_subject
+    from .demo import demo_model, demo_subject, template_topology
     from .loading import is_model_file, load_subject
 
     model: ViewModel | None = None
@@ -381,8 +395,7 @@ def render_view(source: str | Path | None, view: str, mode_spec: str | None = No
 
         model = load_view_model(source)
     else:
-        topo = demo_model().topology
-        subj = load_subject(source, topo)
+        subj = load_subject(source, template_topology())
     if view == "mode":
         if model is None:
             raise SymfactorError(f"{source}: the mode view needs a model file, not a mesh")

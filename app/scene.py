@@ -30,6 +30,12 @@ PAIRS_COLOR = (0.1, 0.35, 0.95)
 PLANE_COLOR = (0.2, 0.6, 1.0)
 SURFACE_COLOR = (0.86, 0.84, 0.80)
 DISTANCE_CMAP = "viridis"
+#: How the compare view's caption names each symmetrisation method.
+METHOD_CAPTIONS = {
+    "euclidean": "Euclidean (left-right average)",
+    "laplacian": "Laplacian (bending only)",
+    "regularised": "regularised (Laplacian + Euclidean)",
+}
 
 
 @dataclass(frozen=True, eq=False)
@@ -276,8 +282,9 @@ def compare_scene(analysis: SymmetryAnalysis, faces: NDArray[np.int64],
                                       midline_segments(faces, topology), CONTOUR_COLOR, 8.0, 0))
             sc.lines.append(LinesItem("contour_sym", lifted(analysis.symmetrised, faces),
                                       midline_segments(faces, topology), CONTOUR_COLOR, 8.0, 1))
-    sc.texts.append((0, f"{title}\noriginal (aligned to x = 0)\n{analysis.method}: mean "
-                        f"{analysis.mean_distance:.2f} mm, max {analysis.max_distance:.2f} mm"))
+    method = METHOD_CAPTIONS.get(analysis.method, analysis.method)
+    sc.texts.append((0, f"{title}\noriginal (aligned to x = 0)\nsymmetrised: {method}\n"
+                        f"distance: mean {analysis.mean_distance:.2f} mm, max {analysis.max_distance:.2f} mm"))
     if not overlay:
         sc.texts.append((1, "symmetrised"))
     return sc

@@ -34,10 +34,23 @@ __all__ = [
     "rigid_onto",
     "VIEWS",
     "METHODS",
+    "METHOD_LABELS",
+    "DEFAULT_METHOD",
 ]
 
-VIEWS = ("contour", "compare", "mode")
+VIEWS = ("contour", "compare", "mode", "correspondence")
 METHODS = ("euclidean", "laplacian", "regularised")
+#: The compare view's default: the closest exactly symmetric mesh (left-right average), whose
+#: distance map is the asymmetry itself. The pure Laplacian drifts many mm on open meshes
+#: (neck, mouth and eye boundaries; 12 mm mean on a demo head against 0.8 mm), see
+#: docs / the findings on symmetrisation.
+DEFAULT_METHOD = "euclidean"
+#: What each method is, as the UI and the captions say it.
+METHOD_LABELS = {
+    "euclidean": "Euclidean (left-right average; default)",
+    "laplacian": "Laplacian (bending only; drifts many mm on open meshes)",
+    "regularised": "Regularised (Laplacian + Euclidean term)",
+}
 
 
 # ---------------------------------------------------------------------------- events
@@ -531,7 +544,7 @@ class ViewerState:
         self._selected: int | None = None
         self._model: ViewModel | None = None
         self._view = "contour"
-        self._method = "euclidean"
+        self._method = DEFAULT_METHOD
         self._color_range: tuple[float, float] | None = None
         self._scores: dict[str, NDArray[np.float64]] = {}
         self._selected_mode: tuple[str, int] = ("sym", 0)

@@ -197,7 +197,7 @@ class RigidTransform:
 
 def _midpoints(vertices: ArrayLike, topology: SymmetricTopology) -> NDArray[np.float64]:
     v = _single(vertices, topology)
-    return 0.5 * (v + v[topology.mirror])
+    return 0.5 * (v + topology.swap(v))
 
 
 def fit_symmetry_plane(
@@ -273,11 +273,12 @@ def _fit_planes(
     k, n, _ = stack.shape
     name = (lambda i: what) if k == 1 else (lambda i: f"{what} {i}")
     # midpoints m_i = (v_i + v_sym(i)) / 2 of all vertices (every pair counted twice)
-    mid = stack + stack[:, topology.mirror]
+    mid = topology.swap(stack)
+    mid += stack
     mid *= 0.5
     centroid = mid.mean(axis=1)
     mid -= centroid[:, None]
-    cov = np.einsum("kni,knj->kij", mid, mid) / n
+    cov = np.matmul(mid.transpose(0, 2, 1), mid) / n
     del mid
     evals, evecs = np.linalg.eigh(cov)  # ascending
     scale = np.maximum(evals[:, 2], np.finfo(float).tiny)
@@ -288,10 +289,10 @@ def _fit_planes(
             "point, so the symmetry plane is undefined; the mesh is degenerate or the pairs file "
             "does not match the mesh"
         )
-    across = stack[:, topology.left] - stack[:, topology.right]  # left minus right partner
+    across = topology.pair_difference(stack)  # left minus right partner, (K, M, 3)
     if method == "eq3":
         # every pair contributes d and -d (both orders of i, sym(i)): 2 sum over pairs
-        cd = 2.0 * np.einsum("kpi,kpj->kij", across, across) / n
+        cd = 2.0 * np.matmul(across.transpose(0, 2, 1), across) / n
         evals, evecs = np.linalg.eigh(4.0 * cov - cd)
     normal = evecs[:, :, 0]
     span = np.sqrt(np.mean(np.sum(across**2, axis=2), axis=1))

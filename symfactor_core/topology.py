@@ -336,6 +336,18 @@ class SymmetricTopology:
         out *= self._sign3
         return out.reshape(*lead, self.n_vertices, 3)
 
+    def swap(self, vertices: ArrayLike) -> NDArray[np.float64]:
+        """Partners swapped without reflecting: ``out[i] = X[sym(i)]``, (..., N, 3)."""
+        flat, lead = self._flat(vertices)
+        return np.take(flat, self._mirror3, axis=-1).reshape(*lead, self.n_vertices, 3)
+
+    def pair_difference(self, vertices: ArrayLike) -> NDArray[np.float64]:
+        """Left minus right vertex of each pair, ``X[left] - X[right]``, (..., M, 3)."""
+        flat, lead = self._flat(vertices)
+        d = np.take(flat, self._left3, axis=-1)
+        d -= np.take(flat, self._right3, axis=-1)
+        return d.reshape(*lead, self.n_pairs, 3)
+
     def symmetric_part(self, vertices: ArrayLike) -> NDArray[np.float64]:
         """Left-right average ``(X + X*) / 2``, (..., N, 3): Euclidean symmetrisation."""
         v = np.asarray(vertices, dtype=float)

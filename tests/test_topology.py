@@ -133,3 +133,10 @@ def test_one_pass_reduce_symmetric_is_bit_identical(ict_topology, rng):
     x = rng.normal(0, 50.0, size=(3, t.n_vertices, 3))
     assert np.array_equal(t.reduce_symmetric(x), t.reduce(t.symmetric_part(x)))
     assert np.array_equal(t.reduce_symmetric(x[0]), t.reduce(t.symmetric_part(x[0])))
+
+
+def test_swap_and_pair_difference(ict_topology, rng):
+    t = ict_topology
+    x = rng.normal(size=(2, t.n_vertices, 3))
+    np.testing.assert_array_equal(t.swap(x), x[:, t.mirror])
+    np.testing.assert_array_equal(t.pair_difference(x), x[:, t.left] - x[:, t.right])

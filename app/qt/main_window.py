@@ -36,14 +36,13 @@ _MESH_FILTER = "Meshes (" + " ".join(f"*{s}" for s in MESH_SUFFIXES) + ")"
 
 def _template_topology(n_vertices: int):
     """The shipped ICT template's topology when a scan has its vertex count, else None."""
-    from ..demo import _demo_topology, demo_arrays
+    from ..demo import template_topology
 
     try:
-        if len(demo_arrays()["vertices"]) == n_vertices:
-            return _demo_topology()
+        topo = template_topology()
     except SymfactorError:
-        pass
-    return None
+        return None
+    return topo if topo.n_vertices == n_vertices else None
 
 
 class MainWindow(QMainWindow):
@@ -121,7 +120,7 @@ class MainWindow(QMainWindow):
 
         self.subject_panel.open_requested.connect(self.open_dialog)
         self.subject_panel.open_model_requested.connect(self.open_model_dialog)
-        self.subject_panel.demo_requested.connect(self.load_demo)
+        self.subject_panel.demo_requested.connect(lambda: self.load_demo())
         self.subject_panel.recent_requested.connect(lambda p: self.open_files([p]))
         self.compare_panel.symmetrise_all_requested.connect(self.symmetrise_all)
         self.evaluation_panel.choose_requested.connect(self.open_evaluation_dialog)
@@ -158,7 +157,7 @@ class MainWindow(QMainWindow):
         m = self.menuBar().addMenu("&File")
         self.action_open = QAction("Open scans…", self, shortcut=QKeySequence.Open, triggered=self.open_dialog)
         self.action_open_model = QAction("Open model…", self, triggered=self.open_model_dialog)
-        self.action_demo = QAction("Load demo", self, triggered=self.load_demo)
+        self.action_demo = QAction("Load demo", self, triggered=lambda _=False: self.load_demo())
         self.recent_menu = m.addMenu("Recent files")
         self.action_build = QAction("Build model from subjects", self, triggered=self.build_model)
         self.action_export_mesh = QAction("Export mesh…", self, triggered=lambda: self.export_mesh())
@@ -417,13 +416,16 @@ class MainWindow(QMainWindow):
                 self.evaluation_panel.show_report(cand)
                 return
 
-    def load_demo(self) -> None:
-        """The demo model (ICT identity modes split by symmetry) and a demo subject."""
-        from ..demo import demo_model, demo_subject
+    def load_demo(self, n_training: int = 3) -> None:
+        """The demo model (``app.demo``: the pipeline on 60 generated ICT heads), an unseen
+        demo head with its asymmetry scaled x3 (selected), and ``n_training`` training heads."""
+        from ..demo import demo_model, demo_subject, training_subject
 
         try:
             self.state.model = demo_model()
             self.state.add_subject(demo_subject())
+            for k in range(n_training):
+                self.state.add_subject(training_subject(k), select=False)
         except SymfactorError as exc:
             self.show_error(str(exc))
 
@@ -556,8 +558,8 @@ class MainWindow(QMainWindow):
     def save_model(self, path: str | Path | None = None) -> Path | None:
         m = self.state.model
         if m is None or m.source is None:
-            self.show_error("There is no built model to save (the demo model is made from the shipped "
-                            "data; use File > Build model from subjects).")
+            self.show_error("There is no built model to save: open a model, load the demo or use "
+                            "File > Build model from subjects.")
             return None
         if path is None:
             f, _ = QFileDialog.getSaveFileName(self, "Save model", "model.npz", "Models (*.npz)")
@@ -610,8 +612,18 @@ class MainWindow(QMainWindow):
         super().closeEvent(event)
 
 
-def run_viewer(files: Sequence[str] = (), demo: bool = False, exit_after_first_frame: bool = False) -> int:
-    """Start the viewer (``symfactor view``, ``python -m app``); returns the exit status."""
+def run_viewer(files: Sequence[str] = (), demo: bool = False, exit_after_first_frame: bool = False,
+               start_view: str | None = None) -> int:
+    """Start the viewer (``symfactor view``, ``python -m app``); returns the exit status.
+
+    Parameters
+    ----------
+    files : mesh and model files to open
+    demo : also load the demo model and subjects
+    exit_after_first_frame : quit once the first frame with a mesh is drawn, printing
+        ``first frame after T s in run_viewer (view V, model M)`` (tests, benchmarks)
+    start_view : {"contour", "compare", "mode", "correspondence"}, optional
+    """
     t0 = time.perf_counter()
     app = QApplication.instance() or QApplication(sys.argv[:1])
     w = MainWindow(persist_recent=True)
@@ -619,13 +631,19 @@ def run_viewer(files: Sequence[str] = (), demo: bool = False, exit_after_first_f
     if exit_after_first_frame:
         def done() -> None:
             QApplication.processEvents()  # let the GL widget paint the frame
-            print(f"first frame after {time.perf_counter() - t0:.3f} s in run_viewer", flush=True)
+            m = w.state.model
+            print(f"first frame after {time.perf_counter() - t0:.3f} s in run_viewer (view {w.state.view}, "
+                  f"model {m.name if m is not None else None}, {len(w.state.subjects)} subjects)", flush=True)
             QTimer.singleShot(0, w.close)
+            QTimer.singleShot(0, app.quit)  # also when other windows are open (tests)
         w.first_frame_callbacks.append(done)
     if demo:
         w.load_demo()
+    if start_view is not None:
+        w.state.view = start_view
     if files:
         w.open_files(list(files))
     elif exit_after_first_frame and not demo:
         QTimer.singleShot(0, w.close)
+        QTimer.singleShot(0, app.quit)
     return int(app.exec())

@@ -17,7 +17,7 @@ from PySide6.QtWidgets import (
     QListWidget, QPushButton, QScrollArea, QSlider, QSpinBox, QVBoxLayout, QWidget,
 )
 
-from ..state import METHODS, ViewerState
+from ..state import DEFAULT_METHOD, METHOD_LABELS, METHODS, ViewerState
 
 __all__ = ["SubjectPanel", "SymmetryPanel", "ComparePanel", "ModelPanel", "EvaluationPanel",
            "set_blocked", "SLIDER_STEPS"]
@@ -182,9 +182,15 @@ class ComparePanel(_Bound):
         lay = QVBoxLayout(self)
         form = QFormLayout()
         self.method = QComboBox()
-        self.method.addItems([m.capitalize() for m in METHODS])
+        self.method.addItems([METHOD_LABELS[m] for m in METHODS])
         form.addRow("Symmetrisation", self.method)
         lay.addLayout(form)
+        self.method_note = QLabel(
+            f"Default: {METHOD_LABELS[DEFAULT_METHOD].split(' (')[0]}, the closest exactly symmetric "
+            "mesh; its distance map is the asymmetry itself. The pure Laplacian keeps bending "
+            "but drifts many mm on open meshes (neck, mouth, eyes).")
+        self.method_note.setWordWrap(True)
+        lay.addWidget(self.method_note)
         self.overlay = QCheckBox("Overlay (symmetrised as wireframe over the original)")
         lay.addWidget(self.overlay)
         self.fixed = QCheckBox("Fixed colour range, shared by all maps (mm)")
