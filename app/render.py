@@ -17,7 +17,7 @@ import numpy as np
 
 from symfactor_core.errors import SymfactorError
 
-from .scene import Camera, LinesItem, MeshItem, Scene, compare_scene, contour_scene, mode_scene, vertex_normals
+from .scene import Camera, LinesItem, MeshItem, PointsItem, Scene, compare_scene, contour_scene, mode_scene, vertex_normals
 from .state import Subject, ViewModel, analyse_subject, fit_plane, parse_mode_spec
 
 __all__ = [
@@ -140,6 +140,11 @@ class SceneRenderer:
             self._add_mesh(m)
         for ln in scene.lines:
             self._add_lines(ln)
+        for pt in scene.points:
+            self._add_points(pt)
+        for key, (_, actor) in self._items.items():
+            if actor is not None:
+                actor.SetPickable(key == "scan")  # only the raw scan takes landmark clicks
         for vp, text in scene.texts:
             p.subplot(0, vp)
             self._texts[vp] = p.add_text(text, position="upper_left", font_size=9, color="black",
@@ -189,6 +194,23 @@ class SceneRenderer:
         self._items[key] = (poly, actor)
         self._tubes[key] = tube
 
+    def _add_points(self, pt: PointsItem) -> None:
+        """Points as sphere glyphs of ``pt.radius`` mm (real geometry, like the tubes)."""
+        key = f"{pt.key}@{pt.viewport}"
+        if len(pt.points) == 0:
+            self._items[key] = (None, None)
+            return
+        glyphs = self._glyphs(pt)
+        self.plotter.subplot(0, pt.viewport)
+        actor = self.plotter.add_mesh(glyphs, color=pt.color, name=key, lighting=True,
+                                      reset_camera=False, smooth_shading=False)
+        self._items[key] = (glyphs, actor)
+
+    def _glyphs(self, pt: PointsItem) -> Any:
+        pv = self._pv
+        sphere = pv.Sphere(radius=pt.radius, theta_resolution=12, phi_resolution=12)
+        return pv.PolyData(np.array(pt.points, dtype=np.float64)).glyph(geom=sphere, scale=False, orient=False)
+
     @staticmethod
     def _tube(poly: Any, ln: LinesItem) -> Any:
         if poly.n_lines == 0:
@@ -211,6 +233,10 @@ class SceneRenderer:
             poly.points[:] = ln.points
             poly.Modified()
             self._tubes[key].copy_from(self._tube(poly, ln))
+        for pt in scene.points:
+            glyphs, _ = self._items[f"{pt.key}@{pt.viewport}"]
+            if glyphs is not None:
+                glyphs.copy_from(self._glyphs(pt))
         for vp, text in scene.texts:
             t = self._texts.get(vp)
             if t is not None:

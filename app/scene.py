@@ -19,7 +19,7 @@ from symfactor_core.topology import SymmetricTopology
 from .state import SymmetryAnalysis, ViewerState, ViewModel
 
 __all__ = [
-    "MeshItem", "LinesItem", "Camera", "Scene",
+    "MeshItem", "LinesItem", "PointsItem", "Camera", "Scene", "correspondence_scene",
     "midline_segments", "pair_segments", "lifted", "plane_quad", "front_camera", "vertex_normals",
     "contour_scene", "compare_scene", "mode_scene", "build_scene", "auto_range",
     "CONTOUR_COLOR", "SURFACE_COLOR",
@@ -29,6 +29,9 @@ CONTOUR_COLOR = (0.85, 0.05, 0.05)  # red, as in the paper's Fig. 1
 PAIRS_COLOR = (0.1, 0.35, 0.95)
 PLANE_COLOR = (0.2, 0.6, 1.0)
 SURFACE_COLOR = (0.86, 0.84, 0.80)
+LANDMARK_COLOR = (0.1, 0.35, 0.95)  # placed landmarks, blue
+SELECTED_COLOR = (1.0, 0.75, 0.0)  # the landmark the next click places or moves, amber
+RESIDUAL_CMAP = "PuBu"  # light = close to the scan; the red contour stays visible
 DISTANCE_CMAP = "viridis"
 #: How the compare view's caption names each symmetrisation method.
 METHOD_CAPTIONS = {
@@ -80,6 +83,17 @@ class LinesItem:
     viewport: int = 0
 
 
+@dataclass(frozen=True, eq=False)
+class PointsItem:
+    """Points drawn as spheres of ``radius`` mm (landmarks): ``points (P, 3)`` mm."""
+
+    key: str
+    points: NDArray[np.float64]
+    color: tuple[float, float, float] = LANDMARK_COLOR
+    radius: float = 1.5
+    viewport: int = 0
+
+
 @dataclass(frozen=True)
 class Camera:
     """A fixed perspective camera (mm), 30 degree view angle."""
@@ -97,6 +111,7 @@ class Scene:
     n_viewports: int = 1
     meshes: list[MeshItem] = field(default_factory=list)
     lines: list[LinesItem] = field(default_factory=list)
+    points: list[PointsItem] = field(default_factory=list)
     texts: list[tuple[int, str]] = field(default_factory=list)
     camera: Camera | None = None
 
@@ -107,6 +122,7 @@ class Scene:
             tuple((m.key, m.points.shape[0], id(m.faces), m.scalars is not None, m.viewport,
                    m.style, m.scalar_title, m.opacity) for m in self.meshes),
             tuple((ln.key, ln.points.shape[0], ln.segments.shape[0], ln.viewport) for ln in self.lines),
+            tuple((pt.key, pt.points.shape[0], pt.radius, pt.viewport) for pt in self.points),
         )
 
 
@@ -321,6 +337,86 @@ def describe_scores(scores: dict[str, NDArray] | None) -> str:
     return ", ".join(parts) if parts else "mean"
 
 
+def _oriented_camera(points: NDArray, rotation: NDArray, distance_factor: float = 1.5) -> Camera:
+    """Like :func:`front_camera` but looking at the face of a head rotated by ``rotation``
+    (template frame -> scan frame), so a posed scan is seen from the front."""
+    p = np.asarray(points, float)
+    r = np.asarray(rotation, float)
+    local = p @ r  # into the template's axes
+    lo, hi = local.min(axis=0), local.max(axis=0)
+    c_local = 0.5 * (lo + hi)
+    radius = 0.5 * float(np.max(hi - lo))
+    d = max(distance_factor * radius / np.tan(np.radians(15.0)), 1.0)
+    c = r @ c_local
+    pos = c + d * (r @ np.array([0.0, 0.0, 1.0]))
+    up = r @ np.array([0.0, 1.0, 0.0])
+    return Camera(tuple(float(x) for x in pos), tuple(float(x) for x in c), tuple(float(x) for x in up))
+
+
+def correspondence_scene(cs, color_range: tuple[float, float] | None = None,
+                         show_contour: bool = True) -> Scene:
+    """The raw scan view: the scan with its landmarks and, after a morph, the morphed template.
+
+    Parameters
+    ----------
+    cs : app.landmarking.CorrespondenceState
+    color_range : (lo, hi) mm, optional
+        Of the residual map (default: 0 to the 99th percentile of the residual).
+
+    Returns
+    -------
+    Scene
+        Before a morph one viewport: the scan (grey), the placed landmarks (blue spheres) and
+        the selected one (amber). After a morph two linked viewports: left the scan with the
+        morphed symmetry contour (red) on it, right the morphed template coloured by its
+        distance to the scan (mm, scalar bar) with its contour. Landmark spheres have a
+        radius of 0.8 % of the scan's size.
+    """
+    scan = cs.scan
+    if scan is None:
+        return Scene(view="correspondence",
+                     texts=[(0, "no raw scan loaded: open one in the Raw scan panel")])
+    v = np.asarray(scan.vertices, dtype=np.float64)
+    res = cs.result
+    size = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
+    radius = 0.008 * size
+    cam = front_camera(v)
+    if res is not None:
+        rot = np.asarray(res.report.get("similarity", {}).get("rotation", np.eye(3)), float)
+        cam = _oriented_camera(v, rot)
+    sc = Scene(view="correspondence", n_viewports=1 if res is None else 2, camera=cam)
+    sc.meshes.append(MeshItem("scan", v, scan.faces))
+    lm = cs.landmarks
+    sel = cs.selected_name
+    others = np.array([p for n, p in lm.items() if n != sel], dtype=np.float64).reshape(-1, 3)
+    sc.points.append(PointsItem("landmarks", others, LANDMARK_COLOR, radius))
+    if sel is not None and sel in lm:
+        sc.points.append(PointsItem("selected", lm[sel].reshape(1, 3), SELECTED_COLOR, 1.4 * radius))
+    total = len(cs.names)
+    nxt = f"; click places {sel}" if cs.mode == "place" and sel is not None else ""
+    if cs.mode == "delete":
+        nxt = "; click deletes the nearest landmark"
+    sc.texts.append((0, f"{scan.name}: raw scan, {scan.n_vertices} vertices\n"
+                        f"{sum(1 for n in lm if n in cs.names)} of {total} template landmarks placed{nxt}"))
+    if res is not None:
+        tf = np.asarray(cs.template.faces, dtype=np.int64)
+        topo = cs.template.topology
+        mv = np.asarray(res.vertices, dtype=np.float64)
+        r = np.asarray(res.residual, dtype=np.float64)
+        clim = color_range or (0.0, max(float(np.percentile(r, 99)), 1e-3))
+        nrm = vertex_normals(mv, tf)
+        sc.meshes.append(MeshItem("morphed", mv, tf, r, clim, cmap=RESIDUAL_CMAP,
+                                  scalar_title="residual to scan (mm)", viewport=1, normals=nrm))
+        if show_contour:
+            seg = midline_segments(tf, topo)
+            sc.lines.append(LinesItem("contour", lifted(mv, tf, 0.6, nrm), seg, CONTOUR_COLOR, 6.0, 0))
+            sc.lines.append(LinesItem("contour_morphed", lifted(mv, tf, 0.4, nrm), seg, CONTOUR_COLOR, 6.0, 1))
+        sc.texts.append((1, f"morphed template ({len(mv)} vertices, symmetric topology)\n"
+                            f"residual: median {np.median(r):.2f} mm, 95% {np.percentile(r, 95):.2f} mm, "
+                            f"max {r.max():.1f} mm"))
+    return sc
+
+
 def build_scene(state: ViewerState) -> Scene:
     """The scene for the state's current view (an empty scene when there is nothing to show).
 
@@ -329,6 +425,8 @@ def build_scene(state: ViewerState) -> Scene:
     SymfactorError
         From the symmetrisation of the compare view (e.g. a mesh with no symmetric topology).
     """
+    if state.view == "correspondence":
+        return correspondence_scene(state.correspondence, state.color_range, state.show_contour)
     if state.view == "mode":
         if state.model is None:
             return Scene(view="mode", texts=[(0, "no model loaded")])

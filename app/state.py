@@ -556,6 +556,10 @@ class ViewerState:
         self.max_recent = max_recent
         self._analyses: dict[tuple[int, str], SymmetryAnalysis] = {}
         self._subject_scores: dict[int, dict[str, NDArray[np.float64]]] = {}
+        from .landmarking import CorrespondenceState
+
+        #: The raw scan being put into correspondence (the "correspondence" view).
+        self.correspondence = CorrespondenceState()
 
     # -------------------------------------------------------------- subjects
     def add_subject(self, subject: Subject, select: bool = True) -> int:

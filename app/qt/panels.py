@@ -14,12 +14,13 @@ from PySide6.QtCore import Qt, Signal
 from PySide6.QtGui import QPixmap
 from PySide6.QtWidgets import (
     QCheckBox, QComboBox, QDoubleSpinBox, QFormLayout, QGridLayout, QHBoxLayout, QLabel,
-    QListWidget, QPushButton, QScrollArea, QSlider, QSpinBox, QVBoxLayout, QWidget,
+    QListWidget, QPushButton, QRadioButton, QScrollArea, QSlider, QSpinBox, QVBoxLayout, QWidget,
 )
 
 from ..state import DEFAULT_METHOD, METHOD_LABELS, METHODS, ViewerState
 
 __all__ = ["SubjectPanel", "SymmetryPanel", "ComparePanel", "ModelPanel", "EvaluationPanel",
+           "CorrespondencePanel",
            "set_blocked", "SLIDER_STEPS"]
 
 #: Slider ticks per side: the slider runs -SLIDER_STEPS..+SLIDER_STEPS for -k..+k SD.
@@ -454,3 +455,177 @@ class EvaluationPanel(QWidget):
             self.vbox.addWidget(img)
         self.vbox.addStretch(1)
         return len(self.images)
+
+
+# ---------------------------------------------------------------------------- raw scan / correspondence
+class CorrespondencePanel(QWidget):
+    """Raw scan landmarking and template morphing, bound to ``state.correspondence`` both ways.
+
+    Widget -> state: the name list sets ``selected_name``, the mode buttons ``mode``, the
+    delete button deletes the selected landmark. State -> widget: ``landmarks``,
+    ``selected_name``, ``mode``, ``scan`` and ``result`` events refresh the widgets with their
+    signals blocked. File dialogs and the morph job are the main window's (signals below).
+    """
+
+    open_scan_requested = Signal()
+    load_landmarks_requested = Signal()
+    save_landmarks_requested = Signal()
+    morph_requested = Signal()
+    accept_requested = Signal()
+
+    def __init__(self, state: ViewerState, parent: QWidget | None = None) -> None:
+        super().__init__(parent)
+        self.state = state
+        self.cs = state.correspondence
+        self._connections: list[tuple[object, Callable]] = []
+        lay = QVBoxLayout(self)
+        row = QHBoxLayout()
+        self.open_button = QPushButton("Open raw scan…")
+        self.open_button.setToolTip("Any topology: OBJ, PLY, STL, OFF, VTK, VTP")
+        row.addWidget(self.open_button)
+        lay.addLayout(row)
+        self.scan_label = QLabel("No raw scan loaded.")
+        self.scan_label.setWordWrap(True)
+        lay.addWidget(self.scan_label)
+        self.place_mode = QRadioButton("Click places / moves the selected landmark")
+        self.delete_mode = QRadioButton("Click deletes the nearest landmark")
+        self.place_mode.setChecked(True)
+        lay.addWidget(self.place_mode)
+        lay.addWidget(self.delete_mode)
+        lay.addWidget(QLabel("Template landmarks (pick the one to place next):"))
+        self.names = QListWidget()
+        self.names.setObjectName("landmark_names")
+        lay.addWidget(self.names, 1)
+        row = QHBoxLayout()
+        self.delete_button = QPushButton("Delete selected")
+        self.clear_button = QPushButton("Clear all")
+        row.addWidget(self.delete_button)
+        row.addWidget(self.clear_button)
+        lay.addLayout(row)
+        row = QHBoxLayout()
+        self.load_button = QPushButton("Load landmarks…")
+        self.save_button = QPushButton("Save landmarks…")
+        for b in (self.load_button, self.save_button):
+            b.setToolTip("CSV (name,x,y,z), MeshLab .pp or Slicer .fcsv; scan frame, mm")
+            row.addWidget(b)
+        lay.addLayout(row)
+        self.symmetric = QCheckBox("Symmetry-aware morph (keeps the symmetry contour from drifting)")
+        self.symmetric.setChecked(self.cs.settings.symmetric)
+        lay.addWidget(self.symmetric)
+        row = QHBoxLayout()
+        self.morph_button = QPushButton("Morph template onto scan")
+        self.accept_button = QPushButton("Accept into dataset")
+        self.accept_button.setToolTip("Add the morphed template (template topology) as a subject")
+        row.addWidget(self.morph_button)
+        row.addWidget(self.accept_button)
+        lay.addLayout(row)
+        self.result_label = QLabel("")
+        self.result_label.setWordWrap(True)
+        self.result_label.setTextInteractionFlags(Qt.TextSelectableByMouse)
+        lay.addWidget(self.result_label)
+
+        self.open_button.clicked.connect(self.open_scan_requested)
+        self.load_button.clicked.connect(self.load_landmarks_requested)
+        self.save_button.clicked.connect(self.save_landmarks_requested)
+        self.morph_button.clicked.connect(self.morph_requested)
+        self.accept_button.clicked.connect(self.accept_requested)
+        self.names.currentRowChanged.connect(self._row_changed)
+        self.place_mode.toggled.connect(lambda v: v and setattr(self.cs, "mode", "place"))
+        self.delete_mode.toggled.connect(lambda v: v and setattr(self.cs, "mode", "delete"))
+        self.delete_button.clicked.connect(self._delete_selected)
+        self.clear_button.clicked.connect(self.cs.clear_landmarks)
+        self.symmetric.toggled.connect(self._symmetric_toggled)
+        ev = self.cs.events
+        self._on(ev.scan, self._sync_scan)
+        self._on(ev.landmarks, self._sync_names)
+        self._on(ev.selected_name, self._sync_selected)
+        self._on(ev.mode, self._sync_mode)
+        self._on(ev.result, self._sync_result)
+        self._names_filled = False
+        self._sync_scan()
+        self._sync_result()
+
+    def _on(self, signal, cb: Callable) -> None:
+        signal.connect(cb)
+        self._connections.append((signal, cb))
+
+    def unbind(self) -> None:
+        for sig, cb in self._connections:
+            sig.disconnect(cb)
+        self._connections.clear()
+
+    def _all_names(self) -> list[str]:
+        names = list(self.cs.names)
+        return names + [n for n in self.cs.landmarks if n not in names]
+
+    # ---- widget -> state
+    def _row_changed(self, row: int) -> None:
+        names = self._all_names()
+        if 0 <= row < len(names):
+            self.cs.selected_name = names[row]
+
+    def _delete_selected(self) -> None:
+        n = self.cs.selected_name
+        if n is not None and self.cs.point(n) is not None:
+            self.cs.delete(n)
+
+    def _symmetric_toggled(self, value: bool) -> None:
+        from dataclasses import replace
+
+        self.cs.settings = replace(self.cs.settings, symmetric=bool(value))
+
+    # ---- state -> widget
+    def _sync_scan(self, *_: object) -> None:
+        s = self.cs.scan
+        self.scan_label.setText("No raw scan loaded." if s is None else
+                                f"{s.name}: {s.n_vertices} vertices, {len(s.faces)} triangles"
+                                + (f"\n{s.path}" if s.path is not None else ""))
+        has = s is not None
+        for w in (self.morph_button, self.save_button, self.load_button, self.delete_button, self.clear_button):
+            w.setEnabled(has)
+        self._sync_names()
+
+    def item_text(self, name: str) -> str:
+        p = self.cs.point(name)
+        known = name in self.cs.names
+        if p is None:
+            return f"{name}   —"
+        tag = "" if known else "  (not a template landmark)"
+        return f"{name}   ({p[0]:+.1f}, {p[1]:+.1f}, {p[2]:+.1f}) mm{tag}"
+
+    def _sync_names(self, *_: object) -> None:
+        names = self._all_names()
+
+        def fill() -> None:
+            if self.names.count() != len(names):
+                self.names.clear()
+                self.names.addItems([self.item_text(n) for n in names])
+            else:
+                for i, n in enumerate(names):
+                    self.names.item(i).setText(self.item_text(n))
+        set_blocked(self.names, fill)
+        self._sync_selected()
+
+    def _sync_selected(self, *_: object) -> None:
+        names = self._all_names()
+        sel = self.cs.selected_name
+        set_blocked(self.names, self.names.setCurrentRow, names.index(sel) if sel in names else -1)
+
+    def _sync_mode(self, *_: object) -> None:
+        set_blocked(self.place_mode, self.place_mode.setChecked, self.cs.mode == "place")
+        set_blocked(self.delete_mode, self.delete_mode.setChecked, self.cs.mode == "delete")
+
+    def _sync_result(self, *_: object) -> None:
+        r = self.cs.result
+        self.accept_button.setEnabled(r is not None)
+        if r is None:
+            self.result_label.setText("")
+            return
+        rep = r.report
+        res = np.asarray(r.residual)
+        lm = rep.get("landmark_error_mm")
+        self.result_label.setText(
+            f"morphed ({rep.get('initialisation', '?')} initialisation, "
+            f"{sum(rep.get('iterations', []))} iterations, {rep.get('seconds', float('nan')):.1f} s): "
+            f"residual median {np.median(res):.2f} mm, 95% {np.percentile(res, 95):.2f} mm, max {res.max():.1f} mm"
+            + (f"; landmark rms {lm:.2f} mm" if lm is not None else ""))

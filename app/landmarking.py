@@ -1,0 +1,419 @@
+"""Raw scan correspondence in the viewer, headless: the scan, its landmarks, the morph (no Qt, no VTK).
+
+The "Raw scan" panel of :mod:`app.qt` only binds to a :class:`CorrespondenceState`: clicks on
+the scan call :meth:`CorrespondenceState.handle_pick` with the picked point, the landmark list
+sets :attr:`~CorrespondenceState.selected_name`, and the morph runs
+:meth:`CorrespondenceState.morph_job` in a worker thread. Everything is tested without a
+display.
+
+Workflow (paper §5.1, step (i)): load a raw scan of any topology; place the template's named
+landmarks on it (``ict_head``'s 68 Multi-PIE points ``lm00``..``lm67``); save / load them as
+CSV, MeshLab ``.pp`` or Slicer ``.fcsv``; morph the symmetric template onto the scan
+(:func:`symfactor_core.correspondence.morph_template`); inspect the per-vertex residual (mm)
+and the morphed symmetry contour; accept the morphed template (the template's topology, so it
+has symmetric partners) as a subject of the dataset being modelled.
+
+Units: mm, in the scan's own frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from symfactor_core.errors import LandmarkError, MeshInputError
+
+from .state import Events, Subject
+
+__all__ = ["MorphSettings", "CorrespondenceState", "PICK_MODES", "QUICK_MORPH"]
+
+PICK_MODES = ("place", "delete")
+
+
+@dataclass(frozen=True)
+class MorphSettings:
+    """Options passed to ``morph_template`` (see its docstring).
+
+    Attributes
+    ----------
+    stiffness, landmark_weights : tuple of float
+        The optimal-step NICP schedule (None: the library defaults).
+    symmetric : bool
+        Keep symmetric partners mirror-consistent (the contour does not drift).
+    max_iter : int
+        Iteration cap per stiffness step.
+    """
+
+    stiffness: tuple[float, ...] | None = None
+    landmark_weights: tuple[float, ...] | None = None
+    symmetric: bool = True
+    max_iter: int = 30
+
+    def kwargs(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"symmetric": self.symmetric, "max_iter": self.max_iter}
+        if self.stiffness is not None:
+            out["stiffness"] = tuple(self.stiffness)
+            out["landmark_weights"] = tuple(self.landmark_weights if self.landmark_weights is not None
+                                            else [0.0] * len(self.stiffness))
+        return out
+
+
+#: A short schedule (two stiffness steps, 5 iterations each): about 2 s on a 20k-vertex scan.
+QUICK_MORPH = MorphSettings(stiffness=(50.0, 5.0), landmark_weights=(5.0, 0.0), max_iter=5)
+
+
+class CorrespondenceState:
+    """The raw scan being put into correspondence, its landmarks and the morph result.
+
+    Events (each emitted with the new value): ``scan``, ``landmarks`` (the dict),
+    ``selected_name``, ``mode``, ``result``, ``error`` (a message for the user).
+
+    Parameters
+    ----------
+    template : object with ``vertices (N, 3)``, ``faces (F, 3)``, ``topology``,
+        ``landmarks (L,)`` int and ``landmark_names (L,)``, optional
+        Default: ``load_dataset("ict_head")`` (loaded when first needed). Its vertices are
+        made exactly symmetric (``topology.symmetric_part``) for symmetric morphing.
+    settings : MorphSettings
+    pick_radius_mm : float
+        A "delete" click removes the nearest landmark within this distance, mm.
+    """
+
+    def __init__(self, template: Any = None, settings: MorphSettings = MorphSettings(),
+                 pick_radius_mm: float = 8.0) -> None:
+        self.events = Events("scan", "landmarks", "selected_name", "mode", "result", "error")
+        self._template = template
+        self._template_vertices: NDArray[np.float64] | None = None
+        self.settings = settings
+        self.pick_radius_mm = float(pick_radius_mm)
+        self.scan: Subject | None = None
+        self._landmarks: dict[str, NDArray[np.float64]] = {}
+        self._selected: str | None = None
+        self._mode = "place"
+        self.result: Any = None  # symfactor_core.correspondence.MorphResult
+        self.landmarks_path: Path | None = None
+
+    # -------------------------------------------------------------- template
+    @property
+    def template(self) -> Any:
+        if self._template is None:
+            from .demo import template
+
+            self._template = template()
+        return self._template
+
+    @property
+    def template_vertices(self) -> NDArray[np.float64]:
+        """(N, 3) the template made exactly symmetric about x = 0, mm (read-only)."""
+        if self._template_vertices is None:
+            t = self.template
+            v = np.asarray(t.topology.symmetric_part(np.asarray(t.vertices, dtype=np.float64)))
+            v.setflags(write=False)
+            self._template_vertices = v
+        return self._template_vertices
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The template's landmark names, in template order."""
+        n = self.template.landmark_names
+        return tuple(str(x) for x in n) if n is not None else ()
+
+    def template_index(self, name: str) -> int:
+        """Template vertex of landmark ``name``."""
+        try:
+            return int(np.asarray(self.template.landmarks)[self.names.index(name)])
+        except ValueError:
+            raise LandmarkError(f"the template has no landmark named {name!r}") from None
+
+    # -------------------------------------------------------------- scan
+    def set_scan(self, scan: Subject) -> None:
+        """Show ``scan``; landmarks and the previous result are cleared."""
+        if scan.faces.ndim != 2 or scan.faces.shape[1] != 3 or len(scan.faces) == 0:
+            raise MeshInputError("the scan has no triangles", scan.path or scan.name)
+        self.scan = scan
+        self._landmarks = {}
+        self.landmarks_path = None
+        self.result = None
+        self.events.scan.emit(scan)
+        self.events.landmarks.emit(self.landmarks)
+        self.events.result.emit(None)
+        self.selected_name = self.next_unplaced()
+
+    def load_scan(self, path: str | Path) -> Subject:
+        """Read a raw scan (OBJ / PLY / STL / OFF / VTK / VTP, any topology) and show it.
+
+        Raises
+        ------
+        MeshInputError
+            Naming the file; the current scan is kept.
+        """
+        from .loading import load_subject
+
+        s = load_subject(path)
+        s.topology = None  # a raw scan: its vertices have no symmetric partners
+        self.set_scan(s)
+        return s
+
+    # -------------------------------------------------------------- landmarks
+    @property
+    def landmarks(self) -> dict[str, NDArray[np.float64]]:
+        """Copy of the placed landmarks, name -> (3,) mm; template names first, in template order."""
+        order = {n: i for i, n in enumerate(self.names)}
+        keys = sorted(self._landmarks, key=lambda n: (order.get(n, len(order)), n))
+        return {k: self._landmarks[k].copy() for k in keys}
+
+    def point(self, name: str) -> NDArray[np.float64] | None:
+        p = self._landmarks.get(name)
+        return None if p is None else p.copy()
+
+    @property
+    def n_placed(self) -> int:
+        return len(self._landmarks)
+
+    def next_unplaced(self, after: str | None = None) -> str | None:
+        """The first template name not yet placed (after ``after`` in template order, wrapping)."""
+        names = self.names
+        if not names:
+            return None
+        start = names.index(after) + 1 if after in names else 0
+        for k in range(len(names)):
+            n = names[(start + k) % len(names)]
+            if n not in self._landmarks:
+                return n
+        return None
+
+    @property
+    def selected_name(self) -> str | None:
+        """The landmark the next "place" click puts (or moves)."""
+        return self._selected
+
+    @selected_name.setter
+    def selected_name(self, name: str | None) -> None:
+        if name is not None and name not in self.names and name not in self._landmarks:
+            raise LandmarkError(f"the template has no landmark named {name!r}")
+        if name != self._selected:
+            self._selected = name
+            self.events.selected_name.emit(name)
+
+    @property
+    def mode(self) -> str:
+        """What a click on the scan does: ``"place"`` (place or move the selected name) or ``"delete"``."""
+        return self._mode
+
+    @mode.setter
+    def mode(self, mode: str) -> None:
+        if mode not in PICK_MODES:
+            raise ValueError(f"mode must be one of {PICK_MODES}, got {mode!r}")
+        if mode != self._mode:
+            self._mode = mode
+            self.events.mode.emit(mode)
+
+    @staticmethod
+    def _as_point(point: ArrayLike) -> NDArray[np.float64]:
+        p = np.array(point, dtype=np.float64).reshape(-1)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise LandmarkError(f"a landmark must be one finite 3D point, got {point!r}")
+        return p
+
+    def place(self, point: ArrayLike, name: str | None = None, advance: bool = True) -> str:
+        """Put landmark ``name`` (default: the selected one) at ``point`` (3,) mm.
+
+        A name already placed is moved. With ``advance`` the selection then moves to the next
+        unplaced name, so clicking through the list places every landmark in turn.
+
+        Returns
+        -------
+        str
+            The name placed.
+
+        Raises
+        ------
+        LandmarkError
+            If there is no scan, no name to place, or the point is not finite.
+        """
+        if self.scan is None:
+            raise LandmarkError("open a raw scan before placing landmarks")
+        name = self._selected if name is None else name
+        if name is None:
+            raise LandmarkError("every template landmark is placed; select one in the list to move it")
+        if name not in self.names and name not in self._landmarks:
+            raise LandmarkError(f"the template has no landmark named {name!r}")
+        self._landmarks[name] = self._as_point(point)
+        self.events.landmarks.emit(self.landmarks)
+        if advance and name == self._selected:
+            nxt = self.next_unplaced(after=name)
+            self.selected_name = nxt if nxt is not None else name
+        return name
+
+    def move(self, name: str, point: ArrayLike) -> None:
+        """Move a placed landmark to ``point`` (3,) mm."""
+        if name not in self._landmarks:
+            raise LandmarkError(f"landmark {name!r} is not placed, so it cannot be moved")
+        self._landmarks[name] = self._as_point(point)
+        self.events.landmarks.emit(self.landmarks)
+
+    def delete(self, name: str) -> None:
+        """Remove a placed landmark; it becomes the selected name (to place it again)."""
+        if name not in self._landmarks:
+            raise LandmarkError(f"landmark {name!r} is not placed")
+        del self._landmarks[name]
+        self.events.landmarks.emit(self.landmarks)
+        if name in self.names:
+            self.selected_name = name
+
+    def clear_landmarks(self) -> None:
+        self._landmarks = {}
+        self.events.landmarks.emit(self.landmarks)
+        self.selected_name = self.next_unplaced()
+
+    def nearest(self, point: ArrayLike, radius_mm: float | None = None) -> str | None:
+        """The placed landmark nearest to ``point`` within ``radius_mm`` (default
+        :attr:`pick_radius_mm`), or None."""
+        if not self._landmarks:
+            return None
+        p = self._as_point(point)
+        names = list(self._landmarks)
+        d = np.linalg.norm(np.stack([self._landmarks[n] for n in names]) - p, axis=1)
+        k = int(np.argmin(d))
+        r = self.pick_radius_mm if radius_mm is None else float(radius_mm)
+        return names[k] if d[k] <= r else None
+
+    def handle_pick(self, point: ArrayLike | None) -> str | None:
+        """What a click on the scan does (the picking callback calls this with the picked point).
+
+        In ``"place"`` mode the selected name is placed (or moved) at the point; in
+        ``"delete"`` mode the nearest landmark within :attr:`pick_radius_mm` is removed. A
+        click that picks nothing (None) does nothing. Problems go to the ``error`` event.
+
+        Returns
+        -------
+        str or None
+            The landmark placed, moved or deleted.
+        """
+        if point is None:
+            return None
+        try:
+            if self._mode == "place":
+                return self.place(point)
+            name = self.nearest(point)
+            if name is not None:
+                self.delete(name)
+            return name
+        except LandmarkError as exc:
+            self.events.error.emit(str(exc))
+            return None
+
+    # -------------------------------------------------------------- files
+    def save_landmarks(self, path: str | Path) -> Path:
+        """Write the placed landmarks (``.csv``, ``.pp`` or ``.fcsv`` by suffix), scan frame, mm.
+
+        Raises
+        ------
+        LandmarkError
+            If none are placed, or the file cannot be written (naming it).
+        """
+        from symfactor_core.landmarks import write_landmarks
+
+        p = Path(path)
+        if not self._landmarks:
+            raise LandmarkError("no landmarks are placed; there is nothing to save", p)
+        lm = self.landmarks
+        mesh_name = self.scan.path.name if self.scan is not None and self.scan.path is not None else ""
+        out = write_landmarks(p, list(lm), np.stack(list(lm.values())), mesh_name=mesh_name)
+        self.landmarks_path = out
+        return out
+
+    def load_landmarks(self, path: str | Path) -> tuple[str, ...]:
+        """Replace the landmarks with those of a file (``.csv``, ``.pp``, ``.fcsv``).
+
+        Names the template does not have are kept (and saved again) but not used by the morph.
+
+        Returns
+        -------
+        tuple of str
+            The names the template does not have.
+
+        Raises
+        ------
+        LandmarkError
+            If the file is missing or malformed (naming the file and line); the current
+            landmarks are kept.
+        """
+        from symfactor_core.landmarks import read_landmarks
+
+        if self.scan is None:
+            raise LandmarkError("open the raw scan before loading its landmarks", path)
+        lm = read_landmarks(path)
+        self._landmarks = {n: np.array(p, dtype=np.float64) for n, p in zip(lm.names, lm.points)}
+        self.landmarks_path = lm.path
+        self.events.landmarks.emit(self.landmarks)
+        nxt = self.next_unplaced()
+        self.selected_name = nxt if nxt is not None else (self.names[0] if self.names else None)
+        known = set(self.names)
+        return tuple(n for n in lm.names if n not in known)
+
+    # -------------------------------------------------------------- morphing
+    def morph_job(self) -> Callable[[Callable[[float, str], None] | None, Callable[[], bool] | None], Any]:
+        """A function ``job(progress, cancel) -> MorphResult`` on a snapshot of the current
+        scan and landmarks, safe to run in another thread (it does not touch the state).
+
+        ``progress(fraction, message)`` and ``cancel() -> bool`` are passed to
+        ``morph_template``; store the result with :meth:`set_result`.
+
+        Raises
+        ------
+        MeshInputError
+            If no scan is loaded.
+        """
+        if self.scan is None:
+            raise MeshInputError("open a raw scan before morphing the template onto it")
+        scan_v = np.array(self.scan.vertices, dtype=np.float64)
+        scan_f = np.array(self.scan.faces, dtype=np.int64)
+        known = [n for n in self.names if n in self._landmarks]
+        t_idx = np.array([self.template_index(n) for n in known], dtype=np.int64) if known else None
+        s_pts = np.stack([self._landmarks[n] for n in known]) if known else None
+        tv = self.template_vertices
+        tf = np.asarray(self.template.faces, dtype=np.int64)
+        topo = self.template.topology
+        kw = self.settings.kwargs()
+
+        def job(progress=None, cancel=None):
+            from symfactor_core.correspondence import morph_template
+
+            return morph_template(tv, tf, topo, scan_v, scan_f, t_idx, s_pts,
+                                  progress=progress, cancel=cancel, **kw)
+
+        return job
+
+    def set_result(self, result: Any) -> None:
+        """Store a ``MorphResult`` (or None) and show it."""
+        if result is not None and np.asarray(result.vertices).shape != self.template_vertices.shape:
+            raise MeshInputError(
+                f"the morph result has {np.asarray(result.vertices).shape[0]} vertices; the template "
+                f"has {self.template_vertices.shape[0]}")
+        self.result = result
+        self.events.result.emit(result)
+
+    def morphed_subject(self, name: str | None = None) -> Subject:
+        """The morphed template as a :class:`Subject` (template topology and faces, scan frame)."""
+        if self.result is None:
+            raise MeshInputError("there is no morph result to accept; run the morph first")
+        scan_name = self.scan.name if self.scan is not None else "scan"
+        return Subject(name=name or f"{scan_name} (morphed)",
+                       vertices=np.array(self.result.vertices, dtype=np.float64),
+                       faces=np.asarray(self.template.faces, dtype=np.int64),
+                       path=None, topology=self.template.topology)
+
+    def accept(self, viewer_state: Any, name: str | None = None) -> int:
+        """Add the morphed template as a subject of ``viewer_state`` (the dataset being modelled).
+
+        Returns
+        -------
+        int
+            Index of the new subject.
+        """
+        return viewer_state.add_subject(self.morphed_subject(name), select=False)
