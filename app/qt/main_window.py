@@ -25,12 +25,15 @@ from ..loading import MESH_SUFFIXES, is_model_file, load_subject, load_view_mode
 from ..render import SceneRenderer, parse_size, render_scene
 from ..scene import Camera, Scene, build_scene, contour_scene
 from ..state import ViewerState, ViewModel, analyse_subject
-from .panels import ComparePanel, EvaluationPanel, ModelPanel, SubjectPanel, SymmetryPanel
+from .panels import (
+    ComparePanel, CorrespondencePanel, EvaluationPanel, ModelPanel, SubjectPanel, SymmetryPanel,
+)
 from .workers import Worker, start_worker
 
 __all__ = ["MainWindow", "run_viewer"]
 
-_VIEW_TABS = ("contour", "compare", "mode")
+_VIEW_TABS = ("contour", "compare", "mode", "correspondence")
+_LANDMARK_FILTER = "Landmarks (*.csv *.pp *.fcsv);;CSV (*.csv);;MeshLab picked points (*.pp);;Slicer markups (*.fcsv)"
 _MESH_FILTER = "Meshes (" + " ".join(f"*{s}" for s in MESH_SUFFIXES) + ")"
 
 
@@ -84,8 +87,11 @@ class MainWindow(QMainWindow):
         self.symmetry_panel = SymmetryPanel(self.state)
         self.compare_panel = ComparePanel(self.state)
         self.model_panel = ModelPanel(self.state)
+        self.correspondence_panel = CorrespondencePanel(self.state)
         self.evaluation_panel = EvaluationPanel()
-        self.panels = [self.subject_panel, self.symmetry_panel, self.compare_panel, self.model_panel]
+        self.panels = [self.subject_panel, self.symmetry_panel, self.compare_panel, self.model_panel,
+                       self.correspondence_panel]
+        self._picking = False
 
         left = QDockWidget("Data", self)
         left.setObjectName("data_dock")
@@ -96,6 +102,7 @@ class MainWindow(QMainWindow):
         self.tabs.addTab(self.symmetry_panel, "Symmetry")
         self.tabs.addTab(self.compare_panel, "Symmetrisation")
         self.tabs.addTab(self.model_panel, "Model explorer")
+        self.tabs.addTab(self.correspondence_panel, "Raw scan")
         self.tabs.addTab(self.evaluation_panel, "Evaluation")
         right = QDockWidget("View", self)
         right.setObjectName("view_dock")
@@ -124,6 +131,12 @@ class MainWindow(QMainWindow):
         self.subject_panel.recent_requested.connect(lambda p: self.open_files([p]))
         self.compare_panel.symmetrise_all_requested.connect(self.symmetrise_all)
         self.evaluation_panel.choose_requested.connect(self.open_evaluation_dialog)
+        cp = self.correspondence_panel
+        cp.open_scan_requested.connect(self.open_raw_scan_dialog)
+        cp.load_landmarks_requested.connect(lambda: self.load_landmarks())
+        cp.save_landmarks_requested.connect(lambda: self.save_landmarks())
+        cp.morph_requested.connect(self.morph_scan)
+        cp.accept_requested.connect(self.accept_morph)
         self.tabs.currentChanged.connect(self._tab_changed)
 
         ev = self.state.events
@@ -135,6 +148,10 @@ class MainWindow(QMainWindow):
         self._connect(ev.view, self._view_changed)
         self._connect(ev.error, self._error_event)
         self._connect(ev.recent, self._sync_recent_menu)
+        cev = self.state.correspondence.events
+        for sig in (cev.scan, cev.landmarks, cev.selected_name, cev.mode, cev.result):
+            self._connect(sig, self._correspondence_changed)
+        self._connect(cev.error, self._error_event)
         self._settings = None
         if persist_recent:  # recent files survive restarts (QSettings: symfactor / viewer)
             from PySide6.QtCore import QSettings
@@ -174,7 +191,7 @@ class MainWindow(QMainWindow):
         m.addAction(self.action_quit)
         v = self.menuBar().addMenu("&View")
         for i, (name, label) in enumerate((("contour", "Symmetry"), ("compare", "Symmetrisation"),
-                                           ("mode", "Model explorer"))):
+                                           ("mode", "Model explorer"), ("correspondence", "Raw scan"))):
             v.addAction(QAction(label, self, shortcut=f"Ctrl+{i + 1}",
                                 triggered=lambda _=False, n=name: setattr(self.state, "view", n)))
         v.addAction(QAction("Reset camera", self, shortcut="R", triggered=lambda: self.redraw(reset_camera=True)))
@@ -197,10 +214,34 @@ class MainWindow(QMainWindow):
         if self.tabs.currentIndex() >= len(_VIEW_TABS) or _VIEW_TABS[self.tabs.currentIndex()] != view:
             self.tabs.setCurrentIndex(_VIEW_TABS.index(view))
         self.tabs.blockSignals(old)
+        if not self._closing:
+            self._set_picking(view == "correspondence")
         self.redraw()
 
     def _redraw_event(self, *_: object) -> None:
         self.redraw()
+
+    def _correspondence_changed(self, *_: object) -> None:
+        if self.state.view == "correspondence":
+            self.redraw()
+
+    def _set_picking(self, on: bool) -> None:
+        """Landmark clicks on the scan: left click in the Raw scan view only."""
+        if on == self._picking:
+            return
+        if on:
+            self.plotter.enable_surface_point_picking(
+                callback=self.on_scan_picked, left_clicking=True, show_message=False, show_point=False,
+                pickable_window=False, clear_on_no_selection=False)
+        else:
+            self.plotter.disable_picking()
+        self._picking = on
+
+    def on_scan_picked(self, point: Any) -> None:
+        """The picking callback: a point picked on the scan, (3,) mm, or None."""
+        if point is None:
+            return
+        self.state.correspondence.handle_pick(np.asarray(point, dtype=np.float64))
 
     def _scores_changed(self, *_: object) -> None:
         if self.state.view == "mode":
@@ -232,6 +273,9 @@ class MainWindow(QMainWindow):
             return "closed"
         scene = self.current_scene()
         key = (scene.view, self.state.selected, id(self.state.model), self.state.overlay)
+        if scene.view == "correspondence":
+            cs = self.state.correspondence
+            key = (scene.view, id(cs.scan), id(cs.result))
         if reset_camera is None:
             reset_camera = key != self._camera_key
         self._camera_key = key
@@ -482,6 +526,90 @@ class MainWindow(QMainWindow):
 
         self.run_job("building the model", work, self._model_built)
 
+    # ------------------------------------------------------------------ raw scans
+    def open_raw_scan_dialog(self) -> None:
+        f, _ = QFileDialog.getOpenFileName(self, "Open a raw scan", "", f"{_MESH_FILTER};;All files (*)")
+        if f:
+            self.open_raw_scan(f)
+
+    def open_raw_scan(self, path: str | Path) -> bool:
+        """Read a raw scan (any topology) off the UI thread and show it in the Raw scan view."""
+        p = Path(path)
+
+        def work(progress, cancel):
+            progress(0, 1, f"reading {p.name}")
+            s = load_subject(p)
+            s.topology = None
+            return s
+
+        def done(s) -> None:
+            self.state.correspondence.set_scan(s)
+            self.state.add_recent(p)
+            self.state.view = "correspondence"
+
+        return self.run_job(f"reading the raw scan {p.name}", work, done)
+
+    def load_landmarks(self, path: str | Path | None = None) -> bool:
+        if path is None:
+            f, _ = QFileDialog.getOpenFileName(self, "Load landmarks", "", _LANDMARK_FILTER)
+            if not f:
+                return False
+            path = f
+        try:
+            unknown = self.state.correspondence.load_landmarks(path)
+        except SymfactorError as exc:
+            self.show_error(str(exc))
+            return False
+        msg = f"read {self.state.correspondence.n_placed} landmarks from {Path(path).name}"
+        if unknown:
+            msg += f"; not template landmarks (kept, not used): {', '.join(unknown[:5])}"
+        self.status_label.setText(msg)
+        return True
+
+    def save_landmarks(self, path: str | Path | None = None) -> Path | None:
+        cs = self.state.correspondence
+        if path is None:
+            stem = cs.scan.name if cs.scan is not None else "landmarks"
+            f, _ = QFileDialog.getSaveFileName(self, "Save landmarks", f"{stem}_landmarks.csv", _LANDMARK_FILTER)
+            if not f:
+                return None
+            path = Path(f)
+        else:
+            path = Path(path)
+            if not self._ask_overwrite(path):
+                return None
+        try:
+            out = cs.save_landmarks(path)
+        except SymfactorError as exc:
+            self.show_error(str(exc))
+            return None
+        self.status_label.setText(f"wrote {out}")
+        return out
+
+    def morph_scan(self) -> bool:
+        """Morph the template onto the raw scan off the UI thread (progress, cancel)."""
+        cs = self.state.correspondence
+        try:
+            job = cs.morph_job()
+        except SymfactorError as exc:
+            self.show_error(str(exc))
+            return False
+
+        def work(progress, cancel):
+            return job(lambda frac, msg: progress(int(round(1000 * frac)), 1000, f"morphing: {msg}"), cancel)
+
+        return self.run_job("morphing the template onto the scan", work, cs.set_result)
+
+    def accept_morph(self) -> int | None:
+        """Add the morphed template to the subjects (the dataset being modelled)."""
+        try:
+            i = self.state.correspondence.accept(self.state)
+        except SymfactorError as exc:
+            self.show_error(str(exc))
+            return None
+        self.status_label.setText(f"added {self.state.subjects[i].name} as subject {i + 1}")
+        return i
+
     def _model_built(self, vm: ViewModel) -> None:
         self.state.model = vm
         self.state.view = "mode"
@@ -498,6 +626,11 @@ class MainWindow(QMainWindow):
         st = self.state
         if st.view == "mode" and st.model is not None:
             return st.model_shape(), st.model.faces
+        if st.view == "correspondence":
+            cs = st.correspondence
+            if cs.result is not None:
+                return np.asarray(cs.result.vertices), np.asarray(cs.template.faces)
+            return None if cs.scan is None else (cs.scan.vertices, cs.scan.faces)
         s = st.subject
         if s is None:
             return None
@@ -599,6 +732,10 @@ class MainWindow(QMainWindow):
 
     def closeEvent(self, event) -> None:  # noqa: N802
         self._closing = True
+        try:
+            self._set_picking(False)
+        except Exception:  # the interactor may already be gone
+            pass
         if self._job is not None:
             self._job[0].request_cancel()
             self._job[1].wait(10000)
