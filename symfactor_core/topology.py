@@ -379,17 +379,8 @@ class SymmetricTopology:
         The left entries are ``(v_l + F v_r) / 2``; the midline entries are y, z (the
         midline x of the symmetric part is 0).
         """
-        flat, lead = self._flat(vertices)
-        m3 = 3 * self.n_pairs
-        out = np.empty((*lead, self.n_reduced))
-        left = out[..., :m3]
-        np.take(flat, self._left3, axis=-1, out=left)
-        right = np.take(flat, self._right3, axis=-1)
-        right *= self._sign3[: m3]
-        left += right
-        left *= 0.5
-        del right
-        np.take(flat, self._mid2, axis=-1, out=out[..., m3:])
+        out = self.expand_adjoint(vertices)
+        out[..., : 3 * self.n_pairs] *= 0.5
         return out
 
     def expand(self, x_sym: ArrayLike) -> NDArray[np.float64]:
