@@ -143,6 +143,18 @@ class CorrespondenceState:
         self.events.result.emit(None)
         self.selected_name = self.next_unplaced()
 
+    def reset(self) -> None:
+        """No scan, no landmarks, no result, place mode."""
+        self.scan = None
+        self._landmarks = {}
+        self.landmarks_path = None
+        self.result = None
+        self.mode = "place"
+        self.events.scan.emit(None)
+        self.events.landmarks.emit({})
+        self.events.result.emit(None)
+        self.selected_name = self.next_unplaced()
+
     def load_scan(self, path: str | Path) -> Subject:
         """Read a raw scan (OBJ / PLY / STL / OFF / VTK / VTP, any topology) and show it.
 

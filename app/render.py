@@ -61,6 +61,7 @@ class SceneRenderer:
         self._pv = _pyvista()
         self._items: dict[str, tuple[Any, Any]] = {}
         self._tubes: dict[str, Any] = {}
+        self._drawn_points: dict[str, Any] = {}
         self._texts: dict[int, Any] = {}
         self._signature: tuple | None = None
         self._n_viewports = 0
@@ -133,6 +134,7 @@ class SceneRenderer:
             for title in list(getattr(p, "scalar_bars", {}).keys()):
                 p.remove_scalar_bar(title)
         self._items.clear()
+        self._drawn_points.clear()
         self._tubes.clear()
         self._texts.clear()
         self._set_viewports(scene.n_viewports)
@@ -152,6 +154,7 @@ class SceneRenderer:
         p.subplot(0, 0)
 
     def _add_mesh(self, m: MeshItem) -> None:
+        self._drawn_points[m.key] = m.points
         pv = self._pv
         p = self.plotter
         poly = pv.PolyData(np.array(m.points, dtype=np.float64), _faces_vtk(m.faces))
@@ -206,9 +209,15 @@ class SceneRenderer:
                                       reset_camera=False, smooth_shading=False)
         self._items[key] = (glyphs, actor)
 
+    _SPHERE_RES = 12
+
+    def _n_glyph_points(self, pt: PointsItem) -> int:
+        n_sphere = self._SPHERE_RES * (self._SPHERE_RES - 2) + 2  # pv.Sphere(12, 12) has 122 points
+        return len(pt.points) * n_sphere
+
     def _glyphs(self, pt: PointsItem) -> Any:
         pv = self._pv
-        sphere = pv.Sphere(radius=pt.radius, theta_resolution=12, phi_resolution=12)
+        sphere = pv.Sphere(radius=pt.radius, theta_resolution=self._SPHERE_RES, phi_resolution=self._SPHERE_RES)
         return pv.PolyData(np.array(pt.points, dtype=np.float64)).glyph(geom=sphere, scale=False, orient=False)
 
     @staticmethod
@@ -220,6 +229,9 @@ class SceneRenderer:
     def _update(self, scene: Scene) -> None:
         for m in scene.meshes:
             poly, actor = self._items[m.key]
+            if m.points is self._drawn_points.get(m.key) and m.scalars is None:
+                continue  # the very same (unchanged) array: e.g. the raw scan while landmarks move
+            self._drawn_points[m.key] = m.points
             poly.points[:] = m.points
             if "Normals" in poly.point_data:
                 poly.point_data["Normals"][:] = m.normals if m.normals is not None else vertex_normals(m.points, m.faces)
@@ -234,9 +246,19 @@ class SceneRenderer:
             poly.Modified()
             self._tubes[key].copy_from(self._tube(poly, ln))
         for pt in scene.points:
-            glyphs, _ = self._items[f"{pt.key}@{pt.viewport}"]
-            if glyphs is not None:
+            key = f"{pt.key}@{pt.viewport}"
+            glyphs, actor = self._items.get(key, (None, None))
+            if glyphs is not None and glyphs.n_points == self._n_glyph_points(pt):
                 glyphs.copy_from(self._glyphs(pt))
+                continue
+            if actor is not None:  # the number of points changed: re-add this actor only
+                self.plotter.subplot(0, pt.viewport)
+                self.plotter.remove_actor(actor, reset_camera=False, render=False)
+            self._add_points(pt)
+            actor = self._items[key][1]
+            if actor is not None:
+                actor.SetPickable(False)
+        self.plotter.subplot(0, 0)
         for vp, text in scene.texts:
             t = self._texts.get(vp)
             if t is not None:

@@ -122,7 +122,9 @@ class Scene:
             tuple((m.key, m.points.shape[0], id(m.faces), m.scalars is not None, m.viewport,
                    m.style, m.scalar_title, m.opacity) for m in self.meshes),
             tuple((ln.key, ln.points.shape[0], ln.segments.shape[0], ln.viewport) for ln in self.lines),
-            tuple((pt.key, pt.points.shape[0], pt.radius, pt.viewport) for pt in self.points),
+            # points (landmarks) are not part of it: the renderer re-adds only their actor when
+            # their number changes, so placing a landmark does not rebuild the scan
+            tuple((pt.key, pt.viewport) for pt in self.points),
         )
 
 
@@ -390,8 +392,9 @@ def correspondence_scene(cs, color_range: tuple[float, float] | None = None,
     sel = cs.selected_name
     others = np.array([p for n, p in lm.items() if n != sel], dtype=np.float64).reshape(-1, 3)
     sc.points.append(PointsItem("landmarks", others, LANDMARK_COLOR, radius))
-    if sel is not None and sel in lm:
-        sc.points.append(PointsItem("selected", lm[sel].reshape(1, 3), SELECTED_COLOR, 1.4 * radius))
+    chosen = lm[sel].reshape(1, 3) if sel is not None and sel in lm else np.zeros((0, 3))
+    sc.points.append(PointsItem("selected", chosen, SELECTED_COLOR, 1.4 * radius))  # always there:
+    # a fixed set of items keeps landmark edits in-place updates
     total = len(cs.names)
     nxt = f"; click places {sel}" if cs.mode == "place" and sel is not None else ""
     if cs.mode == "delete":
@@ -406,14 +409,13 @@ def correspondence_scene(cs, color_range: tuple[float, float] | None = None,
         clim = color_range or (0.0, max(float(np.percentile(r, 99)), 1e-3))
         nrm = vertex_normals(mv, tf)
         sc.meshes.append(MeshItem("morphed", mv, tf, r, clim, cmap=RESIDUAL_CMAP,
-                                  scalar_title="residual to scan (mm)", viewport=1, normals=nrm))
+                                  scalar_title="residual (mm)", viewport=1, normals=nrm))
         if show_contour:
             seg = midline_segments(tf, topo)
             sc.lines.append(LinesItem("contour", lifted(mv, tf, 0.6, nrm), seg, CONTOUR_COLOR, 6.0, 0))
             sc.lines.append(LinesItem("contour_morphed", lifted(mv, tf, 0.4, nrm), seg, CONTOUR_COLOR, 6.0, 1))
-        sc.texts.append((1, f"morphed template ({len(mv)} vertices, symmetric topology)\n"
-                            f"residual: median {np.median(r):.2f} mm, 95% {np.percentile(r, 95):.2f} mm, "
-                            f"max {r.max():.1f} mm"))
+        sc.texts.append((1, f"morphed template ({len(mv)} v, symmetric)\nresidual median "
+                            f"{np.median(r):.2f}, 95% {np.percentile(r, 95):.2f}, max {r.max():.1f} mm"))
     return sc
 
 

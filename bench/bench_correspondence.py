@@ -3,15 +3,22 @@
 For each generated subject a raw scan is made (symfactor_core.scans.make_raw_scan: remeshed to
 ~100k vertices, 0.1 mm noise, 3 holes, pose up to 30 degrees / 50 mm), the shipped symmetric
 template (11,248 vertices) is morphed onto it, and the per-vertex correspondence error against
-the known subject (mm), the surface distance to the scan (mm) and the wall time are printed.
-Methods: ours with and without the symmetry-aware option, with landmarks (default weights
-5,2,0.5,0,... and stronger early weights 20,10,2,0,...) and without, and
+the known subject (mm; overall, on the face region and on the head-and-neck region, i.e.
+cranium and neck), the surface distance to the scan (mm) and the wall time are printed.
+
+Methods (the final comparison): ours with the default settings, with exact landmarks and
+with landmarks clicked with 1.5 mm SD noise per axis, without landmarks, with the previous
+defaults (menpo3d / LSFM schedule 50..0.2 and landmark weights 5, 2, 0.5, 0, ...; bending
+weight 10; antisymmetric stiffness 10), and
 trimesh.registration.nricp_amberg (from the same landmark similarity initialisation, its
-default steps) on the first ``--trimesh`` scans.
+default steps) on the first ``--trimesh`` scans. ``--ablation`` adds the variants measured
+while choosing the defaults (bending weight, landmark weights, schedules, distance
+rejection, normal threshold, iterations).
 
 Usage::
 
-    python bench/bench_correspondence.py [--scans 3] [--max-edge 2.3] [--trimesh 1] [--seed 0]
+    python bench/bench_correspondence.py [--scans 4] [--max-edge 2.3] [--trimesh 1] [--seed 0]
+                                         [--ablation]
 """
 
 from __future__ import annotations
@@ -29,6 +36,12 @@ from symfactor_core.correspondence import morph_template, similarity_from_points
 from symfactor_core.datasets import generate_ict_population, load_dataset  # noqa: E402
 from symfactor_core.scans import make_raw_scan  # noqa: E402
 
+MENPO_STIFF = (50, 20, 5, 2, 0.8, 0.5, 0.35, 0.2)
+MENPO_LW = (5, 2, 0.5, 0, 0, 0, 0, 0)
+#: the defaults before the issue-5 follow-up: menpo3d's schedule and weights, bending 10, asym 10
+BEFORE = dict(stiffness=MENPO_STIFF, landmark_weights=MENPO_LW, bending_weight=10.0, asym_stiffness=10.0)
+LANDMARK_NOISE_MM = 1.5
+
 
 def metrics(x: np.ndarray, scan, head, seconds: float) -> dict:
     err = np.linalg.norm(x - scan.true_vertices, axis=1)
@@ -41,7 +54,8 @@ def metrics(x: np.ndarray, scan, head, seconds: float) -> dict:
     return {
         "s": seconds, "med": np.median(err), "p95": np.percentile(err, 95),
         "face_med": np.median(err[face]), "face_p95": np.percentile(err[face], 95),
-        "mid_med": np.median(err[head.topology.midline]), "drift_p95": np.percentile(drift, 95),
+        "head_med": np.median(err[~face]), "head_p95": np.percentile(err[~face], 95),
+        "drift_p95": np.percentile(drift, 95),
         "surf_med": np.median(sd), "surf_p95": np.percentile(sd, 95),
     }
 
@@ -58,12 +72,50 @@ def run_trimesh(template, head, scan, lm_points) -> tuple[np.ndarray, float]:
     return np.asarray(out), time.perf_counter() - t0
 
 
+def runs_for(ablation: bool) -> list[tuple[str, bool, dict]]:
+    """(name, noisy landmarks?, morph_template keywords; None for no landmarks)."""
+    runs = [
+        ("ours, defaults, landmarks", False, {}),
+        ("ours, defaults, landmarks +1.5 mm noise", True, {}),
+        ("ours, defaults, no landmarks", False, None),
+        ("ours, previous defaults (menpo3d schedule)", False, BEFORE),
+        ("ours, previous defaults, +1.5 mm noise", True, BEFORE),
+    ]
+    if ablation:
+        lw_end = (20, 20, 20, 10, 5, 2, 1, 0.5, 0.5, 0.5)
+        runs += [
+            ("ablation: plain (symmetric=False)", False, dict(symmetric=False)),
+            ("ablation: asym stiffness 10", False, dict(asym_stiffness=10.0)),
+            ("ablation: bending weight 3", False, dict(bending_weight=3.0)),
+            ("ablation: bending weight 10", False, dict(bending_weight=10.0)),
+            ("ablation: bending weight 30", False, dict(bending_weight=30.0)),
+            ("ablation: membrane regulariser", False, dict(regulariser="membrane")),
+            ("ablation: menpo3d schedule, landmarks 20,10,2", False,
+             dict(stiffness=MENPO_STIFF, landmark_weights=(20, 10, 2, 0, 0, 0, 0, 0))),
+            ("ablation: menpo3d schedule, landmarks 5,2,0.5", False,
+             dict(stiffness=MENPO_STIFF, landmark_weights=MENPO_LW)),
+            ("ablation: landmarks kept to the end", False, dict(landmark_weights=lw_end)),
+            ("ablation: landmarks kept to the end, +1.5 mm noise", True, dict(landmark_weights=lw_end)),
+            ("ablation: stiffer start 1000,300,100,50,...", False,
+             dict(stiffness=(1000, 300, 100, 50, 20, 5, 2, 0.8, 0.5, 0.35, 0.2),
+                  landmark_weights=(20, 20, 20, 20, 10, 2, 0, 0, 0, 0, 0))),
+            ("ablation: schedule on to 0.1, 0.05", False,
+             dict(stiffness=(200, 100, 50, 20, 5, 2, 0.8, 0.5, 0.35, 0.2, 0.1, 0.05),
+                  landmark_weights=(20, 20, 20, 10, 2, 0, 0, 0, 0, 0, 0, 0))),
+            ("ablation: reject matches > 5 mm", False, dict(max_match_distance_mm=5.0)),
+            ("ablation: normal threshold 0.7", False, dict(normal_threshold=0.7)),
+            ("ablation: 100 iterations a step, eps 1e-5", False, dict(max_iter=100, eps=1e-5)),
+        ]
+    return runs
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--scans", type=int, default=3)
+    ap.add_argument("--scans", type=int, default=4)
     ap.add_argument("--max-edge", type=float, default=2.3, help="mm; 2.3 gives ~100k scan vertices")
     ap.add_argument("--trimesh", type=int, default=1, help="scans to also fit with trimesh's nricp_amberg")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--ablation", action="store_true", help="also run the variants measured for the defaults")
     args = ap.parse_args(argv)
 
     head = load_dataset("ict_head")
@@ -73,39 +125,34 @@ def main(argv=None) -> int:
     for k in range(args.scans):
         scan = make_raw_scan(pop.vertices[k], head.faces, seed=args.seed * 1000 + k,
                              max_edge_mm=args.max_edge, landmarks=head.landmarks)
+        noisy = scan.landmarks + np.random.default_rng(100 + k).normal(0.0, LANDMARK_NOISE_MM, scan.landmarks.shape)
         print(f"scan {k}: {scan.n_vertices} vertices, {len(scan.faces)} triangles", flush=True)
-        runs = [
-            ("ours, symmetric, landmarks", dict(template_landmarks=head.landmarks, scan_landmarks=scan.landmarks)),
-            ("ours, plain, landmarks", dict(template_landmarks=head.landmarks, scan_landmarks=scan.landmarks,
-                                            symmetric=False)),
-            ("ours, symmetric, landmarks 20,10,2", dict(template_landmarks=head.landmarks,
-                                                       scan_landmarks=scan.landmarks,
-                                                       landmark_weights=(20, 10, 2, 0, 0, 0, 0, 0))),
-            ("ours, symmetric, no landmarks", dict()),
-        ]
-        for name, kw in runs:
+        for name, use_noisy, kw in runs_for(args.ablation):
+            lm = dict() if kw is None else dict(template_landmarks=head.landmarks,
+                                                 scan_landmarks=noisy if use_noisy else scan.landmarks)
             t0 = time.perf_counter()
-            res = morph_template(template, head.faces, head.topology, scan.vertices, scan.faces, **kw)
+            res = morph_template(template, head.faces, head.topology, scan.vertices, scan.faces, **lm, **(kw or {}))
             m = metrics(res.vertices, scan, head, time.perf_counter() - t0)
             rows.append((k, name, m))
-            print(f"  {name:36s} " + "  ".join(f"{a} {v:.3f}" for a, v in m.items()), flush=True)
+            print(f"  {name:44s} " + "  ".join(f"{a} {v:.3f}" for a, v in m.items()), flush=True)
         if k < args.trimesh:
             x, secs = run_trimesh(template, head, scan, scan.landmarks)
             m = metrics(x, scan, head, secs)
             rows.append((k, "trimesh nricp_amberg, landmarks", m))
-            print(f"  {'trimesh nricp_amberg, landmarks':36s} " + "  ".join(f"{a} {v:.3f}" for a, v in m.items()),
+            print(f"  {'trimesh nricp_amberg, landmarks':44s} " + "  ".join(f"{a} {v:.3f}" for a, v in m.items()),
                   flush=True)
 
-    print("\nmedian over scans (mm, s):")
-    print(f"| method | scans | time s | corr. err median | p95 | face median | face p95 | midline median "
-          f"| mirror drift p95 | surface dist. median | p95 |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("\nmedian over scans (errors in mm, time in s); targets: median <= 1, p95 <= 3, surface median <= 0.3, "
+          "<= 20 s")
+    print("| method | scans | time s | corr. err median | p95 | face median | face p95 | head+neck median "
+          "| head+neck p95 | mirror drift p95 | surface dist. median | p95 |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name in dict.fromkeys(r[1] for r in rows):
         ms = [r[2] for r in rows if r[1] == name]
         agg = {a: float(np.median([m[a] for m in ms])) for a in ms[0]}
         print(f"| {name} | {len(ms)} | {agg['s']:.1f} | {agg['med']:.2f} | {agg['p95']:.2f} | {agg['face_med']:.2f} "
-              f"| {agg['face_p95']:.2f} | {agg['mid_med']:.2f} | {agg['drift_p95']:.2f} | {agg['surf_med']:.3f} "
-              f"| {agg['surf_p95']:.3f} |")
+              f"| {agg['face_p95']:.2f} | {agg['head_med']:.2f} | {agg['head_p95']:.2f} | {agg['drift_p95']:.2f} "
+              f"| {agg['surf_med']:.3f} | {agg['surf_p95']:.3f} |")
     print("\ncommand: python bench/bench_correspondence.py " + " ".join(sys.argv[1:] if argv is None else argv))
     return 0
 

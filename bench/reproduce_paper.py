@@ -1,18 +1,36 @@
 """Reproduce the experiments of §6 of the paper on the shipped data; writes docs/reproduction.md.
 
-Run from the repository root (about 10 minutes at full size on this 2-core machine)::
+Run from the repository root (about 12 minutes at full size on this 2-core machine)::
 
     OPENBLAS_NUM_THREADS=1 python bench/reproduce_paper.py
 
+Three data configurations, each through the whole pipeline (plane alignment, symmetrisation,
+SGPA, symmetric + asymmetric PCA, and the GPA + PCA / SGPA + PCA baselines):
+
+``exact``
+    ``generate_ict_population(1212)``: the ict_head neutral plus its 100 identity modes, random
+    pose. Exactly 100-dimensional before posing.
+``long_tail``
+    The same 1212 subjects plus a smooth random residual per subject (:func:`long_tail`):
+    300 Laplace-Beltrami eigenfields of the template per coordinate, with SDs continuing the
+    identity modes' power-law spectrum, a fixed asymmetric share, and white noise. Full rank.
+``makehuman``
+    ``generate_makehuman_population(1212)``: 4,069 vertices, age-labelled (Table 1), built
+    from many sparse artist-made targets.
+
 Options: ``--subjects`` (ict_head population, default 1212 as in the paper), ``--makehuman``
-(age-labelled population for Table 1, default 1212), ``--seed``, ``--out`` (default ``docs``).
-Writes ``docs/reproduction.md``, the plots and metrics in ``docs/reproduction/`` (with the full
-generated report) and the classification report in ``docs/reproduction/makehuman/``.
+(default 1212), ``--seed``, ``--tail-fields``, ``--tail-asym-share``, ``--noise-mm``,
+``--out`` (default ``docs``), ``--from-metrics`` (rewrite the Markdown and the combined plots
+from ``docs/reproduction/metrics_all.json`` without recomputing).
+Writes ``docs/reproduction.md``, combined plots and ``metrics_all.json`` in ``docs/reproduction/``,
+and one full generated report per configuration: ``docs/reproduction/`` (exact),
+``docs/reproduction/long_tail/`` and ``docs/reproduction/makehuman/``.
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import sys
@@ -24,21 +42,28 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 
-from symfactor_core.datasets import generate_ict_population, generate_makehuman_population, load_dataset  # noqa: E402
-from symfactor_core.pipeline import build_model  # noqa: E402
-from symfactor_core.report import EvaluationSettings, evaluate_result, write_report  # noqa: E402
-
 #: The paper's Table 1 (precision, recall, F-score).
 PAPER_TABLE1 = {"PCA": (0.733, 0.735, 0.731), "Sym": (0.737, 0.741, 0.736), "Asym": (0.709, 0.712, 0.710),
                 "Sym+Asym": (0.739, 0.741, 0.741)}
 
-
 #: Component counts of the mean per-vertex generalisation curve (the rms curve has every count).
-GRID = (1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 12, 15, 20, 25, 30, 40, 50, 60, 70, 80, 90, 100)
-
+#: 12 counts (the first version used 22) so that three configurations fit in the time budget.
+GRID = (1, 2, 3, 5, 10, 15, 20, 30, 40, 50, 70, 100)
 
 #: Component count of the second, low-count fitting and completion run.
 LOW = 20
+
+#: Display names of the configurations, in table order.
+CONFIGS = {"exact": "ict exact", "long_tail": "ict long-tail", "makehuman": "makehuman"}
+MODELS = {"gpa_pca": "GPA + PCA", "sgpa_pca": "SGPA + PCA", "symmetry_factored": "symmetry-factored"}
+COMPLETION = {"mirroring": "mirroring", "sgpa_pca": "SGPA + PCA fit", "sgpa_pca_posterior": "SGPA + PCA posterior",
+              "symmetry_factored": "two-step sym-fact", "symmetry_factored_joint": "joint sym-fact",
+              "symmetry_factored_posterior": "sym-fact posterior"}
+COLOURS = {"gpa_pca": "#1f77b4", "sgpa_pca": "#ff7f0e", "symmetry_factored": "#2ca02c",
+           "symmetry_factored_joint": "#9467bd", "mirroring": "#7f7f7f", "symmetric": "#2ca02c",
+           "asymmetric": "#d62728", "sgpa_pca_posterior": "#8c564b", "symmetry_factored_posterior": "#e377c2"}
+STYLES = {"gpa_pca": "--", "symmetry_factored_joint": "-.", "sgpa_pca_posterior": ":",
+          "symmetry_factored_posterior": ":"}
 
 
 class Bars:
@@ -51,7 +76,7 @@ class Bars:
         from tqdm import tqdm
 
         b = self.bars.get(stage)
-        if b is None:
+        if b is None or (done < b.n):
             b = self.bars[stage] = tqdm(total=total, desc=f"{stage:<14}", file=sys.stderr)
         b.n = done
         b.refresh()
@@ -59,13 +84,694 @@ class Bars:
             b.close()
 
 
-def _at(curve: list, m: int, ms: list | None = None) -> float:
-    """Value at m of a curve over 1..len (ms None) or over the counts ms."""
-    return float(curve[m - 1] if ms is None else curve[list(ms).index(m)])
+# ----------------------------------------------------------------------------- the long-tail data
+def tail_sds(identity_energy: np.ndarray, n_fields: int, exponent: float = 2.0) -> tuple[np.ndarray, float]:
+    """SD (mm) of each smooth field's weight so that the tail continues the identity spectrum.
+
+    The identity modes' variances (mean squared per-vertex length at weight 1, mm^2) fall off
+    like ``q^-exponent`` (a least-squares fit over modes 11..100 gives 2.00). The 3 n_fields
+    tail directions ``phi_j e_c`` get the variances the power law gives to the positions
+    ``101, 102, ...``: ``v_q = v_100 (100 / q)^exponent`` with ``v_100`` the mean variance of
+    identity modes 91..100; field j (1-based) takes the mean of its three positions.
+    """
+    e = np.sort(np.asarray(identity_energy, float))[::-1]
+    n0 = e.size
+    v_last = float(e[-10:].mean())
+    q = n0 + np.arange(1, 3 * n_fields + 1)
+    v = (v_last * (n0 / q) ** exponent).reshape(n_fields, 3).mean(axis=1)
+    return np.sqrt(v), v_last
 
 
-def verdict(ok: bool) -> str:
-    return "**agrees**" if ok else "**does not agree**"
+def long_tail(pop, n_fields: int = 300, asym_share: float = 0.25, noise_mm: float = 0.2, seed: int = 0):
+    """Add a smooth full-rank residual to a ``generate_ict_population`` population (new arrays).
+
+    Returns (vertices (n, N, 3) posed, symmetric (n, N, 3), asymmetric (n, N, 3), info dict):
+    the residual is drawn in the canonical frame, ``S r + A r`` from
+    :func:`symfactor_core.evaluation.smooth_random_fields`, posed with the subject's own
+    rotation (``posed' = posed + (S r + A r) @ R.T``), then i.i.d. N(0, noise_mm^2) noise is
+    added to every observed coordinate. The ground truth moves with it: symmetric' =
+    symmetric + S r, asymmetric' = asymmetric + A r (the noise is not in the ground truth).
+    """
+    from symfactor_core import evaluation as ev
+    from symfactor_core.datasets import load_dataset
+
+    head = load_dataset("ict_head")
+    t0 = time.perf_counter()
+    lam, phi = ev.laplacian_eigenfields(head.topology.symmetric_part(head.vertices), head.faces, n_fields)
+    t_eig = time.perf_counter() - t0
+    energy = np.sum(head.extra["identity_modes"].astype(np.float64) ** 2, axis=(1, 2)) / head.n_vertices
+    sd, v_last = tail_sds(energy, n_fields)
+    rng = np.random.default_rng([seed, 2024])
+    s_r, a_r = ev.smooth_random_fields(phi, len(pop), head.topology, sd, asym_share=asym_share, rng=rng)
+    posed = np.asarray(pop.vertices, float) + np.einsum("knc,kdc->knd", s_r + a_r, pop.rotations)
+    if noise_mm > 0:
+        posed += rng.normal(0.0, noise_mm, size=posed.shape)
+    wavelength = 2 * np.pi / np.sqrt(lam[[0, -1]])
+    info = {"n_fields": n_fields, "asym_share_of_tail": asym_share, "noise_mm": noise_mm,
+            "identity_v100_mm2": v_last, "tail_field_sd_mm_first_last": [float(sd[0]), float(sd[-1])],
+            "tail_wavelength_mm_first_last": [float(wavelength[0]), float(wavelength[1])],
+            "tail_mean_sq_mm2": float(np.mean(np.sum((s_r + a_r) ** 2, axis=-1))),
+            "tail_asym_mean_sq_mm2": float(np.mean(np.sum(a_r ** 2, axis=-1))),
+            "identity_mean_sq_mm2": float(np.mean(np.sum((pop.symmetric - pop.symmetric.mean(0)) ** 2, -1))
+                                          + np.mean(np.sum(pop.asymmetric ** 2, -1))),
+            "eigsh_seconds": t_eig}
+    return posed, pop.symmetric + s_r, pop.asymmetric + a_r, info
+
+
+# ----------------------------------------------------------------------------- running
+def run_config(name, meshes, topology, faces, figdir, settings, experiments, region=None, region_names=(),
+               labels=None, label_names=(), intro="", bars=None, low=True):
+    from symfactor_core.pipeline import build_model
+    from symfactor_core.report import EvaluationSettings, evaluate_result, write_report
+
+    t0 = time.perf_counter()
+    res = build_model(meshes, topology, faces=faces, baselines=True, progress=bars)
+    t_pipe = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    metrics, arrays = evaluate_result(res, settings, region=region, region_names=region_names, labels=labels,
+                                      label_names=label_names, progress=bars, experiments=experiments)
+    if low:
+        m_low, _ = evaluate_result(res, EvaluationSettings(fit_components=LOW, seed=settings.seed),
+                                   experiments=["fitting", "completion"])
+        metrics["fitting_low"], metrics["completion_low"] = m_low["fitting"], m_low["completion"]
+        metrics["split_low"] = m_low["split"]
+    t_eval = time.perf_counter() - t0
+    metrics["seconds"] = {"pipeline": t_pipe, "evaluation": t_eval}
+    write_report(figdir, metrics, arrays, title=f"Reproduction: {CONFIGS[name]}", intro=intro)
+    del res, arrays
+    gc.collect()
+    return metrics
+
+
+def compute(a, figdir: Path, bars) -> dict:
+    from symfactor_core.datasets import generate_ict_population, generate_makehuman_population, load_dataset
+    from symfactor_core.report import EvaluationSettings
+
+    out = {"configs": {}, "times": {}}
+    K = a.subjects
+    head = load_dataset("ict_head")
+    grid = [m for m in GRID if m <= min(a.components, K - 2)]
+
+    def settings(spec: bool) -> EvaluationSettings:
+        return EvaluationSettings(n_components=grid, specificity_samples=100,
+                                  specificity_components=[1, 2, 5, 10, 20, 50, 100] if spec else [],
+                                  seed=a.seed, dtype="float32")
+
+    t0 = time.perf_counter()
+    pop = generate_ict_population(K, seed=a.seed)
+    m = run_config("exact", pop.vertices, pop.topology, pop.faces, figdir, settings(True),
+                   ["spectra", "generalisation", "specificity", "fitting", "completion", "asymmetry"],
+                   region=head.region, region_names=head.region_names, bars=bars,
+                   intro=f"{K} subjects generated from ict_head (100 identity modes, random pose, no noise).")
+    m["description"] = f"generate_ict_population({K}, seed={a.seed})"
+    out["configs"]["exact"] = m
+    out["times"]["exact"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    verts, sym, asym, info = long_tail(pop, a.tail_fields, a.tail_asym_share, a.noise_mm, a.seed)
+    topo, faces = pop.topology, pop.faces
+    del pop
+    gc.collect()
+    info["asym_share_of_canonical_variance"] = float(
+        np.mean(np.sum(asym ** 2, -1)) / (np.mean(np.sum((sym - sym.mean(0)) ** 2, -1)) + np.mean(np.sum(asym ** 2, -1))))
+    del sym, asym
+    m = run_config("long_tail", verts, topo, faces, figdir / "long_tail", settings(False),
+                   ["spectra", "generalisation", "fitting", "completion"], region=head.region,
+                   region_names=head.region_names, bars=bars,
+                   intro=f"The {K} ict_head subjects of the exact configuration plus a smooth full-rank residual "
+                         f"({a.tail_fields} Laplace-Beltrami fields per coordinate, power-law SDs, "
+                         f"{100 * a.tail_asym_share:.0f} % antisymmetric) and {a.noise_mm} mm white noise.")
+    m["tail"] = info
+    m["description"] = f"exact + long_tail(n_fields={a.tail_fields}, asym_share={a.tail_asym_share}, noise_mm={a.noise_mm})"
+    out["configs"]["long_tail"] = m
+    del verts
+    gc.collect()
+    out["times"]["long_tail"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    mh = generate_makehuman_population(a.makehuman, seed=a.seed)
+    m = run_config("makehuman", mh.vertices, mh.topology, mh.faces, figdir / "makehuman", settings(False),
+                   ["spectra", "generalisation", "fitting", "completion", "classification"],
+                   labels=mh.labels, label_names=mh.label_names, bars=bars,
+                   intro=f"{a.makehuman} subjects from generate_makehuman_population(seed={a.seed}).")
+    m["description"] = f"generate_makehuman_population({a.makehuman}, seed={a.seed})"
+    out["configs"]["makehuman"] = m
+    out["times"]["makehuman"] = time.perf_counter() - t0
+    return out
+
+
+# ----------------------------------------------------------------------------- combined plots
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _panels(title: str):
+    plt = _plt()
+    fig, axes = plt.subplots(1, 3, figsize=(14.5, 4.3))
+    fig.suptitle(title)
+    return plt, fig, axes
+
+
+def _finish(plt, fig, path):
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def plot_all(all_m: dict, figdir: Path) -> None:
+    cfgs = all_m["configs"]
+    # eigenvalues
+    plt, fig, axes = _panels("Eigenvalue spectra (Fig. 4): variance per mode, log scale")
+    for ax, (c, m) in zip(axes, cfgs.items()):
+        for k, lab in (("gpa_pca", "GPA + PCA"), ("sgpa_pca", "SGPA + PCA"), ("symmetric", "symmetric"),
+                       ("asymmetric", "asymmetric")):
+            v = np.asarray(m["spectra_mm2"][k], float)[:200]
+            v = v[v > 0]
+            ax.semilogy(np.arange(1, v.size + 1), v, label=lab, color=COLOURS[k], ls=STYLES.get(k, "-"))
+        ax.set_title(CONFIGS[c])
+        ax.set_xlabel("principal component")
+        ax.set_ylabel("eigenvalue (mm²)")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    _finish(plt, fig, figdir / "all_eigenvalues.png")
+    # compactness
+    plt, fig, axes = _panels("Compactness (Fig. 5): share of total variance in m components "
+                             "(sym-fact: ceil(m/2) sym + floor(m/2) asym)")
+    for ax, (c, m) in zip(axes, cfgs.items()):
+        for k, lab in MODELS.items():
+            v = np.asarray(m["compactness"][k], float)[:100]
+            ax.plot(np.arange(1, v.size + 1), v, label=lab, color=COLOURS[k], ls=STYLES.get(k, "-"))
+        ax.set_title(CONFIGS[c])
+        ax.set_xlabel("number of components m")
+        ax.set_ylabel("cumulative share of variance")
+        ax.set_ylim(0.5, 1.005)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8, loc="lower right")
+    _finish(plt, fig, figdir / "all_compactness.png")
+    # generalisation
+    plt, fig, axes = _panels("Generalisation (Fig. 6): exact leave-one-out, mean per-vertex error; lower is better")
+    for ax, (c, m) in zip(axes, cfgs.items()):
+        for k, lab in MODELS.items():
+            g = m["generalisation"][k]
+            ax.semilogy(g["n_components"], g["mean_error_mm"], marker="o", ms=3, label=lab, color=COLOURS[k],
+                        ls=STYLES.get(k, "-"))
+        ax.set_title(CONFIGS[c])
+        ax.set_xlabel("number of components m (sym-fact: ceil(m/2) + floor(m/2))")
+        ax.set_ylabel("mean per-vertex error (mm)")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    _finish(plt, fig, figdir / "all_generalisation.png")
+    # completion, paper size and low size
+    for key, split_key, fname, what in (("completion", "split", "all_completion.png", "paper size"),
+                                        ("completion_low", "split_low", "all_completion_low.png", "few components")):
+        plt, fig, axes = _panels(f"Half-head completion (Fig. 8), {what}: CDF of the per-vertex error on the "
+                                 "completed half; higher is better")
+        for ax, (c, m) in zip(axes, cfgs.items()):
+            cm = m[key]
+            t = np.asarray(cm["cdf_thresholds_mm"], float)
+            for k, lab in COMPLETION.items():
+                if k in cm["cdf"]:
+                    ax.plot(t, cm["cdf"][k], label=lab, color=COLOURS[k], ls=STYLES.get(k, "-"))
+            sp = m[split_key]
+            ax.set_title(f"{CONFIGS[c]}: {sp['pca_components']} PCA vs {sp['sym_components']} + {sp['asym_components']}")
+            # x range: where mirroring reaches 99.5 % (a long tail of one method would squash the rest)
+            right = float(t[min(np.searchsorted(np.asarray(cm["cdf"]["mirroring"]), 0.995), t.size - 1)])
+            ax.set_xlim(0, min(float(t[-1]), 1.3 * right))
+            ax.set_xlabel("per-vertex error on the completed half (mm)")
+            ax.set_ylabel("share of vertices with error ≤ x")
+            ax.set_ylim(0, 1.01)
+            ax.grid(True, alpha=0.3)
+            ax.legend(fontsize=8, loc="lower right")
+        _finish(plt, fig, figdir / fname)
+    # fitting, paper size and low size
+    for key, split_key, fname, what in (("fitting", "split", "all_fitting.png", "paper size"),
+                                        ("fitting_low", "split_low", "all_fitting_low.png", "few components")):
+        plt, fig, axes = _panels(f"Fitting held-out subjects (Fig. 3), {what}: CDF of the per-vertex error; "
+                                 "higher is better")
+        for ax, (c, m) in zip(axes, cfgs.items()):
+            fm = m[key]
+            t = np.asarray(fm["cdf_thresholds_mm"], float)
+            for k, lab in MODELS.items():
+                ax.plot(t, fm["cdf"][k], label=lab, color=COLOURS[k], ls=STYLES.get(k, "-"))
+            sp = m[split_key]
+            ax.set_title(f"{CONFIGS[c]}: {sp['pca_components']} PCA vs {sp['sym_components']} + {sp['asym_components']}")
+            ax.set_xlabel("per-vertex fitting error (mm)")
+            ax.set_ylabel("share of vertices with error ≤ x")
+            ax.set_ylim(0, 1.01)
+            ax.grid(True, alpha=0.3)
+            ax.legend(fontsize=8, loc="lower right")
+        _finish(plt, fig, figdir / fname)
+
+
+# ----------------------------------------------------------------------------- narrative
+def _gen(m, model, k):
+    g = m["generalisation"][model]
+    return float(g["mean_error_mm"][g["n_components"].index(k)])
+
+
+def _verdict(flags: list[bool]) -> str:
+    if all(flags):
+        return "**agrees**"
+    if any(flags):
+        return "**partly**"
+    return "**does not agree**"
+
+
+def n_for(var, share):
+    v = np.asarray(var, float)
+    c = np.cumsum(v) / v.sum()
+    return int(np.searchsorted(c, share) + 1)
+
+
+def narrative(all_m: dict, cmd: str) -> str:
+    cfgs = all_m["configs"]
+    ex, lt, mh = cfgs["exact"], cfgs["long_tail"], cfgs["makehuman"]
+    tail = lt["tail"]
+    times = all_m["times"]
+    total = all_m["total_seconds"]
+    K = ex["n_subjects"]
+    grid = ex["generalisation"]["gpa_pca"]["n_components"]
+    L: list[str] = []
+    w = L.append
+    w("# Reproduction of the paper's experiments (§6)")
+    w("")
+    w(f"Produced by one command, `{cmd}`, in {total / 60:.1f} minutes on this 2-core machine (shared with other "
+      "jobs while it ran: " + ", ".join(f"{CONFIGS[c]} {t:.0f} s" for c, t in times.items()) + "). Every number is in "
+      "`reproduction/metrics_all.json`; each configuration also has its full generated report: "
+      "`reproduction/report.md` (ict exact, with the clinical asymmetry section), "
+      "`reproduction/long_tail/report.md` and `reproduction/makehuman/report.md`. "
+      "`python bench/reproduce_paper.py --from-metrics` rewrites this page and the combined plots from "
+      "the saved numbers.")
+    w("")
+    w("## Summary")
+    w("")
+    w("SUMMARY_PLACEHOLDER")
+    w("")
+    w("## Data, and why it is not the paper's")
+    w("")
+    w(f"The paper uses 1212 real head scans (LYHM/Headspace), which are not openly licensed. We use three "
+      "generated populations, each run through the whole pipeline (plane alignment, euclidean symmetrisation, "
+      "SGPA, symmetric + asymmetric PCA) with the baselines GPA + PCA and SGPA + PCA:")
+    w("")
+    w(f"* **ict exact** — {K} subjects from `ict_head` (ICT-FaceKit, MIT, 11,248 vertices): the neutral head "
+      "plus its 100 identity modes with N(0, 1) weights, each subject in a random pose (up to 30°, 50 mm). 74 "
+      "modes are exactly symmetric, 25 exactly antisymmetric and one mixed (split into its two parts), so before "
+      "posing the population lies on an exact 100-dimensional affine subspace (75 symmetric + 26 asymmetric "
+      f"directions); asymmetry is {100 * ex['asymmetric_share_of_variance']:.1f} % of the model variance. "
+      "Real scans are not like this: they have a long tail of small modes and measurement noise.")
+    w(f"* **ict long-tail** — the same {K} subjects (same weights and poses) plus, per subject, a random smooth "
+      "residual field and white noise, generated by `long_tail` in `bench/reproduce_paper.py`: (1) the "
+      f"{tail['n_fields']} smoothest non-constant eigenfunctions φ_j of the symmetrised template's "
+      "Laplace–Beltrami operator (`evaluation.laplacian_eigenfields`: cotangent Laplacian L, lumped mass M, "
+      "L φ = λ M φ by shift-invert Lanczos; each φ_j scaled to unit RMS over the vertices; wavelengths 2π/√λ "
+      f"from {tail['tail_wavelength_mm_first_last'][0]:.0f} mm down to {tail['tail_wavelength_mm_first_last'][1]:.0f} mm); "
+      "(2) a residual r = Σ_j Σ_c w_jc φ_j e_c (e_c the x, y, z axes) with independent w_jc ~ N(0, σ_j²), "
+      "where σ_j continues the identity modes' spectrum: their variances fall like q⁻² (fitted slope −2.00), "
+      f"so the 3·{tail['n_fields']} tail directions get v_q = v_100 (100/q)², q = 101, 102, …, with v_100 = "
+      f"{tail['identity_v100_mm2']:.4f} mm² (σ from {tail['tail_field_sd_mm_first_last'][0]:.3f} to "
+      f"{tail['tail_field_sd_mm_first_last'][1]:.3f} mm); (3) r split exactly into its symmetric and antisymmetric "
+      "parts (`topology.symmetric_part / asymmetric_part`), rescaled by two constants so that the antisymmetric "
+      f"part carries {100 * tail['asym_share_of_tail']:.0f} % of the residual's expected mean square "
+      "(`evaluation.smooth_random_fields`); (4) the residual is added in the canonical frame and posed with the "
+      f"subject's rotation, then i.i.d. N(0, {tail['noise_mm']} mm²) noise is added to every observed coordinate. "
+      f"Measured: residual mean squared per-vertex length {tail['tail_mean_sq_mm2']:.3f} mm² "
+      f"(rms {np.sqrt(tail['tail_mean_sq_mm2']):.2f} mm; {tail['tail_asym_mean_sq_mm2']:.3f} mm² antisymmetric) "
+      f"against {tail['identity_mean_sq_mm2']:.1f} mm² of identity variation, plus {3 * tail['noise_mm'] ** 2:.2f} mm² "
+      f"of noise; the data is full rank with a decaying spectrum; asymmetry is "
+      f"{100 * lt['asymmetric_share_of_variance']:.1f} % of the model variance.")
+    w(f"* **makehuman** — {mh['n_subjects']} subjects from `makehuman_head` (MakeHuman, CC0, 4,069 vertices) with "
+      "the four age groups of §6.5: MakeHuman's age/gender/ethnicity/muscle/weight macro targets blended as "
+      "MakeHuman does, plus sparse random symmetric shape targets and asymmetry targets whose SD grows with age, "
+      f"random pose (up to 10°, 20 mm). Asymmetry is {100 * mh['asymmetric_share_of_variance']:.1f} % of the model "
+      "variance. Used for Table 1 and as a third column for the other experiments.")
+    w("")
+    w("Errors are mean per-vertex Euclidean distances in mm. The symmetry-factored model with m components uses "
+      "ceil(m/2) symmetric + floor(m/2) asymmetric ones (the fair count of §6.3). Generalisation is exact "
+      f"leave-one-out (each held-out subject reconstructed by the model of the other {K - 1}), at the counts "
+      f"{', '.join(map(str, grid))} (fewer than the 22 of the first version, to fit three configurations in the "
+      "run time; `metrics_all.json` has the root-mean-square error at every count 1..100). The alignment "
+      "(GPA / SGPA) was done once on all subjects, as usual. Fitting and completion use a random half of the "
+      "subjects for training and the other half as targets, at the paper's size (200 PCA components against "
+      f"100 + 100) and with few components ({LOW} against {LOW // 2} + {LOW // 2}).")
+    w("")
+
+    summary: list[str] = []
+
+    # ---------------------------------------------------------------- Fig. 4
+    names = list(cfgs)
+
+    def row(claim, flags):
+        summary.append((claim, [_verdict([f]) if isinstance(f, bool) else f for f in flags]))
+
+    w("## Eigenvalues (Fig. 4)")
+    w("")
+    w("Paper: the asymmetry model needs fewer components to express its variation than the symmetry model, "
+      "which needs fewer than the PCA model.")
+    w("")
+    w("| configuration | 95 % of own variance: asymmetric | symmetric | GPA + PCA | 99 %: asymmetric | symmetric | GPA + PCA | verdict |")
+    w("|---|---|---|---|---|---|---|---|")
+    flags4 = {}
+    for c, m in cfgs.items():
+        sp = m["spectra_mm2"]
+        n95 = {k: n_for(sp[k], 0.95) for k in ("asymmetric", "symmetric", "gpa_pca")}
+        n99 = {k: n_for(sp[k], 0.99) for k in ("asymmetric", "symmetric", "gpa_pca")}
+        ok = n95["asymmetric"] <= n95["symmetric"] <= n95["gpa_pca"]
+        flags4[c] = ok
+        w(f"| {CONFIGS[c]} | {n95['asymmetric']} | {n95['symmetric']} | {n95['gpa_pca']} | {n99['asymmetric']} | "
+          f"{n99['symmetric']} | {n99['gpa_pca']} | {_verdict([ok])} |")
+    w("")
+    ident_asym = tail["identity_mean_sq_mm2"] * ex["asymmetric_share_of_variance"]
+    tail_share_asym = tail["tail_asym_mean_sq_mm2"] / (tail["tail_asym_mean_sq_mm2"] + ident_asym)
+    tail_share_sym = (tail["tail_mean_sq_mm2"] - tail["tail_asym_mean_sq_mm2"]) / tail["identity_mean_sq_mm2"]
+    w(f"Overall {_verdict(list(flags4.values()))}: it holds for ict exact only (counts from the first 200 "
+      "eigenvalues of each model). Splitting the variation into a symmetric and an antisymmetric subspace "
+      "leaves each with fewer directions than the whole, so the symmetric model always needs fewer components "
+      "than PCA. Whether the asymmetric model needs fewer still depends on how concentrated the asymmetry "
+      "is: in ict exact it lives in 26 directions. In ict long-tail the residual is 25 % antisymmetric while the "
+      f"identity variation is only {100 * ex['asymmetric_share_of_variance']:.0f} % antisymmetric, so the flat "
+      f"tail is about {100 * tail_share_asym:.0f} % of all asymmetric variance but only about "
+      f"{100 * tail_share_sym:.0f} % of the symmetric variance, and the asymmetric spectrum needs many more "
+      "components to reach 95 %. makehuman's asymmetry comes from many sparse, independently weighted targets, "
+      "which spread it over many directions as well. Real scans carry measurement noise, which is half "
+      "antisymmetric, so the paper's ordering says that their asymmetry was concentrated well above their "
+      "noise level.")
+    row("Fig. 4: asymmetric model needs fewer components than symmetric, symmetric fewer than PCA",
+        [flags4[c] for c in names])
+    w("")
+    w("![Eigenvalues](reproduction/all_eigenvalues.png)")
+    w("")
+
+    # ---------------------------------------------------------------- Fig. 5
+    w("## Compactness (Fig. 5)")
+    w("")
+    w("Paper: with the fair count, the proposed model is slightly more compact than GPA + PCA and more "
+      "compact than SGPA + PCA.")
+    w("")
+    w("| configuration | m | GPA + PCA | SGPA + PCA | symmetry-factored |")
+    w("|---|---|---|---|---|")
+    flags5 = {}
+    for c, m in cfgs.items():
+        comp = m["compactness"]
+        ms = [k for k in (5, 10, 20, 50, 100) if k <= min(len(v) for v in comp.values())]
+        for k in ms:
+            w(f"| {CONFIGS[c]} | {k} | {comp['gpa_pca'][k - 1]:.4f} | {comp['sgpa_pca'][k - 1]:.4f} | "
+              f"{comp['symmetry_factored'][k - 1]:.4f} |")
+        flags5[c] = all(comp["symmetry_factored"][k - 1] >= comp["gpa_pca"][k - 1] for k in ms)
+    w("")
+    w(f"The claim {_verdict(list(flags5.values()))} in any configuration. PCA components are by construction "
+      "the most compact linear basis of the training data: no other m directions hold more of its variance. "
+      "The fair count can only tie with it if the top m PCA directions split into ceil(m/2) symmetric and "
+      "floor(m/2) antisymmetric ones, i.e. if asymmetric eigenvalues were as large as symmetric ones at the "
+      "same rank; with asymmetry at "
+      + ", ".join(f"{100 * m['asymmetric_share_of_variance']:.1f} %" for m in cfgs.values())
+      + " of the variance they are not. The long tail does not change this: it adds small eigenvalues to both "
+      "spectra and lowers every curve a little. (Each curve is relative to its own model's total variance; "
+      "all three totals are the variance of the same aligned data up to the small GPA/SGPA difference.) A "
+      "compactness advantage as in the paper's Fig. 5 is not possible for the same aligned data unless the "
+      "symmetry-factored total is computed differently (e.g. the symmetric variance in the reduced space, "
+      "where midline coordinates count once).")
+    row("Fig. 5: symmetry-factored more compact than PCA at the fair count", [flags5[c] for c in names])
+    w("")
+    w("![Compactness](reproduction/all_compactness.png)")
+    w("")
+
+    # ---------------------------------------------------------------- Fig. 6
+    w("## Generalisation (Fig. 6)")
+    w("")
+    w("Paper: the proposed model generalises significantly better than the PCA models; SGPA + PCA has "
+      "slightly lower error than GPA + PCA.")
+    w("")
+    w("| configuration | m | GPA + PCA (mm) | SGPA + PCA (mm) | symmetry-factored (mm) | sym-fact − GPA+PCA (mm) |")
+    w("|---|---|---|---|---|---|")
+    sf_better, sg_better, sg_diff = {}, {}, {}
+    for c, m in cfgs.items():
+        gms = m["generalisation"]["gpa_pca"]["n_components"]
+        ms = [k for k in (5, 10, 20, 50, 100) if k in gms]
+        for k in ms:
+            a_, b_, s_ = _gen(m, "gpa_pca", k), _gen(m, "sgpa_pca", k), _gen(m, "symmetry_factored", k)
+            w(f"| {CONFIGS[c]} | {k} | {a_:.3f} | {b_:.3f} | {s_:.3f} | {s_ - a_:+.3f} |")
+        sf_better[c] = [k for k in gms if _gen(m, "symmetry_factored", k) < _gen(m, "gpa_pca", k)]
+        sg_better[c] = [k for k in gms if _gen(m, "sgpa_pca", k) < _gen(m, "gpa_pca", k)]
+        sg_diff[c] = max(abs(_gen(m, "sgpa_pca", k) - _gen(m, "gpa_pca", k)) for k in gms)
+    w("")
+    ngrid = {c: len(cfgs[c]["generalisation"]["gpa_pca"]["n_components"]) for c in names}
+
+    def count_verdict(c, ks):
+        return "**agrees**" if len(ks) == ngrid[c] else ("**partly**" if ks else "**does not agree**")
+
+    w("Symmetry-factored below GPA + PCA: " + "; ".join(
+        f"{CONFIGS[c]} at {len(v)} of {ngrid[c]} counts" for c, v in sf_better.items())
+      + ". First claim: " + ", ".join(f"{CONFIGS[c]} {count_verdict(c, v)}" for c, v in sf_better.items()) + ".")
+    mtop = max(grid)
+    gap = {c: _gen(m, "symmetry_factored", mtop) - _gen(m, "gpa_pca", mtop) for c, m in cfgs.items()}
+    w("")
+    w("Why. At equal total components PCA spends all m on the m largest directions of the training data; the "
+      "fair count spends half of them on asymmetric modes that hold a few per cent of the variance, so the "
+      "symmetric half has to do the work of m PCA components with ceil(m/2). That costs more than the "
+      "symmetry constraint gains, in all three configurations. The constraint's gain is in estimation: each "
+      "symmetric mode is estimated from symmetrised data in the half-size reduced space, so antisymmetric noise "
+      "cannot enter it. The long tail is where this should show, and it does in part: at m = "
+      f"{mtop} the gap to GPA + PCA is {gap['exact']:+.3f} mm in ict exact but {gap['long_tail']:+.3f} mm in ict "
+      "long-tail. In ict exact GPA + PCA reaches "
+      f"{_gen(ex, 'gpa_pca', mtop):.3f} mm with {mtop} components (the population is 100-dimensional up to the "
+      "alignment residual) while 50 symmetric modes cannot span its 75 symmetric directions; with a tail both "
+      "models are left with the same unreachable residual, and the gap shrinks, but it does not close within "
+      "100 components. On the paper's data the symmetric model would have to be much better estimated than "
+      "PCA — far fewer subjects per dimension than our 1211, or heavy, mostly asymmetric noise — or the "
+      "held-out scans treated differently (the paper does not say whether its leave-one-out fit symmetrises "
+      "the held-out scan).")
+    row("Fig. 6: symmetry-factored generalises better than PCA", [count_verdict(c, sf_better[c]) for c in names])
+    w("")
+    w("SGPA + PCA below GPA + PCA: " + "; ".join(
+        f"{CONFIGS[c]} at {len(v)} of {ngrid[c]} counts (largest difference {sg_diff[c]:.3f} mm)"
+        for c, v in sg_better.items())
+      + ". Second claim: " + ", ".join(f"{CONFIGS[c]} {count_verdict(c, v)}" for c, v in sg_better.items())
+      + ". The two curves stay within a few hundredths of a millimetre. GPA minimises exactly the squared "
+      "distances that PCA then models; SGPA fixes three of the six rigid degrees of freedom by each subject's "
+      "own symmetry plane, which the subject's asymmetry tilts slightly, so it leaves a little more pose "
+      "variation for PCA. SGPA would pay off where the plane is a better reference than the least-squares fit "
+      "to the mean, e.g. with partial or non-rigidly distorted scans, which none of our configurations has.")
+    row("Fig. 6: SGPA + PCA slightly better than GPA + PCA", [count_verdict(c, sg_better[c]) for c in names])
+    w("")
+    w("![Generalisation](reproduction/all_generalisation.png)")
+    w("")
+    sp = ex.get("specificity")
+    if sp:
+        w("Specificity (not in the paper; ShapeWorks' definition, 100 samples per point, ict exact only): "
+          + ", ".join(f"m = {k}: GPA + PCA {e1:.2f}, SGPA + PCA {e2:.2f}, symmetry-factored {e3:.2f} mm"
+                      for k, e1, e2, e3 in zip(sp["gpa_pca"]["n_components"], sp["gpa_pca"]["mean_error_mm"],
+                                               sp["sgpa_pca"]["mean_error_mm"], sp["symmetry_factored"]["mean_error_mm"])
+                      if k in (10, 50, 100)) + " ([plot](reproduction/specificity.png)).")
+        w("")
+
+    # ---------------------------------------------------------------- Fig. 3
+    w("## Fitting held-out subjects (Fig. 3)")
+    w("")
+    w("Paper: for per-vertex errors below 0.487 mm the standard PCA model is better; for larger errors "
+      "(91.3 % of the data) the proposed model is better; SGPA improves PCA.")
+    w("")
+    w("| configuration | components | GPA + PCA mean (mm) | SGPA + PCA | symmetry-factored | sym-fact curve above GPA + PCA for errors above |")
+    w("|---|---|---|---|---|---|")
+    flags3 = {}
+    for c, m in cfgs.items():
+        for key, skey in (("fitting", "split"), ("fitting_low", "split_low")):
+            f, s = m[key], m[skey]
+            cross = f.get("crossing_mm_sf_vs_gpa_pca")
+            if key == "fitting":
+                flags3[c] = f["symmetry_factored"]["mean_mm"] < f["gpa_pca"]["mean_mm"] and cross is not None
+            w(f"| {CONFIGS[c]} | {s['pca_components']} vs {s['sym_components']} + {s['asym_components']} | "
+              f"{f['gpa_pca']['mean_mm']:.3f} | {f['sgpa_pca']['mean_mm']:.3f} | {f['symmetry_factored']['mean_mm']:.3f} | "
+              f"{'never' if cross is None else f'{cross:.3f} mm'} |")
+    w("")
+    fl = lt["fitting"]
+    w("At the paper's size (200 against 100 + 100, 606 training subjects) the claim holds in shape only for ict "
+      "long-tail: " + ", ".join(f"{CONFIGS[c]} {_verdict([f])}" for c, f in flags3.items()) + ". "
+      f"There the symmetry-factored model's mean error is {fl['symmetry_factored']['mean_mm']:.3f} mm against "
+      f"{fl['gpa_pca']['mean_mm']:.3f} mm, and its CDF is above PCA's for errors above "
+      f"{fl.get('crossing_mm_sf_vs_gpa_pca') or float('nan'):.3f} mm. This is the estimation effect of the previous section at work: "
+      "beyond the 100 identity directions, PCA's modes 101-200 are directions of a nearly flat tail estimated "
+      "from 606 samples, so they partly fit the training set's own noise; the symmetric modes are estimated "
+      "from symmetrised data in the reduced space and the asymmetric ones from antisymmetric displacements, "
+      "so each estimate resolves half the dimension from the same subjects, and their 200 directions together "
+      "hold more of a new subject. In ict exact all errors are the alignment residual (hundredths of a "
+      "millimetre), which 200 free modes absorb slightly better; in makehuman the variation beyond 100 modes "
+      "is structured (sparse targets), not a flat tail, and PCA wins. With few components (20 against "
+      "10 + 10) the models cannot span the population and the fair-count penalty of the previous sections "
+      "dominates everywhere.")
+    row("Fig. 3: symmetry-factored fitting error smaller at large errors (200 vs 100 + 100)",
+        [flags3[c] for c in names])
+    w("")
+    w("![Fitting CDF](reproduction/all_fitting.png)")
+    w("")
+    w("![Fitting CDF, few components](reproduction/all_fitting_low.png)")
+    w("")
+
+    # ---------------------------------------------------------------- Fig. 8
+    w("## Half-head completion (Fig. 8)")
+    w("")
+    w("Paper: from one half of the head (plus the midline) the two-step symmetry-factored fit completes the "
+      "other half better than mirroring and than a PCA fit (606 training subjects, 200 PCA components against "
+      "100 + 100). Beside the paper's three methods we report three fits that are not in the paper: the **joint** "
+      "least-squares fit of all symmetric and asymmetric coefficients of the same symmetry-factored model at "
+      "once on the observed half (`fitting.fit_linear` with the combined basis [T P_sym; P_asym] of eq. 12; the "
+      "paper's **two-step** fit is `model.fit_partial`: (i) symmetric coefficients alone, (ii) asymmetric "
+      "coefficients on the residual), and the **posterior** mean of each model (the same joint fit with the "
+      "Gaussian prior b_i ~ N(0, λ_i) and noise variance σ² = the model's unexplained variance per coordinate "
+      "on its own training set; `evaluation.complete_posterior`, statismo's posterior model).")
+    w("")
+    w("| configuration | components | mirroring | SGPA + PCA fit | SGPA + PCA posterior | two-step sym-fact | joint sym-fact | sym-fact posterior |")
+    w("|---|---|---|---|---|---|---|---|")
+    cmp = {c: {} for c in names}
+    for c, m in cfgs.items():
+        for key, skey in (("completion", "split"), ("completion_low", "split_low")):
+            cm, s = m[key], m[skey]
+            cmp[c][key] = {k: cm[k]["mean_mm"] for k in COMPLETION if k in cm}
+
+            def cell(k):
+                if k not in cm:
+                    return "n/a"
+                best = min(cmp[c][key].values())
+                t_ = f"{cm[k]['mean_mm']:.3f} / {cm[k]['p95_mm']:.2f}"
+                return f"**{t_}**" if cm[k]["mean_mm"] == best else t_
+
+            w(f"| {CONFIGS[c]} | {s['pca_components']} vs {s['sym_components']} + {s['asym_components']} | "
+              + " | ".join(cell(k) for k in COMPLETION) + " |")
+    w("")
+    w("Cells: mean / 95th percentile of the per-vertex error on the completed (right) half, mm; the best mean of "
+      "each row in bold. Noise variances σ² used by the posterior fits (mm², paper size): "
+      + "; ".join(f"{CONFIGS[c]} PCA {cfgs[c]['completion']['posterior_noise_variance_mm2']['sgpa_pca']:.3g}, "
+                  f"sym-fact {cfgs[c]['completion']['posterior_noise_variance_mm2']['symmetry_factored']:.3g}"
+                  for c in names) + ".")
+    w("")
+    paper = {c: cmp[c]["completion"] for c in names}
+    low = {c: cmp[c]["completion_low"] for c in names}
+    v_mir = [paper[c]["symmetry_factored"] < paper[c]["mirroring"] for c in names]
+    v_pca = [paper[c]["symmetry_factored"] < paper[c]["sgpa_pca"] for c in names]
+    w("The paper's claims at the paper's size: two-step better than mirroring — "
+      + ", ".join(f"{CONFIGS[c]} {_verdict([f])}" for c, f in zip(names, v_mir))
+      + "; two-step better than the PCA fit — "
+      + ", ".join(f"{CONFIGS[c]} {_verdict([f])}" for c, f in zip(names, v_pca))
+      + ". With few components the two-step fit is worse than mirroring in "
+      + f"{sum(low[c]['symmetry_factored'] > low[c]['mirroring'] for c in names)} of 3 configurations.")
+    row("Fig. 8: two-step completion better than mirroring (200 vs 100 + 100)", v_mir)
+    row("Fig. 8: two-step completion better than the PCA fit (200 vs 100 + 100)", v_pca)
+    w("")
+    w("Why the two-step and the joint fit differ. On the observed half a symmetric mode T p and an "
+      "antisymmetric mode q can look the same: the left-side displacements of a symmetric and of an "
+      "antisymmetric pattern are interchangeable, and they differ only in how they continue to the hidden side "
+      "(mirrored with the same or the opposite sign) and on the midline (symmetric modes cannot move midline "
+      "vertices in x, antisymmetric ones move them only in x). The two-step fit resolves this ambiguity by "
+      "fiat: step (i) explains as much of the observed half as it can with symmetric modes, so the subject's "
+      "visible asymmetry is copied to the hidden side with the wrong sign, and step (ii) cannot take it back. "
+      "The joint fit lets the data decide, which is exact when the subject lies in the model's span (ict "
+      f"exact: {paper['exact']['symmetry_factored_joint']:.3f} against {paper['exact']['symmetry_factored']:.3f} mm; "
+      f"ict long-tail: {paper['long_tail']['symmetry_factored_joint']:.3f} against "
+      f"{paper['long_tail']['symmetry_factored']:.3f} mm) but has nothing to go on when it is not: the "
+      "near-collinear pairs make the system ill-conditioned, and whatever the observed half cannot say is "
+      "decided by noise, amplified, with either sign (makehuman at the paper's size: "
+      f"{paper['makehuman']['symmetry_factored_joint']:.3f} mm against {paper['makehuman']['symmetry_factored']:.3f}; "
+      "with 10 + 10 components it is worse than the two-step fit everywhere). The two-step fit is, in effect, a "
+      "strong prior that a shape is symmetric unless the residual says otherwise — right for heads, where "
+      "asymmetry is a few per cent of the variance — which is why it is robust and beats mirroring at the "
+      "paper's size, but biased. The posterior fits put that prior on a statistical footing (each coefficient "
+      "shrunk by its own variance, so antisymmetric modes stay small unless needed), for PCA and the "
+      "symmetry-factored model alike; compare their columns with the plain fits. The PCA fit is a joint fit too, "
+      "of a basis estimated without the symmetry constraint, and the same ill-conditioning hits it with 200 "
+      "modes in makehuman (95th percentile "
+      f"{cfgs['makehuman']['completion']['sgpa_pca']['p95_mm']:.1f} mm), where the two-step fit's implicit "
+      "prior wins — the one configuration in which the paper's ordering holds. When the population is exactly "
+      "low-dimensional (ict exact) every target lies in the PCA span and the PCA fit is near-exact.")
+    w("")
+    w("![Completion CDF](reproduction/all_completion.png)")
+    w("")
+    w("![Completion CDF, few components](reproduction/all_completion_low.png)")
+    w("")
+    if "region_completion" in ex:
+        w("Completing a missing region (not in the paper; mean per-vertex error on the completed region):")
+        w("")
+        w("| configuration | completed from | SGPA + PCA fit | two-step sym-fact | joint sym-fact |")
+        w("|---|---|---|---|---|")
+        for c, m in cfgs.items():
+            rc = m.get("region_completion")
+            if rc:
+                j = rc.get("symmetry_factored_joint")
+                w(f"| {CONFIGS[c]} | '{rc['completed']}' from '{rc['observed']}' | {rc['sgpa_pca']['mean_mm']:.3f} | "
+                  f"{rc['symmetry_factored']['mean_mm']:.3f} | {'n/a' if j is None else format(j['mean_mm'], '.3f')} |")
+        w("")
+        w("Here the observed region (the face) contains both sides, so symmetric and antisymmetric modes are not "
+          "confounded and the two-step and joint fits agree. (makehuman has no region array.) Region plots: "
+          "`reproduction/region_completion_cdf.png`, `reproduction/long_tail/region_completion_cdf.png`.")
+        w("")
+
+    # ---------------------------------------------------------------- Table 1
+    cl = mh["classification"]
+    res_ = cl["results"]
+    w("## Age classification (Table 1)")
+    w("")
+    w(f"Linear SVM (standardised features), {res_['PCA']['n_folds']}-fold stratified cross-validation on the "
+      f"makehuman population, four age groups {cl['label_names']} with {cl['counts']} subjects; macro-averaged "
+      "scores. (The ict populations have no age labels.)")
+    w("")
+    w("| features | paper P / R / F | ours P / R / F |")
+    w("|---|---|---|")
+    for k, (pp, pr, pf) in PAPER_TABLE1.items():
+        r = res_[k]
+        w(f"| {k} | {pp:.3f} / {pr:.3f} / {pf:.3f} | {r['precision']:.3f} / {r['recall']:.3f} / {r['f_score']:.3f} |")
+    f = {k: v["f_score"] for k, v in res_.items()}
+    claims = [("Sym better than PCA", f["Sym"] > f["PCA"]), ("Asym worse than PCA", f["Asym"] < f["PCA"]),
+              ("Sym+Asym better than PCA and than Sym", f["Sym+Asym"] > max(f["PCA"], f["Sym"]))]
+    w("")
+    w("Paper's ordering: " + "; ".join(f"{n}: {_verdict([ok])}" for n, ok in claims) + ". "
+      "The makehuman age groups come from artist-made age targets, which are symmetric, so age is written "
+      "almost only in the symmetric shape; the generator's asymmetry grows with age, but only as the SD of "
+      "sparse random targets, which is weak evidence per subject. Sym+Asym takes only 5 symmetric parameters "
+      "against 10 for Sym and PCA, so it loses symmetric age information that its 5 asymmetric parameters do "
+      "not make up for. The absolute scores depend on how strongly the generator mixes age with other shape "
+      "variation and are not comparable to the paper's.")
+    for n, ok in claims:
+        row(f"Table 1: {n}", ["not run (no labels)", "not run (no labels)", ok])
+    w("")
+    w("![Classification](reproduction/makehuman/classification.png)")
+    w("")
+
+    # ---------------------------------------------------------------- asymmetry
+    asy_ = ex.get("asymmetry")
+    if asy_:
+        da = asy_["directional_fluctuating"]
+        an = asy_["procrustes_anova"]
+        w("## Clinical asymmetry (not in the paper; ict exact)")
+        w("")
+        w(f"Whole-head asymmetry index (mean distance to the symmetrised mesh) over the population: "
+          f"{asy_['population_whole_mean_mm']['mean']:.3f} ± {asy_['population_whole_mean_mm']['sd']:.3f} mm. "
+          f"Directional asymmetry (object symmetry, Morpho's definitions) carries "
+          f"{100 * da['directional_share_of_asymmetry']:.2f} % of the asymmetric sum of squares, "
+          f"{da['directional_vertex_mean_mm']:.3f} mm per vertex on average against "
+          f"{da['fluctuating_vertex_rms_mean_mm']:.3f} mm of fluctuating asymmetry. The generator draws the "
+          "asymmetric weights with zero mean and the template is symmetric, so the true DA is zero and what we "
+          "see is the sampling mean of the subjects' asymmetry. The Procrustes ANOVA gives "
+          f"F = {an['side']['F']:.3f} for side with a nominal p = {an['side']['p']:.3g}, and F = "
+          f"{an['individual']['F']:.1f} for individual. Read the side test with care: its degrees of freedom "
+          f"({an['side']['df']} and {an['individual x side']['df']}) count every vertex coordinate as varying "
+          "independently, but the asymmetry of this population lives in about 26 directions; the sampling spread "
+          "of F around 1 is then about sqrt(2/26) = 0.28, so " + (
+              f"F = {an['side']['F']:.2f} is ordinary noise even though the nominal p-value is tiny"
+              if abs(an['side']['F'] - 1) < 3 * 0.28 else f"F = {an['side']['F']:.2f} does point to a real DA")
+          + ". The same caveat applies to dense meshes of real heads, whose neighbouring vertices move together.")
+        w("")
+        w("![Asymmetry map](reproduction/asymmetry_map.png)")
+        w("")
+        w("![DA and FA](reproduction/directional_fluctuating.png)")
+        w("")
+    text = "\n".join(L) + "\n"
+    table = ["| paper claim | " + " | ".join(CONFIGS[c] for c in names) + " |",
+             "|---|" + "---|" * len(names)]
+    table += [f"| {claim} | " + " | ".join(v) + " |" for claim, v in summary]
+    return text.replace("SUMMARY_PLACEHOLDER", "\n".join(table))
 
 
 def main() -> int:
@@ -74,319 +780,32 @@ def main() -> int:
     p.add_argument("--makehuman", type=int, default=1212)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--components", type=int, default=100)
+    p.add_argument("--tail-fields", type=int, default=300)
+    p.add_argument("--tail-asym-share", type=float, default=0.25)
+    p.add_argument("--noise-mm", type=float, default=0.2)
     p.add_argument("--out", default=str(ROOT / "docs"))
+    p.add_argument("--from-metrics", action="store_true",
+                   help="rewrite reproduction.md and the combined plots from the saved metrics_all.json")
     a = p.parse_args()
     out = Path(a.out)
     figdir = out / "reproduction"
-    cmd = f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', '(unset)')} python bench/reproduce_paper.py" + (
-        "" if len(sys.argv) == 1 else " " + " ".join(sys.argv[1:]))
-    t_start = time.perf_counter()
-    times = {}
-    bars = Bars()
-
-    # ------------------------------------------------------------------ ict_head population
-    K = a.subjects
-    t0 = time.perf_counter()
-    pop = generate_ict_population(K, seed=a.seed)
-    head = load_dataset("ict_head")
-    res = build_model(pop.vertices, pop.topology, faces=pop.faces, baselines=True, progress=bars)
-    times["ict pipeline"] = time.perf_counter() - t0
-    grid = [m for m in GRID if m <= min(a.components, K - 2)]
-    settings = EvaluationSettings(n_components=grid, specificity_samples=100,
-                                  specificity_components=[1, 2, 5, 10, 20, 50, 100], seed=a.seed, dtype="float32")
-    t0 = time.perf_counter()
-    metrics, arrays = evaluate_result(res, settings, region=head.region, region_names=head.region_names,
-                                      progress=bars, experiments=["spectra", "generalisation", "specificity",
-                                                                  "fitting", "completion", "asymmetry"])
-    # the same fitting and completion with few components (the paper's sizes leave no error to compare)
-    m_low, _ = evaluate_result(res, EvaluationSettings(fit_components=LOW, seed=a.seed), experiments=["fitting", "completion"])
-    metrics["fitting_low"], metrics["completion_low"] = m_low["fitting"], m_low["completion"]
-    metrics["split_low"] = m_low["split"]
-    times["ict evaluation"] = time.perf_counter() - t0
-    metrics["source"] = {"description": f"{K} subjects from generate_ict_population(seed={a.seed}), random pose"}
-    write_report(figdir, metrics, arrays, title="Reproduction: ict_head population",
-                 intro=f"{K} subjects generated from ict_head (100 identity modes, random pose, no noise).")
-
-    # ------------------------------------------------------------------ makehuman population (Table 1)
-    t0 = time.perf_counter()
-    mh = generate_makehuman_population(a.makehuman, seed=a.seed)
-    res_mh = build_model(mh.vertices, mh.topology, faces=mh.faces, baselines=True, progress=bars)
-    m_mh, arr_mh = evaluate_result(res_mh, EvaluationSettings(seed=a.seed), labels=mh.labels,
-                                   label_names=mh.label_names, progress=bars,
-                                   experiments=["spectra", "classification"])
-    write_report(figdir / "makehuman", m_mh, arr_mh, title="Reproduction: makehuman_head age classification",
-                 intro=f"{a.makehuman} subjects from generate_makehuman_population(seed={a.seed}).")
-    times["makehuman"] = time.perf_counter() - t0
-    total = time.perf_counter() - t_start
-
-    # ------------------------------------------------------------------ narrative
-    gen = metrics["generalisation"]
-    comp = metrics["compactness"]
-    spec = metrics["spectra_mm2"]
-    fit = metrics["fitting"]
-    cmpl = metrics["completion"]
-    gms = gen["gpa_pca"]["n_components"]
-    ms = [m for m in (5, 10, 20, 50, 100) if m in gms]
-    L = []
-    w = L.append
-    w("# Reproduction of the paper's experiments (§6)")
-    w("")
-    w(f"Produced by one command, `{cmd}`, in {total / 60:.1f} minutes on this 2-core machine "
-      f"(pipeline {times['ict pipeline']:.0f} s, ict evaluation {times['ict evaluation']:.0f} s, "
-      f"makehuman {times['makehuman']:.0f} s). Every number is in `reproduction/metrics.json`; the full "
-      "generated reports are `reproduction/report.md` and `reproduction/makehuman/report.md`.")
-    w("")
-    w("## Data, and why it is not the paper's")
-    w("")
-    w(f"The paper uses 1212 real head scans (the LYHM/Headspace data), which are not openly licensed. We use "
-      f"**{K} subjects generated from `ict_head`** (ICT-FaceKit, MIT): the neutral head plus 100 identity "
-      "modes with N(0, 1) weights, each subject in a random pose (up to 30°, 50 mm). 74 of the modes are "
-      "exactly symmetric, 25 exactly antisymmetric and one mixed, and asymmetric variation is about "
-      f"{100 * metrics['asymmetric_share_of_variance']:.1f} % of the total. So before posing the population lies on an exact "
-      "100-dimensional affine subspace (75 symmetric + 26 asymmetric directions); after alignment a small "
-      "pose residual spreads over many more directions. Real scans instead have a long tail of small modes "
-      "and measurement noise. The pipeline is the paper's "
-      f"(plane alignment, {res.config.symmetrisation} symmetrisation, SGPA, symmetric + asymmetric PCA) with "
-      "the two baselines GPA + PCA and SGPA + PCA. For Table 1 we use "
-      f"**{a.makehuman} subjects generated from `makehuman_head`** (CC0) with the four age groups of §6.5 "
-      "(age targets blended by age, plus random shape and asymmetry targets).")
-    w("")
-    w("Errors are mean per-vertex Euclidean distances in mm (the generalisation curve at the counts "
-      f"{', '.join(map(str, grid))} to keep the run short; `metrics.json` also has the root-mean-square "
-      "error at every count). The symmetry-factored model with m components "
-      "uses ceil(m/2) symmetric + floor(m/2) asymmetric ones (the fair count of §6.3). Generalisation is "
-      "exact leave-one-out (each held-out subject reconstructed by the model of the other "
-      f"{K - 1}); the alignment (GPA / SGPA) was done once on all subjects, as usual.")
-    w("")
-
-    # -- Fig. 4
-    def n_for(var, share):
-        v = np.asarray(var, float)
-        c = np.cumsum(v) / v.sum()
-        return int(np.searchsorted(c, share) + 1)
-
-    ns = {k: n_for(spec[k], 0.95) for k in ("gpa_pca", "symmetric", "asymmetric")}
-    ok4 = ns["asymmetric"] <= ns["symmetric"] <= ns["gpa_pca"]
-    w("## Eigenvalues (Fig. 4)")
-    w("")
-    w("Paper: the asymmetry model needs fewer components to express its variation than the symmetry model, "
-      "which needs fewer than the PCA model.")
-    w("")
-    w(f"Ours: 95 % of each model's own variance takes {ns['asymmetric']} asymmetric, {ns['symmetric']} "
-      f"symmetric and {ns['gpa_pca']} GPA + PCA components. The claim {verdict(ok4)}.")
-    w("")
-    w("![Eigenvalues](reproduction/eigenvalues.png)")
-    w("")
-
-    # -- Fig. 5
-    w("## Compactness (Fig. 5)")
-    w("")
-    w("Paper: with the fair count, the proposed model is slightly more compact than GPA + PCA and more "
-      "compact than SGPA + PCA.")
-    w("")
-    w("| m | GPA + PCA | SGPA + PCA | symmetry-factored |")
-    w("|---|---|---|---|")
-    for m in ms:
-        w(f"| {m} | {_at(comp['gpa_pca'], m):.4f} | {_at(comp['sgpa_pca'], m):.4f} | {_at(comp['symmetry_factored'], m):.4f} |")
-    ok5 = all(_at(comp["symmetry_factored"], m) >= _at(comp["gpa_pca"], m) for m in ms if m < 50)
-    w("")
-    w(f"The claim {verdict(ok5)}. " + (
-        "" if ok5 else
-        "Giving half of the components to an asymmetric model that holds only a few per cent of the variance "
-        "cannot capture as much variance as the same number of PCA components, which are by construction the "
-        "most compact linear basis of the data. The paper's finding would need asymmetric eigenvalues comparable to the "
-        "symmetric ones at the same rank, which is not the case in our data."))
-    w("")
-    w("![Compactness](reproduction/compactness.png)")
-    w("")
-
-    # -- Fig. 6
-    w("## Generalisation (Fig. 6)")
-    w("")
-    w("Paper: the proposed model generalises significantly better than the PCA models; SGPA + PCA has "
-      "slightly lower error than GPA + PCA.")
-    w("")
-    w("| m | GPA + PCA (mm) | SGPA + PCA (mm) | symmetry-factored (mm) |")
-    w("|---|---|---|---|")
-    for m in ms:
-        w(f"| {m} | {_at(gen['gpa_pca']['mean_error_mm'], m, gms):.3f} | {_at(gen['sgpa_pca']['mean_error_mm'], m, gms):.3f} | "
-          f"{_at(gen['symmetry_factored']['mean_error_mm'], m, gms):.3f} |")
-    def ge(name, m):
-        return _at(gen[name]["mean_error_mm"], m, gms)
-
-    better_sf = [m for m in ms if ge("symmetry_factored", m) < ge("gpa_pca", m)]
-    sg_better = [m for m in ms if ge("sgpa_pca", m) < ge("gpa_pca", m)]
-    diff_sg = [abs(ge("sgpa_pca", m) - ge("gpa_pca", m)) for m in ms]
-    m_last = max(gms)
-    pca_last = ge("gpa_pca", m_last)
-    w("")
-    w(f"Symmetry-factored better than GPA + PCA at m = {better_sf or 'none of'} {'' if better_sf else 'these'}: the "
-      f"first claim {verdict(len(better_sf) == len(ms))}. " + (
-          "" if len(better_sf) == len(ms) else
-          "At equal total components PCA spends them all on the largest directions of variation, while the "
-          "fair count spends half on asymmetric modes worth ~3 % of the variance; on data like ours, where "
-          "symmetric variation dominates and is spread over 75 directions, that costs more symmetric accuracy "
-          "than the asymmetric modes gain" + (
-              f" (with {m_last} components GPA + PCA is down to {pca_last:.3f} mm: the population is "
-              "100-dimensional up to the alignment residual, while 50 symmetric modes cannot span its 75 "
-              "symmetric directions)" if m_last >= 100 else "") + ". The paper's gain may come from its real data (noise and a long tail of modes that a "
-          "symmetric model averages out) or from evaluating differently; the paper does not say how its "
-          "leave-one-out fit treats symmetrisation of the held-out scan."))
-    w(f"SGPA + PCA lower than GPA + PCA at m = {sg_better or 'none'}; the largest difference is "
-      f"{max(diff_sg):.4f} mm: the second claim {verdict(len(sg_better) == len(ms))}" + (
-          "." if len(sg_better) == len(ms) else
-          f". The two stay within {max(diff_sg):.3f} mm. GPA minimises exactly the squared distances that PCA "
-          "then models; SGPA fixes three of the six rigid degrees of freedom by each subject's own symmetry "
-          "plane, which the subject's asymmetry tilts slightly, so it leaves a little more pose variation for "
-          "PCA to model. Our subjects differ from an exact shape model only by a rigid pose, so there is no "
-          "scanning noise or non-rigid misalignment for SGPA's constraint to protect against."))
-    w("")
-    w("![Generalisation](reproduction/generalisation.png)")
-    w("")
-    # specificity
-    sp = metrics["specificity"]
-    w("Specificity (not in the paper; ShapeWorks' definition, 100 samples per point): "
-      + ", ".join(f"m = {m}: GPA + PCA {e1:.2f}, SGPA + PCA {e2:.2f}, symmetry-factored {e3:.2f} mm"
-                  for m, e1, e2, e3 in zip(sp["gpa_pca"]["n_components"], sp["gpa_pca"]["mean_error_mm"],
-                                           sp["sgpa_pca"]["mean_error_mm"], sp["symmetry_factored"]["mean_error_mm"])
-                  if m in (10, 50, 100)) + ".")
-    w("")
-    w("![Specificity](reproduction/specificity.png)")
-    w("")
-
-    # -- Fig. 3
-    sp_ = metrics["split"]
-    cross = fit.get("crossing_mm_sf_vs_gpa_pca")
-    t = np.asarray(fit["cdf_thresholds_mm"])
-    w("## Fitting held-out subjects (Fig. 3)")
-    w("")
-    w("Paper: for per-vertex errors below 0.487 mm the standard PCA model is better; for larger errors "
-      "(91.3 % of the data) the proposed model is better; SGPA improves PCA.")
-    w("")
-    w(f"Ours: {sp_['n_train']} training and {sp_['n_test']} held-out subjects, {sp_['pca_components']} PCA "
-      f"components against {sp_['sym_components']} + {sp_['asym_components']}. Mean per-vertex error: "
-      f"GPA + PCA {fit['gpa_pca']['mean_mm']:.3f}, SGPA + PCA {fit['sgpa_pca']['mean_mm']:.3f}, "
-      f"symmetry-factored {fit['symmetry_factored']['mean_mm']:.3f} mm.")
-    if cross is not None:
-        share_above = float(1 - np.interp(cross, t, fit["cdf"]["symmetry_factored"]))
-        w(f"The symmetry-factored curve is above GPA + PCA for errors above {cross:.3f} mm "
-          f"({100 * share_above:.1f} % of the vertices have larger errors): the claim "
-          f"{verdict(fit['symmetry_factored']['mean_mm'] < fit['gpa_pca']['mean_mm'])} in shape.")
+    figdir.mkdir(parents=True, exist_ok=True)
+    mpath = figdir / "metrics_all.json"
+    if a.from_metrics:
+        all_m = json.loads(mpath.read_text())
     else:
-        w("The symmetry-factored curve is never above GPA + PCA at the larger errors: the claim "
-          f"{verdict(False)} at this size. With 200 components the PCA models span the whole "
-          "100-dimensional population and fit held-out subjects up to the alignment residual; 100 symmetric "
-          "modes also span its 75 symmetric directions, so all errors are a few hundredths of a millimetre "
-          "and what is left is the alignment residual, which 200 free modes absorb slightly better than "
-          "100 + 100 constrained ones.")
-    fl, sl = metrics["fitting_low"], metrics["split_low"]
-    cross_l = fl.get("crossing_mm_sf_vs_gpa_pca")
-    ok3 = fl["symmetry_factored"]["mean_mm"] < fl["gpa_pca"]["mean_mm"]
-    w("")
-    w(f"With few components ({sl['pca_components']} PCA against {sl['sym_components']} + {sl['asym_components']}, "
-      "same split), where the models cannot span the population: mean per-vertex error GPA + PCA "
-      f"{fl['gpa_pca']['mean_mm']:.3f}, SGPA + PCA {fl['sgpa_pca']['mean_mm']:.3f}, symmetry-factored "
-      f"{fl['symmetry_factored']['mean_mm']:.3f} mm"
-      + (f"; the symmetry-factored curve is above GPA + PCA for errors above {cross_l:.3f} mm" if cross_l is not None else "")
-      + f". Here the claim {verdict(ok3)} (a joint least-squares fit of all components, eq. 12).")
-    w("")
-    w("![Fitting CDF](reproduction/fitting_cdf.png)")
-    w("")
+        from symfactor_core.report import _jsonable
 
-    # -- Fig. 8
-    w("## Half-head completion (Fig. 8)")
-    w("")
-    w("Paper: from one half of the head (plus the midline) the two-step symmetry-factored fit completes the "
-      "other half better than mirroring and than a PCA fit (606 training subjects, 200 PCA components against "
-      "100 + 100).")
-    w("")
-    w("| method | mean (mm) | median (mm) | 95th percentile (mm) |")
-    w("|---|---|---|---|")
-    for k, name in (("mirroring", "mirroring"), ("sgpa_pca", "SGPA + PCA fit"), ("symmetry_factored", "two-step symmetry-factored")):
-        w(f"| {name} | {cmpl[k]['mean_mm']:.3f} | {cmpl[k]['median_mm']:.3f} | {cmpl[k]['p95_mm']:.3f} |")
-    ok8 = cmpl["symmetry_factored"]["mean_mm"] < min(cmpl["mirroring"]["mean_mm"], cmpl["sgpa_pca"]["mean_mm"])
-    ok8m = cmpl["symmetry_factored"]["mean_mm"] < cmpl["mirroring"]["mean_mm"]
-    w("")
-    w(f"Better than mirroring: {verdict(ok8m)}; better than both: {verdict(ok8)}. " + (
-        "" if ok8 else
-        "A half head is fitted equally well by symmetric and antisymmetric patterns (on one side they are the "
-        "same displacements), so step (i) of the two-step fit lets the symmetric modes absorb part of the "
-        "subject's asymmetry, which step (ii) cannot take back; a joint least-squares PCA fit has no such "
-        "bias when, as here, the population is low-dimensional and every subject lies in the model's span."))
-    w("")
-    cl_ = metrics["completion_low"]
-    w(f"With {metrics['split_low']['pca_components']} PCA components against "
-      f"{metrics['split_low']['sym_components']} + {metrics['split_low']['asym_components']}: mirroring "
-      f"{cl_['mirroring']['mean_mm']:.3f}, SGPA + PCA {cl_['sgpa_pca']['mean_mm']:.3f}, two-step "
-      f"symmetry-factored {cl_['symmetry_factored']['mean_mm']:.3f} mm.")
-    w("")
-    w("![Completion CDF](reproduction/completion_cdf.png)")
-    w("")
-    if "region_completion" in metrics:
-        rc = metrics["region_completion"]
-        w(f"Completing a missing region (not in the paper): '{rc['completed']}' from '{rc['observed']}': "
-          f"SGPA + PCA {rc['sgpa_pca']['mean_mm']:.3f} mm, two-step symmetry-factored "
-          f"{rc['symmetry_factored']['mean_mm']:.3f} mm mean per-vertex error.")
-        w("")
-        w("![Region completion CDF](reproduction/region_completion_cdf.png)")
-        w("")
-
-    # -- Table 1
-    cl = m_mh["classification"]["results"]
-    w("## Age classification (Table 1)")
-    w("")
-    w(f"Linear SVM (standardised features), {m_mh['classification']['results']['PCA']['n_folds']}-fold stratified "
-      f"cross-validation, four age groups {m_mh['classification']['label_names']} with "
-      f"{m_mh['classification']['counts']} subjects; macro-averaged scores.")
-    w("")
-    w("| features | paper P / R / F | ours P / R / F |")
-    w("|---|---|---|")
-    for k, (pp, pr, pf) in PAPER_TABLE1.items():
-        r = cl[k]
-        w(f"| {k} | {pp:.3f} / {pr:.3f} / {pf:.3f} | {r['precision']:.3f} / {r['recall']:.3f} / {r['f_score']:.3f} |")
-    f = {k: v["f_score"] for k, v in cl.items()}
-    claims = [("Sym better than PCA", f["Sym"] > f["PCA"]), ("Asym worse than PCA", f["Asym"] < f["PCA"]),
-              ("Sym+Asym better than PCA and than Sym", f["Sym+Asym"] > max(f["PCA"], f["Sym"]))]
-    w("")
-    w("Paper's ordering: " + "; ".join(f"{n}: {verdict(ok)}" for n, ok in claims) + ". "
-      "The makehuman population's age groups come from artist-made age targets, which are symmetric, so "
-      "age is written almost only in the symmetric shape; its asymmetry targets are drawn independently of "
-      "age, so asymmetric parameters carry little age information. The absolute scores depend on how "
-      "strongly the generator mixes age with other shape variation and are not comparable to the paper's.")
-    w("")
-    w("![Classification](reproduction/makehuman/classification.png)")
-    w("")
-
-    # -- asymmetry
-    asy_ = metrics["asymmetry"]
-    da = asy_["directional_fluctuating"]
-    an = asy_["procrustes_anova"]
-    w("## Clinical asymmetry (not in the paper)")
-    w("")
-    w(f"Whole-head asymmetry index (mean distance to the symmetrised mesh) over the population: "
-      f"{asy_['population_whole_mean_mm']['mean']:.3f} ± {asy_['population_whole_mean_mm']['sd']:.3f} mm. "
-      f"Directional asymmetry (object symmetry, Morpho's definitions) carries "
-      f"{100 * da['directional_share_of_asymmetry']:.2f} % of the asymmetric sum of squares, "
-      f"{da['directional_vertex_mean_mm']:.3f} mm per vertex on average against "
-      f"{da['fluctuating_vertex_rms_mean_mm']:.3f} mm of fluctuating asymmetry. The generator draws the "
-      "asymmetric weights with zero mean and the template is symmetric (0.00006 mm), so the true DA is zero "
-      "and what we see is the sampling mean of the subjects' asymmetry. The Procrustes ANOVA gives "
-      f"F = {an['side']['F']:.3f} for side with a nominal p = {an['side']['p']:.3g}, and F = "
-      f"{an['individual']['F']:.1f} for individual. Read the side test with care: its degrees of freedom "
-      f"({an['side']['df']} and {an['individual x side']['df']}) count every vertex coordinate as varying "
-      "independently, but the asymmetry of this population lives in about 26 directions; the sampling spread "
-      "of F around 1 is then about sqrt(2/26) = 0.28, so " + (
-          f"F = {an['side']['F']:.2f} is ordinary noise even though the nominal p-value is tiny"
-          if abs(an['side']['F'] - 1) < 3 * 0.28 else
-          f"F = {an['side']['F']:.2f} does point to a real DA") + ". The same caveat applies to dense meshes of real heads, whose neighbouring vertices "
-      "move together.")
-    w("")
-    w("![Asymmetry map](reproduction/asymmetry_map.png)")
-    w("")
-    w("![DA and FA](reproduction/directional_fluctuating.png)")
-    w("")
-    (out / "reproduction.md").write_text("\n".join(L) + "\n")
-    print(f"wrote {out / 'reproduction.md'} in {total:.0f} s ({json.dumps({k: round(v) for k, v in times.items()})})")
+        t_start = time.perf_counter()
+        all_m = compute(a, figdir, Bars())
+        all_m["total_seconds"] = time.perf_counter() - t_start
+        all_m["command"] = f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', '(unset)')} python " \
+                           "bench/reproduce_paper.py" + ("" if len(sys.argv) == 1 else " " + " ".join(sys.argv[1:]))
+        mpath.write_text(json.dumps(_jsonable(all_m)))
+    plot_all(all_m, figdir)
+    (out / "reproduction.md").write_text(narrative(all_m, all_m["command"]))
+    print(f"wrote {out / 'reproduction.md'}; computed in {all_m['total_seconds']:.0f} s "
+          f"({json.dumps({k: round(v) for k, v in all_m['times'].items()})}); command: {all_m['command']}")
     return 0
 
 

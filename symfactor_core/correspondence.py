@@ -35,6 +35,20 @@ y, z. Both are block-diagonal in the reduced symmetric / antisymmetric basis (pa
 factorises the four half-size blocks once with left-right averaged weights and conjugate
 gradients on the true system absorb the one-sided rejections (holes on one side).
 
+Accuracy, and what limits it (measured with bench/bench_correspondence.py on 100k-vertex
+``ict_head`` scans): the morphed template lies on the scan (median surface distance 0.06 mm,
+normal component of the correspondence error 0.09 mm median), and the correspondence error
+(about 1 mm median) is sliding along the surface, largest on the smooth cranium and neck
+(3.4 mm median there). That part is not in the geometry: the generated subjects' own
+cranium correspondence carries 2-3.6 mm of tangential displacement (2 mm even after the best
+affine map fitted to the truth), and the fit is already smoother (bending energy 0.009
+against 0.023) and less stretched (edge-length strain rms 3-5 % against 5-7 %) than the
+truth, so no smoothness or as-rigid-as-possible prior moves it closer. Measured without
+gain: point-to-plane data term at low stiffness, stronger bending away from the landmarks,
+scan-to-template (bidirectional) matches, distance rejection, finer or longer schedules,
+more iterations. With 40 extra exact landmarks on the cranium the cranium error falls to
+1.3-1.7 mm: the optimiser is able, the information is missing.
+
 Never imports Qt, VTK or pyvista.
 """
 
@@ -64,12 +78,40 @@ __all__ = [
     "mesh_boundary_vertices",
     "DEFAULT_STIFFNESS",
     "DEFAULT_LANDMARK_WEIGHTS",
+    "DEFAULT_BENDING_WEIGHT",
+    "DEFAULT_ASYM_STIFFNESS",
 ]
 
-#: Stiffness schedule of the optimal-step NICP (menpo3d / LSFM defaults).
-DEFAULT_STIFFNESS = (50.0, 20.0, 5.0, 2.0, 0.8, 0.5, 0.35, 0.2)
-#: Landmark weight of each stiffness step (menpo3d / LSFM defaults).
-DEFAULT_LANDMARK_WEIGHTS = (5.0, 2.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0)
+#: Stiffness schedule of the optimal-step NICP: menpo3d's / LSFM's (50, 20, 5, 2, 0.8, 0.5,
+#: 0.35, 0.2) with two stiffer steps in front. Those fit the head's overall shape (nearly an
+#: affine map) under the landmarks before anything local moves, which places the smooth
+#: cranium better: on three 100k-vertex ``ict_head`` scans p95 error 4.21 -> 4.03 mm, face
+#: p95 3.06 -> 2.78 mm (against the same schedule with 50 in place of 200 and 100).
+#: Stiffer still (1000, 300, 100, ...) changed nothing more.
+DEFAULT_STIFFNESS = (200.0, 100.0, 50.0, 20.0, 5.0, 2.0, 0.8, 0.5, 0.35, 0.2)
+#: Landmark weight of each stiffness step. Four times menpo3d's / LSFM's (5, 2, 0.5, 0, ...)
+#: in the stiff steps: with 68 landmarks on an 11k-vertex template, beta = 5 gives the
+#: landmarks 68 * 25 = 1.7k of weight against ~11k of matches, too little to hold the face's
+#: features in place while the template is stiff, and what slides then is not undone later.
+#: Measured on four 100k-vertex ``ict_head`` scans (bench/bench_correspondence.py, menpo3d's
+#: 8-step schedule, bending weight 10 in both): median correspondence error 1.37 -> 1.05 mm,
+#: p95 4.65 -> 4.27 mm with exact landmarks, and 1.44 -> 1.30 mm, p95 4.61 -> 4.26 mm with
+#: landmarks clicked with 1.5 mm SD noise per axis, so the gain is not bought by trusting
+#: the landmarks more than they deserve: the landmark term is off once the stiffness is
+#: below 5, so their noise does not end in the fit. Keeping a weight to the end
+#: (20, 10, 5, 2, 1, 0.5, 0.5, 0.5) was better with exact landmarks (median 0.93 mm) and
+#: worse with noisy ones (1.41 mm).
+DEFAULT_LANDMARK_WEIGHTS = (20.0, 20.0, 20.0, 10.0, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+#: Weight ``c`` of the bending term (see :func:`morph_template`); 5 and 10 measured within
+#: 0.06 mm of each other (5 slightly better with exact landmarks, equal with noisy ones), 3 and
+#: 30 worse in p95.
+DEFAULT_BENDING_WEIGHT = 5.0
+#: Stiffness factor of the antisymmetric part of the displacement (``symmetric=True``). 3
+#: rather than 10: on asymmetric subjects (four 100k-vertex scans) the median error drops
+#: 0.98 -> 0.92 mm and the surface distance 0.060 -> 0.047 mm, while on a symmetric subject
+#: with holes on one side partners stay as mirror-consistent (drift p95 0.25 mm with both;
+#: plain NICP 0.76 mm). The ridge ``asym_ridge`` does most of that work; 1 drifts more (0.33 mm).
+DEFAULT_ASYM_STIFFNESS = 3.0
 
 ProgressFn = Callable[[float, str], None]
 CancelFn = Callable[[], bool]
@@ -631,10 +673,13 @@ def _reflection_permutation(topology: SymmetricTopology) -> sp.csr_matrix:
     return sp.csr_matrix((np.ones(n), (np.arange(n), topology.mirror)), shape=(n, n))
 
 
-def _pcg(a: sp.csr_matrix, b: NDArray, x0: NDArray, solve: Callable, tol: float, max_iter: int = 50) -> NDArray:
-    """Preconditioned conjugate gradients, column-wise vectorised over the RHS columns of b."""
+def _pcg(a: Callable, b: NDArray, x0: NDArray, solve: Callable, tol: float, max_iter: int = 50) -> NDArray:
+    """Preconditioned conjugate gradients, column-wise vectorised over the RHS columns of b.
+
+    ``a`` is the matrix product ``x -> A x`` on (n, k) blocks.
+    """
     x = x0.copy()
-    rr = b - a @ x
+    rr = b - a(x)
     z = solve(rr)
     p = z.copy()
     rz = np.sum(rr * z, axis=0)
@@ -642,7 +687,7 @@ def _pcg(a: sp.csr_matrix, b: NDArray, x0: NDArray, solve: Callable, tol: float,
     for _ in range(max_iter):
         if np.all(np.linalg.norm(rr, axis=0) <= tol * bnorm):
             break
-        ap = a @ p
+        ap = a(p)
         alpha = rz / np.maximum(np.sum(p * ap, axis=0), 1e-300)
         x += p * alpha
         rr -= ap * alpha
@@ -756,12 +801,14 @@ class _Solver:
 
     def solve(self, w: NDArray, target: NDArray, p0: NDArray) -> NDArray:
         par = self.param
-        data = sp.diags(w)
         rhs = target - w[:, None] * par.v
         out = np.empty_like(p0)
         for j, block in enumerate(self.blocks):
             cols, reg = block[0], block[1]
-            a = (reg + data).tocsc()
+
+            def a(x: NDArray, reg=reg) -> NDArray:  # (reg + diag(w)) x without forming it
+                return reg @ x + w[:, None] * x
+
             if len(block) == 3:
                 # symmetric morphing: the regulariser is block-diagonal in the symmetric /
                 # antisymmetric basis, and so is the whole matrix when the weights are
@@ -776,16 +823,13 @@ class _Solver:
                 def precond(r: NDArray, parts=parts) -> NDArray:
                     return sum(q @ lu.solve(np.ascontiguousarray(q.T @ r)) for q, lu in parts)
 
-                out[:, cols] = _pcg(a.tocsr(), rhs[:, cols], p0[:, cols], precond, self.cg_tol)
+                out[:, cols] = _pcg(a, rhs[:, cols], p0[:, cols], precond, self.cg_tol)
                 continue
             if self.factors[j] is None:
-                self.factors[j] = splu(
-                    a, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                    options={"SymmetricMode": True},
-                )
+                self.factors[j] = self._lu(reg + sp.diags(w))
                 out[:, cols] = self.factors[j].solve(np.ascontiguousarray(rhs[:, cols]))
             else:
-                out[:, cols] = _pcg(a.tocsr(), rhs[:, cols], p0[:, cols], self.factors[j].solve, self.cg_tol)
+                out[:, cols] = _pcg(a, rhs[:, cols], p0[:, cols], self.factors[j].solve, self.cg_tol)
         return out
 
 
@@ -807,10 +851,10 @@ def morph_template(
     eps: float = 1e-4,
     normal_threshold: float = 0.9,
     max_match_distance_mm: float | None = None,
-    asym_stiffness: float = 10.0,
+    asym_stiffness: float = DEFAULT_ASYM_STIFFNESS,
     asym_ridge: float = 0.02,
     regulariser: str = "bending",
-    bending_weight: float = 10.0,
+    bending_weight: float = DEFAULT_BENDING_WEIGHT,
 ) -> MorphResult:
     """Morph a template with symmetric topology onto a raw scan (optimal-step NICP).
 
@@ -839,7 +883,9 @@ def morph_template(
         Stiffness ``alpha`` of each step (dimensionless; the template is scaled to a unit
         bounding-box diagonal).
     landmark_weights : sequence of float
-        Landmark weight ``beta`` of each step (same length as ``stiffness``).
+        Landmark weight ``beta`` of each step (same length as ``stiffness``). The default,
+        :data:`DEFAULT_LANDMARK_WEIGHTS`, is four times menpo3d's in the stiff steps (why:
+        see there).
     progress : callable(fraction, message), optional
         Called after every iteration with the fraction done in [0, 1].
     cancel : callable() -> bool, optional

@@ -60,11 +60,15 @@ __all__ = [
     "complete_by_mirroring",
     "complete_partial",
     "complete_two_step",
+    "complete_posterior",
+    "unexplained_variance",
     "half_mask",
     "region_mask",
     "symmetry_factored_scores",
     "ClassificationResult",
     "classify",
+    "laplacian_eigenfields",
+    "smooth_random_fields",
 ]
 
 #: Problems with K * K * D above this use the Gram route in :func:`_span`.
@@ -822,6 +826,57 @@ def complete_partial(basis: ModelBasis, shapes: ArrayLike, observed: ArrayLike) 
     return reconstruct_linear(basis.mean, basis.components, b)
 
 
+def unexplained_variance(basis: ModelBasis, shapes: ArrayLike) -> float:
+    """Mean squared residual per coordinate (mm^2) of a full least-squares fit of the model.
+
+    ``mean over shapes and coordinates of (x - fit(x))^2``, with ``fit`` the joint
+    least-squares fit of :func:`fit_shapes`. On the training shapes this is the model's
+    unexplained variance, the natural noise level ``sigma^2`` of :func:`complete_posterior`.
+    """
+    x = _as_stack(shapes, "shapes", 1)
+    fitted = fit_shapes(basis, x)
+    return float(np.mean((fitted - x) ** 2))
+
+
+def complete_posterior(basis: ModelBasis, shapes: ArrayLike, observed: ArrayLike,
+                       noise_variance: float) -> NDArray[np.float64]:
+    """Complete meshes by the posterior mean of the model given the observed vertices.
+
+    The model as a Gaussian, ``x = mean + b @ components`` with ``b_i ~ N(0, variance_i)``,
+    observed with i.i.d. N(0, ``noise_variance``) noise per coordinate: the posterior mean of
+    ``b`` is the Tikhonov fit ``argmin ||(mean + b @ components - x)[observed]||^2 +
+    noise_variance * sum_i b_i^2 / variance_i`` (:func:`fitting.fit_linear` with
+    ``regularisation``; statismo's posterior model). Unlike :func:`complete_partial` it keeps
+    small-variance modes (e.g. the asymmetric ones) small unless the data needs them.
+
+    Parameters
+    ----------
+    basis : ModelBasis
+    shapes : (K, N, 3) float, mm, in the model frame
+    observed : (N,) bool
+    noise_variance : float, mm^2
+        E.g. :func:`unexplained_variance` of the training shapes. 0 gives the plain fit.
+
+    Returns
+    -------
+    (K, N, 3) float, mm
+    """
+    from .fitting import fit_linear, reconstruct_linear
+
+    x = _as_stack(shapes, "shapes to complete", 1)
+    K, N, _ = x.shape
+    _check_basis(basis, N)
+    _observed_rows(np.asarray(observed), N)
+    nv = float(noise_variance)
+    if not np.isfinite(nv) or nv < 0:
+        raise FittingError(f"the noise variance must be a non-negative number of mm^2, got {noise_variance}")
+    keep = basis.variance > 0
+    comps, var = basis.components[keep], basis.variance[keep]
+    b = fit_linear(basis.mean, comps, x, np.asarray(observed, dtype=bool), regularisation=nv,
+                   variances=var if nv > 0 else None)
+    return reconstruct_linear(basis.mean, comps, b)
+
+
 def complete_two_step(basis: ModelBasis, shapes: ArrayLike, observed: ArrayLike | None = None) -> NDArray[np.float64]:
     """Two-step symmetry-factored fit of §6.4 (c) (:func:`fitting.fit_two_step`).
 
@@ -949,3 +1004,139 @@ def classify(features: ArrayLike, labels: ArrayLike, n_folds: int = 10, seed: in
     p, r, f, _ = precision_recall_fscore_support(y, pred, average="macro", zero_division=0)
     return ClassificationResult(float(p), float(r), float(f), float(np.mean(pred == y)),
                                 confusion_matrix(y, pred, labels=classes), int(n_folds))
+
+
+# ----------------------------------------------------------------------------- long-tail residuals
+def laplacian_eigenfields(vertices: ArrayLike, faces: ArrayLike, n_fields: int
+                          ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Smoothest scalar fields on a mesh: low eigenfunctions of its Laplace-Beltrami operator.
+
+    Solves ``L phi = lam M phi`` (``L`` the cotangent Laplacian of
+    :func:`symmetrise.cotangent_laplacian`, ``M`` the lumped mass matrix, one third of the
+    area of the triangles around each vertex) for the ``n_fields`` smallest eigenvalues after
+    the constant one, by shift-invert Lanczos (one sparse factorisation). On a mirror-symmetric
+    mesh each field is (up to mixing inside near-equal eigenvalues) even or odd under the
+    mirror.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float, mm
+        A mesh, e.g. the symmetrised template.
+    faces : (F, 3) int
+    n_fields : int
+        How many fields, ``1 <= n_fields < N - 1``.
+
+    Returns
+    -------
+    eigenvalues : (n_fields,) float, 1/mm^2, ascending
+        Squared spatial frequency of each field (wavelength ~ ``2 pi / sqrt(lam)`` mm).
+    fields : (n_fields, N) float
+        Each scaled to unit root-mean-square over the vertices (dimensionless).
+
+    Raises
+    ------
+    MeshInputError
+        Degenerate triangles (see :func:`symmetrise.cotangent_laplacian`) or too many fields.
+    """
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as sla
+
+    from .symmetrise import cotangent_laplacian
+
+    v = np.asarray(vertices, dtype=float)
+    f = np.asarray(faces, dtype=np.int64)
+    L = cotangent_laplacian(v, f)
+    N = v.shape[0]
+    k = int(n_fields)
+    if not 1 <= k < N - 1:
+        raise MeshInputError(f"{k} smooth fields were asked for on a mesh of {N} vertices; use 1..{N - 2}")
+    a = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    area = np.bincount(f.ravel(), np.repeat(a / 3.0, 3), minlength=N)
+    if np.any(area <= 0):
+        raise MeshInputError(f"{int(np.sum(area <= 0))} vertices belong to no triangle of non-zero area; "
+                             "smooth fields need every vertex in a triangle")
+    # a small negative shift keeps L - sigma M positive definite (L is singular)
+    sigma = -1e-3 * float(L.diagonal().mean() / area.mean())
+    lam, phi = sla.eigsh(L.tocsc(), k=k + 1, M=sp.diags(area).tocsc(), sigma=sigma, which="LM")
+    order = np.argsort(lam)
+    lam, phi = lam[order][1:], phi[:, order][:, 1:]
+    phi = phi / np.sqrt(np.mean(phi ** 2, axis=0))
+    return np.maximum(lam, 0.0), np.ascontiguousarray(phi.T)
+
+
+def smooth_random_fields(fields: ArrayLike, n: int, topology: SymmetricTopology, field_sd: ArrayLike,
+                         asym_share: float | None = None, rng: np.random.Generator | int | None = 0,
+                         dtype: type = np.float64) -> tuple[NDArray, NDArray]:
+    """Random smooth displacement fields, split exactly into symmetric and antisymmetric parts.
+
+    Subject i gets ``r_i = sum_j sum_c w_ijc phi_j e_c`` (``phi_j`` the scalar fields, ``e_c``
+    the x, y, z unit vectors) with independent weights ``w_ijc ~ N(0, field_sd_j^2)``, mm. The
+    field is split into ``S r_i = topology.symmetric_part(r_i)`` and ``A r_i =
+    topology.asymmetric_part(r_i)``. With ``asym_share`` the two parts are rescaled (by two
+    constants for the whole population) so that the *expected* mean squared per-vertex length
+    of the antisymmetric part is ``asym_share`` of the expected total, which is kept at its
+    unscaled value ``sum_j 3 field_sd_j^2`` (mm^2, for unit-RMS fields that are orthogonal to
+    their mirror images on average). Without it the split is whatever the fields give (about
+    half and half for random fields).
+
+    Parameters
+    ----------
+    fields : (k, N) float
+        Scalar fields, e.g. from :func:`laplacian_eigenfields` (unit RMS).
+    n : int
+        Number of subjects.
+    topology : SymmetricTopology
+    field_sd : (k,) float, mm
+        SD of each field's weight per coordinate (a power law gives a decaying spectrum).
+    asym_share : float in [0, 1], optional
+    rng : Generator or seed
+    dtype : numpy dtype of the outputs
+
+    Returns
+    -------
+    symmetric : (n, N, 3) float, mm
+        Exactly symmetric displacements (``topology.is_symmetric`` of a symmetric mesh plus it).
+    antisymmetric : (n, N, 3) float, mm
+        Exactly antisymmetric displacements (``topology.reflect(a) == -a``).
+
+    Raises
+    ------
+    MeshInputError
+        Fields of the wrong shape or non-finite values.
+    FittingError
+        Bad ``field_sd``, ``asym_share`` or ``n``.
+    """
+    phi = np.asarray(fields, dtype=float)
+    if phi.ndim != 2 or phi.shape[1] != topology.n_vertices:
+        raise MeshInputError(f"the fields must be (k, {topology.n_vertices}) for this topology, got shape {phi.shape}")
+    if not np.all(np.isfinite(phi)):
+        raise MeshInputError("the fields contain NaN or infinite values")
+    k, N = phi.shape
+    sd = np.asarray(field_sd, dtype=float).ravel()
+    if sd.shape != (k,) or np.any(sd < 0) or not np.all(np.isfinite(sd)):
+        raise FittingError(f"field_sd must be {k} non-negative SDs in mm, one per field; got shape {sd.shape}")
+    if int(n) < 1:
+        raise FittingError(f"at least one subject is needed, got n={n}")
+    if asym_share is not None and not 0.0 <= float(asym_share) <= 1.0:
+        raise FittingError(f"asym_share must be between 0 and 1, got {asym_share}")
+    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    # basis of the 3k directions phi_j e_c, (3k, N, 3), then its two exact parts
+    basis = np.zeros((k, 3, N, 3))
+    for c in range(3):
+        basis[:, c, :, c] = phi
+    basis = basis.reshape(3 * k, N, 3)
+    bs = topology.symmetric_part(basis).reshape(3 * k, 3 * N)
+    ba = topology.asymmetric_part(basis).reshape(3 * k, 3 * N)
+    del basis
+    var = np.repeat(sd ** 2, 3)
+    es = float(var @ np.sum(bs ** 2, axis=1)) / N        # expected mean squared length, mm^2
+    ea = float(var @ np.sum(ba ** 2, axis=1)) / N
+    gs = ga = 1.0
+    if asym_share is not None and es + ea > 0:
+        total = float(3 * np.sum(sd ** 2))
+        gs = np.sqrt(total * (1 - asym_share) / es) if es > 0 else 0.0
+        ga = np.sqrt(total * asym_share / ea) if ea > 0 else 0.0
+    w = gen.standard_normal((int(n), 3 * k)) * np.sqrt(var)
+    sym = (w @ (gs * bs)).reshape(int(n), N, 3).astype(dtype, copy=False)
+    asym = (w @ (ga * ba)).reshape(int(n), N, 3).astype(dtype, copy=False)
+    return sym, asym

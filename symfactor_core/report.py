@@ -43,11 +43,20 @@ REPORT_FILES = (
 )
 
 MODEL_LABELS = {"gpa_pca": "GPA + PCA", "sgpa_pca": "SGPA + PCA", "symmetry_factored": "symmetry-factored"}
+#: Labels of the completion methods (§6.4): the paper's three plus the joint fit.
+COMPLETION_LABELS = {"mirroring": "mirroring", "sgpa_pca": "SGPA + PCA fit",
+                     "symmetry_factored": "two-step symmetry-factored",
+                     "symmetry_factored_joint": "joint symmetry-factored",
+                     "sgpa_pca_posterior": "SGPA + PCA posterior",
+                     "symmetry_factored_posterior": "symmetry-factored posterior"}
 COLOURS = {"gpa_pca": "#1f77b4", "sgpa_pca": "#ff7f0e", "symmetry_factored": "#2ca02c",
+           "symmetry_factored_joint": "#9467bd", "sgpa_pca_posterior": "#8c564b",
+           "symmetry_factored_posterior": "#e377c2",
            "mirroring": "#7f7f7f", "symmetric": "#2ca02c", "asymmetric": "#d62728"}
 
 #: GPA + PCA dashed so that it shows where it lies on top of SGPA + PCA.
-STYLES = {"gpa_pca": "--"}
+STYLES = {"gpa_pca": "--", "symmetry_factored_joint": "-.", "sgpa_pca_posterior": ":",
+          "symmetry_factored_posterior": ":"}
 
 
 # ----------------------------------------------------------------------------- settings
@@ -207,13 +216,13 @@ def plot_eigenvalues(spectra: dict[str, NDArray], path: Path, n_show: int = 100)
 
 
 def plot_curves(curves: dict[str, tuple[NDArray, NDArray, NDArray | None]], path: Path, xlabel: str,
-                ylabel: str, title: str, ylim01: bool = False) -> None:
-    """Line plot of several (x, y, optional std band) curves."""
+                ylabel: str, title: str, ylim01: bool = False, labels: dict[str, str] | None = None) -> None:
+    """Line plot of several (x, y, optional std band) curves (``labels`` overrides legend names)."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     for name, (x, y, sd) in curves.items():
         c = COLOURS.get(name)
-        ax.plot(x, y, label=_label(name), color=c, ls=STYLES.get(name, "-"),
+        ax.plot(x, y, label=(labels or {}).get(name, _label(name)), color=c, ls=STYLES.get(name, "-"),
                 marker="o" if len(x) < 25 else None, ms=3)
         if sd is not None:
             ax.fill_between(x, np.asarray(y) - sd, np.asarray(y) + sd, color=c, alpha=0.12, lw=0)
@@ -471,6 +480,19 @@ def evaluate_result(result: Any, settings: EvaluationSettings | None = None, lab
             "sgpa_pca": ev.complete_partial(ev.pca_basis(split_models["sgpa_pca"]), target, obs),
             "symmetry_factored": ev.complete_two_step(sfb, target, obs),
         }
+        # not in the paper: all symmetric and asymmetric coefficients at once (eq. 12 on the
+        # observed vertices); skipped, with the reason kept, when the half does not determine them
+        joint_note = None
+        try:
+            comp_sh["symmetry_factored_joint"] = ev.complete_partial(sfb, target, obs)
+        except FittingError as exc:
+            joint_note = str(exc)
+        # posterior means (Gaussian model + noise at the model's unexplained training variance)
+        pcb = ev.pca_basis(split_models["sgpa_pca"])
+        noise = {"sgpa_pca": ev.unexplained_variance(pcb, result.aligned[train]),
+                 "symmetry_factored": ev.unexplained_variance(sfb, result.aligned[train])}
+        comp_sh["sgpa_pca_posterior"] = ev.complete_posterior(pcb, target, obs, noise["sgpa_pca"])
+        comp_sh["symmetry_factored_posterior"] = ev.complete_posterior(sfb, target, obs, noise["symmetry_factored"])
         errs = {k: ev.per_vertex_error(v, target)[:, ~obs] for k, v in comp_sh.items()}
         top = max(float(np.percentile(e, 99.5)) for e in errs.values())
         t = np.linspace(0, top, 300)
@@ -480,6 +502,9 @@ def evaluate_result(result: Any, settings: EvaluationSettings | None = None, lab
                                  **{k: {"mean_mm": float(e.mean()), "median_mm": float(np.median(e)),
                                         "p95_mm": float(np.percentile(e, 95))} for k, e in errs.items()},
                                  "cdf_thresholds_mm": t, "cdf": {k: v[1] for k, v in cdfs.items()}}
+        metrics["completion"]["posterior_noise_variance_mm2"] = noise
+        if joint_note is not None:
+            metrics["completion"]["symmetry_factored_joint_skipped"] = joint_note
         if region is not None:
             names = list(region_names) or [str(i) for i in np.unique(region)]
             face = ev.region_mask(region, names, names[0], topo.n_vertices)
@@ -487,6 +512,10 @@ def evaluate_result(result: Any, settings: EvaluationSettings | None = None, lab
                 "sgpa_pca": ev.complete_partial(ev.pca_basis(split_models["sgpa_pca"]), target, face),
                 "symmetry_factored": ev.complete_two_step(sfb, target, face),
             }
+            try:
+                comp_r["symmetry_factored_joint"] = ev.complete_partial(sfb, target, face)
+            except FittingError:
+                pass
             errs_r = {k: ev.per_vertex_error(v, target)[:, ~face] for k, v in comp_r.items()}
             top = max(float(np.percentile(e, 99.5)) for e in errs_r.values())
             tr = np.linspace(0, top, 300)
@@ -635,23 +664,29 @@ def write_report(out_dir: str | Path, metrics: dict, arrays: dict, title: str = 
         cd = dict(arrays["completion_cdf"])
         curves = {k: (v[0], v[1], None) for k, v in cd.items()}
         plot_curves(curves, fig("completion_cdf.png"), "per-vertex error on the completed half (mm)",
-                    "share of vertices with error ≤ x", "Half-head completion CDF (higher is better)", ylim01=True)
+                    "share of vertices with error ≤ x", "Half-head completion CDF (higher is better)", ylim01=True,
+                    labels=COMPLETION_LABELS)
         rep.figure("completion_cdf.png", "Completion of the right half from the left half + midline: mirroring, "
-                   "SGPA + PCA least-squares fit, two-step symmetry-factored fit.")
+                   "SGPA + PCA least-squares fit, the paper's two-step symmetry-factored fit, a joint "
+                   "least-squares fit of all symmetric and asymmetric coefficients, and the posterior means of "
+                   "both models (noise variance = each model's unexplained variance on its training set).")
         c = metrics["completion"]
         rep.table(["method", "mean (mm)", "median (mm)", "95th pct (mm)"],
-                  [[_label(k), _fmt(c[k]["mean_mm"]), _fmt(c[k]["median_mm"]), _fmt(c[k]["p95_mm"])]
-                   for k in ("mirroring", "sgpa_pca", "symmetry_factored")])
+                  [[COMPLETION_LABELS[k], _fmt(c[k]["mean_mm"]), _fmt(c[k]["median_mm"]), _fmt(c[k]["p95_mm"])]
+                   for k in COMPLETION_LABELS if k in c])
+        if "symmetry_factored_joint_skipped" in c:
+            rep.paragraph("Joint symmetry-factored fit not run: " + c["symmetry_factored_joint_skipped"])
         if "region_completion_cdf" in arrays:
             rc = metrics["region_completion"]
             cd = arrays["region_completion_cdf"]
             plot_curves({k: (v[0], v[1], None) for k, v in cd.items()}, fig("region_completion_cdf.png"),
-                        f"per-vertex error on the completed region (mm)", "share of vertices with error ≤ x",
-                        f"Completing '{rc['completed']}' from '{rc['observed']}'", ylim01=True)
+                        "per-vertex error on the completed region (mm)", "share of vertices with error ≤ x",
+                        f"Completing '{rc['completed']}' from '{rc['observed']}'", ylim01=True,
+                        labels=COMPLETION_LABELS)
             rep.figure("region_completion_cdf.png", f"Completion of the region '{rc['completed']}' from '{rc['observed']}'.")
             rep.table(["method", "mean (mm)", "median (mm)", "95th pct (mm)"],
-                      [[_label(k), _fmt(rc[k]["mean_mm"]), _fmt(rc[k]["median_mm"]), _fmt(rc[k]["p95_mm"])]
-                       for k in ("sgpa_pca", "symmetry_factored")])
+                      [[COMPLETION_LABELS[k], _fmt(rc[k]["mean_mm"]), _fmt(rc[k]["median_mm"]), _fmt(rc[k]["p95_mm"])]
+                       for k in ("sgpa_pca", "symmetry_factored", "symmetry_factored_joint") if k in rc])
 
     rep.heading("Age classification (§6.5, Table 1)")
     if "classification" in metrics:

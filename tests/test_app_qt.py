@@ -23,6 +23,7 @@ from PySide6.QtWidgets import QMessageBox  # noqa: E402
 
 from app.qt.main_window import MainWindow  # noqa: E402
 from app.qt.panels import SLIDER_STEPS  # noqa: E402
+from app.landmarking import QUICK_MORPH  # noqa: E402
 from app.state import METHODS  # noqa: E402
 
 pytestmark = pytest.mark.gui
@@ -67,6 +68,8 @@ def window(_shared_window, errors):
     for name, value in (("show_plane", True), ("show_contour", True), ("show_pairs", False), ("overlay", False)):
         st.set_toggle(name, value)
     st.n_sliders, st.k_sd = 5, 3.0
+    st.correspondence.reset()
+    st.correspondence.settings = QUICK_MORPH
     w.last_error = None
     yield w
     w.wait_job()
@@ -303,3 +306,183 @@ def test_closing_frees_every_interactor(qtbot, errors):
     w.close()
     assert all(getattr(it, "_closed", False) for it in w.interactors)
     assert st.events.n_connections() == 0  # the window and panels let go of the state
+    assert st.correspondence.events.n_connections() == 0  # and of the raw scan state
+
+
+# ---------------------------------------------------------------------------- raw scan panel
+@pytest.fixture(scope="module")
+def raw_scan(tmp_path_factory):
+    """A ~20k-vertex raw scan of an unseen generated head as a PLY file, with its true landmarks."""
+    from app.demo import template
+    from app.loading import save_mesh
+    from symfactor_core.datasets import generate_ict_population
+    from symfactor_core.scans import make_raw_scan
+
+    head = template()
+    subject = generate_ict_population(1, seed=1003, asym_scale=3.0, pose=False).vertices[0]
+    raw = make_raw_scan(subject, head.faces, seed=2, max_edge_mm=6.0, landmarks=head.landmarks)
+    path = save_mesh(tmp_path_factory.mktemp("raw") / "raw_scan.ply", raw.vertices, raw.faces)
+    return path, raw
+
+
+def open_scan(window, qtbot, path):
+    assert window.open_raw_scan(path)
+    wait_idle(qtbot, window)
+    assert window.state.correspondence.scan is not None
+
+
+def test_raw_scan_panel_and_state_stay_in_sync(window, qtbot, raw_scan, errors):
+    path, raw = raw_scan
+    st, cs, cp = window.state, window.state.correspondence, window.correspondence_panel
+    open_scan(window, qtbot, path)
+    assert errors == [] and st.view == "correspondence" and window.tabs.currentWidget() is cp
+    assert window._picking  # left-click picking is on in this view only
+    assert cs.scan.n_vertices == raw.n_vertices and str(raw.n_vertices) in cp.scan_label.text()
+    assert cp.names.count() == 68 and cp.names.currentRow() == 0
+    # a pick (what the picking callback calls) places the selected name; the list follows
+    window.on_scan_picked(raw.landmarks[0])
+    np.testing.assert_array_equal(cs.point("lm00"), raw.landmarks[0])
+    assert cp.names.currentRow() == 1 and f"{raw.landmarks[0][0]:+.1f}" in cp.names.item(0).text()
+    assert {"scan", "landmarks@0"} <= set(window.renderer._items)
+    # widget -> state
+    cp.names.setCurrentRow(0)
+    assert cs.selected_name == "lm00" and window.renderer._items["selected@0"][0] is not None  # drawn amber
+    rebuilds = window.renderer.n_rebuilds
+    cp.names.setCurrentRow(30)
+    assert cs.selected_name == "lm30"
+    window.on_scan_picked(raw.landmarks[30])
+    assert cs.point("lm30") is not None and cs.selected_name == "lm31"
+    cp.delete_mode.setChecked(True)
+    assert cs.mode == "delete"
+    window.on_scan_picked(raw.landmarks[30] + 0.5)
+    assert cs.point("lm30") is None and cp.names.currentRow() == 30
+    assert cp.names.item(30).text().endswith("—")
+    # state -> widget
+    cs.mode = "place"
+    assert cp.place_mode.isChecked() and not cp.delete_mode.isChecked()
+    cs.selected_name = "lm05"
+    assert cp.names.currentRow() == 5
+    cs.place(raw.landmarks[5])
+    assert f"{raw.landmarks[5][2]:+.1f}" in cp.names.item(5).text()
+    assert window.renderer.n_rebuilds == rebuilds  # landmark edits update in place
+    glyphs, _ = window.renderer._items["landmarks@0"]
+    assert glyphs.n_points == 122 * 2  # lm00 and lm05 (lm30 was deleted), 122-point spheres
+    cp.names.setCurrentRow(5)
+    cp.delete_button.click()
+    assert cs.point("lm05") is None and cs.n_placed == 1
+    st.view = "mode"
+    assert not window._picking
+
+
+def test_landmark_files_from_the_window(window, qtbot, raw_scan, tmp_path, errors):
+    path, raw = raw_scan
+    cs = window.state.correspondence
+    open_scan(window, qtbot, path)
+    for n, p in zip(cs.names[:4], raw.landmarks[:4]):
+        cs.place(p, n)
+    out = window.save_landmarks(tmp_path / "raw_scan.fcsv")
+    assert out is not None and out.exists()
+    cs.clear_landmarks()
+    assert window.load_landmarks(out) and cs.n_placed == 4
+    np.testing.assert_allclose(cs.point("lm03"), raw.landmarks[3], atol=1e-9)
+    bad = tmp_path / "bad.pp"
+    bad.write_text("<PickedPoints><point x='1' y='oops' z='3' name='lm00'/></PickedPoints>")
+    assert not window.load_landmarks(bad)
+    assert "bad.pp" in errors[-1] and cs.n_placed == 4  # the landmarks are kept
+
+
+def test_morph_off_thread_shows_the_residual_and_accept_adds_a_subject(window, qtbot, raw_scan, errors, tmp_path):
+    path, raw = raw_scan
+    st, cs, cp = window.state, window.state.correspondence, window.correspondence_panel
+    open_scan(window, qtbot, path)
+    from symfactor_core.landmarks import write_landmarks
+
+    lm_file = write_landmarks(tmp_path / "true.csv", cs.names[3:], raw.landmarks[3:])
+    assert window.load_landmarks(lm_file)
+    for p in raw.landmarks[:3]:  # and three by clicking
+        window.on_scan_picked(p)
+    assert cs.n_placed == 68 and not cp.accept_button.isEnabled()
+    cp.morph_button.click()
+    assert window.busy and window.progress.isVisible()
+    wait_idle(qtbot, window, timeout=60000)
+    assert errors == [] and cs.result is not None
+    assert "residual median" in cp.result_label.text() and cp.accept_button.isEnabled()
+    poly, _ = window.renderer._items["morphed"]
+    np.testing.assert_allclose(poly.point_data["scalars"], cs.result.residual)
+    assert window.renderer.plotter.renderers[1].GetDraw()  # the second viewport shows it
+    n = len(st.subjects)
+    cp.accept_button.click()
+    assert len(st.subjects) == n + 1
+    s = st.subjects[-1]
+    assert s.n_vertices == 11248 and s.topology is cs.template.topology
+    np.testing.assert_array_equal(s.vertices, cs.result.vertices)
+
+
+def test_cancel_a_morph_keeps_the_scan(window, qtbot, raw_scan):
+    from app.landmarking import MorphSettings
+
+    path, _ = raw_scan
+    cs = window.state.correspondence
+    open_scan(window, qtbot, path)
+    cs.settings = MorphSettings()  # the full schedule: long enough to cancel
+    assert window.morph_scan()
+    qtbot.waitUntil(lambda: window.progress.maximum() == 1000, timeout=20000)  # progress arrived
+    window.cancel_button.click()
+    wait_idle(qtbot, window, timeout=30000)
+    assert cs.result is None and cs.scan is not None
+    assert "cancelled" in window.status_label.text()
+
+
+def test_a_bad_raw_scan_shows_an_error(window, qtbot, tmp_path, errors):
+    bad = tmp_path / "broken_scan.stl"
+    bad.write_bytes(b"solid x\nfacet normal 0 0 1\nendsolid\n")
+    window.open_raw_scan(bad)
+    wait_idle(qtbot, window)
+    qtbot.waitUntil(lambda: bool(errors))
+    assert "broken_scan.stl" in errors[-1] and window.state.correspondence.scan is None
+
+
+def test_demo_view_with_a_display_opens_the_viewer_on_the_model(tmp_path, ict_npz, ict_topology, ict_faces):
+    """``symfactor demo`` with a display: a real process opens the viewer on the model file in
+    the model explorer (closed again after its first frame for the test) and writes no PNGs."""
+    import subprocess
+    import sys
+
+    from symfactor_core.model import SymmetryFactoredModel
+    from symfactor_core.modelfile import save_model
+
+    rng = np.random.default_rng(5)
+    shapes = ict_npz["vertices"].astype(float) + np.tensordot(
+        rng.standard_normal((6, 20)), ict_npz["identity_modes"][:20].astype(float), axes=1)
+    path = tmp_path / "demo_model.npz"
+    save_model(path, SymmetryFactoredModel(ict_topology, n_sym=3, n_asym=2).fit(shapes, faces=ict_faces))
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, XDG_CONFIG_HOME=str(tmp_path / "config"),  # QSettings of the test
+               PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    assert env.get("DISPLAY")
+    code = ("import sys; from app.commands import demo_view; "
+            "sys.exit(demo_view(sys.argv[1], sys.argv[2], exit_after_first_frame=True))")
+    r = subprocess.run([sys.executable, "-c", code, str(path), str(tmp_path / "views")], cwd=root, env=env,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "first frame after" in r.stdout and "view mode" in r.stdout and "model demo_model" in r.stdout
+    assert not (tmp_path / "views").exists()  # with a display nothing is rendered to files
+
+
+def test_a_real_left_click_on_the_scan_places_a_landmark(window, qtbot, raw_scan, errors):
+    """Through VTK: a left click at the screen position of a scan vertex picks the surface
+    there (pyvista surface point picking) and places the selected landmark on it."""
+    path, raw = raw_scan
+    cs = window.state.correspondence
+    open_scan(window, qtbot, path)
+    window.redraw(reset_camera=True)
+    ren = window.plotter.renderers[0]
+    v = cs.scan.vertices
+    target = v[np.argmax(v @ np.asarray(ren.GetActiveCamera().GetDirectionOfProjection()) * -1.0)]
+    ren.SetWorldPoint(*target, 1.0)
+    ren.WorldToDisplay()
+    x, y, _ = ren.GetDisplayPoint()
+    window.plotter.iren._mouse_left_button_click(int(round(x)), int(round(y)))
+    qtbot.waitUntil(lambda: cs.point("lm00") is not None, timeout=5000)
+    assert np.linalg.norm(cs.point("lm00") - target) < 2.0  # mm: one pixel is about 0.5 mm here
+    assert errors == [] and cs.selected_name == "lm01"

@@ -103,22 +103,74 @@ def test_from_core_model_matches_core_mode_shape(ict_npz, ict_topology, ict_face
         np.testing.assert_allclose(vm.shape(s), m.mode_shape(kind, i, k), atol=1e-3)
 
 
-def test_demo_model_modes_are_the_ict_modes(demo, ict_npz, ict_topology):
-    """+1 SD of each demo mode is one of ICT's 1 SD identity modes (their symmetric part for
-    the symmetric group, antisymmetric part for the asymmetric one; ICT stores float16)."""
-    raw = ict_npz["identity_modes"].astype(float)
+def test_demo_model_is_the_pipeline_model_of_the_demo_population(demo, ict_npz, ict_topology):
+    """The demo model is build_model on generate_ict_population(60, seed=0): a fitted
+    SymmetryFactoredModel whose symmetric modes stay exactly symmetric, whose asymmetric
+    modes are exactly antisymmetric, and whose leading symmetric mode lies in the span of
+    ICT's symmetric identity modes (the generator's ground truth)."""
+    from symfactor_core.model import SymmetryFactoredModel
+
+    from app.demo import DEMO_SUBJECTS, demo_result
+
+    model = demo.source
+    assert isinstance(model, SymmetryFactoredModel) and model is demo_result().model
+    assert demo_result().n_subjects == DEMO_SUBJECTS == 60
+    assert demo.n_vertices == 11248 and demo.topology.n_pairs == 5524
+    zero = {g: np.zeros(m.n_modes) for g, m in demo.groups.items()}
+    s = {**zero, "sym": np.r_[3.0, -2.0, np.zeros(demo.groups["sym"].n_modes - 2)]}
+    assert demo.topology.is_symmetric(demo.shape(s), atol=1e-9)
+    a = {**zero, "asym": np.r_[3.0, np.zeros(demo.groups["asym"].n_modes - 1)]}
+    d = demo.shape(a) - demo.mean
+    np.testing.assert_allclose(ict_topology.reflect(d), -d, atol=1e-4)  # mm, float32 basis
+    assert np.abs(d).max() > 1.0  # mm: the first asymmetric mode moves the head
+    # leading symmetric mode vs the ICT symmetric modes (energy < 0.5), in a rigid-free sense:
     energy = ict_npz["identity_mode_asym_energy"]
-    for g, ids in (("sym", np.flatnonzero(energy < 1e-3)), ("asym", np.flatnonzero(energy > 1 - 1e-3))):
-        grp = demo.groups[g]
-        for i in range(3):
-            s = {name: np.zeros(m.n_modes) for name, m in demo.groups.items()}
-            s[g][i] = 1.0
-            d = demo.shape(s) - demo.mean
-            part = ict_topology.symmetric_part if g == "sym" else ict_topology.asymmetric_part
-            err = np.abs(part(raw[ids]) - d).max(axis=(1, 2))
-            assert np.abs(raw[ids[np.argmin(err)]] - d).max() < 0.05  # mm, float16 storage
-            assert err.min() < 1e-4, f"{g} mode {i} matches no ICT mode (closest {err.min():.3g} mm)"
-        assert np.all(np.diff(grp.std) <= 0)
+    basis = ict_topology.symmetric_part(ict_npz["identity_modes"][energy < 0.5].astype(float)).reshape(-1, 3 * 11248)
+    p0 = demo.full_basis("sym")[0]  # unit norm
+    coef = np.linalg.solve(basis @ basis.T, basis @ p0)  # least-squares projection onto the span
+    share = float(p0 @ (basis.T @ coef))
+    assert share > 0.9, f"only {share:.2f} of the first symmetric mode lies in the ICT symmetric modes"
+    # asymmetry is a few per cent of the variance, as in the generator (about 3 %)
+    vs, va = model.variance_sym_.sum(), model.variance_asym_.sum()
+    assert 0.005 < va / (vs + va) < 0.1
+
+
+def test_demo_model_is_deterministic_and_cached(demo):
+    from app.demo import demo_model
+
+    assert demo_model() is demo
+    small = demo_model(n_sym=3, n_asym=2)
+    assert small.groups["sym"].n_modes == 3 and small.groups["asym"].n_modes == 2
+    np.testing.assert_array_equal(small.groups["sym"].basis, demo.groups["sym"].basis[:3])
+
+
+def test_demo_subjects_come_from_the_generator(ict_topology):
+    """An unseen head (seed 1000 + k) with asymmetry x3, named so; and training heads."""
+    from symfactor_core.datasets import generate_ict_population
+
+    from app.demo import DEMO_SUBJECT_SEED, demo_population, demo_subject, training_subject
+
+    s = demo_subject(2)
+    pop = generate_ict_population(1, seed=DEMO_SUBJECT_SEED + 2, asym_scale=3.0,
+                                  max_rotation_deg=15.0, max_translation_mm=10.0)
+    np.testing.assert_array_equal(s.vertices, pop.vertices[0])
+    assert "asymmetry x3" in s.name and s.topology is not None
+    plain = demo_subject(2, asym_scale=1.0, posed=False)
+    a3 = analyse_subject(demo_subject(2, posed=False))
+    a1 = analyse_subject(plain)
+    assert a3.max_distance > 2.0 * a1.max_distance  # mm: the scaled asymmetry is visible
+    t = training_subject(1)
+    np.testing.assert_array_equal(t.vertices, demo_population().vertices[1])
+    with pytest.raises(IndexError):
+        training_subject(60)
+
+
+def test_default_symmetrisation_is_euclidean_and_says_so():
+    from app.state import DEFAULT_METHOD, METHOD_LABELS
+
+    st = ViewerState()
+    assert st.method == DEFAULT_METHOD == "euclidean"
+    assert "default" in METHOD_LABELS["euclidean"] and "drift" in METHOD_LABELS["laplacian"]
 
 
 def test_parse_mode_spec():
@@ -249,7 +301,8 @@ def test_analysis_of_a_mesh_without_topology_names_it():
 
 
 def test_headless_modules_import_neither_qt_nor_vtk():
-    code = ("import sys, app, app.state, app.scene, app.demo, app.loading, app.commands; "
+    code = ("import sys, app, app.state, app.scene, app.demo, app.loading, app.commands, app.landmarking; "
+            "app.state.ViewerState(); "
             "bad = [m for m in ('PySide6', 'vtk', 'vtkmodules', 'pyvista', 'pyvistaqt') if m in sys.modules]; "
             "print(bad); sys.exit(1 if bad else 0)")
     r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)

@@ -1,8 +1,10 @@
 """The one offscreen rendering path (EGL, no Qt): screenshot regression against committed
 baselines, in-place updates, and the ``render`` / ``compare-images`` commands.
 
-Baselines: tests/baselines/*.png, the standard views of the demo data at 400x300, made by
-``SYMFACTOR_UPDATE_BASELINES=1 python -m pytest tests/test_render.py`` and inspected by eye.
+Baselines: tests/baselines/*.png, the standard views of the demo data at 400x300 (the demo
+model = ``build_model`` on ``generate_ict_population(60, seed=0)``; the demo head = an unseen
+head of the same generator with its asymmetry x3), plus the raw scan correspondence view, made
+by ``SYMFACTOR_UPDATE_BASELINES=1 python -m pytest tests/test_render.py`` and inspected by eye.
 Tolerance: ``pyvista.compare_images`` error <= 150 (0 on the machine that made them; a 1 %
 stretch of the head gives about 100, a +3 SD vs -3 SD mode several thousand). Failing renders
 are saved in tests/_failed_images/ and named in the assertion message.
@@ -144,17 +146,6 @@ def test_render_command_errors(tmp_path, capsys):
     assert "missing.ply" in capsys.readouterr().err
 
 
-def test_demo_view_without_display_writes_pngs(tmp_path, monkeypatch, capsys):
-    from app.commands import demo_view
-
-    monkeypatch.delenv("DISPLAY", raising=False)
-    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
-    assert demo_view(None, tmp_path / "views") == 0
-    out = capsys.readouterr().out
-    assert "no display" in out and str((tmp_path / "views").resolve()) in out
-    assert {p.stem for p in (tmp_path / "views").glob("*.png")} == set(NAMES)
-
-
 @pytest.fixture(scope="module")
 def model_file(tmp_path_factory, ict_npz, ict_topology, ict_faces):
     """A real SymmetryFactoredModel fitted to 12 seeded ICT heads, saved with save_model."""
@@ -193,3 +184,59 @@ def test_a_damaged_model_file_is_named(tmp_path):
     bad.write_bytes(b"not a zip file")
     with pytest.raises(ModelFileError, match="damaged.npz"):
         load_view_model(bad)
+
+
+def test_demo_view_without_display_writes_pngs(model_file, tmp_path):
+    """``symfactor demo`` with no display: a real process with DISPLAY unset writes the
+    standard views of the saved model and prints their paths."""
+    path, _ = model_file
+    out = tmp_path / "views"
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    code = "import sys; from app.commands import demo_view; sys.exit(demo_view(sys.argv[1], sys.argv[2]))"
+    r = subprocess.run([sys.executable, "-c", code, str(path), str(out)], cwd=ROOT, env=env,
+                       capture_output=True, text=True, timeout=180)
+    assert r.returncode == 0, r.stderr
+    assert "no display" in r.stdout and str(out.resolve()) in r.stdout
+    written = {p.stem for p in out.glob("*.png")}
+    assert written == set(NAMES)
+    for name in NAMES:
+        assert str((out / f"{name}.png").resolve()) in r.stdout
+    # the model's first symmetric mode at +3 SD differs from the demo model's baseline
+    assert compare_image_files(out / "sym0_plus3.png", out / "sym0_minus3.png") > TOLERANCE
+
+
+@pytest.fixture(scope="module")
+def correspondence_state():
+    """A raw scan of an unseen head with its 68 true landmarks and its true correspondence."""
+    from app.landmarking import QUICK_MORPH, CorrespondenceState
+    from app.state import Subject
+    from symfactor_core.datasets import generate_ict_population, load_dataset
+    from symfactor_core.scans import make_raw_scan
+
+    head = load_dataset("ict_head")
+    subject = generate_ict_population(1, seed=1003, asym_scale=3.0, pose=False).vertices[0]
+    raw = make_raw_scan(subject, head.faces, seed=2, max_edge_mm=6.0, landmarks=head.landmarks,
+                        max_rotation_deg=20.0)
+    cs = CorrespondenceState(template=head, settings=QUICK_MORPH)
+    cs.set_scan(Subject("raw scan (seed 2)", raw.vertices, raw.faces))
+    for n, p in zip(cs.names, raw.landmarks):
+        cs.place(p, n)
+    cs.selected_name = "lm30"
+    # the true correspondence as the "morph result" (so the baseline does not follow changes of
+    # the morphing algorithm): template vertices where they lie on the scan, residual = distance
+    # to the scan surface (noise 0.1 mm, holes)
+    from symfactor_core.correspondence import MorphResult, surface_distance
+
+    residual = surface_distance(raw.true_vertices, raw.vertices, raw.faces)
+    cs.set_result(MorphResult(raw.true_vertices, residual, {"similarity": {"rotation": raw.rotation}}))
+    return cs
+
+
+def test_correspondence_view_matches_baseline(correspondence_state, tmp_path):
+    """Scan with landmarks (nose tip selected) and the morphed contour | residual map (mm)."""
+    from app.scene import correspondence_scene
+
+    path = tmp_path / "correspondence.png"
+    render_scene(correspondence_scene(correspondence_state), SIZE, path)
+    check_against_baseline(path, "correspondence")

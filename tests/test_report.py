@@ -61,6 +61,8 @@ def test_metrics_json_has_every_experiment(makehuman_report):
     for r in m["classification"]["results"].values():
         assert 0 <= r["precision"] <= 1 and 0 <= r["f_score"] <= 1
     assert set(m["asymmetry"]["procrustes_anova"]) == {"individual", "side", "individual x side"}
+    # the joint symmetry-factored completion is reported beside the paper's two-step fit
+    assert "symmetry_factored_joint" in m["completion"] and m["completion"]["symmetry_factored_joint"]["mean_mm"] > 0
     # the completion CDFs end at or below 1 and are non-decreasing
     for curve in m["completion"]["cdf"].values():
         assert np.all(np.diff(curve) >= 0) and curve[-1] <= 1.0
@@ -110,3 +112,37 @@ def test_report_renders_markdown_and_html():
     assert "| m | error (mm) |" in md and "![cap](x.png)" in md
     h = r.html()
     assert "<code>code</code>" in h and "<strong>bold</strong>" in h and "&lt;tag&gt;" in h
+
+
+def test_folder_source_checks_scans_and_restores_stl_order(tmp_path):
+    """A folder of scans goes through load_scans: an STL scan (no vertex order of its own) is put
+    back into template order, so the asymmetry the report measures is the subject's true
+    asymmetry (a scrambled order would give tens of mm); a scan with other triangles is refused
+    with a message naming the file."""
+    from symfactor_core.datasets import generate_makehuman_population
+    from symfactor_core.io import write_mesh
+
+    pop = generate_makehuman_population(6, seed=4)
+    scans = tmp_path / "scans"
+    scans.mkdir()
+    for k in range(6):
+        write_mesh(scans / f"s{k}.{'stl' if k == 0 else 'ply'}", pop.vertices[k], pop.faces)
+    args = _args(scans, tmp_path / "rep", quick=True)
+    assert args.func(args) == 0
+    m = json.loads((tmp_path / "rep" / "metrics.json").read_text())
+    assert m["n_subjects"] == 6
+    # the asymmetry index does not depend on the pose: the same as for the unposed arrays (mm)
+    from symfactor_core.asymmetry import asymmetry_maps
+
+    true = asymmetry_maps(pop.symmetric + pop.asymmetric, pop.topology, aligned=False).mean(axis=1)
+    got = m["asymmetry"]["population_whole_mean_mm"]
+    assert true.max() > 0.5                                   # a real asymmetry to recover
+    np.testing.assert_allclose([got["min"], got["max"], got["mean"]], [true.min(), true.max(), true.mean()],
+                               atol=1e-3)
+    np.testing.assert_allclose(m["asymmetry"]["subject_indices"]["whole"]["mean_mm"], true[0], atol=1e-3)
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    for k in range(4):
+        write_mesh(bad / f"s{k}.ply", pop.vertices[k], pop.faces if k else pop.faces[:, [0, 2, 1]][::-1][:-1])
+    with pytest.raises(MeshInputError, match="s0.ply"):
+        cmd.run(_args(bad, tmp_path / "rep2", quick=True))

@@ -92,6 +92,8 @@ class MainWindow(QMainWindow):
         self.panels = [self.subject_panel, self.symmetry_panel, self.compare_panel, self.model_panel,
                        self.correspondence_panel]
         self._picking = False
+        self._defer_redraw = 0
+        self._redraw_pending = False
 
         left = QDockWidget("Data", self)
         left.setObjectName("data_dock")
@@ -222,7 +224,11 @@ class MainWindow(QMainWindow):
         self.redraw()
 
     def _correspondence_changed(self, *_: object) -> None:
-        if self.state.view == "correspondence":
+        if self.state.view != "correspondence":
+            return
+        if self._defer_redraw:
+            self._redraw_pending = True  # one frame for a click's several events
+        else:
             self.redraw()
 
     def _set_picking(self, on: bool) -> None:
@@ -241,7 +247,14 @@ class MainWindow(QMainWindow):
         """The picking callback: a point picked on the scan, (3,) mm, or None."""
         if point is None:
             return
-        self.state.correspondence.handle_pick(np.asarray(point, dtype=np.float64))
+        self._defer_redraw += 1
+        try:
+            self.state.correspondence.handle_pick(np.asarray(point, dtype=np.float64))
+        finally:
+            self._defer_redraw -= 1
+        if self._redraw_pending and not self._defer_redraw:
+            self._redraw_pending = False
+            self.redraw()
 
     def _scores_changed(self, *_: object) -> None:
         if self.state.view == "mode":
@@ -350,10 +363,15 @@ class MainWindow(QMainWindow):
             self.status_label.setText(f"cancelling {self._job[2]}…")
 
     def wait_job(self, timeout_ms: int = 30000) -> None:
-        """Block until the running job ends (tests, closing)."""
-        if self._job is not None:
-            self._job[1].wait(timeout_ms)
+        """Process events until the running job has ended (tests, closing); at most ``timeout_ms``.
+
+        (Waiting on the QThread alone would block the queued ``quit`` it needs.)
+        """
+        deadline = time.perf_counter() + timeout_ms / 1000.0
+        while self._job is not None and time.perf_counter() < deadline:
             QApplication.processEvents()
+            time.sleep(0.002)
+        QApplication.processEvents()
 
     @Slot(int, int, str)
     def _job_progress(self, done: int, total: int, text: str) -> None:
@@ -738,7 +756,9 @@ class MainWindow(QMainWindow):
             pass
         if self._job is not None:
             self._job[0].request_cancel()
-            self._job[1].wait(10000)
+            self.wait_job(10000)
+            if self._job is not None:
+                self._job[1].wait(2000)
         for sig, cb in self._state_connections:
             sig.disconnect(cb)
         self._state_connections.clear()

@@ -70,7 +70,8 @@ class SubjectPanel(_Bound):
         self.open_button = QPushButton("Open scans…")
         self.model_button = QPushButton("Open model…")
         self.demo_button = QPushButton("Demo")
-        self.demo_button.setToolTip("Load the demo model and a demo subject")
+        self.demo_button.setToolTip("Load the demo model (the pipeline on 60 generated ICT heads), an unseen "
+                                    "demo head with its asymmetry x3, and 3 training heads")
         for b in (self.open_button, self.model_button, self.demo_button):
             row.addWidget(b)
         lay.addLayout(row)

@@ -78,10 +78,11 @@ def _source(args: argparse.Namespace, bars) -> dict:
         return out
     path = Path(src)
     if path.is_dir():
-        from ._common import read_inputs, resolve_template
+        from ._common import load_scans
 
-        meshes = read_inputs([str(path)])
-        tpl = resolve_template(meshes[0].vertices.shape[0], args.template, args.pairs, meshes[0])
+        # reads the meshes, resolves the template and checks every mesh against it (vertex
+        # count, triangles; STL meshes are put back into the template's vertex order)
+        meshes, tpl = load_scans([str(path)], args.template, args.pairs)
         return {"kind": "folder", "meshes": meshes, "topology": tpl.topology, "faces": tpl.faces, "region": None,
                 "region_names": (), "labels": None, "label_names": (), "names": None,
                 "what": f"{len(meshes)} meshes from {path}"}
