@@ -82,7 +82,7 @@ def runs_for(ablation: bool) -> list[tuple[str, bool, dict]]:
         ("ours, previous defaults, +1.5 mm noise", True, BEFORE),
     ]
     if ablation:
-        lw_end = (20, 20, 20, 10, 5, 2, 1, 0.5, 0.5, 0.5)
+        lw_end = (20, 10, 5, 2, 1, 0.5, 0.5, 0.5)
         runs += [
             ("ablation: plain (symmetric=False)", False, dict(symmetric=False)),
             ("ablation: asym stiffness 10", False, dict(asym_stiffness=10.0)),
@@ -90,18 +90,14 @@ def runs_for(ablation: bool) -> list[tuple[str, bool, dict]]:
             ("ablation: bending weight 10", False, dict(bending_weight=10.0)),
             ("ablation: bending weight 30", False, dict(bending_weight=30.0)),
             ("ablation: membrane regulariser", False, dict(regulariser="membrane")),
-            ("ablation: menpo3d schedule, landmarks 20,10,2", False,
-             dict(stiffness=MENPO_STIFF, landmark_weights=(20, 10, 2, 0, 0, 0, 0, 0))),
-            ("ablation: menpo3d schedule, landmarks 5,2,0.5", False,
-             dict(stiffness=MENPO_STIFF, landmark_weights=MENPO_LW)),
+            ("ablation: menpo3d landmark weights 5,2,0.5", False, dict(landmark_weights=MENPO_LW)),
+            ("ablation: menpo3d landmark weights, +1.5 mm noise", True, dict(landmark_weights=MENPO_LW)),
             ("ablation: landmarks kept to the end", False, dict(landmark_weights=lw_end)),
             ("ablation: landmarks kept to the end, +1.5 mm noise", True, dict(landmark_weights=lw_end)),
-            ("ablation: stiffer start 1000,300,100,50,...", False,
-             dict(stiffness=(1000, 300, 100, 50, 20, 5, 2, 0.8, 0.5, 0.35, 0.2),
-                  landmark_weights=(20, 20, 20, 20, 10, 2, 0, 0, 0, 0, 0))),
+            ("ablation: stiffer start 200,100,50,...", False,
+             dict(stiffness=(200, 100) + MENPO_STIFF, landmark_weights=(20, 20, 20, 10, 2, 0, 0, 0, 0, 0))),
             ("ablation: schedule on to 0.1, 0.05", False,
-             dict(stiffness=(200, 100, 50, 20, 5, 2, 0.8, 0.5, 0.35, 0.2, 0.1, 0.05),
-                  landmark_weights=(20, 20, 20, 10, 2, 0, 0, 0, 0, 0, 0, 0))),
+             dict(stiffness=MENPO_STIFF + (0.1, 0.05), landmark_weights=(20, 10, 2, 0, 0, 0, 0, 0, 0, 0))),
             ("ablation: reject matches > 5 mm", False, dict(max_match_distance_mm=5.0)),
             ("ablation: normal threshold 0.7", False, dict(normal_threshold=0.7)),
             ("ablation: 100 iterations a step, eps 1e-5", False, dict(max_iter=100, eps=1e-5)),

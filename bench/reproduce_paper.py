@@ -398,7 +398,7 @@ def narrative(all_m: dict, cmd: str) -> str:
       "parts (`topology.symmetric_part / asymmetric_part`), rescaled by two constants so that the antisymmetric "
       f"part carries {100 * tail['asym_share_of_tail']:.0f} % of the residual's expected mean square "
       "(`evaluation.smooth_random_fields`); (4) the residual is added in the canonical frame and posed with the "
-      f"subject's rotation, then i.i.d. N(0, {tail['noise_mm']} mm²) noise is added to every observed coordinate. "
+      f"subject's rotation, then i.i.d. N(0, ({tail['noise_mm']} mm)²) noise is added to every observed coordinate. "
       f"Measured: residual mean squared per-vertex length {tail['tail_mean_sq_mm2']:.3f} mm² "
       f"(rms {np.sqrt(tail['tail_mean_sq_mm2']):.2f} mm; {tail['tail_asym_mean_sq_mm2']:.3f} mm² antisymmetric) "
       f"against {tail['identity_mean_sq_mm2']:.1f} mm² of identity variation, plus {3 * tail['noise_mm'] ** 2:.2f} mm² "
@@ -450,16 +450,16 @@ def narrative(all_m: dict, cmd: str) -> str:
     tail_share_sym = (tail["tail_mean_sq_mm2"] - tail["tail_asym_mean_sq_mm2"]) / tail["identity_mean_sq_mm2"]
     w(f"Overall {_verdict(list(flags4.values()))}: it holds for ict exact only (counts from the first 200 "
       "eigenvalues of each model). Splitting the variation into a symmetric and an antisymmetric subspace "
-      "leaves each with fewer directions than the whole, so the symmetric model always needs fewer components "
-      "than PCA. Whether the asymmetric model needs fewer still depends on how concentrated the asymmetry "
+      "leaves each with fewer directions than the whole, so the symmetric model needs fewer components than PCA "
+      "(in all three configurations). Whether the asymmetric model needs fewer still depends on how concentrated the asymmetry "
       "is: in ict exact it lives in 26 directions. In ict long-tail the residual is 25 % antisymmetric while the "
       f"identity variation is only {100 * ex['asymmetric_share_of_variance']:.0f} % antisymmetric, so the flat "
       f"tail is about {100 * tail_share_asym:.0f} % of all asymmetric variance but only about "
       f"{100 * tail_share_sym:.0f} % of the symmetric variance, and the asymmetric spectrum needs many more "
       "components to reach 95 %. makehuman's asymmetry comes from many sparse, independently weighted targets, "
-      "which spread it over many directions as well. Real scans carry measurement noise, which is half "
-      "antisymmetric, so the paper's ordering says that their asymmetry was concentrated well above their "
-      "noise level.")
+      "which spread it over many directions as well. Real scans carry measurement noise, which is about half "
+      "antisymmetric, so the paper's ordering suggests that the asymmetry of its data was concentrated in few "
+      "modes well above its noise level.")
     row("Fig. 4: asymmetric model needs fewer components than symmetric, symmetric fewer than PCA",
         [flags4[c] for c in names])
     w("")
@@ -491,10 +491,11 @@ def narrative(all_m: dict, cmd: str) -> str:
       + ", ".join(f"{100 * m['asymmetric_share_of_variance']:.1f} %" for m in cfgs.values())
       + " of the variance they are not. The long tail does not change this: it adds small eigenvalues to both "
       "spectra and lowers every curve a little. (Each curve is relative to its own model's total variance; "
-      "all three totals are the variance of the same aligned data up to the small GPA/SGPA difference.) A "
-      "compactness advantage as in the paper's Fig. 5 is not possible for the same aligned data unless the "
-      "symmetry-factored total is computed differently (e.g. the symmetric variance in the reduced space, "
-      "where midline coordinates count once).")
+      "all three totals are the variance of the same aligned data up to the small GPA/SGPA difference.) Against "
+      "SGPA + PCA, which models the very same aligned data, an advantage is impossible up to the midline "
+      "weighting of the T p rows; the paper's Fig. 5 would need the symmetry-factored variances or total "
+      "computed differently (e.g. the symmetric variance in the reduced space, where midline coordinates count "
+      "once).")
     row("Fig. 5: symmetry-factored more compact than PCA at the fair count", [flags5[c] for c in names])
     w("")
     w("![Compactness](reproduction/all_compactness.png)")
@@ -660,6 +661,8 @@ def narrative(all_m: dict, cmd: str) -> str:
       + f"{sum(low[c]['symmetry_factored'] > low[c]['mirroring'] for c in names)} of 3 configurations.")
     row("Fig. 8: two-step completion better than mirroring (200 vs 100 + 100)", v_mir)
     row("Fig. 8: two-step completion better than the PCA fit (200 vs 100 + 100)", v_pca)
+    row("Fig. 8: two-step completion better than mirroring (20 vs 10 + 10)",
+        [low[c]["symmetry_factored"] < low[c]["mirroring"] for c in names])
     w("")
     w("Why the two-step and the joint fit differ. On the observed half a symmetric mode T p and an "
       "antisymmetric mode q can look the same: the left-side displacements of a symmetric and of an "
@@ -678,14 +681,27 @@ def narrative(all_m: dict, cmd: str) -> str:
       "with 10 + 10 components it is worse than the two-step fit everywhere). The two-step fit is, in effect, a "
       "strong prior that a shape is symmetric unless the residual says otherwise — right for heads, where "
       "asymmetry is a few per cent of the variance — which is why it is robust and beats mirroring at the "
-      "paper's size, but biased. The posterior fits put that prior on a statistical footing (each coefficient "
-      "shrunk by its own variance, so antisymmetric modes stay small unless needed), for PCA and the "
-      "symmetry-factored model alike; compare their columns with the plain fits. The PCA fit is a joint fit too, "
-      "of a basis estimated without the symmetry constraint, and the same ill-conditioning hits it with 200 "
-      "modes in makehuman (95th percentile "
+      "paper's size, but biased. The PCA fit is a joint fit too, of a basis estimated without the symmetry "
+      "constraint; when the population is exactly low-dimensional (ict exact) every target lies in its span and "
+      "it is near-exact, and with a long tail it is still the best plain fit. The same ill-conditioning hits it "
+      "with 200 modes in makehuman (95th percentile "
       f"{cfgs['makehuman']['completion']['sgpa_pca']['p95_mm']:.1f} mm), where the two-step fit's implicit "
-      "prior wins — the one configuration in which the paper's ordering holds. When the population is exactly "
-      "low-dimensional (ict exact) every target lies in the PCA span and the PCA fit is near-exact.")
+      "prior wins over it — the one configuration in which the paper's ordering holds.")
+    w("")
+    best = {(c, key): min(cmp[c][key], key=cmp[c][key].get) for c in names for key in ("completion", "completion_low")}
+    n_pca_post = sum(v in ("sgpa_pca_posterior", "sgpa_pca") for v in best.values())
+    mhp = paper["makehuman"]
+    w("The posterior fits put a prior on a statistical footing instead (each coefficient shrunk by its own "
+      "variance, so small modes such as the antisymmetric ones stay small unless the data needs them). With σ² "
+      "estimated on the training set they change little where the plain fit is well determined, and help where "
+      f"it is not: makehuman at the paper's size, PCA {mhp['sgpa_pca']:.3f} → {mhp['sgpa_pca_posterior']:.3f} mm "
+      f"and joint symmetry-factored {mhp['symmetry_factored_joint']:.3f} → {mhp['symmetry_factored_posterior']:.3f} mm "
+      "(the training-set σ² underestimates the held-out error, so the shrinkage is still too weak for the "
+      f"200 near-collinear symmetry-factored modes). A PCA fit (plain or posterior) is the best method in "
+      f"{n_pca_post} of {len(best)} rows: on our data, what completes a half head best is a well-determined "
+      "joint fit of an unconstrained model. This is consistent with the two-step fit's advantage in the paper "
+      "being that of a strong symmetry prior over an ill-conditioned, unregularised PCA fit — an advantage a "
+      "posterior fit obtains as well.")
     w("")
     w("![Completion CDF](reproduction/all_completion.png)")
     w("")

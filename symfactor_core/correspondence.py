@@ -82,26 +82,24 @@ __all__ = [
     "DEFAULT_ASYM_STIFFNESS",
 ]
 
-#: Stiffness schedule of the optimal-step NICP: menpo3d's / LSFM's (50, 20, 5, 2, 0.8, 0.5,
-#: 0.35, 0.2) with two stiffer steps in front. Those fit the head's overall shape (nearly an
-#: affine map) under the landmarks before anything local moves, which places the smooth
-#: cranium better: on three 100k-vertex ``ict_head`` scans p95 error 4.21 -> 4.03 mm, face
-#: p95 3.06 -> 2.78 mm (against the same schedule with 50 in place of 200 and 100).
-#: Stiffer still (1000, 300, 100, ...) changed nothing more.
-DEFAULT_STIFFNESS = (200.0, 100.0, 50.0, 20.0, 5.0, 2.0, 0.8, 0.5, 0.35, 0.2)
+#: Stiffness schedule of the optimal-step NICP (menpo3d / LSFM defaults). Measured and not
+#: kept: two stiffer steps in front (200, 100, ...; or 1000, 300, 100, ...) gained 0.25 mm
+#: p95 on one of four 100k-vertex ``ict_head`` scans and lost 0.04-0.12 mm on the other three;
+#: going on to 0.1, 0.05 or capping at 100 iterations a step did not help either.
+DEFAULT_STIFFNESS = (50.0, 20.0, 5.0, 2.0, 0.8, 0.5, 0.35, 0.2)
 #: Landmark weight of each stiffness step. Four times menpo3d's / LSFM's (5, 2, 0.5, 0, ...)
 #: in the stiff steps: with 68 landmarks on an 11k-vertex template, beta = 5 gives the
 #: landmarks 68 * 25 = 1.7k of weight against ~11k of matches, too little to hold the face's
 #: features in place while the template is stiff, and what slides then is not undone later.
-#: Measured on four 100k-vertex ``ict_head`` scans (bench/bench_correspondence.py, menpo3d's
-#: 8-step schedule, bending weight 10 in both): median correspondence error 1.37 -> 1.05 mm,
+#: Measured on four 100k-vertex ``ict_head`` scans (bench/bench_correspondence.py, bending
+#: weight 10 and antisymmetric stiffness 10 in both): median correspondence error 1.37 -> 1.05 mm,
 #: p95 4.65 -> 4.27 mm with exact landmarks, and 1.44 -> 1.30 mm, p95 4.61 -> 4.26 mm with
 #: landmarks clicked with 1.5 mm SD noise per axis, so the gain is not bought by trusting
-#: the landmarks more than they deserve: the landmark term is off once the stiffness is
-#: below 5, so their noise does not end in the fit. Keeping a weight to the end
+#: the landmarks more than they deserve: the landmark term is off from the fourth step on
+#: (stiffness 2), so their noise does not end in the fit. Keeping a weight to the end
 #: (20, 10, 5, 2, 1, 0.5, 0.5, 0.5) was better with exact landmarks (median 0.93 mm) and
 #: worse with noisy ones (1.41 mm).
-DEFAULT_LANDMARK_WEIGHTS = (20.0, 20.0, 20.0, 10.0, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+DEFAULT_LANDMARK_WEIGHTS = (20.0, 10.0, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 #: Weight ``c`` of the bending term (see :func:`morph_template`); 5 and 10 measured within
 #: 0.06 mm of each other (5 slightly better with exact landmarks, equal with noisy ones), 3 and
 #: 30 worse in p95.

@@ -137,14 +137,14 @@ def test_morph_with_landmarks_recovers_the_subject(head, template, scan):
     err = _errors(res, scan)
     face = head.region == 0
     # ground-truth tolerances on a 20k-vertex scan (the 100k-vertex figures are in bench/);
-    # measured with the defaults: median 0.85 mm, face p95 3.9 mm, residual 0.06 mm,
+    # measured with the defaults: median 0.85 mm, face p95 3.8 mm, residual 0.06 mm,
     # landmark rms 0.5 mm (with the previous, menpo3d schedule and landmark weights:
     # 1.06, 4.1, 0.08, 0.9)
     assert np.median(err) < 1.0, np.median(err)
     assert np.percentile(err[face], 95) < 4.5
     assert np.median(res.residual) < 0.15  # on the scan's surface
     assert res.report["initialisation"] == "landmarks"
-    assert len(res.report["iterations"]) == 10 and min(res.report["iterations"]) >= 1
+    assert len(res.report["iterations"]) == 8 and min(res.report["iterations"]) >= 1
     assert res.report["landmark_error_mm"] < 1.0
     # the residual is the distance to the scan surface
     np.testing.assert_allclose(res.residual, surface_distance(res.vertices, scan.vertices, scan.faces))
@@ -152,6 +152,12 @@ def test_morph_with_landmarks_recovers_the_subject(head, template, scan):
     s, r, t = (res.report["similarity"][k] for k in ("scale", "rotation", "translation"))
     rigid = np.linalg.norm(s * template @ r.T + t - scan.true_vertices, axis=1)
     assert np.median(err) < 0.3 * np.median(rigid)  # measured 0.85 vs 4.13 mm
+    # and better than the previous defaults (menpo3d's landmark weights 5, 2, 0.5, 0, ...,
+    # bending weight 10, antisymmetric stiffness 10): measured 1.06 mm median
+    before = morph_template(template, head.faces, head.topology, scan.vertices, scan.faces,
+                            head.landmarks, scan.landmarks, landmark_weights=(5, 2, 0.5, 0, 0, 0, 0, 0),
+                            bending_weight=10.0, asym_stiffness=10.0)
+    assert np.median(err) < 0.9 * np.median(_errors(before, scan))
 
 
 @pytest.mark.slow

@@ -61,9 +61,9 @@ def add_parser(sub) -> None:
     p.add_argument("--no-symmetric", action="store_true",
                    help="plain NICP: do not keep symmetric partners mirror-consistent")
     p.add_argument("--stiffness", type=_floats, default=None, metavar="A,B,...",
-                   help="NICP stiffness schedule (default 200,100,50,20,5,2,0.8,0.5,0.35,0.2)")
+                   help="NICP stiffness schedule (default 50,20,5,2,0.8,0.5,0.35,0.2)")
     p.add_argument("--landmark-weights", type=_floats, default=None, metavar="A,B,...",
-                   help="landmark weight per stiffness step (default 20,20,20,10,2,0,0,0,0,0)")
+                   help="landmark weight per stiffness step (default 20,10,2,0,0,0,0,0)")
     p.add_argument("--overwrite", action="store_true", help="refit scans whose outputs exist")
     p.add_argument("-q", "--quiet", action="store_true", help="only the summary line")
     p.set_defaults(func=run)
