@@ -62,7 +62,6 @@ __all__ = [
     "complete_two_step",
     "complete_posterior",
     "unexplained_variance",
-    "half_mask",
     "region_mask",
     "symmetry_factored_scores",
     "ClassificationResult",
@@ -741,16 +740,6 @@ def fit_shapes(basis: ModelBasis, shapes: ArrayLike) -> NDArray[np.float64]:
     _check_basis(basis, x.shape[1])
     b = fit_linear(basis.mean, basis.components, x)
     return reconstruct_linear(basis.mean, basis.components, b)
-
-
-def half_mask(topology: SymmetricTopology, side: str = "left") -> NDArray[np.bool_]:
-    """(N,) bool, True on one side plus the midline (what a profile view sees, §6.4)."""
-    if side not in ("left", "right"):
-        raise FittingError(f"side must be 'left' or 'right', got {side!r}")
-    mask = np.zeros(topology.n_vertices, dtype=bool)
-    mask[topology.left if side == "left" else topology.right] = True
-    mask[topology.midline] = True
-    return mask
 
 
 def region_mask(region: ArrayLike | None, names: Sequence[str], keep: str | int,

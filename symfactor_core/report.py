@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from . import asymmetry as asy
 from . import evaluation as ev
 from .errors import FittingError, MeshInputError
+from .fitting import half_head_mask
 
 __all__ = [
     "EvaluationSettings",
@@ -472,7 +473,7 @@ def evaluate_result(result: Any, settings: EvaluationSettings | None = None, lab
 
     # -------- half-head and region completion (§6.4, Fig. 8)
     if "completion" in todo:
-        obs = ev.half_mask(topo, "left")
+        obs = half_head_mask(topo, "left")
         target = result.aligned[test]
         sfb = ev.symmetry_factored_basis(split_models["symmetry_factored"], ns, na)
         comp_sh = {

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
+
+from symfactor_core.fitting import half_head_mask
 import pytest
 
 from symfactor_core import evaluation as ev
@@ -230,7 +232,7 @@ def test_symmetric_subject_is_completed_exactly_from_one_side(small_topology, rn
     x = sym + asym
     model = SymmetryFactoredModel(top).fit(x, top.symmetric_part(x))
     new = base + np.einsum("j,jnc->nc", rng.normal(size=5), ps)   # exactly symmetric, in the model span
-    obs = ev.half_mask(top, "left")
+    obs = half_head_mask(top, "left")
     assert obs.sum() == top.n_pairs + top.n_midline
     np.testing.assert_allclose(ev.complete_by_mirroring(new, top, "left"), new, atol=1e-12)
     basis = ev.symmetry_factored_basis(model, model.n_sym_, model.n_asym_)
@@ -246,7 +248,7 @@ def test_asymmetric_subject_half_completion(small_topology, rng):
     sym, asym, ps, pa, base = _sf_population(top, rng)
     x = sym + asym
     new = base + np.einsum("j,jnc->nc", rng.normal(size=5), ps) + np.einsum("j,jnc->nc", 3 * rng.normal(size=4), pa)
-    obs = ev.half_mask(top, "left")
+    obs = half_head_mask(top, "left")
     mir = ev.complete_by_mirroring(new, top, "left")
     assert ev.mean_vertex_error(mir, new) > 0.1
     np.testing.assert_allclose(mir[obs], new[obs])        # the observed side is kept
@@ -322,7 +324,7 @@ def test_joint_half_completion_is_exact_in_span_and_two_step_is_not(small_topolo
     model = SymmetryFactoredModel(top).fit(x, top.symmetric_part(x))
     basis = ev.symmetry_factored_basis(model, model.n_sym_, model.n_asym_)
     new = base + np.einsum("j,jnc->nc", rng.normal(size=5), ps) + np.einsum("j,jnc->nc", 3 * rng.normal(size=4), pa)
-    obs = ev.half_mask(top, "left")
+    obs = half_head_mask(top, "left")
     joint = ev.complete_partial(basis, new[None], obs)[0]
     np.testing.assert_allclose(joint, new, atol=1e-8)                  # mm
     two = ev.complete_two_step(basis, new[None], obs)[0]
@@ -411,7 +413,7 @@ def test_posterior_completion_equals_gaussian_conditioning(small_topology, rng):
     mean = rng.normal(scale=10.0, size=3 * N)
     basis = ev.ModelBasis(mean, comps, var, 0)
     x = rng.normal(scale=10.0, size=(2, N, 3))
-    obs = ev.half_mask(top, "left")
+    obs = half_head_mask(top, "left")
     cols = np.repeat(obs, 3)
     s2 = 0.7
     C = comps.T @ np.diag(var) @ comps
