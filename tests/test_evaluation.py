@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
-
-from symfactor_core.fitting import half_head_mask
 import pytest
 
 from symfactor_core import evaluation as ev
+from symfactor_core.fitting import half_head_mask
 from symfactor_core.errors import FittingError, MeshInputError
 from symfactor_core.model import PCAModel, SymmetryFactoredModel
 from symfactor_core.topology import SymmetricTopology
