@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._linalg import eigh
 from .errors import FittingError, MeshInputError
 from .topology import SymmetricTopology
 
@@ -277,7 +278,7 @@ def _span(data: NDArray[np.float64], centre: bool):
     c = data - mean
     K, D = c.shape
     if K * K * D > _GRAM_MIN and D > 4 * K:
-        w, u = np.linalg.eigh(c @ c.T)
+        w, u = eigh(c @ c.T)
         w, u = w[::-1], u[:, ::-1]
         if w[0] > 0:
             r = int(np.sum(w > w[0] * 1e-14))
@@ -367,7 +368,7 @@ def _downdate_eig_impl(lam: NDArray, z: NDArray, rho: float, m: int) -> NDArray[
         global _FALLBACKS
         _FALLBACKS += 1
         mat = np.diag(lam) - rho * np.outer(z, z)
-        w, vec = np.linalg.eigh(mat)
+        w, vec = eigh(mat)
         q = vec[:, ::-1][:, :m]
     return q
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._linalg import eigh
 from .errors import FittingError, MeshInputError
 from .topology import SymmetricTopology
 
@@ -162,7 +163,7 @@ def fit_linear(
         if lam.shape != (k,) or not np.all(lam > 0):
             raise FittingError(f"the variances must be {k} positive numbers, got shape {lam.shape}")
         gram = gram + np.diag(reg / lam)
-    evals, evecs = np.linalg.eigh(gram)
+    evals, evecs = eigh(gram)
     if evals[-1] <= 0 or evals[0] <= MIN_RCOND * evals[-1]:
         raise FittingError(
             f"the {cols.size // 3} observed vertices do not determine the {k} model coefficients "

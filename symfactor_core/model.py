@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import fitting
+from ._linalg import eigh
 from .errors import FittingError, MeshInputError
 from .topology import SymmetricTopology
 
@@ -91,11 +92,9 @@ def gram_pca(
     energy = data_energy if energy_ref is None else float(energy_ref)
     if n_components is not None and 0 < int(n_components) < n // 2:
         # only the leading eigenpairs (much cheaper than the full decomposition)
-        from scipy.linalg import eigh
-
-        w, u = eigh(gram, subset_by_index=[n - int(n_components), n - 1], driver="evr")
+        w, u = eigh(gram, subset_by_index=[n - int(n_components), n - 1])
     else:
-        w, u = np.linalg.eigh(gram)
+        w, u = eigh(gram)
     w, u = w[::-1], u[:, ::-1]
     keep = int(np.sum(w > RANK_RTOL * energy)) if energy > 0 else 0
     keep = min(keep, n - 1 if center else n)

@@ -1,0 +1,48 @@
+"""Dense eigen-decompositions of small (K x K) matrices, run on one BLAS thread.
+
+LAPACK's symmetric eigensolvers on matrices of a few hundred to a few thousand rows gain little
+from OpenBLAS threads and lose a lot when the other core is busy: on this project's 2-core
+machines ``numpy.linalg.eigh`` of a 1212 x 1212 Gram matrix took 0.3 s on one thread and
+2.5 to 10 s on two while another process ran. Large matrix products keep every thread.
+"""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+from functools import lru_cache
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["one_blas_thread", "eigh"]
+
+
+@lru_cache(maxsize=1)
+def _controller():
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
+
+
+@contextmanager
+def one_blas_thread():
+    """Limit BLAS/LAPACK to one thread inside the block (cheap: about 10 µs)."""
+    with _controller().limit(limits=1, user_api="blas"):
+        yield
+
+
+def eigh(a: NDArray[np.float64], subset_by_index: list[int] | None = None) -> tuple[NDArray, NDArray]:
+    """Eigenvalues (ascending) and eigenvectors of a symmetric matrix, on one BLAS thread.
+
+    Parameters
+    ----------
+    a : (n, n) float
+    subset_by_index : [lo, hi], optional
+        Only the eigenpairs lo..hi (ascending order, inclusive), LAPACK's MRRR driver.
+    """
+    with one_blas_thread():
+        if subset_by_index is None:
+            return np.linalg.eigh(a)
+        from scipy.linalg import eigh as sp_eigh
+
+        return sp_eigh(a, subset_by_index=subset_by_index, driver="evr")
