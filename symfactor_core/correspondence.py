@@ -35,19 +35,21 @@ y, z. Both are block-diagonal in the reduced symmetric / antisymmetric basis (pa
 factorises the four half-size blocks once with left-right averaged weights and conjugate
 gradients on the true system absorb the one-sided rejections (holes on one side).
 
-Accuracy, and what limits it (measured with bench/bench_correspondence.py on 100k-vertex
-``ict_head`` scans): the morphed template lies on the scan (median surface distance 0.06 mm,
-normal component of the correspondence error 0.09 mm median), and the correspondence error
-(about 1 mm median) is sliding along the surface, largest on the smooth cranium and neck
+Accuracy, and what limits it (bench/bench_correspondence.py, four 100k-vertex ``ict_head``
+scans, defaults, 68 facial landmarks): median correspondence error 0.96 mm (1.32 mm with
+landmarks clicked with 1.5 mm SD noise), p95 4.3 mm, median surface distance 0.05 mm,
+3.4 s a scan. The fit lies on the scan (the normal component of the error is 0.09 mm
+median); the error is sliding along the surface, largest on the smooth cranium and neck
 (3.4 mm median there). That part is not in the geometry: the generated subjects' own
-cranium correspondence carries 2-3.6 mm of tangential displacement (2 mm even after the best
-affine map fitted to the truth), and the fit is already smoother (bending energy 0.009
-against 0.023) and less stretched (edge-length strain rms 3-5 % against 5-7 %) than the
-truth, so no smoothness or as-rigid-as-possible prior moves it closer. Measured without
-gain: point-to-plane data term at low stiffness, stronger bending away from the landmarks,
-scan-to-template (bidirectional) matches, distance rejection, finer or longer schedules,
-more iterations. With 40 extra exact landmarks on the cranium the cranium error falls to
-1.3-1.7 mm: the optimiser is able, the information is missing.
+cranium correspondence carries 2-3.6 mm of tangential displacement relative to the
+template (2 mm even after the best affine map fitted to the truth), and the fit is already
+smoother (bending energy 0.009 against 0.023) and less stretched (edge-length strain rms
+3-5 % against 5-7 %) than the truth, so no smoothness or as-rigid-as-possible prior moves
+it closer. Measured without gain: a point-to-plane data term (at stiffness <= 1 or
+throughout), stronger bending away from the landmarks, scan-to-template (bidirectional)
+matches, distance rejection, stiffer starts, finer or longer schedules, more iterations.
+With 40 extra exact landmarks on the cranium its error falls to 1.3-1.7 mm median: the
+optimiser can follow the truth, the geometry does not say where it is.
 
 Never imports Qt, VTK or pyvista.
 """
@@ -100,15 +102,15 @@ DEFAULT_STIFFNESS = (50.0, 20.0, 5.0, 2.0, 0.8, 0.5, 0.35, 0.2)
 #: (20, 10, 5, 2, 1, 0.5, 0.5, 0.5) was better with exact landmarks (median 0.93 mm) and
 #: worse with noisy ones (1.41 mm).
 DEFAULT_LANDMARK_WEIGHTS = (20.0, 10.0, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-#: Weight ``c`` of the bending term (see :func:`morph_template`); 5 and 10 measured within
-#: 0.06 mm of each other (5 slightly better with exact landmarks, equal with noisy ones), 3 and
-#: 30 worse in p95.
+#: Weight ``c`` of the bending term (see :func:`morph_template`). On the four scans, median /
+#: p95 error 0.93 / 4.33 mm with 3, 0.96 / 4.28 with 5, 1.01 / 4.24 with 10 (the previous
+#: default), 1.10 / 4.22 with 30; the surface distance grows with it (0.044 .. 0.063 mm).
 DEFAULT_BENDING_WEIGHT = 5.0
 #: Stiffness factor of the antisymmetric part of the displacement (``symmetric=True``). 3
-#: rather than 10: on asymmetric subjects (four 100k-vertex scans) the median error drops
-#: 0.98 -> 0.92 mm and the surface distance 0.060 -> 0.047 mm, while on a symmetric subject
-#: with holes on one side partners stay as mirror-consistent (drift p95 0.25 mm with both;
-#: plain NICP 0.76 mm). The ridge ``asym_ridge`` does most of that work; 1 drifts more (0.33 mm).
+#: rather than 10: on the four (asymmetric) subjects the median error is 0.96 against
+#: 0.99 mm and the surface distance 0.047 against 0.060 mm, and on a symmetric subject with
+#: holes on one side partners stay as mirror-consistent (drift p95 0.25 mm with both; plain
+#: NICP 0.76 mm; the ridge ``asym_ridge`` does most of that work, 1 drifts 0.33 mm).
 DEFAULT_ASYM_STIFFNESS = 3.0
 
 ProgressFn = Callable[[float, str], None]
