@@ -20,7 +20,7 @@ __all__ = ["StageBars", "read_inputs", "Template", "resolve_template", "load_sca
 class StageBars:
     """A ``progress(stage, done, total)`` callback that draws one tqdm bar per stage.
 
-    Bars go to stderr and are switched off when stderr is not a terminal and ``quiet``.
+    Bars go to stderr; they are off with ``quiet`` and when stderr is not a terminal.
     """
 
     def __init__(self, quiet: bool = False) -> None:
@@ -35,7 +35,7 @@ class StageBars:
         bar = self._bars.get(stage)
         if bar is None:
             bar = tqdm(total=total, desc=f"{stage:<10}", unit="mesh" if total > 1 else "step",
-                       file=sys.stderr, leave=True, dynamic_ncols=True)
+                       file=sys.stderr, leave=True, dynamic_ncols=True, disable=None)  # None: off when not a terminal
             self._bars[stage] = bar
         bar.n = done
         bar.refresh()
