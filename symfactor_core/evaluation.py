@@ -629,7 +629,6 @@ def generalisation_symmetry_factored(shapes: ArrayLike, symmetrised: ArrayLike, 
     del full_s
     basis = _coordinate_major(stacked, dtype)
     del stacked
-    rs = vts.shape[0]
     splits_all = np.array([split_components(j) for j in range(1, m + 1)])   # (m, 2)
     splits = np.array([split_components(int(j)) for j in mlist])              # (j, 2)
     per = np.empty((K, mlist.size))

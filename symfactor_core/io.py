@@ -55,7 +55,6 @@ import lzma
 import os
 import re
 import struct
-import tempfile
 import zlib
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -66,6 +65,7 @@ from xml.etree import ElementTree
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._files import atomic_write
 from .errors import MeshInputError, TopologyError
 from .topology import SymmetricTopology
 
@@ -1183,39 +1183,12 @@ _WRITERS: dict[str, Callable[[NDArray, NDArray], bytes]] = {
 
 def _write_bytes_safely(path: Path, payload: bytes, overwrite: bool) -> None:
     """Write through a temporary file in the same folder; never clobber unless asked."""
-    if path.is_dir():
-        raise MeshInputError("is a folder; give a file name to write to", path)
-    if not path.parent.is_dir():
-        raise MeshInputError(f"cannot be written: the folder {path.parent} does not exist", path)
-    if path.exists() and not overwrite:
-        raise MeshInputError(
-            "already exists and was not overwritten; choose another name or pass overwrite=True",
-            path,
-        )
-    fd, tmp = tempfile.mkstemp(prefix=".symfactor-", suffix=path.suffix, dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
+
+    def write(tmp: str) -> None:
+        with open(tmp, "wb") as fh:
             fh.write(payload)
-        if overwrite:
-            os.replace(tmp, path)
-        else:
-            try:
-                os.link(tmp, path)  # atomic: fails if the file appeared meanwhile
-            except FileExistsError as exc:
-                raise MeshInputError(
-                    "already exists and was not overwritten; choose another name or pass "
-                    "overwrite=True",
-                    path,
-                ) from exc
-            except OSError:  # file systems without hard links
-                if path.exists():
-                    raise MeshInputError("already exists and was not overwritten", path) from None
-                os.replace(tmp, path)
-    except OSError as exc:
-        raise MeshInputError(f"cannot be written ({exc.strerror or exc})", path) from exc
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+
+    atomic_write(path, write, overwrite=overwrite, error=MeshInputError, what="mesh file")
 
 
 def write_mesh(

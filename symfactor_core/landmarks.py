@@ -20,7 +20,6 @@ from __future__ import annotations
 import csv
 import io
 import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,6 +29,7 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._files import atomic_write
 from .errors import LandmarkError
 
 __all__ = [
@@ -354,14 +354,11 @@ def write_landmarks(
         text = _text_pp(lm.names, lm.points, mesh_name)
     else:
         text = _text_fcsv(lm.names, lm.points)
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent if str(p.parent) else ".")
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
+    def write(tmp: str) -> None:
+        with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
             fh.write(text)
-        os.replace(tmp, p)
-    except OSError as exc:
-        raise LandmarkError(f"cannot write the landmark file ({exc.strerror})", p) from None
-    return p
+
+    return atomic_write(p, write, overwrite=True, error=LandmarkError, what="landmark file")
 
 
 # ---------------------------------------------------------------------- matching

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import zipfile
 from datetime import datetime, timezone
 from pathlib import Path
@@ -36,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from . import __version__
+from ._files import atomic_write
 from .errors import ModelFileError
 from .model import PCAModel, SymmetryFactoredModel, model_arrays
 from .topology import SymmetricTopology
@@ -65,19 +65,7 @@ def _check_target(path: Path, overwrite: bool) -> None:
 
 
 def _atomic_write(path: Path, writer) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        writer(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except OSError as exc:
-        raise ModelFileError(f"cannot write the model file ({exc.strerror or exc})", path) from exc
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    atomic_write(path, writer, overwrite=True, error=ModelFileError, what="model file")
 
 
 def save_model(

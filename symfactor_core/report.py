@@ -369,7 +369,6 @@ def evaluate_result(result: Any, settings: EvaluationSettings | None = None, lab
         raise FittingError(f"{len(labels)} labels were given for {K} subjects; give one label per subject")
     dtype = np.float32 if s.dtype == "float32" else np.float64
     data = {"gpa_pca": result.gpa.aligned, "sgpa_pca": result.aligned, "symmetry_factored": result.aligned}
-    models = {"gpa_pca": result.gpa_pca, "sgpa_pca": result.sgpa_pca, "symmetry_factored": result.model}
     metrics: dict = {"n_subjects": K, "n_vertices": topo.n_vertices, "settings": asdict(s),
                      "pipeline": result.config.as_dict()}
     arrays: dict = {}
@@ -380,7 +379,7 @@ def evaluate_result(result: Any, settings: EvaluationSettings | None = None, lab
     sf = result.model
     # -------- spectra and compactness (§6.3, Fig. 4-5)
     if "spectra" in todo:
-        ks, ka = sf.n_sym_, sf.n_asym_
+        ks = sf.n_sym_
         var_s = sf.variance_full_[:ks]
         var_a = sf.variance_full_[ks:]
         spectra = {"gpa_pca": result.gpa_pca.explained_variance_, "sgpa_pca": result.sgpa_pca.explained_variance_,
