@@ -41,7 +41,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "compare-images", help="compare two PNG renders; non-zero exit when they differ",
         description="Print the pyvista.compare_images error between two images; exit 1 when it "
-                    "exceeds the tolerance.")
+                    "exceeds the tolerance, 2 when an image cannot be read.")
     p.add_argument("a", metavar="A.png")
     p.add_argument("b", metavar="B.png")
     p.add_argument("--tolerance", type=float, default=500.0,
@@ -57,6 +57,13 @@ def has_display() -> bool:
 
 
 def cmd_view(args: argparse.Namespace) -> int:
+    if not has_display() and not os.environ.get("QT_QPA_PLATFORM"):
+        from symfactor_core.errors import SymfactorError
+
+        raise SymfactorError(
+            "no display: the viewer needs an X or Wayland display (DISPLAY is not set); "
+            "use 'symfactor render' for PNG views without one, or run under xvfb-run"
+        )
     from .qt.main_window import run_viewer
 
     return run_viewer(list(args.files), demo=bool(getattr(args, "demo", False)),

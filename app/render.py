@@ -9,7 +9,9 @@ off, the camera is fixed per view, so renders are deterministic pixel for pixel 
 
 from __future__ import annotations
 
+
 import os
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -494,7 +496,19 @@ def compare_image_files(a: str | Path, b: str | Path) -> float:
     for f in (a, b):
         if not Path(f).exists():
             raise SymfactorError(f"{f}: image file not found")
-    ia, ib = pv.read(str(a)), pv.read(str(b))
+    images = []
+    for f in (a, b):
+        try:
+            with warnings.catch_warnings():  # pyvista warns before it fails on a bad file
+                warnings.simplefilter("ignore")
+                img = pv.read(str(f))
+        except Exception as exc:  # VTK readers raise many kinds of errors for bad files
+            raise SymfactorError(f"{f}: cannot be read as an image ({exc})") from exc
+        dims = getattr(img, "dimensions", None)
+        if not isinstance(img, pv.ImageData) or dims is None or min(dims[:2]) < 1:
+            raise SymfactorError(f"{f}: is not a readable PNG image")
+        images.append(img)
+    ia, ib = images
     if ia.dimensions != ib.dimensions:
         raise SymfactorError(f"{a} is {ia.dimensions[:2]} pixels but {b} is {ib.dimensions[:2]}")
     return float(pv.compare_images(ia, ib))

@@ -92,3 +92,41 @@ def test_console_entry_point_exit_status(tmp_path):
                        capture_output=True, text=True)
     assert r.returncode == 2
     assert r.stderr.startswith("symfactor: error:") and "none.npz" in r.stderr
+
+
+def test_mirror_array_pairs_file_gives_the_same_result_as_the_template(scans, tmp_path):
+    """A mirror array does not say which partner is left: the template's geometry decides."""
+    folder, pop = scans
+    mirror = tmp_path / "mirror.npy"
+    np.save(mirror, pop.topology.mirror)
+    a, b = tmp_path / "default.ply", tmp_path / "mirror.ply"
+    assert main(["symmetrise", str(folder / "head_2.ply"), "-o", str(a)]) == 0
+    assert main(["symmetrise", str(folder / "head_2.ply"), "--pairs", str(mirror), "-o", str(b)]) == 0
+    np.testing.assert_allclose(read_mesh(b).vertices, read_mesh(a).vertices, atol=1e-5)  # mm
+
+
+def test_symmetrise_several_inputs_need_a_folder(scans, tmp_path, capsys):
+    folder, _ = scans
+    existing = tmp_path / "exists.ply"
+    existing.write_text("x")
+    assert main(["symmetrise", str(folder), "-q", "-o", str(existing)]) == 2
+    assert main(["symmetrise", str(folder), "-q", "-o", str(tmp_path / "new.ply")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all("output folder" in e for e in err)
+
+
+def test_view_without_a_display_is_one_line(monkeypatch, capsys):
+    pytest.importorskip("app.commands")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.delenv("QT_QPA_PLATFORM", raising=False)
+    assert main(["view"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no display" in err[0]
+
+
+def test_evaluate_refuses_to_replace_a_report(tmp_path, capsys):
+    (tmp_path / "report.md").write_text("old")
+    assert main(["evaluate", "ict_head", "--quick", "-o", str(tmp_path)]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert (tmp_path / "report.md").read_text() == "old"

@@ -142,6 +142,14 @@ def test_render_command_errors(tmp_path, capsys):
     assert "sym mode 999" in capsys.readouterr().err
     assert main(["compare-images", str(tmp_path / "nope.png"), str(out)]) == 2
     assert "nope.png" in capsys.readouterr().err
+    mesh = tmp_path / "not_an_image.obj"
+    mesh.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    garbage = tmp_path / "garbage.png"
+    garbage.write_bytes(b"not a png")
+    for bad in (mesh, garbage):
+        assert main(["compare-images", str(BASELINES / "sym0_plus3.png"), str(bad)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and bad.name in err[0]
     assert main(["render", str(tmp_path / "missing.ply"), "--view", "contour", "-o", str(tmp_path / "z.png")]) == 2
     assert "missing.ply" in capsys.readouterr().err
 

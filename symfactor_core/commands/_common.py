@@ -105,7 +105,8 @@ def resolve_template(
             matches = [d for d in DATASETS if load_dataset(d).n_vertices == n_vertices]
             if not matches:
                 raise MeshInputError(
-                    f"the meshes have {n_vertices} vertices, which matches no shipped template "
+                    f"{getattr(first_mesh, 'path', None) or 'the first mesh'}: has {n_vertices} "
+                    "vertices, which matches no shipped template "
                     f"({', '.join(f'{d}: {load_dataset(d).n_vertices}' for d in DATASETS)}); "
                     "give --pairs FILE with the symmetric pairs of your template"
                 )
@@ -116,7 +117,7 @@ def resolve_template(
                 f"the meshes have {n_vertices} vertices but template {template} has "
                 f"{head.n_vertices}; they are not in its correspondence"
             )
-        topology = read_pairs(pairs, n_vertices) if pairs else head.topology
+        topology = _oriented(read_pairs(pairs, n_vertices), head.vertices) if pairs else head.topology
         return Template(template, topology, head.faces, head.vertices)
     if pairs is None:
         raise MeshInputError(
@@ -136,9 +137,25 @@ def resolve_template(
                 f"the template has {mesh.vertices.shape[0]} vertices but the scans have {n_vertices}",
                 template,
             )
-        return Template(Path(template).stem, topology, mesh.faces, mesh.vertices)
+        return Template(Path(template).stem, _oriented(topology, mesh.vertices), mesh.faces, mesh.vertices)
     faces = None if first_mesh is None else first_mesh.faces
+    if first_mesh is not None:
+        topology = _oriented(topology, first_mesh.vertices)
     return Template("first input", topology, faces, None)
+
+
+def _oriented(topology: SymmetricTopology, reference) -> SymmetricTopology:
+    """The topology with each pair's left = the vertex on the +x side of ``reference``.
+
+    A mirror array says which vertices are partners but not which one is the subject's left;
+    the template (or, without one, the first mesh) is taken to be in the usual frame (+x =
+    subject's left, +y up, +z forward). Pairs files that list (left, right) explicitly are
+    consistent with this already.
+    """
+    x = np.asarray(reference, dtype=float)[:, 0]
+    if np.sum(x[topology.left] - x[topology.right]) >= 0:
+        return topology
+    return SymmetricTopology.from_mirror(topology.mirror, vertices=reference)
 
 
 def add_template_arguments(parser) -> None:

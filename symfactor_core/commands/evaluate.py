@@ -22,13 +22,14 @@ def add_parser(sub) -> None:
             "errors, half-head and region completion, age classification (when the data has age "
             "labels) and asymmetry measures (asymmetry maps, directional / fluctuating asymmetry, "
             "Procrustes ANOVA). Writes REPORT_DIR/report.md, report.html, metrics.json and PNG plots. "
-            "SOURCE is a shipped dataset name (ict_head, makehuman_head: a seeded population is "
+            "The source is a shipped dataset name (ict_head, makehuman_head: a seeded population is "
             "generated; meshmonk_faces: its 45 faces), a folder of meshes in correspondence, or a "
             "model file (then only the spectra and compactness can be reported)."
         ),
     )
     p.add_argument("source", metavar="DATASET|FOLDER|MODEL", help="what to evaluate")
     p.add_argument("-o", "--output", required=True, metavar="REPORT_DIR", help="folder to write the report into")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing report in REPORT_DIR")
     p.add_argument("--quick", action="store_true",
                    help=f"small fast run: {QUICK_SUBJECTS} subjects, at most 10 components, few samples")
     p.add_argument("--n-subjects", type=int, default=None, metavar="N",
@@ -118,10 +119,13 @@ def _model_report(path: Path, out: Path, model) -> list[Path]:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from ..errors import MeshInputError
     from ..pipeline import build_model
     from ..report import EvaluationSettings, evaluate_result, write_report
 
     out = Path(args.output)
+    if (out / "report.md").exists() and not getattr(args, "overwrite", False):
+        raise MeshInputError("holds a report already; pass --overwrite to replace it", out)
     bars = StageBars(getattr(args, "quiet", False))
     src = _source(args, bars)
     if src["kind"] == "model":

@@ -9,20 +9,30 @@ def add_parser(sub) -> None:
     p = sub.add_parser("info", help="summarise a model file (modes, variances, build settings)",
                        description="Print the kind, size, explained variance and build settings of a model file.")
     p.add_argument("model", metavar="MODEL.npz")
-    p.add_argument("--modes", type=int, default=10, help="how many modes to list (default 10)")
+    p.add_argument("--modes", type=_positive, default=10, help="how many modes to list (default 10)")
     p.set_defaults(func=run)
 
 
-def _table(title: str, variance, n: int) -> list[str]:
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def _table(title: str, variance, n_vertices: int, n: int) -> list[str]:
+    """Rows of a mode table: SD as RMS per vertex (mm) and as the norm over the mesh (mm)."""
     import numpy as np
 
     v = np.asarray(variance, dtype=float)
     if v.size == 0:
         return [f"{title}: none"]
     cum = np.cumsum(v) / v.sum()
-    rows = [f"{title}: {v.size} modes", "  mode   SD (mm)   variance %   cumulative %"]
-    for i in range(min(n, v.size)):
-        rows.append(f"  {i:4d} {np.sqrt(v[i]):9.3f} {100 * v[i] / v.sum():11.2f} {100 * cum[i]:13.2f}")
+    rows = [f"{title}: {v.size} modes",
+            "  mode   1 SD, RMS per vertex (mm)   1 SD, whole mesh (mm)   variance %   cumulative %"]
+    for i in range(min(max(n, 0), v.size)):
+        rows.append(f"  {i:4d} {np.sqrt(v[i] / n_vertices):27.3f} {np.sqrt(v[i]):23.2f}"
+                    f" {100 * v[i] / v.sum():12.2f} {100 * cum[i]:14.2f}")
     return rows
 
 
@@ -36,11 +46,13 @@ def run(args: argparse.Namespace) -> int:
     if hasattr(model, "variance_sym_"):
         top = model.topology
         lines.append(f"vertices: {top.n_vertices} ({top.n_pairs} pairs + {top.n_midline} midline)")
-        lines += _table("symmetric", model.variance_sym_, args.modes)
-        lines += _table("asymmetric", model.variance_asym_, args.modes)
+        ks = model.n_sym_
+        lines += _table("symmetric", model.variance_full_[:ks], top.n_vertices, args.modes)
+        lines += _table("asymmetric (uncentred: mode 0 carries the mean, directional, asymmetry)",
+                        model.variance_full_[ks:], top.n_vertices, args.modes)
     else:
         lines.append(f"vertices: {model.mean_.size // 3}")
-        lines += _table("PCA", model.explained_variance_, args.modes)
+        lines += _table("PCA", model.explained_variance_, model.mean_.size // 3, args.modes)
     meta = getattr(model, "metadata_", None)
     if meta:
         shown = {k: v for k, v in meta.items() if k != "subjects"}

@@ -34,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ..alignment import align_to_symmetry_plane
     from ..errors import MeshInputError
-    from ..io import write_mesh
+    from ..io import MESH_EXTENSIONS, write_mesh
     from ..symmetrise import Symmetriser
 
     meshes, template = load_scans(args.inputs, args.template, args.pairs)
@@ -42,6 +42,12 @@ def run(args: argparse.Namespace) -> int:
     if len(meshes) == 1 and not out.is_dir():
         targets = [out]
     else:
+        if out.exists() and not out.is_dir():
+            raise MeshInputError(f"is a file, but {len(meshes)} inputs need an output folder", out)
+        if out.suffix.lower() in MESH_EXTENSIONS:
+            raise MeshInputError(
+                f"looks like a mesh file name, but {len(meshes)} inputs need an output folder", out
+            )
         out.mkdir(parents=True, exist_ok=True)
         suffix = lambda m: m.path.suffix if m.path is not None and m.path.suffix else ".ply"
         targets = [out / f"{(m.path.stem if m.path else f'mesh_{k:04d}')}_sym{suffix(m)}"
