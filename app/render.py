@@ -9,7 +9,6 @@ off, the camera is fixed per view, so renders are deterministic pixel for pixel 
 
 from __future__ import annotations
 
-
 import os
 import warnings
 from pathlib import Path
@@ -503,7 +502,7 @@ def compare_image_files(a: str | Path, b: str | Path) -> float:
                 warnings.simplefilter("ignore")
                 img = pv.read(str(f))
         except Exception as exc:  # VTK readers raise many kinds of errors for bad files
-            raise SymfactorError(f"{f}: cannot be read as an image ({exc})") from exc
+            raise SymfactorError(f"{f}: cannot be read as an image ({' '.join(str(exc).split())})") from exc
         dims = getattr(img, "dimensions", None)
         if not isinstance(img, pv.ImageData) or dims is None or min(dims[:2]) < 1:
             raise SymfactorError(f"{f}: is not a readable PNG image")
