@@ -36,6 +36,12 @@ def set_blocked(widget: QWidget, setter: Callable, *value) -> None:
         widget.blockSignals(old)
 
 
+def _set_text(label, text: str) -> None:
+    """``label.setText(text)`` only when the text differs (no needless repaint / relayout)."""
+    if label.text() != text:
+        label.setText(text)
+
+
 class _Bound(QWidget):
     """A panel that connects to state events and disconnects them on :meth:`unbind`."""
 
@@ -373,15 +379,19 @@ class ModelPanel(_Bound):
     def _sync_scores(self, *_: object) -> None:
         scores = self.state.scores
         k = self.state.k_sd
+        # Only touch widgets whose value changed: every setText schedules a repaint (and a
+        # relayout of the panel), which costs more than the 3D update of a slider drag.
         for (g, i), sl in self.sliders.items():
             v = float(scores[g][i])
-            set_blocked(sl, sl.setValue, int(round(v / k * SLIDER_STEPS)))
-            self.value_labels[(g, i)].setText(f"{v:+.2f}")
+            tick = int(round(v / k * SLIDER_STEPS))
+            if sl.value() != tick:
+                set_blocked(sl, sl.setValue, tick)
+            _set_text(self.value_labels[(g, i)], f"{v:+.2f}")
         parts = []
         for g, s in scores.items():
             n = self.state.slider_count(g)
             parts.append(f"b_{g} = [" + ", ".join(f"{x:+.2f}" for x in s[:n]) + (", …]" if s.size > n else "]"))
-        self.score_label.setText("scores (SD): " + "; ".join(parts) if parts else "")
+        _set_text(self.score_label, "scores (SD): " + "; ".join(parts) if parts else "")
 
     def _sync_mode_choice(self, *_: object) -> None:
         for i in range(self.mode_choice.count()):
