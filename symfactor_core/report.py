@@ -281,13 +281,17 @@ def plot_vertex_maps(vertices: NDArray, maps: dict[str, NDArray], path: Path, ti
         ax = axes[i, 1]
         ax.scatter(v[order_side, 2], v[order_side, 1], c=m[order_side], s=2, cmap="viridis",
                    vmin=0, vmax=top, linewidths=0)
-        ax.set_title(f"{name}\nseen from the left", fontsize=9)
+        ax.set_title(f"{name}\nseen from the subject's left", fontsize=9)
         ax.set_xlabel("z (mm, + = forward)")
         ax.set_ylabel("y (mm)")
         ax.set_aspect("equal")
+        ax.invert_xaxis()  # a viewer at +x looking at the head sees the face on their left
     fig.suptitle(title)
     fig.tight_layout()
-    fig.colorbar(sc, ax=axes.ravel().tolist(), label="mm", shrink=0.8)
+    largest = max(float(np.max(m)) for m in maps.values())
+    clipped = largest > top
+    label = f"mm (colours capped at {top:.2f}; largest value {largest:.2f})" if clipped else "mm"
+    fig.colorbar(sc, ax=axes.ravel().tolist(), label=label, shrink=0.8, extend="max" if clipped else "neither")
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
