@@ -81,6 +81,7 @@ __all__ = [
     "DEFAULT_STIFFNESS",
     "DEFAULT_LANDMARK_WEIGHTS",
     "DEFAULT_BENDING_WEIGHT",
+    "MAX_SCALE_RATIO",
     "DEFAULT_ASYM_STIFFNESS",
 ]
 
@@ -105,6 +106,9 @@ DEFAULT_LANDMARK_WEIGHTS = (20.0, 10.0, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 #: Weight ``c`` of the bending term (see :func:`morph_template`). On the four scans, median /
 #: p95 error 0.93 / 4.33 mm with 3, 0.96 / 4.28 with 5, 1.01 / 4.24 with 10 (the previous
 #: default), 1.10 / 4.22 with 30; the surface distance grows with it (0.044 .. 0.063 mm).
+#: A scan more than this many times larger or smaller than the template is refused (units).
+MAX_SCALE_RATIO = 3.0
+
 DEFAULT_BENDING_WEIGHT = 5.0
 #: Stiffness factor of the antisymmetric part of the displacement (``symmetric=True``). 3
 #: rather than 10: on the four (asymmetric) subjects the median error is 0.96 against
@@ -984,6 +988,12 @@ def morph_template(
         s, r, t = _axes_initialisation(tv, tf, scan)
         init = "axes"
     _check_cancel(cancel)
+    if not (MAX_SCALE_RATIO ** -1 <= s <= MAX_SCALE_RATIO):
+        raise MeshInputError(
+            f"the scan is {1.0 / s:.3g} times the size of the template (the initial alignment "
+            f"scales the template by {s:.3g}); is the scan in millimetres, and is it a head? "
+            f"Scans must be within a factor {MAX_SCALE_RATIO:g} of the template's size"
+        )
 
     # Work in the template's frame, normalised to a unit bounding-box diagonal about the
     # template's centre on the plane (x stays 0 there): the scan is mapped by the inverse

@@ -294,3 +294,15 @@ def test_correspond_batch_skips_a_bad_scan_and_keeps_what_was_written(tmp_path, 
     assert args.func(args) == 1
     assert (out / "s0.ply").stat().st_mtime_ns == stamp
     assert "already done" in capsys.readouterr().out
+
+
+def test_a_scan_in_metres_is_refused():
+    """A head scan in metres (1000x too small) is a units error, not a fit."""
+    from symfactor_core.correspondence import morph_template
+    from symfactor_core.datasets import load_dataset
+    from symfactor_core.errors import MeshInputError
+
+    head = load_dataset("ict_head")
+    tv = head.topology.symmetric_part(head.vertices)
+    with pytest.raises(MeshInputError, match="millimetres"):
+        morph_template(tv, head.faces, head.topology, head.vertices / 1000.0, head.faces)
