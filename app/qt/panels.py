@@ -469,7 +469,7 @@ class EvaluationPanel(QWidget):
 
 
 # ---------------------------------------------------------------------------- raw scan / correspondence
-class CorrespondencePanel(QWidget):
+class CorrespondencePanel(_Bound):
     """Raw scan landmarking and template morphing, bound to ``state.correspondence`` both ways.
 
     Widget -> state: the name list sets ``selected_name``, the mode buttons ``mode``, the
@@ -485,10 +485,8 @@ class CorrespondencePanel(QWidget):
     accept_requested = Signal()
 
     def __init__(self, state: ViewerState, parent: QWidget | None = None) -> None:
-        super().__init__(parent)
-        self.state = state
+        super().__init__(state, parent)
         self.cs = state.correspondence
-        self._connections: list[tuple[object, Callable]] = []
         lay = QVBoxLayout(self)
         row = QHBoxLayout()
         self.open_button = QPushButton("Open raw scan…")
@@ -555,15 +553,6 @@ class CorrespondencePanel(QWidget):
         self._names_filled = False
         self._sync_scan()
         self._sync_result()
-
-    def _on(self, signal, cb: Callable) -> None:
-        signal.connect(cb)
-        self._connections.append((signal, cb))
-
-    def unbind(self) -> None:
-        for sig, cb in self._connections:
-            sig.disconnect(cb)
-        self._connections.clear()
 
     def _all_names(self) -> list[str]:
         names = list(self.cs.names)
