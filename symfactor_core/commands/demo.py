@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
                    metadata={**meta, "baseline": name})
     for k in range(min(3, result.n_subjects)):
         write_mesh(out / f"subject_{k:04d}.ply", pop.vertices[k], pop.faces, overwrite=True)
-        write_mesh(out / f"subject_{k:04d}_symmetrised.ply", result.symmetrised[k], pop.faces, overwrite=True)
+        write_mesh(out / f"subject_{k:04d}_sym.ply", result.symmetrised[k], pop.faces, overwrite=True)
 
     # Ground truth. The asymmetry map (per-vertex distance between a mesh and its
     # symmetrised self) does not depend on pose, so it can be compared with the generator's
