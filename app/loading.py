@@ -1,8 +1,7 @@
 """Reading scans and models for the viewer (no Qt, no VTK).
 
-Uses ``symfactor_core.io.read_mesh`` and ``symfactor_core.modelfile.load_model`` (the core's
-readers); falls back to trimesh with ``process=False, maintain_order=True`` for meshes if the
-core reader is not installed. Every failure is a :class:`MeshInputError` naming the file.
+Uses the core's readers and writers (``symfactor_core.io``, ``symfactor_core.modelfile``).
+Every failure is a :class:`MeshInputError` naming the file.
 """
 
 from __future__ import annotations
@@ -12,13 +11,15 @@ from pathlib import Path
 import numpy as np
 
 from symfactor_core.errors import MeshInputError, ModelFileError, SymfactorError
+from symfactor_core.io import MESH_EXTENSIONS, read_mesh, write_mesh
+from symfactor_core.modelfile import load_model
 from symfactor_core.topology import SymmetricTopology
 
 from .state import Subject, ViewModel
 
 __all__ = ["MESH_SUFFIXES", "MODEL_SUFFIXES", "load_subject", "load_view_model", "is_model_file", "save_mesh"]
 
-MESH_SUFFIXES = (".obj", ".ply", ".stl", ".off", ".vtk", ".vtp")
+MESH_SUFFIXES = MESH_EXTENSIONS
 MODEL_SUFFIXES = (".npz",)
 
 
@@ -40,15 +41,8 @@ def load_subject(path: str | Path, topology: SymmetricTopology | None = None) ->
     if p.suffix.lower() not in MESH_SUFFIXES:
         raise MeshInputError(
             f"unknown mesh type {p.suffix!r}; open one of {', '.join(MESH_SUFFIXES)}", p)
-    try:
-        from symfactor_core.io import read_mesh  # type: ignore
-    except ImportError:
-        read_mesh = None
-    if read_mesh is not None:
-        res = read_mesh(p)
-        v, f = (res.vertices, res.faces) if hasattr(res, "vertices") else (res[0], res[1])
-    else:
-        v, f = _read_with_trimesh(p)
+    res = read_mesh(p)
+    v, f = res.vertices, res.faces
     v = np.asarray(v, dtype=np.float64)
     f = np.asarray(f, dtype=np.int64)
     if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
@@ -63,20 +57,6 @@ def load_subject(path: str | Path, topology: SymmetricTopology | None = None) ->
     return Subject(name=p.stem, vertices=v, faces=f, path=p, topology=topo)
 
 
-def _read_with_trimesh(p: Path) -> tuple[np.ndarray, np.ndarray]:
-    if p.suffix.lower() in (".vtk", ".vtp"):
-        raise MeshInputError("reading VTK files needs symfactor_core.io", p)
-    import trimesh
-
-    try:
-        m = trimesh.load(p, process=False, maintain_order=True, force="mesh")
-    except Exception as exc:  # trimesh raises many types for damaged files
-        raise MeshInputError(f"cannot read the mesh ({type(exc).__name__}: {exc})", p) from None
-    if not hasattr(m, "vertices") or not hasattr(m, "faces"):
-        raise MeshInputError("the file holds no triangle mesh", p)
-    return np.asarray(m.vertices), np.asarray(m.faces)
-
-
 def load_view_model(path: str | Path) -> ViewModel:
     """Read a saved model file (``symfactor_core.modelfile``) into a :class:`ViewModel`.
 
@@ -88,10 +68,6 @@ def load_view_model(path: str | Path) -> ViewModel:
     p = Path(path)
     if not p.exists():
         raise ModelFileError("model file not found", p)
-    try:
-        from symfactor_core.modelfile import load_model  # type: ignore
-    except ImportError:
-        raise ModelFileError("reading model files needs symfactor_core.modelfile", p) from None
     try:
         model = load_model(p)
     except SymfactorError:
@@ -106,21 +82,6 @@ def load_view_model(path: str | Path) -> ViewModel:
 def save_mesh(path: str | Path, vertices: np.ndarray, faces: np.ndarray, overwrite: bool = False) -> Path:
     """Write a mesh (PLY / OBJ / STL) keeping vertex order; refuses to overwrite unless asked."""
     p = Path(path)
-    if p.exists() and not overwrite:
-        raise MeshInputError("the file exists; choose another name or allow overwriting", p)
     if p.suffix.lower() not in (".ply", ".obj", ".stl", ".off"):
-        raise MeshInputError("export as .ply, .obj or .stl", p)
-    try:
-        from symfactor_core.io import write_mesh  # type: ignore
-    except ImportError:
-        write_mesh = None
-    if write_mesh is not None:
-        try:
-            write_mesh(p, vertices, faces, overwrite=True)
-        except TypeError:
-            write_mesh(p, vertices, faces)
-        return p
-    import trimesh
-
-    trimesh.Trimesh(np.asarray(vertices), np.asarray(faces), process=False).export(p)
-    return p
+        raise MeshInputError("export as .ply, .obj, .stl or .off", p)
+    return write_mesh(p, vertices, faces, overwrite=overwrite)

@@ -17,7 +17,9 @@ from typing import Any, Callable, Iterator, Mapping
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from symfactor_core.alignment import align_to_symmetry_plane, fit_symmetry_plane
 from symfactor_core.errors import MeshInputError, ModelFileError, SymfactorError
+from symfactor_core.symmetrise import symmetrise
 from symfactor_core.topology import SymmetricTopology
 
 __all__ = [
@@ -426,26 +428,12 @@ class SymmetryAnalysis:
 
 
 def fit_plane(vertices: ArrayLike, topology: SymmetricTopology) -> tuple[np.ndarray, float, np.ndarray]:
-    """Symmetry plane of §5.2: (normal (3,), offset d mm, point (3,)).
+    """Symmetry plane of §5.2 as (normal (3,), offset d mm, point (3,)).
 
-    Uses ``symfactor_core.alignment.fit_symmetry_plane`` when it exists, else the same closed
-    form (PCA of the pair midpoints, smallest eigenvector; normal towards the subject's left).
+    ``symfactor_core.alignment.fit_symmetry_plane`` as plain arrays for the scene layer.
     """
-    v = np.asarray(vertices, dtype=np.float64)
-    try:
-        from symfactor_core.alignment import fit_symmetry_plane  # type: ignore
-
-        p = fit_symmetry_plane(v, topology)
-        return np.asarray(p.normal, float), float(p.offset), np.asarray(p.point, float)
-    except ImportError:
-        pass
-    mid = 0.5 * (v + v[topology.mirror])
-    c = mid.mean(axis=0)
-    _, _, vt = np.linalg.svd(mid - c, full_matrices=False)
-    n = vt[-1]
-    if topology.n_pairs and np.sum((v[topology.left] - v[topology.right]) @ n) < 0:
-        n = -n
-    return n, float(n @ c), c
+    p = fit_symmetry_plane(np.asarray(vertices, dtype=np.float64), topology)
+    return np.asarray(p.normal, float), float(p.offset), np.asarray(p.point, float)
 
 
 def rigid_onto(source: ArrayLike, target: ArrayLike) -> NDArray[np.float64]:
@@ -457,31 +445,6 @@ def rigid_onto(source: ArrayLike, target: ArrayLike) -> NDArray[np.float64]:
     d = np.sign(np.linalg.det(u @ vt))
     r = u @ np.diag([1.0, 1.0, d]) @ vt  # a @ r maps onto b
     return (a - ca) @ r + cb
-
-
-def _rotation_onto_x(n: np.ndarray) -> np.ndarray:
-    """Smallest rotation R with R n = +x."""
-    ex = np.array([1.0, 0.0, 0.0])
-    v = np.cross(n, ex)
-    c = float(n @ ex)
-    s = float(np.linalg.norm(v))
-    if s < 1e-12:
-        return np.eye(3) if c > 0 else np.diag([-1.0, -1.0, 1.0])
-    k = v / s
-    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + s * kx + (1 - c) * kx @ kx
-
-
-def _symmetrise(aligned: np.ndarray, topology: SymmetricTopology, faces: np.ndarray, method: str) -> np.ndarray:
-    try:
-        from symfactor_core.symmetrise import symmetrise  # type: ignore
-    except ImportError:
-        if method != "euclidean":
-            raise SymfactorError(
-                f"{method} symmetrisation is not available in this installation; use euclidean"
-            ) from None
-        return topology.symmetric_part(aligned)
-    return np.asarray(symmetrise(aligned, topology, method=method, faces=faces), dtype=np.float64)
 
 
 def analyse_subject(subject: Subject, method: str = "euclidean") -> SymmetryAnalysis:
@@ -499,22 +462,11 @@ def analyse_subject(subject: Subject, method: str = "euclidean") -> SymmetryAnal
             subject.path or subject.name,
         )
     topo = subject.topology
-    v = subject.vertices
-    try:
-        from symfactor_core.alignment import align_to_symmetry_plane  # type: ignore
-
-        aligned, plane, tr = align_to_symmetry_plane(v, topo)
-        normal, offset, point = np.asarray(plane.normal, float), float(plane.offset), np.asarray(plane.point, float)
-        rot, trans = np.asarray(tr.rotation, float), np.asarray(tr.translation, float)
-        aligned = np.asarray(aligned, dtype=np.float64)
-    except ImportError:
-        normal, offset, point = fit_plane(v, topo)
-        rot = _rotation_onto_x(normal)
-        trans = -(rot @ point)
-        aligned = v @ rot.T + trans
-    sym = _symmetrise(aligned, topo, subject.faces, method)
+    aligned, plane, tr = align_to_symmetry_plane(subject.vertices, topo)
+    sym = symmetrise(aligned, topo, method=method, faces=subject.faces)
     dist = np.linalg.norm(aligned - sym, axis=1)
-    return SymmetryAnalysis(normal, offset, point, rot, trans, aligned, sym, dist, method)
+    return SymmetryAnalysis(plane.normal, plane.offset, plane.point, tr.rotation, tr.translation,
+                            aligned, sym, dist, method)
 
 
 # ---------------------------------------------------------------------------- viewer state

@@ -586,16 +586,10 @@ class MainWindow(QMainWindow):
 
     def save_landmarks(self, path: str | Path | None = None) -> Path | None:
         cs = self.state.correspondence
+        stem = cs.scan.name if cs.scan is not None else "landmarks"
+        path = self._save_target(path, "Save landmarks", f"{stem}_landmarks.csv", _LANDMARK_FILTER)
         if path is None:
-            stem = cs.scan.name if cs.scan is not None else "landmarks"
-            f, _ = QFileDialog.getSaveFileName(self, "Save landmarks", f"{stem}_landmarks.csv", _LANDMARK_FILTER)
-            if not f:
-                return None
-            path = Path(f)
-        else:
-            path = Path(path)
-            if not self._ask_overwrite(path):
-                return None
+            return None
         try:
             out = cs.save_landmarks(path)
         except SymfactorError as exc:
@@ -633,6 +627,15 @@ class MainWindow(QMainWindow):
         self.state.view = "mode"
 
     # ------------------------------------------------------------------ export
+    def _save_target(self, path: str | Path | None, title: str, default: str, filters: str) -> Path | None:
+        """Where to write: ``path`` (asking before replacing a file) or a save dialog's answer
+        (the dialog asks about replacing itself); None when the user cancels."""
+        if path is None:
+            f, _ = QFileDialog.getSaveFileName(self, title, default, filters)
+            return Path(f) if f else None
+        path = Path(path)
+        return path if self._ask_overwrite(path) else None
+
     def _ask_overwrite(self, path: Path) -> bool:
         if not path.exists():
             return True
@@ -663,15 +666,9 @@ class MainWindow(QMainWindow):
         if mesh is None:
             self.show_error("There is no mesh to export: open a scan or a model first.")
             return None
+        path = self._save_target(path, "Export mesh", "mesh.ply", "PLY (*.ply);;OBJ (*.obj);;STL (*.stl)")
         if path is None:
-            f, _ = QFileDialog.getSaveFileName(self, "Export mesh", "mesh.ply", "PLY (*.ply);;OBJ (*.obj);;STL (*.stl)")
-            if not f:
-                return None
-            path = Path(f)  # the dialog has already asked about overwriting
-        else:
-            path = Path(path)
-            if not self._ask_overwrite(path):
-                return None
+            return None
         try:
             save_mesh(path, mesh[0], mesh[1], overwrite=True)
         except SymfactorError as exc:
@@ -691,15 +688,9 @@ class MainWindow(QMainWindow):
             except SymfactorError as exc:
                 self.show_error(str(exc))
                 return None
+        path = self._save_target(path, "Export screenshot", "view.png", "PNG (*.png)")
         if path is None:
-            f, _ = QFileDialog.getSaveFileName(self, "Export screenshot", "view.png", "PNG (*.png)")
-            if not f:
-                return None
-            path = Path(f)
-        else:
-            path = Path(path)
-            if not self._ask_overwrite(path):
-                return None
+            return None
         scene = self.current_scene()
         scene.camera = self.current_camera()
         render_scene(scene, size, path)
@@ -712,15 +703,9 @@ class MainWindow(QMainWindow):
             self.show_error("There is no built model to save: open a model, load the demo or use "
                             "File > Build model from subjects.")
             return None
+        path = self._save_target(path, "Save model", "model.npz", "Models (*.npz)")
         if path is None:
-            f, _ = QFileDialog.getSaveFileName(self, "Save model", "model.npz", "Models (*.npz)")
-            if not f:
-                return None
-            path = Path(f)
-        else:
-            path = Path(path)
-            if not self._ask_overwrite(path):
-                return None
+            return None
         from symfactor_core.modelfile import save_model
 
         try:

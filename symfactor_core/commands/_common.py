@@ -174,6 +174,8 @@ def add_template_arguments(parser) -> None:
         help="§5.3 operator: left-right average (default), cotangent Laplacian of each mesh, or "
         "the Laplacian regularised by an identity term",
     )
+    parser.add_argument("--weight", type=float, default=None,
+                        help="identity weight w of the regularised operator [L; sqrt(w) I] (default 1e-3)")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
 
 

@@ -22,8 +22,6 @@ def add_parser(sub) -> None:
     add_template_arguments(p)
     p.add_argument("--laplacian", choices=("per_mesh", "template"), default="per_mesh",
                    help="Laplacian of each mesh (exact) or of the template once (faster)")
-    p.add_argument("--weight", type=float, default=None,
-                   help="identity weight w of the regularised operator [L; sqrt(w) I]")
     p.add_argument("--scale", action="store_true", help="also remove scale in (S)GPA")
     p.add_argument("--n-sym", type=int, default=None, help="symmetric modes to keep (default all)")
     p.add_argument("--n-asym", type=int, default=None, help="asymmetric modes to keep (default all)")

@@ -134,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
         written = _model_report(src["path"], out, load_model(src["path"]))
     else:
         result = build_model(src["meshes"], src["topology"], faces=src["faces"], progress=bars,
-                             symmetrisation=args.symmetrisation, baselines=True, names=src["names"])
+                             symmetrisation=args.symmetrisation, weight=args.weight, baselines=True, names=src["names"])
         K = result.n_subjects
         settings = EvaluationSettings(seed=args.seed, dtype="float32" if args.float32 else "float64")
         settings.n_components = args.components

@@ -22,8 +22,6 @@ def add_parser(sub) -> None:
     )
     p.add_argument("inputs", nargs="+", metavar="IN", help="mesh files or folders")
     add_template_arguments(p)
-    p.add_argument("--weight", type=float, default=None,
-                   help="identity weight w of the regularised operator [L; sqrt(w) I]")
     p.add_argument("-o", "--output", required=True, metavar="OUT", help="output file or folder")
     p.add_argument("--overwrite", action="store_true", help="replace existing output files")
     p.set_defaults(func=run)
