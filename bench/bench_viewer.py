@@ -11,9 +11,13 @@ Measures, under Xvfb software rendering (Mesa llvmpipe):
 The model is a real ``SymmetryFactoredModel`` fitted to 240 seeded ICT heads with 0.3 mm noise
 (so it has 100 + 100 non-degenerate modes), saved with ``save_model``.
 
+The Qt viewer's 3D widget is the shipped default (``native``: VTK's QVTKRenderWindowInteractor
+on a native X window) unless ``--widget`` names others, e.g. ``--widget native,pyvistaqt
+--rounds 3`` to compare them in one run (alternating, a fresh window each time).
+
 Run (starts Xvfb itself via xvfb-run when there is no DISPLAY)::
 
-    python bench/bench_viewer.py [--moves 60] [--runs 3] [--size 1400x900]
+    python bench/bench_viewer.py [--moves 60] [--runs 3] [--size 1400x900] [--widget native]
 """
 
 from __future__ import annotations
@@ -48,15 +52,18 @@ def build_model_file(path: Path, n_subjects: int = 240) -> Path:
     return path
 
 
-def bench_slider(model_path: Path, moves: int, size: tuple[int, int]) -> dict[str, float]:
+def bench_slider(model_path: Path, moves: int, size: tuple[int, int], widget: str | None = None) -> dict:
     import numpy as np
     from PySide6.QtWidgets import QApplication
 
     app = QApplication.instance() or QApplication([])
     from app.loading import load_view_model
+    from app.qt.interactor import ENV_VAR
     from app.qt.main_window import MainWindow
     from app.qt.panels import SLIDER_STEPS
 
+    if widget is not None:
+        os.environ[ENV_VAR] = widget
     w = MainWindow()
     w.resize(*size)
     w.show()
@@ -102,10 +109,12 @@ def bench_slider(model_path: Path, moves: int, size: tuple[int, int]) -> dict[st
         t = time.perf_counter()
         vm.shape(full)
         t_full.append(time.perf_counter() - t)
+    kind = w.interactor_kind
     w.close()
+    app.processEvents()
     return {"qt_median_ms": 1e3 * statistics.median(times), "bare_ms": 1e3 * statistics.median(bare), "qt_p90_ms": 1e3 * float(np.percentile(times, 90)),
             "eval5_ms": 1e3 * statistics.median(t_eval), "eval_all_ms": 1e3 * statistics.median(t_full),
-            "render_w": shot_size[0], "render_h": shot_size[1]}
+            "render_w": shot_size[0], "render_h": shot_size[1], "widget": kind}
 
 
 def bench_offscreen(model_path: Path, moves: int, size: tuple[int, int]) -> float:
@@ -136,9 +145,13 @@ def bench_offscreen(model_path: Path, moves: int, size: tuple[int, int]) -> floa
     return 1e3 * statistics.median(times)
 
 
-def bench_cold_start(model_path: Path, runs: int) -> list[tuple[float, float]]:
+def bench_cold_start(model_path: Path, runs: int, widget: str | None = None) -> list[tuple[float, float]]:
+    from app.qt.interactor import ENV_VAR
+
     out = []
     env = dict(os.environ)
+    if widget is not None:
+        env[ENV_VAR] = widget
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
     for _ in range(runs):
         t = time.perf_counter()
@@ -158,13 +171,19 @@ def main() -> int:
     ap.add_argument("--moves", type=int, default=60)
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--size", default="1400x900", help="window size")
+    ap.add_argument("--widget", default=None,
+                    help="3D widget(s), comma-separated: native, pyvistaqt (default: the shipped one, "
+                         "SYMFACTOR_VIEWER_WIDGET or native)")
+    ap.add_argument("--rounds", type=int, default=1, help="repeat the slider benchmark per widget, alternating")
     args = ap.parse_args()
     if not os.environ.get("DISPLAY") and shutil.which("xvfb-run") and not os.environ.get("_BENCH_XVFB"):
         os.environ["_BENCH_XVFB"] = "1"
         cmd = ["xvfb-run", "-a", "-s", "-screen 0 1920x1080x24", sys.executable, *sys.argv]
         return subprocess.call(cmd)
     size = tuple(int(x) for x in args.size.split("x"))
-    print(f"command: python bench/bench_viewer.py --moves {args.moves} --runs {args.runs} --size {args.size}")
+    widgets: list[str | None] = [w.strip() for w in args.widget.split(",")] if args.widget else [None]
+    extra = (f" --widget {args.widget}" if args.widget else "") + (f" --rounds {args.rounds}" if args.rounds > 1 else "")
+    print(f"command: python bench/bench_viewer.py --moves {args.moves} --runs {args.runs} --size {args.size}{extra}")
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}, "
           f"DISPLAY={os.environ.get('DISPLAY')} (Xvfb, Mesa llvmpipe)")
     with tempfile.TemporaryDirectory() as d:
@@ -172,21 +191,34 @@ def main() -> int:
         path = build_model_file(Path(d) / "ict_model.npz")
         print(f"model: {path.name}, 11,248 vertices, 100 sym + 100 asym modes, "
               f"{path.stat().st_size / 1e6:.0f} MB, built in {time.perf_counter() - t:.1f} s")
-        sl = bench_slider(path, args.moves, size)
-        print(f"slider -> rendered frame (Qt, window {args.size}, 3D view {sl['render_w']}x{sl['render_h']}): "
-              f"median {sl['qt_median_ms']:.1f} ms, p90 {sl['qt_p90_ms']:.1f} ms over {args.moves} moves "
-              f"(target 30 ms); re-rendering the unchanged frame alone: {sl['bare_ms']:.1f} ms")
+        results: dict[str | None, list[dict]] = {w: [] for w in widgets}
+        for r in range(args.rounds):
+            for widget in widgets:
+                sl = bench_slider(path, args.moves, size, widget)
+                results[widget].append(sl)
+                rnd = f" round {r + 1}" if args.rounds > 1 else ""
+                print(f"slider -> rendered frame (Qt, widget {sl['widget']}, window {args.size}, 3D view "
+                      f"{sl['render_w']}x{sl['render_h']}){rnd}: median {sl['qt_median_ms']:.1f} ms, "
+                      f"p90 {sl['qt_p90_ms']:.1f} ms over {args.moves} moves (target 30 ms); re-rendering "
+                      f"the unchanged frame alone: {sl['bare_ms']:.1f} ms; load {os.getloadavg()[0]:.1f}",
+                      flush=True)
+        if args.rounds > 1:
+            for widget, rs in results.items():
+                med = [x["qt_median_ms"] for x in rs]
+                print(f"widget {rs[0]['widget']}: median over rounds {min(med):.1f}..{max(med):.1f} ms")
+        sl = results[widgets[0]][0]
         off = bench_offscreen(path, args.moves, (sl["render_w"], sl["render_h"]))
         print(f"same on the offscreen EGL path (no Qt): median {off:.1f} ms")
         print(f"model evaluation mean + P b: 10 slider modes {sl['eval5_ms']:.2f} ms, "
               f"all 200 modes {sl['eval_all_ms']:.2f} ms")
-        cold = bench_cold_start(path, args.runs)
-        walls = [c[0] for c in cold]
-        inner = [c[1] for c in cold]
-        print(f"cold start `symfactor view model.npz` to first frame: median {statistics.median(walls):.2f} s "
-              f"wall (process launch to exit after the first frame; runs: "
-              + ", ".join(f"{x:.2f}" for x in walls) + f"), {statistics.median(inner):.2f} s from run_viewer "
-              f"entry (target 4 s)")
+        for widget in widgets:
+            cold = bench_cold_start(path, args.runs, widget)
+            walls = [c[0] for c in cold]
+            inner = [c[1] for c in cold]
+            print(f"cold start `symfactor view model.npz` to first frame (widget {results[widget][0]['widget']}): "
+                  f"median {statistics.median(walls):.2f} s wall (process launch to exit after the first frame; "
+                  "runs: " + ", ".join(f"{x:.2f}" for x in walls) + f"), {statistics.median(inner):.2f} s from "
+                  "run_viewer entry (target 4 s)")
     return 0
 
 

@@ -310,6 +310,65 @@ def test_closing_frees_every_interactor(qtbot, errors):
 
 
 # ---------------------------------------------------------------------------- raw scan panel
+def test_the_3d_view_is_a_native_x_window_by_default(window):
+    """VTK renders straight into the widget's X window (no QOpenGLWidget composition)."""
+    from PySide6.QtGui import QGuiApplication
+
+    if QGuiApplication.platformName() != "xcb":
+        pytest.skip("the native 3D view needs X11")
+    if os.environ.get("SYMFACTOR_VIEWER_WIDGET", "native") != "native":
+        pytest.skip("SYMFACTOR_VIEWER_WIDGET chooses another widget")
+    assert window.interactor_kind == "native"
+    assert type(window.plotter.ren_win).__name__ == "vtkXOpenGLRenderWindow"  # not the offscreen EGL one
+    assert type(window.plotter.iren.interactor).__name__ == "vtkGenericRenderWindowInteractor"
+
+
+def test_mouse_drag_rotates_and_resize_follows(window, qtbot):
+    """Qt mouse events reach VTK's trackball style; the render window follows the widget's size."""
+    from PySide6.QtCore import QPoint, Qt
+    from PySide6.QtTest import QTest
+
+    window.state.view = "mode"
+    window.redraw(reset_camera=True)
+    view = window.plotter.interactor
+    cam = window.plotter.renderers[0].GetActiveCamera()
+    before = np.array(cam.GetPosition())
+    c = view.rect().center()
+    QTest.mousePress(view, Qt.LeftButton, Qt.NoModifier, c)
+    for dx in range(10, 110, 10):
+        QTest.mouseMove(view, c + QPoint(dx, 0))
+    QTest.mouseRelease(view, Qt.LeftButton, Qt.NoModifier, c + QPoint(100, 0))
+    assert np.linalg.norm(np.array(cam.GetPosition()) - before) > 1.0  # mm: the camera orbited
+    size = window.size()
+    try:
+        window.resize(size.width() - 120, size.height() - 60)
+        qtbot.waitUntil(lambda: tuple(window.plotter.window_size) == (view.width(), view.height()), timeout=5000)
+        img = window.plotter.screenshot(None, return_img=True)
+        assert img.shape[:2] == (view.height(), view.width())
+    finally:
+        window.resize(size)
+
+
+def test_the_pyvistaqt_widget_is_the_fallback(qtbot, errors, monkeypatch):
+    from app.qt import interactor
+
+    def unavailable() -> None:
+        raise interactor.NativeUnavailable("no X11 here")
+
+    monkeypatch.setattr(interactor, "_check_native_platform", unavailable)
+    with pytest.warns(UserWarning, match="native 3D view unavailable"):
+        w = MainWindow()
+    qtbot.addWidget(w)
+    assert w.interactor_kind == "pyvistaqt"
+    w.close()
+    monkeypatch.undo()
+    monkeypatch.setenv(interactor.ENV_VAR, "pyvistaqt")
+    w2 = MainWindow()
+    qtbot.addWidget(w2)
+    assert w2.interactor_kind == "pyvistaqt"
+    w2.close()
+
+
 @pytest.fixture(scope="module")
 def raw_scan(tmp_path_factory):
     """A ~20k-vertex raw scan of an unseen generated head as a PLY file, with its true landmarks."""

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from symfactor_core.correspondence import (
+    ShapePrior,
     make_symmetric_template,
     mesh_boundary_vertices,
     morph_template,
@@ -306,3 +307,132 @@ def test_a_scan_in_metres_is_refused():
     tv = head.topology.symmetric_part(head.vertices)
     with pytest.raises(MeshInputError, match="millimetres"):
         morph_template(tv, head.faces, head.topology, head.vertices / 1000.0, head.faces)
+
+
+# ====================================================================== shape prior
+@pytest.fixture(scope="module")
+def prior_model(head):
+    """A symmetry-factored model of 60 *other* generated subjects (posed), by the pipeline."""
+    from symfactor_core.pipeline import build_model
+
+    train = generate_ict_population(60, seed=1234)
+    return build_model(train.vertices, head.topology, faces=head.faces).model
+
+
+def test_shape_prior_from_model_is_one_sd_per_mode(head, prior_model):
+    from symfactor_core.model import PCAModel
+
+    prior = ShapePrior.from_model(prior_model)
+    assert prior.n_vertices == head.n_vertices
+    assert prior.n_modes == prior_model.n_sym_ + prior_model.n_asym_
+    # mean + basis_j is +1 SD of mode j, as the model itself makes it
+    for kind, j, row in (("sym", 0, 0), ("sym", 2, 2), ("asym", 1, prior_model.n_sym_ + 1)):
+        want = prior_model.mode_shape(kind, j, 1.0).reshape(-1, 3)
+        np.testing.assert_allclose(prior.mean + prior.basis[row], want, atol=1e-9)
+    sub = ShapePrior.from_model(prior_model, n_sym=3, n_asym=2)
+    assert sub.n_modes == 5
+    np.testing.assert_allclose(sub.basis[3], prior.basis[prior_model.n_sym_], atol=0)
+    pca = PCAModel(n_components=4).fit(generate_ict_population(12, seed=5, pose=False).vertices)
+    pp = ShapePrior.from_model(pca)
+    np.testing.assert_allclose(pp.mean + pp.basis[1], pca.mode_shape(1, 1.0).reshape(-1, 3), atol=1e-9)
+
+
+def test_shape_prior_bad_input_gives_our_errors(head, template, scan, prior_model):
+    with pytest.raises(MeshInputError, match="mean must be"):
+        ShapePrior(mean=np.zeros((5, 2)), basis=np.zeros((1, 5, 2)))
+    with pytest.raises(MeshInputError, match="basis must be"):
+        ShapePrior(mean=np.zeros((5, 3)), basis=np.zeros((1, 4, 3)))
+    small = ShapePrior(mean=template[:100], basis=np.zeros((1, 100, 3)))
+    with pytest.raises(MeshInputError, match="100 vertices but the template has 11248"):
+        morph_template(template, head.faces, head.topology, scan.vertices, scan.faces,
+                       head.landmarks, scan.landmarks, shape_prior=small, **SHORT)
+    prior = ShapePrior.from_model(prior_model)
+    with pytest.raises(MeshInputError, match="prior_noise_mm"):
+        morph_template(template, head.faces, head.topology, scan.vertices, scan.faces,
+                       head.landmarks, scan.landmarks, shape_prior=prior, prior_noise_mm=0.0, **SHORT)
+    with pytest.raises(MeshInputError, match="ShapePrior"):
+        morph_template(template, head.faces, head.topology, scan.vertices, scan.faces,
+                       head.landmarks, scan.landmarks, shape_prior=prior_model, **SHORT)
+
+
+@pytest.mark.slow
+def test_shape_prior_fit_recovers_a_subject_in_its_span(head, template):
+    """Point-to-plane MAP fit alone (no NICP step): a subject made of the prior's own modes.
+
+    The subject's cranium carries several mm of tangential displacement that the surface does
+    not show; a point-to-point fit keeps the template's sliding there (3-4 mm), the
+    point-to-plane fit lets the modes decide it.
+    """
+    modes = head.extra["identity_modes"].astype(np.float64)[:30]
+    basis = np.stack([head.topology.symmetric_part(m) if k % 3 else m for k, m in enumerate(modes)])
+    prior = ShapePrior(mean=template, basis=basis)
+    c = np.random.default_rng(3).normal(size=len(basis))
+    subject = template + np.tensordot(c, basis, axes=1)
+    scan = make_raw_scan(subject, head.faces, seed=8, max_edge_mm=4.0, landmarks=head.landmarks)
+    res = morph_template(template, head.faces, head.topology, scan.vertices, scan.faces,
+                         head.landmarks, scan.landmarks, shape_prior=prior, stiffness=(), landmark_weights=())
+    err = _errors(res, scan)
+    cranium = head.region == 1
+    # measured: median 0.035 mm, p95 0.08 mm (scan noise 0.1 mm); a scale left at the
+    # landmark similarity's (not mm) gave 0.59 mm, a point-to-point fit several mm on the cranium
+    assert np.median(err) < 0.1, np.median(err)
+    assert np.percentile(err[cranium], 95) < 0.25, np.percentile(err[cranium], 95)
+    # the strong modes come back exactly; a few weak ones barely move the surface (measured
+    # 0.03 at most among the first 25, 0.54 for mode 25)
+    np.testing.assert_allclose(res.report["shape_prior"]["coefficients"][:20], c[:20], atol=0.1)
+    assert res.report["shape_prior"]["median_match_distance"][-1] < 0.12  # mm, on the scan
+
+
+@pytest.mark.slow
+def test_shape_prior_from_other_subjects_cuts_the_cranium_sliding(head, template, scan, prior_model):
+    """Ground truth: a model of 60 other subjects (it spans only part of the identity space)."""
+    plain = morph_template(template, head.faces, head.topology, scan.vertices, scan.faces,
+                           head.landmarks, scan.landmarks)
+    res = morph_template(template, head.faces, head.topology, scan.vertices, scan.faces,
+                         head.landmarks, scan.landmarks, shape_prior=ShapePrior.from_model(prior_model))
+    e0, e1 = _errors(plain, scan), _errors(res, scan)
+    cranium = head.region == 1
+    # measured on this 20k-vertex scan: head-and-neck median 4.4 -> 1.8 mm, overall p95
+    # 5.5 -> 2.3 mm, median 0.85 -> 0.35 mm; on the scan either way (residual 0.06 mm)
+    assert np.median(e1[cranium]) < 0.6 * np.median(e0[cranium])
+    assert np.percentile(e1, 95) < 0.75 * np.percentile(e0, 95)
+    assert np.median(e1) < np.median(e0)
+    assert np.median(res.residual) < 0.15
+    assert res.report["shape_prior"]["coefficients"].shape == (prior_model.n_sym_ + prior_model.n_asym_,)
+
+
+def test_correspond_with_a_model_file(tmp_path, head, prior_model, capsys):
+    import json
+
+    from symfactor_core.commands import correspond
+    from symfactor_core.io import read_mesh, write_mesh
+    from symfactor_core.landmarks import write_landmarks
+    from symfactor_core.model import PCAModel
+    from symfactor_core.modelfile import save_model
+
+    save_model(tmp_path / "model.npz", prior_model)
+    s = make_raw_scan(generate_ict_population(1, seed=31, pose=False).vertices[0], head.faces, seed=1,
+                      max_edge_mm=8.0, n_holes=1, landmarks=head.landmarks)
+    (tmp_path / "scans").mkdir()
+    write_mesh(tmp_path / "scans" / "a.ply", s.vertices, s.faces)
+    write_landmarks(tmp_path / "scans" / "a.csv", head.landmark_names, s.landmarks)
+    parser = argparse.ArgumentParser()
+    correspond.add_parser(parser.add_subparsers())
+    base = ["correspond", str(tmp_path / "scans"), "-o", str(tmp_path / "out"),
+            "--stiffness", "50,5", "--landmark-weights", "5,0"]
+    args = parser.parse_args(base + ["--model", str(tmp_path / "model.npz"), "--model-modes", "10,5"])
+    assert args.func(args) == 0
+    rep = json.loads((tmp_path / "out" / "a.json").read_text())
+    assert rep["model"] == str(tmp_path / "model.npz")
+    assert len(rep["shape_prior"]["coefficients"]) == 15
+    err = np.linalg.norm(read_mesh(tmp_path / "out" / "a.ply").vertices - s.true_vertices, axis=1)
+    assert np.median(err) < 1.5  # mm; a coarse 8 mm-edge scan and a two-step schedule
+    # a model in another correspondence is refused before any scan is fitted
+    other = PCAModel(n_components=2).fit(np.random.default_rng(0).normal(size=(4, 50, 3)))
+    save_model(tmp_path / "other.npz", other)
+    args = parser.parse_args(base + ["--model", str(tmp_path / "other.npz"), "--overwrite"])
+    with pytest.raises(MeshInputError, match="50 vertices but the template has 11248"):
+        args.func(args)
+    with pytest.raises(SystemExit):
+        parser.parse_args(base + ["--model-modes", "3"])
+    capsys.readouterr()

@@ -1,5 +1,5 @@
-"""The viewer's main window: a pyvistaqt interactor drawn by :class:`app.render.SceneRenderer`
-and panels bound to one :class:`app.state.ViewerState`."""
+"""The viewer's main window: a 3D view (:func:`app.qt.interactor.create_interactor`) drawn by
+:class:`app.render.SceneRenderer` and panels bound to one :class:`app.state.ViewerState`."""
 
 from __future__ import annotations
 
@@ -60,15 +60,21 @@ class MainWindow(QMainWindow):
     def __init__(self, state: ViewerState | None = None, parent: QWidget | None = None,
                  persist_recent: bool = False) -> None:
         super().__init__(parent)
-        from pyvistaqt import QtInteractor
-
         from ..render import _pyvista
+        from .interactor import create_interactor, interactor_kind
 
         _pyvista()
         self.setWindowTitle("symfactor viewer")
         self.resize(1400, 900)
         self.state = state or ViewerState()
-        self.plotter = QtInteractor(self, shape=(1, 2), auto_update=False, border=False)
+        central = QWidget()
+        lay = QVBoxLayout(central)
+        lay.setContentsMargins(0, 0, 0, 0)
+        self.setCentralWidget(central)
+        # native X window (GLX) by default, pyvistaqt's QOpenGLWidget as the fallback
+        self.plotter = create_interactor(central, shape=(1, 2))
+        #: ``"native"`` or ``"pyvistaqt"``: which 3D widget this window got
+        self.interactor_kind = interactor_kind(self.plotter)
         self.interactors = [self.plotter]
         self.renderer = SceneRenderer(self.plotter)
         self._camera_key: tuple | None = None
@@ -76,12 +82,7 @@ class MainWindow(QMainWindow):
         self._closing = False
         self.last_error: str | None = None
         self.first_frame_callbacks: list[Callable[[], None]] = []
-
-        central = QWidget()
-        lay = QVBoxLayout(central)
-        lay.setContentsMargins(0, 0, 0, 0)
         lay.addWidget(self.plotter.interactor)
-        self.setCentralWidget(central)
 
         self.subject_panel = SubjectPanel(self.state)
         self.symmetry_panel = SymmetryPanel(self.state)

@@ -64,6 +64,16 @@ def add_parser(sub) -> None:
                    help="NICP stiffness schedule (default 50,20,5,2,0.8,0.5,0.35,0.2)")
     p.add_argument("--landmark-weights", type=_floats, default=None, metavar="A,B,...",
                    help="landmark weight per stiffness step (default 20,10,2,0,0,0,0,0)")
+    p.add_argument(
+        "--model", metavar="MODEL.npz",
+        help="a symfactor model file in the template's correspondence, used as a shape prior: it "
+        "is fitted to each scan first and the NICP starts from that fit, so points on smooth "
+        "regions (the cranium) go where the model puts them instead of sliding",
+    )
+    p.add_argument("--model-modes", type=_ints, default=None, metavar="S,A",
+                   help="use only the first S symmetric and A asymmetric modes of --model (default all)")
+    p.add_argument("--prior-noise", type=float, default=1.0, metavar="MM",
+                   help="SD of a scan's deviation from --model, mm (default 1): smaller trusts the model more")
     p.add_argument("--overwrite", action="store_true", help="refit scans whose outputs exist")
     p.add_argument("-q", "--quiet", action="store_true", help="only the summary line")
     p.set_defaults(func=run)
@@ -76,6 +86,16 @@ def _floats(text: str) -> tuple[float, ...]:
         raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
     if not vals:
         raise argparse.ArgumentTypeError("expected at least one number")
+    return vals
+
+
+def _ints(text: str) -> tuple[int, int]:
+    try:
+        vals = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected two whole numbers S,A, got {text!r}") from None
+    if len(vals) != 2 or min(vals) < 0:
+        raise argparse.ArgumentTypeError(f"expected two non-negative whole numbers S,A, got {text!r}")
     return vals
 
 
@@ -135,6 +155,27 @@ def _template(name: str, pairs: str | None, landmarks: str | None):
     return verts, faces, topo, names, idx
 
 
+@lru_cache(maxsize=2)
+def _prior(model: str | None, modes: tuple[int, int] | None, n_vertices: int):
+    """The :class:`ShapePrior` of a model file (or None), checked against the template."""
+    from ..correspondence import ShapePrior
+    from ..errors import MeshInputError
+    from ..modelfile import load_model
+
+    if model is None:
+        return None
+    m = load_model(model)
+    prior = ShapePrior.from_model(m, *(modes or (None, None)))
+    if prior.n_vertices != n_vertices:
+        raise MeshInputError(
+            f"the model has {prior.n_vertices} vertices but the template has {n_vertices}; "
+            "--model must be built from meshes in the template's correspondence", model,
+        )
+    if prior.n_modes == 0:
+        raise MeshInputError("--model-modes leaves no modes of the model", model)
+    return prior
+
+
 def _atomic_write(path: Path, write) -> None:
     atomic_write(path, write, overwrite=True, what="output file")
 
@@ -182,7 +223,9 @@ def correspond_one(job: dict) -> dict:
     ----------
     job : dict
         ``scan`` (str), ``landmarks`` (str or None), ``out_dir`` (str), ``template``,
-        ``pairs``, ``template_landmarks`` (str or None), ``symmetric`` (bool), ``overwrite``.
+        ``pairs``, ``template_landmarks`` (str or None), ``symmetric`` (bool), ``overwrite``;
+        optional ``stiffness``, ``landmark_weights``, ``model`` (model file used as a shape
+        prior), ``model_modes`` ((S, A) or None) and ``prior_noise`` (mm).
 
     Returns
     -------
@@ -222,9 +265,11 @@ def correspond_one(job: dict) -> dict:
                 )
             lms = read_landmarks(job["landmarks"])
             lm_t, lm_s, unknown = match_landmarks(names, idx, lms)
+        prior = _prior(job.get("model"), job.get("model_modes"), len(tv))
         res = morph_template(
             tv, tf, topo, mesh.vertices, mesh.faces, template_landmarks=lm_t, scan_landmarks=lm_s,
-            symmetric=bool(job.get("symmetric", True)), **_schedule(job),
+            symmetric=bool(job.get("symmetric", True)), shape_prior=prior,
+            prior_noise_mm=float(job.get("prior_noise", 1.0)), **_schedule(job),
         )
         if not np.all(np.isfinite(res.vertices)):
             from ..errors import FittingError
@@ -240,7 +285,7 @@ def correspond_one(job: dict) -> dict:
         report = dict(res.report)
         report.update(
             scan=str(scan), landmarks=job.get("landmarks"), unknown_landmarks=list(unknown),
-            template=str(job["template"]), scan_vertices=mesh.n_vertices,
+            template=str(job["template"]), scan_vertices=mesh.n_vertices, model=job.get("model"),
             residual_mm={"median": float(np.median(res.residual)),
                          "p95": float(np.percentile(res.residual, 95)),
                          "max": float(np.max(res.residual))},
@@ -303,13 +348,17 @@ def run(args: argparse.Namespace) -> int:
     if args.jobs < 1:
         raise MeshInputError(f"--jobs must be at least 1, got {args.jobs}")
     # fail early (once) on a bad template or schedule, not once per scan
-    _template(args.template, args.pairs, args.template_landmarks)
+    tv = _template(args.template, args.pairs, args.template_landmarks)[0]
+    if args.prior_noise <= 0:
+        raise MeshInputError(f"--prior-noise must be positive (mm), got {args.prior_noise:g}")
+    _prior(args.model, args.model_modes, len(tv))
     _schedule({"stiffness": args.stiffness, "landmark_weights": args.landmark_weights})
     jobs = [
         {"scan": str(s), "landmarks": lm, "out_dir": str(out_dir), "template": args.template,
          "pairs": args.pairs, "template_landmarks": args.template_landmarks,
          "symmetric": not args.no_symmetric, "overwrite": args.overwrite,
-         "stiffness": args.stiffness, "landmark_weights": args.landmark_weights}
+         "stiffness": args.stiffness, "landmark_weights": args.landmark_weights,
+         "model": args.model, "model_modes": args.model_modes, "prior_noise": args.prior_noise}
         for s, lm in zip(scans, landmarks)
     ]
     results: list[dict] = []
