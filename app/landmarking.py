@@ -46,12 +46,16 @@ class MorphSettings:
         Keep symmetric partners mirror-consistent (the contour does not drift).
     max_iter : int
         Iteration cap per stiffness step.
+    use_prior : bool
+        Fit the loaded shape model first (``morph_template(shape_prior=...)``) when one in the
+        template's correspondence is loaded (:attr:`CorrespondenceState.prior_model`).
     """
 
     stiffness: tuple[float, ...] | None = None
     landmark_weights: tuple[float, ...] | None = None
     symmetric: bool = True
     max_iter: int = 30
+    use_prior: bool = True
 
     def kwargs(self) -> dict[str, Any]:
         out: dict[str, Any] = {"symmetric": self.symmetric, "max_iter": self.max_iter}
@@ -70,7 +74,8 @@ class CorrespondenceState:
     """The raw scan being put into correspondence, its landmarks and the morph result.
 
     Events (each emitted with the new value): ``scan``, ``landmarks`` (the dict),
-    ``selected_name``, ``mode``, ``result``, ``error`` (a message for the user).
+    ``selected_name``, ``mode``, ``result``, ``error`` (a message for the user), ``prior``
+    (the shape model offered as a prior, or None).
 
     Parameters
     ----------
@@ -85,7 +90,8 @@ class CorrespondenceState:
 
     def __init__(self, template: Any = None, settings: MorphSettings = MorphSettings(),
                  pick_radius_mm: float = 8.0) -> None:
-        self.events = Events("scan", "landmarks", "selected_name", "mode", "result", "error")
+        self.events = Events("scan", "landmarks", "selected_name", "mode", "result", "error", "prior")
+        self._prior_model: Any = None
         self._template = template
         self._template_vertices: NDArray[np.float64] | None = None
         self.settings = settings
@@ -128,6 +134,25 @@ class CorrespondenceState:
             return int(np.asarray(self.template.landmarks)[self.names.index(name)])
         except ValueError:
             raise LandmarkError(f"the template has no landmark named {name!r}") from None
+
+    # -------------------------------------------------------------- shape prior
+    @property
+    def prior_model(self) -> Any:
+        """The fitted core model (``PCAModel`` / ``SymmetryFactoredModel``) offered as a shape
+        prior for morphing, or None. :class:`app.state.ViewerState` sets it to the loaded
+        model's; it is used only when it is in the template's correspondence."""
+        return self._prior_model
+
+    @prior_model.setter
+    def prior_model(self, model: Any) -> None:
+        self._prior_model = model
+        self.events.prior.emit(model)
+
+    @property
+    def prior_usable(self) -> bool:
+        """A prior model is set and has the template's vertex count."""
+        m = self._prior_model
+        return m is not None and int(getattr(m, "n_vertices_", -1)) == int(self.template_vertices.shape[0])
 
     # -------------------------------------------------------------- scan
     def set_scan(self, scan: Subject) -> None:
@@ -392,12 +417,14 @@ class CorrespondenceState:
         tf = np.asarray(self.template.faces, dtype=np.int64)
         topo = self.template.topology
         kw = self.settings.kwargs()
+        model = self._prior_model if (self.settings.use_prior and self.prior_usable) else None
 
         def job(progress=None, cancel=None):
-            from symfactor_core.correspondence import morph_template
+            from symfactor_core.correspondence import ShapePrior, morph_template
 
+            prior = None if model is None else ShapePrior.from_model(model)
             return morph_template(tv, tf, topo, scan_v, scan_f, t_idx, s_pts,
-                                  progress=progress, cancel=cancel, **kw)
+                                  progress=progress, cancel=cancel, shape_prior=prior, **kw)
 
         return job
 

@@ -580,6 +580,7 @@ class ViewerState:
     @model.setter
     def model(self, model: ViewModel | None) -> None:
         self._model = model
+        self.correspondence.prior_model = None if model is None else model.source
         self._subject_scores.clear()
         self._scores = {} if model is None else {n: np.zeros(g.n_modes) for n, g in model.groups.items()}
         if model is not None:

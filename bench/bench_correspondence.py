@@ -11,14 +11,21 @@ with landmarks clicked with 1.5 mm SD noise per axis, without landmarks, with th
 defaults (menpo3d / LSFM schedule 50..0.2 and landmark weights 5, 2, 0.5, 0, ...; bending
 weight 10; antisymmetric stiffness 10), and
 trimesh.registration.nricp_amberg (from the same landmark similarity initialisation, its
-default steps) on the first ``--trimesh`` scans. ``--ablation`` adds the variants measured
+default steps) on the first ``--trimesh`` scans.
+
+With a shape prior (``morph_template(shape_prior=...)``, ``symfactor correspond --model``):
+a symmetry-factored model built by the pipeline from ``--prior-subjects`` *other* generated
+subjects (posed, seed 777; none of them is a test subject), all its modes, and one of only 30
+subjects (seed 778); with exact and noisy landmarks; and on test subjects that carry a smooth
+residual the model cannot express (``reproduce_paper.long_tail``: 300 Laplacian eigenfields
+continuing the identity spectrum), to show what happens outside the model's span. ``--ablation`` adds the variants measured
 while choosing the defaults (bending weight, landmark weights, schedules, distance
 rejection, normal threshold, iterations).
 
 Usage::
 
     python bench/bench_correspondence.py [--scans 4] [--max-edge 2.3] [--trimesh 1] [--seed 0]
-                                         [--ablation]
+                                         [--prior-subjects 200] [--no-prior] [--ablation]
 """
 
 from __future__ import annotations
@@ -31,8 +38,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from symfactor_core.correspondence import morph_template, similarity_from_points, surface_distance  # noqa: E402
+from symfactor_core.correspondence import ShapePrior, morph_template, similarity_from_points, surface_distance  # noqa: E402
 from symfactor_core.datasets import generate_ict_population, load_dataset  # noqa: E402
 from symfactor_core.scans import make_raw_scan  # noqa: E402
 
@@ -72,8 +80,27 @@ def run_trimesh(template, head, scan, lm_points) -> tuple[np.ndarray, float]:
     return np.asarray(out), time.perf_counter() - t0
 
 
-def runs_for(ablation: bool) -> list[tuple[str, bool, dict]]:
-    """(name, noisy landmarks?, morph_template keywords; None for no landmarks)."""
+def build_priors(n_subjects: int) -> dict[str, ShapePrior]:
+    """Shape priors from pipeline models of other generated subjects (never the test ones)."""
+    from symfactor_core.pipeline import build_model
+
+    head = load_dataset("ict_head")
+    out = {}
+    for name, n, seed in (("model", n_subjects, 777), ("model30", 30, 778)):
+        t0 = time.perf_counter()
+        train = generate_ict_population(n, seed=seed)
+        model = build_model(train.vertices, head.topology, faces=head.faces).model
+        out[name] = ShapePrior.from_model(model)
+        print(f"shape prior '{name}': pipeline model of {n} generated subjects (seed {seed}), "
+              f"{model.n_sym_} + {model.n_asym_} modes, {time.perf_counter() - t0:.1f} s", flush=True)
+    return out
+
+
+def runs_for(ablation: bool, priors: dict[str, ShapePrior] | None = None) -> list[tuple]:
+    """(name, noisy landmarks?, morph_template keywords or None for no landmarks, subjects).
+
+    ``subjects`` is "exact" (the generated subject) or "tail" (with the long-tail residual).
+    """
     runs = [
         ("ours, defaults, landmarks", False, {}),
         ("ours, defaults, landmarks +1.5 mm noise", True, {}),
@@ -81,6 +108,15 @@ def runs_for(ablation: bool) -> list[tuple[str, bool, dict]]:
         ("ours, previous defaults (menpo3d schedule)", False, BEFORE),
         ("ours, previous defaults, +1.5 mm noise", True, BEFORE),
     ]
+    if priors:
+        p, p30 = priors["model"], priors["model30"]
+        runs += [
+            ("ours + shape model, landmarks", False, dict(shape_prior=p)),
+            ("ours + shape model, landmarks +1.5 mm noise", True, dict(shape_prior=p)),
+            ("ours + shape model of 30 subjects, landmarks", False, dict(shape_prior=p30)),
+            ("ours, defaults, landmarks; out-of-model subjects", False, {}, "tail"),
+            ("ours + shape model, landmarks; out-of-model subjects", False, dict(shape_prior=p), "tail"),
+        ]
     if ablation:
         lw_end = (20, 10, 5, 2, 1, 0.5, 0.5, 0.5)
         runs += [
@@ -102,7 +138,7 @@ def runs_for(ablation: bool) -> list[tuple[str, bool, dict]]:
             ("ablation: normal threshold 0.7", False, dict(normal_threshold=0.7)),
             ("ablation: 100 iterations a step, eps 1e-5", False, dict(max_iter=100, eps=1e-5)),
         ]
-    return runs
+    return [r if len(r) == 4 else r + ("exact",) for r in runs]
 
 
 def main(argv=None) -> int:
@@ -112,25 +148,40 @@ def main(argv=None) -> int:
     ap.add_argument("--trimesh", type=int, default=1, help="scans to also fit with trimesh's nricp_amberg")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--ablation", action="store_true", help="also run the variants measured for the defaults")
+    ap.add_argument("--prior-subjects", type=int, default=200,
+                    help="other generated subjects in the shape-prior model (default 200)")
+    ap.add_argument("--no-prior", action="store_true", help="skip the shape-prior runs")
     args = ap.parse_args(argv)
 
     head = load_dataset("ict_head")
     template = head.topology.symmetric_part(head.vertices)
     pop = generate_ict_population(args.scans, seed=args.seed, pose=False)
+    priors = None if args.no_prior else build_priors(args.prior_subjects)
+    tail = None
+    if priors:
+        from reproduce_paper import long_tail
+
+        tail = long_tail(pop, noise_mm=0.0, seed=args.seed + 5)[0]
     rows = []
     for k in range(args.scans):
-        scan = make_raw_scan(pop.vertices[k], head.faces, seed=args.seed * 1000 + k,
-                             max_edge_mm=args.max_edge, landmarks=head.landmarks)
-        noisy = scan.landmarks + np.random.default_rng(100 + k).normal(0.0, LANDMARK_NOISE_MM, scan.landmarks.shape)
+        scans = {"exact": make_raw_scan(pop.vertices[k], head.faces, seed=args.seed * 1000 + k,
+                                        max_edge_mm=args.max_edge, landmarks=head.landmarks)}
+        if tail is not None:
+            scans["tail"] = make_raw_scan(tail[k], head.faces, seed=args.seed * 1000 + k,
+                                          max_edge_mm=args.max_edge, landmarks=head.landmarks)
+        scan = scans["exact"]
+        noise = np.random.default_rng(100 + k).normal(0.0, LANDMARK_NOISE_MM, scan.landmarks.shape)
         print(f"scan {k}: {scan.n_vertices} vertices, {len(scan.faces)} triangles", flush=True)
-        for name, use_noisy, kw in runs_for(args.ablation):
+        for name, use_noisy, kw, data in runs_for(args.ablation, priors):
+            scan = scans[data]
             lm = dict() if kw is None else dict(template_landmarks=head.landmarks,
-                                                 scan_landmarks=noisy if use_noisy else scan.landmarks)
+                                                 scan_landmarks=scan.landmarks + (noise if use_noisy else 0.0))
             t0 = time.perf_counter()
             res = morph_template(template, head.faces, head.topology, scan.vertices, scan.faces, **lm, **(kw or {}))
             m = metrics(res.vertices, scan, head, time.perf_counter() - t0)
             rows.append((k, name, m))
             print(f"  {name:44s} " + "  ".join(f"{a} {v:.3f}" for a, v in m.items()), flush=True)
+        scan = scans["exact"]
         if k < args.trimesh:
             x, secs = run_trimesh(template, head, scan, scan.landmarks)
             m = metrics(x, scan, head, secs)

@@ -216,3 +216,70 @@ def test_correspondence_scene_before_and_after_the_morph(morphed, head, raw):
     from app.scene import build_scene
 
     assert "no raw scan" in build_scene(st).texts[0][1]
+
+
+# ---------------------------------------------------------------------- the loaded model as a prior
+def test_loaded_model_is_offered_as_a_shape_prior(head, monkeypatch, raw):
+    """ViewerState passes its model to the raw-scan state; the morph uses it only when it is
+    in the template's correspondence and the user has not switched it off."""
+    from dataclasses import replace
+
+    import symfactor_core.correspondence as corr
+    from app.demo import demo_model
+    from app.state import ViewModel
+    from symfactor_core.model import PCAModel
+
+    st = ViewerState()
+    cs = st.correspondence
+    cs._template = head  # no reload
+    seen = []
+    cs.events.prior.connect(seen.append)
+    vm = demo_model()
+    st.model = vm
+    assert cs.prior_model is vm.source and seen == [vm.source] and cs.prior_usable
+    got = {}
+
+    def fake(*a, shape_prior=None, **kw):
+        got["prior"] = shape_prior
+        return "result"
+
+    monkeypatch.setattr(corr, "morph_template", fake)
+    cs.set_scan(Subject("scan", raw.vertices, raw.faces))
+    cs.morph_job()(None, None)
+    assert isinstance(got["prior"], corr.ShapePrior) and got["prior"].n_modes == vm.source.n_components_
+    cs.settings = replace(cs.settings, use_prior=False)
+    cs.morph_job()(None, None)
+    assert got["prior"] is None
+    cs.settings = replace(cs.settings, use_prior=True)
+    # a model of other meshes is offered but not usable
+    other = PCAModel(n_components=2).fit(np.random.default_rng(0).normal(size=(4, 30, 3)),
+                                         faces=np.array([[0, 1, 2], [2, 3, 4]]))
+    st.model = ViewModel.from_model(other, name="other")
+    assert cs.prior_model is other and not cs.prior_usable
+    cs.morph_job()(None, None)
+    assert got["prior"] is None
+    st.model = None
+    assert cs.prior_model is None and seen[-1] is None
+
+
+@pytest.mark.slow
+def test_morph_with_the_demo_model_as_prior_is_closer_to_the_truth(head, raw):
+    """Ground truth: the same quick morph with and without the demo model (60 other subjects)."""
+    from dataclasses import replace
+
+    from app.demo import demo_model
+
+    out = {}
+    for use in (False, True):
+        c = CorrespondenceState(template=head, settings=replace(QUICK_MORPH, use_prior=use))
+        c.prior_model = demo_model().source
+        c.set_scan(Subject("scan", raw.vertices, raw.faces))
+        for n, p in zip(c.names, raw.landmarks):
+            c.place(p, n)
+        res = c.morph_job()(None, None)
+        out[use] = np.linalg.norm(res.vertices - raw.true_vertices, axis=1)
+        assert (res.report["shape_prior"] is not None) == use
+    head_region = head.region == 1
+    # measured: head-and-neck median 4.8 -> 1.4 mm, overall median 1.75 -> 0.6 mm, p95 7.1 -> 2.2 mm
+    assert np.median(out[True][head_region]) < 0.6 * np.median(out[False][head_region])
+    assert np.median(out[True]) < 0.7 * np.median(out[False])

@@ -356,6 +356,7 @@ def test_the_pyvistaqt_widget_is_the_fallback(qtbot, errors, monkeypatch):
         raise interactor.NativeUnavailable("no X11 here")
 
     monkeypatch.setattr(interactor, "_check_native_platform", unavailable)
+    monkeypatch.setenv(interactor.ENV_VAR, "native")
     with pytest.warns(UserWarning, match="native 3D view unavailable"):
         w = MainWindow()
     qtbot.addWidget(w)

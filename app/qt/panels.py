@@ -521,6 +521,10 @@ class CorrespondencePanel(_Bound):
         self.symmetric = QCheckBox("Symmetry-aware morph (keeps the symmetry contour from drifting)")
         self.symmetric.setChecked(self.cs.settings.symmetric)
         lay.addWidget(self.symmetric)
+        self.use_prior = QCheckBox("Start from the loaded shape model (stops sliding on the cranium)")
+        self.use_prior.setObjectName("use_prior")
+        self.use_prior.setChecked(self.cs.settings.use_prior)
+        lay.addWidget(self.use_prior)
         row = QHBoxLayout()
         self.morph_button = QPushButton("Morph template onto scan")
         self.accept_button = QPushButton("Accept into dataset")
@@ -544,15 +548,18 @@ class CorrespondencePanel(_Bound):
         self.delete_button.clicked.connect(self._delete_selected)
         self.clear_button.clicked.connect(self.cs.clear_landmarks)
         self.symmetric.toggled.connect(self._symmetric_toggled)
+        self.use_prior.toggled.connect(self._use_prior_toggled)
         ev = self.cs.events
         self._on(ev.scan, self._sync_scan)
         self._on(ev.landmarks, self._sync_names)
         self._on(ev.selected_name, self._sync_selected)
         self._on(ev.mode, self._sync_mode)
         self._on(ev.result, self._sync_result)
+        self._on(ev.prior, self._sync_prior)
         self._names_filled = False
         self._sync_scan()
         self._sync_result()
+        self._sync_prior()
 
     def _all_names(self) -> list[str]:
         names = list(self.cs.names)
@@ -573,6 +580,11 @@ class CorrespondencePanel(_Bound):
         from dataclasses import replace
 
         self.cs.settings = replace(self.cs.settings, symmetric=bool(value))
+
+    def _use_prior_toggled(self, value: bool) -> None:
+        from dataclasses import replace
+
+        self.cs.settings = replace(self.cs.settings, use_prior=bool(value))
 
     # ---- state -> widget
     def _sync_scan(self, *_: object) -> None:
@@ -615,6 +627,20 @@ class CorrespondencePanel(_Bound):
         set_blocked(self.place_mode, self.place_mode.setChecked, self.cs.mode == "place")
         set_blocked(self.delete_mode, self.delete_mode.setChecked, self.cs.mode == "delete")
 
+    def _sync_prior(self, *_: object) -> None:
+        m = self.cs.prior_model
+        usable = m is not None and self.cs.prior_usable
+        self.use_prior.setEnabled(usable)
+        if m is None:
+            tip = "Load a model (or the demo) built from heads in the template's correspondence."
+        elif not usable:
+            tip = (f"The loaded model has {getattr(m, 'n_vertices_', '?')} vertices, the template "
+                   f"{self.cs.template_vertices.shape[0]}: it cannot guide this template.")
+        else:
+            tip = ("The model is fitted to the scan first (point-to-plane MAP fit); the NICP starts "
+                   "from that fit, so points on smooth regions go where the model puts them.")
+        self.use_prior.setToolTip(tip)
+
     def _sync_result(self, *_: object) -> None:
         r = self.cs.result
         self.accept_button.setEnabled(r is not None)
@@ -628,4 +654,5 @@ class CorrespondencePanel(_Bound):
             f"morphed ({rep.get('initialisation', '?')} initialisation, "
             f"{sum(rep.get('iterations', []))} iterations, {rep.get('seconds', float('nan')):.1f} s): "
             f"residual median {np.median(res):.2f} mm, 95% {np.percentile(res, 95):.2f} mm, max {res.max():.1f} mm"
-            + (f"; landmark rms {lm:.2f} mm" if lm is not None else ""))
+            + (f"; landmark rms {lm:.2f} mm" if lm is not None else "")
+            + ("; started from the shape model" if rep.get("shape_prior") else ""))
