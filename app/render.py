@@ -1,10 +1,11 @@
 """The one pyvista rendering path: a :class:`~app.scene.Scene` onto a plotter.
 
 :class:`SceneRenderer` draws a scene on any pyvista plotter made with ``shape=(1, 2)`` — the
-offscreen ``pv.Plotter`` used by ``symfactor render`` and the screenshot tests, or the Qt
-``QtInteractor`` of the viewer — and updates points and scalars *in place* when only they
-changed (slider drags). Offscreen rendering uses EGL (no display, no Qt); multisampling is
-off, the camera is fixed per view, so renders are deterministic pixel for pixel on one machine.
+offscreen ``pv.Plotter`` used by ``symfactor render`` and the screenshot tests, or the viewer's
+Qt interactor (:func:`app.qt.interactor.create_interactor`) — and updates points and scalars
+*in place* when only they changed (slider drags). Offscreen rendering uses EGL (no display, no
+Qt); multisampling is off, the camera is fixed per view, so renders are deterministic pixel for
+pixel on one machine.
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ class SceneRenderer:
 
     Parameters
     ----------
-    plotter : pyvista.Plotter or pyvistaqt.QtInteractor
+    plotter : pyvista.Plotter, app.qt.interactor's NativeInteractor or pyvistaqt.QtInteractor
         Made with ``shape=(1, 2)``; the two renderers share one camera (linked views).
     """
 

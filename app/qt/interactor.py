@@ -172,12 +172,30 @@ def _default_kind() -> str:
     return kind
 
 
+_GLX_OK: bool | None = None
+
+
 def _check_native_platform() -> None:
+    """Raise :class:`NativeUnavailable` unless Qt runs on X11 with a working GLX.
+
+    The GLX probe (VTK's ``SupportsOpenGL`` on a throwaway window, about 50 ms, once per
+    process) turns a server without GLX into a fallback instead of a failed first render.
+    """
+    global _GLX_OK
     from PySide6.QtGui import QGuiApplication
 
     platform = QGuiApplication.platformName()
     if platform != "xcb":
         raise NativeUnavailable(f"the Qt platform is {platform!r}, not X11 ('xcb')")
+    if _GLX_OK is None:
+        from vtkmodules.vtkRenderingOpenGL2 import vtkXOpenGLRenderWindow
+
+        probe = vtkXOpenGLRenderWindow()
+        _GLX_OK = bool(probe.SupportsOpenGL())
+        probe.Finalize()
+        del probe  # its X display connection closes now
+    if not _GLX_OK:
+        raise NativeUnavailable("VTK found no usable OpenGL (GLX) on this X display")
 
 
 def create_interactor(parent: Any = None, shape: tuple[int, int] = (1, 2), kind: str | None = None,

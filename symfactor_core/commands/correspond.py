@@ -293,7 +293,8 @@ def correspond_one(job: dict) -> dict:
         text = json.dumps(_jsonable(report), indent=1)
         _atomic_write(outs["report"], lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
         result.update(ok=True, median_residual_mm=float(np.median(res.residual)),
-                      initialisation=res.report["initialisation"])
+                      initialisation=res.report["initialisation"]
+                      + (" + shape model" if res.report.get("shape_prior") else ""))
     except SymfactorError as exc:
         result["error"] = str(exc)
     except MemoryError:
