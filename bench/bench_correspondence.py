@@ -18,14 +18,16 @@ a symmetry-factored model built by the pipeline from ``--prior-subjects`` *other
 subjects (posed, seed 777; none of them is a test subject), all its modes, and one of only 30
 subjects (seed 778); with exact and noisy landmarks; and on test subjects that carry a smooth
 residual the model cannot express (``reproduce_paper.long_tail``: 300 Laplacian eigenfields
-continuing the identity spectrum), to show what happens outside the model's span. ``--ablation`` adds the variants measured
+continuing the identity spectrum), to show what happens outside the model's span.
+``--bootstrap N`` adds a prior made from the template-only fits of N other raw scans. ``--ablation`` adds the variants measured
 while choosing the defaults (bending weight, landmark weights, schedules, distance
 rejection, normal threshold, iterations).
 
 Usage::
 
     python bench/bench_correspondence.py [--scans 4] [--max-edge 2.3] [--trimesh 1] [--seed 0]
-                                         [--prior-subjects 200] [--no-prior] [--ablation]
+                                         [--prior-subjects 200] [--no-prior] [--bootstrap N]
+                                         [--ablation]
 """
 
 from __future__ import annotations
@@ -96,6 +98,26 @@ def build_priors(n_subjects: int) -> dict[str, ShapePrior]:
     return out
 
 
+def bootstrap_prior(n_scans: int, max_edge: float) -> ShapePrior:
+    """A model of template-only fits of ``n_scans`` other raw scans (seed 901): a bootstrap."""
+    from symfactor_core.pipeline import build_model
+
+    head = load_dataset("ict_head")
+    template = head.topology.symmetric_part(head.vertices)
+    t0 = time.perf_counter()
+    pop = generate_ict_population(n_scans, seed=901, pose=False)
+    fits = []
+    for k in range(n_scans):
+        scan = make_raw_scan(pop.vertices[k], head.faces, seed=5000 + k, max_edge_mm=max_edge,
+                             landmarks=head.landmarks)
+        fits.append(morph_template(template, head.faces, head.topology, scan.vertices, scan.faces,
+                                   head.landmarks, scan.landmarks).vertices)
+    model = build_model(np.array(fits), head.topology, faces=head.faces).model
+    print(f"shape prior 'bootstrap': pipeline model of the template-only fits of {n_scans} other "
+          f"raw scans, {model.n_sym_} + {model.n_asym_} modes, {time.perf_counter() - t0:.0f} s", flush=True)
+    return ShapePrior.from_model(model)
+
+
 def runs_for(ablation: bool, priors: dict[str, ShapePrior] | None = None) -> list[tuple]:
     """(name, noisy landmarks?, morph_template keywords or None for no landmarks, subjects).
 
@@ -117,6 +139,8 @@ def runs_for(ablation: bool, priors: dict[str, ShapePrior] | None = None) -> lis
             ("ours, defaults, landmarks; out-of-model subjects", False, {}, "tail"),
             ("ours + shape model, landmarks; out-of-model subjects", False, dict(shape_prior=p), "tail"),
         ]
+        if "bootstrap" in priors:
+            runs.append(("ours + bootstrapped model, landmarks", False, dict(shape_prior=priors["bootstrap"])))
     if ablation:
         lw_end = (20, 10, 5, 2, 1, 0.5, 0.5, 0.5)
         runs += [
@@ -151,12 +175,16 @@ def main(argv=None) -> int:
     ap.add_argument("--prior-subjects", type=int, default=200,
                     help="other generated subjects in the shape-prior model (default 200)")
     ap.add_argument("--no-prior", action="store_true", help="skip the shape-prior runs")
+    ap.add_argument("--bootstrap", type=int, default=0, metavar="N",
+                    help="also use a model of the template-only fits of N other raw scans as the prior")
     args = ap.parse_args(argv)
 
     head = load_dataset("ict_head")
     template = head.topology.symmetric_part(head.vertices)
     pop = generate_ict_population(args.scans, seed=args.seed, pose=False)
     priors = None if args.no_prior else build_priors(args.prior_subjects)
+    if priors and args.bootstrap > 0:
+        priors["bootstrap"] = bootstrap_prior(args.bootstrap, args.max_edge)
     tail = None
     if priors:
         from reproduce_paper import long_tail
