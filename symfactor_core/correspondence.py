@@ -56,11 +56,13 @@ a symfactor model file built from heads already in the template's correspondence
 is first fitted to the scan, MAP with its N(0, I) prior on the coefficients, by Gauss-Newton
 on the coefficients and a rigid motion with *point-to-plane* matches (a point-to-point match
 holds a vertex where it is along the surface, so a point-to-point fit keeps the template's
-sliding: with a 200-subject model it left the cranium at 3.4-4 mm median, point-to-plane at
-0.3-1.2 mm). The NICP then starts from, and regularises towards, that fit. On the same four
-scans with a model of 200 other generated subjects: median 0.17 mm, p95 0.66 mm; with subjects
-carrying a smooth residual the model cannot express (300 Laplacian eigenfields continuing
-the identity spectrum) p95 1.47 mm; with a model of only 30 subjects p95 2.9 mm.
+sliding: with a 200-subject model it left the cranium at 3.4-4 mm median). A model in mm is
+held at the scan's own scale, so that its size modes, not the landmark similarity, take up a
+head's size. The NICP then starts from, and regularises towards, that fit. On the same four
+scans with a model of 200 other generated subjects: median 0.13 mm, p95 0.44 mm (0.43 / 1.29
+mm with 1.5 mm landmark noise); with heads carrying a smooth residual the model cannot express
+(300 Laplacian eigenfields continuing the identity spectrum) 0.32 / 1.46 mm; with a model of
+only 30 subjects 0.64 / 3.13 mm; 4.1 s a scan (BENCHMARKS.md).
 
 Never imports Qt, VTK or pyvista.
 """
