@@ -52,6 +52,17 @@ def test_build_and_info(scans, tmp_path, capsys):
     assert len(err) == 1 and str(out) in err[0] and "--overwrite" in err[0]
 
 
+def test_build_says_when_it_keeps_fewer_modes_than_asked(scans, tmp_path, capsys):
+    folder, _ = scans
+    out = tmp_path / "few.npz"
+    assert main(["build", str(folder), "-q", "-o", str(out), "--n-sym", "50", "--n-asym", "2"]) == 0
+    m = load_model(out)
+    assert m.n_sym_ == 4 and m.n_asym_ == 2  # 5 meshes: at most 4 centred symmetric modes
+    err = capsys.readouterr().err
+    assert "--n-sym 50 asks for more symmetric modes than 5 meshes give; kept all 4" in err
+    assert "--n-asym" not in err
+
+
 def test_symmetrise_one_file_and_a_folder(scans, tmp_path):
     folder, pop = scans
     one = tmp_path / "one.ply"

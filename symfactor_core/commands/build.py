@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from ._common import StageBars, add_template_arguments, load_scans
@@ -63,6 +64,11 @@ def run(args: argparse.Namespace) -> int:
         f"({m.components_sym_.shape[0]} symmetric + {m.components_asym_.shape[0]} asymmetric modes, "
         f"{args.symmetrisation} symmetrisation) in {sum(result.timings.values()):.1f} s"
     )
+    for flag, asked, got, what in (("--n-sym", args.n_sym, m.n_sym_, "symmetric"),
+                                   ("--n-asym", args.n_asym, m.n_asym_, "asymmetric")):
+        if asked is not None and asked > got:
+            print(f"note: {flag} {asked} asks for more {what} modes than {result.n_subjects} meshes "
+                  f"give; kept all {got}", file=sys.stderr)
     for path in written:
         print(f"wrote {path}")
     return 0
