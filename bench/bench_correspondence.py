@@ -119,9 +119,10 @@ def bootstrap_prior(n_scans: int, max_edge: float) -> ShapePrior:
 
 
 def runs_for(ablation: bool, priors: dict[str, ShapePrior] | None = None) -> list[tuple]:
-    """(name, noisy landmarks?, morph_template keywords or None for no landmarks, subjects).
+    """(name, noisy landmarks?, morph_template keywords, subjects, landmarks?).
 
-    ``subjects`` is "exact" (the generated subject) or "tail" (with the long-tail residual).
+    Keywords None means no landmarks and the defaults. ``subjects`` is "exact" (the generated
+    subject) or "tail" (with the long-tail residual).
     """
     runs = [
         ("ours, defaults, landmarks", False, {}),
@@ -136,6 +137,7 @@ def runs_for(ablation: bool, priors: dict[str, ShapePrior] | None = None) -> lis
             ("ours + shape model, landmarks", False, dict(shape_prior=p)),
             ("ours + shape model, landmarks +1.5 mm noise", True, dict(shape_prior=p)),
             ("ours + shape model of 30 subjects, landmarks", False, dict(shape_prior=p30)),
+            ("ours + shape model, no landmarks", False, dict(shape_prior=p), "exact", False),
             ("ours, defaults, landmarks; out-of-model subjects", False, {}, "tail"),
             ("ours + shape model, landmarks; out-of-model subjects", False, dict(shape_prior=p), "tail"),
         ]
@@ -162,7 +164,11 @@ def runs_for(ablation: bool, priors: dict[str, ShapePrior] | None = None) -> lis
             ("ablation: normal threshold 0.7", False, dict(normal_threshold=0.7)),
             ("ablation: 100 iterations a step, eps 1e-5", False, dict(max_iter=100, eps=1e-5)),
         ]
-    return [r if len(r) == 4 else r + ("exact",) for r in runs]
+    out = []
+    for r in runs:
+        r = tuple(r) + (("exact",) if len(r) == 3 else ())
+        out.append(r if len(r) == 5 else r + (r[2] is not None,))
+    return out
 
 
 def main(argv=None) -> int:
@@ -200,9 +206,9 @@ def main(argv=None) -> int:
         scan = scans["exact"]
         noise = np.random.default_rng(100 + k).normal(0.0, LANDMARK_NOISE_MM, scan.landmarks.shape)
         print(f"scan {k}: {scan.n_vertices} vertices, {len(scan.faces)} triangles", flush=True)
-        for name, use_noisy, kw, data in runs_for(args.ablation, priors):
+        for name, use_noisy, kw, data, use_lm in runs_for(args.ablation, priors):
             scan = scans[data]
-            lm = dict() if kw is None else dict(template_landmarks=head.landmarks,
+            lm = dict() if not use_lm else dict(template_landmarks=head.landmarks,
                                                  scan_landmarks=scan.landmarks + (noise if use_noisy else 0.0))
             t0 = time.perf_counter()
             res = morph_template(template, head.faces, head.topology, scan.vertices, scan.faces, **lm, **(kw or {}))

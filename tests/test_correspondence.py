@@ -399,6 +399,11 @@ def test_shape_prior_from_other_subjects_cuts_the_cranium_sliding(head, template
     assert np.median(e1) < np.median(e0)
     assert np.median(res.residual) < 0.15
     assert res.report["shape_prior"]["coefficients"].shape == (prior_model.n_sym_ + prior_model.n_asym_,)
+    # without landmarks (principal-axes start) the model carries the fit too
+    bare = morph_template(template, head.faces, head.topology, scan.vertices, scan.faces,
+                          shape_prior=ShapePrior.from_model(prior_model))
+    assert bare.report["initialisation"] == "axes"
+    assert np.median(_errors(bare, scan)) < 1.0  # mm; measured 0.54 (template only: 2-6 mm)
 
 
 def test_correspond_with_a_model_file(tmp_path, head, prior_model, capsys):
