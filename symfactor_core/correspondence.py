@@ -602,7 +602,10 @@ class MorphResult:
         ``residuals`` (median match distance after each stiffness step, mm),
         ``rejected`` (rejected matches at the last iteration of each step: boundary, normal),
         ``landmark_error_mm`` (rms distance of the template landmarks to the scan landmarks
-        at the end, or None), ``seconds``, ``stiffness``, ``symmetric``.
+        at the end, or None), ``seconds``, ``stiffness``, ``symmetric``, ``shape_prior``
+        (None without one; else ``coefficients`` (k,) in SD, ``median_match_distance`` per
+        prior iteration, mm, point-to-plane, ``scale``, ``n_modes``, ``noise_mm``,
+        ``iterations``).
     """
 
     vertices: NDArray[np.float64] = field(repr=False)
@@ -908,8 +911,20 @@ class ShapePrior:
         model : PCAModel or SymmetryFactoredModel
         n_sym, n_asym : int, optional
             Keep only the first so many symmetric / asymmetric modes (a PCA model's modes
-            count as symmetric here). All by default.
+            count as symmetric here). All by default; more than the model has means all.
+
+        Raises
+        ------
+        MeshInputError
+            If ``model`` is not a fitted model, a count is not a non-negative whole number,
+            or no mode is left.
         """
+        for what, n in (("n_sym", n_sym), ("n_asym", n_asym)):
+            if n is not None and (isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0):
+                raise MeshInputError(f"{what} must be a non-negative whole number of modes, got {n!r}")
+        if not (hasattr(model, "mean_") and hasattr(model, "components_")):
+            raise MeshInputError("the shape prior needs a fitted PCAModel or SymmetryFactoredModel "
+                                 "(e.g. symfactor_core.modelfile.load_model(path))")
         mean = np.asarray(model.mean_, dtype=np.float64).reshape(-1, 3)
         comps = np.asarray(model.components_, dtype=np.float64)
         if hasattr(model, "n_sym_"):
@@ -921,6 +936,11 @@ class ShapePrior:
         keep_s = ks if n_sym is None else min(int(n_sym), ks)
         keep_a = ka if n_asym is None else min(int(n_asym), ka)
         rows = np.r_[np.arange(keep_s), ks + np.arange(keep_a)].astype(np.int64)
+        if rows.size == 0:
+            raise MeshInputError(
+                f"no modes left for the shape prior (asked for {n_sym} symmetric and {n_asym} "
+                f"asymmetric of the model's {ks} + {ka})"
+            )
         basis = comps[rows] * np.sqrt(np.maximum(var[rows], 0.0))[:, None]
         scale_free = bool((getattr(model, "metadata_", None) or {}).get("scale", False))
         return cls(mean=mean, basis=basis.reshape(len(rows), -1, 3), scale_free=scale_free)
@@ -1213,6 +1233,8 @@ def morph_template(
             int(prior_iterations), normal_threshold, cancel, s,
         )
         prior_report["median_match_distance"] = [d * diag * s for d in prior_report["median_match_distance"]]
+        prior_report.update(n_modes=shape_prior.n_modes, noise_mm=float(prior_noise_mm),
+                            iterations=int(prior_iterations))
 
     e = _edges(tf)
     if topology is not None and topology.n_vertices == nt:

@@ -294,7 +294,10 @@ def test_correspond_batch_skips_a_bad_scan_and_keeps_what_was_written(tmp_path, 
     args = parser.parse_args(argv[:-6] + ["--jobs", "1", "--stiffness", "50", "--landmark-weights", "5"])
     assert args.func(args) == 1
     assert (out / "s0.ply").stat().st_mtime_ns == stamp
-    assert "already done" in capsys.readouterr().out
+    cap = capsys.readouterr()
+    assert "already done (1 with other settings)" in cap.out
+    # the kept output was made with another schedule: the user is told which settings differ
+    assert "made with other settings (stiffness, landmark_weights)" in cap.err
 
 
 def test_a_scan_in_metres_is_refused():
@@ -438,6 +441,21 @@ def test_correspond_with_a_model_file(tmp_path, head, prior_model, capsys):
     args = parser.parse_args(base + ["--model", str(tmp_path / "other.npz"), "--overwrite"])
     with pytest.raises(MeshInputError, match="50 vertices but the template has 11248"):
         args.func(args)
-    with pytest.raises(SystemExit):
-        parser.parse_args(base + ["--model-modes", "3"])
+    for bad in (["--model-modes", "3"], ["--model-modes", "0,0"], ["--model-modes", "-1,3"]):
+        with pytest.raises(SystemExit):
+            parser.parse_args(base + bad)
+    out2 = tmp_path / "never"
+    for bad, msg in ((["--model-modes", "5,5"], "need --model"), (["--prior-noise", "0.5"], "need --model"),
+                     (["--model", str(tmp_path / "model.npz"), "--prior-noise", "nan"], "positive number of mm")):
+        args = parser.parse_args(base[:3] + [str(out2)] + base[4:] + bad)
+        with pytest.raises(MeshInputError, match=msg):
+            args.func(args)
+    assert not out2.exists()  # nothing made for a refused run
+    # the report records the prior's settings
+    assert rep["shape_prior"]["n_modes"] == 15 and rep["shape_prior"]["noise_mm"] == 1.0
+    assert rep["settings"]["model_modes"] == [10, 5]
+    with pytest.raises(MeshInputError, match="no modes left"):
+        ShapePrior.from_model(prior_model, 0, 0)
+    with pytest.raises(MeshInputError, match="non-negative whole number"):
+        ShapePrior.from_model(prior_model, -1)
     capsys.readouterr()

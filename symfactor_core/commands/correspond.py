@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -72,7 +73,7 @@ def add_parser(sub) -> None:
     )
     p.add_argument("--model-modes", type=_ints, default=None, metavar="S,A",
                    help="use only the first S symmetric and A asymmetric modes of --model (default all)")
-    p.add_argument("--prior-noise", type=float, default=1.0, metavar="MM",
+    p.add_argument("--prior-noise", type=float, default=None, metavar="MM",
                    help="SD of a scan's deviation from --model, mm (default 1): smaller trusts the model more")
     p.add_argument("--overwrite", action="store_true", help="refit scans whose outputs exist")
     p.add_argument("-q", "--quiet", action="store_true", help="only the summary line")
@@ -96,6 +97,8 @@ def _ints(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(f"expected two whole numbers S,A, got {text!r}") from None
     if len(vals) != 2 or min(vals) < 0:
         raise argparse.ArgumentTypeError(f"expected two non-negative whole numbers S,A, got {text!r}")
+    if sum(vals) == 0:
+        raise argparse.ArgumentTypeError("0,0 leaves no modes; give at least one symmetric or asymmetric mode")
     return vals
 
 
@@ -165,15 +168,37 @@ def _prior(model: str | None, modes: tuple[int, int] | None, n_vertices: int):
     if model is None:
         return None
     m = load_model(model)
-    prior = ShapePrior.from_model(m, *(modes or (None, None)))
+    try:
+        prior = ShapePrior.from_model(m, *(modes or (None, None)))
+    except MeshInputError as exc:
+        raise MeshInputError(f"--model / --model-modes: {exc}", model) from None
     if prior.n_vertices != n_vertices:
         raise MeshInputError(
             f"the model has {prior.n_vertices} vertices but the template has {n_vertices}; "
             "--model must be built from meshes in the template's correspondence", model,
         )
-    if prior.n_modes == 0:
-        raise MeshInputError("--model-modes leaves no modes of the model", model)
     return prior
+
+
+def _settings(job: dict) -> dict:
+    """What decides a fit's result, as stored in its report (to tell stale outputs)."""
+    return {"template": str(job["template"]), "pairs": job.get("pairs"),
+            "template_landmarks": job.get("template_landmarks"), "landmarks": job.get("landmarks"),
+            "symmetric": bool(job.get("symmetric", True)), **_schedule(job),
+            "model": job.get("model"), "model_modes": job.get("model_modes"),
+            "prior_noise_mm": job.get("prior_noise") if job.get("model") else None}
+
+
+def _stale(report_path: Path, job: dict) -> list[str] | None:
+    """Settings that differ between an existing report and ``job`` (None if unreadable)."""
+    try:
+        old = json.loads(report_path.read_text(encoding="utf-8")).get("settings")
+    except (OSError, ValueError):
+        return None
+    if not isinstance(old, dict):
+        return None
+    new = _jsonable(_settings(job))
+    return [k for k in new if old.get(k) != new[k]]
 
 
 def _atomic_write(path: Path, write) -> None:
@@ -244,7 +269,9 @@ def correspond_one(job: dict) -> dict:
     result = {"scan": str(scan), "ok": False, "skipped": False, "error": None,
               "outputs": {k: str(v) for k, v in outs.items()}}
     if not job.get("overwrite") and all(p.exists() for p in outs.values()):
-        result.update(ok=True, skipped=True)
+        changed = _stale(outs["report"], job)
+        result.update(ok=True, skipped=True,
+                      stale=["(the report cannot be read)"] if changed is None else changed)
         return result
     t0 = time.perf_counter()
     try:
@@ -269,7 +296,7 @@ def correspond_one(job: dict) -> dict:
         res = morph_template(
             tv, tf, topo, mesh.vertices, mesh.faces, template_landmarks=lm_t, scan_landmarks=lm_s,
             symmetric=bool(job.get("symmetric", True)), shape_prior=prior,
-            prior_noise_mm=float(job.get("prior_noise", 1.0)), **_schedule(job),
+            prior_noise_mm=float(job.get("prior_noise") or 1.0), **_schedule(job),
         )
         if not np.all(np.isfinite(res.vertices)):
             from ..errors import FittingError
@@ -286,6 +313,7 @@ def correspond_one(job: dict) -> dict:
         report.update(
             scan=str(scan), landmarks=job.get("landmarks"), unknown_landmarks=list(unknown),
             template=str(job["template"]), scan_vertices=mesh.n_vertices, model=job.get("model"),
+            settings=_settings(job),
             residual_mm={"median": float(np.median(res.residual)),
                          "p95": float(np.percentile(res.residual, 95)),
                          "max": float(np.max(res.residual))},
@@ -306,6 +334,19 @@ def correspond_one(job: dict) -> dict:
 
 
 # ---------------------------------------------------------------------- the batch
+def _one_blas_thread() -> None:
+    """Pool worker start: one BLAS thread each, so that N workers do not fight over N cores
+    (measured: 4 scans with a shape model, --jobs 2 on 2 cores, 14-21 s with the default BLAS
+    threads against 10 s with one; --jobs 1 takes 19 s)."""
+    from threadpoolctl import threadpool_limits
+
+    global _BLAS_LIMIT
+    _BLAS_LIMIT = threadpool_limits(limits=1, user_api="blas")
+
+
+_BLAS_LIMIT = None
+
+
 def _landmark_assignment(scans: list[Path], given: list[str] | None) -> list[str | None]:
     from ..errors import LandmarkError
 
@@ -323,6 +364,11 @@ def _landmark_assignment(scans: list[Path], given: list[str] | None) -> list[str
 
 
 def _report_line(k: int, n: int, res: dict, quiet: bool) -> None:
+    if res["ok"] and res["skipped"] and res.get("stale"):
+        msg = (f"[{k}/{n}] {Path(res['scan']).name}: outputs exist but were made with other settings "
+               f"({', '.join(res['stale'])}); kept them, use --overwrite to refit")
+        print(msg, file=sys.stderr, flush=True)
+        return
     if res["ok"] and res["skipped"]:
         msg = f"[{k}/{n}] {Path(res['scan']).name}: outputs exist, skipped (use --overwrite to refit)"
     elif res["ok"]:
@@ -345,15 +391,18 @@ def run(args: argparse.Namespace) -> int:
     out_dir = Path(args.output)
     if out_dir.exists() and not out_dir.is_dir():
         raise MeshInputError("the output must be a folder", out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     if args.jobs < 1:
         raise MeshInputError(f"--jobs must be at least 1, got {args.jobs}")
-    # fail early (once) on a bad template or schedule, not once per scan
+    # fail early (once) on a bad template, schedule or model, not once per scan, and before
+    # the output folder is made
     tv = _template(args.template, args.pairs, args.template_landmarks)[0]
-    if args.prior_noise <= 0:
-        raise MeshInputError(f"--prior-noise must be positive (mm), got {args.prior_noise:g}")
+    if args.model is None and (args.model_modes is not None or args.prior_noise is not None):
+        raise MeshInputError("--model-modes and --prior-noise need --model MODEL.npz (the shape prior)")
+    if args.prior_noise is not None and not (math.isfinite(args.prior_noise) and args.prior_noise > 0):
+        raise MeshInputError(f"--prior-noise must be a positive number of mm, got {args.prior_noise:g}")
     _prior(args.model, args.model_modes, len(tv))
     _schedule({"stiffness": args.stiffness, "landmark_weights": args.landmark_weights})
+    out_dir.mkdir(parents=True, exist_ok=True)
     jobs = [
         {"scan": str(s), "landmarks": lm, "out_dir": str(out_dir), "template": args.template,
          "pairs": args.pairs, "template_landmarks": args.template_landmarks,
@@ -375,7 +424,8 @@ def run(args: argparse.Namespace) -> int:
         while pending:
             ctx = mp.get_context("spawn")
             retry: list[dict] = []
-            with ProcessPoolExecutor(max_workers=min(args.jobs, len(pending)), mp_context=ctx) as pool:
+            with ProcessPoolExecutor(max_workers=min(args.jobs, len(pending)), mp_context=ctx,
+                                     initializer=_one_blas_thread) as pool:
                 futures = {pool.submit(correspond_one, job): job for job in pending}
                 for fut in as_completed(futures):
                     job = futures[fut]
@@ -397,5 +447,8 @@ def run(args: argparse.Namespace) -> int:
     failed = [r for r in results if not r["ok"]]
     done = sum(1 for r in results if r["ok"] and not r["skipped"])
     skipped = sum(1 for r in results if r["skipped"])
-    print(f"correspond: {done} fitted, {skipped} already done, {len(failed)} failed; outputs in {out_dir}")
+    stale = sum(1 for r in results if r.get("stale"))
+    print(f"correspond: {done} fitted, {skipped} already done"
+          + (f" ({stale} with other settings)" if stale else "")
+          + f", {len(failed)} failed; outputs in {out_dir}")
     return 1 if failed else 0
