@@ -66,6 +66,50 @@ class MorphSettings:
         return out
 
 
+def _multipie_68() -> dict[str, str]:
+    """Plain-language places of the Multi-PIE 68 facial landmarks (``lm00``..``lm67``).
+
+    "Right" and "left" are the subject's own (lm00 is at the subject's right ear).
+    """
+    d: dict[str, str] = {}
+    for i in range(17):
+        where = " (right ear)" if i == 0 else " (chin)" if i == 8 else " (left ear)" if i == 16 else ""
+        d[f"lm{i:02d}"] = f"jaw line {i + 1} of 17{where}"
+    for i in range(5):
+        d[f"lm{17 + i:02d}"] = f"right brow {i + 1} of 5" + (" (outer end)" if i == 0 else " (inner end)" if i == 4 else "")
+        d[f"lm{22 + i:02d}"] = f"left brow {i + 1} of 5" + (" (inner end)" if i == 0 else " (outer end)" if i == 4 else "")
+    for i, t in enumerate(("nose bridge top (between the eyes)", "nose bridge 2", "nose bridge 3", "nose tip")):
+        d[f"lm{27 + i:02d}"] = t
+    for i, t in enumerate(("right nostril edge", "nose base right", "nose base centre (subnasale)",
+                           "nose base left", "left nostril edge")):
+        d[f"lm{31 + i:02d}"] = t
+    lids = ("outer corner", "upper lid outer", "upper lid inner", "inner corner", "lower lid inner",
+            "lower lid outer")
+    for i, t in enumerate(lids):
+        d[f"lm{36 + i:02d}"] = f"right eye {t}"
+    for i, t in enumerate(("inner corner", "upper lid inner", "upper lid outer", "outer corner",
+                           "lower lid outer", "lower lid inner")):
+        d[f"lm{42 + i:02d}"] = f"left eye {t}"
+    outer = {48: "right mouth corner", 51: "upper lip top centre", 54: "left mouth corner",
+             57: "lower lip bottom centre"}
+    for i in range(48, 60):
+        d[f"lm{i:02d}"] = outer.get(i, f"outer lip {i - 47} of 12")
+    inner = {60: "inner lip right corner", 62: "upper lip inner centre", 64: "inner lip left corner",
+             66: "lower lip inner centre"}
+    for i in range(60, 68):
+        d[f"lm{i:02d}"] = inner.get(i, f"inner lip {i - 59} of 8")
+    return d
+
+
+#: Where each of the shipped template's landmarks is, in words (for the landmark list).
+LANDMARK_DESCRIPTIONS: dict[str, str] = _multipie_68()
+
+
+def describe_landmark(name: str) -> str:
+    """A plain-language place for a landmark name ('' for names not in the table)."""
+    return LANDMARK_DESCRIPTIONS.get(str(name), "")
+
+
 #: A short schedule (two stiffness steps, 5 iterations each): about 2 s on a 20k-vertex scan.
 QUICK_MORPH = MorphSettings(stiffness=(50.0, 5.0), landmark_weights=(5.0, 0.0), max_iter=5)
 

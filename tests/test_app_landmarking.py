@@ -283,3 +283,21 @@ def test_morph_with_the_demo_model_as_prior_is_closer_to_the_truth(head, raw):
     # measured: head-and-neck median 4.8 -> 1.4 mm, overall median 1.75 -> 0.6 mm, p95 7.1 -> 2.2 mm
     assert np.median(out[True][head_region]) < 0.6 * np.median(out[False][head_region])
     assert np.median(out[True]) < 0.7 * np.median(out[False])
+
+
+def test_every_template_landmark_has_a_plain_language_place(head):
+    """The 68 Multi-PIE names get words, and the words agree with the template's geometry
+    (+x is the subject's left)."""
+    from app.landmarking import describe_landmark
+
+    names = [str(n) for n in head.landmark_names]
+    assert all(describe_landmark(n) for n in names) and describe_landmark("nasion?") == ""
+    x = head.vertices[head.landmarks][:, 0]
+    for i, n in enumerate(names):
+        words = describe_landmark(n)
+        if "right" in words:
+            assert x[i] < -1.0, (n, words)
+        elif "left" in words:
+            assert x[i] > 1.0, (n, words)
+    assert describe_landmark("lm30") == "nose tip" and abs(x[30]) < 1e-6
+    assert "chin" in describe_landmark("lm08")

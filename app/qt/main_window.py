@@ -79,6 +79,7 @@ class MainWindow(QMainWindow):
         self.renderer = SceneRenderer(self.plotter)
         self._camera_key: tuple | None = None
         self._job: tuple[Worker, Any, str] | None = None
+        self._job_error = False
         self._closing = False
         self.last_error: str | None = None
         self.first_frame_callbacks: list[Callable[[], None]] = []
@@ -388,16 +389,18 @@ class MainWindow(QMainWindow):
             try:
                 w.on_result(result)  # type: ignore[attr-defined]
             except SymfactorError as exc:
+                self._job_error = True
                 self.show_error(str(exc))
-
-    @Slot(str)
-    def _job_failed(self, message: str) -> None:
-        if not self._closing:
-            self.show_error(message)
 
     @Slot()
     def _job_cancelled(self) -> None:
         self.status_label.setText("cancelled; the data already loaded is kept")
+
+    @Slot(str)
+    def _job_failed(self, message: str) -> None:
+        self._job_error = True
+        if not self._closing:
+            self.show_error(message)
 
     @Slot()
     def _job_done(self) -> None:
@@ -405,8 +408,12 @@ class MainWindow(QMainWindow):
         self._job = None
         self.progress.hide()
         self.cancel_button.hide()
-        if self.status_label.text().endswith("…") and not self.status_label.text().startswith("cancelling"):
+        text = self.status_label.text()
+        # the last progress message ("reading x.ply") is replaced unless the job was cancelled
+        # or failed (then the status line says so)
+        if not self._job_error and not text.startswith(("cancelling", "cancelled")):
             self.status_label.setText(f"{name}: done")
+        self._job_error = False
         if not self._closing:
             QTimer.singleShot(0, self.redraw)  # a pending compare view may now start its own job
 

@@ -598,12 +598,16 @@ class CorrespondencePanel(_Bound):
         self._sync_names()
 
     def item_text(self, name: str) -> str:
+        from ..landmarking import describe_landmark
+
         p = self.cs.point(name)
         known = name in self.cs.names
+        what = describe_landmark(name) if known else ""
+        label = f"{name}  {what}" if what else name
         if p is None:
-            return f"{name}   —"
+            return f"{label}   —"
         tag = "" if known else "  (not a template landmark)"
-        return f"{name}   ({p[0]:+.1f}, {p[1]:+.1f}, {p[2]:+.1f}) mm{tag}"
+        return f"{label}   ({p[0]:+.1f}, {p[1]:+.1f}, {p[2]:+.1f}) mm{tag}"
 
     def _sync_names(self, *_: object) -> None:
         names = self._all_names()
@@ -631,6 +635,12 @@ class CorrespondencePanel(_Bound):
         m = self.cs.prior_model
         usable = m is not None and self.cs.prior_usable
         self.use_prior.setEnabled(usable)
+        # ticked only when it will be used; the user's choice stays in the settings
+        set_blocked(self.use_prior, self.use_prior.setChecked, usable and self.cs.settings.use_prior)
+        self.use_prior.setText(
+            "Start from the loaded shape model (stops sliding on the cranium)" if usable else
+            "No shape model loaded: the template alone is morphed" if m is None else
+            "The loaded model is not in the template's correspondence: the template alone is morphed")
         if m is None:
             tip = "Load a model (or the demo) built from heads in the template's correspondence."
         elif not usable:
@@ -655,4 +665,4 @@ class CorrespondencePanel(_Bound):
             f"{sum(rep.get('iterations', []))} iterations, {rep.get('seconds', float('nan')):.1f} s): "
             f"residual median {np.median(res):.2f} mm, 95% {np.percentile(res, 95):.2f} mm, max {res.max():.1f} mm"
             + (f"; landmark rms {lm:.2f} mm" if lm is not None else "")
-            + ("; started from the shape model" if rep.get("shape_prior") else ""))
+            + ("; started from the shape model" if rep.get("shape_prior") else "; template only (no shape model)"))
