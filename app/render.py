@@ -91,9 +91,20 @@ class SceneRenderer:
         self._n_viewports = n
 
     def set_camera(self, camera: Camera) -> None:
+        """Put the shared camera where ``camera`` says; farther back if a narrow viewport would
+        crop ``camera.half_width`` (the view angle is vertical, so the width that fits shrinks
+        with the viewport's aspect ratio)."""
         r0 = self.plotter.renderers[0]
         cam = r0.GetActiveCamera()
-        cam.SetPosition(*camera.position)
+        pos = np.asarray(camera.position, dtype=float)
+        focal = np.asarray(camera.focal_point, dtype=float)
+        w, h = r0.GetSize()
+        if camera.half_width is not None and w > 0 and h > 0:
+            d0 = float(np.linalg.norm(pos - focal))
+            need = camera.half_width / ((w / h) * np.tan(np.radians(VIEW_ANGLE / 2.0)))
+            if d0 > 0 and need > d0:
+                pos = focal + (pos - focal) * (need / d0)
+        cam.SetPosition(*pos)
         cam.SetFocalPoint(*camera.focal_point)
         cam.SetViewUp(*camera.up)
         cam.SetViewAngle(VIEW_ANGLE)

@@ -96,11 +96,18 @@ class PointsItem:
 
 @dataclass(frozen=True)
 class Camera:
-    """A fixed perspective camera (mm), 30 degree view angle."""
+    """A fixed perspective camera (mm), 30 degree view angle.
+
+    ``half_width`` (mm, optional): half the width that must fit across a viewport at the focal
+    point; the renderer moves the camera back when a narrow viewport would crop it (the
+    cameras here ask for the object's width plus 10 %, so that in the viewer's narrow side by
+    side panels ears and shoulders stay in view; wider viewports keep the height-fitted view).
+    """
 
     position: tuple[float, float, float]
     focal_point: tuple[float, float, float]
     up: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    half_width: float | None = None
 
 
 @dataclass(eq=False)
@@ -194,7 +201,8 @@ def front_camera(points: NDArray, distance_factor: float = 1.5, drop: float = 0.
     d = distance_factor * radius / np.tan(np.radians(15.0))
     d = max(d, 1.0)
     return Camera(position=(float(c[0]), float(c[1]), float(c[2] + d)),
-                  focal_point=(float(c[0]), float(c[1]), float(c[2])))
+                  focal_point=(float(c[0]), float(c[1]), float(c[2])),
+                  half_width=0.55 * float(hi[0] - lo[0]))
 
 
 def vertex_normals(points: NDArray, faces: NDArray[np.int64]) -> NDArray[np.float32]:
@@ -352,7 +360,8 @@ def _oriented_camera(points: NDArray, rotation: NDArray, distance_factor: float 
     c = r @ c_local
     pos = c + d * (r @ np.array([0.0, 0.0, 1.0]))
     up = r @ np.array([0.0, 1.0, 0.0])
-    return Camera(tuple(float(x) for x in pos), tuple(float(x) for x in c), tuple(float(x) for x in up))
+    return Camera(tuple(float(x) for x in pos), tuple(float(x) for x in c), tuple(float(x) for x in up),
+                  half_width=0.55 * float(hi[0] - lo[0]))
 
 
 def correspondence_scene(cs, color_range: tuple[float, float] | None = None,
