@@ -159,7 +159,18 @@ def make_raw_scan(
             inc[sf[order, k]] = order
         bary = rng.dirichlet(np.ones(3), size=len(sv))
         target = np.einsum("vk,vkd->vd", bary, sv[sf[inc]])
-        sv = sv + float(jitter) * (target - sv)
+        moved = sv + float(jitter) * (target - sv)
+        # a vertex moved across the far edge of a neighbouring triangle folds it over (8 % of
+        # the triangles at jitter 0.8); such vertices stay where they were, until none is folded
+        n0 = np.cross(sv[sf[:, 1]] - sv[sf[:, 0]], sv[sf[:, 2]] - sv[sf[:, 0]])
+        for _ in range(20):
+            n1 = np.cross(moved[sf[:, 1]] - moved[sf[:, 0]], moved[sf[:, 2]] - moved[sf[:, 0]])
+            folded = np.sum(n0 * n1, axis=1) <= 0.0
+            if not folded.any():
+                break
+            back = np.unique(sf[folded].ravel())
+            moved[back] = sv[back]
+        sv = moved
 
     # holes
     centres = np.zeros((0, 3))

@@ -72,6 +72,16 @@ def test_raw_scan_is_another_topology_on_the_subject_surface(head, subject):
 
     nearest, _ = cKDTree(s.vertices).query(s.true_vertices)
     assert np.median(nearest) > 0.2
+    # the jitter folds no triangle over: each keeps the orientation of the subject's surface
+    # (measured before the fix: 8 % of the triangles folded)
+    v, f = s.vertices, s.faces
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    tv, tf = s.true_vertices, head.faces
+    tn = np.cross(tv[tf[:, 1]] - tv[tf[:, 0]], tv[tf[:, 2]] - tv[tf[:, 0]])
+    from scipy.spatial import cKDTree as _Tree
+
+    _, near = _Tree(tv[tf].mean(axis=1)).query(v[f].mean(axis=1))
+    assert np.mean(np.sum(fn * tn[near], axis=1) < 0) < 0.002
     # the holes add boundary: more boundary vertices than the subject's openings alone
     sub_b = mesh_boundary_vertices(head.faces, head.n_vertices).sum()
     assert mesh_boundary_vertices(s.faces, s.n_vertices).sum() > 2 * sub_b
