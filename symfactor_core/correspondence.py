@@ -59,10 +59,10 @@ holds a vertex where it is along the surface, so a point-to-point fit keeps the 
 sliding: with a 200-subject model it left the cranium at 3.4-4 mm median). A model in mm is
 held at the scan's own scale, so that its size modes, not the landmark similarity, take up a
 head's size. The NICP then starts from, and regularises towards, that fit. On the same four
-scans with a model of 200 other generated subjects: median 0.13 mm, p95 0.44 mm (0.43 / 1.29
-mm with 1.5 mm landmark noise); with heads carrying a smooth residual the model cannot express
-(300 Laplacian eigenfields continuing the identity spectrum) 0.32 / 1.46 mm; with a model of
-only 30 subjects 0.64 / 3.13 mm; 4.1 s a scan (BENCHMARKS.md).
+scans with a model of 200 other generated subjects: median 0.12 mm, p95 0.39 mm (0.42 / 1.32
+mm with 1.5 mm landmark noise, 0.15 / 0.45 mm without landmarks); with heads carrying a smooth
+residual the model cannot express (300 Laplacian eigenfields continuing the identity spectrum)
+0.33 / 1.40 mm; with a model of only 30 subjects 0.64 / 3.08 mm; 4.5 s a scan (BENCHMARKS.md).
 
 Never imports Qt, VTK or pyvista.
 """
