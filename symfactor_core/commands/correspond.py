@@ -189,14 +189,14 @@ def _settings(job: dict) -> dict:
             "prior_noise_mm": job.get("prior_noise") if job.get("model") else None}
 
 
-def _stale(report_path: Path, job: dict) -> list[str] | None:
-    """Settings that differ between an existing report and ``job`` (None if unreadable)."""
+def _stale(report_path: Path, job: dict) -> list[str]:
+    """Settings that differ between an existing report and ``job`` (empty: the same)."""
     try:
         old = json.loads(report_path.read_text(encoding="utf-8")).get("settings")
-    except (OSError, ValueError):
-        return None
+    except (OSError, ValueError, AttributeError):
+        return ["the report cannot be read"]
     if not isinstance(old, dict):
-        return None
+        return ["the report does not record them"]
     new = _jsonable(_settings(job))
     return [k for k in new if old.get(k) != new[k]]
 
@@ -269,9 +269,7 @@ def correspond_one(job: dict) -> dict:
     result = {"scan": str(scan), "ok": False, "skipped": False, "error": None,
               "outputs": {k: str(v) for k, v in outs.items()}}
     if not job.get("overwrite") and all(p.exists() for p in outs.values()):
-        changed = _stale(outs["report"], job)
-        result.update(ok=True, skipped=True,
-                      stale=["(the report cannot be read)"] if changed is None else changed)
+        result.update(ok=True, skipped=True, stale=_stale(outs["report"], job))
         return result
     t0 = time.perf_counter()
     try:
