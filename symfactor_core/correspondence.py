@@ -97,6 +97,7 @@ __all__ = [
     "MAX_SCALE_RATIO",
     "DEFAULT_ASYM_STIFFNESS",
     "ShapePrior",
+    "DEFAULT_PRIOR_NOISE_MM",
 ]
 
 #: Stiffness schedule of the optimal-step NICP (menpo3d / LSFM defaults). Measured and not
@@ -130,6 +131,11 @@ DEFAULT_BENDING_WEIGHT = 5.0
 #: holes on one side partners stay as mirror-consistent (drift p95 0.25 mm with both; plain
 #: NICP 0.76 mm; the ridge ``asym_ridge`` does most of that work, 1 drifts 0.33 mm).
 DEFAULT_ASYM_STIFFNESS = 3.0
+#: SD of a scan's deviation from a shape prior, mm (:func:`morph_template`'s ``prior_noise_mm``):
+#: on two benchmark scans with the 200-subject model, 0.5 fitted closer (p95 0.24 / 0.28 mm
+#: against 0.43 / 0.43 mm with 1) and 2 looser (0.93 / 0.83 mm). Those heads lie in the
+#: model's span; 1 leaves room for what a model of real heads lacks.
+DEFAULT_PRIOR_NOISE_MM = 1.0
 
 ProgressFn = Callable[[float, str], None]
 CancelFn = Callable[[], bool]
@@ -1053,7 +1059,7 @@ def morph_template(
     bending_weight: float = DEFAULT_BENDING_WEIGHT,
     shape_prior: ShapePrior | None = None,
     prior_iterations: int = 20,
-    prior_noise_mm: float = 1.0,
+    prior_noise_mm: float = DEFAULT_PRIOR_NOISE_MM,
 ) -> MorphResult:
     """Morph a template with symmetric topology onto a raw scan (optimal-step NICP).
 
@@ -1158,6 +1164,21 @@ def morph_template(
                 "(or align it to its symmetry plane and symmetrise it), or pass symmetric=False"
             )
 
+    if shape_prior is not None:
+        if not isinstance(shape_prior, ShapePrior):
+            raise MeshInputError(
+                "shape_prior must be a ShapePrior (e.g. ShapePrior.from_model(load_model(path)))"
+            )
+        if not (np.isfinite(prior_noise_mm) and prior_noise_mm > 0):
+            raise MeshInputError(f"prior_noise_mm must be a positive number of mm, got {prior_noise_mm!r}")
+        if int(prior_iterations) < 1:
+            raise MeshInputError(f"prior_iterations must be at least 1, got {prior_iterations!r}")
+        if shape_prior.n_vertices != nt:
+            raise MeshInputError(
+                f"the shape prior has {shape_prior.n_vertices} vertices but the template has {nt}; "
+                "the model must be in the template's correspondence"
+            )
+
     lm_t = lm_s = None
     if template_landmarks is not None or scan_landmarks is not None:
         if template_landmarks is None or scan_landmarks is None:
@@ -1214,19 +1235,6 @@ def morph_template(
     prior_report = None
     base = tvn
     if shape_prior is not None:
-        if not isinstance(shape_prior, ShapePrior):
-            raise MeshInputError(
-                "shape_prior must be a ShapePrior (e.g. ShapePrior.from_model(load_model(path)))"
-            )
-        if not (np.isfinite(prior_noise_mm) and prior_noise_mm > 0):
-            raise MeshInputError(f"prior_noise_mm must be a positive number of mm, got {prior_noise_mm!r}")
-        if int(prior_iterations) < 1:
-            raise MeshInputError(f"prior_iterations must be at least 1, got {prior_iterations!r}")
-        if shape_prior.n_vertices != nt:
-            raise MeshInputError(
-                f"the shape prior has {shape_prior.n_vertices} vertices but the template has {nt}; "
-                "the model must be in the template's correspondence"
-            )
         _emit(progress, 0.02, "fitting the shape model")
         base, prior_report = _fit_prior(
             shape_prior, tvn, tf, scan_t, lm_t, lm_target, prior_noise_mm * q / s,

@@ -186,7 +186,14 @@ def _settings(job: dict) -> dict:
             "template_landmarks": job.get("template_landmarks"), "landmarks": job.get("landmarks"),
             "symmetric": bool(job.get("symmetric", True)), **_schedule(job),
             "model": job.get("model"), "model_modes": job.get("model_modes"),
-            "prior_noise_mm": job.get("prior_noise") if job.get("model") else None}
+            "prior_noise_mm": _prior_noise(job) if job.get("model") else None}
+
+
+def _prior_noise(job: dict) -> float:
+    from ..correspondence import DEFAULT_PRIOR_NOISE_MM
+
+    noise = job.get("prior_noise")
+    return DEFAULT_PRIOR_NOISE_MM if noise is None else float(noise)
 
 
 def _stale(report_path: Path, job: dict) -> list[str]:
@@ -294,7 +301,7 @@ def correspond_one(job: dict) -> dict:
         res = morph_template(
             tv, tf, topo, mesh.vertices, mesh.faces, template_landmarks=lm_t, scan_landmarks=lm_s,
             symmetric=bool(job.get("symmetric", True)), shape_prior=prior,
-            prior_noise_mm=float(job.get("prior_noise") or 1.0), **_schedule(job),
+            prior_noise_mm=_prior_noise(job), **_schedule(job),
         )
         if not np.all(np.isfinite(res.vertices)):
             from ..errors import FittingError
@@ -338,11 +345,7 @@ def _one_blas_thread() -> None:
     threads against 10 s with one; --jobs 1 takes 19 s)."""
     from threadpoolctl import threadpool_limits
 
-    global _BLAS_LIMIT
-    _BLAS_LIMIT = threadpool_limits(limits=1, user_api="blas")
-
-
-_BLAS_LIMIT = None
+    threadpool_limits(limits=1, user_api="blas")  # applies now, for the worker's life
 
 
 def _landmark_assignment(scans: list[Path], given: list[str] | None) -> list[str | None]:
