@@ -547,8 +547,8 @@ class CorrespondencePanel(_Bound):
         self.delete_mode.toggled.connect(lambda v: v and setattr(self.cs, "mode", "delete"))
         self.delete_button.clicked.connect(self._delete_selected)
         self.clear_button.clicked.connect(self.cs.clear_landmarks)
-        self.symmetric.toggled.connect(self._symmetric_toggled)
-        self.use_prior.toggled.connect(self._use_prior_toggled)
+        self.symmetric.toggled.connect(lambda v: self._set_setting(symmetric=bool(v)))
+        self.use_prior.toggled.connect(lambda v: self._set_setting(use_prior=bool(v)))
         ev = self.cs.events
         self._on(ev.scan, self._sync_scan)
         self._on(ev.landmarks, self._sync_names)
@@ -576,15 +576,10 @@ class CorrespondencePanel(_Bound):
         if n is not None and self.cs.point(n) is not None:
             self.cs.delete(n)
 
-    def _symmetric_toggled(self, value: bool) -> None:
+    def _set_setting(self, **change: bool) -> None:
         from dataclasses import replace
 
-        self.cs.settings = replace(self.cs.settings, symmetric=bool(value))
-
-    def _use_prior_toggled(self, value: bool) -> None:
-        from dataclasses import replace
-
-        self.cs.settings = replace(self.cs.settings, use_prior=bool(value))
+        self.cs.settings = replace(self.cs.settings, **change)
 
     # ---- state -> widget
     def _sync_scan(self, *_: object) -> None:
@@ -633,7 +628,7 @@ class CorrespondencePanel(_Bound):
 
     def _sync_prior(self, *_: object) -> None:
         m = self.cs.prior_model
-        usable = m is not None and self.cs.prior_usable
+        usable = self.cs.prior_usable
         self.use_prior.setEnabled(usable)
         # ticked only when it will be used; the user's choice stays in the settings
         set_blocked(self.use_prior, self.use_prior.setChecked, usable and self.cs.settings.use_prior)
