@@ -2,10 +2,20 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, settings
+
+# Property-based (fuzz) tests: a short default run in the suite, a long one on request with
+# `python3 -m pytest -m fuzz --hypothesis-profile=long` (docs/reliability.md). Tests do not set
+# max_examples themselves, so the profile decides.
+_FUZZ_CHECKS = [HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.function_scoped_fixture]
+settings.register_profile("default", max_examples=40, deadline=None, suppress_health_check=_FUZZ_CHECKS)
+settings.register_profile("long", max_examples=2500, deadline=None, suppress_health_check=_FUZZ_CHECKS)
+settings.load_profile(os.environ.get("SYMFACTOR_HYPOTHESIS_PROFILE", "default"))
 
 from symfactor_core.topology import SymmetricTopology
 
