@@ -11,10 +11,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..datasets import DATASETS, load_dataset
-from ..errors import MeshInputError
+from ..errors import MeshInputError, SymfactorError
 from ..topology import SymmetricTopology
 
-__all__ = ["StageBars", "read_inputs", "Template", "resolve_template", "load_scans", "add_template_arguments"]
+__all__ = ["StageBars", "read_inputs", "expand_inputs", "Template", "resolve_template", "load_scans",
+           "add_template_arguments", "add_skip_bad_argument", "report_skipped", "bad_inputs_error"]
 
 
 class StageBars:
@@ -47,27 +48,95 @@ class StageBars:
             bar.close()
 
 
-def read_inputs(paths: Sequence[str], progress=None) -> list:
+def expand_inputs(paths: Sequence[str | Path]) -> list[Path]:
+    """The mesh files named by ``paths``: files as given, folders expanded.
+
+    A folder gives every file in it with a mesh extension (not recursive, hidden files
+    skipped, sorted by name), as :func:`symfactor_core.io.read_meshes` does.
+
+    Raises
+    ------
+    MeshInputError
+        A folder holds no mesh files, or nothing at all was given.
+    """
+    from ..io import MESH_EXTENSIONS
+
+    files: list[Path] = []
+    for p in map(Path, paths):
+        if not p.is_dir():
+            files.append(p)
+            continue
+        found = sorted((q for q in p.iterdir() if q.is_file() and q.suffix.lower() in MESH_EXTENSIONS
+                        and not q.name.startswith(".")), key=lambda q: q.name)
+        if not found:
+            raise MeshInputError(
+                "the folder contains no mesh files (" + ", ".join(MESH_EXTENSIONS) + ")", p)
+        files.extend(found)
+    if not files:
+        raise MeshInputError("no mesh files were given")
+    return files
+
+
+def bad_inputs_error(bad: Sequence[str], total: int, skip_flag: bool = True) -> MeshInputError:
+    """One error naming every unusable input (at most ten spelled out)."""
+    shown = "; ".join(bad[:10]) + (f"; and {len(bad) - 10} more" if len(bad) > 10 else "")
+    advice = "fix or remove them" + (", or pass --skip-bad to go on without them" if skip_flag else "")
+    return MeshInputError(f"{len(bad)} of {total} inputs cannot be used: {shown}; {advice}")
+
+
+def read_inputs(paths: Sequence[str], progress=None, skip_bad: bool = False,
+                bad: list[str] | None = None) -> list:
     """Read mesh files and folders of mesh files, in the order given (folders sorted by name).
+
+    Every file is read before anything is reported, so that all bad files are named at once.
+
+    Parameters
+    ----------
+    paths : sequence of str
+    progress : callable, optional
+        ``progress("read", done, total)``.
+    skip_bad : bool
+        Leave unreadable files out (their messages are appended to ``bad``) instead of failing.
+    bad : list of str, optional
+        Receives one message per file left out.
 
     Returns
     -------
     list of io.Mesh
-    """
-    from ..io import read_mesh, read_meshes
 
-    meshes = []
-    for p in paths:
-        path = Path(p)
-        if path.is_dir():
-            meshes.extend(read_meshes(path))
-        else:
+    Raises
+    ------
+    MeshInputError
+        Naming every unreadable file (without ``skip_bad``), or when no file can be read.
+    """
+    from ..io import read_mesh
+
+    files = expand_inputs(paths)
+    meshes, errors = [], []
+    for k, path in enumerate(files):
+        try:
             meshes.append(read_mesh(path))
+        except SymfactorError as exc:
+            if len(files) == 1:
+                raise  # one input: its own message says it all
+            errors.append(str(exc))
         if progress is not None:
-            progress("read", len(meshes), len(meshes))
-    if not meshes:
-        raise MeshInputError("no mesh files were given")
+            progress("read", k + 1, len(files))
+    _settle_bad(errors, len(files), skip_bad, bad, bool(meshes))
     return meshes
+
+
+def _settle_bad(errors: list[str], total: int, skip_bad: bool, bad: list[str] | None,
+                any_good: bool) -> None:
+    """Raise for bad inputs, or record them when they are to be skipped."""
+    if not errors:
+        return
+    if total == 1:
+        raise MeshInputError(errors[0])
+    if not skip_bad or not any_good:
+        raise bad_inputs_error(errors, total, skip_flag=not skip_bad)
+    if bad is not None:
+        bad.extend(errors)
 
 
 @dataclass(frozen=True, eq=False)
@@ -179,16 +248,62 @@ def add_template_arguments(parser) -> None:
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
 
 
-def load_scans(paths: Sequence[str], template: str | None, pairs: str | None) -> tuple[list, Template]:
+def load_scans(paths: Sequence[str], template: str | None, pairs: str | None,
+               skip_bad: bool = False, bad: list[str] | None = None) -> tuple[list, Template]:
     """Read the input meshes and the template, and check every mesh against the template.
 
     Each mesh must have the template's vertex count and, where it has faces, the template's
-    triangles; STL meshes are put back into the template's vertex order.
+    triangles; STL meshes are put back into the template's vertex order. Every input is
+    checked before anything is reported, so all bad ones are named in one message.
+
+    Parameters
+    ----------
+    paths : sequence of str
+        Mesh files and folders of mesh files.
+    template, pairs : str or None
+        See :func:`resolve_template`.
+    skip_bad : bool
+        Leave out the inputs that cannot be read or do not fit the template (their messages
+        are appended to ``bad``) instead of failing.
+    bad : list of str, optional
+        Receives one message per input left out.
+
+    Returns
+    -------
+    (list of io.Mesh, Template)
     """
+    from collections import Counter
+
     from ..io import check_mesh_against_template
 
-    meshes = read_inputs(paths)
-    tmpl = resolve_template(meshes[0].vertices.shape[0], template, pairs, meshes[0])
+    errors: list[str] = []
+    total = len(expand_inputs(paths))
+    meshes = read_inputs(paths, skip_bad=True, bad=errors)
+    counted = [m for m in meshes if m.path is None or m.path.suffix.lower() != ".stl"] or meshes
+    n_common = Counter(m.vertices.shape[0] for m in counted).most_common(1)[0][0]
+    first = next(m for m in counted if m.vertices.shape[0] == n_common)
+    tmpl = resolve_template(n_common, template, pairs, first)
     n = tmpl.topology.n_vertices
-    meshes = [check_mesh_against_template(m, n, tmpl.faces) for m in meshes]
-    return meshes, tmpl
+    checked = []
+    for m in meshes:
+        try:
+            checked.append(check_mesh_against_template(m, n, tmpl.faces))
+        except SymfactorError as exc:
+            errors.append(str(exc))
+    _settle_bad(errors, total, skip_bad, bad, bool(checked))
+    return checked, tmpl
+
+
+def add_skip_bad_argument(parser) -> None:
+    """``--skip-bad``: go on without the inputs that cannot be used (they are listed)."""
+    parser.add_argument(
+        "--skip-bad", action="store_true",
+        help="go on without inputs that cannot be read or do not fit the template (they are "
+        "listed, and the exit status is 1); default: name them all and stop before any work",
+    )
+
+
+def report_skipped(bad: Sequence[str]) -> None:
+    """Print one ``skipped: <file>: <reason>`` line per input left out, on stderr."""
+    for msg in bad:
+        print(f"skipped: {msg}", file=sys.stderr)

@@ -6,7 +6,11 @@ import argparse
 import sys
 from pathlib import Path
 
-from ._common import StageBars, add_template_arguments, load_scans
+from ._common import StageBars, add_skip_bad_argument, add_template_arguments, expand_inputs, load_scans, report_skipped
+from ._outputs import prepare_outputs, run_marker
+
+#: The baseline models ``--baselines`` writes beside the output.
+BASELINES = ("gpa_pca", "sgpa_pca")
 
 
 def add_parser(sub) -> None:
@@ -29,20 +33,46 @@ def add_parser(sub) -> None:
     p.add_argument("--baselines", action="store_true",
                    help="also write the GPA+PCA and SGPA+PCA baseline models beside the output")
     p.add_argument("-o", "--output", required=True, metavar="MODEL.npz", help="model file to write")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace existing output files (never the inputs); without it a re-run after a "
+                   "killed run still completes that run's own files")
+    add_skip_bad_argument(p)
     p.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
+def output_paths(out: Path, baselines: bool) -> list[Path]:
+    """The files a build writes: the baselines (when asked), then the model itself (last)."""
+    names = BASELINES if baselines else ()
+    return [out.with_name(f"{out.stem}.{n}{out.suffix or '.npz'}") for n in names] + [out]
+
+
+def input_files(args: argparse.Namespace) -> list[Path]:
+    """Every file a build reads (the meshes, a template file, a pairs file)."""
+    extra = [Path(x) for x in (args.template, args.pairs) if x is not None and Path(x).is_file()]
+    return expand_inputs(args.scans) + extra
+
+
+def _check_output_folder(out: Path) -> None:
     from ..errors import MeshInputError
+
+    if out.is_dir():
+        raise MeshInputError("is a folder; give a model file name, e.g. model.npz", out)
+    if not out.parent.is_dir():
+        raise MeshInputError(f"cannot be written: the folder {out.parent} does not exist", out)
+
+
+def run(args: argparse.Namespace) -> int:
     from ..modelfile import save_model
     from ..pipeline import build_model
 
     out = Path(args.output)
-    if out.exists() and not args.overwrite:
-        raise MeshInputError("the output file exists; pass --overwrite to replace it", out)
+    _check_output_folder(out)
+    outputs = output_paths(out, args.baselines)
+    marker = (out.parent, out.name)
+    prepare_outputs(outputs, input_files(args), args.overwrite, marker=marker)
     bars = StageBars(args.quiet)
-    meshes, template = load_scans(args.scans, args.template, args.pairs)
+    bad: list[str] = []
+    meshes, template = load_scans(args.scans, args.template, args.pairs, skip_bad=args.skip_bad, bad=bad)
     result = build_model(
         meshes, template.topology, faces=template.faces, progress=bars,
         template=template.vertices if args.laplacian == "template" else None,
@@ -51,13 +81,11 @@ def run(args: argparse.Namespace) -> int:
     )
     bars.close()
     meta = {"template": template.name, "subjects": result.names, **result.config.as_dict()}
-    save_model(out, result.model, overwrite=args.overwrite, metadata=meta)
-    written = [out]
-    if args.baselines:
-        for name in ("gpa_pca", "sgpa_pca"):
-            path = out.with_name(f"{out.stem}.{name}{out.suffix or '.npz'}")
-            save_model(path, getattr(result, name), overwrite=args.overwrite, metadata={**meta, "baseline": name})
-            written.append(path)
+    with run_marker(*marker, outputs):  # a killed run's own files may be replaced by a re-run
+        for name, path in zip(BASELINES, outputs[:-1]):
+            save_model(path, getattr(result, name), overwrite=True, metadata={**meta, "baseline": name})
+        save_model(out, result.model, overwrite=True, metadata=meta)
+    written = outputs
     m = result.model
     print(
         f"built a symmetry-factored model from {result.n_subjects} meshes "
@@ -71,4 +99,5 @@ def run(args: argparse.Namespace) -> int:
                   f"give; kept all {got}", file=sys.stderr)
     for path in written:
         print(f"wrote {path}")
-    return 0
+    report_skipped(bad)
+    return 1 if bad else 0

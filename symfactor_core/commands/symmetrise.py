@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import add_template_arguments, load_scans
+from ._common import add_skip_bad_argument, add_template_arguments, expand_inputs, load_scans, report_skipped
+from ._outputs import prepare_outputs, run_marker, unique_inputs, unique_names
 
 
 def add_parser(sub) -> None:
@@ -23,52 +24,74 @@ def add_parser(sub) -> None:
     p.add_argument("inputs", nargs="+", metavar="IN", help="mesh files or folders")
     add_template_arguments(p)
     p.add_argument("-o", "--output", required=True, metavar="OUT", help="output file or folder")
-    p.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace existing output files (never the inputs); without it a re-run after a "
+                   "killed run still completes that run's own files")
+    add_skip_bad_argument(p)
     p.set_defaults(func=run)
+
+
+def _targets(out: Path, meshes: list, n_inputs: int) -> list[Path]:
+    """The output file of each mesh: ``out`` itself for one input, else ``out/<name>_sym<ext>``."""
+    from ..errors import MeshInputError
+    from ..io import MESH_EXTENSIONS
+
+    if n_inputs == 1 and len(meshes) == 1 and not out.is_dir():
+        if not out.parent.is_dir():
+            raise MeshInputError(f"cannot be written: the folder {out.parent} does not exist", out)
+        return [out]
+    if out.exists() and not out.is_dir():
+        raise MeshInputError(f"is a file, but {n_inputs} inputs need an output folder", out)
+    if out.suffix.lower() in MESH_EXTENSIONS:
+        raise MeshInputError(f"looks like a mesh file name, but {n_inputs} inputs need an output folder", out)
+    names = unique_names([m.path for m in meshes], keep_suffix=True)
+    return [out / f"{name}_sym{m.path.suffix or '.ply'}" for name, m in zip(names, meshes)]
+
+
+def _marker(out: Path, targets: list[Path]) -> tuple[Path, str]:
+    """Where the run record of this run goes: beside a single output, or in the output folder."""
+    return (out.parent, out.name) if targets == [out] else (out, "symmetrise")
 
 
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from ..alignment import align_to_symmetry_plane
-    from ..errors import MeshInputError
-    from ..io import MESH_EXTENSIONS, write_mesh
     from ..symmetrise import Symmetriser
 
-    meshes, template = load_scans(args.inputs, args.template, args.pairs)
+    files = unique_inputs(expand_inputs(args.inputs))
+    extra = [Path(x) for x in (args.template, args.pairs) if x is not None and Path(x).is_file()]
+    bad: list[str] = []
+    meshes, template = load_scans([str(f) for f in files], args.template, args.pairs,
+                                  skip_bad=args.skip_bad, bad=bad)
     out = Path(args.output)
-    if len(meshes) == 1 and not out.is_dir():
-        targets = [out]
-    else:
-        if out.exists() and not out.is_dir():
-            raise MeshInputError(f"is a file, but {len(meshes)} inputs need an output folder", out)
-        if out.suffix.lower() in MESH_EXTENSIONS:
-            raise MeshInputError(
-                f"looks like a mesh file name, but {len(meshes)} inputs need an output folder", out
-            )
+    targets = _targets(out, meshes, len(files))
+    marker = _marker(out, targets)
+    prepare_outputs(targets, files + extra, args.overwrite, marker=marker)
+    if targets != [out]:
         out.mkdir(parents=True, exist_ok=True)
-        suffix = lambda m: m.path.suffix if m.path is not None and m.path.suffix else ".ply"
-        targets = [out / f"{(m.path.stem if m.path else f'mesh_{k:04d}')}_sym{suffix(m)}"
-                   for k, m in enumerate(meshes)]
-    inputs = {m.path.resolve() for m in meshes if m.path is not None}
-    for t in targets:
-        if t.resolve() in inputs:
-            raise MeshInputError("refusing to overwrite an input file; choose another output", t)
-        if t.exists() and not args.overwrite:
-            raise MeshInputError("the output file exists; pass --overwrite to replace it", t)
     kw = {} if args.weight is None else {"weight": args.weight}
     symmetriser = Symmetriser(template.topology, method=args.symmetrisation, faces=template.faces, **kw)
-    for mesh, target in tqdm(list(zip(meshes, targets)), desc="symmetrise", unit="mesh",
-                             disable=args.quiet or len(meshes) == 1):
-        aligned, plane, _ = align_to_symmetry_plane(mesh.vertices, template.topology)
-        sym = symmetriser.symmetrise(aligned)
-        faces = mesh.faces if mesh.faces is not None and len(mesh.faces) else template.faces
-        write_mesh(target, sym, faces, overwrite=args.overwrite)
-        d = np.linalg.norm(sym - aligned, axis=1)
-        name = mesh.path.name if mesh.path is not None else "mesh"
-        print(
-            f"{name}: plane normal ({plane.normal[0]:+.4f}, {plane.normal[1]:+.4f}, "
-            f"{plane.normal[2]:+.4f}), offset {plane.offset:+.2f} mm; change mean {d.mean():.3f} mm, "
-            f"max {d.max():.3f} mm -> {target}"
-        )
-    return 0
+    with run_marker(*marker, targets):  # a killed run's own files may be replaced by a re-run
+        for mesh, target in tqdm(list(zip(meshes, targets)), desc="symmetrise", unit="mesh",
+                                 disable=args.quiet or len(meshes) == 1):
+            _symmetrise_one(mesh, target, template, symmetriser)
+    report_skipped(bad)
+    return 1 if bad else 0
+
+
+def _symmetrise_one(mesh, target: Path, template, symmetriser) -> None:
+    """Align, symmetrise and write one mesh; print what was done."""
+    from ..alignment import align_to_symmetry_plane
+    from ..io import write_mesh
+
+    aligned, plane, _ = align_to_symmetry_plane(mesh.vertices, template.topology)
+    sym = symmetriser.symmetrise(aligned)
+    faces = mesh.faces if mesh.faces is not None and len(mesh.faces) else template.faces
+    write_mesh(target, sym, faces, overwrite=True)
+    d = np.linalg.norm(sym - aligned, axis=1)
+    name = mesh.path.name if mesh.path is not None else "mesh"
+    print(
+        f"{name}: plane normal ({plane.normal[0]:+.4f}, {plane.normal[1]:+.4f}, "
+        f"{plane.normal[2]:+.4f}), offset {plane.offset:+.2f} mm; change mean {d.mean():.3f} mm, "
+        f"max {d.max():.3f} mm -> {target}"
+    )
