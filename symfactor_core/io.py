@@ -58,6 +58,7 @@ import struct
 import zlib
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from itertools import chain
 from pathlib import Path
 from typing import Union
 from xml.etree import ElementTree
@@ -65,8 +66,9 @@ from xml.etree import ElementTree
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._files import atomic_write
+from ._files import atomic_write, read_input_bytes
 from .errors import MeshInputError, TopologyError
+from .limits import limit
 from .topology import SymmetricTopology
 
 __all__ = [
@@ -164,6 +166,13 @@ def _validated(
             f"the first is vertex {int(bad[0])}",
             path,
         )
+    _check_coordinate_range(v, path)
+    if v.shape[0] > limit("MAX_VERTICES"):
+        raise MeshInputError(
+            f"has {v.shape[0]} vertices, more than the {int(limit('MAX_VERTICES'))} symfactor "
+            "works with (raise SYMFACTOR_MAX_VERTICES if this is really intended)",
+            path,
+        )
     if faces is None:
         f = np.zeros((0, 3), dtype=np.int64)
     else:
@@ -183,6 +192,12 @@ def _validated(
                 f"faces must be an (F, 3) array of triangles, got shape {f.shape}", path
             )
         f = f.astype(np.int64, copy=False)
+        if f.shape[0] > limit("MAX_FACES"):
+            raise MeshInputError(
+                f"has {f.shape[0]} triangles, more than the {int(limit('MAX_FACES'))} symfactor "
+                "works with (raise SYMFACTOR_MAX_FACES if this is really intended)",
+                path,
+            )
         if f.size:
             bad = np.flatnonzero((f < 0).any(axis=1) | (f >= v.shape[0]).any(axis=1))
             if bad.size:
@@ -193,6 +208,30 @@ def _validated(
                     path,
                 )
     return v, f
+
+
+def _check_coordinate_range(v: NDArray[np.float64], path: PathLike | None) -> None:
+    """Refuse coordinates larger in magnitude than ``MAX_COORDINATE_MM``.
+
+    Parameters
+    ----------
+    v : (N, 3) float64
+        Finite vertex positions, mm.
+    path : path or None
+        File named in the message.
+    """
+    cap = float(limit("MAX_COORDINATE_MM"))
+    big = np.abs(v) > cap
+    if big.any():
+        rows = np.flatnonzero(big.any(axis=1))
+        k = int(rows[0])
+        raise MeshInputError(
+            f"{rows.size} vertices have coordinates larger in magnitude than {cap:g} mm, the "
+            f"first is vertex {k} at ({', '.join(f'{x:.6g}' for x in v[k])}); coordinates are "
+            "taken as mm, and nothing that large is a head (wrong units or a damaged file? "
+            "SYMFACTOR_MAX_COORDINATE_MM raises the limit)",
+            path,
+        )
 
 
 # ============================================================================ polygons
@@ -266,13 +305,6 @@ def _strips_to_triangles(
 
 
 # ============================================================================ reading
-def _check_readable(path: Path, kind: str = "mesh file") -> None:
-    if not path.exists():
-        raise MeshInputError(f"{kind} not found", path)
-    if path.is_dir():
-        raise MeshInputError(f"is a folder; a {kind} is needed here", path)
-
-
 def read_mesh(path: PathLike) -> Mesh:
     """Read a mesh file, keeping its vertex order.
 
@@ -303,11 +335,12 @@ def read_mesh(path: PathLike) -> Mesh:
             + ", ".join(MESH_EXTENSIONS),
             p,
         )
-    _check_readable(p)
-    reader = _READERS[ext]
+    raw = read_input_bytes(p, "mesh file")
     try:
-        vertices, faces = reader(p)
-    except MeshInputError:
+        vertices, faces = _READERS[ext](raw, p)
+    except MeshInputError as exc:
+        if "\n" in exc.problem or exc.path != p:  # one line, starting with this path
+            raise MeshInputError(" ".join(exc.problem.split()), p) from exc
         raise
     except MemoryError as exc:
         raise MeshInputError(
@@ -318,8 +351,9 @@ def read_mesh(path: PathLike) -> Mesh:
     except OSError as exc:
         raise MeshInputError(f"cannot be read ({exc.strerror or exc})", p) from exc
     except Exception as exc:  # parser errors of any kind: the file is damaged or not that format
+        text = " ".join(str(exc).split())[:200]
         raise MeshInputError(
-            f"could not be read as a {ext[1:].upper()} file ({type(exc).__name__}: {exc})", p
+            f"could not be read as a {ext[1:].upper()} file ({type(exc).__name__}: {text})", p
         ) from exc
     return Mesh(vertices, faces, p)
 
@@ -382,10 +416,69 @@ def read_meshes(
     return meshes
 
 
+# ---------------------------------------------------------------------------- declared sizes
+def _check_declared(
+    n: int, what: str, limit_name: str, min_bytes: float, available: int, path: Path, where: str
+) -> int:
+    """Check a count a file declares before anything is allocated for it.
+
+    Parameters
+    ----------
+    n : int
+        The declared count (vertices, faces, values...).
+    what : str
+        What is counted, plural ("vertices", "faces").
+    limit_name : str
+        The :mod:`symfactor_core.limits` name the count may not exceed (``MAX_VERTICES`` ...),
+        or "" for none.
+    min_bytes : float
+        The fewest bytes one item can take in the file.
+    available : int
+        Bytes of the file left to hold the items.
+    path : Path
+    where : str
+        Where the count is declared ("the PLY header", "POINTS"), for the message.
+
+    Returns
+    -------
+    int
+        ``n``, known to be sane.
+    """
+    if n < 0:
+        raise MeshInputError(f"{where} declares a negative number of {what} ({n})", path)
+    if limit_name:
+        cap = int(limit(limit_name))
+        if n > cap:
+            raise MeshInputError(
+                f"{where} declares {n} {what}, more than the {cap} symfactor reads (damaged "
+                f"header? raise SYMFACTOR_{limit_name} if this is really intended)",
+                path,
+            )
+    if n * min_bytes > available:
+        raise MeshInputError(
+            f"{where} declares {n} {what}, which need at least {int(n * min_bytes)} bytes, but "
+            f"only {available} bytes follow (truncated file, or a wrong count)",
+            path,
+        )
+    return n
+
+
+def _int_word(words: list[str], i: int, what: str, path: Path) -> int:
+    """Word ``i`` of a header line as an int, or a MeshInputError saying which value is bad."""
+    try:
+        return int(words[i])
+    except (ValueError, IndexError):
+        got = words[i][:40] if i < len(words) else "nothing"
+        raise MeshInputError(
+            f"{' '.join(words)[:60]!r}: {what} should be a whole number, got {got!r}", path
+        ) from None
+
+
 # ---------------------------------------------------------------------------- OBJ
 _OBJ_V = re.compile(rb"^[ \t]*v[ \t]+(\S+)[ \t]+(\S+)[ \t]+(\S+)", re.M)
 _OBJ_ANY_V = re.compile(rb"^[ \t]*v[ \t]", re.M)
 _OBJ_F = re.compile(rb"^[ \t]*f[ \t]+([^\r\n#]*)", re.M)
+_OBJ_BARE_F = re.compile(rb"^[ \t]*f[ \t]*(?:#[^\n]*)?\r?$", re.M)  # "f" and no corners
 
 
 def _obj_lineno(raw: bytes, pos: int) -> int:
@@ -398,7 +491,10 @@ def _read_obj_fast(raw: bytes) -> tuple[NDArray, NDArray] | None:
     Returns None whenever the file is not that simple; the general parser then reads it.
     """
     split = raw.splitlines()
-    if not split or max(map(len, split)) > 200:  # keep the fixed-width array small
+    if not split:
+        return None
+    width = max(map(len, split))
+    if width > 200 or width * len(split) > 8 * len(raw) + (1 << 20):  # keep the array small
         return None
     lines = np.array(split)
     if lines.dtype.itemsize < 2:
@@ -411,7 +507,7 @@ def _read_obj_fast(raw: bytes) -> tuple[NDArray, NDArray] | None:
         (first == ord("v")) & np.isin(second, list(b"tnp"))  # vt, vn, vp
     )
     if not np.all(is_v | is_f | other):
-        return None  # leading whitespace, tabs or unusual statements
+        return None  # leading whitespace, tabs, bare 'f' lines or unusual statements
     vtok = b" ".join(lines[is_v].tolist()).split()
     ftext = b" ".join(lines[is_f].tolist())
     nv, nf = int(is_v.sum()), int(is_f.sum())
@@ -426,20 +522,27 @@ def _read_obj_fast(raw: bytes) -> tuple[NDArray, NDArray] | None:
         if b"/" in ftext:
             corners = np.char.partition(corners, b"/")[..., 0]
         f = corners.astype(np.int64)
-    except ValueError:
+    except (ValueError, OverflowError):
         return None
     if f.size and f.min() < 1:
         return None
     return v, f - 1
 
 
-def _read_obj(path: Path) -> tuple[NDArray, NDArray]:
-    raw = path.read_bytes()
+def _read_obj(raw: bytes, path: Path) -> tuple[NDArray, NDArray]:
+    """OBJ text -> vertices (N, 3) float64 mm, triangles (F, 3) int64 (0-based)."""
     if b"\0" in raw[:4096]:
         raise MeshInputError("is a binary file, not a text OBJ file", path)
     fast = _read_obj_fast(raw)
     if fast is not None:
         return fast
+    bare = _OBJ_BARE_F.search(raw)
+    if bare is not None:
+        raise MeshInputError(
+            f"line {_obj_lineno(raw, bare.start())}: a face line 'f' lists no corners; a face "
+            "needs at least 3",
+            path,
+        )
     vm = list(_OBJ_V.finditer(raw))
     if len(vm) != len(_OBJ_ANY_V.findall(raw)):
         full = {m.start() for m in vm}
@@ -447,31 +550,39 @@ def _read_obj(path: Path) -> tuple[NDArray, NDArray]:
         end = raw.find(b"\n", bad.start())
         text = raw[bad.start() : end if end >= 0 else None].decode(errors="replace").strip()
         raise MeshInputError(
-            f"line {_obj_lineno(raw, bad.start())}: a vertex needs x, y and z, got {text!r}", path
+            f"line {_obj_lineno(raw, bad.start())}: a vertex needs x, y and z, got {text[:60]!r}",
+            path,
         )
+    _check_declared(len(vm), "vertices", "MAX_VERTICES", 0, 0, path, "the file")
     try:
         vertices = np.array([m.groups() for m in vm], dtype="S").astype(np.float64).reshape(-1, 3)
-    except ValueError as exc:
-        raise MeshInputError(f"a vertex line holds something that is not a number ({exc})", path) from exc
+    except (ValueError, OverflowError) as exc:
+        bad = next(i for i, m in enumerate(vm) if not all(_is_float(t) for t in m.groups()))
+        raise MeshInputError(
+            f"line {_obj_lineno(raw, vm[bad].start())}: a vertex coordinate is not a number, got "
+            f"{vm[bad].group(0).decode(errors='replace').strip()[:60]!r}",
+            path,
+        ) from exc
     # faces: "f 1 2 3", "f 1/1 2/2 3/3", "f 1//1 ..."; only the vertex number counts
     fm = list(_OBJ_F.finditer(raw))
+    _check_declared(len(fm), "faces", "MAX_FACES", 0, 0, path, "the file")
     ftok = [m.group(1).split() for m in fm]
     counts = np.array([len(t) for t in ftok], dtype=np.int64)
     if counts.size and counts.min() < 3:
         i = int(np.argmin(counts))
         raise MeshInputError(
             f"line {_obj_lineno(raw, fm[i].start())}: a face needs at least 3 corners, got "
-            f"{fm[i].group(0).decode(errors='replace').strip()!r}",
+            f"{fm[i].group(0).decode(errors='replace').strip()[:60]!r}",
             path,
         )
     corners = re.sub(rb"/\S*", b"", b" ".join(m.group(1) for m in fm)).split()
     try:
         conn = np.array(corners, dtype="S").astype(np.int64) if corners else np.zeros(0, np.int64)
-    except ValueError as exc:
+    except (ValueError, OverflowError) as exc:
         bad = next(i for i, t in enumerate(ftok) if not all(_is_int(c.split(b"/", 1)[0]) for c in t))
         raise MeshInputError(
             f"line {_obj_lineno(raw, fm[bad].start())}: face corners must be vertex numbers, got "
-            f"{fm[bad].group(0).decode(errors='replace').strip()!r}",
+            f"{fm[bad].group(0).decode(errors='replace').strip()[:60]!r}",
             path,
         ) from exc
     if conn.size and np.any(conn == 0):
@@ -494,25 +605,132 @@ def _is_int(text: bytes) -> bool:
         int(text)
     except ValueError:
         return False
+    return abs(int(text)) < 2**63
+
+
+def _is_float(text: bytes) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
     return True
+
+
+# ---------------------------------------------------------------------------- text rows
+def _text_rows(body: bytes, first_lineno: int) -> tuple[list[list[bytes]], list[int] | None]:
+    """Split text into rows of words, blank lines dropped.
+
+    Parameters
+    ----------
+    body : bytes
+        The text.
+    first_lineno : int
+        The 1-based line number of the first line of ``body`` in the file.
+
+    Returns
+    -------
+    rows : list of list of bytes
+        The words of each non-blank line.
+    linenos : list of int or None
+        The file line number of each row; None when no line was dropped (row i is then line
+        ``first_lineno + i``).
+    """
+    rows = [ln.split() for ln in body.split(b"\n")]
+    if all(rows):
+        return rows, None
+    keep = [i for i, r in enumerate(rows) if r]
+    return [rows[i] for i in keep], [first_lineno + i for i in keep]
+
+
+def _row_lineno(i: int, first_lineno: int, linenos: list[int] | None) -> int:
+    return linenos[i] if linenos is not None else first_lineno + i
+
+
+def _rows_as_floats(
+    rows: list[list[bytes]], width: int, what: str, start: int, first: int,
+    linenos: list[int] | None, path: Path,
+) -> NDArray[np.float64]:
+    """Rows of exactly ``width`` numbers -> (len(rows), width) float64; errors name the line."""
+    bad = next((i for i, r in enumerate(rows) if len(r) != width), None)
+    if bad is not None:
+        raise MeshInputError(
+            f"line {_row_lineno(start + bad, first, linenos)}: {what} should hold {width} "
+            f"numbers but the line holds {len(rows[bad])} (the header's counts disagree with "
+            "the content)",
+            path,
+        )
+    try:
+        flat = np.fromiter(map(float, chain.from_iterable(rows)), np.float64, width * len(rows))
+    except ValueError:
+        bad = next(i for i, r in enumerate(rows) if not all(_is_float(t) for t in r))
+        raise MeshInputError(
+            f"line {_row_lineno(start + bad, first, linenos)}: {what} holds something that is "
+            f"not a number ({b' '.join(rows[bad]).decode(errors='replace')[:60]!r})",
+            path,
+        ) from None
+    return flat.reshape(len(rows), width)
+
+
+def _rows_as_polygons(
+    rows: list[list[bytes]], start: int, first: int, linenos: list[int] | None, path: Path
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Rows ``k i1 .. ik [anything]`` -> counts (P,), connectivity (sum counts,) int64."""
+    try:
+        lead = np.fromiter((int(r[0]) for r in rows), np.int64, len(rows))
+    except (ValueError, OverflowError):
+        bad = next(i for i, r in enumerate(rows) if not _is_int(r[0]))
+        raise MeshInputError(
+            f"line {_row_lineno(start + bad, first, linenos)}: a face should start with its "
+            f"number of corners, got {rows[bad][0].decode(errors='replace')[:40]!r}",
+            path,
+        ) from None
+    lens = np.fromiter(map(len, rows), np.int64, len(rows))
+    short = np.flatnonzero((lead < 0) | (lead > lens - 1))
+    if short.size:
+        i = int(short[0])
+        raise MeshInputError(
+            f"line {_row_lineno(start + i, first, linenos)}: a face announces {int(lead[i])} "
+            f"corners but the line lists {int(lens[i]) - 1} numbers after the count",
+            path,
+        )
+    if np.all(lead == lens - 1) and lead.size and np.all(lead == lead[0]):
+        words = list(chain.from_iterable(rows))
+        keep = np.ones(len(words), dtype=bool)
+        keep[:: int(lead[0]) + 1] = False
+        words = [w for w, k in zip(words, keep.tolist()) if k]
+    else:
+        words = list(chain.from_iterable(r[1 : 1 + k] for r, k in zip(rows, lead.tolist())))
+    try:
+        conn = np.fromiter(map(int, words), np.int64, len(words))
+    except (ValueError, OverflowError):
+        bad = next(
+            i for i, (r, k) in enumerate(zip(rows, lead.tolist()))
+            if not all(_is_int(t) for t in r[1 : 1 + k])
+        )
+        raise MeshInputError(
+            f"line {_row_lineno(start + bad, first, linenos)}: face corners must be whole vertex "
+            f"numbers, got {b' '.join(rows[bad]).decode(errors='replace')[:60]!r}",
+            path,
+        ) from None
+    return lead, conn
 
 
 # ---------------------------------------------------------------------------- OFF
 _OFF_HEADER = re.compile(r"^(ST)?(C)?(N)?(4)?(n)?OFF$")
 
 
-def _read_off(path: Path) -> tuple[NDArray, NDArray]:
-    raw = path.read_bytes()
-    head = raw[:4096]
-    text = raw.decode("utf-8", errors="replace")
-    lines = []
-    for line in text.splitlines():
-        line = line.split("#", 1)[0].strip()
-        if line:
-            lines.append(line)
-    if not lines:
-        raise MeshInputError("the file is empty", path)
-    first = lines[0].split()
+def _read_off(raw: bytes, path: Path) -> tuple[NDArray, NDArray]:
+    """ASCII OFF -> vertices (N, 3) float64 mm, triangles (F, 3) int64.
+
+    Exactly the declared numbers of vertex and face lines must follow the counts line.
+    """
+    if b"\0" in raw[:4096]:
+        raise MeshInputError("binary OFF is not supported; save it as ASCII OFF, PLY or OBJ", path)
+    body = re.sub(rb"#[^\n]*", b"", raw)  # comments (line numbers are kept)
+    rows, linenos = _text_rows(body, 1)
+    if not rows:
+        raise MeshInputError("holds only comments and blank lines, no OFF data", path)
+    first = [w.decode("ascii", errors="replace") for w in rows[0]]
     m = _OFF_HEADER.match(first[0])
     if m is None:
         raise MeshInputError(
@@ -520,117 +738,447 @@ def _read_off(path: Path) -> tuple[NDArray, NDArray]:
         )
     if m.group(4) or m.group(5):
         raise MeshInputError("4D and nD OFF files are not supported; use 3D OFF", path)
-    if len(first) > 1 and first[1].upper() == "BINARY" or b"\0" in head:
+    if len(first) > 1 and first[1].upper() == "BINARY":
         raise MeshInputError("binary OFF is not supported; save it as ASCII OFF, PLY or OBJ", path)
-    rest = first[1:]
-    pos = 1
+    rest, pos = first[1:], 1
     if not rest:
-        if len(lines) < 2:
+        if len(rows) < 2:
             raise MeshInputError("the OFF header has no vertex and face counts", path)
-        rest = lines[1].split()
-        pos = 2
-    try:
-        nv, nf = int(rest[0]), int(rest[1])
-    except (ValueError, IndexError) as exc:
+        rest, pos = [w.decode("ascii", errors="replace") for w in rows[1]], 2
+    if len(rest) < 2:
         raise MeshInputError(
-            f"the OFF counts line should be 'vertices faces edges', got {' '.join(rest)!r}", path
-        ) from exc
-    if nv < 0 or nf < 0:
-        raise MeshInputError(f"negative counts in the OFF header ({nv} vertices, {nf} faces)", path)
-    if len(lines) < pos + nv + nf:
-        raise MeshInputError(
-            f"the header announces {nv} vertices and {nf} faces but the file ends after "
-            f"{len(lines) - pos} data lines",
+            f"the OFF counts line should be 'vertices faces edges', got {' '.join(rest)[:60]!r}",
             path,
         )
-    try:
-        vertices = np.array([ln.split()[:3] for ln in lines[pos : pos + nv]], dtype=np.float64)
-    except ValueError as exc:
-        raise MeshInputError(f"a vertex line holds something that is not x y z ({exc})", path) from exc
-    if nv == 0:
-        vertices = np.zeros((0, 3))
-    if vertices.ndim != 2 or vertices.shape[1] != 3:
-        raise MeshInputError("every OFF vertex line needs x, y and z", path)
-    counts = np.empty(nf, dtype=np.int64)
-    conn: list[int] = []
-    for i, ln in enumerate(lines[pos + nv : pos + nv + nf]):
-        parts = ln.split()
-        try:
-            k = int(parts[0])
-            idx = [int(t) for t in parts[1 : 1 + k]]
-        except ValueError as exc:
-            raise MeshInputError(f"face {i}: {ln[:60]!r} is not 'k i1 .. ik'", path) from exc
-        if len(idx) != k:
-            raise MeshInputError(f"face {i} announces {k} corners but lists {len(idx)}", path)
-        counts[i] = k
-        conn.extend(idx)
-    faces = triangulate_polygons(counts, np.array(conn, dtype=np.int64), path)
-    return vertices, faces
-
-
-# ---------------------------------------------------------------------------- PLY / STL (trimesh)
-def _trimesh_load(path: Path, file_type: str):
-    import trimesh  # imported here: it is slow to import and only needed for these formats
-
-    return trimesh.load(
-        str(path), file_type=file_type, process=False, maintain_order=True
-    )
-
-
-def _read_ply(path: Path) -> tuple[NDArray, NDArray]:
-    with open(path, "rb") as fh:
-        magic = fh.read(4)
-    if magic[:3] != b"ply":
-        raise MeshInputError("is not a PLY file (it does not start with 'ply')", path)
-    loaded = _trimesh_load(path, "ply")
-    vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
-    raw = getattr(loaded, "metadata", {}).get("_ply_raw", {}) or {}
-    face_el = raw.get("face")
-    data = None if face_el is None else face_el.get("data")
-    names = list(data) if isinstance(data, dict) else list(getattr(getattr(data, "dtype", None), "names", None) or [])
-    if not names or int(face_el.get("length", 1)) == 0:
-        faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64)
-        return vertices, faces.reshape(-1, 3) if faces.size else np.zeros((0, 3), np.int64)
-    key = next((k for k in ("vertex_indices", "vertex_index") if k in names), names[0])
-    arr = np.asarray(data[key])
-    if arr.dtype.names:  # binary fixed-size list: fields (count, indices)
-        counts = np.asarray(arr[arr.dtype.names[0]]).astype(np.int64).ravel()
-        idx = np.asarray(arr[arr.dtype.names[1]]).astype(np.int64).reshape(counts.size, -1)
-        if np.any(counts != idx.shape[1]):
-            raise MeshInputError("the PLY face list is inconsistent", path)
-        conn = idx.ravel()
-    elif arr.dtype == object:  # faces of different sizes
-        lists = [np.asarray(a, dtype=np.int64).ravel() for a in arr]
-        counts = np.array([a.size for a in lists], dtype=np.int64)
-        conn = np.concatenate(lists) if lists else np.zeros(0, np.int64)
-    else:  # ASCII with one face size: (F, k), counts already stripped
-        idx = np.asarray(arr).astype(np.int64)
-        idx = idx.reshape(idx.shape[0], -1)
-        counts = np.full(idx.shape[0], idx.shape[1], dtype=np.int64)
-        conn = idx.ravel()
+    nv = _int_word(rest, 0, "the vertex count", path)
+    nf = _int_word(rest, 1, "the face count", path)
+    left = len(rows) - pos
+    _check_declared(nv, "vertices", "MAX_VERTICES", 1, left, path, "the OFF header")
+    _check_declared(nf, "faces", "MAX_FACES", 1, left - nv, path, "the OFF header")
+    if left != nv + nf:
+        raise MeshInputError(
+            f"line {_row_lineno(pos + nv + nf, 1, linenos)}: the header declares {nv} vertices "
+            f"and {nf} faces, but {left} data lines follow (the counts are wrong, or the file "
+            "has extra content)",
+            path,
+        )
+    vrows = rows[pos : pos + nv]
+    width = min(map(len, vrows)) if vrows else 3
+    if width < 3:
+        bad = next(i for i, r in enumerate(vrows) if len(r) < 3)
+        raise MeshInputError(
+            f"line {_row_lineno(pos + bad, 1, linenos)}: a vertex line needs x, y and z", path
+        )
+    if any(len(r) != 3 for r in vrows):  # COFF/NOFF: colours or normals after x y z
+        vrows = [r[:3] for r in vrows]
+    vertices = _rows_as_floats(vrows, 3, "a vertex", pos, 1, linenos, path)
+    counts, conn = _rows_as_polygons(rows[pos + nv :], pos + nv, 1, linenos, path)
     return vertices, triangulate_polygons(counts, conn, path)
 
 
-def _read_stl(path: Path) -> tuple[NDArray, NDArray]:
-    size = path.stat().st_size
-    with open(path, "rb") as fh:
-        head = fh.read(84)
-    is_ascii_like = head.lstrip().lower().startswith(b"solid")
-    if not is_ascii_like:
-        if size < 84:
-            raise MeshInputError("is too short to be an STL file", path)
-        (n_tri,) = struct.unpack("<I", head[80:84])
-        if size != 84 + 50 * n_tri:
+# ---------------------------------------------------------------------------- PLY
+_PLY_TYPES = {
+    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
+    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
+    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+    "int64": "i8", "uint64": "u8",
+    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+}
+_STRUCT_CODES = {"i1": "b", "u1": "B", "i2": "h", "u2": "H", "i4": "i", "u4": "I",
+                 "i8": "q", "u8": "Q", "f4": "f", "f8": "d"}
+_PLY_END = re.compile(rb"end_header[ \t]*(\r?\n|$)")
+
+
+@dataclass(frozen=True)
+class _PlyProperty:
+    """One property of a PLY element: a scalar (``count_code`` None) or a list."""
+
+    name: str
+    code: str  # numpy code of the value (list items)
+    count_code: str | None = None  # numpy code of the list count
+
+
+@dataclass(frozen=True)
+class _PlyElement:
+    name: str
+    count: int
+    props: tuple[_PlyProperty, ...]
+
+
+def _ply_header(raw: bytes, path: Path) -> tuple[str, list[_PlyElement], int, int]:
+    """Parse a PLY header.
+
+    Returns
+    -------
+    fmt : str
+        "ascii", "<" (binary little-endian) or ">" (big-endian).
+    elements : list of _PlyElement
+        In file order, counts not yet checked against the file's size.
+    body_start : int
+        Byte offset of the first data byte.
+    body_line : int
+        1-based line number of the first data line (ASCII).
+    """
+    if not re.match(rb"ply[ \t]*\r?\n", raw):
+        raise MeshInputError("is not a PLY file (it does not start with 'ply')", path)
+    m = _PLY_END.search(raw)
+    if m is None:
+        raise MeshInputError("the PLY header has no end_header line (truncated file?)", path)
+    lines = raw[: m.start()].decode("ascii", errors="replace").split("\n")
+    fmt = None
+    elements: list[tuple[str, int, list[_PlyProperty]]] = []
+    for lineno, line in enumerate(lines[1:], start=2):
+        words = line.split()
+        if not words or words[0] in ("comment", "obj_info"):
+            continue
+        where = f"line {lineno} of the PLY header"
+        if words[0] == "format":
+            kinds = {"ascii": "ascii", "binary_little_endian": "<", "binary_big_endian": ">"}
+            if len(words) < 2 or words[1] not in kinds:
+                raise MeshInputError(f"{where}: unknown PLY format {line.strip()[:60]!r}", path)
+            fmt = kinds[words[1]]
+        elif words[0] == "element":
+            if len(words) != 3:
+                raise MeshInputError(f"{where}: should be 'element <name> <count>'", path)
+            elements.append((words[1], _int_word(words, 2, "the element count", path), []))
+        elif words[0] == "property":
+            if not elements:
+                raise MeshInputError(f"{where}: a property before any element", path)
+            if len(words) == 5 and words[1] == "list":
+                cc, vc = _PLY_TYPES.get(words[2]), _PLY_TYPES.get(words[3])
+                if cc is None or vc is None or cc[0] == "f":
+                    raise MeshInputError(
+                        f"{where}: bad list types {words[2]!r} {words[3]!r} (the count must be "
+                        "an integer type)",
+                        path,
+                    )
+                elements[-1][2].append(_PlyProperty(words[4], vc, cc))
+            elif len(words) == 3 and words[1] in _PLY_TYPES:
+                elements[-1][2].append(_PlyProperty(words[2], _PLY_TYPES[words[1]]))
+            else:
+                raise MeshInputError(f"{where}: cannot read {line.strip()[:60]!r}", path)
+        else:
+            raise MeshInputError(f"{where}: unexpected {line.strip()[:60]!r}", path)
+    if fmt is None:
+        raise MeshInputError("the PLY header has no 'format' line", path)
+    els = [_PlyElement(name, n, tuple(props)) for name, n, props in elements]
+    return fmt, els, m.end(), len(lines) + 1
+
+
+def _ply_min_record_bytes(el: _PlyElement, fmt: str) -> int:
+    """The fewest bytes one record of ``el`` can take (lists taken as empty)."""
+    if fmt == "ascii":
+        return 2 * len(el.props)  # a digit and a separator per value
+    return sum(np.dtype(p.count_code or p.code).itemsize for p in el.props)
+
+
+def _ply_face_property(el: _PlyElement, path: Path) -> int:
+    """Index of the list of vertex indices in a face element."""
+    names = [p.name for p in el.props]
+    for key in ("vertex_indices", "vertex_index"):
+        if key in names and el.props[names.index(key)].count_code is not None:
+            j = names.index(key)
+            break
+    else:
+        lists = [j for j, p in enumerate(el.props) if p.count_code is not None]
+        if not lists:
+            raise MeshInputError("the PLY face element has no list of vertex indices", path)
+        j = lists[0]
+    if el.props[j].code[0] == "f":
+        raise MeshInputError("the PLY face vertex indices are floats; they must be integers", path)
+    return j
+
+
+def _ply_binary_element(
+    buf: bytes, pos: int, el: _PlyElement, order: str, path: Path
+) -> tuple[list, int]:
+    """Read the records of one binary PLY element.
+
+    Returns
+    -------
+    values : list
+        Per property: a (count,) array for a scalar; for a list either a (count, k) array
+        (every record has k items) or a tuple (counts (count,), items (sum counts,)).
+    end : int
+        Byte offset after the element.
+    """
+    n = el.count
+    fields = []
+    for j, p in enumerate(el.props):
+        if p.count_code is not None:
+            fields.append((f"n{j}", order + p.count_code))
+        fields.append((f"p{j}", order + p.code))
+    has_lists = any(p.count_code is not None for p in el.props)
+    if not has_lists:
+        dt = np.dtype(fields)
+        if pos + n * dt.itemsize > len(buf):
             raise MeshInputError(
-                f"is not a valid binary STL: the header announces {n_tri} triangles "
-                f"({84 + 50 * n_tri} bytes) but the file has {size} bytes",
+                f"the file ends inside the {el.name} element ({n} records of {dt.itemsize} "
+                f"bytes declared, {len(buf) - pos} bytes left): truncated file or wrong count",
                 path,
             )
-    loaded = _trimesh_load(path, "stl")
-    corners = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
-    tri = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
-    corners = corners[tri.ravel()] if tri.size else corners[:0]
+        arr = np.frombuffer(buf, dt, n, pos)
+        return [arr[f"p{j}"] for j in range(len(el.props))], pos + n * dt.itemsize
+    if n == 0:
+        return [np.zeros((0, 0)) if p.count_code else np.zeros(0) for p in el.props], pos
+    # fixed-size fast path: every list as long as in the first record
+    ks = _ply_walk(buf, pos, el, order, 1, path)[2]
+    fixed = []
+    for j, p in enumerate(el.props):
+        if p.count_code is not None:
+            fixed += [(f"n{j}", order + p.count_code), (f"p{j}", order + p.code, (ks[j],))]
+        else:
+            fixed.append((f"p{j}", order + p.code))
+    dt = np.dtype(fixed)
+    if pos + n * dt.itemsize <= len(buf):
+        arr = np.frombuffer(buf, dt, n, pos)
+        if all(np.all(arr[f"n{j}"] == ks[j]) for j in ks):
+            return [arr[f"p{j}"] for j in range(len(el.props))], pos + n * dt.itemsize
+    values, end, _ = _ply_walk(buf, pos, el, order, n, path)
+    return values, end
+
+
+def _ply_walk(
+    buf: bytes, pos: int, el: _PlyElement, order: str, n: int, path: Path
+) -> tuple[list, int, dict[int, int]]:
+    """Record-by-record reading of the first ``n`` records of a binary element with lists.
+
+    Returns (values as in :func:`_ply_binary_element`, end offset, list lengths of the
+    last record by property index).
+    """
+    plan = []
+    for p in el.props:
+        item = struct.Struct(order + _STRUCT_CODES[p.code])
+        count = None if p.count_code is None else struct.Struct(order + _STRUCT_CODES[p.count_code])
+        plan.append((count, item, _STRUCT_CODES[p.code]))
+    scalars: dict[int, list] = {j: [] for j, (c, _, _) in enumerate(plan) if c is None}
+    counts: dict[int, list[int]] = {j: [] for j, (c, _, _) in enumerate(plan) if c is not None}
+    items: dict[int, list] = {j: [] for j in counts}
+    last: dict[int, int] = {}
+    size = len(buf)
+    try:
+        for _ in range(n):
+            for j, (count, item, code) in enumerate(plan):
+                if count is None:
+                    scalars[j].append(item.unpack_from(buf, pos)[0])
+                    pos += item.size
+                    continue
+                (k,) = count.unpack_from(buf, pos)
+                pos += count.size
+                if k < 0 or pos + k * item.size > size:
+                    raise struct.error("list runs past the end")
+                items[j].extend(struct.unpack_from(f"{order}{k}{code}", buf, pos))
+                pos += k * item.size
+                counts[j].append(k)
+                last[j] = k
+    except struct.error:
+        raise MeshInputError(
+            f"the file ends inside the {el.name} element, before the {el.count} records the "
+            "header declares (truncated file, a wrong count, or a damaged list length)",
+            path,
+        ) from None
+    values: list = []
+    for j, p in enumerate(el.props):
+        if p.count_code is None:
+            values.append(np.array(scalars[j], dtype=p.code))
+        else:
+            values.append((np.array(counts[j], np.int64), np.array(items[j], dtype=p.code)))
+    return values, pos, last
+
+
+def _ply_ascii_element(
+    rows: list[list[bytes]], start: int, el: _PlyElement, first: int,
+    linenos: list[int] | None, path: Path,
+) -> list:
+    """Read the rows ``start .. start + count`` of an ASCII element (one record per line).
+
+    Returns values as in :func:`_ply_binary_element` (floats for scalars, int64 lists).
+    """
+    block = rows[start : start + el.count]
+    props = el.props
+    if all(p.count_code is None for p in props):
+        vals = _rows_as_floats(block, len(props), f"a {el.name} record", start, first, linenos, path)
+        return [vals[:, j] for j in range(len(props))]
+    if len(props) == 1:
+        counts, conn = _rows_as_polygons(block, start, first, linenos, path)
+        lens = np.fromiter(map(len, block), np.int64, len(block))
+        extra = np.flatnonzero(lens != counts + 1)
+        if extra.size:
+            i = int(extra[0])
+            raise MeshInputError(
+                f"line {_row_lineno(start + i, first, linenos)}: a {el.name} record announces "
+                f"{int(counts[i])} items but the line holds {int(lens[i]) - 1}",
+                path,
+            )
+        return [(counts, conn)]
+    # general layout: walk each line
+    out: list[list] = [[] for _ in props]
+    for i, row in enumerate(block):
+        at = 0
+        try:
+            for j, p in enumerate(props):
+                if p.count_code is None:
+                    out[j].append(float(row[at]))
+                    at += 1
+                else:
+                    k = int(row[at])
+                    if k < 0 or at + 1 + k > len(row):
+                        raise IndexError
+                    out[j].append([int(t) if p.code[0] != "f" else float(t) for t in row[at + 1 : at + 1 + k]])
+                    at += 1 + k
+            if at != len(row):
+                raise IndexError
+        except (ValueError, IndexError, OverflowError):
+            raise MeshInputError(
+                f"line {_row_lineno(start + i, first, linenos)}: does not match the {el.name} "
+                f"element of the header ({b' '.join(row).decode(errors='replace')[:60]!r})",
+                path,
+            ) from None
+    values: list = []
+    for j, p in enumerate(props):
+        if p.count_code is None:
+            values.append(np.array(out[j], dtype=np.float64))
+        else:
+            cnt = np.array([len(a) for a in out[j]], dtype=np.int64)
+            flat = list(chain.from_iterable(out[j]))
+            values.append((cnt, np.array(flat, dtype=np.int64 if p.code[0] != "f" else np.float64)))
+    return values
+
+
+def _read_ply(raw: bytes, path: Path) -> tuple[NDArray, NDArray]:
+    """PLY (ASCII, binary little/big endian) -> vertices (N, 3) float64 mm, triangles (F, 3).
+
+    Every element is read by its declared layout (elements other than ``vertex`` and
+    ``face`` are skipped); the file must hold exactly the declared records, no more, no less.
+    """
+    fmt, elements, body_start, body_line = _ply_header(raw, path)
+    if fmt == "ascii":
+        rows, linenos = _text_rows(raw[body_start:], body_line)
+        available = len(rows)
+    else:
+        available = len(raw) - body_start
+    for el in elements:
+        if fmt == "ascii":
+            min_bytes = 1  # one line per record
+        else:
+            min_bytes = _ply_min_record_bytes(el, fmt)
+        lim = {"vertex": "MAX_VERTICES", "face": "MAX_FACES"}.get(el.name, "")
+        _check_declared(el.count, f"{el.name} records" if not lim else
+                        ("vertices" if el.name == "vertex" else "faces"),
+                        lim, min_bytes, available, path, f"the PLY header's 'element {el.name}'")
+    vertex_el = next((e for e in elements if e.name == "vertex"), None)
+    if vertex_el is None:
+        raise MeshInputError("the PLY header declares no vertex element", path)
+    names = [p.name for p in vertex_el.props]
+    missing = [c for c in "xyz" if c not in names or vertex_el.props[names.index(c)].count_code]
+    if missing:
+        raise MeshInputError(f"the PLY vertex element has no {', '.join(missing)} property", path)
+    vertices = None
+    faces = np.zeros((0, 3), dtype=np.int64)
+    pos = body_start
+    at = 0  # ASCII: row index
+    for el in elements:
+        if fmt == "ascii":
+            if at + el.count > len(rows):
+                end = _row_lineno(len(rows) - 1, body_line, linenos) if rows else body_line
+                raise MeshInputError(
+                    f"line {end}: the file ends after {len(rows) - at} of the {el.count} "
+                    f"'{el.name}' records the header declares (truncated file, or a wrong count)",
+                    path,
+                )
+            values = _ply_ascii_element(rows, at, el, body_line, linenos, path)
+            at += el.count
+        else:
+            values, pos = _ply_binary_element(raw, pos, el, fmt, path)
+        if el is vertex_el:
+            cols = [np.asarray(values[names.index(c)], dtype=np.float64) for c in "xyz"]
+            vertices = np.stack(cols, axis=1)
+        elif el.name == "face":
+            faces = _ply_faces(values[_ply_face_property(el, path)], el.count, path)
+    if fmt == "ascii" and at != len(rows):
+        raise MeshInputError(
+            f"line {_row_lineno(at, body_line, linenos)}: data after the records the header "
+            f"declares ({', '.join(f'{e.count} {e.name}' for e in elements)}): the counts are "
+            "wrong or the file has extra content",
+            path,
+        )
+    if fmt != "ascii" and raw[pos:].strip(b" \t\r\n"):
+        raise MeshInputError(
+            f"holds {len(raw) - pos} bytes after the records the header declares "
+            f"({', '.join(f'{e.count} {e.name}' for e in elements)}): the counts are wrong or "
+            "the file has extra content",
+            path,
+        )
+    return vertices, faces
+
+
+def _ply_faces(value, n: int, path: Path) -> NDArray[np.int64]:
+    """The face element's list values -> triangles (F, 3) int64 (polygons as fans)."""
+    if n == 0:
+        return np.zeros((0, 3), dtype=np.int64)
+    if isinstance(value, tuple):
+        counts, conn = value
+    else:
+        idx = np.asarray(value).reshape(n, -1)
+        if idx.shape[1] == 3:
+            return idx.astype(np.int64)
+        counts, conn = np.full(n, idx.shape[1], dtype=np.int64), idx.ravel()
+    return triangulate_polygons(counts, np.asarray(conn).astype(np.int64), path)
+
+
+# ---------------------------------------------------------------------------- STL
+_STL_RECORD = np.dtype([("n", "<f4", (3,)), ("v", "<f4", (3, 3)), ("a", "<u2")])
+_STL_VERTEX = re.compile(rb"^[ \t]*vertex[ \t]+(\S+)[ \t]+(\S+)[ \t]+(\S+)[ \t]*\r?$", re.M)
+
+
+def _read_stl(raw: bytes, path: Path) -> tuple[NDArray, NDArray]:
+    """Binary or ASCII STL -> merged vertices (N, 3) float64, triangles (F, 3) int64."""
+    size = len(raw)
+    binary_size = 84 + 50 * struct.unpack("<I", raw[80:84])[0] if size >= 84 else -1
+    if size == binary_size:  # binary, even when the header starts with "solid"
+        n_tri = (size - 84) // 50
+        _check_declared(n_tri, "triangles", "MAX_FACES", 50, size - 84, path, "the STL header")
+        rec = np.frombuffer(raw, _STL_RECORD, n_tri, 84)
+        corners = rec["v"].reshape(-1, 3).astype(np.float64)
+    elif raw.lstrip()[:5].lower() == b"solid":
+        corners = _stl_ascii_corners(raw, path)
+    elif size < 84:
+        raise MeshInputError("is too short to be an STL file", path)
+    else:
+        raise MeshInputError(
+            f"is not a valid binary STL: the header announces {(binary_size - 84) // 50} "
+            f"triangles ({binary_size} bytes) but the file has {size} bytes",
+            path,
+        )
     return _merge_corners_stable(corners)
+
+
+def _stl_ascii_corners(raw: bytes, path: Path) -> NDArray[np.float64]:
+    """The triangle corners (3F, 3) of an ASCII STL, its structure checked."""
+    if b"\0" in raw[:4096]:
+        raise MeshInputError("is neither a binary STL (wrong size) nor a text STL", path)
+    text = raw.lower()
+    n_facet = len(re.findall(rb"^[ \t]*facet\b", text, re.M))
+    n_loop = len(re.findall(rb"^[ \t]*outer[ \t]+loop\b", text, re.M))
+    n_end = [len(re.findall(rb"^[ \t]*" + k + rb"\b", text, re.M)) for k in (b"endloop", b"endfacet")]
+    vm = _STL_VERTEX.findall(raw)
+    n_vertex_lines = len(re.findall(rb"^[ \t]*vertex\b", text, re.M))
+    if not re.search(rb"^[ \t]*endsolid\b", text, re.M):
+        raise MeshInputError("the ASCII STL has no 'endsolid' line (truncated file?)", path)
+    if not (n_facet == n_loop == n_end[0] == n_end[1]) or n_vertex_lines != 3 * n_facet:
+        raise MeshInputError(
+            f"the ASCII STL is damaged: {n_facet} facets, {n_loop} loops, {n_end[0]} endloops, "
+            f"{n_end[1]} endfacets and {n_vertex_lines} vertex lines (3 per facet expected)",
+            path,
+        )
+    if len(vm) != n_vertex_lines:
+        raise MeshInputError("an ASCII STL vertex line does not hold exactly x y z", path)
+    _check_declared(n_facet, "triangles", "MAX_FACES", 0, 0, path, "the ASCII STL")
+    try:
+        corners = np.fromiter(map(float, chain.from_iterable(vm)), np.float64, 3 * len(vm))
+    except ValueError:
+        raise MeshInputError("an ASCII STL vertex coordinate is not a number", path) from None
+    return corners.reshape(-1, 3)
 
 
 def _merge_corners_stable(corners: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
@@ -707,19 +1255,25 @@ class _LegacyCursor:
             if words:
                 return [w.decode("ascii", errors="replace") for w in words]
 
-    def array(self, n: int, type_name: str) -> NDArray:
+    def min_bytes(self, type_name: str) -> int:
+        """The fewest bytes one value of ``type_name`` takes here (2 in ASCII: digit, space)."""
         code = _VTK_LEGACY_TYPES.get(type_name.lower())
         if code is None:
             raise MeshInputError(f"data type {type_name!r} is not supported in legacy VTK", self.path)
-        if n < 0:
-            raise MeshInputError(f"negative array size {n}", self.path)
+        return np.dtype(code).itemsize if self.binary else 2
+
+    @property
+    def left(self) -> int:
+        """Bytes not read yet."""
+        return max(0, len(self.data) - self.pos) + sum(len(t) + 1 for t in self.pending)
+
+    def array(self, n: int, type_name: str, what: str = "values") -> NDArray:
+        """The next ``n`` values of ``type_name``, checked against the bytes left first."""
+        _check_declared(n, what, "", self.min_bytes(type_name), self.left, self.path,
+                        f"the {what} header")
+        code = _VTK_LEGACY_TYPES[type_name.lower()]
         if self.binary:
             nbytes = n * np.dtype(code).itemsize
-            if self.pos + nbytes > len(self.data):
-                raise MeshInputError(
-                    f"the file ends inside a block of {n} {type_name} values (truncated file?)",
-                    self.path,
-                )
             out = np.frombuffer(self.data, dtype=">" + code, count=n, offset=self.pos)
             self.pos += nbytes
             return out.astype("=" + code)
@@ -729,7 +1283,7 @@ class _LegacyCursor:
             line = self.raw_line()
             if line is None:
                 raise MeshInputError(
-                    f"the file ends after {len(tokens)} of {n} {type_name} values", self.path
+                    f"the file ends after {len(tokens)} of {n} {type_name} {what}", self.path
                 )
             tokens.extend(line.split())
         if len(tokens) > n:
@@ -737,11 +1291,11 @@ class _LegacyCursor:
             tokens = tokens[:n]
         try:
             if code[0] == "f":  # parse, then round to the declared type as VTK does
-                return np.array(tokens, dtype=np.float64).astype(code)
-            return np.array(tokens, dtype=np.int64)
-        except ValueError as exc:
+                return np.fromiter(map(float, tokens), np.float64, n).astype(code)
+            return np.fromiter(map(int, tokens), np.int64, n)
+        except (ValueError, OverflowError) as exc:
             raise MeshInputError(
-                f"expected {n} {type_name} numbers, found text that is not a number", self.path
+                f"expected {n} {type_name} {what}, found text that is not such a number", self.path
             ) from exc
 
     def skip_metadata(self) -> None:
@@ -753,8 +1307,9 @@ class _LegacyCursor:
                 return
 
 
-def _read_vtk(path: Path) -> tuple[NDArray, NDArray]:
-    data = path.read_bytes()
+def _read_vtk(raw: bytes, path: Path) -> tuple[NDArray, NDArray]:
+    """Legacy VTK POLYDATA (ASCII/BINARY) -> vertices (N, 3) float64 mm, triangles (F, 3)."""
+    data = raw
     if not data.startswith(b"# vtk DataFile Version"):
         if data.lstrip().startswith(b"<?xml") or data.lstrip().startswith(b"<VTKFile"):
             raise MeshInputError(
@@ -779,7 +1334,7 @@ def _read_vtk(path: Path) -> tuple[NDArray, NDArray]:
         raise MeshInputError("no DATASET line found", path)
     if ds[1].upper() != "POLYDATA":
         raise MeshInputError(
-            f"holds a {ds[1]} dataset; only POLYDATA (surface meshes) can be read. Extract "
+            f"holds a {ds[1][:40]} dataset; only POLYDATA (surface meshes) can be read. Extract "
             "its surface (e.g. ParaView's Extract Surface) and save that",
             path,
         )
@@ -793,22 +1348,22 @@ def _read_vtk(path: Path) -> tuple[NDArray, NDArray]:
         if key in ("POINT_DATA", "CELL_DATA"):
             break  # attributes follow the geometry; we need none of them
         if key == "POINTS":
-            n = int(words[1])
-            points = cur.array(3 * n, words[2]).astype(np.float64).reshape(n, 3)
+            if points is not None:
+                raise MeshInputError("has two POINTS sections", path)
+            n = _int_word(words, 1, "the number of points", path)
+            if len(words) < 3:
+                raise MeshInputError("the POINTS line does not name a data type", path)
+            _check_declared(n, "points", "MAX_VERTICES", 3 * cur.min_bytes(words[2]), cur.left,
+                            path, "POINTS")
+            points = cur.array(3 * n, words[2], "point coordinates").astype(np.float64).reshape(n, 3)
         elif key in ("POLYGONS", "TRIANGLE_STRIPS", "VERTICES", "LINES"):
-            n, size = int(words[1]), int(words[2])
+            n = _int_word(words, 1, "the number of cells", path)
+            size = _int_word(words, 2, "the cell list size", path)
+            _check_declared(n, f"{key} cells", "MAX_FACES", 0, 0, path, key)
             if version >= 5.0:
-                w = cur.line()
-                if not w or w[0].upper() != "OFFSETS":
-                    raise MeshInputError(f"{key}: OFFSETS expected (VTK file version {version})", path)
-                offsets = cur.array(n, w[1]).astype(np.int64)
-                w = cur.line()
-                if not w or w[0].upper() != "CONNECTIVITY":
-                    raise MeshInputError(f"{key}: CONNECTIVITY expected", path)
-                conn = cur.array(size, w[1]).astype(np.int64)
-                counts = np.diff(offsets) if offsets.size else np.zeros(0, np.int64)
+                counts, conn = _legacy_offsets_cells(cur, key, n, size, path)
             else:
-                flat = cur.array(size, "int").astype(np.int64)
+                flat = cur.array(size, "int", f"{key} cell entries").astype(np.int64)
                 counts, conn = _split_counted_list(flat, n, path)
             if key == "POLYGONS":
                 polys.append(triangulate_polygons(counts, conn, path))
@@ -817,16 +1372,20 @@ def _read_vtk(path: Path) -> tuple[NDArray, NDArray]:
         elif key == "METADATA":
             cur.skip_metadata()
         elif key == "FIELD":
-            n_arrays = int(words[2])
+            n_arrays = _int_word(words, 2, "the number of field arrays", path)
+            _check_declared(n_arrays, "field arrays", "", 4, cur.left, path, "FIELD")
             for _ in range(n_arrays):
                 w = cur.line()
                 if w is None or len(w) < 4:
                     raise MeshInputError("a FIELD array header is damaged", path)
                 if w[3].lower() in ("string", "utf8_string", "variant"):
                     raise MeshInputError(
-                        f"FIELD data of type {w[3]} is not supported; remove the field data", path
+                        f"FIELD data of type {w[3][:40]} is not supported; remove the field data",
+                        path,
                     )
-                cur.array(int(w[1]) * int(w[2]), w[3])
+                comps = _int_word(w, 1, "the number of components", path)
+                tuples = _int_word(w, 2, "the number of tuples", path)
+                cur.array(comps * tuples if comps >= 0 and tuples >= 0 else -1, w[3], "field values")
         else:
             raise MeshInputError(f"unexpected section {words[0][:40]!r} in the POLYDATA", path)
     if points is None:
@@ -835,12 +1394,39 @@ def _read_vtk(path: Path) -> tuple[NDArray, NDArray]:
     return points, faces
 
 
+def _legacy_offsets_cells(
+    cur: _LegacyCursor, key: str, n: int, size: int, path: Path
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """VTK 5 cells: ``OFFSETS`` (n,) then ``CONNECTIVITY`` (size,) -> counts, connectivity."""
+    w = cur.line()
+    if not w or w[0].upper() != "OFFSETS" or len(w) < 2:
+        raise MeshInputError(f"{key}: OFFSETS expected (VTK file version 5)", path)
+    offsets = cur.array(n, w[1], f"{key} offsets").astype(np.int64)
+    w = cur.line()
+    if not w or w[0].upper() != "CONNECTIVITY" or len(w) < 2:
+        raise MeshInputError(f"{key}: CONNECTIVITY expected", path)
+    conn = cur.array(size, w[1], f"{key} connectivity entries").astype(np.int64)
+    if offsets.size == 0:
+        counts = np.zeros(0, np.int64)
+    else:
+        counts = np.diff(offsets)
+        if offsets[0] != 0 or offsets[-1] != size or np.any(counts < 0):
+            raise MeshInputError(
+                f"{key}: the offsets must rise from 0 to the connectivity size {size}, got "
+                f"{int(offsets[0])} .. {int(offsets[-1])}",
+                path,
+            )
+    return counts, conn
+
+
 def _split_counted_list(flat: NDArray[np.int64], n: int, path: Path) -> tuple[NDArray, NDArray]:
     """Legacy cell list ``k i1 .. ik k i1 ..`` -> (counts (n,), connectivity)."""
     if n == 0:
+        if flat.size:
+            raise MeshInputError("the cell list does not match its header's size", path)
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     # fast path: all cells of one size
-    k0 = int(flat[0])
+    k0 = int(flat[0]) if flat.size else -1
     if k0 >= 1 and flat.size == n * (k0 + 1):
         block = flat.reshape(n, k0 + 1)
         if np.all(block[:, 0] == k0):
@@ -875,108 +1461,237 @@ _VTK_XML_TYPES = {
     "Float32": "f4",
     "Float64": "f8",
 }
+#: zlib cannot compress better than about 1032:1; a block header claiming more is damaged
+_MAX_COMPRESSION_RATIO = 1032
 
 
 class _VtpDecoder:
-    """Decodes the DataArrays of one .vtp file (ascii, binary inline, appended raw/base64)."""
+    """Decodes the DataArrays of one .vtp file (ascii, binary inline, appended raw/base64).
 
-    def __init__(self, root: ElementTree.Element, appended: bytes | None, encoding: str, path: Path):
+    Every array is read with the number of values the file's counts imply; block headers
+    are checked against it before anything is decoded, and decompression stops there.
+    """
+
+    def __init__(
+        self, root: ElementTree.Element, appended: bytes | None, encoding: str, path: Path
+    ) -> None:
         self.path = path
         self.order = "<" if root.get("byte_order", "LittleEndian") == "LittleEndian" else ">"
         header_type = root.get("header_type", "UInt32")
         if header_type not in ("UInt32", "UInt64"):
-            raise MeshInputError(f"unsupported header_type {header_type!r}", path)
+            raise MeshInputError(f"unsupported header_type {header_type[:40]!r}", path)
         self.header = np.dtype(self.order + ("u4" if header_type == "UInt32" else "u8"))
         comp = root.get("compressor")
         if comp in (None, ""):
-            self.decompress = None
-        elif comp == "vtkZLibDataCompressor":
-            self.decompress = zlib.decompress
-        elif comp == "vtkLZMADataCompressor":
-            self.decompress = lzma.decompress
+            self.compressor = None
+        elif comp in ("vtkZLibDataCompressor", "vtkLZMADataCompressor"):
+            self.compressor = comp
         else:
             raise MeshInputError(
-                f"compressor {comp} is not supported (zlib and LZMA are); re-save the file "
+                f"compressor {comp[:40]} is not supported (zlib and LZMA are); re-save the file "
                 "with zlib compression or none",
                 path,
             )
         self.appended = appended
         self.encoding = encoding
         self._next_offset: dict[int, int] = {}
+        if appended is not None and encoding != "raw":
+            offs = sorted({self._offset(e) for e in root.iter("DataArray") if e.get("offset")})
+            self._next_offset = {a: b for a, b in zip(offs, offs[1:])}
+
+    def _offset(self, el: ElementTree.Element) -> int:
+        try:
+            off = int(el.get("offset", "0"))
+        except ValueError:
+            raise MeshInputError(f"a DataArray offset is not a number: {el.get('offset')[:40]!r}",
+                                 self.path) from None
+        if off < 0:
+            raise MeshInputError(f"a DataArray has a negative offset ({off})", self.path)
+        return off
+
+    def min_bytes(self, el: ElementTree.Element) -> float:
+        """The fewest file bytes one value of this array can take."""
+        if el.get("format", "ascii") == "ascii":
+            return 2
+        size = np.dtype(_VTK_XML_TYPES.get(el.get("type"), "u1")).itemsize
+        return size / _MAX_COMPRESSION_RATIO if self.compressor else size
 
     # .... block layer
-    def _blocks_from_bytes(self, buf: bytes, start: int) -> tuple[bytes, int]:
-        """Raw (appended) layout: header then payload; return (payload, end position)."""
+    def _words(self, buf: bytes, start: int, count: int, what: str) -> list[int]:
         hs = self.header.itemsize
-        if self.decompress is None:
-            (nbytes,) = np.frombuffer(buf, self.header, 1, start)
-            a = start + hs
-            return buf[a : a + int(nbytes)], a + int(nbytes)
-        nb, _, _ = (int(x) for x in np.frombuffer(buf, self.header, 3, start))
-        sizes = np.frombuffer(buf, self.header, nb, start + 3 * hs).astype(np.int64)
-        a = start + (3 + nb) * hs
-        out = []
-        for s in sizes:
-            out.append(self.decompress(buf[a : a + int(s)]))
-            a += int(s)
+        if start < 0 or count < 0 or start + count * hs > len(buf):
+            raise MeshInputError(
+                f"{what}: the data block header runs past the end of the data (truncated or "
+                "damaged file)",
+                self.path,
+            )
+        return [int(x) for x in np.frombuffer(buf, self.header, count, start)]
+
+    def _inflate(self, block: bytes, expect: int, what: str) -> bytes:
+        """Decompress one block into exactly ``expect`` bytes, never more."""
+        try:
+            if self.compressor == "vtkZLibDataCompressor":
+                d = zlib.decompressobj()
+                out = d.decompress(block, expect)
+                if not d.eof and d.decompress(d.unconsumed_tail, 1):
+                    raise MeshInputError(
+                        f"{what}: a compressed block holds more than the {expect} bytes its "
+                        "header declares",
+                        self.path,
+                    )
+                done = d.eof
+            else:
+                d = lzma.LZMADecompressor()
+                out = d.decompress(block, max_length=expect)
+                if not d.eof and d.decompress(b"", max_length=1):
+                    raise MeshInputError(
+                        f"{what}: a compressed block holds more than the {expect} bytes its "
+                        "header declares",
+                        self.path,
+                    )
+                done = d.eof
+        except (zlib.error, lzma.LZMAError, EOFError) as exc:
+            raise MeshInputError(f"{what}: a compressed block is damaged ({exc})", self.path) from exc
+        if len(out) != expect or not done:
+            raise MeshInputError(
+                f"{what}: a compressed block gives {len(out)} bytes{'' if done else ' and is incomplete'}"
+                f", its header declares {expect}",
+                self.path,
+            )
+        return out
+
+    def _compressed(self, head: list[int], sizes: list[int], payload: bytes, start: int,
+                    nbytes: int, what: str) -> tuple[bytes, int]:
+        """Inflate the blocks described by ``head`` = (nb, block size, last size) and sizes."""
+        nb, bs, last = head
+        total = 0 if nb == 0 else (nb - 1) * bs + (last if last else bs)
+        if total != nbytes:
+            raise MeshInputError(
+                f"{what}: the data blocks hold {total} bytes, but the array's declared size "
+                f"needs {nbytes}",
+                self.path,
+            )
+        if any(s < 0 for s in sizes) or start + sum(sizes) > len(payload):
+            raise MeshInputError(f"{what}: the compressed data is truncated", self.path)
+        if nbytes > _MAX_COMPRESSION_RATIO * max(1, sum(sizes)):
+            raise MeshInputError(
+                f"{what}: {sum(sizes)} compressed bytes cannot hold the {nbytes} bytes the "
+                "header declares (damaged file)",
+                self.path,
+            )
+        out, a = [], start
+        for i, s in enumerate(sizes):
+            expect = last if (i == nb - 1 and last) else bs
+            out.append(self._inflate(payload[a : a + s], expect, what))
+            a += s
         return b"".join(out), a
 
-    def _blocks_from_base64(self, text: str) -> bytes:
+    def _from_bytes(self, buf: bytes, start: int, nbytes: int, what: str) -> bytes:
+        """Raw (appended) layout: header then payload."""
+        hs = self.header.itemsize
+        if self.compressor is None:
+            (size,) = self._words(buf, start, 1, what)
+            if size != nbytes:
+                raise MeshInputError(
+                    f"{what}: the data block holds {size} bytes, but the array's declared size "
+                    f"needs {nbytes}",
+                    self.path,
+                )
+            if start + hs + size > len(buf):
+                raise MeshInputError(f"{what}: the data is truncated", self.path)
+            return buf[start + hs : start + hs + size]
+        head = self._words(buf, start, 3, what)
+        sizes = self._words(buf, start + 3 * hs, head[0], what)
+        return self._compressed(head, sizes, buf, start + (3 + head[0]) * hs, nbytes, what)[0]
+
+    def _b64(self, text: str, what: str) -> bytes:
+        try:
+            return base64.b64decode(text)
+        except ValueError as exc:
+            raise MeshInputError(f"{what}: the base64 data is damaged ({exc})", self.path) from exc
+
+    def _from_base64(self, text: str, nbytes: int, what: str) -> bytes:
         """Base64 layout: header and payload, encoded together or one after the other."""
         t = "".join(text.split())
         hs = self.header.itemsize
-        if self.decompress is None:
+        if self.compressor is None:
             first = 4 * ((hs + 2) // 3)
             if t[:first].endswith("="):  # header encoded on its own
-                (nbytes,) = np.frombuffer(base64.b64decode(t[:first]), self.header, 1)
-                return base64.b64decode(t[first:])[: int(nbytes)]
-            raw = base64.b64decode(t)
-            (nbytes,) = np.frombuffer(raw, self.header, 1)
-            return raw[hs : hs + int(nbytes)]
-        lead = base64.b64decode(t[: 4 * hs])  # 3 header words, always 4*hs characters
-        nb = int(np.frombuffer(lead, self.header, 1)[0])
+                (size,) = self._words(self._b64(t[:first], what), 0, 1, what)
+                data, at = self._b64(t[first:], what), 0
+            else:
+                data = self._b64(t, what)
+                (size,), at = self._words(data, 0, 1, what), hs
+            if size != nbytes:
+                raise MeshInputError(
+                    f"{what}: the data block holds {size} bytes, but the array's declared size "
+                    f"needs {nbytes}",
+                    self.path,
+                )
+            if at + size > len(data):
+                raise MeshInputError(f"{what}: the data is truncated", self.path)
+            return data[at : at + size]
+        lead = self._b64(t[: 4 * hs], what)  # 3 header words, always 4*hs characters
+        nb = self._words(lead, 0, 1, what)[0]
+        if nb < 0 or 4 * ((3 + nb) * hs) > 3 * len(t) + 12:
+            raise MeshInputError(f"{what}: the data block header is damaged", self.path)
         hchars = 4 * (((3 + nb) * hs + 2) // 3)
-        head = base64.b64decode(t[:hchars])
-        sizes = np.frombuffer(head, self.header, nb, 3 * hs).astype(np.int64)
-        payload = base64.b64decode(t[hchars:])
-        out, a = [], 0
-        for s in sizes:
-            out.append(self.decompress(payload[a : a + int(s)]))
-            a += int(s)
-        return b"".join(out)
+        head = self._b64(t[:hchars], what)
+        words = self._words(head, 0, 3 + nb, what)
+        payload = self._b64(t[hchars:], what)
+        return self._compressed(words[:3], words[3:], payload, 0, nbytes, what)[0]
 
-    def array(self, el: ElementTree.Element, what: str) -> NDArray:
+    def array(self, el: ElementTree.Element, what: str, count: int) -> NDArray:
+        """The ``count`` values of DataArray ``el``, native byte order, declared type."""
         tname = el.get("type")
         if tname not in _VTK_XML_TYPES:
-            raise MeshInputError(f"{what}: unsupported DataArray type {tname!r}", self.path)
+            raise MeshInputError(f"{what}: unsupported DataArray type {str(tname)[:40]!r}", self.path)
         dt = np.dtype(self.order + _VTK_XML_TYPES[tname])
         fmt = el.get("format", "ascii")
         if fmt == "ascii":
             text = (el.text or "").split()
-            if dt.kind == "f":  # parse, then round to the declared type as VTK does
-                return np.array(text, dtype=np.float64).astype(dt.newbyteorder("="))
-            return np.array(text, dtype=np.int64)
+            if len(text) != count:
+                raise MeshInputError(
+                    f"{what}: the array holds {len(text)} values, but {count} are declared",
+                    self.path,
+                )
+            try:
+                if dt.kind == "f":  # parse, then round to the declared type as VTK does
+                    return np.fromiter(map(float, text), np.float64, count).astype(dt.newbyteorder("="))
+                return np.fromiter(map(int, text), np.int64, count)
+            except (ValueError, OverflowError):
+                raise MeshInputError(f"{what}: a value is not a {tname} number", self.path) from None
+        nbytes = count * dt.itemsize
         if fmt == "binary":
-            payload = self._blocks_from_base64(el.text or "")
+            payload = self._from_base64(el.text or "", nbytes, what)
         elif fmt == "appended":
             if self.appended is None:
                 raise MeshInputError(f"{what} refers to appended data but there is none", self.path)
-            offset = int(el.get("offset", "0"))
+            offset = self._offset(el)
             if self.encoding == "raw":
-                payload, _ = self._blocks_from_bytes(self.appended, offset)
+                payload = self._from_bytes(self.appended, offset, nbytes, what)
             else:
                 text = self.appended.decode("ascii", errors="replace")
                 # one array's base64 runs from its offset to the next offset (or the end)
                 end = self._next_offset.get(offset, len(text))
-                payload = self._blocks_from_base64(text[offset:end])
+                payload = self._from_base64(text[offset:end], nbytes, what)
         else:
-            raise MeshInputError(f"{what}: unknown DataArray format {fmt!r}", self.path)
-        usable = len(payload) - len(payload) % dt.itemsize
-        return np.frombuffer(payload[:usable], dtype=dt).astype(dt.newbyteorder("="))
+            raise MeshInputError(f"{what}: unknown DataArray format {fmt[:40]!r}", self.path)
+        return np.frombuffer(payload, dtype=dt, count=count).astype(dt.newbyteorder("="))
 
 
-def _read_vtp(path: Path) -> tuple[NDArray, NDArray]:
-    data = path.read_bytes()
+def _xml_int(el: ElementTree.Element, name: str, path: Path) -> int:
+    """An integer attribute (0 when absent)."""
+    text = el.get(name, "0")
+    try:
+        return int(text)
+    except ValueError:
+        raise MeshInputError(f"{name}={text[:40]!r} is not a whole number", path) from None
+
+
+def _read_vtp(raw: bytes, path: Path) -> tuple[NDArray, NDArray]:
+    """VTK XML PolyData -> vertices (N, 3) float64 mm, triangles (F, 3) int64."""
+    data = raw
     app_at = data.find(b"<AppendedData")
     appended = None
     encoding = "raw"
@@ -987,7 +1702,7 @@ def _read_vtp(path: Path) -> tuple[NDArray, NDArray]:
         encoding = m.group(1) if m else "raw"
         under = data.find(b"_", tag_end)
         close = data.rfind(b"</AppendedData>")
-        if under < 0 or close < 0:
+        if tag_end < 0 or under < 0 or close < under:
             raise MeshInputError("the appended data section is damaged", path)
         appended = data[under + 1 : close]
         if encoding != "raw":
@@ -995,56 +1710,59 @@ def _read_vtp(path: Path) -> tuple[NDArray, NDArray]:
         xml = data[:app_at] + b"</VTKFile>"
     else:
         xml = data
+    if b"<!ENTITY" in xml or b"<!DOCTYPE" in xml:
+        raise MeshInputError("holds XML entity or DOCTYPE declarations, which VTK files never do", path)
     try:
         root = ElementTree.fromstring(xml)
     except ElementTree.ParseError as exc:
         raise MeshInputError(f"is not a valid VTK XML file ({exc})", path) from exc
     if root.tag != "VTKFile":
-        raise MeshInputError(f"is not a VTK XML file (root element <{root.tag}>)", path)
+        raise MeshInputError(f"is not a VTK XML file (root element <{root.tag[:40]}>)", path)
     if root.get("type") != "PolyData":
         raise MeshInputError(
-            f"holds a {root.get('type')} dataset; only PolyData (surface meshes) can be read. "
-            "Extract its surface (e.g. ParaView's Extract Surface) and save it as .vtp",
+            f"holds a {str(root.get('type'))[:40]} dataset; only PolyData (surface meshes) can be "
+            "read. Extract its surface (e.g. ParaView's Extract Surface) and save it as .vtp",
             path,
         )
     dec = _VtpDecoder(root, appended, encoding, path)
-    if appended is not None and encoding != "raw":
-        offs = sorted({int(e.get("offset")) for e in root.iter("DataArray") if e.get("offset")})
-        dec._next_offset = {a: b for a, b in zip(offs, offs[1:])}
     pieces = root.findall("./PolyData/Piece")
     if not pieces:
         raise MeshInputError("has no PolyData Piece", path)
     all_v, all_f, base = [], [], 0
     for pc in pieces:
-        npts = int(pc.get("NumberOfPoints", "0"))
+        npts = _xml_int(pc, "NumberOfPoints", path)
         pa = pc.find("./Points/DataArray")
         if pa is None:
             if npts:
                 raise MeshInputError("has no Points array", path)
             continue
-        pts = dec.array(pa, "Points").astype(np.float64)
-        if pts.size != 3 * npts:
-            raise MeshInputError(
-                f"the Points array holds {pts.size} values, expected 3 x {npts}", path
-            )
-        pts = pts.reshape(npts, 3)
+        if _xml_int(pa, "NumberOfComponents", path) not in (0, 3) and npts:
+            raise MeshInputError("the Points array does not have 3 components", path)
+        _check_declared(base + npts, "points", "MAX_VERTICES", 3 * dec.min_bytes(pa), len(data),
+                        path, "NumberOfPoints")
+        pts = dec.array(pa, "Points", 3 * npts).astype(np.float64).reshape(npts, 3)
         faces = []
         for section, conv in (("Polys", triangulate_polygons), ("Strips", _strips_to_triangles)):
             sec = pc.find(section)
-            ncells = int(pc.get("NumberOf" + section, "0"))
+            ncells = _xml_int(pc, "NumberOf" + section, path)
             if sec is None or ncells == 0:
                 continue
             arrays = {e.get("Name"): e for e in sec.findall("DataArray")}
             if "connectivity" not in arrays or "offsets" not in arrays:
                 raise MeshInputError(f"{section} lacks its connectivity or offsets array", path)
-            conn = dec.array(arrays["connectivity"], section).astype(np.int64)
-            ends = dec.array(arrays["offsets"], section).astype(np.int64)
-            if ends.size != ncells:
-                raise MeshInputError(
-                    f"{section} has {ends.size} offsets for {ncells} cells", path
-                )
+            _check_declared(ncells, f"{section} cells", "MAX_FACES",
+                            dec.min_bytes(arrays["offsets"]), len(data), path,
+                            f"NumberOf{section}")
+            ends = dec.array(arrays["offsets"], f"{section} offsets", ncells).astype(np.int64)
             counts = np.diff(np.concatenate([[0], ends]))
-            faces.append(conv(counts, conn, path))
+            if np.any(counts < 0):
+                raise MeshInputError(f"{section}: the offsets decrease", path)
+            n_conn = int(ends[-1])
+            _check_declared(n_conn, f"{section} connectivity entries", "", 0, 0, path, section)
+            if n_conn - 2 * ncells > limit("MAX_FACES"):
+                _check_declared(n_conn - 2 * ncells, "triangles", "MAX_FACES", 0, 0, path, section)
+            conn = dec.array(arrays["connectivity"], f"{section} connectivity", n_conn)
+            faces.append(conv(counts, conn.astype(np.int64), path))
         f = np.concatenate(faces) if faces else np.zeros((0, 3), np.int64)
         all_v.append(pts)
         all_f.append(f + base)
@@ -1054,7 +1772,7 @@ def _read_vtp(path: Path) -> tuple[NDArray, NDArray]:
     return np.concatenate(all_v), np.concatenate(all_f)
 
 
-_READERS: dict[str, Callable[[Path], tuple[NDArray, NDArray]]] = {
+_READERS: dict[str, Callable[[bytes, Path], tuple[NDArray, NDArray]]] = {
     ".obj": _read_obj,
     ".off": _read_off,
     ".ply": _read_ply,
@@ -1383,45 +2101,118 @@ def read_pairs(path: PathLike, n_vertices: int) -> SymmetricTopology:
         a line that is not one or two indices, an index out of range, a vertex in two pairs.
     """
     p = Path(path)
-    if not p.exists():
-        raise PairsFileError("pairs file not found", p)
-    if p.is_dir():
-        raise PairsFileError("is a folder; a pairs file is needed here", p)
     n = int(n_vertices)
+    raw = read_input_bytes(p, "pairs file", PairsFileError)
     try:
         if p.suffix.lower() in (".npy", ".npz"):
-            return _pairs_from_numpy(p, n)
-        return _pairs_from_text(p, n)
+            return _pairs_from_numpy(raw, p, n)
+        return _pairs_from_text(raw, p, n)
     except PairsFileError:
         raise
     except (TopologyError, MeshInputError) as exc:
-        raise PairsFileError(str(exc), p) from exc
+        raise PairsFileError(" ".join(str(exc).split()), p) from exc
     except OSError as exc:
         raise PairsFileError(f"cannot be read ({exc.strerror or exc})", p) from exc
     except Exception as exc:
-        raise PairsFileError(f"could not be read ({type(exc).__name__}: {exc})", p) from exc
+        text = " ".join(str(exc).split())[:200]
+        raise PairsFileError(f"could not be read ({type(exc).__name__}: {text})", p) from exc
 
 
-def _pairs_from_numpy(p: Path, n: int) -> SymmetricTopology:
+def _npy_from_stream(fh, size: int, cap: int, name: str, p: Path) -> NDArray:
+    """One ``.npy`` array from a stream, its declared shape checked before reading.
+
+    Parameters
+    ----------
+    fh : binary file-like
+        Positioned at the start of the ``.npy`` data.
+    size : int
+        Bytes the stream can give (the file's size, or the archive member's size).
+    cap : int
+        The most values a pairs array can sensibly hold (2 N + 16 for a template of N).
+    name : str
+        The array's name, for messages.
+    p : Path
+
+    Returns
+    -------
+    ndarray
+        Of the declared shape and dtype (no pickles).
+    """
+    fmt = np.lib.format
     try:
-        loaded = np.load(p, allow_pickle=False)
-    except ValueError as exc:
-        raise PairsFileError(f"is not a numpy file without pickles ({exc})", p) from exc
-    if isinstance(loaded, np.lib.npyio.NpzFile):
-        with loaded:
-            arrays = {k: loaded[k] for k in loaded.files}
-        if "n_vertices" in arrays and int(arrays["n_vertices"]) != n:
-            raise PairsFileError(
-                f"is for a mesh of {int(arrays['n_vertices'])} vertices, the template has {n}", p
-            )
+        version = fmt.read_magic(fh)
+        if version == (1, 0):
+            shape, fortran, dtype = fmt.read_array_header_1_0(fh)
+        else:
+            shape, fortran, dtype = fmt.read_array_header_2_0(fh)
+    except (ValueError, EOFError, SyntaxError) as exc:
+        text = " ".join(str(exc).split())[:120]
+        raise PairsFileError(f"{name} is not a valid numpy array ({text})", p) from exc
+    if dtype.hasobject:
+        raise PairsFileError(
+            f"{name} holds Python objects; pairs files are numpy files without pickles", p
+        )
+    count = int(np.prod(shape, dtype=object))
+    if count > cap:
+        raise PairsFileError(
+            f"{name} declares an array of shape {tuple(shape)}, far more values than a "
+            f"template of {(cap - 16) // 2} vertices needs",
+            p,
+        )
+    nbytes = count * dtype.itemsize
+    if nbytes > size:
+        raise PairsFileError(
+            f"{name} declares {nbytes} bytes of data but the file holds only {size} (truncated)", p
+        )
+    data = fh.read(nbytes)
+    if len(data) != nbytes:
+        raise PairsFileError(f"{name} is truncated ({len(data)} of {nbytes} bytes)", p)
+    arr = np.frombuffer(data, dtype=dtype, count=count)
+    return arr.reshape(shape, order="F" if fortran else "C")
+
+
+def _npz_arrays(raw: bytes, p: Path, cap: int) -> dict[str, NDArray]:
+    """The arrays of an ``.npz`` archive, each member's size checked before it is inflated."""
+    import zipfile
+
+    try:
+        zf = zipfile.ZipFile(_stdio.BytesIO(raw))
+    except (zipfile.BadZipFile, ValueError, EOFError, OSError) as exc:
+        raise PairsFileError(f"is not a valid .npz archive ({exc})", p) from exc
+    arrays: dict[str, NDArray] = {}
+    with zf:
+        for info in zf.infolist():
+            name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+            if info.file_size > _MAX_COMPRESSION_RATIO * max(1, info.compress_size) + 4096:
+                raise PairsFileError(f"member {name[:40]!r} of the archive is damaged", p)
+            try:
+                with zf.open(info) as fh:
+                    arrays[name] = _npy_from_stream(fh, info.file_size, cap, f"array {name[:40]!r}", p)
+            except (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError, RuntimeError,
+                    OSError) as exc:
+                raise PairsFileError(f"member {name[:40]!r} of the archive is damaged ({exc})", p) from exc
+    return arrays
+
+
+def _pairs_from_numpy(raw: bytes, p: Path, n: int) -> SymmetricTopology:
+    """A ``.npy`` (mirror (N,) or pairs (M, 2)) or ``.npz`` pairs file from its bytes."""
+    cap = 2 * n + 16
+    if raw[:2] == b"PK" or p.suffix.lower() == ".npz":
+        arrays = _npz_arrays(raw, p, cap)
+        if "n_vertices" in arrays:
+            nv = np.asarray(arrays["n_vertices"])
+            if nv.size != 1 or nv.dtype.kind not in "iu" or int(nv.ravel()[0]) != n:
+                raise PairsFileError(
+                    f"is for a mesh of {nv.ravel()[:1].tolist()} vertices, the template has {n}", p
+                )
         if "mirror" in arrays:
             return _topology_from_mirror(arrays["mirror"], n, p)
         if "pairs" in arrays:
             return SymmetricTopology.from_pairs(arrays["pairs"], n, arrays.get("midline"))
         raise PairsFileError(
-            f"holds no 'mirror' or 'pairs' array (it has {', '.join(arrays) or 'nothing'})", p
+            f"holds no 'mirror' or 'pairs' array (it has {', '.join(arrays)[:100] or 'nothing'})", p
         )
-    arr = np.asarray(loaded)
+    arr = _npy_from_stream(_stdio.BytesIO(raw), len(raw), cap, "the array", p)
     if arr.ndim == 1:
         return _topology_from_mirror(arr, n, p)
     if arr.ndim == 2 and arr.shape[1] == 2:
@@ -1441,8 +2232,8 @@ def _topology_from_mirror(mirror: NDArray, n: int, p: Path) -> SymmetricTopology
 _SPLIT = re.compile(r"[,\s;]+")
 
 
-def _pairs_from_text(p: Path, n: int) -> SymmetricTopology:
-    raw = p.read_bytes()
+def _pairs_from_text(raw: bytes, p: Path, n: int) -> SymmetricTopology:
+    """A text pairs file (see :func:`read_pairs`) from its bytes."""
     if b"\0" in raw[:4096]:
         raise PairsFileError("is a binary file, not a text file of index pairs", p)
     pairs: list[tuple[int, int]] = []
