@@ -70,17 +70,57 @@ def cmd_view(args: argparse.Namespace) -> int:
                       exit_after_first_frame=bool(getattr(args, "exit_after_first_frame", False)))
 
 
-def cmd_render(args: argparse.Namespace) -> int:
-    from symfactor_core.errors import SymfactorError
+#: Largest mode score ``--mode`` accepts, in SD (beyond it a shape means nothing).
+MAX_MODE_SD = 1000.0
 
+
+def cmd_render(args: argparse.Namespace) -> int:
     from .render import parse_size, render_view
 
+    size = parse_size(args.size)
+    check_mode_spec(args.mode_spec)
     out = Path(args.output)
-    if out.exists() and not args.overwrite:
-        raise SymfactorError(f"{out}: the file exists; pass --overwrite or choose another name")
-    path = render_view(args.source, args.view, args.mode_spec, parse_size(args.size), out, args.method)
+    check_png_output(out, args.overwrite, [] if str(args.source) == "demo" else [args.source])
+    path = render_view(args.source, args.view, args.mode_spec, size, out, args.method,
+                       overwrite=args.overwrite)
     print(path)
     return 0
+
+
+def check_mode_spec(spec: str | None) -> None:
+    """Refuse ``--mode`` scores that are not finite or beyond ``MAX_MODE_SD`` (before rendering)."""
+    import math
+
+    from symfactor_core.errors import SymfactorError
+
+    from .state import parse_mode_spec
+
+    for group, values in parse_mode_spec(spec).items():
+        for index, k in values.items():
+            if not math.isfinite(k):
+                raise SymfactorError(f"--mode {group}:{index}={k}: the score must be a finite number of SD, e.g. +3")
+            if abs(k) > MAX_MODE_SD:
+                raise SymfactorError(f"--mode {group}:{index}={k:g}: scores beyond +-{MAX_MODE_SD:g} SD "
+                                     "are not shapes the model describes; use a smaller score")
+
+
+def check_png_output(out: Path, overwrite: bool, inputs: list) -> None:
+    """Before rendering: ``out`` is a file name we may write (not an input, a folder or a file
+    inside a file, and not an existing file without ``overwrite``)."""
+    from symfactor_core._files import refuse_inputs, remove_stale_temporaries
+    from symfactor_core.errors import MeshInputError
+
+    refuse_inputs([out], inputs, MeshInputError)
+    if out.is_dir():
+        raise MeshInputError("is a folder; give a PNG file name, e.g. -o view.png", out)
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise MeshInputError(f"cannot be written: {parent} is a file, not a folder", out)
+            remove_stale_temporaries(parent)
+            break
+    if out.exists() and not overwrite:
+        raise MeshInputError("the file exists; pass --overwrite or choose another name", out)
 
 
 def cmd_compare_images(args: argparse.Namespace) -> int:

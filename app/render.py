@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from symfactor_core._files import os_error_text
 from symfactor_core.errors import SymfactorError
 
 from .scene import Camera, LinesItem, MeshItem, PointsItem, Scene, compare_scene, contour_scene, mode_scene, vertex_normals
@@ -287,22 +288,36 @@ class SceneRenderer:
         else:
             self.plotter.render()
 
-    def screenshot(self, path: str | Path | None = None) -> np.ndarray:
-        """Render and return the (H, W, 3) uint8 image (also written to ``path`` if given)."""
+    def screenshot(self, path: str | Path | None = None, overwrite: bool = True) -> np.ndarray:
+        """Render and return the (H, W, 3) uint8 image (also written to ``path`` if given).
+
+        The PNG is written atomically (:func:`_save_with_vtk`); an existing file is replaced
+        only with ``overwrite``.
+        """
         self.plotter.render()
         img = self.plotter.screenshot(None, return_img=True)
         if path is not None:
-            _write_png(path, img)
+            _write_png(path, img, overwrite)
         return img
 
 
-def _write_png(path: str | Path, img: np.ndarray) -> None:
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    _save_with_vtk(path, img)
+def _write_png(path: str | Path, img: np.ndarray, overwrite: bool = True) -> None:
+    """Write ``img`` as a PNG file, creating its folder if needed."""
+    from symfactor_core.errors import MeshInputError
+
+    parent = Path(path).parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise MeshInputError("cannot be written: a part of its folder is a file, not a folder", path) from None
+    except OSError as exc:
+        raise MeshInputError(f"cannot create its folder ({os_error_text(exc)})", path) from None
+    _save_with_vtk(path, img, overwrite)
 
 
-def _save_with_vtk(path: str | Path, img: np.ndarray) -> None:
-    from vtkmodules.util.numpy_support import numpy_to_vtk
+def png_bytes(img: np.ndarray) -> bytes:
+    """An (H, W, 3|4) uint8 image encoded as PNG by VTK (in memory)."""
+    from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
     from vtkmodules.vtkCommonDataModel import vtkImageData
     from vtkmodules.vtkIOImage import vtkPNGWriter
 
@@ -312,9 +327,28 @@ def _save_with_vtk(path: str | Path, img: np.ndarray) -> None:
     arr = numpy_to_vtk(np.ascontiguousarray(img[::-1]).reshape(-1, img.shape[2]), deep=True)
     data.GetPointData().SetScalars(arr)
     wr = vtkPNGWriter()
-    wr.SetFileName(str(path))
+    wr.SetWriteToMemory(True)
     wr.SetInputData(data)
     wr.Write()
+    return vtk_to_numpy(wr.GetResult()).tobytes()
+
+
+def _save_with_vtk(path: str | Path, img: np.ndarray, overwrite: bool = True) -> None:
+    """Write ``img`` to ``path`` as PNG through a temporary file moved into place.
+
+    The image is encoded in memory and written by Python, so a full disk is an error
+    ("no space left on device") and never a truncated file under the final name.
+    """
+    from symfactor_core._files import atomic_write
+    from symfactor_core.errors import MeshInputError
+
+    payload = png_bytes(img)
+
+    def write(tmp: str) -> None:
+        with open(tmp, "wb") as fh:
+            fh.write(payload)
+
+    atomic_write(path, write, overwrite=overwrite, error=MeshInputError, what="PNG image")
 
 
 def offscreen_plotter(size: tuple[int, int] = DEFAULT_SIZE):
@@ -323,13 +357,15 @@ def offscreen_plotter(size: tuple[int, int] = DEFAULT_SIZE):
     return pv.Plotter(off_screen=True, window_size=list(size), shape=(1, 2), border=False)
 
 
-def render_scene(scene: Scene, size: tuple[int, int] = DEFAULT_SIZE, path: str | Path | None = None) -> np.ndarray:
-    """Render one scene offscreen; returns the (H, W, 3) uint8 image, written to ``path`` if given."""
+def render_scene(scene: Scene, size: tuple[int, int] = DEFAULT_SIZE, path: str | Path | None = None,
+                 overwrite: bool = True) -> np.ndarray:
+    """Render one scene offscreen; returns the (H, W, 3) uint8 image, written to ``path`` if given
+    (atomically; an existing file is replaced only with ``overwrite``)."""
     p = offscreen_plotter(size)
     try:
         r = SceneRenderer(p)
         r.show(scene)
-        return r.screenshot(path)
+        return r.screenshot(path, overwrite)
     finally:
         p.close()
 
@@ -439,7 +475,7 @@ def render_standard_views(model_or_path: ViewModel | str | Path | None, out_dir:
 
 def render_view(source: str | Path | None, view: str, mode_spec: str | None = None,
                 size: tuple[int, int] = DEFAULT_SIZE, out: str | Path = "shot.png",
-                method: str = "euclidean") -> Path:
+                method: str = "euclidean", overwrite: bool = True) -> Path:
     """``symfactor render``: one view of a model file or a mesh file (or the demo) to a PNG.
 
     A mesh must have the ``ict_head`` template's vertex count to get its symmetric topology.
@@ -491,7 +527,7 @@ def render_view(source: str | Path | None, view: str, mode_spec: str | None = No
         else:
             raise SymfactorError(f"unknown view {view!r}; use contour, compare or mode")
     out = Path(out)
-    render_scene(scene, size, out)
+    render_scene(scene, size, out, overwrite)
     return out
 
 

@@ -64,8 +64,47 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("symfactor: interrupted", file=sys.stderr)
         return 130
     except SymfactorError as exc:
-        print(f"symfactor: error: {exc}", file=sys.stderr)
+        print(f"symfactor: error: {_one_line(str(exc))}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader of our output went away (``symfactor info m.npz | head``)
+        _silence_stdout()
+        return 1
+    except OSError as exc:  # a file problem no command turned into its own error
+        print(f"symfactor: error: {os_error_line(exc)}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print("symfactor: error: out of memory; the inputs are too large for the memory available "
+              "(try fewer or smaller inputs, or a machine with more memory)", file=sys.stderr)
+        return 2
+
+
+def _one_line(text: str) -> str:
+    """``text`` on one line (a message must never spill over several)."""
+    return " ".join(text.split())
+
+
+def os_error_line(exc: OSError) -> str:
+    """``<file>: <reason>`` for an OSError, e.g. ``out/report.md: no space left on device``."""
+    from ._files import os_error_text
+
+    reason = os_error_text(exc)
+    names = [str(f) for f in (exc.filename, exc.filename2) if f is not None]
+    if not names:
+        return reason
+    if len(names) == 2:
+        return f"{names[0]} -> {names[1]}: {reason}"
+    return f"{names[0]}: {reason}"
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so that Python's exit flush does not fail again."""
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
 
 
 if __name__ == "__main__":  # pragma: no cover

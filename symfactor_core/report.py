@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import asymmetry as asy
+from ._files import atomic_write
 from . import evaluation as ev
 from .errors import FittingError, MeshInputError
 from .fitting import half_head_mask
@@ -195,8 +196,28 @@ def _plt():
 
 def _save(fig, path: Path) -> None:
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    _plt().close(fig)
+    _savefig(fig, path)
+
+
+def _savefig(fig, path: Path) -> None:
+    """Save ``fig`` as a PNG atomically (a temporary file moved into place), then close it.
+
+    Raises
+    ------
+    MeshInputError
+        The file cannot be written (e.g. "no space left on device"), naming it.
+    """
+    try:
+        atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"), overwrite=True,
+                     error=MeshInputError, what="report plot")
+    finally:
+        _plt().close(fig)
+
+
+def _write_text(path: Path, text: str, what: str) -> None:
+    """Write a text file of the report atomically."""
+    atomic_write(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"), overwrite=True,
+                 error=MeshInputError, what=what)
 
 
 def plot_eigenvalues(spectra: dict[str, NDArray], path: Path, n_show: int = 100) -> None:
@@ -292,8 +313,7 @@ def plot_vertex_maps(vertices: NDArray, maps: dict[str, NDArray], path: Path, ti
     clipped = largest > top
     label = f"mm (colours capped at {top:.2f}; largest value {largest:.2f})" if clipped else "mm"
     fig.colorbar(sc, ax=axes.ravel().tolist(), label=label, shrink=0.8, extend="max" if clipped else "neither")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _savefig(fig, path)
 
 
 def _label(name: str) -> str:
@@ -744,7 +764,7 @@ def write_report(out_dir: str | Path, metrics: dict, arrays: dict, title: str = 
         rep.figure("anova.png", "Procrustes ANOVA: individual and side tested against individual x side (Morpho definitions).")
 
     mpath = out / "metrics.json"
-    mpath.write_text(json.dumps(_jsonable(metrics), indent=1))
-    (out / "report.md").write_text(rep.markdown())
-    (out / "report.html").write_text(rep.html())
+    _write_text(mpath, json.dumps(_jsonable(metrics), indent=1), "metrics file")
+    _write_text(out / "report.html", rep.html(), "report")
+    _write_text(out / "report.md", rep.markdown(), "report")  # last: its presence marks a complete report
     return [out / "report.md", out / "report.html", mpath] + written

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -25,6 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from .._files import atomic_write
+from ._outputs import (claimed_outputs, list_names, marker_path, prepare_output_folder, prepare_outputs,
+                       run_marker, unique_inputs, unique_names)
 
 __all__ = ["add_parser", "run", "correspond_one", "find_scans", "find_landmark_file"]
 
@@ -110,7 +113,8 @@ def find_scans(paths: list[str]) -> list[Path]:
     out: list[Path] = []
     for p in map(Path, paths):
         if p.is_dir():
-            out.extend(sorted(q for q in p.iterdir() if q.is_file() and q.suffix.lower() in MESH_EXTENSIONS))
+            out.extend(sorted(q for q in p.iterdir() if q.is_file() and q.suffix.lower() in MESH_EXTENSIONS
+                              and not q.name.startswith(".")))
         else:
             out.append(p)
     return out
@@ -212,11 +216,13 @@ def _atomic_write(path: Path, write) -> None:
     atomic_write(path, write, overwrite=True, what="output file")
 
 
-def _outputs(out_dir: Path, scan: Path) -> dict[str, Path]:
+def _outputs(out_dir: Path, scan: Path, name: str | None = None) -> dict[str, Path]:
+    """The three files of one scan, named ``name`` (default: the scan's stem)."""
+    name = scan.stem if name is None else name
     return {
-        "mesh": out_dir / f"{scan.stem}.ply",
-        "residual": out_dir / f"{scan.stem}_residual.npy",
-        "report": out_dir / f"{scan.stem}.json",
+        "mesh": out_dir / f"{name}.ply",
+        "residual": out_dir / f"{name}_residual.npy",
+        "report": out_dir / f"{name}.json",
     }
 
 
@@ -272,7 +278,8 @@ def correspond_one(job: dict) -> dict:
 
     scan = Path(job["scan"])
     out_dir = Path(job["out_dir"])
-    outs = _outputs(out_dir, scan)
+    name = job.get("name") or scan.stem
+    outs = _outputs(out_dir, scan, name)
     result = {"scan": str(scan), "ok": False, "skipped": False, "error": None,
               "outputs": {k: str(v) for k, v in outs.items()}}
     if not job.get("overwrite") and all(p.exists() for p in outs.values()):
@@ -307,24 +314,7 @@ def correspond_one(job: dict) -> dict:
             from ..errors import FittingError
 
             raise FittingError(f"{scan}: the fit diverged (non-finite vertices)")
-        # each output goes through a temporary file, so a failure never leaves a partial file
-        write_mesh(outs["mesh"], res.vertices, tf, overwrite=True)
-        def _save_residual(tmp: str) -> None:
-            with open(tmp, "wb") as fh:
-                np.save(fh, res.residual)
-
-        _atomic_write(outs["residual"], _save_residual)
-        report = dict(res.report)
-        report.update(
-            scan=str(scan), landmarks=job.get("landmarks"), unknown_landmarks=list(unknown),
-            template=str(job["template"]), scan_vertices=mesh.n_vertices, model=job.get("model"),
-            settings=_settings(job),
-            residual_mm={"median": float(np.median(res.residual)),
-                         "p95": float(np.percentile(res.residual, 95)),
-                         "max": float(np.max(res.residual))},
-        )
-        text = json.dumps(_jsonable(report), indent=1)
-        _atomic_write(outs["report"], lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+        _write_outputs(outs, out_dir, name, res, _report(job, scan, mesh, res, unknown), tf)
         result.update(ok=True, median_residual_mm=float(np.median(res.residual)),
                       initialisation=res.report["initialisation"]
                       + (" + shape model" if res.report.get("shape_prior") else ""))
@@ -338,7 +328,79 @@ def correspond_one(job: dict) -> dict:
     return result
 
 
+def _report(job: dict, scan: Path, mesh, res, unknown: tuple[str, ...]) -> dict:
+    """The JSON fit report of one scan."""
+    report = dict(res.report)
+    report.update(
+        scan=str(scan), landmarks=job.get("landmarks"), unknown_landmarks=list(unknown),
+        template=str(job["template"]), scan_vertices=mesh.n_vertices, model=job.get("model"),
+        settings=_settings(job),
+        residual_mm={"median": float(np.median(res.residual)),
+                     "p95": float(np.percentile(res.residual, 95)),
+                     "max": float(np.max(res.residual))},
+    )
+    return report
+
+
+def _write_outputs(outs: dict[str, Path], out_dir: Path, name: str, res, report: dict, faces) -> None:
+    """Write one scan's mesh, residual and report (last), under a run record.
+
+    Each file goes through a temporary file, so a failure never leaves a partial file; the run
+    record lets a re-run replace the files of a run killed half-way through (and no others).
+    """
+    from ..io import write_mesh
+
+    def save_residual(tmp: str) -> None:
+        with open(tmp, "wb") as fh:
+            np.save(fh, res.residual)
+
+    text = json.dumps(_jsonable(report), indent=1)
+    with run_marker(out_dir, name, list(outs.values())):
+        write_mesh(outs["mesh"], res.vertices, faces, overwrite=True)
+        _atomic_write(outs["residual"], save_residual)
+        _atomic_write(outs["report"], lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+
+
 # ---------------------------------------------------------------------- the batch
+def _worker_start(parent_pid: int) -> None:
+    """Pool worker start: die with the parent, and use one BLAS thread."""
+    _die_with_parent(parent_pid)
+    _one_blas_thread()
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """Make this worker end when the process that started it ends, even by SIGKILL.
+
+    Linux: ``prctl(PR_SET_PDEATHSIG, SIGKILL)``; then, in case the parent died before that
+    call, a check that the parent is still the one that started the worker. Elsewhere a
+    daemon thread checks the parent every second.
+    """
+    import os
+    import signal
+
+    armed = False
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            armed = libc.prctl(1, int(signal.SIGKILL), 0, 0, 0) == 0  # 1 = PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            armed = False
+    if os.getppid() != parent_pid:
+        os._exit(1)
+    if not armed:
+        import threading
+
+        def watch() -> None:
+            while True:
+                time.sleep(1.0)
+                if os.getppid() != parent_pid:
+                    os._exit(1)
+
+        threading.Thread(target=watch, name="symfactor-parent-watch", daemon=True).start()
+
+
 def _one_blas_thread() -> None:
     """Pool worker start: one BLAS thread each, so that N workers do not fight over N cores
     (measured: 4 scans with a shape model, --jobs 2 on 2 cores, 14-21 s with the default BLAS
@@ -346,6 +408,41 @@ def _one_blas_thread() -> None:
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(limits=1, user_api="blas")  # applies now, for the worker's life
+
+
+def _check_outputs(out_dir: Path, scans: list[Path], names: list[str], landmarks: list[str | None],
+                   args: argparse.Namespace) -> None:
+    """Before any work: no output is an input; no file of another origin is replaced.
+
+    A scan whose three outputs all exist is skipped later (unless ``--overwrite``); one with
+    only some of them is refitted only when they are the leftovers of a killed run (its run
+    record says so), else the files are named and the run stops.
+    """
+    from ..errors import MeshInputError
+
+    per_scan = [list(_outputs(out_dir, s, n).values()) for s, n in zip(scans, names)]
+    given = (args.template, args.pairs, args.template_landmarks, args.model)
+    inputs = [*scans, *(Path(f) for f in landmarks if f), *(Path(x) for x in given if x and Path(x).is_file())]
+    prepare_outputs([f for files in per_scan for f in files], inputs, overwrite=True)
+    if not out_dir.is_dir():
+        return
+    foreign: list[Path] = []
+    for name, files in zip(names, per_scan):
+        there = [f for f in files if f.exists()]
+        if not there:
+            continue
+        claimed = claimed_outputs(out_dir, name)
+        if len(there) == len(files):
+            if claimed:  # killed after its last file was in place: the record is done with
+                marker_path(out_dir, name).unlink(missing_ok=True)
+            continue
+        if not args.overwrite:
+            foreign += [f for f in there if f not in claimed]
+    if foreign:
+        raise MeshInputError(
+            f"holds {list_names(foreign)}, which this run would write but which no killed correspond "
+            "run left behind; pass --overwrite to replace them, or move them away", out_dir,
+        )
 
 
 def _landmark_assignment(scans: list[Path], given: list[str] | None) -> list[str | None]:
@@ -366,14 +463,14 @@ def _landmark_assignment(scans: list[Path], given: list[str] | None) -> list[str
 
 def _report_line(k: int, n: int, res: dict, quiet: bool) -> None:
     if res["ok"] and res["skipped"] and res.get("stale"):
-        msg = (f"[{k}/{n}] {Path(res['scan']).name}: outputs exist but were made with other settings "
+        msg = (f"[{k}/{n}] {res['scan']}: outputs exist but were made with other settings "
                f"({', '.join(res['stale'])}); kept them, use --overwrite to refit")
         print(msg, file=sys.stderr, flush=True)
         return
     if res["ok"] and res["skipped"]:
-        msg = f"[{k}/{n}] {Path(res['scan']).name}: outputs exist, skipped (use --overwrite to refit)"
+        msg = f"[{k}/{n}] {res['scan']}: outputs exist, skipped (use --overwrite to refit)"
     elif res["ok"]:
-        msg = (f"[{k}/{n}] {Path(res['scan']).name}: median residual {res['median_residual_mm']:.3f} mm, "
+        msg = (f"[{k}/{n}] {res['scan']}: median residual {res['median_residual_mm']:.3f} mm, "
                f"{res['seconds']:.1f} s ({res['initialisation']}) -> {res['outputs']['mesh']}")
     else:
         msg = f"[{k}/{n}] skipped: {res['error']}"
@@ -385,13 +482,16 @@ def run(args: argparse.Namespace) -> int:
     """Fit every scan; return 0 when all succeeded, 1 when some were skipped for errors."""
     from ..errors import MeshInputError
 
-    scans = find_scans(args.scans)
+    scans = unique_inputs(find_scans(args.scans))
     if not scans:
         raise MeshInputError("no scan mesh files were found in the paths given")
+    names = unique_names(scans)
     landmarks = _landmark_assignment(scans, args.landmarks)
     out_dir = Path(args.output)
     if out_dir.exists() and not out_dir.is_dir():
         raise MeshInputError("the output must be a folder", out_dir)
+    prepare_output_folder(out_dir)
+    _check_outputs(out_dir, scans, names, landmarks, args)
     if args.jobs < 1:
         raise MeshInputError(f"--jobs must be at least 1, got {args.jobs}")
     # fail early (once) on a bad template, schedule or model, not once per scan, and before
@@ -405,12 +505,12 @@ def run(args: argparse.Namespace) -> int:
     _schedule({"stiffness": args.stiffness, "landmark_weights": args.landmark_weights})
     out_dir.mkdir(parents=True, exist_ok=True)
     jobs = [
-        {"scan": str(s), "landmarks": lm, "out_dir": str(out_dir), "template": args.template,
+        {"scan": str(s), "name": name, "landmarks": lm, "out_dir": str(out_dir), "template": args.template,
          "pairs": args.pairs, "template_landmarks": args.template_landmarks,
          "symmetric": not args.no_symmetric, "overwrite": args.overwrite,
          "stiffness": args.stiffness, "landmark_weights": args.landmark_weights,
          "model": args.model, "model_modes": args.model_modes, "prior_noise": args.prior_noise}
-        for s, lm in zip(scans, landmarks)
+        for s, name, lm in zip(scans, names, landmarks)
     ]
     results: list[dict] = []
     n = len(jobs)
@@ -426,7 +526,8 @@ def run(args: argparse.Namespace) -> int:
             ctx = mp.get_context("spawn")
             retry: list[dict] = []
             with ProcessPoolExecutor(max_workers=min(args.jobs, len(pending)), mp_context=ctx,
-                                     initializer=_one_blas_thread) as pool:
+                                     initializer=_worker_start,
+                                     initargs=(os.getpid(),)) as pool:
                 futures = {pool.submit(correspond_one, job): job for job in pending}
                 for fut in as_completed(futures):
                     job = futures[fut]

@@ -31,14 +31,18 @@ def add_parser(sub) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from .._files import atomic_write, remove_stale_temporaries
     from ..datasets import generate_ict_population
+    from ._outputs import prepare_output_folder
     from ..io import write_mesh
     from ..modelfile import save_model
     from ..pipeline import build_model
     from ._common import StageBars
 
     out = Path(args.output)
+    prepare_output_folder(out)
     out.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(out)
     pop = generate_ict_population(args.subjects, seed=args.seed, noise_mm=args.noise)
     bars = StageBars(args.quiet)
     result = build_model(pop.vertices, pop.topology, faces=pop.faces, progress=bars,
@@ -97,7 +101,9 @@ def run(args: argparse.Namespace) -> int:
         a = f"{np.sqrt(va[i]):.3f} | {100 * va[i] / va.sum():.1f}" if i < va.size else " | "
         lines.append(f"| {i} | {s} | {a} |")
     lines += ["", "SD is the square root of the mode's variance in the model's own units (mm).", ""]
-    (out / "summary.md").write_text("\n".join(lines))
+    text = "\n".join(lines)
+    atomic_write(out / "summary.md", lambda tmp: Path(tmp).write_text(text, encoding="utf-8"),
+                 overwrite=True, what="summary")
     print("\n".join(lines[2:10]))
     print(f"wrote {model_path}, {out / 'summary.md'}, baseline models and example meshes in {out}/")
     if args.no_view:

@@ -5,7 +5,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+from .._files import os_error_text
 from ._common import StageBars, add_template_arguments
+from ._outputs import prepare_outputs, run_marker
 
 #: Subjects generated for a shipped dataset when --n-subjects is not given.
 DEFAULT_SUBJECTS = 100
@@ -29,7 +34,9 @@ def add_parser(sub) -> None:
     )
     p.add_argument("source", metavar="DATASET|FOLDER|MODEL", help="what to evaluate")
     p.add_argument("-o", "--output", required=True, metavar="REPORT_DIR", help="folder to write the report into")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing report in REPORT_DIR")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace existing report files in REPORT_DIR (never the inputs); without it a "
+                   "re-run after a killed run still completes that run's own files")
     p.add_argument("--quick", action="store_true",
                    help=f"small fast run: {QUICK_SUBJECTS} subjects, at most 10 components, few samples")
     p.add_argument("--n-subjects", type=int, default=None, metavar="N",
@@ -116,22 +123,48 @@ def _model_report(path: Path, out: Path, model) -> list[Path]:
     return write_report(out, metrics, {"spectra": spectra, "compactness": comp}, intro=intro)
 
 
+def _input_files(args: argparse.Namespace) -> list[Path]:
+    """Every file the evaluation reads (the meshes of a folder, a model file, template, pairs)."""
+    from ._common import expand_inputs
+
+    src = Path(args.source)
+    files = expand_inputs([src]) if src.is_dir() else [src] if src.is_file() else []
+    return files + [Path(x) for x in (args.template, args.pairs) if x is not None and Path(x).is_file()]
+
+
+@contextmanager
+def _report_run(out: Path, outputs: list[Path]) -> Iterator[None]:
+    """Make the report folder and record the run's files while they are written."""
+    from ..errors import MeshInputError
+
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise MeshInputError(f"cannot create the report folder ({os_error_text(exc)})", out) from None
+    with run_marker(out, "report", outputs):
+        yield
+
+
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ..errors import MeshInputError
     from ..pipeline import build_model
-    from ..report import EvaluationSettings, evaluate_result, write_report
+    from ..report import REPORT_FILES, EvaluationSettings, evaluate_result, write_report
 
     out = Path(args.output)
-    if (out / "report.md").exists() and not getattr(args, "overwrite", False):
-        raise MeshInputError("holds a report already; pass --overwrite to replace it", out)
+    if out.exists() and not out.is_dir():
+        raise MeshInputError("is a file; give a folder to write the report into", out)
+    outputs = [out / name for name in REPORT_FILES]
+    prepare_outputs(outputs, _input_files(args), getattr(args, "overwrite", False), marker=(out, "report"))
     bars = StageBars(getattr(args, "quiet", False))
     src = _source(args, bars)
     if src["kind"] == "model":
         from ..modelfile import load_model
 
-        written = _model_report(src["path"], out, load_model(src["path"]))
+        model = load_model(src["path"])
+        with _report_run(out, outputs):
+            written = _model_report(src["path"], out, model)
     else:
         result = build_model(src["meshes"], src["topology"], faces=src["faces"], progress=bars,
                              symmetrisation=args.symmetrisation, weight=args.weight, baselines=True, names=src["names"])
@@ -159,7 +192,8 @@ def run(args: argparse.Namespace) -> int:
                  "distances in mm. Models: GPA + PCA, SGPA (symmetry-aware GPA) + PCA, and the symmetry-factored "
                  "model with the fair count of §6.3 (m components = ceil(m/2) symmetric + floor(m/2) asymmetric)."
                  + (" Quick run: reduced sizes." if args.quick else ""))
-        written = write_report(out, metrics, arrays, intro=intro)
+        with _report_run(out, outputs):
+            written = write_report(out, metrics, arrays, intro=intro)
     bars.close()
     for p in written:
         print(p)
