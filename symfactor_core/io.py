@@ -221,8 +221,8 @@ def _check_coordinate_range(v: NDArray[np.float64], path: PathLike | None) -> No
         File named in the message.
     """
     cap = float(limit("MAX_COORDINATE_MM"))
-    big = np.abs(v) > cap
-    if big.any():
+    if v.size and (v.max() > cap or v.min() < -cap):  # two reductions, no temporaries
+        big = np.abs(v) > cap
         rows = np.flatnonzero(big.any(axis=1))
         k = int(rows[0])
         raise MeshInputError(
@@ -1052,16 +1052,9 @@ def _read_ply(raw: bytes, path: Path) -> tuple[NDArray, NDArray]:
     ``face`` are skipped); the file must hold exactly the declared records, no more, no less.
     """
     fmt, elements, body_start, body_line = _ply_header(raw, path)
-    if fmt == "ascii":
-        rows, linenos = _text_rows(raw[body_start:], body_line)
-        available = len(rows)
-    else:
-        available = len(raw) - body_start
+    available = len(raw) - body_start
     for el in elements:
-        if fmt == "ascii":
-            min_bytes = 1  # one line per record
-        else:
-            min_bytes = _ply_min_record_bytes(el, fmt)
+        min_bytes = _ply_min_record_bytes(el, fmt)
         lim = {"vertex": "MAX_VERTICES", "face": "MAX_FACES"}.get(el.name, "")
         _check_declared(el.count, f"{el.name} records" if not lim else
                         ("vertices" if el.name == "vertex" else "faces"),
@@ -1073,6 +1066,8 @@ def _read_ply(raw: bytes, path: Path) -> tuple[NDArray, NDArray]:
     missing = [c for c in "xyz" if c not in names or vertex_el.props[names.index(c)].count_code]
     if missing:
         raise MeshInputError(f"the PLY vertex element has no {', '.join(missing)} property", path)
+    if fmt == "ascii":
+        rows, linenos = _text_rows(raw[body_start:], body_line)
     vertices = None
     faces = np.zeros((0, 3), dtype=np.int64)
     pos = body_start
