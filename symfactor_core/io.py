@@ -3,28 +3,51 @@
 Formats
 -------
 =========  =============================  ===================================================
-extension  read                           written by :func:`write_mesh`
+extension  read (all parsed here)         written by :func:`write_mesh`
 =========  =============================  ===================================================
-``.obj``   own parser (``v`` / ``f``)     ASCII, ``%.17g``: float64 exact
-``.off``   own parser (ASCII OFF, COFF)   ASCII, ``%.17g``: float64 exact
-``.ply``   trimesh (ASCII and binary)     binary little-endian, double x, y, z: float64 exact
-``.stl``   trimesh (ASCII and binary)     binary, float32 (STL stores nothing else)
-``.vtk``   own parser, legacy POLYDATA    legacy 4.2 BINARY, double points: float64 exact
+``.obj``   ``v`` / ``f`` lines            ASCII, ``%.17g``: float64 exact
+``.off``   ASCII OFF, COFF, NOFF          ASCII, ``%.17g``: float64 exact
+``.ply``   ASCII, binary little and big   binary little-endian, double x, y, z: float64 exact
+           endian; any numeric types,
+           other properties and elements
+           skipped by their layout
+``.stl``   binary and ASCII               binary, float32 (STL stores nothing else)
+``.vtk``   legacy POLYDATA                legacy 4.2 BINARY, double points: float64 exact
            (ASCII/BINARY, versions 2-5.1)
-``.vtp``   own parser, XML PolyData       inline base64, zlib-compressed, Float64 points:
+``.vtp``   XML PolyData                   inline base64, zlib-compressed, Float64 points:
            (ascii, binary, appended raw   float64 exact
            or base64; none/zlib/lzma)
 =========  =============================  ===================================================
 
-Vertex order is the order of the file: nothing is merged, dropped or reordered (trimesh is
-called with ``process=False, maintain_order=True``). Coordinates are taken as millimetres.
+Vertex order is the order of the file: nothing is merged, dropped or reordered (except STL,
+below). Coordinates are taken as millimetres.
 
 Polygons are split into triangles as a fan from their first corner, in file order: a quad
 ``(a, b, c, d)`` becomes ``(a, b, c), (a, c, d)``; a k-gon ``(v0, ..., vk-1)`` becomes
-``(v0, vi, vi+1)`` for i = 1 .. k-2. Triangle strips (VTK) become their triangles with the
-strip's alternating orientation fixed. Faces with fewer than 3 corners are an error. OBJ and
-OFF are parsed here rather than by trimesh because trimesh reorders the faces of files that
-mix triangles and quads and splits quads as ``(a, b, c), (c, d, a)``.
+``(v0, vi, vi+1)`` for i = 1 .. k-2. Files may mix polygon sizes (a binary PLY of quads and
+triangles reads like any other). Triangle strips (VTK) become their triangles with the
+strip's alternating orientation fixed. Faces with fewer than 3 corners are an error. No
+format is read by trimesh: it reorders the faces of files that mix triangles and quads,
+splits quads as ``(a, b, c), (c, d, a)``, refuses binary PLY with mixed face sizes, and
+cannot be bounded by the checks below.
+
+What is refused
+---------------
+Every file is read through :func:`symfactor_core._files.read_input_bytes`: named pipes,
+devices (``/dev/zero``), sockets, folders and empty files are refused at once, and at most
+the file's size is read. Then, before anything is allocated, every count a file declares
+(PLY element counts, OFF counts, VTK ``POINTS`` and cell sizes, VTP ``NumberOfPoints`` /
+``NumberOfPolys`` / ``NumberOfStrips`` and every data block header, the binary STL triangle
+count) is checked against the bytes the file has left and against the limits of
+:mod:`symfactor_core.limits` (``MAX_VERTICES``, ``MAX_FACES``; ``SYMFACTOR_<NAME>`` raises
+them). Compressed VTP blocks are inflated only up to the size their array needs, and a block
+that claims more than zlib's 1032:1 could give is refused. Files must hold exactly what their
+header declares: an ASCII PLY or OFF with more or fewer records than its counts, a binary
+PLY with bytes after its last record, an OBJ ``f`` line without corners are errors, with the
+line number where the content disagrees. Coordinates must be finite and at most
+``MAX_COORDINATE_MM`` (1e6 mm) in magnitude. Pairs files (text, ``.npy``, ``.npz``) are read
+the same way, and a numpy array whose declared shape is larger than the template can need
+is refused before it is read.
 
 STL and correspondence
 ----------------------
@@ -43,7 +66,7 @@ Errors
 ------
 Every bad input raises :class:`~symfactor_core.errors.MeshInputError` (pairs files:
 :class:`PairsFileError`, which is both a ``MeshInputError`` and a ``TopologyError``) whose
-message starts with the file's path and says what is wrong. Errors from numpy, trimesh or
+message, one line, starts with the file's path and says what is wrong. Errors from numpy or
 the XML parser are kept as ``__cause__``.
 """
 
@@ -1740,7 +1763,11 @@ def _read_vtp(raw: bytes, path: Path) -> tuple[NDArray, NDArray]:
         for section, conv in (("Polys", triangulate_polygons), ("Strips", _strips_to_triangles)):
             sec = pc.find(section)
             ncells = _xml_int(pc, "NumberOf" + section, path)
-            if sec is None or ncells == 0:
+            if sec is None:
+                if ncells:
+                    raise MeshInputError(
+                        f"NumberOf{section}={ncells} but the piece has no {section} section", path
+                    )
                 continue
             arrays = {e.get("Name"): e for e in sec.findall("DataArray")}
             if "connectivity" not in arrays or "offsets" not in arrays:
@@ -1752,7 +1779,7 @@ def _read_vtp(raw: bytes, path: Path) -> tuple[NDArray, NDArray]:
             counts = np.diff(np.concatenate([[0], ends]))
             if np.any(counts < 0):
                 raise MeshInputError(f"{section}: the offsets decrease", path)
-            n_conn = int(ends[-1])
+            n_conn = int(ends[-1]) if ends.size else 0
             _check_declared(n_conn, f"{section} connectivity entries", "", 0, 0, path, section)
             if n_conn - 2 * ncells > limit("MAX_FACES"):
                 _check_declared(n_conn - 2 * ncells, "triangles", "MAX_FACES", 0, 0, path, section)

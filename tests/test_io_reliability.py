@@ -296,3 +296,10 @@ def test_npy_pairs_with_a_huge_declared_shape_is_refused(tmp_path):
     np.savez_compressed(q, mirror=np.zeros(10_000_000, dtype=np.int64))
     with pytest.raises(PairsFileError, match="far more values"):
         read_pairs(q, 6)
+
+
+def test_vtp_number_of_polys_zero_does_not_drop_the_faces(tmp_path):
+    v, f = _ico()
+    p = write_mesh(tmp_path / "m.vtp", v, f)
+    p.write_bytes(p.read_bytes().replace(b'NumberOfPolys="80"', b'NumberOfPolys="0"'))
+    _refused(p, "declared size needs 0|holds")
