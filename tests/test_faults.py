@@ -1,0 +1,235 @@
+"""Fault injection: ``build``, ``symmetrise`` and ``correspond --jobs 2`` killed (SIGKILL) at
+seeded random moments, again and again, on the outputs each killed run left.
+
+After every kill: no partial file under a final name (each output that exists loads), and no
+process of the killed run is left after a short grace period (for ``correspond`` sometimes only
+the parent is killed: its workers must end with it). After the loop a plain re-run (no
+``--overwrite``) completes and leaves no temporary file or run record behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from symfactor_core.datasets import generate_ict_population, generate_makehuman_population, load_dataset
+from symfactor_core.io import read_mesh, write_mesh
+from symfactor_core.modelfile import load_model
+from symfactor_core.scans import make_raw_scan
+
+pytestmark = [pytest.mark.slow,
+              pytest.mark.skipif(not sys.platform.startswith("linux"), reason="needs /proc and SIGKILL")]
+
+KILLS = 20
+#: Most runs started for one command (some finish before their kill and are not counted).
+MAX_RUNS = 60
+GRACE_S = 5.0
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# ---------------------------------------------------------------------- processes
+def _ppids() -> dict[int, int]:
+    """pid -> parent pid of every process (from /proc)."""
+    out = {}
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            with open(f"/proc/{d}/stat", encoding="ascii", errors="replace") as fh:
+                out[int(d)] = int(fh.read().rsplit(")", 1)[1].split()[1])
+        except (OSError, IndexError, ValueError):
+            continue
+    return out
+
+
+def _descendants(pid: int) -> set[int]:
+    ppids = _ppids()
+    found, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        kids = {c for c, pp in ppids.items() if pp == p and c not in found}
+        found |= kids
+        todo.extend(kids)
+    return found
+
+
+def _running(pid: int) -> bool:
+    """The process exists and is not a zombie (a zombie has ended; only its entry is left)."""
+    try:
+        with open(f"/proc/{pid}/stat", encoding="ascii", errors="replace") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
+def _start(argv: list[str], log: Path) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    with open(log, "ab") as err:
+        return subprocess.Popen([sys.executable, "-m", "symfactor_core", *argv], cwd=ROOT, env=env,
+                                stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
+
+
+def _run(argv: list[str], log: Path) -> tuple[int, float]:
+    t0 = time.perf_counter()
+    proc = _start(argv, log)
+    return proc.wait(timeout=600), time.perf_counter() - t0
+
+
+def _kill_loop(argv: list[str], out: Path, check: Callable[[Path], None], reset: Callable[[Path], None],
+               seed: int, log: Path, parent_only_share: float = 0.0) -> dict[str, int]:
+    """Start ``argv`` and SIGKILL it at a random moment, ``KILLS`` times; check after each."""
+    rc, duration = _run(argv, log)
+    assert rc == 0, log.read_text()[-2000:]
+    reset(out)
+    rng = np.random.default_rng(seed)
+    counts = {"kills": 0, "parent_only": 0, "finished_first": 0, "children_seen": 0}
+    for _ in range(MAX_RUNS):
+        if counts["kills"] >= KILLS:
+            break
+        proc = _start(argv, log)
+        try:
+            proc.wait(timeout=float(rng.uniform(0.02, 0.9)) * duration)
+        except subprocess.TimeoutExpired:
+            pass
+        else:  # finished before its kill: start again from nothing
+            counts["finished_first"] += 1
+            reset(out)
+            continue
+        parent_only = bool(rng.random() < parent_only_share)
+        kids = _descendants(proc.pid)
+        if parent_only:
+            os.kill(proc.pid, signal.SIGKILL)
+        else:
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=60)
+        counts["kills"] += 1
+        counts["parent_only"] += parent_only
+        counts["children_seen"] += len(kids)
+        _assert_no_orphans(kids)
+        check(out)
+    assert counts["kills"] >= KILLS, counts
+    return counts
+
+
+def _assert_no_orphans(kids: set[int]) -> None:
+    deadline = time.monotonic() + GRACE_S
+    while time.monotonic() < deadline and any(_running(k) for k in kids):
+        time.sleep(0.05)
+    left = {k for k in kids if _running(k)}
+    for k in left:  # do not leak them into the rest of the suite
+        try:
+            os.kill(k, signal.SIGKILL)
+        except OSError:
+            pass
+    assert not left, f"processes of the killed run still running after {GRACE_S} s: {sorted(left)}"
+
+
+def _finish(argv: list[str], out: Path, check: Callable[[Path], None], expected: set[str], log: Path) -> None:
+    """A plain re-run completes, every output is there and complete, nothing hidden is left."""
+    rc, _ = _run(argv, log)
+    assert rc == 0, log.read_text()[-2000:]
+    check(out)
+    assert {p.name for p in out.iterdir() if not p.name.startswith(".")} == expected
+    assert not list(out.glob(".*.tmp")), "temporary files left"
+    assert not list(out.glob(".*")), "hidden files (run records) left"
+
+
+def _clear(out: Path) -> None:
+    shutil.rmtree(out, ignore_errors=True)
+    out.mkdir()
+
+
+# ---------------------------------------------------------------------- inputs
+@pytest.fixture(scope="module")
+def heads(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("fault_heads")
+    pop = generate_ict_population(8, seed=4)
+    for k in range(8):
+        write_mesh(folder / f"h{k}.ply", pop.vertices[k], pop.faces)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def raw_scans(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("fault_raw")
+    head = load_dataset("makehuman_head")
+    pop = generate_makehuman_population(2, seed=8)
+    for k in range(2):
+        s = make_raw_scan(pop.vertices[k], head.faces, seed=k, max_edge_mm=15.0, n_holes=0, pose=False)
+        write_mesh(folder / f"s{k}.ply", s.vertices, s.faces)
+    return folder
+
+
+# ---------------------------------------------------------------------- the three commands
+def test_build_killed_at_random_moments(heads, tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    names = {"m.npz", "m.gpa_pca.npz", "m.sgpa_pca.npz"}
+    argv = ["build", str(heads), "-q", "--baselines", "-o", str(out / "m.npz")]
+
+    def check(folder: Path) -> None:
+        for p in folder.iterdir():
+            if not p.name.startswith("."):
+                assert p.name in names
+                assert load_model(p).n_samples_ == 8
+
+    log = tmp_path / "stderr.log"
+    counts = _kill_loop(argv, out, check, _clear, seed=9001, log=log)
+    _finish(argv, out, check, names, log)
+    print(f"build: {counts}")
+
+
+def test_symmetrise_killed_at_random_moments(heads, tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    names = {f"h{k}_sym.ply" for k in range(8)}
+    n = load_dataset("ict_head").n_vertices
+    argv = ["symmetrise", str(heads), "-q", "-o", str(out)]
+
+    def check(folder: Path) -> None:
+        for p in folder.iterdir():
+            if not p.name.startswith("."):
+                assert p.name in names
+                assert read_mesh(p).n_vertices == n
+
+    log = tmp_path / "stderr.log"
+    counts = _kill_loop(argv, out, check, _clear, seed=9002, log=log)
+    _finish(argv, out, check, names, log)
+    print(f"symmetrise: {counts}")
+
+
+def test_correspond_jobs_2_killed_at_random_moments(raw_scans, tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    names = {f"s{k}{suffix}" for k in range(2) for suffix in (".ply", "_residual.npy", ".json")}
+    n = load_dataset("makehuman_head").n_vertices
+    argv = ["correspond", str(raw_scans), "-q", "-o", str(out), "--jobs", "2", "--template", "makehuman_head",
+            "--stiffness", "50", "--landmark-weights", "0"]
+
+    def check(folder: Path) -> None:
+        for p in folder.iterdir():
+            if p.name.startswith("."):
+                continue
+            assert p.name in names
+            if p.suffix == ".ply":
+                assert read_mesh(p).n_vertices == n
+            elif p.suffix == ".npy":
+                assert np.load(p, allow_pickle=False).shape == (n,)
+            else:
+                assert "residual_mm" in json.loads(p.read_text(encoding="utf-8"))
+
+    log = tmp_path / "stderr.log"
+    counts = _kill_loop(argv, out, check, _clear, seed=9003, log=log, parent_only_share=0.5)
+    assert counts["parent_only"] >= 5, counts
+    _finish(argv, out, check, names, log)
+    print(f"correspond: {counts}")
