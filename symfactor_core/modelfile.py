@@ -25,9 +25,16 @@ functions of the stored arrays), so a round trip reproduces every fitted array b
 
 from __future__ import annotations
 
+import io
 import json
+import math
 import os
+import re
+import struct
+import warnings
 import zipfile
+import zlib
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -35,8 +42,9 @@ from typing import Any
 import numpy as np
 
 from . import __version__
-from ._files import atomic_write
+from ._files import atomic_write, read_input_bytes
 from .errors import ModelFileError
+from .limits import limit
 from .model import PCAModel, SymmetryFactoredModel, model_arrays
 from .topology import SymmetricTopology
 
@@ -143,52 +151,621 @@ def save_model(
 
 
 # ---------------------------------------------------------------------- loading
-class _Reader:
-    def __init__(self, path: Path, npz) -> None:
-        self.path = path
-        self.npz = npz
-        self.files = set(npz.files)
+#: Most members an archive may have (a model file has 10 or 13).
+_MAX_MEMBERS = 64
+#: Members may declare at most this many times the file's size (+ 1 MiB) uncompressed.
+_MAX_EXPANSION = 16
+#: Largest ``.npy`` header of a member, bytes (numpy's own default limit).
+_MAX_NPY_HEADER = 10_000
+#: Longest text entry: the settings JSON, and the short ``format`` / ``model_kind`` names.
+_MAX_SETTINGS_CHARS = 4 << 20
+_MAX_NAME_CHARS = 256
+#: Deepest nesting of ``[`` / ``{`` in the settings JSON.
+_MAX_SETTINGS_DEPTH = 64
+#: Largest entry of ``C @ C.T - I`` for the rows of a components array (they are orthonormal).
+_ORTHONORMAL_ATOL = 1e-6
+#: Relative rounding allowed when comparing sums of variances with ``total_variance``.
+_VARIANCE_RTOL = 1e-6
+#: A factored model's mode variances (full space) may add up to this many times its total
+#: variance: its symmetric and asymmetric parts are orthogonal only for the Euclidean
+#: (left-right average) symmetrisation; a Laplacian one gives about 1.2.
+_FACTORED_VARIANCE_SLACK = 4.0
+#: Largest count in the settings (int32, as statismo stores it).
+_MAX_COUNT = 2**31 - 1
+_CHUNK = 1 << 24
 
-    def get(self, name: str, shape: tuple | None = None, kind: str = "f") -> np.ndarray:
-        """Array ``name`` with ``shape`` (None entries = any size) and dtype kind."""
-        if name not in self.files:
+_NPY_MAGIC = b"\x93NUMPY"
+_ZIP_LOCAL_HEADER = b"PK\x03\x04"
+_ZIP_END = b"PK\x05\x06"
+_JSON_STRING = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"?', re.S)
+
+
+def _short(value: Any, width: int = 60) -> str:
+    """``repr(value)`` on one line, cut to about ``width`` characters."""
+    text = repr(value)
+    return text if len(text) <= width else text[: width - 3] + "..."
+
+
+def _reason(exc: BaseException) -> str:
+    """The first line of an exception's message, at most 120 characters."""
+    lines = str(exc).strip().splitlines()
+    text = lines[0] if lines else type(exc).__name__
+    return text if len(text) <= 120 else text[:117] + "..."
+
+
+@dataclass(frozen=True)
+class _Header:
+    """What a member's ``.npy`` header declares.
+
+    Attributes
+    ----------
+    dtype : numpy.dtype
+    shape : tuple of int
+    fortran : bool
+        Data stored column-major.
+    offset : int
+        Bytes before the data (magic, version, header), within the member.
+    """
+
+    dtype: np.dtype
+    shape: tuple[int, ...]
+    fortran: bool
+    offset: int
+
+
+def _read_model_bytes(path: Path) -> bytes:
+    """The whole file, refusing anything that is not a regular, non-empty file."""
+    if not path.exists():
+        raise ModelFileError("the model file does not exist", path)
+    if path.is_dir():
+        raise ModelFileError("is a directory, not a model file", path)
+    return read_input_bytes(path, what="model file", error=ModelFileError)
+
+
+def _declared_member_count(data: bytes) -> int | None:
+    """Members counted by the zip's end-of-central-directory record, or None if unknown."""
+    end = data.rfind(_ZIP_END, max(0, len(data) - (22 + 0xFFFF)))
+    if end < 0 or end + 22 > len(data):
+        return None
+    count = int.from_bytes(data[end + 10 : end + 12], "little")
+    return None if count == 0xFFFF else count
+
+
+def _open_archive(data: bytes, path: Path) -> zipfile.ZipFile:
+    """``data`` as a zip archive; it must start with a zip local header (a real ``.npz``)."""
+    if data.startswith(_NPY_MAGIC):
+        raise ModelFileError(
+            "is a single NumPy array (.npy), not a symfactor model file (not an .npz archive)", path
+        )
+    if not data.startswith(_ZIP_LOCAL_HEADER):
+        raise ModelFileError("is not a symfactor model file (not an .npz archive, or it is truncated)", path)
+    count = _declared_member_count(data)
+    if count is not None and count > _MAX_MEMBERS:
+        raise ModelFileError(
+            f"is an archive of {count} members, more than the {_MAX_MEMBERS} a model file may have; "
+            "not a symfactor model file", path,
+        )
+    try:
+        return zipfile.ZipFile(io.BytesIO(data))
+    except Exception as exc:  # BadZipFile, struct, overflow or size errors of a damaged archive
+        raise ModelFileError(
+            f"is not a symfactor model file (not an .npz archive, or it is truncated: {_reason(exc)})", path
+        ) from None
+
+
+def _archive_members(zf: zipfile.ZipFile, size: int, path: Path) -> dict[str, zipfile.ZipInfo]:
+    """``{array name: ZipInfo}`` of an ``.npz``, after checking names, methods and sizes.
+
+    Every member must be ``<name>.npy``, stored or deflated, unencrypted, and all together
+    may declare at most ``_MAX_EXPANSION * size + 1 MiB`` uncompressed bytes.
+    """
+    infos = zf.infolist()
+    if len(infos) > _MAX_MEMBERS:
+        raise ModelFileError(
+            f"is an archive of {len(infos)} members, more than the {_MAX_MEMBERS} a model file may "
+            "have; not a symfactor model file", path,
+        )
+    members: dict[str, zipfile.ZipInfo] = {}
+    total = 0
+    for info in infos:
+        name = info.filename
+        if not name.endswith(".npy") or len(name) == 4:
+            raise ModelFileError(
+                f"holds a member {_short(name)} that is not a NumPy array (.npy); "
+                "not a symfactor model file", path,
+            )
+        if name[:-4] in members:
+            raise ModelFileError(f"holds the member {_short(name)} twice; the file is damaged", path)
+        if info.flag_bits & 0x1:
+            raise ModelFileError(f"the member {_short(name)} is encrypted; not a symfactor model file", path)
+        if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
+            raise ModelFileError(
+                f"the member {_short(name)} uses zip compression method {info.compress_type}; "
+                "model files are stored uncompressed (or deflated)", path,
+            )
+        if info.compress_type == zipfile.ZIP_STORED and info.compress_size != info.file_size:
+            raise ModelFileError(f"the member {_short(name)} has inconsistent sizes; the file is damaged", path)
+        total += info.file_size
+        members[name[:-4]] = info
+    cap = _MAX_EXPANSION * size + (1 << 20)
+    if total > cap:
+        raise ModelFileError(
+            f"its members declare {total / 2**20:.1f} MiB uncompressed in a {size / 2**20:.1f} MiB file, "
+            f"more than {_MAX_EXPANSION} times its size: a damaged file or a zip bomb, not a model file", path,
+        )
+    return members
+
+
+def _read_exactly(fh, n: int, name: str, path: Path) -> bytes:
+    data = fh.read(n)
+    if len(data) != n:
+        raise ModelFileError(f"the '{name}' array is cut short; the file is damaged or truncated", path)
+    return data
+
+
+def _parse_header(fh, name: str, size: int, path: Path) -> _Header:
+    """Read and check the ``.npy`` header at the start of member ``name`` (``size`` bytes).
+
+    Only ``.npy`` versions 1.0 and 2.0, headers up to ``_MAX_NPY_HEADER`` bytes, plain
+    numeric or text dtypes (never objects: nothing is unpickled), and a declared
+    ``shape x itemsize`` equal to the member's data size are accepted.
+    """
+    pre = _read_exactly(fh, 8, name, path)
+    if not pre.startswith(_NPY_MAGIC):
+        raise ModelFileError(f"the '{name}' member is not a NumPy array; the file is damaged", path)
+    version = (pre[6], pre[7])
+    if version not in ((1, 0), (2, 0)):
+        raise ModelFileError(
+            f"the '{name}' array is in .npy format {version[0]}.{version[1]}, which model files do not use", path
+        )
+    width = 2 if version == (1, 0) else 4
+    size_bytes = _read_exactly(fh, width, name, path)
+    hlen = int.from_bytes(size_bytes, "little")
+    if hlen > _MAX_NPY_HEADER:
+        raise ModelFileError(
+            f"the '{name}' array has a {hlen}-byte header, more than {_MAX_NPY_HEADER}; the file is damaged", path
+        )
+    raw = pre + size_bytes + _read_exactly(fh, hlen, name, path)
+    read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            buf = io.BytesIO(raw)
+            np.lib.format.read_magic(buf)
+            shape, fortran, dtype = read(buf, max_header_size=_MAX_NPY_HEADER)
+    except Exception as exc:  # ValueError, SyntaxError, RecursionError... of a garbled header
+        raise ModelFileError(f"the '{name}' array has an unreadable header ({_reason(exc)}); the file is damaged", path) from None
+    if dtype.hasobject:
+        raise ModelFileError(
+            f"the '{name}' array holds Python objects (pickled data), which symfactor never "
+            "loads; this is not a model file written by symfactor", path,
+        )
+    if dtype.names is not None or dtype.subdtype is not None or dtype.kind not in "fiuU":
+        raise ModelFileError(f"the '{name}' array holds {dtype}, which no model array has", path)
+    if any(d < 0 for d in shape):
+        raise ModelFileError(f"the '{name}' array declares a negative shape {shape}; the file is damaged", path)
+    nbytes = math.prod(shape) * dtype.itemsize
+    offset = len(raw)
+    if offset + nbytes != size:
+        raise ModelFileError(
+            f"the '{name}' array declares shape {shape} of {dtype} ({nbytes} bytes) but holds "
+            f"{size - offset} bytes of data; the file is damaged", path,
+        )
+    return _Header(dtype, tuple(int(d) for d in shape), bool(fortran), offset)
+
+
+def _read_into(fh, out: np.ndarray, name: str, path: Path) -> None:
+    """Fill ``out`` (contiguous) from ``fh`` in chunks of at most 16 MiB."""
+    order = "F" if out.flags.f_contiguous and not out.flags.c_contiguous else "C"
+    view = memoryview(out.reshape(-1, order=order).view(np.uint8))
+    pos = 0
+    while pos < len(view):
+        n = fh.readinto(view[pos : pos + _CHUNK])
+        if not n:
+            raise ModelFileError(f"the '{name}' array is cut short; the file is damaged or truncated", path)
+        pos += n
+
+
+class _Reader:
+    """The arrays of an opened archive, each checked from its header before it is read."""
+
+    def __init__(
+        self, path: Path, data: bytes, zf: zipfile.ZipFile, members: dict[str, zipfile.ZipInfo]
+    ) -> None:
+        self.path = path
+        self.data = data
+        self.zf = zf
+        self.members = members
+        self._headers: dict[str, _Header] = {}
+
+    def _stored(self, name: str) -> memoryview:
+        """The bytes of stored (uncompressed) member ``name``, sliced from the file's data."""
+        info = self.members[name]
+        off, data = info.header_offset, self.data
+        if off < 0 or off + 30 > len(data) or data[off : off + 4] != _ZIP_LOCAL_HEADER:
+            raise ModelFileError(f"the '{name}' array cannot be found in the archive; the file is damaged", self.path)
+        n_name, n_extra = struct.unpack_from("<HH", data, off + 26)
+        start = off + 30 + n_name + n_extra
+        if start + info.file_size > len(data):
+            raise ModelFileError(f"the '{name}' array is cut short; the file is damaged or truncated", self.path)
+        return memoryview(data)[start : start + info.file_size]
+
+    def _header(self, name: str) -> _Header:
+        if name not in self.members:
             raise ModelFileError(f"the model file has no '{name}' array; it is incomplete or damaged", self.path)
-        try:
-            a = self.npz[name]
-        except ValueError as exc:
-            if "allow_pickle" in str(exc):
+        if name not in self._headers:
+            info = self.members[name]
+            try:
+                if info.compress_type == zipfile.ZIP_STORED:
+                    head = self._stored(name)[: 12 + _MAX_NPY_HEADER]
+                    h = _parse_header(io.BytesIO(head), name, info.file_size, self.path)
+                else:
+                    with self.zf.open(info) as fh:
+                        h = _parse_header(fh, name, info.file_size, self.path)
+            except ModelFileError:
+                raise
+            except Exception as exc:  # corrupt member: CRC, zlib, truncated archive
                 raise ModelFileError(
-                    f"the '{name}' array holds Python objects (pickled data), which symfactor never "
-                    "loads; this is not a model file written by symfactor", self.path,
-                ) from exc
-            raise ModelFileError(f"the '{name}' array cannot be read; the file is damaged or truncated ({exc})", self.path) from exc
-        except Exception as exc:  # truncated or corrupt member
-            raise ModelFileError(f"the '{name}' array cannot be read; the file is damaged or truncated ({exc})", self.path) from exc
-        if kind == "f" and a.dtype.kind not in "f":
-            raise ModelFileError(f"the '{name}' array holds {a.dtype}, expected floating-point numbers", self.path)
-        if kind == "i" and a.dtype.kind not in "iu":
-            raise ModelFileError(f"the '{name}' array holds {a.dtype}, expected integers", self.path)
-        if kind == "U" and a.dtype.kind != "U":
-            raise ModelFileError(f"the '{name}' entry holds {a.dtype}, expected text", self.path)
+                    f"the '{name}' array cannot be read; the file is damaged or truncated ({_reason(exc)})", self.path
+                ) from None
+            self._headers[name] = h
+        return self._headers[name]
+
+    def _data(self, name: str, h: _Header) -> np.ndarray:
+        """A new array of member ``name``'s data (its CRC checked)."""
+        info = self.members[name]
+        order = "F" if h.fortran else "C"
+        if info.compress_type != zipfile.ZIP_STORED:
+            out = np.empty(h.shape, h.dtype, order=order)
+            with self.zf.open(info) as fh:
+                _read_exactly(fh, h.offset, name, self.path)
+                _read_into(fh, out, name, self.path)  # zipfile checks the CRC at the end
+            return out
+        raw = self._stored(name)
+        if zlib.crc32(raw) != info.CRC:
+            raise ModelFileError(f"the '{name}' array fails its checksum (CRC); the file is damaged", self.path)
+        count = math.prod(h.shape)
+        if count == 0:
+            return np.empty(h.shape, h.dtype, order=order)
+        flat = np.frombuffer(raw, dtype=h.dtype, count=count, offset=h.offset)
+        return flat.reshape(h.shape, order=order).copy(order="K")
+
+    def shape(self, name: str, shape: tuple | None = None, kind: str = "f") -> tuple[int, ...]:
+        """Declared shape of array ``name``, checked against ``shape`` (None = any) and the
+        dtype kind (``"f"`` float, ``"i"`` integer, ``"U"`` text), without reading its data."""
+        h = self._header(name)
+        if kind == "f" and h.dtype.kind != "f":
+            raise ModelFileError(f"the '{name}' array holds {h.dtype}, expected floating-point numbers", self.path)
+        if kind == "i" and h.dtype.kind not in "iu":
+            raise ModelFileError(f"the '{name}' array holds {h.dtype}, expected integers", self.path)
+        if kind == "U" and h.dtype.kind != "U":
+            raise ModelFileError(f"the '{name}' entry holds {h.dtype}, expected text", self.path)
         if shape is not None:
-            ok = a.ndim == len(shape) and all(s is None or s == d for s, d in zip(shape, a.shape))
+            ok = len(h.shape) == len(shape) and all(s is None or s == d for s, d in zip(shape, h.shape))
             if not ok:
                 parts = ["any" if s is None else str(s) for s in shape]
                 want = "(" + ", ".join(parts) + ("," if len(parts) == 1 else "") + ")"
-                raise ModelFileError(f"the '{name}' array has shape {a.shape}, expected {want}", self.path)
-        if kind == "f" and not np.all(np.isfinite(a)):
-            raise ModelFileError(f"the '{name}' array holds non-finite values (NaN or infinite)", self.path)
-        return a
+                raise ModelFileError(f"the '{name}' array has shape {h.shape}, expected {want}", self.path)
+        return h.shape
 
-    def text(self, name: str) -> str:
-        return str(self.get(name, (), "U")[()])
+    def get(self, name: str, shape: tuple | None = None, kind: str = "f") -> np.ndarray:
+        """Array ``name`` (a new, writable array), checked as in :meth:`shape`; floating-point
+        arrays must be finite."""
+        self.shape(name, shape, kind)
+        h = self._headers[name]
+        try:
+            out = self._data(name, h)
+        except ModelFileError:
+            raise
+        except Exception as exc:  # corrupt member: CRC, zlib, truncated archive
+            raise ModelFileError(
+                f"the '{name}' array cannot be read; the file is damaged or truncated ({_reason(exc)})", self.path
+            ) from None
+        if kind == "f" and not np.all(np.isfinite(out)):
+            raise ModelFileError(f"the '{name}' array holds non-finite values (NaN or infinite)", self.path)
+        return out
+
+    def text(self, name: str, max_chars: int = _MAX_NAME_CHARS) -> str:
+        """0-d text entry ``name`` of at most ``max_chars`` characters."""
+        chars = self._header(name).dtype.itemsize // 4 if name in self.members else 0
+        if chars > max_chars:
+            raise ModelFileError(
+                f"the '{name}' entry is {chars} characters long, more than the {max_chars} a model file's "
+                f"'{name}' may have; the file is damaged", self.path,
+            )
+        try:
+            return str(self.get(name, (), "U")[()])
+        except ModelFileError:
+            raise
+        except Exception as exc:  # code points numpy cannot turn into a str
+            raise ModelFileError(f"the '{name}' entry is not valid text ({_reason(exc)})", self.path) from None
 
     def integer(self, name: str) -> int:
+        """0-d integer entry ``name``."""
         return int(self.get(name, (), "i")[()])
+
+
+# -- settings
+def _json_depth(text: str) -> int:
+    """Deepest nesting of ``[`` / ``{`` outside JSON strings (linear time, no recursion)."""
+    bare = _JSON_STRING.sub("", text).encode("utf-8", "replace")
+    b = np.frombuffer(bare, np.uint8)
+    if not b.size:
+        return 0
+    step = ((b == 0x5B) | (b == 0x7B)).astype(np.int64) - ((b == 0x5D) | (b == 0x7D))
+    return int(max(np.cumsum(step).max(), 0))
+
+
+def _parse_settings(text: str, path: Path) -> dict:
+    """The settings JSON object; its nesting is checked before it is parsed."""
+    depth = _json_depth(text)
+    if depth > _MAX_SETTINGS_DEPTH:
+        raise ModelFileError(
+            f"has settings nested {depth} levels deep, more than {_MAX_SETTINGS_DEPTH}; the file is damaged", path
+        )
+    try:
+        settings = json.loads(text)
+    except (ValueError, RecursionError) as exc:
+        raise ModelFileError(f"has unreadable settings ({_reason(exc)})", path) from None
+    if not isinstance(settings, dict):
+        raise ModelFileError("has unreadable settings (not a JSON object)", path)
+    return settings
+
+
+def _is_count(value: Any, low: int) -> bool:
+    """``value`` is a JSON whole number (not a bool) in ``low..2**31-1``."""
+    return isinstance(value, int) and not isinstance(value, bool) and low <= value <= _MAX_COUNT
+
+
+def _check_settings(settings: dict, kind: str, path: Path) -> None:
+    """Types of the settings fields symfactor uses (their consistency with the arrays is
+    checked by :func:`_check_counts`)."""
+    n = settings.get("n_samples", "missing")
+    if not _is_count(n, 2):
+        raise ModelFileError(
+            f"has invalid settings: 'n_samples' is {_short(n)}, expected the number of training meshes (2 or more)", path
+        )
+    for key in ("n_components",) if kind == "pca" else ("n_sym", "n_asym"):
+        value = settings.get(key)
+        if value is not None and not _is_count(value, 0):
+            raise ModelFileError(
+                f"has invalid settings: '{key}' is {_short(value)}, expected null or a whole number >= 0", path
+            )
+    if "n_vertices" in settings and not _is_count(settings["n_vertices"], 1):
+        raise ModelFileError(f"has invalid settings: 'n_vertices' is {_short(settings['n_vertices'])}", path)
+    meta = settings.get("metadata")
+    if meta is not None and not isinstance(meta, dict):
+        raise ModelFileError(
+            f"has invalid settings: 'metadata' is a JSON {type(meta).__name__}, expected an object", path
+        )
+    for key in ("software", "software_version", "created"):
+        if key in settings and not isinstance(settings[key], str):
+            raise ModelFileError(f"has invalid settings: '{key}' is {_short(settings[key])}, expected text", path)
+
+
+def _check_counts(settings: dict, n_vertices: int, modes: dict[str, tuple[int, str, int]], path: Path) -> None:
+    """Settings against the arrays' sizes.
+
+    Parameters
+    ----------
+    settings : dict
+    n_vertices : int
+        N of the arrays.
+    modes : dict
+        ``{array name: (rows, setting name, most rows K meshes give = K - centred)}``.
+    """
+    k = settings["n_samples"]
+    if settings.get("n_vertices", n_vertices) != n_vertices:
+        raise ModelFileError(
+            f"is inconsistent: its settings say n_vertices = {settings['n_vertices']}, its arrays have {n_vertices}", path
+        )
+    for name, (rows, key, centred) in modes.items():
+        if rows > k - centred:
+            raise ModelFileError(
+                f"is inconsistent: its {rows} '{name}' rows need at least {rows + centred} training meshes, "
+                f"its settings say n_samples = {k}", path,
+            )
+        cap = settings.get(key)
+        if cap is not None and rows > cap:
+            raise ModelFileError(
+                f"is inconsistent: it has {rows} '{name}' rows, more than its settings' {key} = {cap}", path
+            )
+
+
+def _check_format(r: _Reader) -> str:
+    """Check format name and version; return the model kind."""
+    path = r.path
+    if "format" not in r.members:
+        raise ModelFileError("is an .npz archive but not a symfactor model file (no 'format' entry)", path)
+    name = r.text("format")
+    if name != FORMAT_NAME:
+        raise ModelFileError(f"is a {_short(name)} file, not a '{FORMAT_NAME}' file", path)
+    version = r.integer("format_version")
+    if version > FORMAT_VERSION:
+        raise ModelFileError(
+            f"was written in model format version {version}, newer than this symfactor "
+            f"({__version__}) reads (up to {FORMAT_VERSION}); upgrade symfactor", path,
+        )
+    if version < 1:
+        raise ModelFileError(f"has an invalid format version {version}", path)
+    kind = r.text("model_kind")
+    if kind not in _KINDS:
+        raise ModelFileError(f"holds an unknown model kind {_short(kind)} (expected one of {', '.join(_KINDS)})", path)
+    return kind
+
+
+# -- arrays
+def _check_vertex_count(n: int, name: str, path: Path) -> None:
+    cap = int(limit("MAX_VERTICES"))
+    if n > cap:
+        raise ModelFileError(
+            f"the '{name}' array describes {n:,} vertices, more than the {cap:,} symfactor reads "
+            "(raise SYMFACTOR_MAX_VERTICES if this is really intended)", path,
+        )
+
+
+def _read_faces(r: _Reader) -> np.ndarray:
+    """(F, 3) int64 triangles, F checked against ``MAX_FACES`` before they are read."""
+    n = r.shape("faces", (None, 3), "i")[0]
+    cap = int(limit("MAX_FACES"))
+    if n > cap:
+        raise ModelFileError(
+            f"the 'faces' array declares {n:,} triangles, more than the {cap:,} symfactor reads "
+            "(raise SYMFACTOR_MAX_FACES if this is really intended)", r.path,
+        )
+    return r.get("faces", (n, 3), "i").astype(np.int64, copy=False)
+
+
+def _check_faces_range(faces: np.ndarray, n_vertices: int, path: Path) -> None:
+    if faces.size and (faces.min() < 0 or faces.max() >= n_vertices):
+        raise ModelFileError(f"the 'faces' array names a vertex outside 0..{n_vertices - 1}", path)
+
+
+def _check_coordinates(a: np.ndarray, name: str, path: Path) -> None:
+    """Mean coordinates (mm) within ``MAX_COORDINATE_MM``."""
+    cap = float(limit("MAX_COORDINATE_MM"))
+    big = float(np.abs(a).max()) if a.size else 0.0
+    if big > cap:
+        raise ModelFileError(
+            f"the '{name}' array has a coordinate of {big:.3g} mm, beyond the +-{cap:g} mm symfactor "
+            "accepts (SYMFACTOR_MAX_COORDINATE_MM); the file is damaged", path,
+        )
+
+
+def _check_orthonormal(c: np.ndarray, name: str, path: Path) -> None:
+    """Rows of ``c`` (k, D) orthonormal: ``|C C^T - I| <= _ORTHONORMAL_ATOL`` entrywise."""
+    if not c.shape[0]:
+        return
+    c64 = np.asarray(c, dtype=np.float64)
+    with np.errstate(all="ignore"):  # huge rows overflow to inf: refused below
+        err = float(np.abs(c64 @ c64.T - np.eye(c.shape[0])).max())
+    if not err <= _ORTHONORMAL_ATOL:
+        raise ModelFileError(
+            f"the '{name}' rows are not orthonormal (off by {err:.3g}, more than {_ORTHONORMAL_ATOL:g}); "
+            "the file is damaged", path,
+        )
+
+
+def _max_total_variance(n_vertices: int) -> float:
+    """mm^2: the most the coordinates of N vertices within +-MAX_COORDINATE_MM can vary.
+
+    Each of the 3N coordinates deviates at most ``2 C`` from the mean, so the total variance
+    (ddof = 1, K >= 2 meshes) is at most ``2 * 3N * (2 C)^2 = 24 N C^2``.
+    """
+    return 24.0 * n_vertices * float(limit("MAX_COORDINATE_MM")) ** 2
+
+
+def _read_variances(r: _Reader, name: str, k: int, cap: float) -> np.ndarray:
+    """(k,) variances, mm^2, each in ``(0, cap]`` (a fitted model keeps only positive modes)."""
+    v = r.get(name, (k,))
+    if v.size and not float(v.min()) > 0.0:
+        raise ModelFileError(
+            f"the '{name}' array holds a variance of {float(v.min()):.3g} mm^2; a fitted model's mode "
+            "variances are positive", r.path,
+        )
+    if v.size and float(v.max()) > cap:
+        raise ModelFileError(
+            f"the '{name}' array holds a variance of {float(v.max()):.3g} mm^2, more than coordinates within "
+            f"+-{limit('MAX_COORDINATE_MM'):g} mm can have ({cap:.3g}); the file is damaged", r.path,
+        )
+    return v.astype(np.float64, copy=False)
+
+
+def _read_total_variance(r: _Reader, cap: float) -> float:
+    total = float(r.get("total_variance", (), "f"))
+    if not 0.0 <= total <= cap:
+        raise ModelFileError(
+            f"the 'total_variance' is {total:.6g} mm^2, outside 0..{cap:.3g} (what coordinates within "
+            f"+-{limit('MAX_COORDINATE_MM'):g} mm can have); the file is damaged", r.path,
+        )
+    return total
+
+
+def _check_variance_sum(total: float, modes: float, slack: float, what: str, path: Path) -> None:
+    if modes > slack * total * (1.0 + _VARIANCE_RTOL):
+        factor = "" if slack == 1.0 else f"{slack:g} times "
+        raise ModelFileError(
+            f"the 'total_variance' ({total:.6g} mm^2) is less than {factor}the sum of its {what} "
+            f"({modes:.6g} mm^2); the file is damaged", path,
+        )
+
+
+def _load_pca(r: _Reader, settings: dict, faces: np.ndarray) -> PCAModel:
+    path = r.path
+    n3 = r.shape("mean", (None,))[0]
+    if n3 % 3 or n3 == 0:
+        raise ModelFileError(f"the 'mean' array has length {n3}, not 3 per vertex", path)
+    nv = n3 // 3
+    _check_vertex_count(nv, "mean", path)
+    k = r.shape("components", (None, n3))[0]
+    _check_counts(settings, nv, {"components": (k, "n_components", 1)}, path)
+    cap = _max_total_variance(nv)
+    mean = r.get("mean", (n3,))
+    _check_coordinates(mean, "mean", path)
+    comps = r.get("components", (k, n3))
+    _check_orthonormal(comps, "components", path)
+    var = _read_variances(r, "explained_variance", k, cap)
+    total = _read_total_variance(r, cap)
+    _check_variance_sum(total, float(var.sum()), 1.0, "'explained_variance'", path)
+    _check_faces_range(faces, nv, path)
+    model = PCAModel(settings.get("n_components"))
+    model._set_fitted(mean, comps, var, total, settings["n_samples"], faces if faces.size else None)
+    return model
+
+
+def _read_topology(r: _Reader) -> SymmetricTopology:
+    """The symmetric topology; its sizes are checked against each other before it is built."""
+    path = r.path
+    nv = r.integer("topology_n_vertices")
+    n_pairs = r.shape("topology_pairs", (None, 2), "i")[0]
+    n_mid = r.shape("topology_midline", (None,), "i")[0]
+    if nv < 1 or 2 * n_pairs + n_mid != nv:
+        raise ModelFileError(
+            f"has an inconsistent symmetric topology ({n_pairs} pairs and {n_mid} midline vertices "
+            f"do not make its {nv} vertices)", path,
+        )
+    _check_vertex_count(nv, "topology_n_vertices", path)
+    pairs = r.get("topology_pairs", (n_pairs, 2), "i")
+    midline = r.get("topology_midline", (n_mid,), "i")
+    try:
+        return SymmetricTopology.from_arrays({"pairs": pairs, "midline": midline, "n_vertices": nv})
+    except Exception as exc:
+        raise ModelFileError(f"has an inconsistent symmetric topology ({_reason(exc)})", path) from None
+
+
+def _load_factored(r: _Reader, settings: dict, faces: np.ndarray) -> SymmetryFactoredModel:
+    path = r.path
+    topo = _read_topology(r)
+    nv = topo.n_vertices
+    rdim, n3 = topo.n_reduced, 3 * nv
+    ks = r.shape("components_sym", (None, rdim))[0]
+    ka = r.shape("components_asym", (None, n3))[0]
+    _check_counts(settings, nv, {"components_sym": (ks, "n_sym", 1), "components_asym": (ka, "n_asym", 0)}, path)
+    cap = _max_total_variance(nv)
+    mean_sym = r.get("mean_sym", (rdim,))
+    _check_coordinates(mean_sym, "mean_sym", path)
+    cs = r.get("components_sym", (ks, rdim))
+    _check_orthonormal(cs, "components_sym", path)
+    vs = _read_variances(r, "variance_sym", ks, cap)
+    ca = r.get("components_asym", (ka, n3))
+    _check_orthonormal(ca, "components_asym", path)
+    va = _read_variances(r, "variance_asym", ka, cap)
+    total = _read_total_variance(r, cap)
+    _check_faces_range(faces, nv, path)
+    model = SymmetryFactoredModel(topo, settings.get("n_sym"), settings.get("n_asym"))
+    model._set_fitted(mean_sym, cs, vs, ca, va, total, settings["n_samples"], faces if faces.size else None)
+    _check_variance_sum(
+        total, float(model.variance_full_.sum()), _FACTORED_VARIANCE_SLACK,
+        "modes' full-space variances ('variance_sym', 'variance_asym')", path,
+    )
+    return model
 
 
 def load_model(path: str | os.PathLike) -> PCAModel | SymmetryFactoredModel:
     """Read a model written by :func:`save_model`.
+
+    The file is read whole (regular files only, see :func:`~symfactor_core._files.read_input_bytes`)
+    and checked as described in the module docstring before anything large is allocated.
 
     Parameters
     ----------
@@ -198,89 +775,29 @@ def load_model(path: str | os.PathLike) -> PCAModel | SymmetryFactoredModel:
     -------
     PCAModel or SymmetryFactoredModel
         Fitted, with ``metadata_`` (dict, the caller's build settings) and ``settings_``
-        (dict, everything in the file's settings).
+        (dict, everything in the file's settings). Its arrays are new, writable arrays.
 
     Raises
     ------
     ModelFileError
-        The file is missing, not an npz archive, of another format, of a newer format
-        version, truncated, or has a missing or mis-shaped array. The message names the file.
+        For anything but a complete, consistent model file: missing, a folder, pipe or
+        device, empty, not an npz archive, of another format or a newer format version,
+        truncated or damaged, with a missing, mis-typed, mis-shaped, non-finite or
+        implausible array or setting, or larger than the limits. The message is one line
+        and starts with the file's path.
     """
     path = Path(path)
-    if not path.exists():
-        raise ModelFileError("the model file does not exist", path)
-    if path.is_dir():
-        raise ModelFileError("is a directory, not a model file", path)
-    if not zipfile.is_zipfile(path):
-        raise ModelFileError(
-            "is not a symfactor model file (not an .npz archive, or it is truncated)", path
-        )
-    try:
-        npz = np.load(path, allow_pickle=False)
-    except Exception as exc:
-        raise ModelFileError(f"cannot be opened as a model file ({exc})", path) from exc
-    with npz:
-        r = _Reader(path, npz)
-        if "format" not in r.files:
-            raise ModelFileError("is an .npz archive but not a symfactor model file (no 'format' entry)", path)
-        name = r.text("format")
-        if name != FORMAT_NAME:
-            raise ModelFileError(f"is a '{name}' file, not a '{FORMAT_NAME}' file", path)
-        version = r.integer("format_version")
-        if version > FORMAT_VERSION:
-            raise ModelFileError(
-                f"was written in model format version {version}, newer than this symfactor "
-                f"({__version__}) reads (up to {FORMAT_VERSION}); upgrade symfactor", path,
-            )
-        if version < 1:
-            raise ModelFileError(f"has an invalid format version {version}", path)
-        kind = r.text("model_kind")
-        if kind not in _KINDS:
-            raise ModelFileError(f"holds an unknown model kind '{kind}' (expected one of {', '.join(_KINDS)})", path)
-        try:
-            settings = json.loads(r.text("settings"))
-            if not isinstance(settings, dict):
-                raise ValueError("not a JSON object")
-        except ValueError as exc:
-            raise ModelFileError(f"has unreadable settings ({exc})", path) from exc
-        faces = r.get("faces", (None, 3), "i").astype(np.int64)
-        total = float(r.get("total_variance", (), "f"))
-        if kind == "pca":
-            mean = r.get("mean", (None,))
-            if mean.size % 3:
-                raise ModelFileError(f"the 'mean' array has length {mean.size}, not 3 per vertex", path)
-            n3 = mean.size
-            comps = r.get("components", (None, n3))
-            var = r.get("explained_variance", (comps.shape[0],))
-            model: PCAModel | SymmetryFactoredModel = PCAModel(settings.get("n_components"))
-            nv = n3 // 3
-            _check_faces_range(faces, nv, path)
-            model._set_fitted(mean, comps, var, total, int(settings.get("n_samples", 0)), faces if faces.size else None)
-        else:
-            nv = r.integer("topology_n_vertices")
-            pairs = r.get("topology_pairs", (None, 2), "i")
-            midline = r.get("topology_midline", (None,), "i")
-            try:
-                topo = SymmetricTopology.from_arrays({"pairs": pairs, "midline": midline, "n_vertices": nv})
-            except Exception as exc:
-                raise ModelFileError(f"has an inconsistent symmetric topology ({exc})", path) from exc
-            rdim, n3 = topo.n_reduced, 3 * nv
-            mean_sym = r.get("mean_sym", (rdim,))
-            cs = r.get("components_sym", (None, rdim))
-            vs = r.get("variance_sym", (cs.shape[0],))
-            ca = r.get("components_asym", (None, n3))
-            va = r.get("variance_asym", (ca.shape[0],))
-            _check_faces_range(faces, nv, path)
-            model = SymmetryFactoredModel(topo, settings.get("n_sym"), settings.get("n_asym"))
-            model._set_fitted(mean_sym, cs, vs, ca, va, total, int(settings.get("n_samples", 0)), faces if faces.size else None)
-    model.metadata_ = dict(settings.get("metadata", {}) or {})
+    data = _read_model_bytes(path)
+    with _open_archive(data, path) as zf:
+        r = _Reader(path, data, zf, _archive_members(zf, len(data), path))
+        kind = _check_format(r)
+        settings = _parse_settings(r.text("settings", _MAX_SETTINGS_CHARS), path)
+        _check_settings(settings, kind, path)
+        faces = _read_faces(r)
+        model = _load_pca(r, settings, faces) if kind == "pca" else _load_factored(r, settings, faces)
+    model.metadata_ = dict(settings.get("metadata") or {})
     model.settings_ = settings
     return model
-
-
-def _check_faces_range(faces: np.ndarray, n_vertices: int, path: Path) -> None:
-    if faces.size and (faces.min() < 0 or faces.max() >= n_vertices):
-        raise ModelFileError(f"the 'faces' array names a vertex outside 0..{n_vertices - 1}", path)
 
 
 # ---------------------------------------------------------------------- statismo export
