@@ -92,7 +92,8 @@ def _kill_loop(argv: list[str], out: Path, check: Callable[[Path], None], reset:
     assert rc == 0, log.read_text()[-2000:]
     reset(out)
     rng = np.random.default_rng(seed)
-    counts = {"kills": 0, "parent_only": 0, "finished_first": 0, "children_seen": 0}
+    counts = {"kills": 0, "parent_only": 0, "finished_first": 0, "children_seen": 0,
+              "left_outputs": 0, "left_temporaries": 0}
     for _ in range(MAX_RUNS):
         if counts["kills"] >= KILLS:
             break
@@ -116,6 +117,8 @@ def _kill_loop(argv: list[str], out: Path, check: Callable[[Path], None], reset:
         counts["parent_only"] += parent_only
         counts["children_seen"] += len(kids)
         _assert_no_orphans(kids)
+        counts["left_outputs"] += any(not p.name.startswith(".") for p in out.iterdir())
+        counts["left_temporaries"] += any(out.glob(".*.tmp"))
         check(out)
     assert counts["kills"] >= KILLS, counts
     return counts

@@ -5,9 +5,15 @@ morphed onto it with optimal-step NICP (:func:`symfactor_core.correspondence.mor
 For ``OUT_DIR/<scan name>`` three files are written, each through a temporary file so that
 nothing half-written is left: ``.ply`` the morphed template (the template's topology, in the
 scan's frame, mm), ``_residual.npy`` the per-vertex distance to the scan (mm) and ``.json``
-the fit report. A scan that cannot be read or fitted is reported and skipped; the batch goes
-on, and outputs already written are kept (an existing output is skipped unless
-``--overwrite``). ``--jobs N`` runs N scans at once in a process pool.
+the fit report. Scans of the same name in different folders (``a/scan.ply``, ``b/scan.ply``)
+are written as ``a_scan.*`` and ``b_scan.*`` (as many parent folders in front as it takes), so
+the names are the same on every run with the same scans. A scan that cannot be read or fitted
+is reported and skipped; the batch goes on, and outputs already written are kept (a scan whose
+three outputs exist is skipped unless ``--overwrite``). No output may be one of the inputs,
+even with ``--overwrite``. A run record (``.<name>.sf-run.json``) is kept while a scan's files
+are written, so that a re-run refits a scan a killed run left half-written, but never replaces
+files it did not write. ``--jobs N`` runs N scans at once in a process pool whose workers end
+with the command, even when it is killed.
 """
 
 from __future__ import annotations
