@@ -11,15 +11,29 @@ format follows the file's suffix:
   ``# CoordinateSystem = LPS`` with the mesh coordinates unchanged, and convert a file that
   says RAS (or gives no coordinate system, as before Slicer 4.11) to LPS by negating x and y.
 
-Every problem with a file raises :class:`~symfactor_core.errors.LandmarkError` naming the file
-and, where there is one, the line.
+Every problem with a file raises :class:`~symfactor_core.errors.LandmarkError`, one line
+starting with the file's path and naming the line where there is one.
+
+Limits (:mod:`symfactor_core.limits`): only regular files are read (a pipe, device or folder
+is refused at once, see :func:`~symfactor_core._files.read_input_bytes`); a file may hold at
+most ``MAX_LANDMARKS`` (100,000) landmarks, each coordinate within ``MAX_COORDINATE_MM``
+(1e6 mm); a CSV field may be at most 131,072 characters (Python's csv limit). Reading takes
+time linear in the file's size.
+
+Round trips are exact: :func:`write_landmarks` writes every coordinate as the shortest text
+that reads back to the same float, and refuses a name the file could not give back unchanged
+(leading or trailing white space, which readers strip; control characters other than tab;
+in ``.csv`` a leading ``#``, which marks a comment line). A name starting with ``"`` is
+written quoted in ``.csv`` and ``.fcsv``.
 """
 
 from __future__ import annotations
 
 import csv
 import io
+import math
 import os
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,8 +43,9 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._files import atomic_write
+from ._files import atomic_write, read_input_bytes
 from .errors import LandmarkError
+from .limits import limit
 
 __all__ = [
     "Landmarks",
@@ -42,6 +57,10 @@ __all__ = [
 
 #: File suffixes understood by :func:`read_landmarks` and :func:`write_landmarks`.
 LANDMARK_SUFFIXES = (".csv", ".pp", ".fcsv")
+
+#: Characters no landmark file can hold in a name: controls but tab (CR, NUL, ...), lone
+#: surrogates (not UTF-8) and U+FFFE / U+FFFF (not XML).
+_UNWRITABLE = re.compile("[\x00-\x08\x0a-\x1f\x7f-\x9f\ud800-\udfff\ufffe\uffff]")
 
 
 @dataclass(frozen=True)
@@ -103,29 +122,95 @@ def _suffix(path: Path) -> str:
     return suf
 
 
-def _number(text: str, path: Path, line: int, what: str) -> float:
+def _show(text: str, width: int = 40) -> str:
+    """``repr(text)`` cut to about ``width`` characters (messages stay one short line)."""
+    r = repr(text)
+    return r if len(r) <= width else r[: width - 4] + "...'"
+
+
+def _number(text: str, path: Path, line: int, what: str, cap: float) -> float:
+    """Coordinate ``text`` as a float, finite and within +-``cap`` mm."""
     try:
         val = float(text)
     except (TypeError, ValueError):
-        raise LandmarkError(f"line {line}: {what} {text!r} is not a number", path) from None
-    if not np.isfinite(val):
-        raise LandmarkError(f"line {line}: {what} is {text!r}; coordinates must be finite", path)
+        raise LandmarkError(f"line {line}: {what} {_show(text)} is not a number", path) from None
+    if not math.isfinite(val):
+        raise LandmarkError(f"line {line}: {what} is {_show(text)}; coordinates must be finite", path)
+    if abs(val) > cap:
+        raise LandmarkError(
+            f"line {line}: {what} = {val:.6g} mm is beyond the +-{cap:g} mm symfactor accepts "
+            "(SYMFACTOR_MAX_COORDINATE_MM)", path,
+        )
     return val
+
+
+class _Collector:
+    """Names and points of a file being read: unique names, at most ``MAX_LANDMARKS`` rows.
+
+    A set keeps the duplicate check O(1) a row (it was a list scan: quadratic time).
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.names: list[str] = []
+        self.points: list[list[float]] = []
+        self.seen: set[str] = set()
+        self.cap = int(limit("MAX_LANDMARKS"))
+        self.coord_cap = float(limit("MAX_COORDINATE_MM"))
+
+    def add(self, name: str, coords: Sequence[str], line: int, what: str = "landmark name") -> list[float]:
+        """Append landmark ``name`` with coordinate texts ``coords`` (x, y, z); return the point."""
+        if name in self.seen:
+            raise LandmarkError(f"line {line}: {what} {_show(name)} appears twice", self.path)
+        if len(self.names) >= self.cap:
+            raise LandmarkError(
+                f"line {line}: the file holds more than {self.cap:,} landmarks, the most symfactor reads "
+                "(SYMFACTOR_MAX_LANDMARKS)", self.path,
+            )
+        try:
+            p = [float(c) for c in coords]
+        except ValueError:
+            p = []
+        cap = self.coord_cap
+        if len(p) != 3 or not (abs(p[0]) <= cap and abs(p[1]) <= cap and abs(p[2]) <= cap):  # NaN fails too
+            p = [_number(c, self.path, line, a, cap) for c, a in zip(coords, "xyz")]  # the precise message
+        self.seen.add(name)
+        self.names.append(name)
+        self.points.append(p)
+        return p
+
+
+def _csv_rows(text: str, path: Path):
+    """``(line, row)`` of a CSV text; a malformed row raises LandmarkError naming its line.
+
+    Line ends may be LF, CRLF or CR; ``line`` is the physical line where the row ends.
+    """
+    reader = csv.reader(io.StringIO(text, newline=""))
+    while True:
+        try:
+            row = next(reader)
+        except StopIteration:
+            return
+        except csv.Error as exc:
+            problem = str(exc)
+            if "field larger than field limit" in problem:
+                problem = f"a field is longer than {csv.field_size_limit():,} characters"
+            raise LandmarkError(f"line {reader.line_num}: not a valid CSV line ({problem})", path) from None
+        yield reader.line_num, row
 
 
 # ---------------------------------------------------------------------- readers
 def _read_csv(path: Path, text: str) -> tuple[list[str], list[list[float]]]:
-    names: list[str] = []
-    pts: list[list[float]] = []
+    out = _Collector(path)
     header_seen = False
-    for lineno, row in enumerate(csv.reader(io.StringIO(text)), start=1):
+    for lineno, row in _csv_rows(text, path):
         if not row or all(not c.strip() for c in row) or row[0].lstrip().startswith("#"):
             continue
         cells = [c.strip() for c in row]
         if not header_seen:
             if [c.lower() for c in cells] != ["name", "x", "y", "z"]:
                 raise LandmarkError(
-                    f"line {lineno}: the first line must be the header 'name,x,y,z', got {','.join(row)!r}",
+                    f"line {lineno}: the first line must be the header 'name,x,y,z', got {_show(','.join(row))}",
                     path,
                 )
             header_seen = True
@@ -134,18 +219,14 @@ def _read_csv(path: Path, text: str) -> tuple[list[str], list[list[float]]]:
             raise LandmarkError(f"line {lineno}: expected 4 fields name,x,y,z, got {len(cells)}", path)
         if not cells[0]:
             raise LandmarkError(f"line {lineno}: the landmark name is empty", path)
-        if cells[0] in names:
-            raise LandmarkError(f"line {lineno}: landmark name {cells[0]!r} appears twice", path)
-        names.append(cells[0])
-        pts.append([_number(c, path, lineno, a) for c, a in zip(cells[1:], "xyz")])
+        out.add(cells[0], cells[1:], lineno)
     if not header_seen:
         raise LandmarkError("the file is empty; expected the header 'name,x,y,z' and one landmark a line", path)
-    return names, pts
+    return out.names, out.points
 
 
 def _read_pp(path: Path, text: str) -> tuple[list[str], list[list[float]]]:
-    names: list[str] = []
-    pts: list[list[float]] = []
+    out = _Collector(path)
     parser = expat.ParserCreate()
     root: list[str] = []
 
@@ -154,7 +235,7 @@ def _read_pp(path: Path, text: str) -> tuple[list[str], list[list[float]]]:
         if not root:
             root.append(tag)
             if tag != "PickedPoints":
-                raise LandmarkError(f"line {line}: the root element is <{tag}>, expected <PickedPoints>", path)
+                raise LandmarkError(f"line {line}: the root element is <{_show(tag)[1:-1]}>, expected <PickedPoints>", path)
         if tag != "point":
             return
         for a in "xyz":
@@ -163,10 +244,7 @@ def _read_pp(path: Path, text: str) -> tuple[list[str], list[list[float]]]:
         name = attrs.get("name", "").strip()
         if not name:
             raise LandmarkError(f"line {line}: <point> has no name= attribute", path)
-        if name in names:
-            raise LandmarkError(f"line {line}: landmark name {name!r} appears twice", path)
-        names.append(name)
-        pts.append([_number(attrs[a], path, line, a) for a in "xyz"])
+        out.add(name, [attrs[a] for a in "xyz"], line)
 
     parser.StartElementHandler = start
     try:
@@ -178,15 +256,15 @@ def _read_pp(path: Path, text: str) -> tuple[list[str], list[list[float]]]:
         ) from None
     if not root:
         raise LandmarkError("the file is empty; expected MeshLab <PickedPoints> XML", path)
-    return names, pts
+    return out.names, out.points
 
 
 def _read_fcsv(path: Path, text: str) -> tuple[list[str], list[list[float]]]:
     cols = ["id", "x", "y", "z", "ow", "ox", "oy", "oz", "vis", "sel", "lock", "label", "desc", "associatedNodeID"]
     ras = True  # Slicer's convention before 4.11, when files had no CoordinateSystem line
-    names: list[str] = []
-    pts: list[list[float]] = []
-    for lineno, row in enumerate(csv.reader(io.StringIO(text)), start=1):
+    out = _Collector(path)
+    where: dict[str, int] | None = None  # column of x, y, z, label in `cols`
+    for lineno, row in _csv_rows(text, path):
         if not row or all(not c.strip() for c in row):
             continue
         first = row[0].strip()
@@ -201,30 +279,30 @@ def _read_fcsv(path: Path, text: str) -> tuple[list[str], list[list[float]]]:
                     ras = False
                 else:
                     raise LandmarkError(
-                        f"line {lineno}: unknown coordinate system {value!r}; expected RAS or LPS", path
+                        f"line {lineno}: unknown coordinate system {_show(value)}; expected RAS or LPS", path
                     )
             elif key == "columns":
                 cols = [c.strip() for c in value.split(",")]
+                where = None
             continue
-        for need in ("x", "y", "z", "label"):
-            if need not in cols:
-                raise LandmarkError(f"line {lineno}: the '# columns' header has no {need!r} column", path)
-        if len(row) < len(cols) - 2 or len(row) <= max(cols.index(c) for c in ("x", "y", "z", "label")):
+        if where is None:
+            for need in ("x", "y", "z", "label"):
+                if need not in cols:
+                    raise LandmarkError(f"line {lineno}: the '# columns' header has no {need!r} column", path)
+            where = {c: cols.index(c) for c in ("x", "y", "z", "label")}
+        if len(row) < len(cols) - 2 or len(row) <= max(where.values()):
+            shown = ",".join(cols)
+            shown = shown if len(shown) <= 80 else shown[:77] + "..."
             raise LandmarkError(
-                f"line {lineno}: expected {len(cols)} comma-separated fields ({','.join(cols)}), got {len(row)}",
-                path,
+                f"line {lineno}: expected {len(cols)} comma-separated fields ({shown}), got {len(row)}", path,
             )
-        name = row[cols.index("label")].strip()
+        name = row[where["label"]].strip()
         if not name:
             raise LandmarkError(f"line {lineno}: the landmark label is empty", path)
-        if name in names:
-            raise LandmarkError(f"line {lineno}: landmark label {name!r} appears twice", path)
-        p = [_number(row[cols.index(a)].strip(), path, lineno, a) for a in "xyz"]
+        p = out.add(name, [row[where[a]].strip() for a in "xyz"], lineno, "landmark label")
         if ras:
-            p = [-p[0], -p[1], p[2]]
-        names.append(name)
-        pts.append(p)
-    return names, pts
+            p[0], p[1] = -p[0], -p[1]
+    return out.names, out.points
 
 
 def read_landmarks(path: str | os.PathLike) -> Landmarks:
@@ -242,17 +320,15 @@ def read_landmarks(path: str | os.PathLike) -> Landmarks:
     Raises
     ------
     LandmarkError
-        If the file is missing, unreadable, of an unknown type, or malformed; the message
-        names the file and the line.
+        If the file is missing, not a regular file (a folder, pipe or device), empty,
+        unreadable, of an unknown type, malformed, or beyond the limits (module docstring);
+        the message is one line, starts with the file's path and names the line.
     """
     p = Path(path)
     suf = _suffix(p)
-    try:
-        raw = p.read_bytes()
-    except FileNotFoundError:
-        raise LandmarkError("the landmark file does not exist", p) from None
-    except OSError as exc:
-        raise LandmarkError(f"cannot read the landmark file ({exc.strerror})", p) from None
+    if not p.exists():
+        raise LandmarkError("the landmark file does not exist", p)
+    raw = read_input_bytes(p, what="landmark file", error=LandmarkError)
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
@@ -271,8 +347,13 @@ def _fmt(v: float) -> str:
     return repr(float(v))  # shortest string that reads back to the same float
 
 
+def _field(name: str) -> str:
+    """A name as a CSV field: quoted (quotes doubled) when it starts with a quote."""
+    return '"' + name.replace('"', '""') + '"' if name.startswith('"') else name
+
+
 def _text_csv(names: Sequence[str], pts: NDArray) -> str:
-    lines = ["name,x,y,z"] + [f"{n},{_fmt(p[0])},{_fmt(p[1])},{_fmt(p[2])}" for n, p in zip(names, pts)]
+    lines = ["name,x,y,z"] + [f"{_field(n)},{_fmt(p[0])},{_fmt(p[1])},{_fmt(p[2])}" for n, p in zip(names, pts)]
     return "\n".join(lines) + "\n"
 
 
@@ -300,7 +381,7 @@ def _text_fcsv(names: Sequence[str], pts: NDArray) -> str:
         "# columns = id,x,y,z,ow,ox,oy,oz,vis,sel,lock,label,desc,associatedNodeID",
     ]
     for i, (n, p) in enumerate(zip(names, pts)):
-        out.append(f"{i + 1},{_fmt(p[0])},{_fmt(p[1])},{_fmt(p[2])},0,0,0,1,1,1,0,{n},,")
+        out.append(f"{i + 1},{_fmt(p[0])},{_fmt(p[1])},{_fmt(p[2])},0,0,0,1,1,1,0,{_field(n)},,")
     return "\n".join(out) + "\n"
 
 
@@ -332,7 +413,9 @@ def write_landmarks(
     Raises
     ------
     LandmarkError
-        For an unknown suffix, bad names or points, or a folder that cannot be written.
+        For an unknown suffix, bad names or points, a name the file could not give back
+        unchanged or a coordinate beyond ``MAX_COORDINATE_MM`` (see the module docstring),
+        or a folder that cannot be written.
     """
     p = Path(path)
     suf = _suffix(p)
@@ -348,6 +431,7 @@ def write_landmarks(
             lm = Landmarks(tuple(names), pts, None)
         except LandmarkError as exc:
             raise LandmarkError(exc.problem, p) from None
+    _check_writable(lm, suf, p)
     if suf == ".csv":
         text = _text_csv(lm.names, lm.points)
     elif suf == ".pp":
@@ -359,6 +443,33 @@ def write_landmarks(
             fh.write(text)
 
     return atomic_write(p, write, overwrite=True, error=LandmarkError, what="landmark file")
+
+
+def _unwritable(name: str, suffix: str) -> str | None:
+    """Why a ``suffix`` file could not give ``name`` back unchanged, or None."""
+    if name != name.strip():
+        return "starts or ends with white space, which readers strip"
+    bad = _UNWRITABLE.search(name)
+    if bad is not None:
+        return f"contains the character U+{ord(bad.group()):04X}, which landmark files cannot hold"
+    if suffix == ".csv" and name.startswith("#"):
+        return "starts with '#', which marks a comment line in a .csv landmark file (use .fcsv or .pp)"
+    return None
+
+
+def _check_writable(lm: Landmarks, suffix: str, path: Path) -> None:
+    """Refuse what would not read back equal: odd names, coordinates beyond the limit."""
+    for n in lm.names:
+        why = _unwritable(n, suffix)
+        if why is not None:
+            raise LandmarkError(f"cannot write the landmark name {_show(n)}: it {why}", path)
+    cap = float(limit("MAX_COORDINATE_MM"))
+    if lm.points.size and float(np.abs(lm.points).max()) > cap:
+        i = int(np.flatnonzero(np.abs(lm.points).max(axis=1) > cap)[0])
+        raise LandmarkError(
+            f"landmark {_show(lm.names[i])} has a coordinate beyond the +-{cap:g} mm symfactor reads "
+            "back (SYMFACTOR_MAX_COORDINATE_MM)", path,
+        )
 
 
 # ---------------------------------------------------------------------- matching
