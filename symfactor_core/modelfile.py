@@ -21,6 +21,40 @@ factored          ``topology_pairs (M, 2)``, ``topology_midline (S,)``,
 
 The combined mean and basis of a factored model are recomputed on load (they are exact
 functions of the stored arrays), so a round trip reproduces every fitted array bit for bit.
+
+What :func:`load_model` checks, in this order, before it trusts a file (anything else raises
+:class:`~symfactor_core.errors.ModelFileError`, one line starting with the file's path):
+
+* the file: a regular, non-empty file (a pipe, device, socket or folder is refused at once),
+  read whole with :func:`~symfactor_core._files.read_input_bytes`;
+* the archive: it starts with a zip local header (so a ``.npy`` with a zip appended is
+  refused), has at most 64 members, each ``<name>.npy``, stored or deflated, unencrypted,
+  and all members together declare at most 16 times the file's size + 1 MiB uncompressed
+  (a zip bomb is refused before anything is inflated);
+* each member read, from its ``.npy`` header before its data: format 1.0 or 2.0, a header of
+  at most 10,000 bytes, a plain numeric or text dtype (object arrays, i.e. pickles, are never
+  loaded; no structured dtypes), and ``shape x itemsize`` equal to the member's data size;
+  its data passes the zip CRC; the expected dtype kind and shape;
+* ``format``, ``format_version`` (1 to :data:`FORMAT_VERSION`) and ``model_kind``;
+* ``settings``: at most 4 Mi characters, nested at most 64 deep (checked without recursion
+  before parsing), a JSON object whose ``n_samples`` is a whole number >= 2, ``n_components``
+  / ``n_sym`` / ``n_asym`` null or whole numbers >= 0, ``n_vertices`` (when present) a whole
+  number, ``metadata`` an object (or null), ``software``, ``software_version``, ``created``
+  text; and consistent with the arrays: ``n_vertices`` equal to N, at most ``n_samples - 1``
+  centred modes (PCA, symmetric) and ``n_samples`` asymmetric ones, and no more modes than
+  ``n_components`` / ``n_sym`` / ``n_asym``;
+* sizes against :mod:`~symfactor_core.limits` from the headers, before reading the data:
+  N <= ``MAX_VERTICES``, F <= ``MAX_FACES``; a topology's ``2 M + S == N``;
+* values: floating-point arrays finite; mean coordinates within ``MAX_COORDINATE_MM``;
+  component rows orthonormal (``|C C^T - I| <= 1e-3`` entrywise: PCA and asymmetric rows
+  in R^3N, symmetric rows in the reduced space R^R); mode variances > 0 and total variance
+  in ``0 .. 24 N MAX_COORDINATE_MM^2`` (the most coordinates within the limit can vary);
+  the sum of the mode variances at most the total variance (PCA, 1e-6 rounding) or at most
+  4 times it (factored, full-space variances: its symmetric and asymmetric parts are
+  orthogonal only for the Euclidean symmetrisation); faces index existing vertices.
+
+So a loaded model's explained-variance shares are finite and positive. A damaged member is
+found by the CRC; loading holds the file once plus its arrays once in memory.
 """
 
 from __future__ import annotations
@@ -163,7 +197,9 @@ _MAX_NAME_CHARS = 256
 #: Deepest nesting of ``[`` / ``{`` in the settings JSON.
 _MAX_SETTINGS_DEPTH = 64
 #: Largest entry of ``C @ C.T - I`` for the rows of a components array (they are orthonormal).
-_ORTHONORMAL_ATOL = 1e-6
+#: Fitted rows are orthonormal to about ``eps / RANK_RTOL`` (2e-6; 4.5e-6 seen for modes just
+#: above the rank threshold), so this leaves a wide margin while refusing any scaled row.
+_ORTHONORMAL_ATOL = 1e-3
 #: Relative rounding allowed when comparing sums of variances with ``total_variance``.
 _VARIANCE_RTOL = 1e-6
 #: A factored model's mode variances (full space) may add up to this many times its total
