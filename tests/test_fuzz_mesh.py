@@ -228,9 +228,10 @@ def _mutate(name, v, polys, kind, rnd):
     v = np.array(v, dtype=float)
     polys = [list(p) for p in polys]
     if kind == "nan":
-        v[rnd.randrange(len(v)), rnd.randrange(3)] = rnd.choice([np.nan, np.inf, -np.inf])
+        k = rnd.randrange(len(v))
+        v[k, rnd.randrange(3)] = rnd.choice([np.nan, np.inf, -np.inf])
         used = {i for p in polys for i in p}
-        return build(v, polys), ext != ".stl" or bool(used)  # STL keeps only used corners
+        return build(v, polys), ext != ".stl" or k in used  # STL keeps only used corners
     if kind == "huge":
         k = rnd.randrange(len(v))
         v[k, rnd.randrange(3)] = rnd.choice([1, -1]) * 10.0 ** rnd.uniform(6.1, 300)
