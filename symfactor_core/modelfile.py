@@ -31,7 +31,7 @@ What :func:`load_model` checks, in this order, before it trusts a file (anything
   refused), has at most 64 members, each ``<name>.npy``, stored or deflated, unencrypted,
   and all members together declare at most 16 times the file's size + 1 MiB uncompressed
   (a zip bomb is refused before anything is inflated);
-* each member read, from its ``.npy`` header before its data: format 1.0 or 2.0, a header of
+* each member (used or not), from its ``.npy`` header before any data: format 1.0 or 2.0, a header of
   at most 10,000 bytes, a plain numeric or text dtype (object arrays, i.e. pickles, are never
   loaded; no structured dtypes), and ``shape x itemsize`` equal to the member's data size;
   its data passes the zip CRC; the expected dtype kind and shape;
@@ -466,6 +466,12 @@ class _Reader:
         flat = np.frombuffer(raw, dtype=h.dtype, count=count, offset=h.offset)
         return flat.reshape(h.shape, order=order).copy(order="K")
 
+    def check_headers(self) -> None:
+        """Check every member's header, used or not: a file holding a pickle anywhere, or a
+        garbled member, is refused (nothing is unpickled either way)."""
+        for name in self.members:
+            self._header(name)
+
     def shape(self, name: str, shape: tuple | None = None, kind: str = "f") -> tuple[int, ...]:
         """Declared shape of array ``name``, checked against ``shape`` (None = any) and the
         dtype kind (``"f"`` float, ``"i"`` integer, ``"U"`` text), without reading its data."""
@@ -827,6 +833,7 @@ def load_model(path: str | os.PathLike) -> PCAModel | SymmetryFactoredModel:
     with _open_archive(data, path) as zf:
         r = _Reader(path, data, zf, _archive_members(zf, len(data), path))
         kind = _check_format(r)
+        r.check_headers()
         settings = _parse_settings(r.text("settings", _MAX_SETTINGS_CHARS), path)
         _check_settings(settings, kind, path)
         faces = _read_faces(r)

@@ -365,3 +365,8 @@ def test_empty_file_and_folder_are_refused(tmp_path):
     (tmp_path / "dir.npz").mkdir()
     _refused(tmp_path / "dir.npz", "directory")
     _refused(tmp_path / "missing.npz", "does not exist")
+
+
+def test_a_pickle_in_an_unused_member_is_refused(model_files, tmp_path):
+    p = _rewrite(model_files["pca"], tmp_path / "extra_pickle.npz", mean_sym=np.array([{"x": 1}, None], dtype=object))
+    _refused(p, "pickled")
