@@ -34,6 +34,8 @@ KILLS = 20
 #: Most runs started for one command (some finish before their kill and are not counted).
 MAX_RUNS = 60
 GRACE_S = 5.0
+#: Share of the runs started from an empty output folder (the others resume killed runs).
+FRESH_SHARE = 0.5
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -85,26 +87,60 @@ def _run(argv: list[str], log: Path) -> tuple[int, float]:
     return proc.wait(timeout=600), time.perf_counter() - t0
 
 
-def _kill_loop(argv: list[str], out: Path, check: Callable[[Path], None], reset: Callable[[Path], None],
-               seed: int, log: Path, parent_only_share: float = 0.0) -> dict[str, int]:
-    """Start ``argv`` and SIGKILL it at a random moment, ``KILLS`` times; check after each."""
-    rc, duration = _run(argv, log)
+def _run_measured(argv: list[str], out: Path, log: Path) -> tuple[int, float, float]:
+    """Run to the end; return the exit status, the duration and when the first file appeared in
+    ``out`` (a temporary or an output: the writing phase starts)."""
+    t0 = time.perf_counter()
+    proc = _start(argv, log)
+    first = None
+    while proc.poll() is None:
+        if first is None and any(out.iterdir()):
+            first = time.perf_counter() - t0
+        time.sleep(0.005)
+    duration = time.perf_counter() - t0
+    return proc.returncode, duration, duration if first is None else first
+
+
+def _complete(out: Path, expected: set[str]) -> bool:
+    """Every output is in place and no run record is left: the run had finished its work."""
+    return expected <= {p.name for p in out.iterdir()} and not list(out.glob(".*.sf-run.json"))
+
+
+def _kill_loop(argv: list[str], out: Path, check: Callable[[Path], None], expected: set[str], seed: int,
+               log: Path, parent_only_share: float = 0.0) -> dict[str, int]:
+    """Start ``argv`` and SIGKILL it at a random moment, ``KILLS`` times; check after each.
+
+    Some runs start from an empty folder (``FRESH_SHARE``), the others resume what the runs
+    killed before them left. The delays of a fresh run are spread half over the whole run,
+    half over its writing phase (from the first file in ``out`` to the end), so that kills
+    also land between and inside writes; those of a resumed run over its first 70 %. A kill
+    that came after the run had finished its work (every output there, no run record), or a
+    run that ended before its kill, is followed by a fresh start.
+    """
+    rc, duration, first = _run_measured(argv, out, log)
     assert rc == 0, log.read_text()[-2000:]
-    reset(out)
+    _clear(out)
     rng = np.random.default_rng(seed)
-    counts = {"kills": 0, "parent_only": 0, "finished_first": 0, "children_seen": 0,
-              "left_outputs": 0, "left_temporaries": 0}
+    counts = {"kills": 0, "parent_only": 0, "finished_first": 0, "complete_at_kill": 0,
+              "children_seen": 0, "left_outputs": 0, "left_temporaries": 0, "left_run_record": 0}
     for _ in range(MAX_RUNS):
         if counts["kills"] >= KILLS:
             break
+        fresh = bool(rng.random() < FRESH_SHARE)
+        if fresh:
+            _clear(out)
+        start = 0.02 * duration if rng.random() < 0.5 else first
+        delay = float(rng.uniform(start, max(start, 0.95 * duration)))
+        if not fresh:  # a resumed run has less to do
+            delay = float(rng.uniform(0.02, 0.7)) * duration
         proc = _start(argv, log)
         try:
-            proc.wait(timeout=float(rng.uniform(0.02, 0.9)) * duration)
+            proc.wait(timeout=delay)
         except subprocess.TimeoutExpired:
             pass
         else:  # finished before its kill: start again from nothing
             counts["finished_first"] += 1
-            reset(out)
+            _clear(out)
             continue
         parent_only = bool(rng.random() < parent_only_share)
         kids = _descendants(proc.pid)
@@ -119,8 +155,13 @@ def _kill_loop(argv: list[str], out: Path, check: Callable[[Path], None], reset:
         _assert_no_orphans(kids)
         counts["left_outputs"] += any(not p.name.startswith(".") for p in out.iterdir())
         counts["left_temporaries"] += any(out.glob(".*.tmp"))
+        counts["left_run_record"] += any(out.glob(".*.sf-run.json"))
         check(out)
+        if _complete(out, expected):
+            counts["complete_at_kill"] += 1
+            _clear(out)
     assert counts["kills"] >= KILLS, counts
+    assert counts["left_outputs"] + counts["left_temporaries"] > 0, f"no kill hit the writing phase: {counts}"
     return counts
 
 
@@ -187,7 +228,7 @@ def test_build_killed_at_random_moments(heads, tmp_path):
                 assert load_model(p).n_samples_ == 8
 
     log = tmp_path / "stderr.log"
-    counts = _kill_loop(argv, out, check, _clear, seed=9001, log=log)
+    counts = _kill_loop(argv, out, check, names, seed=9001, log=log)
     _finish(argv, out, check, names, log)
     print(f"build: {counts}")
 
@@ -206,7 +247,7 @@ def test_symmetrise_killed_at_random_moments(heads, tmp_path):
                 assert read_mesh(p).n_vertices == n
 
     log = tmp_path / "stderr.log"
-    counts = _kill_loop(argv, out, check, _clear, seed=9002, log=log)
+    counts = _kill_loop(argv, out, check, names, seed=9002, log=log)
     _finish(argv, out, check, names, log)
     print(f"symmetrise: {counts}")
 
@@ -232,7 +273,7 @@ def test_correspond_jobs_2_killed_at_random_moments(raw_scans, tmp_path):
                 assert "residual_mm" in json.loads(p.read_text(encoding="utf-8"))
 
     log = tmp_path / "stderr.log"
-    counts = _kill_loop(argv, out, check, _clear, seed=9003, log=log, parent_only_share=0.5)
+    counts = _kill_loop(argv, out, check, names, seed=9003, log=log, parent_only_share=0.5)
     assert counts["parent_only"] >= 5, counts
     _finish(argv, out, check, names, log)
     print(f"correspond: {counts}")
