@@ -87,10 +87,6 @@ def small_models(draw):
     return SymmetryFactoredModel(topo, draw(keep), draw(keep)).fit(x, faces=faces)
 
 
-def _same_model(a, b) -> bool:
-    return _difference(a, b) is None
-
-
 def _difference(a, b) -> str | None:
     """What differs between two fitted models (None: every fitted array is bit-identical)."""
     if type(a) is not type(b):
