@@ -139,9 +139,13 @@ def read_input_bytes(
         raise error(f"cannot be read ({os_error_text(exc)})", p) from None
     try:
         size = _check_stat(os.fstat(fd), p, what, error, allow_empty)
-        chunks, left = [], size
+        # one read into one buffer in the usual case (no copies); loop only on short reads
+        data = os.read(fd, min(size, 0x7FFFF000))
+        if len(data) >= size or not data:
+            return data
+        chunks, left = [data], size - len(data)
         while left > 0:
-            chunk = os.read(fd, min(left, 1 << 24))
+            chunk = os.read(fd, min(left, 0x7FFFF000))
             if not chunk:
                 break  # the file shrank while reading: take what is there
             chunks.append(chunk)
