@@ -111,9 +111,10 @@ def _kill_loop(argv: list[str], out: Path, check: Callable[[Path], None], expect
     """Start ``argv`` and SIGKILL it at a random moment, ``KILLS`` times; check after each.
 
     Some runs start from an empty folder (``FRESH_SHARE``), the others resume what the runs
-    killed before them left. The delays of a fresh run are spread half over the whole run,
-    half over its writing phase (from the first file in ``out`` to the end), so that kills
-    also land between and inside writes; those of a resumed run over its first 70 %. A kill
+    killed before them left. Half the fresh runs are killed at a random moment of the whole
+    run, the other half at a random moment after their first file appears in ``out`` (within
+    the writing phase measured on a first, complete run), so that kills land between and inside
+    writes whatever the machine's speed; resumed runs over their first 70 %. A kill
     that came after the run had finished its work (every output there, no run record), or a
     run that ended before its kill, is followed by a fresh start.
     """
@@ -129,11 +130,16 @@ def _kill_loop(argv: list[str], out: Path, check: Callable[[Path], None], expect
         fresh = bool(rng.random() < FRESH_SHARE)
         if fresh:
             _clear(out)
-        start = 0.02 * duration if rng.random() < 0.5 else first
-        delay = float(rng.uniform(start, max(start, 0.95 * duration)))
-        if not fresh:  # a resumed run has less to do
+        aim_at_writing = fresh and rng.random() < 0.5
+        if aim_at_writing:  # from the moment its first file appears, into its writing phase
+            delay = float(rng.uniform(0.0, max(duration - first, 0.005)))
+        elif fresh:
+            delay = float(rng.uniform(0.02, 0.95)) * duration
+        else:  # a resumed run has less to do
             delay = float(rng.uniform(0.02, 0.7)) * duration
         proc = _start(argv, log)
+        if aim_at_writing:
+            _wait_for_a_file(proc, out, timeout=10 * duration + 30)
         try:
             proc.wait(timeout=delay)
         except subprocess.TimeoutExpired:
@@ -161,8 +167,19 @@ def _kill_loop(argv: list[str], out: Path, check: Callable[[Path], None], expect
             counts["complete_at_kill"] += 1
             _clear(out)
     assert counts["kills"] >= KILLS, counts
-    assert counts["left_outputs"] + counts["left_temporaries"] > 0, f"no kill hit the writing phase: {counts}"
+    hit = counts["left_outputs"] + counts["left_temporaries"] + counts["left_run_record"]
+    assert hit > 0, f"no kill hit the writing phase: {counts}"
     return counts
+
+
+def _wait_for_a_file(proc: subprocess.Popen, out: Path, timeout: float) -> None:
+    """Return as soon as anything (a run record, a temporary, an output) appears in ``out``,
+    or the process ends."""
+    deadline = time.monotonic() + timeout
+    while proc.poll() is None and time.monotonic() < deadline:
+        if any(out.iterdir()):
+            return
+        time.sleep(0.002)
 
 
 def _assert_no_orphans(kids: set[int]) -> None:
