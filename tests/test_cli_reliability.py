@@ -13,10 +13,14 @@ import sys
 from pathlib import Path
 
 import pytest
+from _reliability import write_heads
 
 from symfactor_core import _files
 from symfactor_core.cli import main
-from symfactor_core.datasets import generate_ict_population, generate_makehuman_population, load_dataset
+from symfactor_core.datasets import (
+    generate_makehuman_population,
+    load_dataset,
+)
 from symfactor_core.io import read_mesh, write_mesh
 from symfactor_core.modelfile import load_model
 from symfactor_core.scans import make_raw_scan
@@ -28,11 +32,7 @@ FAST_NICP = ["--template", "makehuman_head", "--stiffness", "50", "--landmark-we
 @pytest.fixture(scope="module")
 def heads(tmp_path_factory) -> Path:
     """Six generated ict_head heads as PLY files in a folder."""
-    folder = tmp_path_factory.mktemp("heads")
-    pop = generate_ict_population(6, seed=5)
-    for k in range(6):
-        write_mesh(folder / f"h{k}.ply", pop.vertices[k], pop.faces)
-    return folder
+    return write_heads(tmp_path_factory.mktemp("heads"), 6, seed=5)
 
 
 @pytest.fixture(scope="module")

@@ -21,8 +21,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _reliability import write_heads
 
-from symfactor_core.datasets import generate_ict_population, generate_makehuman_population, load_dataset
+from symfactor_core.datasets import (
+    generate_makehuman_population,
+    load_dataset,
+)
 from symfactor_core.io import read_mesh, write_mesh
 from symfactor_core.modelfile import load_model
 from symfactor_core.scans import make_raw_scan
@@ -213,11 +217,7 @@ def _clear(out: Path) -> None:
 # ---------------------------------------------------------------------- inputs
 @pytest.fixture(scope="module")
 def heads(tmp_path_factory) -> Path:
-    folder = tmp_path_factory.mktemp("fault_heads")
-    pop = generate_ict_population(8, seed=4)
-    for k in range(8):
-        write_mesh(folder / f"h{k}.ply", pop.vertices[k], pop.faces)
-    return folder
+    return write_heads(tmp_path_factory.mktemp("fault_heads"), 8, seed=4)
 
 
 @pytest.fixture(scope="module")

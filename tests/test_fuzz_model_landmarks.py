@@ -15,13 +15,12 @@ from __future__ import annotations
 import io
 import json
 import tempfile
-import time
-import tracemalloc
 import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
+from _reliability import bounded, npy_bytes, npz_arrays
 from hypothesis import event, given
 from hypothesis import strategies as st
 
@@ -33,37 +32,11 @@ from symfactor_core.topology import SymmetricTopology
 
 pytestmark = pytest.mark.fuzz
 
-SECONDS = 5.0
 SFM_ARRAYS = ["mean_sym_", "components_sym_", "variance_sym_", "components_asym_", "variance_asym_", "mean_", "variance_full_"]
 PCA_ARRAYS = ["mean_", "components_", "explained_variance_", "explained_variance_ratio_"]
 
 
 # ---------------------------------------------------------------------- the property
-def _bounded(fn, path: Path, error: type[Exception]):
-    """``fn(path)`` under the time and memory bound; returns the result or the error raised.
-
-    Any exception other than ``error`` fails the test; so does an ``error`` whose message is
-    not one line starting with the path.
-    """
-    size = path.stat().st_size
-    tracemalloc.start()
-    t0 = time.perf_counter()
-    try:
-        out = fn(path)
-    except error as exc:
-        out = exc
-    finally:
-        elapsed = time.perf_counter() - t0
-        _, peak = tracemalloc.get_traced_memory()
-        tracemalloc.stop()
-    assert elapsed < SECONDS, f"{path.name}: {elapsed:.1f} s"
-    assert peak < 64 * size + (16 << 20), f"{path.name}: peak {peak / 2**20:.1f} MiB for {size} bytes"
-    if isinstance(out, error):
-        msg = str(out)
-        assert msg.startswith(f"{path}: "), msg
-        assert "\n" not in msg, msg
-    return out
-
 
 # ---------------------------------------------------------------------- models
 @st.composite
@@ -142,7 +115,7 @@ def _fresh(workdir: Path, suffix: str) -> Path:
 @given(model=small_models())
 def test_valid_models_round_trip_exactly(workdir, model):
     path = save_model(_fresh(workdir, ".npz"), model)
-    loaded = _bounded(load_model, path, ModelFileError)
+    loaded = bounded(load_model, path, ModelFileError)
     assert not isinstance(loaded, ModelFileError), loaded
     assert _difference(loaded, model) is None, _difference(loaded, model)
     assert _figures_finite(loaded)
@@ -150,15 +123,6 @@ def test_valid_models_round_trip_exactly(workdir, model):
     path.unlink()
 
 
-def _arrays(path: Path) -> dict[str, np.ndarray]:
-    with np.load(path, allow_pickle=False) as d:
-        return {k: d[k] for k in d.files}
-
-
-def _npy(a: np.ndarray) -> bytes:
-    buf = io.BytesIO()
-    np.save(buf, a, allow_pickle=True)
-    return buf.getvalue()
 
 
 def _zip(members: dict[str, bytes], compress: bool = False) -> bytes:
@@ -170,10 +134,10 @@ def _zip(members: dict[str, bytes], compress: bool = False) -> bytes:
 
 
 def _members(arrays: dict[str, np.ndarray]) -> dict[str, bytes]:
-    return {f"{k}.npy": _npy(np.asarray(v)) for k, v in arrays.items()}
+    return {f"{k}.npy": npy_bytes(np.asarray(v)) for k, v in arrays.items()}
 
 
-def _lying_npy(a: np.ndarray, shape: tuple) -> bytes:
+def _lyingnpy_bytes(a: np.ndarray, shape: tuple) -> bytes:
     buf = io.BytesIO()
     np.lib.format.write_array_header_1_0(
         buf, {"descr": np.lib.format.dtype_to_descr(a.dtype), "fortran_order": False, "shape": shape}
@@ -273,9 +237,9 @@ def mutated_models(draw):
             m = _members(a)
             if name in a and a[name].ndim >= 1 and a[name].shape[0] > 0:
                 arr = a[name]
-                m[f"{name}.npy"] = _lying_npy(arr, (arr.shape[0] * factor,) + arr.shape[1:])
+                m[f"{name}.npy"] = _lyingnpy_bytes(arr, (arr.shape[0] * factor,) + arr.shape[1:])
             else:  # nothing to lie about in this model: lie about the settings' length instead
-                m["settings.npy"] = _lying_npy(np.asarray(a["settings"]).reshape(1), (factor,))
+                m["settings.npy"] = _lyingnpy_bytes(np.asarray(a["settings"]).reshape(1), (factor,))
             return _zip(m)
         return kind, lie
     if kind == "nan":
@@ -299,13 +263,13 @@ def mutated_models(draw):
             return _zip(_members({**a, key: a[key] * scale}))
         return kind, scaled
     if kind == "npy_plus_zip":
-        return kind, lambda p, a: _npy(np.arange(4.0)) + p.read_bytes()
+        return kind, lambda p, a: npy_bytes(np.arange(4.0)) + p.read_bytes()
     if kind == "non_npy_member":
         junk_name = draw(st.sampled_from(["readme.txt", "format", "mean.npy/", "x.NPY", ".npy"]))
         return kind, lambda p, a: _zip({**_members(a), junk_name: b"not an array"})
     if kind == "pickled":
         name = draw(name_pick)
-        return kind, lambda p, a: _zip({**_members(a), f"{name}.npy": _npy(np.array([{"x": 1}, None], dtype=object))})
+        return kind, lambda p, a: _zip({**_members(a), f"{name}.npy": npy_bytes(np.array([{"x": 1}, None], dtype=object))})
     if kind == "compressed":
         return kind, lambda p, a: _zip(_members(a), compress=True)
     junk = draw(st.binary(min_size=1, max_size=64))
@@ -317,8 +281,8 @@ def test_mutated_model_files_are_read_correctly_or_refused(workdir, good_models,
     kind, mutate = mutation
     good, model = good_models[which]
     path = _fresh(workdir, ".npz")
-    path.write_bytes(mutate(good, _arrays(good)))
-    out = _bounded(load_model, path, ModelFileError)
+    path.write_bytes(mutate(good, npz_arrays(good)))
+    out = bounded(load_model, path, ModelFileError)
     path.unlink()
     if isinstance(out, ModelFileError):
         event(f"model {kind}: refused")
@@ -334,7 +298,7 @@ def test_mutated_model_files_are_read_correctly_or_refused(workdir, good_models,
 def test_arbitrary_bytes_are_refused_as_model_files(workdir, data, prefix):
     path = _fresh(workdir, ".npz")
     path.write_bytes(prefix + data)
-    out = _bounded(load_model, path, ModelFileError)
+    out = bounded(load_model, path, ModelFileError)
     path.unlink()
     assert isinstance(out, ModelFileError)
     event("random bytes: refused")
@@ -363,7 +327,7 @@ def valid_landmarks(draw, suffix: str):
 def test_valid_landmarks_round_trip_exactly(workdir, data, suffix):
     names, pts = data.draw(valid_landmarks(suffix))
     path = write_landmarks(_fresh(workdir, suffix), names, pts, mesh_name="scan.ply")
-    lm = _bounded(read_landmarks, path, LandmarkError)
+    lm = bounded(read_landmarks, path, LandmarkError)
     path.unlink()
     assert isinstance(lm, Landmarks), lm
     assert lm.names == tuple(names)
@@ -384,7 +348,7 @@ def test_any_names_are_written_exactly_or_refused(workdir, names, suffix, big):
         assert not path.exists()
         event("write: refused")
         return
-    lm = _bounded(read_landmarks, path, LandmarkError)
+    lm = bounded(read_landmarks, path, LandmarkError)
     path.unlink()
     assert isinstance(lm, Landmarks), lm
     assert lm.names == tuple(names)
@@ -463,7 +427,7 @@ def test_mutated_landmark_files_are_read_correctly_or_refused(workdir, data, suf
         path.write_bytes(content.encode("utf-8", "surrogatepass"))
     else:
         path.write_bytes(content)
-    out = _bounded(read_landmarks, path, LandmarkError)
+    out = bounded(read_landmarks, path, LandmarkError)
     path.unlink()
     if isinstance(out, LandmarkError):
         event(f"landmarks {kind}: refused")
@@ -480,6 +444,6 @@ def test_mutated_landmark_files_are_read_correctly_or_refused(workdir, data, suf
 def test_arbitrary_content_as_a_landmark_file(workdir, data, suffix):
     path = _fresh(workdir, suffix)
     path.write_bytes(data)
-    out = _bounded(read_landmarks, path, LandmarkError)
+    out = bounded(read_landmarks, path, LandmarkError)
     path.unlink()
     event(f"random {suffix}: {'refused' if isinstance(out, LandmarkError) else 'read'}")

@@ -7,13 +7,12 @@ that do not survive a round trip).
 
 from __future__ import annotations
 
-import contextlib
 import os
-import signal
 from pathlib import Path
 
 import numpy as np
 import pytest
+from _reliability import within
 
 from symfactor_core.errors import LandmarkError
 from symfactor_core.landmarks import Landmarks, read_landmarks, write_landmarks
@@ -25,24 +24,9 @@ FCSV_HEAD = (
 )
 
 
-@contextlib.contextmanager
-def _within(seconds: float):
-    """Fail (instead of hanging) if the block takes longer than ``seconds``."""
-    def boom(signum, frame):
-        raise TimeoutError(f"took more than {seconds} s")
-
-    old = signal.signal(signal.SIGALRM, boom)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, old)
-
-
 def _refused(path: Path, expect: str = "", seconds: float = 10) -> LandmarkError:
     """read_landmarks(path) raises LandmarkError: one line, path first, containing ``expect``."""
-    with _within(seconds):
+    with within(seconds):
         with pytest.raises(LandmarkError) as info:
             read_landmarks(path)
     msg = str(info.value)
@@ -137,7 +121,7 @@ def test_fifty_thousand_rows_read_correctly(tmp_path, suffix):
     names = [f"lm{i:05d}" for i in range(50_000)]
     pts = rng.normal(0, 80, (50_000, 3))
     p = write_landmarks(tmp_path / f"big{suffix}", names, pts)
-    with _within(60):  # minutes before the fix; well under a second after
+    with within(60):  # minutes before the fix; well under a second after
         lm = read_landmarks(p)
     assert lm.names == tuple(names)
     np.testing.assert_array_equal(lm.points, pts)

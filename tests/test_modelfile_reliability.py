@@ -6,16 +6,15 @@ exception, a hang, an unbounded read or an accepted nonsense model).
 
 from __future__ import annotations
 
-import contextlib
 import io
 import json
 import os
-import signal
 import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
+from _reliability import npy_bytes, npz_arrays, within
 
 from symfactor_core.errors import ModelFileError
 from symfactor_core.model import PCAModel, SymmetryFactoredModel
@@ -43,15 +42,6 @@ def model_files(small, tmp_path_factory):
     }
 
 
-def _arrays(path: Path) -> dict[str, np.ndarray]:
-    with np.load(path, allow_pickle=False) as d:
-        return {k: d[k] for k in d.files}
-
-
-def _npy(a: np.ndarray) -> bytes:
-    buf = io.BytesIO()
-    np.save(buf, a, allow_pickle=True)
-    return buf.getvalue()
 
 
 def _write_zip(path: Path, members: dict[str, bytes], compress: bool = False) -> Path:
@@ -63,9 +53,9 @@ def _write_zip(path: Path, members: dict[str, bytes], compress: bool = False) ->
 
 
 def _rewrite(src: Path, dst: Path, drop=(), **replace) -> Path:
-    arrays = {k: v for k, v in _arrays(src).items() if k not in drop}
+    arrays = {k: v for k, v in npz_arrays(src).items() if k not in drop}
     arrays.update(replace)
-    return _write_zip(dst, {f"{k}.npy": _npy(np.asarray(v)) for k, v in arrays.items()})
+    return _write_zip(dst, {f"{k}.npy": npy_bytes(np.asarray(v)) for k, v in arrays.items()})
 
 
 def _with_settings(src: Path, dst: Path, text: str) -> Path:
@@ -73,10 +63,10 @@ def _with_settings(src: Path, dst: Path, text: str) -> Path:
 
 
 def _settings(src: Path) -> dict:
-    return json.loads(str(_arrays(src)["settings"]))
+    return json.loads(str(npz_arrays(src)["settings"]))
 
 
-def _lying_npy(a: np.ndarray, shape: tuple) -> bytes:
+def _lyingnpy_bytes(a: np.ndarray, shape: tuple) -> bytes:
     """An .npy whose header declares ``shape`` but whose data is that of ``a``."""
     buf = io.BytesIO()
     np.lib.format.write_array_header_1_0(
@@ -85,24 +75,9 @@ def _lying_npy(a: np.ndarray, shape: tuple) -> bytes:
     return buf.getvalue() + np.ascontiguousarray(a).tobytes()
 
 
-@contextlib.contextmanager
-def _within(seconds: float):
-    """Fail (instead of hanging) if the block takes longer than ``seconds``."""
-    def boom(signum, frame):
-        raise TimeoutError(f"took more than {seconds} s")
-
-    old = signal.signal(signal.SIGALRM, boom)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, old)
-
-
 def _refused(path: Path, expect: str = "") -> ModelFileError:
     """load_model(path) raises ModelFileError: one line, path first, containing ``expect``."""
-    with _within(10):
+    with within(10):
         with pytest.raises(ModelFileError) as info:
             load_model(path)
     msg = str(info.value)
@@ -115,42 +90,42 @@ def _refused(path: Path, expect: str = "") -> ModelFileError:
 # ---------------------------------------------------------------------- 1. archive structure
 def test_npy_with_a_zip_appended_is_refused(model_files, tmp_path):
     p = tmp_path / "npy_zip.npz"
-    p.write_bytes(_npy(np.arange(5.0)) + model_files["pca"].read_bytes())
+    p.write_bytes(npy_bytes(np.arange(5.0)) + model_files["pca"].read_bytes())
     assert zipfile.is_zipfile(p)  # what fooled the old reader
     _refused(p, "not an .npz")
 
 
 def test_zip_member_without_npy_suffix_is_refused(model_files, tmp_path):
-    members = {f"{k}.npy": _npy(v) for k, v in _arrays(model_files["pca"]).items()}
+    members = {f"{k}.npy": npy_bytes(v) for k, v in npz_arrays(model_files["pca"]).items()}
     members["format"] = members.pop("format.npy")
     _refused(_write_zip(tmp_path / "nosuffix.npz", members), "'format'")
     _refused(_write_zip(tmp_path / "junk.npz", {"readme.txt": b"hello"}), "readme.txt")
 
 
 def test_member_that_is_not_npy_data_is_refused(model_files, tmp_path):
-    members = {f"{k}.npy": _npy(v) for k, v in _arrays(model_files["pca"]).items()}
+    members = {f"{k}.npy": npy_bytes(v) for k, v in npz_arrays(model_files["pca"]).items()}
     members["components.npy"] = b"this is not an npy array at all"
     _refused(_write_zip(tmp_path / "notnpy.npz", members), "components")
 
 
 @pytest.mark.parametrize("factor", [10, 10**12])
 def test_npy_header_lying_about_shape_is_refused(model_files, tmp_path, factor):
-    a = _arrays(model_files["pca"])
-    members = {f"{k}.npy": _npy(v) for k, v in a.items()}
+    a = npz_arrays(model_files["pca"])
+    members = {f"{k}.npy": npy_bytes(v) for k, v in a.items()}
     comps = a["components"]
-    members["components.npy"] = _lying_npy(comps, (comps.shape[0] * factor, comps.shape[1]))
+    members["components.npy"] = _lyingnpy_bytes(comps, (comps.shape[0] * factor, comps.shape[1]))
     _refused(_write_zip(tmp_path / "lie.npz", members), "components")
 
 
 def test_npy_header_declaring_less_than_its_data_is_refused(model_files, tmp_path):
-    a = _arrays(model_files["pca"])
-    members = {f"{k}.npy": _npy(v) for k, v in a.items()}
-    members["explained_variance.npy"] = _lying_npy(a["explained_variance"], (2,))
+    a = npz_arrays(model_files["pca"])
+    members = {f"{k}.npy": npy_bytes(v) for k, v in a.items()}
+    members["explained_variance.npy"] = _lyingnpy_bytes(a["explained_variance"], (2,))
     _refused(_write_zip(tmp_path / "short_lie.npz", members), "explained_variance")
 
 
 def test_structured_and_object_members_are_refused_without_unpickling(model_files, tmp_path):
-    mean = _arrays(model_files["pca"])["mean"]
+    mean = npz_arrays(model_files["pca"])["mean"]
     structured = np.zeros(mean.size, dtype=[("a", "<f8")])
     _refused(_rewrite(model_files["pca"], tmp_path / "struct.npz", mean=structured), "mean")
     obj = np.array([{"x": 1}, None], dtype=object)
@@ -158,8 +133,8 @@ def test_structured_and_object_members_are_refused_without_unpickling(model_file
 
 
 def test_an_oversized_npy_header_is_refused(model_files, tmp_path):
-    a = _arrays(model_files["pca"])
-    members = {f"{k}.npy": _npy(v) for k, v in a.items()}
+    a = npz_arrays(model_files["pca"])
+    members = {f"{k}.npy": npy_bytes(v) for k, v in a.items()}
     # version 2.0 header that says it is 200 MB long
     members["mean.npy"] = b"\x93NUMPY\x02\x00" + (200 << 20).to_bytes(4, "little") + b"{" * 64
     _refused(_write_zip(tmp_path / "bighead.npz", members), "mean")
@@ -228,19 +203,19 @@ def test_settings_may_hold_nan_in_the_metadata(model_files, tmp_path):
 @pytest.mark.parametrize("name", ["components_sym", "components_asym"])
 @pytest.mark.parametrize("scale", [1e300, 2.0, 1e-3])
 def test_factored_components_that_are_not_orthonormal_are_refused(model_files, tmp_path, name, scale):
-    a = _arrays(model_files["sfm"])
+    a = npz_arrays(model_files["sfm"])
     p = _rewrite(model_files["sfm"], tmp_path / "scaled.npz", **{name: a[name] * scale})
     _refused(p, name)
 
 
 @pytest.mark.parametrize("scale", [1e300, 1.01])
 def test_pca_components_that_are_not_orthonormal_are_refused(model_files, tmp_path, scale):
-    a = _arrays(model_files["pca"])
+    a = npz_arrays(model_files["pca"])
     _refused(_rewrite(model_files["pca"], tmp_path / "scaled.npz", components=a["components"] * scale), "components")
 
 
 def test_pca_components_that_are_not_orthogonal_are_refused(model_files, tmp_path):
-    c = _arrays(model_files["pca"])["components"].copy()
+    c = npz_arrays(model_files["pca"])["components"].copy()
     c[1] = c[0]
     _refused(_rewrite(model_files["pca"], tmp_path / "dup.npz", components=c), "orthonormal")
 
@@ -258,7 +233,7 @@ def test_pca_components_that_are_not_orthogonal_are_refused(model_files, tmp_pat
     ],
 )
 def test_implausible_pca_arrays_are_refused(model_files, tmp_path, name, change, expect):
-    a = _arrays(model_files["pca"])
+    a = npz_arrays(model_files["pca"])
     _refused(_rewrite(model_files["pca"], tmp_path / "bad.npz", **{name: change(a[name])}), expect)
 
 
@@ -274,13 +249,13 @@ def test_implausible_pca_arrays_are_refused(model_files, tmp_path, name, change,
     ],
 )
 def test_implausible_factored_arrays_are_refused(model_files, tmp_path, name, change, expect):
-    a = _arrays(model_files["sfm"])
+    a = npz_arrays(model_files["sfm"])
     _refused(_rewrite(model_files["sfm"], tmp_path / "bad.npz", **{name: change(a[name])}), expect)
 
 
 def test_more_modes_than_training_meshes_allow_are_refused(model_files, tmp_path):
     s = _settings(model_files["pca"])
-    k = _arrays(model_files["pca"])["components"].shape[0]
+    k = npz_arrays(model_files["pca"])["components"].shape[0]
     s["n_samples"] = k  # a centred PCA of K meshes has at most K - 1 modes
     _refused(_with_settings(model_files["pca"], tmp_path / "k.npz", json.dumps(s)), "n_samples")
 
@@ -312,8 +287,8 @@ def test_too_many_vertices_are_refused(model_files, tmp_path, monkeypatch):
 
 def test_compressed_member_that_expands_too_much_is_refused(model_files, tmp_path):
     # 24 MB of zero triangles compress to ~24 kB: the shape of a zip bomb
-    members = {f"{k}.npy": _npy(v) for k, v in _arrays(model_files["pca"]).items()}
-    members["faces.npy"] = _npy(np.zeros((1_000_000, 3), np.int64))
+    members = {f"{k}.npy": npy_bytes(v) for k, v in npz_arrays(model_files["pca"]).items()}
+    members["faces.npy"] = npy_bytes(np.zeros((1_000_000, 3), np.int64))
     p = _write_zip(tmp_path / "bomb.npz", members, compress=True)
     assert p.stat().st_size < 200_000
     _refused(p, "uncompressed")
@@ -322,7 +297,7 @@ def test_compressed_member_that_expands_too_much_is_refused(model_files, tmp_pat
 def test_a_compressed_good_model_still_loads(model_files, tmp_path):
     p = tmp_path / "compressed.npz"
     with open(p, "wb") as fh:
-        np.savez_compressed(fh, **_arrays(model_files["sfm"]))
+        np.savez_compressed(fh, **npz_arrays(model_files["sfm"]))
     m, ref = load_model(p), load_model(model_files["sfm"])
     assert np.array_equal(m.components_asym_, ref.components_asym_)
 
@@ -333,8 +308,8 @@ def test_topology_declaring_more_vertices_than_its_arrays_is_refused(model_files
 
 
 def test_a_zip_with_many_members_is_refused(model_files, tmp_path):
-    members = {f"{k}.npy": _npy(v) for k, v in _arrays(model_files["pca"]).items()}
-    members.update({f"extra{i}.npy": _npy(np.zeros(1)) for i in range(300)})
+    members = {f"{k}.npy": npy_bytes(v) for k, v in npz_arrays(model_files["pca"]).items()}
+    members.update({f"extra{i}.npy": npy_bytes(np.zeros(1)) for i in range(300)})
     _refused(_write_zip(tmp_path / "many.npz", members), "members")
 
 
