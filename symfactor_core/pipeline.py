@@ -33,13 +33,14 @@ from .alignment import RigidTransform, SymmetryPlane, align_many
 from .errors import Cancelled, FittingError, MeshInputError
 from .model import PCAModel, SymmetryFactoredModel
 from .procrustes import ProcrustesResult, generalized_procrustes, symmetric_procrustes
-from .symmetrise import Symmetriser
+from .symmetrise import METHODS, Symmetriser, resolved_weight
 from .topology import SymmetricTopology
 
 __all__ = ["PipelineConfig", "PipelineResult", "build_model", "SYMMETRISATION_METHODS", "Progress"]
 
 #: Accepted values of ``symmetrisation``.
-SYMMETRISATION_METHODS = ("euclidean", "laplacian", "regularised")
+#: The §5.3 operators (one home: :data:`symfactor_core.symmetrise.METHODS`).
+SYMMETRISATION_METHODS = METHODS
 
 #: Meshes aligned per vectorised block.
 _BLOCK = 64
@@ -61,7 +62,10 @@ class PipelineConfig:
     laplacian : {"per_mesh", "template"}
         Laplacian of each input mesh (exact, the paper) or of the template once (faster).
     weight : float or None
-        Weight of the identity term of the regularised operator (None: the module default).
+        Weight of the identity term of the regularised operator. None asks for the default;
+        it is resolved on construction (:func:`~symfactor_core.symmetrise.resolved_weight`), so
+        the config, and every file that records it, holds the value used: ``DEFAULT_WEIGHT``
+        for ``regularised``, None for the two operators that have no identity term.
     scale : bool
         Allow scaling in (S)GPA.
     n_sym, n_asym, n_components : int or None
@@ -88,6 +92,7 @@ class PipelineConfig:
                 f"unknown symmetrisation {self.symmetrisation!r}; choose one of "
                 f"{', '.join(SYMMETRISATION_METHODS)}"
             )
+        object.__setattr__(self, "weight", resolved_weight(self.symmetrisation, self.weight))
         if self.laplacian not in ("per_mesh", "template"):
             raise MeshInputError(f"unknown laplacian {self.laplacian!r}; choose per_mesh or template")
 
@@ -268,7 +273,7 @@ def build_model(
         faces=face_arr,
         laplacian=config.laplacian,
         template=topology.symmetric_part(plane_aligned[0]) if template is None else template,
-        **({} if config.weight is None else {"weight": config.weight}),
+        **({} if config.weight is None else {"weight": config.weight}),  # resolved in the config
     )
     symmetrised = symmetriser.symmetrise_many(
         plane_aligned, progress=lambda i, n: report("symmetrise", i, n), cancel=cancel

@@ -12,6 +12,7 @@ from numpy.typing import NDArray
 
 from ..datasets import DATASETS, load_dataset
 from ..errors import MeshInputError, SymfactorError
+from ..symmetrise import DEFAULT_METHOD, DEFAULT_WEIGHT, METHOD_LABELS, METHODS
 from ..topology import SymmetricTopology
 
 __all__ = ["StageBars", "read_inputs", "expand_inputs", "Template", "resolve_template", "load_scans",
@@ -239,12 +240,12 @@ def add_template_arguments(parser) -> None:
         "single indices for midline vertices, or an .npz/.npy with a mirror array",
     )
     parser.add_argument(
-        "--symmetrisation", choices=("euclidean", "laplacian", "regularised"), default="euclidean",
-        help="§5.3 operator: left-right average (default), cotangent Laplacian of each mesh, or "
-        "the Laplacian regularised by an identity term",
+        "--symmetrisation", choices=METHODS, default=DEFAULT_METHOD,
+        help="§5.3 operator: " + "; ".join(METHOD_LABELS[m] for m in METHODS),
     )
     parser.add_argument("--weight", type=float, default=None,
-                        help="identity weight w of the regularised operator [L; sqrt(w) I] (default 1e-3)")
+                        help="identity weight w of the regularised operator [L; sqrt(w) I] "
+                        f"(default {DEFAULT_WEIGHT:g}; the model file records the value used)")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
 
 

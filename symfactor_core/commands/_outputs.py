@@ -23,7 +23,13 @@ from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
-from .._files import _HOST, _pid_alive, atomic_write, refuse_inputs, remove_stale_temporaries
+from .._files import (
+    _HOST,
+    _pid_alive,
+    atomic_write,
+    refuse_inputs,
+    remove_stale_temporaries,
+)
 from ..errors import MeshInputError
 
 __all__ = ["prepare_outputs", "run_marker", "marker_path", "claimed_outputs", "list_names",
@@ -144,7 +150,7 @@ def prepare_outputs(
             remove_stale_temporaries(folder)
     folders = [p for p in outs if p.is_dir()]
     if folders:
-        raise error(f"is a folder, but a file of that name is to be written; move it or choose "
+        raise error("is a folder, but a file of that name is to be written; move it or choose "
                     "another output", folders[0])
     claimed = claimed_outputs(*marker, error=error) if marker is not None else set()
     existing = [p for p in outs if p.exists() and p not in claimed]

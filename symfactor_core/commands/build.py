@@ -6,7 +6,14 @@ import argparse
 import sys
 from pathlib import Path
 
-from ._common import StageBars, add_skip_bad_argument, add_template_arguments, expand_inputs, load_scans, report_skipped
+from ._common import (
+    StageBars,
+    add_skip_bad_argument,
+    add_template_arguments,
+    expand_inputs,
+    load_scans,
+    report_skipped,
+)
 from ._outputs import prepare_outputs, run_marker
 
 #: The baseline models ``--baselines`` writes beside the output.

@@ -32,8 +32,16 @@ from pathlib import Path
 import numpy as np
 
 from .._files import atomic_write
-from ._outputs import (claimed_outputs, list_names, marker_path, prepare_output_folder, prepare_outputs,
-                       run_marker, unique_inputs, unique_names)
+from ._outputs import (
+    claimed_outputs,
+    list_names,
+    marker_path,
+    prepare_output_folder,
+    prepare_outputs,
+    run_marker,
+    unique_inputs,
+    unique_names,
+)
 
 __all__ = ["add_parser", "run", "correspond_one", "find_scans", "find_landmark_file"]
 
@@ -279,7 +287,7 @@ def correspond_one(job: dict) -> dict:
     """
     from ..correspondence import morph_template
     from ..errors import SymfactorError
-    from ..io import read_mesh, write_mesh
+    from ..io import read_mesh
     from ..landmarks import match_landmarks, read_landmarks
 
     scan = Path(job["scan"])

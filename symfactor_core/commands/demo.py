@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from ..symmetrise import DEFAULT_METHOD, METHOD_LABELS, METHODS
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser(
@@ -21,7 +23,8 @@ def add_parser(sub) -> None:
                    help="folder for the outputs (default ./symfactor-demo; its demo files are replaced)")
     p.add_argument("--subjects", type=int, default=200, help="population size (paper: 1212; default 200)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--symmetrisation", choices=("euclidean", "laplacian", "regularised"), default="euclidean")
+    p.add_argument("--symmetrisation", choices=METHODS, default=DEFAULT_METHOD,
+                   help="§5.3 operator: " + "; ".join(METHOD_LABELS[m] for m in METHODS))
     p.add_argument("--noise", type=float, default=0.0, metavar="MM", help="per-vertex noise SD, mm")
     p.add_argument("--no-view", action="store_true", help="do not open the viewer or render views")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
@@ -33,11 +36,11 @@ def run(args: argparse.Namespace) -> int:
 
     from .._files import atomic_write, remove_stale_temporaries
     from ..datasets import generate_ict_population
-    from ._outputs import prepare_output_folder
     from ..io import write_mesh
     from ..modelfile import save_model
     from ..pipeline import build_model
     from ._common import StageBars
+    from ._outputs import prepare_output_folder
 
     out = Path(args.output)
     prepare_output_folder(out)
@@ -109,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
     if args.no_view:
         return 0
     try:
-        from app.commands import demo_view
+        from symfactor_app.commands import demo_view
     except ModuleNotFoundError:
         print("the viewer is not installed (pip install -e '.[app]'); skipping the views")
         return 0

@@ -56,7 +56,12 @@ def _source(args: argparse.Namespace, bars) -> dict:
     """Meshes, topology, faces and labels for the source argument."""
     import numpy as np
 
-    from ..datasets import DATASETS, generate_ict_population, generate_makehuman_population, load_dataset
+    from ..datasets import (
+        DATASETS,
+        generate_ict_population,
+        generate_makehuman_population,
+        load_dataset,
+    )
     from ..errors import MeshInputError
 
     src = args.source

@@ -7,7 +7,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import add_skip_bad_argument, add_template_arguments, expand_inputs, load_scans, report_skipped
+from ..symmetrise import resolved_weight
+from ._common import (
+    add_skip_bad_argument,
+    add_template_arguments,
+    expand_inputs,
+    load_scans,
+    report_skipped,
+)
 from ._outputs import prepare_outputs, run_marker, unique_inputs, unique_names
 
 
@@ -69,7 +76,8 @@ def run(args: argparse.Namespace) -> int:
     prepare_outputs(targets, files + extra, args.overwrite, marker=marker)
     if targets != [out]:
         out.mkdir(parents=True, exist_ok=True)
-    kw = {} if args.weight is None else {"weight": args.weight}
+    weight = resolved_weight(args.symmetrisation, args.weight)
+    kw = {} if weight is None else {"weight": weight}
     symmetriser = Symmetriser(template.topology, method=args.symmetrisation, faces=template.faces, **kw)
     with run_marker(*marker, targets):  # a killed run's own files may be replaced by a re-run
         for mesh, target in tqdm(list(zip(meshes, targets)), desc="symmetrise", unit="mesh",
