@@ -20,8 +20,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import asymmetry as asy
-from ._files import atomic_write
 from . import evaluation as ev
+from ._files import atomic_write
+from ._json import jsonable
 from .errors import FittingError, MeshInputError
 from .fitting import half_head_mask
 
@@ -164,24 +165,6 @@ def _inline_html(text: str) -> str:
     t = html.escape(text)
     t = re.sub(r"`([^`]+)`", r"<code>\1</code>", t)
     return re.sub(r"\*\*([^*]+)\*\*", r"<strong>\1</strong>", t)
-
-
-# ----------------------------------------------------------------------------- JSON
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (np.floating, float)):
-        v = float(x)
-        return v if math.isfinite(v) else None
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, (np.bool_,)):
-        return bool(x)
-    return x
 
 
 # ----------------------------------------------------------------------------- plots
@@ -592,7 +575,7 @@ def evaluate_result(result: Any, settings: EvaluationSettings | None = None, lab
                                "anova": anova}
         if progress:
             progress("asymmetry", 1, 1)
-    return _jsonable(metrics), arrays
+    return jsonable(metrics), arrays
 
 
 # ----------------------------------------------------------------------------- writing
@@ -764,7 +747,7 @@ def write_report(out_dir: str | Path, metrics: dict, arrays: dict, title: str = 
         rep.figure("anova.png", "Procrustes ANOVA: individual and side tested against individual x side (Morpho definitions).")
 
     mpath = out / "metrics.json"
-    _write_text(mpath, json.dumps(_jsonable(metrics), indent=1), "metrics file")
+    _write_text(mpath, json.dumps(jsonable(metrics), indent=1), "metrics file")
     _write_text(out / "report.html", rep.html(), "report")
     _write_text(out / "report.md", rep.markdown(), "report")  # last: its presence marks a complete report
     return [out / "report.md", out / "report.html", mpath] + written

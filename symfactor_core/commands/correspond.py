@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from .._files import atomic_write
+from .._json import jsonable
 from ._outputs import (
     claimed_outputs,
     list_names,
@@ -222,7 +223,7 @@ def _stale(report_path: Path, job: dict) -> list[str]:
         return ["the report cannot be read"]
     if not isinstance(old, dict):
         return ["the report does not record them"]
-    new = _jsonable(_settings(job))
+    new = jsonable(_settings(job))
     return [k for k in new if old.get(k) != new[k]]
 
 
@@ -238,18 +239,6 @@ def _outputs(out_dir: Path, scan: Path, name: str | None = None) -> dict[str, Pa
         "residual": out_dir / f"{name}_residual.npy",
         "report": out_dir / f"{name}.json",
     }
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
 
 
 def _schedule(job: dict) -> dict:
@@ -368,7 +357,7 @@ def _write_outputs(outs: dict[str, Path], out_dir: Path, name: str, res, report:
         with open(tmp, "wb") as fh:
             np.save(fh, res.residual)
 
-    text = json.dumps(_jsonable(report), indent=1)
+    text = json.dumps(jsonable(report), indent=1)
     with run_marker(out_dir, name, list(outs.values())):
         write_mesh(outs["mesh"], res.vertices, faces, overwrite=True)
         _atomic_write(outs["residual"], save_residual)
