@@ -57,10 +57,10 @@ def bench_slider(model_path: Path, moves: int, size: tuple[int, int], widget: st
     from PySide6.QtWidgets import QApplication
 
     app = QApplication.instance() or QApplication([])
-    from app.loading import load_view_model
-    from app.qt.interactor import ENV_VAR
-    from app.qt.main_window import MainWindow
-    from app.qt.panels import SLIDER_STEPS
+    from symfactor_app.loading import load_view_model
+    from symfactor_app.qt.interactor import ENV_VAR
+    from symfactor_app.qt.main_window import MainWindow
+    from symfactor_app.qt.panels import SLIDER_STEPS
 
     if widget is not None:
         os.environ[ENV_VAR] = widget
@@ -120,9 +120,9 @@ def bench_slider(model_path: Path, moves: int, size: tuple[int, int], widget: st
 def bench_offscreen(model_path: Path, moves: int, size: tuple[int, int]) -> float:
     import numpy as np
 
-    from app.loading import load_view_model
-    from app.render import SceneRenderer, offscreen_plotter
-    from app.scene import mode_scene
+    from symfactor_app.loading import load_view_model
+    from symfactor_app.render import SceneRenderer, offscreen_plotter
+    from symfactor_app.scene import mode_scene
 
     vm = load_view_model(model_path)
     p = offscreen_plotter(size)
@@ -146,7 +146,7 @@ def bench_offscreen(model_path: Path, moves: int, size: tuple[int, int]) -> floa
 
 
 def bench_cold_start(model_path: Path, runs: int, widget: str | None = None) -> list[tuple[float, float]]:
-    from app.qt.interactor import ENV_VAR
+    from symfactor_app.qt.interactor import ENV_VAR
 
     out = []
     env = dict(os.environ)

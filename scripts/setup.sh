@@ -40,6 +40,7 @@ PIP_ROOT_USER_ACTION=ignore $PY -m pip install -q --disable-pip-version-check -e
 # Optional: CHOLMOD makes the per-mesh Laplacian symmetrisation faster; scipy is the fallback.
 PIP_ROOT_USER_ACTION=ignore $PY -m pip install -q --disable-pip-version-check "scikit-sparse>=0.4.16,<0.5" \
   || echo "setup: scikit-sparse did not build; symmetrisation falls back to scipy (slower, same results)"
-$PY -c "import symfactor_core, app" >/dev/null
+# the app/ folder installs as the package symfactor_app; check the install from outside the checkout
+(cd / && $PY -c "import symfactor_core, symfactor_app, symfactor_core.datasets as d; d.load_dataset('ict_head')") >/dev/null
 command -v pyenv >/dev/null 2>&1 && pyenv rehash || true
 echo "setup: done"

@@ -1,9 +1,9 @@
 """The ``symfactor`` command.
 
 Each subcommand lives in a module of :mod:`symfactor_core.commands` (or, for the viewer and
-rendering commands, in :mod:`app.commands`, imported only when the app is installed) with an
-``add_parser(subparsers)`` function that sets ``func`` on its parser. Errors of our own type
-end the command with exit status 2 and a one-line reason on stderr.
+rendering commands, in :mod:`symfactor_app.commands`, the ``app/`` folder, imported only when the
+app is installed) with an ``add_parser(subparsers)`` function that sets ``func`` on its parser.
+Errors of our own type end the command with exit status 2 and a one-line reason on stderr.
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ def make_parser() -> argparse.ArgumentParser:
             continue
         module.add_parser(sub)
     try:  # viewer, render, compare-images: only with the app installed
-        app_commands = importlib.import_module("app.commands")
+        app_commands = importlib.import_module("symfactor_app.commands")
     except ModuleNotFoundError:
         pass
     else:

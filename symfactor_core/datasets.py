@@ -27,6 +27,7 @@ Examples
 
 from __future__ import annotations
 
+import importlib.resources
 import os
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -58,9 +59,19 @@ AGE_GROUPS = (("0-11", 1.0, 11.0), ("12-21", 12.0, 21.0), ("22-60", 22.0, 60.0),
 
 
 def data_dir() -> Path:
-    """Folder holding the shipped ``.npz`` files (``$SYMFACTOR_DATA_DIR`` overrides it)."""
+    """Folder holding the shipped ``.npz`` files (``$SYMFACTOR_DATA_DIR`` overrides it).
+
+    Installed from a wheel, the top-level ``resources/`` folder is package data of this package
+    (``symfactor_core/_resources``, found with :mod:`importlib.resources`); in a checkout (editable
+    install, or the source tree on the path) it is read where it lives, next to this package.
+    """
     env = os.environ.get("SYMFACTOR_DATA_DIR")
-    return Path(env) if env else Path(__file__).resolve().parents[1] / "resources" / "data"
+    if env:
+        return Path(env)
+    shipped = importlib.resources.files(__package__) / "_resources" / "data"
+    if isinstance(shipped, Path) and shipped.is_dir():
+        return shipped
+    return Path(__file__).resolve().parents[1] / "resources" / "data"
 
 
 @dataclass(frozen=True, eq=False)

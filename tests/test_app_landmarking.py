@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.landmarking import QUICK_MORPH, CorrespondenceState
-from app.scene import SELECTED_COLOR, correspondence_scene, midline_segments
-from app.state import Subject, ViewerState
+from symfactor_app.landmarking import QUICK_MORPH, CorrespondenceState
+from symfactor_app.scene import SELECTED_COLOR, correspondence_scene, midline_segments
+from symfactor_app.state import Subject, ViewerState
 from symfactor_core.errors import LandmarkError, MeshInputError
 
 
@@ -213,7 +213,7 @@ def test_correspondence_scene_before_and_after_the_morph(morphed, head, raw):
     assert sc.camera is not None and "median" in sc.texts[1][1]
     st = ViewerState()
     st.view = "correspondence"
-    from app.scene import build_scene
+    from symfactor_app.scene import build_scene
 
     assert "no raw scan" in build_scene(st).texts[0][1]
 
@@ -225,8 +225,8 @@ def test_loaded_model_is_offered_as_a_shape_prior(head, monkeypatch, raw):
     from dataclasses import replace
 
     import symfactor_core.correspondence as corr
-    from app.demo import demo_model
-    from app.state import ViewModel
+    from symfactor_app.demo import demo_model
+    from symfactor_app.state import ViewModel
     from symfactor_core.model import PCAModel
 
     st = ViewerState()
@@ -267,7 +267,7 @@ def test_morph_with_the_demo_model_as_prior_is_closer_to_the_truth(head, raw):
     """Ground truth: the same quick morph with and without the demo model (60 other subjects)."""
     from dataclasses import replace
 
-    from app.demo import demo_model
+    from symfactor_app.demo import demo_model
 
     out = {}
     for use in (False, True):
@@ -288,7 +288,7 @@ def test_morph_with_the_demo_model_as_prior_is_closer_to_the_truth(head, raw):
 def test_every_template_landmark_has_a_plain_language_place(head):
     """The 68 Multi-PIE names get words, and the words agree with the template's geometry
     (+x is the subject's left)."""
-    from app.landmarking import describe_landmark
+    from symfactor_app.landmarking import describe_landmark
 
     names = [str(n) for n in head.landmark_names]
     assert all(describe_landmark(n) for n in names) and describe_landmark("nasion?") == ""

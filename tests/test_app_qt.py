@@ -21,10 +21,10 @@ if not os.environ.get("DISPLAY"):
 
 from PySide6.QtWidgets import QMessageBox  # noqa: E402
 
-from app.qt.main_window import MainWindow  # noqa: E402
-from app.qt.panels import SLIDER_STEPS  # noqa: E402
-from app.landmarking import QUICK_MORPH  # noqa: E402
-from app.state import METHODS  # noqa: E402
+from symfactor_app.qt.main_window import MainWindow  # noqa: E402
+from symfactor_app.qt.panels import SLIDER_STEPS  # noqa: E402
+from symfactor_app.landmarking import QUICK_MORPH  # noqa: E402
+from symfactor_app.state import METHODS  # noqa: E402
 
 pytestmark = pytest.mark.gui
 
@@ -55,7 +55,7 @@ def _shared_window(qapp):
 
 @pytest.fixture
 def window(_shared_window, errors):
-    from app.demo import demo_model
+    from symfactor_app.demo import demo_model
 
     w = _shared_window
     w.wait_job()
@@ -154,8 +154,8 @@ def test_bad_file_shows_an_error_and_keeps_the_data(window, qtbot, errors, tmp_p
 
 
 def test_open_a_mesh_file(window, qtbot, tmp_path, errors):
-    from app.demo import demo_subject
-    from app.loading import save_mesh
+    from symfactor_app.demo import demo_subject
+    from symfactor_app.loading import save_mesh
 
     s = demo_subject(seed=3)
     path = save_mesh(tmp_path / "scan3.ply", s.vertices, s.faces)
@@ -170,8 +170,8 @@ def test_open_a_mesh_file(window, qtbot, tmp_path, errors):
 def test_drop_files_on_the_window(window, qtbot, tmp_path, errors):
     from PySide6.QtCore import QMimeData, QUrl
 
-    from app.demo import demo_subject
-    from app.loading import save_mesh
+    from symfactor_app.demo import demo_subject
+    from symfactor_app.loading import save_mesh
 
     paths = [save_mesh(tmp_path / f"drop{k}.obj", demo_subject(seed=k).vertices, demo_subject(seed=k).faces)
              for k in (4, 5)]
@@ -207,7 +207,7 @@ def test_compare_view_runs_off_thread_and_shows_numbers(window, qtbot):
 
 def test_interactor_shows_the_same_pixels_as_the_offscreen_path(window, tmp_path):
     """The Qt view and `symfactor render` share SceneRenderer: same scene, same image."""
-    from app.render import _save_with_vtk, compare_image_files, render_scene
+    from symfactor_app.render import _save_with_vtk, compare_image_files, render_scene
 
     st = window.state
     st.view = "mode"
@@ -235,7 +235,7 @@ def test_export_asks_before_overwriting(window, monkeypatch, tmp_path):
     assert target.read_text() == "keep me"
     monkeypatch.setattr(QMessageBox, "question", staticmethod(lambda *a, **k: QMessageBox.Yes))
     assert window.export_mesh(target) == target
-    from app.loading import load_subject
+    from symfactor_app.loading import load_subject
 
     np.testing.assert_allclose(load_subject(target).vertices, window.state.subject.vertices, atol=1e-5)
     shot = window.export_screenshot(tmp_path / "view.png", (320, 240))
@@ -278,7 +278,7 @@ def test_cancel_long_work_keeps_loaded_data(window, qtbot):
 
 @pytest.mark.slow
 def test_build_model_from_subjects_off_thread(window, qtbot, tmp_path, errors):
-    from app.demo import demo_subject
+    from symfactor_app.demo import demo_subject
 
     for k in range(1, 5):
         window.state.add_subject(demo_subject(seed=k))
@@ -290,7 +290,7 @@ def test_build_model_from_subjects_off_thread(window, qtbot, tmp_path, errors):
     assert vm.source is not None and window.state.view == "mode"
     assert vm.topology.is_symmetric(vm.mean, atol=1e-9)
     path = window.save_model(tmp_path / "built.npz")
-    from app.loading import load_view_model
+    from symfactor_app.loading import load_view_model
 
     np.testing.assert_allclose(load_view_model(path).mean, vm.mean)
 
@@ -350,7 +350,7 @@ def test_mouse_drag_rotates_and_resize_follows(window, qtbot):
 
 
 def test_the_pyvistaqt_widget_is_the_fallback(qtbot, errors, monkeypatch):
-    from app.qt import interactor
+    from symfactor_app.qt import interactor
 
     def unavailable() -> None:
         raise interactor.NativeUnavailable("no X11 here")
@@ -373,8 +373,8 @@ def test_the_pyvistaqt_widget_is_the_fallback(qtbot, errors, monkeypatch):
 @pytest.fixture(scope="module")
 def raw_scan(tmp_path_factory):
     """A ~20k-vertex raw scan of an unseen generated head as a PLY file, with its true landmarks."""
-    from app.demo import template
-    from app.loading import save_mesh
+    from symfactor_app.demo import template
+    from symfactor_app.loading import save_mesh
     from symfactor_core.datasets import generate_ict_population
     from symfactor_core.scans import make_raw_scan
 
@@ -479,7 +479,7 @@ def test_morph_off_thread_shows_the_residual_and_accept_adds_a_subject(window, q
 
 
 def test_cancel_a_morph_keeps_the_scan(window, qtbot, raw_scan):
-    from app.landmarking import MorphSettings
+    from symfactor_app.landmarking import MorphSettings
 
     path, _ = raw_scan
     cs = window.state.correspondence
@@ -520,7 +520,7 @@ def test_demo_view_with_a_display_opens_the_viewer_on_the_model(tmp_path, ict_np
     env = dict(os.environ, XDG_CONFIG_HOME=str(tmp_path / "config"),  # QSettings of the test
                PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     assert env.get("DISPLAY")
-    code = ("import sys; from app.commands import demo_view; "
+    code = ("import sys; from symfactor_app.commands import demo_view; "
             "sys.exit(demo_view(sys.argv[1], sys.argv[2], exit_after_first_frame=True))")
     r = subprocess.run([sys.executable, "-c", code, str(path), str(tmp_path / "views")], cwd=root, env=env,
                        capture_output=True, text=True, timeout=120)

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.scene import (
+from symfactor_app.scene import (
     auto_range, build_scene, compare_scene, contour_scene, front_camera, midline_segments,
     mode_scene, pair_segments, plane_quad, vertex_normals,
 )
-from app.state import Subject, ViewerState, ViewModel, analyse_subject
+from symfactor_app.state import Subject, ViewerState, ViewModel, analyse_subject
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.state import (
+from symfactor_app.state import (
     Signal, Subject, ViewerState, ViewModel, analyse_subject, parse_mode_spec,
 )
 from symfactor_core.errors import MeshInputError, SymfactorError
@@ -35,7 +35,7 @@ def small_factored(ict_npz, ict_topology, ict_faces):
 
 @pytest.fixture(scope="module")
 def demo():
-    from app.demo import demo_model
+    from symfactor_app.demo import demo_model
 
     return demo_model()
 
@@ -110,7 +110,7 @@ def test_demo_model_is_the_pipeline_model_of_the_demo_population(demo, ict_npz, 
     ICT's symmetric identity modes (the generator's ground truth)."""
     from symfactor_core.model import SymmetryFactoredModel
 
-    from app.demo import DEMO_SUBJECTS, demo_result
+    from symfactor_app.demo import DEMO_SUBJECTS, demo_result
 
     model = demo.source
     assert isinstance(model, SymmetryFactoredModel) and model is demo_result().model
@@ -136,7 +136,7 @@ def test_demo_model_is_the_pipeline_model_of_the_demo_population(demo, ict_npz, 
 
 
 def test_demo_model_is_deterministic_and_cached(demo):
-    from app.demo import demo_model
+    from symfactor_app.demo import demo_model
 
     assert demo_model() is demo
     small = demo_model(n_sym=3, n_asym=2)
@@ -148,7 +148,7 @@ def test_demo_subjects_come_from_the_generator(ict_topology):
     """An unseen head (seed 1000 + k) with asymmetry x3, named so; and training heads."""
     from symfactor_core.datasets import generate_ict_population
 
-    from app.demo import DEMO_SUBJECT_SEED, demo_population, demo_subject, training_subject
+    from symfactor_app.demo import DEMO_SUBJECT_SEED, demo_population, demo_subject, training_subject
 
     s = demo_subject(2)
     pop = generate_ict_population(1, seed=DEMO_SUBJECT_SEED + 2, asym_scale=3.0,
@@ -166,7 +166,7 @@ def test_demo_subjects_come_from_the_generator(ict_topology):
 
 
 def test_default_symmetrisation_is_euclidean_and_says_so():
-    from app.state import DEFAULT_METHOD, METHOD_LABELS
+    from symfactor_app.state import DEFAULT_METHOD, METHOD_LABELS
 
     st = ViewerState()
     assert st.method == DEFAULT_METHOD == "euclidean"
@@ -301,8 +301,9 @@ def test_analysis_of_a_mesh_without_topology_names_it():
 
 
 def test_headless_modules_import_neither_qt_nor_vtk():
-    code = ("import sys, app, app.state, app.scene, app.demo, app.loading, app.commands, app.landmarking; "
-            "app.state.ViewerState(); "
+    code = ("import sys, symfactor_app, symfactor_app.state, symfactor_app.scene, symfactor_app.demo, "
+            "symfactor_app.loading, symfactor_app.commands, symfactor_app.landmarking; "
+            "symfactor_app.state.ViewerState(); "
             "bad = [m for m in ('PySide6', 'vtk', 'vtkmodules', 'pyvista', 'pyvistaqt') if m in sys.modules]; "
             "print(bad); sys.exit(1 if bad else 0)")
     r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)

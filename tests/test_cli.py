@@ -127,7 +127,7 @@ def test_symmetrise_several_inputs_need_a_folder(scans, tmp_path, capsys):
 
 
 def test_view_without_a_display_is_one_line(monkeypatch, capsys):
-    pytest.importorskip("app.commands")
+    pytest.importorskip("symfactor_app.commands")
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     monkeypatch.delenv("QT_QPA_PLATFORM", raising=False)

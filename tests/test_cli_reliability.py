@@ -151,7 +151,7 @@ def _no_overwrite_cases(heads: Path, model: Path, tmp: Path) -> dict[str, list[s
 @pytest.mark.parametrize("command", ["build", "symmetrise", "evaluate", "correspond", "render"])
 def test_no_command_writes_over_its_own_inputs(heads, model, tmp_path, capsys, command):
     if command == "render":
-        pytest.importorskip("app.commands")
+        pytest.importorskip("symfactor_app.commands")
     argv = _no_overwrite_cases(heads, model, tmp_path)[command]
     before = {p: p.read_bytes() for p in [*heads.iterdir(), *tmp_path.rglob("*")] if p.is_file()}
     assert main(argv) == 2
@@ -162,7 +162,7 @@ def test_no_command_writes_over_its_own_inputs(heads, model, tmp_path, capsys, c
 
 
 def test_info_and_compare_images_write_nothing(model, tmp_path, capsys):
-    pytest.importorskip("app.commands")
+    pytest.importorskip("symfactor_app.commands")
     png = tmp_path / "a.png"
     assert main(["render", str(model), "-o", str(png), "--size", "64x48"]) == 0
     before = _snapshot(tmp_path)
@@ -220,7 +220,7 @@ def _full_disk_cases(heads: Path, model: Path, out: Path) -> dict[str, tuple[lis
 @pytest.mark.parametrize("command", ["render", "evaluate", "build", "symmetrise"])
 def test_full_disk_is_one_line_and_leaves_no_file(heads, model, tmp_path, capsys, monkeypatch, command):
     if command == "render":
-        pytest.importorskip("app.commands")
+        pytest.importorskip("symfactor_app.commands")
     argv, target = _full_disk_cases(heads, model, tmp_path)[command]
     _disk_full(monkeypatch)
     assert main(argv) == 2
@@ -262,7 +262,7 @@ def small_disk(tmp_path):
 @pytest.mark.parametrize("command", ["render", "evaluate"])
 def test_full_real_disk_is_one_line_and_leaves_no_file(model, small_disk, command):
     if command == "render":
-        pytest.importorskip("app.commands")
+        pytest.importorskip("symfactor_app.commands")
     argv, target = _full_disk_cases(model.parent, model, small_disk)[command]
     argv = [("800x600" if a == "64x48" else a) for a in argv]  # a PNG larger than the space left
     r = subprocess.run([sys.executable, "-m", "symfactor_core", *argv], capture_output=True, text=True,
@@ -433,14 +433,14 @@ def test_symmetrise_same_stem_inputs_get_distinct_outputs(heads, tmp_path):
     (["--size", "800"], "WIDTHxHEIGHT"),
 ])
 def test_render_refuses_bad_arguments_in_one_line(model, tmp_path, capsys, args, words):
-    pytest.importorskip("app.commands")
+    pytest.importorskip("symfactor_app.commands")
     assert main(["render", str(model), "-o", str(tmp_path / "x.png"), *args]) == 2
     assert words in _one_error_line(capsys)
     assert not list(tmp_path.iterdir())
 
 
 def test_render_output_must_be_a_file_name(model, tmp_path, capsys):
-    pytest.importorskip("app.commands")
+    pytest.importorskip("symfactor_app.commands")
     assert main(["render", str(model), "-o", str(tmp_path)]) == 2
     assert "is a folder" in _one_error_line(capsys)
     keep = tmp_path / "keep.png"
@@ -453,7 +453,7 @@ def test_render_output_must_be_a_file_name(model, tmp_path, capsys):
 
 
 def test_render_writes_a_complete_png_atomically(model, tmp_path):
-    pytest.importorskip("app.commands")
+    pytest.importorskip("symfactor_app.commands")
     out = tmp_path / "sub" / "x.png"
     assert main(["render", str(model), "-o", str(out), "--size", "64x48"]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -466,7 +466,7 @@ def test_huge_coordinates_are_one_line_in_symmetrise_render_and_correspond(tmp_p
     huge = _huge_ply(tmp_path / "huge.ply")
     assert main(["symmetrise", str(huge), "-o", str(tmp_path / "s.ply")]) == 2
     assert str(huge) in _one_error_line(capsys)
-    if pytest.importorskip("app.commands", reason="the app is not installed") is not None:
+    if pytest.importorskip("symfactor_app.commands", reason="the app is not installed") is not None:
         assert main(["render", str(huge), "--view", "contour", "-o", str(tmp_path / "x.png")]) == 2
         assert str(huge) in _one_error_line(capsys)
     assert main(["correspond", str(huge), "-o", str(tmp_path / "out"), "--stiffness", "50",

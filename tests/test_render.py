@@ -23,7 +23,7 @@ import pytest
 
 pv = pytest.importorskip("pyvista")
 
-from app.render import (  # noqa: E402
+from symfactor_app.render import (  # noqa: E402
     SceneRenderer, compare_image_files, offscreen_plotter, render_scene, render_standard_views,
 )
 
@@ -79,8 +79,8 @@ def test_the_comparison_can_fail(standard_views):
 
 
 def test_renders_are_deterministic(tmp_path):
-    from app.demo import demo_model
-    from app.scene import mode_scene
+    from symfactor_app.demo import demo_model
+    from symfactor_app.scene import mode_scene
 
     m = demo_model()
     s = {"sym": np.r_[0, 2.0, np.zeros(m.groups["sym"].n_modes - 2)], "asym": np.zeros(m.groups["asym"].n_modes)}
@@ -91,8 +91,8 @@ def test_renders_are_deterministic(tmp_path):
 
 
 def test_slider_change_updates_points_in_place():
-    from app.demo import demo_model
-    from app.scene import mode_scene
+    from symfactor_app.demo import demo_model
+    from symfactor_app.scene import mode_scene
 
     m = demo_model()
     zero = {g: np.zeros(grp.n_modes) for g, grp in m.groups.items()}
@@ -169,8 +169,8 @@ def model_file(tmp_path_factory, ict_npz, ict_topology, ict_faces):
 
 
 def test_render_a_saved_model_file(model_file, tmp_path):
-    from app.loading import load_view_model
-    from app.render import render_view, standard_scenes
+    from symfactor_app.loading import load_view_model
+    from symfactor_app.render import render_view, standard_scenes
 
     path, m = model_file
     vm = load_view_model(path)
@@ -185,7 +185,7 @@ def test_render_a_saved_model_file(model_file, tmp_path):
 
 
 def test_a_damaged_model_file_is_named(tmp_path):
-    from app.loading import load_view_model
+    from symfactor_app.loading import load_view_model
     from symfactor_core.errors import ModelFileError
 
     bad = tmp_path / "damaged.npz"
@@ -201,7 +201,7 @@ def test_demo_view_without_display_writes_pngs(model_file, tmp_path):
     out = tmp_path / "views"
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    code = "import sys; from app.commands import demo_view; sys.exit(demo_view(sys.argv[1], sys.argv[2]))"
+    code = "import sys; from symfactor_app.commands import demo_view; sys.exit(demo_view(sys.argv[1], sys.argv[2]))"
     r = subprocess.run([sys.executable, "-c", code, str(path), str(out)], cwd=ROOT, env=env,
                        capture_output=True, text=True, timeout=180)
     assert r.returncode == 0, r.stderr
@@ -217,8 +217,8 @@ def test_demo_view_without_display_writes_pngs(model_file, tmp_path):
 @pytest.fixture(scope="module")
 def correspondence_state():
     """A raw scan of an unseen head with its 68 true landmarks and its true correspondence."""
-    from app.landmarking import QUICK_MORPH, CorrespondenceState
-    from app.state import Subject
+    from symfactor_app.landmarking import QUICK_MORPH, CorrespondenceState
+    from symfactor_app.state import Subject
     from symfactor_core.datasets import generate_ict_population, load_dataset
     from symfactor_core.scans import make_raw_scan
 
@@ -243,7 +243,7 @@ def correspondence_state():
 
 def test_correspondence_view_matches_baseline(correspondence_state, tmp_path):
     """Scan with landmarks (nose tip selected) and the morphed contour | residual map (mm)."""
-    from app.scene import correspondence_scene
+    from symfactor_app.scene import correspondence_scene
 
     path = tmp_path / "correspondence.png"
     render_scene(correspondence_scene(correspondence_state), SIZE, path)
