@@ -11,6 +11,8 @@ import os
 import sys
 from pathlib import Path
 
+from symfactor_core.symmetrise import DEFAULT_METHOD, METHODS
+
 __all__ = ["register", "demo_view", "has_display", "cmd_view", "cmd_render", "cmd_compare_images"]
 
 
@@ -31,7 +33,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--view", choices=("contour", "compare", "mode"), default="mode")
     p.add_argument("--mode", dest="mode_spec", default=None, metavar="SPEC",
                    help="mode scores in SD, e.g. sym:0=+3,asym:1=-2")
-    p.add_argument("--method", choices=("euclidean", "laplacian", "regularised"), default="euclidean",
+    p.add_argument("--method", choices=METHODS, default=DEFAULT_METHOD,
                    help="symmetrisation method of the compare view")
     p.add_argument("--size", default="800x600", metavar="WxH")
     p.add_argument("-o", "--output", default="shot.png", metavar="PNG")

@@ -19,7 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from symfactor_core.alignment import align_to_symmetry_plane, fit_symmetry_plane
 from symfactor_core.errors import MeshInputError, ModelFileError, SymfactorError
-from symfactor_core.symmetrise import symmetrise
+from symfactor_core.symmetrise import DEFAULT_METHOD, METHOD_LABELS, METHODS, symmetrise
 from symfactor_core.topology import SymmetricTopology
 
 __all__ = [
@@ -41,18 +41,6 @@ __all__ = [
 ]
 
 VIEWS = ("contour", "compare", "mode", "correspondence")
-METHODS = ("euclidean", "laplacian", "regularised")
-#: The compare view's default: the closest exactly symmetric mesh (left-right average), whose
-#: distance map is the asymmetry itself. The pure Laplacian drifts many mm on open meshes
-#: (neck, mouth and eye boundaries; 12 mm mean on a demo head against 0.8 mm), see
-#: docs / the findings on symmetrisation.
-DEFAULT_METHOD = "euclidean"
-#: What each method is, as the UI and the captions say it.
-METHOD_LABELS = {
-    "euclidean": "Euclidean (left-right average; default)",
-    "laplacian": "Laplacian (bending only; drifts many mm on open meshes)",
-    "regularised": "Regularised (Laplacian + Euclidean term)",
-}
 
 
 # ---------------------------------------------------------------------------- events
