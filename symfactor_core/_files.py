@@ -34,9 +34,12 @@ __all__ = [
     "refuse_inputs",
     "remove_stale_temporaries",
     "os_error_text",
+    "pid_alive",
+    "HOST",
 ]
 
-_HOST = re.sub(r"[^A-Za-z0-9]", "", socket.gethostname())[:24] or "host"
+#: This machine's name as it appears in temporary-file names and run records.
+HOST = re.sub(r"[^A-Za-z0-9]", "", socket.gethostname())[:24] or "host"
 #: ``.<name>.sf-<host>-<pid>.<random>.tmp``
 _TMP_RE = re.compile(r"^\..+\.sf-(?P<host>[A-Za-z0-9]*)-(?P<pid>\d+)\.[^.]+\.tmp$")
 #: temporaries of symfactor before 0.2 (``.<name>.<random>.tmp``, no owner recorded)
@@ -188,7 +191,8 @@ def refuse_inputs(
 
 
 # ---------------------------------------------------------------------- writing
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """True if a process ``pid`` runs on this machine (also when it is another user's)."""
     if pid <= 0:
         return False
     try:
@@ -232,8 +236,8 @@ def remove_stale_temporaries(folder: str | os.PathLike, name: str | None = None)
         try:
             if not e.is_file(follow_symlinks=False):
                 continue
-            if m is not None and m.group("host") == _HOST:
-                stale = not _pid_alive(int(m.group("pid")))
+            if m is not None and m.group("host") == HOST:
+                stale = not pid_alive(int(m.group("pid")))
             elif m is not None or _OLD_TMP_RE.match(e.name):
                 stale = now - e.stat(follow_symlinks=False).st_mtime > _UNOWNED_STALE_S
             else:
@@ -302,7 +306,7 @@ def atomic_write(
         raise error(exists_msg, p)
     remove_stale_temporaries(parent, p.name)
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.sf-{_HOST}-{os.getpid()}.", suffix=".tmp", dir=parent)
+        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.sf-{HOST}-{os.getpid()}.", suffix=".tmp", dir=parent)
     except OSError as exc:
         raise error(f"cannot write the {what} ({os_error_text(exc)})", p) from None
     os.close(fd)

@@ -295,9 +295,9 @@ def test_an_os_error_escaping_a_command_is_one_line(monkeypatch, capsys, exc, wo
 # ---------------------------------------------------------------------- 6: killed runs
 def test_stale_temporaries_are_removed_at_the_start(heads, tmp_path):
     pid = _dead_pid()
-    stale = tmp_path / f".m.npz.sf-{_files._HOST}-{pid}.abcd1234.tmp"
-    other = tmp_path / f".h0_sym.ply.sf-{_files._HOST}-{pid}.abcd1234.tmp"
-    live = tmp_path / f".m.npz.sf-{_files._HOST}-{os.getpid()}.abcd1234.tmp"
+    stale = tmp_path / f".m.npz.sf-{_files.HOST}-{pid}.abcd1234.tmp"
+    other = tmp_path / f".h0_sym.ply.sf-{_files.HOST}-{pid}.abcd1234.tmp"
+    live = tmp_path / f".m.npz.sf-{_files.HOST}-{os.getpid()}.abcd1234.tmp"
     for p in (stale, other, live):
         p.write_bytes(b"\0" * 1000)
     assert main(["build", str(heads), "-q", "-o", str(tmp_path / "m.npz")]) == 0
@@ -309,7 +309,7 @@ def _killed_build(heads: Path, out: Path, pid: int) -> None:
     assert main(["build", str(heads), "-q", "-o", str(out), "--baselines"]) == 0
     out.unlink()
     names = [f"{out.stem}.gpa_pca.npz", f"{out.stem}.sgpa_pca.npz", out.name]
-    record = {"pid": pid, "host": _files._HOST, "start": None, "outputs": names}
+    record = {"pid": pid, "host": _files.HOST, "start": None, "outputs": names}
     (out.parent / f".{out.name}.sf-run.json").write_text(json.dumps(record))
 
 
@@ -350,7 +350,7 @@ def test_correspond_refits_a_scan_a_killed_run_left_half_done(raw_scans, tmp_pat
     out = tmp_path / "out"
     out.mkdir()
     (out / "s0.ply").write_bytes(b"from a killed run")
-    record = {"pid": _dead_pid(), "host": _files._HOST, "outputs": ["s0.ply", "s0_residual.npy", "s0.json"]}
+    record = {"pid": _dead_pid(), "host": _files.HOST, "outputs": ["s0.ply", "s0_residual.npy", "s0.json"]}
     (out / ".s0.sf-run.json").write_text(json.dumps(record))
     assert main(["correspond", str(raw_scans[0]), "-o", str(out), *FAST_NICP]) == 0
     assert read_mesh(out / "s0.ply").n_vertices == load_dataset("makehuman_head").n_vertices

@@ -24,9 +24,9 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from .._files import (
-    _HOST,
-    _pid_alive,
+    HOST,
     atomic_write,
+    pid_alive,
     refuse_inputs,
     remove_stale_temporaries,
 )
@@ -66,10 +66,10 @@ def _process_start(pid: int) -> str | None:
 
 def _marker_alive(data: dict, mtime: float) -> bool:
     """True when the run that wrote a marker may still be running."""
-    if data.get("host") != _HOST:
+    if data.get("host") != HOST:
         return time.time() - mtime < _FOREIGN_MARKER_S
     pid = int(data.get("pid", -1))
-    if not _pid_alive(pid):
+    if not pid_alive(pid):
         return False
     start = data.get("start")
     return start is None or _process_start(pid) in (None, start)
@@ -90,7 +90,7 @@ def claimed_outputs(folder: Path, key: str, error: type[MeshInputError] = MeshIn
         outputs = {Path(folder) / str(n) for n in data["outputs"]}
     except (OSError, ValueError, KeyError, TypeError):
         return set()
-    if os.getpid() == data.get("pid") and data.get("host") == _HOST:
+    if os.getpid() == data.get("pid") and data.get("host") == HOST:
         return outputs  # our own marker (a library caller running two commands in one process)
     if _marker_alive(data, mtime):
         raise error(
@@ -173,7 +173,7 @@ def run_marker(folder: Path, key: str, outputs: Sequence[Path],
     """
     folder = Path(folder)
     mp = marker_path(folder, key)
-    data = {"pid": os.getpid(), "host": _HOST, "start": _process_start(os.getpid()),
+    data = {"pid": os.getpid(), "host": HOST, "start": _process_start(os.getpid()),
             "hostname": socket.gethostname(), "outputs": [Path(p).name for p in outputs]}
     text = json.dumps(data)
     atomic_write(mp, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"), overwrite=True,
