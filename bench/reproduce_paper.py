@@ -374,7 +374,7 @@ def narrative(all_m: dict, cmd: str) -> str:
     w("")
     w("## Data, and why it is not the paper's")
     w("")
-    w(f"The paper uses 1212 real head scans (LYHM/Headspace), which are not openly licensed. We use three "
+    w("The paper uses 1212 real head scans (LYHM/Headspace), which are not openly licensed. We use three "
       "generated populations, each run through the whole pipeline (plane alignment, euclidean symmetrisation, "
       "SGPA, symmetric + asymmetric PCA) with the baselines GPA + PCA and SGPA + PCA:")
     w("")

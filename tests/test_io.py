@@ -9,8 +9,6 @@ Precision promised (and checked here bit for bit):
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -28,7 +26,6 @@ from symfactor_core.io import (
     write_mesh,
     write_pairs,
 )
-from symfactor_core.topology import SymmetricTopology
 
 EXACT_FORMATS = [".obj", ".off", ".ply", ".vtk", ".vtp"]
 

@@ -46,7 +46,7 @@ def sfm(pop, ict_topology, ict_faces):
 
 # ---------------------------------------------------------------------- PCA
 def test_pca_exact_on_a_known_subspace(rng):
-    n, k, dim = 300, 4, 5
+    n, dim = 300, 5
     q, _ = np.linalg.qr(rng.normal(size=(3 * n, dim)))
     mean = rng.normal(0, 50, size=3 * n)
     coef = rng.normal(0, 1, size=(40, dim)) * np.array([30.0, 10.0, 5.0, 2.0, 0.5])

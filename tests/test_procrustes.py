@@ -235,7 +235,6 @@ def test_result_does_not_depend_on_the_input_poses(func, ict_npz, ict_topology, 
     the posed meshes equals GPA / SGPA of the unposed meshes up to one common rigid motion.
     (The true poses themselves are not recoverable: the identity modes contain rotation-like
     shape changes, which Procrustes removes.)"""
-    e = ict_npz["identity_mode_asym_energy"]
     modes = ict_npz["identity_modes"].astype(np.float64)
     k = 10
     heads = ict_npz["vertices"] + np.einsum("kj,jnd->knd", rng.normal(size=(k, 100)), modes)
