@@ -305,11 +305,15 @@ def test_stale_temporaries_are_removed_at_the_start(heads, tmp_path):
 
 
 def _killed_build(heads: Path, out: Path, pid: int) -> None:
-    """What a build killed before its last file leaves: baselines, its run record, no model."""
+    """What a build killed before its last file leaves: baselines (recorded as completed, with
+    their identity), its run record, no model."""
+    from symfactor_core.commands._outputs import file_identity
+
     assert main(["build", str(heads), "-q", "-o", str(out), "--baselines"]) == 0
     out.unlink()
     names = [f"{out.stem}.gpa_pca.npz", f"{out.stem}.sgpa_pca.npz", out.name]
-    record = {"pid": pid, "host": _files.HOST, "start": None, "outputs": names}
+    done = {n: [file_identity(out.parent / n)] for n in names[:2]}
+    record = {"pid": pid, "host": _files.HOST, "start": None, "outputs": names, "done": done}
     (out.parent / f".{out.name}.sf-run.json").write_text(json.dumps(record))
 
 
@@ -350,7 +354,10 @@ def test_correspond_refits_a_scan_a_killed_run_left_half_done(raw_scans, tmp_pat
     out = tmp_path / "out"
     out.mkdir()
     (out / "s0.ply").write_bytes(b"from a killed run")
-    record = {"pid": _dead_pid(), "host": _files.HOST, "outputs": ["s0.ply", "s0_residual.npy", "s0.json"]}
+    from symfactor_core.commands._outputs import file_identity
+
+    record = {"pid": _dead_pid(), "host": _files.HOST, "outputs": ["s0.ply", "s0_residual.npy", "s0.json"],
+              "done": {"s0.ply": [file_identity(out / "s0.ply")]}}
     (out / ".s0.sf-run.json").write_text(json.dumps(record))
     assert main(["correspond", str(raw_scans[0]), "-o", str(out), *FAST_NICP]) == 0
     assert read_mesh(out / "s0.ply").n_vertices == load_dataset("makehuman_head").n_vertices

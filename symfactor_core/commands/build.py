@@ -88,10 +88,11 @@ def run(args: argparse.Namespace) -> int:
     )
     bars.close()
     meta = {"template": template.name, "subjects": result.names, **result.config.as_dict()}
-    with run_marker(*marker, outputs):  # a killed run's own files may be replaced by a re-run
+    with run_marker(*marker, outputs, overwrite=args.overwrite) as record:
         for name, path in zip(BASELINES, outputs[:-1]):
-            save_model(path, getattr(result, name), overwrite=True, metadata={**meta, "baseline": name})
-        save_model(out, result.model, overwrite=True, metadata=meta)
+            record.write(path, lambda p, n=name: save_model(p, getattr(result, n), overwrite=True,
+                                                             metadata={**meta, "baseline": n}))
+        record.write(out, lambda p: save_model(p, result.model, overwrite=True, metadata=meta))
     written = outputs
     m = result.model
     print(

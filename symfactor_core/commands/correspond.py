@@ -317,7 +317,8 @@ def correspond_one(job: dict) -> dict:
             from ..errors import FittingError
 
             raise FittingError(f"{scan}: the fit diverged (non-finite vertices)")
-        _write_outputs(outs, out_dir, name, res, _report(job, scan, mesh, res, unknown), tf)
+        _write_outputs(outs, out_dir, name, res, _report(job, scan, mesh, res, unknown), tf,
+                       overwrite=bool(job.get("overwrite")))
         result.update(ok=True, median_residual_mm=float(np.median(res.residual)),
                       initialisation=res.report["initialisation"]
                       + (" + shape model" if res.report.get("shape_prior") else ""))
@@ -345,7 +346,8 @@ def _report(job: dict, scan: Path, mesh, res, unknown: tuple[str, ...]) -> dict:
     return report
 
 
-def _write_outputs(outs: dict[str, Path], out_dir: Path, name: str, res, report: dict, faces) -> None:
+def _write_outputs(outs: dict[str, Path], out_dir: Path, name: str, res, report: dict, faces,
+                   overwrite: bool = False) -> None:
     """Write one scan's mesh, residual and report (last), under a run record.
 
     Each file goes through a temporary file, so a failure never leaves a partial file; the run
@@ -358,10 +360,10 @@ def _write_outputs(outs: dict[str, Path], out_dir: Path, name: str, res, report:
             np.save(fh, res.residual)
 
     text = json.dumps(jsonable(report), indent=1)
-    with run_marker(out_dir, name, list(outs.values())):
-        write_mesh(outs["mesh"], res.vertices, faces, overwrite=True)
-        _atomic_write(outs["residual"], save_residual)
-        _atomic_write(outs["report"], lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+    with run_marker(out_dir, name, list(outs.values()), overwrite=overwrite) as record:
+        record.write(outs["mesh"], lambda p: write_mesh(p, res.vertices, faces, overwrite=True))
+        record.write(outs["residual"], lambda p: _atomic_write(p, save_residual))
+        record.write(outs["report"], lambda p: _atomic_write(p, lambda tmp: Path(tmp).write_text(text, encoding="utf-8")))
 
 
 # ---------------------------------------------------------------------- the batch

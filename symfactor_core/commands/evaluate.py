@@ -137,7 +137,7 @@ def _input_files(args: argparse.Namespace) -> list[Path]:
 
 
 @contextmanager
-def _report_run(out: Path, outputs: list[Path]) -> Iterator[None]:
+def _report_run(out: Path, outputs: list[Path], overwrite: bool = False) -> Iterator:
     """Make the report folder and record the run's files while they are written."""
     from ..errors import MeshInputError
 
@@ -145,8 +145,8 @@ def _report_run(out: Path, outputs: list[Path]) -> Iterator[None]:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise MeshInputError(f"cannot create the report folder ({os_error_text(exc)})", out) from None
-    with run_marker(out, "report", outputs):
-        yield
+    with run_marker(out, "report", outputs, overwrite=overwrite) as record:
+        yield record
 
 
 def run(args: argparse.Namespace) -> int:
@@ -167,8 +167,8 @@ def run(args: argparse.Namespace) -> int:
         from ..modelfile import load_model
 
         model = load_model(src["path"])
-        with _report_run(out, outputs):
-            written = _model_report(src["path"], out, model)
+        with _report_run(out, outputs, getattr(args, "overwrite", False)) as record:
+            written = record.write_folder(lambda stage: _model_report(src["path"], stage, model))
     else:
         result = build_model(src["meshes"], src["topology"], faces=src["faces"], progress=bars,
                              symmetrisation=args.symmetrisation, weight=args.weight, baselines=True, names=src["names"])
@@ -196,8 +196,8 @@ def run(args: argparse.Namespace) -> int:
                  "distances in mm. Models: GPA + PCA, SGPA (symmetry-aware GPA) + PCA, and the symmetry-factored "
                  "model with the fair count of §6.3 (m components = ceil(m/2) symmetric + floor(m/2) asymmetric)."
                  + (" Quick run: reduced sizes." if args.quick else ""))
-        with _report_run(out, outputs):
-            written = write_report(out, metrics, arrays, intro=intro)
+        with _report_run(out, outputs, getattr(args, "overwrite", False)) as record:
+            written = record.write_folder(lambda stage: write_report(stage, metrics, arrays, intro=intro))
     bars.close()
     for p in written:
         print(p)

@@ -79,15 +79,15 @@ def run(args: argparse.Namespace) -> int:
     weight = resolved_weight(args.symmetrisation, args.weight)
     kw = {} if weight is None else {"weight": weight}
     symmetriser = Symmetriser(template.topology, method=args.symmetrisation, faces=template.faces, **kw)
-    with run_marker(*marker, targets):  # a killed run's own files may be replaced by a re-run
+    with run_marker(*marker, targets, overwrite=args.overwrite) as record:
         for mesh, target in tqdm(list(zip(meshes, targets)), desc="symmetrise", unit="mesh",
                                  disable=args.quiet or len(meshes) == 1):
-            _symmetrise_one(mesh, target, template, symmetriser)
+            _symmetrise_one(mesh, target, template, symmetriser, record)
     report_skipped(bad)
     return 1 if bad else 0
 
 
-def _symmetrise_one(mesh, target: Path, template, symmetriser) -> None:
+def _symmetrise_one(mesh, target: Path, template, symmetriser, record) -> None:
     """Align, symmetrise and write one mesh; print what was done."""
     from ..alignment import align_to_symmetry_plane
     from ..io import write_mesh
@@ -95,7 +95,7 @@ def _symmetrise_one(mesh, target: Path, template, symmetriser) -> None:
     aligned, plane, _ = align_to_symmetry_plane(mesh.vertices, template.topology)
     sym = symmetriser.symmetrise(aligned)
     faces = mesh.faces if mesh.faces is not None and len(mesh.faces) else template.faces
-    write_mesh(target, sym, faces, overwrite=True)
+    record.write(target, lambda p: write_mesh(p, sym, faces, overwrite=True))
     d = np.linalg.norm(sym - aligned, axis=1)
     name = mesh.path.name if mesh.path is not None else "mesh"
     print(
