@@ -190,6 +190,7 @@ def _validated(
             path,
         )
     _check_coordinate_range(v, path)
+    _check_not_degenerate(v, path)
     if v.shape[0] > limit("MAX_VERTICES"):
         raise MeshInputError(
             f"has {v.shape[0]} vertices, more than the {int(limit('MAX_VERTICES'))} symfactor "
@@ -253,6 +254,32 @@ def _check_coordinate_range(v: NDArray[np.float64], path: PathLike | None) -> No
             f"first is vertex {k} at ({', '.join(f'{x:.6g}' for x in v[k])}); coordinates are "
             "taken as mm, and nothing that large is a head (wrong units or a damaged file? "
             "SYMFACTOR_MAX_COORDINATE_MM raises the limit)",
+            path,
+        )
+
+
+#: A mesh whose vertices all lie within this many mm of each other (on every axis) is
+#: refused as degenerate: no head is that small, and the solvers would divide by ~0.
+_DEGENERATE_MM = 1e-6
+
+
+def _check_not_degenerate(v: NDArray[np.float64], path: PathLike | None) -> None:
+    """Refuse a mesh of 2 or more vertices whose bounding box is under ``_DEGENERATE_MM``.
+
+    Parameters
+    ----------
+    v : (N, 3) float64
+        Finite vertex positions, mm.
+    path : path or None
+        File named in the message.
+    """
+    if v.shape[0] < 2:
+        return
+    extent = float((v.max(axis=0) - v.min(axis=0)).max())
+    if extent < _DEGENERATE_MM:
+        raise MeshInputError(
+            f"degenerate: every vertex is at the same point (all {v.shape[0]} vertices lie "
+            f"within {extent:.3g} mm of each other; coordinates are taken as mm)",
             path,
         )
 
@@ -441,7 +468,8 @@ def read_meshes(
 
 # ---------------------------------------------------------------------------- declared sizes
 def _check_declared(
-    n: int, what: str, limit_name: str, min_bytes: float, available: int, path: Path, where: str
+    n: int, what: str, limit_name: str, min_bytes: float, available: int, path: Path, where: str,
+    unit: str = "bytes",
 ) -> int:
     """Check a count a file declares before anything is allocated for it.
 
@@ -461,6 +489,9 @@ def _check_declared(
     path : Path
     where : str
         Where the count is declared ("the PLY header", "POINTS"), for the message.
+    unit : str
+        What ``min_bytes`` and ``available`` count: "bytes", or "lines" for line-based
+        text formats (OFF), for the message.
 
     Returns
     -------
@@ -479,16 +510,29 @@ def _check_declared(
             )
     if n * min_bytes > available:
         raise MeshInputError(
-            f"{where} declares {n} {what}, which need at least {int(n * min_bytes)} bytes, but "
-            f"only {available} bytes follow (truncated file, or a wrong count)",
+            f"{where} declares {n} {what}, which need at least {int(n * min_bytes)} {unit}, but "
+            f"only {available} {unit} follow (truncated file, or a wrong count)",
             path,
         )
     return n
 
 
+#: Plain number syntax: what a mesh file's numbers must look like. Python's ``int`` and
+#: ``float`` (and numpy's) also take ``1_0``, which no mesh format allows.
+_INT_TEXT = re.compile(r"[+-]?[0-9]+")
+_FLOAT_TEXT = re.compile(
+    rb"[+-]?(?:(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?|nan|inf|infinity)", re.I
+)
+
+
 def _int_word(words: list[str], i: int, what: str, path: Path) -> int:
-    """Word ``i`` of a header line as an int, or a MeshInputError saying which value is bad."""
+    """Word ``i`` of a header line as an int, or a MeshInputError saying which value is bad.
+
+    Only plain decimal digits (with an optional sign) are taken, no ``1_0``.
+    """
     try:
+        if not _INT_TEXT.fullmatch(words[i]):
+            raise ValueError(words[i])
         return int(words[i])
     except (ValueError, IndexError):
         got = words[i][:40] if i < len(words) else "nothing"
@@ -498,8 +542,7 @@ def _int_word(words: list[str], i: int, what: str, path: Path) -> int:
 
 
 # ---------------------------------------------------------------------------- OBJ
-_OBJ_V = re.compile(rb"^[ \t]*v[ \t]+(\S+)[ \t]+(\S+)[ \t]+(\S+)", re.M)
-_OBJ_ANY_V = re.compile(rb"^[ \t]*v[ \t]", re.M)
+_OBJ_V = re.compile(rb"^[ \t]*v[ \t]+([^\r\n#]*)", re.M)  # every "v " line, up to a comment
 _OBJ_F = re.compile(rb"^[ \t]*f[ \t]+([^\r\n#]*)", re.M)
 _OBJ_BARE_F = re.compile(rb"^[ \t]*f[ \t]*(?:#[^\n]*)?\r?$", re.M)  # "f" and no corners
 
@@ -534,7 +577,9 @@ def _read_obj_fast(raw: bytes) -> tuple[NDArray, NDArray] | None:
     vtok = b" ".join(lines[is_v].tolist()).split()
     ftext = b" ".join(lines[is_f].tolist())
     nv, nf = int(is_v.sum()), int(is_f.sum())
-    if len(vtok) != 4 * nv or b"-" in ftext or b"#" in ftext:
+    if len(vtok) != 4 * nv or b"-" in ftext or b"#" in ftext or b"_" in ftext:
+        return None
+    if any(b"_" in t for t in vtok):  # "1_0": the general parser names the line
         return None
     ftok = ftext.split()
     if len(ftok) != 4 * nf:
@@ -567,25 +612,7 @@ def _read_obj(raw: bytes, path: Path) -> tuple[NDArray, NDArray]:
             path,
         )
     vm = list(_OBJ_V.finditer(raw))
-    if len(vm) != len(_OBJ_ANY_V.findall(raw)):
-        full = {m.start() for m in vm}
-        bad = next(m for m in _OBJ_ANY_V.finditer(raw) if m.start() not in full)
-        end = raw.find(b"\n", bad.start())
-        text = raw[bad.start() : end if end >= 0 else None].decode(errors="replace").strip()
-        raise MeshInputError(
-            f"line {_obj_lineno(raw, bad.start())}: a vertex needs x, y and z, got {text[:60]!r}",
-            path,
-        )
-    _check_declared(len(vm), "vertices", "MAX_VERTICES", 0, 0, path, "the file")
-    try:
-        vertices = np.array([m.groups() for m in vm], dtype="S").astype(np.float64).reshape(-1, 3)
-    except (ValueError, OverflowError) as exc:
-        bad = next(i for i, m in enumerate(vm) if not all(_is_float(t) for t in m.groups()))
-        raise MeshInputError(
-            f"line {_obj_lineno(raw, vm[bad].start())}: a vertex coordinate is not a number, got "
-            f"{vm[bad].group(0).decode(errors='replace').strip()[:60]!r}",
-            path,
-        ) from exc
+    vertices = _obj_vertices(raw, vm, path)
     # faces: "f 1 2 3", "f 1/1 2/2 3/3", "f 1//1 ..."; only the vertex number counts
     fm = list(_OBJ_F.finditer(raw))
     _check_declared(len(fm), "faces", "MAX_FACES", 0, 0, path, "the file")
@@ -598,8 +625,11 @@ def _read_obj(raw: bytes, path: Path) -> tuple[NDArray, NDArray]:
             f"{fm[i].group(0).decode(errors='replace').strip()[:60]!r}",
             path,
         )
-    corners = re.sub(rb"/\S*", b"", b" ".join(m.group(1) for m in fm)).split()
+    ctext = re.sub(rb"/\S*", b"", b" ".join(m.group(1) for m in fm))
+    corners = ctext.split()
     try:
+        if b"_" in ctext:  # "1_0", which numpy would read as 10
+            raise ValueError("an underscore in a vertex number")
         conn = np.array(corners, dtype="S").astype(np.int64) if corners else np.zeros(0, np.int64)
     except (ValueError, OverflowError) as exc:
         bad = next(i for i, t in enumerate(ftok) if not all(_is_int(c.split(b"/", 1)[0]) for c in t))
@@ -623,20 +653,70 @@ def _read_obj(raw: bytes, path: Path) -> tuple[NDArray, NDArray]:
     return vertices, triangulate_polygons(counts, conn, path)
 
 
+def _obj_vertices(raw: bytes, vm: list[re.Match], path: Path) -> NDArray[np.float64]:
+    """The positions of the ``v`` lines ``vm`` -> (N, 3) float64.
+
+    A ``v`` line holds 3 numbers (x y z), 4 (x y z w) or 6 (x y z r g b, the common colour
+    extension); every field must be a plain number. Anything else is an error naming the line.
+    """
+    toks = [m.group(1).split() for m in vm]
+    bad = next((i for i, t in enumerate(toks) if len(t) not in (3, 4, 6)), None)
+    if bad is None:
+        bad = next((i for i, t in enumerate(toks) if any(b"_" in w for w in t)), None)
+    if bad is None:
+        _check_declared(len(vm), "vertices", "MAX_VERTICES", 0, 0, path, "the file")
+        rows = toks if all(len(t) == 3 for t in toks) else [t[:3] for t in toks]
+        extra = [w for t in toks for w in t[3:]]
+        try:
+            if extra:
+                np.array(extra, dtype="S").astype(np.float64)
+            return np.array(rows, dtype="S").astype(np.float64).reshape(-1, 3)
+        except (ValueError, OverflowError):
+            bad = next(i for i, t in enumerate(toks) if not all(_is_float(w) for w in t))
+    text = vm[bad].group(0).decode(errors="replace").strip()
+    raise MeshInputError(
+        f"line {_obj_lineno(raw, vm[bad].start())}: a vertex line needs x, y and z as plain "
+        f"numbers, optionally with w or r g b (3, 4 or 6 numbers), got {text[:60]!r}",
+        path,
+    )
+
+
 def _is_int(text: bytes) -> bool:
-    try:
-        int(text)
-    except ValueError:
+    """Whether ``text`` is a plain whole number that fits int64 (no ``1_0``)."""
+    if not _INT_TEXT.fullmatch(text.decode("ascii", errors="replace")):
         return False
     return abs(int(text)) < 2**63
 
 
 def _is_float(text: bytes) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
+    """Whether ``text`` is a plain decimal or exponent number, or nan/inf (no ``1_0``)."""
+    return _FLOAT_TEXT.fullmatch(text) is not None
+
+
+def _refuse_underscores(body: bytes, first_lineno: int, path: Path, what: str = "a number") -> None:
+    """Refuse a ``_`` in numeric text (``1_0``), which Python and numpy would read as 10.
+
+    Parameters
+    ----------
+    body : bytes
+        Text that holds only numbers (and white space); ``first_lineno`` is its first line.
+    first_lineno : int
+    path : Path
+    what : str
+        What the text holds, for the message.
+    """
+    at = body.find(b"_")
+    if at < 0:
+        return
+    start = body.rfind(b"\n", 0, at) + 1
+    end = body.find(b"\n", at)
+    line = body[start : end if end >= 0 else None].decode(errors="replace").strip()
+    lineno = first_lineno + body.count(b"\n", 0, at)
+    raise MeshInputError(
+        f"line {lineno}: {what} is not a plain decimal "
+        f"number (an underscore): {line[:60]!r}",
+        path,
+    )
 
 
 # ---------------------------------------------------------------------------- text rows
@@ -750,6 +830,7 @@ def _read_off(raw: bytes, path: Path) -> tuple[NDArray, NDArray]:
     if b"\0" in raw[:4096]:
         raise MeshInputError("binary OFF is not supported; save it as ASCII OFF, PLY or OBJ", path)
     body = re.sub(rb"#[^\n]*", b"", raw)  # comments (line numbers are kept)
+    _refuse_underscores(body, 1, path, "an OFF value")
     rows, linenos = _text_rows(body, 1)
     if not rows:
         raise MeshInputError("holds only comments and blank lines, no OFF data", path)
@@ -776,8 +857,8 @@ def _read_off(raw: bytes, path: Path) -> tuple[NDArray, NDArray]:
     nv = _int_word(rest, 0, "the vertex count", path)
     nf = _int_word(rest, 1, "the face count", path)
     left = len(rows) - pos
-    _check_declared(nv, "vertices", "MAX_VERTICES", 1, left, path, "the OFF header")
-    _check_declared(nf, "faces", "MAX_FACES", 1, left - nv, path, "the OFF header")
+    _check_declared(nv, "vertices", "MAX_VERTICES", 1, left, path, "the OFF header", "lines")
+    _check_declared(nf, "faces", "MAX_FACES", 1, left - nv, path, "the OFF header", "lines")
     if left != nv + nf:
         raise MeshInputError(
             f"line {_row_lineno(pos + nv + nf, 1, linenos)}: the header declares {nv} vertices "
@@ -828,8 +909,67 @@ class _PlyElement:
     props: tuple[_PlyProperty, ...]
 
 
+#: Bounds of a PLY header: generous for any real file (a scan's header is a few hundred
+#: bytes, a dozen properties and two or three elements), small enough that a hostile header
+#: is refused at once.
+_PLY_MAX_HEADER_BYTES = 64 << 10
+_PLY_MAX_ELEMENTS = 64
+_PLY_MAX_PROPERTIES = 256
+
+
+def _ply_header_text(raw: bytes, path: Path) -> tuple[list[str], int]:
+    """The header lines of a PLY file (up to ``end_header``) and the offset after it.
+
+    At most ``_PLY_MAX_HEADER_BYTES`` (64 KiB) are searched for ``end_header``.
+    """
+    if not re.match(rb"ply[ \t]*\r?\n", raw):
+        raise MeshInputError("is not a PLY file (it does not start with 'ply')", path)
+    m = _PLY_END.search(raw[:_PLY_MAX_HEADER_BYTES])
+    if m is not None and m.end() == _PLY_MAX_HEADER_BYTES:
+        m = _PLY_END.match(raw, m.start())  # the slice may have cut the line
+    if m is None:
+        if len(raw) > _PLY_MAX_HEADER_BYTES:
+            raise MeshInputError(
+                f"the PLY header has no end_header line in its first "
+                f"{_PLY_MAX_HEADER_BYTES >> 10} KiB (a damaged file; symfactor reads headers of "
+                "at most 64 KiB)",
+                path,
+            )
+        raise MeshInputError("the PLY header has no end_header line (truncated file?)", path)
+    return raw[: m.start()].decode("ascii", errors="replace").split("\n"), m.end()
+
+
+def _ply_add_element(elements: list, words: list[str], where: str, path: Path) -> None:
+    """Append the element of an ``element <name> <count>`` line, at most 64 of them."""
+    if len(words) != 3:
+        raise MeshInputError(f"{where}: should be 'element <name> <count>'", path)
+    if len(elements) >= _PLY_MAX_ELEMENTS:
+        raise MeshInputError(
+            f"{where}: more than {_PLY_MAX_ELEMENTS} elements in the PLY header (a damaged "
+            "file; symfactor reads at most 64)",
+            path,
+        )
+    elements.append((words[1], _int_word(words, 2, "the element count", path), []))
+
+
+def _ply_property(words: list[str], line: str, where: str, path: Path) -> _PlyProperty:
+    """The property of a ``property <type> <name>`` or ``property list ...`` line."""
+    if len(words) == 5 and words[1] == "list":
+        cc, vc = _PLY_TYPES.get(words[2]), _PLY_TYPES.get(words[3])
+        if cc is None or vc is None or cc[0] == "f":
+            raise MeshInputError(
+                f"{where}: bad list types {words[2]!r} {words[3]!r} (the count must be "
+                "an integer type)",
+                path,
+            )
+        return _PlyProperty(words[4], vc, cc)
+    if len(words) == 3 and words[1] in _PLY_TYPES:
+        return _PlyProperty(words[2], _PLY_TYPES[words[1]])
+    raise MeshInputError(f"{where}: cannot read {line.strip()[:60]!r}", path)
+
+
 def _ply_header(raw: bytes, path: Path) -> tuple[str, list[_PlyElement], int, int]:
-    """Parse a PLY header.
+    """Parse a PLY header: at most 64 KiB, 64 elements and 256 properties per element.
 
     Returns
     -------
@@ -842,12 +982,7 @@ def _ply_header(raw: bytes, path: Path) -> tuple[str, list[_PlyElement], int, in
     body_line : int
         1-based line number of the first data line (ASCII).
     """
-    if not re.match(rb"ply[ \t]*\r?\n", raw):
-        raise MeshInputError("is not a PLY file (it does not start with 'ply')", path)
-    m = _PLY_END.search(raw)
-    if m is None:
-        raise MeshInputError("the PLY header has no end_header line (truncated file?)", path)
-    lines = raw[: m.start()].decode("ascii", errors="replace").split("\n")
+    lines, body_start = _ply_header_text(raw, path)
     fmt = None
     elements: list[tuple[str, int, list[_PlyProperty]]] = []
     for lineno, line in enumerate(lines[1:], start=2):
@@ -861,31 +996,23 @@ def _ply_header(raw: bytes, path: Path) -> tuple[str, list[_PlyElement], int, in
                 raise MeshInputError(f"{where}: unknown PLY format {line.strip()[:60]!r}", path)
             fmt = kinds[words[1]]
         elif words[0] == "element":
-            if len(words) != 3:
-                raise MeshInputError(f"{where}: should be 'element <name> <count>'", path)
-            elements.append((words[1], _int_word(words, 2, "the element count", path), []))
+            _ply_add_element(elements, words, where, path)
         elif words[0] == "property":
             if not elements:
                 raise MeshInputError(f"{where}: a property before any element", path)
-            if len(words) == 5 and words[1] == "list":
-                cc, vc = _PLY_TYPES.get(words[2]), _PLY_TYPES.get(words[3])
-                if cc is None or vc is None or cc[0] == "f":
-                    raise MeshInputError(
-                        f"{where}: bad list types {words[2]!r} {words[3]!r} (the count must be "
-                        "an integer type)",
-                        path,
-                    )
-                elements[-1][2].append(_PlyProperty(words[4], vc, cc))
-            elif len(words) == 3 and words[1] in _PLY_TYPES:
-                elements[-1][2].append(_PlyProperty(words[2], _PLY_TYPES[words[1]]))
-            else:
-                raise MeshInputError(f"{where}: cannot read {line.strip()[:60]!r}", path)
+            if len(elements[-1][2]) >= _PLY_MAX_PROPERTIES:
+                raise MeshInputError(
+                    f"{where}: more than {_PLY_MAX_PROPERTIES} properties in the PLY element "
+                    f"{elements[-1][0][:40]!r} (a damaged file; symfactor reads at most 256)",
+                    path,
+                )
+            elements[-1][2].append(_ply_property(words, line, where, path))
         else:
             raise MeshInputError(f"{where}: unexpected {line.strip()[:60]!r}", path)
     if fmt is None:
         raise MeshInputError("the PLY header has no 'format' line", path)
     els = [_PlyElement(name, n, tuple(props)) for name, n, props in elements]
-    return fmt, els, m.end(), len(lines) + 1
+    return fmt, els, body_start, len(lines) + 1
 
 
 def _ply_min_record_bytes(el: _PlyElement, fmt: str) -> int:
@@ -1076,12 +1203,12 @@ def _read_ply(raw: bytes, path: Path) -> tuple[NDArray, NDArray]:
     """
     fmt, elements, body_start, body_line = _ply_header(raw, path)
     available = len(raw) - body_start
-    for el in elements:
+    for el in elements:  # other elements: at most MAX_FACES records, like faces
         min_bytes = _ply_min_record_bytes(el, fmt)
-        lim = {"vertex": "MAX_VERTICES", "face": "MAX_FACES"}.get(el.name, "")
-        _check_declared(el.count, f"{el.name} records" if not lim else
-                        ("vertices" if el.name == "vertex" else "faces"),
-                        lim, min_bytes, available, path, f"the PLY header's 'element {el.name}'")
+        lim = {"vertex": "MAX_VERTICES"}.get(el.name, "MAX_FACES")
+        what = {"vertex": "vertices", "face": "faces"}.get(el.name, f"{el.name[:40]} records")
+        _check_declared(el.count, what, lim, min_bytes, available, path,
+                        f"the PLY header's 'element {el.name[:40]}'")
     vertex_el = next((e for e in elements if e.name == "vertex"), None)
     if vertex_el is None:
         raise MeshInputError("the PLY header declares no vertex element", path)
@@ -1090,6 +1217,7 @@ def _read_ply(raw: bytes, path: Path) -> tuple[NDArray, NDArray]:
     if missing:
         raise MeshInputError(f"the PLY vertex element has no {', '.join(missing)} property", path)
     if fmt == "ascii":
+        _refuse_underscores(raw[body_start:], body_line, path, "a PLY value")
         rows, linenos = _text_rows(raw[body_start:], body_line)
     vertices = None
     faces = np.zeros((0, 3), dtype=np.int64)
@@ -1251,6 +1379,17 @@ class _LegacyCursor:
         self.binary = binary
         self.path = path
         self.pending: list[bytes] = []  # ASCII tokens left over on the current line
+        self.last = ""  # what the last array held, for the message about left-over numbers
+
+    def _no_leftovers(self) -> None:
+        """Refuse ASCII numbers after the count the last section declared."""
+        if self.pending:
+            raise MeshInputError(
+                f"{len(self.pending)} numbers follow the {self.last} the header declares "
+                f"(first {self.pending[0].decode(errors='replace')[:20]!r}): the count is wrong "
+                "or the file has extra content",
+                self.path,
+            )
 
     def raw_line(self) -> bytes | None:
         if self.pos >= len(self.data):
@@ -1263,15 +1402,19 @@ class _LegacyCursor:
         return line.rstrip(b"\r")
 
     def line(self) -> list[str] | None:
-        """Next non-blank line, split into words."""
-        self.pending = []
+        """Next non-blank line, split into words; numbers left over from an array are an error."""
+        self._no_leftovers()
         while True:
             line = self.raw_line()
             if line is None:
                 return None
             words = line.split()
-            if words:
-                return [w.decode("ascii", errors="replace") for w in words]
+            if not words:
+                continue
+            if self.last and not self.binary and _FLOAT_TEXT.fullmatch(words[0]):
+                self.pending = words
+                self._no_leftovers()
+            return [w.decode("ascii", errors="replace") for w in words]
 
     def min_bytes(self, type_name: str) -> int:
         """The fewest bytes one value of ``type_name`` takes here (2 in ASCII: digit, space)."""
@@ -1290,6 +1433,7 @@ class _LegacyCursor:
         _check_declared(n, what, "", self.min_bytes(type_name), self.left, self.path,
                         f"the {what} header")
         code = _VTK_LEGACY_TYPES[type_name.lower()]
+        self.last = what
         if self.binary:
             nbytes = n * np.dtype(code).itemsize
             out = np.frombuffer(self.data, dtype=">" + code, count=n, offset=self.pos)
@@ -1302,6 +1446,12 @@ class _LegacyCursor:
             if line is None:
                 raise MeshInputError(
                     f"the file ends after {len(tokens)} of {n} {type_name} {what}", self.path
+                )
+            if b"_" in line:
+                raise MeshInputError(
+                    f"a {type_name} value of the {what} is not a plain decimal number (an "
+                    f"underscore): {line.decode(errors='replace').strip()[:60]!r}",
+                    self.path,
                 )
             tokens.extend(line.split())
         if len(tokens) > n:
@@ -1318,7 +1468,7 @@ class _LegacyCursor:
 
     def skip_metadata(self) -> None:
         """METADATA blocks end at the first blank line."""
-        self.pending = []
+        self._no_leftovers()
         while True:
             line = self.raw_line()
             if line is None or not line.strip():
@@ -1373,7 +1523,7 @@ def _read_vtk(raw: bytes, path: Path) -> tuple[NDArray, NDArray]:
                 raise MeshInputError("the POINTS line does not name a data type", path)
             _check_declared(n, "points", "MAX_VERTICES", 3 * cur.min_bytes(words[2]), cur.left,
                             path, "POINTS")
-            points = cur.array(3 * n, words[2], "point coordinates").astype(np.float64).reshape(n, 3)
+            points = cur.array(3 * n, words[2], "POINTS coordinates").astype(np.float64).reshape(n, 3)
         elif key in ("POLYGONS", "TRIANGLE_STRIPS", "VERTICES", "LINES"):
             n = _int_word(words, 1, "the number of cells", path)
             size = _int_word(words, 2, "the cell list size", path)
@@ -2266,15 +2416,21 @@ def _pairs_from_text(raw: bytes, p: Path, n: int) -> SymmetricTopology:
         if not line:
             continue
         fields = [t for t in _SPLIT.split(line) if t]
-        try:
-            idx = [int(t) for t in fields]
-        except ValueError:
+        if not all(_INT_TEXT.fullmatch(t) for t in fields):
             if not seen_data:  # a header line such as "left,right"
                 seen_data = True
                 continue
             raise PairsFileError(
                 f"line {lineno}: {line[:60]!r} is not one or two whole vertex indices", p
-            ) from None
+            )
+        long = next((t for t in fields if len(t.lstrip("+-")) > 18), None)
+        if long is not None:  # int() of 4,300+ digits raises; no vertex number is that long
+            raise PairsFileError(
+                f"line {lineno}: {long[:20]!r}... ({len(long)} digits) is not a valid vertex "
+                "number",
+                p,
+            )
+        idx = [int(t) for t in fields]
         seen_data = True
         if len(idx) == 2:
             if idx[0] == idx[1]:

@@ -303,3 +303,120 @@ def test_vtp_number_of_polys_zero_does_not_drop_the_faces(tmp_path):
     p = write_mesh(tmp_path / "m.vtp", v, f)
     p.write_bytes(p.read_bytes().replace(b'NumberOfPolys="80"', b'NumberOfPolys="0"'))
     _refused(p, "declared size needs 0|holds")
+
+
+# ---------------------------------------------------------------- issue 10: hostile-user review
+_PLY_HEAD = "ply\nformat {fmt} 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+_PLY_TRI = "0 0 0\n1 0 0\n0 1 0\n"
+
+
+@pytest.mark.parametrize("extra, match", [
+    ("element junk 0\n" * 1_000_000, "KiB|more than 64 elements"),
+    ("element junk 0\n" * 100, "more than 64 elements"),
+    ("property uchar q\n" * 300, "more than 256 properties"),
+    ("comment " + "x" * 70_000 + "\n", "64 KiB"),
+])
+def test_ply_header_is_bounded(tmp_path, extra, match):
+    p = tmp_path / "big_header.ply"
+    p.write_text(_PLY_HEAD.format(fmt="ascii") + extra + "end_header\n" + _PLY_TRI)
+    _refused(p, match, seconds=2.0)
+
+
+def test_ply_binary_header_with_300000_properties_is_refused_fast(tmp_path):
+    p = tmp_path / "props.ply"
+    head = _PLY_HEAD.format(fmt="binary_little_endian") + "property uchar q\n" * 300_000
+    p.write_bytes(head.encode() + b"end_header\n" + b"\0" * 64)
+    _refused(p, "KiB|more than 256 properties", seconds=2.0)
+
+
+def test_ply_header_at_the_bounds_still_reads(tmp_path):
+    p = tmp_path / "wide.ply"
+    props = "".join(f"property uchar q{i}\n" for i in range(253))
+    junk = "".join(f"element junk{i} 0\n" for i in range(63))
+    p.write_text(_PLY_HEAD.format(fmt="ascii") + props + junk + "end_header\n"
+                 + "".join(f"{r} " + " ".join(["1"] * 253) + "\n" for r in _PLY_TRI.splitlines()))
+    assert read_mesh(p).n_vertices == 3
+
+
+def test_ply_element_without_properties_is_checked_against_the_limits(tmp_path):
+    p = tmp_path / "junk.ply"
+    p.write_text(_PLY_HEAD.format(fmt="ascii") + "element junk 1000000000000000000\nend_header\n" + _PLY_TRI)
+    _refused(p, "'element junk' declares 1000000000000000000 junk records, more than")
+
+
+@pytest.mark.parametrize("suffix, text", [
+    (".ply", _PLY_HEAD.format(fmt="ascii") + "end_header\n0 0 0\n1_0 0 0\n0 1 0\n"),
+    (".ply", _PLY_HEAD.format(fmt="ascii").replace("vertex 3", "vertex 3_0") + "end_header\n" + _PLY_TRI),
+    (".off", "OFF\n3 1 0\n0 0 0\n1_0 0 0\n0 1 0\n3 0 1 2\n"),
+    (".obj", "v 0 0 0\nv 1_0 0 0\nv 0 1 0\nf 1 2 3\n"),
+    (".obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3_0\n"),
+    (".vtk", "# vtk DataFile Version 3.0\nt\nASCII\nDATASET POLYDATA\nPOINTS 3 float\n"
+             "0 0 0\n1_0 0 0\n0 1 0\nPOLYGONS 1 4\n3 0 1 2\n"),
+])
+def test_numbers_with_underscores_are_refused(tmp_path, suffix, text):
+    p = tmp_path / ("under" + suffix)
+    p.write_text(text)
+    _refused(p, "underscore|plain|whole number|vertex numbers")
+
+
+@pytest.mark.parametrize("body", ["0 0 0 1 0 0 0 1 0 5 5 5", "0 0 0\n1 0 0\n0 1 0\n5 5 5",
+                                  "0 0 0 1 0 0\n0 1 0 5"])
+def test_vtk_ascii_points_beyond_the_declared_count_are_refused(tmp_path, body):
+    p = tmp_path / "extra.vtk"
+    p.write_text("# vtk DataFile Version 3.0\nt\nASCII\nDATASET POLYDATA\nPOINTS 3 float\n"
+                 f"{body}\nPOLYGONS 1 4\n3 0 1 2\n")
+    _refused(p, "numbers follow the POINTS coordinates")
+
+
+def test_vtk_ascii_cells_beyond_the_declared_size_are_refused(tmp_path):
+    p = tmp_path / "extra_cells.vtk"
+    p.write_text("# vtk DataFile Version 3.0\nt\nASCII\nDATASET POLYDATA\nPOINTS 3 float\n"
+                 "0 0 0 1 0 0 0 1 0\nPOLYGONS 1 4\n3 0 1 2 7\n")
+    _refused(p, "numbers follow the POLYGONS cell entries")
+
+
+@pytest.mark.parametrize("line", ["v 0 0 0 abc", "v 0 0 0 1 2", "v 0 0 0 1 2 3 4", "v 0 0"])
+def test_obj_vertex_lines_must_hold_3_4_or_6_numbers(tmp_path, line):
+    p = tmp_path / "bad_v.obj"
+    p.write_text(f"v 1 0 0\n{line}\nv 0 1 0\nf 1 2 3\n")
+    assert "line 2" in _refused(p, "3, 4 or 6 numbers")
+
+
+@pytest.mark.parametrize("line", ["v 0 0 0 1", "v 0 0 0 0.5 0.25 1", "v 0 0 0 # note"])
+def test_obj_vertex_lines_with_w_or_colour_still_read(tmp_path, line):
+    p = tmp_path / "ok_v.obj"
+    p.write_text(f"v 1 0 0\n{line}\nv 0 1 0\nf 1 2 3\n")
+    np.testing.assert_array_equal(read_mesh(p).vertices[1], [0, 0, 0])
+
+
+@pytest.mark.parametrize("text, match", [
+    ("OFF 4 2 0\n", "need at least 4 lines, but only 0 lines follow"),
+    ("OFF\n3 5 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n", "need at least 5 lines, but only 1 lines"),
+])
+def test_off_count_messages_speak_of_lines(tmp_path, text, match):
+    p = tmp_path / "short.off"
+    p.write_text(text)
+    assert "bytes" not in _refused(p, match)
+
+
+def test_pairs_index_of_200000_digits_is_named(tmp_path):
+    for text in ("0,1\n" + "9" * 200_000 + ",2\n", "9" * 200_000 + ",2\n"):
+        p = tmp_path / "long.txt"
+        p.write_text(text)
+        with pytest.raises(PairsFileError, match="is not a valid vertex number") as e:
+            read_pairs(p, 3)
+        assert str(e.value).startswith(str(p)) and "line " in str(e.value)
+
+
+@pytest.mark.parametrize("scale", [1e-300, 1e-9])
+def test_degenerate_mesh_is_refused_with_the_path(tmp_path, scale):
+    p = tmp_path / "tiny.obj"
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]) * scale
+    p.write_text("".join(f"v {a!r} {b!r} {c!r}\n" for a, b, c in v.tolist()) + "f 1 2 3\nf 1 3 4\n")
+    _refused(p, "degenerate: every vertex is at the same point")
+
+
+def test_small_but_real_mesh_still_reads(tmp_path):
+    p = tmp_path / "small.obj"
+    p.write_text("v 0 0 0\nv 0.001 0 0\nv 0 0.001 0\nf 1 2 3\n")
+    assert read_mesh(p).n_vertices == 3
