@@ -46,9 +46,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "exceeds the tolerance, 2 when an image cannot be read.")
     p.add_argument("a", metavar="A.png")
     p.add_argument("b", metavar="B.png")
-    p.add_argument("--tolerance", type=float, default=500.0,
+    p.add_argument("--tolerance", type=tolerance_value, default=500.0,
                    help="largest allowed error (default 500; 0 = identical)")
     p.set_defaults(func=cmd_compare_images)
+
+
+def tolerance_value(text: str) -> float:
+    """``--tolerance``: a finite number >= 0 (NaN or inf would let any two images match)."""
+    import math
+
+    try:
+        val = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(val) and val >= 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
+    return val
 
 
 def has_display() -> bool:
@@ -126,8 +139,13 @@ def check_png_output(out: Path, overwrite: bool, inputs: list) -> None:
 
 
 def cmd_compare_images(args: argparse.Namespace) -> int:
+    from symfactor_core.errors import SymfactorError
+
     from .render import compare_image_files
 
+    tolerance = float(args.tolerance)
+    if not (tolerance >= 0 and tolerance != float("inf")):  # also for callers that skip the parser
+        raise SymfactorError(f"--tolerance must be a finite number >= 0, got {tolerance:g}")
     err = compare_image_files(args.a, args.b)
     if err > args.tolerance:
         print(f"images differ: error {err:.1f} > tolerance {args.tolerance:g}")

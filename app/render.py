@@ -25,7 +25,7 @@ from .state import Subject, ViewModel, analyse_subject, fit_plane, parse_mode_sp
 
 __all__ = [
     "SceneRenderer", "offscreen_plotter", "render_scene", "render_standard_views", "standard_scenes",
-    "render_view", "compare_image_files", "parse_size", "DEFAULT_SIZE", "BACKGROUND",
+    "render_view", "compare_image_files", "read_png", "png_header", "parse_size", "DEFAULT_SIZE", "BACKGROUND",
 ]
 
 DEFAULT_SIZE = (800, 600)
@@ -531,31 +531,102 @@ def render_view(source: str | Path | None, view: str, mode_spec: str | None = No
     return out
 
 
+#: Largest side and pixel count of an image ``compare-images`` reads (a render is at most 8192 x 8192).
+MAX_IMAGE_SIDE = 16384
+MAX_IMAGE_PIXELS = 2**27
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def png_header(data: bytes, path: str | Path) -> tuple[int, int]:
+    """Width and height a PNG declares in its IHDR chunk, checked against the pixel cap.
+
+    Raises
+    ------
+    MeshInputError
+        Not a PNG, a damaged header, or more pixels than ``MAX_IMAGE_SIDE`` / ``MAX_IMAGE_PIXELS``.
+    """
+    import struct
+    import zlib
+
+    from symfactor_core.errors import MeshInputError
+
+    if not data.startswith(_PNG_SIGNATURE):
+        raise MeshInputError("is not a PNG image (it does not start with the PNG signature)", path)
+    if len(data) < 33 or data[12:16] != b"IHDR" or struct.unpack(">I", data[8:12])[0] != 13:
+        raise MeshInputError("is a damaged PNG image (no complete IHDR header chunk)", path)
+    if zlib.crc32(data[12:29]) != struct.unpack(">I", data[29:33])[0]:
+        raise MeshInputError("is a damaged PNG image (the IHDR header chunk fails its checksum)", path)
+    width, height = struct.unpack(">II", data[16:24])
+    if not (1 <= width <= MAX_IMAGE_SIDE and 1 <= height <= MAX_IMAGE_SIDE) or width * height > MAX_IMAGE_PIXELS:
+        raise MeshInputError(
+            f"declares {width} x {height} pixels; compare-images reads images of 1 to {MAX_IMAGE_SIDE} "
+            f"pixels a side and at most {MAX_IMAGE_PIXELS:,} pixels", path)
+    return int(width), int(height)
+
+
+def _png_pixels(data: bytes, path: str | Path) -> np.ndarray:
+    """Decode PNG bytes with Pillow into a (height, width, channels) array, top row first."""
+    import io
+
+    from PIL import Image
+
+    from symfactor_core.errors import MeshInputError
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            with Image.open(io.BytesIO(data), formats=["PNG"]) as im:
+                im.load()
+                if im.mode == "P":
+                    im = im.convert("RGBA" if "transparency" in im.info else "RGB")
+                elif im.mode == "1":
+                    im = im.convert("L")
+                arr = np.asarray(im)
+    except MemoryError:
+        raise MeshInputError("is too large to decode in the memory available", path) from None
+    except Exception as exc:  # Pillow raises OSError, SyntaxError, ValueError... for bad files
+        raise MeshInputError(f"is a damaged PNG image ({' '.join(str(exc).split()) or type(exc).__name__})",
+                             path) from None
+    return arr.reshape(arr.shape[0], arr.shape[1], -1)
+
+
+def read_png(path: str | Path):
+    """A PNG file as the ``pyvista.ImageData`` VTK's PNG reader would give, read safely.
+
+    The file is read with :func:`symfactor_core._files.read_input_bytes` (no FIFOs or devices),
+    its declared size is checked (:func:`png_header`) and it is decoded by Pillow; no C++
+    reader sees the file. Rows are stored bottom first, as ``vtkPNGReader`` does.
+    """
+    from symfactor_core._files import read_input_bytes
+    from symfactor_core.errors import MeshInputError
+
+    pv = _pyvista()
+    data = read_input_bytes(path, what="PNG image", error=MeshInputError)
+    width, height = png_header(data, path)
+    arr = _png_pixels(data, path)
+    if arr.shape[:2] != (height, width):
+        raise MeshInputError(f"is a damaged PNG image (decoded {arr.shape[1]} x {arr.shape[0]} pixels, "
+                             f"its header says {width} x {height})", path)
+    img = pv.ImageData(dimensions=(width, height, 1))
+    flat = np.ascontiguousarray(arr[::-1]).reshape(width * height, arr.shape[2])
+    img.point_data["PNGImage"] = flat[:, 0] if arr.shape[2] == 1 else flat  # VTK: one component is 1-D
+    return img
+
+
 def compare_image_files(a: str | Path, b: str | Path) -> float:
     """``pyvista.compare_images`` error between two PNG files (0 when identical).
 
     Raises
     ------
-    SymfactorError
-        If a file is missing or the sizes differ.
+    MeshInputError
+        A file is missing, not a regular file, not a readable PNG, too large, or the sizes differ.
     """
+    from symfactor_core.errors import MeshInputError
+
     pv = _pyvista()
-    for f in (a, b):
-        if not Path(f).exists():
-            raise SymfactorError(f"{f}: image file not found")
-    images = []
-    for f in (a, b):
-        try:
-            with warnings.catch_warnings():  # pyvista warns before it fails on a bad file
-                warnings.simplefilter("ignore")
-                img = pv.read(str(f))
-        except Exception as exc:  # VTK readers raise many kinds of errors for bad files
-            raise SymfactorError(f"{f}: cannot be read as an image ({' '.join(str(exc).split())})") from exc
-        dims = getattr(img, "dimensions", None)
-        if not isinstance(img, pv.ImageData) or dims is None or min(dims[:2]) < 1:
-            raise SymfactorError(f"{f}: is not a readable PNG image")
-        images.append(img)
-    ia, ib = images
+    ia, ib = read_png(a), read_png(b)
     if ia.dimensions != ib.dimensions:
-        raise SymfactorError(f"{a} is {ia.dimensions[:2]} pixels but {b} is {ib.dimensions[:2]}")
+        (wa, ha), (wb, hb) = ia.dimensions[:2], ib.dimensions[:2]
+        raise MeshInputError(f"is {wa} x {ha} pixels but {b} is {wb} x {hb}; only images of one size "
+                             "can be compared", a)
     return float(pv.compare_images(ia, ib))

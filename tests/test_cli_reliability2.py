@@ -103,3 +103,98 @@ def test_the_record_lists_each_completed_output_with_its_identity(heads, tmp_pat
     rec = json.loads((tmp_path / ".m.npz.sf-run.json").read_text())
     assert rec["done"] == {"m.gpa_pca.npz": [file_identity(tmp_path / "m.gpa_pca.npz")]}
     assert not list(tmp_path.glob(".*.stage"))
+
+
+# ---------------------------------------------------------------------- 1, 2: compare-images
+BASELINES = REPO / "tests" / "baselines"
+CONTOUR = BASELINES / "contour.png"
+
+
+@pytest.mark.parametrize("tol", ["nan", "inf", "-inf", "-1"])
+def test_compare_images_refuses_a_non_finite_or_negative_tolerance(tol, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["compare-images", str(CONTOUR), str(BASELINES / "compare.png"), f"--tolerance={tol}"])
+    assert exc.value.code == 2
+    assert "finite number >= 0" in capsys.readouterr().err
+
+
+def _cli(*args: str, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "symfactor_core.cli", *args], capture_output=True,
+                          text=True, timeout=120, cwd=REPO, **kw)
+
+
+def _assert_one_line(r: subprocess.CompletedProcess, path: Path, words: str) -> None:
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2 and len(lines) == 1, (r.returncode, r.stderr[-2000:])
+    assert lines[0].startswith(f"symfactor: error: {path}: ") and words in lines[0], lines[0]
+
+
+def _big_png(path: Path, width: int, height: int) -> Path:
+    """A 1-bit grey all-zero PNG declaring ``width`` x ``height`` (small on disk, huge decoded)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, body: bytes) -> bytes:
+        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+
+    row = b"\0" * (1 + (width + 7) // 8)
+    comp = zlib.compressobj(9)
+    data = b"".join(comp.compress(row) for _ in range(height)) + comp.flush()
+    ihdr = struct.pack(">IIBBBBB", width, height, 1, 0, 0, 0, 0)
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", data) + chunk(b"IEND", b""))
+    return path
+
+
+@pytest.mark.parametrize("cut", [100, 3000])
+def test_compare_images_truncated_png_is_one_line(tmp_path, cut):
+    bad = tmp_path / "t.png"
+    bad.write_bytes(CONTOUR.read_bytes()[:cut])
+    _assert_one_line(_cli("compare-images", str(bad), str(CONTOUR), "--tolerance", "1"), bad, "damaged PNG")
+
+
+def test_compare_images_refuses_a_png_declaring_too_many_pixels(tmp_path):
+    bad = _big_png(tmp_path / "huge.png", 65535, 65535)
+    _assert_one_line(_cli("compare-images", str(bad), str(CONTOUR)), bad, "65535 x 65535")
+
+
+def test_compare_images_text_file_and_fifo_are_one_line(tmp_path):
+    text = tmp_path / "notes.png"
+    text.write_text("not an image\n" * 20)
+    _assert_one_line(_cli("compare-images", str(text), str(CONTOUR)), text, "not a PNG")
+    fifo = tmp_path / "pipe.png"
+    os.mkfifo(fifo)
+    _assert_one_line(_cli("compare-images", str(CONTOUR), str(fifo)), fifo, "named pipe")
+
+
+def test_compare_images_sizes_differ_message_has_the_colon(tmp_path, capsys):
+    small = tmp_path / "small.png"
+    from PIL import Image
+
+    Image.new("RGB", (12, 10)).save(small)
+    assert main(["compare-images", str(small), str(CONTOUR)]) == 2
+    line = _one_error_line(capsys)
+    assert line.startswith(f"symfactor: error: {small}: is 12 x 10 pixels but {CONTOUR} is 400 x 300"), line
+
+
+def test_compare_images_gives_the_vtk_results_on_the_committed_baselines():
+    """Pillow decoding gives exactly what pyvista.read (vtkPNGReader) gave, for every pair."""
+    import itertools
+
+    import pyvista as pv
+
+    from symfactor_app.render import compare_image_files
+
+    files = sorted(BASELINES.glob("*.png"))
+    for a, b in itertools.combinations_with_replacement(files, 2):
+        assert compare_image_files(a, b) == float(pv.compare_images(pv.read(str(a)), pv.read(str(b)))), (a, b)
+
+
+# ---------------------------------------------------------------------- 5: correspond arguments
+@pytest.mark.parametrize("args", [["--stiffness", "nan,1"], ["--stiffness", "0,1"], ["--stiffness", "inf"],
+                                  ["--landmark-weights", "1,-1"], ["--landmark-weights", "nan"],
+                                  ["--prior-noise", "nan"], ["--prior-noise=-2"]])
+def test_correspond_refuses_bad_numbers_in_the_parser(args, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["correspond", str(tmp_path / "none.ply"), "-o", str(tmp_path / "o"), *args])
+    assert exc.value.code == 2
+    assert "finite number" in capsys.readouterr().err

@@ -79,9 +79,9 @@ def add_parser(sub) -> None:
     )
     p.add_argument("--no-symmetric", action="store_true",
                    help="plain NICP: do not keep symmetric partners mirror-consistent")
-    p.add_argument("--stiffness", type=_floats, default=None, metavar="A,B,...",
+    p.add_argument("--stiffness", type=_stiffness, default=None, metavar="A,B,...",
                    help="NICP stiffness schedule (default 50,20,5,2,0.8,0.5,0.35,0.2)")
-    p.add_argument("--landmark-weights", type=_floats, default=None, metavar="A,B,...",
+    p.add_argument("--landmark-weights", type=_weights, default=None, metavar="A,B,...",
                    help="landmark weight per stiffness step (default 20,10,2,0,0,0,0,0)")
     p.add_argument(
         "--model", metavar="MODEL.npz",
@@ -91,7 +91,7 @@ def add_parser(sub) -> None:
     )
     p.add_argument("--model-modes", type=_ints, default=None, metavar="S,A",
                    help="use only the first S symmetric and A asymmetric modes of --model (default all)")
-    p.add_argument("--prior-noise", type=float, default=None, metavar="MM",
+    p.add_argument("--prior-noise", type=_positive_mm, default=None, metavar="MM",
                    help="SD of a scan's deviation from --model, mm (default 1): smaller trusts the model more")
     p.add_argument("--overwrite", action="store_true", help="refit scans whose outputs exist")
     p.add_argument("-q", "--quiet", action="store_true", help="only the summary line")
@@ -106,6 +106,33 @@ def _floats(text: str) -> tuple[float, ...]:
     if not vals:
         raise argparse.ArgumentTypeError("expected at least one number")
     return vals
+
+
+def _stiffness(text: str) -> tuple[float, ...]:
+    """``--stiffness``: finite numbers > 0 (0 or NaN make the NICP system singular)."""
+    vals = _floats(text)
+    if not all(math.isfinite(v) and v > 0 for v in vals):
+        raise argparse.ArgumentTypeError(f"every stiffness must be a finite number > 0, got {text!r}")
+    return vals
+
+
+def _weights(text: str) -> tuple[float, ...]:
+    """``--landmark-weights``: finite numbers >= 0."""
+    vals = _floats(text)
+    if not all(math.isfinite(v) and v >= 0 for v in vals):
+        raise argparse.ArgumentTypeError(f"every landmark weight must be a finite number >= 0, got {text!r}")
+    return vals
+
+
+def _positive_mm(text: str) -> float:
+    """``--prior-noise``: a finite number of mm > 0."""
+    try:
+        val = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of mm, got {text!r}") from None
+    if not (math.isfinite(val) and val > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number of mm > 0, got {text!r}")
+    return val
 
 
 def _ints(text: str) -> tuple[int, int]:
