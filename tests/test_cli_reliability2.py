@@ -198,3 +198,80 @@ def test_correspond_refuses_bad_numbers_in_the_parser(args, tmp_path, capsys):
         main(["correspond", str(tmp_path / "none.ply"), "-o", str(tmp_path / "o"), *args])
     assert exc.value.code == 2
     assert "finite number" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------- 6: correspond cannot write
+FAST_NICP = ["--template", "makehuman_head", "--stiffness", "50", "--landmark-weights", "0"]
+
+
+@pytest.fixture(scope="module")
+def raw_scans(tmp_path_factory) -> list[Path]:
+    """Two small raw scans of makehuman_head subjects."""
+    from symfactor_core.datasets import generate_makehuman_population, load_dataset
+    from symfactor_core.io import write_mesh
+    from symfactor_core.scans import make_raw_scan
+
+    folder = tmp_path_factory.mktemp("raw2")
+    head = load_dataset("makehuman_head")
+    pop = generate_makehuman_population(2, seed=21)
+    out = []
+    for k in range(2):
+        s = make_raw_scan(pop.vertices[k], head.faces, seed=k, max_edge_mm=15.0, n_holes=0, pose=False)
+        out.append(write_mesh(folder / f"s{k}.ply", s.vertices, s.faces))
+    return out
+
+
+@pytest.mark.parametrize("code, words", [(28, "no space left on device"), (30, "the file system is read-only"),
+                                         (13, "permission denied")])
+def test_correspond_probes_the_output_folder_before_any_fit(raw_scans, tmp_path, capsys, monkeypatch,
+                                                            code, words):
+    import tempfile
+
+    from symfactor_core.commands import correspond
+
+    real = tempfile.mkstemp
+
+    def mkstemp(*a, **kw):
+        if str(kw.get("prefix", "")).startswith(".write-test"):
+            raise OSError(code, os.strerror(code))
+        return real(*a, **kw)
+
+    monkeypatch.setattr(tempfile, "mkstemp", mkstemp)
+    monkeypatch.setattr(correspond, "correspond_one", lambda job: pytest.fail("fitted a scan"))
+    out = tmp_path / "out"
+    assert main(["correspond", *map(str, raw_scans), "-o", str(out), *FAST_NICP]) == 2
+    line = _one_error_line(capsys)
+    assert line.startswith(f"symfactor: error: {out}: ") and words in line
+
+
+def test_correspond_stops_the_batch_at_the_first_fatal_write_failure(raw_scans, tmp_path, capsys, monkeypatch):
+    from symfactor_core.commands import correspond
+    from symfactor_core.errors import MeshInputError
+
+    calls = []
+
+    def fail(outs, *a, **kw):
+        calls.append(outs)
+        raise MeshInputError("cannot write the mesh file (no space left on device)", outs["mesh"])
+
+    monkeypatch.setattr(correspond, "_write_outputs", fail)
+    out = tmp_path / "out"
+    assert main(["correspond", *map(str, raw_scans), "-o", str(out), *FAST_NICP]) == 2
+    assert len(calls) == 1
+    line = _one_error_line(capsys)
+    assert "no space left on device" in line and "stopped the batch after 1 of 2" in line
+
+
+def test_correspond_on_a_read_only_folder_fails_before_fitting(raw_scans, tmp_path):
+    disk = tmp_path / "ro"
+    disk.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=5m", "tmpfs", str(disk)], capture_output=True)
+    if r.returncode != 0:
+        pytest.skip("mounting a tmpfs is not permitted here")
+    try:
+        if subprocess.run(["mount", "-o", "remount,ro", str(disk)], capture_output=True).returncode != 0:
+            pytest.skip("remounting read-only is not permitted here")
+        res = _cli("correspond", *map(str, raw_scans), "-o", str(disk), *FAST_NICP)
+        _assert_one_line(res, disk, "the file system is read-only")
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], capture_output=True)

@@ -40,7 +40,12 @@ from .._files import (
 from ..errors import MeshInputError
 
 __all__ = ["prepare_outputs", "run_marker", "marker_path", "claimed_outputs", "list_names",
-           "prepare_output_folder", "file_identity", "RunRecord", "remove_stale_stages"]
+           "prepare_output_folder", "file_identity", "RunRecord", "remove_stale_stages",
+           "probe_writable", "fatal_write_reason", "FATAL_WRITE_REASONS"]
+
+#: Reasons (``os_error_text``) a write fails for every file of a folder alike: a batch stops.
+FATAL_WRITE_REASONS = ("no space left on device", "disk quota exceeded", "the file system is read-only",
+                       "permission denied")
 
 #: A marker of another host is taken as abandoned after this long (s).
 _FOREIGN_MARKER_S = 3600.0
@@ -171,6 +176,40 @@ def remove_stale_stages(folder: Path) -> None:
             continue
         if stale:
             shutil.rmtree(e.path, ignore_errors=True)
+
+
+def probe_writable(folder: Path, error: type[MeshInputError] = MeshInputError) -> None:
+    """Create, write, fsync and remove a small temporary file in ``folder``, before any work.
+
+    Raises
+    ------
+    error
+        The folder cannot be written ("no space left on device", "the file system is
+        read-only", "permission denied", ...), naming the folder.
+    """
+    import tempfile
+
+    folder = Path(folder)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".write-test.sf-{HOST}-{os.getpid()}.", suffix=".tmp", dir=folder)
+    except OSError as exc:
+        raise error(f"cannot write into this output folder ({os_error_text(exc)})", folder) from None
+    try:
+        os.write(fd, b"\0" * 4096)
+        os.fsync(fd)
+    except OSError as exc:
+        raise error(f"cannot write into this output folder ({os_error_text(exc)})", folder) from None
+    finally:
+        os.close(fd)
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+
+
+def fatal_write_reason(message: str) -> str | None:
+    """The reason in a write error's message when it will fail for every file alike, else None."""
+    return next((r for r in FATAL_WRITE_REASONS if f"({r})" in message), None)
 
 
 def prepare_output_folder(folder: Path, error: type[MeshInputError] = MeshInputError) -> None:

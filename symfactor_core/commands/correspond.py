@@ -35,10 +35,12 @@ from .._files import atomic_write
 from .._json import jsonable
 from ._outputs import (
     claimed_outputs,
+    fatal_write_reason,
     list_names,
     marker_path,
     prepare_output_folder,
     prepare_outputs,
+    probe_writable,
     run_marker,
     unique_inputs,
     unique_names,
@@ -344,8 +346,12 @@ def correspond_one(job: dict) -> dict:
             from ..errors import FittingError
 
             raise FittingError(f"{scan}: the fit diverged (non-finite vertices)")
-        _write_outputs(outs, out_dir, name, res, _report(job, scan, mesh, res, unknown), tf,
-                       overwrite=bool(job.get("overwrite")))
+        try:
+            _write_outputs(outs, out_dir, name, res, _report(job, scan, mesh, res, unknown), tf,
+                           overwrite=bool(job.get("overwrite")))
+        except SymfactorError as exc:
+            result["write_failed"] = fatal_write_reason(str(exc))
+            raise
         result.update(ok=True, median_residual_mm=float(np.median(res.residual)),
                       initialisation=res.report["initialisation"]
                       + (" + shape model" if res.report.get("shape_prior") else ""))
@@ -510,6 +516,33 @@ def _report_line(k: int, n: int, res: dict, quiet: bool) -> None:
         print(msg, file=sys.stdout if res["ok"] else sys.stderr, flush=True)
 
 
+def _make_output_folder(out_dir: Path) -> None:
+    """Create the output folder and check, with a small file, that it can be written."""
+    from .._files import os_error_text
+    from ..errors import MeshInputError
+
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise MeshInputError(f"cannot create the output folder ({os_error_text(exc)})", out_dir) from None
+    probe_writable(out_dir)
+
+
+def _stop_on_write_failure(results: list[dict], n: int, out_dir: Path) -> None:
+    """Stop the batch (one error line) when the last scan failed to write for a reason that
+    fails every scan alike: a full disk, a read-only file system, no permission."""
+    from ..errors import MeshInputError
+
+    reason = results[-1].get("write_failed")
+    if not reason:
+        return
+    done = sum(1 for r in results if r["ok"] and not r["skipped"])
+    raise MeshInputError(
+        f"cannot write the outputs of {Path(results[-1]['scan']).name} ({reason}); stopped the batch "
+        f"after {len(results)} of {n} scans ({done} fitted, their outputs kept); free space or fix the "
+        "folder and re-run to go on", out_dir)
+
+
 def run(args: argparse.Namespace) -> int:
     """Fit every scan; return 0 when all succeeded, 1 when some were skipped for errors."""
     from ..errors import MeshInputError
@@ -535,7 +568,7 @@ def run(args: argparse.Namespace) -> int:
         raise MeshInputError(f"--prior-noise must be a positive number of mm, got {args.prior_noise:g}")
     _prior(args.model, args.model_modes, len(tv))
     _schedule({"stiffness": args.stiffness, "landmark_weights": args.landmark_weights})
-    out_dir.mkdir(parents=True, exist_ok=True)
+    _make_output_folder(out_dir)
     jobs = [
         {"scan": str(s), "name": name, "landmarks": lm, "out_dir": str(out_dir), "template": args.template,
          "pairs": args.pairs, "template_landmarks": args.template_landmarks,
@@ -549,6 +582,7 @@ def run(args: argparse.Namespace) -> int:
     if args.jobs == 1 or n == 1:
         for job in jobs:
             results.append(correspond_one(job))
+            _stop_on_write_failure(results, n, out_dir)
             _report_line(len(results), n, results[-1], args.quiet)
     else:
         import multiprocessing as mp
@@ -576,6 +610,9 @@ def run(args: argparse.Namespace) -> int:
                         res = {"scan": job["scan"], "ok": False, "skipped": False,
                                "error": f"{job['scan']}: {type(exc).__name__}: {exc}"}
                     results.append(res)
+                    if res.get("write_failed"):
+                        pool.shutdown(wait=False, cancel_futures=True)
+                    _stop_on_write_failure(results, n, out_dir)
                     _report_line(len(results), n, res, args.quiet)
             pending = retry
     failed = [r for r in results if not r["ok"]]
