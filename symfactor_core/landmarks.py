@@ -17,8 +17,11 @@ starting with the file's path and naming the line where there is one.
 Limits (:mod:`symfactor_core.limits`): only regular files are read (a pipe, device or folder
 is refused at once, see :func:`~symfactor_core._files.read_input_bytes`); a file may hold at
 most ``MAX_LANDMARKS`` (100,000) landmarks, each coordinate within ``MAX_COORDINATE_MM``
-(1e6 mm); a CSV field may be at most 131,072 characters (Python's csv limit). Reading takes
-time linear in the file's size.
+(1e6 mm); a name at most ``MAX_NAME_CHARS`` (1,000) characters, without control characters
+(tab is allowed; NUL, CR and the rest are refused, naming the line), in all three formats; a
+CSV field may be at most 131,072 characters (Python's csv limit). Coordinates must be plain
+decimal or exponent numbers (``1_0``, which Python's ``float`` reads as 10, is refused).
+Reading takes time linear in the file's size.
 
 Round trips are exact: :func:`write_landmarks` writes every coordinate as the shortest text
 that reads back to the same float, and refuses a name the file could not give back unchanged
@@ -61,6 +64,13 @@ LANDMARK_SUFFIXES = (".csv", ".pp", ".fcsv")
 #: Characters no landmark file can hold in a name: controls but tab (CR, NUL, ...), lone
 #: surrogates (not UTF-8) and U+FFFE / U+FFFF (not XML).
 _UNWRITABLE = re.compile("[\x00-\x08\x0a-\x1f\x7f-\x9f\ud800-\udfff\ufffe\uffff]")
+
+#: The longest landmark name read or written, in characters, in every format.
+MAX_NAME_CHARS = 1000
+
+#: A coordinate's text: a plain decimal or exponent number, or nan/inf words (then refused
+#: as non-finite). Python's float() also takes ``1_0``, which no landmark format means.
+_NUMBER = re.compile(r"\s*[+-]?(?:(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?|nan|inf|infinity)\s*", re.I)
 
 
 @dataclass(frozen=True)
@@ -130,10 +140,9 @@ def _show(text: str, width: int = 40) -> str:
 
 def _number(text: str, path: Path, line: int, what: str, cap: float) -> float:
     """Coordinate ``text`` as a float, finite and within +-``cap`` mm."""
-    try:
-        val = float(text)
-    except (TypeError, ValueError):
-        raise LandmarkError(f"line {line}: {what} {_show(text)} is not a number", path) from None
+    if not isinstance(text, str) or not _NUMBER.fullmatch(text):
+        raise LandmarkError(f"line {line}: {what} {_show(text)} is not a number", path)
+    val = float(text)
     if not math.isfinite(val):
         raise LandmarkError(f"line {line}: {what} is {_show(text)}; coordinates must be finite", path)
     if abs(val) > cap:
@@ -158,17 +167,32 @@ class _Collector:
         self.cap = int(limit("MAX_LANDMARKS"))
         self.coord_cap = float(limit("MAX_COORDINATE_MM"))
 
+    def _check_name(self, name: str, line: int, what: str) -> None:
+        """Refuse a name over ``MAX_NAME_CHARS`` or holding a control character (tab is fine)."""
+        if len(name) > MAX_NAME_CHARS:
+            raise LandmarkError(
+                f"line {line}: {what} {_show(name)} is {len(name):,} characters long, more than "
+                f"the {MAX_NAME_CHARS:,} symfactor reads", self.path,
+            )
+        bad = _UNWRITABLE.search(name)
+        if bad is not None:
+            raise LandmarkError(
+                f"line {line}: {what} {_show(name)} holds the control or invalid character "
+                f"{bad.group()!r}", self.path,
+            )
+
     def add(self, name: str, coords: Sequence[str], line: int, what: str = "landmark name") -> list[float]:
         """Append landmark ``name`` with coordinate texts ``coords`` (x, y, z); return the point."""
         if name in self.seen:
             raise LandmarkError(f"line {line}: {what} {_show(name)} appears twice", self.path)
+        self._check_name(name, line, what)
         if len(self.names) >= self.cap:
             raise LandmarkError(
                 f"line {line}: the file holds more than {self.cap:,} landmarks, the most symfactor reads "
                 "(SYMFACTOR_MAX_LANDMARKS)", self.path,
             )
         try:
-            p = [float(c) for c in coords]
+            p = [float(c) for c in coords] if not any("_" in c for c in coords) else []
         except ValueError:
             p = []
         cap = self.coord_cap
@@ -447,6 +471,8 @@ def write_landmarks(
 
 def _unwritable(name: str, suffix: str) -> str | None:
     """Why a ``suffix`` file could not give ``name`` back unchanged, or None."""
+    if len(name) > MAX_NAME_CHARS:
+        return f"is longer than the {MAX_NAME_CHARS:,} characters symfactor reads back"
     if name != name.strip():
         return "starts or ends with white space, which readers strip"
     bad = _UNWRITABLE.search(name)

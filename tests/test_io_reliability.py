@@ -315,7 +315,7 @@ _PLY_TRI = "0 0 0\n1 0 0\n0 1 0\n"
     ("element junk 0\n" * 100, "more than 64 elements"),
     ("property uchar q\n" * 300, "more than 256 properties"),
     ("comment " + "x" * 70_000 + "\n", "64 KiB"),
-])
+], ids=["1e6-elements", "100-elements", "300-properties", "70k-comment"])
 def test_ply_header_is_bounded(tmp_path, extra, match):
     p = tmp_path / "big_header.ply"
     p.write_text(_PLY_HEAD.format(fmt="ascii") + extra + "end_header\n" + _PLY_TRI)

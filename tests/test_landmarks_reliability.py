@@ -204,3 +204,51 @@ def test_landmarks_object_is_unchanged_by_writing(tmp_path):
     assert names == ["a", "b"] and np.array_equal(pts, before)
     lm = Landmarks(("a",), [[1.0, 2.0, 3.0]])
     assert not lm.points.flags.writeable
+
+
+# ---------------------------------------------------------------------- issue 10: hostile review
+def _one_landmark(suffix: str, name: str, x: str = "1") -> str:
+    if suffix == ".csv":
+        return f"name,x,y,z\n{name},{x},2,3\n"
+    if suffix == ".fcsv":
+        return FCSV_HEAD + f"1,{x},2,3,0,0,0,1,1,1,0,{name},,\n"
+    return (f'<!DOCTYPE PickedPoints>\n<PickedPoints>\n <point x="{x}" y="2" z="3" active="1" '
+            f'name="{name}"/>\n</PickedPoints>\n')
+
+
+@pytest.mark.parametrize("char", ["\x00", "\x01", "\x1b", "\x7f"])
+@pytest.mark.parametrize("suffix", [".csv", ".fcsv"])
+def test_control_characters_in_names_are_refused_naming_the_line(tmp_path, suffix, char):
+    p = tmp_path / f"ctl{suffix}"
+    p.write_text(_one_landmark(suffix, f"na{char}me"), encoding="utf-8")
+    assert "line " in str(_refused(p, "control"))
+
+
+@pytest.mark.parametrize("suffix", SUFFIXES)
+def test_names_over_1000_characters_are_refused_in_every_format(tmp_path, suffix):
+    p = tmp_path / f"long{suffix}"
+    for n in (1001, 100_000) if suffix != ".pp" else (1001, 200_000):
+        p.write_text(_one_landmark(suffix, "n" * n))
+        _refused(p, "more than the 1,000")
+
+
+@pytest.mark.parametrize("suffix", SUFFIXES)
+def test_names_of_1000_characters_and_tabs_still_round_trip(tmp_path, suffix):
+    for i, name in enumerate(("n" * 1000, "a\tb")):
+        p = tmp_path / f"ok{i}{suffix}"
+        write_landmarks(p, [name], np.array([[1.0, 2.0, 3.0]]))
+        assert read_landmarks(p).names == (name,)
+
+
+@pytest.mark.parametrize("suffix", SUFFIXES)
+def test_writing_a_name_over_1000_characters_is_refused(tmp_path, suffix):
+    with pytest.raises(LandmarkError, match="1,000"):
+        write_landmarks(tmp_path / f"w{suffix}", ["n" * 1001], np.array([[1.0, 2.0, 3.0]]))
+
+
+@pytest.mark.parametrize("x", ["1_0", "1_0.5", "1e1_0"])
+@pytest.mark.parametrize("suffix", SUFFIXES)
+def test_coordinates_with_underscores_are_refused(tmp_path, suffix, x):
+    p = tmp_path / f"under{suffix}"
+    p.write_text(_one_landmark(suffix, "nasion", x))
+    _refused(p, "is not a number")
