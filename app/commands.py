@@ -93,6 +93,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     from .render import parse_size, render_view
 
     size = parse_size(args.size)
+    check_render_memory(size)
     check_mode_spec(args.mode_spec)
     out = Path(args.output)
     check_png_output(out, args.overwrite, [] if str(args.source) == "demo" else [args.source])
@@ -100,6 +101,64 @@ def cmd_render(args: argparse.Namespace) -> int:
                        overwrite=args.overwrite)
     print(path)
     return 0
+
+
+#: Memory an offscreen render takes per pixel (colour, depth and the copies VTK, Mesa and the
+#: PNG path make): measured 48 bytes (address space and resident, 256x256 against 4096x4096).
+RENDER_BYTES_PER_PIXEL = 48
+#: Address space the EGL/Mesa and VTK libraries add once loaded (measured 1.3 GB) and the resident
+#: memory of a small render (measured 0.45 GB), rounded up.
+RENDER_BASE_VIRTUAL = 1_400_000_000
+RENDER_BASE_RESIDENT = 500_000_000
+
+
+def _proc_kib(path: str, key: str) -> int | None:
+    """A ``key: N kB`` value of a /proc file in bytes, or None."""
+    try:
+        with open(path, encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith(key + ":"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def render_memory_needed(size: tuple[int, int]) -> tuple[int, int]:
+    """(address space, resident memory) in bytes a render of ``size`` needs, 10 % margin included."""
+    w, h = size
+    pixels = w * h * RENDER_BYTES_PER_PIXEL
+    vm_now = _proc_kib("/proc/self/status", "VmSize") or 0
+    return int(1.1 * (vm_now + RENDER_BASE_VIRTUAL + pixels)), int(1.1 * (RENDER_BASE_RESIDENT + pixels))
+
+
+def check_render_memory(size: tuple[int, int]) -> None:
+    """Refuse, before rendering, a size whose buffers cannot fit in what the process may use.
+
+    Compared: the address-space limit (``RLIMIT_AS``) and the available memory (``MemAvailable``
+    of /proc/meminfo) with :func:`render_memory_needed`; where neither is known nothing is refused.
+    """
+    from symfactor_core.errors import SymfactorError
+
+    need_vm, need_rss = render_memory_needed(size)
+    limits = []
+    try:
+        import resource
+
+        soft = resource.getrlimit(resource.RLIMIT_AS)[0]
+        if soft != resource.RLIM_INFINITY and soft < need_vm:
+            limits.append(f"the address-space limit (ulimit -v) is {soft / 2**30:.1f} GiB, "
+                          f"the render needs about {need_vm / 2**30:.1f} GiB")
+    except (ImportError, OSError, ValueError):
+        pass
+    avail = _proc_kib("/proc/meminfo", "MemAvailable")
+    if avail is not None and avail + (_proc_kib("/proc/self/status", "VmRSS") or 0) < need_rss:
+        limits.append(f"{avail / 2**30:.1f} GiB of memory is available, the render needs about "
+                      f"{need_rss / 2**30:.1f} GiB")
+    if limits:
+        w, h = size
+        raise SymfactorError(f"--size {w}x{h}: too large to render here ({'; '.join(limits)}); "
+                             "use a smaller --size")
 
 
 def check_mode_spec(spec: str | None) -> None:

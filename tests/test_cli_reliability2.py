@@ -275,3 +275,27 @@ def test_correspond_on_a_read_only_folder_fails_before_fitting(raw_scans, tmp_pa
         _assert_one_line(res, disk, "the file system is read-only")
     finally:
         subprocess.run(["umount", "-l", str(disk)], capture_output=True)
+
+
+# ---------------------------------------------------------------------- 3: render memory
+def _limit_as(nbytes: int):
+    def pre() -> None:
+        import resource
+
+        resource.setrlimit(resource.RLIMIT_AS, (nbytes, nbytes))
+    return pre
+
+
+def test_render_refuses_a_size_that_cannot_fit_the_address_space_limit(tmp_path):
+    out = tmp_path / "big.png"
+    r = _cli("render", "demo", "--size", "8192x8192", "-o", str(out), preexec_fn=_limit_as(4 * 2**30))
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2 and len(lines) == 1, r.stderr[-2000:]
+    assert lines[0].startswith("symfactor: error: --size 8192x8192: too large to render here"), lines[0]
+    assert not out.exists()
+
+
+def test_render_under_the_same_limit_still_renders_a_moderate_size(tmp_path):
+    out = tmp_path / "ok.png"
+    r = _cli("render", "demo", "--size", "1024x768", "-o", str(out), preexec_fn=_limit_as(4 * 2**30))
+    assert r.returncode == 0 and out.stat().st_size > 0, r.stderr[-2000:]
