@@ -299,3 +299,25 @@ def test_render_under_the_same_limit_still_renders_a_moderate_size(tmp_path):
     out = tmp_path / "ok.png"
     r = _cli("render", "demo", "--size", "1024x768", "-o", str(out), preexec_fn=_limit_as(4 * 2**30))
     assert r.returncode == 0 and out.stat().st_size > 0, r.stderr[-2000:]
+
+
+# ---------------------------------------------------------------------- 7: messages
+def test_symmetrise_trailing_slash_means_a_folder(heads, tmp_path):
+    out = tmp_path / "newdir"
+    assert main(["symmetrise", str(heads / "h0.ply"), "-o", f"{out}/", "-q"]) == 0
+    assert [p.name for p in out.iterdir()] == ["h0_sym.ply"]
+
+
+def test_symmetrise_output_inside_a_file_says_it_is_a_file(heads, tmp_path, capsys):
+    assert main(["symmetrise", str(heads / "h0.ply"), "-o", str(heads / "h0.ply" / "x.ply"), "-q"]) == 2
+    line = _one_error_line(capsys)
+    assert "is a file" in line and "does not exist" not in line
+
+
+def test_bad_input_list_has_no_stray_full_stop(heads, tmp_path, capsys):
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    for name in ("a.ply", "b.ply"):
+        (bad / name).write_text("ply\nformat ascii 1.0\nelement vertex 5\nend_header\n")
+    assert main(["build", str(bad), "-q", "-o", str(tmp_path / "m.npz")]) == 2
+    assert ".;" not in _one_error_line(capsys)

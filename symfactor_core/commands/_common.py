@@ -80,7 +80,7 @@ def expand_inputs(paths: Sequence[str | Path]) -> list[Path]:
 
 def bad_inputs_error(bad: Sequence[str], total: int, skip_flag: bool = True) -> MeshInputError:
     """One error naming every unusable input (at most ten spelled out)."""
-    shown = "; ".join(bad[:10]) + (f"; and {len(bad) - 10} more" if len(bad) > 10 else "")
+    shown = "; ".join(m.rstrip().rstrip(".") for m in bad[:10]) + (f"; and {len(bad) - 10} more" if len(bad) > 10 else "")
     advice = "fix or remove them" + (", or pass --skip-bad to go on without them" if skip_flag else "")
     return MeshInputError(f"{len(bad)} of {total} inputs cannot be used: {shown}; {advice}")
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,7 @@ from ._common import (
     load_scans,
     report_skipped,
 )
-from ._outputs import prepare_outputs, run_marker, unique_inputs, unique_names
+from ._outputs import prepare_output_folder, prepare_outputs, run_marker, unique_inputs, unique_names
 
 
 def add_parser(sub) -> None:
@@ -38,12 +39,21 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _targets(out: Path, meshes: list, n_inputs: int) -> list[Path]:
-    """The output file of each mesh: ``out`` itself for one input, else ``out/<name>_sym<ext>``."""
+def _means_folder(text: str, n_inputs: int) -> bool:
+    """``-o`` names a folder: it ends with a slash, or it has no mesh extension (one input)."""
+    from ..io import MESH_EXTENSIONS
+
+    return text.endswith(("/", os.sep)) or Path(text).suffix.lower() not in MESH_EXTENSIONS
+
+
+def _targets(out: Path, meshes: list, n_inputs: int, folder: bool = False) -> list[Path]:
+    """The output file of each mesh: ``out`` itself for one input (unless ``folder``), else
+    ``out/<name>_sym<ext>``."""
     from ..errors import MeshInputError
     from ..io import MESH_EXTENSIONS
 
-    if n_inputs == 1 and len(meshes) == 1 and not out.is_dir():
+    if n_inputs == 1 and len(meshes) == 1 and not out.is_dir() and not folder:
+        prepare_output_folder(out.parent)
         if not out.parent.is_dir():
             raise MeshInputError(f"cannot be written: the folder {out.parent} does not exist", out)
         return [out]
@@ -71,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
     meshes, template = load_scans([str(f) for f in files], args.template, args.pairs,
                                   skip_bad=args.skip_bad, bad=bad)
     out = Path(args.output)
-    targets = _targets(out, meshes, len(files))
+    targets = _targets(out, meshes, len(files), folder=_means_folder(args.output, len(files)))
     marker = _marker(out, targets)
     prepare_outputs(targets, files + extra, args.overwrite, marker=marker)
     if targets != [out]:
