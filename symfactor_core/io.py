@@ -275,6 +275,9 @@ def _check_not_degenerate(v: NDArray[np.float64], path: PathLike | None) -> None
     """
     if v.shape[0] < 2:
         return
+    probe = v[[0, v.shape[0] // 2, -1]]  # a real mesh is told apart by 3 vertices, in µs
+    if float(np.abs(probe - probe[0]).max()) >= _DEGENERATE_MM:
+        return
     extent = float((v.max(axis=0) - v.min(axis=0)).max())
     if extent < _DEGENERATE_MM:
         raise MeshInputError(
@@ -574,12 +577,13 @@ def _read_obj_fast(raw: bytes) -> tuple[NDArray, NDArray] | None:
     )
     if not np.all(is_v | is_f | other):
         return None  # leading whitespace, tabs, bare 'f' lines or unusual statements
-    vtok = b" ".join(lines[is_v].tolist()).split()
+    vtext = b" ".join(lines[is_v].tolist())
+    if b"_" in vtext:  # "1_0": the general parser names the line
+        return None
+    vtok = vtext.split()
     ftext = b" ".join(lines[is_f].tolist())
     nv, nf = int(is_v.sum()), int(is_f.sum())
     if len(vtok) != 4 * nv or b"-" in ftext or b"#" in ftext or b"_" in ftext:
-        return None
-    if any(b"_" in t for t in vtok):  # "1_0": the general parser names the line
         return None
     ftok = ftext.split()
     if len(ftok) != 4 * nf:
