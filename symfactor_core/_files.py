@@ -35,6 +35,7 @@ __all__ = [
     "remove_stale_temporaries",
     "os_error_text",
     "pid_alive",
+    "fsync_folder",
     "HOST",
 ]
 
@@ -250,7 +251,8 @@ def remove_stale_temporaries(folder: str | os.PathLike, name: str | None = None)
     return removed
 
 
-def _fsync_dir(folder: Path) -> None:
+def fsync_folder(folder: Path) -> None:
+    """Flush a folder's entries to disk (best effort: file systems that cannot are skipped)."""
     try:
         fd = os.open(folder, os.O_RDONLY)
     except OSError:
@@ -328,7 +330,7 @@ def atomic_write(
                 if p.exists():
                     raise error(exists_msg, p) from None
                 os.replace(tmp, p)
-        _fsync_dir(parent)
+        fsync_folder(parent)
     except OSError as exc:
         raise error(f"cannot write the {what} ({os_error_text(exc)})", p) from None
     finally:

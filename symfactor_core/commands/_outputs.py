@@ -32,6 +32,7 @@ from pathlib import Path
 from .._files import (
     HOST,
     atomic_write,
+    fsync_folder,
     os_error_text,
     pid_alive,
     refuse_inputs,
@@ -374,7 +375,7 @@ class RunRecord:
                 os.replace(staged, final)
             else:
                 os.unlink(staged)
-        _fsync_folder(final.parent)
+        fsync_folder(final.parent)
 
     def close(self, ok: bool) -> None:
         """Remove the staging folder, and the record when the run is done or left nothing."""
@@ -386,18 +387,6 @@ class RunRecord:
                 pass
 
 
-def _fsync_folder(folder: Path) -> None:
-    """Flush a folder's entries to disk (best effort)."""
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 @contextmanager
