@@ -451,12 +451,12 @@ def test_correspond_with_a_model_file(tmp_path, head, prior_model, capsys):
     args = parser.parse_args(base + ["--model", str(tmp_path / "other.npz"), "--overwrite"])
     with pytest.raises(MeshInputError, match="50 vertices but the template has 11248"):
         args.func(args)
-    for bad in (["--model-modes", "3"], ["--model-modes", "0,0"], ["--model-modes", "-1,3"]):
+    for bad in (["--model-modes", "3"], ["--model-modes", "0,0"], ["--model-modes", "-1,3"],
+                ["--model", str(tmp_path / "model.npz"), "--prior-noise", "nan"]):  # refused by the parser
         with pytest.raises(SystemExit):
             parser.parse_args(base + bad)
     out2 = tmp_path / "never"
-    for bad, msg in ((["--model-modes", "5,5"], "need --model"), (["--prior-noise", "0.5"], "need --model"),
-                     (["--model", str(tmp_path / "model.npz"), "--prior-noise", "nan"], "positive number of mm")):
+    for bad, msg in ((["--model-modes", "5,5"], "need --model"), (["--prior-noise", "0.5"], "need --model")):
         args = parser.parse_args(base[:3] + [str(out2)] + base[4:] + bad)
         with pytest.raises(MeshInputError, match=msg):
             args.func(args)

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from _reliability import bounded
-from hypothesis import event, given
+from hypothesis import assume, event, given
 from hypothesis import strategies as st
 
 from symfactor_core import io as sio
@@ -150,6 +150,7 @@ def meshes(draw, polygons: bool, need_faces: bool):
     n = draw(st.integers(1, 60))
     coord = st.floats(-500, 500, allow_nan=False, width=64)
     v = np.array(draw(st.lists(st.tuples(coord, coord, coord), min_size=n, max_size=n)), float)
+    assume(n == 1 or np.ptp(v, axis=0).max() >= 1e-3)  # all vertices at one point: refused as degenerate
     idx = st.integers(0, n - 1)
     k = st.integers(3, 5) if polygons else st.just(3)
     polys = draw(st.lists(k.flatmap(lambda m: st.lists(idx, min_size=m, max_size=m)),
