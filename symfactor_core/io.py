@@ -100,6 +100,7 @@ __all__ = [
     "MESH_EXTENSIONS",
     "read_mesh",
     "read_meshes",
+    "mesh_files_in",
     "write_mesh",
     "check_mesh_against_template",
     "triangulate_polygons",
@@ -411,6 +412,26 @@ def read_mesh(path: PathLike) -> Mesh:
     return Mesh(vertices, faces, p)
 
 
+def mesh_files_in(folder: PathLike) -> list[Path]:
+    """The mesh files of ``folder``: every file with a mesh extension, not recursive, hidden
+    files skipped (also macOS ``._x.ply`` forks), sorted by name.
+
+    Parameters
+    ----------
+    folder : str or Path
+
+    Returns
+    -------
+    list of Path
+        Possibly empty.
+    """
+    return sorted(
+        (q for q in Path(folder).iterdir()
+         if q.is_file() and q.suffix.lower() in MESH_EXTENSIONS and not q.name.startswith(".")),
+        key=lambda q: q.name,
+    )
+
+
 def read_meshes(
     paths_or_folder: PathLike | Iterable[PathLike],
     progress: Callable[[int, int], object] | None = None,
@@ -439,16 +460,7 @@ def read_meshes(
     if isinstance(paths_or_folder, (str, os.PathLike)):
         root = Path(paths_or_folder)
         if root.is_dir():
-            paths = sorted(
-                (
-                    q
-                    for q in root.iterdir()
-                    if q.is_file()
-                    and q.suffix.lower() in MESH_EXTENSIONS
-                    and not q.name.startswith(".")  # hidden files, macOS "._x.ply" forks
-                ),
-                key=lambda q: q.name,
-            )
+            paths = mesh_files_in(root)
             if not paths:
                 raise MeshInputError(
                     "the folder contains no mesh files (" + ", ".join(MESH_EXTENSIONS) + ")", root

@@ -59,6 +59,7 @@ found by the CRC; loading holds the file once plus its arrays once in memory.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import math
@@ -68,6 +69,7 @@ import struct
 import warnings
 import zipfile
 import zlib
+from collections.abc import Iterator
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -431,21 +433,28 @@ class _Reader:
             raise ModelFileError(f"the model file has no '{name}' array; it is incomplete or damaged", self.path)
         if name not in self._headers:
             info = self.members[name]
-            try:
+            with self._damage(name):
                 if info.compress_type == zipfile.ZIP_STORED:
                     head = self._stored(name)[: 12 + _MAX_NPY_HEADER]
                     h = _parse_header(io.BytesIO(head), name, info.file_size, self.path)
                 else:
                     with self.zf.open(info) as fh:
                         h = _parse_header(fh, name, info.file_size, self.path)
-            except ModelFileError:
-                raise
-            except Exception as exc:  # corrupt member: CRC, zlib, truncated archive
-                raise ModelFileError(
-                    f"the '{name}' array cannot be read; the file is damaged or truncated ({_reason(exc)})", self.path
-                ) from None
             self._headers[name] = h
         return self._headers[name]
+
+    @contextlib.contextmanager
+    def _damage(self, name: str) -> Iterator[None]:
+        """Turn any foreign error while reading member ``name`` (CRC, zlib, a truncated
+        archive) into a one-line ModelFileError."""
+        try:
+            yield
+        except ModelFileError:
+            raise
+        except Exception as exc:
+            raise ModelFileError(
+                f"the '{name}' array cannot be read; the file is damaged or truncated ({_reason(exc)})", self.path
+            ) from None
 
     def _data(self, name: str, h: _Header) -> np.ndarray:
         """A new array of member ``name``'s data (its CRC checked)."""
@@ -494,15 +503,8 @@ class _Reader:
         """Array ``name`` (a new, writable array), checked as in :meth:`shape`; floating-point
         arrays must be finite."""
         self.shape(name, shape, kind)
-        h = self._headers[name]
-        try:
-            out = self._data(name, h)
-        except ModelFileError:
-            raise
-        except Exception as exc:  # corrupt member: CRC, zlib, truncated archive
-            raise ModelFileError(
-                f"the '{name}' array cannot be read; the file is damaged or truncated ({_reason(exc)})", self.path
-            ) from None
+        with self._damage(name):
+            out = self._data(name, self._headers[name])
         if kind == "f" and not np.all(np.isfinite(out)):
             raise ModelFileError(f"the '{name}' array holds non-finite values (NaN or infinite)", self.path)
         return out

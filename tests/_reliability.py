@@ -13,8 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from symfactor_core.datasets import generate_ict_population
+from symfactor_core.datasets import generate_ict_population, generate_makehuman_population, load_dataset
 from symfactor_core.io import write_mesh
+from symfactor_core.scans import make_raw_scan
 
 #: What one read of a fuzzed file may take.
 SECONDS = 5.0
@@ -81,3 +82,15 @@ def write_heads(folder: Path, n: int, seed: int) -> Path:
     for k in range(n):
         write_mesh(folder / f"h{k}.ply", pop.vertices[k], pop.faces)
     return folder
+
+
+def write_raw_scans(folder: Path, n: int, seed: int) -> list[Path]:
+    """``n`` small raw scans (about 5000 vertices, no holes, unposed) of makehuman_head
+    subjects as ``folder/s<k>.ply``; returns their paths."""
+    head = load_dataset("makehuman_head")
+    pop = generate_makehuman_population(n, seed=seed)
+    out = []
+    for k in range(n):
+        s = make_raw_scan(pop.vertices[k], head.faces, seed=k, max_edge_mm=15.0, n_holes=0, pose=False)
+        out.append(write_mesh(folder / f"s{k}.ply", s.vertices, s.faces))
+    return out

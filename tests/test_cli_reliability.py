@@ -13,17 +13,15 @@ import sys
 from pathlib import Path
 
 import pytest
-from _reliability import write_heads
+from _reliability import write_heads, write_raw_scans
 
 from symfactor_core import _files
 from symfactor_core.cli import main
 from symfactor_core.datasets import (
-    generate_makehuman_population,
     load_dataset,
 )
 from symfactor_core.io import read_mesh, write_mesh
 from symfactor_core.modelfile import load_model
-from symfactor_core.scans import make_raw_scan
 
 FAST_NICP = ["--template", "makehuman_head", "--stiffness", "50", "--landmark-weights", "0"]
 
@@ -45,14 +43,7 @@ def model(heads, tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def raw_scans(tmp_path_factory) -> list[Path]:
     """Two small raw scans (about 5000 vertices) of makehuman_head subjects."""
-    folder = tmp_path_factory.mktemp("raw")
-    head = load_dataset("makehuman_head")
-    pop = generate_makehuman_population(2, seed=21)
-    out = []
-    for k in range(2):
-        s = make_raw_scan(pop.vertices[k], head.faces, seed=k, max_edge_mm=15.0, n_holes=0, pose=False)
-        out.append(write_mesh(folder / f"s{k}.ply", s.vertices, s.faces))
-    return out
+    return write_raw_scans(tmp_path_factory.mktemp("raw"), 2, seed=21)
 
 
 def _one_error_line(capsys) -> str:

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from _reliability import write_heads
+from _reliability import write_heads, write_raw_scans
 
 from symfactor_core import _files
 from symfactor_core.cli import main
@@ -181,7 +181,6 @@ def test_compare_images_gives_the_vtk_results_on_the_committed_baselines():
     import itertools
 
     import pyvista as pv
-
     from symfactor_app.render import compare_image_files
 
     files = sorted(BASELINES.glob("*.png"))
@@ -207,18 +206,7 @@ FAST_NICP = ["--template", "makehuman_head", "--stiffness", "50", "--landmark-we
 @pytest.fixture(scope="module")
 def raw_scans(tmp_path_factory) -> list[Path]:
     """Two small raw scans of makehuman_head subjects."""
-    from symfactor_core.datasets import generate_makehuman_population, load_dataset
-    from symfactor_core.io import write_mesh
-    from symfactor_core.scans import make_raw_scan
-
-    folder = tmp_path_factory.mktemp("raw2")
-    head = load_dataset("makehuman_head")
-    pop = generate_makehuman_population(2, seed=21)
-    out = []
-    for k in range(2):
-        s = make_raw_scan(pop.vertices[k], head.faces, seed=k, max_edge_mm=15.0, n_holes=0, pose=False)
-        out.append(write_mesh(folder / f"s{k}.ply", s.vertices, s.faces))
-    return out
+    return write_raw_scans(tmp_path_factory.mktemp("raw2"), 2, seed=21)
 
 
 @pytest.mark.parametrize("code, words", [(28, "no space left on device"), (30, "the file system is read-only"),

@@ -21,15 +21,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _reliability import write_heads
+from _reliability import write_heads, write_raw_scans
 
 from symfactor_core.datasets import (
-    generate_makehuman_population,
     load_dataset,
 )
-from symfactor_core.io import read_mesh, write_mesh
+from symfactor_core.io import read_mesh
 from symfactor_core.modelfile import load_model
-from symfactor_core.scans import make_raw_scan
 
 pytestmark = [pytest.mark.slow,
               pytest.mark.skipif(not sys.platform.startswith("linux"), reason="needs /proc and SIGKILL")]
@@ -223,11 +221,7 @@ def heads(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def raw_scans(tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("fault_raw")
-    head = load_dataset("makehuman_head")
-    pop = generate_makehuman_population(2, seed=8)
-    for k in range(2):
-        s = make_raw_scan(pop.vertices[k], head.faces, seed=k, max_edge_mm=15.0, n_holes=0, pose=False)
-        write_mesh(folder / f"s{k}.ply", s.vertices, s.faces)
+    write_raw_scans(folder, 2, seed=8)
     return folder
 
 

@@ -60,15 +60,14 @@ def expand_inputs(paths: Sequence[str | Path]) -> list[Path]:
     MeshInputError
         A folder holds no mesh files, or nothing at all was given.
     """
-    from ..io import MESH_EXTENSIONS
+    from ..io import MESH_EXTENSIONS, mesh_files_in
 
     files: list[Path] = []
     for p in map(Path, paths):
         if not p.is_dir():
             files.append(p)
             continue
-        found = sorted((q for q in p.iterdir() if q.is_file() and q.suffix.lower() in MESH_EXTENSIONS
-                        and not q.name.startswith(".")), key=lambda q: q.name)
+        found = mesh_files_in(p)
         if not found:
             raise MeshInputError(
                 "the folder contains no mesh files (" + ", ".join(MESH_EXTENSIONS) + ")", p)

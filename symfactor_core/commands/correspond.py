@@ -152,13 +152,12 @@ def _ints(text: str) -> tuple[int, int]:
 # ---------------------------------------------------------------------- inputs
 def find_scans(paths: list[str]) -> list[Path]:
     """Mesh files named on the command line, folders expanded (sorted by name)."""
-    from ..io import MESH_EXTENSIONS
+    from ..io import mesh_files_in
 
     out: list[Path] = []
     for p in map(Path, paths):
         if p.is_dir():
-            out.extend(sorted(q for q in p.iterdir() if q.is_file() and q.suffix.lower() in MESH_EXTENSIONS
-                              and not q.name.startswith(".")))
+            out.extend(mesh_files_in(p))
         else:
             out.append(p)
     return out
