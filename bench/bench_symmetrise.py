@@ -15,7 +15,7 @@ Prints its figures and the command that produced them. Sections (all by default 
                subject: time and distance to the exact solution.
 
 Subjects: neutral + sum_j c_j mode_j over the 100 identity modes, c ~ N(0, 1), seed 0
-(the same recipe as datasets.generate_ict_population without pose).
+(the same recipe as synthetic.generate_ict_population without pose).
 
 Usage: python bench/bench_symmetrise.py [--timing] [--factor] [--weights] [--literal 20] [--lsqr 2000]
 """

@@ -1,5 +1,8 @@
-"""Model evaluation of §6: spectra, compactness, generalisation, specificity, fitting,
-half-head and region completion, and age classification.
+"""Model evaluation of §6: spectra, compactness, generalisation, specificity and age classification.
+
+The §6.2 fits and the §6.4 half-head and region completion are in :mod:`symfactor_core.fitting`
+(with :class:`~symfactor_core.fitting.ModelBasis` and its builders, which this module uses); the
+synthetic residual fields are in :mod:`symfactor_core.synthetic`.
 
 Everything works on plain arrays ``(K, N, 3)`` in mm and on fitted models of
 :mod:`symfactor_core.model` (their ``mean_``, ``components_`` and variances); nothing here
@@ -26,6 +29,10 @@ fold costs O(r m) instead of an O(r^3) eigen-decomposition; a fold whose eigenve
 orthonormality check (clustered eigenvalues) falls back to ``numpy.linalg.eigh``. The residuals
 for 0..m components are mapped back to mesh space with one matrix product per batch of folds,
 which is where the time goes (``dtype=np.float32`` halves it; the coordinates stay float64).
+
+Size: about 780 lines, over the ~500 guideline because the exact fast leave-one-out (the secular
+equation solver and the batched mesh-space products, about 260 lines) only serves the two
+generalisation functions here and is kept next to them.
 """
 
 from __future__ import annotations
@@ -35,10 +42,18 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
+import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
+from sklearn.metrics import confusion_matrix, precision_recall_fscore_support
+from sklearn.model_selection import StratifiedKFold, cross_val_predict
+from sklearn.pipeline import make_pipeline
+from sklearn.preprocessing import StandardScaler
+from sklearn.svm import LinearSVC
 
 from ._linalg import eigh
 from .errors import FittingError, MeshInputError
+from .fitting import ModelBasis, check_shapes
+from .progress import Cancel, Progress, check_cancel, report
 from .topology import SymmetricTopology
 
 __all__ = [
@@ -48,36 +63,21 @@ __all__ = [
     "error_cdf",
     "compactness",
     "compactness_symmetry_factored",
-    "ModelBasis",
-    "pca_basis",
-    "symmetry_factored_basis",
     "GeneralisationResult",
     "generalisation",
     "generalisation_symmetry_factored",
     "SpecificityResult",
     "specificity",
-    "fit_shapes",
-    "fit_shapes_two_step",
-    "complete_by_mirroring",
-    "complete_partial",
-    "complete_two_step",
-    "complete_posterior",
-    "unexplained_variance",
     "region_mask",
     "symmetry_factored_scores",
     "ClassificationResult",
     "classify",
-    "laplacian_eigenfields",
-    "smooth_random_fields",
 ]
 
 #: Problems with K * K * D above this use the Gram route in :func:`_span`.
 _GRAM_MIN = 5e7
 #: How many leave-one-out folds fell back to numpy.linalg.eigh (clustered eigenvalues).
 _FALLBACKS = 0
-
-#: ``progress(done, total)`` callback type used by the long loops.
-Progress = Callable[[int, int], None]
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -88,18 +88,6 @@ def split_components(m: int) -> tuple[int, int]:
         raise FittingError(f"the number of components must be >= 0, got {m}")
     return (m + 1) // 2, m // 2
 
-
-def _as_stack(shapes: ArrayLike, what: str = "shapes", min_count: int = 1) -> NDArray[np.float64]:
-    x = np.asarray(shapes)
-    if x.dtype.kind not in "fiu":
-        raise MeshInputError(f"{what}: coordinates must be numbers, got dtype {x.dtype}")
-    if x.ndim != 3 or x.shape[-1] != 3:
-        raise MeshInputError(f"{what} must be a (K, N, 3) stack of meshes in mm, got shape {x.shape}")
-    if not np.all(np.isfinite(x)):
-        raise MeshInputError(f"{what} contain non-finite (NaN or infinite) coordinates")
-    if x.shape[0] < min_count:
-        raise FittingError(f"{what}: {x.shape[0]} meshes given, at least {min_count} are needed")
-    return np.asarray(x, dtype=np.float64)
 
 
 def per_vertex_error(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
@@ -201,60 +189,8 @@ def compactness_symmetry_factored(variance_sym: ArrayLike, variance_asym: ArrayL
     return out
 
 
-# ----------------------------------------------------------------------------- model bases
-@dataclass(frozen=True)
-class ModelBasis:
-    """A linear model reduced to what evaluation needs: ``x = mean + b @ components``.
-
-    Attributes
-    ----------
-    mean : (3N,) float, mm
-    components : (k, 3N) float
-        Rows; not necessarily orthonormal (the symmetric rows of the symmetry-factored model are
-        ``T p_sym``).
-    variance : (k,) float, mm^2
-        Variance of each coefficient.
-    n_sym : int
-        How many of the first rows are symmetric modes (0 for a PCA model).
-    """
-
-    mean: NDArray[np.float64]
-    components: NDArray[np.float64]
-    variance: NDArray[np.float64]
-    n_sym: int = 0
-
-    @property
-    def n_vertices(self) -> int:
-        return self.mean.size // 3
-
-
-def pca_basis(model: Any, n_components: int | None = None) -> ModelBasis:
-    """First ``n_components`` modes of a fitted :class:`~symfactor_core.model.PCAModel`."""
-    k = model.components_.shape[0] if n_components is None else int(n_components)
-    if k > model.components_.shape[0]:
-        raise FittingError(f"the PCA model has {model.components_.shape[0]} components, {k} were asked for")
-    return ModelBasis(np.asarray(model.mean_, float), np.asarray(model.components_[:k], float),
-                      np.asarray(model.explained_variance_[:k], float), 0)
-
-
-def symmetry_factored_basis(model: Any, n_sym: int, n_asym: int) -> ModelBasis:
-    """``n_sym`` symmetric + ``n_asym`` asymmetric modes of a fitted
-    :class:`~symfactor_core.model.SymmetryFactoredModel` (eq. 12-14)."""
-    ks = model.components_sym_.shape[0]
-    ka = model.components_asym_.shape[0]
-    if n_sym > ks or n_asym > ka:
-        raise FittingError(
-            f"the symmetry-factored model has {ks} symmetric and {ka} asymmetric components; "
-            f"{n_sym} + {n_asym} were asked for")
-    comps = np.concatenate([model.components_[:n_sym], model.components_[ks:ks + n_asym]])
-    var = np.concatenate([model.variance_[:n_sym], model.variance_[ks:ks + n_asym]])
-    return ModelBasis(np.asarray(model.mean_, float), np.asarray(comps, float), np.asarray(var, float), int(n_sym))
-
-
 # ----------------------------------------------------------------------------- fast LOO core
 def _svd_span(c: NDArray[np.float64]):
-    import scipy.linalg
-
     try:
         u, s, vt = scipy.linalg.svd(c, full_matrices=False, lapack_driver="gesdd")
     except np.linalg.LinAlgError:  # pragma: no cover - gesdd rarely fails to converge
@@ -387,10 +323,12 @@ def _residual_coords(q: NDArray, e: NDArray, m: int) -> NDArray[np.float64]:
 
 
 def _fold_residuals(data: NDArray[np.float64], centre: bool, m: int, folds: list[NDArray] | None,
+                    cancel: Cancel | None = None, what: str = "generalisation",
                     ) -> tuple[NDArray, list[tuple[NDArray, NDArray]]]:
     """Residual coordinates of every held-out subject for 0..m components.
 
     Returns ``Vt (r, D)`` and a list of (subject indices, residual coords (n_i, r, m+1)).
+    ``cancel`` is polled before each fold.
     """
     K = data.shape[0]
     mean, A, lam, vt = _span(data, centre)
@@ -399,10 +337,12 @@ def _fold_residuals(data: NDArray[np.float64], centre: bool, m: int, folds: list
         rho = K / (K - 1) if centre else 1.0
         gain = K / (K - 1) if centre else 1.0
         for i in range(K):
+            check_cancel(cancel, what)
             q = _downdate_eig(lam, A[i], rho, m) if lam.size else np.zeros((0, 0))
             out.append((np.array([i]), _residual_coords(q, gain * A[i], m)[None]))
     else:
         for test in folds:
+            check_cancel(cancel, what)
             train = np.setdiff1d(np.arange(K), test)
             at = A[train]
             mu = at.mean(axis=0) if centre else np.zeros(A.shape[1])
@@ -513,7 +453,7 @@ def _component_list(n_components: int | Sequence[int], limit: int, what: str) ->
 
 def generalisation(shapes: ArrayLike, n_components: int | Sequence[int], n_folds: int | None = None,
                    seed: int = 0, dtype: type = np.float64, batch: int = 8,
-                   progress: Progress | None = None) -> GeneralisationResult:
+                   progress: Progress | None = None, cancel: Cancel | None = None) -> GeneralisationResult:
     """Generalisation error of a PCA model (§6.3), exact leave-one-out or k-fold.
 
     For each held-out subject i and each m: build the PCA model of the other subjects (centred
@@ -537,7 +477,11 @@ def generalisation(shapes: ArrayLike, n_components: int | Sequence[int], n_folds
         change by ~1e-6 relative). The coordinates are always float64.
     batch : int
         Folds per matrix product.
-    progress : callable(done, total), optional
+    progress : callable(done, total, text=""), optional
+        Called after each batch of held-out subjects (``done`` of K, text "generalisation");
+        see :mod:`symfactor_core.progress`.
+    cancel : callable() -> bool, optional
+        Polled before each fold and each batch; True raises :class:`~symfactor_core.errors.Cancelled`.
 
     Returns
     -------
@@ -547,6 +491,8 @@ def generalisation(shapes: ArrayLike, n_components: int | Sequence[int], n_folds
     ------
     FittingError
         Fewer than 3 subjects, or too many components for the training sets.
+    Cancelled
+        When ``cancel()`` returned True.
 
     Examples
     --------
@@ -559,18 +505,19 @@ def generalisation(shapes: ArrayLike, n_components: int | Sequence[int], n_folds
     >>> bool(g.mean_error[0] > 0.01), bool(g.mean_error[1] < 1e-9)
     (True, True)
     """
-    x = _as_stack(shapes, "shapes", 3)
+    x = check_shapes(shapes, "shapes", 3)
     K, N, _ = x.shape
     folds = _make_folds(K, n_folds, seed)
     n_train_min = K - 1 if folds is None else K - max(len(f) for f in folds)
     ms = _component_list(n_components, n_train_min - 1, "generalisation")
     m = int(ms[-1])
-    vt, res = _fold_residuals(x.reshape(K, 3 * N), True, m, folds)
+    vt, res = _fold_residuals(x.reshape(K, 3 * N), True, m, folds, cancel)
     per = np.empty((K, ms.size))
     rms = np.empty((K, m))
     basis = _coordinate_major(vt, dtype)
     done = 0
     for chunk in _batches(res, batch):
+        check_cancel(cancel, "generalisation")
         idx = np.concatenate([c[0] for c in chunk])
         R = np.concatenate([c[1] for c in chunk])             # (b, r, m+1)
         b = R.shape[0]
@@ -578,15 +525,15 @@ def generalisation(shapes: ArrayLike, n_components: int | Sequence[int], n_folds
         Rm = R[:, :, ms].transpose(0, 2, 1).reshape(b * ms.size, -1)
         per[idx] = _mean_vertex_distance(Rm, basis, N).reshape(b, ms.size)
         done += b
-        if progress is not None:
-            progress(done, K)
+        report(progress, done, K, "generalisation")
     return _result(ms, per, rms, folds, K)
 
 
 def generalisation_symmetry_factored(shapes: ArrayLike, symmetrised: ArrayLike, topology: SymmetricTopology,
                                      n_components: int | Sequence[int], n_folds: int | None = None,
                                      seed: int = 0, dtype: type = np.float64, batch: int = 8,
-                                     progress: Progress | None = None) -> GeneralisationResult:
+                                     progress: Progress | None = None, cancel: Cancel | None = None
+                                     ) -> GeneralisationResult:
     """Generalisation error of the symmetry-factored model with the fair count (§6.3).
 
     For m total components the held-out subject is reconstructed with ``ceil(m/2)`` symmetric
@@ -604,11 +551,11 @@ def generalisation_symmetry_factored(shapes: ArrayLike, symmetrised: ArrayLike, 
     topology : SymmetricTopology
     n_components : int or sequence of int
         Total m (see :func:`generalisation`); ``ceil(m/2) <= K - 2`` for leave-one-out.
-    n_folds, seed, dtype, batch, progress
-        As in :func:`generalisation`.
+    n_folds, seed, dtype, batch, progress, cancel
+        As in :func:`generalisation` (progress text "symmetry-factored generalisation").
     """
-    x = _as_stack(shapes, "shapes", 3)
-    xs = _as_stack(symmetrised, "symmetrised shapes", 3)
+    x = check_shapes(shapes, "shapes", 3)
+    xs = check_shapes(symmetrised, "symmetrised shapes", 3)
     if xs.shape != x.shape:
         raise MeshInputError(f"symmetrised shapes {xs.shape} do not match the shapes {x.shape}")
     topology.check_vertices(x, "shapes")
@@ -620,8 +567,9 @@ def generalisation_symmetry_factored(shapes: ArrayLike, symmetrised: ArrayLike, 
     ms, ma = split_components(m)
     red = topology.reduce(xs)
     asym = (x - topology.expand(red)).reshape(K, 3 * N)
-    vts, res_s = _fold_residuals(red, True, ms, folds)
-    vta, res_a = _fold_residuals(asym, False, ma, folds)
+    what = "symmetry-factored generalisation"
+    vts, res_s = _fold_residuals(red, True, ms, folds, cancel, what)
+    vta, res_a = _fold_residuals(asym, False, ma, folds, cancel, what)
     # both bases in mesh space, stacked: a residual is [Rs; Ra] @ [T Vs; Va]
     full_s = topology.expand_basis(vts) if vts.shape[0] else np.zeros((0, 3 * N))
     stacked = np.concatenate([full_s, vta])
@@ -635,6 +583,7 @@ def generalisation_symmetry_factored(shapes: ArrayLike, symmetrised: ArrayLike, 
     rms = np.empty((K, m))
     done = 0
     for cs, ca in zip(_batches(res_s, batch), _batches(res_a, batch)):
+        check_cancel(cancel, what)
         idx = np.concatenate([c[0] for c in cs])
         Rs = np.concatenate([c[1] for c in cs])               # (b, rs, ms+1)
         Ra = np.concatenate([c[1] for c in ca])               # (b, ra, ma+1)
@@ -646,8 +595,7 @@ def generalisation_symmetry_factored(shapes: ArrayLike, symmetrised: ArrayLike, 
         coeffs = sel.transpose(0, 2, 1).reshape(b * mlist.size, -1)
         per[idx] = _mean_vertex_distance(coeffs, basis, N).reshape(b, mlist.size)
         done += b
-        if progress is not None:
-            progress(done, K)
+        report(progress, done, K, what)
     return _result(mlist, per, rms, folds, K)
 
 
@@ -675,7 +623,7 @@ class SpecificityResult:
 
 def specificity(basis_for: Callable[[int], ModelBasis], training: ArrayLike, n_components: Sequence[int],
                 n_samples: int = 200, rng: np.random.Generator | int | None = 0, n_candidates: int = 5,
-                progress: Progress | None = None) -> SpecificityResult:
+                progress: Progress | None = None, cancel: Cancel | None = None) -> SpecificityResult:
     """Specificity (ShapeWorks): random samples against the nearest training shape.
 
     For each m, ``n_samples`` shapes ``mean + sum_k sqrt(var_k) alpha_k p_k`` with
@@ -687,15 +635,19 @@ def specificity(basis_for: Callable[[int], ModelBasis], training: ArrayLike, n_c
     Parameters
     ----------
     basis_for : callable(m) -> ModelBasis
-        E.g. ``lambda m: pca_basis(model, m)`` or, with the fair count,
-        ``lambda m: symmetry_factored_basis(sf, *split_components(m))``.
+        E.g. ``lambda m: fitting.pca_basis(model, m)`` or, with the fair count,
+        ``lambda m: fitting.symmetry_factored_basis(sf, *split_components(m))``.
     training : (K, N, 3) float, mm
         The training shapes, in the model's frame.
     n_components : sequence of int
     n_samples : int
     rng : Generator or seed
+    progress : callable(done, total, text=""), optional
+        Called after each component count (text "specificity").
+    cancel : callable() -> bool, optional
+        Polled before each component count.
     """
-    t = _as_stack(training, "training shapes", 1)
+    t = check_shapes(training, "training shapes", 1)
     K, N, _ = t.shape
     if n_samples < 1:
         raise FittingError(f"specificity needs at least one sample, got {n_samples}")
@@ -706,6 +658,7 @@ def specificity(basis_for: Callable[[int], ModelBasis], training: ArrayLike, n_c
     ms = [int(v) for v in n_components]
     means, stds = [], []
     for j, m in enumerate(ms):
+        check_cancel(cancel, "specificity")
         basis = basis_for(m)
         if basis.mean.size != 3 * N:
             raise MeshInputError(f"the model has {basis.mean.size // 3} vertices, the training shapes {N}")
@@ -718,28 +671,8 @@ def specificity(basis_for: Callable[[int], ModelBasis], training: ArrayLike, n_c
         best = err.min(axis=1)
         means.append(best.mean())
         stds.append(best.std())
-        if progress is not None:
-            progress(j + 1, len(ms))
+        report(progress, j + 1, len(ms), "specificity")
     return SpecificityResult(np.array(ms), np.array(means), np.array(stds), int(n_samples))
-
-
-# ----------------------------------------------------------------------------- fitting
-def _check_basis(basis: ModelBasis, N: int) -> None:
-    if basis.mean.size != 3 * N:
-        raise MeshInputError(f"the model has {basis.mean.size // 3} vertices, the meshes have {N}")
-
-
-def fit_shapes(basis: ModelBasis, shapes: ArrayLike) -> NDArray[np.float64]:
-    """Joint least-squares fit of a linear model to meshes in its frame (§6.2), (K, N, 3) mm.
-
-    ``b = argmin || mean + b @ components - x ||^2`` (:func:`fitting.fit_linear`).
-    """
-    from .fitting import fit_linear, reconstruct_linear
-
-    x = _as_stack(shapes, "shapes to fit", 1)
-    _check_basis(basis, x.shape[1])
-    b = fit_linear(basis.mean, basis.components, x)
-    return reconstruct_linear(basis.mean, basis.components, b)
 
 
 def region_mask(region: ArrayLike | None, names: Sequence[str], keep: str | int,
@@ -767,140 +700,6 @@ def region_mask(region: ArrayLike | None, names: Sequence[str], keep: str | int,
     return reg == rid
 
 
-def complete_by_mirroring(shapes: ArrayLike, topology: SymmetricTopology, side: str = "left") -> NDArray[np.float64]:
-    """Complete meshes seen from one side by reflecting that side about x = 0 (§6.4 (a)).
-
-    Parameters
-    ----------
-    shapes : (..., N, 3) float, mm, in the x = 0 frame
-        Only the observed side and the midline are used.
-    side : {"left", "right"}
-        The observed side.
-
-    Returns
-    -------
-    (..., N, 3) float: observed vertices unchanged, the other side the mirror image.
-    """
-    x = topology.check_vertices(shapes, "shapes").astype(float)
-    out = x.copy()
-    src, dst = (topology.left, topology.right) if side == "left" else (topology.right, topology.left)
-    if side not in ("left", "right"):
-        raise FittingError(f"side must be 'left' or 'right', got {side!r}")
-    out[..., dst, :] = x[..., src, :] * np.array([-1.0, 1.0, 1.0])
-    return out
-
-
-def _observed_rows(mask: NDArray[np.bool_], N: int) -> NDArray[np.bool_]:
-    m = np.asarray(mask, dtype=bool).ravel()
-    if m.size != N:
-        raise MeshInputError(f"the observed-vertex mask has {m.size} entries, the mesh has {N} vertices")
-    if not m.any():
-        raise FittingError("no vertex is observed; nothing to fit")
-    return np.repeat(m, 3)
-
-
-def complete_partial(basis: ModelBasis, shapes: ArrayLike, observed: ArrayLike) -> NDArray[np.float64]:
-    """Complete meshes from their observed vertices by a joint least-squares fit (§6.4 (b)).
-
-    ``b = argmin || (mean + b @ components - x)[observed] ||^2`` (:func:`fitting.fit_linear`);
-    returns ``mean + b @ components`` everywhere, (K, N, 3) mm.
-    """
-    from .fitting import fit_linear, reconstruct_linear
-
-    x = _as_stack(shapes, "shapes to complete", 1)
-    K, N, _ = x.shape
-    _check_basis(basis, N)
-    _observed_rows(np.asarray(observed), N)
-    b = fit_linear(basis.mean, basis.components, x, np.asarray(observed, dtype=bool))
-    return reconstruct_linear(basis.mean, basis.components, b)
-
-
-def unexplained_variance(basis: ModelBasis, shapes: ArrayLike) -> float:
-    """Mean squared residual per coordinate (mm^2) of a full least-squares fit of the model.
-
-    ``mean over shapes and coordinates of (x - fit(x))^2``, with ``fit`` the joint
-    least-squares fit of :func:`fit_shapes`. On the training shapes this is the model's
-    unexplained variance, the natural noise level ``sigma^2`` of :func:`complete_posterior`.
-    """
-    x = _as_stack(shapes, "shapes", 1)
-    fitted = fit_shapes(basis, x)
-    return float(np.mean((fitted - x) ** 2))
-
-
-def complete_posterior(basis: ModelBasis, shapes: ArrayLike, observed: ArrayLike,
-                       noise_variance: float) -> NDArray[np.float64]:
-    """Complete meshes by the posterior mean of the model given the observed vertices.
-
-    The model as a Gaussian, ``x = mean + b @ components`` with ``b_i ~ N(0, variance_i)``,
-    observed with i.i.d. N(0, ``noise_variance``) noise per coordinate: the posterior mean of
-    ``b`` is the Tikhonov fit ``argmin ||(mean + b @ components - x)[observed]||^2 +
-    noise_variance * sum_i b_i^2 / variance_i`` (:func:`fitting.fit_linear` with
-    ``regularisation``; statismo's posterior model). Unlike :func:`complete_partial` it keeps
-    small-variance modes (e.g. the asymmetric ones) small unless the data needs them.
-
-    Parameters
-    ----------
-    basis : ModelBasis
-    shapes : (K, N, 3) float, mm, in the model frame
-    observed : (N,) bool
-    noise_variance : float, mm^2
-        E.g. :func:`unexplained_variance` of the training shapes. 0 gives the plain fit.
-
-    Returns
-    -------
-    (K, N, 3) float, mm
-    """
-    from .fitting import fit_linear, reconstruct_linear
-
-    x = _as_stack(shapes, "shapes to complete", 1)
-    K, N, _ = x.shape
-    _check_basis(basis, N)
-    _observed_rows(np.asarray(observed), N)
-    nv = float(noise_variance)
-    if not np.isfinite(nv) or nv < 0:
-        raise FittingError(f"the noise variance must be a non-negative number of mm^2, got {noise_variance}")
-    keep = basis.variance > 0
-    comps, var = basis.components[keep], basis.variance[keep]
-    b = fit_linear(basis.mean, comps, x, np.asarray(observed, dtype=bool), regularisation=nv,
-                   variances=var if nv > 0 else None)
-    return reconstruct_linear(basis.mean, comps, b)
-
-
-def complete_two_step(basis: ModelBasis, shapes: ArrayLike, observed: ArrayLike | None = None) -> NDArray[np.float64]:
-    """Two-step symmetry-factored fit of §6.4 (c) (:func:`fitting.fit_two_step`).
-
-    (i) the symmetric parameters by least squares on the observed vertices, (ii) the asymmetric
-    parameters by least squares on what the symmetric fit leaves. ``basis.n_sym`` tells which
-    rows are symmetric (see :func:`symmetry_factored_basis`).
-
-    Parameters
-    ----------
-    basis : ModelBasis
-    shapes : (K, N, 3) float, mm, in the model frame
-    observed : (N,) bool, optional (default: every vertex)
-
-    Returns
-    -------
-    (K, N, 3) float, mm
-    """
-    from .fitting import fit_two_step, reconstruct_linear
-
-    x = _as_stack(shapes, "shapes to complete", 1)
-    K, N, _ = x.shape
-    _check_basis(basis, N)
-    mask = None
-    if observed is not None:
-        _observed_rows(np.asarray(observed), N)
-        mask = np.asarray(observed, dtype=bool)
-    ns = basis.n_sym
-    bs, ba = fit_two_step(basis.mean, basis.components[:ns], basis.components[ns:], x, mask)
-    return reconstruct_linear(basis.mean, basis.components, np.concatenate([bs, ba], axis=-1))
-
-
-def fit_shapes_two_step(basis: ModelBasis, shapes: ArrayLike) -> NDArray[np.float64]:
-    """Full-mesh two-step fit (symmetric, then asymmetric), (K, N, 3) mm."""
-    return complete_two_step(basis, shapes, None)
-
 
 # ----------------------------------------------------------------------------- scores + SVM
 def symmetry_factored_scores(model: Any, shapes: ArrayLike, symmetrised: ArrayLike,
@@ -915,7 +714,7 @@ def symmetry_factored_scores(model: Any, shapes: ArrayLike, symmetrised: ArrayLi
     b_sym : (K, ks) float, mm
     b_asym : (K, ka) float, mm
     """
-    b = np.asarray(model.transform(_as_stack(shapes, "shapes", 1), _as_stack(symmetrised, "symmetrised shapes", 1)))
+    b = np.asarray(model.transform(check_shapes(shapes, "shapes", 1), check_shapes(symmetrised, "symmetrised shapes", 1)))
     return b[:, :model.n_sym_], b[:, model.n_sym_:]
 
 
@@ -965,12 +764,6 @@ def classify(features: ArrayLike, labels: ArrayLike, n_folds: int = 10, seed: in
     FittingError
         If the labels do not match the subjects or a class has fewer than ``n_folds`` members.
     """
-    from sklearn.metrics import confusion_matrix, precision_recall_fscore_support
-    from sklearn.model_selection import StratifiedKFold, cross_val_predict
-    from sklearn.pipeline import make_pipeline
-    from sklearn.preprocessing import StandardScaler
-    from sklearn.svm import LinearSVC
-
     X = np.asarray(features, dtype=float)
     y = np.asarray(labels).ravel()
     if X.ndim != 2:
@@ -993,139 +786,3 @@ def classify(features: ArrayLike, labels: ArrayLike, n_folds: int = 10, seed: in
     p, r, f, _ = precision_recall_fscore_support(y, pred, average="macro", zero_division=0)
     return ClassificationResult(float(p), float(r), float(f), float(np.mean(pred == y)),
                                 confusion_matrix(y, pred, labels=classes), int(n_folds))
-
-
-# ----------------------------------------------------------------------------- long-tail residuals
-def laplacian_eigenfields(vertices: ArrayLike, faces: ArrayLike, n_fields: int
-                          ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Smoothest scalar fields on a mesh: low eigenfunctions of its Laplace-Beltrami operator.
-
-    Solves ``L phi = lam M phi`` (``L`` the cotangent Laplacian of
-    :func:`symmetrise.cotangent_laplacian`, ``M`` the lumped mass matrix, one third of the
-    area of the triangles around each vertex) for the ``n_fields`` smallest eigenvalues after
-    the constant one, by shift-invert Lanczos (one sparse factorisation). On a mirror-symmetric
-    mesh each field is (up to mixing inside near-equal eigenvalues) even or odd under the
-    mirror.
-
-    Parameters
-    ----------
-    vertices : (N, 3) float, mm
-        A mesh, e.g. the symmetrised template.
-    faces : (F, 3) int
-    n_fields : int
-        How many fields, ``1 <= n_fields < N - 1``.
-
-    Returns
-    -------
-    eigenvalues : (n_fields,) float, 1/mm^2, ascending
-        Squared spatial frequency of each field (wavelength ~ ``2 pi / sqrt(lam)`` mm).
-    fields : (n_fields, N) float
-        Each scaled to unit root-mean-square over the vertices (dimensionless).
-
-    Raises
-    ------
-    MeshInputError
-        Degenerate triangles (see :func:`symmetrise.cotangent_laplacian`) or too many fields.
-    """
-    import scipy.sparse as sp
-    import scipy.sparse.linalg as sla
-
-    from .symmetrise import cotangent_laplacian
-
-    v = np.asarray(vertices, dtype=float)
-    f = np.asarray(faces, dtype=np.int64)
-    L = cotangent_laplacian(v, f)
-    N = v.shape[0]
-    k = int(n_fields)
-    if not 1 <= k < N - 1:
-        raise MeshInputError(f"{k} smooth fields were asked for on a mesh of {N} vertices; use 1..{N - 2}")
-    a = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
-    area = np.bincount(f.ravel(), np.repeat(a / 3.0, 3), minlength=N)
-    if np.any(area <= 0):
-        raise MeshInputError(f"{int(np.sum(area <= 0))} vertices belong to no triangle of non-zero area; "
-                             "smooth fields need every vertex in a triangle")
-    # a small negative shift keeps L - sigma M positive definite (L is singular)
-    sigma = -1e-3 * float(L.diagonal().mean() / area.mean())
-    lam, phi = sla.eigsh(L.tocsc(), k=k + 1, M=sp.diags(area).tocsc(), sigma=sigma, which="LM")
-    order = np.argsort(lam)
-    lam, phi = lam[order][1:], phi[:, order][:, 1:]
-    phi = phi / np.sqrt(np.mean(phi ** 2, axis=0))
-    return np.maximum(lam, 0.0), np.ascontiguousarray(phi.T)
-
-
-def smooth_random_fields(fields: ArrayLike, n: int, topology: SymmetricTopology, field_sd: ArrayLike,
-                         asym_share: float | None = None, rng: np.random.Generator | int | None = 0,
-                         dtype: type = np.float64) -> tuple[NDArray, NDArray]:
-    """Random smooth displacement fields, split exactly into symmetric and antisymmetric parts.
-
-    Subject i gets ``r_i = sum_j sum_c w_ijc phi_j e_c`` (``phi_j`` the scalar fields, ``e_c``
-    the x, y, z unit vectors) with independent weights ``w_ijc ~ N(0, field_sd_j^2)``, mm. The
-    field is split into ``S r_i = topology.symmetric_part(r_i)`` and ``A r_i =
-    topology.asymmetric_part(r_i)``. With ``asym_share`` the two parts are rescaled (by two
-    constants for the whole population) so that the *expected* mean squared per-vertex length
-    of the antisymmetric part is ``asym_share`` of the expected total, which is kept at its
-    unscaled value ``sum_j 3 field_sd_j^2`` (mm^2, for unit-RMS fields that are orthogonal to
-    their mirror images on average). Without it the split is whatever the fields give (about
-    half and half for random fields).
-
-    Parameters
-    ----------
-    fields : (k, N) float
-        Scalar fields, e.g. from :func:`laplacian_eigenfields` (unit RMS).
-    n : int
-        Number of subjects.
-    topology : SymmetricTopology
-    field_sd : (k,) float, mm
-        SD of each field's weight per coordinate (a power law gives a decaying spectrum).
-    asym_share : float in [0, 1], optional
-    rng : Generator or seed
-    dtype : numpy dtype of the outputs
-
-    Returns
-    -------
-    symmetric : (n, N, 3) float, mm
-        Exactly symmetric displacements (``topology.is_symmetric`` of a symmetric mesh plus it).
-    antisymmetric : (n, N, 3) float, mm
-        Exactly antisymmetric displacements (``topology.reflect(a) == -a``).
-
-    Raises
-    ------
-    MeshInputError
-        Fields of the wrong shape or non-finite values.
-    FittingError
-        Bad ``field_sd``, ``asym_share`` or ``n``.
-    """
-    phi = np.asarray(fields, dtype=float)
-    if phi.ndim != 2 or phi.shape[1] != topology.n_vertices:
-        raise MeshInputError(f"the fields must be (k, {topology.n_vertices}) for this topology, got shape {phi.shape}")
-    if not np.all(np.isfinite(phi)):
-        raise MeshInputError("the fields contain NaN or infinite values")
-    k, N = phi.shape
-    sd = np.asarray(field_sd, dtype=float).ravel()
-    if sd.shape != (k,) or np.any(sd < 0) or not np.all(np.isfinite(sd)):
-        raise FittingError(f"field_sd must be {k} non-negative SDs in mm, one per field; got shape {sd.shape}")
-    if int(n) < 1:
-        raise FittingError(f"at least one subject is needed, got n={n}")
-    if asym_share is not None and not 0.0 <= float(asym_share) <= 1.0:
-        raise FittingError(f"asym_share must be between 0 and 1, got {asym_share}")
-    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
-    # basis of the 3k directions phi_j e_c, (3k, N, 3), then its two exact parts
-    basis = np.zeros((k, 3, N, 3))
-    for c in range(3):
-        basis[:, c, :, c] = phi
-    basis = basis.reshape(3 * k, N, 3)
-    bs = topology.symmetric_part(basis).reshape(3 * k, 3 * N)
-    ba = topology.asymmetric_part(basis).reshape(3 * k, 3 * N)
-    del basis
-    var = np.repeat(sd ** 2, 3)
-    es = float(var @ np.sum(bs ** 2, axis=1)) / N        # expected mean squared length, mm^2
-    ea = float(var @ np.sum(ba ** 2, axis=1)) / N
-    gs = ga = 1.0
-    if asym_share is not None and es + ea > 0:
-        total = float(3 * np.sum(sd ** 2))
-        gs = np.sqrt(total * (1 - asym_share) / es) if es > 0 else 0.0
-        ga = np.sqrt(total * asym_share / ea) if ea > 0 else 0.0
-    w = gen.standard_normal((int(n), 3 * k)) * np.sqrt(var)
-    sym = (w @ (gs * bs)).reshape(int(n), N, 3).astype(dtype, copy=False)
-    asym = (w @ (ga * ba)).reshape(int(n), N, 3).astype(dtype, copy=False)
-    return sym, asym

@@ -1,4 +1,4 @@
-"""Fitting linear shape models to meshes: full, partial and half-head (paper §6.2, §6.4).
+"""Fitting linear shape models to meshes: full, partial and half-head fits, and the §6.4 completion.
 
 A linear model is ``x = mean + basis.T @ b`` with ``mean (3N,)`` and ``basis (k, 3N)``
 (vertex-interleaved flat vectors, mm); the rows need not be orthonormal (the symmetric rows
@@ -17,9 +17,27 @@ Only k x k systems are formed and solved.
 
 :func:`fit_two_step` is the half-head completion of §6.4: (i) fit the symmetric coefficients
 with the symmetric basis alone, (ii) fit the asymmetric coefficients to the residual.
+
+Sections
+--------
+Fitting on arrays
+    :func:`fit_linear`, :func:`fit_two_step`, :func:`reconstruct_linear`, :func:`half_head_mask`,
+    :func:`complete_from_subset` (on a fitted model object).
+Model bases
+    :class:`ModelBasis` (``x = mean + b @ components``), built from fitted models by
+    :func:`pca_basis` and :func:`symmetry_factored_basis` (with the fair split of §6.3 they give
+    the m-component models the evaluation compares); :func:`check_shapes` checks a stack of meshes.
+§6.2 fits and §6.4 completion on a basis
+    :func:`fit_shapes`, :func:`fit_shapes_two_step`, :func:`complete_by_mirroring` (a),
+    :func:`complete_partial` (b), :func:`complete_two_step` (c), :func:`complete_posterior` and
+    :func:`unexplained_variance` (its noise level). :mod:`symfactor_core.evaluation` imports
+    from here, never the other way round.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -35,6 +53,18 @@ __all__ = [
     "half_head_mask",
     "complete_from_subset",
     "observed_columns",
+    "check_shapes",
+    "ModelBasis",
+    "pca_basis",
+    "symmetry_factored_basis",
+    "check_basis",
+    "fit_shapes",
+    "fit_shapes_two_step",
+    "complete_by_mirroring",
+    "complete_partial",
+    "complete_two_step",
+    "complete_posterior",
+    "unexplained_variance",
 ]
 
 #: Smallest allowed ratio of the smallest to the largest eigenvalue of the k x k normal
@@ -283,3 +313,234 @@ def complete_from_subset(
     else:
         b = model.fit_shape(target, regularisation=regularisation, vertex_mask=vertex_mask)
     return model.inverse_transform(b)
+
+
+# ----------------------------------------------------------------------------- model bases
+def check_shapes(shapes: ArrayLike, what: str = "shapes", min_count: int = 1) -> NDArray[np.float64]:
+    """Return a stack of meshes in correspondence as (K, N, 3) float64, or raise.
+
+    Parameters
+    ----------
+    shapes : (K, N, 3) array_like of numbers, mm
+    what : str
+        Names the meshes in the message ("shapes to fit").
+    min_count : int
+        Fewest meshes accepted.
+
+    Raises
+    ------
+    MeshInputError
+        Not a numeric (K, N, 3) stack, or NaN / infinite coordinates.
+    FittingError
+        Fewer than ``min_count`` meshes.
+    """
+    x = np.asarray(shapes)
+    if x.dtype.kind not in "fiu":
+        raise MeshInputError(f"{what}: coordinates must be numbers, got dtype {x.dtype}")
+    if x.ndim != 3 or x.shape[-1] != 3:
+        raise MeshInputError(f"{what} must be a (K, N, 3) stack of meshes in mm, got shape {x.shape}")
+    if not np.all(np.isfinite(x)):
+        raise MeshInputError(f"{what} contain non-finite (NaN or infinite) coordinates")
+    if x.shape[0] < min_count:
+        raise FittingError(f"{what}: {x.shape[0]} meshes given, at least {min_count} are needed")
+    return np.asarray(x, dtype=np.float64)
+
+
+
+@dataclass(frozen=True)
+class ModelBasis:
+    """A linear model reduced to what fitting and evaluation need: ``x = mean + b @ components``.
+
+    Attributes
+    ----------
+    mean : (3N,) float, mm
+    components : (k, 3N) float
+        Rows; not necessarily orthonormal (the symmetric rows of the symmetry-factored model are
+        ``T p_sym``).
+    variance : (k,) float, mm^2
+        Variance of each coefficient.
+    n_sym : int
+        How many of the first rows are symmetric modes (0 for a PCA model).
+    """
+
+    mean: NDArray[np.float64]
+    components: NDArray[np.float64]
+    variance: NDArray[np.float64]
+    n_sym: int = 0
+
+    @property
+    def n_vertices(self) -> int:
+        return self.mean.size // 3
+
+
+def pca_basis(model: Any, n_components: int | None = None) -> ModelBasis:
+    """First ``n_components`` modes of a fitted :class:`~symfactor_core.model.PCAModel`."""
+    k = model.components_.shape[0] if n_components is None else int(n_components)
+    if k > model.components_.shape[0]:
+        raise FittingError(f"the PCA model has {model.components_.shape[0]} components, {k} were asked for")
+    return ModelBasis(np.asarray(model.mean_, float), np.asarray(model.components_[:k], float),
+                      np.asarray(model.explained_variance_[:k], float), 0)
+
+
+def symmetry_factored_basis(model: Any, n_sym: int, n_asym: int) -> ModelBasis:
+    """``n_sym`` symmetric + ``n_asym`` asymmetric modes of a fitted
+    :class:`~symfactor_core.model.SymmetryFactoredModel` (eq. 12-14)."""
+    ks = model.components_sym_.shape[0]
+    ka = model.components_asym_.shape[0]
+    if n_sym > ks or n_asym > ka:
+        raise FittingError(
+            f"the symmetry-factored model has {ks} symmetric and {ka} asymmetric components; "
+            f"{n_sym} + {n_asym} were asked for")
+    comps = np.concatenate([model.components_[:n_sym], model.components_[ks:ks + n_asym]])
+    var = np.concatenate([model.variance_[:n_sym], model.variance_[ks:ks + n_asym]])
+    return ModelBasis(np.asarray(model.mean_, float), np.asarray(comps, float), np.asarray(var, float), int(n_sym))
+
+
+
+# ----------------------------------------------------------------------------- §6.2 fits and §6.4 completion
+def check_basis(basis: ModelBasis, N: int) -> None:
+    """Raise :class:`MeshInputError` unless ``basis`` models meshes of ``N`` vertices."""
+    if basis.mean.size != 3 * N:
+        raise MeshInputError(f"the model has {basis.mean.size // 3} vertices, the meshes have {N}")
+
+
+def fit_shapes(basis: ModelBasis, shapes: ArrayLike) -> NDArray[np.float64]:
+    """Joint least-squares fit of a linear model to meshes in its frame (§6.2), (K, N, 3) mm.
+
+    ``b = argmin || mean + b @ components - x ||^2`` (:func:`fit_linear`).
+    """
+    x = check_shapes(shapes, "shapes to fit", 1)
+    check_basis(basis, x.shape[1])
+    b = fit_linear(basis.mean, basis.components, x)
+    return reconstruct_linear(basis.mean, basis.components, b)
+
+
+
+def complete_by_mirroring(shapes: ArrayLike, topology: SymmetricTopology, side: str = "left") -> NDArray[np.float64]:
+    """Complete meshes seen from one side by reflecting that side about x = 0 (§6.4 (a)).
+
+    Parameters
+    ----------
+    shapes : (..., N, 3) float, mm, in the x = 0 frame
+        Only the observed side and the midline are used.
+    side : {"left", "right"}
+        The observed side.
+
+    Returns
+    -------
+    (..., N, 3) float: observed vertices unchanged, the other side the mirror image.
+    """
+    x = topology.check_vertices(shapes, "shapes").astype(float)
+    out = x.copy()
+    src, dst = (topology.left, topology.right) if side == "left" else (topology.right, topology.left)
+    if side not in ("left", "right"):
+        raise FittingError(f"side must be 'left' or 'right', got {side!r}")
+    out[..., dst, :] = x[..., src, :] * np.array([-1.0, 1.0, 1.0])
+    return out
+
+
+def _observed_rows(mask: NDArray[np.bool_], N: int) -> NDArray[np.bool_]:
+    m = np.asarray(mask, dtype=bool).ravel()
+    if m.size != N:
+        raise MeshInputError(f"the observed-vertex mask has {m.size} entries, the mesh has {N} vertices")
+    if not m.any():
+        raise FittingError("no vertex is observed; nothing to fit")
+    return np.repeat(m, 3)
+
+
+def complete_partial(basis: ModelBasis, shapes: ArrayLike, observed: ArrayLike) -> NDArray[np.float64]:
+    """Complete meshes from their observed vertices by a joint least-squares fit (§6.4 (b)).
+
+    ``b = argmin || (mean + b @ components - x)[observed] ||^2`` (:func:`fit_linear`);
+    returns ``mean + b @ components`` everywhere, (K, N, 3) mm.
+    """
+    x = check_shapes(shapes, "shapes to complete", 1)
+    K, N, _ = x.shape
+    check_basis(basis, N)
+    _observed_rows(np.asarray(observed), N)
+    b = fit_linear(basis.mean, basis.components, x, np.asarray(observed, dtype=bool))
+    return reconstruct_linear(basis.mean, basis.components, b)
+
+
+def unexplained_variance(basis: ModelBasis, shapes: ArrayLike) -> float:
+    """Mean squared residual per coordinate (mm^2) of a full least-squares fit of the model.
+
+    ``mean over shapes and coordinates of (x - fit(x))^2``, with ``fit`` the joint
+    least-squares fit of :func:`fit_shapes`. On the training shapes this is the model's
+    unexplained variance, the natural noise level ``sigma^2`` of :func:`complete_posterior`.
+    """
+    x = check_shapes(shapes, "shapes", 1)
+    fitted = fit_shapes(basis, x)
+    return float(np.mean((fitted - x) ** 2))
+
+
+def complete_posterior(basis: ModelBasis, shapes: ArrayLike, observed: ArrayLike,
+                       noise_variance: float) -> NDArray[np.float64]:
+    """Complete meshes by the posterior mean of the model given the observed vertices.
+
+    The model as a Gaussian, ``x = mean + b @ components`` with ``b_i ~ N(0, variance_i)``,
+    observed with i.i.d. N(0, ``noise_variance``) noise per coordinate: the posterior mean of
+    ``b`` is the Tikhonov fit ``argmin ||(mean + b @ components - x)[observed]||^2 +
+    noise_variance * sum_i b_i^2 / variance_i`` (:func:`fit_linear` with
+    ``regularisation``; statismo's posterior model). Unlike :func:`complete_partial` it keeps
+    small-variance modes (e.g. the asymmetric ones) small unless the data needs them.
+
+    Parameters
+    ----------
+    basis : ModelBasis
+    shapes : (K, N, 3) float, mm, in the model frame
+    observed : (N,) bool
+    noise_variance : float, mm^2
+        E.g. :func:`unexplained_variance` of the training shapes. 0 gives the plain fit.
+
+    Returns
+    -------
+    (K, N, 3) float, mm
+    """
+    x = check_shapes(shapes, "shapes to complete", 1)
+    K, N, _ = x.shape
+    check_basis(basis, N)
+    _observed_rows(np.asarray(observed), N)
+    nv = float(noise_variance)
+    if not np.isfinite(nv) or nv < 0:
+        raise FittingError(f"the noise variance must be a non-negative number of mm^2, got {noise_variance}")
+    keep = basis.variance > 0
+    comps, var = basis.components[keep], basis.variance[keep]
+    b = fit_linear(basis.mean, comps, x, np.asarray(observed, dtype=bool), regularisation=nv,
+                   variances=var if nv > 0 else None)
+    return reconstruct_linear(basis.mean, comps, b)
+
+
+def complete_two_step(basis: ModelBasis, shapes: ArrayLike, observed: ArrayLike | None = None) -> NDArray[np.float64]:
+    """Two-step symmetry-factored fit of §6.4 (c) (:func:`fit_two_step`).
+
+    (i) the symmetric parameters by least squares on the observed vertices, (ii) the asymmetric
+    parameters by least squares on what the symmetric fit leaves. ``basis.n_sym`` tells which
+    rows are symmetric (see :func:`symmetry_factored_basis`).
+
+    Parameters
+    ----------
+    basis : ModelBasis
+    shapes : (K, N, 3) float, mm, in the model frame
+    observed : (N,) bool, optional (default: every vertex)
+
+    Returns
+    -------
+    (K, N, 3) float, mm
+    """
+    x = check_shapes(shapes, "shapes to complete", 1)
+    K, N, _ = x.shape
+    check_basis(basis, N)
+    mask = None
+    if observed is not None:
+        _observed_rows(np.asarray(observed), N)
+        mask = np.asarray(observed, dtype=bool)
+    ns = basis.n_sym
+    bs, ba = fit_two_step(basis.mean, basis.components[:ns], basis.components[ns:], x, mask)
+    return reconstruct_linear(basis.mean, basis.components, np.concatenate([bs, ba], axis=-1))
+
+
+def fit_shapes_two_step(basis: ModelBasis, shapes: ArrayLike) -> NDArray[np.float64]:
+    """Full-mesh two-step fit (symmetric, then asymmetric), (K, N, 3) mm."""
+    return complete_two_step(basis, shapes, None)
+

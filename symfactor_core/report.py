@@ -11,7 +11,7 @@ from __future__ import annotations
 import html
 import json
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -21,10 +21,12 @@ from numpy.typing import NDArray
 
 from . import asymmetry as asy
 from . import evaluation as ev
+from . import fitting as fit
 from ._files import atomic_write
 from ._json import jsonable
 from .errors import FittingError, MeshInputError
-from .fitting import half_head_mask
+from .model import PCAModel, SymmetryFactoredModel
+from .progress import Cancel, Progress, check_cancel, sub_progress
 
 __all__ = [
     "EvaluationSettings",
@@ -34,9 +36,6 @@ __all__ = [
     "REPORT_FILES",
 ]
 
-#: ``progress(stage, done, total)``.
-Progress = Callable[[str, int, int], None]
-
 #: Names of the PNG plots a full report writes (some are skipped when the data lacks labels or
 #: regions; the report says so).
 REPORT_FILES = (
@@ -44,6 +43,15 @@ REPORT_FILES = (
     "generalisation.png", "specificity.png", "fitting_cdf.png", "completion_cdf.png",
     "classification.png", "anova.png", "asymmetry_map.png", "directional_fluctuating.png",
 )
+
+#: The stages of :func:`evaluate_result` in order: (experiment, progress text).
+STAGES = (("spectra", "spectra"), ("generalisation", "LOO GPA+PCA"), ("generalisation", "LOO SGPA+PCA"),
+          ("generalisation", "LOO sym-fact"), ("specificity", "specificity"), ("fitting", "fitting"),
+          ("completion", "completion"), ("classification", "classification"), ("asymmetry", "asymmetry"))
+#: Progress texts of the stages.
+STAGE_NAMES = tuple(st[1] for st in STAGES)
+#: Progress units per stage (the total is this times the number of stages run).
+STAGE_UNITS = 100
 
 MODEL_LABELS = {"gpa_pca": "GPA + PCA", "sgpa_pca": "SGPA + PCA", "symmetry_factored": "symmetry-factored"}
 #: Labels of the completion methods (§6.4): the paper's three plus the joint fit.
@@ -330,7 +338,7 @@ def _crossing(t: NDArray, fa: NDArray, fb: NDArray) -> float | None:
 def evaluate_result(result: Any, settings: EvaluationSettings | None = None, labels: NDArray | None = None,
                     label_names: Sequence[str] = (), region: NDArray | None = None,
                     region_names: Sequence[str] = (), progress: Progress | None = None,
-                    experiments: Sequence[str] | None = None) -> tuple[dict, dict]:
+                    experiments: Sequence[str] | None = None, cancel: Cancel | None = None) -> tuple[dict, dict]:
     """Run the experiments of §6 on a built pipeline.
 
     Parameters
@@ -345,9 +353,15 @@ def evaluate_result(result: Any, settings: EvaluationSettings | None = None, lab
         Vertex regions (``ict_head``: 0 face, 1 head and neck) for region indices and the
         completion of a missing region.
     region_names : names of the region ids
-    progress : callable(stage, done, total), optional
+    progress : callable(done, total, text=""), optional
+        One monotone count over every stage run (:data:`STAGE_UNITS` units per stage; the
+        leave-one-out stages report inside their share), ``text`` the stage name
+        (:data:`STAGE_NAMES`); see :mod:`symfactor_core.progress`.
     experiments : subset of {"spectra", "generalisation", "specificity", "fitting", "completion",
         "classification", "asymmetry"}; default all.
+    cancel : callable() -> bool, optional
+        Polled between stages and inside the leave-one-out and specificity loops; True raises
+        :class:`~symfactor_core.errors.Cancelled`.
 
     Returns
     -------
@@ -360,9 +374,9 @@ def evaluate_result(result: Any, settings: EvaluationSettings | None = None, lab
     ------
     FittingError
         Too few subjects, labels that do not match the subjects, missing baselines.
+    Cancelled
+        When ``cancel()`` returned True.
     """
-    from .model import PCAModel, SymmetryFactoredModel
-
     s = settings or EvaluationSettings()
     todo = set(experiments or ("spectra", "generalisation", "specificity", "fitting", "completion",
                                "classification", "asymmetry"))
@@ -380,8 +394,19 @@ def evaluate_result(result: Any, settings: EvaluationSettings | None = None, lab
                      "pipeline": result.config.as_dict()}
     arrays: dict = {}
 
-    def bar(stage: str) -> Callable[[int, int], None] | None:
-        return None if progress is None else (lambda d, t: progress(stage, d, t))
+    stages = [st for st in STAGES if st[0] in todo and (st[0] != "classification" or labels is not None)]
+    total = STAGE_UNITS * len(stages)
+
+    def bar(stage: str) -> Progress | None:
+        """Progress of one stage, mapped onto its share of the whole run (cancel polled first)."""
+        check_cancel(cancel, "the evaluation")
+        i = [st[1] for st in stages].index(stage)
+        return sub_progress(progress, STAGE_UNITS * i, STAGE_UNITS * (i + 1), total, stage)
+
+    def finished(stage: str) -> None:
+        sub = bar(stage)
+        if sub is not None:
+            sub(1, 1, stage)
 
     sf = result.model
     # -------- spectra and compactness (§6.3, Fig. 4-5)
@@ -398,8 +423,7 @@ def evaluate_result(result: Any, settings: EvaluationSettings | None = None, lab
         metrics["spectra_mm2"] = {k: np.asarray(v)[:200] for k, v in spectra.items()}
         metrics["compactness"] = {k: np.asarray(v)[:200] for k, v in comp.items()}
         metrics["asymmetric_share_of_variance"] = float(var_a.sum() / (var_s.sum() + var_a.sum()))
-        if progress:
-            progress("spectra", 1, 1)
+        finished("spectra")
 
     if s.n_components is None:
         gen_ms: Any = min(100, K - 2)
@@ -411,10 +435,13 @@ def evaluate_result(result: Any, settings: EvaluationSettings | None = None, lab
     # -------- generalisation (§6.3, Fig. 6)
     if "generalisation" in todo:
         gen = {
-            "gpa_pca": ev.generalisation(data["gpa_pca"], gen_ms, s.n_folds, s.seed, dtype, progress=bar("LOO GPA+PCA")),
-            "sgpa_pca": ev.generalisation(data["sgpa_pca"], gen_ms, s.n_folds, s.seed, dtype, progress=bar("LOO SGPA+PCA")),
+            "gpa_pca": ev.generalisation(data["gpa_pca"], gen_ms, s.n_folds, s.seed, dtype,
+                                         progress=bar("LOO GPA+PCA"), cancel=cancel),
+            "sgpa_pca": ev.generalisation(data["sgpa_pca"], gen_ms, s.n_folds, s.seed, dtype,
+                                          progress=bar("LOO SGPA+PCA"), cancel=cancel),
             "symmetry_factored": ev.generalisation_symmetry_factored(
-                result.aligned, result.symmetrised, topo, gen_ms, s.n_folds, s.seed, dtype, progress=bar("LOO sym-fact")),
+                result.aligned, result.symmetrised, topo, gen_ms, s.n_folds, s.seed, dtype,
+                progress=bar("LOO sym-fact"), cancel=cancel),
         }
         arrays["generalisation"] = gen
         metrics["generalisation"] = {k: v.as_dict() for k, v in gen.items()}
@@ -426,19 +453,19 @@ def evaluate_result(result: Any, settings: EvaluationSettings | None = None, lab
             sc = sorted({m for m in (1, 2, 5, 10, 20, 50, 100, mmax) if m <= mmax})
         ks_max = min(sf.n_sym_, sf.n_asym_)
         sc = [m for m in sc if m <= min(result.gpa_pca.n_components_, 2 * ks_max)]
+        check_cancel(cancel, "the evaluation")
         spec = {
-            "gpa_pca": ev.specificity(lambda m: ev.pca_basis(result.gpa_pca, m), data["gpa_pca"], sc,
-                                      s.specificity_samples, s.seed),
-            "sgpa_pca": ev.specificity(lambda m: ev.pca_basis(result.sgpa_pca, m), data["sgpa_pca"], sc,
-                                       s.specificity_samples, s.seed),
+            "gpa_pca": ev.specificity(lambda m: fit.pca_basis(result.gpa_pca, m), data["gpa_pca"], sc,
+                                      s.specificity_samples, s.seed, cancel=cancel),
+            "sgpa_pca": ev.specificity(lambda m: fit.pca_basis(result.sgpa_pca, m), data["sgpa_pca"], sc,
+                                       s.specificity_samples, s.seed, cancel=cancel),
             "symmetry_factored": ev.specificity(
-                lambda m: ev.symmetry_factored_basis(sf, *ev.split_components(m)), result.aligned, sc,
-                s.specificity_samples, s.seed),
+                lambda m: fit.symmetry_factored_basis(sf, *ev.split_components(m)), result.aligned, sc,
+                s.specificity_samples, s.seed, cancel=cancel),
         }
         arrays["specificity"] = spec
         metrics["specificity"] = {k: v.as_dict() for k, v in spec.items()}
-        if progress:
-            progress("specificity", 1, 1)
+        finished("specificity")
 
     # -------- train / test split for fitting and completion
     perm = np.random.default_rng(s.seed).permutation(K)
@@ -449,6 +476,7 @@ def evaluate_result(result: Any, settings: EvaluationSettings | None = None, lab
     ns, na = ev.split_components(nfit)
     split_models = None
     if {"fitting", "completion"} & todo:
+        check_cancel(cancel, "the evaluation")
         split_models = {
             "gpa_pca": PCAModel(nfit).fit(data["gpa_pca"][train]),
             "sgpa_pca": PCAModel(nfit).fit(data["sgpa_pca"][train]),
@@ -459,11 +487,12 @@ def evaluate_result(result: Any, settings: EvaluationSettings | None = None, lab
 
     # -------- fitting held-out subjects (§6.2, Fig. 3)
     if "fitting" in todo:
+        check_cancel(cancel, "the evaluation")
         errs = {}
         for name, model in split_models.items():
-            basis = (ev.pca_basis(model) if name != "symmetry_factored"
-                     else ev.symmetry_factored_basis(model, model.n_sym_, model.n_asym_))
-            fitted = ev.fit_shapes(basis, data[name][test])
+            basis = (fit.pca_basis(model) if name != "symmetry_factored"
+                     else fit.symmetry_factored_basis(model, model.n_sym_, model.n_asym_))
+            fitted = fit.fit_shapes(basis, data[name][test])
             errs[name] = ev.per_vertex_error(fitted, data[name][test])
         top = max(float(np.percentile(e, 99.5)) for e in errs.values())
         t = np.linspace(0, top, 300)
@@ -474,32 +503,32 @@ def evaluate_result(result: Any, settings: EvaluationSettings | None = None, lab
         metrics["fitting"]["crossing_mm_sf_vs_gpa_pca"] = _crossing(t, cdfs["gpa_pca"][1], cdfs["symmetry_factored"][1])
         metrics["fitting"]["cdf_thresholds_mm"] = t
         metrics["fitting"]["cdf"] = {k: v[1] for k, v in cdfs.items()}
-        if progress:
-            progress("fitting", 1, 1)
+        finished("fitting")
 
     # -------- half-head and region completion (§6.4, Fig. 8)
     if "completion" in todo:
-        obs = half_head_mask(topo, "left")
+        check_cancel(cancel, "the evaluation")
+        obs = fit.half_head_mask(topo, "left")
         target = result.aligned[test]
-        sfb = ev.symmetry_factored_basis(split_models["symmetry_factored"], ns, na)
+        sfb = fit.symmetry_factored_basis(split_models["symmetry_factored"], ns, na)
         comp_sh = {
-            "mirroring": ev.complete_by_mirroring(target, topo, "left"),
-            "sgpa_pca": ev.complete_partial(ev.pca_basis(split_models["sgpa_pca"]), target, obs),
-            "symmetry_factored": ev.complete_two_step(sfb, target, obs),
+            "mirroring": fit.complete_by_mirroring(target, topo, "left"),
+            "sgpa_pca": fit.complete_partial(fit.pca_basis(split_models["sgpa_pca"]), target, obs),
+            "symmetry_factored": fit.complete_two_step(sfb, target, obs),
         }
         # not in the paper: all symmetric and asymmetric coefficients at once (eq. 12 on the
         # observed vertices); skipped, with the reason kept, when the half does not determine them
         joint_note = None
         try:
-            comp_sh["symmetry_factored_joint"] = ev.complete_partial(sfb, target, obs)
+            comp_sh["symmetry_factored_joint"] = fit.complete_partial(sfb, target, obs)
         except FittingError as exc:
             joint_note = str(exc)
         # posterior means (Gaussian model + noise at the model's unexplained training variance)
-        pcb = ev.pca_basis(split_models["sgpa_pca"])
-        noise = {"sgpa_pca": ev.unexplained_variance(pcb, result.aligned[train]),
-                 "symmetry_factored": ev.unexplained_variance(sfb, result.aligned[train])}
-        comp_sh["sgpa_pca_posterior"] = ev.complete_posterior(pcb, target, obs, noise["sgpa_pca"])
-        comp_sh["symmetry_factored_posterior"] = ev.complete_posterior(sfb, target, obs, noise["symmetry_factored"])
+        pcb = fit.pca_basis(split_models["sgpa_pca"])
+        noise = {"sgpa_pca": fit.unexplained_variance(pcb, result.aligned[train]),
+                 "symmetry_factored": fit.unexplained_variance(sfb, result.aligned[train])}
+        comp_sh["sgpa_pca_posterior"] = fit.complete_posterior(pcb, target, obs, noise["sgpa_pca"])
+        comp_sh["symmetry_factored_posterior"] = fit.complete_posterior(sfb, target, obs, noise["symmetry_factored"])
         errs = {k: ev.per_vertex_error(v, target)[:, ~obs] for k, v in comp_sh.items()}
         top = max(float(np.percentile(e, 99.5)) for e in errs.values())
         t = np.linspace(0, top, 300)
@@ -516,11 +545,11 @@ def evaluate_result(result: Any, settings: EvaluationSettings | None = None, lab
             names = list(region_names) or [str(i) for i in np.unique(region)]
             face = ev.region_mask(region, names, names[0], topo.n_vertices)
             comp_r = {
-                "sgpa_pca": ev.complete_partial(ev.pca_basis(split_models["sgpa_pca"]), target, face),
-                "symmetry_factored": ev.complete_two_step(sfb, target, face),
+                "sgpa_pca": fit.complete_partial(fit.pca_basis(split_models["sgpa_pca"]), target, face),
+                "symmetry_factored": fit.complete_two_step(sfb, target, face),
             }
             try:
-                comp_r["symmetry_factored_joint"] = ev.complete_partial(sfb, target, face)
+                comp_r["symmetry_factored_joint"] = fit.complete_partial(sfb, target, face)
             except FittingError:
                 pass
             errs_r = {k: ev.per_vertex_error(v, target)[:, ~face] for k, v in comp_r.items()}
@@ -533,11 +562,11 @@ def evaluate_result(result: Any, settings: EvaluationSettings | None = None, lab
                 **{k: {"mean_mm": float(e.mean()), "median_mm": float(np.median(e)),
                        "p95_mm": float(np.percentile(e, 95))} for k, e in errs_r.items()},
                 "cdf_thresholds_mm": tr, "cdf": {k: v[1] for k, v in cdfs_r.items()}}
-        if progress:
-            progress("completion", 1, 1)
+        finished("completion")
 
     # -------- age classification (§6.5, Table 1)
     if "classification" in todo and labels is not None:
+        check_cancel(cancel, "the evaluation")
         pca_scores = result.gpa_pca.transform(result.gpa.aligned)
         b_sym, b_asym = ev.symmetry_factored_scores(sf, result.aligned, result.symmetrised, topo)
         feats = {"PCA": pca_scores[:, :10], "Sym": b_sym[:, :10], "Asym": b_asym[:, :10],
@@ -545,11 +574,11 @@ def evaluate_result(result: Any, settings: EvaluationSettings | None = None, lab
         cls = {k: ev.classify(f, labels, s.classification_folds, s.seed).as_dict() for k, f in feats.items()}
         metrics["classification"] = {"label_names": list(label_names), "counts": np.bincount(np.asarray(labels)).tolist(),
                                      "features": {k: v.shape[1] for k, v in feats.items()}, "results": cls}
-        if progress:
-            progress("classification", 1, 1)
+        finished("classification")
 
     # -------- clinical asymmetry
     if "asymmetry" in todo:
+        check_cancel(cancel, "the evaluation")
         maps = asy.asymmetry_maps(result.aligned, topo, result.symmetrised)
         idx = [asy.asymmetry_indices(m, region, region_names) for m in maps]
         subj = int(min(max(s.asymmetry_subject, 0), K - 1))
@@ -573,8 +602,7 @@ def evaluate_result(result: Any, settings: EvaluationSettings | None = None, lab
         arrays["asymmetry"] = {"map": maps[subj], "vertices": result.aligned[subj],
                                "mean": osym.mean, "da_map": osym.directional_map(), "fa_map": osym.fluctuating_map(),
                                "anova": anova}
-        if progress:
-            progress("asymmetry", 1, 1)
+        finished("asymmetry")
     return jsonable(metrics), arrays
 
 

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from symfactor_core.datasets import generate_ict_population, generate_makehuman_population, load_dataset
+from symfactor_core.datasets import load_dataset
 from symfactor_core.io import write_mesh
-from symfactor_core.scans import make_raw_scan
+from symfactor_core.synthetic import generate_ict_population, generate_makehuman_population, make_raw_scan
 
 #: What one read of a fuzzed file may take.
 SECONDS = 5.0

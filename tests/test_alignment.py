@@ -15,6 +15,7 @@ import pytest
 from symfactor_core.alignment import (
     RigidTransform,
     SymmetryPlane,
+    align_many,
     align_to_symmetry_plane,
     fit_symmetry_plane,
     plane_to_x0_transform,
@@ -22,6 +23,7 @@ from symfactor_core.alignment import (
 )
 from symfactor_core.errors import MeshInputError
 from symfactor_core.symmetrise import symmetrise
+from symfactor_core.synthetic import generate_ict_population
 from symfactor_core.topology import SymmetricTopology
 
 ANGLE_TOL_DEG = 0.01
@@ -259,9 +261,6 @@ def test_inputs_not_mutated(subject, ict_topology):
 
 
 def test_align_many_equals_one_by_one(ict_topology):
-    from symfactor_core.alignment import align_many
-    from symfactor_core.datasets import generate_ict_population
-
     pop = generate_ict_population(5, seed=21)
     aligned, planes, transforms = align_many(pop.vertices, ict_topology)
     for k in range(5):

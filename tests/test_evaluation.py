@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from symfactor_core import evaluation as ev
-from symfactor_core.fitting import half_head_mask
+from symfactor_core import fitting as fit
 from symfactor_core.errors import FittingError, MeshInputError
 from symfactor_core.model import PCAModel, SymmetryFactoredModel
 from symfactor_core.topology import SymmetricTopology
@@ -200,7 +200,7 @@ def test_specificity_known_distance():
     """A model without variance samples only its mean; the nearest training shape is 2 mm away."""
     N = 10
     mean = np.zeros((N, 3))
-    basis = ev.ModelBasis(mean.ravel(), np.eye(3 * N)[:2], np.zeros(2))
+    basis = fit.ModelBasis(mean.ravel(), np.eye(3 * N)[:2], np.zeros(2))
     train = np.stack([mean + [2.0, 0, 0], mean + [0, 0, 5.0], mean - [0, 3.0, 0]])
     r = ev.specificity(lambda m: basis, train, [1, 2], n_samples=7)
     np.testing.assert_allclose(r.mean_error, [2.0, 2.0], atol=1e-12)
@@ -211,66 +211,8 @@ def test_specificity_of_pca_model_grows_with_modes(rng):
     K, N = 30, 20
     x = rng.normal(size=(K, N, 3)) * np.linspace(3, 0.5, N)[None, :, None]
     model = PCAModel().fit(x)
-    r = ev.specificity(lambda m: ev.pca_basis(model, m), x, [1, 10], n_samples=50, rng=1)
+    r = ev.specificity(lambda m: fit.pca_basis(model, m), x, [1, 10], n_samples=50, rng=1)
     assert r.mean_error[1] > r.mean_error[0] > 0
-
-
-# ----------------------------------------------------------------------------- fitting and completion
-def _sf_population(top, rng, K=30, n_sym=5, n_asym=4):
-    base = _symmetric_base(top, rng)
-    ps = _sym_modes(top, rng, n_sym) * 4
-    pa = _asym_modes(top, rng, n_asym)
-    sym = base + np.einsum("kj,jnc->knc", rng.normal(size=(K, n_sym)), ps)
-    asym = np.einsum("kj,jnc->knc", rng.normal(size=(K, n_asym)), pa)
-    return sym, asym, ps, pa, base
-
-
-def test_symmetric_subject_is_completed_exactly_from_one_side(small_topology, rng):
-    top = small_topology
-    sym, asym, ps, pa, base = _sf_population(top, rng)
-    x = sym + asym
-    model = SymmetryFactoredModel(top).fit(x, top.symmetric_part(x))
-    new = base + np.einsum("j,jnc->nc", rng.normal(size=5), ps)   # exactly symmetric, in the model span
-    obs = half_head_mask(top, "left")
-    assert obs.sum() == top.n_pairs + top.n_midline
-    np.testing.assert_allclose(ev.complete_by_mirroring(new, top, "left"), new, atol=1e-12)
-    basis = ev.symmetry_factored_basis(model, model.n_sym_, model.n_asym_)
-    rec = ev.complete_two_step(basis, new[None], obs)[0]
-    np.testing.assert_allclose(rec, new, atol=1e-8)
-
-
-def test_asymmetric_subject_half_completion(small_topology, rng):
-    """Mirroring loses real asymmetry; a joint least-squares fit of an in-span subject from one
-    side is exact. (The two-step fit of §6.4 is not exact from one side: on half a mesh the
-    symmetric modes also explain part of the asymmetry, and step (i) takes that part.)"""
-    top = small_topology
-    sym, asym, ps, pa, base = _sf_population(top, rng)
-    x = sym + asym
-    new = base + np.einsum("j,jnc->nc", rng.normal(size=5), ps) + np.einsum("j,jnc->nc", 3 * rng.normal(size=4), pa)
-    obs = half_head_mask(top, "left")
-    mir = ev.complete_by_mirroring(new, top, "left")
-    assert ev.mean_vertex_error(mir, new) > 0.1
-    np.testing.assert_allclose(mir[obs], new[obs])        # the observed side is kept
-    pca = PCAModel().fit(x)
-    np.testing.assert_allclose(ev.complete_partial(ev.pca_basis(pca), new[None], obs)[0], new, atol=1e-8)
-    # the two-step fit on the whole mesh is exact: symmetric and antisymmetric modes are orthogonal
-    model = SymmetryFactoredModel(top).fit(x, top.symmetric_part(x))
-    basis = ev.symmetry_factored_basis(model, model.n_sym_, model.n_asym_)
-    np.testing.assert_allclose(ev.complete_two_step(basis, new[None])[0], new, atol=1e-8)
-    half = ev.complete_two_step(basis, new[None], obs)[0]
-    assert ev.mean_vertex_error(half, new) < ev.mean_vertex_error(mir, new)
-
-
-def test_fit_shapes_recovers_in_span_subject(small_topology, rng):
-    top = small_topology
-    sym, asym, *_ = _sf_population(top, rng)
-    x = sym + asym
-    pca = PCAModel().fit(x[:-1])
-    fitted = ev.fit_shapes(ev.pca_basis(pca), x[-1:])
-    np.testing.assert_allclose(fitted, x[-1:], atol=1e-8)
-    sf = SymmetryFactoredModel(top).fit(x[:-1], top.symmetric_part(x[:-1]))
-    basis = ev.symmetry_factored_basis(sf, sf.n_sym_, sf.n_asym_)
-    np.testing.assert_allclose(ev.fit_shapes_two_step(basis, x[-1:]), x[-1:], atol=1e-8)
 
 
 def test_region_mask_and_errors():
@@ -283,17 +225,6 @@ def test_region_mask_and_errors():
         ev.region_mask(None, [], "face")
     with pytest.raises(MeshInputError, match="entries"):
         ev.region_mask(reg, ["face", "head_and_neck"], "face", n_vertices=6)
-
-
-def test_region_completion_on_ict_face(ict_npz, ict_topology, rng):
-    """Cranium from the face: the model fit is exact for an in-span subject (ict modes)."""
-    modes = ict_npz["identity_modes"][:6].astype(np.float64)
-    neutral = ict_npz["vertices"].astype(np.float64)
-    x = neutral + np.einsum("kj,jnc->knc", rng.normal(size=(10, 6)), modes)
-    pca = PCAModel().fit(x[:-1])
-    face = ev.region_mask(ict_npz["region"], ["face", "head_and_neck"], "face")
-    rec = ev.complete_partial(ev.pca_basis(pca), x[-1:], face)
-    assert ev.per_vertex_error(rec[0], x[-1])[~face].max() < 1e-6
 
 
 # ----------------------------------------------------------------------------- classification
@@ -309,123 +240,3 @@ def test_classification_separable_and_bad_labels(rng):
         ev.classify(X, y[:-1])
     with pytest.raises(FittingError, match="fewer than the 10 folds"):
         ev.classify(X, y, n_folds=10) if False else ev.classify(X[:20], np.r_[np.zeros(12), np.ones(8)], n_folds=10)
-
-
-# ----------------------------------------------------------------------------- joint completion
-def test_joint_half_completion_is_exact_in_span_and_two_step_is_not(small_topology, rng):
-    """The joint least-squares fit of the symmetry-factored model (all b_sym, b_asym at once,
-    reported beside the paper's two-step fit) completes an in-span asymmetric subject exactly
-    from one side + midline; the two-step fit lets the symmetric modes take the visible
-    asymmetry in step (i) and leaves a real error on the hidden side."""
-    top = small_topology
-    sym, asym, ps, pa, base = _sf_population(top, rng)
-    x = sym + asym
-    model = SymmetryFactoredModel(top).fit(x, top.symmetric_part(x))
-    basis = ev.symmetry_factored_basis(model, model.n_sym_, model.n_asym_)
-    new = base + np.einsum("j,jnc->nc", rng.normal(size=5), ps) + np.einsum("j,jnc->nc", 3 * rng.normal(size=4), pa)
-    obs = half_head_mask(top, "left")
-    joint = ev.complete_partial(basis, new[None], obs)[0]
-    np.testing.assert_allclose(joint, new, atol=1e-8)                  # mm
-    two = ev.complete_two_step(basis, new[None], obs)[0]
-    assert ev.mean_vertex_error(two[~obs], new[~obs]) > 0.05           # mm, a real bias
-    np.testing.assert_allclose(two[obs][:, 1:], new[obs][:, 1:], atol=50)  # sanity: same frame
-
-
-# ----------------------------------------------------------------------------- long-tail generator
-@pytest.fixture(scope="module")
-def sphere():
-    """Icosphere of radius 100 mm (642 vertices), mirror-symmetric about x = 0."""
-    import trimesh
-    from scipy.spatial import cKDTree
-
-    s = trimesh.creation.icosphere(subdivisions=3, radius=100.0)
-    v = np.asarray(s.vertices, float)
-    mirror = cKDTree(v).query(v * [-1, 1, 1])[1]
-    top = SymmetricTopology.from_mirror(mirror, v)
-    return v, np.asarray(s.faces, np.int64), top
-
-
-def test_laplacian_eigenfields_of_sphere_are_spherical_harmonics(sphere):
-    """On a sphere of radius R the Laplace-Beltrami eigenvalues are l(l+1)/R^2 with
-    multiplicity 2l+1 (3 fields at 2/R^2, spanning x, y, z; 5 at 6/R^2)."""
-    v, f, _ = sphere
-    lam, phi = ev.laplacian_eigenfields(v, f, 8)
-    R2 = 100.0 ** 2
-    np.testing.assert_allclose(lam[:3], 2 / R2, rtol=0.02)
-    np.testing.assert_allclose(lam[3:8], 6 / R2, rtol=0.03)
-    np.testing.assert_allclose(np.sqrt(np.mean(phi ** 2, axis=1)), 1.0, rtol=1e-12)
-    # the l = 1 fields span the coordinate functions
-    coef, *_ = np.linalg.lstsq(phi[:3].T, v, rcond=None)
-    resid = np.linalg.norm(phi[:3].T @ coef - v) / np.linalg.norm(v)
-    assert resid < 0.01
-    with pytest.raises(MeshInputError, match="smooth fields"):
-        ev.laplacian_eigenfields(v, f, len(v))
-
-
-def test_smooth_random_fields_parts_and_asymmetric_share(sphere):
-    v, f, top = sphere
-    _, phi = ev.laplacian_eigenfields(v, f, 12)
-    sd = 2.0 * (1.0 + np.arange(12)) ** -1.0                          # mm
-    n = 1500
-    s, a = ev.smooth_random_fields(phi, n, top, sd, asym_share=0.2, rng=0)
-    assert s.shape == a.shape == (n, len(v), 3)
-    np.testing.assert_allclose(top.reflect(s), s, atol=1e-12)          # exactly symmetric
-    np.testing.assert_allclose(top.reflect(a), -a, atol=1e-12)         # exactly antisymmetric
-    ms_s = np.mean(np.sum(s ** 2, -1))
-    ms_a = np.mean(np.sum(a ** 2, -1))
-    expected = 3 * np.sum(sd ** 2)                                      # mm^2
-    np.testing.assert_allclose(ms_s + ms_a, expected, rtol=0.06)
-    np.testing.assert_allclose(ms_a / (ms_s + ms_a), 0.2, rtol=0.06)
-    # without a share the fields split as they fall; the sum is the unscaled field
-    s0, a0 = ev.smooth_random_fields(phi, 4, top, sd, rng=2)
-    w = np.random.default_rng(2).standard_normal((4, 36)) * np.repeat(sd, 3)
-    r = np.einsum("kjc,jn->knc", w.reshape(4, 12, 3), phi)
-    np.testing.assert_allclose(s0 + a0, r, atol=1e-10)
-    # the spectrum decays as the SDs do: the top variances (mean square per vertex) ~ sd_1^2
-    s1, a1 = ev.smooth_random_fields(phi, 300, top, sd, rng=3)
-    sv = np.linalg.svd((s1 + a1).reshape(300, -1), compute_uv=False)
-    var = sv ** 2 / 300 / len(v)                                        # mm^2 per vertex
-    np.testing.assert_allclose(var[:3], sd[0] ** 2, rtol=0.3)
-    assert var[0] > 10 * var[30]
-
-
-def test_smooth_random_fields_bad_inputs(sphere):
-    v, f, top = sphere
-    phi = np.ones((3, len(v)))
-    with pytest.raises(MeshInputError, match="fields must be"):
-        ev.smooth_random_fields(phi[:, :-1], 2, top, [1, 1, 1])
-    with pytest.raises(FittingError, match="field_sd"):
-        ev.smooth_random_fields(phi, 2, top, [1, 1])
-    with pytest.raises(FittingError, match="asym_share"):
-        ev.smooth_random_fields(phi, 2, top, [1, 1, 1], asym_share=1.5)
-
-
-def test_posterior_completion_equals_gaussian_conditioning(small_topology, rng):
-    """complete_posterior is the conditional mean of the Gaussian model x = mu + P^T b,
-    b ~ N(0, diag(var)), observed with N(0, s2) noise: mu_h + C_ho (C_oo + s2 I)^-1 (x_o - mu_o)
-    with C = P^T diag(var) P, computed here independently with the full covariance."""
-    top = small_topology
-    N = top.n_vertices
-    k = 6
-    comps = rng.normal(size=(k, 3 * N))
-    var = np.array([9.0, 4.0, 2.0, 1.0, 0.5, 0.1])                   # mm^2
-    mean = rng.normal(scale=10.0, size=3 * N)
-    basis = ev.ModelBasis(mean, comps, var, 0)
-    x = rng.normal(scale=10.0, size=(2, N, 3))
-    obs = half_head_mask(top, "left")
-    cols = np.repeat(obs, 3)
-    s2 = 0.7
-    C = comps.T @ np.diag(var) @ comps
-    r = x.reshape(2, -1)[:, cols] - mean[cols]
-    expected = mean + (C[:, cols] @ np.linalg.solve(C[np.ix_(cols, cols)] + s2 * np.eye(cols.sum()), r.T)).T
-    got = ev.complete_posterior(basis, x, obs, s2)
-    np.testing.assert_allclose(got.reshape(2, -1), expected, atol=1e-8)
-    # no noise: the plain least-squares completion
-    np.testing.assert_allclose(ev.complete_posterior(basis, x, obs, 0.0), ev.complete_partial(basis, x, obs),
-                               atol=1e-8)
-    # the unexplained variance of in-span shapes is zero, of shapes off the span positive
-    inspan = (mean + rng.normal(size=(3, k)) @ comps).reshape(3, N, 3)
-    assert ev.unexplained_variance(basis, inspan) < 1e-20
-    assert ev.unexplained_variance(basis, x) > 1.0
-    with pytest.raises(FittingError, match="noise variance"):
-        ev.complete_posterior(basis, x, obs, -1.0)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from symfactor_core import evaluation as ev
+from symfactor_core import fitting as fit
 from symfactor_core.errors import FittingError, MeshInputError
 from symfactor_core.fitting import (
     complete_from_subset,
@@ -14,6 +16,7 @@ from symfactor_core.fitting import (
     reconstruct_linear,
 )
 from symfactor_core.model import PCAModel, SymmetryFactoredModel
+from symfactor_core.topology import SymmetricTopology
 
 
 @pytest.fixture(scope="module")
@@ -185,3 +188,150 @@ def test_fit_two_step_function_and_pca_fit(ict_linear, heads, rng):
     mask[::3] = True
     inside = pca.inverse_transform(rng.normal(size=10) * np.sqrt(pca.explained_variance_))
     np.testing.assert_allclose(complete_from_subset(pca, inside, mask), inside, atol=1e-8)
+
+
+# ----------------------------------------------------------------------------- §6.4 completion on a ModelBasis
+# (moved from test_evaluation.py with the completion functions)
+@pytest.fixture
+def small_topology() -> SymmetricTopology:
+    """12 pairs + 4 midline vertices (N = 28)."""
+    pairs = np.stack([np.arange(12), np.arange(12, 24)], axis=1)
+    return SymmetricTopology.from_pairs(pairs, 28, np.arange(24, 28))
+
+
+def _symmetric_base(top: SymmetricTopology, rng) -> np.ndarray:
+    v = rng.normal(scale=30.0, size=(top.n_vertices, 3))
+    v[top.left, 0] = np.abs(v[top.left, 0]) + 5.0
+    return top.symmetric_part(v)
+
+
+def _sym_modes(top, rng, k):
+    return top.symmetric_part(rng.normal(size=(k, top.n_vertices, 3)))
+
+
+def _asym_modes(top, rng, k):
+    return top.asymmetric_part(rng.normal(size=(k, top.n_vertices, 3)))
+
+
+
+# ----------------------------------------------------------------------------- fitting and completion
+def _sf_population(top, rng, K=30, n_sym=5, n_asym=4):
+    base = _symmetric_base(top, rng)
+    ps = _sym_modes(top, rng, n_sym) * 4
+    pa = _asym_modes(top, rng, n_asym)
+    sym = base + np.einsum("kj,jnc->knc", rng.normal(size=(K, n_sym)), ps)
+    asym = np.einsum("kj,jnc->knc", rng.normal(size=(K, n_asym)), pa)
+    return sym, asym, ps, pa, base
+
+
+def test_symmetric_subject_is_completed_exactly_from_one_side(small_topology, rng):
+    top = small_topology
+    sym, asym, ps, pa, base = _sf_population(top, rng)
+    x = sym + asym
+    model = SymmetryFactoredModel(top).fit(x, top.symmetric_part(x))
+    new = base + np.einsum("j,jnc->nc", rng.normal(size=5), ps)   # exactly symmetric, in the model span
+    obs = half_head_mask(top, "left")
+    assert obs.sum() == top.n_pairs + top.n_midline
+    np.testing.assert_allclose(fit.complete_by_mirroring(new, top, "left"), new, atol=1e-12)
+    basis = fit.symmetry_factored_basis(model, model.n_sym_, model.n_asym_)
+    rec = fit.complete_two_step(basis, new[None], obs)[0]
+    np.testing.assert_allclose(rec, new, atol=1e-8)
+
+
+def test_asymmetric_subject_half_completion(small_topology, rng):
+    """Mirroring loses real asymmetry; a joint least-squares fit of an in-span subject from one
+    side is exact. (The two-step fit of §6.4 is not exact from one side: on half a mesh the
+    symmetric modes also explain part of the asymmetry, and step (i) takes that part.)"""
+    top = small_topology
+    sym, asym, ps, pa, base = _sf_population(top, rng)
+    x = sym + asym
+    new = base + np.einsum("j,jnc->nc", rng.normal(size=5), ps) + np.einsum("j,jnc->nc", 3 * rng.normal(size=4), pa)
+    obs = half_head_mask(top, "left")
+    mir = fit.complete_by_mirroring(new, top, "left")
+    assert ev.mean_vertex_error(mir, new) > 0.1
+    np.testing.assert_allclose(mir[obs], new[obs])        # the observed side is kept
+    pca = PCAModel().fit(x)
+    np.testing.assert_allclose(fit.complete_partial(fit.pca_basis(pca), new[None], obs)[0], new, atol=1e-8)
+    # the two-step fit on the whole mesh is exact: symmetric and antisymmetric modes are orthogonal
+    model = SymmetryFactoredModel(top).fit(x, top.symmetric_part(x))
+    basis = fit.symmetry_factored_basis(model, model.n_sym_, model.n_asym_)
+    np.testing.assert_allclose(fit.complete_two_step(basis, new[None])[0], new, atol=1e-8)
+    half = fit.complete_two_step(basis, new[None], obs)[0]
+    assert ev.mean_vertex_error(half, new) < ev.mean_vertex_error(mir, new)
+
+
+def test_fit_shapes_recovers_in_span_subject(small_topology, rng):
+    top = small_topology
+    sym, asym, *_ = _sf_population(top, rng)
+    x = sym + asym
+    pca = PCAModel().fit(x[:-1])
+    fitted = fit.fit_shapes(fit.pca_basis(pca), x[-1:])
+    np.testing.assert_allclose(fitted, x[-1:], atol=1e-8)
+    sf = SymmetryFactoredModel(top).fit(x[:-1], top.symmetric_part(x[:-1]))
+    basis = fit.symmetry_factored_basis(sf, sf.n_sym_, sf.n_asym_)
+    np.testing.assert_allclose(fit.fit_shapes_two_step(basis, x[-1:]), x[-1:], atol=1e-8)
+
+
+
+def test_region_completion_on_ict_face(ict_npz, ict_topology, rng):
+    """Cranium from the face: the model fit is exact for an in-span subject (ict modes)."""
+    modes = ict_npz["identity_modes"][:6].astype(np.float64)
+    neutral = ict_npz["vertices"].astype(np.float64)
+    x = neutral + np.einsum("kj,jnc->knc", rng.normal(size=(10, 6)), modes)
+    pca = PCAModel().fit(x[:-1])
+    face = ev.region_mask(ict_npz["region"], ["face", "head_and_neck"], "face")
+    rec = fit.complete_partial(fit.pca_basis(pca), x[-1:], face)
+    assert ev.per_vertex_error(rec[0], x[-1])[~face].max() < 1e-6
+
+
+
+# ----------------------------------------------------------------------------- joint completion
+def test_joint_half_completion_is_exact_in_span_and_two_step_is_not(small_topology, rng):
+    """The joint least-squares fit of the symmetry-factored model (all b_sym, b_asym at once,
+    reported beside the paper's two-step fit) completes an in-span asymmetric subject exactly
+    from one side + midline; the two-step fit lets the symmetric modes take the visible
+    asymmetry in step (i) and leaves a real error on the hidden side."""
+    top = small_topology
+    sym, asym, ps, pa, base = _sf_population(top, rng)
+    x = sym + asym
+    model = SymmetryFactoredModel(top).fit(x, top.symmetric_part(x))
+    basis = fit.symmetry_factored_basis(model, model.n_sym_, model.n_asym_)
+    new = base + np.einsum("j,jnc->nc", rng.normal(size=5), ps) + np.einsum("j,jnc->nc", 3 * rng.normal(size=4), pa)
+    obs = half_head_mask(top, "left")
+    joint = fit.complete_partial(basis, new[None], obs)[0]
+    np.testing.assert_allclose(joint, new, atol=1e-8)                  # mm
+    two = fit.complete_two_step(basis, new[None], obs)[0]
+    assert ev.mean_vertex_error(two[~obs], new[~obs]) > 0.05           # mm, a real bias
+    np.testing.assert_allclose(two[obs][:, 1:], new[obs][:, 1:], atol=50)  # sanity: same frame
+
+
+
+def test_posterior_completion_equals_gaussian_conditioning(small_topology, rng):
+    """complete_posterior is the conditional mean of the Gaussian model x = mu + P^T b,
+    b ~ N(0, diag(var)), observed with N(0, s2) noise: mu_h + C_ho (C_oo + s2 I)^-1 (x_o - mu_o)
+    with C = P^T diag(var) P, computed here independently with the full covariance."""
+    top = small_topology
+    N = top.n_vertices
+    k = 6
+    comps = rng.normal(size=(k, 3 * N))
+    var = np.array([9.0, 4.0, 2.0, 1.0, 0.5, 0.1])                   # mm^2
+    mean = rng.normal(scale=10.0, size=3 * N)
+    basis = fit.ModelBasis(mean, comps, var, 0)
+    x = rng.normal(scale=10.0, size=(2, N, 3))
+    obs = half_head_mask(top, "left")
+    cols = np.repeat(obs, 3)
+    s2 = 0.7
+    C = comps.T @ np.diag(var) @ comps
+    r = x.reshape(2, -1)[:, cols] - mean[cols]
+    expected = mean + (C[:, cols] @ np.linalg.solve(C[np.ix_(cols, cols)] + s2 * np.eye(cols.sum()), r.T)).T
+    got = fit.complete_posterior(basis, x, obs, s2)
+    np.testing.assert_allclose(got.reshape(2, -1), expected, atol=1e-8)
+    # no noise: the plain least-squares completion
+    np.testing.assert_allclose(fit.complete_posterior(basis, x, obs, 0.0), fit.complete_partial(basis, x, obs),
+                               atol=1e-8)
+    # the unexplained variance of in-span shapes is zero, of shapes off the span positive
+    inspan = (mean + rng.normal(size=(3, k)) @ comps).reshape(3, N, 3)
+    assert fit.unexplained_variance(basis, inspan) < 1e-20
+    assert fit.unexplained_variance(basis, x) > 1.0
+    with pytest.raises(FittingError, match="noise variance"):
+        fit.complete_posterior(basis, x, obs, -1.0)

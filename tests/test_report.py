@@ -9,8 +9,15 @@ import numpy as np
 import pytest
 
 from symfactor_core import report as rp
+from symfactor_core.asymmetry import asymmetry_maps
 from symfactor_core.commands import evaluate as cmd
 from symfactor_core.errors import FittingError, MeshInputError
+from symfactor_core.evaluation import region_mask
+from symfactor_core.io import write_mesh
+from symfactor_core.model import PCAModel
+from symfactor_core.modelfile import save_model
+from symfactor_core.pipeline import build_model
+from symfactor_core.synthetic import generate_makehuman_population
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -69,9 +76,6 @@ def test_metrics_json_has_every_experiment(makehuman_report):
 
 
 def test_model_file_source_reports_spectra(tmp_path, rng):
-    from symfactor_core.model import PCAModel
-    from symfactor_core.modelfile import save_model
-
     model = PCAModel().fit(rng.normal(size=(6, 10, 3)))
     path = tmp_path / "m.npz"
     save_model(path, model)
@@ -90,15 +94,12 @@ def test_unknown_source_and_too_few_subjects(tmp_path):
 
 
 def test_evaluate_result_rejects_mismatched_labels(ict_npz, ict_topology, ict_faces, rng):
-    from symfactor_core.pipeline import build_model
-
     modes = ict_npz["identity_modes"][:5].astype(np.float64)
     x = ict_npz["vertices"] + np.einsum("kj,jnc->knc", rng.normal(size=(6, 5)), modes)
     res = build_model(x, ict_topology, faces=ict_faces, baselines=True)
     with pytest.raises(FittingError, match="5 labels were given for 6 subjects"):
         rp.evaluate_result(res, labels=np.zeros(5, int), experiments=["classification"])
     with pytest.raises(MeshInputError, match="unknown region 'cranium'"):
-        from symfactor_core.evaluation import region_mask
         region_mask(ict_npz["region"], ["face", "head_and_neck"], "cranium")
 
 
@@ -119,8 +120,6 @@ def test_folder_source_checks_scans_and_restores_stl_order(tmp_path):
     back into template order, so the asymmetry the report measures is the subject's true
     asymmetry (a scrambled order would give tens of mm); a scan with other triangles is refused
     with a message naming the file."""
-    from symfactor_core.datasets import generate_makehuman_population
-    from symfactor_core.io import write_mesh
 
     pop = generate_makehuman_population(6, seed=4)
     scans = tmp_path / "scans"
@@ -132,7 +131,6 @@ def test_folder_source_checks_scans_and_restores_stl_order(tmp_path):
     m = json.loads((tmp_path / "rep" / "metrics.json").read_text())
     assert m["n_subjects"] == 6
     # the asymmetry index does not depend on the pose: the same as for the unposed arrays (mm)
-    from symfactor_core.asymmetry import asymmetry_maps
 
     true = asymmetry_maps(pop.symmetric + pop.asymmetric, pop.topology, aligned=False).mean(axis=1)
     got = m["asymmetry"]["population_whole_mean_mm"]

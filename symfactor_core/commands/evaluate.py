@@ -1,4 +1,10 @@
-"""``symfactor evaluate``: the experiments of §6 as a report (Markdown, HTML, PNG, JSON)."""
+"""``symfactor evaluate``: the experiments of §6 as a report (Markdown, HTML, PNG, JSON).
+
+The evaluation modules (report, evaluation with scikit-learn, pipeline, synthetic with trimesh,
+modelfile) are imported inside :func:`run` and the functions it calls, not at the top: ``symfactor``
+imports every command module to build its parser, and these imports would add about 3 s to every
+command (measured: building the parser 0.9 s, importing them afterwards another 2.9 s).
+"""
 
 from __future__ import annotations
 
@@ -7,8 +13,13 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+import numpy as np
+
 from .._files import os_error_text
-from ._common import StageBars, add_template_arguments
+from ..datasets import DATASETS, load_dataset
+from ..errors import MeshInputError
+from ..progress import Progress
+from ._common import StageBars, add_template_arguments, expand_inputs, load_scans
 from ._outputs import prepare_outputs, run_marker
 
 #: Subjects generated for a shipped dataset when --n-subjects is not given.
@@ -54,15 +65,7 @@ def add_parser(sub) -> None:
 
 def _source(args: argparse.Namespace, bars) -> dict:
     """Meshes, topology, faces and labels for the source argument."""
-    import numpy as np
-
-    from ..datasets import (
-        DATASETS,
-        generate_ict_population,
-        generate_makehuman_population,
-        load_dataset,
-    )
-    from ..errors import MeshInputError
+    from ..synthetic import generate_ict_population, generate_makehuman_population  # deferred: start-up time
 
     src = args.source
     n = args.n_subjects or (QUICK_SUBJECTS if args.quick else DEFAULT_SUBJECTS)
@@ -90,8 +93,6 @@ def _source(args: argparse.Namespace, bars) -> dict:
         return out
     path = Path(src)
     if path.is_dir():
-        from ._common import load_scans
-
         # reads the meshes, resolves the template and checks every mesh against it (vertex
         # count, triangles; STL meshes are put back into the template's vertex order)
         meshes, tpl = load_scans([str(path)], args.template, args.pairs)
@@ -106,7 +107,7 @@ def _source(args: argparse.Namespace, bars) -> dict:
 
 def _model_report(path: Path, out: Path, model) -> list[Path]:
     """Spectra and compactness of a model file (no training data to do more)."""
-    from .. import evaluation as ev
+    from .. import evaluation as ev  # deferred: start-up time (module docstring)
     from ..report import write_report
 
     if hasattr(model, "variance_full_"):
@@ -129,8 +130,6 @@ def _model_report(path: Path, out: Path, model) -> list[Path]:
 
 def _input_files(args: argparse.Namespace) -> list[Path]:
     """Every file the evaluation reads (the meshes of a folder, a model file, template, pairs)."""
-    from ._common import expand_inputs
-
     src = Path(args.source)
     files = expand_inputs([src]) if src.is_dir() else [src] if src.is_file() else []
     return files + [Path(x) for x in (args.template, args.pairs) if x is not None and Path(x).is_file()]
@@ -139,8 +138,6 @@ def _input_files(args: argparse.Namespace) -> list[Path]:
 @contextmanager
 def _report_run(out: Path, outputs: list[Path], overwrite: bool = False) -> Iterator:
     """Make the report folder and record the run's files while they are written."""
-    from ..errors import MeshInputError
-
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -149,10 +146,20 @@ def _report_run(out: Path, outputs: list[Path], overwrite: bool = False) -> Iter
         yield record
 
 
-def run(args: argparse.Namespace) -> int:
-    import numpy as np
+def _stage_progress(bars: StageBars) -> Progress:
+    """``progress(done, total, text)`` (symfactor_core.progress) drawn on the stage bars.
 
-    from ..errors import MeshInputError
+    ``StageBars`` still takes ``(stage, done, total)`` on this branch; once it takes the shared
+    protocol itself, pass ``bars`` directly and drop this adapter.
+    """
+    def progress(done: int, total: int, text: str = "") -> None:
+        bars(text or "evaluate", done, total)
+
+    return progress
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..modelfile import load_model  # deferred: start-up time (module docstring)
     from ..pipeline import build_model
     from ..report import REPORT_FILES, EvaluationSettings, evaluate_result, write_report
 
@@ -164,8 +171,6 @@ def run(args: argparse.Namespace) -> int:
     bars = StageBars(getattr(args, "quiet", False))
     src = _source(args, bars)
     if src["kind"] == "model":
-        from ..modelfile import load_model
-
         model = load_model(src["path"])
         with _report_run(out, outputs, getattr(args, "overwrite", False)) as record:
             written = record.write_folder(lambda stage: _model_report(src["path"], stage, model))
@@ -189,7 +194,8 @@ def run(args: argparse.Namespace) -> int:
             counts = counts[counts > 0]
             settings.classification_folds = int(max(2, min(10, counts.min())))
         metrics, arrays = evaluate_result(result, settings, labels=labels, label_names=src["label_names"],
-                                          region=src["region"], region_names=src["region_names"], progress=bars)
+                                          region=src["region"], region_names=src["region_names"],
+                                          progress=_stage_progress(bars))
         metrics["source"] = {"argument": args.source, "description": src["what"], "seed": args.seed}
         intro = (f"Source: {src['what']}. {K} subjects, {result.topology.n_vertices} vertices; "
                  f"symmetrisation: {result.config.symmetrisation}. Errors are mean per-vertex Euclidean "

@@ -7,8 +7,12 @@ import os
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
-from ..symmetrise import resolved_weight
+from ..alignment import align_to_symmetry_plane
+from ..errors import MeshInputError
+from ..io import MESH_EXTENSIONS, write_mesh
+from ..symmetrise import Symmetriser, resolved_weight
 from ._common import (
     add_skip_bad_argument,
     add_template_arguments,
@@ -41,17 +45,12 @@ def add_parser(sub) -> None:
 
 def _means_folder(text: str, n_inputs: int) -> bool:
     """``-o`` names a folder: it ends with a slash, or it has no mesh extension (one input)."""
-    from ..io import MESH_EXTENSIONS
-
     return text.endswith(("/", os.sep)) or Path(text).suffix.lower() not in MESH_EXTENSIONS
 
 
 def _targets(out: Path, meshes: list, n_inputs: int, folder: bool = False) -> list[Path]:
     """The output file of each mesh: ``out`` itself for one input (unless ``folder``), else
     ``out/<name>_sym<ext>``."""
-    from ..errors import MeshInputError
-    from ..io import MESH_EXTENSIONS
-
     if n_inputs == 1 and len(meshes) == 1 and not out.is_dir() and not folder:
         prepare_output_folder(out.parent)
         if not out.parent.is_dir():
@@ -71,10 +70,6 @@ def _marker(out: Path, targets: list[Path]) -> tuple[Path, str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
-    from ..symmetrise import Symmetriser
-
     files = unique_inputs(expand_inputs(args.inputs))
     extra = [Path(x) for x in (args.template, args.pairs) if x is not None and Path(x).is_file()]
     bad: list[str] = []
@@ -99,9 +94,6 @@ def run(args: argparse.Namespace) -> int:
 
 def _symmetrise_one(mesh, target: Path, template, symmetriser, record) -> None:
     """Align, symmetrise and write one mesh; print what was done."""
-    from ..alignment import align_to_symmetry_plane
-    from ..io import write_mesh
-
     aligned, plane, _ = align_to_symmetry_plane(mesh.vertices, template.topology)
     sym = symmetriser.symmetrise(aligned)
     faces = mesh.faces if mesh.faces is not None and len(mesh.faces) else template.faces

@@ -1,0 +1,165 @@
+"""Ground-truth generators of symfactor_core.synthetic: populations, raw scans, smooth residual fields."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial import cKDTree
+
+from symfactor_core.datasets import AGE_GROUPS, load_dataset
+from symfactor_core.errors import FittingError, MeshInputError
+from symfactor_core.synthetic import (
+    generate_ict_population,
+    generate_makehuman_population,
+    laplacian_eigenfields,
+    make_raw_scan,
+    random_rotations,
+    smooth_random_fields,
+)
+from symfactor_core.topology import SymmetricTopology
+
+
+# ----------------------------------------------------------------------------- populations (moved from test_datasets.py)
+def test_random_rotations_are_proper(rng):
+    r = random_rotations(50, rng, 30.0)
+    np.testing.assert_allclose(r @ np.swapaxes(r, 1, 2), np.broadcast_to(np.eye(3), r.shape), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(r), 1.0, atol=1e-12)
+    # each Euler angle within 30 degrees: the rotation angle is at most sqrt(3) * 30 deg
+    angle = np.degrees(np.arccos(np.clip((np.trace(r, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+    assert angle.max() <= np.sqrt(3) * 30 + 1e-9
+
+
+def test_ict_population_ground_truth():
+    pop = generate_ict_population(6, seed=3, noise_mm=0.0)
+    top = pop.topology
+    assert pop.vertices.shape == (6, 11248, 3)
+    for k in range(6):
+        assert top.is_symmetric(pop.symmetric[k], atol=1e-9)
+        np.testing.assert_allclose(top.reflect(pop.asymmetric[k]), -pop.asymmetric[k], atol=1e-9)
+        posed = pop.canonical[k] @ pop.rotations[k].T + pop.translations[k]
+        np.testing.assert_allclose(pop.vertices[k], posed, atol=1e-9)
+    assert np.abs(pop.translations).max() <= 50.0
+    # asymmetry is a small share of the shape variation, as in real heads
+    a = np.sqrt(np.mean(np.sum(pop.asymmetric**2, -1)))
+    s = np.sqrt(np.mean(np.sum((pop.symmetric - pop.symmetric.mean(0)) ** 2, -1)))
+    assert 0.05 < a / s < 0.5
+
+
+def test_ict_population_is_seeded_and_switchable():
+    a = generate_ict_population(2, seed=7)
+    b = generate_ict_population(2, seed=7)
+    np.testing.assert_array_equal(a.vertices, b.vertices)
+    sym_only = generate_ict_population(3, seed=1, asym_scale=0.0, pose=False)
+    assert np.abs(sym_only.asymmetric).max() == 0.0
+    assert np.abs(sym_only.vertices - sym_only.topology.reflect(sym_only.vertices)).max() < 1e-9
+    noisy = generate_ict_population(2, seed=7, noise_mm=0.5)
+    d = noisy.vertices - a.vertices
+    assert 0.45 < d.std() < 0.55
+
+
+def test_makehuman_population_labels_and_age_asymmetry():
+    pop = generate_makehuman_population(80, seed=0)
+    assert pop.labels.shape == (80,)
+    assert np.bincount(pop.labels).tolist() == [20, 20, 20, 20]
+    assert pop.label_names == tuple(g[0] for g in AGE_GROUPS)
+    for g, (_, lo, hi) in enumerate(AGE_GROUPS):
+        ages = pop.ages[pop.labels == g]
+        assert ages.min() >= lo and ages.max() <= hi
+    asym = np.sqrt(np.mean(np.sum(pop.asymmetric**2, -1), -1))
+    young, old = asym[pop.labels == 0].mean(), asym[pop.labels == 3].mean()
+    assert old > 1.5 * young  # asymmetry grows with age
+
+
+# ----------------------------------------------------------------------------- long-tail generator
+@pytest.fixture(scope="module")
+def sphere():
+    """Icosphere of radius 100 mm (642 vertices), mirror-symmetric about x = 0."""
+    s = trimesh.creation.icosphere(subdivisions=3, radius=100.0)
+    v = np.asarray(s.vertices, float)
+    mirror = cKDTree(v).query(v * [-1, 1, 1])[1]
+    top = SymmetricTopology.from_mirror(mirror, v)
+    return v, np.asarray(s.faces, np.int64), top
+
+
+def test_laplacian_eigenfields_of_sphere_are_spherical_harmonics(sphere):
+    """On a sphere of radius R the Laplace-Beltrami eigenvalues are l(l+1)/R^2 with
+    multiplicity 2l+1 (3 fields at 2/R^2, spanning x, y, z; 5 at 6/R^2)."""
+    v, f, _ = sphere
+    lam, phi = laplacian_eigenfields(v, f, 8)
+    R2 = 100.0 ** 2
+    np.testing.assert_allclose(lam[:3], 2 / R2, rtol=0.02)
+    np.testing.assert_allclose(lam[3:8], 6 / R2, rtol=0.03)
+    np.testing.assert_allclose(np.sqrt(np.mean(phi ** 2, axis=1)), 1.0, rtol=1e-12)
+    # the l = 1 fields span the coordinate functions
+    coef, *_ = np.linalg.lstsq(phi[:3].T, v, rcond=None)
+    resid = np.linalg.norm(phi[:3].T @ coef - v) / np.linalg.norm(v)
+    assert resid < 0.01
+    with pytest.raises(MeshInputError, match="smooth fields"):
+        laplacian_eigenfields(v, f, len(v))
+
+
+def test_smooth_random_fields_parts_and_asymmetric_share(sphere):
+    v, f, top = sphere
+    _, phi = laplacian_eigenfields(v, f, 12)
+    sd = 2.0 * (1.0 + np.arange(12)) ** -1.0                          # mm
+    n = 1500
+    s, a = smooth_random_fields(phi, n, top, sd, asym_share=0.2, rng=0)
+    assert s.shape == a.shape == (n, len(v), 3)
+    np.testing.assert_allclose(top.reflect(s), s, atol=1e-12)          # exactly symmetric
+    np.testing.assert_allclose(top.reflect(a), -a, atol=1e-12)         # exactly antisymmetric
+    ms_s = np.mean(np.sum(s ** 2, -1))
+    ms_a = np.mean(np.sum(a ** 2, -1))
+    expected = 3 * np.sum(sd ** 2)                                      # mm^2
+    np.testing.assert_allclose(ms_s + ms_a, expected, rtol=0.06)
+    np.testing.assert_allclose(ms_a / (ms_s + ms_a), 0.2, rtol=0.06)
+    # without a share the fields split as they fall; the sum is the unscaled field
+    s0, a0 = smooth_random_fields(phi, 4, top, sd, rng=2)
+    w = np.random.default_rng(2).standard_normal((4, 36)) * np.repeat(sd, 3)
+    r = np.einsum("kjc,jn->knc", w.reshape(4, 12, 3), phi)
+    np.testing.assert_allclose(s0 + a0, r, atol=1e-10)
+    # the spectrum decays as the SDs do: the top variances (mean square per vertex) ~ sd_1^2
+    s1, a1 = smooth_random_fields(phi, 300, top, sd, rng=3)
+    sv = np.linalg.svd((s1 + a1).reshape(300, -1), compute_uv=False)
+    var = sv ** 2 / 300 / len(v)                                        # mm^2 per vertex
+    np.testing.assert_allclose(var[:3], sd[0] ** 2, rtol=0.3)
+    assert var[0] > 10 * var[30]
+
+
+def test_smooth_random_fields_bad_inputs(sphere):
+    v, f, top = sphere
+    phi = np.ones((3, len(v)))
+    with pytest.raises(MeshInputError, match="fields must be"):
+        smooth_random_fields(phi[:, :-1], 2, top, [1, 1, 1])
+    with pytest.raises(FittingError, match="field_sd"):
+        smooth_random_fields(phi, 2, top, [1, 1])
+    with pytest.raises(FittingError, match="asym_share"):
+        smooth_random_fields(phi, 2, top, [1, 1, 1], asym_share=1.5)
+
+
+# ----------------------------------------------------------------------------- raw scans
+def test_raw_scan_ground_truth_and_checks():
+    head = load_dataset("makehuman_head")
+    scan = make_raw_scan(head.vertices, head.faces.astype(float), seed=1, max_edge_mm=12.0, n_holes=1,
+                         landmarks=head.landmarks)
+    assert scan.faces.dtype == np.int64 and scan.faces.max() < scan.n_vertices
+    np.testing.assert_allclose(scan.rotation @ scan.rotation.T, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(scan.true_vertices, head.vertices @ scan.rotation.T + scan.translation, atol=1e-9)
+    assert scan.hole_centres.shape == (1, 3)
+    bad = head.vertices.copy()
+    bad[3, 1] = np.nan
+    with pytest.raises(MeshInputError, match="the subject: 1 vertices have non-finite"):
+        make_raw_scan(bad, head.faces)
+    with pytest.raises(MeshInputError, match="the subject: a face refers to vertex"):
+        make_raw_scan(head.vertices, head.faces + head.n_vertices)
+
+
+def test_old_import_paths_still_resolve():
+    """Deprecated re-exports kept until the other slices import from synthetic (see datasets.py)."""
+    from symfactor_core import datasets, scans, synthetic
+
+    assert datasets.generate_ict_population is synthetic.generate_ict_population
+    assert datasets.Population is synthetic.Population
+    assert scans.make_raw_scan is synthetic.make_raw_scan
+    with pytest.raises(AttributeError):
+        datasets.no_such_name  # noqa: B018
