@@ -6,8 +6,8 @@ aligned meshes exactly::
 
     aligned[k] == scales[k] * shapes[k] @ rotations[k].T + translations[k]
 
-* :func:`generalized_procrustes` (GPA): full rotation (proper, ``det R = +1``, Kabsch / SVD),
-  translation, optional isotropic scale.
+* :func:`generalized_procrustes` (GPA): full rotation (proper, ``det R = +1``, Kabsch / SVD by
+  :func:`symfactor_core.geometry.rotations_from_covariances`), translation, optional isotropic scale.
 * :func:`symmetric_procrustes` (SGPA): for meshes whose symmetry plane is already x = 0
   (§5.2): translation in y and z only (eqs. 7-8), rotation about the x axis by the closed
   form ``theta = atan2(F1, F2)`` (eq. 6 and below), optional scale (closed-form least
@@ -33,6 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import FittingError, MeshInputError
+from .geometry import check_vertices, rotations_from_covariances
 
 __all__ = ["ProcrustesResult", "generalized_procrustes", "symmetric_procrustes", "rotation_about_x"]
 
@@ -124,14 +125,9 @@ def _check_stack(shapes: ArrayLike, min_vertices: int) -> NDArray[np.float64]:
 def _check_reference(reference: ArrayLike | None, n: int) -> NDArray[np.float64] | None:
     if reference is None:
         return None
-    r = np.asarray(reference)
-    if r.dtype.kind not in "fiu" or r.shape != (n, 3):
-        raise MeshInputError(
-            f"the reference mesh has shape {r.shape} (dtype {r.dtype}); ({n}, 3) numbers are needed"
-        )
-    r = r.astype(np.float64)
-    if not np.all(np.isfinite(r)):
-        raise MeshInputError("the reference mesh has non-finite (NaN or infinite) coordinates")
+    r = check_vertices(reference, "the reference mesh")
+    if r.shape[0] != n:
+        raise MeshInputError(f"the reference mesh has {r.shape[0]} vertices; the meshes to align have {n}")
     return r
 
 
@@ -224,17 +220,6 @@ def _iterate(
 
 
 # ---------------------------------------------------------------------- GPA
-def _kabsch(cov: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    u, sv, vt = np.linalg.svd(cov)
-    d = np.sign(np.linalg.det(u) * np.linalg.det(vt))
-    d[d == 0] = 1.0
-    dd = np.ones_like(sv)
-    dd[:, 2] = d
-    v = vt.transpose(0, 2, 1)
-    rot = (v * dd[:, None, :]) @ u.transpose(0, 2, 1)
-    return rot, np.sum(sv * dd, axis=1)
-
-
 def generalized_procrustes(
     shapes: ArrayLike,
     scale: bool = False,
@@ -284,7 +269,7 @@ def generalized_procrustes(
     mean0 = x[0] - cent[0] if ref is None else ref - ref.mean(axis=0)
     if not np.any(mean0):
         raise FittingError("the reference mesh has all its vertices at one point")
-    mean, rot, s, it, conv = _iterate(x, cent, mean0, _kabsch, scale, tol, max_iter)
+    mean, rot, s, it, conv = _iterate(x, cent, mean0, rotations_from_covariances, scale, tol, max_iter)
     t = -s[:, None] * np.einsum("kij,kj->ki", rot, cent)
     return ProcrustesResult(
         aligned=_pose(x, rot, s, t), mean=mean, rotations=rot, translations=t, scales=s,

@@ -73,7 +73,9 @@ import scipy.sparse.linalg as spla
 from numpy.typing import ArrayLike, NDArray
 from scipy.sparse.csgraph import connected_components
 
-from .errors import Cancelled, MeshInputError
+from .errors import MeshInputError
+from .geometry import check_faces, check_vertices
+from .progress import Cancel, Progress, check_cancel
 from .topology import SymmetricTopology
 
 __all__ = [
@@ -144,46 +146,8 @@ except Exception:  # pragma: no cover - depends on the machine
     _cholmod_analyze = None
     HAVE_CHOLMOD = False
 
-ProgressFn = Callable[[int, int], None]
-CancelFn = Callable[[], bool]
-
 
 # ---------------------------------------------------------------------------------- Laplacian
-def _check_faces(faces: ArrayLike, n_vertices: int, what: str = "mesh") -> NDArray[np.int64]:
-    f = np.asarray(faces)
-    if f.ndim != 2 or f.shape[1] != 3:
-        raise MeshInputError(
-            f"{what}: faces must be an (F, 3) array of triangles, got shape {f.shape}"
-            + ("; split quads into triangles first" if f.ndim == 2 and f.shape[1] == 4 else "")
-        )
-    if f.shape[0] == 0:
-        raise MeshInputError(f"{what}: the mesh has no faces")
-    if f.dtype.kind not in "iu":
-        if f.dtype.kind == "f" and np.all(np.mod(f, 1) == 0):
-            f = f.astype(np.int64)
-        else:
-            raise MeshInputError(f"{what}: face indices must be integers, got dtype {f.dtype}")
-    f = f.astype(np.int64, copy=False)
-    if f.min() < 0 or f.max() >= n_vertices:
-        raise MeshInputError(
-            f"{what}: a face refers to vertex {int(f.max() if f.max() >= n_vertices else f.min())},"
-            f" outside 0..{n_vertices - 1}"
-        )
-    return f
-
-
-def _check_vertices_plain(vertices: ArrayLike, what: str = "mesh") -> NDArray[np.float64]:
-    v = np.asarray(vertices)
-    if v.dtype.kind not in "fiu":
-        raise MeshInputError(f"{what}: vertex coordinates must be numbers, got dtype {v.dtype}")
-    if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] == 0:
-        raise MeshInputError(f"{what}: vertices must be an (N, 3) array, got shape {v.shape}")
-    v = v.astype(np.float64, copy=False)
-    if not np.all(np.isfinite(v)):
-        raise MeshInputError(f"{what} has non-finite (NaN or infinite) coordinates")
-    return v
-
-
 class _LaplacianPattern:
     """Fixed CSR sparsity pattern of the cotangent Laplacian of one face array.
 
@@ -272,8 +236,8 @@ def cotangent_laplacian(vertices: ArrayLike, faces: ArrayLike) -> sp.csr_matrix:
     >>> np.allclose(L @ np.ones(3), 0)
     True
     """
-    v = _check_vertices_plain(vertices)
-    f = _check_faces(faces, v.shape[0])
+    v = check_vertices(vertices, "mesh")
+    f = check_faces(faces, v.shape[0], "mesh")
     pattern = _LaplacianPattern(f, v.shape[0])
     return pattern.matrix(_cot_weights(v, f, "mesh"))
 
@@ -422,7 +386,7 @@ class Symmetriser:
                 f"the '{method}' symmetrisation needs the mesh faces (triangles); pass faces="
             )
         n = topology.n_vertices
-        self.faces = _check_faces(faces, n)
+        self.faces = check_faces(faces, n, "mesh")
         self.faces.setflags(write=False)
         self._pattern = _LaplacianPattern(self.faces, n)
         self._build_folds()
@@ -600,8 +564,8 @@ class Symmetriser:
     def symmetrise_many(
         self,
         stack: ArrayLike,
-        progress: ProgressFn | None = None,
-        cancel: CancelFn | None = None,
+        progress: Progress | None = None,
+        cancel: Cancel | None = None,
     ) -> NDArray[np.float64]:
         """Symmetrise a stack of meshes.
 
@@ -609,10 +573,13 @@ class Symmetriser:
         ----------
         stack : (K, N, 3) float
             Meshes aligned to x = 0, mm. Not modified.
-        progress : callable(done, total), optional
-            Called after each mesh (or block of meshes) with the number done so far.
+        progress : callable(done, total, text=""), optional
+            The shared protocol of :mod:`symfactor_core.progress`: called after each mesh (or
+            block of meshes) as ``progress(done, K)`` (the caller names the stage; ``text`` is
+            left at its default).
         cancel : callable() -> bool, optional
-            Polled before each mesh (or block); returning True raises :class:`Cancelled`.
+            Polled before each mesh (or block); returning True raises
+            :class:`~symfactor_core.errors.Cancelled`.
 
         Returns
         -------
@@ -626,8 +593,7 @@ class Symmetriser:
         block = 1 if (self.method != "euclidean" and self.laplacian == "per_mesh") else 64
         done = 0
         while done < k:
-            if cancel is not None and cancel():
-                raise Cancelled(f"symmetrisation cancelled after {done} of {k} meshes")
+            check_cancel(cancel, f"symmetrisation (after {done} of {k} meshes)")
             stop = min(k, done + block)
             out[done:stop] = self._symmetrise_block(
                 v[done:stop].astype(np.float64), f"mesh {done}" if stop - done == 1 else "mesh stack"
@@ -731,7 +697,7 @@ def _symmetrise_literal(
     (N, 3) in the input's vertex order with the paper's translation convention (sum of the
     reduced y, z = 0), and the LSQR iteration count. Slow: for benchmarks and tests only.
     """
-    v = _check_vertices_plain(vertices)
+    v = check_vertices(vertices, "mesh")
     order = topology.order
     L = cotangent_laplacian(v, faces)
     Lp = L[order][:, order]

@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import MeshInputError, TopologyError
+from .geometry import check_vertices
 
 __all__ = ["SymmetricTopology", "REFLECT"]
 
@@ -115,7 +116,7 @@ class SymmetricTopology:
         a = ar[m > ar]
         b = m[a]
         if vertices is not None:
-            v = np.asarray(vertices, dtype=float)
+            v = check_vertices(vertices, "the vertices that orient the mirror table")
             if v.shape != (n, 3):
                 raise TopologyError(f"vertices have shape {v.shape}, expected ({n}, 3)")
             swap = v[a, 0] < v[b, 0]
@@ -291,13 +292,24 @@ class SymmetricTopology:
 
     # ------------------------------------------------------------------ checks
     def check_vertices(self, vertices: ArrayLike, what: str = "mesh") -> NDArray[np.float64]:
-        """Return ``vertices`` as a float array of shape (..., N, 3), or raise.
+        """Return ``vertices`` as an array of shape (..., N, 3) with N this topology's vertex count, or raise.
+
+        One mesh (N, 3) is checked by :func:`symfactor_core.geometry.check_vertices` (and returned
+        as float64); a stack keeps its float dtype (float32 stacks stay float32 for memory).
 
         Raises
         ------
         MeshInputError
             If the last two axes are not (N, 3) or a coordinate is not finite.
         """
+        if np.ndim(vertices) == 2:
+            v = check_vertices(vertices, what)
+            if v.shape[0] != self.n_vertices:
+                raise MeshInputError(
+                    f"{what} has vertex array of shape {v.shape}; the template has "
+                    f"{self.n_vertices} vertices, so ({self.n_vertices}, 3) is needed"
+                )
+            return v
         v = np.asarray(vertices)
         if v.dtype.kind not in "fiu":
             raise MeshInputError(f"{what}: vertex coordinates must be numbers, got dtype {v.dtype}")

@@ -7,7 +7,7 @@ import pytest
 
 from symfactor_core import evaluation as ev
 from symfactor_core import fitting as fit
-from symfactor_core.errors import FittingError, MeshInputError
+from symfactor_core.errors import Cancelled, FittingError, MeshInputError
 from symfactor_core.model import PCAModel, SymmetryFactoredModel
 from symfactor_core.topology import SymmetricTopology
 
@@ -193,6 +193,27 @@ def test_generalisation_bad_inputs(rng):
         ev.generalisation(x, 2)
     with pytest.raises(MeshInputError, match=r"\(K, N, 3\)"):
         ev.generalisation(rng.normal(size=(6, 15)), 2)
+
+
+def test_evaluation_loops_follow_the_progress_protocol(small_topology, rng):
+    """progress(done, total, text) with a monotone count, and cancel() -> Cancelled (symfactor_core.progress)."""
+    x = rng.normal(size=(9, 6, 3))
+    calls = []
+    ev.generalisation(x, 3, batch=2, progress=lambda d, t, text="": calls.append((d, t, text)))
+    assert calls[-1] == (9, 9, "generalisation") and [c[0] for c in calls] == sorted(c[0] for c in calls)
+    with pytest.raises(Cancelled, match="generalisation was cancelled"):
+        ev.generalisation(x, 3, cancel=lambda: True)
+    top = small_topology
+    xs = top.symmetric_part(rng.normal(size=(7, top.n_vertices, 3)))
+    with pytest.raises(Cancelled, match="symmetry-factored generalisation"):
+        ev.generalisation_symmetry_factored(xs, xs, top, 2, cancel=lambda: True)
+    pca = PCAModel().fit(x)
+    calls.clear()
+    ev.specificity(lambda m: fit.pca_basis(pca, m), x, [1, 2], n_samples=5,
+                   progress=lambda d, t, text="": calls.append((d, t, text)))
+    assert calls == [(1, 2, "specificity"), (2, 2, "specificity")]
+    with pytest.raises(Cancelled, match="specificity"):
+        ev.specificity(lambda m: fit.pca_basis(pca, m), x, [1, 2], n_samples=5, cancel=lambda: True)
 
 
 # ----------------------------------------------------------------------------- specificity

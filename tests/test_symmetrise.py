@@ -248,6 +248,20 @@ def test_progress_and_cancel(grid):
         s.symmetrise_many(stack, cancel=cancel)
     with pytest.raises(Cancelled):
         Symmetriser(top).symmetrise_many(stack, cancel=lambda: True)
+    # the shared protocol's three-argument callback works too
+    calls.clear()
+    s.symmetrise_many(stack, progress=lambda d, t, text="": calls.append((d, t, text)))
+    assert calls == [(i, 5, "") for i in range(1, 6)]
+
+
+def test_faces_as_whole_number_floats_are_accepted(grid):
+    """One mesh check (symfactor_core.geometry): float faces of whole numbers work as int faces."""
+    v, f, top = grid
+    X = _noisy(v, top, np.random.default_rng(8))
+    np.testing.assert_array_equal(symmetrise(X, top, "laplacian", faces=f.astype(float)),
+                                  symmetrise(X, top, "laplacian", faces=f))
+    with pytest.raises(MeshInputError, match="whole numbers"):
+        Symmetriser(top, "laplacian", faces=f + 0.5)
 
 
 def test_bad_input_raises_mesh_input_error(grid, ict_topology):
