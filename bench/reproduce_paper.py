@@ -46,7 +46,8 @@ from tqdm import tqdm  # noqa: E402
 from symfactor_core._json import jsonable  # noqa: E402
 from symfactor_core.datasets import load_dataset  # noqa: E402
 from symfactor_core.pipeline import build_model  # noqa: E402
-from symfactor_core.report import EvaluationSettings, evaluate_result, write_report  # noqa: E402
+from symfactor_core.report import write_report  # noqa: E402
+from symfactor_core.experiments import EvaluationSettings, evaluate_result  # noqa: E402
 from symfactor_core.synthetic import (  # noqa: E402
     generate_ict_population,
     generate_makehuman_population,

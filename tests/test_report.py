@@ -11,8 +11,9 @@ import pytest
 from symfactor_core import report as rp
 from symfactor_core.asymmetry import asymmetry_maps
 from symfactor_core.commands import evaluate as cmd
-from symfactor_core.errors import FittingError, MeshInputError
+from symfactor_core.errors import Cancelled, FittingError, MeshInputError
 from symfactor_core.evaluation import region_mask
+from symfactor_core.experiments import STAGE_UNITS, EvaluationSettings, evaluate_result
 from symfactor_core.io import write_mesh
 from symfactor_core.model import PCAModel
 from symfactor_core.modelfile import save_model
@@ -98,9 +99,25 @@ def test_evaluate_result_rejects_mismatched_labels(ict_npz, ict_topology, ict_fa
     x = ict_npz["vertices"] + np.einsum("kj,jnc->knc", rng.normal(size=(6, 5)), modes)
     res = build_model(x, ict_topology, faces=ict_faces, baselines=True)
     with pytest.raises(FittingError, match="5 labels were given for 6 subjects"):
-        rp.evaluate_result(res, labels=np.zeros(5, int), experiments=["classification"])
+        evaluate_result(res, labels=np.zeros(5, int), experiments=["classification"])
     with pytest.raises(MeshInputError, match="unknown region 'cranium'"):
         region_mask(ict_npz["region"], ["face", "head_and_neck"], "cranium")
+
+
+def test_evaluate_result_progress_is_one_monotone_count_and_cancel_stops(ict_npz, ict_topology, ict_faces, rng):
+    """progress(done, total, text) of symfactor_core.progress over every stage run; cancel -> Cancelled."""
+    modes = ict_npz["identity_modes"][:5].astype(np.float64)
+    x = ict_npz["vertices"] + np.einsum("kj,jnc->knc", rng.normal(size=(8, 5)), modes)
+    res = build_model(x, ict_topology, faces=ict_faces, baselines=True)
+    calls = []
+    settings = EvaluationSettings(n_components=3)
+    evaluate_result(res, settings, experiments=["spectra", "generalisation", "fitting"],
+                    progress=lambda d, t, text="": calls.append((d, t, text)))
+    done = [c[0] for c in calls]
+    assert done == sorted(done) and calls[-1] == (5 * STAGE_UNITS, 5 * STAGE_UNITS, "fitting")
+    assert {c[2] for c in calls} == {"spectra", "LOO GPA+PCA", "LOO SGPA+PCA", "LOO sym-fact", "fitting"}
+    with pytest.raises(Cancelled, match="cancelled"):
+        evaluate_result(res, settings, experiments=["generalisation"], cancel=lambda: True)
 
 
 def test_report_renders_markdown_and_html():

@@ -1,7 +1,7 @@
 """``symfactor evaluate``: the experiments of §6 as a report (Markdown, HTML, PNG, JSON).
 
-The evaluation modules (report, evaluation with scikit-learn, pipeline, synthetic with trimesh,
-modelfile) are imported inside :func:`run` and the functions it calls, not at the top: ``symfactor``
+The evaluation modules (experiments and report, evaluation with scikit-learn, pipeline,
+synthetic with trimesh, modelfile) are imported inside :func:`run` and the functions it calls, not at the top: ``symfactor``
 imports every command module to build its parser, and these imports would add about 3 s to every
 command (measured: building the parser 0.9 s, importing them afterwards another 2.9 s).
 """
@@ -161,7 +161,8 @@ def _stage_progress(bars: StageBars) -> Progress:
 def run(args: argparse.Namespace) -> int:
     from ..modelfile import load_model  # deferred: start-up time (module docstring)
     from ..pipeline import build_model
-    from ..report import REPORT_FILES, EvaluationSettings, evaluate_result, write_report
+    from ..experiments import EvaluationSettings, evaluate_result
+    from ..report import REPORT_FILES, write_report
 
     out = Path(args.output)
     if out.exists() and not out.is_dir():
