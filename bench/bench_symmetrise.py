@@ -35,7 +35,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from symfactor_core import symmetrise as symmod  # noqa: E402
-from symfactor_core.symmetrise import Symmetriser, cotangent_laplacian  # noqa: E402
+from symfactor_core.laplacian import cotangent_laplacian  # noqa: E402
+from symfactor_core.symmetrise import Symmetriser  # noqa: E402
 from symfactor_core.topology import SymmetricTopology  # noqa: E402
 
 
@@ -115,7 +116,7 @@ def factor_options() -> None:
     bordered = sp.bmat([[A, ones], [ones.T, None]]).tocsc()
     opts["bordered [[A, 1], [1^T, 0]], splu COLAMD"] = lambda: spla.splu(bordered)
     if symmod.HAVE_CHOLMOD:
-        from sksparse.cholmod import analyze, cholesky
+        from sksparse.cholmod import analyze, cholesky  # optional dependency (scikit-sparse)
 
         for mode in ("simplicial", "supernodal"):
             for order in ("amd", "metis"):

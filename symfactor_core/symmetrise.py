@@ -60,6 +60,11 @@ euclidean   1.27         19.40       0%     left-right average
 =========== ============ =========== ====== ============================================
 
 (``python bench/bench_symmetrise.py --weights``; the table is reproduced by that command.)
+
+The cotangent Laplacian itself is in :mod:`symfactor_core.laplacian`. Size: about 620 lines, over
+the ~500 guideline because the solver (folds, null space, shared factorisations) is one piece,
+and the literal, slow eq. (4)-(5) of the paper (``_symmetrise_literal``, the oracle of the tests
+and the benchmark) is kept beside it so that the two cannot drift apart.
 """
 
 from __future__ import annotations
@@ -75,11 +80,11 @@ from scipy.sparse.csgraph import connected_components
 
 from .errors import MeshInputError
 from .geometry import check_faces, check_vertices
+from .laplacian import LaplacianPattern, cotangent_laplacian, cotangent_weights
 from .progress import Cancel, Progress, check_cancel
 from .topology import SymmetricTopology
 
 __all__ = [
-    "cotangent_laplacian",
     "Symmetriser",
     "symmetrise",
     "METHODS",
@@ -145,101 +150,6 @@ try:  # optional accelerator
 except Exception:  # pragma: no cover - depends on the machine
     _cholmod_analyze = None
     HAVE_CHOLMOD = False
-
-
-# ---------------------------------------------------------------------------------- Laplacian
-class _LaplacianPattern:
-    """Fixed CSR sparsity pattern of the cotangent Laplacian of one face array.
-
-    Every mesh with these faces gets its L with exactly the same ``indptr`` / ``indices``
-    (entries are never dropped), so factorisation analyses can be reused.
-    """
-
-    def __init__(self, faces: NDArray[np.int64], n_vertices: int) -> None:
-        f = faces
-        # edge (j, k) opposite corner i, for the three corners of each face
-        i_ = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
-        j_ = np.concatenate([f[:, 2], f[:, 0], f[:, 1]])
-        ar = np.arange(n_vertices)
-        rows = np.concatenate([i_, j_, i_, j_, ar])
-        cols = np.concatenate([j_, i_, i_, j_, ar])
-        key = rows * n_vertices + cols
-        uniq, slot = np.unique(key, return_inverse=True)
-        self.n = n_vertices
-        self.n_faces = f.shape[0]
-        self.slot = slot
-        self.nnz = uniq.size
-        r = uniq // n_vertices
-        self.indices = (uniq % n_vertices).astype(np.int32)
-        self.indptr = np.searchsorted(r, np.arange(n_vertices + 1)).astype(np.int32)
-
-    def matrix(self, w: NDArray[np.float64]) -> sp.csr_matrix:
-        """L = D - W from the (3F,) half-cotangent weights of edges (j, k)."""
-        vals = np.concatenate([-w, -w, w, w, np.zeros(self.n)])
-        data = np.bincount(self.slot, weights=vals, minlength=self.nnz)
-        return sp.csr_matrix((data, self.indices.copy(), self.indptr.copy()), shape=(self.n, self.n))
-
-
-def _cot_weights(v: NDArray[np.float64], f: NDArray[np.int64], what: str) -> NDArray[np.float64]:
-    """(3F,) weights 0.5 * cot of the angle at corner 0, 1, 2 of each face (edge opposite)."""
-    p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
-    e01, e02, e12 = p1 - p0, p2 - p0, p2 - p1
-    cr = np.cross(e01, e02)
-    dbl_area = np.sqrt(np.einsum("ij,ij->i", cr, cr))
-    scale = np.max(
-        [np.einsum("ij,ij->i", e, e) for e in (e01, e02, e12)], axis=0
-    )  # squared longest edge
-    bad = ~(dbl_area > 1e-12 * scale)
-    if np.any(bad):
-        k = np.flatnonzero(bad)
-        raise MeshInputError(
-            f"{what} has {k.size} degenerate triangle(s) with zero area (first: face {int(k[0])}, "
-            f"vertices {f[k[0]].tolist()}); the cotangent Laplacian is undefined there. Repair "
-            "or remove the collapsed faces, or use method='euclidean'."
-        )
-    c0 = np.einsum("ij,ij->i", e01, e02) / dbl_area
-    c1 = np.einsum("ij,ij->i", -e01, e12) / dbl_area
-    c2 = np.einsum("ij,ij->i", e02, e12) / dbl_area
-    return 0.5 * np.concatenate([c0, c1, c2])
-
-
-def cotangent_laplacian(vertices: ArrayLike, faces: ArrayLike) -> sp.csr_matrix:
-    """Cotangent Laplacian ``L = D - W`` of a triangle mesh.
-
-    ``W_jk = (cot a + cot b) / 2`` summed over the (one or two) triangles that share the edge
-    (j, k), ``a, b`` the angles opposite it, and ``D = diag(W 1)``. With this sign L is
-    symmetric positive semi-definite and ``L 1 = 0`` (libigl's ``cotmatrix`` is ``-L``). It is
-    not normalised by vertex areas, so it is dimensionless: ``L X`` is in mm when X is.
-
-    Parameters
-    ----------
-    vertices : (N, 3) float
-        Vertex positions, mm.
-    faces : (F, 3) int
-        Triangles (0-based vertex indices).
-
-    Returns
-    -------
-    scipy.sparse.csr_matrix (N, N)
-
-    Raises
-    ------
-    MeshInputError
-        Wrong shapes, indices out of range, non-finite coordinates, or a degenerate
-        (zero-area) triangle.
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> v = np.array([[0., 0, 0], [1, 0, 0], [0, 1, 0]])
-    >>> L = cotangent_laplacian(v, [[0, 1, 2]])
-    >>> np.allclose(L @ np.ones(3), 0)
-    True
-    """
-    v = check_vertices(vertices, "mesh")
-    f = check_faces(faces, v.shape[0], "mesh")
-    pattern = _LaplacianPattern(f, v.shape[0])
-    return pattern.matrix(_cot_weights(v, f, "mesh"))
 
 
 # ---------------------------------------------------------------------------------- solvers
@@ -388,7 +298,7 @@ class Symmetriser:
         n = topology.n_vertices
         self.faces = check_faces(faces, n, "mesh")
         self.faces.setflags(write=False)
-        self._pattern = _LaplacianPattern(self.faces, n)
+        self._pattern = LaplacianPattern(self.faces, n)
         self._build_folds()
         self._build_nullspace()
         if laplacian == "template":
@@ -397,7 +307,7 @@ class Symmetriser:
             tv = topology.check_vertices(template, "template").astype(np.float64)
             if tv.ndim != 2:
                 raise MeshInputError(f"template must be one (N, 3) mesh, got shape {tv.shape}")
-            L = self._pattern.matrix(_cot_weights(tv, self.faces, "template"))
+            L = self._pattern.matrix(cotangent_weights(tv, self.faces, "template"))
             self._template_L = L
             self._template_system = self._factorise(L)
 
@@ -533,7 +443,7 @@ class Symmetriser:
         )
 
     def _mesh_L(self, v: NDArray[np.float64], what: str) -> sp.csr_matrix:
-        return self._pattern.matrix(_cot_weights(v, self.faces, what))
+        return self._pattern.matrix(cotangent_weights(v, self.faces, what))
 
     def symmetrise(self, vertices: ArrayLike) -> NDArray[np.float64]:
         """Symmetrise one mesh.

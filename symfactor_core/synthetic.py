@@ -18,7 +18,7 @@ Smooth residual fields (:func:`laplacian_eigenfields`, :func:`smooth_random_fiel
     them, split exactly into symmetric and antisymmetric parts: the long-tail residual that
     ``bench/reproduce_paper.py`` adds to a generated population.
 
-Size: about 600 lines, over the ~500 guideline on purpose: the three generator families are
+Size: about 670 lines, over the ~500 guideline on purpose: the three generator families are
 used together (a raw scan is made of a generated subject, a residual is added to a population)
 by the tests and benches, and one module is the one place they look; each family is a
 self-contained section below.
@@ -37,7 +37,7 @@ from numpy.typing import ArrayLike, NDArray
 from .datasets import AGE_GROUPS, load_dataset
 from .errors import FittingError, MeshInputError
 from .geometry import check_mesh, face_normals, vertex_normals
-from .symmetrise import cotangent_laplacian
+from .laplacian import cotangent_laplacian
 from .topology import SymmetricTopology
 
 __all__ = [
@@ -545,7 +545,7 @@ def laplacian_eigenfields(vertices: ArrayLike, faces: ArrayLike, n_fields: int
     """Smoothest scalar fields on a mesh: low eigenfunctions of its Laplace-Beltrami operator.
 
     Solves ``L phi = lam M phi`` (``L`` the cotangent Laplacian of
-    :func:`symfactor_core.symmetrise.cotangent_laplacian`, ``M`` the lumped mass matrix, one third of the
+    :func:`symfactor_core.laplacian.cotangent_laplacian`, ``M`` the lumped mass matrix, one third of the
     area of the triangles around each vertex) for the ``n_fields`` smallest eigenvalues after
     the constant one, by shift-invert Lanczos (one sparse factorisation). On a mirror-symmetric
     mesh each field is (up to mixing inside near-equal eigenvalues) even or odd under the
@@ -569,7 +569,7 @@ def laplacian_eigenfields(vertices: ArrayLike, faces: ArrayLike, n_fields: int
     Raises
     ------
     MeshInputError
-        Degenerate triangles (see :func:`symmetrise.cotangent_laplacian`) or too many fields.
+        Degenerate triangles (see :func:`symfactor_core.laplacian.cotangent_laplacian`) or too many fields.
     """
     v, f = check_mesh(vertices, faces, "the mesh of the smooth fields")
     L = cotangent_laplacian(v, f)

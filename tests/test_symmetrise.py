@@ -8,7 +8,8 @@ import scipy.sparse as sp
 
 from symfactor_core import symmetrise as symmod
 from symfactor_core.errors import Cancelled, MeshInputError
-from symfactor_core.symmetrise import Symmetriser, cotangent_laplacian, symmetrise
+from symfactor_core.laplacian import cotangent_laplacian
+from symfactor_core.symmetrise import Symmetriser, symmetrise
 from symfactor_core.topology import SymmetricTopology
 
 EXACT_MM = 1e-9  # output symmetry
