@@ -98,7 +98,7 @@ def main() -> int:
         print(f"[{label}] fast symmetry-factored LOO 1..{m} (float32): {t:.1f} s; error at 1/10/{m}: "
               f"{g.mean_error[0]:.3f} / {g.mean_error[9]:.3f} / {g.mean_error[-1]:.4f} mm")
         results[(noise, "sf")] = t
-    print(f"fallback eigen-decompositions: {ev._FALLBACKS}")
+    print(f"fallback eigen-decompositions: {ev.loo_fallbacks()}")
     print(f"load average at end: {os.getloadavg()}")
     return 0
 

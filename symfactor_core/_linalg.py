@@ -13,14 +13,15 @@ from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg import eigh as sp_eigh
+from threadpoolctl import ThreadpoolController
 
 __all__ = ["one_blas_thread", "eigh"]
 
 
 @lru_cache(maxsize=1)
-def _controller():
-    from threadpoolctl import ThreadpoolController
-
+def _controller() -> ThreadpoolController:
+    """One controller, made on first use (it inspects the loaded BLAS libraries)."""
     return ThreadpoolController()
 
 
@@ -43,6 +44,4 @@ def eigh(a: NDArray[np.float64], subset_by_index: list[int] | None = None) -> tu
     with one_blas_thread():
         if subset_by_index is None:
             return np.linalg.eigh(a)
-        from scipy.linalg import eigh as sp_eigh
-
         return sp_eigh(a, subset_by_index=subset_by_index, driver="evr")

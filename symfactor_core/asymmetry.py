@@ -27,8 +27,12 @@ from typing import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy import stats
 
+from .alignment import align_to_symmetry_plane
 from .errors import FittingError, MeshInputError
+from .procrustes import generalized_procrustes
+from .symmetrise import symmetrise
 from .topology import SymmetricTopology
 
 __all__ = [
@@ -90,14 +94,10 @@ def asymmetry_map(vertices: ArrayLike, topology: SymmetricTopology, symmetrised:
             raise MeshInputError(f"the symmetrised mesh has shape {s.shape}, the mesh {v.shape}")
         return np.sqrt(np.sum((v - s) ** 2, axis=-1))
     if not aligned:
-        from .alignment import align_to_symmetry_plane
-
         v, _, _ = align_to_symmetry_plane(v, topology)
     if method == "euclidean":
         s = topology.symmetric_part(v)
     else:
-        from .symmetrise import symmetrise
-
         s = symmetrise(v, topology, method=method, faces=faces)
     return np.sqrt(np.sum((v - s) ** 2, axis=-1))
 
@@ -249,8 +249,6 @@ def object_symmetry(shapes: ArrayLike, topology: SymmetricTopology, scale: bool 
     -------
     ObjectSymmetry
     """
-    from .procrustes import generalized_procrustes
-
     x = np.asarray(topology.check_vertices(shapes, "meshes"), dtype=float)
     if x.ndim != 3 or x.shape[0] < 2:
         raise FittingError("object symmetry needs a stack of at least two meshes (n, N, 3)")
@@ -314,8 +312,6 @@ def procrustes_anova(result: ObjectSymmetry, topology: SymmetricTopology) -> Pro
     topology : SymmetricTopology
         For the degrees of freedom (pairs and midline).
     """
-    from scipy import stats
-
     n = result.n_subjects
     if n < 2:
         raise FittingError("the Procrustes ANOVA needs at least two subjects")

@@ -57,6 +57,7 @@ from .progress import Cancel, Progress, check_cancel, report
 from .topology import SymmetricTopology
 
 __all__ = [
+    "loo_fallbacks",
     "split_components",
     "per_vertex_error",
     "mean_vertex_error",
@@ -81,6 +82,11 @@ _FALLBACKS = 0
 
 
 # ----------------------------------------------------------------------------- helpers
+def loo_fallbacks() -> int:
+    """How many leave-one-out folds so far fell back to ``numpy.linalg.eigh`` (clustered eigenvalues)."""
+    return _FALLBACKS
+
+
 def split_components(m: int) -> tuple[int, int]:
     """Fair split of §6.3: ``m`` PCA components <-> (``ceil(m/2)`` sym, ``floor(m/2)`` asym)."""
     m = int(m)
