@@ -235,6 +235,13 @@ def evaluate_result(result: Any, settings: EvaluationSettings | None = None, lab
     nfit = min(200, 2 * (n_train - 2)) if s.fit_components is None else int(s.fit_components)
     nfit = max(2, min(nfit, 2 * (n_train - 2)))
     ns, na = ev.split_components(nfit)
+    # the values actually used where a setting is None (a default) or clipped to the data
+    used: dict = {"n_components": gen_ms, "generalisation": "leave-one-out" if s.n_folds is None else f"{s.n_folds}-fold",
+                  "fit_components": nfit, "fit_sym_asym_components": [ns, na], "dtype": s.dtype, "seed": s.seed}
+    if "specificity" in todo:
+        used["specificity_components"] = sc
+        used["specificity_samples"] = s.specificity_samples
+    metrics["settings_used"] = used
     split_models = None
     if {"fitting", "completion"} & todo:
         check_cancel(cancel, "the evaluation")

@@ -64,6 +64,10 @@ def test_metrics_json_has_every_experiment(makehuman_report):
         assert key in m, key
     g = m["generalisation"]["symmetry_factored"]
     assert len(g["mean_error_mm"]) == len(g["n_components"]) == 10
+    # every default is recorded as the value used
+    used = m["settings_used"]
+    assert None not in used.values() and used["fit_components"] == m["split"]["pca_components"]
+    assert used["n_components"] == 10 and used["generalisation"] == "leave-one-out"
     assert all(e > 0 for e in g["mean_error_mm"])
     assert set(m["classification"]["results"]) == {"PCA", "Sym", "Asym", "Sym+Asym"}
     for r in m["classification"]["results"].values():
