@@ -32,6 +32,10 @@ Model bases
     :func:`complete_partial` (b), :func:`complete_two_step` (c), :func:`complete_posterior` and
     :func:`unexplained_variance` (its noise level). :mod:`symfactor_core.evaluation` imports
     from here, never the other way round.
+
+Size: about 550 lines, just over the ~500 guideline: the three sections are the one home of
+fitting a linear model to meshes (§6.2, §6.4), and splitting them would separate the completion
+functions from the two solvers they call.
 """
 
 from __future__ import annotations
