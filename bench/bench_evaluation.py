@@ -32,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from symfactor_core import evaluation as ev  # noqa: E402
-from symfactor_core.datasets import generate_ict_population  # noqa: E402
+from symfactor_core.synthetic import generate_ict_population  # noqa: E402
 from symfactor_core.model import PCAModel  # noqa: E402
 
 
@@ -98,7 +98,7 @@ def main() -> int:
         print(f"[{label}] fast symmetry-factored LOO 1..{m} (float32): {t:.1f} s; error at 1/10/{m}: "
               f"{g.mean_error[0]:.3f} / {g.mean_error[9]:.3f} / {g.mean_error[-1]:.4f} mm")
         results[(noise, "sf")] = t
-    print(f"fallback eigen-decompositions: {ev._FALLBACKS}")
+    print(f"fallback eigen-decompositions: {ev.loo_fallbacks()}")
     print(f"load average at end: {os.getloadavg()}")
     return 0
 

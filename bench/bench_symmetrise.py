@@ -15,7 +15,7 @@ Prints its figures and the command that produced them. Sections (all by default 
                subject: time and distance to the exact solution.
 
 Subjects: neutral + sum_j c_j mode_j over the 100 identity modes, c ~ N(0, 1), seed 0
-(the same recipe as datasets.generate_ict_population without pose).
+(the same recipe as synthetic.generate_ict_population without pose).
 
 Usage: python bench/bench_symmetrise.py [--timing] [--factor] [--weights] [--literal 20] [--lsqr 2000]
 """
@@ -35,7 +35,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from symfactor_core import symmetrise as symmod  # noqa: E402
-from symfactor_core.symmetrise import Symmetriser, cotangent_laplacian  # noqa: E402
+from symfactor_core.laplacian import cotangent_laplacian  # noqa: E402
+from symfactor_core.symmetrise import Symmetriser  # noqa: E402
 from symfactor_core.topology import SymmetricTopology  # noqa: E402
 
 
@@ -115,7 +116,7 @@ def factor_options() -> None:
     bordered = sp.bmat([[A, ones], [ones.T, None]]).tocsc()
     opts["bordered [[A, 1], [1^T, 0]], splu COLAMD"] = lambda: spla.splu(bordered)
     if symmod.HAVE_CHOLMOD:
-        from sksparse.cholmod import analyze, cholesky
+        from sksparse.cholmod import analyze, cholesky  # optional dependency (scikit-sparse)
 
         for mode in ("simplicial", "supernodal"):
             for order in ("amd", "metis"):

@@ -60,6 +60,11 @@ euclidean   1.27         19.40       0%     left-right average
 =========== ============ =========== ====== ============================================
 
 (``python bench/bench_symmetrise.py --weights``; the table is reproduced by that command.)
+
+The cotangent Laplacian itself is in :mod:`symfactor_core.laplacian`. Size: about 620 lines, over
+the ~500 guideline because the solver (folds, null space, shared factorisations) is one piece,
+and the literal, slow eq. (4)-(5) of the paper (``_symmetrise_literal``, the oracle of the tests
+and the benchmark) is kept beside it so that the two cannot drift apart.
 """
 
 from __future__ import annotations
@@ -73,11 +78,13 @@ import scipy.sparse.linalg as spla
 from numpy.typing import ArrayLike, NDArray
 from scipy.sparse.csgraph import connected_components
 
-from .errors import Cancelled, MeshInputError
+from .errors import MeshInputError
+from .geometry import check_faces, check_vertices
+from .laplacian import LaplacianPattern, cotangent_laplacian, cotangent_weights
+from .progress import Cancel, Progress, check_cancel
 from .topology import SymmetricTopology
 
 __all__ = [
-    "cotangent_laplacian",
     "Symmetriser",
     "symmetrise",
     "METHODS",
@@ -143,139 +150,6 @@ try:  # optional accelerator
 except Exception:  # pragma: no cover - depends on the machine
     _cholmod_analyze = None
     HAVE_CHOLMOD = False
-
-ProgressFn = Callable[[int, int], None]
-CancelFn = Callable[[], bool]
-
-
-# ---------------------------------------------------------------------------------- Laplacian
-def _check_faces(faces: ArrayLike, n_vertices: int, what: str = "mesh") -> NDArray[np.int64]:
-    f = np.asarray(faces)
-    if f.ndim != 2 or f.shape[1] != 3:
-        raise MeshInputError(
-            f"{what}: faces must be an (F, 3) array of triangles, got shape {f.shape}"
-            + ("; split quads into triangles first" if f.ndim == 2 and f.shape[1] == 4 else "")
-        )
-    if f.shape[0] == 0:
-        raise MeshInputError(f"{what}: the mesh has no faces")
-    if f.dtype.kind not in "iu":
-        if f.dtype.kind == "f" and np.all(np.mod(f, 1) == 0):
-            f = f.astype(np.int64)
-        else:
-            raise MeshInputError(f"{what}: face indices must be integers, got dtype {f.dtype}")
-    f = f.astype(np.int64, copy=False)
-    if f.min() < 0 or f.max() >= n_vertices:
-        raise MeshInputError(
-            f"{what}: a face refers to vertex {int(f.max() if f.max() >= n_vertices else f.min())},"
-            f" outside 0..{n_vertices - 1}"
-        )
-    return f
-
-
-def _check_vertices_plain(vertices: ArrayLike, what: str = "mesh") -> NDArray[np.float64]:
-    v = np.asarray(vertices)
-    if v.dtype.kind not in "fiu":
-        raise MeshInputError(f"{what}: vertex coordinates must be numbers, got dtype {v.dtype}")
-    if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] == 0:
-        raise MeshInputError(f"{what}: vertices must be an (N, 3) array, got shape {v.shape}")
-    v = v.astype(np.float64, copy=False)
-    if not np.all(np.isfinite(v)):
-        raise MeshInputError(f"{what} has non-finite (NaN or infinite) coordinates")
-    return v
-
-
-class _LaplacianPattern:
-    """Fixed CSR sparsity pattern of the cotangent Laplacian of one face array.
-
-    Every mesh with these faces gets its L with exactly the same ``indptr`` / ``indices``
-    (entries are never dropped), so factorisation analyses can be reused.
-    """
-
-    def __init__(self, faces: NDArray[np.int64], n_vertices: int) -> None:
-        f = faces
-        # edge (j, k) opposite corner i, for the three corners of each face
-        i_ = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
-        j_ = np.concatenate([f[:, 2], f[:, 0], f[:, 1]])
-        ar = np.arange(n_vertices)
-        rows = np.concatenate([i_, j_, i_, j_, ar])
-        cols = np.concatenate([j_, i_, i_, j_, ar])
-        key = rows * n_vertices + cols
-        uniq, slot = np.unique(key, return_inverse=True)
-        self.n = n_vertices
-        self.n_faces = f.shape[0]
-        self.slot = slot
-        self.nnz = uniq.size
-        r = uniq // n_vertices
-        self.indices = (uniq % n_vertices).astype(np.int32)
-        self.indptr = np.searchsorted(r, np.arange(n_vertices + 1)).astype(np.int32)
-
-    def matrix(self, w: NDArray[np.float64]) -> sp.csr_matrix:
-        """L = D - W from the (3F,) half-cotangent weights of edges (j, k)."""
-        vals = np.concatenate([-w, -w, w, w, np.zeros(self.n)])
-        data = np.bincount(self.slot, weights=vals, minlength=self.nnz)
-        return sp.csr_matrix((data, self.indices.copy(), self.indptr.copy()), shape=(self.n, self.n))
-
-
-def _cot_weights(v: NDArray[np.float64], f: NDArray[np.int64], what: str) -> NDArray[np.float64]:
-    """(3F,) weights 0.5 * cot of the angle at corner 0, 1, 2 of each face (edge opposite)."""
-    p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
-    e01, e02, e12 = p1 - p0, p2 - p0, p2 - p1
-    cr = np.cross(e01, e02)
-    dbl_area = np.sqrt(np.einsum("ij,ij->i", cr, cr))
-    scale = np.max(
-        [np.einsum("ij,ij->i", e, e) for e in (e01, e02, e12)], axis=0
-    )  # squared longest edge
-    bad = ~(dbl_area > 1e-12 * scale)
-    if np.any(bad):
-        k = np.flatnonzero(bad)
-        raise MeshInputError(
-            f"{what} has {k.size} degenerate triangle(s) with zero area (first: face {int(k[0])}, "
-            f"vertices {f[k[0]].tolist()}); the cotangent Laplacian is undefined there. Repair "
-            "or remove the collapsed faces, or use method='euclidean'."
-        )
-    c0 = np.einsum("ij,ij->i", e01, e02) / dbl_area
-    c1 = np.einsum("ij,ij->i", -e01, e12) / dbl_area
-    c2 = np.einsum("ij,ij->i", e02, e12) / dbl_area
-    return 0.5 * np.concatenate([c0, c1, c2])
-
-
-def cotangent_laplacian(vertices: ArrayLike, faces: ArrayLike) -> sp.csr_matrix:
-    """Cotangent Laplacian ``L = D - W`` of a triangle mesh.
-
-    ``W_jk = (cot a + cot b) / 2`` summed over the (one or two) triangles that share the edge
-    (j, k), ``a, b`` the angles opposite it, and ``D = diag(W 1)``. With this sign L is
-    symmetric positive semi-definite and ``L 1 = 0`` (libigl's ``cotmatrix`` is ``-L``). It is
-    not normalised by vertex areas, so it is dimensionless: ``L X`` is in mm when X is.
-
-    Parameters
-    ----------
-    vertices : (N, 3) float
-        Vertex positions, mm.
-    faces : (F, 3) int
-        Triangles (0-based vertex indices).
-
-    Returns
-    -------
-    scipy.sparse.csr_matrix (N, N)
-
-    Raises
-    ------
-    MeshInputError
-        Wrong shapes, indices out of range, non-finite coordinates, or a degenerate
-        (zero-area) triangle.
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> v = np.array([[0., 0, 0], [1, 0, 0], [0, 1, 0]])
-    >>> L = cotangent_laplacian(v, [[0, 1, 2]])
-    >>> np.allclose(L @ np.ones(3), 0)
-    True
-    """
-    v = _check_vertices_plain(vertices)
-    f = _check_faces(faces, v.shape[0])
-    pattern = _LaplacianPattern(f, v.shape[0])
-    return pattern.matrix(_cot_weights(v, f, "mesh"))
 
 
 # ---------------------------------------------------------------------------------- solvers
@@ -422,9 +296,9 @@ class Symmetriser:
                 f"the '{method}' symmetrisation needs the mesh faces (triangles); pass faces="
             )
         n = topology.n_vertices
-        self.faces = _check_faces(faces, n)
+        self.faces = check_faces(faces, n, "mesh")
         self.faces.setflags(write=False)
-        self._pattern = _LaplacianPattern(self.faces, n)
+        self._pattern = LaplacianPattern(self.faces, n)
         self._build_folds()
         self._build_nullspace()
         if laplacian == "template":
@@ -433,7 +307,7 @@ class Symmetriser:
             tv = topology.check_vertices(template, "template").astype(np.float64)
             if tv.ndim != 2:
                 raise MeshInputError(f"template must be one (N, 3) mesh, got shape {tv.shape}")
-            L = self._pattern.matrix(_cot_weights(tv, self.faces, "template"))
+            L = self._pattern.matrix(cotangent_weights(tv, self.faces, "template"))
             self._template_L = L
             self._template_system = self._factorise(L)
 
@@ -569,7 +443,7 @@ class Symmetriser:
         )
 
     def _mesh_L(self, v: NDArray[np.float64], what: str) -> sp.csr_matrix:
-        return self._pattern.matrix(_cot_weights(v, self.faces, what))
+        return self._pattern.matrix(cotangent_weights(v, self.faces, what))
 
     def symmetrise(self, vertices: ArrayLike) -> NDArray[np.float64]:
         """Symmetrise one mesh.
@@ -600,8 +474,8 @@ class Symmetriser:
     def symmetrise_many(
         self,
         stack: ArrayLike,
-        progress: ProgressFn | None = None,
-        cancel: CancelFn | None = None,
+        progress: Progress | None = None,
+        cancel: Cancel | None = None,
     ) -> NDArray[np.float64]:
         """Symmetrise a stack of meshes.
 
@@ -609,10 +483,13 @@ class Symmetriser:
         ----------
         stack : (K, N, 3) float
             Meshes aligned to x = 0, mm. Not modified.
-        progress : callable(done, total), optional
-            Called after each mesh (or block of meshes) with the number done so far.
+        progress : callable(done, total, text=""), optional
+            The shared protocol of :mod:`symfactor_core.progress`: called after each mesh (or
+            block of meshes) as ``progress(done, K)`` (the caller names the stage; ``text`` is
+            left at its default).
         cancel : callable() -> bool, optional
-            Polled before each mesh (or block); returning True raises :class:`Cancelled`.
+            Polled before each mesh (or block); returning True raises
+            :class:`~symfactor_core.errors.Cancelled`.
 
         Returns
         -------
@@ -626,8 +503,7 @@ class Symmetriser:
         block = 1 if (self.method != "euclidean" and self.laplacian == "per_mesh") else 64
         done = 0
         while done < k:
-            if cancel is not None and cancel():
-                raise Cancelled(f"symmetrisation cancelled after {done} of {k} meshes")
+            check_cancel(cancel, f"symmetrisation (after {done} of {k} meshes)")
             stop = min(k, done + block)
             out[done:stop] = self._symmetrise_block(
                 v[done:stop].astype(np.float64), f"mesh {done}" if stop - done == 1 else "mesh stack"
@@ -731,7 +607,7 @@ def _symmetrise_literal(
     (N, 3) in the input's vertex order with the paper's translation convention (sum of the
     reduced y, z = 0), and the LSQR iteration count. Slow: for benchmarks and tests only.
     """
-    v = _check_vertices_plain(vertices)
+    v = check_vertices(vertices, "mesh")
     order = topology.order
     L = cotangent_laplacian(v, faces)
     Lp = L[order][:, order]
