@@ -1,6 +1,22 @@
 """The symfactor desktop viewer (Qt, pyvista) and the shared offscreen rendering path.
 
-``app.state``, ``app.scene``, ``app.landmarking`` (raw scan landmarks and morphing) and
-``app.demo`` import neither Qt nor VTK; ``app.render`` imports pyvista when
-used; ``app.qt`` holds the widgets. Importing ``app`` or ``app.commands`` imports neither.
+Installed as ``symfactor_app`` (the top-level ``app/`` folder; ``python -m app`` works from a
+checkout). Layers, highest first; a module imports only modules of lower layers (checked by
+the import-linter contract ``qt > render > scene > state``; the other modules sit at the
+levels below)::
+
+    symfactor_app.commands     `symfactor view | render | compare-images` (imports qt / render
+                               only inside its handlers, so the CLI starts without Qt and VTK)
+    symfactor_app.qt           widgets: bind to the state and actions, run actions in workers
+    symfactor_app.render       Scene -> pyvista actors, offscreen PNGs (imports pyvista / VTK)
+    symfactor_app.scene        state -> what to draw (plain numpy; computes no analysis)
+    symfactor_app.actions      the commands' rules: load, demo, symmetrise all, build, morph,
+                               accept
+    symfactor_app.state        ViewerState: what is loaded and shown, with events
+    symfactor_app.landmarking  CorrespondenceState: raw scan, landmarks, morph
+    symfactor_app.demo | symfactor_app.loading   the demo data; reading scans and models
+    symfactor_app.viewmodel | symfactor_app.subjects   the model as drawn; meshes and analyses
+    symfactor_app.events       Signal, Events
+
+Everything from ``actions`` down, and ``commands`` at import, imports neither Qt nor VTK.
 """

@@ -1,17 +1,24 @@
 """``symfactor view``, ``symfactor render`` and ``symfactor compare-images``.
 
 :func:`register` is called by ``symfactor_core.cli``; importing this module imports neither Qt
-nor VTK (each handler imports them when it runs).
+nor VTK: the handlers import :mod:`symfactor_app.qt` / :mod:`symfactor_app.render` when they
+run (function-level imports kept so that every other ``symfactor`` command starts without
+loading Qt and VTK), and ``resource`` is imported where used (POSIX only).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from pathlib import Path
 
+from symfactor_core._files import refuse_inputs, remove_stale_temporaries
+from symfactor_core.errors import MeshInputError, SymfactorError
 from symfactor_core.symmetrise import DEFAULT_METHOD, METHODS
+
+from .viewmodel import parse_mode_spec
 
 __all__ = ["register", "demo_view", "has_display", "cmd_view", "cmd_render", "cmd_compare_images"]
 
@@ -53,8 +60,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def tolerance_value(text: str) -> float:
     """``--tolerance``: a finite number >= 0 (NaN or inf would let any two images match)."""
-    import math
-
     try:
         val = float(text)
     except ValueError:
@@ -73,8 +78,6 @@ def has_display() -> bool:
 
 def cmd_view(args: argparse.Namespace) -> int:
     if not has_display() and not os.environ.get("QT_QPA_PLATFORM"):
-        from symfactor_core.errors import SymfactorError
-
         raise SymfactorError(
             "no display: the viewer needs an X or Wayland display (DISPLAY is not set); "
             "use 'symfactor render' for PNG views without one, or run under xvfb-run"
@@ -138,12 +141,11 @@ def check_render_memory(size: tuple[int, int]) -> None:
     Compared: the address-space limit (``RLIMIT_AS``) and the available memory (``MemAvailable``
     of /proc/meminfo) with :func:`render_memory_needed`; where neither is known nothing is refused.
     """
-    from symfactor_core.errors import SymfactorError
 
     need_vm, need_rss = render_memory_needed(size)
     limits = []
     try:
-        import resource
+        import resource  # POSIX only
 
         soft = resource.getrlimit(resource.RLIMIT_AS)[0]
         if soft != resource.RLIM_INFINITY and soft < need_vm:
@@ -163,11 +165,6 @@ def check_render_memory(size: tuple[int, int]) -> None:
 
 def check_mode_spec(spec: str | None) -> None:
     """Refuse ``--mode`` scores that are not finite or beyond ``MAX_MODE_SD`` (before rendering)."""
-    import math
-
-    from symfactor_core.errors import SymfactorError
-
-    from .state import parse_mode_spec
 
     for group, values in parse_mode_spec(spec).items():
         for index, k in values.items():
@@ -181,9 +178,6 @@ def check_mode_spec(spec: str | None) -> None:
 def check_png_output(out: Path, overwrite: bool, inputs: list) -> None:
     """Before rendering: ``out`` is a file name we may write (not an input, a folder or a file
     inside a file, and not an existing file without ``overwrite``)."""
-    from symfactor_core._files import refuse_inputs, remove_stale_temporaries
-    from symfactor_core.errors import MeshInputError
-
     refuse_inputs([out], inputs, MeshInputError)
     if out.is_dir():
         raise MeshInputError("is a folder; give a PNG file name, e.g. -o view.png", out)
@@ -198,7 +192,6 @@ def check_png_output(out: Path, overwrite: bool, inputs: list) -> None:
 
 
 def cmd_compare_images(args: argparse.Namespace) -> int:
-    from symfactor_core.errors import SymfactorError
 
     from .render import compare_image_files
 
@@ -219,7 +212,7 @@ def demo_view(model_path: str | Path | None, out_dir: str | Path, *,
 
     Parameters
     ----------
-    model_path : path of a saved model, or None for the built-in demo model (``app.demo``)
+    model_path : path of a saved model, or None for the built-in demo model (``symfactor_app.demo``)
     out_dir : where the standard views go when there is no display
     exit_after_first_frame : bool
         Close the viewer once it has drawn the model (tests, benchmarks).

@@ -20,9 +20,12 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import NDArray
 
+from symfactor_core.datasets import generate_ict_population, load_dataset
+from symfactor_core.pipeline import build_model
 from symfactor_core.topology import SymmetricTopology
 
-from .state import Subject, ViewModel
+from .subjects import Subject
+from .viewmodel import ModeGroup, ViewModel
 
 __all__ = [
     "DEMO_SUBJECTS", "DEMO_SEED", "DEMO_SUBJECT_SEED", "DEMO_ASYM_SCALE",
@@ -42,8 +45,6 @@ DEMO_ASYM_SCALE = 3.0
 @lru_cache(maxsize=1)
 def template():
     """The shipped ``ict_head`` dataset (``symfactor_core.datasets.load_dataset``)."""
-    from symfactor_core.datasets import load_dataset
-
     return load_dataset("ict_head")
 
 
@@ -55,8 +56,6 @@ def template_topology() -> SymmetricTopology:
 @lru_cache(maxsize=1)
 def demo_population():
     """``generate_ict_population(DEMO_SUBJECTS, seed=DEMO_SEED)`` (cached; treat as read-only)."""
-    from symfactor_core.datasets import generate_ict_population
-
     return generate_ict_population(DEMO_SUBJECTS, seed=DEMO_SEED)
 
 
@@ -66,8 +65,6 @@ def demo_result():
 
     ``build_model`` on :func:`demo_population` with euclidean symmetrisation, no baselines.
     """
-    from symfactor_core.pipeline import build_model
-
     pop = demo_population()
     return build_model(pop.vertices, pop.topology, faces=pop.faces, symmetrisation="euclidean",
                        baselines=False, names=[f"training head {k}" for k in range(len(pop))])
@@ -91,8 +88,6 @@ def demo_model(n_sym: int | None = None, n_asym: int | None = None) -> ViewModel
     if n_sym is None and n_asym is None:
         return _demo_model_cached()
     vm = _build_view_model()
-    from .state import ModeGroup
-
     for g, n in (("sym", n_sym), ("asym", n_asym)):
         if n is not None:
             m = vm.groups[g]
@@ -140,8 +135,6 @@ def demo_subject(seed: int = 0, asym_scale: float = DEMO_ASYM_SCALE, posed: bool
         In correspondence with the ``ict_head`` template; its name (the view caption) says
         where it comes from and how much its asymmetry was scaled.
     """
-    from symfactor_core.datasets import generate_ict_population
-
     pop = generate_ict_population(1, seed=DEMO_SUBJECT_SEED + int(seed), asym_scale=float(asym_scale),
                                   pose=posed, max_rotation_deg=15.0, max_translation_mm=10.0)
     return Subject(name=f"demo head {seed} (unseen, asymmetry x{asym_scale:g})",

@@ -26,8 +26,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from symfactor_core.errors import LandmarkError, MeshInputError
+from symfactor_core.landmarks import read_landmarks, write_landmarks
 
-from .state import Events, Subject
+from .demo import template as shipped_template
+from .events import Events
+from .loading import load_subject
+from .subjects import Subject
 
 __all__ = ["MorphSettings", "CorrespondenceState", "PICK_MODES", "QUICK_MORPH"]
 
@@ -151,9 +155,7 @@ class CorrespondenceState:
     @property
     def template(self) -> Any:
         if self._template is None:
-            from .demo import template
-
-            self._template = template()
+            self._template = shipped_template()
         return self._template
 
     @property
@@ -183,7 +185,7 @@ class CorrespondenceState:
     @property
     def prior_model(self) -> Any:
         """The fitted core model (``PCAModel`` / ``SymmetryFactoredModel``) offered as a shape
-        prior for morphing, or None. :class:`app.state.ViewerState` sets it to the loaded
+        prior for morphing, or None. :class:`symfactor_app.state.ViewerState` sets it to the loaded
         model's; it is used only when it is in the template's correspondence."""
         return self._prior_model
 
@@ -232,10 +234,7 @@ class CorrespondenceState:
         MeshInputError
             Naming the file; the current scan is kept.
         """
-        from .loading import load_subject
-
-        s = load_subject(path)
-        s.topology = None  # a raw scan: its vertices have no symmetric partners
+        s = load_subject(path)  # no topology given: a raw scan's vertices have no symmetric partners
         self.set_scan(s)
         return s
 
@@ -397,8 +396,6 @@ class CorrespondenceState:
         LandmarkError
             If none are placed, or the file cannot be written (naming it).
         """
-        from symfactor_core.landmarks import write_landmarks
-
         p = Path(path)
         if not self._landmarks:
             raise LandmarkError("no landmarks are placed; there is nothing to save", p)
@@ -424,8 +421,6 @@ class CorrespondenceState:
             If the file is missing or malformed (naming the file and line); the current
             landmarks are kept.
         """
-        from symfactor_core.landmarks import read_landmarks
-
         if self.scan is None:
             raise LandmarkError("open the raw scan before loading its landmarks", path)
         lm = read_landmarks(path)
@@ -490,13 +485,3 @@ class CorrespondenceState:
                        vertices=np.array(self.result.vertices, dtype=np.float64),
                        faces=np.asarray(self.template.faces, dtype=np.int64),
                        path=None, topology=self.template.topology)
-
-    def accept(self, viewer_state: Any, name: str | None = None) -> int:
-        """Add the morphed template as a subject of ``viewer_state`` (the dataset being modelled).
-
-        Returns
-        -------
-        int
-            Index of the new subject.
-        """
-        return viewer_state.add_subject(self.morphed_subject(name), select=False)

@@ -15,7 +15,8 @@ from symfactor_core.io import MESH_EXTENSIONS, read_mesh, write_mesh
 from symfactor_core.modelfile import load_model
 from symfactor_core.topology import SymmetricTopology
 
-from .state import Subject, ViewModel
+from .subjects import Subject
+from .viewmodel import ViewModel
 
 __all__ = ["MESH_SUFFIXES", "MODEL_SUFFIXES", "load_subject", "load_view_model", "is_model_file", "save_mesh"]
 

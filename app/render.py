@@ -10,18 +10,33 @@ pixel on one machine.
 
 from __future__ import annotations
 
+import io
 import os
+import struct
 import warnings
+import zlib
 from pathlib import Path
 from typing import Any
 
+# before VTK is imported: offscreen plotters render with EGL (no display); the Qt interactor
+# asks for its own X window (symfactor_app.qt.interactor)
+os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+
 import numpy as np
+import pyvista as pv
+from PIL import Image
+from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
+from vtkmodules.vtkCommonDataModel import vtkImageData
+from vtkmodules.vtkIOImage import vtkPNGWriter
 
-from symfactor_core._files import os_error_text
-from symfactor_core.errors import SymfactorError
+from symfactor_core._files import atomic_write, os_error_text, read_input_bytes
+from symfactor_core.errors import MeshInputError, SymfactorError
 
+from .demo import demo_model, demo_pose, demo_subject, template_topology
+from .loading import is_model_file, load_subject, load_view_model
 from .scene import Camera, LinesItem, MeshItem, PointsItem, Scene, compare_scene, contour_scene, mode_scene, vertex_normals
-from .state import Subject, ViewModel, analyse_subject, fit_plane, parse_mode_spec
+from .subjects import Subject, analyse_subject, fit_plane
+from .viewmodel import ViewModel, parse_mode_spec
 
 __all__ = [
     "SceneRenderer", "offscreen_plotter", "render_scene", "render_standard_views", "standard_scenes",
@@ -33,11 +48,8 @@ BACKGROUND = "white"
 VIEW_ANGLE = 30.0
 
 
-def _pyvista():
-    """Import pyvista configured for deterministic software rendering."""
-    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
-    import pyvista as pv
-
+def pyvista_module():
+    """pyvista, configured for deterministic rendering (no multisampling, no smoothing)."""
     pv.global_theme.multi_samples = 0
     pv.global_theme.smooth_shading = False
     pv.global_theme.anti_aliasing = None
@@ -61,7 +73,7 @@ class SceneRenderer:
 
     def __init__(self, plotter: Any) -> None:
         self.plotter = plotter
-        self._pv = _pyvista()
+        self._pv = pyvista_module()
         self._items: dict[str, tuple[Any, Any]] = {}
         self._tubes: dict[str, Any] = {}
         self._drawn_points: dict[str, Any] = {}
@@ -303,8 +315,6 @@ class SceneRenderer:
 
 def _write_png(path: str | Path, img: np.ndarray, overwrite: bool = True) -> None:
     """Write ``img`` as a PNG file, creating its folder if needed."""
-    from symfactor_core.errors import MeshInputError
-
     parent = Path(path).parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
@@ -317,10 +327,6 @@ def _write_png(path: str | Path, img: np.ndarray, overwrite: bool = True) -> Non
 
 def png_bytes(img: np.ndarray) -> bytes:
     """An (H, W, 3|4) uint8 image encoded as PNG by VTK (in memory)."""
-    from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
-    from vtkmodules.vtkCommonDataModel import vtkImageData
-    from vtkmodules.vtkIOImage import vtkPNGWriter
-
     h, w = img.shape[:2]
     data = vtkImageData()
     data.SetDimensions(w, h, 1)
@@ -339,9 +345,6 @@ def _save_with_vtk(path: str | Path, img: np.ndarray, overwrite: bool = True) ->
     The image is encoded in memory and written by Python, so a full disk is an error
     ("no space left on device") and never a truncated file under the final name.
     """
-    from symfactor_core._files import atomic_write
-    from symfactor_core.errors import MeshInputError
-
     payload = png_bytes(img)
 
     def write(tmp: str) -> None:
@@ -353,7 +356,7 @@ def _save_with_vtk(path: str | Path, img: np.ndarray, overwrite: bool = True) ->
 
 def offscreen_plotter(size: tuple[int, int] = DEFAULT_SIZE):
     """An offscreen (EGL) pyvista plotter with the two linked renderers the renderer expects."""
-    pv = _pyvista()
+    pv = pyvista_module()
     return pv.Plotter(off_screen=True, window_size=list(size), shape=(1, 2), border=False)
 
 
@@ -384,8 +387,6 @@ def parse_size(text: str) -> tuple[int, int]:
 # ---------------------------------------------------------------------------- standard views
 def _sample_subject(model: ViewModel, seed: int = 0) -> Subject:
     """A seeded posed sample of the model (for the contour / compare views of a model)."""
-    from .demo import demo_pose
-
     rng = np.random.default_rng(seed)
     scores = {g: np.clip(rng.standard_normal(m.n_modes) * (1.0 if g != "asym" else 2.0), -3, 3)
               for g, m in model.groups.items()}
@@ -395,22 +396,16 @@ def _sample_subject(model: ViewModel, seed: int = 0) -> Subject:
 
 
 def _resolve_model(model_or_path: ViewModel | str | Path | None) -> tuple[ViewModel, Subject | None]:
-    from .demo import demo_model, demo_subject
-
     if model_or_path is None or (isinstance(model_or_path, str) and model_or_path == "demo"):
         return demo_model(), demo_subject()
     if isinstance(model_or_path, ViewModel):
         return model_or_path, None
-    from .loading import load_view_model
-
     vm = load_view_model(model_or_path)
     return vm, _template_subject_for(vm)
 
 
 def _template_subject_for(vm: ViewModel) -> Subject | None:
     """The demo head for a model on the ``ict_head`` template (e.g. ``symfactor demo``'s)."""
-    from .demo import demo_subject, template_topology
-
     try:
         topo = template_topology()
     except SymfactorError:
@@ -480,16 +475,11 @@ def render_view(source: str | Path | None, view: str, mode_spec: str | None = No
 
     A mesh must have the ``ict_head`` template's vertex count to get its symmetric topology.
     """
-    from .demo import demo_model, demo_subject, template_topology
-    from .loading import is_model_file, load_subject
-
     model: ViewModel | None = None
     subj: Subject | None = None
     if source is None or str(source) == "demo":
         model, subj = demo_model(), demo_subject()
     elif is_model_file(source):
-        from .loading import load_view_model
-
         model = load_view_model(source)
     else:
         subj = load_subject(source, template_topology())
@@ -545,11 +535,6 @@ def png_header(data: bytes, path: str | Path) -> tuple[int, int]:
     MeshInputError
         Not a PNG, a damaged header, or more pixels than ``MAX_IMAGE_SIDE`` / ``MAX_IMAGE_PIXELS``.
     """
-    import struct
-    import zlib
-
-    from symfactor_core.errors import MeshInputError
-
     if not data.startswith(_PNG_SIGNATURE):
         raise MeshInputError("is not a PNG image (it does not start with the PNG signature)", path)
     if len(data) < 33 or data[12:16] != b"IHDR" or struct.unpack(">I", data[8:12])[0] != 13:
@@ -566,12 +551,6 @@ def png_header(data: bytes, path: str | Path) -> tuple[int, int]:
 
 def _png_pixels(data: bytes, path: str | Path) -> np.ndarray:
     """Decode PNG bytes with Pillow into a (height, width, channels) array, top row first."""
-    import io
-
-    from PIL import Image
-
-    from symfactor_core.errors import MeshInputError
-
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -597,10 +576,7 @@ def read_png(path: str | Path):
     its declared size is checked (:func:`png_header`) and it is decoded by Pillow; no C++
     reader sees the file. Rows are stored bottom first, as ``vtkPNGReader`` does.
     """
-    from symfactor_core._files import read_input_bytes
-    from symfactor_core.errors import MeshInputError
-
-    pv = _pyvista()
+    pv = pyvista_module()
     data = read_input_bytes(path, what="PNG image", error=MeshInputError)
     width, height = png_header(data, path)
     arr = _png_pixels(data, path)
@@ -621,9 +597,7 @@ def compare_image_files(a: str | Path, b: str | Path) -> float:
     MeshInputError
         A file is missing, not a regular file, not a readable PNG, too large, or the sizes differ.
     """
-    from symfactor_core.errors import MeshInputError
-
-    pv = _pyvista()
+    pv = pyvista_module()
     ia, ib = read_png(a), read_png(b)
     if ia.dimensions != ib.dimensions:
         (wa, ha), (wb, hb) = ia.dimensions[:2], ib.dimensions[:2]

@@ -11,17 +11,20 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
-import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from symfactor_core import geometry
 from symfactor_core.topology import SymmetricTopology
 
-from .state import SymmetryAnalysis, ViewerState, ViewModel
+from .landmarking import CorrespondenceState
+from .state import ViewerState
+from .subjects import SymmetryAnalysis, no_topology_error, tilt_degrees
+from .viewmodel import ViewModel
 
 __all__ = [
     "MeshItem", "LinesItem", "PointsItem", "Camera", "Scene", "correspondence_scene",
     "midline_segments", "pair_segments", "lifted", "plane_quad", "front_camera", "vertex_normals",
-    "contour_scene", "compare_scene", "mode_scene", "build_scene", "auto_range",
+    "contour_scene", "compare_scene", "mode_scene", "build_scene", "pending_compare_scene", "auto_range",
     "CONTOUR_COLOR", "SURFACE_COLOR",
 ]
 
@@ -206,23 +209,13 @@ def front_camera(points: NDArray, distance_factor: float = 1.5, drop: float = 0.
 
 
 def vertex_normals(points: NDArray, faces: NDArray[np.int64]) -> NDArray[np.float32]:
-    """(N, 3) unit area-weighted vertex normals (for smooth shading of deformed meshes)."""
-    p = np.asarray(points, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    fn = np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])
-    inc = _incidence(_FacesKey(faces), p.shape[0])
-    vn = inc @ fn
-    nrm = np.linalg.norm(vn, axis=1, keepdims=True)
-    nrm[nrm == 0] = 1.0
-    return (vn / nrm).astype(np.float32)
+    """(N, 3) unit area-weighted vertex normals as float32 (smooth shading of deformed meshes).
 
-
-@lru_cache(maxsize=8)
-def _incidence(fk: _FacesKey, n: int) -> sp.csr_matrix:
-    f = np.asarray(fk.faces, dtype=np.int64)
-    rows = f.ravel()
-    cols = np.repeat(np.arange(f.shape[0]), 3)
-    return sp.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(n, f.shape[0]))
+    :func:`symfactor_core.geometry.vertex_normals` cast for VTK (measured on the 11,248-vertex
+    head: 8.3 ms a call against 6.9 ms for the former cached-incidence copy, bit-identical
+    float32 normals, so no cache is kept).
+    """
+    return geometry.vertex_normals(points, faces).astype(np.float32)
 
 
 def lifted(points: NDArray, faces: NDArray[np.int64], lift_mm: float = 0.4,
@@ -269,7 +262,7 @@ def contour_scene(vertices: NDArray, faces: NDArray[np.int64], topology: Symmetr
             half = 0.5 * float(np.max(v.max(axis=0) - v.min(axis=0))) * 0.9
             quad = plane_quad(normal, point, half)
             sc.meshes.append(MeshItem("plane", quad, _QUAD_FACES, color=PLANE_COLOR, opacity=0.3))
-        tilt = float(np.degrees(np.arccos(np.clip(abs(normal[0]), 0, 1))))
+        tilt = tilt_degrees(normal)
         sc.texts.append((0, f"{title}\nplane n = ({normal[0]:+.3f}, {normal[1]:+.3f}, {normal[2]:+.3f}),"
                             f" d = {offset:+.1f} mm, tilt from x = {tilt:.1f} deg"))
     elif title:
@@ -364,13 +357,13 @@ def _oriented_camera(points: NDArray, rotation: NDArray, distance_factor: float 
                   half_width=0.55 * float(hi[0] - lo[0]))
 
 
-def correspondence_scene(cs, color_range: tuple[float, float] | None = None,
+def correspondence_scene(cs: CorrespondenceState, color_range: tuple[float, float] | None = None,
                          show_contour: bool = True) -> Scene:
     """The raw scan view: the scan with its landmarks and, after a morph, the morphed template.
 
     Parameters
     ----------
-    cs : app.landmarking.CorrespondenceState
+    cs : CorrespondenceState
     color_range : (lo, hi) mm, optional
         Of the residual map (default: 0 to the 99th percentile of the residual).
 
@@ -428,13 +421,28 @@ def correspondence_scene(cs, color_range: tuple[float, float] | None = None,
     return sc
 
 
+def pending_compare_scene(state: ViewerState) -> Scene:
+    """The compare view while the selected subject's symmetrisation is not stored yet: its
+    surface with a "symmetrising…" caption (view ``"compare-pending"``)."""
+    subj = state.subject
+    assert subj is not None
+    sc = contour_scene(subj.vertices, subj.faces, subj.topology, show_plane=False,
+                       title=f"{subj.name}\nsymmetrising ({state.method})…")
+    sc.view = "compare-pending"
+    return sc
+
+
 def build_scene(state: ViewerState) -> Scene:
     """The scene for the state's current view (an empty scene when there is nothing to show).
 
+    Reads only what the state stores and computes no analysis: the compare view of a subject
+    whose symmetrisation is not stored yet is :func:`pending_compare_scene` (the actions layer
+    computes it, :func:`symfactor_app.actions.analyse_selected`).
+
     Raises
     ------
-    SymfactorError
-        From the symmetrisation of the compare view (e.g. a mesh with no symmetric topology).
+    MeshInputError
+        For the compare view of a mesh with no symmetric topology.
     """
     if state.view == "correspondence":
         return correspondence_scene(state.correspondence, state.color_range, state.show_contour)
@@ -446,16 +454,11 @@ def build_scene(state: ViewerState) -> Scene:
     if subj is None:
         return Scene(view=state.view, texts=[(0, "no scan loaded")])
     if state.view == "contour":
-        plane = None
-        if subj.topology is not None:
-            a = state.analysis(compute=False)
-            if a is not None:
-                plane = (a.plane_normal, a.plane_offset, a.plane_point)
-            else:
-                from .state import fit_plane
-
-                plane = fit_plane(subj.vertices, subj.topology)
-        return contour_scene(subj.vertices, subj.faces, subj.topology, plane, state.show_contour,
+        return contour_scene(subj.vertices, subj.faces, subj.topology, state.plane(), state.show_contour,
                              state.show_plane, state.show_pairs, state.n_pairs_shown, subj.name)
+    if subj.topology is None:
+        raise no_topology_error(subj)
     a = state.analysis()
+    if a is None:
+        return pending_compare_scene(state)
     return compare_scene(a, subj.faces, state.color_range, state.overlay, subj.topology, subj.name)

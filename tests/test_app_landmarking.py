@@ -14,7 +14,9 @@ import pytest
 
 from symfactor_app.landmarking import QUICK_MORPH, CorrespondenceState
 from symfactor_app.scene import SELECTED_COLOR, correspondence_scene, midline_segments
-from symfactor_app.state import Subject, ViewerState
+from symfactor_app.actions import accept_morph
+from symfactor_app.state import ViewerState
+from symfactor_app.subjects import Subject
 from symfactor_core.errors import LandmarkError, MeshInputError
 
 
@@ -183,7 +185,9 @@ def test_accept_adds_a_subject_with_the_template_topology(morphed, head):
     c, res, _ = morphed
     c.set_result(res)
     st = ViewerState()
-    i = c.accept(st)
+    st.correspondence = c
+    i, message = accept_morph(st)
+    assert f"subject {i + 1}" in message
     s = st.subjects[i]
     assert s.n_vertices == head.n_vertices == 11248 and s.topology is head.topology
     np.testing.assert_array_equal(s.vertices, res.vertices)
@@ -226,7 +230,7 @@ def test_loaded_model_is_offered_as_a_shape_prior(head, monkeypatch, raw):
 
     import symfactor_core.correspondence as corr
     from symfactor_app.demo import demo_model
-    from symfactor_app.state import ViewModel
+    from symfactor_app.viewmodel import ViewModel
     from symfactor_core.model import PCAModel
 
     st = ViewerState()

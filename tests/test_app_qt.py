@@ -24,7 +24,7 @@ from PySide6.QtWidgets import QMessageBox  # noqa: E402
 from symfactor_app.qt.main_window import MainWindow  # noqa: E402
 from symfactor_app.qt.panels import SLIDER_STEPS  # noqa: E402
 from symfactor_app.landmarking import QUICK_MORPH  # noqa: E402
-from symfactor_app.state import METHODS  # noqa: E402
+from symfactor_core.symmetrise import METHODS  # noqa: E402
 
 pytestmark = pytest.mark.gui
 
@@ -198,9 +198,9 @@ def test_drop_files_on_the_window(window, qtbot, tmp_path, errors):
 def test_compare_view_runs_off_thread_and_shows_numbers(window, qtbot):
     window.state.view = "compare"
     wait_idle(qtbot, window)
-    qtbot.waitUntil(lambda: window.state.analysis(compute=False) is not None, timeout=20000)
+    qtbot.waitUntil(lambda: window.state.analysis() is not None, timeout=20000)
     qtbot.waitUntil(lambda: "mean" in window.compare_panel.summary.text())
-    a = window.state.analysis(compute=False)
+    a = window.state.analysis()
     assert f"{a.max_distance:.3f}" in window.compare_panel.summary.text()
     assert {"original", "symmetrised"} <= set(window.renderer._items)
 

@@ -9,7 +9,10 @@ from symfactor_app.scene import (
     auto_range, build_scene, compare_scene, contour_scene, front_camera, midline_segments,
     mode_scene, pair_segments, plane_quad, vertex_normals,
 )
-from symfactor_app.state import Subject, ViewerState, ViewModel, analyse_subject
+from symfactor_app.actions import analyse_selected, perform
+from symfactor_app.state import ViewerState
+from symfactor_app.subjects import Subject, analyse_subject
+from symfactor_app.viewmodel import ViewModel
 
 
 @pytest.fixture(scope="module")
@@ -121,6 +124,10 @@ def test_build_scene_follows_the_state(model, asym_subject):
     sc2 = build_scene(st)
     assert not any(m.key == "plane" for m in sc2.meshes) and {ln.key for ln in sc2.lines} == {"contour", "pairs"}
     st.view = "compare"
+    pending = build_scene(st)  # the scene computes no analysis: it says it is symmetrising
+    assert pending.view == "compare-pending" and "symmetrising" in pending.texts[0][1]
+    assert st.analysis() is None
+    perform(analyse_selected(st))  # the actions layer computes it
     assert build_scene(st).n_viewports == 2
     st.view = "mode"
     before = build_scene(st)

@@ -9,9 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from symfactor_app.state import (
-    Signal, Subject, ViewerState, ViewModel, analyse_subject, parse_mode_spec,
-)
+from symfactor_app.events import Signal
+from symfactor_app.state import ViewerState
+from symfactor_app.subjects import Subject, analyse_subject
+from symfactor_app.viewmodel import ViewModel, parse_mode_spec
+from symfactor_core import model as model_mod
 from symfactor_core.errors import MeshInputError, SymfactorError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -91,7 +93,6 @@ def test_project_recovers_known_scores(small_factored):
 
 
 def test_from_core_model_matches_core_mode_shape(ict_npz, ict_topology, ict_faces):
-    model_mod = pytest.importorskip("symfactor_core.model")
     rng = np.random.default_rng(3)
     modes = ict_npz["identity_modes"][:30].astype(float)
     shapes = ict_npz["vertices"].astype(float) + np.tensordot(rng.standard_normal((12, 30)), modes, axes=1)
@@ -166,7 +167,7 @@ def test_demo_subjects_come_from_the_generator(ict_topology):
 
 
 def test_default_symmetrisation_is_euclidean_and_says_so():
-    from symfactor_app.state import DEFAULT_METHOD, METHOD_LABELS
+    from symfactor_core.symmetrise import DEFAULT_METHOD, METHOD_LABELS
 
     st = ViewerState()
     assert st.method == DEFAULT_METHOD == "euclidean"
@@ -302,7 +303,8 @@ def test_analysis_of_a_mesh_without_topology_names_it():
 
 def test_headless_modules_import_neither_qt_nor_vtk():
     code = ("import sys, symfactor_app, symfactor_app.state, symfactor_app.scene, symfactor_app.demo, "
-            "symfactor_app.loading, symfactor_app.commands, symfactor_app.landmarking; "
+            "symfactor_app.loading, symfactor_app.commands, symfactor_app.landmarking, symfactor_app.actions, "
+            "symfactor_app.events, symfactor_app.subjects, symfactor_app.viewmodel; "
             "symfactor_app.state.ViewerState(); "
             "bad = [m for m in ('PySide6', 'vtk', 'vtkmodules', 'pyvista', 'pyvistaqt') if m in sys.modules]; "
             "print(bad); sys.exit(1 if bad else 0)")
@@ -323,3 +325,74 @@ def test_removing_subjects_keeps_a_valid_selection(ict_npz, ict_faces):
     assert st.subject.name == "a"
     st.remove_subject(0)
     assert st.selected is None and st.subject is None
+
+
+# ---------------------------------------------------------------------------- actions (no Qt)
+def test_add_subject_does_not_change_the_callers_subject(ict_npz, ict_faces, ict_topology):
+    st = ViewerState()
+    st.add_subject(Subject("a", ict_npz["vertices"].astype(float), ict_faces, topology=ict_topology))
+    mine = Subject("b", ict_npz["vertices"].astype(float), ict_faces)
+    i = st.add_subject(mine)
+    assert mine.topology is None  # the caller's object is untouched
+    assert st.subjects[i].topology is ict_topology and st.subjects[i] is not mine
+    assert st.plane(i) is not None  # the cheap plane fit is stored by the state
+
+
+def test_the_state_never_computes_an_analysis_when_read(ict_npz, ict_faces, ict_topology):
+    st = ViewerState()
+    st.add_subject(Subject("a", ict_npz["vertices"].astype(float), ict_faces, topology=ict_topology))
+    assert st.analysis() is None
+    a = st.compute_analysis()
+    assert st.analysis() is a and st.plane()[1] == a.plane_offset
+
+
+def test_load_files_action_reads_in_run_and_stores_in_apply(tmp_path, ict_npz, ict_faces):
+    from symfactor_app.actions import load_files, perform
+    from symfactor_core.io import write_mesh
+
+    good = write_mesh(tmp_path / "head.ply", ict_npz["vertices"].astype(float), ict_faces)
+    st = ViewerState()
+    errors, seen = [], []
+    st.events.error.connect(errors.append)
+    action = load_files(st, [good, tmp_path / "missing.ply"])
+    result = action.run(lambda done, total, text="": seen.append((done, total)), lambda: False)
+    assert st.subjects == [] and seen[-1] == (2, 2)  # run does not touch the state
+    message = action.apply(result)
+    assert message == "opened 1 of 2 file(s)" and len(st.subjects) == 1
+    assert st.subjects[0].topology is not None  # the shipped template's vertex count
+    assert len(errors) == 1 and "missing.ply" in errors[0]
+    with pytest.raises(SymfactorError, match="cancelled"):
+        load_files(st, [good]).run(None, lambda: True)
+    assert perform(load_files(st, [good])) == "opened 1 of 1 file(s)" and len(st.subjects) == 2
+
+
+def test_symmetrise_all_action(ict_npz, ict_faces, ict_topology):
+    from symfactor_app.actions import perform, symmetrise_all
+
+    st = ViewerState()
+    for n in "ab":
+        st.add_subject(Subject(n, ict_npz["vertices"].astype(float), ict_faces, topology=ict_topology))
+    st.add_subject(Subject("raw", np.zeros((4, 3)), np.array([[0, 1, 2]])))
+    assert perform(symmetrise_all(st)) == "symmetrised 2 subject(s) (euclidean)"
+    assert st.analysis(0) is not None and st.analysis(1) is not None and st.analysis(2) is None
+    again = symmetrise_all(st)
+    assert again.empty and "every subject" in again.title
+
+
+def test_build_model_rule_is_the_pipelines(ict_npz, ict_faces, ict_topology):
+    """One rule: the pipeline needs two meshes in correspondence (actions.MIN_MODEL_SUBJECTS)."""
+    from symfactor_app.actions import MIN_MODEL_SUBJECTS, build_model
+    from symfactor_core.errors import FittingError
+    from symfactor_core.pipeline import build_model as pipeline_build
+
+    assert MIN_MODEL_SUBJECTS == 2
+    v = ict_npz["vertices"].astype(float)
+    with pytest.raises(FittingError, match="at least two"):
+        pipeline_build(v[None], ict_topology, ict_faces)
+    st = ViewerState()
+    st.add_subject(Subject("a", v, ict_faces, topology=ict_topology))
+    st.add_subject(Subject("raw", np.zeros((4, 3)), np.array([[0, 1, 2]])))
+    with pytest.raises(FittingError, match="at least 2 subjects in correspondence.*1 of the 2"):
+        build_model(st)
+    st.add_subject(Subject("b", v + 0.5, ict_faces, topology=ict_topology))
+    assert build_model(st).title == "building the model"  # two are enough

@@ -157,8 +157,8 @@ def test_render_command_errors(tmp_path, capsys):
 @pytest.fixture(scope="module")
 def model_file(tmp_path_factory, ict_npz, ict_topology, ict_faces):
     """A real SymmetryFactoredModel fitted to 12 seeded ICT heads, saved with save_model."""
-    model_mod = pytest.importorskip("symfactor_core.model")
-    modelfile = pytest.importorskip("symfactor_core.modelfile")
+    from symfactor_core import model as model_mod
+    from symfactor_core import modelfile
     rng = np.random.default_rng(5)
     modes = ict_npz["identity_modes"][:30].astype(float)
     shapes = ict_npz["vertices"].astype(float) + np.tensordot(rng.standard_normal((12, 30)), modes, axes=1)
@@ -218,7 +218,7 @@ def test_demo_view_without_display_writes_pngs(model_file, tmp_path):
 def correspondence_state():
     """A raw scan of an unseen head with its 68 true landmarks and its true correspondence."""
     from symfactor_app.landmarking import QUICK_MORPH, CorrespondenceState
-    from symfactor_app.state import Subject
+    from symfactor_app.subjects import Subject
     from symfactor_core.datasets import generate_ict_population, load_dataset
     from symfactor_core.scans import make_raw_scan
 

@@ -1,5 +1,10 @@
-"""The viewer's main window: a 3D view (:func:`app.qt.interactor.create_interactor`) drawn by
-:class:`app.render.SceneRenderer` and panels bound to one :class:`app.state.ViewerState`."""
+"""The viewer's main window: a 3D view (:func:`symfactor_app.qt.interactor.create_interactor`)
+drawn by :class:`symfactor_app.render.SceneRenderer` and panels bound to one
+:class:`symfactor_app.state.ViewerState`.
+
+The window only binds: menus and buttons call the headless commands of
+:mod:`symfactor_app.actions` (their rules and messages are there) and run their slow half in a
+worker (:mod:`symfactor_app.qt.workers`)."""
 
 from __future__ import annotations
 
@@ -12,19 +17,24 @@ from typing import Any, Callable, Sequence
 os.environ.setdefault("QT_API", "pyside6")
 
 import numpy as np
-from PySide6.QtCore import Qt, QTimer, Slot
+from PySide6.QtCore import QSettings, Qt, QTimer, Slot
 from PySide6.QtGui import QAction, QKeySequence
 from PySide6.QtWidgets import (
     QApplication, QDockWidget, QFileDialog, QInputDialog, QLabel, QMainWindow, QMessageBox,
     QProgressBar, QPushButton, QTabWidget, QVBoxLayout, QWidget,
 )
 
-from symfactor_core.errors import Cancelled, SymfactorError
+from symfactor_core.errors import SymfactorError
+from symfactor_core.modelfile import save_model
 
-from ..loading import MESH_SUFFIXES, is_model_file, load_subject, load_view_model, save_mesh
-from ..render import SceneRenderer, parse_size, render_scene
-from ..scene import Camera, Scene, build_scene, contour_scene
-from ..state import ViewerState, ViewModel, analyse_subject
+from .. import actions
+from ..actions import Action
+from ..loading import MESH_SUFFIXES, save_mesh
+from ..render import SceneRenderer, parse_size, pyvista_module, render_scene
+from ..scene import Camera, Scene, build_scene
+from ..state import ViewerState
+from ..subjects import NO_TOPOLOGY_TEXT, distance_summary, plane_text
+from .interactor import create_interactor, interactor_kind
 from .panels import (
     ComparePanel, CorrespondencePanel, EvaluationPanel, ModelPanel, SubjectPanel, SymmetryPanel,
 )
@@ -35,17 +45,6 @@ __all__ = ["MainWindow", "run_viewer"]
 _VIEW_TABS = ("contour", "compare", "mode", "correspondence")
 _LANDMARK_FILTER = "Landmarks (*.csv *.pp *.fcsv);;CSV (*.csv);;MeshLab picked points (*.pp);;Slicer markups (*.fcsv)"
 _MESH_FILTER = "Meshes (" + " ".join(f"*{s}" for s in MESH_SUFFIXES) + ")"
-
-
-def _template_topology(n_vertices: int):
-    """The shipped ICT template's topology when a scan has its vertex count, else None."""
-    from ..demo import template_topology
-
-    try:
-        topo = template_topology()
-    except SymfactorError:
-        return None
-    return topo if topo.n_vertices == n_vertices else None
 
 
 class MainWindow(QMainWindow):
@@ -60,10 +59,7 @@ class MainWindow(QMainWindow):
     def __init__(self, state: ViewerState | None = None, parent: QWidget | None = None,
                  persist_recent: bool = False) -> None:
         super().__init__(parent)
-        from ..render import _pyvista
-        from .interactor import create_interactor, interactor_kind
-
-        _pyvista()
+        pyvista_module()
         self.setWindowTitle("symfactor viewer")
         self.resize(1400, 900)
         self.state = state or ViewerState()
@@ -158,8 +154,6 @@ class MainWindow(QMainWindow):
         self._connect(cev.error, self._error_event)
         self._settings = None
         if persist_recent:  # recent files survive restarts (QSettings: symfactor / viewer)
-            from PySide6.QtCore import QSettings
-
             self._settings = QSettings("symfactor", "viewer")
             saved = self._settings.value("recent", []) or []
             saved = [saved] if isinstance(saved, str) else list(saved)
@@ -267,20 +261,15 @@ class MainWindow(QMainWindow):
 
     # ------------------------------------------------------------------ drawing
     def current_scene(self) -> Scene:
-        """The scene of the current view (starting the symmetrisation off-thread if needed)."""
+        """The scene of the current view; a compare view still symmetrising starts its job."""
         st = self.state
-        subj = st.subject
-        if st.view == "compare" and subj is not None and subj.topology is not None \
-                and st.analysis(compute=False) is None:
-            self._start_analysis()
-            sc = contour_scene(subj.vertices, subj.faces, subj.topology, show_plane=False,
-                               title=f"{subj.name}\nsymmetrising ({st.method})…")
-            sc.view = "compare-pending"
-            return sc
         try:
-            return build_scene(st)
+            scene = build_scene(st)
         except SymfactorError as exc:
             return Scene(view=f"{st.view}-error", texts=[(0, str(exc))])
+        if scene.view == "compare-pending":
+            self._start_analysis()
+        return scene
 
     def redraw(self, reset_camera: bool | None = None, texts: bool = True) -> str:
         """Rebuild or update the 3D view from the state; returns ``"update"`` or ``"rebuild"``."""
@@ -307,26 +296,13 @@ class MainWindow(QMainWindow):
     def _update_texts(self) -> None:
         st = self.state
         subj = st.subject
-        a = st.analysis(compute=False) if subj is not None else None
-        if a is not None:
-            tilt = float(np.degrees(np.arccos(np.clip(abs(a.plane_normal[0]), 0, 1))))
-            self.symmetry_panel.set_plane_text(
-                f"plane normal ({a.plane_normal[0]:+.4f}, {a.plane_normal[1]:+.4f}, {a.plane_normal[2]:+.4f})\n"
-                f"offset d = {a.plane_offset:+.2f} mm, tilt from x axis {tilt:.2f}°")
-            self.compare_panel.set_summary(
-                f"{a.method}: distance original ↔ symmetrised mean {a.mean_distance:.3f} mm, "
-                f"max {a.max_distance:.3f} mm")
-        elif subj is not None and subj.topology is not None:
-            from ..state import fit_plane
-
-            n, d, _ = fit_plane(subj.vertices, subj.topology)
-            tilt = float(np.degrees(np.arccos(np.clip(abs(n[0]), 0, 1))))
-            self.symmetry_panel.set_plane_text(
-                f"plane normal ({n[0]:+.4f}, {n[1]:+.4f}, {n[2]:+.4f})\noffset d = {d:+.2f} mm, "
-                f"tilt from x axis {tilt:.2f}°")
-            self.compare_panel.set_summary("")
+        a = st.analysis() if subj is not None else None
+        plane = st.plane() if subj is not None else None
+        if plane is not None:
+            self.symmetry_panel.set_plane_text(plane_text(plane[0], plane[1]))
+            self.compare_panel.set_summary(distance_summary(a) if a is not None else "")
         else:
-            msg = "" if subj is None else "no symmetric topology: not in correspondence with a template"
+            msg = "" if subj is None else NO_TOPOLOGY_TEXT
             self.symmetry_panel.set_plane_text(msg)
             self.compare_panel.set_summary(msg)
 
@@ -338,6 +314,14 @@ class MainWindow(QMainWindow):
     @property
     def busy(self) -> bool:
         return self._job is not None
+
+    def run_action(self, action: Action) -> bool:
+        """Run an :class:`~symfactor_app.actions.Action`: its work in a worker, its result
+        applied to the state when it is done. An empty action only says why in the status line."""
+        if action.empty:
+            self.status_label.setText(action.title)
+            return False
+        return self.run_job(action.title, action.run, action.apply)
 
     def run_job(self, name: str, fn: Callable, on_result: Callable[[Any], None]) -> bool:
         """Run ``fn(progress, cancel)`` off the UI thread; ``on_result`` gets its return value."""
@@ -437,120 +421,47 @@ class MainWindow(QMainWindow):
 
     def open_files(self, paths: Sequence[str | Path]) -> bool:
         """Load mesh and model files off the UI thread; bad files are reported, the rest kept."""
-        paths = [Path(p) for p in paths]
-        known = [s.topology for s in self.state.subjects if s.topology is not None]
-        if self.state.model is not None and self.state.model.topology is not None:
-            known.insert(0, self.state.model.topology)
+        action = actions.load_files(self.state, paths)
 
-        def work(progress, cancel):
-            loaded, errors = [], []
-            for i, p in enumerate(paths):
-                if cancel():
-                    raise Cancelled("loading stopped")
-                progress(i, len(paths), f"reading {p.name}")
-                try:
-                    if is_model_file(p):
-                        loaded.append(("model", load_view_model(p)))
-                    else:
-                        s = load_subject(p)
-                        topo = next((t for t in known if t.n_vertices == s.n_vertices), None) \
-                            or _template_topology(s.n_vertices)
-                        s.topology = topo
-                        loaded.append(("subject", s))
-                except SymfactorError as exc:
-                    errors.append(str(exc))
-            progress(len(paths), len(paths), "")
-            return loaded, errors
+        def done(result: tuple[list, list[str]]) -> None:
+            action.apply(result)
+            for kind, obj in result[0]:
+                if kind == "model":
+                    folder = actions.evaluation_folder(obj)
+                    if folder is not None:
+                        self.evaluation_panel.show_report(folder)
 
-        return self.run_job(f"loading {len(paths)} file(s)", work, self._files_loaded)
-
-    def _files_loaded(self, result: tuple[list, list[str]]) -> None:
-        loaded, errors = result
-        for kind, obj in loaded:
-            if kind == "model":
-                self.state.model = obj
-                self._find_evaluation(obj)
-                if self.state.subject is None:
-                    self.state.view = "mode"
-            else:
-                self.state.add_subject(obj)
-        if errors:
-            self.show_error("Could not open:\n\n" + "\n\n".join(errors))
-
-    def _find_evaluation(self, model: ViewModel) -> None:
-        if model.path is None:
-            return
-        for cand in (model.path.with_suffix(""), model.path.parent / "evaluation",
-                     model.path.parent / f"{model.path.stem}_evaluation"):
-            if cand.is_dir() and any(cand.glob("*.png")):
-                self.evaluation_panel.show_report(cand)
-                return
+        return self.run_job(action.title, action.run, done)
 
     def load_demo(self, n_training: int = 3) -> None:
-        """The demo model (``app.demo``: the pipeline on 60 generated ICT heads), an unseen
-        demo head with its asymmetry scaled x3 (selected), and ``n_training`` training heads."""
-        from ..demo import demo_model, demo_subject, training_subject
-
+        """The demo model, an unseen demo head (selected) and ``n_training`` training heads
+        (:func:`symfactor_app.actions.load_demo`)."""
         try:
-            self.state.model = demo_model()
-            self.state.add_subject(demo_subject())
-            for k in range(n_training):
-                self.state.add_subject(training_subject(k), select=False)
+            actions.load_demo(self.state, n_training)
         except SymfactorError as exc:
             self.show_error(str(exc))
 
-    def symmetrise_all(self) -> None:
-        st = self.state
-        method = st.method
-        todo = [(i, s) for i, s in enumerate(st.subjects)
-                if s.topology is not None and st.analysis(i, method, compute=False) is None]
-        if not todo:
-            self.status_label.setText("every subject with a symmetric topology is symmetrised")
-            return
-
-        def work(progress, cancel):
-            out = []
-            for k, (i, s) in enumerate(todo):
-                if cancel():
-                    raise Cancelled("symmetrisation stopped")
-                progress(k, len(todo), f"symmetrising {s.name} ({method})")
-                out.append((i, analyse_subject(s, method)))
-            return out
-
-        self.run_job(f"symmetrising {len(todo)} subjects", work, self._analyses_done)
+    def symmetrise_all(self) -> bool:
+        """Symmetrise every subject in correspondence off the UI thread (``actions.symmetrise_all``)."""
+        return self.run_action(actions.symmetrise_all(self.state))
 
     def _start_analysis(self) -> None:
         if self._job is not None:
             return
-        st = self.state
-        i, s, method = st.selected, st.subject, st.method
-        self.run_job(f"symmetrising {s.name}", lambda progress, cancel: [(i, analyse_subject(s, method))],
-                     self._analyses_done)
+        try:
+            action = actions.analyse_selected(self.state)
+        except SymfactorError:
+            return  # the scene already says why there is nothing to compare
+        self.run_action(action)
 
-    def _analyses_done(self, results: list) -> None:
-        for i, a in results:
-            if i < len(self.state.subjects):
-                self.state.store_analysis(i, a)
-
-    def build_model(self) -> None:
-        """Build a symmetry-factored model from the loaded subjects (pipeline.build_model)."""
-        subs = [s for s in self.state.subjects if s.topology is not None]
-        if len(subs) < 3:
-            self.show_error("Building a model needs at least 3 subjects in correspondence with the template.")
-            return
-        topo, faces, method = subs[0].topology, subs[0].faces, self.state.method
-        subs = [s for s in subs if s.topology.n_vertices == topo.n_vertices]
-
-        def work(progress, cancel):
-            from symfactor_core.pipeline import build_model
-
-            res = build_model(np.stack([s.vertices for s in subs]), topo, faces,
-                              symmetrisation=method, names=[s.name for s in subs],
-                              progress=lambda stage, done, total: progress(done, total, f"{stage} {done}/{total}"),
-                              cancel=cancel)
-            return ViewModel.from_model(res.model, topology=topo, faces=faces, name=f"model of {len(subs)} subjects")
-
-        self.run_job("building the model", work, self._model_built)
+    def build_model(self) -> bool:
+        """Build a symmetry-factored model from the subjects off the UI thread (``actions.build_model``)."""
+        try:
+            action = actions.build_model(self.state)
+        except SymfactorError as exc:
+            self.show_error(str(exc))
+            return False
+        return self.run_action(action)
 
     # ------------------------------------------------------------------ raw scans
     def open_raw_scan_dialog(self) -> None:
@@ -560,20 +471,7 @@ class MainWindow(QMainWindow):
 
     def open_raw_scan(self, path: str | Path) -> bool:
         """Read a raw scan (any topology) off the UI thread and show it in the Raw scan view."""
-        p = Path(path)
-
-        def work(progress, cancel):
-            progress(0, 1, f"reading {p.name}")
-            s = load_subject(p)
-            s.topology = None
-            return s
-
-        def done(s) -> None:
-            self.state.correspondence.set_scan(s)
-            self.state.add_recent(p)
-            self.state.view = "correspondence"
-
-        return self.run_job(f"reading the raw scan {p.name}", work, done)
+        return self.run_action(actions.open_raw_scan(self.state, path))
 
     def load_landmarks(self, path: str | Path | None = None) -> bool:
         if path is None:
@@ -608,31 +506,22 @@ class MainWindow(QMainWindow):
 
     def morph_scan(self) -> bool:
         """Morph the template onto the raw scan off the UI thread (progress, cancel)."""
-        cs = self.state.correspondence
         try:
-            job = cs.morph_job()
+            action = actions.morph_scan(self.state)
         except SymfactorError as exc:
             self.show_error(str(exc))
             return False
-
-        def work(progress, cancel):
-            return job(lambda frac, msg: progress(int(round(1000 * frac)), 1000, f"morphing: {msg}"), cancel)
-
-        return self.run_job("morphing the template onto the scan", work, cs.set_result)
+        return self.run_action(action)
 
     def accept_morph(self) -> int | None:
-        """Add the morphed template to the subjects (the dataset being modelled)."""
+        """Add the morphed template to the subjects (``actions.accept_morph``)."""
         try:
-            i = self.state.correspondence.accept(self.state)
+            i, message = actions.accept_morph(self.state)
         except SymfactorError as exc:
             self.show_error(str(exc))
             return None
-        self.status_label.setText(f"added {self.state.subjects[i].name} as subject {i + 1}")
+        self.status_label.setText(message)
         return i
-
-    def _model_built(self, vm: ViewModel) -> None:
-        self.state.model = vm
-        self.state.view = "mode"
 
     # ------------------------------------------------------------------ export
     def _save_target(self, path: str | Path | None, title: str, default: str, filters: str) -> Path | None:
@@ -664,7 +553,7 @@ class MainWindow(QMainWindow):
         if s is None:
             return None
         if st.view == "compare":
-            a = st.analysis(compute=False)
+            a = st.analysis()
             if a is not None:
                 return a.symmetrised, s.faces
         return s.vertices, s.faces
@@ -714,8 +603,6 @@ class MainWindow(QMainWindow):
         path = self._save_target(path, "Save model", "model.npz", "Models (*.npz)")
         if path is None:
             return None
-        from symfactor_core.modelfile import save_model
-
         try:
             save_model(path, m.source, overwrite=True)
         except SymfactorError as exc:
@@ -764,7 +651,7 @@ class MainWindow(QMainWindow):
 
 def run_viewer(files: Sequence[str] = (), demo: bool = False, exit_after_first_frame: bool = False,
                start_view: str | None = None) -> int:
-    """Start the viewer (``symfactor view``, ``python -m app``); returns the exit status.
+    """Start the viewer (``symfactor view``, ``python -m symfactor_app``); returns the exit status.
 
     Parameters
     ----------

@@ -1,4 +1,7 @@
-"""Side panels of the viewer. Each binds to a :class:`~app.state.ViewerState` both ways.
+"""Side panels of the viewer. Each binds to a :class:`~symfactor_app.state.ViewerState` both ways.
+
+Over 500 lines because it holds the six panels of one window, each a thin binding of widgets
+to the state (no rules of their own); splitting them would only scatter one window's layout.
 
 Widget -> state: Qt signals call the state's setters. State -> widget: state events call
 ``_sync_*`` methods, which set widgets with their signals blocked (no feedback loops).
@@ -6,6 +9,7 @@ Widget -> state: Qt signals call the state's setters. State -> widget: state eve
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Callable
 
@@ -17,7 +21,10 @@ from PySide6.QtWidgets import (
     QListWidget, QPushButton, QRadioButton, QScrollArea, QSlider, QSpinBox, QVBoxLayout, QWidget,
 )
 
-from ..state import DEFAULT_METHOD, METHOD_LABELS, METHODS, ViewerState
+from symfactor_core.symmetrise import DEFAULT_METHOD, METHOD_LABELS, METHODS
+
+from ..landmarking import describe_landmark
+from ..state import ViewerState
 
 __all__ = ["SubjectPanel", "SymmetryPanel", "ComparePanel", "ModelPanel", "EvaluationPanel",
            "CorrespondencePanel",
@@ -577,7 +584,6 @@ class CorrespondencePanel(_Bound):
             self.cs.delete(n)
 
     def _set_setting(self, **change: bool) -> None:
-        from dataclasses import replace
 
         self.cs.settings = replace(self.cs.settings, **change)
 
@@ -593,7 +599,6 @@ class CorrespondencePanel(_Bound):
         self._sync_names()
 
     def item_text(self, name: str) -> str:
-        from ..landmarking import describe_landmark
 
         p = self.cs.point(name)
         known = name in self.cs.names

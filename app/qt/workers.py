@@ -8,6 +8,8 @@ from typing import Any, Callable
 
 from PySide6.QtCore import QObject, QThread, Signal, Slot
 
+from symfactor_core.errors import Cancelled, SymfactorError
+
 __all__ = ["Worker", "start_worker"]
 
 
@@ -40,8 +42,6 @@ class Worker(QObject):
 
     @Slot()
     def run(self) -> None:
-        from symfactor_core.errors import Cancelled, SymfactorError
-
         def progress(done: int, total: int, text: str = "") -> None:
             self.progressed.emit(int(done), int(total), str(text))
 

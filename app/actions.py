@@ -1,0 +1,327 @@
+"""The viewer's commands, headless: load files, the demo, symmetrise, build a model, open a raw
+scan, morph it and accept the morph into the dataset (no Qt, no VTK).
+
+Each command's rules and messages live here; :mod:`symfactor_app.qt` only binds menus and
+buttons to these functions and runs the slow part in a worker. A command that may take long
+returns an :class:`Action` in two halves:
+
+``action.run(progress, cancel)``
+    The work, on snapshots taken when the action was made: it does not read or change the
+    state, so it may run in another thread. ``progress(done, total, text="")`` and
+    ``cancel() -> bool`` are the one protocol of :mod:`symfactor_core.progress`, passed
+    straight through to the core.
+``action.apply(result)``
+    Stores the result into the state (on the thread that owns the state) and returns a
+    status message.
+
+:func:`perform` does both in turn (headless use, tests). Problems the user must act on are
+:class:`~symfactor_core.errors.SymfactorError` with a message naming what is wrong.
+
+Layer: above :mod:`symfactor_app.state`, below :mod:`symfactor_app.qt` (see :mod:`symfactor_app`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from symfactor_core.errors import FittingError, SymfactorError
+from symfactor_core.pipeline import build_model as pipeline_build_model
+from symfactor_core.progress import Cancel, Progress, check_cancel, report
+
+from .demo import demo_model, demo_subject, template_topology, training_subject
+from .loading import is_model_file, load_subject, load_view_model
+from .state import ViewerState
+from .subjects import Subject, SymmetryAnalysis, analyse_subject, no_topology_error
+from .viewmodel import ViewModel
+
+__all__ = [
+    "Action", "perform", "MIN_MODEL_SUBJECTS", "load_files", "load_demo", "evaluation_folder", "symmetrise_all",
+    "analyse_selected", "model_subjects", "build_model", "open_raw_scan", "morph_scan", "accept_morph",
+]
+
+#: Fewest subjects in correspondence a model is built from: ``symfactor_core.pipeline.build_model``
+#: refuses fewer than two meshes ("a model needs at least two meshes"); the core has no named
+#: constant for it, so the rule is stated here once and the viewer uses only this one.
+MIN_MODEL_SUBJECTS = 2
+
+
+@dataclass(frozen=True)
+class Action:
+    """A command in two halves (see the module docstring).
+
+    Attributes
+    ----------
+    title : str
+        What the status line says while it runs ("loading 3 file(s)").
+    run : callable ``(progress, cancel) -> result``
+        Thread-safe; touches no state.
+    apply : callable ``(result) -> str``
+        Stores the result into the state; returns a status message.
+    empty : bool
+        Nothing to do (``title`` says why); ``run`` and ``apply`` do nothing.
+    """
+
+    title: str
+    run: Callable[[Progress | None, Cancel | None], Any]
+    apply: Callable[[Any], str]
+    empty: bool = False
+
+
+def _nothing(message: str) -> Action:
+    return Action(message, lambda progress=None, cancel=None: None, lambda _result: message, empty=True)
+
+
+def perform(action: Action, progress: Progress | None = None, cancel: Cancel | None = None) -> str:
+    """Run ``action`` here and now and apply its result; returns the status message."""
+    return action.apply(action.run(progress, cancel))
+
+
+def _template_topology_of(n_vertices: int):
+    """The shipped ICT template's topology when a mesh has its vertex count, else None."""
+    try:
+        topo = template_topology()
+    except SymfactorError:
+        return None
+    return topo if topo.n_vertices == n_vertices else None
+
+
+# ---------------------------------------------------------------------------- loading
+def load_files(state: ViewerState, paths: Sequence[str | Path]) -> Action:
+    """Read mesh and model files; a file that cannot be read is reported, the others are kept.
+
+    A mesh gets the topology of the loaded model or subjects of its vertex count, else the
+    shipped template's when it has the template's vertex count. A model replaces the loaded
+    one (the view switches to the model explorer when no subject is shown). Errors go to the
+    state's ``error`` event, one message for all the files that failed.
+
+    Returns
+    -------
+    Action
+        ``apply`` returns e.g. ``"opened 2 of 3 file(s)"``.
+    """
+    files = [Path(p) for p in paths]
+    known = []
+    if state.model is not None and state.model.topology is not None:
+        known.append(state.model.topology)
+    known += [s.topology for s in state.subjects if s.topology is not None]
+
+    def run(progress: Progress | None = None, cancel: Cancel | None = None) -> tuple[list, list[str]]:
+        loaded: list[tuple[str, Any]] = []
+        errors: list[str] = []
+        for i, p in enumerate(files):
+            check_cancel(cancel, "loading")
+            report(progress, i, len(files), f"reading {p.name}")
+            try:
+                if is_model_file(p):
+                    loaded.append(("model", load_view_model(p)))
+                else:
+                    s = load_subject(p)
+                    topo = next((t for t in known if t.n_vertices == s.n_vertices), None) \
+                        or _template_topology_of(s.n_vertices)
+                    loaded.append(("subject", replace(s, topology=topo)))
+            except SymfactorError as exc:
+                errors.append(str(exc))
+        report(progress, len(files), len(files), "")
+        return loaded, errors
+
+    def apply(result: tuple[list, list[str]]) -> str:
+        loaded, errors = result
+        for kind, obj in loaded:
+            if kind == "model":
+                state.model = obj
+                if state.subject is None:
+                    state.view = "mode"
+            else:
+                state.add_subject(obj)
+        if errors:
+            state.report_error("Could not open:\n\n" + "\n\n".join(errors))
+        return f"opened {len(loaded)} of {len(files)} file(s)"
+
+    return Action(f"loading {len(files)} file(s)", run, apply)
+
+
+def load_demo(state: ViewerState, n_training: int = 3) -> str:
+    """The demo model (``symfactor_app.demo``: the pipeline on 60 generated ICT heads, about 2 s
+    the first time), an unseen demo head with its asymmetry scaled x3 (selected) and
+    ``n_training`` heads of the training population. Returns a status message."""
+    state.model = demo_model()
+    state.add_subject(demo_subject())
+    for k in range(n_training):
+        state.add_subject(training_subject(k), select=False)
+    return f"loaded the demo model and {n_training + 1} heads"
+
+
+def evaluation_folder(model: ViewModel) -> Path | None:
+    """The evaluation report folder (PNG figures of ``symfactor evaluate``) beside a model file:
+    ``<model>/``, ``evaluation/`` or ``<model>_evaluation/`` next to it, the first holding a PNG."""
+    if model.path is None:
+        return None
+    for cand in (model.path.with_suffix(""), model.path.parent / "evaluation",
+                 model.path.parent / f"{model.path.stem}_evaluation"):
+        if cand.is_dir() and any(cand.glob("*.png")):
+            return cand
+    return None
+
+
+# ---------------------------------------------------------------------------- symmetrisation
+def _analyses(state: ViewerState, todo: list[tuple[int, Subject]], method: str, title: str) -> Action:
+    def run(progress: Progress | None = None, cancel: Cancel | None = None) -> list[tuple[int, SymmetryAnalysis]]:
+        out = []
+        for k, (i, s) in enumerate(todo):
+            check_cancel(cancel, "symmetrisation")
+            report(progress, k, len(todo), f"symmetrising {s.name} ({method})")
+            out.append((i, analyse_subject(s, method)))
+        report(progress, len(todo), len(todo), "")
+        return out
+
+    subjects = list(state.subjects)
+
+    def apply(results: list[tuple[int, SymmetryAnalysis]]) -> str:
+        n = 0
+        for i, a in results:
+            # stored only if the subject is still the one analysed (none was removed meanwhile)
+            if i < len(state.subjects) and state.subjects[i] is subjects[i]:
+                state.store_analysis(i, a)
+                n += 1
+        return f"symmetrised {n} subject(s) ({method})"
+
+    return Action(title, run, apply)
+
+
+def symmetrise_all(state: ViewerState) -> Action:
+    """Symmetrise (plane fit, alignment, symmetrisation) every subject that has a symmetric
+    topology and no stored analysis for the current method. Subjects without a topology (not
+    in correspondence with a template) are skipped."""
+    method = state.method
+    todo = [(i, s) for i, s in enumerate(state.subjects)
+            if s.topology is not None and state.analysis(i, method) is None]
+    if not todo:
+        return _nothing("every subject with a symmetric topology is symmetrised")
+    return _analyses(state, todo, method, f"symmetrising {len(todo)} subjects")
+
+
+def analyse_selected(state: ViewerState) -> Action:
+    """Symmetrise the selected subject with the current method (the compare view's data).
+
+    Raises
+    ------
+    MeshInputError
+        If the selected subject has no symmetric topology.
+    """
+    i, s = state.selected, state.subject
+    if i is None or s is None:
+        return _nothing("no subject is selected")
+    if s.topology is None:
+        raise no_topology_error(s)
+    if state.analysis(i) is not None:
+        return _nothing(f"{s.name} is symmetrised")
+    return _analyses(state, [(i, s)], state.method, f"symmetrising {s.name}")
+
+
+# ---------------------------------------------------------------------------- model building
+def model_subjects(state: ViewerState) -> list[Subject]:
+    """The subjects a model is built from: those in correspondence (with a symmetric topology)
+    with as many vertices as the first of them.
+
+    Raises
+    ------
+    FittingError
+        Fewer than :data:`MIN_MODEL_SUBJECTS` of them.
+    """
+    subs = [s for s in state.subjects if s.topology is not None]
+    if subs:
+        n = subs[0].topology.n_vertices
+        subs = [s for s in subs if s.topology.n_vertices == n]
+    if len(subs) < MIN_MODEL_SUBJECTS:
+        raise FittingError(
+            f"Building a model needs at least {MIN_MODEL_SUBJECTS} subjects in correspondence with "
+            f"the template; {len(subs)} of the {len(state.subjects)} loaded are. Open more scans in "
+            "correspondence, or morph raw scans in the Raw scan view and accept them.")
+    return subs
+
+
+def build_model(state: ViewerState) -> Action:
+    """Build a symmetry-factored model (``symfactor_core.pipeline.build_model``, the current
+    symmetrisation method) from :func:`model_subjects`; applying it shows it in the model
+    explorer.
+
+    Raises
+    ------
+    FittingError
+        Too few subjects in correspondence (checked now, before any work).
+    """
+    subs = model_subjects(state)
+    topo, faces, method = subs[0].topology, subs[0].faces, state.method
+    meshes = np.stack([s.vertices for s in subs])
+    names = [s.name for s in subs]
+
+    def run(progress: Progress | None = None, cancel: Cancel | None = None) -> ViewModel:
+        res = pipeline_build_model(meshes, topo, faces, symmetrisation=method, names=names,
+                                   progress=progress, cancel=cancel)
+        return ViewModel.from_model(res.model, topology=topo, faces=faces, name=f"model of {len(subs)} subjects")
+
+    def apply(vm: ViewModel) -> str:
+        state.model = vm
+        state.view = "mode"
+        return f"built {vm.name}"
+
+    return Action("building the model", run, apply)
+
+
+# ---------------------------------------------------------------------------- raw scans
+def open_raw_scan(state: ViewerState, path: str | Path) -> Action:
+    """Read a raw scan (any topology, no symmetric partners) and show it in the Raw scan view."""
+    p = Path(path)
+
+    def run(progress: Progress | None = None, cancel: Cancel | None = None) -> Subject:
+        report(progress, 0, 1, f"reading {p.name}")
+        return load_subject(p)  # no topology: a raw scan's vertices have no symmetric partners
+
+    def apply(scan: Subject) -> str:
+        state.correspondence.set_scan(scan)
+        state.add_recent(p)
+        state.view = "correspondence"
+        return f"opened the raw scan {p.name}"
+
+    return Action(f"reading the raw scan {p.name}", run, apply)
+
+
+def morph_scan(state: ViewerState) -> Action:
+    """Morph the template onto the raw scan (``CorrespondenceState.morph_job``: the current
+    landmarks and settings, the loaded model as a shape prior when it fits).
+
+    Raises
+    ------
+    MeshInputError
+        If no raw scan is open.
+    """
+    cs = state.correspondence
+    job = cs.morph_job()
+
+    def apply(result: Any) -> str:
+        cs.set_result(result)
+        return "morphed the template onto the scan"
+
+    return Action("morphing the template onto the scan", job, apply)
+
+
+def accept_morph(state: ViewerState, name: str | None = None) -> tuple[int, str]:
+    """Add the morphed template (template topology and faces, scan frame) to the subjects, the
+    dataset a model is built from; the selection stays.
+
+    Returns
+    -------
+    (int, str)
+        Index of the new subject and a status message.
+
+    Raises
+    ------
+    MeshInputError
+        If there is no morph result.
+    """
+    i = state.add_subject(state.correspondence.morphed_subject(name), select=False)
+    return i, f"added {state.subjects[i].name} as subject {i + 1}"
