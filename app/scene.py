@@ -316,7 +316,7 @@ def mode_scene(model: ViewModel, scores: dict[str, NDArray] | None = None,
 
     The camera is fitted to the mean, so it stays put while sliders move.
     """
-    pts = model.shape(scores)
+    pts = model.fast_shape(scores)  # the slider path (see ViewModel.fast_shape)
     disp = np.linalg.norm(pts - model.mean, axis=1)
     clim = color_range or auto_range(disp)
     nrm = vertex_normals(pts, model.faces)

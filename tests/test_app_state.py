@@ -101,7 +101,15 @@ def test_from_core_model_matches_core_mode_shape(ict_npz, ict_topology, ict_face
     for kind, i, k in (("sym", 2, 3.0), ("asym", 0, -3.0), ("asym", 3, 2.0)):
         s = {g: np.zeros(grp.n_modes) for g, grp in vm.groups.items()}
         s[kind][i] = k
-        np.testing.assert_allclose(vm.shape(s), m.mode_shape(kind, i, k), atol=1e-3)
+        np.testing.assert_allclose(vm.shape(s), m.mode_shape(kind, i, k), atol=1e-9)  # the core's own synthesis
+        np.testing.assert_allclose(vm.fast_shape(s), m.mode_shape(kind, i, k), atol=1e-3)  # float32 slider path
+    # scores of a model shape come back through the core's transform (SD units)
+    s = {"sym": np.array([1.5, -2.0, 0.5, 0.0, 0.7]), "asym": np.array([0.0, 2.5, -1.0, 0.3])}
+    got = vm.project(vm.shape(s))
+    for g in s:
+        np.testing.assert_allclose(got[g], s[g], atol=1e-6)
+    raw = vm.raw_scores(s)
+    np.testing.assert_allclose(m.inverse_transform(raw), vm.shape(s))
 
 
 def test_demo_model_is_the_pipeline_model_of_the_demo_population(demo, ict_npz, ict_topology):
