@@ -1,6 +1,6 @@
 """Raw scan correspondence in the viewer, headless: the scan, its landmarks, the morph (no Qt, no VTK).
 
-The "Raw scan" panel of :mod:`app.qt` only binds to a :class:`CorrespondenceState`: clicks on
+The "Raw scan" panel of :mod:`symfactor_app.qt` only binds to a :class:`CorrespondenceState`: clicks on
 the scan call :meth:`CorrespondenceState.handle_pick` with the picked point, the landmark list
 sets :attr:`~CorrespondenceState.selected_name`, and the morph runs
 :meth:`CorrespondenceState.morph_job` in a worker thread. Everything is tested without a

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from symfactor_core.errors import MeshInputError, ModelFileError, SymfactorError
+from symfactor_core.geometry import check_mesh
 from symfactor_core.io import MESH_EXTENSIONS, read_mesh, write_mesh
 from symfactor_core.modelfile import load_model
 from symfactor_core.topology import SymmetricTopology
@@ -34,7 +35,8 @@ def load_subject(path: str | Path, topology: SymmetricTopology | None = None) ->
     Raises
     ------
     MeshInputError
-        If the file is missing, of an unknown type, unreadable, or has no triangles.
+        If the file is missing, of an unknown type, unreadable, or not a triangle mesh
+        (``symfactor_core.geometry.check_mesh``: no vertices or triangles, NaN/inf, bad indices).
     """
     p = Path(path)
     if not p.exists():
@@ -43,17 +45,10 @@ def load_subject(path: str | Path, topology: SymmetricTopology | None = None) ->
         raise MeshInputError(
             f"unknown mesh type {p.suffix!r}; open one of {', '.join(MESH_SUFFIXES)}", p)
     res = read_mesh(p)
-    v, f = res.vertices, res.faces
-    v = np.asarray(v, dtype=np.float64)
-    f = np.asarray(f, dtype=np.int64)
-    if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
-        raise MeshInputError("the file holds no vertices", p)
-    if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
-        raise MeshInputError("the file holds no triangles", p)
-    if not np.all(np.isfinite(v)):
-        raise MeshInputError("the file has non-finite (NaN or infinite) coordinates", p)
-    if f.min() < 0 or f.max() >= len(v):
-        raise MeshInputError("a face refers to a vertex that does not exist", p)
+    try:
+        v, f = check_mesh(res.vertices, res.faces)
+    except MeshInputError as exc:
+        raise MeshInputError(exc.problem, p) from None
     topo = topology if topology is not None and topology.n_vertices == len(v) else None
     return Subject(name=p.stem, vertices=v, faces=f, path=p, topology=topo)
 

@@ -1,11 +1,15 @@
-"""The one pyvista rendering path: a :class:`~app.scene.Scene` onto a plotter.
+"""The one pyvista rendering path: a :class:`~symfactor_app.scene.Scene` onto a plotter.
 
 :class:`SceneRenderer` draws a scene on any pyvista plotter made with ``shape=(1, 2)`` — the
 offscreen ``pv.Plotter`` used by ``symfactor render`` and the screenshot tests, or the viewer's
-Qt interactor (:func:`app.qt.interactor.create_interactor`) — and updates points and scalars
+Qt interactor (:func:`symfactor_app.qt.interactor.create_interactor`) — and updates points and scalars
 *in place* when only they changed (slider drags). Offscreen rendering uses EGL (no display, no
 Qt); multisampling is off, the camera is fixed per view, so renders are deterministic pixel for
 pixel on one machine.
+
+Over 500 lines: the renderer (about 300) and the PNG files it writes and ``compare-images``
+reads (encoding, the atomic write, the safe header check and decoding, about 150): the one
+module that touches VTK images. It is the obvious split (``render`` + ``images``) if either grows.
 """
 
 from __future__ import annotations
@@ -67,7 +71,7 @@ class SceneRenderer:
 
     Parameters
     ----------
-    plotter : pyvista.Plotter, app.qt.interactor's NativeInteractor or pyvistaqt.QtInteractor
+    plotter : pyvista.Plotter, symfactor_app.qt.interactor's NativeInteractor or pyvistaqt.QtInteractor
         Made with ``shape=(1, 2)``; the two renderers share one camera (linked views).
     """
 

@@ -1,6 +1,6 @@
 """State -> what to draw: meshes, scalars, colour ranges, line segments, plane quad, camera.
 
-Plain numpy, no VTK: :mod:`app.render` turns a :class:`Scene` into pyvista actors (offscreen or
+Plain numpy, no VTK: :mod:`symfactor_app.render` turns a :class:`Scene` into pyvista actors (offscreen or
 in the Qt interactor). A scene built twice from the same state is equal array for array, which
 with the fixed camera per view makes renders deterministic.
 """

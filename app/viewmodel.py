@@ -68,7 +68,7 @@ class ViewModel:
     """A linear shape model as the viewer needs it: ``x = mean + sum_g basis_g^T (std_g * s_g)``.
 
     Build one with :meth:`from_model` (a fitted ``SymmetryFactoredModel`` / ``PCAModel``),
-    :meth:`from_arrays` or :func:`app.demo.demo_model`.
+    :meth:`from_arrays` or :func:`symfactor_app.demo.demo_model`.
 
     Attributes
     ----------

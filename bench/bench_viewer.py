@@ -94,26 +94,28 @@ def bench_slider(model_path: Path, moves: int, size: tuple[int, int], widget: st
         w.plotter.ren_win.Render()
         app.processEvents()
         bare.append(time.perf_counter() - t)
-    # model evaluation alone: mean + P b with every slider mode non-zero
+    # model evaluation alone: mean + P b with every slider mode non-zero, by the slider path
+    # (ViewModel.fast_shape) and by the core model's inverse_transform (ViewModel.shape)
     s = {g: np.zeros(m.n_modes) for g, m in vm.groups.items()}
     for g in s:
         s[g][:5] = 1.0
-    t_eval = []
-    for _ in range(30):
-        t = time.perf_counter()
-        vm.shape(s)
-        t_eval.append(time.perf_counter() - t)
     full = {g: np.ones(m.n_modes) for g, m in vm.groups.items()}
-    t_full = []
-    for _ in range(30):
-        t = time.perf_counter()
-        vm.shape(full)
-        t_full.append(time.perf_counter() - t)
+
+    def timed(fn, scores) -> float:
+        ts = []
+        for _ in range(30):
+            t = time.perf_counter()
+            fn(scores)
+            ts.append(time.perf_counter() - t)
+        return 1e3 * statistics.median(ts)
+
+    evals = {"eval5_ms": timed(vm.fast_shape, s), "eval_all_ms": timed(vm.fast_shape, full),
+             "core5_ms": timed(vm.shape, s), "core_all_ms": timed(vm.shape, full)}
     kind = w.interactor_kind
     w.close()
     app.processEvents()
     return {"qt_median_ms": 1e3 * statistics.median(times), "bare_ms": 1e3 * statistics.median(bare), "qt_p90_ms": 1e3 * float(np.percentile(times, 90)),
-            "eval5_ms": 1e3 * statistics.median(t_eval), "eval_all_ms": 1e3 * statistics.median(t_full),
+            **evals,
             "render_w": shot_size[0], "render_h": shot_size[1], "widget": kind}
 
 
@@ -209,8 +211,9 @@ def main() -> int:
         sl = results[widgets[0]][0]
         off = bench_offscreen(path, args.moves, (sl["render_w"], sl["render_h"]))
         print(f"same on the offscreen EGL path (no Qt): median {off:.1f} ms")
-        print(f"model evaluation mean + P b: 10 slider modes {sl['eval5_ms']:.2f} ms, "
-              f"all 200 modes {sl['eval_all_ms']:.2f} ms")
+        print(f"model evaluation mean + P b (slider path, ViewModel.fast_shape): 10 slider modes "
+              f"{sl['eval5_ms']:.2f} ms, all 200 modes {sl['eval_all_ms']:.2f} ms; core inverse_transform "
+              f"(ViewModel.shape): {sl['core5_ms']:.2f} ms, {sl['core_all_ms']:.2f} ms")
         for widget in widgets:
             cold = bench_cold_start(path, args.runs, widget)
             walls = [c[0] for c in cold]

@@ -107,7 +107,7 @@ def native_interactor_class() -> type:
 
         def __init__(self, parent: QWidget | None = None, **kwargs: Any) -> None:
             # Explicitly the X11 window: the VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow that
-            # app.render sets for the offscreen path must not apply to this on-screen window.
+            # symfactor_app.render sets for the offscreen path must not apply to this on-screen window.
             render_window = vtkXOpenGLRenderWindow()
             with no_base_plotter_init():
                 base.__init__(self, parent, rw=render_window)
@@ -207,7 +207,7 @@ def create_interactor(parent: Any = None, shape: tuple[int, int] = (1, 2), kind:
     parent : QWidget, optional
         Qt parent.
     shape : (int, int)
-        Subplot grid (the viewer's :class:`~app.render.SceneRenderer` wants ``(1, 2)``).
+        Subplot grid (the viewer's :class:`~symfactor_app.render.SceneRenderer` wants ``(1, 2)``).
     kind : {"native", "pyvistaqt"}, optional
         Default: the ``SYMFACTOR_VIEWER_WIDGET`` environment variable, else ``"native"``.
         ``"native"`` falls back to ``"pyvistaqt"`` (with a warning) when it cannot be made.

@@ -4,7 +4,8 @@ drawn by :class:`symfactor_app.render.SceneRenderer` and panels bound to one
 
 The window only binds: menus and buttons call the headless commands of
 :mod:`symfactor_app.actions` (their rules and messages are there) and run their slow half in a
-worker (:mod:`symfactor_app.qt.workers`)."""
+worker (:mod:`symfactor_app.qt.workers`). Over 500 lines: one window's wiring (menus, docks,
+the job runner, file dialogs, export, drag and drop, closing), no rules of its own."""
 
 from __future__ import annotations
 
