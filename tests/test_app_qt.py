@@ -136,7 +136,10 @@ def test_slider_drag_updates_the_mesh_in_place(window):
         window.model_panel.sliders[("sym", 1)].setValue(v)
     assert window.renderer.n_rebuilds == rebuilds  # no actor was re-added
     assert window.renderer._items["model"] == (poly, actor)
-    np.testing.assert_allclose(poly.points, st.model_shape())
+    # drawn: the slider path (ViewModel.fast_shape, float32 bases), within 1e-5 mm of the
+    # core model's inverse_transform (model_shape, used for export)
+    np.testing.assert_allclose(poly.points, st.model.fast_shape(st.scores))
+    np.testing.assert_allclose(poly.points, st.model_shape(), atol=1e-5)
     assert st.model.topology.is_symmetric(np.asarray(poly.points), atol=0.0)
 
 

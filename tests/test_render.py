@@ -106,8 +106,10 @@ def test_slider_change_updates_points_in_place():
         s["asym"][0] = 3.0
         assert r.show(mode_scene(m, s)) == "update"
         assert r._items["model"] == (poly, actor)  # same actor, same dataset
-        np.testing.assert_allclose(poly.points, m.shape(s))
-        np.testing.assert_allclose(poly.point_data["scalars"], np.linalg.norm(m.shape(s) - m.mean, axis=1))
+        drawn = m.fast_shape(s)  # the slider path; within 1e-5 mm of the core's inverse_transform
+        np.testing.assert_allclose(poly.points, drawn)
+        np.testing.assert_allclose(drawn, m.shape(s), atol=1e-5)
+        np.testing.assert_allclose(poly.point_data["scalars"], np.linalg.norm(drawn - m.mean, axis=1))
         img1 = r.screenshot()
         assert np.abs(img1.astype(int) - img0.astype(int)).sum() > 0
         assert r.n_rebuilds == 1 and r.n_updates == 1
