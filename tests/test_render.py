@@ -106,8 +106,10 @@ def test_slider_change_updates_points_in_place():
         s["asym"][0] = 3.0
         assert r.show(mode_scene(m, s)) == "update"
         assert r._items["model"] == (poly, actor)  # same actor, same dataset
-        np.testing.assert_allclose(poly.points, m.shape(s))
-        np.testing.assert_allclose(poly.point_data["scalars"], np.linalg.norm(m.shape(s) - m.mean, axis=1))
+        drawn = m.fast_shape(s)  # the slider path; within 1e-5 mm of the core's inverse_transform
+        np.testing.assert_allclose(poly.points, drawn)
+        np.testing.assert_allclose(drawn, m.shape(s), atol=1e-5)
+        np.testing.assert_allclose(poly.point_data["scalars"], np.linalg.norm(drawn - m.mean, axis=1))
         img1 = r.screenshot()
         assert np.abs(img1.astype(int) - img0.astype(int)).sum() > 0
         assert r.n_rebuilds == 1 and r.n_updates == 1
@@ -157,8 +159,8 @@ def test_render_command_errors(tmp_path, capsys):
 @pytest.fixture(scope="module")
 def model_file(tmp_path_factory, ict_npz, ict_topology, ict_faces):
     """A real SymmetryFactoredModel fitted to 12 seeded ICT heads, saved with save_model."""
-    model_mod = pytest.importorskip("symfactor_core.model")
-    modelfile = pytest.importorskip("symfactor_core.modelfile")
+    from symfactor_core import model as model_mod
+    from symfactor_core import modelfile
     rng = np.random.default_rng(5)
     modes = ict_npz["identity_modes"][:30].astype(float)
     shapes = ict_npz["vertices"].astype(float) + np.tensordot(rng.standard_normal((12, 30)), modes, axes=1)
@@ -218,7 +220,7 @@ def test_demo_view_without_display_writes_pngs(model_file, tmp_path):
 def correspondence_state():
     """A raw scan of an unseen head with its 68 true landmarks and its true correspondence."""
     from symfactor_app.landmarking import QUICK_MORPH, CorrespondenceState
-    from symfactor_app.state import Subject
+    from symfactor_app.subjects import Subject
     from symfactor_core.datasets import generate_ict_population, load_dataset
     from symfactor_core.scans import make_raw_scan
 
