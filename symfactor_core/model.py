@@ -28,11 +28,22 @@ The symmetry-factored model (eqs. 9-14):
   orthogonal only up to the midline weighting; ``variance_full_`` is the full-space variance
   each mode contributes, ``variance_ * ||row||^2``. Fitting (``fit_shape``) solves the normal
   equations of the actual rows, so it is exact whatever their norms.
+
+One API for both models: ``fit(...)`` returns self, ``transform(shapes)`` gives raw scores,
+``inverse_transform(scores)`` meshes (for the factored model the scores are ``[b_sym, b_asym]``
+on the last axis), ``shape_from_sd``, ``mode_shape(kind, i, k_sd)`` (``kind`` None or
+``"pca"`` for PCA, ``"sym"`` / ``"asym"`` for the factored model), ``sample``, ``fit_shape``;
+``from_arrays`` builds a fitted model from stored arrays (used by :mod:`symfactor_core.modelfile`,
+the one reader and writer of model files).
+
+Size: about 800 lines, kept in one module because the two estimators share their Gram PCA, their
+input checks and their score handling, and the factored model is defined against the PCA one;
+more than half of the lines are numpydoc.
 """
 
 from __future__ import annotations
 
-from typing import Any
+import warnings
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -40,9 +51,10 @@ from numpy.typing import ArrayLike, NDArray
 from . import fitting
 from ._linalg import eigh
 from .errors import FittingError, MeshInputError
+from .geometry import check_faces, check_vertices
 from .topology import SymmetricTopology
 
-__all__ = ["PCAModel", "SymmetryFactoredModel", "NotFittedError", "gram_pca", "save_model", "load_model", "RANK_RTOL"]
+__all__ = ["PCAModel", "SymmetryFactoredModel", "NotFittedError", "gram_pca", "RANK_RTOL"]
 
 #: Eigenvalues below this fraction of the total energy of the data are treated as zero.
 RANK_RTOL = 1e-10
@@ -115,48 +127,77 @@ def _check_n(value: int | None, name: str) -> None:
         raise FittingError(f"{name} must be None or a non-negative whole number, got {value!r}")
 
 
+def _first_bad_mesh(x: NDArray, what: str) -> None:
+    """Raise the per-mesh error (:func:`geometry.check_vertices`) of the first non-finite mesh of a stack."""
+    finite = np.isfinite(x).all(axis=(1, 2))
+    if not finite.all():
+        k = int(np.flatnonzero(~finite)[0])
+        check_vertices(x[k], f"{what}, mesh {k}")
+
+
 def _check_stack(shapes: ArrayLike, n_vertices: int | None = None, what: str = "the training meshes") -> NDArray[np.float64]:
-    x = np.asarray(shapes)
-    if x.dtype.kind not in "fiu":
-        raise MeshInputError(f"{what} must hold numbers, got dtype {x.dtype}")
+    """(K, N, 3) float64 training meshes, K >= 2, each checked like :func:`geometry.check_vertices`."""
+    try:
+        x = np.asarray(shapes)
+    except (ValueError, TypeError) as exc:  # ragged lists and the like
+        raise MeshInputError(f"{what} are not a regular (K, N, 3) array ({exc})") from exc
     if x.ndim != 3 or x.shape[2] != 3:
         raise MeshInputError(f"{what} must be a (K, N, 3) stack of vertex arrays, got shape {x.shape}")
     if n_vertices is not None and x.shape[1] != n_vertices:
         raise MeshInputError(f"{what} have {x.shape[1]} vertices; the model has {n_vertices}")
     if x.shape[0] < 2:
         raise FittingError(f"a shape model needs at least 2 training meshes, got {x.shape[0]}")
+    check_vertices(x[0], f"{what}, mesh 0")  # dtype (shared by the stack), shape, finiteness
     x = x.astype(np.float64, copy=False)
-    finite = np.isfinite(x).all(axis=(1, 2))
-    if not finite.all():
-        raise MeshInputError(
-            f"training mesh {int(np.flatnonzero(~finite)[0])} has non-finite (NaN or infinite) coordinates"
-        )
+    _first_bad_mesh(x, what)
     return x
 
 
 def _check_faces(faces: ArrayLike | None, n_vertices: int) -> NDArray[np.int64] | None:
+    """None, or (F, 3) int64 triangles (:func:`geometry.check_faces`: whole-number floats accepted)."""
     if faces is None:
         return None
-    f = np.asarray(faces)
-    if f.dtype.kind not in "iu" or f.ndim != 2 or f.shape[1] != 3:
-        raise MeshInputError(f"faces must be an (F, 3) integer array of triangles, got shape {f.shape}")
-    if f.size and (f.min() < 0 or f.max() >= n_vertices):
-        raise MeshInputError(f"a face names a vertex outside 0..{n_vertices - 1}")
-    return f.astype(np.int64, copy=True)
+    return check_faces(faces, n_vertices, "the model's faces", allow_empty=True)
 
 
 def _as_meshes(shapes: ArrayLike, n_vertices: int, what: str) -> tuple[NDArray[np.float64], bool]:
     """(K, N, 3) float64 and whether the input was a single (N, 3) mesh."""
-    x = np.asarray(shapes)
+    try:
+        x = np.asarray(shapes)
+    except (ValueError, TypeError) as exc:
+        raise MeshInputError(f"{what} is not a regular array ({exc})") from exc
     single = x.ndim == 2
     if single:
         x = x[None]
-    if x.dtype.kind not in "fiu" or x.ndim != 3 or x.shape[1:] != (n_vertices, 3):
+    if x.ndim != 3 or x.shape[1:] != (n_vertices, 3):
         raise MeshInputError(f"{what} has shape {np.shape(shapes)}; ({n_vertices}, 3) or (K, {n_vertices}, 3) is needed")
+    if x.shape[0]:
+        check_vertices(x[0], what)  # dtype (shared by the stack) and finiteness of the first mesh
+    elif x.dtype.kind not in "fiu":
+        raise MeshInputError(f"{what} must hold numbers, got dtype {x.dtype}")
     x = x.astype(np.float64, copy=False)
-    if not np.all(np.isfinite(x)):
-        raise MeshInputError(f"{what} has non-finite (NaN or infinite) coordinates")
+    _first_bad_mesh(x, what)
     return x, single
+
+
+def _fitted_array(value: ArrayLike, shape: tuple[int, ...], name: str, copy: bool = True) -> NDArray[np.float64]:
+    """A finite float64 array of exactly ``shape`` (-1: any length), for :meth:`from_arrays`.
+
+    A new array with ``copy``; otherwise ``value`` itself when it is float64 already.
+    """
+    a = np.array(value, dtype=np.float64) if copy else np.asarray(value, dtype=np.float64)
+    if a.ndim != len(shape) or any(s not in (-1, d) for s, d in zip(shape, a.shape)):
+        want = "(" + ", ".join("any" if s == -1 else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
+        raise FittingError(f"the model array '{name}' has shape {a.shape}, expected {want}")
+    if not np.all(np.isfinite(a)):
+        raise FittingError(f"the model array '{name}' holds non-finite values")
+    return a
+
+
+def _fitted_count(n_samples: int) -> int:
+    if int(n_samples) != n_samples or n_samples < 2:
+        raise FittingError(f"n_samples must be a whole number >= 2 (training meshes), got {n_samples!r}")
+    return int(n_samples)
 
 
 def _residual(topo: SymmetricTopology, flat: NDArray[np.float64], xs: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -242,6 +283,59 @@ class PCAModel(_Fitted):
         self._set_fitted(mean, comps, w / (k - 1), total, k, f)
         return self
 
+    @classmethod
+    def from_arrays(
+        cls,
+        mean: ArrayLike,
+        components: ArrayLike,
+        explained_variance: ArrayLike,
+        total_variance: float,
+        n_samples: int,
+        faces: ArrayLike | None = None,
+        n_components: int | None = None,
+        copy: bool = True,
+    ) -> "PCAModel":
+        """A fitted model from its defining arrays (as :func:`symfactor_core.modelfile.load_model` reads them).
+
+        Parameters
+        ----------
+        mean : (3N,) float, mm
+        components : (k, 3N) float
+            Orthonormal rows (not checked here; the model file reader checks them).
+        explained_variance : (k,) float, mm^2
+        total_variance : float, mm^2
+        n_samples : int
+            Training meshes, >= 2.
+        faces : (F, 3) int, optional
+        n_components : int, optional
+            The hyperparameter the model was fitted with.
+        copy : bool
+            Copy the arrays (default). False lets the model keep float64 arrays the caller
+            will not use again (the model file reader's), saving one copy of a large model.
+
+        Returns
+        -------
+        PCAModel
+            Fitted; its arrays are new arrays unless ``copy`` is False.
+
+        Raises
+        ------
+        FittingError
+            Mis-shaped or non-finite arrays, or fewer than two samples.
+        MeshInputError
+            Faces that are not triangles of the model's vertices.
+        """
+        _check_n(n_components, "n_components")
+        m = _fitted_array(mean, (-1,), "mean", copy)
+        if m.size % 3 or m.size == 0:
+            raise FittingError(f"the model array 'mean' has length {m.size}, not 3 per vertex")
+        c = _fitted_array(components, (-1, m.size), "components", copy)
+        v = _fitted_array(explained_variance, (c.shape[0],), "explained_variance", copy)
+        total = float(_fitted_array(total_variance, (), "total_variance"))
+        model = cls(n_components=n_components)
+        model._set_fitted(m, c, v, total, _fitted_count(n_samples), _check_faces(faces, m.size // 3))
+        return model
+
     def _set_fitted(self, mean, components, variance, total_variance, n_samples, faces) -> None:
         self.mean_ = np.asarray(mean, dtype=np.float64)
         self.components_ = np.asarray(components, dtype=np.float64)
@@ -288,20 +382,29 @@ class PCAModel(_Fitted):
         b = _scores(scores, self.n_components_, "PCA")
         return fitting.reconstruct_linear(self.mean_, self.components_, b)
 
-    reconstruct = inverse_transform
-    shape_from_scores = inverse_transform
-
     def shape_from_sd(self, sd: ArrayLike) -> NDArray[np.float64]:
         """Mesh(es) from scores in SD units (slider values), (k,) or (K, k)."""
         self._check_fitted()
         a = _scores(sd, self.n_components_, "PCA")
         return self.inverse_transform(a * np.sqrt(self.explained_variance_))
 
-    def mode_shape(self, i: int, k_sd: float) -> NDArray[np.float64]:
-        """``mean + k_sd * sqrt(variance_i) * component_i`` as an (N, 3) mesh, mm."""
+    def mode_shape(self, kind: str | int | None = None, i: int | float | None = None,
+                   k_sd: float | None = None) -> NDArray[np.float64]:
+        """``mean + k_sd * sqrt(variance_i) * component_i`` as an (N, 3) mesh, mm.
+
+        Called as ``mode_shape(kind, i, k_sd)`` like :meth:`SymmetryFactoredModel.mode_shape`,
+        with ``kind`` None or ``"pca"``; the older ``mode_shape(i, k_sd)`` means the same.
+        """
         self._check_fitted()
-        if not 0 <= int(i) < self.n_components_:
+        if kind is not None and not isinstance(kind, str) and k_sd is None:
+            kind, i, k_sd = None, kind, i  # the two-argument form mode_shape(i, k_sd)
+        if kind not in (None, "pca"):
+            raise FittingError(f"a PCA model has one kind of mode; kind must be None or 'pca', got {kind!r}")
+        if i is None or k_sd is None:
+            raise FittingError("mode_shape needs the mode index i and the number of SDs k_sd")
+        if int(i) != i or not 0 <= int(i) < self.n_components_:
             raise FittingError(f"mode {i} does not exist; the model has {self.n_components_} modes")
+        i = int(i)
         x = self.mean_ + float(k_sd) * np.sqrt(self.explained_variance_[i]) * self.components_[i]
         return x.reshape(self.n_vertices_, 3)
 
@@ -449,6 +552,72 @@ class SymmetryFactoredModel(_Fitted):
         self._set_fitted(mean_sym, comps_sym, w_sym / (k - 1), comps_asym, w_asym / (k - 1), total, k, f)
         return self
 
+    @classmethod
+    def from_arrays(
+        cls,
+        topology: SymmetricTopology,
+        mean_sym: ArrayLike,
+        components_sym: ArrayLike,
+        variance_sym: ArrayLike,
+        components_asym: ArrayLike,
+        variance_asym: ArrayLike,
+        total_variance: float,
+        n_samples: int,
+        faces: ArrayLike | None = None,
+        n_sym: int | None = None,
+        n_asym: int | None = None,
+        copy: bool = True,
+    ) -> "SymmetryFactoredModel":
+        """A fitted model from its defining arrays (as :func:`symfactor_core.modelfile.load_model` reads them).
+
+        The combined mean, basis and full-space variances are recomputed from these.
+
+        Parameters
+        ----------
+        topology : SymmetricTopology
+            N vertices, reduced dimension R = 3M + 2S.
+        mean_sym : (R,) float, mm
+        components_sym : (ks, R) float
+            Orthonormal rows in reduced space (not checked here; the model file reader does).
+        variance_sym : (ks,) float, mm^2
+        components_asym : (ka, 3N) float
+        variance_asym : (ka,) float, mm^2
+        total_variance : float, mm^2
+        n_samples : int
+            Training meshes, >= 2.
+        faces : (F, 3) int, optional
+        n_sym, n_asym : int, optional
+            The hyperparameters the model was fitted with.
+        copy : bool
+            Copy the arrays (default); see :meth:`PCAModel.from_arrays`.
+
+        Returns
+        -------
+        SymmetryFactoredModel
+            Fitted; its arrays are new arrays unless ``copy`` is False.
+
+        Raises
+        ------
+        FittingError
+            Not a SymmetricTopology, mis-shaped or non-finite arrays, fewer than two samples.
+        MeshInputError
+            Faces that are not triangles of the model's vertices.
+        """
+        if not isinstance(topology, SymmetricTopology):
+            raise FittingError("SymmetryFactoredModel needs a SymmetricTopology as its topology")
+        _check_n(n_sym, "n_sym")
+        _check_n(n_asym, "n_asym")
+        r, n3 = topology.n_reduced, 3 * topology.n_vertices
+        ms = _fitted_array(mean_sym, (r,), "mean_sym", copy)
+        cs = _fitted_array(components_sym, (-1, r), "components_sym", copy)
+        vs = _fitted_array(variance_sym, (cs.shape[0],), "variance_sym", copy)
+        ca = _fitted_array(components_asym, (-1, n3), "components_asym", copy)
+        va = _fitted_array(variance_asym, (ca.shape[0],), "variance_asym", copy)
+        total = float(_fitted_array(total_variance, (), "total_variance"))
+        model = cls(topology, n_sym=n_sym, n_asym=n_asym)
+        model._set_fitted(ms, cs, vs, ca, va, total, _fitted_count(n_samples), _check_faces(faces, topology.n_vertices))
+        return model
+
     def _set_fitted(
         self, mean_sym, components_sym, variance_sym, components_asym, variance_asym,
         total_variance, n_samples, faces,
@@ -526,8 +695,10 @@ class SymmetryFactoredModel(_Fitted):
         b = np.concatenate([b_sym, d @ self.components_asym_.T], axis=1)
         return b[0] if single else b
 
-    def shape_from_scores(self, b_sym: ArrayLike | None = None, b_asym: ArrayLike | None = None) -> NDArray[np.float64]:
-        """Mesh(es) from raw scores (eq. 11): ``T(mean_sym_ + P_sym b_sym) + P_asym b_asym``.
+    def shape_from_parts(self, b_sym: ArrayLike | None = None, b_asym: ArrayLike | None = None) -> NDArray[np.float64]:
+        """Mesh(es) from the raw scores of the two parts (eq. 11): ``T(mean_sym_ + P_sym b_sym) + P_asym b_asym``.
+
+        :meth:`inverse_transform` takes the same scores concatenated, ``[b_sym, b_asym]``.
 
         Parameters
         ----------
@@ -548,12 +719,20 @@ class SymmetryFactoredModel(_Fitted):
             out += (ba @ self.components_asym_).reshape(ba.shape[:-1] + (self.n_vertices_, 3))
         return out
 
+    def shape_from_scores(self, b_sym: ArrayLike | None = None, b_asym: ArrayLike | None = None) -> NDArray[np.float64]:
+        """Deprecated name of :meth:`shape_from_parts` (kept for old callers)."""
+        warnings.warn(
+            "SymmetryFactoredModel.shape_from_scores is deprecated; use shape_from_parts(b_sym, b_asym) "
+            "or inverse_transform([b_sym, b_asym])", DeprecationWarning, stacklevel=2,
+        )
+        return self.shape_from_parts(b_sym, b_asym)
+
     def shape_from_sd(self, sd_sym: ArrayLike | None = None, sd_asym: ArrayLike | None = None) -> NDArray[np.float64]:
-        """Like :meth:`shape_from_scores` with scores in SD units (slider values)."""
+        """Like :meth:`shape_from_parts` with scores in SD units (slider values)."""
         self._check_fitted()
         bs = _scores(sd_sym, self.n_sym_, "symmetric") * np.sqrt(self.variance_sym_)
         ba = _scores(sd_asym, self.n_asym_, "asymmetric") * np.sqrt(self.variance_asym_)
-        return self.shape_from_scores(bs, ba)
+        return self.shape_from_parts(bs, ba)
 
     def inverse_transform(self, scores: ArrayLike) -> NDArray[np.float64]:
         """Mesh(es) from combined raw scores ``[b_sym, b_asym]``, (ks + ka,) or (K, ks + ka)."""
@@ -561,9 +740,7 @@ class SymmetryFactoredModel(_Fitted):
         b = np.asarray(scores, dtype=np.float64)
         if b.ndim == 0 or b.shape[-1] != self.n_components_:
             raise FittingError(f"got scores of shape {b.shape}; the model has {self.n_components_} modes")
-        return self.shape_from_scores(b[..., : self.n_sym_], b[..., self.n_sym_:])
-
-    reconstruct = inverse_transform
+        return self.shape_from_parts(b[..., : self.n_sym_], b[..., self.n_sym_:])
 
     def mode_shape(self, kind: str, i: int, k_sd: float) -> NDArray[np.float64]:
         """Mean +- ``k_sd`` SD along one mode, (N, 3) mm (Fig. 1).
@@ -581,7 +758,7 @@ class SymmetryFactoredModel(_Fitted):
         b = np.zeros(n)
         var = self.variance_sym_ if kind == "sym" else self.variance_asym_
         b[int(i)] = float(k_sd) * np.sqrt(var[int(i)])
-        return self.shape_from_scores(b_sym=b) if kind == "sym" else self.shape_from_scores(b_asym=b)
+        return self.shape_from_parts(b_sym=b) if kind == "sym" else self.shape_from_parts(b_asym=b)
 
     def sample(self, n: int, rng: np.random.Generator | int | None = None) -> NDArray[np.float64]:
         """``n`` random meshes, (n, N, 3) mm, scores ~ N(0, variance_).
@@ -593,7 +770,7 @@ class SymmetryFactoredModel(_Fitted):
         g = np.random.default_rng(rng)
         bs = g.standard_normal((int(n), self.n_sym_)) * np.sqrt(self.variance_sym_)
         ba = g.standard_normal((int(n), self.n_asym_)) * np.sqrt(self.variance_asym_)
-        return self.shape_from_scores(bs, ba)
+        return self.shape_from_parts(bs, ba)
 
     # -- fitting
     def fit_shape(
@@ -642,32 +819,3 @@ class SymmetryFactoredModel(_Fitted):
         )
         return f"SymmetryFactoredModel({self.topology!r}, n_sym={self.n_sym!r}, n_asym={self.n_asym!r}{fitted})"
 
-
-def save_model(path, model, overwrite: bool = False, metadata: dict | None = None):
-    """Write a model file; see :func:`symfactor_core.modelfile.save_model`."""
-    from .modelfile import save_model as _save
-
-    return _save(path, model, overwrite=overwrite, metadata=metadata)
-
-
-def load_model(path):
-    """Read a model file; see :func:`symfactor_core.modelfile.load_model`."""
-    from .modelfile import load_model as _load
-
-    return _load(path)
-
-
-def model_arrays(model: Any) -> dict:
-    """Internal: the arrays that define a fitted model (used by :mod:`modelfile`)."""
-    model._check_fitted()
-    if isinstance(model, PCAModel):
-        return {
-            "mean": model.mean_, "components": model.components_,
-            "explained_variance": model.explained_variance_,
-            "total_variance": np.array(model.total_variance_),
-        }
-    return {
-        "mean_sym": model.mean_sym_, "components_sym": model.components_sym_,
-        "variance_sym": model.variance_sym_, "components_asym": model.components_asym_,
-        "variance_asym": model.variance_asym_, "total_variance": np.array(model.total_variance_),
-    }

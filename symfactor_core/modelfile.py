@@ -81,10 +81,10 @@ from . import __version__
 from ._files import atomic_write, read_input_bytes
 from .errors import ModelFileError
 from .limits import limit
-from .model import PCAModel, SymmetryFactoredModel, model_arrays
+from .model import PCAModel, SymmetryFactoredModel
 from .topology import SymmetricTopology
 
-__all__ = ["save_model", "load_model", "export_statismo_h5", "FORMAT_NAME", "FORMAT_VERSION"]
+__all__ = ["save_model", "load_model", "model_arrays", "export_statismo_h5", "FORMAT_NAME", "FORMAT_VERSION"]
 
 FORMAT_NAME = "symfactor-model"
 FORMAT_VERSION = 1
@@ -97,6 +97,35 @@ def _kind_of(model: Any) -> str:
         if isinstance(model, cls):
             return kind
     raise ModelFileError(f"cannot save a {type(model).__name__}; only PCAModel and SymmetryFactoredModel")
+
+
+def model_arrays(model: PCAModel | SymmetryFactoredModel) -> dict[str, np.ndarray]:
+    """The arrays that define a fitted model, by their names in a model file (no copies).
+
+    PCA: ``mean, components, explained_variance, total_variance``; factored: ``mean_sym,
+    components_sym, variance_sym, components_asym, variance_asym, total_variance`` (the
+    combined mean and basis are functions of these). ``from_arrays`` of the model's class
+    takes the same arrays back.
+
+    Raises
+    ------
+    ModelFileError
+        The model is not fitted or of an unknown type.
+    """
+    kind = _kind_of(model)
+    if not hasattr(model, "n_samples_"):
+        raise ModelFileError("the model is not fitted; call fit first")
+    if kind == "pca":
+        return {
+            "mean": model.mean_, "components": model.components_,
+            "explained_variance": model.explained_variance_,
+            "total_variance": np.array(model.total_variance_),
+        }
+    return {
+        "mean_sym": model.mean_sym_, "components_sym": model.components_sym_,
+        "variance_sym": model.variance_sym_, "components_asym": model.components_asym_,
+        "variance_asym": model.variance_asym_, "total_variance": np.array(model.total_variance_),
+    }
 
 
 def _check_target(path: Path, overwrite: bool) -> None:
@@ -752,9 +781,10 @@ def _load_pca(r: _Reader, settings: dict, faces: np.ndarray) -> PCAModel:
     total = _read_total_variance(r, cap)
     _check_variance_sum(total, float(var.sum()), 1.0, "'explained_variance'", path)
     _check_faces_range(faces, nv, path)
-    model = PCAModel(settings.get("n_components"))
-    model._set_fitted(mean, comps, var, total, settings["n_samples"], faces if faces.size else None)
-    return model
+    return PCAModel.from_arrays(
+        mean, comps, var, total, settings["n_samples"], faces if faces.size else None,
+        n_components=settings.get("n_components"), copy=False,  # the arrays were just read: no second copy
+    )
 
 
 def _read_topology(r: _Reader) -> SymmetricTopology:
@@ -796,8 +826,10 @@ def _load_factored(r: _Reader, settings: dict, faces: np.ndarray) -> SymmetryFac
     va = _read_variances(r, "variance_asym", ka, cap)
     total = _read_total_variance(r, cap)
     _check_faces_range(faces, nv, path)
-    model = SymmetryFactoredModel(topo, settings.get("n_sym"), settings.get("n_asym"))
-    model._set_fitted(mean_sym, cs, vs, ca, va, total, settings["n_samples"], faces if faces.size else None)
+    model = SymmetryFactoredModel.from_arrays(
+        topo, mean_sym, cs, vs, ca, va, total, settings["n_samples"], faces if faces.size else None,
+        n_sym=settings.get("n_sym"), n_asym=settings.get("n_asym"), copy=False,
+    )
     _check_variance_sum(
         total, float(model.variance_full_.sum()), _FACTORED_VARIANCE_SLACK,
         "modes' full-space variances ('variance_sym', 'variance_asym')", path,

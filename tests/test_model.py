@@ -112,8 +112,8 @@ def test_factored_model_recovers_the_true_decomposition(sfm, pop, ict_topology):
     b = sfm.transform(x)
     bs, ba = b[:, : sfm.n_sym_], b[:, sfm.n_sym_:]
     # the symmetric model reproduces each true symmetric shape, the asymmetric the displacement
-    np.testing.assert_allclose(sfm.shape_from_scores(bs), sym, atol=1e-8)
-    np.testing.assert_allclose(sfm.shape_from_scores(bs, ba) - sfm.shape_from_scores(bs), asym, atol=1e-8)
+    np.testing.assert_allclose(sfm.shape_from_parts(bs), sym, atol=1e-8)
+    np.testing.assert_allclose(sfm.shape_from_parts(bs, ba) - sfm.shape_from_parts(bs), asym, atol=1e-8)
     np.testing.assert_allclose(sfm.inverse_transform(b), x, atol=1e-8)
     # ranks: 30 symmetric generators (23 = K - 1 at most), 15 antisymmetric (all found)
     assert sfm.n_sym_ == 23 and sfm.n_asym_ == 15
@@ -192,7 +192,7 @@ def test_symmetric_mode_shapes_are_exactly_symmetric(sfm, ict_topology, k_sd):
 def test_scores_sd_units_and_sampling(sfm, ict_topology):
     sd = np.array([1.5, -2.0])
     np.testing.assert_allclose(
-        sfm.shape_from_sd(sd_sym=sd), sfm.shape_from_scores(b_sym=sd * np.sqrt(sfm.variance_sym_[:2])), atol=1e-12
+        sfm.shape_from_sd(sd_sym=sd), sfm.shape_from_parts(b_sym=sd * np.sqrt(sfm.variance_sym_[:2])), atol=1e-12
     )
     s = sfm.sample(4, rng=0)
     assert s.shape == (4, ict_topology.n_vertices, 3)
@@ -221,7 +221,7 @@ def test_symmetrised_argument_and_its_checks(pop, ict_topology, ict_modes):
     other = sym + 0.5 * ict_topology.symmetric_part(sym_modes[40])
     m = SymmetryFactoredModel(ict_topology).fit(x, symmetrised=other)
     b = m.transform(x, symmetrised=other)
-    np.testing.assert_allclose(m.shape_from_scores(b[:, : m.n_sym_]), other, atol=1e-8)
+    np.testing.assert_allclose(m.shape_from_parts(b[:, : m.n_sym_]), other, atol=1e-8)
     np.testing.assert_allclose(m.inverse_transform(b), x, atol=1e-8)
     with pytest.raises(MeshInputError, match="not symmetric"):
         SymmetryFactoredModel(ict_topology).fit(x, symmetrised=x)
@@ -253,3 +253,65 @@ def test_unfitted_models_have_no_fitted_attributes(ict_topology):
     with pytest.raises(FittingError, match="not fitted"):
         _ = m.components_
     assert "n_sym=None" in repr(m)
+
+
+# ---------------------------------------------------------------------- one API for both models
+def test_pca_mode_shape_takes_the_shared_kind_argument(rng):
+    m = PCAModel().fit(rng.normal(size=(12, 20, 3)))
+    old = m.mode_shape(1, 2.0)
+    np.testing.assert_array_equal(m.mode_shape(None, 1, 2.0), old)
+    np.testing.assert_array_equal(m.mode_shape("pca", 1, 2.0), old)
+    np.testing.assert_array_equal(m.mode_shape(i=1, k_sd=2.0), old)
+    with pytest.raises(FittingError, match="kind"):
+        m.mode_shape("sym", 1, 2.0)
+    assert not hasattr(m, "shape_from_scores") and not hasattr(m, "reconstruct")
+
+
+def test_factored_shape_from_parts_matches_inverse_transform(sfm):
+    b = np.arange(1.0, 1.0 + sfm.n_components_) / sfm.n_components_
+    bs, ba = b[: sfm.n_sym_], b[sfm.n_sym_:]
+    np.testing.assert_array_equal(sfm.shape_from_parts(bs, ba), sfm.inverse_transform(b))
+    with pytest.warns(DeprecationWarning, match="shape_from_parts"):
+        old = sfm.shape_from_scores(bs, ba)
+    np.testing.assert_array_equal(old, sfm.shape_from_parts(bs, ba))
+
+
+def test_from_arrays_rebuilds_fitted_models(sfm, ict_topology, rng):
+    m = SymmetryFactoredModel.from_arrays(
+        ict_topology, sfm.mean_sym_, sfm.components_sym_, sfm.variance_sym_, sfm.components_asym_,
+        sfm.variance_asym_, sfm.total_variance_, sfm.n_samples_, sfm.faces_,
+    )
+    for name in ("mean_", "components_", "variance_", "variance_full_", "faces_"):
+        np.testing.assert_array_equal(getattr(m, name), getattr(sfm, name))
+    assert not np.shares_memory(m.mean_sym_, sfm.mean_sym_)
+    p = PCAModel().fit(rng.normal(size=(8, 10, 3)))
+    q = PCAModel.from_arrays(p.mean_, p.components_, p.explained_variance_, p.total_variance_, p.n_samples_)
+    np.testing.assert_array_equal(q.shape_from_sd([1.0, -1.0]), p.shape_from_sd([1.0, -1.0]))
+    with pytest.raises(FittingError, match="components"):
+        PCAModel.from_arrays(p.mean_, p.components_[:, :-1], p.explained_variance_, p.total_variance_, 8)
+    with pytest.raises(FittingError, match="n_samples"):
+        PCAModel.from_arrays(p.mean_, p.components_, p.explained_variance_, p.total_variance_, 1)
+    with pytest.raises(FittingError, match="variance_sym"):
+        SymmetryFactoredModel.from_arrays(
+            ict_topology, sfm.mean_sym_, sfm.components_sym_, sfm.variance_sym_[:-1], sfm.components_asym_,
+            sfm.variance_asym_, sfm.total_variance_, sfm.n_samples_,
+        )
+
+
+def test_faces_as_whole_number_floats_are_accepted(rng):
+    x = rng.normal(size=(6, 5, 3))
+    faces = np.array([[0, 1, 2], [2, 3, 4]])
+    m = PCAModel().fit(x, faces=faces.astype(np.float64))
+    assert m.faces_.dtype == np.int64
+    np.testing.assert_array_equal(m.faces_, faces)
+    with pytest.raises(MeshInputError, match="whole numbers"):
+        PCAModel().fit(x, faces=faces + 0.5)
+    with pytest.raises(MeshInputError, match="outside"):
+        PCAModel().fit(x, faces=faces + 3)
+
+
+def test_non_finite_messages_name_the_mesh(rng):
+    x = rng.normal(size=(6, 5, 3))
+    x[4, 2, 0] = np.nan
+    with pytest.raises(MeshInputError, match="mesh 4.*vertex 2"):
+        PCAModel().fit(x)
