@@ -21,62 +21,97 @@ in one frame, and the symmetrised ones stay exactly symmetric.
 
 from __future__ import annotations
 
+import math
 import time
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .alignment import RigidTransform, SymmetryPlane, align_many
-from .errors import Cancelled, FittingError, MeshInputError
+from .errors import FittingError, MeshInputError
+from .geometry import check_faces
+from .io import read_meshes
 from .model import PCAModel, SymmetryFactoredModel
 from .procrustes import ProcrustesResult, generalized_procrustes, symmetric_procrustes
-from .symmetrise import METHODS, Symmetriser, resolved_weight
+from .progress import Cancel, Progress, check_cancel, sub_progress
+from .symmetrise import DEFAULT_METHOD, METHODS, Symmetriser, resolved_weight
 from .topology import SymmetricTopology
 
-__all__ = ["PipelineConfig", "PipelineResult", "build_model", "SYMMETRISATION_METHODS", "Progress"]
+__all__ = ["PipelineConfig", "PipelineResult", "build_model", "SYMMETRISATION_METHODS", "LAPLACIANS",
+           "PLANE_METHODS", "STAGES"]
 
 #: Accepted values of ``symmetrisation``.
 #: The §5.3 operators (one home: :data:`symfactor_core.symmetrise.METHODS`).
 SYMMETRISATION_METHODS = METHODS
 
+#: Accepted values of ``laplacian``.
+LAPLACIANS = ("per_mesh", "template")
+
+#: Accepted values of ``plane_method`` (:func:`symfactor_core.alignment.align_many`).
+PLANE_METHODS = ("midpoints", "eq3")
+
+#: The stages of :func:`build_model`, in order: the ``text`` of its progress reports.
+STAGES = ("align", "symmetrise", "sgpa", "model", "baselines")
+
 #: Meshes aligned per vectorised block.
 _BLOCK = 64
 
-#: ``progress(stage, done, total)``; stage is one of "align", "symmetrise", "sgpa", "model",
-#: "baselines".
-Progress = Callable[[str, int, int], None]
+
+def _mode_count(value: Any, name: str) -> int | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise FittingError(f"{name} must be None (all modes) or a whole number >= 0, got {value!r}")
+    return int(value)
 
 
 @dataclass(frozen=True)
 class PipelineConfig:
-    """Build settings of :func:`build_model` (stored in model files).
+    """Build settings of :func:`build_model`, every default resolved on construction.
+
+    The config holds the values the build actually uses (none is left to a later default), so
+    :meth:`as_dict`, which the commands store in model files, records them all.
 
     Attributes
     ----------
     symmetrisation : {"euclidean", "laplacian", "regularised"}
         §5.3 operator: left-right average, the cotangent Laplacian of each input, or the
-        Laplacian stacked with ``sqrt(weight) I``.
+        Laplacian stacked with ``sqrt(weight) I``. None asks for
+        :data:`~symfactor_core.symmetrise.DEFAULT_METHOD`.
     laplacian : {"per_mesh", "template"}
         Laplacian of each input mesh (exact, the paper) or of the template once (faster).
     weight : float or None
         Weight of the identity term of the regularised operator. None asks for the default;
-        it is resolved on construction (:func:`~symfactor_core.symmetrise.resolved_weight`), so
-        the config, and every file that records it, holds the value used: ``DEFAULT_WEIGHT``
-        for ``regularised``, None for the two operators that have no identity term.
+        it is resolved on construction (:func:`~symfactor_core.symmetrise.resolved_weight`):
+        ``DEFAULT_WEIGHT`` for ``regularised``, None for the two operators that have no
+        identity term (a weight given for them is refused).
     scale : bool
         Allow scaling in (S)GPA.
     n_sym, n_asym, n_components : int or None
-        Modes kept by the symmetric, asymmetric and baseline PCA models (None: all).
+        Most modes kept by the symmetric, asymmetric and baseline PCA models; None keeps all
+        (the counts kept are in the model itself, ``n_sym_``, ``n_asym_``, ``n_components_``).
     tol : float
-        Procrustes convergence tolerance, mm rms change of the mean.
+        Procrustes convergence tolerance, mm rms change of the mean (> 0).
+    max_iter : int
+        Most Procrustes iterations (>= 1), SGPA and GPA alike.
+    plane_method : {"midpoints", "eq3"}
+        How each symmetry plane is fitted (§5.2, :func:`~symfactor_core.alignment.align_many`).
     baselines : bool
         Also fit GPA + PCA and SGPA + PCA.
+
+    Raises
+    ------
+    MeshInputError
+        An unknown method, or a weight that does not fit the method.
+    FittingError
+        A bad mode count, tolerance or iteration count.
     """
 
-    symmetrisation: str = "euclidean"
+    symmetrisation: str = DEFAULT_METHOD
     laplacian: str = "per_mesh"
     weight: float | None = None
     scale: bool = False
@@ -84,20 +119,42 @@ class PipelineConfig:
     n_asym: int | None = None
     n_components: int | None = None
     tol: float = 1e-6
+    max_iter: int = 100
+    plane_method: str = "midpoints"
     baselines: bool = True
 
     def __post_init__(self) -> None:
-        if self.symmetrisation not in SYMMETRISATION_METHODS:
+        method = DEFAULT_METHOD if self.symmetrisation is None else self.symmetrisation
+        if method not in SYMMETRISATION_METHODS:
             raise MeshInputError(
-                f"unknown symmetrisation {self.symmetrisation!r}; choose one of "
-                f"{', '.join(SYMMETRISATION_METHODS)}"
+                f"unknown symmetrisation {method!r}; choose one of {', '.join(SYMMETRISATION_METHODS)}"
             )
-        object.__setattr__(self, "weight", resolved_weight(self.symmetrisation, self.weight))
-        if self.laplacian not in ("per_mesh", "template"):
-            raise MeshInputError(f"unknown laplacian {self.laplacian!r}; choose per_mesh or template")
+        if self.laplacian not in LAPLACIANS:
+            raise MeshInputError(f"unknown laplacian {self.laplacian!r}; choose {' or '.join(LAPLACIANS)}")
+        if self.plane_method not in PLANE_METHODS:
+            raise MeshInputError(f"unknown plane_method {self.plane_method!r}; choose {' or '.join(PLANE_METHODS)}")
+        tol = float(self.tol)
+        if not (math.isfinite(tol) and tol > 0):
+            raise FittingError(f"the Procrustes tolerance must be a positive number of mm, got {self.tol!r}")
+        if isinstance(self.max_iter, bool) or int(self.max_iter) != self.max_iter or self.max_iter < 1:
+            raise FittingError(f"max_iter must be a whole number >= 1, got {self.max_iter!r}")
+        resolved = {
+            "symmetrisation": method,
+            "weight": resolved_weight(method, self.weight),
+            "scale": bool(self.scale),
+            "n_sym": _mode_count(self.n_sym, "n_sym"),
+            "n_asym": _mode_count(self.n_asym, "n_asym"),
+            "n_components": _mode_count(self.n_components, "n_components"),
+            "tol": tol,
+            "max_iter": int(self.max_iter),
+            "baselines": bool(self.baselines),
+        }
+        for name, value in resolved.items():
+            object.__setattr__(self, name, value)
 
-    def as_dict(self) -> dict:
-        return dict(self.__dict__)
+    def as_dict(self) -> dict[str, Any]:
+        """Every setting by name (JSON-serialisable), as model files record them."""
+        return asdict(self)
 
 
 @dataclass(eq=False)
@@ -163,8 +220,6 @@ def _stack(meshes, topology: SymmetricTopology) -> tuple[NDArray, list[str]]:
     folder of mesh files.
     """
     if isinstance(meshes, (str, Path)):
-        from .io import read_meshes
-
         meshes = read_meshes(meshes)
     if isinstance(meshes, np.ndarray):
         arr = topology.check_vertices(meshes, "input meshes")
@@ -183,9 +238,21 @@ def _stack(meshes, topology: SymmetricTopology) -> tuple[NDArray, list[str]]:
     return out, names
 
 
-def _check_cancel(cancel: Callable[[], bool] | None) -> None:
-    if cancel is not None and cancel():
-        raise Cancelled("model building was cancelled")
+def _stage(progress: Progress | None, index: int, k: int, total: int) -> Progress | None:
+    """Progress of stage ``STAGES[index]``: its ``(done, n)`` fill units ``index*k .. (index+1)*k`` of
+    ``total``, with the stage name as the text (whatever text the stage itself reports)."""
+    parent = sub_progress(progress, index * k, (index + 1) * k, total, STAGES[index])
+    if parent is None:
+        return None
+
+    def stage(done: int, n: int, text: str = "") -> None:
+        parent(done, n)
+
+    return stage
+
+
+def _cancel_check(cancel: Cancel | None) -> None:
+    check_cancel(cancel, "model building")
 
 
 def build_model(
@@ -194,7 +261,7 @@ def build_model(
     faces: ArrayLike | None = None,
     config: PipelineConfig | None = None,
     progress: Progress | None = None,
-    cancel: Callable[[], bool] | None = None,
+    cancel: Cancel | None = None,
     template: ArrayLike | None = None,
     names: Sequence[str] | None = None,
     **settings,
@@ -213,9 +280,13 @@ def build_model(
         Build settings; keyword ``settings`` (e.g. ``symmetrisation="laplacian"``,
         ``scale=True``) override or replace it.
     progress : callable, optional
-        ``progress(stage, done, total)``, called as work is done.
+        ``progress(done, total, text)`` (:mod:`symfactor_core.progress`), called as work is
+        done: one count over all stages, monotone, each stage filling K units of
+        ``total = K * stages`` (stages: :data:`STAGES`, without "baselines" when they are
+        off), ``text`` the stage's name.
     cancel : callable, optional
-        Polled between subjects; returning True raises :class:`~symfactor_core.errors.Cancelled`.
+        ``cancel() -> bool``, polled between blocks of subjects and between stages; True
+        raises :class:`~symfactor_core.errors.Cancelled`.
     template : (N, 3) float, optional
         Mesh whose Laplacian is used with ``laplacian="template"`` (default: the left-right
         average of the first plane-aligned input).
@@ -239,7 +310,6 @@ def build_model(
         config = PipelineConfig(**settings)
     elif settings:
         config = PipelineConfig(**{**config.as_dict(), **settings})
-    report = progress or (lambda stage, done, total: None)
     raw, default_names = _stack(meshes, topology)
     k_subjects = raw.shape[0]
     if k_subjects < 2:
@@ -247,26 +317,30 @@ def build_model(
     names = list(names) if names is not None else default_names
     if len(names) != k_subjects:
         raise MeshInputError(f"{len(names)} names given for {k_subjects} meshes")
-    face_arr = None if faces is None else np.asarray(faces, dtype=np.int64)
+    face_arr = None if faces is None else check_faces(faces, topology.n_vertices, "the template's faces", allow_empty=True)
     timings: dict[str, float] = {}
+    total = k_subjects * (len(STAGES) if config.baselines else len(STAGES) - 1)
 
     # §5.2: symmetry plane of each mesh, transform onto x = 0 (vectorised, in blocks so that
     # progress and cancel stay responsive).
     t0 = time.perf_counter()
+    report = _stage(progress, 0, k_subjects, total)
     plane_aligned = np.empty_like(raw)
     planes: list[SymmetryPlane] = []
     transforms: list[RigidTransform] = []
     for start in range(0, k_subjects, _BLOCK):
-        _check_cancel(cancel)
+        _cancel_check(cancel)
         stop = min(start + _BLOCK, k_subjects)
-        plane_aligned[start:stop], p, t = align_many(raw[start:stop], topology)
+        plane_aligned[start:stop], p, t = align_many(raw[start:stop], topology, method=config.plane_method)
         planes += p
         transforms += t
-        report("align", stop, k_subjects)
+        if report is not None:
+            report(stop, k_subjects)
     timings["align"] = time.perf_counter() - t0
 
     # §5.3: symmetrise each aligned mesh (exactly symmetric output).
     t0 = time.perf_counter()
+    _cancel_check(cancel)
     symmetriser = Symmetriser(
         topology,
         method=config.symmetrisation,
@@ -275,29 +349,28 @@ def build_model(
         template=topology.symmetric_part(plane_aligned[0]) if template is None else template,
         **({} if config.weight is None else {"weight": config.weight}),  # resolved in the config
     )
-    symmetrised = symmetriser.symmetrise_many(
-        plane_aligned, progress=lambda i, n: report("symmetrise", i, n), cancel=cancel
-    )
+    # symmetrise_many reports (done, n) or (done, n, text); the stage callback takes both.
+    symmetrised = symmetriser.symmetrise_many(plane_aligned, progress=_stage(progress, 1, k_subjects, total), cancel=cancel)
     timings["symmetrise"] = time.perf_counter() - t0
 
     # §5.4: symmetry-aware GPA of the symmetrised meshes; same transforms for the originals.
     t0 = time.perf_counter()
-    _check_cancel(cancel)
-    sgpa = symmetric_procrustes(symmetrised, scale=config.scale, tol=config.tol)
+    _cancel_check(cancel)
+    sgpa = symmetric_procrustes(symmetrised, scale=config.scale, tol=config.tol, max_iter=config.max_iter)
     symmetrised = sgpa.aligned
     aligned = np.matmul(plane_aligned, sgpa.rotations.transpose(0, 2, 1))
     aligned *= sgpa.scales[:, None, None]
     aligned += sgpa.translations[:, None, :]
     del plane_aligned
-    report("sgpa", 1, 1)
+    _done(progress, 2, k_subjects, total)
     timings["sgpa"] = time.perf_counter() - t0
 
     # §5.5: the symmetry-factored model.
     t0 = time.perf_counter()
-    _check_cancel(cancel)
+    _cancel_check(cancel)
     model = SymmetryFactoredModel(topology, n_sym=config.n_sym, n_asym=config.n_asym)
     model.fit(aligned, symmetrised=symmetrised, faces=face_arr)
-    report("model", 1, 1)
+    _done(progress, 3, k_subjects, total)
     timings["model"] = time.perf_counter() - t0
 
     result = PipelineResult(
@@ -307,11 +380,18 @@ def build_model(
     )
     if config.baselines:
         t0 = time.perf_counter()
-        _check_cancel(cancel)
+        _cancel_check(cancel)
         result.sgpa_pca = PCAModel(n_components=config.n_components).fit(aligned, faces=face_arr)
-        result.gpa = generalized_procrustes(raw, scale=config.scale, tol=config.tol)
-        _check_cancel(cancel)
+        result.gpa = generalized_procrustes(raw, scale=config.scale, tol=config.tol, max_iter=config.max_iter)
+        _cancel_check(cancel)
         result.gpa_pca = PCAModel(n_components=config.n_components).fit(result.gpa.aligned, faces=face_arr)
-        report("baselines", 1, 1)
+        _done(progress, 4, k_subjects, total)
         timings["baselines"] = time.perf_counter() - t0
     return result
+
+
+def _done(progress: Progress | None, index: int, k: int, total: int) -> None:
+    """Report stage ``STAGES[index]`` (a single step) as complete."""
+    stage = _stage(progress, index, k, total)
+    if stage is not None:
+        stage(1, 1)

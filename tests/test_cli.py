@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 
@@ -12,6 +13,7 @@ from symfactor_core.cli import main, make_parser
 from symfactor_core.datasets import generate_ict_population
 from symfactor_core.io import read_mesh, write_mesh
 from symfactor_core.modelfile import load_model
+from symfactor_core.pipeline import PipelineConfig
 
 
 @pytest.fixture(scope="module")
@@ -50,6 +52,28 @@ def test_build_and_info(scans, tmp_path, capsys):
     assert main(["build", str(folder), "-q", "-o", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(out) in err[0] and "--overwrite" in err[0]
+
+
+@pytest.mark.parametrize("method, weight", [("euclidean", None), ("regularised", 1e-3)])
+def test_model_file_records_every_setting_used(scans, tmp_path, capsys, method, weight):
+    """A build with every default records the resolved values, and info prints them."""
+    folder, _ = scans
+    out = tmp_path / "defaults.npz"
+    extra = [] if method == "euclidean" else ["--symmetrisation", method, "--laplacian", "template"]
+    assert main(["build", str(folder), "-q", "-o", str(out), *extra]) == 0
+    meta = load_model(out).metadata_
+    fields = {f.name for f in dataclasses.fields(PipelineConfig)}
+    assert fields <= set(meta)
+    # None only where it is itself the value: "all modes", and no identity weight for euclidean
+    allowed = {"n_sym", "n_asym", "n_components"} | ({"weight"} if weight is None else set())
+    assert {k for k in fields if meta[k] is None} <= allowed
+    assert meta["symmetrisation"] == method and meta["weight"] == weight
+    assert PipelineConfig(**{k: meta[k] for k in fields}).as_dict() == {k: meta[k] for k in fields}
+    capsys.readouterr()
+    assert main(["info", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert f'"symmetrisation": "{method}"' in text and '"max_iter": 100' in text and '"tol": 1e-06' in text
+    assert "training meshes: 5" in text
 
 
 def test_build_says_when_it_keeps_fewer_modes_than_asked(scans, tmp_path, capsys):

@@ -8,7 +8,7 @@ import pytest
 from symfactor_core.alignment import align_to_symmetry_plane
 from symfactor_core.datasets import generate_ict_population
 from symfactor_core.errors import Cancelled, FittingError, MeshInputError
-from symfactor_core.pipeline import PipelineConfig, build_model
+from symfactor_core.pipeline import STAGES, PipelineConfig, build_model
 
 
 @pytest.fixture(scope="module")
@@ -67,12 +67,25 @@ def test_input_is_not_modified(pop):
     np.testing.assert_array_equal(pop.vertices, before)
 
 
-def test_progress_and_cancel(pop):
+@pytest.mark.parametrize("baselines", [True, False])
+def test_progress_is_one_monotone_count_over_the_stages(pop, baselines):
     seen = []
-    build_model(pop.vertices[:4], pop.topology, progress=lambda s, d, t: seen.append((s, d, t)))
-    stages = {s for s, _, _ in seen}
-    assert {"align", "symmetrise", "sgpa", "model", "baselines"} <= stages
-    assert ("align", 4, 4) in seen
+    build_model(pop.vertices[:4], pop.topology, baselines=baselines,
+                progress=lambda d, t, text="": seen.append((d, t, text)))
+    stages = list(STAGES if baselines else STAGES[:-1])
+    total = 4 * len(stages)
+    assert all(t == total for _, t, _ in seen)
+    done = [d for d, _, _ in seen]
+    assert done == sorted(done) and done[-1] == total
+    assert all(isinstance(d, int) for d in done)
+    # the text is the stage's name, the stages come in order, each ends at its share
+    texts = [text for _, _, text in seen]
+    assert list(dict.fromkeys(texts)) == stages
+    for i, stage in enumerate(stages):
+        assert (4 * (i + 1), total, stage) in seen
+
+
+def test_progress_and_cancel(pop):
     calls = []
 
     def cancel():
@@ -107,3 +120,23 @@ def test_folder_of_scans(tmp_path, pop):
     r = build_model(tmp_path, pop.topology, faces=pop.faces, baselines=False)
     assert r.names == ["s0", "s1", "s2"]
     np.testing.assert_allclose(r.subject_transform(1).apply(pop.vertices[1]), r.aligned[1], atol=1e-4)
+
+
+def test_config_resolves_every_default_once():
+    c = PipelineConfig()
+    d = c.as_dict()
+    # None is left only where it is itself the setting: "keep all modes", "no identity term"
+    assert {k for k, v in d.items() if v is None} == {"weight", "n_sym", "n_asym", "n_components"}
+    assert d["symmetrisation"] == "euclidean" and d["max_iter"] == 100 and d["plane_method"] == "midpoints"
+    r = PipelineConfig(symmetrisation="regularised")
+    assert r.weight == 1e-3
+    assert PipelineConfig(symmetrisation=None).symmetrisation == "euclidean"
+    assert PipelineConfig(**d) == c  # a recorded config rebuilds the same config
+    with pytest.raises(MeshInputError, match="regularised"):
+        PipelineConfig(weight=0.1)
+    with pytest.raises(FittingError, match="tolerance"):
+        PipelineConfig(tol=0)
+    with pytest.raises(FittingError, match="n_sym"):
+        PipelineConfig(n_sym=-2)
+    with pytest.raises(MeshInputError, match="plane_method"):
+        PipelineConfig(plane_method="magic")

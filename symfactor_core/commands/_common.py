@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -10,8 +11,12 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from tqdm import tqdm
+
 from ..datasets import DATASETS, load_dataset
 from ..errors import MeshInputError, SymfactorError
+from ..io import MESH_EXTENSIONS, check_mesh_against_template, mesh_files_in, read_mesh
+from ..progress import Progress, report
 from ..symmetrise import DEFAULT_METHOD, DEFAULT_WEIGHT, METHOD_LABELS, METHODS
 from ..topology import SymmetricTopology
 
@@ -20,32 +25,61 @@ __all__ = ["StageBars", "read_inputs", "expand_inputs", "Template", "resolve_tem
 
 
 class StageBars:
-    """A ``progress(stage, done, total)`` callback that draws one tqdm bar per stage.
+    """A progress callback (:mod:`symfactor_core.progress`) that draws a tqdm bar on stderr.
 
-    Bars go to stderr; they are off with ``quiet`` and when stderr is not a terminal.
+    Called as ``bars(done, total, text)``: one bar per computation, its label the current
+    ``text`` (the stage name, e.g. "symmetrise"); a new bar starts when ``total`` changes or
+    the count goes back (the next computation given the same callback). Bars are off with
+    ``quiet`` and when stderr is not a terminal.
+
+    Until :mod:`symfactor_core.report` reports through the shared protocol, the old form
+    ``bars(stage, done, total)`` (a text first) is also drawn, one bar per stage.
     """
 
     def __init__(self, quiet: bool = False) -> None:
         self.quiet = quiet
-        self._bars: dict[str, object] = {}
+        self._bar: tqdm | None = None
+        self._stage_bars: dict[str, tqdm] = {}
 
-    def __call__(self, stage: str, done: int, total: int) -> None:
+    def __call__(self, done: int | str, total: int, text: int | str = "") -> None:
         if self.quiet:
             return
-        from tqdm import tqdm
+        if isinstance(done, str):  # the old (stage, done, total) form; see the class docstring
+            self._legacy(done, int(total), int(text))
+            return
+        done, total = int(done), int(total)
+        bar = self._bar
+        if bar is None or bar.total != total or done < bar.n:
+            if bar is not None:
+                bar.close()
+            bar = self._bar = self._new(total, str(text), "step")
+        if text:
+            bar.set_description_str(f"{text:<10}", refresh=False)
+        bar.n = done
+        bar.refresh()
+        if done >= total:
+            bar.close()
+            self._bar = None
 
-        bar = self._bars.get(stage)
+    def _legacy(self, stage: str, done: int, total: int) -> None:
+        bar = self._stage_bars.get(stage)
         if bar is None:
-            bar = tqdm(total=total, desc=f"{stage:<10}", unit="mesh" if total > 1 else "step",
-                       file=sys.stderr, leave=True, dynamic_ncols=True, disable=None)  # None: off when not a terminal
-            self._bars[stage] = bar
+            bar = self._stage_bars[stage] = self._new(total, stage, "mesh" if total > 1 else "step")
         bar.n = done
         bar.refresh()
         if done >= total:
             bar.close()
 
+    @staticmethod
+    def _new(total: int, text: str, unit: str) -> tqdm:
+        return tqdm(total=total, desc=f"{text:<10}", unit=unit, file=sys.stderr, leave=True,
+                    dynamic_ncols=True, disable=None)  # None: off when not a terminal
+
     def close(self) -> None:
-        for bar in self._bars.values():
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+        for bar in self._stage_bars.values():
             bar.close()
 
 
@@ -60,8 +94,6 @@ def expand_inputs(paths: Sequence[str | Path]) -> list[Path]:
     MeshInputError
         A folder holds no mesh files, or nothing at all was given.
     """
-    from ..io import MESH_EXTENSIONS, mesh_files_in
-
     files: list[Path] = []
     for p in map(Path, paths):
         if not p.is_dir():
@@ -84,7 +116,7 @@ def bad_inputs_error(bad: Sequence[str], total: int, skip_flag: bool = True) -> 
     return MeshInputError(f"{len(bad)} of {total} inputs cannot be used: {shown}; {advice}")
 
 
-def read_inputs(paths: Sequence[str], progress=None, skip_bad: bool = False,
+def read_inputs(paths: Sequence[str], progress: Progress | None = None, skip_bad: bool = False,
                 bad: list[str] | None = None) -> list:
     """Read mesh files and folders of mesh files, in the order given (folders sorted by name).
 
@@ -94,7 +126,7 @@ def read_inputs(paths: Sequence[str], progress=None, skip_bad: bool = False,
     ----------
     paths : sequence of str
     progress : callable, optional
-        ``progress("read", done, total)``.
+        ``progress(done, total, "read")``, after each file.
     skip_bad : bool
         Leave unreadable files out (their messages are appended to ``bad``) instead of failing.
     bad : list of str, optional
@@ -109,8 +141,6 @@ def read_inputs(paths: Sequence[str], progress=None, skip_bad: bool = False,
     MeshInputError
         Naming every unreadable file (without ``skip_bad``), or when no file can be read.
     """
-    from ..io import read_mesh
-
     files = expand_inputs(paths)
     meshes, errors = [], []
     for k, path in enumerate(files):
@@ -120,8 +150,7 @@ def read_inputs(paths: Sequence[str], progress=None, skip_bad: bool = False,
             if len(files) == 1:
                 raise  # one input: its own message says it all
             errors.append(str(exc))
-        if progress is not None:
-            progress("read", k + 1, len(files))
+        report(progress, k + 1, len(files), "read")
     _settle_bad(errors, len(files), skip_bad, bad, bool(meshes))
     return meshes
 
@@ -272,10 +301,6 @@ def load_scans(paths: Sequence[str], template: str | None, pairs: str | None,
     -------
     (list of io.Mesh, Template)
     """
-    from collections import Counter
-
-    from ..io import check_mesh_against_template
-
     errors: list[str] = []
     total = len(expand_inputs(paths))
     meshes = read_inputs(paths, skip_bad=True, bad=errors)

@@ -6,6 +6,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from ..errors import MeshInputError
+from ..modelfile import save_model
+from ..pipeline import LAPLACIANS, build_model
 from ._common import (
     StageBars,
     add_skip_bad_argument,
@@ -32,7 +35,7 @@ def add_parser(sub) -> None:
     )
     p.add_argument("scans", nargs="+", metavar="SCAN", help="mesh files or folders of mesh files")
     add_template_arguments(p)
-    p.add_argument("--laplacian", choices=("per_mesh", "template"), default="per_mesh",
+    p.add_argument("--laplacian", choices=LAPLACIANS, default="per_mesh",
                    help="Laplacian of each mesh (exact) or of the template once (faster)")
     p.add_argument("--scale", action="store_true", help="also remove scale in (S)GPA")
     p.add_argument("--n-sym", type=int, default=None, help="symmetric modes to keep (default all)")
@@ -60,18 +63,18 @@ def input_files(args: argparse.Namespace) -> list[Path]:
 
 
 def _check_output_folder(out: Path) -> None:
-    from ..errors import MeshInputError
-
     if out.is_dir():
         raise MeshInputError("is a folder; give a model file name, e.g. model.npz", out)
     if not out.parent.is_dir():
         raise MeshInputError(f"cannot be written: the folder {out.parent} does not exist", out)
 
 
-def run(args: argparse.Namespace) -> int:
-    from ..modelfile import save_model
-    from ..pipeline import build_model
+def build_metadata(result, template_name: str) -> dict:
+    """What a model file records of its build: the template, the subjects and every setting used."""
+    return {"template": template_name, "subjects": list(result.names), **result.config.as_dict()}
 
+
+def run(args: argparse.Namespace) -> int:
     out = Path(args.output)
     _check_output_folder(out)
     outputs = output_paths(out, args.baselines)
@@ -87,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
         scale=args.scale, n_sym=args.n_sym, n_asym=args.n_asym, baselines=args.baselines,
     )
     bars.close()
-    meta = {"template": template.name, "subjects": result.names, **result.config.as_dict()}
+    meta = build_metadata(result, template.name)
     with run_marker(*marker, outputs, overwrite=args.overwrite) as record:
         for name, path in zip(BASELINES, outputs[:-1]):
             record.write(path, lambda p, n=name: save_model(p, getattr(result, n), overwrite=True,
@@ -98,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"built a symmetry-factored model from {result.n_subjects} meshes "
         f"({m.components_sym_.shape[0]} symmetric + {m.components_asym_.shape[0]} asymmetric modes, "
-        f"{args.symmetrisation} symmetrisation) in {sum(result.timings.values()):.1f} s"
+        f"{result.config.symmetrisation} symmetrisation) in {sum(result.timings.values()):.1f} s"
     )
     for flag, asked, got, what in (("--n-sym", args.n_sym, m.n_sym_, "symmetric"),
                                    ("--n-asym", args.n_asym, m.n_asym_, "asymmetric")):

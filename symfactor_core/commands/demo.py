@@ -5,7 +5,18 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import numpy as np
+
+from .._files import atomic_write, remove_stale_temporaries
+from ..alignment import align_to_symmetry_plane
+from ..datasets import generate_ict_population
+from ..io import write_mesh
+from ..modelfile import save_model
+from ..pipeline import build_model
 from ..symmetrise import DEFAULT_METHOD, METHOD_LABELS, METHODS
+from ._common import StageBars
+from .build import build_metadata
+from ._outputs import prepare_output_folder
 
 
 def add_parser(sub) -> None:
@@ -32,16 +43,6 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import numpy as np
-
-    from .._files import atomic_write, remove_stale_temporaries
-    from ..datasets import generate_ict_population
-    from ..io import write_mesh
-    from ..modelfile import save_model
-    from ..pipeline import build_model
-    from ._common import StageBars
-    from ._outputs import prepare_output_folder
-
     out = Path(args.output)
     prepare_output_folder(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -52,8 +53,7 @@ def run(args: argparse.Namespace) -> int:
                          symmetrisation=args.symmetrisation)
     bars.close()
     model = result.model
-    meta = {"template": "ict_head", "demo": True, "seed": args.seed, "noise_mm": args.noise,
-            "subjects": result.names, **result.config.as_dict()}
+    meta = {"demo": True, "seed": args.seed, "noise_mm": args.noise, **build_metadata(result, "ict_head")}
     model_path = out / "model.npz"
     save_model(model_path, model, overwrite=True, metadata=meta)
     for name in ("gpa_pca", "sgpa_pca"):
@@ -68,8 +68,6 @@ def run(args: argparse.Namespace) -> int:
     # directly: against the asymmetry relative to each subject's best-fit plane (§5.2, what
     # the pipeline recovers) and against the generator's own antisymmetric modes, part of
     # which (for example a sideways head-neck tilt) a plane fit takes as a tilt of the plane.
-    from ..alignment import align_to_symmetry_plane
-
     est_map = np.linalg.norm(result.aligned - result.symmetrised, axis=2)
     plane_map = np.empty_like(est_map)
     for k in range(result.n_subjects):
@@ -86,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
         f"- subjects: {result.n_subjects} generated from `ict_head` (seed {args.seed}, noise {args.noise} mm, "
         "random pose up to 30 deg / 50 mm)",
         f"- vertices: {pop.topology.n_vertices} ({pop.topology.n_pairs} pairs + {pop.topology.n_midline} midline)",
-        f"- symmetrisation: {args.symmetrisation}; time per stage (s): "
+        f"- symmetrisation: {result.config.symmetrisation}; time per stage (s): "
         + ", ".join(f"{k} {v:.2f}" for k, v in result.timings.items()),
         f"- symmetric modes: {vs.size}, asymmetric modes: {va.size}",
         f"- share of variance that is asymmetric: {100 * va.sum() / tot:.1f} %",
@@ -111,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {model_path}, {out / 'summary.md'}, baseline models and example meshes in {out}/")
     if args.no_view:
         return 0
-    try:
+    try:  # optional dependency: the viewer is installed with the [app] extra only
         from symfactor_app.commands import demo_view
     except ModuleNotFoundError:
         print("the viewer is not installed (pip install -e '.[app]'); skipping the views")

@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import json
+
+import numpy as np
+
+from ..modelfile import load_model
 
 
 def add_parser(sub) -> None:
@@ -22,8 +27,6 @@ def _positive(text: str) -> int:
 
 def _table(title: str, variance, n_vertices: int, n: int) -> list[str]:
     """Rows of a mode table: SD as RMS per vertex (mm) and as the norm over the mesh (mm)."""
-    import numpy as np
-
     v = np.asarray(variance, dtype=float)
     if v.size == 0:
         return [f"{title}: none"]
@@ -36,11 +39,22 @@ def _table(title: str, variance, n_vertices: int, n: int) -> list[str]:
     return rows
 
 
+def _settings_lines(model) -> list[str]:
+    """The file's own settings (training meshes, software, mode caps) and the build settings it records."""
+    settings = getattr(model, "settings_", {}) or {}
+    lines = [f"training meshes: {model.n_samples_}; written by {settings.get('software', 'symfactor')} "
+             f"{settings.get('software_version', '?')} on {settings.get('created', '?')}"]
+    caps = ("n_components",) if not hasattr(model, "variance_sym_") else ("n_sym", "n_asym")
+    lines.append("model settings: " + json.dumps({k: settings.get(k) for k in caps})
+                 + " (null: every mode the training meshes give)")
+    meta = getattr(model, "metadata_", None)
+    if meta:
+        shown = {k: v for k, v in meta.items() if k != "subjects"}
+        lines.append("build settings: " + json.dumps(shown, default=str))
+    return lines
+
+
 def run(args: argparse.Namespace) -> int:
-    import json
-
-    from ..modelfile import load_model
-
     model = load_model(args.model)
     lines = [f"{args.model}: {type(model).__name__}"]
     if hasattr(model, "variance_sym_"):
@@ -53,9 +67,6 @@ def run(args: argparse.Namespace) -> int:
     else:
         lines.append(f"vertices: {model.mean_.size // 3}")
         lines += _table("PCA", model.explained_variance_, model.mean_.size // 3, args.modes)
-    meta = getattr(model, "metadata_", None)
-    if meta:
-        shown = {k: v for k, v in meta.items() if k != "subjects"}
-        lines.append("build settings: " + json.dumps(shown, default=str))
+    lines += _settings_lines(model)
     print("\n".join(lines))
     return 0
