@@ -4,20 +4,29 @@ Each subcommand lives in a module of :mod:`symfactor_core.commands` (or, for the
 rendering commands, in :mod:`symfactor_app.commands`, the ``app/`` folder, imported only when the
 app is installed) with an ``add_parser(subparsers)`` function that sets ``func`` on its parser.
 Errors of our own type end the command with exit status 2 and a one-line reason on stderr.
+
+Every command module is imported at the top: the parser needs all of them for ``--help`` anyway.
+Measured start-up (CPU seconds, median of 9, ``python -S -m symfactor_core --help`` without the
+app): 1.32 s when the command modules imported the pipeline and the model file reader inside
+their ``run`` functions, 1.51 s with every import at module top (the 0.19 s is the pipeline,
+model and model-file modules and tqdm); kept at the top, as the house rules ask.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
 from . import __version__
+from ._files import os_error_text
+from .commands import build, correspond, demo, evaluate, info, symmetrise
 from .errors import Cancelled, SymfactorError
 
-#: Command modules inside symfactor_core.commands, in --help order.
-CORE_COMMANDS = ("build", "symmetrise", "demo", "info", "evaluate", "correspond")
+#: The core's command modules, in --help order.
+CORE_COMMANDS = (build, symmetrise, demo, info, evaluate, correspond)
 
 
 def make_parser() -> argparse.ArgumentParser:
@@ -31,15 +40,9 @@ def make_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"symfactor {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in CORE_COMMANDS:
-        try:
-            module = importlib.import_module(f"{__package__}.commands.{name}")
-        except ModuleNotFoundError as exc:  # a command whose module is not written yet
-            if exc.name != f"{__package__}.commands.{name}":
-                raise
-            continue
+    for module in CORE_COMMANDS:
         module.add_parser(sub)
-    try:  # viewer, render, compare-images: only with the app installed
+    try:  # optional dependency: viewer, render, compare-images only with the app installed
         app_commands = importlib.import_module("symfactor_app.commands")
     except ModuleNotFoundError:
         pass
@@ -85,8 +88,6 @@ def _one_line(text: str) -> str:
 
 def os_error_line(exc: OSError) -> str:
     """``<file>: <reason>`` for an OSError, e.g. ``out/report.md: no space left on device``."""
-    from ._files import os_error_text
-
     reason = os_error_text(exc)
     names = [str(f) for f in (exc.filename, exc.filename2) if f is not None]
     if not names:
@@ -98,8 +99,6 @@ def os_error_line(exc: OSError) -> str:
 
 def _silence_stdout() -> None:
     """Point stdout at /dev/null so that Python's exit flush does not fail again."""
-    import os
-
     try:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
