@@ -54,7 +54,13 @@ What :func:`load_model` checks, in this order, before it trusts a file (anything
   orthogonal only for the Euclidean symmetrisation); faces index existing vertices.
 
 So a loaded model's explained-variance shares are finite and positive. A damaged member is
-found by the CRC; loading holds the file once plus its arrays once in memory.
+found by the CRC; loading holds the file once plus its arrays once in memory (the model keeps
+the arrays read, ``from_arrays(..., copy=False)``).
+
+Size: over 900 lines, one concern: a model file is an untrusted input, and each check above is a
+few lines with its own message; the writer and the statismo export are short. The ``.npy``
+member-header parser (``_parse_header``) is shared in substance with :mod:`symfactor_core.io`'s
+and is to be merged there.
 """
 
 from __future__ import annotations
@@ -75,6 +81,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
+import h5py
 import numpy as np
 
 from . import __version__
@@ -910,12 +917,12 @@ def export_statismo_h5(
     (the mean shape), ``/representer/cells (3, F)`` and ``/modelinfo``. For a factored model
     the first ``/modelinfo/symfactor_n_sym`` columns are its symmetric modes, re-diagonalised
     in full space (see :func:`_statismo_basis`); samples ``mean + pcaBasis @ (sqrt(pcaVariance)
-    * alpha)`` have exactly the model's distribution. Needs h5py.
+    * alpha)`` have exactly the model's distribution.
 
     Raises
     ------
     ModelFileError
-        File exists (without ``overwrite``), the model has no faces, or h5py is missing.
+        File exists (without ``overwrite``), or the model has no faces.
     """
     path = Path(path)
     _kind_of(model)
@@ -924,10 +931,6 @@ def export_statismo_h5(
     if model.faces_ is None:
         raise ModelFileError("statismo files need the mesh triangles; fit the model with faces=...", path)
     _check_target(path, overwrite)
-    try:
-        import h5py
-    except ImportError as exc:  # pragma: no cover - h5py is a dependency
-        raise ModelFileError("exporting to statismo needs the h5py package (pip install h5py)", path) from exc
     basis, var = _statismo_basis(model)
     nv = model.n_vertices_
     now = datetime.now(timezone.utc).isoformat(timespec="seconds")
