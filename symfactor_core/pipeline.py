@@ -64,7 +64,8 @@ _BLOCK = 64
 def _mode_count(value: Any, name: str) -> int | None:
     if value is None:
         return None
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
+            or not math.isfinite(value) or int(value) != value or value < 0:
         raise FittingError(f"{name} must be None (all modes) or a whole number >= 0, got {value!r}")
     return int(value)
 
