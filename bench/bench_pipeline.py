@@ -25,7 +25,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from symfactor_core.datasets import generate_ict_population  # noqa: E402
-from symfactor_core.pipeline import build_model  # noqa: E402
+from symfactor_core.pipeline import STAGES, build_model  # noqa: E402
 
 VARIANTS = {
     "euclidean": dict(symmetrisation="euclidean"),
@@ -52,7 +52,7 @@ def main() -> None:
     meshes, top, faces = pop.vertices, pop.topology, pop.faces
     del pop
     gc.collect()
-    stages = ("align", "symmetrise", "sgpa", "model", "baselines")
+    stages = STAGES
     print()
     print("| method | " + " | ".join(f"{s} (s)" for s in stages) + " | total core (s) | traced peak (GB) | process peak RSS (GB) |")
     print("|---|" + "---:|" * (len(stages) + 3))
