@@ -396,8 +396,11 @@ class PCAModel(_Fitted):
         with ``kind`` None or ``"pca"``; the older ``mode_shape(i, k_sd)`` means the same.
         """
         self._check_fitted()
-        if kind is not None and not isinstance(kind, str) and k_sd is None:
-            kind, i, k_sd = None, kind, i  # the two-argument form mode_shape(i, k_sd)
+        if kind is not None and not isinstance(kind, str):  # the older form mode_shape(i, k_sd)
+            if k_sd is None:
+                kind, i, k_sd = None, kind, i
+            elif i is None:
+                kind, i = None, kind
         if kind not in (None, "pca"):
             raise FittingError(f"a PCA model has one kind of mode; kind must be None or 'pca', got {kind!r}")
         if i is None or k_sd is None:

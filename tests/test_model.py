@@ -262,6 +262,7 @@ def test_pca_mode_shape_takes_the_shared_kind_argument(rng):
     np.testing.assert_array_equal(m.mode_shape(None, 1, 2.0), old)
     np.testing.assert_array_equal(m.mode_shape("pca", 1, 2.0), old)
     np.testing.assert_array_equal(m.mode_shape(i=1, k_sd=2.0), old)
+    np.testing.assert_array_equal(m.mode_shape(1, k_sd=2.0), old)
     with pytest.raises(FittingError, match="kind"):
         m.mode_shape("sym", 1, 2.0)
     assert not hasattr(m, "shape_from_scores") and not hasattr(m, "reconstruct")
