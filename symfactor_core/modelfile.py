@@ -54,7 +54,13 @@ What :func:`load_model` checks, in this order, before it trusts a file (anything
   orthogonal only for the Euclidean symmetrisation); faces index existing vertices.
 
 So a loaded model's explained-variance shares are finite and positive. A damaged member is
-found by the CRC; loading holds the file once plus its arrays once in memory.
+found by the CRC; loading holds the file once plus its arrays once in memory (the model keeps
+the arrays read, ``from_arrays(..., copy=False)``).
+
+Size: over 900 lines, one concern: a model file is an untrusted input, and each check above is a
+few lines with its own message; the writer and the statismo export are short. The ``.npy``
+member-header parser (``_parse_header``) is shared in substance with :mod:`symfactor_core.io`'s
+and is to be merged there.
 """
 
 from __future__ import annotations
@@ -75,16 +81,17 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
+import h5py
 import numpy as np
 
 from . import __version__
 from ._files import atomic_write, read_input_bytes
 from .errors import ModelFileError
 from .limits import limit
-from .model import PCAModel, SymmetryFactoredModel, model_arrays
+from .model import PCAModel, SymmetryFactoredModel
 from .topology import SymmetricTopology
 
-__all__ = ["save_model", "load_model", "export_statismo_h5", "FORMAT_NAME", "FORMAT_VERSION"]
+__all__ = ["save_model", "load_model", "model_arrays", "export_statismo_h5", "FORMAT_NAME", "FORMAT_VERSION"]
 
 FORMAT_NAME = "symfactor-model"
 FORMAT_VERSION = 1
@@ -97,6 +104,35 @@ def _kind_of(model: Any) -> str:
         if isinstance(model, cls):
             return kind
     raise ModelFileError(f"cannot save a {type(model).__name__}; only PCAModel and SymmetryFactoredModel")
+
+
+def model_arrays(model: PCAModel | SymmetryFactoredModel) -> dict[str, np.ndarray]:
+    """The arrays that define a fitted model, by their names in a model file (no copies).
+
+    PCA: ``mean, components, explained_variance, total_variance``; factored: ``mean_sym,
+    components_sym, variance_sym, components_asym, variance_asym, total_variance`` (the
+    combined mean and basis are functions of these). ``from_arrays`` of the model's class
+    takes the same arrays back.
+
+    Raises
+    ------
+    ModelFileError
+        The model is not fitted or of an unknown type.
+    """
+    kind = _kind_of(model)
+    if not hasattr(model, "n_samples_"):
+        raise ModelFileError("the model is not fitted; call fit first")
+    if kind == "pca":
+        return {
+            "mean": model.mean_, "components": model.components_,
+            "explained_variance": model.explained_variance_,
+            "total_variance": np.array(model.total_variance_),
+        }
+    return {
+        "mean_sym": model.mean_sym_, "components_sym": model.components_sym_,
+        "variance_sym": model.variance_sym_, "components_asym": model.components_asym_,
+        "variance_asym": model.variance_asym_, "total_variance": np.array(model.total_variance_),
+    }
 
 
 def _check_target(path: Path, overwrite: bool) -> None:
@@ -752,9 +788,10 @@ def _load_pca(r: _Reader, settings: dict, faces: np.ndarray) -> PCAModel:
     total = _read_total_variance(r, cap)
     _check_variance_sum(total, float(var.sum()), 1.0, "'explained_variance'", path)
     _check_faces_range(faces, nv, path)
-    model = PCAModel(settings.get("n_components"))
-    model._set_fitted(mean, comps, var, total, settings["n_samples"], faces if faces.size else None)
-    return model
+    return PCAModel.from_arrays(
+        mean, comps, var, total, settings["n_samples"], faces if faces.size else None,
+        n_components=settings.get("n_components"), copy=False,  # the arrays were just read: no second copy
+    )
 
 
 def _read_topology(r: _Reader) -> SymmetricTopology:
@@ -796,8 +833,10 @@ def _load_factored(r: _Reader, settings: dict, faces: np.ndarray) -> SymmetryFac
     va = _read_variances(r, "variance_asym", ka, cap)
     total = _read_total_variance(r, cap)
     _check_faces_range(faces, nv, path)
-    model = SymmetryFactoredModel(topo, settings.get("n_sym"), settings.get("n_asym"))
-    model._set_fitted(mean_sym, cs, vs, ca, va, total, settings["n_samples"], faces if faces.size else None)
+    model = SymmetryFactoredModel.from_arrays(
+        topo, mean_sym, cs, vs, ca, va, total, settings["n_samples"], faces if faces.size else None,
+        n_sym=settings.get("n_sym"), n_asym=settings.get("n_asym"), copy=False,
+    )
     _check_variance_sum(
         total, float(model.variance_full_.sum()), _FACTORED_VARIANCE_SLACK,
         "modes' full-space variances ('variance_sym', 'variance_asym')", path,
@@ -878,12 +917,12 @@ def export_statismo_h5(
     (the mean shape), ``/representer/cells (3, F)`` and ``/modelinfo``. For a factored model
     the first ``/modelinfo/symfactor_n_sym`` columns are its symmetric modes, re-diagonalised
     in full space (see :func:`_statismo_basis`); samples ``mean + pcaBasis @ (sqrt(pcaVariance)
-    * alpha)`` have exactly the model's distribution. Needs h5py.
+    * alpha)`` have exactly the model's distribution.
 
     Raises
     ------
     ModelFileError
-        File exists (without ``overwrite``), the model has no faces, or h5py is missing.
+        File exists (without ``overwrite``), or the model has no faces.
     """
     path = Path(path)
     _kind_of(model)
@@ -892,10 +931,6 @@ def export_statismo_h5(
     if model.faces_ is None:
         raise ModelFileError("statismo files need the mesh triangles; fit the model with faces=...", path)
     _check_target(path, overwrite)
-    try:
-        import h5py
-    except ImportError as exc:  # pragma: no cover - h5py is a dependency
-        raise ModelFileError("exporting to statismo needs the h5py package (pip install h5py)", path) from exc
     basis, var = _statismo_basis(model)
     nv = model.n_vertices_
     now = datetime.now(timezone.utc).isoformat(timespec="seconds")
