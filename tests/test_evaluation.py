@@ -57,7 +57,7 @@ def naive_sf_loo(x, xs, top, m):
         bs, ba = b[: model.n_sym_], b[model.n_sym_:]
         for j in range(1, m + 1):
             s, a = ev.split_components(j)
-            rec = model.shape_from_scores(bs[:s], ba[:a])
+            rec = model.shape_from_parts(bs[:s], ba[:a])
             out[i, j - 1] = np.linalg.norm(rec - x[i], axis=1).mean()
     return out
 

@@ -151,7 +151,7 @@ def test_two_step_from_half_head_of_a_real_asymmetric_subject(sfm, heads, ict_to
     mask = half_head_mask(ict_topology, "left")
     b = sfm.fit_partial(np.where(mask[:, None], subject, np.nan), mask)
     completed = sfm.inverse_transform(b)
-    sym_only = sfm.shape_from_scores(b[: sfm.n_sym_])
+    sym_only = sfm.shape_from_parts(b[: sfm.n_sym_])
     # step (i) is the least-squares symmetric fit of the observed half: no other symmetric
     # model shape fits it better (perturbing b_sym only increases the residual)
     def ss(shape):
@@ -161,7 +161,7 @@ def test_two_step_from_half_head_of_a_real_asymmetric_subject(sfm, heads, ict_to
         for d in (-0.05, 0.05):
             bs = b[: sfm.n_sym_].copy()
             bs[i] += d
-            assert ss(sfm.shape_from_scores(bs)) > ss(sym_only)
+            assert ss(sfm.shape_from_parts(bs)) > ss(sym_only)
     # step (ii) adds asymmetry and can only lower the residual on the observed vertices
     assert np.abs(b[sfm.n_sym_:]).max() > 0.1
     assert ss(completed) < ss(sym_only)

@@ -31,21 +31,14 @@ class StageBars:
     ``text`` (the stage name, e.g. "symmetrise"); a new bar starts when ``total`` changes or
     the count goes back (the next computation given the same callback). Bars are off with
     ``quiet`` and when stderr is not a terminal.
-
-    Until :mod:`symfactor_core.report` reports through the shared protocol, the old form
-    ``bars(stage, done, total)`` (a text first) is also drawn, one bar per stage.
     """
 
     def __init__(self, quiet: bool = False) -> None:
         self.quiet = quiet
         self._bar: tqdm | None = None
-        self._stage_bars: dict[str, tqdm] = {}
 
-    def __call__(self, done: int | str, total: int, text: int | str = "") -> None:
+    def __call__(self, done: int, total: int, text: str = "") -> None:
         if self.quiet:
-            return
-        if isinstance(done, str):  # the old (stage, done, total) form; see the class docstring
-            self._legacy(done, int(total), int(text))
             return
         done, total = int(done), int(total)
         bar = self._bar
@@ -61,15 +54,6 @@ class StageBars:
             bar.close()
             self._bar = None
 
-    def _legacy(self, stage: str, done: int, total: int) -> None:
-        bar = self._stage_bars.get(stage)
-        if bar is None:
-            bar = self._stage_bars[stage] = self._new(total, stage, "mesh" if total > 1 else "step")
-        bar.n = done
-        bar.refresh()
-        if done >= total:
-            bar.close()
-
     @staticmethod
     def _new(total: int, text: str, unit: str) -> tqdm:
         return tqdm(total=total, desc=f"{text:<10}", unit=unit, file=sys.stderr, leave=True,
@@ -79,8 +63,6 @@ class StageBars:
         if self._bar is not None:
             self._bar.close()
             self._bar = None
-        for bar in self._stage_bars.values():
-            bar.close()
 
 
 def expand_inputs(paths: Sequence[str | Path]) -> list[Path]:

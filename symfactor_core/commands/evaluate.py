@@ -18,7 +18,6 @@ import numpy as np
 from .._files import os_error_text
 from ..datasets import DATASETS, load_dataset
 from ..errors import MeshInputError
-from ..progress import Progress
 from ._common import StageBars, add_template_arguments, expand_inputs, load_scans
 from ._outputs import prepare_outputs, run_marker
 
@@ -146,18 +145,6 @@ def _report_run(out: Path, outputs: list[Path], overwrite: bool = False) -> Iter
         yield record
 
 
-def _stage_progress(bars: StageBars) -> Progress:
-    """``progress(done, total, text)`` (symfactor_core.progress) drawn on the stage bars.
-
-    ``StageBars`` still takes ``(stage, done, total)`` on this branch; once it takes the shared
-    protocol itself, pass ``bars`` directly and drop this adapter.
-    """
-    def progress(done: int, total: int, text: str = "") -> None:
-        bars(text or "evaluate", done, total)
-
-    return progress
-
-
 def run(args: argparse.Namespace) -> int:
     from ..modelfile import load_model  # deferred: start-up time (module docstring)
     from ..pipeline import build_model
@@ -196,7 +183,7 @@ def run(args: argparse.Namespace) -> int:
             settings.classification_folds = int(max(2, min(10, counts.min())))
         metrics, arrays = evaluate_result(result, settings, labels=labels, label_names=src["label_names"],
                                           region=src["region"], region_names=src["region_names"],
-                                          progress=_stage_progress(bars))
+                                          progress=bars)
         metrics["source"] = {"argument": args.source, "description": src["what"], "seed": args.seed}
         intro = (f"Source: {src['what']}. {K} subjects, {result.topology.n_vertices} vertices; "
                  f"symmetrisation: {result.config.symmetrisation}. Errors are mean per-vertex Euclidean "
