@@ -389,8 +389,8 @@ def test_faces_referencing_missing_vertices(tmp_path, ext):
     from symfactor_core import io as sio
 
     p.write_bytes(sio._WRITERS[ext](v, bad))
-    err = _assert_error(p, "do not exist")
-    assert "face 2" in str(err)
+    # the array checks are symfactor_core.geometry.check_faces: it names the bad index and the range
+    _assert_error(p, "vertex 6, outside 0..5")
 
 
 def test_degenerate_shapes(tmp_path):
@@ -464,7 +464,7 @@ def test_write_bad_requests(tmp_path):
     bad[3, 2] = np.inf
     with pytest.raises(MeshInputError, match="non-finite"):
         write_mesh(tmp_path / "m.ply", bad, f)
-    with pytest.raises(MeshInputError, match="do not exist"):
+    with pytest.raises(MeshInputError, match="outside 0..5"):
         write_mesh(tmp_path / "m.ply", v, f + 3)
     assert list(tmp_path.iterdir()) == []
 
