@@ -66,11 +66,9 @@ import math
 import os
 import re
 import struct
-import warnings
 import zipfile
 import zlib
 from collections.abc import Iterator
-from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -79,6 +77,7 @@ import numpy as np
 
 from . import __version__
 from ._files import atomic_write, read_input_bytes
+from ._npy import MAX_NPY_HEADER_BYTES, NPY_MAGIC, NpyHeader, read_npy_header
 from .errors import ModelFileError
 from .limits import limit
 from .model import PCAModel, SymmetryFactoredModel, model_arrays
@@ -192,7 +191,7 @@ _MAX_MEMBERS = 64
 #: Members may declare at most this many times the file's size (+ 1 MiB) uncompressed.
 _MAX_EXPANSION = 16
 #: Largest ``.npy`` header of a member, bytes (numpy's own default limit).
-_MAX_NPY_HEADER = 10_000
+_MAX_NPY_HEADER = MAX_NPY_HEADER_BYTES
 #: Longest text entry: the settings JSON, and the short ``format`` / ``model_kind`` names.
 _MAX_SETTINGS_CHARS = 4 << 20
 _MAX_NAME_CHARS = 256
@@ -212,7 +211,7 @@ _FACTORED_VARIANCE_SLACK = 4.0
 _MAX_COUNT = 2**31 - 1
 _CHUNK = 1 << 24
 
-_NPY_MAGIC = b"\x93NUMPY"
+_NPY_MAGIC = NPY_MAGIC
 _ZIP_LOCAL_HEADER = b"PK\x03\x04"
 _ZIP_END = b"PK\x05\x06"
 _JSON_STRING = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"?', re.S)
@@ -231,24 +230,8 @@ def _reason(exc: BaseException) -> str:
     return text if len(text) <= 120 else text[:117] + "..."
 
 
-@dataclass(frozen=True)
-class _Header:
-    """What a member's ``.npy`` header declares.
-
-    Attributes
-    ----------
-    dtype : numpy.dtype
-    shape : tuple of int
-    fortran : bool
-        Data stored column-major.
-    offset : int
-        Bytes before the data (magic, version, header), within the member.
-    """
-
-    dtype: np.dtype
-    shape: tuple[int, ...]
-    fortran: bool
-    offset: int
+#: What a member's ``.npy`` header declares (dtype, shape, fortran, offset).
+_Header = NpyHeader
 
 
 def _read_model_bytes(path: Path) -> bytes:
@@ -344,52 +327,21 @@ def _read_exactly(fh, n: int, name: str, path: Path) -> bytes:
 def _parse_header(fh, name: str, size: int, path: Path) -> _Header:
     """Read and check the ``.npy`` header at the start of member ``name`` (``size`` bytes).
 
-    Only ``.npy`` versions 1.0 and 2.0, headers up to ``_MAX_NPY_HEADER`` bytes, plain
-    numeric or text dtypes (never objects: nothing is unpickled), and a declared
-    ``shape x itemsize`` equal to the member's data size are accepted.
+    The header is read by :func:`symfactor_core._npy.read_npy_header` (``.npy`` versions 1.0
+    and 2.0, headers up to ``_MAX_NPY_HEADER`` bytes, never objects: nothing is unpickled);
+    on top of it only plain numeric or text dtypes and a declared ``shape x itemsize`` equal
+    to the member's data size are accepted.
     """
-    pre = _read_exactly(fh, 8, name, path)
-    if not pre.startswith(_NPY_MAGIC):
-        raise ModelFileError(f"the '{name}' member is not a NumPy array; the file is damaged", path)
-    version = (pre[6], pre[7])
-    if version not in ((1, 0), (2, 0)):
-        raise ModelFileError(
-            f"the '{name}' array is in .npy format {version[0]}.{version[1]}, which model files do not use", path
-        )
-    width = 2 if version == (1, 0) else 4
-    size_bytes = _read_exactly(fh, width, name, path)
-    hlen = int.from_bytes(size_bytes, "little")
-    if hlen > _MAX_NPY_HEADER:
-        raise ModelFileError(
-            f"the '{name}' array has a {hlen}-byte header, more than {_MAX_NPY_HEADER}; the file is damaged", path
-        )
-    raw = pre + size_bytes + _read_exactly(fh, hlen, name, path)
-    read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            buf = io.BytesIO(raw)
-            np.lib.format.read_magic(buf)
-            shape, fortran, dtype = read(buf, max_header_size=_MAX_NPY_HEADER)
-    except Exception as exc:  # ValueError, SyntaxError, RecursionError... of a garbled header
-        raise ModelFileError(f"the '{name}' array has an unreadable header ({_reason(exc)}); the file is damaged", path) from None
-    if dtype.hasobject:
-        raise ModelFileError(
-            f"the '{name}' array holds Python objects (pickled data), which symfactor never "
-            "loads; this is not a model file written by symfactor", path,
-        )
+    h = read_npy_header(fh, f"the '{name}' array", path, ModelFileError, _MAX_NPY_HEADER)
+    dtype = h.dtype
     if dtype.names is not None or dtype.subdtype is not None or dtype.kind not in "fiuU":
         raise ModelFileError(f"the '{name}' array holds {dtype}, which no model array has", path)
-    if any(d < 0 for d in shape):
-        raise ModelFileError(f"the '{name}' array declares a negative shape {shape}; the file is damaged", path)
-    nbytes = math.prod(shape) * dtype.itemsize
-    offset = len(raw)
-    if offset + nbytes != size:
+    if h.offset + h.nbytes != size:
         raise ModelFileError(
-            f"the '{name}' array declares shape {shape} of {dtype} ({nbytes} bytes) but holds "
-            f"{size - offset} bytes of data; the file is damaged", path,
+            f"the '{name}' array declares shape {h.shape} of {dtype} ({h.nbytes} bytes) but holds "
+            f"{size - h.offset} bytes of data; the file is damaged", path,
         )
-    return _Header(dtype, tuple(int(d) for d in shape), bool(fortran), offset)
+    return h
 
 
 def _read_into(fh, out: np.ndarray, name: str, path: Path) -> None:

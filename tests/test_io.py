@@ -634,3 +634,31 @@ def test_obj_spellings_read_the_same(tmp_path, vline, fstyle):
     mesh = read_mesh(p)
     np.testing.assert_array_equal(mesh.vertices, v)
     np.testing.assert_array_equal(mesh.faces, f)
+
+
+def test_one_npy_header_reader_for_pairs_and_model_files(tmp_path):
+    """Pairs files and model files read .npy headers with symfactor_core._npy.read_npy_header;
+    each caller keeps its own error type."""
+    import io
+
+    from symfactor_core import modelfile
+    from symfactor_core._npy import NpyHeader, read_npy_header
+    from symfactor_core.errors import ModelFileError
+
+    buf = io.BytesIO()
+    np.save(buf, np.arange(6, dtype=np.int64).reshape(2, 3))
+    raw = buf.getvalue()
+    h = read_npy_header(io.BytesIO(raw), "the array", None)
+    assert h == NpyHeader(np.dtype("<i8"), (2, 3), False, len(raw) - 48) and h.nbytes == 48
+    future = raw[:6] + b"\x03\x00" + raw[8:]  # .npy format 3.0
+    p = tmp_path / "future.npy"
+    p.write_bytes(future)
+    with pytest.raises(PairsFileError, match="format 3.0"):
+        read_pairs(p, 6)
+    with pytest.raises(ModelFileError, match="the 'mean' array is in .npy format 3.0"):
+        modelfile._parse_header(io.BytesIO(future), "mean", len(future), p)
+    garbled = raw.replace(b"'shape'", b"'shap\x00'")
+    p.write_bytes(garbled)
+    with pytest.raises(PairsFileError, match="unreadable header") as e:
+        read_pairs(p, 6)
+    assert str(e.value).startswith(str(p))

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import io as _stdio
 import re
+import zipfile
 import zlib
 from pathlib import Path
 
@@ -13,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .._files import read_input_bytes
+from .._npy import read_npy_header
 from ..errors import MeshInputError, TopologyError
 from ..topology import SymmetricTopology
 from ._common import (
@@ -76,8 +78,11 @@ def read_pairs(path: PathLike, n_vertices: int) -> SymmetricTopology:
         raise PairsFileError(f"could not be read ({type(exc).__name__}: {text})", p) from exc
 
 
-def _npy_from_stream(fh, size: int, cap: int, name: str, p: Path) -> NDArray:
+def _npy_from_stream(fh, size: int, cap: int, what: str, p: Path) -> NDArray:
     """One ``.npy`` array from a stream, its declared shape checked before reading.
+
+    The header is read by :func:`symfactor_core._npy.read_npy_header` (the reader model
+    files use too): formats 1.0 and 2.0, no pickles, no negative dimensions.
 
     Parameters
     ----------
@@ -87,52 +92,38 @@ def _npy_from_stream(fh, size: int, cap: int, name: str, p: Path) -> NDArray:
         Bytes the stream can give (the file's size, or the archive member's size).
     cap : int
         The most values a pairs array can sensibly hold (2 N + 16 for a template of N).
-    name : str
-        The array's name, for messages.
+    what : str
+        The array in words ("the array", "the array 'mirror'"), for messages.
     p : Path
 
     Returns
     -------
     ndarray
-        Of the declared shape and dtype (no pickles).
+        Of the declared shape and dtype.
     """
-    fmt = np.lib.format
-    try:
-        version = fmt.read_magic(fh)
-        if version == (1, 0):
-            shape, fortran, dtype = fmt.read_array_header_1_0(fh)
-        else:
-            shape, fortran, dtype = fmt.read_array_header_2_0(fh)
-    except (ValueError, EOFError, SyntaxError) as exc:
-        text = " ".join(str(exc).split())[:120]
-        raise PairsFileError(f"{name} is not a valid numpy array ({text})", p) from exc
-    if dtype.hasobject:
+    h = read_npy_header(fh, what, p, PairsFileError)
+    if h.count > cap:
         raise PairsFileError(
-            f"{name} holds Python objects; pairs files are numpy files without pickles", p
-        )
-    count = int(np.prod(shape, dtype=object))
-    if count > cap:
-        raise PairsFileError(
-            f"{name} declares an array of shape {tuple(shape)}, far more values than a "
+            f"{what} declares an array of shape {h.shape}, far more values than a "
             f"template of {(cap - 16) // 2} vertices needs",
             p,
         )
-    nbytes = count * dtype.itemsize
-    if nbytes > size:
+    nbytes = h.nbytes
+    if h.offset + nbytes > size:
         raise PairsFileError(
-            f"{name} declares {nbytes} bytes of data but the file holds only {size} (truncated)", p
+            f"{what} declares {nbytes} bytes of data but the file holds only "
+            f"{max(0, size - h.offset)} after the header (truncated)",
+            p,
         )
     data = fh.read(nbytes)
     if len(data) != nbytes:
-        raise PairsFileError(f"{name} is truncated ({len(data)} of {nbytes} bytes)", p)
-    arr = np.frombuffer(data, dtype=dtype, count=count)
-    return arr.reshape(shape, order="F" if fortran else "C")
+        raise PairsFileError(f"{what} is truncated ({len(data)} of {nbytes} bytes)", p)
+    arr = np.frombuffer(data, dtype=h.dtype, count=h.count)
+    return arr.reshape(h.shape, order="F" if h.fortran else "C")
 
 
 def _npz_arrays(raw: bytes, p: Path, cap: int) -> dict[str, NDArray]:
     """The arrays of an ``.npz`` archive, each member's size checked before it is inflated."""
-    import zipfile
-
     try:
         zf = zipfile.ZipFile(_stdio.BytesIO(raw))
     except (zipfile.BadZipFile, ValueError, EOFError, OSError) as exc:
@@ -145,7 +136,7 @@ def _npz_arrays(raw: bytes, p: Path, cap: int) -> dict[str, NDArray]:
                 raise PairsFileError(f"member {name[:40]!r} of the archive is damaged", p)
             try:
                 with zf.open(info) as fh:
-                    arrays[name] = _npy_from_stream(fh, info.file_size, cap, f"array {name[:40]!r}", p)
+                    arrays[name] = _npy_from_stream(fh, info.file_size, cap, f"the array {name[:40]!r}", p)
             except (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError, RuntimeError,
                     OSError) as exc:
                 raise PairsFileError(f"member {name[:40]!r} of the archive is damaged ({exc})", p) from exc
