@@ -9,11 +9,15 @@ Precision promised (and checked here bit for bit):
 
 from __future__ import annotations
 
+import io
 
 import numpy as np
 import pytest
 
-from symfactor_core.errors import MeshInputError, SymfactorError, TopologyError
+from symfactor_core import io as sio
+from symfactor_core import modelfile
+from symfactor_core._npy import NpyHeader, read_npy_header
+from symfactor_core.errors import MeshInputError, ModelFileError, SymfactorError, TopologyError
 from symfactor_core.io import (
     MESH_EXTENSIONS,
     Mesh,
@@ -141,7 +145,7 @@ def test_files_we_write_are_read_identically_by_vtk(tmp_path, head, ext):
 def _vtk_write(poly, path, legacy_version=None, ascii=False, mode=None, compressor=None,
                header64=False, encode=True):
     """Write with VTK's own writers, with every option we claim to read."""
-    import vtk
+    import vtk  # optional dependency (the app extra), imported only by the tests that need it
 
     if str(path).endswith(".vtk"):
         w = vtk.vtkPolyDataWriter()
@@ -386,8 +390,6 @@ def test_faces_referencing_missing_vertices(tmp_path, ext):
     bad[2, 1] = 6  # the mesh has vertices 0..5
     p = tmp_path / f"bad{ext}"
     # write through the private writers so the file really holds the bad index
-    from symfactor_core import io as sio
-
     p.write_bytes(sio._WRITERS[ext](v, bad))
     # the array checks are symfactor_core.geometry.check_faces: it names the bad index and the range
     _assert_error(p, "vertex 6, outside 0..5")
@@ -639,12 +641,6 @@ def test_obj_spellings_read_the_same(tmp_path, vline, fstyle):
 def test_one_npy_header_reader_for_pairs_and_model_files(tmp_path):
     """Pairs files and model files read .npy headers with symfactor_core._npy.read_npy_header;
     each caller keeps its own error type."""
-    import io
-
-    from symfactor_core import modelfile
-    from symfactor_core._npy import NpyHeader, read_npy_header
-    from symfactor_core.errors import ModelFileError
-
     buf = io.BytesIO()
     np.save(buf, np.arange(6, dtype=np.int64).reshape(2, 3))
     raw = buf.getvalue()

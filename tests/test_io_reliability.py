@@ -10,11 +10,13 @@ from __future__ import annotations
 import base64
 import struct
 import time
+import tracemalloc
 import zlib
 
 import numpy as np
 import pytest
 
+from symfactor_core import io as sio
 from symfactor_core.errors import MeshInputError
 from symfactor_core.io import PairsFileError, read_mesh, read_pairs, write_mesh
 
@@ -75,8 +77,6 @@ def test_vtp_zlib_bomb_is_refused_without_inflating(tmp_path):
     p = tmp_path / "bomb.vtp"
     p.write_text(xml)
     assert p.stat().st_size < 8_000_000
-    import tracemalloc
-
     tracemalloc.start()
     try:
         _refused(p, "compressed bytes cannot hold|need at least")
@@ -120,8 +120,6 @@ def test_huge_finite_coordinates_are_refused(tmp_path):
     """Reproducer: vertices x 1e200 crashed later stages with LinAlgError."""
     v, f = _ico()
     p = tmp_path / "huge.ply"
-    from symfactor_core import io as sio
-
     p.write_bytes(sio._WRITERS[".ply"](v * 1e200, f))
     msg = _refused(p, "larger in magnitude than 1e\\+06 mm")
     assert "vertex 0" in msg and "mm" in msg

@@ -30,6 +30,23 @@ strip's alternating orientation fixed. Faces with fewer than 3 corners are an er
 format is read by trimesh: it reorders the faces of files that mix triangles and quads,
 splits quads as ``(a, b, c), (c, d, a)``, refuses binary PLY with mixed face sizes, and
 cannot be bounded by the checks below.
+VTK and VTP are not read with meshio either: meshio 5.3.5 reads no PolyData (neither legacy
+POLYDATA nor ``.vtp``) and exits the process on a bad file; the measurements are in
+docs/mesh-formats.md (``bench/bench_mesh_io.py``).
+
+Modules
+-------
+One module per format family, each a pair of functions ``read_<fmt>(raw, path) -> (vertices,
+faces)`` and ``bytes_<fmt>(vertices, faces) -> bytes`` used through the tables of this module:
+``_text`` (OBJ, OFF), ``_ply``, ``_stl``, ``_vtk`` (legacy), ``_vtp`` (XML PolyData);
+``_common`` holds what they share (declared-size checks, number syntax, text rows, polygon
+fans and strips, the atomic write); ``_pairs`` the pairs files, whose ``.npy`` headers are
+read by :func:`symfactor_core._npy.read_npy_header` (shared with model files). The array
+checks of :class:`Mesh` and :func:`write_mesh` are :func:`symfactor_core.geometry.check_vertices`
+and :func:`~symfactor_core.geometry.check_faces`; the checks only files need (coordinate
+range, degenerate meshes, vertex and face limits) are here. This module is a little over 500
+lines only because :func:`check_mesh_against_template` (a correspondence check, about 115
+lines) stays here until it moves to the template module.
 
 What is refused
 ---------------
