@@ -234,6 +234,7 @@ def text_rows(body: bytes, first_lineno: int) -> tuple[list[list[bytes]], list[i
 
 
 def row_lineno(i: int, first_lineno: int, linenos: list[int] | None) -> int:
+    """The file line number of text row ``i`` (rows start at ``first_lineno``; ``linenos`` when rows skipped lines)."""
     return linenos[i] if linenos is not None else first_lineno + i
 
 
@@ -311,6 +312,7 @@ MAX_COMPRESSION_RATIO = 1032
 
 
 def fmt_rows(prefix: str, arr: NDArray, fmt: str) -> str:
+    """Every row of ``arr`` (R, C) as one text line: ``prefix`` then the C values formatted with ``fmt``."""
     if arr.shape[0] == 0:
         return ""
     row = prefix + " ".join([fmt] * arr.shape[1]) + "\n"

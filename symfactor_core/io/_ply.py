@@ -421,6 +421,7 @@ def _ply_faces(value, n: int, path: Path) -> NDArray[np.int64]:
 
 
 def bytes_ply(v: NDArray, f: NDArray) -> bytes:
+    """Binary little-endian PLY of vertices (N, 3) float64 mm and triangles (F, 3) int64; float64 exact."""
     header = (
         "ply\nformat binary_little_endian 1.0\ncomment written by symfactor; units mm\n"
         f"element vertex {v.shape[0]}\nproperty double x\nproperty double y\nproperty double z\n"

@@ -89,6 +89,7 @@ def _merge_corners_stable(corners: NDArray[np.float64]) -> tuple[NDArray, NDArra
 
 
 def bytes_stl(v: NDArray, f: NDArray) -> bytes:
+    """Binary STL of vertices (N, 3) mm and triangles (F, 3): float32 corners, unit face normals."""
     tri = v[f]  # (F, 3, 3)
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     norm = np.linalg.norm(n, axis=1, keepdims=True)

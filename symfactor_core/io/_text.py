@@ -232,6 +232,7 @@ def read_off(raw: bytes, path: Path) -> tuple[NDArray, NDArray]:
 
 
 def bytes_obj(v: NDArray, f: NDArray) -> bytes:
+    """OBJ text of vertices (N, 3) mm (``%.17g``, float64 exact) and triangles (F, 3), 1-based."""
     return (
         "# written by symfactor; units mm\n"
         + fmt_rows("v ", v, "%.17g")
@@ -240,6 +241,7 @@ def bytes_obj(v: NDArray, f: NDArray) -> bytes:
 
 
 def bytes_off(v: NDArray, f: NDArray) -> bytes:
+    """ASCII OFF of vertices (N, 3) mm (``%.17g``, float64 exact) and triangles (F, 3)."""
     tri = np.concatenate([np.full((f.shape[0], 1), 3, np.int64), f], axis=1)
     return (
         f"OFF\n# written by symfactor; units mm\n{v.shape[0]} {f.shape[0]} 0\n"

@@ -293,6 +293,7 @@ def _split_counted_list(flat: NDArray[np.int64], n: int, path: Path) -> tuple[ND
 
 
 def bytes_vtk(v: NDArray, f: NDArray) -> bytes:
+    """Legacy VTK 4.2 BINARY POLYDATA of vertices (N, 3) mm (big-endian double, exact) and triangles (F, 3)."""
     cells = np.concatenate([np.full((f.shape[0], 1), 3, np.int64), f], axis=1)
     out = [
         b"# vtk DataFile Version 4.2\nsymfactor mesh, units mm\nBINARY\nDATASET POLYDATA\n",

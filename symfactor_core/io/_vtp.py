@@ -363,6 +363,7 @@ def _vtp_binary(arr: NDArray, block: int = 1 << 15) -> str:
 
 
 def bytes_vtp(v: NDArray, f: NDArray) -> bytes:
+    """VTP (inline base64, zlib-compressed) of vertices (N, 3) mm (Float64, exact) and triangles (F, 3)."""
     pts = _vtp_binary(v.astype("<f8"))
     conn = _vtp_binary(f.astype("<i8").ravel())
     offs = _vtp_binary(np.arange(3, 3 * f.shape[0] + 1, 3, dtype="<i8"))
