@@ -135,7 +135,7 @@ def test_checker_finds_imports_at_any_level():
 
 def test_no_core_source_file_imports_gui_or_vtk():
     files = sorted(CORE.rglob("*.py"))
-    assert CORE / "io.py" in files and CORE / "topology.py" in files
+    assert CORE / "io" / "_vtp.py" in files and CORE / "topology.py" in files  # subpackages too
     hits = []
     for py in files:
         hits += forbidden_imports(py.read_text(encoding="utf-8"), str(py.relative_to(ROOT)))
