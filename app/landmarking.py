@@ -25,7 +25,11 @@ from typing import Any, Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from symfactor_core import correspondence
+from symfactor_core.correspondence import MorphSettings as CoreMorphSettings
+from symfactor_core.correspondence import ShapePrior
 from symfactor_core.errors import LandmarkError, MeshInputError
+from symfactor_core.progress import Cancel, Progress
 
 from .state import Events, Subject
 
@@ -35,35 +39,18 @@ PICK_MODES = ("place", "delete")
 
 
 @dataclass(frozen=True)
-class MorphSettings:
-    """Options passed to ``morph_template`` (see its docstring).
+class MorphSettings(CoreMorphSettings):
+    """The viewer's morph settings: :class:`symfactor_core.correspondence.MorphSettings` (every
+    ``morph_template`` setting, with its defaults and checks) plus one viewer choice.
 
     Attributes
     ----------
-    stiffness, landmark_weights : tuple of float
-        The optimal-step NICP schedule (None: the library defaults).
-    symmetric : bool
-        Keep symmetric partners mirror-consistent (the contour does not drift).
-    max_iter : int
-        Iteration cap per stiffness step.
     use_prior : bool
         Fit the loaded shape model first (``morph_template(shape_prior=...)``) when one in the
         template's correspondence is loaded (:attr:`CorrespondenceState.prior_model`).
     """
 
-    stiffness: tuple[float, ...] | None = None
-    landmark_weights: tuple[float, ...] | None = None
-    symmetric: bool = True
-    max_iter: int = 30
     use_prior: bool = True
-
-    def kwargs(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"symmetric": self.symmetric, "max_iter": self.max_iter}
-        if self.stiffness is not None:
-            out["stiffness"] = tuple(self.stiffness)
-            out["landmark_weights"] = tuple(self.landmark_weights if self.landmark_weights is not None
-                                            else [0.0] * len(self.stiffness))
-        return out
 
 
 def _multipie_68() -> dict[str, str]:
@@ -438,12 +425,13 @@ class CorrespondenceState:
         return tuple(n for n in lm.names if n not in known)
 
     # -------------------------------------------------------------- morphing
-    def morph_job(self) -> Callable[[Callable[[float, str], None] | None, Callable[[], bool] | None], Any]:
+    def morph_job(self) -> Callable[[Progress | None, Cancel | None], Any]:
         """A function ``job(progress, cancel) -> MorphResult`` on a snapshot of the current
-        scan and landmarks, safe to run in another thread (it does not touch the state).
+        scan, landmarks and settings, safe to run in another thread (it does not touch the state).
 
-        ``progress(fraction, message)`` and ``cancel() -> bool`` are passed to
-        ``morph_template``; store the result with :meth:`set_result`.
+        ``progress(done, total, text)`` and ``cancel() -> bool`` (the
+        :mod:`symfactor_core.progress` protocol) are passed to ``morph_template``; store the
+        result with :meth:`set_result`.
 
         Raises
         ------
@@ -460,15 +448,13 @@ class CorrespondenceState:
         tv = self.template_vertices
         tf = np.asarray(self.template.faces, dtype=np.int64)
         topo = self.template.topology
-        kw = self.settings.kwargs()
-        model = self._prior_model if (self.settings.use_prior and self.prior_usable) else None
+        settings = self.settings
+        model = self._prior_model if (settings.use_prior and self.prior_usable) else None
 
-        def job(progress=None, cancel=None):
-            from symfactor_core.correspondence import ShapePrior, morph_template
-
+        def job(progress: Progress | None = None, cancel: Cancel | None = None) -> Any:
             prior = None if model is None else ShapePrior.from_model(model)
-            return morph_template(tv, tf, topo, scan_v, scan_f, t_idx, s_pts,
-                                  progress=progress, cancel=cancel, shape_prior=prior, **kw)
+            return correspondence.morph_template(tv, tf, topo, scan_v, scan_f, t_idx, s_pts, settings=settings,
+                                                 progress=progress, cancel=cancel, shape_prior=prior)
 
         return job
 

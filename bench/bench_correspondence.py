@@ -42,8 +42,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from symfactor_core.correspondence import ShapePrior, morph_template, similarity_from_points, surface_distance  # noqa: E402
+from symfactor_core.correspondence import ShapePrior, morph_template, surface_distance  # noqa: E402
 from symfactor_core.datasets import generate_ict_population, load_dataset  # noqa: E402
+from symfactor_core.geometry import similarity_fit  # noqa: E402
 from symfactor_core.scans import make_raw_scan  # noqa: E402
 
 MENPO_STIFF = (50, 20, 5, 2, 0.8, 0.5, 0.35, 0.2)
@@ -75,7 +76,7 @@ def run_trimesh(template, head, scan, lm_points) -> tuple[np.ndarray, float]:
     from trimesh.registration import nricp_amberg
 
     t0 = time.perf_counter()
-    s, r, t = similarity_from_points(template[head.landmarks], lm_points)
+    s, r, t = similarity_fit(template[head.landmarks], lm_points)
     src = trimesh.Trimesh(s * template @ r.T + t, head.faces, process=False)
     tgt = trimesh.Trimesh(scan.vertices, scan.faces, process=False)
     out = nricp_amberg(src, tgt, source_landmarks=head.landmarks, target_positions=lm_points)

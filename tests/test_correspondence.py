@@ -14,15 +14,16 @@ import numpy as np
 import pytest
 
 from symfactor_core.correspondence import (
+    MorphSettings,
     ShapePrior,
     make_symmetric_template,
     mesh_boundary_vertices,
     morph_template,
-    similarity_from_points,
     surface_distance,
 )
 from symfactor_core.datasets import generate_ict_population, load_dataset
 from symfactor_core.errors import Cancelled, LandmarkError, MeshInputError, TopologyError
+from symfactor_core.geometry import similarity_fit
 from symfactor_core.scans import make_raw_scan, random_rotation
 
 SHORT = dict(stiffness=(50, 20, 5, 2), landmark_weights=(5, 2, 0.5, 0))
@@ -100,7 +101,7 @@ def test_symmetric_template_keeps_an_already_symmetric_mesh(head):
     angle = np.degrees(np.arccos(min(1.0, abs(report.plane_normal @ rot[:, 0]))))
     assert angle < 0.01
     # apart from a rotation about x and a shift in y, z, the output is the input
-    s, r, t = similarity_from_points(posed, verts, scale=False)
+    s, r, t = similarity_fit(posed, verts, scale=False)
     assert np.max(np.linalg.norm(posed @ r.T + t - verts, axis=1)) < 0.05  # shipped asymmetry 0.045 mm
 
 
@@ -154,13 +155,15 @@ def test_morph_with_landmarks_recovers_the_subject(head, template, scan):
     assert np.median(err) < 1.0, np.median(err)
     assert np.percentile(err[face], 95) < 4.5
     assert np.median(res.residual) < 0.15  # on the scan's surface
-    assert res.report["initialisation"] == "landmarks"
-    assert len(res.report["iterations"]) == 8 and min(res.report["iterations"]) >= 1
-    assert res.report["landmark_error_mm"] < 1.0
+    assert res.report.initialisation == "landmarks"
+    assert len(res.report.iterations) == 8 and min(res.report.iterations) >= 1
+    assert res.report.landmark_error_mm < 1.0
+    assert res.report.settings == MorphSettings()  # the defaults, resolved
     # the residual is the distance to the scan surface
     np.testing.assert_allclose(res.residual, surface_distance(res.vertices, scan.vertices, scan.faces))
     # far better than the similarity-aligned template alone
-    s, r, t = (res.report["similarity"][k] for k in ("scale", "rotation", "translation"))
+    sim = res.report.similarity
+    s, r, t = sim.scale, sim.rotation, sim.translation
     rigid = np.linalg.norm(s * template @ r.T + t - scan.true_vertices, axis=1)
     assert np.median(err) < 0.3 * np.median(rigid)  # measured 0.85 vs 4.13 mm
     # and better than the previous defaults (menpo3d's landmark weights 5, 2, 0.5, 0, ...,
@@ -174,12 +177,12 @@ def test_morph_with_landmarks_recovers_the_subject(head, template, scan):
 @pytest.mark.slow
 def test_morph_without_landmarks_starts_from_the_principal_axes(head, template, scan):
     res = morph_template(template, head.faces, head.topology, scan.vertices, scan.faces, **SHORT)
-    assert res.report["initialisation"] == "axes"
+    assert res.report.initialisation == "axes"
     # the pose (up to 30 degrees, 50 mm) is found without landmarks: the initial similarity
     # is within 6 degrees of the best similarity onto the true correspondence (measured
     # 1-5 degrees on six subjects; the landmark similarity is within 1-2 degrees)
-    s, r, t = (res.report["similarity"][k] for k in ("scale", "rotation", "translation"))
-    _, r_true, _ = similarity_from_points(template, scan.true_vertices)
+    r = res.report.similarity.rotation
+    _, r_true, _ = similarity_fit(template, scan.true_vertices)
     angle = np.degrees(np.arccos(np.clip((np.trace(r @ r_true.T) - 1) / 2, -1, 1)))
     assert angle < 6.0
     err = _errors(res, scan)
@@ -223,7 +226,7 @@ def test_progress_and_cancel(head, template, scan):
     seen = []
     morph_template(template, head.faces, head.topology, scan.vertices, scan.faces,
                    head.landmarks, scan.landmarks, stiffness=(50, 5), landmark_weights=(5, 0),
-                   max_iter=3, progress=lambda f, msg: seen.append((f, msg)))
+                   max_iter=3, progress=lambda done, total, msg: seen.append((done / total, msg)))
     fracs = [f for f, _ in seen]
     assert fracs[0] == 0.0 and fracs[-1] == 1.0
     assert all(b >= a for a, b in zip(fracs, fracs[1:]))
@@ -257,7 +260,7 @@ def test_morph_bad_input_gives_our_errors(head, template, scan):
     bad[5, 1] = np.nan
     with pytest.raises(MeshInputError, match="scan.*NaN"):
         morph_template(template, head.faces, head.topology, bad, scan.faces)
-    with pytest.raises(MeshInputError, match="scan.*face refers to a vertex"):
+    with pytest.raises(MeshInputError, match="scan.*face refers to vertex"):
         morph_template(template, head.faces, head.topology, scan.vertices, scan.faces + 10**7)
     with pytest.raises(MeshInputError, match="landmark_weights"):
         morph_template(*args, stiffness=(1, 2), landmark_weights=(1,))
@@ -392,8 +395,8 @@ def test_shape_prior_fit_recovers_a_subject_in_its_span(head, template):
     assert np.percentile(err[cranium], 95) < 0.25, np.percentile(err[cranium], 95)
     # the strong modes come back exactly; a few weak ones barely move the surface (measured
     # 0.03 at most among the first 25, 0.54 for mode 25)
-    np.testing.assert_allclose(res.report["shape_prior"]["coefficients"][:20], c[:20], atol=0.1)
-    assert res.report["shape_prior"]["median_match_distance"][-1] < 0.12  # mm, on the scan
+    np.testing.assert_allclose(res.report.shape_prior.coefficients[:20], c[:20], atol=0.1)
+    assert res.report.shape_prior.median_match_distance[-1] < 0.12  # mm, on the scan
 
 
 @pytest.mark.slow
@@ -411,11 +414,11 @@ def test_shape_prior_from_other_subjects_cuts_the_cranium_sliding(head, template
     assert np.percentile(e1, 95) < 0.75 * np.percentile(e0, 95)
     assert np.median(e1) < np.median(e0)
     assert np.median(res.residual) < 0.15
-    assert res.report["shape_prior"]["coefficients"].shape == (prior_model.n_sym_ + prior_model.n_asym_,)
+    assert res.report.shape_prior.coefficients.shape == (prior_model.n_sym_ + prior_model.n_asym_,)
     # without landmarks (principal-axes start) the model carries the fit too
     bare = morph_template(template, head.faces, head.topology, scan.vertices, scan.faces,
                           shape_prior=ShapePrior.from_model(prior_model))
-    assert bare.report["initialisation"] == "axes"
+    assert bare.report.initialisation == "axes"
     assert np.median(_errors(bare, scan)) < 1.0  # mm; measured 0.54 (template only: 2-6 mm)
 
 
@@ -469,3 +472,109 @@ def test_correspond_with_a_model_file(tmp_path, head, prior_model, capsys):
     with pytest.raises(MeshInputError, match="non-negative whole number"):
         ShapePrior.from_model(prior_model, -1)
     capsys.readouterr()
+
+
+# ====================================================================== settings, report, template
+def test_morph_settings_resolve_defaults_and_refuse_bad_values():
+    from symfactor_core.correspondence import DEFAULT_LANDMARK_WEIGHTS, DEFAULT_STIFFNESS
+
+    d = MorphSettings()
+    assert d.stiffness == DEFAULT_STIFFNESS and d.landmark_weights == DEFAULT_LANDMARK_WEIGHTS
+    # a schedule without weights gets the default weights cut (or zero-padded) to its length
+    assert MorphSettings(stiffness=(50, 5)).landmark_weights == (20.0, 10.0)
+    assert MorphSettings(stiffness=DEFAULT_STIFFNESS + (0.1,)).landmark_weights == DEFAULT_LANDMARK_WEIGHTS + (0.0,)
+    assert d.replace(stiffness=(50,)).landmark_weights == (20.0,)
+    assert MorphSettings(stiffness=None) == d  # None: the default
+    short = MorphSettings(stiffness=[50, 5], landmark_weights=[5, 0], max_iter=5.0)
+    assert short.stiffness == (50.0, 5.0) and isinstance(short.max_iter, int)
+    assert MorphSettings(stiffness=(), landmark_weights=()).stiffness == ()  # prior fit only
+    for bad, msg in ((dict(stiffness=(50, 0)), "stiffness"), (dict(stiffness=(50, float("nan"))), "stiffness"),
+                     (dict(stiffness=(1, 2), landmark_weights=(1,)), "landmark_weights"),
+                     (dict(landmark_weights=(-1,) * 8), "landmark weight"), (dict(max_iter=0), "max_iter"),
+                     (dict(max_iter=2.5), "max_iter"), (dict(eps=-1), "eps"), (dict(normal_threshold=2), "cosine"),
+                     (dict(max_match_distance_mm=0), "max_match_distance_mm"), (dict(asym_ridge=-1), "asym_ridge"),
+                     (dict(regulariser="elastic"), "regulariser"), (dict(bending_weight=0), "bending_weight"),
+                     (dict(prior_iterations=0), "prior_iterations"), (dict(prior_noise_mm=float("inf")), "prior_noise_mm")):
+        with pytest.raises(MeshInputError, match=msg):
+            MorphSettings(**bad)
+    with pytest.raises(TypeError, match="not a morph setting"):
+        d.replace(stifness=(1,))
+    j = d.to_dict()
+    assert j["stiffness"] == list(DEFAULT_STIFFNESS) and j["max_match_distance_mm"] is None
+    assert list(j) == [f for f in MorphSettings.__dataclass_fields__]
+
+
+def test_morph_report_is_typed_and_keeps_the_file_layout(head, template, scan):
+    import json
+
+    from symfactor_core._json import jsonable
+    from symfactor_core.correspondence import MorphReport, RejectedMatches, Similarity
+
+    cfg = MorphSettings(stiffness=(50,), landmark_weights=(5,), max_iter=2)
+    res = morph_template(template, head.faces, head.topology, scan.vertices, scan.faces,
+                         head.landmarks, scan.landmarks, settings=cfg)
+    rep = res.report
+    assert isinstance(rep, MorphReport) and isinstance(rep.similarity, Similarity)
+    assert rep.settings == cfg and rep.shape_prior is None and rep.iterations == (2,)
+    assert isinstance(rep.rejected[0], RejectedMatches) and rep.rejected[0].boundary > 0  # the scan has holes
+    assert rep.median_residual_mm == pytest.approx(res.median_residual)
+    # keyword overrides on top of the settings give the same fit
+    again = morph_template(template, head.faces, head.topology, scan.vertices, scan.faces,
+                           head.landmarks, scan.landmarks, settings=MorphSettings(), stiffness=(50,),
+                           landmark_weights=(5,), max_iter=2)
+    np.testing.assert_array_equal(again.vertices, res.vertices)
+    # mapping-style reads of the former dict report still answer
+    assert rep["initialisation"] == rep.initialisation and rep.get("similarity").get("scale") == rep.similarity.scale
+    assert rep.get("nothing", 3) == 3
+    with pytest.raises(TypeError, match="not a morph setting"):
+        morph_template(template, head.faces, head.topology, scan.vertices, scan.faces, stifness=(1,))
+    # the JSON layout of the report files: the former fields, plus every setting used
+    d = json.loads(json.dumps(jsonable(rep.to_dict())))
+    assert list(d) == ["initialisation", "similarity", "iterations", "residuals", "rejected", "landmark_error_mm",
+                       "median_residual_mm", "template_boundary_vertices", "seconds", "stiffness",
+                       "landmark_weights", "symmetric", "shape_prior", "morph_settings"]
+    assert set(d["similarity"]) == {"scale", "rotation", "translation"} and set(d["rejected"][0]) == {"boundary", "normal"}
+    assert d["stiffness"] == [50.0] and d["morph_settings"]["max_iter"] == 2
+
+
+def test_one_template_resolver(tmp_path, head):
+    from symfactor_core.correspondence import DEFAULT_TEMPLATE, check_mesh_against_template, resolve_template
+    from symfactor_core.io import Mesh, write_mesh
+    from symfactor_core.landmarks import write_landmarks
+    from symfactor_core.topology import SymmetricTopology
+
+    t = resolve_template()  # one default
+    assert t.name == DEFAULT_TEMPLATE == "ict_head" and t.source == "ict_head"
+    np.testing.assert_array_equal(t.vertices, head.vertices)
+    assert t.landmark_names == tuple(head.landmark_names) and t.topology == head.topology
+    exact = resolve_template("ict_head", exact_symmetry=True)
+    assert head.topology.is_symmetric(exact.vertices, atol=1e-9)
+    assert resolve_template(n_vertices=head.n_vertices).name == "ict_head"  # picked by the vertex count
+    with pytest.raises(MeshInputError, match="matches no shipped template"):
+        resolve_template(n_vertices=7)
+    with pytest.raises(MeshInputError, match="not in its correspondence"):
+        resolve_template("ict_head", n_vertices=7)
+    # a template file: pairs are needed, and a mirror array is oriented (+x = left)
+    write_mesh(tmp_path / "t.ply", exact.vertices, head.faces)
+    with pytest.raises(MeshInputError, match="--pairs"):
+        resolve_template(str(tmp_path / "t.ply"))
+    swapped = head.topology.pairs[:, ::-1]  # (right, left): as a bare pairing would give them
+    (tmp_path / "pairs.csv").write_text("".join(f"{a},{b}\n" for a, b in swapped)
+                                        + "".join(f"{m}\n" for m in head.topology.midline))
+    write_landmarks(tmp_path / "lm.csv", head.landmark_names[:3], exact.vertices[head.landmarks[:3]] + 0.01)
+    f = resolve_template(str(tmp_path / "t.ply"), str(tmp_path / "pairs.csv"), landmarks=str(tmp_path / "lm.csv"))
+    assert f.name == "t" and f.source == str(tmp_path / "t.ply")
+    x = f.vertices[:, 0]
+    assert np.all(x[f.topology.left] >= x[f.topology.right])
+    np.testing.assert_array_equal(f.landmarks, head.landmarks[:3])  # snapped to the nearest vertex
+    assert isinstance(f.topology, SymmetricTopology) and np.array_equal(f.topology.mirror, head.topology.mirror)
+    write_mesh(tmp_path / "t.stl", exact.vertices, head.faces)
+    with pytest.raises(MeshInputError, match="STL"):
+        resolve_template(str(tmp_path / "t.stl"), str(tmp_path / "pairs.csv"))
+    # the correspondence check lives with the template
+    m = Mesh(exact.vertices, head.faces, tmp_path / "m.ply")
+    assert check_mesh_against_template(m, head.n_vertices, head.faces) is m
+    other = head.faces.copy()
+    other[0] = other[1][::-1]
+    with pytest.raises(MeshInputError, match="triangles differ"):
+        check_mesh_against_template(m, head.n_vertices, other)

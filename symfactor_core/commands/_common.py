@@ -4,16 +4,11 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-from numpy.typing import NDArray
-
-from ..datasets import DATASETS, load_dataset
+from ..correspondence.template import Template, check_mesh_against_template, resolve_template
 from ..errors import MeshInputError, SymfactorError
 from ..symmetrise import DEFAULT_METHOD, DEFAULT_WEIGHT, METHOD_LABELS, METHODS
-from ..topology import SymmetricTopology
 
 __all__ = ["StageBars", "read_inputs", "expand_inputs", "Template", "resolve_template", "load_scans",
            "add_template_arguments", "add_skip_bad_argument", "report_skipped", "bad_inputs_error"]
@@ -139,94 +134,6 @@ def _settle_bad(errors: list[str], total: int, skip_bad: bool, bad: list[str] | 
         bad.extend(errors)
 
 
-@dataclass(frozen=True, eq=False)
-class Template:
-    """Topology, triangles and reference vertices shared by every input mesh."""
-
-    name: str
-    topology: SymmetricTopology
-    faces: NDArray[np.int64] | None
-    vertices: NDArray[np.float64] | None
-
-
-def resolve_template(
-    n_vertices: int, template: str | None, pairs: str | None, first_mesh=None
-) -> Template:
-    """Find the symmetric topology for meshes of ``n_vertices`` vertices.
-
-    Parameters
-    ----------
-    n_vertices : int
-    template : str or None
-        A shipped dataset name (``ict_head``, ``makehuman_head``, ``meshmonk_faces``) or a
-        mesh file giving the triangles. None: a shipped dataset with the same vertex count,
-        or the first input's own triangles.
-    pairs : str or None
-        A pairs file (see :func:`symfactor_core.io.read_pairs`); required unless the template
-        is a shipped dataset.
-    first_mesh : io.Mesh, optional
-        Its faces are used when no template is given.
-    """
-    from ..io import read_mesh, read_pairs
-
-    if template in DATASETS or (template is None and pairs is None):
-        if template is None:
-            matches = [d for d in DATASETS if load_dataset(d).n_vertices == n_vertices]
-            if not matches:
-                raise MeshInputError(
-                    f"{getattr(first_mesh, 'path', None) or 'the first mesh'}: has {n_vertices} "
-                    "vertices, which matches no shipped template "
-                    f"({', '.join(f'{d}: {load_dataset(d).n_vertices}' for d in DATASETS)}); "
-                    "give --pairs FILE with the symmetric pairs of your template"
-                )
-            template = matches[0]
-        head = load_dataset(template)
-        if head.n_vertices != n_vertices:
-            raise MeshInputError(
-                f"the meshes have {n_vertices} vertices but template {template} has "
-                f"{head.n_vertices}; they are not in its correspondence"
-            )
-        topology = _oriented(read_pairs(pairs, n_vertices), head.vertices) if pairs else head.topology
-        return Template(template, topology, head.faces, head.vertices)
-    if pairs is None:
-        raise MeshInputError(
-            f"template {template} is not a shipped dataset, so --pairs FILE is needed to know "
-            "which vertices are symmetric partners"
-        )
-    topology = read_pairs(pairs, n_vertices)
-    if template is not None:
-        if Path(template).suffix.lower() == ".stl":
-            raise MeshInputError(
-                "an STL file cannot define a template: it does not store shared vertices, so "
-                "its vertex order is lost; export the template as PLY or OBJ", template
-            )
-        mesh = read_mesh(template)
-        if mesh.vertices.shape[0] != n_vertices:
-            raise MeshInputError(
-                f"the template has {mesh.vertices.shape[0]} vertices but the scans have {n_vertices}",
-                template,
-            )
-        return Template(Path(template).stem, _oriented(topology, mesh.vertices), mesh.faces, mesh.vertices)
-    faces = None if first_mesh is None else first_mesh.faces
-    if first_mesh is not None:
-        topology = _oriented(topology, first_mesh.vertices)
-    return Template("first input", topology, faces, None)
-
-
-def _oriented(topology: SymmetricTopology, reference) -> SymmetricTopology:
-    """The topology with each pair's left = the vertex on the +x side of ``reference``.
-
-    A mirror array says which vertices are partners but not which one is the subject's left;
-    the template (or, without one, the first mesh) is taken to be in the usual frame (+x =
-    subject's left, +y up, +z forward). Pairs files that list (left, right) explicitly are
-    consistent with this already.
-    """
-    x = np.asarray(reference, dtype=float)[:, 0]
-    if np.sum(x[topology.left] - x[topology.right]) >= 0:
-        return topology
-    return SymmetricTopology.from_mirror(topology.mirror, vertices=reference)
-
-
 def add_template_arguments(parser) -> None:
     parser.add_argument(
         "--template", metavar="NAME|FILE",
@@ -261,7 +168,7 @@ def load_scans(paths: Sequence[str], template: str | None, pairs: str | None,
     paths : sequence of str
         Mesh files and folders of mesh files.
     template, pairs : str or None
-        See :func:`resolve_template`.
+        See :func:`symfactor_core.correspondence.resolve_template`.
     skip_bad : bool
         Leave out the inputs that cannot be read or do not fit the template (their messages
         are appended to ``bad``) instead of failing.
@@ -274,15 +181,13 @@ def load_scans(paths: Sequence[str], template: str | None, pairs: str | None,
     """
     from collections import Counter
 
-    from ..io import check_mesh_against_template
-
     errors: list[str] = []
     total = len(expand_inputs(paths))
     meshes = read_inputs(paths, skip_bad=True, bad=errors)
     counted = [m for m in meshes if m.path is None or m.path.suffix.lower() != ".stl"] or meshes
     n_common = Counter(m.vertices.shape[0] for m in counted).most_common(1)[0][0]
     first = next(m for m in counted if m.vertices.shape[0] == n_common)
-    tmpl = resolve_template(n_common, template, pairs, first)
+    tmpl = resolve_template(template, pairs, n_vertices=n_common, first_mesh=first)
     n = tmpl.topology.n_vertices
     checked = []
     for m in meshes:

@@ -19,10 +19,14 @@ with the command, even when it is killed.
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import math
+import multiprocessing as mp
 import os
+import signal
 import sys
+import threading
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
@@ -30,9 +34,25 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
-from .._files import atomic_write
+from .._files import atomic_write, os_error_text
 from .._json import jsonable
+from ..correspondence import (
+    DEFAULT_PRIOR_NOISE_MM,
+    DEFAULT_TEMPLATE,
+    MorphResult,
+    MorphSettings,
+    ShapePrior,
+    Template,
+    default_landmark_weights,
+    morph_template,
+    resolve_template,
+)
+from ..errors import FittingError, LandmarkError, MeshInputError, SymfactorError
+from ..io import mesh_files_in, read_mesh, write_mesh
+from ..landmarks import LANDMARK_SUFFIXES, match_landmarks, read_landmarks
+from ..modelfile import load_model
 from ._outputs import (
     claimed_outputs,
     fatal_write_reason,
@@ -70,11 +90,12 @@ def add_parser(sub) -> None:
     p.add_argument("-o", "--output", required=True, metavar="OUT_DIR", help="output folder")
     p.add_argument("--jobs", type=int, default=1, metavar="N", help="scans fitted at once (processes)")
     p.add_argument(
-        "--template", default="ict_head", metavar="NAME|FILE",
-        help="shipped template (ict_head, makehuman_head, meshmonk_faces; default ict_head) or "
+        "--template", default=DEFAULT_TEMPLATE, metavar="NAME|FILE",
+        help=f"shipped template (ict_head, makehuman_head, meshmonk_faces; default {DEFAULT_TEMPLATE}) or "
         "a mesh file with symmetric topology (then --pairs is needed)",
     )
-    p.add_argument("--pairs", metavar="FILE", help="symmetric pairs of a template FILE")
+    p.add_argument("--pairs", metavar="FILE",
+                   help="symmetric pairs of a template FILE (or, for a shipped template, pairs replacing its own)")
     p.add_argument(
         "--template-landmarks", metavar="FILE",
         help="landmarks on a template FILE (each snapped to its nearest template vertex)",
@@ -152,8 +173,6 @@ def _ints(text: str) -> tuple[int, int]:
 # ---------------------------------------------------------------------- inputs
 def find_scans(paths: list[str]) -> list[Path]:
     """Mesh files named on the command line, folders expanded (sorted by name)."""
-    from ..io import mesh_files_in
-
     out: list[Path] = []
     for p in map(Path, paths):
         if p.is_dir():
@@ -165,8 +184,6 @@ def find_scans(paths: list[str]) -> list[Path]:
 
 def find_landmark_file(scan: Path, folder: Path | None = None) -> Path | None:
     """``<folder or scan's folder>/<scan stem>.csv|.pp|.fcsv`` if one exists."""
-    from ..landmarks import LANDMARK_SUFFIXES
-
     base = folder if folder is not None else scan.parent
     for suf in LANDMARK_SUFFIXES:
         for cand in (base / f"{scan.stem}{suf}", base / f"{scan.stem}_landmarks{suf}"):
@@ -176,42 +193,15 @@ def find_landmark_file(scan: Path, folder: Path | None = None) -> Path | None:
 
 
 @lru_cache(maxsize=2)
-def _template(name: str, pairs: str | None, landmarks: str | None):
-    """(vertices, faces, topology, landmark names, landmark vertex indices) of the template."""
-    from scipy.spatial import cKDTree
-
-    from ..datasets import DATASETS, load_dataset
-    from ..errors import MeshInputError
-    from ..io import read_mesh, read_pairs
-    from ..landmarks import read_landmarks
-
-    if name in DATASETS:
-        head = load_dataset(name)
-        verts = head.topology.symmetric_part(head.vertices)
-        faces, topo = head.faces, head.topology
-        names = head.landmark_names
-        idx = head.landmarks
-    else:
-        if pairs is None:
-            raise MeshInputError("a template file needs --pairs FILE (its symmetric pairs)", name)
-        mesh = read_mesh(name)
-        topo = read_pairs(pairs, mesh.n_vertices)
-        verts, faces = np.array(mesh.vertices), np.array(mesh.faces)
-        names = idx = None
-    if landmarks is not None:
-        lm = read_landmarks(landmarks)
-        names = lm.names
-        idx = cKDTree(verts).query(lm.points)[1].astype(np.int64)
-    return verts, faces, topo, names, idx
+def _template(name: str, pairs: str | None, landmarks: str | None) -> Template:
+    """The template (:func:`~symfactor_core.correspondence.resolve_template`), a shipped one made
+    exactly symmetric; cached per process (every scan of a batch uses it)."""
+    return resolve_template(name, pairs, landmarks=landmarks, exact_symmetry=True)
 
 
 @lru_cache(maxsize=2)
 def _prior(model: str | None, modes: tuple[int, int] | None, n_vertices: int):
     """The :class:`ShapePrior` of a model file (or None), checked against the template."""
-    from ..correspondence import ShapePrior
-    from ..errors import MeshInputError
-    from ..modelfile import load_model
-
     if model is None:
         return None
     m = load_model(model)
@@ -237,8 +227,6 @@ def _settings(job: dict) -> dict:
 
 
 def _prior_noise(job: dict) -> float:
-    from ..correspondence import DEFAULT_PRIOR_NOISE_MM
-
     noise = job.get("prior_noise")
     return DEFAULT_PRIOR_NOISE_MM if noise is None else float(noise)
 
@@ -270,18 +258,23 @@ def _outputs(out_dir: Path, scan: Path, name: str | None = None) -> dict[str, Pa
 
 
 def _schedule(job: dict) -> dict:
-    from ..correspondence import DEFAULT_LANDMARK_WEIGHTS, DEFAULT_STIFFNESS
-    from ..errors import MeshInputError
-
-    stiff = job.get("stiffness") or DEFAULT_STIFFNESS
+    """The stiffness schedule and landmark weights of a job, defaults resolved."""
+    stiff = job.get("stiffness") or MorphSettings().stiffness
     lmw = job.get("landmark_weights")
     if lmw is None:
-        lmw = tuple(DEFAULT_LANDMARK_WEIGHTS[:len(stiff)]) + (0.0,) * max(0, len(stiff) - len(DEFAULT_LANDMARK_WEIGHTS))
+        lmw = default_landmark_weights(len(stiff))
     if len(lmw) != len(stiff):
         raise MeshInputError(
             f"--landmark-weights has {len(lmw)} values but --stiffness has {len(stiff)}; give one per step"
         )
     return {"stiffness": tuple(stiff), "landmark_weights": tuple(lmw)}
+
+
+def _morph_settings(job: dict) -> MorphSettings:
+    """The :class:`MorphSettings` of a job (``symmetric``, ``stiffness``, ``landmark_weights``,
+    ``prior_noise``; everything else at its default)."""
+    return MorphSettings(symmetric=bool(job.get("symmetric", True)), prior_noise_mm=_prior_noise(job),
+                         **_schedule(job))
 
 
 # ---------------------------------------------------------------------- one scan
@@ -302,11 +295,6 @@ def correspond_one(job: dict) -> dict:
         ``scan``, ``ok`` (bool), ``skipped`` (bool, outputs existed), ``error`` (str or None),
         ``outputs``, ``median_residual_mm``, ``seconds``, ``initialisation``.
     """
-    from ..correspondence import morph_template
-    from ..errors import SymfactorError
-    from ..io import read_mesh
-    from ..landmarks import match_landmarks, read_landmarks
-
     scan = Path(job["scan"])
     out_dir = Path(job["out_dir"])
     name = job.get("name") or scan.stem
@@ -318,42 +306,35 @@ def correspond_one(job: dict) -> dict:
         return result
     t0 = time.perf_counter()
     try:
-        tv, tf, topo, names, idx = _template(job["template"], job.get("pairs"), job.get("template_landmarks"))
+        tmpl = _template(job["template"], job.get("pairs"), job.get("template_landmarks"))
         mesh = read_mesh(scan)
         if mesh.n_faces == 0:
-            from ..errors import MeshInputError
-
             raise MeshInputError("the scan has no triangles (a point cloud cannot be fitted)", scan)
         lm_t = lm_s = None
         unknown: tuple[str, ...] = ()
         if job.get("landmarks"):
-            if names is None or idx is None:
-                from ..errors import LandmarkError
-
+            if tmpl.landmark_names is None or tmpl.landmarks is None:
                 raise LandmarkError(
                     "the template has no landmarks; give --template-landmarks FILE", job["landmarks"]
                 )
             lms = read_landmarks(job["landmarks"])
-            lm_t, lm_s, unknown = match_landmarks(names, idx, lms)
-        prior = _prior(job.get("model"), job.get("model_modes"), len(tv))
+            lm_t, lm_s, unknown = match_landmarks(tmpl.landmark_names, tmpl.landmarks, lms)
+        prior = _prior(job.get("model"), job.get("model_modes"), tmpl.n_vertices)
         res = morph_template(
-            tv, tf, topo, mesh.vertices, mesh.faces, template_landmarks=lm_t, scan_landmarks=lm_s,
-            symmetric=bool(job.get("symmetric", True)), shape_prior=prior,
-            prior_noise_mm=_prior_noise(job), **_schedule(job),
+            tmpl.vertices, tmpl.faces, tmpl.topology, mesh.vertices, mesh.faces, template_landmarks=lm_t,
+            scan_landmarks=lm_s, settings=_morph_settings(job), shape_prior=prior,
         )
         if not np.all(np.isfinite(res.vertices)):
-            from ..errors import FittingError
-
             raise FittingError(f"{scan}: the fit diverged (non-finite vertices)")
         try:
-            _write_outputs(outs, out_dir, name, res, _report(job, scan, mesh, res, unknown), tf,
+            _write_outputs(outs, out_dir, name, res, _report(job, scan, mesh, res, unknown), tmpl.faces,
                            overwrite=bool(job.get("overwrite")))
         except SymfactorError as exc:
             result["write_failed"] = fatal_write_reason(str(exc))
             raise
         result.update(ok=True, median_residual_mm=float(np.median(res.residual)),
-                      initialisation=res.report["initialisation"]
-                      + (" + shape model" if res.report.get("shape_prior") else ""))
+                      initialisation=res.report.initialisation
+                      + (" + shape model" if res.report.shape_prior is not None else ""))
     except SymfactorError as exc:
         result["error"] = str(exc)
     except MemoryError:
@@ -364,9 +345,9 @@ def correspond_one(job: dict) -> dict:
     return result
 
 
-def _report(job: dict, scan: Path, mesh, res, unknown: tuple[str, ...]) -> dict:
-    """The JSON fit report of one scan."""
-    report = dict(res.report)
+def _report(job: dict, scan: Path, mesh, res: MorphResult, unknown: tuple[str, ...]) -> dict:
+    """The JSON fit report of one scan: the morph's report (``MorphReport.to_dict``) and the job's."""
+    report = res.report.to_dict()
     report.update(
         scan=str(scan), landmarks=job.get("landmarks"), unknown_landmarks=list(unknown),
         template=str(job["template"]), scan_vertices=mesh.n_vertices, model=job.get("model"),
@@ -385,8 +366,6 @@ def _write_outputs(outs: dict[str, Path], out_dir: Path, name: str, res, report:
     Each file goes through a temporary file, so a failure never leaves a partial file; the run
     record lets a re-run replace the files of a run killed half-way through (and no others).
     """
-    from ..io import write_mesh
-
     def save_residual(tmp: str) -> None:
         with open(tmp, "wb") as fh:
             np.save(fh, res.residual)
@@ -412,14 +391,9 @@ def _die_with_parent(parent_pid: int) -> None:
     call, a check that the parent is still the one that started the worker. Elsewhere a
     daemon thread checks the parent every second.
     """
-    import os
-    import signal
-
     armed = False
     if sys.platform.startswith("linux"):
         try:
-            import ctypes
-
             libc = ctypes.CDLL(None, use_errno=True)
             armed = libc.prctl(1, int(signal.SIGKILL), 0, 0, 0) == 0  # 1 = PR_SET_PDEATHSIG
         except (OSError, AttributeError):
@@ -427,8 +401,6 @@ def _die_with_parent(parent_pid: int) -> None:
     if os.getppid() != parent_pid:
         os._exit(1)
     if not armed:
-        import threading
-
         def watch() -> None:
             while True:
                 time.sleep(1.0)
@@ -442,8 +414,6 @@ def _one_blas_thread() -> None:
     """Pool worker start: one BLAS thread each, so that N workers do not fight over N cores
     (measured: 4 scans with a shape model, --jobs 2 on 2 cores, 14-21 s with the default BLAS
     threads against 10 s with one; --jobs 1 takes 19 s)."""
-    from threadpoolctl import threadpool_limits
-
     threadpool_limits(limits=1, user_api="blas")  # applies now, for the worker's life
 
 
@@ -455,8 +425,6 @@ def _check_outputs(out_dir: Path, scans: list[Path], names: list[str], landmarks
     only some of them is refitted only when they are the leftovers of a killed run (its run
     record says so), else the files are named and the run stops.
     """
-    from ..errors import MeshInputError
-
     per_scan = [list(_outputs(out_dir, s, n).values()) for s, n in zip(scans, names)]
     given = (args.template, args.pairs, args.template_landmarks, args.model)
     inputs = [*scans, *(Path(f) for f in landmarks if f), *(Path(x) for x in given if x and Path(x).is_file())]
@@ -483,8 +451,6 @@ def _check_outputs(out_dir: Path, scans: list[Path], names: list[str], landmarks
 
 
 def _landmark_assignment(scans: list[Path], given: list[str] | None) -> list[str | None]:
-    from ..errors import LandmarkError
-
     if not given:
         return [None if (f := find_landmark_file(s)) is None else str(f) for s in scans]
     if len(given) == 1 and Path(given[0]).is_dir():
@@ -517,9 +483,6 @@ def _report_line(k: int, n: int, res: dict, quiet: bool) -> None:
 
 def _make_output_folder(out_dir: Path) -> None:
     """Create the output folder and check, with a small file, that it can be written."""
-    from .._files import os_error_text
-    from ..errors import MeshInputError
-
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -530,8 +493,6 @@ def _make_output_folder(out_dir: Path) -> None:
 def _stop_on_write_failure(results: list[dict], n: int, out_dir: Path) -> None:
     """Stop the batch (one error line) when the last scan failed to write for a reason that
     fails every scan alike: a full disk, a read-only file system, no permission."""
-    from ..errors import MeshInputError
-
     reason = results[-1].get("write_failed")
     if not reason:
         return
@@ -544,8 +505,6 @@ def _stop_on_write_failure(results: list[dict], n: int, out_dir: Path) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Fit every scan; return 0 when all succeeded, 1 when some were skipped for errors."""
-    from ..errors import MeshInputError
-
     scans = unique_inputs(find_scans(args.scans))
     if not scans:
         raise MeshInputError("no scan mesh files were found in the paths given")
@@ -560,12 +519,12 @@ def run(args: argparse.Namespace) -> int:
         raise MeshInputError(f"--jobs must be at least 1, got {args.jobs}")
     # fail early (once) on a bad template, schedule or model, not once per scan, and before
     # the output folder is made
-    tv = _template(args.template, args.pairs, args.template_landmarks)[0]
+    n_template = _template(args.template, args.pairs, args.template_landmarks).n_vertices
     if args.model is None and (args.model_modes is not None or args.prior_noise is not None):
         raise MeshInputError("--model-modes and --prior-noise need --model MODEL.npz (the shape prior)")
     if args.prior_noise is not None and not (math.isfinite(args.prior_noise) and args.prior_noise > 0):
         raise MeshInputError(f"--prior-noise must be a positive number of mm, got {args.prior_noise:g}")
-    _prior(args.model, args.model_modes, len(tv))
+    _prior(args.model, args.model_modes, n_template)
     _schedule({"stiffness": args.stiffness, "landmark_weights": args.landmark_weights})
     _make_output_folder(out_dir)
     jobs = [
@@ -584,8 +543,6 @@ def run(args: argparse.Namespace) -> int:
             _stop_on_write_failure(results, n, out_dir)
             _report_line(len(results), n, results[-1], args.quiet)
     else:
-        import multiprocessing as mp
-
         pending = list(jobs)
         while pending:
             ctx = mp.get_context("spawn")

@@ -1,0 +1,236 @@
+"""Settings of template morphing (§5.1): the defaults, measured, and :class:`MorphSettings`.
+
+The defaults are resolved here once: :class:`MorphSettings` holds the values a morph uses,
+``MorphSettings()`` is the measured default, and ``to_dict()`` is what a report file records.
+
+Never imports Qt, VTK or pyvista.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+from ..errors import MeshInputError
+
+__all__ = [
+    "MorphSettings",
+    "DEFAULT_STIFFNESS",
+    "DEFAULT_LANDMARK_WEIGHTS",
+    "DEFAULT_BENDING_WEIGHT",
+    "DEFAULT_ASYM_STIFFNESS",
+    "DEFAULT_PRIOR_NOISE_MM",
+    "MAX_SCALE_RATIO",
+    "REGULARISERS",
+    "default_landmark_weights",
+]
+
+#: Stiffness schedule of the optimal-step NICP (menpo3d / LSFM defaults). Measured and not
+#: kept: two stiffer steps in front (200, 100, ...; or 1000, 300, 100, ...) gained 0.25 mm
+#: p95 on one of four 100k-vertex ``ict_head`` scans and lost 0.04-0.12 mm on the other three;
+#: going on to 0.1, 0.05 or capping at 100 iterations a step did not help either.
+DEFAULT_STIFFNESS = (50.0, 20.0, 5.0, 2.0, 0.8, 0.5, 0.35, 0.2)
+#: Landmark weight of each stiffness step. Four times menpo3d's / LSFM's (5, 2, 0.5, 0, ...)
+#: in the stiff steps: with 68 landmarks on an 11k-vertex template, beta = 5 gives the
+#: landmarks 68 * 25 = 1.7k of weight against ~11k of matches, too little to hold the face's
+#: features in place while the template is stiff, and what slides then is not undone later.
+#: Measured on four 100k-vertex ``ict_head`` scans (bench/bench_correspondence.py, bending
+#: weight 10 and antisymmetric stiffness 10 in both): median correspondence error 1.37 -> 1.05 mm,
+#: p95 4.65 -> 4.27 mm with exact landmarks, and 1.44 -> 1.30 mm, p95 4.61 -> 4.26 mm with
+#: landmarks clicked with 1.5 mm SD noise per axis, so the gain is not bought by trusting
+#: the landmarks more than they deserve: the landmark term is off from the fourth step on
+#: (stiffness 2), so their noise does not end in the fit. Keeping a weight to the end
+#: (20, 10, 5, 2, 1, 0.5, 0.5, 0.5) was better with exact landmarks (median 0.93 mm) and
+#: worse with noisy ones (1.41 mm).
+DEFAULT_LANDMARK_WEIGHTS = (20.0, 10.0, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+#: Weight ``c`` of the bending term (see :func:`~symfactor_core.correspondence.morph_template`).
+#: On the four scans, median / p95 error 0.93 / 4.33 mm with 3, 0.96 / 4.28 with 5, 1.01 / 4.24
+#: with 10 (the previous default), 1.10 / 4.22 with 30; the surface distance grows with it
+#: (0.044 .. 0.063 mm).
+DEFAULT_BENDING_WEIGHT = 5.0
+#: Stiffness factor of the antisymmetric part of the displacement (``symmetric=True``). 3
+#: rather than 10: on the four (asymmetric) subjects the median error is 0.96 against
+#: 0.99 mm and the surface distance 0.047 against 0.060 mm, and on a symmetric subject with
+#: holes on one side partners stay as mirror-consistent (drift p95 0.25 mm with both; plain
+#: NICP 0.76 mm; the ridge ``asym_ridge`` does most of that work, 1 drifts 0.33 mm).
+DEFAULT_ASYM_STIFFNESS = 3.0
+#: SD of a scan's deviation from a shape prior, mm (``MorphSettings.prior_noise_mm``):
+#: on two benchmark scans with the 200-subject model, 0.5 fitted closer (p95 0.24 / 0.28 mm
+#: against 0.43 / 0.43 mm with 1) and 2 looser (0.93 / 0.83 mm). Those heads lie in the
+#: model's span; 1 leaves room for what a model of real heads lacks.
+DEFAULT_PRIOR_NOISE_MM = 1.0
+#: A scan more than this many times larger or smaller than the template is refused (units).
+MAX_SCALE_RATIO = 3.0
+#: The regularisers of the NICP displacement: uniform-Laplacian bending or edge membrane.
+REGULARISERS = ("bending", "membrane")
+
+
+def default_landmark_weights(n_steps: int) -> tuple[float, ...]:
+    """The landmark weights of a schedule of ``n_steps`` steps: :data:`DEFAULT_LANDMARK_WEIGHTS`
+    cut to that length, or padded with zeros (the landmark term is off in the later steps)."""
+    n = int(n_steps)
+    return tuple(DEFAULT_LANDMARK_WEIGHTS[:n]) + (0.0,) * max(0, n - len(DEFAULT_LANDMARK_WEIGHTS))
+
+
+def _numbers(value: Any, what: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(a) for a in value)
+    except (TypeError, ValueError):
+        raise MeshInputError(f"{what} must be a sequence of numbers, got {value!r}") from None
+    return vals
+
+
+def _finite(value: Any, what: str, low: float | None = None, strict: bool = False, unit: str = "") -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise MeshInputError(f"{what} must be a number{unit}, got {value!r}") from None
+    ok = math.isfinite(v) and (low is None or (v > low if strict else v >= low))
+    if not ok:
+        bound = "" if low is None else f" {'>' if strict else '>='} {low:g}"
+        raise MeshInputError(f"{what} must be a finite number{unit}{bound}, got {value!r}")
+    return v
+
+
+def _whole(value: Any, what: str, low: int) -> int:
+    if isinstance(value, bool) or not float(value).is_integer() or int(value) < low:
+        raise MeshInputError(f"{what} must be a whole number >= {low}, got {value!r}")
+    return int(value)
+
+
+@dataclass(frozen=True)
+class MorphSettings:
+    """Settings of :func:`~symfactor_core.correspondence.morph_template` (optimal-step NICP).
+
+    Every value is checked (and converted: tuples of floats, ints) when the object is made, so a
+    ``MorphSettings`` always holds the values a morph will use; ``MorphSettings()`` is the
+    measured default and :meth:`to_dict` is what report files record.
+
+    Attributes
+    ----------
+    stiffness : tuple of float, default :data:`DEFAULT_STIFFNESS`
+        Stiffness ``alpha`` of each step, dimensionless (the template is scaled to a unit
+        bounding-box diagonal, so the values mean what they mean in menpo3d); each > 0. May be
+        empty (then only the similarity initialisation and a shape prior's fit are done). None
+        is taken as the default.
+    landmark_weights : tuple of float, default :data:`DEFAULT_LANDMARK_WEIGHTS`
+        Landmark weight ``beta`` of each step, >= 0, one per stiffness step. Not given (None):
+        the default weights cut or zero-padded to the schedule's length
+        (:func:`default_landmark_weights`; :data:`DEFAULT_LANDMARK_WEIGHTS` for the default
+        schedule).
+    symmetric : bool, default True
+        Keep symmetric partners mirror-consistent: the antisymmetric part of the displacement
+        gets ``asym_stiffness`` times the stiffness plus a ridge of ``asym_ridge`` (relative to
+        the weight of a match), so the symmetry contour does not drift. Needs the template's
+        symmetric topology.
+    max_iter : int, default 30
+        Iteration cap per stiffness step, >= 1.
+    eps : float, default 1e-4
+        A step stops when the rms vertex change falls below ``eps`` times the template's
+        bounding-box diagonal (dimensionless, >= 0; menpo3d uses 1e-3 on its affine unknowns;
+        1e-4 on the vertices was measured to be needed here, about 0.04 mm on a head).
+    normal_threshold : float, default 0.9
+        Reject a match when the dot product of the template and scan unit normals is below
+        this (in [-1, 1]).
+    max_match_distance_mm : float or None, default None
+        Also reject matches farther than this, mm (> 0); None: no distance rejection.
+    asym_stiffness : float, default :data:`DEFAULT_ASYM_STIFFNESS`
+        Stiffness factor of the antisymmetric part (``symmetric=True``), >= 0.
+    asym_ridge : float, default 0.02
+        Ridge penalty on the antisymmetric part relative to a match's weight, >= 0.
+    regulariser : {"bending", "membrane"}, default "bending"
+        ``bending_weight * ||L d||^2`` (uniform Laplacian) or ``||E d||^2`` (edge differences).
+    bending_weight : float, default :data:`DEFAULT_BENDING_WEIGHT`
+        ``c`` of the bending term, > 0.
+    prior_iterations : int, default 20
+        ICP iterations of a shape prior's fit, >= 1 (used only with a shape prior).
+    prior_noise_mm : float, default :data:`DEFAULT_PRIOR_NOISE_MM`
+        SD of the scan's deviation from a shape prior, mm, > 0: the weight of the prior's
+        N(0, I) on the coefficients against the matches (used only with a shape prior).
+
+    Raises
+    ------
+    MeshInputError
+        A value out of its range, or a different number of landmark weights and stiffness steps.
+    """
+
+    stiffness: tuple[float, ...] = DEFAULT_STIFFNESS
+    # None (the default) is resolved in __post_init__ to the default weights for the schedule
+    landmark_weights: tuple[float, ...] = None  # type: ignore[assignment]
+    symmetric: bool = True
+    max_iter: int = 30
+    eps: float = 1e-4
+    normal_threshold: float = 0.9
+    max_match_distance_mm: float | None = None
+    asym_stiffness: float = DEFAULT_ASYM_STIFFNESS
+    asym_ridge: float = 0.02
+    regulariser: str = "bending"
+    bending_weight: float = DEFAULT_BENDING_WEIGHT
+    prior_iterations: int = 20
+    prior_noise_mm: float = DEFAULT_PRIOR_NOISE_MM
+
+    def __post_init__(self) -> None:
+        put = object.__setattr__
+        stiff = DEFAULT_STIFFNESS if self.stiffness is None else _numbers(self.stiffness, "stiffness")
+        if not all(math.isfinite(a) and a > 0 for a in stiff):
+            raise MeshInputError(
+                f"every stiffness must be a finite number > 0 (0 leaves the fit unconstrained), got {self.stiffness!r}")
+        lmw = (default_landmark_weights(len(stiff)) if self.landmark_weights is None
+               else _numbers(self.landmark_weights, "landmark_weights"))
+        if len(lmw) != len(stiff):
+            raise MeshInputError(
+                f"landmark_weights has {len(lmw)} entries but stiffness has {len(stiff)}; give one weight per step")
+        if not all(math.isfinite(b) and b >= 0 for b in lmw):
+            raise MeshInputError(f"every landmark weight must be a finite number >= 0, got {self.landmark_weights!r}")
+        put(self, "stiffness", stiff)
+        put(self, "landmark_weights", lmw)
+        put(self, "symmetric", bool(self.symmetric))
+        put(self, "max_iter", _whole(self.max_iter, "max_iter (iterations per stiffness step)", 1))
+        put(self, "eps", _finite(self.eps, "eps (the relative vertex change that ends a step)", 0.0))
+        nt = _finite(self.normal_threshold, "normal_threshold (a cosine)")
+        if not -1.0 <= nt <= 1.0:
+            raise MeshInputError(f"normal_threshold is a cosine and must lie in [-1, 1], got {self.normal_threshold!r}")
+        put(self, "normal_threshold", nt)
+        if self.max_match_distance_mm is not None:
+            put(self, "max_match_distance_mm",
+                _finite(self.max_match_distance_mm, "max_match_distance_mm", 0.0, strict=True, unit=" of mm"))
+        put(self, "asym_stiffness", _finite(self.asym_stiffness, "asym_stiffness", 0.0))
+        put(self, "asym_ridge", _finite(self.asym_ridge, "asym_ridge", 0.0))
+        if self.regulariser not in REGULARISERS:
+            raise MeshInputError(f"unknown regulariser {self.regulariser!r}; use 'bending' or 'membrane'")
+        put(self, "bending_weight", _finite(self.bending_weight, "bending_weight", 0.0, strict=True))
+        put(self, "prior_iterations", _whole(self.prior_iterations, "prior_iterations", 1))
+        put(self, "prior_noise_mm",
+            _finite(self.prior_noise_mm, "prior_noise_mm (the scan's SD from the shape model)", 0.0, strict=True,
+                    unit=" of mm"))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The settings as plain JSON-ready values (tuples as lists), in field order.
+
+        Only the fields of :class:`MorphSettings` itself (a subclass's extra fields, such as the
+        viewer's, are not morph settings).
+        """
+        out: dict[str, Any] = {}
+        for f in fields(MorphSettings):
+            v = getattr(self, f.name)
+            out[f.name] = list(v) if isinstance(v, tuple) else v
+        return out
+
+    def replace(self, **changes: Any) -> "MorphSettings":
+        """A copy with some values changed (checked like the constructor's).
+
+        Raises
+        ------
+        TypeError
+            For a name that is not a setting (a programming error, not bad data).
+        """
+        names = {f.name for f in fields(self)}
+        unknown = sorted(set(changes) - names)
+        if unknown:
+            raise TypeError(f"not a morph setting: {', '.join(unknown)} (settings: {', '.join(sorted(names))})")
+        kw = {f.name: getattr(self, f.name) for f in fields(self) if f.init}
+        if "stiffness" in changes and "landmark_weights" not in changes:
+            kw["landmark_weights"] = None  # a new schedule alone: the default weights for its length
+        kw.update(changes)
+        return type(self)(**kw)

@@ -1,0 +1,235 @@
+"""A statistical shape model as a prior of template morphing (§5.1): :class:`ShapePrior`, :func:`fit_prior`.
+
+With a shape prior the model is first fitted to the scan, MAP with its N(0, I) prior on the
+coefficients, by Gauss-Newton on the coefficients and a rigid motion with *point-to-plane*
+matches; the NICP then starts from, and regularises towards, that fit (see
+:mod:`symfactor_core.correspondence.nicp` for the measurements).
+
+Never imports Qt, VTK or pyvista.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import MeshInputError
+from ..geometry import similarity_fit, vertex_normals
+from ..progress import Cancel, check_cancel
+from .surface import SurfaceQuery
+
+__all__ = ["ShapePrior", "fit_prior"]
+
+
+@dataclass(frozen=True)
+class ShapePrior:
+    """A linear shape model in the template's correspondence, used to start the morph.
+
+    ``x(b) = mean + sum_j b_j basis_j`` with ``b ~ N(0, I)``: each basis row is the displacement
+    of +1 SD along one mode.
+
+    Attributes
+    ----------
+    mean : (N, 3) float64
+        Mean shape, mm, any frame (it is aligned to the template by a similarity).
+    basis : (k, N, 3) float64
+        +1 SD displacement of each mode, mm.
+    scale_free : bool
+        The model has size removed (built with Procrustes scaling, ``scale=True``): the fit
+        then estimates a scale too. Otherwise (the default) the model's sizes are in mm and
+        the fit holds the model at the scan's own scale, so that its size modes, not the
+        initial similarity, account for a head being larger or smaller than the template.
+    """
+
+    mean: NDArray[np.float64] = field(repr=False)
+    basis: NDArray[np.float64] = field(repr=False)
+    scale_free: bool = False
+
+    def __post_init__(self) -> None:
+        m = np.asarray(self.mean, dtype=np.float64)
+        b = np.asarray(self.basis, dtype=np.float64)
+        if m.ndim != 2 or m.shape[1] != 3:
+            raise MeshInputError(f"the shape prior's mean must be (N, 3), got shape {m.shape}")
+        if b.ndim != 3 or b.shape[1:] != m.shape:
+            raise MeshInputError(
+                f"the shape prior's basis must be (k, {m.shape[0]}, 3), got shape {b.shape}"
+            )
+        if not (np.all(np.isfinite(m)) and np.all(np.isfinite(b))):
+            raise MeshInputError("the shape prior contains NaN or infinite values")
+        object.__setattr__(self, "mean", m)
+        object.__setattr__(self, "basis", b)
+
+    @property
+    def n_vertices(self) -> int:
+        return int(self.mean.shape[0])
+
+    @property
+    def n_modes(self) -> int:
+        return int(self.basis.shape[0])
+
+    @classmethod
+    def from_model(cls, model, n_sym: int | None = None, n_asym: int | None = None) -> "ShapePrior":
+        """The prior of a fitted :class:`~symfactor_core.model.PCAModel` or
+        :class:`~symfactor_core.model.SymmetryFactoredModel` (as built or loaded from a model file).
+
+        Parameters
+        ----------
+        model : PCAModel or SymmetryFactoredModel
+        n_sym, n_asym : int, optional
+            Keep only the first so many symmetric / asymmetric modes (a PCA model's modes
+            count as symmetric here). All by default; more than the model has means all.
+
+        Raises
+        ------
+        MeshInputError
+            If ``model`` is not a fitted model, a count is not a non-negative whole number,
+            or no mode is left.
+        """
+        for what, n in (("n_sym", n_sym), ("n_asym", n_asym)):
+            if n is not None and (isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0):
+                raise MeshInputError(f"{what} must be a non-negative whole number of modes, got {n!r}")
+        if not (hasattr(model, "mean_") and hasattr(model, "components_")):
+            raise MeshInputError("the shape prior needs a fitted PCAModel or SymmetryFactoredModel "
+                                 "(e.g. symfactor_core.modelfile.load_model(path))")
+        mean = np.asarray(model.mean_, dtype=np.float64).reshape(-1, 3)
+        comps = np.asarray(model.components_, dtype=np.float64)
+        if hasattr(model, "n_sym_"):
+            var = np.asarray(model.variance_, dtype=np.float64)
+            ks, ka = int(model.n_sym_), int(model.n_asym_)
+        else:
+            var = np.asarray(model.explained_variance_, dtype=np.float64)
+            ks, ka = len(var), 0
+        keep_s = ks if n_sym is None else min(int(n_sym), ks)
+        keep_a = ka if n_asym is None else min(int(n_asym), ka)
+        rows = np.r_[np.arange(keep_s), ks + np.arange(keep_a)].astype(np.int64)
+        if rows.size == 0:
+            raise MeshInputError(
+                f"no modes left for the shape prior (asked for {n_sym} symmetric and {n_asym} "
+                f"asymmetric of the model's {ks} + {ka})"
+            )
+        basis = comps[rows] * np.sqrt(np.maximum(var[rows], 0.0))[:, None]
+        scale_free = bool((getattr(model, "metadata_", None) or {}).get("scale", False))
+        return cls(mean=mean, basis=basis.reshape(len(rows), -1, 3), scale_free=scale_free)
+
+
+def _rodrigues(w: NDArray) -> NDArray:
+    """Rotation matrix of the rotation vector ``w`` (3,), radians."""
+    th = float(np.linalg.norm(w))
+    if th < 1e-12:
+        return np.eye(3)
+    k = w / th
+    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(th) * kx + (1.0 - np.cos(th)) * kx @ kx
+
+
+def fit_prior(
+    prior: ShapePrior, tvn: NDArray, tf: NDArray, scan_t: SurfaceQuery,
+    lm_t: NDArray | None, lm_target: NDArray | None, noise: float, n_iter: int,
+    normal_threshold: float, cancel: Cancel | None, scan_scale: float, max_points: int = 4000,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], list[float], float]:
+    """MAP fit of the prior to the scan in the normalised template frame.
+
+    Gauss-Newton on the coefficients ``b`` and a rigid motion together: point-to-plane
+    matches (nearest scan point, boundary and normal rejection; the scan's normal there)
+    and point-to-point landmarks, with the N(0, I) prior on ``b`` weighted by ``noise^2``.
+    Point-to-plane matters: a point-to-point match also holds a vertex where it is along
+    the surface, so the fit would keep the template's sliding instead of letting the prior
+    decide it. ``scan_scale`` is the initial similarity's scale, by which the frame shrinks
+    the scan: a model in mm (not ``scale_free``) is shrunk by it too. The matches are taken at ``max_points`` evenly spread vertices (the linear
+    model has far fewer unknowns than that).
+
+    Parameters
+    ----------
+    prior : ShapePrior
+    tvn : (N, 3) float
+        The template in the normalised frame (unit bounding-box diagonal).
+    tf : (F, 3) int
+        The template's faces.
+    scan_t : SurfaceQuery
+        The scan in the same frame.
+    lm_t : (L,) int or None
+        Template landmark vertices.
+    lm_target : (L, 3) float or None
+        The scan landmarks in the frame.
+    noise : float
+        SD of the scan's deviation from the model, in frame units.
+    n_iter : int
+    normal_threshold : float
+        Cosine below which a match is rejected.
+    cancel : callable() -> bool, optional
+    scan_scale : float
+        The initial similarity's scale.
+    max_points : int
+
+    Returns
+    -------
+    shape : (N, 3) float64
+        The fitted shape in the frame of ``tvn``.
+    coefficients : (k,) float64
+        In SD.
+    median_match_distance : list of float
+        After each iteration, frame units (point-to-plane).
+    scale : float
+        The fit's scale (1 unless the prior is ``scale_free``).
+
+    Raises
+    ------
+    Cancelled
+        If ``cancel()`` returned True.
+    """
+    s0, r0, t0 = similarity_fit(prior.mean, tvn)
+    mean = s0 * prior.mean @ r0.T + t0
+    basis = s0 * prior.basis @ r0.T  # (k, N, 3)
+    if not prior.scale_free:  # the model is in mm: give it the scan's scale in this frame
+        c = mean.mean(axis=0)
+        mean = c + (mean - c) / scan_scale
+        basis = basis / scan_scale
+    k, n = prior.n_modes, prior.n_vertices
+    nx = 7 if prior.scale_free else 6  # rotation, translation (and scale)
+    b = np.zeros(k)
+    rot, tr, sc = np.eye(3), np.zeros(3), 1.0
+    sub = np.unique(np.linspace(0, n - 1, min(n, int(max_points))).astype(np.int64))
+    basis_sub = basis[:, sub, :]
+    lw = 0.0 if lm_t is None else 0.01 * len(sub) / len(lm_t)  # landmarks weigh 1 % of the matches
+    reg = np.zeros(k + nx)
+    reg[:k] = noise**2
+    res = []
+    for _ in range(n_iter):
+        shape = mean + np.tensordot(b, basis, axes=1)
+        x = sc * shape @ rot.T + tr
+        xn = vertex_normals(x, tf)[sub]
+        xs = x[sub]
+        u, idx, un = scan_t.projected(xs)
+        w = ((~scan_t.boundary[idx]) & (np.sum(xn * un, axis=1) >= normal_threshold)).astype(float)
+        nb = sc * un @ rot  # scan normals in the prior's frame (times the scale)
+        # point-to-plane rows: n . (sc rot (mean + B b) + tr + omega x x + tau [+ ds x] - u)
+        cols_b = np.einsum("knc,nc->nk", basis_sub, nb)  # (n_sub, k)
+        extra = [np.sum(un * xs, axis=1)[:, None]] if prior.scale_free else []
+        rows = np.hstack([cols_b, np.cross(xs, un), un] + extra)  # (n_sub, k + nx)
+        rhs = -np.sum(un * (sc * mean[sub] @ rot.T + tr - u), axis=1)
+        a = (rows * w[:, None]).T @ rows
+        g = (rows * w[:, None]).T @ rhs
+        if lm_t is not None:
+            xl = x[lm_t]
+            bl = sc * np.einsum("klc,dc->ldk", basis[:, lm_t, :], rot)  # (L, 3, k)
+            skew = np.zeros((len(lm_t), 3, 3))
+            skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = xl[:, 2], -xl[:, 1], xl[:, 0]
+            skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = -xl[:, 2], xl[:, 1], -xl[:, 0]
+            parts = [bl, skew, np.broadcast_to(np.eye(3), (len(lm_t), 3, 3))]
+            if prior.scale_free:
+                parts.append(xl[:, :, None])
+            lrows = np.concatenate(parts, axis=2).reshape(-1, k + nx)
+            lrhs = (lm_target - (sc * mean[lm_t] @ rot.T + tr)).reshape(-1)
+            a += lw * lrows.T @ lrows
+            g += lw * lrows.T @ lrhs
+        sol = np.linalg.solve(a + np.diag(reg) + 1e-12 * np.eye(k + nx), g)
+        b = sol[:k]
+        dr = _rodrigues(sol[k:k + 3])
+        ds = 1.0 + sol[k + 6] if prior.scale_free else 1.0
+        rot, tr, sc = dr @ rot, ds * (dr @ tr) + sol[k + 3:k + 6], sc * ds
+        res.append(float(np.median(np.abs(np.sum(un * (u - xs), axis=1))[w > 0])) if w.any() else float("nan"))
+        check_cancel(cancel, "template morphing")
+    shape = mean + np.tensordot(b, basis, axes=1)
+    return sc * shape @ rot.T + tr, b, res, float(sc)

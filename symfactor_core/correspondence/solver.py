@@ -1,0 +1,190 @@
+"""The linear algebra of the non-rigid ICP (§5.1): unknowns, regulariser and the per-step solver.
+
+One translation per template vertex, penalised by a bending (uniform Laplacian) or membrane
+(edge difference) term; with a symmetric topology the antisymmetric part gets an extra
+stiffness and ridge. Each stiffness step factorises once (scipy ``splu``) and later
+iterations, where only the match weights change, run preconditioned conjugate gradients with
+that factorisation (see :mod:`symfactor_core.correspondence.nicp` for the model and the
+measurements).
+
+Never imports Qt, VTK or pyvista.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+from scipy.sparse.linalg import splu
+
+from ..errors import MeshInputError
+from ..topology import SymmetricTopology
+
+__all__ = ["Parameterisation", "Solver", "pcg"]
+
+
+def _reflection_permutation(topology: SymmetricTopology) -> sp.csr_matrix:
+    n = topology.n_vertices
+    return sp.csr_matrix((np.ones(n), (np.arange(n), topology.mirror)), shape=(n, n))
+
+
+def pcg(a: Callable, b: NDArray, x0: NDArray, solve: Callable, tol: float, max_iter: int = 50) -> NDArray:
+    """Preconditioned conjugate gradients, column-wise vectorised over the RHS columns of b.
+
+    ``a`` is the matrix product ``x -> A x`` on (n, k) blocks.
+    """
+    x = x0.copy()
+    rr = b - a(x)
+    z = solve(rr)
+    p = z.copy()
+    rz = np.sum(rr * z, axis=0)
+    bnorm = np.maximum(np.linalg.norm(b, axis=0), 1e-30)
+    for _ in range(max_iter):
+        if np.all(np.linalg.norm(rr, axis=0) <= tol * bnorm):
+            break
+        ap = a(p)
+        alpha = rz / np.maximum(np.sum(p * ap, axis=0), 1e-300)
+        x += p * alpha
+        rr -= ap * alpha
+        z = solve(rr)
+        rz_new = np.sum(rr * z, axis=0)
+        p = z + p * (rz_new / np.maximum(rz, 1e-300))
+        rz = rz_new
+    return x
+
+
+class Parameterisation:
+    """Unknowns of the NICP and their regulariser.
+
+    One translation per vertex, ``x = v + d``, penalised by ``||E d||^2`` (membrane: edge
+    differences) or ``bending_weight * ||L d||^2`` (bending: uniform Laplacian ``L``).
+    (A per-vertex affine variant as in Amberg 2007 was measured slower and less accurate on
+    ``ict_head`` scans; ``trimesh.registration.nricp_amberg`` is that reference.)
+    With a topology, the antisymmetric part of the unknowns (with respect to the mirror)
+    gets an extra penalty: see :func:`morph_template`.
+    """
+
+    def __init__(
+        self, v: NDArray, edges: NDArray, topology: SymmetricTopology | None, kind: str, bending_weight: float
+    ) -> None:
+        n = len(v)
+        ne = len(edges)
+        self.v = v
+        self.kind = kind
+        emat = sp.csr_matrix(
+            (np.r_[np.ones(ne), -np.ones(ne)], (np.r_[np.arange(ne), np.arange(ne)], np.r_[edges[:, 0], edges[:, 1]])),
+            shape=(ne, n),
+        )
+        lap = (emat.T @ emat).tocsr()
+        if kind == "bending":
+            deg = np.asarray(lap.diagonal())
+            lu = sp.diags(1.0 / np.maximum(deg, 1.0)) @ lap
+            lap = (bending_weight * (lu.T @ lu)).tocsr()
+        elif kind != "membrane":
+            raise MeshInputError(f"unknown regulariser {kind!r}; use 'bending' or 'membrane'")
+        self.reg = lap
+        self.topology = topology
+        if topology is not None:
+            # reflection of a displacement column: d*_i = s_c d_sym(i), s = -1 for x, +1 for y, z;
+            # pa = (I - s P) / 2 projects onto the antisymmetric part
+            refl = _reflection_permutation(topology)
+            self.proj = {}
+            self.bases = {}
+            l, r, m = topology.left, topology.right, topology.midline
+            h = np.sqrt(0.5)
+            for sgn in (-1.0, 1.0):
+                pa = (0.5 * (sp.identity(n, format="csr") - sgn * refl)).tocsr()
+                self.proj[sgn] = (pa, (pa @ lap @ pa).tocsr())
+                # orthonormal bases of the symmetric and antisymmetric fields of a column with
+                # reflection sign sgn: pairs (e_l +- sgn e_r)/sqrt 2; midline entries are
+                # symmetric for y, z (sgn = +1) and antisymmetric for x (sgn = -1)
+                bases = []
+                for kind in (1.0, -1.0):
+                    k = np.arange(l.size)
+                    rows = [l, r]
+                    cols = [k, k]
+                    vals = [np.full(l.size, h), np.full(l.size, kind * sgn * h)]
+                    if kind * sgn > 0:
+                        rows.append(m)
+                        cols.append(l.size + np.arange(m.size))
+                        vals.append(np.ones(m.size))
+                    width = l.size + (m.size if kind * sgn > 0 else 0)
+                    bases.append(sp.csr_matrix(
+                        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, width)
+                    ))
+                self.bases[sgn] = bases
+
+    def initial(self) -> NDArray:
+        return np.zeros((len(self.v), 3))
+
+    def vertices(self, p: NDArray) -> NDArray:
+        return self.v + p
+
+    def solver(self, alpha: float, asym_stiffness: float, asym_ridge: float) -> "Solver":
+        a2 = alpha * alpha
+        if self.topology is None:
+            blocks = [([0, 1, 2], (a2 * self.reg).tocsr())]
+        else:
+            blocks = []
+            for cols, sgn in (([0], -1.0), ([1, 2], 1.0)):
+                pa, pkp = self.proj[sgn]
+                reg = a2 * self.reg + (a2 * (asym_stiffness**2 - 1.0)) * pkp + asym_ridge * pa
+                blocks.append((cols, reg.tocsr(), self.bases[sgn]))
+        return Solver(blocks, self)
+
+
+class Solver:
+    """Normal equations ``(reg + W) d = W (u - v)`` per coordinate block.
+
+    Factorised (scipy ``splu``) at the first solve of a stiffness step; later solves, where
+    only the match weights W changed, run preconditioned CG with that factorisation. With a
+    topology, two half-size factorisations (symmetric and antisymmetric fields) per
+    coordinate block precondition CG from the first solve.
+    """
+
+    def __init__(self, blocks: list[tuple[list[int], sp.csr_matrix]], param: "Parameterisation") -> None:
+        self.blocks = blocks
+        self.param = param
+        self.factors: list = [None] * len(blocks)
+        #: relative residual of the CG solves; the step's own stopping test (eps) is coarser
+        self.cg_tol = 1e-4
+
+    @staticmethod
+    def _lu(a: sp.spmatrix):
+        return splu(a.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                    options={"SymmetricMode": True})
+
+    def solve(self, w: NDArray, target: NDArray, p0: NDArray) -> NDArray:
+        par = self.param
+        rhs = target - w[:, None] * par.v
+        out = np.empty_like(p0)
+        for j, block in enumerate(self.blocks):
+            cols, reg = block[0], block[1]
+
+            def a(x: NDArray, reg=reg) -> NDArray:  # (reg + diag(w)) x without forming it
+                return reg @ x + w[:, None] * x
+
+            if len(block) == 3:
+                # symmetric morphing: the regulariser is block-diagonal in the symmetric /
+                # antisymmetric basis, and so is the whole matrix when the weights are
+                # mirror-symmetric. Factorise the two half-size blocks once per step with the
+                # left-right averaged weights; CG on the true system absorbs the difference.
+                if self.factors[j] is None:
+                    wbar = 0.5 * (w + w[par.topology.mirror])
+                    abar = reg + sp.diags(wbar)
+                    self.factors[j] = [(q, self._lu(q.T @ abar @ q)) for q in block[2]]
+                parts = self.factors[j]
+
+                def precond(r: NDArray, parts=parts) -> NDArray:
+                    return sum(q @ lu.solve(np.ascontiguousarray(q.T @ r)) for q, lu in parts)
+
+                out[:, cols] = pcg(a, rhs[:, cols], p0[:, cols], precond, self.cg_tol)
+                continue
+            if self.factors[j] is None:
+                self.factors[j] = self._lu(reg + sp.diags(w))
+                out[:, cols] = self.factors[j].solve(np.ascontiguousarray(rhs[:, cols]))
+            else:
+                out[:, cols] = pcg(a, rhs[:, cols], p0[:, cols], self.factors[j].solve, self.cg_tol)
+        return out
