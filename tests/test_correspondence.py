@@ -550,6 +550,8 @@ def test_one_template_resolver(tmp_path, head):
     exact = resolve_template("ict_head", exact_symmetry=True)
     assert head.topology.is_symmetric(exact.vertices, atol=1e-9)
     assert resolve_template(n_vertices=head.n_vertices).name == "ict_head"  # picked by the vertex count
+    bare = resolve_template("makehuman_head")  # a shipped template without landmarks
+    assert bare.landmark_names is None and bare.landmarks is None
     with pytest.raises(MeshInputError, match="matches no shipped template"):
         resolve_template(n_vertices=7)
     with pytest.raises(MeshInputError, match="not in its correspondence"):

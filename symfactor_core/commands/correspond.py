@@ -320,6 +320,7 @@ def correspond_one(job: dict) -> dict:
             lms = read_landmarks(job["landmarks"])
             lm_t, lm_s, unknown = match_landmarks(tmpl.landmark_names, tmpl.landmarks, lms)
         prior = _prior(job.get("model"), job.get("model_modes"), tmpl.n_vertices)
+        assert tmpl.vertices is not None and tmpl.faces is not None  # a named template has both
         res = morph_template(
             tmpl.vertices, tmpl.faces, tmpl.topology, mesh.vertices, mesh.faces, template_landmarks=lm_t,
             scan_landmarks=lm_s, settings=_morph_settings(job), shape_prior=prior,

@@ -116,7 +116,7 @@ def _axes_initialisation(
     sc, svt, ssize = axes(scan.v, scan.f)
     s0 = ssize / tsize
     tnorm = vertex_normals(tv, tf)
-    best = None
+    best: tuple[float, NDArray, NDArray, float] | None = None
     sub = np.linspace(0, len(tv) - 1, min(len(tv), 3000)).astype(int)
     base = np.array([1.0, 1.0, np.sign(np.linalg.det(svt.T @ tvt))])  # proper rotations only
     for signs in ([1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]):
@@ -125,6 +125,7 @@ def _axes_initialisation(
         s, r, t, score = _icp_similarity(tv[sub], tnorm[sub], scan, s, r, t, n_icp)
         if best is None or score < best[3]:
             best = (s, r, t, score)
+    assert best is not None  # four candidates were scored
     return best[0], best[1], best[2]
 
 
@@ -305,7 +306,9 @@ def _prior_start(
     return shape, report
 
 
-def _matches(x: NDArray, tf: NDArray, scan_t: SurfaceQuery, cfg: MorphSettings, frame: _Frame):
+def _matches(
+    x: NDArray, tf: NDArray, scan_t: SurfaceQuery, cfg: MorphSettings, frame: _Frame
+) -> tuple[NDArray, NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_]]:
     """Matches of the vertices ``x`` on the scan and which are kept.
 
     Returns (matches (N, 3), kept (N,) bool, on the scan boundary (N,) bool, normals disagree (N,) bool).
@@ -347,7 +350,7 @@ def _nicp(
             u, w, on_b, bad_n = _matches(x, tf, scan_t, cfg, frame)
             wf = w.astype(float)
             target = u * wf[:, None]
-            if lm_t is not None and beta > 0:
+            if lm_t is not None and lm_target is not None and beta > 0:
                 lm_w[:] = 0.0
                 np.add.at(lm_w, lm_t, beta * beta)
                 np.add.at(target, lm_t, beta * beta * lm_target)

@@ -101,16 +101,16 @@ class Parameterisation:
                 # reflection sign sgn: pairs (e_l +- sgn e_r)/sqrt 2; midline entries are
                 # symmetric for y, z (sgn = +1) and antisymmetric for x (sgn = -1)
                 bases = []
-                for kind in (1.0, -1.0):
+                for part in (1.0, -1.0):  # symmetric, antisymmetric
                     k = np.arange(l.size)
                     rows = [l, r]
                     cols = [k, k]
-                    vals = [np.full(l.size, h), np.full(l.size, kind * sgn * h)]
-                    if kind * sgn > 0:
+                    vals = [np.full(l.size, h), np.full(l.size, part * sgn * h)]
+                    if part * sgn > 0:
                         rows.append(m)
                         cols.append(l.size + np.arange(m.size))
                         vals.append(np.ones(m.size))
-                    width = l.size + (m.size if kind * sgn > 0 else 0)
+                    width = l.size + (m.size if part * sgn > 0 else 0)
                     bases.append(sp.csr_matrix(
                         (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, width)
                     ))
@@ -124,10 +124,10 @@ class Parameterisation:
 
     def solver(self, alpha: float, asym_stiffness: float, asym_ridge: float) -> "Solver":
         a2 = alpha * alpha
+        blocks: list[tuple] = []  # (columns, regulariser[, symmetric / antisymmetric bases])
         if self.topology is None:
-            blocks = [([0, 1, 2], (a2 * self.reg).tocsr())]
+            blocks.append(([0, 1, 2], (a2 * self.reg).tocsr()))
         else:
-            blocks = []
             for cols, sgn in (([0], -1.0), ([1, 2], 1.0)):
                 pa, pkp = self.proj[sgn]
                 reg = a2 * self.reg + (a2 * (asym_stiffness**2 - 1.0)) * pkp + asym_ridge * pa
@@ -144,7 +144,7 @@ class Solver:
     coordinate block precondition CG from the first solve.
     """
 
-    def __init__(self, blocks: list[tuple[list[int], sp.csr_matrix]], param: "Parameterisation") -> None:
+    def __init__(self, blocks: list[tuple], param: "Parameterisation") -> None:
         self.blocks = blocks
         self.param = param
         self.factors: list = [None] * len(blocks)
@@ -172,6 +172,7 @@ class Solver:
                 # mirror-symmetric. Factorise the two half-size blocks once per step with the
                 # left-right averaged weights; CG on the true system absorbs the difference.
                 if self.factors[j] is None:
+                    assert par.topology is not None  # bases exist only with a topology
                     wbar = 0.5 * (w + w[par.topology.mirror])
                     abar = reg + sp.diags(wbar)
                     self.factors[j] = [(q, self._lu(q.T @ abar @ q)) for q in block[2]]

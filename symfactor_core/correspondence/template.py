@@ -180,7 +180,7 @@ def resolve_template(
             )
         topology = orient_topology(read_pairs(pairs, head.n_vertices), head.vertices) if pairs else head.topology
         verts = topology.symmetric_part(head.vertices) if exact_symmetry else head.vertices
-        names, idx = tuple(head.landmark_names), np.asarray(head.landmarks, dtype=np.int64)
+        names, idx = head.landmark_names, head.landmarks
         if landmarks is not None:
             names, idx = _snap_landmarks(landmarks, verts)
         return Template(name, topology, head.faces, verts, names, idx, name)
@@ -190,13 +190,12 @@ def resolve_template(
             "is needed to know which vertices are symmetric partners"
         )
     if template is None:
-        if first_mesh is None and n_vertices is None:
+        if first_mesh is not None:
+            topology = read_pairs(pairs, first_mesh.vertices.shape[0] if n_vertices is None else n_vertices)
+            return Template("first input", orient_topology(topology, first_mesh.vertices), first_mesh.faces, None)
+        if n_vertices is None:
             raise MeshInputError("--pairs needs --template FILE (the mesh whose vertices the pairs number)")
-        n = first_mesh.vertices.shape[0] if n_vertices is None else n_vertices
-        topology = read_pairs(pairs, n)
-        if first_mesh is None:
-            return Template("first input", topology, None, None)
-        return Template("first input", orient_topology(topology, first_mesh.vertices), first_mesh.faces, None)
+        return Template("first input", read_pairs(pairs, n_vertices), None, None)
     if Path(template).suffix.lower() == ".stl":
         raise MeshInputError(
             "an STL file cannot define a template: it does not store shared vertices, so "
@@ -213,11 +212,12 @@ def resolve_template(
     if n_vertices is None:
         topology = read_pairs(pairs, mesh.n_vertices)
     verts = np.array(mesh.vertices, dtype=np.float64)
-    names = idx = None
+    file_names: tuple[str, ...] | None = None
+    file_idx: NDArray[np.int64] | None = None
     if landmarks is not None:
-        names, idx = _snap_landmarks(landmarks, verts)
+        file_names, file_idx = _snap_landmarks(landmarks, verts)
     return Template(Path(template).stem, orient_topology(topology, verts), np.array(mesh.faces, dtype=np.int64),
-                    verts, names, idx, str(template))
+                    verts, file_names, file_idx, str(template))
 
 
 # ====================================================================== checking meshes against it
