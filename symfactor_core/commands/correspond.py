@@ -19,14 +19,11 @@ with the command, even when it is killed.
 from __future__ import annotations
 
 import argparse
-import ctypes
 import json
 import math
 import multiprocessing as mp
 import os
-import signal
 import sys
-import threading
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
@@ -34,7 +31,6 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
 from .._files import atomic_write, os_error_text
 from .._json import jsonable
@@ -53,6 +49,8 @@ from ..errors import FittingError, LandmarkError, MeshInputError, SymfactorError
 from ..io import mesh_files_in, read_mesh, write_mesh
 from ..landmarks import LANDMARK_SUFFIXES, match_landmarks, read_landmarks
 from ..modelfile import load_model
+from ._workers import die_with_parent as _die_with_parent  # noqa: F401  (tests start it alone)
+from ._workers import worker_start
 from ._outputs import (
     claimed_outputs,
     fatal_write_reason,
@@ -379,45 +377,6 @@ def _write_outputs(outs: dict[str, Path], out_dir: Path, name: str, res, report:
 
 
 # ---------------------------------------------------------------------- the batch
-def _worker_start(parent_pid: int) -> None:
-    """Pool worker start: die with the parent, and use one BLAS thread."""
-    _die_with_parent(parent_pid)
-    _one_blas_thread()
-
-
-def _die_with_parent(parent_pid: int) -> None:
-    """Make this worker end when the process that started it ends, even by SIGKILL.
-
-    Linux: ``prctl(PR_SET_PDEATHSIG, SIGKILL)``; then, in case the parent died before that
-    call, a check that the parent is still the one that started the worker. Elsewhere a
-    daemon thread checks the parent every second.
-    """
-    armed = False
-    if sys.platform.startswith("linux"):
-        try:
-            libc = ctypes.CDLL(None, use_errno=True)
-            armed = libc.prctl(1, int(signal.SIGKILL), 0, 0, 0) == 0  # 1 = PR_SET_PDEATHSIG
-        except (OSError, AttributeError):
-            armed = False
-    if os.getppid() != parent_pid:
-        os._exit(1)
-    if not armed:
-        def watch() -> None:
-            while True:
-                time.sleep(1.0)
-                if os.getppid() != parent_pid:
-                    os._exit(1)
-
-        threading.Thread(target=watch, name="symfactor-parent-watch", daemon=True).start()
-
-
-def _one_blas_thread() -> None:
-    """Pool worker start: one BLAS thread each, so that N workers do not fight over N cores
-    (measured: 4 scans with a shape model, --jobs 2 on 2 cores, 14-21 s with the default BLAS
-    threads against 10 s with one; --jobs 1 takes 19 s)."""
-    threadpool_limits(limits=1, user_api="blas")  # applies now, for the worker's life
-
-
 def _check_outputs(out_dir: Path, scans: list[Path], names: list[str], landmarks: list[str | None],
                    args: argparse.Namespace) -> None:
     """Before any work: no output is an input; no file of another origin is replaced.
@@ -549,7 +508,7 @@ def run(args: argparse.Namespace) -> int:
             ctx = mp.get_context("spawn")
             retry: list[dict] = []
             with ProcessPoolExecutor(max_workers=min(args.jobs, len(pending)), mp_context=ctx,
-                                     initializer=_worker_start,
+                                     initializer=worker_start,
                                      initargs=(os.getpid(),)) as pool:
                 futures = {pool.submit(correspond_one, job): job for job in pending}
                 for fut in as_completed(futures):
