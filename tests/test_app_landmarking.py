@@ -52,7 +52,7 @@ def morphed(head, raw):
     for n, p in zip(c.names, raw.landmarks):
         c.place(p, n)
     fractions: list[float] = []
-    res = c.morph_job()(lambda f, msg: fractions.append(f), lambda: False)
+    res = c.morph_job()(lambda done, total, msg="": fractions.append(done / total), lambda: False)
     return c, res, fractions
 
 
@@ -178,7 +178,7 @@ def test_morph_job_snapshots_the_landmarks(cs, raw, head, monkeypatch):
     np.testing.assert_array_equal(seen["t_idx"], head.landmarks[[8, 30, 36]])  # template order
     np.testing.assert_array_equal(seen["s_pts"], raw.landmarks[[8, 30, 36]])
     assert head.topology.is_symmetric(seen["tv"], atol=1e-9)  # the template made exactly symmetric
-    assert seen["kw"]["stiffness"] == QUICK_MORPH.stiffness and seen["kw"]["symmetric"] is True
+    assert seen["kw"]["settings"].stiffness == QUICK_MORPH.stiffness and seen["kw"]["settings"].symmetric is True
 
 
 def test_accept_adds_a_subject_with_the_template_topology(morphed, head):

@@ -44,9 +44,8 @@ fans and strips, the atomic write); ``_pairs`` the pairs files, whose ``.npy`` h
 read by :func:`symfactor_core._npy.read_npy_header` (shared with model files). The array
 checks of :class:`Mesh` and :func:`write_mesh` are :func:`symfactor_core.geometry.check_vertices`
 and :func:`~symfactor_core.geometry.check_faces`; the checks only files need (coordinate
-range, degenerate meshes, vertex and face limits) are here. This module is a little over 500
-lines only because :func:`check_mesh_against_template` (a correspondence check, about 115
-lines) stays here until it moves to the template module.
+range, degenerate meshes, vertex and face limits) are here. Checking a mesh against the
+template's correspondence is :func:`symfactor_core.correspondence.check_mesh_against_template`.
 
 What is refused
 ---------------
@@ -73,7 +72,8 @@ shared vertices and so no vertex order of its own. :func:`read_mesh` merges corn
 bit-identical coordinates, numbering the vertices in the order of their *first occurrence*
 (triangle 0 corners 0, 1, 2, triangle 1 ...): that gives a usable surface for viewing, but
 in general not the template's vertex order. To use an STL for template correspondence, give
-the template's triangles to :func:`check_mesh_against_template`: if the STL holds the
+the template's triangles to
+:func:`symfactor_core.correspondence.check_mesh_against_template`: if the STL holds the
 template's triangles in the template's order (what every mesh writer does when it writes a
 mesh that came from the template), the vertices are recovered exactly in template order
 (to float32 precision). Without the template's triangles an STL is refused for
@@ -117,7 +117,6 @@ __all__ = [
     "read_meshes",
     "mesh_files_in",
     "write_mesh",
-    "check_mesh_against_template",
     "triangulate_polygons",
     "read_pairs",
     "write_pairs",
@@ -446,120 +445,3 @@ def write_mesh(
         raise MeshInputError("STL stores triangles only and the mesh has no faces; use PLY", p)
     write_bytes_safely(p, _WRITERS[ext](v, f), overwrite)
     return p
-
-
-# ============================================================================ correspondence
-def _canonical_triangles(f: NDArray[np.int64]) -> NDArray[np.int64]:
-    s = np.sort(f, axis=1)
-    return s[np.lexsort(s.T[::-1])]
-
-
-def check_mesh_against_template(
-    mesh: Mesh,
-    n_vertices: int,
-    faces: ArrayLike | None = None,
-    need_faces: bool = False,
-) -> Mesh:
-    """Check that a mesh is in correspondence with a template; return it in template order.
-
-    Parameters
-    ----------
-    mesh : Mesh
-        A mesh read with :func:`read_mesh`.
-    n_vertices : int
-        N, the template's number of vertices.
-    faces : (F, 3) int, optional
-        The template's triangles. If given and the mesh has faces, both must describe the
-        same triangles (the order of the triangles and of the corners inside a triangle may
-        differ; the connectivity may not).
-    need_faces : bool
-        Refuse a mesh without faces (a bare point set).
-
-    Returns
-    -------
-    Mesh
-        ``mesh`` itself, except for an STL file (which has no vertex order of its own): with
-        ``faces`` given, its vertices are recovered in template order from the triangle
-        corners, and the returned mesh has the template's faces.
-
-    Raises
-    ------
-    MeshInputError
-        Naming the file: wrong vertex count, no faces when they are needed, different
-        connectivity, or an STL that cannot be put in template order.
-    """
-    n = int(n_vertices)
-    path = mesh.path
-    tf = None
-    if faces is not None:
-        tf = np.asarray(faces)
-        if tf.ndim != 2 or tf.shape[1] != 3 or tf.dtype.kind not in "iu":
-            raise MeshInputError(f"the template faces must be an (F, 3) int array, got {tf.shape}")
-        tf = tf.astype(np.int64)
-    if path is not None and path.suffix.lower() == ".stl":
-        return _stl_to_template(mesh, n, tf)
-    if mesh.n_vertices != n:
-        raise MeshInputError(
-            f"has {mesh.n_vertices} vertices but the template has {n}; every mesh must be in "
-            "correspondence with the template (same vertices, same order). Register the scan "
-            "to the template first.",
-            path,
-        )
-    if need_faces and mesh.n_faces == 0:
-        raise MeshInputError("has no faces (it is a point set); a surface mesh is needed", path)
-    if tf is not None and mesh.n_faces:
-        if mesh.n_faces != tf.shape[0]:
-            raise MeshInputError(
-                f"has {mesh.n_faces} triangles but the template has {tf.shape[0]}: its "
-                "connectivity differs from the template's, so it is not in correspondence",
-                path,
-            )
-        a, b = _canonical_triangles(mesh.faces), _canonical_triangles(tf)
-        diff = np.flatnonzero((a != b).any(axis=1))
-        if diff.size:
-            raise MeshInputError(
-                f"its triangles differ from the template's ({diff.size} of {tf.shape[0]} "
-                f"differ, e.g. the template has {b[diff[0]].tolist()} where the mesh has "
-                f"{a[diff[0]].tolist()}); it is not in correspondence with the template",
-                path,
-            )
-    return mesh
-
-
-def _stl_to_template(mesh: Mesh, n: int, tf: NDArray[np.int64] | None) -> Mesh:
-    path = mesh.path
-    if tf is None:
-        raise MeshInputError(
-            "is an STL file: STL stores separate triangles without shared vertices, so its "
-            "vertex order cannot be matched to the template without the template's triangles. "
-            "Pass the template faces, or export the mesh as PLY or OBJ.",
-            path,
-        )
-    if tf.size and (tf.min() < 0 or tf.max() >= n):
-        raise MeshInputError(f"the template faces refer to vertices outside 0..{n - 1}")
-    if mesh.n_faces != tf.shape[0]:
-        raise MeshInputError(
-            f"is an STL with {mesh.n_faces} triangles but the template has {tf.shape[0]}; "
-            "it is not in correspondence with the template",
-            path,
-        )
-    used = np.zeros(n, dtype=bool)
-    used[tf.ravel()] = True
-    if not used.all():
-        raise MeshInputError(
-            f"is an STL file, and {int((~used).sum())} template vertices are in no triangle, "
-            "so their positions cannot be recovered from an STL; export the mesh as PLY or OBJ",
-            path,
-        )
-    corners = mesh.vertices[mesh.faces]  # (F, 3, 3) in the file's triangle and corner order
-    v = np.empty((n, 3))
-    v[tf.ravel()] = corners.reshape(-1, 3)
-    bad = np.flatnonzero((v[tf] != corners).any(axis=(1, 2)))
-    if bad.size:
-        raise MeshInputError(
-            f"is an STL whose triangles are not the template's triangles in the template's "
-            f"order ({bad.size} of {tf.shape[0]} disagree, the first is triangle {int(bad[0])}); "
-            "its vertices cannot be put in template order. Export the mesh as PLY or OBJ.",
-            path,
-        )
-    return Mesh(v, tf, path)
