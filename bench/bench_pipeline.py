@@ -24,7 +24,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from symfactor_core.datasets import generate_ict_population  # noqa: E402
+from symfactor_core.synthetic import generate_ict_population  # noqa: E402
 from symfactor_core.pipeline import STAGES, build_model  # noqa: E402
 
 VARIANTS = {

@@ -39,7 +39,7 @@ sys.path.insert(0, str(ROOT))
 def build_model_file(path: Path, n_subjects: int = 240) -> Path:
     import numpy as np
 
-    from symfactor_core.datasets import generate_ict_population
+    from symfactor_core.synthetic import generate_ict_population
     from symfactor_core.model import SymmetryFactoredModel
     from symfactor_core.modelfile import save_model
 

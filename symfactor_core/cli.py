@@ -1,8 +1,9 @@
 """The ``symfactor`` command.
 
-Each subcommand lives in a module of :mod:`symfactor_core.commands` (or, for the viewer and
-rendering commands, in :mod:`symfactor_app.commands`, the ``app/`` folder, imported only when the
-app is installed) with an ``add_parser(subparsers)`` function that sets ``func`` on its parser.
+Each subcommand lives in a module of :mod:`symfactor_core.commands` with an
+``add_parser(subparsers)`` function that sets ``func`` on its parser. The viewer and rendering
+commands come from the app, found through the ``symfactor.extensions`` entry points
+(:mod:`symfactor_core.extensions`): the core never imports the app.
 Errors of our own type end the command with exit status 2 and a one-line reason on stderr.
 
 Every command module is imported at the top: the parser needs all of them for ``--help`` anyway.
@@ -15,7 +16,6 @@ model and model-file modules and tqdm); kept at the top, as the house rules ask.
 from __future__ import annotations
 
 import argparse
-import importlib
 import os
 import sys
 from collections.abc import Sequence
@@ -24,6 +24,7 @@ from . import __version__
 from ._files import os_error_text
 from .commands import build, correspond, demo, evaluate, info, symmetrise
 from .errors import Cancelled, SymfactorError
+from .extensions import extensions
 
 #: The core's command modules, in --help order.
 CORE_COMMANDS = (build, symmetrise, demo, info, evaluate, correspond)
@@ -42,12 +43,9 @@ def make_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for module in CORE_COMMANDS:
         module.add_parser(sub)
-    try:  # optional dependency: viewer, render, compare-images only with the app installed
-        app_commands = importlib.import_module("symfactor_app.commands")
-    except ModuleNotFoundError:
-        pass
-    else:
-        app_commands.register(sub)
+    for extension in extensions():  # viewer, render, compare-images when the app is installed
+        if callable(getattr(extension, "register", None)):
+            extension.register(sub)
     return parser
 
 

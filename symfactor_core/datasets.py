@@ -160,18 +160,3 @@ def load_dataset(name: str) -> HeadDataset:
         name=name, vertices=vertices, faces=faces, topology=topology, landmarks=landmarks,
         landmark_names=names, region=region, region_names=region_names, extra=extra,
     )
-
-
-#: Deprecated names that moved to :mod:`symfactor_core.synthetic`; kept importable from here only
-#: until the files that still use them (commands/demo.py, app/demo.py, tests and benches of other
-#: slices) import them from synthetic. Resolved on first use: synthetic imports this module, so an
-#: import at the top would be an import loop.
-_MOVED_TO_SYNTHETIC = ("Population", "generate_ict_population", "generate_makehuman_population", "random_rotations")
-
-
-def __getattr__(name: str):
-    if name in _MOVED_TO_SYNTHETIC:
-        from . import synthetic  # deferred: import loop (see _MOVED_TO_SYNTHETIC)
-
-        return getattr(synthetic, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -378,8 +378,8 @@ def raw_scan(tmp_path_factory):
     """A ~20k-vertex raw scan of an unseen generated head as a PLY file, with its true landmarks."""
     from symfactor_app.demo import template
     from symfactor_app.loading import save_mesh
-    from symfactor_core.datasets import generate_ict_population
-    from symfactor_core.scans import make_raw_scan
+    from symfactor_core.synthetic import generate_ict_population
+    from symfactor_core.synthetic import make_raw_scan
 
     head = template()
     subject = generate_ict_population(1, seed=1003, asym_scale=3.0, pose=False).vertices[0]

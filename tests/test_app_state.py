@@ -155,7 +155,7 @@ def test_demo_model_is_deterministic_and_cached(demo):
 
 def test_demo_subjects_come_from_the_generator(ict_topology):
     """An unseen head (seed 1000 + k) with asymmetry x3, named so; and training heads."""
-    from symfactor_core.datasets import generate_ict_population
+    from symfactor_core.synthetic import generate_ict_population
 
     from symfactor_app.demo import DEMO_SUBJECT_SEED, demo_population, demo_subject, training_subject
 

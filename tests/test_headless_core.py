@@ -140,3 +140,11 @@ def test_no_core_source_file_imports_gui_or_vtk():
     for py in files:
         hits += forbidden_imports(py.read_text(encoding="utf-8"), str(py.relative_to(ROOT)))
     assert not hits, "forbidden imports in symfactor_core:\n" + "\n".join(hits)
+
+
+def test_import_linter_contracts_hold():
+    """The contracts in pyproject.toml (core free of Qt/VTK/app, no import loops, the app's
+    layers) hold; `.ci/run` also runs `lint-imports` before the tests."""
+    from importlinter.cli import lint_imports
+
+    assert lint_imports(config_filename=str(ROOT / "pyproject.toml")) == 0

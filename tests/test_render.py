@@ -221,8 +221,9 @@ def correspondence_state():
     """A raw scan of an unseen head with its 68 true landmarks and its true correspondence."""
     from symfactor_app.landmarking import QUICK_MORPH, CorrespondenceState
     from symfactor_app.subjects import Subject
-    from symfactor_core.datasets import generate_ict_population, load_dataset
-    from symfactor_core.scans import make_raw_scan
+    from symfactor_core.datasets import load_dataset
+    from symfactor_core.synthetic import generate_ict_population
+    from symfactor_core.synthetic import make_raw_scan
 
     head = load_dataset("ict_head")
     subject = generate_ict_population(1, seed=1003, asym_scale=3.0, pose=False).vertices[0]

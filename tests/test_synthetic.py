@@ -152,14 +152,3 @@ def test_raw_scan_ground_truth_and_checks():
         make_raw_scan(bad, head.faces)
     with pytest.raises(MeshInputError, match="the subject: a face refers to vertex"):
         make_raw_scan(head.vertices, head.faces + head.n_vertices)
-
-
-def test_old_import_paths_still_resolve():
-    """Deprecated re-exports kept until the other slices import from synthetic (see datasets.py)."""
-    from symfactor_core import datasets, scans, synthetic
-
-    assert datasets.generate_ict_population is synthetic.generate_ict_population
-    assert datasets.Population is synthetic.Population
-    assert scans.make_raw_scan is synthetic.make_raw_scan
-    with pytest.raises(AttributeError):
-        datasets.no_such_name  # noqa: B018

@@ -8,8 +8,9 @@ from pathlib import Path
 import numpy as np
 
 from .._files import atomic_write, remove_stale_temporaries
+from ..extensions import extension_function
 from ..alignment import align_to_symmetry_plane
-from ..datasets import generate_ict_population
+from ..synthetic import generate_ict_population
 from ..io import write_mesh
 from ..modelfile import save_model
 from ..pipeline import build_model
@@ -109,9 +110,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {model_path}, {out / 'summary.md'}, baseline models and example meshes in {out}/")
     if args.no_view:
         return 0
-    try:  # optional dependency: the viewer is installed with the [app] extra only
-        from symfactor_app.commands import demo_view
-    except ModuleNotFoundError:
+    demo_view = extension_function("demo_view")  # the app's, when installed (symfactor_core.extensions)
+    if demo_view is None:
         print("the viewer is not installed (pip install -e '.[app]'); skipping the views")
         return 0
     return int(demo_view(model_path, out) or 0)
