@@ -16,7 +16,7 @@ as the app commands always were.
 
 from __future__ import annotations
 
-from importlib.metadata import entry_points
+from importlib.metadata import EntryPoint, distributions
 from types import ModuleType
 
 __all__ = ["GROUP", "extensions", "extension_function"]
@@ -25,14 +25,31 @@ __all__ = ["GROUP", "extensions", "extension_function"]
 GROUP = "symfactor.extensions"
 
 
+def _entry_points() -> list[EntryPoint]:
+    """Every ``symfactor.extensions`` entry point of every distribution on the path.
+
+    Not :func:`importlib.metadata.entry_points`, which keeps only the first metadata of each
+    distribution name: a stale ``symfactor.egg-info`` left in a checkout by a wheel build would
+    hide the installed entry points whenever a command runs from the checkout's root.
+    """
+    seen: dict[tuple[str, str], EntryPoint] = {}
+    for dist in distributions():
+        for ep in dist.entry_points:
+            if ep.group == GROUP:
+                seen.setdefault((ep.name, ep.value), ep)
+    return sorted(seen.values(), key=lambda e: (e.name, e.value))
+
+
 def extensions() -> list[ModuleType]:
-    """The extension modules that load, in entry-point name order."""
-    found = []
-    for ep in sorted(entry_points(group=GROUP), key=lambda e: e.name):
+    """The extension modules that load, in entry-point name order (each module once)."""
+    found: list[ModuleType] = []
+    for ep in _entry_points():
         try:
-            found.append(ep.load())
+            module = ep.load()
         except ModuleNotFoundError:  # an optional dependency of that extension is not installed
             continue
+        if module not in found:
+            found.append(module)
     return found
 
 

@@ -445,6 +445,18 @@ class Symmetriser:
     def _mesh_L(self, v: NDArray[np.float64], what: str) -> sp.csr_matrix:
         return self._pattern.matrix(cotangent_weights(v, self.faces, what))
 
+    def settings(self) -> dict:
+        """The settings actually used, for files: method, weight (None unless "regularised"),
+        laplacian ("per_mesh" or "template", None for "euclidean") and the sparse solver
+        ("cholmod" or "scipy", None for "euclidean")."""
+        euclidean = self.method == "euclidean"
+        return {
+            "method": self.method,
+            "weight": self.weight if self.method == "regularised" else None,
+            "laplacian": None if euclidean else self.laplacian,
+            "solver": None if euclidean else ("cholmod" if self._solver_x.use_cholmod else "scipy"),
+        }
+
     def symmetrise(self, vertices: ArrayLike) -> NDArray[np.float64]:
         """Symmetrise one mesh.
 

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -97,7 +99,17 @@ def test_symmetrise_one_file_and_a_folder(scans, tmp_path):
     outdir = tmp_path / "many"
     assert main(["symmetrise", str(folder), "-q", "--symmetrisation", "laplacian", "-o", str(outdir)]) == 0
     written = sorted(p.name for p in outdir.iterdir())
-    assert written == [f"head_{k}_sym.ply" for k in range(5)]
+    assert written == [f"head_{k}_sym.ply" for k in range(5)] + ["symmetrise.json"]
+    # the settings actually used and each mesh's plane are recorded beside the outputs
+    used = json.loads((outdir / "symmetrise.json").read_text())
+    assert used["settings"]["method"] == "laplacian" and used["settings"]["weight"] is None
+    assert used["settings"]["solver"] in ("cholmod", "scipy") and used["settings"]["laplacian"] == "per_mesh"
+    assert used["settings"]["plane_method"] == "midpoints" and used["template"]
+    assert [Path(m["output"]).name for m in used["meshes"]] == written[:5]
+    first = json.loads((tmp_path / "one.ply.json").read_text())
+    assert first["settings"] == {"method": "euclidean", "weight": None, "laplacian": None, "solver": None,
+                                 "plane_method": "midpoints"}
+    assert abs(np.linalg.norm(first["meshes"][0]["plane_normal"]) - 1) < 1e-12
     # input files are never overwritten
     assert main(["symmetrise", str(folder / "head_1.ply"), "-o", str(folder / "head_1.ply"), "--overwrite"]) == 2
 

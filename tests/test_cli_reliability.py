@@ -407,7 +407,7 @@ def test_batch_skip_bad_goes_on_and_lists_them(batch, tmp_path, capsys, command)
     if command == "build":
         assert load_model(out).n_samples_ == 6
     else:
-        assert sorted(p.name for p in out.iterdir()) == [f"h{k}_sym.ply" for k in range(6)]
+        assert sorted(p.name for p in out.iterdir()) == [f"h{k}_sym.ply" for k in range(6)] + ["symmetrise.json"]
 
 
 def test_symmetrise_same_stem_inputs_get_distinct_outputs(heads, tmp_path):
@@ -416,7 +416,7 @@ def test_symmetrise_same_stem_inputs_get_distinct_outputs(heads, tmp_path):
         shutil.copy(heads / "h0.ply", tmp_path / sub / "h.ply")
     out = tmp_path / "out"
     assert main(["symmetrise", str(tmp_path / "a"), str(tmp_path / "b"), "-q", "-o", str(out)]) == 0
-    assert sorted(p.name for p in out.iterdir()) == ["a_h_sym.ply", "b_h_sym.ply"]
+    assert sorted(p.name for p in out.iterdir()) == ["a_h_sym.ply", "b_h_sym.ply", "symmetrise.json"]
 
 
 # ---------------------------------------------------------------------- 8: render arguments

@@ -293,7 +293,7 @@ def test_render_under_the_same_limit_still_renders_a_moderate_size(tmp_path):
 def test_symmetrise_trailing_slash_means_a_folder(heads, tmp_path):
     out = tmp_path / "newdir"
     assert main(["symmetrise", str(heads / "h0.ply"), "-o", f"{out}/", "-q"]) == 0
-    assert [p.name for p in out.iterdir()] == ["h0_sym.ply"]
+    assert sorted(p.name for p in out.iterdir()) == ["h0_sym.ply", "symmetrise.json"]
 
 
 def test_symmetrise_output_inside_a_file_says_it_is_a_file(heads, tmp_path, capsys):

@@ -247,7 +247,7 @@ def test_build_killed_at_random_moments(heads, tmp_path):
 def test_symmetrise_killed_at_random_moments(heads, tmp_path):
     out = tmp_path / "out"
     out.mkdir()
-    names = {f"h{k}_sym.ply" for k in range(8)}
+    names = {f"h{k}_sym.ply" for k in range(8)} | {"symmetrise.json"}
     n = load_dataset("ict_head").n_vertices
     argv = ["symmetrise", str(heads), "-q", "-o", str(out)]
 
@@ -255,7 +255,10 @@ def test_symmetrise_killed_at_random_moments(heads, tmp_path):
         for p in folder.iterdir():
             if not p.name.startswith("."):
                 assert p.name in names
-                assert read_mesh(p).n_vertices == n
+                if p.suffix == ".json":  # written last, whole: every mesh of the run is in it
+                    assert len(json.loads(p.read_text(encoding="utf-8"))["meshes"]) == 8
+                else:
+                    assert read_mesh(p).n_vertices == n
 
     log = tmp_path / "stderr.log"
     counts = _kill_loop(argv, out, check, names, seed=9002, log=log)

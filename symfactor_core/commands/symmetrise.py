@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import json
 import os
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
+from .. import __version__
+from .._json import jsonable
 from ..alignment import align_to_symmetry_plane
 from ..errors import MeshInputError
 from ..io import MESH_EXTENSIONS, write_mesh
@@ -22,6 +25,9 @@ from ._common import (
 )
 from ._outputs import prepare_output_folder, prepare_outputs, run_marker, unique_inputs, unique_names
 
+#: The plane fit of §5.2 used (alignment.align_to_symmetry_plane's ``method``).
+PLANE_METHOD = "midpoints"
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser(
@@ -30,7 +36,9 @@ def add_parser(sub) -> None:
         description=(
             "Find each mesh's symmetry plane (§5.2), move it onto x = 0 (+x = subject's left) "
             "and symmetrise it (§5.3). The output keeps the input's vertex order and faces. "
-            "OUT is a file for one input and a folder for several."
+            "OUT is a file for one input and a folder for several. The settings used, the template "
+            "and each mesh's plane are written beside the outputs (symmetrise.json in a folder, "
+            "OUT.json for one output)."
         ),
     )
     p.add_argument("inputs", nargs="+", metavar="IN", help="mesh files or folders")
@@ -64,6 +72,12 @@ def _targets(out: Path, meshes: list, n_inputs: int, folder: bool = False) -> li
     return [out / f"{name}_sym{m.path.suffix or '.ply'}" for name, m in zip(names, meshes)]
 
 
+def _settings_file(out: Path, targets: list[Path]) -> Path:
+    """Where the settings of this run go: ``OUT.json`` beside a single output, or
+    ``OUT/symmetrise.json``."""
+    return out.with_name(out.name + ".json") if targets == [out] else out / "symmetrise.json"
+
+
 def _marker(out: Path, targets: list[Path]) -> tuple[Path, str]:
     """Where the run record of this run goes: beside a single output, or in the output folder."""
     return (out.parent, out.name) if targets == [out] else (out, "symmetrise")
@@ -78,23 +92,30 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.output)
     targets = _targets(out, meshes, len(files), folder=_means_folder(args.output, len(files)))
     marker = _marker(out, targets)
-    prepare_outputs(targets, files + extra, args.overwrite, marker=marker)
+    settings_file = _settings_file(out, targets)
+    prepare_outputs(targets + [settings_file], files + extra, args.overwrite, marker=marker)
     if targets != [out]:
         out.mkdir(parents=True, exist_ok=True)
     weight = resolved_weight(args.symmetrisation, args.weight)
     kw = {} if weight is None else {"weight": weight}
     symmetriser = Symmetriser(template.topology, method=args.symmetrisation, faces=template.faces, **kw)
-    with run_marker(*marker, targets, overwrite=args.overwrite) as record:
+    planes: list[dict] = []
+    with run_marker(*marker, targets + [settings_file], overwrite=args.overwrite) as record:
         for mesh, target in tqdm(list(zip(meshes, targets)), desc="symmetrise", unit="mesh",
                                  disable=args.quiet or len(meshes) == 1):
-            _symmetrise_one(mesh, target, template, symmetriser, record)
+            planes.append(_symmetrise_one(mesh, target, template, symmetriser, record))
+        used = {"command": "symfactor symmetrise", "version": __version__,
+                "settings": {**symmetriser.settings(), "plane_method": PLANE_METHOD},
+                "template": template.name, "meshes": planes, "skipped": bad}
+        text = json.dumps(jsonable(used), indent=2)
+        record.write(settings_file, lambda p: Path(p).write_text(text, encoding="utf-8"))
     report_skipped(bad)
     return 1 if bad else 0
 
 
-def _symmetrise_one(mesh, target: Path, template, symmetriser, record) -> None:
-    """Align, symmetrise and write one mesh; print what was done."""
-    aligned, plane, _ = align_to_symmetry_plane(mesh.vertices, template.topology)
+def _symmetrise_one(mesh, target: Path, template, symmetriser, record) -> dict:
+    """Align, symmetrise and write one mesh; print what was done and return it for the settings file."""
+    aligned, plane, _ = align_to_symmetry_plane(mesh.vertices, template.topology, method=PLANE_METHOD)
     sym = symmetriser.symmetrise(aligned)
     faces = mesh.faces if mesh.faces is not None and len(mesh.faces) else template.faces
     record.write(target, lambda p: write_mesh(p, sym, faces, overwrite=True))
@@ -105,3 +126,6 @@ def _symmetrise_one(mesh, target: Path, template, symmetriser, record) -> None:
         f"{plane.normal[2]:+.4f}), offset {plane.offset:+.2f} mm; change mean {d.mean():.3f} mm, "
         f"max {d.max():.3f} mm -> {target}"
     )
+    return {"input": str(mesh.path) if mesh.path is not None else None, "output": str(target),
+            "plane_normal": plane.normal, "plane_offset_mm": plane.offset,
+            "change_mean_mm": float(d.mean()), "change_max_mm": float(d.max())}
