@@ -2,8 +2,7 @@
 
 Installed as ``symfactor_app`` (the top-level ``app/`` folder; ``python -m app`` works from a
 checkout). Layers, highest first; a module imports only modules of lower layers (checked by
-the import-linter contract ``qt > render > scene > state``; the other modules sit at the
-levels below)::
+the import-linter contract "App layers" in ``pyproject.toml``, which lists exactly these)::
 
     symfactor_app.commands     `symfactor view | render | compare-images` (imports qt / render
                                only inside its handlers, so the CLI starts without Qt and VTK)

@@ -59,8 +59,9 @@ the arrays read, ``from_arrays(..., copy=False)``).
 
 Size: over 900 lines, one concern: a model file is an untrusted input, and each check above is a
 few lines with its own message; the writer and the statismo export are short. The ``.npy``
-member-header parser (``_parse_header``) is shared in substance with :mod:`symfactor_core.io`'s
-and is to be merged there.
+member headers are read by :func:`symfactor_core._npy.read_npy_header`, the one safe header
+reader (shared with the pairs files of :mod:`symfactor_core.io`); ``_parse_header`` adds the
+model file's own dtype and size checks.
 """
 
 from __future__ import annotations
