@@ -64,7 +64,7 @@ def os_error_text(exc: OSError) -> str:
 
 # ---------------------------------------------------------------------- reading
 def check_input_file(
-    path: str | os.PathLike,
+    path: str | os.PathLike[str],
     what: str = "file",
     error: type[MeshInputError] = MeshInputError,
     allow_empty: bool = False,
@@ -89,7 +89,7 @@ def check_input_file(
     return _check_stat(st, p, what, error, allow_empty)
 
 
-def _check_stat(st: os.stat_result, p: Path, what: str, error, allow_empty: bool) -> int:
+def _check_stat(st: os.stat_result, p: Path, what: str, error: type[MeshInputError], allow_empty: bool) -> int:
     if stat.S_ISDIR(st.st_mode):
         raise error(f"is a folder; a {what} is needed here", p)
     if not stat.S_ISREG(st.st_mode):
@@ -109,7 +109,7 @@ def _check_stat(st: os.stat_result, p: Path, what: str, error, allow_empty: bool
 
 
 def read_input_bytes(
-    path: str | os.PathLike,
+    path: str | os.PathLike[str],
     what: str = "file",
     error: type[MeshInputError] = MeshInputError,
     allow_empty: bool = False,
@@ -172,8 +172,8 @@ def _same_file(a: Path, b: Path) -> bool:
 
 
 def refuse_inputs(
-    outputs: Iterable[str | os.PathLike],
-    inputs: Iterable[str | os.PathLike],
+    outputs: Iterable[str | os.PathLike[str]],
+    inputs: Iterable[str | os.PathLike[str]],
     error: type[MeshInputError] = MeshInputError,
 ) -> None:
     """Raise if any output is one of the inputs (same file, by inode, or same path).
@@ -205,7 +205,7 @@ def pid_alive(pid: int) -> bool:
     return True
 
 
-def remove_stale_temporaries(folder: str | os.PathLike, name: str | None = None) -> list[Path]:
+def remove_stale_temporaries(folder: str | os.PathLike[str], name: str | None = None) -> list[Path]:
     """Remove symfactor's temporary files left in ``folder`` by runs that were killed.
 
     A temporary of this host whose process no longer runs is stale; one of another host, or of
@@ -266,8 +266,8 @@ def fsync_folder(folder: Path) -> None:
 
 
 def atomic_write(
-    path: str | os.PathLike,
-    write: Callable[[str], None],
+    path: str | os.PathLike[str],
+    write: Callable[[str], object],
     overwrite: bool = False,
     error: type[MeshInputError] = MeshInputError,
     what: str = "file",

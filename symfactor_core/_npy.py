@@ -22,7 +22,7 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO
+from typing import IO
 
 import numpy as np
 
@@ -79,7 +79,7 @@ def _reason(exc: BaseException) -> str:
     return text if len(text) <= 120 else text[:117] + "..."
 
 
-def _read_exactly(fh: BinaryIO, n: int, what: str, path: Path | None, error: ErrorType) -> bytes:
+def _read_exactly(fh: IO[bytes], n: int, what: str, path: Path | None, error: ErrorType) -> bytes:
     data = fh.read(n)
     if len(data) != n:
         raise error(f"{what} is cut short; the file is damaged or truncated", path)
@@ -87,7 +87,7 @@ def _read_exactly(fh: BinaryIO, n: int, what: str, path: Path | None, error: Err
 
 
 def read_npy_header(
-    fh: BinaryIO,
+    fh: IO[bytes],
     what: str,
     path: Path | None,
     error: ErrorType = MeshInputError,

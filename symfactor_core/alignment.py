@@ -328,18 +328,18 @@ def rotation_between(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
     (3, 3) float
         Proper rotation with ``R @ a_hat == b_hat``.
     """
-    a = _vec3(a, "direction")
-    b = _vec3(b, "direction")
-    a = a / np.linalg.norm(a)
-    b = b / np.linalg.norm(b)
-    axis = np.cross(a, b)
+    av = _vec3(a, "direction")
+    bv = _vec3(b, "direction")
+    av = av / np.linalg.norm(av)
+    bv = bv / np.linalg.norm(bv)
+    axis = np.cross(av, bv)
     s = np.linalg.norm(axis)
-    c = float(a @ b)
+    c = float(av @ bv)
     if s == 0.0:
         if c > 0:
             return np.eye(3)
-        e = np.eye(3)[np.argmin(np.abs(a))]
-        k = e - (e @ a) * a
+        e = np.eye(3)[np.argmin(np.abs(av))]
+        k = e - (e @ av) * av
         k /= np.linalg.norm(k)
         return 2.0 * np.outer(k, k) - np.eye(3)
     k = axis / s
@@ -379,7 +379,7 @@ def plane_to_x0_transform(plane: SymmetryPlane, up: ArrayLike | None = None) -> 
         u = _vec3(up, "up direction")
         u = u - (u @ n) * n
         nu = np.linalg.norm(u)
-        if not nu > 1e-9 * max(1.0, np.linalg.norm(up)):
+        if not nu > 1e-9 * max(1.0, float(np.linalg.norm(up))):
             raise MeshInputError("the 'up' direction is parallel to the symmetry-plane normal")
         u /= nu
         w = np.cross(n, u)

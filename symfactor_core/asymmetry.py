@@ -32,7 +32,7 @@ from scipy import stats
 from .alignment import align_to_symmetry_plane
 from .errors import FittingError, MeshInputError
 from .procrustes import generalized_procrustes
-from .symmetrise import symmetrise
+from .symmetrise import Method, symmetrise
 from .topology import SymmetricTopology
 
 __all__ = [
@@ -51,7 +51,7 @@ __all__ = [
 
 # ----------------------------------------------------------------------------- per subject
 def asymmetry_map(vertices: ArrayLike, topology: SymmetricTopology, symmetrised: ArrayLike | None = None,
-                  method: str = "euclidean", faces: ArrayLike | None = None, aligned: bool = False,
+                  method: Method = "euclidean", faces: ArrayLike | None = None, aligned: bool = False,
                   ) -> NDArray[np.float64]:
     """Per-vertex asymmetry of one mesh: distance to its symmetrised version, (N,) mm.
 

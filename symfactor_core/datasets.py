@@ -29,6 +29,7 @@ import os
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -169,7 +170,7 @@ def load_dataset(name: str) -> HeadDataset:
 _MOVED_TO_SYNTHETIC = ("Population", "generate_ict_population", "generate_makehuman_population", "random_rotations")
 
 
-def __getattr__(name: str):
+def __getattr__(name: str) -> Any:
     if name in _MOVED_TO_SYNTHETIC:
         from . import synthetic  # deferred: import loop (see _MOVED_TO_SYNTHETIC)
 

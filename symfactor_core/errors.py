@@ -7,6 +7,7 @@ wrong and what to do about it, naming the file where there is one. Catch
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 __all__ = [
@@ -39,7 +40,7 @@ class MeshInputError(SymfactorError, ValueError):
         The file concerned; it is put at the start of the message.
     """
 
-    def __init__(self, problem: str, path: str | Path | None = None) -> None:
+    def __init__(self, problem: str, path: str | os.PathLike[str] | None = None) -> None:
         self.problem = problem
         self.path = None if path is None else Path(path)
         super().__init__(f"{self.path}: {problem}" if self.path is not None else problem)

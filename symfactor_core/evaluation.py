@@ -37,13 +37,13 @@ generalisation functions here and is kept next to them.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import scipy.linalg
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike, DTypeLike, NDArray
 from sklearn.metrics import confusion_matrix, precision_recall_fscore_support
 from sklearn.model_selection import StratifiedKFold, cross_val_predict
 from sklearn.pipeline import make_pipeline
@@ -196,7 +196,7 @@ def compactness_symmetry_factored(variance_sym: ArrayLike, variance_asym: ArrayL
 
 
 # ----------------------------------------------------------------------------- fast LOO core
-def _svd_span(c: NDArray[np.float64]):
+def _svd_span(c: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     try:
         u, s, vt = scipy.linalg.svd(c, full_matrices=False, lapack_driver="gesdd")
     except np.linalg.LinAlgError:  # pragma: no cover - gesdd rarely fails to converge
@@ -206,7 +206,9 @@ def _svd_span(c: NDArray[np.float64]):
     return u[:, :r] * s[:r], s[:r] ** 2, vt[:r]
 
 
-def _span(data: NDArray[np.float64], centre: bool):
+def _span(
+    data: NDArray[np.float64], centre: bool
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Coordinates of the (centred) data in an orthonormal basis of its row space.
 
     Returns mean (D,), coords A (K, r) with ``A^T A = diag(lam)`` (lam descending), lam (r,)
@@ -415,17 +417,17 @@ class GeneralisationResult:
                 "method": self.method, "n_folds": self.n_folds}
 
 
-def _result(ms: NDArray, per: NDArray, rms: NDArray, folds, K: int) -> GeneralisationResult:
+def _result(ms: NDArray, per: NDArray, rms: NDArray, folds: list[NDArray] | None, K: int) -> GeneralisationResult:
     return GeneralisationResult(np.asarray(ms), per.mean(axis=0), per.std(axis=0), per, rms.mean(axis=0),
                                 "loo" if folds is None else "k-fold", K if folds is None else len(folds))
 
 
-def _batches(items: list, size: int):
+def _batches(items: list, size: int) -> Iterator[list]:
     for i in range(0, len(items), size):
         yield items[i:i + size]
 
 
-def _coordinate_major(vt: NDArray, dtype) -> NDArray:
+def _coordinate_major(vt: NDArray, dtype: DTypeLike) -> NDArray:
     """Basis rows (r, 3N) vertex-interleaved -> (r, 3N) as [x_1..x_N, y_1..y_N, z_1..z_N]."""
     r = vt.shape[0]
     return np.ascontiguousarray(vt.reshape(r, -1, 3).transpose(0, 2, 1).reshape(r, -1), dtype=dtype)
@@ -447,7 +449,7 @@ def _mean_vertex_distance(coeffs: NDArray, basis_cm: NDArray, N: int) -> NDArray
 
 def _component_list(n_components: int | Sequence[int], limit: int, what: str) -> NDArray[np.int64]:
     if np.ndim(n_components) == 0:
-        m = _check_m(int(n_components), limit, what)
+        m = _check_m(int(cast(int, n_components)), limit, what)  # a scalar (ndim 0)
         return np.arange(1, m + 1)
     ms = np.unique(np.asarray(n_components, dtype=np.int64).ravel())
     if ms.size == 0:

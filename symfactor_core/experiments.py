@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -159,8 +159,8 @@ def evaluate_result(result: Any, settings: EvaluationSettings | None = None, lab
         if sub is None:
             return None
 
-        def named(done: int, n: int, text: str = "") -> None:  # the stage's name, not the loop's own text
-            sub(done, n, stage)
+        def named(done: int, total: int, text: str = "") -> None:  # the stage's name, not the loop's own text
+            sub(done, total, stage)
 
         return named
 
@@ -189,9 +189,9 @@ def evaluate_result(result: Any, settings: EvaluationSettings | None = None, lab
     if s.n_components is None:
         gen_ms: Any = min(100, K - 2)
     elif np.ndim(s.n_components) == 0:
-        gen_ms = int(s.n_components)
+        gen_ms = int(cast(int, s.n_components))  # a scalar (ndim 0)
     else:
-        gen_ms = sorted({int(m) for m in s.n_components if 1 <= int(m) <= K - 2})
+        gen_ms = sorted({int(m) for m in cast(Sequence[int], s.n_components) if 1 <= int(m) <= K - 2})
     mmax = gen_ms if isinstance(gen_ms, int) else max(gen_ms)
     # -------- generalisation (§6.3, Fig. 6)
     if "generalisation" in todo:
@@ -242,7 +242,8 @@ def evaluate_result(result: Any, settings: EvaluationSettings | None = None, lab
         used["specificity_components"] = sc
         used["specificity_samples"] = s.specificity_samples
     metrics["settings_used"] = used
-    split_models = None
+    # name -> fitted PCAModel / SymmetryFactoredModel; filled (and used) only for fitting / completion
+    split_models: dict[str, Any] = {}
     if {"fitting", "completion"} & todo:
         check_cancel(cancel, "the evaluation")
         split_models = {

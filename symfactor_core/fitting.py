@@ -292,7 +292,7 @@ def half_head_mask(topology: SymmetricTopology, side: str = "left") -> NDArray[n
 
 
 def complete_from_subset(
-    model, target: ArrayLike, vertex_mask: ArrayLike, regularisation: float = 0.0
+    model: Any, target: ArrayLike, vertex_mask: ArrayLike, regularisation: float = 0.0
 ) -> NDArray[np.float64]:
     """Whole mesh from a partial observation (e.g. a half head).
 

@@ -41,7 +41,7 @@ import io
 import math
 import os
 import re
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from xml.parsers import expat
@@ -208,7 +208,7 @@ class _Collector:
         return p
 
 
-def _csv_rows(text: str, path: Path):
+def _csv_rows(text: str, path: Path) -> Iterator[tuple[int, list[str]]]:
     """``(line, row)`` of a CSV text; a malformed row raises LandmarkError naming its line.
 
     Line ends may be LF, CRLF or CR; ``line`` is the physical line where the row ends.
@@ -333,7 +333,7 @@ def _read_fcsv(path: Path, text: str) -> tuple[list[str], list[list[float]]]:
     return out.names, out.points
 
 
-def read_landmarks(path: str | os.PathLike) -> Landmarks:
+def read_landmarks(path: str | os.PathLike[str]) -> Landmarks:
     """Read a landmark file (``.csv``, ``.pp`` or ``.fcsv``, by suffix).
 
     Parameters
@@ -414,7 +414,7 @@ def _text_fcsv(names: Sequence[str], pts: NDArray) -> str:
 
 
 def write_landmarks(
-    path: str | os.PathLike,
+    path: str | os.PathLike[str],
     names: Sequence[str] | Landmarks,
     points: ArrayLike | None = None,
     mesh_name: str = "",

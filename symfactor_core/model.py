@@ -226,6 +226,10 @@ class NotFittedError(FittingError, AttributeError):
 
 
 class _Fitted:
+    # set by symfactor_core.modelfile.load_model only (absent on a model fitted in this session)
+    metadata_: dict
+    settings_: dict
+
     def _check_fitted(self) -> None:
         if "n_samples_" not in self.__dict__:
             raise NotFittedError(f"this {type(self).__name__} is not fitted yet; call fit(shapes) first")
@@ -336,7 +340,8 @@ class PCAModel(_Fitted):
         model._set_fitted(m, c, v, total, _fitted_count(n_samples), _check_faces(faces, m.size // 3))
         return model
 
-    def _set_fitted(self, mean, components, variance, total_variance, n_samples, faces) -> None:
+    def _set_fitted(self, mean: ArrayLike, components: ArrayLike, variance: ArrayLike, total_variance: float,
+                    n_samples: int, faces: ArrayLike | None) -> None:
         self.mean_ = np.asarray(mean, dtype=np.float64)
         self.components_ = np.asarray(components, dtype=np.float64)
         self.explained_variance_ = np.asarray(variance, dtype=np.float64)
@@ -622,8 +627,8 @@ class SymmetryFactoredModel(_Fitted):
         return model
 
     def _set_fitted(
-        self, mean_sym, components_sym, variance_sym, components_asym, variance_asym,
-        total_variance, n_samples, faces,
+        self, mean_sym: ArrayLike, components_sym: ArrayLike, variance_sym: ArrayLike, components_asym: ArrayLike,
+        variance_asym: ArrayLike, total_variance: float, n_samples: int, faces: ArrayLike | None,
     ) -> None:
         topo = self.topology
         self.mean_sym_ = np.asarray(mean_sym, dtype=np.float64)
@@ -640,7 +645,7 @@ class SymmetryFactoredModel(_Fitted):
         self.variance_full_ = self.variance_ * np.concatenate([sym_norm2, np.ones(self.n_asym_)])
         self.total_variance_ = float(total_variance)
         self.faces_ = None if faces is None else np.asarray(faces, dtype=np.int64)
-        self._components_cache = None
+        self._components_cache: NDArray[np.float64] | None = None
         self.n_samples_ = int(n_samples)
 
     @property

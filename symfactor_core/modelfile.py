@@ -77,7 +77,7 @@ import zlib
 from collections.abc import Iterator
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
+from typing import IO, Any, Callable, Literal
 
 import h5py
 import numpy as np
@@ -118,10 +118,10 @@ def model_arrays(model: PCAModel | SymmetryFactoredModel) -> dict[str, np.ndarra
     ModelFileError
         The model is not fitted or of an unknown type.
     """
-    kind = _kind_of(model)
+    _kind_of(model)  # refuses an unknown type
     if not hasattr(model, "n_samples_"):
         raise ModelFileError("the model is not fitted; call fit first")
-    if kind == "pca":
+    if isinstance(model, PCAModel):  # kind == "pca"
         return {
             "mean": model.mean_, "components": model.components_,
             "explained_variance": model.explained_variance_,
@@ -143,12 +143,12 @@ def _check_target(path: Path, overwrite: bool) -> None:
         raise ModelFileError(f"the folder {path.parent} does not exist", path)
 
 
-def _atomic_write(path: Path, writer) -> None:
+def _atomic_write(path: Path, writer: Callable[[str], object]) -> None:
     atomic_write(path, writer, overwrite=True, error=ModelFileError, what="model file")
 
 
 def save_model(
-    path: str | os.PathLike,
+    path: str | os.PathLike[str],
     model: PCAModel | SymmetryFactoredModel,
     overwrite: bool = False,
     metadata: dict | None = None,
@@ -181,14 +181,14 @@ def save_model(
     if not hasattr(model, "n_samples_"):
         raise ModelFileError("the model is not fitted; call fit before saving it", path)
     _check_target(path, overwrite)
-    settings = {
+    settings: dict[str, Any] = {
         "software": "symfactor",
         "software_version": __version__,
         "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "n_samples": int(model.n_samples_),
         "n_vertices": int(model.n_vertices_),
     }
-    if kind == "pca":
+    if isinstance(model, PCAModel):  # kind == "pca"
         settings["n_components"] = model.n_components
     else:
         settings["n_sym"] = model.n_sym
@@ -208,14 +208,14 @@ def save_model(
         "faces": (np.zeros((0, 3), np.int64) if model.faces_ is None else np.asarray(model.faces_, np.int64)),
     }
     arrays.update({k: np.asarray(v) for k, v in model_arrays(model).items()})
-    if kind == "symmetry_factored":
+    if isinstance(model, SymmetryFactoredModel):  # kind == "symmetry_factored"
         t = model.topology
         arrays["topology_pairs"] = t.pairs.astype(np.int64)
         arrays["topology_midline"] = t.midline.astype(np.int64)
         arrays["topology_n_vertices"] = np.array(t.n_vertices, dtype=np.int64)
     def writer(tmp: str) -> None:
         with open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
+            np.savez(fh, **arrays)  # type: ignore[arg-type]  # numpy's stub: a **dict might hold allow_pickle
 
     _atomic_write(path, writer)
     return path
@@ -353,14 +353,14 @@ def _archive_members(zf: zipfile.ZipFile, size: int, path: Path) -> dict[str, zi
     return members
 
 
-def _read_exactly(fh, n: int, name: str, path: Path) -> bytes:
+def _read_exactly(fh: IO[bytes], n: int, name: str, path: Path) -> bytes:
     data = fh.read(n)
     if len(data) != n:
         raise ModelFileError(f"the '{name}' array is cut short; the file is damaged or truncated", path)
     return data
 
 
-def _parse_header(fh, name: str, size: int, path: Path) -> _Header:
+def _parse_header(fh: IO[bytes], name: str, size: int, path: Path) -> _Header:
     """Read and check the ``.npy`` header at the start of member ``name`` (``size`` bytes).
 
     The header is read by :func:`symfactor_core._npy.read_npy_header` (``.npy`` versions 1.0
@@ -380,13 +380,13 @@ def _parse_header(fh, name: str, size: int, path: Path) -> _Header:
     return h
 
 
-def _read_into(fh, out: np.ndarray, name: str, path: Path) -> None:
+def _read_into(fh: IO[bytes], out: np.ndarray, name: str, path: Path) -> None:
     """Fill ``out`` (contiguous) from ``fh`` in chunks of at most 16 MiB."""
-    order = "F" if out.flags.f_contiguous and not out.flags.c_contiguous else "C"
-    view = memoryview(out.reshape(-1, order=order).view(np.uint8))
+    order: Literal["C", "F"] = "F" if out.flags.f_contiguous and not out.flags.c_contiguous else "C"
+    view = memoryview(out.reshape(-1, order=order).view(np.uint8))  # type: ignore[arg-type]  # numpy types ndarray as a Buffer only for Python >= 3.12
     pos = 0
     while pos < len(view):
-        n = fh.readinto(view[pos : pos + _CHUNK])
+        n = fh.readinto(view[pos : pos + _CHUNK])  # type: ignore[attr-defined]  # a ZipExtFile has it; typeshed says IO[bytes]
         if not n:
             raise ModelFileError(f"the '{name}' array is cut short; the file is damaged or truncated", path)
         pos += n
@@ -447,7 +447,7 @@ class _Reader:
     def _data(self, name: str, h: _Header) -> np.ndarray:
         """A new array of member ``name``'s data (its CRC checked)."""
         info = self.members[name]
-        order = "F" if h.fortran else "C"
+        order: Literal["C", "F"] = "F" if h.fortran else "C"
         if info.compress_type != zipfile.ZIP_STORED:
             out = np.empty(h.shape, h.dtype, order=order)
             with self.zf.open(info) as fh:
@@ -796,7 +796,7 @@ def _load_factored(r: _Reader, settings: dict, faces: np.ndarray) -> SymmetryFac
     return model
 
 
-def load_model(path: str | os.PathLike) -> PCAModel | SymmetryFactoredModel:
+def load_model(path: str | os.PathLike[str]) -> PCAModel | SymmetryFactoredModel:
     """Read a model written by :func:`save_model`.
 
     The file is read whole (regular files only, see :func:`~symfactor_core._files.read_input_bytes`)
@@ -860,7 +860,7 @@ def _statismo_basis(model: PCAModel | SymmetryFactoredModel) -> tuple[np.ndarray
 
 
 def export_statismo_h5(
-    path: str | os.PathLike, model: PCAModel | SymmetryFactoredModel, overwrite: bool = False
+    path: str | os.PathLike[str], model: PCAModel | SymmetryFactoredModel, overwrite: bool = False
 ) -> Path:
     """Write a model in the statismo / Scalismo HDF5 layout (version 0.9).
 

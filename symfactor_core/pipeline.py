@@ -23,10 +23,10 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -38,7 +38,7 @@ from .io import read_meshes
 from .model import PCAModel, SymmetryFactoredModel
 from .procrustes import ProcrustesResult, generalized_procrustes, symmetric_procrustes
 from .progress import Cancel, Progress, check_cancel, sub_progress
-from .symmetrise import DEFAULT_METHOD, METHODS, Symmetriser, resolved_weight
+from .symmetrise import DEFAULT_METHOD, DEFAULT_WEIGHT, METHODS, LaplacianKind, Method, Symmetriser, resolved_weight
 from .topology import SymmetricTopology
 
 __all__ = ["PipelineConfig", "PipelineResult", "build_model", "SYMMETRISATION_METHODS", "LAPLACIANS",
@@ -112,8 +112,8 @@ class PipelineConfig:
         A bad mode count, tolerance or iteration count.
     """
 
-    symmetrisation: str = DEFAULT_METHOD
-    laplacian: str = "per_mesh"
+    symmetrisation: Method = DEFAULT_METHOD
+    laplacian: LaplacianKind = "per_mesh"
     weight: float | None = None
     scale: bool = False
     n_sym: int | None = None
@@ -214,7 +214,7 @@ class PipelineResult:
         return sgpa_k.compose(self.plane_transforms[k])
 
 
-def _stack(meshes, topology: SymmetricTopology) -> tuple[NDArray, list[str]]:
+def _stack(meshes: ArrayLike | Sequence | str | Path, topology: SymmetricTopology) -> tuple[NDArray, list[str]]:
     """Meshes as a (K, N, 3) float64 array plus names.
 
     Accepts a (K, N, 3) array, a sequence of (N, 3) arrays or ``io.Mesh`` objects, or a
@@ -227,7 +227,7 @@ def _stack(meshes, topology: SymmetricTopology) -> tuple[NDArray, list[str]]:
         if arr.ndim != 3:
             raise MeshInputError(f"expected a stack of meshes (K, N, 3), got shape {arr.shape}")
         return np.asarray(arr, dtype=np.float64), [f"subject_{k:04d}" for k in range(arr.shape[0])]
-    items = list(meshes)
+    items = list(cast(Iterable[Any], meshes))  # a sequence of meshes by now (folders read, arrays returned)
     names: list[str] = []
     out = np.empty((len(items), topology.n_vertices, 3))
     for k, m in enumerate(items):
@@ -246,8 +246,8 @@ def _stage(progress: Progress | None, index: int, k: int, total: int) -> Progres
     if parent is None:
         return None
 
-    def stage(done: int, n: int, text: str = "") -> None:
-        parent(done, n)
+    def stage(done: int, total: int, text: str = "") -> None:
+        parent(done, total)
 
     return stage
 
@@ -265,7 +265,7 @@ def build_model(
     cancel: Cancel | None = None,
     template: ArrayLike | None = None,
     names: Sequence[str] | None = None,
-    **settings,
+    **settings: Any,
 ) -> PipelineResult:
     """Run align -> symmetrise -> SGPA -> symmetry-factored model (+ baselines).
 
@@ -348,7 +348,7 @@ def build_model(
         faces=face_arr,
         laplacian=config.laplacian,
         template=topology.symmetric_part(plane_aligned[0]) if template is None else template,
-        **({} if config.weight is None else {"weight": config.weight}),  # resolved in the config
+        weight=DEFAULT_WEIGHT if config.weight is None else config.weight,  # resolved in the config
     )
     # symmetrise_many reports (done, n) or (done, n, text); the stage callback takes both.
     symmetrised = symmetriser.symmetrise_many(plane_aligned, progress=_stage(progress, 1, k_subjects, total), cancel=cancel)

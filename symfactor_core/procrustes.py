@@ -29,6 +29,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from collections.abc import Callable
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -180,11 +182,11 @@ def _iterate(
     x: NDArray[np.float64],
     cent: NDArray[np.float64],
     mean0: NDArray[np.float64],
-    solve,
+    solve: Callable[[NDArray[np.float64]], tuple[NDArray[np.float64], NDArray[np.float64]]],
     scale: bool,
     tol: float,
     max_iter: int,
-):
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], int, bool]:
     """Shared GPA / SGPA loop on the data ``x (K, N, 3)`` centred by ``cent (K, 3)``.
 
     ``solve(C (K, 3, 3)) -> (R (K, 3, 3), tr (K,))`` gives the optimal rotations for the

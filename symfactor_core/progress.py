@@ -59,9 +59,13 @@ def sub_progress(progress: Progress | None, start: int, stop: int, total: int, t
     if progress is None:
         return None
 
-    def stage(done: int, n: int, t: str = "") -> None:
-        share = (done / n) if n > 0 else 1.0
-        report(progress, start + round((stop - start) * min(max(share, 0.0), 1.0)), total, t or text)
+    parent_total = total
+    parent_text = text
+
+    # parameter names as in Progress (a caller may pass them by keyword)
+    def stage(done: int, total: int, text: str = "") -> None:
+        share = (done / total) if total > 0 else 1.0
+        report(progress, start + round((stop - start) * min(max(share, 0.0), 1.0)), parent_total, text or parent_text)
 
     return stage
 

@@ -18,7 +18,7 @@ import math
 import re
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,6 +26,9 @@ from numpy.typing import NDArray
 from ._files import atomic_write
 from ._json import jsonable
 from .errors import MeshInputError
+
+if TYPE_CHECKING:  # matplotlib is imported lazily (start-up time)
+    from matplotlib.figure import Figure
 
 __all__ = [
     "Report",
@@ -137,12 +140,12 @@ def _plt():
     return plt
 
 
-def _save(fig, path: Path) -> None:
+def _save(fig: Figure, path: Path) -> None:
     fig.tight_layout()
     _savefig(fig, path)
 
 
-def _savefig(fig, path: Path) -> None:
+def _savefig(fig: Figure, path: Path) -> None:
     """Save ``fig`` as a PNG atomically (a temporary file moved into place), then close it.
 
     Raises
@@ -365,7 +368,7 @@ def write_report(out_dir: str | Path, metrics: dict, arrays: dict, title: str = 
     if "completion_cdf" in arrays:
         rep.heading("Half-head completion (§6.4, Fig. 8)")
         cd = dict(arrays["completion_cdf"])
-        curves = {k: (v[0], v[1], None) for k, v in cd.items()}
+        curves: dict[str, tuple[NDArray, NDArray, NDArray | None]] = {k: (v[0], v[1], None) for k, v in cd.items()}
         plot_curves(curves, fig("completion_cdf.png"), "per-vertex error on the completed half (mm)",
                     "share of vertices with error ≤ x", "Half-head completion CDF (higher is better)", ylim01=True,
                     labels=COMPLETION_LABELS)

@@ -70,7 +70,7 @@ and the benchmark) is kept beside it so that the two cannot drift apart.
 from __future__ import annotations
 
 import warnings
-from typing import Callable, Literal
+from typing import Any, Callable, Literal
 
 import numpy as np
 import scipy.sparse as sp
@@ -95,11 +95,16 @@ __all__ = [
     "HAVE_CHOLMOD",
 ]
 
+#: The accepted ``method``, ``laplacian`` and ``backend`` values, as types.
+Method = Literal["euclidean", "laplacian", "regularised"]
+LaplacianKind = Literal["per_mesh", "template"]
+Backend = Literal["auto", "cholmod", "scipy"]
+
 METHODS = ("euclidean", "laplacian", "regularised")
 #: The default operator: the closest exactly symmetric mesh (left-right average), whose distance
 #: map is the asymmetry itself. The pure Laplacian drifts many mm on open meshes (neck, mouth and
 #: eye boundaries; 12 mm mean on a demo head against 0.8 mm).
-DEFAULT_METHOD = "euclidean"
+DEFAULT_METHOD: Method = "euclidean"
 #: What each method is, as command-line help, the viewer and captions say it.
 METHOD_LABELS = {
     "euclidean": "Euclidean (left-right average; default)",
@@ -170,7 +175,7 @@ class _SPDSolver:
                 "libsuitesparse-dev); use backend='auto' to fall back to scipy"
             )
         self.use_cholmod = HAVE_CHOLMOD and backend in ("auto", "cholmod")
-        self._analysis = None
+        self._analysis: Any = None  # a sksparse.cholmod Factor (untyped)
         self._pattern: tuple[NDArray, NDArray] | None = None
 
     def factor(self, A: sp.csc_matrix) -> Callable[[NDArray], NDArray]:
@@ -216,7 +221,8 @@ class _SPDSolver:
 class _System:
     """Factorised normal equations of one operator (x system and shared y, z system)."""
 
-    def __init__(self, solve_x, solve_yz, keep_x, keep_y) -> None:
+    def __init__(self, solve_x: Callable[[NDArray], NDArray], solve_yz: Callable[[NDArray], NDArray],
+                 keep_x: NDArray | None, keep_y: NDArray | None) -> None:
         self.solve_x = solve_x
         self.solve_yz = solve_yz
         self.keep_x = keep_x
@@ -264,12 +270,12 @@ class Symmetriser:
     def __init__(
         self,
         topology: SymmetricTopology,
-        method: Literal["euclidean", "laplacian", "regularised"] = "euclidean",
+        method: Method = "euclidean",
         faces: ArrayLike | None = None,
         weight: float = DEFAULT_WEIGHT,
-        laplacian: Literal["per_mesh", "template"] = "per_mesh",
+        laplacian: LaplacianKind = "per_mesh",
         template: ArrayLike | None = None,
-        backend: Literal["auto", "cholmod", "scipy"] = "auto",
+        backend: Backend = "auto",
     ) -> None:
         if not isinstance(topology, SymmetricTopology):
             raise MeshInputError("topology must be a SymmetricTopology")
@@ -287,7 +293,7 @@ class Symmetriser:
         self.backend = backend
         self._solver_x = _SPDSolver(backend)  # one per pattern: the analysis is reused
         self._solver_y = _SPDSolver(backend)
-        self.faces = None
+        self.faces: NDArray[np.int64] | None = None  # None only for method='euclidean'
         self._template_system: _System | None = None
         if method == "euclidean":
             return
@@ -332,6 +338,7 @@ class Symmetriser:
         t = self.topology
         n, m = t.n_vertices, t.n_pairs
         f = self.faces
+        assert f is not None  # only the Laplacian methods (which have faces) build it
         e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
         g = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
         n_comp, comp = connected_components(g, directed=False)
@@ -443,6 +450,7 @@ class Symmetriser:
         )
 
     def _mesh_L(self, v: NDArray[np.float64], what: str) -> sp.csr_matrix:
+        assert self.faces is not None  # only the Laplacian methods (which have faces) get here
         return self._pattern.matrix(cotangent_weights(v, self.faces, what))
 
     def symmetrise(self, vertices: ArrayLike) -> NDArray[np.float64]:
@@ -529,9 +537,9 @@ class Symmetriser:
 def symmetrise(
     vertices: ArrayLike,
     topology: SymmetricTopology,
-    method: Literal["euclidean", "laplacian", "regularised"] = "euclidean",
+    method: Method = "euclidean",
     faces: ArrayLike | None = None,
-    **kw,
+    **kw: Any,
 ) -> NDArray[np.float64]:
     """Symmetrise one mesh (N, 3) or a stack (K, N, 3) aligned to x = 0.
 

@@ -27,12 +27,13 @@ self-contained section below.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 import trimesh
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike, DTypeLike, NDArray
 
 from .datasets import AGE_GROUPS, load_dataset
 from .errors import FittingError, MeshInputError
@@ -131,7 +132,7 @@ def random_rotations(
 
 def _pose_and_noise(
     canonical: NDArray, rng: np.random.Generator, pose: bool, max_rotation_deg: float,
-    max_translation_mm: float, noise_mm: float, dtype,
+    max_translation_mm: float, noise_mm: float, dtype: DTypeLike,
 ) -> tuple[NDArray, NDArray[np.float64], NDArray[np.float64]]:
     n = canonical.shape[0]
     if pose:
@@ -160,7 +161,7 @@ def generate_ict_population(
     n_sym_modes: int | None = None,
     n_asym_modes: int | None = None,
     sym_scale: float = 1.0,
-    dtype=np.float64,
+    dtype: DTypeLike = np.float64,
 ) -> Population:
     """Seeded population on ``ict_head``: neutral + identity modes with N(0, 1) weights.
 
@@ -261,7 +262,7 @@ def generate_makehuman_population(
     max_rotation_deg: float = 10.0,
     max_translation_mm: float = 20.0,
     noise_mm: float = 0.0,
-    dtype=np.float64,
+    dtype: DTypeLike = np.float64,
 ) -> Population:
     """Seeded age-labelled population on ``makehuman_head`` (§6.5).
 
@@ -520,7 +521,7 @@ def generate_raw_scans(
     n: int,
     seed: int = 0,
     asym_scale: float = 1.0,
-    **scan_kw,
+    **scan_kw: Any,
 ) -> list[RawScan]:
     """Raw scans of ``n`` subjects of :func:`generate_ict_population`.
 
@@ -648,10 +649,11 @@ def smooth_random_fields(fields: ArrayLike, n: int, topology: SymmetricTopology,
         raise FittingError(f"asym_share must be between 0 and 1, got {asym_share}")
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     # basis of the 3k directions phi_j e_c, (3k, N, 3), then its two exact parts
-    basis = np.zeros((k, 3, N, 3))
+    basis4 = np.zeros((k, 3, N, 3))
     for c in range(3):
-        basis[:, c, :, c] = phi
-    basis = basis.reshape(3 * k, N, 3)
+        basis4[:, c, :, c] = phi
+    basis = basis4.reshape(3 * k, N, 3)
+    del basis4
     bs = topology.symmetric_part(basis).reshape(3 * k, 3 * N)
     ba = topology.asymmetric_part(basis).reshape(3 * k, 3 * N)
     del basis

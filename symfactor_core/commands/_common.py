@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import sys
 from collections import Counter
 from collections.abc import Sequence
@@ -146,7 +147,7 @@ def _settle_bad(errors: list[str], total: int, skip_bad: bool, bad: list[str] | 
         bad.extend(errors)
 
 
-def add_template_arguments(parser) -> None:
+def add_template_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--template", metavar="NAME|FILE",
         help="shipped template (ict_head, makehuman_head, meshmonk_faces) or a mesh file with "
@@ -209,7 +210,7 @@ def load_scans(paths: Sequence[str], template: str | None, pairs: str | None,
     return checked, tmpl
 
 
-def add_skip_bad_argument(parser) -> None:
+def add_skip_bad_argument(parser: argparse.ArgumentParser) -> None:
     """``--skip-bad``: go on without the inputs that cannot be used (they are listed)."""
     parser.add_argument(
         "--skip-bad", action="store_true",

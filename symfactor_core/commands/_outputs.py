@@ -223,8 +223,8 @@ def prepare_output_folder(folder: Path, error: type[MeshInputError] = MeshInputE
 
 
 def prepare_outputs(
-    outputs: Iterable[str | os.PathLike],
-    inputs: Iterable[str | os.PathLike],
+    outputs: Iterable[str | os.PathLike[str]],
+    inputs: Iterable[str | os.PathLike[str]],
     overwrite: bool,
     marker: tuple[Path, str] | None = None,
     error: type[MeshInputError] = MeshInputError,
@@ -349,6 +349,8 @@ class RunRecord:
         if not self._replaceable(final):
             raise self.error("exists already; pass --overwrite to replace it, or choose another output", final)
         ident = file_identity(staged)
+        if ident is None:  # the staged file vanished: the move below would fail the same way
+            raise self.error("cannot be written (its temporary file disappeared)", final)
         self.done.setdefault(final.name, []).append(ident)
         self.save()
         try:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from ..errors import MeshInputError
 from ..modelfile import save_model
-from ..pipeline import LAPLACIANS, build_model
+from ..pipeline import LAPLACIANS, PipelineResult, build_model
 from ._common import (
     StageBars,
     add_skip_bad_argument,
@@ -23,7 +23,7 @@ from ._outputs import prepare_outputs, run_marker
 BASELINES = ("gpa_pca", "sgpa_pca")
 
 
-def add_parser(sub) -> None:
+def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "build",
         help="build a symmetry-factored model from meshes in correspondence",
@@ -69,7 +69,7 @@ def _check_output_folder(out: Path) -> None:
         raise MeshInputError(f"cannot be written: the folder {out.parent} does not exist", out)
 
 
-def build_metadata(result, template_name: str) -> dict:
+def build_metadata(result: PipelineResult, template_name: str) -> dict:
     """What a model file records of its build: the template, the subjects and every setting used."""
     return {"template": template_name, "subjects": list(result.names), **result.config.as_dict()}
 
@@ -93,8 +93,10 @@ def run(args: argparse.Namespace) -> int:
     meta = build_metadata(result, template.name)
     with run_marker(*marker, outputs, overwrite=args.overwrite) as record:
         for name, path in zip(BASELINES, outputs[:-1]):
-            record.write(path, lambda p, n=name: save_model(p, getattr(result, n), overwrite=True,
-                                                             metadata={**meta, "baseline": n}))
+            def save_baseline(p: Path, n: str = name) -> Path:
+                return save_model(p, getattr(result, n), overwrite=True, metadata={**meta, "baseline": n})
+
+            record.write(path, save_baseline)
         record.write(out, lambda p: save_model(p, result.model, overwrite=True, metadata=meta))
     written = outputs
     m = result.model

@@ -25,12 +25,14 @@ import multiprocessing as mp
 import os
 import sys
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from .._files import atomic_write, os_error_text
 from .._json import jsonable
@@ -46,7 +48,7 @@ from ..correspondence import (
     resolve_template,
 )
 from ..errors import FittingError, LandmarkError, MeshInputError, SymfactorError
-from ..io import mesh_files_in, read_mesh, write_mesh
+from ..io import Mesh, mesh_files_in, read_mesh, write_mesh
 from ..landmarks import LANDMARK_SUFFIXES, match_landmarks, read_landmarks
 from ..modelfile import load_model
 from ._workers import die_with_parent as _die_with_parent  # noqa: F401  (tests start it alone)
@@ -67,7 +69,7 @@ from ._outputs import (
 __all__ = ["add_parser", "run", "correspond_one", "find_scans", "find_landmark_file"]
 
 
-def add_parser(sub) -> None:
+def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "correspond",
         help="morph the symmetric template onto raw scans (NICP), one output per scan",
@@ -198,7 +200,7 @@ def _template(name: str, pairs: str | None, landmarks: str | None) -> Template:
 
 
 @lru_cache(maxsize=2)
-def _prior(model: str | None, modes: tuple[int, int] | None, n_vertices: int):
+def _prior(model: str | None, modes: tuple[int, int] | None, n_vertices: int) -> ShapePrior | None:
     """The :class:`ShapePrior` of a model file (or None), checked against the template."""
     if model is None:
         return None
@@ -241,7 +243,7 @@ def _stale(report_path: Path, job: dict) -> list[str]:
     return [k for k in new if old.get(k) != new[k]]
 
 
-def _atomic_write(path: Path, write) -> None:
+def _atomic_write(path: Path, write: Callable[[str], object]) -> None:
     atomic_write(path, write, overwrite=True, what="output file")
 
 
@@ -344,7 +346,7 @@ def correspond_one(job: dict) -> dict:
     return result
 
 
-def _report(job: dict, scan: Path, mesh, res: MorphResult, unknown: tuple[str, ...]) -> dict:
+def _report(job: dict, scan: Path, mesh: Mesh, res: MorphResult, unknown: tuple[str, ...]) -> dict:
     """The JSON fit report of one scan: the morph's report (``MorphReport.to_dict``) and the job's."""
     report = res.report.to_dict()
     report.update(
@@ -358,7 +360,7 @@ def _report(job: dict, scan: Path, mesh, res: MorphResult, unknown: tuple[str, .
     return report
 
 
-def _write_outputs(outs: dict[str, Path], out_dir: Path, name: str, res, report: dict, faces,
+def _write_outputs(outs: dict[str, Path], out_dir: Path, name: str, res: MorphResult, report: dict, faces: NDArray,
                    overwrite: bool = False) -> None:
     """Write one scan's mesh, residual and report (last), under a run record.
 

@@ -19,7 +19,7 @@ from .build import build_metadata
 from ._outputs import prepare_output_folder
 
 
-def add_parser(sub) -> None:
+def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "demo",
         help="build a model on the embedded ict_head data and show or render it",

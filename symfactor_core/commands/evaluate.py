@@ -12,6 +12,7 @@ import argparse
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -21,12 +22,15 @@ from ..errors import MeshInputError
 from ._common import StageBars, add_template_arguments, expand_inputs, load_scans
 from ._outputs import prepare_outputs, run_marker
 
+if TYPE_CHECKING:  # deferred at run time (module docstring)
+    from ..model import PCAModel, SymmetryFactoredModel
+
 #: Subjects generated for a shipped dataset when --n-subjects is not given.
 DEFAULT_SUBJECTS = 100
 QUICK_SUBJECTS = 24
 
 
-def add_parser(sub) -> None:
+def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "evaluate",
         help="evaluate the models of a dataset, scan folder or model file (paper §6) and write a report",
@@ -62,7 +66,7 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _source(args: argparse.Namespace, bars) -> dict:
+def _source(args: argparse.Namespace, bars: StageBars) -> dict:
     """Meshes, topology, faces and labels for the source argument."""
     from ..synthetic import generate_ict_population, generate_makehuman_population  # deferred: start-up time
 
@@ -72,7 +76,7 @@ def _source(args: argparse.Namespace, bars) -> dict:
         raise MeshInputError(f"--n-subjects {n}: the evaluation needs at least 4 subjects")
     if src in DATASETS:
         head = load_dataset(src)
-        out = {"kind": "dataset", "topology": head.topology, "faces": head.faces, "region": head.region,
+        out: dict[str, Any] = {"kind": "dataset", "topology": head.topology, "faces": head.faces, "region": head.region,
                "region_names": head.region_names, "labels": None, "label_names": (), "names": None}
         if src == "ict_head":
             pop = generate_ict_population(n, seed=args.seed)
@@ -104,16 +108,17 @@ def _source(args: argparse.Namespace, bars) -> dict:
                          + ", ".join(DATASETS) + "), a folder of meshes nor a model file", path)
 
 
-def _model_report(path: Path, out: Path, model) -> list[Path]:
+def _model_report(path: Path, out: Path, model: PCAModel | SymmetryFactoredModel) -> list[Path]:
     """Spectra and compactness of a model file (no training data to do more)."""
     from .. import evaluation as ev  # deferred: start-up time (module docstring)
     from ..report import write_report
 
     if hasattr(model, "variance_full_"):
-        ks = model.n_sym_
-        spectra = {"symmetric": model.variance_full_[:ks], "asymmetric": model.variance_full_[ks:]}
+        sf = cast("SymmetryFactoredModel", model)  # only the factored model has variance_full_
+        ks = sf.n_sym_
+        spectra = {"symmetric": sf.variance_full_[:ks], "asymmetric": sf.variance_full_[ks:]}
         comp = {"symmetry_factored": ev.compactness_symmetry_factored(spectra["symmetric"], spectra["asymmetric"])}
-        share = float(spectra["asymmetric"].sum() / model.variance_full_.sum())
+        share = float(spectra["asymmetric"].sum() / sf.variance_full_.sum())
     else:
         spectra = {"pca": model.explained_variance_}
         comp = {"pca": ev.compactness(model.explained_variance_)}

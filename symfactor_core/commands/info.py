@@ -6,11 +6,13 @@ import argparse
 import json
 
 import numpy as np
+from numpy.typing import ArrayLike
 
+from ..model import PCAModel, SymmetryFactoredModel
 from ..modelfile import load_model
 
 
-def add_parser(sub) -> None:
+def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("info", help="summarise a model file (modes, variances, build settings)",
                        description="Print the kind, size, explained variance and build settings of a model file.")
     p.add_argument("model", metavar="MODEL.npz")
@@ -25,7 +27,7 @@ def _positive(text: str) -> int:
     return value
 
 
-def _table(title: str, variance, n_vertices: int, n: int) -> list[str]:
+def _table(title: str, variance: ArrayLike, n_vertices: int, n: int) -> list[str]:
     """Rows of a mode table: SD as RMS per vertex (mm) and as the norm over the mesh (mm)."""
     v = np.asarray(variance, dtype=float)
     if v.size == 0:
@@ -39,7 +41,7 @@ def _table(title: str, variance, n_vertices: int, n: int) -> list[str]:
     return rows
 
 
-def _settings_lines(model) -> list[str]:
+def _settings_lines(model: PCAModel | SymmetryFactoredModel) -> list[str]:
     """The file's own settings (training meshes, software, mode caps) and the build settings it records."""
     settings = getattr(model, "settings_", {}) or {}
     lines = [f"training meshes: {model.n_samples_}; written by {settings.get('software', 'symfactor')} "
@@ -57,7 +59,7 @@ def _settings_lines(model) -> list[str]:
 def run(args: argparse.Namespace) -> int:
     model = load_model(args.model)
     lines = [f"{args.model}: {type(model).__name__}"]
-    if hasattr(model, "variance_sym_"):
+    if isinstance(model, SymmetryFactoredModel):
         top = model.topology
         lines.append(f"vertices: {top.n_vertices} ({top.n_pairs} pairs + {top.n_midline} midline)")
         ks = model.n_sym_

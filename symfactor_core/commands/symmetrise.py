@@ -11,8 +11,9 @@ from tqdm import tqdm
 
 from ..alignment import align_to_symmetry_plane
 from ..errors import MeshInputError
-from ..io import MESH_EXTENSIONS, write_mesh
-from ..symmetrise import Symmetriser, resolved_weight
+from ..correspondence.template import Template
+from ..io import MESH_EXTENSIONS, Mesh, write_mesh
+from ..symmetrise import DEFAULT_WEIGHT, Symmetriser, resolved_weight
 from ._common import (
     add_skip_bad_argument,
     add_template_arguments,
@@ -20,10 +21,10 @@ from ._common import (
     load_scans,
     report_skipped,
 )
-from ._outputs import prepare_output_folder, prepare_outputs, run_marker, unique_inputs, unique_names
+from ._outputs import RunRecord, prepare_output_folder, prepare_outputs, run_marker, unique_inputs, unique_names
 
 
-def add_parser(sub) -> None:
+def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "symmetrise",
         help="write each mesh aligned to x = 0 and exactly symmetric",
@@ -82,8 +83,8 @@ def run(args: argparse.Namespace) -> int:
     if targets != [out]:
         out.mkdir(parents=True, exist_ok=True)
     weight = resolved_weight(args.symmetrisation, args.weight)
-    kw = {} if weight is None else {"weight": weight}
-    symmetriser = Symmetriser(template.topology, method=args.symmetrisation, faces=template.faces, **kw)
+    symmetriser = Symmetriser(template.topology, method=args.symmetrisation, faces=template.faces,
+                              weight=DEFAULT_WEIGHT if weight is None else weight)
     with run_marker(*marker, targets, overwrite=args.overwrite) as record:
         for mesh, target in tqdm(list(zip(meshes, targets)), desc="symmetrise", unit="mesh",
                                  disable=args.quiet or len(meshes) == 1):
@@ -92,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     return 1 if bad else 0
 
 
-def _symmetrise_one(mesh, target: Path, template, symmetriser, record) -> None:
+def _symmetrise_one(mesh: Mesh, target: Path, template: Template, symmetriser: Symmetriser, record: RunRecord) -> None:
     """Align, symmetrise and write one mesh; print what was done."""
     aligned, plane, _ = align_to_symmetry_plane(mesh.vertices, template.topology)
     sym = symmetriser.symmetrise(aligned)

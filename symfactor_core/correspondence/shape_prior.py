@@ -11,6 +11,7 @@ Never imports Qt, VTK or pyvista.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -19,6 +20,9 @@ from ..errors import MeshInputError
 from ..geometry import similarity_fit, vertex_normals
 from ..progress import Cancel, check_cancel
 from .surface import SurfaceQuery
+
+if TYPE_CHECKING:
+    from ..model import PCAModel, SymmetryFactoredModel
 
 __all__ = ["ShapePrior", "fit_prior"]
 
@@ -70,7 +74,8 @@ class ShapePrior:
         return int(self.basis.shape[0])
 
     @classmethod
-    def from_model(cls, model, n_sym: int | None = None, n_asym: int | None = None) -> "ShapePrior":
+    def from_model(cls, model: PCAModel | SymmetryFactoredModel, n_sym: int | None = None,
+                   n_asym: int | None = None) -> "ShapePrior":
         """The prior of a fitted :class:`~symfactor_core.model.PCAModel` or
         :class:`~symfactor_core.model.SymmetryFactoredModel` (as built or loaded from a model file).
 
@@ -96,8 +101,9 @@ class ShapePrior:
         mean = np.asarray(model.mean_, dtype=np.float64).reshape(-1, 3)
         comps = np.asarray(model.components_, dtype=np.float64)
         if hasattr(model, "n_sym_"):
-            var = np.asarray(model.variance_, dtype=np.float64)
-            ks, ka = int(model.n_sym_), int(model.n_asym_)
+            sf = cast("SymmetryFactoredModel", model)  # only the factored model has n_sym_
+            var = np.asarray(sf.variance_, dtype=np.float64)
+            ks, ka = int(sf.n_sym_), int(sf.n_asym_)
         else:
             var = np.asarray(model.explained_variance_, dtype=np.float64)
             ks, ka = len(var), 0

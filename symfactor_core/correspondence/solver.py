@@ -13,6 +13,7 @@ Never imports Qt, VTK or pyvista.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -152,7 +153,7 @@ class Solver:
         self.cg_tol = 1e-4
 
     @staticmethod
-    def _lu(a: sp.spmatrix):
+    def _lu(a: sp.spmatrix) -> Any:  # a scipy SuperLU (scipy is untyped)
         return splu(a.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                     options={"SymmetricMode": True})
 
@@ -163,7 +164,7 @@ class Solver:
         for j, block in enumerate(self.blocks):
             cols, reg = block[0], block[1]
 
-            def a(x: NDArray, reg=reg) -> NDArray:  # (reg + diag(w)) x without forming it
+            def a(x: NDArray, reg: Any = reg) -> NDArray:  # (reg + diag(w)) x without forming it
                 return reg @ x + w[:, None] * x
 
             if len(block) == 3:
@@ -178,7 +179,7 @@ class Solver:
                     self.factors[j] = [(q, self._lu(q.T @ abar @ q)) for q in block[2]]
                 parts = self.factors[j]
 
-                def precond(r: NDArray, parts=parts) -> NDArray:
+                def precond(r: NDArray, parts: list[tuple[Any, Any]] = parts) -> NDArray:
                     return sum(q @ lu.solve(np.ascontiguousarray(q.T @ r)) for q, lu in parts)
 
                 out[:, cols] = pcg(a, rhs[:, cols], p0[:, cols], precond, self.cg_tol)

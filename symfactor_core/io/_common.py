@@ -21,7 +21,7 @@ from ..errors import MeshInputError
 from ..limits import limit
 
 #: A file path: ``str`` or any ``os.PathLike``.
-PathLike = Union[str, os.PathLike]
+PathLike = Union[str, "os.PathLike[str]"]
 
 
 # ============================================================================ polygons

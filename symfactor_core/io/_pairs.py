@@ -9,6 +9,7 @@ import re
 import zipfile
 import zlib
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 from numpy.typing import NDArray
@@ -78,7 +79,7 @@ def read_pairs(path: PathLike, n_vertices: int) -> SymmetricTopology:
         raise PairsFileError(f"could not be read ({type(exc).__name__}: {text})", p) from exc
 
 
-def _npy_from_stream(fh, size: int, cap: int, what: str, p: Path) -> NDArray:
+def _npy_from_stream(fh: IO[bytes], size: int, cap: int, what: str, p: Path) -> NDArray:
     """One ``.npy`` array from a stream, its declared shape checked before reading.
 
     The header is read by :func:`symfactor_core._npy.read_npy_header` (the reader model
@@ -256,7 +257,7 @@ def write_pairs(path: PathLike, topology: SymmetricTopology, overwrite: bool = F
     p = Path(path)
     if p.suffix.lower() == ".npz":
         buf = _stdio.BytesIO()
-        np.savez(buf, **topology.to_arrays())
+        np.savez(buf, **topology.to_arrays())  # type: ignore[arg-type]  # numpy's stub: a **dict might hold allow_pickle
         payload = buf.getvalue()
     else:
         lines = [

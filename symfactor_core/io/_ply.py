@@ -403,10 +403,11 @@ def read_ply(raw: bytes, path: Path) -> tuple[NDArray, NDArray]:
             "the file has extra content",
             path,
         )
+    assert vertices is not None  # vertex_el is one of the elements read above
     return vertices, faces
 
 
-def _ply_faces(value, n: int, path: Path) -> NDArray[np.int64]:
+def _ply_faces(value: NDArray | tuple[NDArray, NDArray], n: int, path: Path) -> NDArray[np.int64]:
     """The face element's list values -> triangles (F, 3) int64 (polygons as fans)."""
     if n == 0:
         return np.zeros((0, 3), dtype=np.int64)

@@ -109,6 +109,7 @@ class _LegacyCursor:
         check_declared(n, what, "", self.min_bytes(type_name), self.left, self.path,
                         f"the {what} header")
         code = _VTK_LEGACY_TYPES[type_name.lower()]
+        assert code is not None  # min_bytes (above) refused the unsupported types
         self.last = what
         if self.binary:
             nbytes = n * np.dtype(code).itemsize

@@ -79,7 +79,7 @@ class _VtpDecoder:
         try:
             off = int(el.get("offset", "0"))
         except ValueError:
-            raise MeshInputError(f"a DataArray offset is not a number: {el.get('offset')[:40]!r}",
+            raise MeshInputError(f"a DataArray offset is not a number: {el.get('offset', '')[:40]!r}",
                                  self.path) from None
         if off < 0:
             raise MeshInputError(f"a DataArray has a negative offset ({off})", self.path)
@@ -89,7 +89,7 @@ class _VtpDecoder:
         """The fewest file bytes one value of this array can take."""
         if el.get("format", "ascii") == "ascii":
             return 2
-        size = np.dtype(_VTK_XML_TYPES.get(el.get("type"), "u1")).itemsize
+        size = np.dtype(_VTK_XML_TYPES.get(el.get("type", ""), "u1")).itemsize
         return size / MAX_COMPRESSION_RATIO if self.compressor else size
 
     # .... block layer
@@ -117,15 +117,15 @@ class _VtpDecoder:
                     )
                 done = d.eof
             else:
-                d = lzma.LZMADecompressor()
-                out = d.decompress(block, max_length=expect)
-                if not d.eof and d.decompress(b"", max_length=1):
+                dx = lzma.LZMADecompressor()
+                out = dx.decompress(block, max_length=expect)
+                if not dx.eof and dx.decompress(b"", max_length=1):
                     raise MeshInputError(
                         f"{what}: a compressed block holds more than the {expect} bytes its "
                         "header declares",
                         self.path,
                     )
-                done = d.eof
+                done = dx.eof
         except (zlib.error, lzma.LZMAError, EOFError) as exc:
             raise MeshInputError(f"{what}: a compressed block is damaged ({exc})", self.path) from exc
         if len(out) != expect or not done:
@@ -247,10 +247,10 @@ class _VtpDecoder:
             if self.encoding == "raw":
                 payload = self._from_bytes(self.appended, offset, nbytes, what)
             else:
-                text = self.appended.decode("ascii", errors="replace")
+                chars = self.appended.decode("ascii", errors="replace")
                 # one array's base64 runs from its offset to the next offset (or the end)
-                end = self._next_offset.get(offset, len(text))
-                payload = self._from_base64(text[offset:end], nbytes, what)
+                end = self._next_offset.get(offset, len(chars))
+                payload = self._from_base64(chars[offset:end], nbytes, what)
         else:
             raise MeshInputError(f"{what}: unknown DataArray format {fmt[:40]!r}", self.path)
         return np.frombuffer(payload, dtype=dt, count=count).astype(dt.newbyteorder("="))
