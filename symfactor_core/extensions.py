@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from importlib.metadata import EntryPoint, distributions
 from types import ModuleType
+from typing import Any, Callable
 
 __all__ = ["GROUP", "extensions", "extension_function"]
 
@@ -53,7 +54,7 @@ def extensions() -> list[ModuleType]:
     return found
 
 
-def extension_function(name: str):
+def extension_function(name: str) -> Callable[..., Any] | None:
     """The first extension's function ``name``, or None when no installed extension has one."""
     for module in extensions():
         fn = getattr(module, name, None)
