@@ -22,9 +22,10 @@ Layer: above :mod:`symfactor_app.state`, below :mod:`symfactor_app.qt` (see :mod
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 

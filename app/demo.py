@@ -21,8 +21,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from symfactor_core.datasets import load_dataset
-from symfactor_core.synthetic import generate_ict_population
 from symfactor_core.pipeline import build_model
+from symfactor_core.synthetic import generate_ict_population
 from symfactor_core.topology import SymmetricTopology
 
 from .subjects import Subject

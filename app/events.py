@@ -5,8 +5,9 @@ The lowest app layer: it imports nothing of the app (see the layer list in :mod:
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from typing import Any, Callable, Iterator
+from typing import Any
 
 __all__ = ["Signal", "Events"]
 

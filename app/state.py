@@ -13,9 +13,9 @@ Units: vertices in mm; slider values (``scores``) in standard deviations (SD) of
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import replace
 from pathlib import Path
-from typing import Mapping
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray

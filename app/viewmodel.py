@@ -16,9 +16,10 @@ Units: vertices in mm; scores in standard deviations (SD) of each mode.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
@@ -108,7 +109,7 @@ class ViewModel:
         mean_reduced: ArrayLike | None = None,
         name: str = "model",
         total_variance: Mapping[str, float] | None = None,
-    ) -> "ViewModel":
+    ) -> ViewModel:
         """Build from arrays.
 
         Parameters
@@ -149,7 +150,7 @@ class ViewModel:
 
     @classmethod
     def from_model(cls, model: Any, topology: SymmetricTopology | None = None,
-                   faces: ArrayLike | None = None, name: str = "model") -> "ViewModel":
+                   faces: ArrayLike | None = None, name: str = "model") -> ViewModel:
         """Adapt a fitted ``SymmetryFactoredModel`` or ``PCAModel`` (see docs/architecture.md)."""
         topo = topology or getattr(model, "topology_", None) or getattr(model, "topology", None)
         f = faces if faces is not None else getattr(model, "faces_", None)

@@ -44,9 +44,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from symfactor_core.correspondence import ShapePrior, morph_template, surface_distance  # noqa: E402
 from symfactor_core.datasets import load_dataset  # noqa: E402
-from symfactor_core.synthetic import generate_ict_population  # noqa: E402
 from symfactor_core.geometry import similarity_fit  # noqa: E402
-from symfactor_core.synthetic import make_raw_scan  # noqa: E402
+from symfactor_core.synthetic import (
+    generate_ict_population,  # noqa: E402
+    make_raw_scan,  # noqa: E402
+)
 
 MENPO_STIFF = (50, 20, 5, 2, 0.8, 0.5, 0.35, 0.2)
 MENPO_LW = (5, 2, 0.5, 0, 0, 0, 0, 0)

@@ -32,8 +32,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from symfactor_core import evaluation as ev  # noqa: E402
-from symfactor_core.synthetic import generate_ict_population  # noqa: E402
 from symfactor_core.model import PCAModel  # noqa: E402
+from symfactor_core.synthetic import generate_ict_population  # noqa: E402
 
 
 def naive_loo(x: np.ndarray, m: int, folds) -> np.ndarray:

@@ -24,8 +24,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from symfactor_core.synthetic import generate_ict_population  # noqa: E402
 from symfactor_core.pipeline import STAGES, build_model  # noqa: E402
+from symfactor_core.synthetic import generate_ict_population  # noqa: E402
 
 VARIANTS = {
     "euclidean": dict(symmetrisation="euclidean"),
@@ -54,7 +54,8 @@ def main() -> None:
     gc.collect()
     stages = STAGES
     print()
-    print("| method | " + " | ".join(f"{s} (s)" for s in stages) + " | total core (s) | traced peak (GB) | process peak RSS (GB) |")
+    print("| method | " + " | ".join(f"{s} (s)" for s in stages)
+          + " | total core (s) | traced peak (GB) | process peak RSS (GB) |")
     print("|---|" + "---:|" * (len(stages) + 3))
     for name in args.methods:
         gc.collect()

@@ -78,7 +78,7 @@ def timing(k: int = 10) -> None:
     for method, lap, b in rows:
         kw = {} if method == "euclidean" else dict(faces=faces, laplacian=lap, template=X[0], backend=b)
         s = Symmetriser(top, method, **kw)
-        t = best_of(lambda: s.symmetrise_many(X)) / k
+        t = best_of(lambda s=s: s.symmetrise_many(X)) / k
         print(f"{method:<12} {lap:<9} {b:<8} {1e3 * t:8.1f} {1212 * t:16.1f}")
     # breakdown of one exact per-mesh solve
     b = backends[0]

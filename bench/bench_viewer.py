@@ -39,9 +39,9 @@ sys.path.insert(0, str(ROOT))
 def build_model_file(path: Path, n_subjects: int = 240) -> Path:
     import numpy as np
 
-    from symfactor_core.synthetic import generate_ict_population
     from symfactor_core.model import SymmetryFactoredModel
     from symfactor_core.modelfile import save_model
+    from symfactor_core.synthetic import generate_ict_population
 
     pop = generate_ict_population(n_subjects, seed=0, pose=False, noise_mm=0.3)
     model = SymmetryFactoredModel(pop.topology, n_sym=100, n_asym=100)
@@ -114,7 +114,8 @@ def bench_slider(model_path: Path, moves: int, size: tuple[int, int], widget: st
     kind = w.interactor_kind
     w.close()
     app.processEvents()
-    return {"qt_median_ms": 1e3 * statistics.median(times), "bare_ms": 1e3 * statistics.median(bare), "qt_p90_ms": 1e3 * float(np.percentile(times, 90)),
+    return {"qt_median_ms": 1e3 * statistics.median(times), "bare_ms": 1e3 * statistics.median(bare),
+            "qt_p90_ms": 1e3 * float(np.percentile(times, 90)),
             **evals,
             "render_w": shot_size[0], "render_h": shot_size[1], "widget": kind}
 
@@ -205,7 +206,7 @@ def main() -> int:
                       f"the unchanged frame alone: {sl['bare_ms']:.1f} ms; load {os.getloadavg()[0]:.1f}",
                       flush=True)
         if args.rounds > 1:
-            for widget, rs in results.items():
+            for rs in results.values():
                 med = [x["qt_median_ms"] for x in rs]
                 print(f"widget {rs[0]['widget']}: median over rounds {min(med):.1f}..{max(med):.1f} ms")
         sl = results[widgets[0]][0]

@@ -45,9 +45,9 @@ from tqdm import tqdm  # noqa: E402
 
 from symfactor_core._json import jsonable  # noqa: E402
 from symfactor_core.datasets import load_dataset  # noqa: E402
+from symfactor_core.experiments import EvaluationSettings, evaluate_result  # noqa: E402
 from symfactor_core.pipeline import build_model  # noqa: E402
 from symfactor_core.report import write_report  # noqa: E402
-from symfactor_core.experiments import EvaluationSettings, evaluate_result  # noqa: E402
 from symfactor_core.synthetic import (  # noqa: E402
     generate_ict_population,
     generate_makehuman_population,
@@ -636,7 +636,7 @@ def narrative(all_m: dict, cmd: str) -> str:
             cm, s = m[key], m[skey]
             cmp[c][key] = {k: cm[k]["mean_mm"] for k in COMPLETION if k in cm}
 
-            def cell(k):
+            def cell(k, cm=cm, c=c, key=key):  # bound now: called within this iteration
                 if k not in cm:
                     return "n/a"
                 best = min(cmp[c][key].values())

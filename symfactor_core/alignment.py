@@ -86,7 +86,7 @@ class SymmetryPlane:
         object.__setattr__(self, "offset", float(self.offset))
 
     @classmethod
-    def from_point_normal(cls, point: ArrayLike, normal: ArrayLike) -> "SymmetryPlane":
+    def from_point_normal(cls, point: ArrayLike, normal: ArrayLike) -> SymmetryPlane:
         """Plane through ``point`` (3,) mm with ``normal`` (3,) (normalised here)."""
         n = _vec3(normal, "plane normal")
         n = n / np.linalg.norm(n)
@@ -107,7 +107,7 @@ class SymmetryPlane:
         p = np.asarray(points, dtype=float)
         return p - 2.0 * self.signed_distance(p)[..., None] * self.normal
 
-    def angle_to(self, other: "SymmetryPlane") -> float:
+    def angle_to(self, other: SymmetryPlane) -> float:
         """Angle between the two normals, degrees (0..180)."""
         c = np.clip(self.normal @ other.normal, -1.0, 1.0)
         return float(np.degrees(np.arccos(c)))
@@ -148,11 +148,11 @@ class RigidTransform:
         object.__setattr__(self, "scale", s)
 
     @classmethod
-    def identity(cls) -> "RigidTransform":
+    def identity(cls) -> RigidTransform:
         return cls(np.eye(3), np.zeros(3), 1.0)
 
     @classmethod
-    def from_matrix(cls, matrix: ArrayLike) -> "RigidTransform":
+    def from_matrix(cls, matrix: ArrayLike) -> RigidTransform:
         """From a (4, 4) homogeneous matrix ``[[s R, t], [0, 1]]``."""
         a = np.asarray(matrix, dtype=float)
         if a.shape != (4, 4):
@@ -170,12 +170,12 @@ class RigidTransform:
             raise MeshInputError(f"points must have shape (..., 3), got {p.shape}")
         return self.scale * (p @ self.rotation.T) + self.translation
 
-    def inverse(self) -> "RigidTransform":
+    def inverse(self) -> RigidTransform:
         """The transform ``x = (y - t) @ R / s``."""
         rt = self.rotation.T
         return RigidTransform(rt, -(self.translation @ self.rotation) / self.scale, 1.0 / self.scale)
 
-    def compose(self, other: "RigidTransform") -> "RigidTransform":
+    def compose(self, other: RigidTransform) -> RigidTransform:
         """``self ∘ other``: apply ``other`` first, then ``self`` (like ``A @ B`` of matrices)."""
         r = self.rotation @ other.rotation
         t = self.scale * (other.translation @ self.rotation.T) + self.translation

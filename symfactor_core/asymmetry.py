@@ -22,8 +22,8 @@ The paper's asymmetric model (§5.5) keeps DA in its first mode instead (no cent
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray

@@ -16,9 +16,10 @@ as the app commands always were.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from importlib.metadata import EntryPoint, distributions
 from types import ModuleType
-from typing import Any, Callable
+from typing import Any
 
 __all__ = ["GROUP", "extensions", "extension_function"]
 

@@ -264,7 +264,7 @@ class PCAModel(_Fitted):
     def __init__(self, n_components: int | None = None) -> None:
         self.n_components = n_components
 
-    def fit(self, shapes: ArrayLike, faces: ArrayLike | None = None) -> "PCAModel":
+    def fit(self, shapes: ArrayLike, faces: ArrayLike | None = None) -> PCAModel:
         """Fit the model.
 
         Parameters
@@ -298,7 +298,7 @@ class PCAModel(_Fitted):
         faces: ArrayLike | None = None,
         n_components: int | None = None,
         copy: bool = True,
-    ) -> "PCAModel":
+    ) -> PCAModel:
         """A fitted model from its defining arrays (as :func:`symfactor_core.modelfile.load_model` reads them).
 
         Parameters
@@ -497,7 +497,7 @@ class SymmetryFactoredModel(_Fitted):
         shapes: ArrayLike,
         symmetrised: ArrayLike | None = None,
         faces: ArrayLike | None = None,
-    ) -> "SymmetryFactoredModel":
+    ) -> SymmetryFactoredModel:
         """Fit the symmetric and asymmetric PCA models.
 
         Parameters
@@ -575,7 +575,7 @@ class SymmetryFactoredModel(_Fitted):
         n_sym: int | None = None,
         n_asym: int | None = None,
         copy: bool = True,
-    ) -> "SymmetryFactoredModel":
+    ) -> SymmetryFactoredModel:
         """A fitted model from its defining arrays (as :func:`symfactor_core.modelfile.load_model` reads them).
 
         The combined mean, basis and full-space variances are recomputed from these.

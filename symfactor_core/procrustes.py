@@ -27,9 +27,8 @@ measured from the plane x = 0, which is not moved).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -202,7 +201,7 @@ def _iterate(
         mean = mean * (target / np.sqrt(np.einsum("ij,ij->", mean, mean)))
     converged = False
     it = 0
-    for it in range(1, int(max_iter) + 1):
+    for it in range(1, int(max_iter) + 1):  # noqa: B007 (the count is returned after the loop)
         cov = _cross(flat, mean) - cent[:, :, None] * mean.sum(axis=0)[None, None, :]
         rot, tr = solve(cov)
         s = tr / norms2 if scale else np.ones(k)

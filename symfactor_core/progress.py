@@ -17,7 +17,8 @@ A function made of stages maps each stage onto a share of its own ``total`` with
 
 from __future__ import annotations
 
-from typing import Callable, Protocol
+from collections.abc import Callable
+from typing import Protocol
 
 from .errors import Cancelled
 

@@ -70,7 +70,8 @@ and the benchmark) is kept beside it so that the two cannot drift apart.
 from __future__ import annotations
 
 import warnings
-from typing import Any, Callable, Literal
+from collections.abc import Callable
+from typing import Any, Literal
 
 import numpy as np
 import scipy.sparse as sp
@@ -438,7 +439,7 @@ class Symmetriser:
             wyz[sel] += (YZ[mask] - out_yz[mask]).mean(axis=0)
         if self._null_x:
             out_x = self._Tx @ u
-            for g, sign, image in self._null_x:
+            for _g, sign, image in self._null_x:
                 nz = image != 0
                 alpha = (image[nz] @ (X[nz] - out_x[nz])) / np.count_nonzero(nz)
                 u += np.outer(sign, alpha)

@@ -79,7 +79,7 @@ class SymmetricTopology:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def from_mirror(cls, mirror: ArrayLike, vertices: ArrayLike | None = None) -> "SymmetricTopology":
+    def from_mirror(cls, mirror: ArrayLike, vertices: ArrayLike | None = None) -> SymmetricTopology:
         """Build from a mirror array (``mirror[i]`` = index of i's partner).
 
         Parameters
@@ -129,7 +129,7 @@ class SymmetricTopology:
         pairs: ArrayLike,
         n_vertices: int,
         midline: ArrayLike | None = None,
-    ) -> "SymmetricTopology":
+    ) -> SymmetricTopology:
         """Build from a list of (left, right) pairs.
 
         Parameters
@@ -465,6 +465,6 @@ class SymmetricTopology:
         return {"pairs": self.pairs, "midline": self.midline.copy(), "n_vertices": np.array(self.n_vertices)}
 
     @classmethod
-    def from_arrays(cls, arrays: dict) -> "SymmetricTopology":
+    def from_arrays(cls, arrays: dict) -> SymmetricTopology:
         """Inverse of :meth:`to_arrays`."""
         return cls.from_pairs(arrays["pairs"], int(arrays["n_vertices"]), arrays["midline"])

@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, settings
 
+from symfactor_core.topology import SymmetricTopology
+
 # Property-based (fuzz) tests: a short default run in the suite, a long one on request with
 # `python3 -m pytest -m fuzz --hypothesis-profile=long` (docs/reliability.md). Tests do not set
 # max_examples themselves, so the profile decides.
@@ -17,7 +19,6 @@ settings.register_profile("default", max_examples=40, deadline=None, suppress_he
 settings.register_profile("long", max_examples=2500, deadline=None, suppress_health_check=_FUZZ_CHECKS)
 settings.load_profile(os.environ.get("SYMFACTOR_HYPOTHESIS_PROFILE", "default"))
 
-from symfactor_core.topology import SymmetricTopology
 
 DATA = Path(__file__).resolve().parents[1] / "resources" / "data"
 

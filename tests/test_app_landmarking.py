@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from symfactor_app.actions import accept_morph
 from symfactor_app.landmarking import QUICK_MORPH, CorrespondenceState
 from symfactor_app.scene import SELECTED_COLOR, correspondence_scene, midline_segments
-from symfactor_app.actions import accept_morph
 from symfactor_app.state import ViewerState
 from symfactor_app.subjects import Subject
 from symfactor_core.errors import LandmarkError, MeshInputError
@@ -30,8 +30,7 @@ def head():
 @pytest.fixture(scope="module")
 def raw(head):
     """A ~20k-vertex raw scan of an unseen generated head, posed, with its 68 true landmarks."""
-    from symfactor_core.synthetic import generate_ict_population
-    from symfactor_core.synthetic import make_raw_scan
+    from symfactor_core.synthetic import generate_ict_population, make_raw_scan
 
     subject = generate_ict_population(1, seed=77, asym_scale=2.0, pose=False).vertices[0]
     return make_raw_scan(subject, head.faces, seed=3, max_edge_mm=6.0, landmarks=head.landmarks)

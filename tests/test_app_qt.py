@@ -21,9 +21,9 @@ if not os.environ.get("DISPLAY"):
 
 from PySide6.QtWidgets import QMessageBox  # noqa: E402
 
+from symfactor_app.landmarking import QUICK_MORPH  # noqa: E402
 from symfactor_app.qt.main_window import MainWindow  # noqa: E402
 from symfactor_app.qt.panels import SLIDER_STEPS  # noqa: E402
-from symfactor_app.landmarking import QUICK_MORPH  # noqa: E402
 from symfactor_core.symmetrise import METHODS  # noqa: E402
 
 pytestmark = pytest.mark.gui
@@ -378,8 +378,7 @@ def raw_scan(tmp_path_factory):
     """A ~20k-vertex raw scan of an unseen generated head as a PLY file, with its true landmarks."""
     from symfactor_app.demo import template
     from symfactor_app.loading import save_mesh
-    from symfactor_core.synthetic import generate_ict_population
-    from symfactor_core.synthetic import make_raw_scan
+    from symfactor_core.synthetic import generate_ict_population, make_raw_scan
 
     head = template()
     subject = generate_ict_population(1, seed=1003, asym_scale=3.0, pose=False).vertices[0]

@@ -5,11 +5,19 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from symfactor_app.scene import (
-    auto_range, build_scene, compare_scene, contour_scene, front_camera, midline_segments,
-    mode_scene, pair_segments, plane_quad, vertex_normals,
-)
 from symfactor_app.actions import analyse_selected, perform
+from symfactor_app.scene import (
+    auto_range,
+    build_scene,
+    compare_scene,
+    contour_scene,
+    front_camera,
+    midline_segments,
+    mode_scene,
+    pair_segments,
+    plane_quad,
+    vertex_normals,
+)
 from symfactor_app.state import ViewerState
 from symfactor_app.subjects import Subject, analyse_subject
 from symfactor_app.viewmodel import ViewModel

@@ -117,9 +117,8 @@ def test_demo_model_is_the_pipeline_model_of_the_demo_population(demo, ict_npz, 
     SymmetryFactoredModel whose symmetric modes stay exactly symmetric, whose asymmetric
     modes are exactly antisymmetric, and whose leading symmetric mode lies in the span of
     ICT's symmetric identity modes (the generator's ground truth)."""
-    from symfactor_core.model import SymmetryFactoredModel
-
     from symfactor_app.demo import DEMO_SUBJECTS, demo_result
+    from symfactor_core.model import SymmetryFactoredModel
 
     model = demo.source
     assert isinstance(model, SymmetryFactoredModel) and model is demo_result().model
@@ -155,9 +154,8 @@ def test_demo_model_is_deterministic_and_cached(demo):
 
 def test_demo_subjects_come_from_the_generator(ict_topology):
     """An unseen head (seed 1000 + k) with asymmetry x3, named so; and training heads."""
-    from symfactor_core.synthetic import generate_ict_population
-
     from symfactor_app.demo import DEMO_SUBJECT_SEED, demo_population, demo_subject, training_subject
+    from symfactor_core.synthetic import generate_ict_population
 
     s = demo_subject(2)
     pop = generate_ict_population(1, seed=DEMO_SUBJECT_SEED + 2, asym_scale=3.0,

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from symfactor_core.cli import main, make_parser
-from symfactor_core.synthetic import generate_ict_population
 from symfactor_core.io import read_mesh, write_mesh
 from symfactor_core.modelfile import load_model
 from symfactor_core.pipeline import PipelineConfig
+from symfactor_core.synthetic import generate_ict_population
 
 
 @pytest.fixture(scope="module")

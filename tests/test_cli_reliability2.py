@@ -181,6 +181,7 @@ def test_compare_images_gives_the_vtk_results_on_the_committed_baselines():
     import itertools
 
     import pyvista as pv
+
     from symfactor_app.render import compare_image_files
 
     files = sorted(BASELINES.glob("*.png"))

@@ -22,10 +22,9 @@ from symfactor_core.correspondence import (
     surface_distance,
 )
 from symfactor_core.datasets import load_dataset
-from symfactor_core.synthetic import generate_ict_population
 from symfactor_core.errors import Cancelled, LandmarkError, MeshInputError, TopologyError
 from symfactor_core.geometry import similarity_fit
-from symfactor_core.synthetic import make_raw_scan, random_rotation
+from symfactor_core.synthetic import generate_ict_population, make_raw_scan, random_rotation
 
 SHORT = dict(stiffness=(50, 20, 5, 2), landmark_weights=(5, 2, 0.5, 0))
 

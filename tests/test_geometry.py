@@ -5,7 +5,12 @@ import pytest
 
 from symfactor_core.errors import Cancelled, MeshInputError
 from symfactor_core.geometry import (
-    apply_similarity, check_faces, check_mesh, check_vertices, rotations_from_covariances, similarity_fit,
+    apply_similarity,
+    check_faces,
+    check_mesh,
+    check_vertices,
+    rotations_from_covariances,
+    similarity_fit,
     vertex_normals,
 )
 from symfactor_core.progress import check_cancel, fraction_progress, report, sub_progress

@@ -17,8 +17,8 @@ import pytest
 from symfactor_core import io as sio
 from symfactor_core import modelfile
 from symfactor_core._npy import NpyHeader, read_npy_header
-from symfactor_core.errors import MeshInputError, ModelFileError, SymfactorError, TopologyError
 from symfactor_core.correspondence import check_mesh_against_template
+from symfactor_core.errors import MeshInputError, ModelFileError, SymfactorError, TopologyError
 from symfactor_core.io import (
     MESH_EXTENSIONS,
     Mesh,

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from symfactor_core.alignment import align_to_symmetry_plane
-from symfactor_core.synthetic import generate_ict_population
 from symfactor_core.errors import Cancelled, FittingError, MeshInputError
 from symfactor_core.pipeline import STAGES, PipelineConfig, build_model
+from symfactor_core.synthetic import generate_ict_population
 
 
 @pytest.fixture(scope="module")

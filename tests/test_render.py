@@ -24,7 +24,11 @@ import pytest
 pv = pytest.importorskip("pyvista")
 
 from symfactor_app.render import (  # noqa: E402
-    SceneRenderer, compare_image_files, offscreen_plotter, render_scene, render_standard_views,
+    SceneRenderer,
+    compare_image_files,
+    offscreen_plotter,
+    render_scene,
+    render_standard_views,
 )
 
 pytestmark = pytest.mark.render
@@ -222,8 +226,7 @@ def correspondence_state():
     from symfactor_app.landmarking import QUICK_MORPH, CorrespondenceState
     from symfactor_app.subjects import Subject
     from symfactor_core.datasets import load_dataset
-    from symfactor_core.synthetic import generate_ict_population
-    from symfactor_core.synthetic import make_raw_scan
+    from symfactor_core.synthetic import generate_ict_population, make_raw_scan
 
     head = load_dataset("ict_head")
     subject = generate_ict_population(1, seed=1003, asym_scale=3.0, pose=False).vertices[0]

@@ -12,8 +12,9 @@ from __future__ import annotations
 import os
 import sys
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 os.environ.setdefault("QT_API", "pyside6")
 
@@ -21,8 +22,18 @@ import numpy as np
 from PySide6.QtCore import QSettings, Qt, QTimer, Slot
 from PySide6.QtGui import QAction, QKeySequence
 from PySide6.QtWidgets import (
-    QApplication, QDockWidget, QFileDialog, QInputDialog, QLabel, QMainWindow, QMessageBox,
-    QProgressBar, QPushButton, QTabWidget, QVBoxLayout, QWidget,
+    QApplication,
+    QDockWidget,
+    QFileDialog,
+    QInputDialog,
+    QLabel,
+    QMainWindow,
+    QMessageBox,
+    QProgressBar,
+    QPushButton,
+    QTabWidget,
+    QVBoxLayout,
+    QWidget,
 )
 
 from symfactor_core.errors import SymfactorError
@@ -37,7 +48,12 @@ from ..state import ViewerState
 from ..subjects import NO_TOPOLOGY_TEXT, distance_summary, plane_text
 from .interactor import create_interactor, interactor_kind
 from .panels import (
-    ComparePanel, CorrespondencePanel, EvaluationPanel, ModelPanel, SubjectPanel, SymmetryPanel,
+    ComparePanel,
+    CorrespondencePanel,
+    EvaluationPanel,
+    ModelPanel,
+    SubjectPanel,
+    SymmetryPanel,
 )
 from .workers import Worker, start_worker
 

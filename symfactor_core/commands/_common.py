@@ -8,7 +8,6 @@ from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
 
-
 from tqdm import tqdm
 
 from ..correspondence.template import Template, check_mesh_against_template, resolve_template

@@ -56,8 +56,6 @@ from ..errors import FittingError, LandmarkError, MeshInputError, SymfactorError
 from ..io import Mesh, mesh_files_in, read_mesh, write_mesh
 from ..landmarks import LANDMARK_SUFFIXES, match_landmarks, read_landmarks
 from ..modelfile import load_model
-from ._workers import die_with_parent as _die_with_parent  # noqa: F401  (tests start it alone)
-from ._workers import worker_start
 from ._outputs import (
     claimed_outputs,
     fatal_write_reason,
@@ -70,6 +68,8 @@ from ._outputs import (
     unique_inputs,
     unique_names,
 )
+from ._workers import die_with_parent as _die_with_parent  # noqa: F401  (tests start it alone)
+from ._workers import worker_start
 
 __all__ = ["add_parser", "run", "correspond_one", "find_scans", "find_landmark_file"]
 

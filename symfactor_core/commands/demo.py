@@ -8,16 +8,16 @@ from pathlib import Path
 import numpy as np
 
 from .._files import atomic_write, remove_stale_temporaries
-from ..extensions import extension_function
 from ..alignment import align_to_symmetry_plane
-from ..synthetic import generate_ict_population
+from ..extensions import extension_function
 from ..io import write_mesh
 from ..modelfile import save_model
 from ..pipeline import build_model
 from ..symmetrise import DEFAULT_METHOD, METHOD_LABELS, METHODS
+from ..synthetic import generate_ict_population
 from ._common import StageBars
-from .build import build_metadata
 from ._outputs import prepare_output_folder
+from .build import build_metadata
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

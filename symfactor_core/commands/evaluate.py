@@ -151,9 +151,9 @@ def _report_run(out: Path, outputs: list[Path], overwrite: bool = False) -> Iter
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..experiments import EvaluationSettings, evaluate_result
     from ..modelfile import load_model  # deferred: start-up time (module docstring)
     from ..pipeline import build_model
-    from ..experiments import EvaluationSettings, evaluate_result
     from ..report import REPORT_FILES, write_report
 
     out = Path(args.output)

@@ -13,8 +13,8 @@ from tqdm import tqdm
 from .. import __version__
 from .._json import jsonable
 from ..alignment import align_to_symmetry_plane
-from ..errors import MeshInputError
 from ..correspondence.template import Template
+from ..errors import MeshInputError
 from ..io import MESH_EXTENSIONS, Mesh, write_mesh
 from ..symmetrise import DEFAULT_WEIGHT, Symmetriser, resolved_weight
 from ._common import (

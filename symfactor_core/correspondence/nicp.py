@@ -264,7 +264,7 @@ class _Frame:
     diag: float
 
     @classmethod
-    def of(cls, tv: NDArray, sim: Similarity, symmetric: bool) -> "_Frame":
+    def of(cls, tv: NDArray, sim: Similarity, symmetric: bool) -> _Frame:
         diag = float(np.linalg.norm(tv.max(axis=0) - tv.min(axis=0)))
         centre = tv.mean(axis=0) * (np.array([0.0, 1.0, 1.0]) if symmetric else 1.0)
         return cls(sim, centre, diag)

@@ -217,7 +217,7 @@ class MorphSettings:
             out[f.name] = list(v) if isinstance(v, tuple) else v
         return out
 
-    def replace(self, **changes: Any) -> "MorphSettings":
+    def replace(self, **changes: Any) -> MorphSettings:
         """A copy with some values changed (checked like the constructor's).
 
         Raises

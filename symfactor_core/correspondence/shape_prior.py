@@ -75,7 +75,7 @@ class ShapePrior:
 
     @classmethod
     def from_model(cls, model: PCAModel | SymmetryFactoredModel, n_sym: int | None = None,
-                   n_asym: int | None = None) -> "ShapePrior":
+                   n_asym: int | None = None) -> ShapePrior:
         """The prior of a fitted :class:`~symfactor_core.model.PCAModel` or
         :class:`~symfactor_core.model.SymmetryFactoredModel` (as built or loaded from a model file).
 
@@ -143,7 +143,8 @@ def fit_prior(
     Point-to-plane matters: a point-to-point match also holds a vertex where it is along
     the surface, so the fit would keep the template's sliding instead of letting the prior
     decide it. ``scan_scale`` is the initial similarity's scale, by which the frame shrinks
-    the scan: a model in mm (not ``scale_free``) is shrunk by it too. The matches are taken at ``max_points`` evenly spread vertices (the linear
+    the scan: a model in mm (not ``scale_free``) is shrunk by it too. The matches are taken at
+    ``max_points`` evenly spread vertices (the linear
     model has far fewer unknowns than that).
 
     Parameters

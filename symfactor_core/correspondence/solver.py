@@ -93,7 +93,7 @@ class Parameterisation:
             refl = _reflection_permutation(topology)
             self.proj = {}
             self.bases = {}
-            l, r, m = topology.left, topology.right, topology.midline
+            lft, r, m = topology.left, topology.right, topology.midline
             h = np.sqrt(0.5)
             for sgn in (-1.0, 1.0):
                 pa = (0.5 * (sp.identity(n, format="csr") - sgn * refl)).tocsr()
@@ -103,15 +103,15 @@ class Parameterisation:
                 # symmetric for y, z (sgn = +1) and antisymmetric for x (sgn = -1)
                 bases = []
                 for part in (1.0, -1.0):  # symmetric, antisymmetric
-                    k = np.arange(l.size)
-                    rows = [l, r]
+                    k = np.arange(lft.size)
+                    rows = [lft, r]
                     cols = [k, k]
-                    vals = [np.full(l.size, h), np.full(l.size, part * sgn * h)]
+                    vals = [np.full(lft.size, h), np.full(lft.size, part * sgn * h)]
                     if part * sgn > 0:
                         rows.append(m)
-                        cols.append(l.size + np.arange(m.size))
+                        cols.append(lft.size + np.arange(m.size))
                         vals.append(np.ones(m.size))
-                    width = l.size + (m.size if part * sgn > 0 else 0)
+                    width = lft.size + (m.size if part * sgn > 0 else 0)
                     bases.append(sp.csr_matrix(
                         (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, width)
                     ))
@@ -123,7 +123,7 @@ class Parameterisation:
     def vertices(self, p: NDArray) -> NDArray:
         return self.v + p
 
-    def solver(self, alpha: float, asym_stiffness: float, asym_ridge: float) -> "Solver":
+    def solver(self, alpha: float, asym_stiffness: float, asym_ridge: float) -> Solver:
         a2 = alpha * alpha
         blocks: list[tuple] = []  # (columns, regulariser[, symmetric / antisymmetric bases])
         if self.topology is None:
@@ -145,7 +145,7 @@ class Solver:
     coordinate block precondition CG from the first solve.
     """
 
-    def __init__(self, blocks: list[tuple], param: "Parameterisation") -> None:
+    def __init__(self, blocks: list[tuple], param: Parameterisation) -> None:
         self.blocks = blocks
         self.param = param
         self.factors: list = [None] * len(blocks)

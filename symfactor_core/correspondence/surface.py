@@ -91,7 +91,7 @@ class SurfaceQuery:
         self.incident = inc
         self.spacing = _median_edge(vertices, faces)
 
-    def transformed(self, vertices: NDArray[np.float64]) -> "SurfaceQuery":
+    def transformed(self, vertices: NDArray[np.float64]) -> SurfaceQuery:
         """The same mesh with moved vertices (a similarity of these): reuses the adjacency."""
         out = object.__new__(SurfaceQuery)
         out.v = vertices

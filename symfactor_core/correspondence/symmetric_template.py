@@ -178,7 +178,7 @@ def make_symmetric_template(
     normal, offset = _initial_plane(v)
     mirror = np.full(n, -1)
     pair_tol = max(tol, 4.0 * h)  # wide at first, tightened once the plane is close
-    for it in range(max_iter):
+    for _ in range(max_iter):
         r, t = _plane_transform(normal, offset, v)
         vx = v @ r.T + t
         mirror, _ = _mutual_mirror_pairs(vx, pair_tol)
