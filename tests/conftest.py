@@ -49,3 +49,10 @@ def makehuman_npz():
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+@pytest.fixture
+def small_topology() -> SymmetricTopology:
+    """12 pairs + 4 midline vertices (N = 28)."""
+    pairs = np.stack([np.arange(12), np.arange(12, 24)], axis=1)
+    return SymmetricTopology.from_pairs(pairs, 28, np.arange(24, 28))

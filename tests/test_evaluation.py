@@ -4,34 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _toy import asym_modes, sym_modes, symmetric_base
 
 from symfactor_core import evaluation as ev
 from symfactor_core import fitting as fit
 from symfactor_core.errors import Cancelled, FittingError, MeshInputError
 from symfactor_core.model import PCAModel, SymmetryFactoredModel
-from symfactor_core.topology import SymmetricTopology
-
 
 # ----------------------------------------------------------------------------- fixtures
-@pytest.fixture
-def small_topology() -> SymmetricTopology:
-    """12 pairs + 4 midline vertices (N = 28)."""
-    pairs = np.stack([np.arange(12), np.arange(12, 24)], axis=1)
-    return SymmetricTopology.from_pairs(pairs, 28, np.arange(24, 28))
-
-
-def _symmetric_base(top: SymmetricTopology, rng) -> np.ndarray:
-    v = rng.normal(scale=30.0, size=(top.n_vertices, 3))
-    v[top.left, 0] = np.abs(v[top.left, 0]) + 5.0
-    return top.symmetric_part(v)
-
-
-def _sym_modes(top, rng, k):
-    return top.symmetric_part(rng.normal(size=(k, top.n_vertices, 3)))
-
-
-def _asym_modes(top, rng, k):
-    return top.asymmetric_part(rng.normal(size=(k, top.n_vertices, 3)))
 
 
 def naive_pca_loo(x: np.ndarray, m: int) -> np.ndarray:
@@ -140,9 +120,9 @@ def test_subspace_data_has_zero_error_from_k_modes(rng):
 def test_fast_sf_loo_equals_naive(small_topology, rng):
     top = small_topology
     K = 10
-    base = _symmetric_base(top, rng)
-    sym = base + np.einsum("kj,jnc->knc", rng.normal(size=(K, 4)), _sym_modes(top, rng, 4) * 3)
-    asym = np.einsum("kj,jnc->knc", rng.normal(size=(K, 3)), _asym_modes(top, rng, 3)) + _asym_modes(top, rng, 1)
+    base = symmetric_base(top, rng)
+    sym = base + np.einsum("kj,jnc->knc", rng.normal(size=(K, 4)), sym_modes(top, rng, 4) * 3)
+    asym = np.einsum("kj,jnc->knc", rng.normal(size=(K, 3)), asym_modes(top, rng, 3)) + asym_modes(top, rng, 1)
     x = sym + asym + 0.05 * rng.normal(size=sym.shape)
     xs = top.symmetric_part(x)
     m = 2 * (K - 2)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _toy import asym_modes, sym_modes, symmetric_base
 
 from symfactor_core import evaluation as ev
 from symfactor_core import fitting as fit
@@ -16,7 +17,6 @@ from symfactor_core.fitting import (
     reconstruct_linear,
 )
 from symfactor_core.model import PCAModel, SymmetryFactoredModel
-from symfactor_core.topology import SymmetricTopology
 
 
 @pytest.fixture(scope="module")
@@ -192,33 +192,14 @@ def test_fit_two_step_function_and_pca_fit(ict_linear, heads, rng):
 
 # ----------------------------------------------------------------------------- §6.4 completion on a ModelBasis
 # (moved from test_evaluation.py with the completion functions)
-@pytest.fixture
-def small_topology() -> SymmetricTopology:
-    """12 pairs + 4 midline vertices (N = 28)."""
-    pairs = np.stack([np.arange(12), np.arange(12, 24)], axis=1)
-    return SymmetricTopology.from_pairs(pairs, 28, np.arange(24, 28))
-
-
-def _symmetric_base(top: SymmetricTopology, rng) -> np.ndarray:
-    v = rng.normal(scale=30.0, size=(top.n_vertices, 3))
-    v[top.left, 0] = np.abs(v[top.left, 0]) + 5.0
-    return top.symmetric_part(v)
-
-
-def _sym_modes(top, rng, k):
-    return top.symmetric_part(rng.normal(size=(k, top.n_vertices, 3)))
-
-
-def _asym_modes(top, rng, k):
-    return top.asymmetric_part(rng.normal(size=(k, top.n_vertices, 3)))
 
 
 
 # ----------------------------------------------------------------------------- fitting and completion
 def _sf_population(top, rng, K=30, n_sym=5, n_asym=4):
-    base = _symmetric_base(top, rng)
-    ps = _sym_modes(top, rng, n_sym) * 4
-    pa = _asym_modes(top, rng, n_asym)
+    base = symmetric_base(top, rng)
+    ps = sym_modes(top, rng, n_sym) * 4
+    pa = asym_modes(top, rng, n_asym)
     sym = base + np.einsum("kj,jnc->knc", rng.normal(size=(K, n_sym)), ps)
     asym = np.einsum("kj,jnc->knc", rng.normal(size=(K, n_asym)), pa)
     return sym, asym, ps, pa, base
