@@ -184,11 +184,15 @@ def _analyses(state: ViewerState, todo: list[tuple[int, Subject]], method: str, 
     def apply(results: list[tuple[int, SymmetryAnalysis]]) -> str:
         n = 0
         for i, a in results:
-            # stored only if the subject is still the one analysed (none was removed meanwhile)
-            if i < len(state.subjects) and state.subjects[i] is subjects[i]:
-                state.store_analysis(i, a)
+            # stored on the subject that was analysed, wherever it is now: subjects removed
+            # or added while the work ran shift the indices; a removed subject's result is dropped
+            now = next((j for j, cur in enumerate(state.subjects) if cur is subjects[i]), None)
+            if now is not None:
+                state.store_analysis(now, a)
                 n += 1
-        return f"symmetrised {n} subject(s) ({method})"
+        dropped = len(results) - n
+        return (f"symmetrised {n} subject(s) ({method})"
+                + (f"; {dropped} removed meanwhile" if dropped else ""))
 
     return Action(title, run, apply)
 

@@ -385,6 +385,28 @@ def test_symmetrise_all_action(ict_npz, ict_faces, ict_topology):
     assert again.empty and "every subject" in again.title
 
 
+
+def test_symmetrise_all_keeps_results_when_a_subject_is_removed_meanwhile(ict_npz, ict_faces, ict_topology):
+    """Results go to the subject that was analysed, wherever it is when the work ends."""
+    from symfactor_app.actions import symmetrise_all
+    from symfactor_app.subjects import analyse_subject
+
+    st = ViewerState()
+    v = ict_npz["vertices"].astype(float)
+    for k, n in enumerate("abc"):
+        st.add_subject(Subject(n, v + k, ict_faces, topology=ict_topology))
+    action = symmetrise_all(st)
+    results = action.run(None, None)  # the worker's half
+    st.remove_subject(0)              # the user removes "a" while it runs
+    assert action.apply(results) == "symmetrised 2 subject(s) (euclidean); 1 removed meanwhile"
+    assert [s.name for s in st.subjects] == ["b", "c"]
+    b, c = st.analysis(0), st.analysis(1)
+    assert b is not None and c is not None
+    # each result is that subject's own: "c" is "b" moved by (1, 1, 1) mm, and so is its plane
+    np.testing.assert_allclose(c.plane_point - b.plane_point, [1.0, 1.0, 1.0], atol=1e-6)
+    fresh = analyse_subject(st.subjects[0], "euclidean")
+    np.testing.assert_allclose(b.plane_point, fresh.plane_point, atol=1e-9)
+
 def test_build_model_rule_is_the_pipelines(ict_npz, ict_faces, ict_topology):
     """One rule: the pipeline needs two meshes in correspondence (actions.MIN_MODEL_SUBJECTS)."""
     from symfactor_app.actions import MIN_MODEL_SUBJECTS, build_model

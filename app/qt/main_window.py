@@ -93,6 +93,7 @@ class MainWindow(QMainWindow):
         self._camera_key: tuple | None = None
         self._job: tuple[Worker, Any, str] | None = None
         self._job_error = False
+        self._job_message: str | None = None
         self._closing = False
         self.last_error: str | None = None
         self.first_frame_callbacks: list[Callable[[], None]] = []
@@ -340,8 +341,9 @@ class MainWindow(QMainWindow):
             return False
         return self.run_job(action.title, action.run, action.apply)
 
-    def run_job(self, name: str, fn: Callable, on_result: Callable[[Any], None]) -> bool:
-        """Run ``fn(progress, cancel)`` off the UI thread; ``on_result`` gets its return value."""
+    def run_job(self, name: str, fn: Callable, on_result: Callable[[Any], Any]) -> bool:
+        """Run ``fn(progress, cancel)`` off the UI thread; ``on_result`` gets its return value and
+        may return the status message to show (else "<name>: done")."""
         if self._job is not None:
             self.status_label.setText(f"busy with {self._job[2]}; try again when it is done")
             return False
@@ -388,7 +390,9 @@ class MainWindow(QMainWindow):
         w = self._job[0] if self._job else None
         if w is not None and not self._closing:
             try:
-                w.on_result(result)  # type: ignore[attr-defined]
+                message = w.on_result(result)  # type: ignore[attr-defined]
+                # what the action says it did ("opened 3 of 5 file(s)") replaces "…: done"
+                self._job_message = message if isinstance(message, str) and message else None
             except SymfactorError as exc:
                 self._job_error = True
                 self.show_error(str(exc))
@@ -413,8 +417,9 @@ class MainWindow(QMainWindow):
         # the last progress message ("reading x.ply") is replaced unless the job was cancelled
         # or failed (then the status line says so)
         if not self._job_error and not text.startswith(("cancelling", "cancelled")):
-            self.status_label.setText(f"{name}: done")
+            self.status_label.setText(self._job_message or f"{name}: done")
         self._job_error = False
+        self._job_message = None
         if not self._closing:
             QTimer.singleShot(0, self.redraw)  # a pending compare view may now start its own job
 
@@ -440,13 +445,14 @@ class MainWindow(QMainWindow):
         """Load mesh and model files off the UI thread; bad files are reported, the rest kept."""
         action = actions.load_files(self.state, paths)
 
-        def done(result: tuple[list, list[str]]) -> None:
-            action.apply(result)
+        def done(result: tuple[list, list[str]]) -> str:
+            message = action.apply(result)
             for kind, obj in result[0]:
                 if kind == "model":
                     folder = actions.evaluation_folder(obj)
                     if folder is not None:
                         self.evaluation_panel.show_report(folder)
+            return message
 
         return self.run_job(action.title, action.run, done)
 
@@ -454,7 +460,7 @@ class MainWindow(QMainWindow):
         """The demo model, an unseen demo head (selected) and ``n_training`` training heads
         (:func:`symfactor_app.actions.load_demo`)."""
         try:
-            actions.load_demo(self.state, n_training)
+            self.status_label.setText(actions.load_demo(self.state, n_training))
         except SymfactorError as exc:
             self.show_error(str(exc))
 
