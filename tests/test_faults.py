@@ -89,6 +89,12 @@ def _run(argv: list[str], log: Path) -> tuple[int, float]:
     return proc.wait(timeout=600), time.perf_counter() - t0
 
 
+def _written(out: Path) -> bool:
+    """Something of the writing phase is in ``out`` (a run record, a temporary, an output); the
+    output-folder probe that ``correspond`` writes and removes before any work does not count, or
+    the kills aimed at the writing phase would land anywhere in the run."""
+    return any(not p.name.startswith(".write-test.") for p in out.iterdir())
+
 def _run_measured(argv: list[str], out: Path, log: Path) -> tuple[int, float, float]:
     """Run to the end; return the exit status, the duration and when the first file appeared in
     ``out`` (a temporary or an output: the writing phase starts)."""
@@ -96,7 +102,7 @@ def _run_measured(argv: list[str], out: Path, log: Path) -> tuple[int, float, fl
     proc = _start(argv, log)
     first = None
     while proc.poll() is None:
-        if first is None and any(out.iterdir()):
+        if first is None and _written(out):
             first = time.perf_counter() - t0
         time.sleep(0.005)
     duration = time.perf_counter() - t0
@@ -175,11 +181,11 @@ def _kill_loop(argv: list[str], out: Path, check: Callable[[Path], None], expect
 
 
 def _wait_for_a_file(proc: subprocess.Popen, out: Path, timeout: float) -> None:
-    """Return as soon as anything (a run record, a temporary, an output) appears in ``out``,
+    """Return as soon as anything of the writing phase appears in ``out`` (:func:`_written`),
     or the process ends."""
     deadline = time.monotonic() + timeout
     while proc.poll() is None and time.monotonic() < deadline:
-        if any(out.iterdir()):
+        if _written(out):
             return
         time.sleep(0.002)
 
