@@ -14,8 +14,8 @@ import os
 import sys
 from pathlib import Path
 
-from symfactor_core._files import refuse_inputs, remove_stale_temporaries
 from symfactor_core.errors import MeshInputError, SymfactorError
+from symfactor_core.files import refuse_inputs, remove_stale_temporaries
 from symfactor_core.symmetrise import DEFAULT_METHOD, METHODS
 
 from .viewmodel import parse_mode_spec

@@ -33,8 +33,8 @@ from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
 from vtkmodules.vtkCommonDataModel import vtkImageData
 from vtkmodules.vtkIOImage import vtkPNGWriter
 
-from symfactor_core._files import atomic_write, os_error_text, read_input_bytes
 from symfactor_core.errors import MeshInputError, SymfactorError
+from symfactor_core.files import atomic_write, os_error_text, read_input_bytes
 
 from .demo import demo_model, demo_pose, demo_subject, template_topology
 from .loading import is_model_file, load_subject, load_view_model
@@ -576,7 +576,7 @@ def _png_pixels(data: bytes, path: str | Path) -> np.ndarray:
 def read_png(path: str | Path):
     """A PNG file as the ``pyvista.ImageData`` VTK's PNG reader would give, read safely.
 
-    The file is read with :func:`symfactor_core._files.read_input_bytes` (no FIFOs or devices),
+    The file is read with :func:`symfactor_core.files.read_input_bytes` (no FIFOs or devices),
     its declared size is checked (:func:`png_header`) and it is decoded by Pillow; no C++
     reader sees the file. Rows are stored bottom first, as ``vtkPNGReader`` does.
     """

@@ -21,10 +21,10 @@ import sys
 from collections.abc import Sequence
 
 from . import __version__
-from ._files import os_error_text
 from .commands import build, correspond, demo, evaluate, info, symmetrise
 from .errors import Cancelled, SymfactorError
 from .extensions import extensions
+from .files import os_error_text
 
 #: The core's command modules, in --help order.
 CORE_COMMANDS = (build, symmetrise, demo, info, evaluate, correspond)

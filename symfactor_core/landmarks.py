@@ -15,7 +15,7 @@ Every problem with a file raises :class:`~symfactor_core.errors.LandmarkError`, 
 starting with the file's path and naming the line where there is one.
 
 Limits (:mod:`symfactor_core.limits`): only regular files are read (a pipe, device or folder
-is refused at once, see :func:`~symfactor_core._files.read_input_bytes`); a file may hold at
+is refused at once, see :func:`~symfactor_core.files.read_input_bytes`); a file may hold at
 most ``MAX_LANDMARKS`` (100,000) landmarks, each coordinate within ``MAX_COORDINATE_MM``
 (1e6 mm); a name at most ``MAX_NAME_CHARS`` (1,000) characters, without control characters
 (tab is allowed; NUL, CR and the rest are refused, naming the line), in all three formats; a
@@ -50,8 +50,8 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._files import atomic_write, read_input_bytes
 from .errors import LandmarkError
+from .files import atomic_write, read_input_bytes
 from .limits import limit
 
 __all__ = [

@@ -26,7 +26,7 @@ What :func:`load_model` checks, in this order, before it trusts a file (anything
 :class:`~symfactor_core.errors.ModelFileError`, one line starting with the file's path):
 
 * the file: a regular, non-empty file (a pipe, device, socket or folder is refused at once),
-  read whole with :func:`~symfactor_core._files.read_input_bytes`;
+  read whole with :func:`~symfactor_core.files.read_input_bytes`;
 * the archive: it starts with a zip local header (so a ``.npy`` with a zip appended is
   refused), has at most 64 members, each ``<name>.npy``, stored or deflated, unencrypted,
   and all members together declare at most 16 times the file's size + 1 MiB uncompressed
@@ -84,9 +84,9 @@ import h5py
 import numpy as np
 
 from . import __version__
-from ._files import atomic_write, read_input_bytes
 from ._npy import MAX_NPY_HEADER_BYTES, NPY_MAGIC, NpyHeader, read_npy_header
 from .errors import ModelFileError
+from .files import atomic_write, read_input_bytes
 from .limits import limit
 from .model import PCAModel, SymmetryFactoredModel
 from .topology import SymmetricTopology
@@ -800,7 +800,7 @@ def _load_factored(r: _Reader, settings: dict, faces: np.ndarray) -> SymmetryFac
 def load_model(path: str | os.PathLike[str]) -> PCAModel | SymmetryFactoredModel:
     """Read a model written by :func:`save_model`.
 
-    The file is read whole (regular files only, see :func:`~symfactor_core._files.read_input_bytes`)
+    The file is read whole (regular files only, see :func:`~symfactor_core.files.read_input_bytes`)
     and checked as described in the module docstring before anything large is allocated.
 
     Parameters

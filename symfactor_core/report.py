@@ -23,9 +23,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ._files import atomic_write
 from ._json import jsonable
 from .errors import MeshInputError
+from .files import atomic_write
 
 if TYPE_CHECKING:  # matplotlib is imported lazily (start-up time)
     from matplotlib.figure import Figure

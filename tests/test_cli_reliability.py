@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 from _reliability import write_heads, write_raw_scans
 
-from symfactor_core import _files
+from symfactor_core import files
 from symfactor_core.cli import main
 from symfactor_core.datasets import (
     load_dataset,
@@ -286,9 +286,9 @@ def test_an_os_error_escaping_a_command_is_one_line(monkeypatch, capsys, exc, wo
 # ---------------------------------------------------------------------- 6: killed runs
 def test_stale_temporaries_are_removed_at_the_start(heads, tmp_path):
     pid = _dead_pid()
-    stale = tmp_path / f".m.npz.sf-{_files.HOST}-{pid}.abcd1234.tmp"
-    other = tmp_path / f".h0_sym.ply.sf-{_files.HOST}-{pid}.abcd1234.tmp"
-    live = tmp_path / f".m.npz.sf-{_files.HOST}-{os.getpid()}.abcd1234.tmp"
+    stale = tmp_path / f".m.npz.sf-{files.HOST}-{pid}.abcd1234.tmp"
+    other = tmp_path / f".h0_sym.ply.sf-{files.HOST}-{pid}.abcd1234.tmp"
+    live = tmp_path / f".m.npz.sf-{files.HOST}-{os.getpid()}.abcd1234.tmp"
     for p in (stale, other, live):
         p.write_bytes(b"\0" * 1000)
     assert main(["build", str(heads), "-q", "-o", str(tmp_path / "m.npz")]) == 0
@@ -304,7 +304,7 @@ def _killed_build(heads: Path, out: Path, pid: int) -> None:
     out.unlink()
     names = [f"{out.stem}.gpa_pca.npz", f"{out.stem}.sgpa_pca.npz", out.name]
     done = {n: [file_identity(out.parent / n)] for n in names[:2]}
-    record = {"pid": pid, "host": _files.HOST, "start": None, "outputs": names, "done": done}
+    record = {"pid": pid, "host": files.HOST, "start": None, "outputs": names, "done": done}
     (out.parent / f".{out.name}.sf-run.json").write_text(json.dumps(record))
 
 
@@ -347,7 +347,7 @@ def test_correspond_refits_a_scan_a_killed_run_left_half_done(raw_scans, tmp_pat
     (out / "s0.ply").write_bytes(b"from a killed run")
     from symfactor_core.commands._outputs import file_identity
 
-    record = {"pid": _dead_pid(), "host": _files.HOST, "outputs": ["s0.ply", "s0_residual.npy", "s0.json"],
+    record = {"pid": _dead_pid(), "host": files.HOST, "outputs": ["s0.ply", "s0_residual.npy", "s0.json"],
               "done": {"s0.ply": [file_identity(out / "s0.ply")]}}
     (out / ".s0.sf-run.json").write_text(json.dumps(record))
     assert main(["correspond", str(raw_scans[0]), "-o", str(out), *FAST_NICP]) == 0

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from _reliability import write_heads, write_raw_scans
 
-from symfactor_core import _files
+from symfactor_core import files
 from symfactor_core.cli import main
 from symfactor_core.commands._outputs import file_identity
 
@@ -38,7 +38,7 @@ def _dead_pid() -> int:
 
 
 def _record(folder: Path, key: str, outputs: list[str], done: dict | None = None) -> Path:
-    rec = {"pid": _dead_pid(), "host": _files.HOST, "start": "1", "outputs": outputs}
+    rec = {"pid": _dead_pid(), "host": files.HOST, "start": "1", "outputs": outputs}
     if done is not None:
         rec["done"] = done
     path = folder / f".{key}.sf-run.json"
@@ -77,7 +77,7 @@ def test_a_rerun_replaces_completed_outputs_and_removes_the_stage(heads, tmp_pat
     names = ["m.gpa_pca.npz", "m.sgpa_pca.npz"]
     rec = _record(tmp_path, "m.npz", [*names, "m.npz"], {n: [file_identity(tmp_path / n)] for n in names})
     pid = json.loads(rec.read_text())["pid"]
-    stage = tmp_path / f".m.npz.sf-{_files.HOST}-{pid}.stage"
+    stage = tmp_path / f".m.npz.sf-{files.HOST}-{pid}.stage"
     stage.mkdir()
     (stage / "m.npz").write_bytes(b"half")
     assert main(["build", str(heads), "-q", "-o", str(out), "--baselines"]) == 0
@@ -184,8 +184,8 @@ def test_compare_images_gives_the_vtk_results_on_the_committed_baselines():
 
     from symfactor_app.render import compare_image_files
 
-    files = sorted(BASELINES.glob("*.png"))
-    for a, b in itertools.combinations_with_replacement(files, 2):
+    pngs = sorted(BASELINES.glob("*.png"))
+    for a, b in itertools.combinations_with_replacement(pngs, 2):
         assert compare_image_files(a, b) == float(pv.compare_images(pv.read(str(a)), pv.read(str(b)))), (a, b)
 
 

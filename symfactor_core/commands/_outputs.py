@@ -29,7 +29,8 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
-from .._files import (
+from ..errors import MeshInputError
+from ..files import (
     HOST,
     atomic_write,
     fsync_folder,
@@ -38,7 +39,6 @@ from .._files import (
     refuse_inputs,
     remove_stale_temporaries,
 )
-from ..errors import MeshInputError
 
 __all__ = ["prepare_outputs", "run_marker", "marker_path", "claimed_outputs", "list_names",
            "prepare_output_folder", "file_identity", "RunRecord", "remove_stale_stages",

@@ -39,7 +39,6 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from .._files import atomic_write, os_error_text
 from .._json import jsonable
 from ..correspondence import (
     DEFAULT_PRIOR_NOISE_MM,
@@ -53,6 +52,7 @@ from ..correspondence import (
     resolve_template,
 )
 from ..errors import FittingError, LandmarkError, MeshInputError, SymfactorError
+from ..files import atomic_write, os_error_text
 from ..io import Mesh, mesh_files_in, read_mesh, write_mesh
 from ..landmarks import LANDMARK_SUFFIXES, match_landmarks, read_landmarks
 from ..modelfile import load_model

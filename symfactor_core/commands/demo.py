@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .._files import atomic_write, remove_stale_temporaries
 from ..alignment import align_to_symmetry_plane
 from ..extensions import extension_function
+from ..files import atomic_write, remove_stale_temporaries
 from ..io import write_mesh
 from ..modelfile import save_model
 from ..pipeline import build_model

@@ -16,9 +16,9 @@ from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
-from .._files import os_error_text
 from ..datasets import DATASETS, load_dataset
 from ..errors import MeshInputError
+from ..files import os_error_text
 from ._common import StageBars, add_template_arguments, expand_inputs, load_scans
 from ._outputs import prepare_outputs, run_marker
 

@@ -49,7 +49,7 @@ template's correspondence is :func:`symfactor_core.correspondence.check_mesh_aga
 
 What is refused
 ---------------
-Every file is read through :func:`symfactor_core._files.read_input_bytes`: named pipes,
+Every file is read through :func:`symfactor_core.files.read_input_bytes`: named pipes,
 devices (``/dev/zero``), sockets, folders and empty files are refused at once, and at most
 the file's size is read. Then, before anything is allocated, every count a file declares
 (PLY element counts, OFF counts, VTK ``POINTS`` and cell sizes, VTP ``NumberOfPoints`` /
@@ -97,8 +97,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .._files import read_input_bytes
 from ..errors import MeshInputError
+from ..files import read_input_bytes
 from ..geometry import check_faces, check_vertices
 from ..limits import limit
 from ._common import PathLike, triangulate_polygons, write_bytes_safely

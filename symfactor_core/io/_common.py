@@ -16,8 +16,8 @@ from typing import Union
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .._files import atomic_write
 from ..errors import MeshInputError
+from ..files import atomic_write
 from ..limits import limit
 
 #: A file path: ``str`` or any ``os.PathLike``.

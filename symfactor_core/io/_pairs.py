@@ -14,9 +14,9 @@ from typing import IO
 import numpy as np
 from numpy.typing import NDArray
 
-from .._files import read_input_bytes
 from .._npy import read_npy_header
 from ..errors import MeshInputError, TopologyError
+from ..files import read_input_bytes
 from ..topology import SymmetricTopology
 from ._common import (
     INT_TEXT,
