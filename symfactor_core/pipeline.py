@@ -41,12 +41,9 @@ from .progress import Cancel, Progress, check_cancel, sub_progress
 from .symmetrise import DEFAULT_METHOD, DEFAULT_WEIGHT, METHODS, LaplacianKind, Method, Symmetriser, resolved_weight
 from .topology import SymmetricTopology
 
-__all__ = ["PipelineConfig", "PipelineResult", "build_model", "SYMMETRISATION_METHODS", "LAPLACIANS",
+__all__ = ["PipelineConfig", "PipelineResult", "build_model", "LAPLACIANS",
            "PLANE_METHODS", "STAGES"]
 
-#: Accepted values of ``symmetrisation``.
-#: The §5.3 operators (one home: :data:`symfactor_core.symmetrise.METHODS`).
-SYMMETRISATION_METHODS = METHODS
 
 #: Accepted values of ``laplacian``.
 LAPLACIANS = ("per_mesh", "template")
@@ -126,9 +123,9 @@ class PipelineConfig:
 
     def __post_init__(self) -> None:
         method = DEFAULT_METHOD if self.symmetrisation is None else self.symmetrisation
-        if method not in SYMMETRISATION_METHODS:
+        if method not in METHODS:
             raise MeshInputError(
-                f"unknown symmetrisation {method!r}; choose one of {', '.join(SYMMETRISATION_METHODS)}"
+                f"unknown symmetrisation {method!r}; choose one of {', '.join(METHODS)}"
             )
         if self.laplacian not in LAPLACIANS:
             raise MeshInputError(f"unknown laplacian {self.laplacian!r}; choose {' or '.join(LAPLACIANS)}")

@@ -41,7 +41,7 @@ class StageBars:
         if bar is None or bar.total != total or done < bar.n:
             if bar is not None:
                 bar.close()
-            bar = self._bar = self._new(total, str(text), "step")
+            bar = self._bar = self._new(total, str(text))
         if text:
             bar.set_description_str(f"{text:<10}", refresh=False)
         bar.n = done
@@ -51,8 +51,8 @@ class StageBars:
             self._bar = None
 
     @staticmethod
-    def _new(total: int, text: str, unit: str) -> tqdm:
-        return tqdm(total=total, desc=f"{text:<10}", unit=unit, file=sys.stderr, leave=True,
+    def _new(total: int, text: str) -> tqdm:
+        return tqdm(total=total, desc=f"{text:<10}", unit="step", file=sys.stderr, leave=True,
                     dynamic_ncols=True, disable=None)  # None: off when not a terminal
 
     def close(self) -> None:

@@ -68,7 +68,6 @@ from ._outputs import (
     unique_inputs,
     unique_names,
 )
-from ._workers import die_with_parent as _die_with_parent  # noqa: F401  (tests start it alone)
 from ._workers import worker_start
 
 __all__ = ["add_parser", "run", "correspond_one", "find_scans", "find_landmark_file"]
