@@ -375,6 +375,8 @@ def test_shape_prior_bad_input_gives_our_errors(head, template, scan, prior_mode
 def test_shape_prior_fit_recovers_a_subject_in_its_span(head, template):
     """Point-to-plane MAP fit alone (no NICP step): a subject made of the prior's own modes.
 
+    Without the off-model field it must come back to the scan noise; with it, nearly.
+
     The subject's cranium carries several mm of tangential displacement that the surface does
     not show; a point-to-point fit keeps the template's sliding there (3-4 mm), the
     point-to-plane fit lets the modes decide it.
@@ -385,11 +387,23 @@ def test_shape_prior_fit_recovers_a_subject_in_its_span(head, template):
     c = np.random.default_rng(3).normal(size=len(basis))
     subject = template + np.tensordot(c, basis, axes=1)
     scan = make_raw_scan(subject, head.faces, seed=8, max_edge_mm=4.0, landmarks=head.landmarks)
-    res = morph_template(template, head.faces, head.topology, scan.vertices, scan.faces,
-                         head.landmarks, scan.landmarks, shape_prior=prior, stiffness=(), landmark_weights=())
-    err = _errors(res, scan)
     cranium = head.region == 1
-    # measured: median 0.035 mm, p95 0.08 mm (scan noise 0.1 mm); a scale left at the
+    # with the off-model field on (the default) the field and the modes share what the scan
+    # shows, so the modes settle less exactly: measured median 0.092 mm, cranium p95 0.37 mm,
+    # field rms 0.10 mm (without it 0.033 / 0.083 mm, below). The price of following heads the
+    # model cannot express (tests/test_asymmetry_bias.py; docs/correspondence.md)
+    on = morph_template(template, head.faces, head.topology, scan.vertices, scan.faces,
+                        head.landmarks, scan.landmarks, shape_prior=prior, prior_stiffness=())
+    assert np.median(_errors(on, scan)) < 0.12
+    assert np.percentile(_errors(on, scan)[cranium], 95) < 0.45
+    assert 0 < on.report.shape_prior.off_model_rms_mm < 0.15
+    assert on.report.iterations == ()  # prior_stiffness=(): the prior's fit alone
+    res = morph_template(template, head.faces, head.topology, scan.vertices, scan.faces,
+                         head.landmarks, scan.landmarks, shape_prior=prior, prior_stiffness=(),
+                         prior_field_stiffness=0.0)
+    assert res.report.shape_prior.off_model_rms_mm == 0.0
+    err = _errors(res, scan)
+    # measured: median 0.033 mm, cranium p95 0.083 mm (scan noise 0.1 mm); a scale left at the
     # landmark similarity's (not mm) gave 0.59 mm, a point-to-point fit several mm on the cranium
     assert np.median(err) < 0.1, np.median(err)
     assert np.percentile(err[cranium], 95) < 0.25, np.percentile(err[cranium], 95)

@@ -120,6 +120,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="use only the first S symmetric and A asymmetric modes of --model (default all)")
     p.add_argument("--prior-noise", type=_positive_mm, default=None, metavar="MM",
                    help="SD of a scan's deviation from --model, mm (default 1): smaller trusts the model more")
+    p.add_argument("--off-model-stiffness", type=_non_negative, default=None, metavar="A",
+                   help="stiffness of the smooth off-model field fitted with --model (default 5; 0 turns it "
+                   "off): it takes up shape the model cannot express, so a deformity is not pulled back "
+                   "towards the population")
     p.add_argument("--overwrite", action="store_true", help="refit scans whose outputs exist")
     p.add_argument("-q", "--quiet", action="store_true", help="only the summary line")
     p.set_defaults(func=run)
@@ -159,6 +163,17 @@ def _positive_mm(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number of mm, got {text!r}") from None
     if not (math.isfinite(val) and val > 0):
         raise argparse.ArgumentTypeError(f"must be a finite number of mm > 0, got {text!r}")
+    return val
+
+
+def _non_negative(text: str) -> float:
+    """``--off-model-stiffness``: a finite number >= 0."""
+    try:
+        val = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(val) and val >= 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
     return val
 
 
@@ -277,8 +292,9 @@ def _schedule(job: dict) -> dict:
 def _morph_settings(job: dict) -> MorphSettings:
     """The :class:`MorphSettings` of a job (``symmetric``, ``stiffness``, ``landmark_weights``,
     ``prior_noise``; everything else at its default)."""
+    extra = {} if job.get("off_model_stiffness") is None else {"prior_field_stiffness": job["off_model_stiffness"]}
     return MorphSettings(symmetric=bool(job.get("symmetric", True)), prior_noise_mm=_prior_noise(job),
-                         **_schedule(job))
+                         **_schedule(job), **extra)
 
 
 # ---------------------------------------------------------------------- one scan
@@ -486,8 +502,10 @@ def run(args: argparse.Namespace) -> int:
     # fail early (once) on a bad template, schedule or model, not once per scan, and before
     # the output folder is made
     n_template = _template(args.template, args.pairs, args.template_landmarks).n_vertices
-    if args.model is None and (args.model_modes is not None or args.prior_noise is not None):
-        raise MeshInputError("--model-modes and --prior-noise need --model MODEL.npz (the shape prior)")
+    if args.model is None and (args.model_modes is not None or args.prior_noise is not None
+                               or args.off_model_stiffness is not None):
+        raise MeshInputError("--model-modes, --prior-noise and --off-model-stiffness need --model MODEL.npz "
+                             "(the shape prior)")
     if args.prior_noise is not None and not (math.isfinite(args.prior_noise) and args.prior_noise > 0):
         raise MeshInputError(f"--prior-noise must be a positive number of mm, got {args.prior_noise:g}")
     _prior(args.model, args.model_modes, n_template)
@@ -498,7 +516,8 @@ def run(args: argparse.Namespace) -> int:
          "pairs": args.pairs, "template_landmarks": args.template_landmarks,
          "symmetric": not args.no_symmetric, "overwrite": args.overwrite,
          "stiffness": args.stiffness, "landmark_weights": args.landmark_weights,
-         "model": args.model, "model_modes": args.model_modes, "prior_noise": args.prior_noise}
+         "model": args.model, "model_modes": args.model_modes, "prior_noise": args.prior_noise,
+         "off_model_stiffness": args.off_model_stiffness}
         for s, name, lm in zip(scans, names, landmarks)
     ]
     results: list[dict] = []

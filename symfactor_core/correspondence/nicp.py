@@ -295,13 +295,17 @@ def _prior_start(
 ) -> tuple[NDArray, PriorFitReport]:
     """The shape prior fitted to the scan (in the frame): the NICP's starting shape."""
     s = frame.sim.scale
-    shape, coef, dist, scale = fit_prior(
+    shape, coef, dist, scale, field = fit_prior(
         prior, tvn, tf, scan_t, lm_t, lm_target, cfg.prior_noise_mm * frame.q / s,
         cfg.prior_iterations, cfg.normal_threshold, cancel, s,
+        field_stiffness=cfg.prior_field_stiffness, field_bending=cfg.bending_weight,
     )
+    field_mm = frame.mm(field)
     report = PriorFitReport(
         coefficients=coef, median_match_distance=tuple(d * frame.diag * s for d in dist), scale=scale,
         n_modes=prior.n_modes, noise_mm=float(cfg.prior_noise_mm), iterations=int(cfg.prior_iterations),
+        off_model_rms_mm=float(np.sqrt(np.mean(field_mm ** 2))),
+        off_model_max_mm=float(np.max(np.abs(field_mm))) if field_mm.size else 0.0,
     )
     return shape, report
 
@@ -326,10 +330,11 @@ def _matches(
 def _nicp(
     base: NDArray, tf: NDArray, topology: SymmetricTopology | None, scan_t: SurfaceQuery,
     lm_t: NDArray | None, lm_target: NDArray | None, frame: _Frame, cfg: MorphSettings,
-    progress: Progress | None, cancel: Cancel | None,
+    progress: Progress | None, cancel: Cancel | None, prior: bool = False,
 ) -> tuple[NDArray, list[int], list[float], list[RejectedMatches]]:
     """Optimal-step NICP from ``base`` (frame): (vertices (N, 3) in the frame, iterations,
-    median match distance in mm, and rejections, per stiffness step)."""
+    median match distance in mm, and rejections, per stiffness step). ``prior``: ``base`` is
+    a shape prior's fit, and ``cfg.prior_stiffness`` is run without landmarks."""
     nt = len(base)
     e = mesh_edges(tf)
     if topology is not None and topology.n_vertices == nt:
@@ -340,10 +345,13 @@ def _nicp(
     iters: list[int] = []
     residuals: list[float] = []
     rejected: list[RejectedMatches] = []
-    total = len(cfg.stiffness) * cfg.max_iter
     done = 0
     lm_w = np.zeros(nt)
-    for alpha, beta in zip(cfg.stiffness, cfg.landmark_weights):
+    schedule = list(zip(cfg.stiffness, cfg.landmark_weights))
+    if prior and cfg.prior_stiffness is not None:  # after a prior's fit, which holds the landmarks
+        schedule = [(a, 0.0) for a in cfg.prior_stiffness]
+    total = max(1, len(schedule) * cfg.max_iter)
+    for alpha, beta in schedule:
         solver = param.solver(alpha, cfg.asym_stiffness, cfg.asym_ridge)
         n_it = 0
         for it in range(cfg.max_iter):
@@ -469,7 +477,8 @@ def morph_template(
         fraction_progress(progress, 0.02, "fitting the shape model")
         base, prior_report = _prior_start(shape_prior, tvn, tf, scan_t, lm_t, lm_target, frame, cfg, cancel)
 
-    x, iters, residuals, rejected = _nicp(base, tf, topology, scan_t, lm_t, lm_target, frame, cfg, progress, cancel)
+    x, iters, residuals, rejected = _nicp(base, tf, topology, scan_t, lm_t, lm_target, frame, cfg, progress, cancel,
+                                          prior=shape_prior is not None)
     out = frame.to_scan(x)
     fraction_progress(progress, 0.97, "measuring residuals")
     _, residual, _ = scan.closest(out)

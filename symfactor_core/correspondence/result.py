@@ -91,6 +91,12 @@ class PriorFitReport(_FieldAccess):
         The ``prior_noise_mm`` used, mm.
     iterations : int
         The ``prior_iterations`` used.
+    off_model_rms_mm : float
+        Root mean square over the vertices of the off-model field (the smooth displacement
+        along the normals that the model could not express, ``prior_field_stiffness``), mm:
+        how far this head lies outside the prior. 0 with the field off.
+    off_model_max_mm : float
+        Its largest absolute value, mm.
     """
 
     coefficients: NDArray[np.float64] = field(repr=False)
@@ -99,6 +105,8 @@ class PriorFitReport(_FieldAccess):
     n_modes: int
     noise_mm: float
     iterations: int
+    off_model_rms_mm: float = 0.0
+    off_model_max_mm: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -49,12 +49,37 @@ DEFAULT_LANDMARK_WEIGHTS = (20.0, 10.0, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 #: with 10 (the previous default), 1.10 / 4.22 with 30; the surface distance grows with it
 #: (0.044 .. 0.063 mm).
 DEFAULT_BENDING_WEIGHT = 5.0
-#: Stiffness factor of the antisymmetric part of the displacement (``symmetric=True``). 3
-#: rather than 10: on the four (asymmetric) subjects the median error is 0.96 against
-#: 0.99 mm and the surface distance 0.047 against 0.060 mm, and on a symmetric subject with
-#: holes on one side partners stay as mirror-consistent (drift p95 0.25 mm with both; plain
-#: NICP 0.76 mm; the ridge ``asym_ridge`` does most of that work, 1 drifts 0.33 mm).
-DEFAULT_ASYM_STIFFNESS = 3.0
+#: Stiffness factor of the antisymmetric part of the displacement (``symmetric=True``): its
+#: bending costs ``asym_stiffness^2`` times the symmetric part's. This penalises *rough*
+#: antisymmetric displacement (partners drifting apart, noise, one-sided landmark errors) but
+#: not smooth real asymmetry. Chosen with the asymmetry a clinician reads, not only the
+#: position error (issue 16; ``bench/bench_asymmetry.py``, 60k-vertex scans, landmarks with
+#: 1.5 mm noise, mean asymmetry bias at 0 / 5 mm off the model / 10 mm flattening, 3 scans
+#: each): stiffness 3 with the previous ridge 0.02 -6.3 / -10.9 / -12.2 % (it under-reported);
+#: with no ridge, stiffness 2: +18.1 / +5.1 / +9.1 %, 3: +12.4 / +2.5 / +3.0 %, 5: +7.1 / +0.9
+#: / -1.7 %, 10: +0.9 / -0.9 / -5.1 % (and 83 % of the flattening recovered against 87 %).
+#: Plain NICP (``symmetric=False``) over-reports: +22 / +9 / +15 % on the same scans, because
+#: sliding that is not mirror-consistent reads as asymmetry.
+DEFAULT_ASYM_STIFFNESS = 5.0
+#: Ridge on the antisymmetric part of the displacement, relative to a match's weight. Not 0.02
+#: any more: a ridge shrinks *all* antisymmetric displacement, smooth real asymmetry included,
+#: and it was what made the previous default under-report (see above).
+DEFAULT_ASYM_RIDGE = 0.0
+#: Stiffness of the off-model field of a shape prior's fit (0 turns the field off): a smooth
+#: displacement along the normals for what the prior cannot express. On scans 5 mm off the
+#: model it took the prior's fit from median 1.75 / 2.68 mm to 1.19 / 1.57 mm and the mean
+#: asymmetry bias from +37 / +42 % to +6 / +12 % (two scans); stiffness 1 and 2 were looser and
+#: worse (median 1.56 / 1.38 mm on the first), 10 the same as 5.
+DEFAULT_PRIOR_FIELD_STIFFNESS = 5.0
+#: Stiffness schedule of the NICP after a shape prior's fit, with no landmark term (the prior's
+#: fit holds the landmarks already). Restarting the template schedule (50 .. 0.2 with landmark
+#: weights 20, 10, 2) after the fit dragged the fitted head back towards the clicked landmarks
+#: and their noise: on a scan of an in-model head with landmarks clicked with 1.5 mm noise,
+#: median 0.59 -> 0.32 mm, asymmetry error p95 0.37 -> 0.24 mm, mean asymmetry bias +12.5 ->
+#: +1.7 %; with the 10 mm flattening 0.54 -> 0.33 mm; 5 mm off the model 1.18 -> 1.32 and
+#: 1.58 -> 1.62 mm (bench/bench_asymmetry.py). Starting at 2 instead of 0.8 changed no median
+#: by more than 0.01 mm and took twice as long.
+DEFAULT_PRIOR_STIFFNESS = (0.8, 0.5, 0.35, 0.2)
 #: SD of a scan's deviation from a shape prior, mm (``MorphSettings.prior_noise_mm``):
 #: on two benchmark scans with the 200-subject model, 0.5 fitted closer (p95 0.24 / 0.28 mm
 #: against 0.43 / 0.43 mm with 1) and 2 looser (0.93 / 0.83 mm). Those heads lie in the
@@ -110,7 +135,7 @@ class MorphSettings:
     Attributes
     ----------
     stiffness : tuple of float, default :data:`DEFAULT_STIFFNESS`
-        Stiffness ``alpha`` of each step, dimensionless (the template is scaled to a unit
+        Without a shape prior: stiffness ``alpha`` of each step, dimensionless (the template is scaled to a unit
         bounding-box diagonal, so the values mean what they mean in menpo3d); each > 0. May be
         empty (then only the similarity initialisation and a shape prior's fit are done). None
         is taken as the default.
@@ -123,7 +148,9 @@ class MorphSettings:
         Keep symmetric partners mirror-consistent: the antisymmetric part of the displacement
         gets ``asym_stiffness`` times the stiffness plus a ridge of ``asym_ridge`` (relative to
         the weight of a match), so the symmetry contour does not drift. Needs the template's
-        symmetric topology.
+        symmetric topology. With the defaults it keeps smooth real asymmetry (False
+        over-reports asymmetry by 9-22 %: sliding that is not mirror-consistent reads as
+        asymmetry; docs/correspondence.md).
     max_iter : int, default 30
         Iteration cap per stiffness step, >= 1.
     eps : float, default 1e-4
@@ -136,18 +163,32 @@ class MorphSettings:
     max_match_distance_mm : float or None, default None
         Also reject matches farther than this, mm (> 0); None: no distance rejection.
     asym_stiffness : float, default :data:`DEFAULT_ASYM_STIFFNESS`
-        Stiffness factor of the antisymmetric part (``symmetric=True``), >= 0.
-    asym_ridge : float, default 0.02
-        Ridge penalty on the antisymmetric part relative to a match's weight, >= 0.
+        Stiffness factor of the antisymmetric part (``symmetric=True``), >= 0: rough
+        asymmetry (drift, noise) costs this squared times more bending than symmetric
+        displacement; smooth real asymmetry is kept. Higher reads less asymmetry.
+    asym_ridge : float, default :data:`DEFAULT_ASYM_RIDGE`
+        Ridge penalty on the antisymmetric part relative to a match's weight, >= 0. It
+        shrinks real asymmetry too (0.02 under-reported the mean asymmetry by 6-12 %).
     regulariser : {"bending", "membrane"}, default "bending"
         ``bending_weight * ||L d||^2`` (uniform Laplacian) or ``||E d||^2`` (edge differences).
     bending_weight : float, default :data:`DEFAULT_BENDING_WEIGHT`
         ``c`` of the bending term, > 0.
-    prior_iterations : int, default 20
-        ICP iterations of a shape prior's fit, >= 1 (used only with a shape prior).
+    prior_iterations : int, default 30
+        ICP iterations of a shape prior's fit, >= 1 (used only with a shape prior); the
+        off-model field joins from the 11th. 20 (the previous default, with the field from the
+        6th) fitted a head 5 mm off the model to 1.32 / 1.62 mm median against 1.22 / 1.56 mm.
     prior_noise_mm : float, default :data:`DEFAULT_PRIOR_NOISE_MM`
         SD of the scan's deviation from a shape prior, mm, > 0: the weight of the prior's
         N(0, I) on the coefficients against the matches (used only with a shape prior).
+    prior_stiffness : tuple of float, default :data:`DEFAULT_PRIOR_STIFFNESS`
+        With a shape prior, the NICP after the prior's fit runs this schedule (each > 0; may be
+        empty: the prior's fit is the result) with no landmark term, instead of ``stiffness``
+        and ``landmark_weights``. None: ``stiffness`` and ``landmark_weights`` (what a morph
+        with a prior did before this setting existed).
+    prior_field_stiffness : float, default :data:`DEFAULT_PRIOR_FIELD_STIFFNESS`
+        Stiffness of the off-model field fitted with a shape prior (a smooth displacement
+        along the normals for the shape the model cannot express), >= 0; 0 turns it off, and
+        then a head unlike the training data is pulled towards the population.
 
     Raises
     ------
@@ -164,11 +205,13 @@ class MorphSettings:
     normal_threshold: float = 0.9
     max_match_distance_mm: float | None = None
     asym_stiffness: float = DEFAULT_ASYM_STIFFNESS
-    asym_ridge: float = 0.02
+    asym_ridge: float = DEFAULT_ASYM_RIDGE
     regulariser: str = "bending"
     bending_weight: float = DEFAULT_BENDING_WEIGHT
-    prior_iterations: int = 20
+    prior_iterations: int = 30
     prior_noise_mm: float = DEFAULT_PRIOR_NOISE_MM
+    prior_field_stiffness: float = DEFAULT_PRIOR_FIELD_STIFFNESS
+    prior_stiffness: tuple[float, ...] | None = DEFAULT_PRIOR_STIFFNESS
 
     def __post_init__(self) -> None:
         put = object.__setattr__
@@ -201,6 +244,13 @@ class MorphSettings:
             raise MeshInputError(f"unknown regulariser {self.regulariser!r}; use 'bending' or 'membrane'")
         put(self, "bending_weight", _finite(self.bending_weight, "bending_weight", 0.0, strict=True))
         put(self, "prior_iterations", _whole(self.prior_iterations, "prior_iterations", 1))
+        if self.prior_stiffness is not None:  # None: the template's schedule and landmark weights
+            pst = _numbers(self.prior_stiffness, "prior_stiffness")
+            if not all(math.isfinite(a) and a > 0 for a in pst):
+                raise MeshInputError(
+                    f"every prior_stiffness must be a finite number > 0, got {self.prior_stiffness!r}")
+            put(self, "prior_stiffness", pst)
+        put(self, "prior_field_stiffness", _finite(self.prior_field_stiffness, "prior_field_stiffness", 0.0))
         put(self, "prior_noise_mm",
             _finite(self.prior_noise_mm, "prior_noise_mm (the scan's SD from the shape model)", 0.0, strict=True,
                     unit=" of mm"))

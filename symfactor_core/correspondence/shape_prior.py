@@ -2,7 +2,8 @@
 
 With a shape prior the model is first fitted to the scan, MAP with its N(0, I) prior on the
 coefficients, by Gauss-Newton on the coefficients and a rigid motion with *point-to-plane*
-matches; the NICP then starts from, and regularises towards, that fit (see
+matches, plus a smooth off-model field along the normals for what the model cannot express;
+the NICP then starts from, and regularises towards, that fit (see
 :mod:`symfactor_core.correspondence.nicp` for the measurements).
 
 Never imports Qt, VTK or pyvista.
@@ -11,7 +12,7 @@ Never imports Qt, VTK or pyvista.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -134,8 +135,9 @@ def fit_prior(
     prior: ShapePrior, tvn: NDArray, tf: NDArray, scan_t: SurfaceQuery,
     lm_t: NDArray | None, lm_target: NDArray | None, noise: float, n_iter: int,
     normal_threshold: float, cancel: Cancel | None, scan_scale: float, max_points: int = 4000,
-) -> tuple[NDArray[np.float64], NDArray[np.float64], list[float], float]:
-    """MAP fit of the prior to the scan in the normalised template frame.
+    field_stiffness: float = 0.0, field_bending: float = 1.0, field_start: int = 10,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], list[float], float, NDArray[np.float64]]:
+    """MAP fit of the prior to the scan in the normalised template frame, with an off-model field.
 
     Gauss-Newton on the coefficients ``b`` and a rigid motion together: point-to-plane
     matches (nearest scan point, boundary and normal rejection; the scan's normal there)
@@ -146,6 +148,16 @@ def fit_prior(
     the scan: a model in mm (not ``scale_free``) is shrunk by it too. The matches are taken at
     ``max_points`` evenly spread vertices (the linear
     model has far fewer unknowns than that).
+
+    With ``field_stiffness > 0`` the shape is ``model(b) + h n``: from iteration
+    ``field_start`` on, each iteration also solves for a smooth scalar field ``h`` along the
+    model's normals (:class:`_OffModelField`, point-to-plane, bending weight
+    ``field_stiffness^2 * field_bending`` as the NICP's), and the model is fitted to what the
+    field leaves. The field takes up the shape the model cannot express (a deformity, a head
+    unlike the training data), so that shape no longer drags the coefficients, which would
+    slide the vertices along the surface; and because it moves vertices only along the
+    normal, where a vertex lies along the surface is still the model's decision. Measured on
+    scans 5 mm off the model (``bench/bench_asymmetry.py``, BENCHMARKS.md).
 
     Parameters
     ----------
@@ -169,6 +181,12 @@ def fit_prior(
     scan_scale : float
         The initial similarity's scale.
     max_points : int
+    field_stiffness : float
+        Stiffness of the off-model field (as a NICP stiffness, frame units); 0 turns it off.
+    field_bending : float
+        Bending weight ``c`` of the field's regulariser.
+    field_start : int
+        First iteration with the field (the model alone places the head first).
 
     Returns
     -------
@@ -180,6 +198,8 @@ def fit_prior(
         After each iteration, frame units (point-to-plane).
     scale : float
         The fit's scale (1 unless the prior is ``scale_free``).
+    field : (N,) float64
+        The off-model field ``h`` along the normals, frame units (zeros with it off).
 
     Raises
     ------
@@ -203,9 +223,17 @@ def fit_prior(
     reg = np.zeros(k + nx)
     reg[:k] = noise**2
     res = []
-    for _ in range(n_iter):
+    h = np.zeros(n)  # the off-model field: a smooth displacement along the normals (frame units)
+    field = _OffModelField(tf, n, field_stiffness, field_bending) if field_stiffness > 0 else None
+    hn = np.zeros((n, 3))
+    for it in range(n_iter):
         shape = mean + np.tensordot(b, basis, axes=1)
-        x = sc * shape @ rot.T + tr
+        x0 = sc * shape @ rot.T + tr
+        if field is not None and it >= field_start:
+            n0 = vertex_normals(x0, tf)
+            h = field.solve(x0, n0, scan_t, normal_threshold, h)
+            hn = h[:, None] * n0
+        x = x0 + hn
         xn = vertex_normals(x, tf)[sub]
         xs = x[sub]
         u, idx, un = scan_t.projected(xs)
@@ -215,7 +243,7 @@ def fit_prior(
         cols_b = np.einsum("knc,nc->nk", basis_sub, nb)  # (n_sub, k)
         extra = [np.sum(un * xs, axis=1)[:, None]] if prior.scale_free else []
         rows = np.hstack([cols_b, np.cross(xs, un), un] + extra)  # (n_sub, k + nx)
-        rhs = -np.sum(un * (sc * mean[sub] @ rot.T + tr - u), axis=1)
+        rhs = -np.sum(un * (sc * mean[sub] @ rot.T + tr + hn[sub] - u), axis=1)
         a = (rows * w[:, None]).T @ rows
         g = (rows * w[:, None]).T @ rhs
         if lm_t is not None:
@@ -228,7 +256,7 @@ def fit_prior(
             if prior.scale_free:
                 parts.append(xl[:, :, None])
             lrows = np.concatenate(parts, axis=2).reshape(-1, k + nx)
-            lrhs = (lm_target - (sc * mean[lm_t] @ rot.T + tr)).reshape(-1)
+            lrhs = (lm_target - (sc * mean[lm_t] @ rot.T + tr + hn[lm_t])).reshape(-1)
             a += lw * lrows.T @ lrows
             g += lw * lrows.T @ lrhs
         sol = np.linalg.solve(a + np.diag(reg) + 1e-12 * np.eye(k + nx), g)
@@ -239,4 +267,62 @@ def fit_prior(
         res.append(float(np.median(np.abs(np.sum(un * (u - xs), axis=1))[w > 0])) if w.any() else float("nan"))
         check_cancel(cancel, "template morphing")
     shape = mean + np.tensordot(b, basis, axes=1)
-    return sc * shape @ rot.T + tr, b, res, float(sc)
+    x0 = sc * shape @ rot.T + tr
+    if field is not None and n_iter > field_start:
+        x0 = x0 + h[:, None] * vertex_normals(x0, tf)
+    return x0, b, res, float(sc), h
+
+
+class _OffModelField:
+    """A smooth scalar field ``h`` along the normals of the fitted model: what it cannot express.
+
+    ``min_h sum_i w_i (n'_i . (x_i + h_i n_i - u_i))^2 + alpha^2 c ||L h||^2 + eps ||h||^2``
+    (``L`` the uniform Laplacian of the template's edges, ``n'_i`` the scan normal at the match
+    ``u_i``, ``n_i`` the model's normal): point-to-plane, so the field moves the surface only
+    along its normal and the model alone decides where a vertex lies *along* the surface.
+    """
+
+    def __init__(self, tf: NDArray, n: int, stiffness: float, bending: float) -> None:
+        import scipy.sparse as sp
+
+        from .surface import mesh_edges
+
+        e = mesh_edges(tf)
+        ne = len(e)
+        emat = sp.csr_matrix((np.r_[np.ones(ne), -np.ones(ne)], (np.r_[np.arange(ne), np.arange(ne)], e.T.ravel())),
+                             shape=(ne, n))
+        lap = (emat.T @ emat).tocsr()
+        lu = sp.diags(1.0 / np.maximum(lap.diagonal(), 1.0)) @ lap
+        self.reg = (stiffness ** 2 * bending * (lu.T @ lu) + 1e-6 * sp.identity(n)).tocsr()
+        self.sp = sp
+        self.lu: Any = None
+
+    def solve(self, x0: NDArray, n0: NDArray, scan_t: SurfaceQuery, normal_threshold: float, h: NDArray) -> NDArray:
+        """The field for the model shape ``x0`` (N, 3) with normals ``n0``, from the previous ``h``.
+
+        The matrix changes only on its diagonal (the matches' weights): it is factorised at the
+        first call, and later calls run conjugate gradients preconditioned by that factor.
+        """
+        from scipy.sparse.linalg import splu
+
+        from .solver import pcg
+
+        x = x0 + h[:, None] * n0
+        u, idx, un = scan_t.projected(x)
+        w = ((~scan_t.boundary[idx]) & (np.sum(n0 * un, axis=1) >= normal_threshold)).astype(float)
+        c = np.sum(un * n0, axis=1)
+        r = np.sum(un * (u - x0), axis=1)
+        diag = w * c * c
+        rhs = (w * c * r)[:, None]
+        if self.lu is None:
+            self.lu = splu((self.reg + self.sp.diags(diag)).tocsc(), permc_spec="MMD_AT_PLUS_A",
+                           diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+            out = np.asarray(self.lu.solve(rhs))[:, 0]
+        else:
+            reg = self.reg
+
+            def a(v: NDArray) -> NDArray:
+                return reg @ v + diag[:, None] * v
+
+            out = pcg(a, rhs, h[:, None], self.lu.solve, 1e-4)[:, 0]
+        return out
