@@ -20,6 +20,7 @@ Never imports Qt, VTK or pyvista.
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import MeshInputError
@@ -119,8 +120,6 @@ def smoothed_normals(vertices: ArrayLike, faces: ArrayLike, n_iter: int = 10) ->
     3.7 degrees on ``ict_head`` after 10 passes), so a displacement along them is a change of
     shape, not a sliding along the surface that no geometry could see.
     """
-    import scipy.sparse as sp
-
     v, f = check_mesh(vertices, faces, "the mesh")
     e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
     n = len(v)

@@ -15,12 +15,15 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
+import scipy.sparse as sp
 from numpy.typing import NDArray
+from scipy.sparse.linalg import splu
 
 from ..errors import MeshInputError
 from ..geometry import similarity_fit, vertex_normals
 from ..progress import Cancel, check_cancel
-from .surface import SurfaceQuery
+from .solver import pcg
+from .surface import SurfaceQuery, mesh_edges
 
 if TYPE_CHECKING:
     from ..model import PCAModel, SymmetryFactoredModel
@@ -283,10 +286,6 @@ class _OffModelField:
     """
 
     def __init__(self, tf: NDArray, n: int, stiffness: float, bending: float) -> None:
-        import scipy.sparse as sp
-
-        from .surface import mesh_edges
-
         e = mesh_edges(tf)
         ne = len(e)
         emat = sp.csr_matrix((np.r_[np.ones(ne), -np.ones(ne)], (np.r_[np.arange(ne), np.arange(ne)], e.T.ravel())),
@@ -294,7 +293,6 @@ class _OffModelField:
         lap = (emat.T @ emat).tocsr()
         lu = sp.diags(1.0 / np.maximum(lap.diagonal(), 1.0)) @ lap
         self.reg = (stiffness ** 2 * bending * (lu.T @ lu) + 1e-6 * sp.identity(n)).tocsr()
-        self.sp = sp
         self.lu: Any = None
 
     def solve(self, x0: NDArray, n0: NDArray, scan_t: SurfaceQuery, normal_threshold: float, h: NDArray) -> NDArray:
@@ -303,10 +301,6 @@ class _OffModelField:
         The matrix changes only on its diagonal (the matches' weights): it is factorised at the
         first call, and later calls run conjugate gradients preconditioned by that factor.
         """
-        from scipy.sparse.linalg import splu
-
-        from .solver import pcg
-
         x = x0 + h[:, None] * n0
         u, idx, un = scan_t.projected(x)
         w = ((~scan_t.boundary[idx]) & (np.sum(n0 * un, axis=1) >= normal_threshold)).astype(float)
@@ -315,7 +309,7 @@ class _OffModelField:
         diag = w * c * c
         rhs = (w * c * r)[:, None]
         if self.lu is None:
-            self.lu = splu((self.reg + self.sp.diags(diag)).tocsc(), permc_spec="MMD_AT_PLUS_A",
+            self.lu = splu((self.reg + sp.diags(diag)).tocsc(), permc_spec="MMD_AT_PLUS_A",
                            diag_pivot_thresh=0.0, options={"SymmetricMode": True})
             out = np.asarray(self.lu.solve(rhs))[:, 0]
         else:
