@@ -102,8 +102,10 @@ def describe_landmark(name: str) -> str:
     return LANDMARK_DESCRIPTIONS.get(str(name), "")
 
 
-#: A short schedule (two stiffness steps, 5 iterations each): about 2 s on a 20k-vertex scan.
-QUICK_MORPH = MorphSettings(stiffness=(50.0, 5.0), landmark_weights=(5.0, 0.0), max_iter=5)
+#: A short schedule (two stiffness steps, 5 iterations each; with a shape prior 10 iterations of
+#: its fit and one step after it): about 2 s on a 20k-vertex scan.
+QUICK_MORPH = MorphSettings(stiffness=(50.0, 5.0), landmark_weights=(5.0, 0.0), max_iter=5,
+                            prior_iterations=10, prior_stiffness=(0.5,))
 
 
 class CorrespondenceState:

@@ -83,6 +83,8 @@ def normal_bump_field(
     v, f = check_mesh(vertices, faces, "the head")
     if not np.isfinite(rms_mm) or rms_mm < 0:
         raise MeshInputError(f"rms_mm must be a finite number >= 0, got {rms_mm!r}")
+    if int(n_bumps) < 1 or not (0 < width_mm[0] <= width_mm[1] < np.inf):
+        raise MeshInputError(f"need n_bumps >= 1 and 0 < width_mm[0] <= width_mm[1], got {n_bumps!r}, {width_mm!r}")
     g = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     area = 0.5 * np.linalg.norm(face_normals(v, f, unit=False), axis=1)
     tri = g.choice(len(f), size=int(n_bumps), p=area / area.sum())
@@ -168,6 +170,8 @@ def occipital_flattening(
         raise MeshInputError(f"side must be 'right' or 'left', got {side!r}")
     if not np.isfinite(depth_mm) or depth_mm < 0:
         raise MeshInputError(f"depth_mm must be a finite number >= 0, got {depth_mm!r}")
+    if not (np.isfinite(radius_mm) and radius_mm > 0):
+        raise MeshInputError(f"radius_mm must be a finite number > 0, got {radius_mm!r}")
     sx = -1.0 if side == "right" else 1.0
     c0 = v.mean(axis=0) * np.array([0.0, 1.0, 1.0])  # on the plane, so the two sides are mirror images
     # the vertex furthest back-and-to-the-side at the height of the widest part of the cranium

@@ -7,8 +7,9 @@ topology (about 20k vertices, 0.2 mm noise, 3 holes, random pose, landmarks clic
 SD noise). The asymmetry a clinician reads is the mean of ``asymmetry_map`` of the morphed
 template; it must come back within 5 % of the same mean of the true head, on average over
 three scans of the head (one scan's reading scatters by up to +-12 % with the scan's noise,
-holes and landmark clicks). The previous defaults (antisymmetric stiffness 3, ridge 0.02, no
-off-model field) run on the same scans and miss, so the tests can fail. The 60k-vertex figures
+holes and landmark clicks), or with a prior, in mean absolute value over two heads. The
+previous defaults (antisymmetric stiffness 3, ridge 0.02, no off-model field) run on the same
+scans and miss, so the tests can fail. The 60k-vertex figures
 are in ``bench/bench_asymmetry.py`` and BENCHMARKS.md.
 """
 
@@ -84,7 +85,7 @@ def prior(head):
 def test_morph_with_a_prior_reads_the_asymmetry_of_heads_off_the_model(head, template, prior):
     """Two heads with 5 mm (area-weighted RMS) of smooth shape the prior cannot express.
 
-    Measured: +0.6 % and -6.1 % (mean -2.8 %) against +49.3 % and -10.0 % before (the prior
+    Measured: +0.6 % and -6.1 % (mean absolute 3.4 %) against +49.3 % and -10.0 % before (the prior
     pulled the bumps into its modes, and the modes slid the vertices); median correspondence
     error 1.69 and 1.69 mm against 2.05 and 1.46 mm (on 20k-vertex scans; the 60k-vertex bench
     has the position errors over more heads).
@@ -101,5 +102,6 @@ def test_morph_with_a_prior_reads_the_asymmetry_of_heads_off_the_model(head, tem
             out.append(float(asymmetry_map(res.vertices, head.topology).mean()) / truth - 1.0)
             if kw == {}:  # the report says how far off the model the head is
                 assert res.report.shape_prior.off_model_rms_mm > 1.0
-    assert abs(np.mean(got)) < 0.05, (got, before)
-    assert abs(np.mean(before)) > 0.05, (got, before)
+    assert np.mean(np.abs(got)) < 0.05, (got, before)
+    assert max(np.abs(got)) < 0.08, (got, before)  # neither head far off
+    assert np.mean(np.abs(before)) > 0.1, (got, before)

@@ -453,15 +453,28 @@ def test_correspond_with_a_model_file(tmp_path, head, prior_model, capsys):
     write_landmarks(tmp_path / "scans" / "a.csv", head.landmark_names, s.landmarks)
     parser = argparse.ArgumentParser()
     correspond.add_parser(parser.add_subparsers())
-    base = ["correspond", str(tmp_path / "scans"), "-o", str(tmp_path / "out"),
-            "--stiffness", "50,5", "--landmark-weights", "5,0"]
-    args = parser.parse_args(base + ["--model", str(tmp_path / "model.npz"), "--model-modes", "10,5"])
+    base = ["correspond", str(tmp_path / "scans"), "-o", str(tmp_path / "out")]
+    # with --model, --stiffness is the schedule after the model's fit (which has no landmark term)
+    args = parser.parse_args(base + ["--model", str(tmp_path / "model.npz"), "--model-modes", "10,5",
+                                     "--stiffness", "0.5", "--off-model-stiffness", "4"])
     assert args.func(args) == 0
     rep = json.loads((tmp_path / "out" / "a.json").read_text())
     assert rep["model"] == str(tmp_path / "model.npz")
+    assert rep["morph_settings"]["prior_stiffness"] == [0.5] and len(rep["iterations"]) == 1
+    assert rep["morph_settings"]["prior_field_stiffness"] == 4.0
+    assert rep["shape_prior"]["off_model_rms_mm"] > 0
+    # a changed off-model stiffness makes the outputs stale: kept, and said so, without --overwrite
+    capsys.readouterr()
+    args = parser.parse_args(base + ["--model", str(tmp_path / "model.npz"), "--model-modes", "10,5",
+                                     "--stiffness", "0.5", "--off-model-stiffness", "0"])
+    args.func(args)
+    assert "other settings (off_model_stiffness)" in capsys.readouterr().err
+    args = parser.parse_args(base + ["--model", str(tmp_path / "model.npz"), "--landmark-weights", "5"])
+    with pytest.raises(MeshInputError, match="does not apply with --model"):
+        args.func(args)
     assert len(rep["shape_prior"]["coefficients"]) == 15
     err = np.linalg.norm(read_mesh(tmp_path / "out" / "a.ply").vertices - s.true_vertices, axis=1)
-    assert np.median(err) < 1.5  # mm; a coarse 8 mm-edge scan and a two-step schedule
+    assert np.median(err) < 1.5  # mm; a coarse 8 mm-edge scan and a one-step schedule
     # a model in another correspondence is refused before any scan is fitted
     other = PCAModel(n_components=2).fit(np.random.default_rng(0).normal(size=(4, 50, 3)))
     save_model(tmp_path / "other.npz", other)
@@ -473,7 +486,8 @@ def test_correspond_with_a_model_file(tmp_path, head, prior_model, capsys):
         with pytest.raises(SystemExit):
             parser.parse_args(base + bad)
     out2 = tmp_path / "never"
-    for bad, msg in ((["--model-modes", "5,5"], "need --model"), (["--prior-noise", "0.5"], "need --model")):
+    for bad, msg in ((["--model-modes", "5,5"], "need --model"), (["--prior-noise", "0.5"], "need --model"),
+                     (["--off-model-stiffness", "2"], "need --model")):
         args = parser.parse_args(base[:3] + [str(out2)] + base[4:] + bad)
         with pytest.raises(MeshInputError, match=msg):
             args.func(args)
@@ -501,7 +515,7 @@ def test_morph_settings_resolve_defaults_and_refuse_bad_values():
     assert MorphSettings(stiffness=None) == d  # None: the default
     short = MorphSettings(stiffness=[50, 5], landmark_weights=[5, 0], max_iter=5.0)
     assert short.stiffness == (50.0, 5.0) and isinstance(short.max_iter, int)
-    assert MorphSettings(stiffness=(), landmark_weights=()).stiffness == ()  # prior fit only
+    assert MorphSettings(stiffness=(), landmark_weights=()).stiffness == ()  # the similarity only
     for bad, msg in ((dict(stiffness=(50, 0)), "stiffness"), (dict(stiffness=(50, float("nan"))), "stiffness"),
                      (dict(stiffness=(1, 2), landmark_weights=(1,)), "landmark_weights"),
                      (dict(landmark_weights=(-1,) * 8), "landmark weight"), (dict(max_iter=0), "max_iter"),

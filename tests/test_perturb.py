@@ -39,7 +39,9 @@ def test_bump_field_has_the_asked_rms_folds_nothing_and_is_a_change_of_shape(hea
     a = head.topology.asymmetric_part(field)
     assert np.sum(a**2) > 0.01 * np.sum(field**2)
     # inputs are not changed, and the same seed gives the same field
+    before = neutral.copy()
     np.testing.assert_array_equal(field, normal_bump_field(neutral, head.faces, rms, rng=3))
+    np.testing.assert_array_equal(neutral, before)
 
 
 def test_bump_field_refuses_a_negative_size(head, neutral):
@@ -51,12 +53,20 @@ def test_occipital_flattening_is_one_sided_inward_and_as_deep_as_asked(head, neu
     flat = occipital_flattening(neutral, head.faces, depth_mm=10.0, side="right")
     depth = np.linalg.norm(flat, axis=1)
     assert depth.max() == pytest.approx(10.0, rel=1e-9)
-    # only on the right (x < 0), at the back (z below the middle), pointing inwards
+    # only on the right (x < 0), at the back (z below the middle)
     moved = depth > 0
     assert np.all(neutral[moved, 0] < 0)
     assert np.all(neutral[moved, 2] < np.median(neutral[:, 2]))
-    n = vertex_normals(neutral, head.faces)
-    assert np.all(np.sum(flat[moved] * n[moved], axis=1) < 0)
+    # inwards: the moved vertices lie below the unflattened surface, measured to its closest
+    # point and the normal of that triangle (not the vertex normals the push uses); as deep as
+    # the push where it is deep
+    from symfactor_core.correspondence.surface import SurfaceQuery
+
+    deep = depth > 5.0
+    pts = (neutral + flat)[deep]
+    cp, _, face = SurfaceQuery(neutral, head.faces).closest(pts)
+    below = -np.sum((pts - cp) * face_normals(neutral, head.faces)[face], axis=1)
+    assert np.all(below > 0.8 * depth[deep]), np.min(below / depth[deep])
     left = occipital_flattening(neutral, head.faces, 10.0, side="left")
     # the other side is its mirror image: the same depths exactly, the directions up to the
     # template's triangulation, which is not exactly mirror-symmetric (0.15 mm at 10 mm)

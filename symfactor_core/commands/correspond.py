@@ -42,6 +42,7 @@ from numpy.typing import NDArray
 from .._json import jsonable
 from ..correspondence import (
     DEFAULT_PRIOR_NOISE_MM,
+    DEFAULT_PRIOR_STIFFNESS,
     DEFAULT_TEMPLATE,
     MorphResult,
     MorphSettings,
@@ -107,9 +108,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-symmetric", action="store_true",
                    help="plain NICP: do not keep symmetric partners mirror-consistent")
     p.add_argument("--stiffness", type=_stiffness, default=None, metavar="A,B,...",
-                   help="NICP stiffness schedule (default 50,20,5,2,0.8,0.5,0.35,0.2)")
+                   help="NICP stiffness schedule (default 50,20,5,2,0.8,0.5,0.35,0.2; with --model the "
+                   "schedule after the model's fit, default 0.8,0.5,0.35,0.2)")
     p.add_argument("--landmark-weights", type=_weights, default=None, metavar="A,B,...",
-                   help="landmark weight per stiffness step (default 20,10,2,0,0,0,0,0)")
+                   help="landmark weight per stiffness step (default 20,10,2,0,0,0,0,0; not with --model, "
+                   "whose fit holds the landmarks)")
     p.add_argument(
         "--model", metavar="MODEL.npz",
         help="a symfactor model file in the template's correspondence, used as a shape prior: it "
@@ -242,7 +245,8 @@ def _settings(job: dict) -> dict:
             "template_landmarks": job.get("template_landmarks"), "landmarks": job.get("landmarks"),
             "symmetric": bool(job.get("symmetric", True)), **_schedule(job),
             "model": job.get("model"), "model_modes": job.get("model_modes"),
-            "prior_noise_mm": _prior_noise(job) if job.get("model") else None}
+            "prior_noise_mm": _prior_noise(job) if job.get("model") else None,
+            "off_model_stiffness": _morph_settings(job).prior_field_stiffness if job.get("model") else None}
 
 
 def _prior_noise(job: dict) -> float:
@@ -277,7 +281,14 @@ def _outputs(out_dir: Path, scan: Path, name: str | None = None) -> dict[str, Pa
 
 
 def _schedule(job: dict) -> dict:
-    """The stiffness schedule and landmark weights of a job, defaults resolved."""
+    """The stiffness schedule and landmark weights of a job, defaults resolved.
+
+    With a model (``--model``) the NICP after the model's fit runs ``prior_stiffness`` with no
+    landmark term, so ``--stiffness`` sets that schedule there.
+    """
+    if job.get("model"):
+        stiff = job.get("stiffness") or DEFAULT_PRIOR_STIFFNESS
+        return {"prior_stiffness": tuple(stiff)}
     stiff = job.get("stiffness") or MorphSettings().stiffness
     lmw = job.get("landmark_weights")
     if lmw is None:
@@ -307,7 +318,8 @@ def correspond_one(job: dict) -> dict:
         ``scan`` (str), ``landmarks`` (str or None), ``out_dir`` (str), ``template``,
         ``pairs``, ``template_landmarks`` (str or None), ``symmetric`` (bool), ``overwrite``;
         optional ``stiffness``, ``landmark_weights``, ``model`` (model file used as a shape
-        prior), ``model_modes`` ((S, A) or None) and ``prior_noise`` (mm).
+        prior), ``model_modes`` ((S, A) or None), ``prior_noise`` (mm) and
+        ``off_model_stiffness``.
 
     Returns
     -------
@@ -502,6 +514,9 @@ def run(args: argparse.Namespace) -> int:
     # fail early (once) on a bad template, schedule or model, not once per scan, and before
     # the output folder is made
     n_template = _template(args.template, args.pairs, args.template_landmarks).n_vertices
+    if args.model is not None and args.landmark_weights is not None:
+        raise MeshInputError("--landmark-weights does not apply with --model: the model's fit holds the landmarks "
+                             "and the NICP after it has no landmark term (--stiffness sets its schedule)")
     if args.model is None and (args.model_modes is not None or args.prior_noise is not None
                                or args.off_model_stiffness is not None):
         raise MeshInputError("--model-modes, --prior-noise and --off-model-stiffness need --model MODEL.npz "

@@ -29,10 +29,13 @@ from __future__ import annotations
 from .nicp import morph_template
 from .result import MorphReport, MorphResult, PriorFitReport, RejectedMatches, Similarity
 from .settings import (
+    DEFAULT_ASYM_RIDGE,
     DEFAULT_ASYM_STIFFNESS,
     DEFAULT_BENDING_WEIGHT,
     DEFAULT_LANDMARK_WEIGHTS,
+    DEFAULT_PRIOR_FIELD_STIFFNESS,
     DEFAULT_PRIOR_NOISE_MM,
+    DEFAULT_PRIOR_STIFFNESS,
     DEFAULT_STIFFNESS,
     MAX_SCALE_RATIO,
     MorphSettings,
@@ -69,6 +72,9 @@ __all__ = [
     "DEFAULT_BENDING_WEIGHT",
     "DEFAULT_ASYM_STIFFNESS",
     "DEFAULT_PRIOR_NOISE_MM",
+    "DEFAULT_ASYM_RIDGE",
+    "DEFAULT_PRIOR_FIELD_STIFFNESS",
+    "DEFAULT_PRIOR_STIFFNESS",
     "MAX_SCALE_RATIO",
     "default_landmark_weights",
 ]

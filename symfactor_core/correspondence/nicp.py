@@ -28,7 +28,8 @@ With ``symmetric=True`` the displacement is split into its mirror-symmetric and
 antisymmetric parts with respect to the template's topology (``d = d_s + d_a``,
 ``d_s = (d + d*)/2``): the antisymmetric part, which is what moves the symmetry contour off
 the plane (the drift of the paper's Fig. 2), gets ``asym_stiffness`` times the stiffness and
-a small ridge penalty, so symmetric partners stay mirror-consistent while real asymmetry is
+an optional ridge penalty (off by default: it shrank real asymmetry too), so symmetric partners
+stay mirror-consistent while real asymmetry is
 still fitted. The matrix then differs for x (where the reflection flips the sign) and for
 y, z. Both are block-diagonal in the reduced symmetric / antisymmetric basis (pairs
 ``(e_l +- e_r)/sqrt 2``, midline vertices) when the weights are mirror-symmetric, so each step
@@ -36,7 +37,8 @@ factorises the four half-size blocks once with left-right averaged weights and c
 gradients on the true system absorb the one-sided rejections (holes on one side).
 
 Accuracy, and what limits it (bench/bench_correspondence.py, four 100k-vertex ``ict_head``
-scans, defaults, 68 facial landmarks): median correspondence error 0.96 mm (1.32 mm with
+scans, the defaults before issue 16, 68 facial landmarks; the asymmetry a morph reads, with the
+present defaults, is in docs/correspondence.md and bench/bench_asymmetry.py): median correspondence error 0.96 mm (1.32 mm with
 landmarks clicked with 1.5 mm SD noise), p95 4.3 mm, median surface distance 0.05 mm,
 3.4 s a scan. The fit lies on the scan (the normal component of the error is 0.09 mm
 median); the error is sliding along the surface, largest on the smooth cranium and neck
@@ -59,7 +61,7 @@ holds a vertex where it is along the surface, so a point-to-point fit keeps the 
 sliding: with a 200-subject model it left the cranium at 3.4-4 mm median). A model in mm is
 held at the scan's own scale, so that its size modes, not the landmark similarity, take up a
 head's size. The NICP then starts from, and regularises towards, that fit. On the same four
-scans with a model of 200 other generated subjects: median 0.12 mm, p95 0.39 mm (0.42 / 1.32
+scans with a model of 200 other generated subjects (the defaults before issue 16): median 0.12 mm, p95 0.39 mm (0.42 / 1.32
 mm with 1.5 mm landmark noise, 0.15 / 0.45 mm without landmarks); with heads carrying a smooth
 residual the model cannot express (300 Laplacian eigenfields continuing the identity spectrum)
 0.33 / 1.40 mm; with a model of only 30 subjects 0.64 / 3.08 mm; 4.5 s a scan (BENCHMARKS.md).
@@ -424,7 +426,9 @@ def morph_template(
         ``ShapePrior.from_model(load_model("model.npz"))``). It is fitted to the scan first
         (after the similarity initialisation) and the NICP then starts from, and regularises
         towards, that fitted shape instead of the bare template: the model says where points
-        lie along smooth regions (the cranium) that the geometry leaves free.
+        lie along smooth regions (the cranium) that the geometry leaves free. The fit includes a smooth
+off-model field along the normals (``prior_field_stiffness``) for the shape the model cannot
+express, and the NICP after it runs ``prior_stiffness`` without the landmark term.
     progress : callable(done, total, text), optional
         :mod:`symfactor_core.progress` protocol, in :data:`~symfactor_core.progress.STEPS`
         units; called after every iteration.

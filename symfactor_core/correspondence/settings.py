@@ -21,6 +21,9 @@ __all__ = [
     "DEFAULT_BENDING_WEIGHT",
     "DEFAULT_ASYM_STIFFNESS",
     "DEFAULT_PRIOR_NOISE_MM",
+    "DEFAULT_ASYM_RIDGE",
+    "DEFAULT_PRIOR_FIELD_STIFFNESS",
+    "DEFAULT_PRIOR_STIFFNESS",
     "MAX_SCALE_RATIO",
     "REGULARISERS",
     "default_landmark_weights",
@@ -54,12 +57,13 @@ DEFAULT_BENDING_WEIGHT = 5.0
 #: antisymmetric displacement (partners drifting apart, noise, one-sided landmark errors) but
 #: not smooth real asymmetry. Chosen with the asymmetry a clinician reads, not only the
 #: position error (issue 16; ``bench/bench_asymmetry.py``, 60k-vertex scans, landmarks with
-#: 1.5 mm noise, mean asymmetry bias at 0 / 5 mm off the model / 10 mm flattening, 3 scans
-#: each): stiffness 3 with the previous ridge 0.02 -6.3 / -10.9 / -12.2 % (it under-reported);
-#: with no ridge, stiffness 2: +18.1 / +5.1 / +9.1 %, 3: +12.4 / +2.5 / +3.0 %, 5: +7.1 / +0.9
-#: / -1.7 %, 10: +0.9 / -0.9 / -5.1 % (and 83 % of the flattening recovered against 87 %).
-#: Plain NICP (``symmetric=False``) over-reports: +22 / +9 / +15 % on the same scans, because
-#: sliding that is not mirror-consistent reads as asymmetry.
+#: 1.5 mm noise, mean asymmetry bias on 0 mm heads / the 10 mm flattening, 3 scans each):
+#: stiffness 3 with the previous ridge 0.02 -6.3 / -12.2 % (it under-read); with no ridge,
+#: stiffness 2 +18.1 / +9.1 %, 3 +12.4 / +3.0 %, 5 +7.1 / -1.7 %, 10 +0.9 / -5.1 %. Off the
+#: model the new default over-reads (+24 % at 5 mm, +36 % at 10 mm; the old one -4 and -36 %):
+#: BENCHMARKS.md, docs/correspondence.md. Plain NICP (``symmetric=False``) over-read by +22 %
+#: at 0 mm and +15 % on the flattening (2 scans): sliding that is not mirror-consistent reads
+#: as asymmetry.
 DEFAULT_ASYM_STIFFNESS = 5.0
 #: Ridge on the antisymmetric part of the displacement, relative to a match's weight. Not 0.02
 #: any more: a ridge shrinks *all* antisymmetric displacement, smooth real asymmetry included,
@@ -149,7 +153,7 @@ class MorphSettings:
         gets ``asym_stiffness`` times the stiffness plus a ridge of ``asym_ridge`` (relative to
         the weight of a match), so the symmetry contour does not drift. Needs the template's
         symmetric topology. With the defaults it keeps smooth real asymmetry (False
-        over-reports asymmetry by 9-22 %: sliding that is not mirror-consistent reads as
+        over-read asymmetry by 15-22 %: sliding that is not mirror-consistent reads as
         asymmetry; docs/correspondence.md).
     max_iter : int, default 30
         Iteration cap per stiffness step, >= 1.
@@ -175,7 +179,7 @@ class MorphSettings:
         ``c`` of the bending term, > 0.
     prior_iterations : int, default 30
         ICP iterations of a shape prior's fit, >= 1 (used only with a shape prior); the
-        off-model field joins from the 11th. 20 (the previous default, with the field from the
+        off-model field joins after a third of them (after the 10th at most). 20 (the previous default, with the field from the
         6th) fitted a head 5 mm off the model to 1.32 / 1.62 mm median against 1.22 / 1.56 mm.
     prior_noise_mm : float, default :data:`DEFAULT_PRIOR_NOISE_MM`
         SD of the scan's deviation from a shape prior, mm, > 0: the weight of the prior's

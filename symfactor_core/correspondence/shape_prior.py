@@ -138,7 +138,7 @@ def fit_prior(
     prior: ShapePrior, tvn: NDArray, tf: NDArray, scan_t: SurfaceQuery,
     lm_t: NDArray | None, lm_target: NDArray | None, noise: float, n_iter: int,
     normal_threshold: float, cancel: Cancel | None, scan_scale: float, max_points: int = 4000,
-    field_stiffness: float = 0.0, field_bending: float = 1.0, field_start: int = 10,
+    field_stiffness: float = 0.0, field_bending: float = 1.0, field_start: int | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], list[float], float, NDArray[np.float64]]:
     """MAP fit of the prior to the scan in the normalised template frame, with an off-model field.
 
@@ -188,8 +188,9 @@ def fit_prior(
         Stiffness of the off-model field (as a NICP stiffness, frame units); 0 turns it off.
     field_bending : float
         Bending weight ``c`` of the field's regulariser.
-    field_start : int
-        First iteration with the field (the model alone places the head first).
+    field_start : int, optional
+        First iteration with the field (the model alone places the head first); default
+        ``min(10, n_iter // 3)``.
 
     Returns
     -------
@@ -228,6 +229,8 @@ def fit_prior(
     res = []
     h = np.zeros(n)  # the off-model field: a smooth displacement along the normals (frame units)
     field = _OffModelField(tf, n, field_stiffness, field_bending) if field_stiffness > 0 else None
+    if field_start is None:  # the model alone places the head first: a third of the iterations, at most 10
+        field_start = min(10, n_iter // 3)
     hn = np.zeros((n, 3))
     for it in range(n_iter):
         shape = mean + np.tensordot(b, basis, axes=1)
