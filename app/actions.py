@@ -35,7 +35,7 @@ from symfactor_core.progress import Cancel, Progress, check_cancel, report
 
 from .demo import demo_model, demo_subject, template_topology, training_subject
 from .loading import is_model_file, load_subject, load_view_model
-from .state import ViewerState
+from .state import ViewerState, resolved_path
 from .subjects import Subject, SymmetryAnalysis, analyse_subject, no_topology_error
 from .viewmodel import ViewModel
 
@@ -131,18 +131,28 @@ def load_files(state: ViewerState, paths: Sequence[str | Path]) -> Action:
 
     def apply(result: tuple[list, list[str]]) -> str:
         loaded, errors = result
+        already: list[str] = []
         for kind, obj in loaded:
             if kind == "model":
                 state.model = obj
                 if state.subject is None:
                     state.view = "mode"
+            elif state.index_of_file(obj.path) is not None:
+                already.append(f"{obj.path.name} (subject {state.add_subject(obj) + 1})")
             else:
                 state.add_subject(obj)
         if errors:
             state.report_error("Could not open:\n\n" + "\n\n".join(errors))
-        return f"opened {len(loaded)} of {len(files)} file(s)"
+        return f"opened {len(loaded)} of {len(files)} file(s)" + _already_open_text(already)
 
     return Action(f"loading {len(files)} file(s)", run, apply)
+
+
+def _already_open_text(already: Sequence[str]) -> str:
+    """The status line's note on files that were open already (selected, not added again)."""
+    if not already:
+        return ""
+    return f"; already open, selected and not added again: {', '.join(already)}"
 
 
 def load_demo(state: ViewerState, n_training: int = 3) -> str:
@@ -230,7 +240,8 @@ def analyse_selected(state: ViewerState) -> Action:
 # ---------------------------------------------------------------------------- model building
 def model_subjects(state: ViewerState) -> list[Subject]:
     """The subjects a model is built from: those in correspondence (with a symmetric topology)
-    with as many vertices as the first of them.
+    with as many vertices as the first of them, each once (a second subject from the same file,
+    or with exactly the same vertices as an earlier one, is left out).
 
     Raises
     ------
@@ -241,12 +252,32 @@ def model_subjects(state: ViewerState) -> list[Subject]:
     if subs:
         n = subs[0].topology.n_vertices
         subs = [s for s in subs if s.topology.n_vertices == n]
+    subs, duplicates = _without_duplicates(subs)
     if len(subs) < MIN_MODEL_SUBJECTS:
+        dup_text = (f" ({len(duplicates)} more are copies of another subject and do not count: "
+                    f"{', '.join(duplicates)})" if duplicates else "")
         raise FittingError(
             f"Building a model needs at least {MIN_MODEL_SUBJECTS} subjects in correspondence with "
-            f"the template; {len(subs)} of the {len(state.subjects)} loaded are. Open more scans in "
-            "correspondence, or morph raw scans in the Raw scan view and accept them.")
+            f"the template; {len(subs)} of the {len(state.subjects)} loaded are{dup_text}. Open more "
+            "scans in correspondence, or morph raw scans in the Raw scan view and accept them.")
     return subs
+
+
+def _without_duplicates(subjects: Sequence[Subject]) -> tuple[list[Subject], list[str]]:
+    """The subjects without repeats (the same file, or exactly the same vertices as one before
+    them), and the names of the repeats left out."""
+    kept: list[Subject] = []
+    dropped: list[str] = []
+    files: set[Path] = set()
+    for s in subjects:
+        f = None if s.path is None else resolved_path(s.path)
+        if f in files or any(np.array_equal(s.vertices, k.vertices) for k in kept):
+            dropped.append(s.name)
+            continue
+        kept.append(s)
+        if f is not None:
+            files.add(f)
+    return kept, dropped
 
 
 def build_model(state: ViewerState) -> Action:
@@ -318,15 +349,23 @@ def accept_morph(state: ViewerState, name: str | None = None) -> tuple[int, str]
     """Add the morphed template (template topology and faces, scan frame) to the subjects, the
     dataset a model is built from; the selection stays.
 
+    A morph result that is already a subject (:meth:`ViewerState.accepted_morph_index`) is not
+    added again (:attr:`ViewerState.can_accept_morph` is then False).
+
     Returns
     -------
     (int, str)
-        Index of the new subject and a status message.
+        Index of the new subject (or of the one already accepted) and a status message.
 
     Raises
     ------
     MeshInputError
         If there is no morph result.
     """
-    i = state.add_subject(state.correspondence.morphed_subject(name), select=False)
+    subject = state.correspondence.morphed_subject(name)
+    existing = state.accepted_morph_index()
+    if existing is not None:
+        return existing, (f"this morph is already in the dataset as subject {existing + 1} "
+                          f"({state.subjects[existing].name}); it was not added again")
+    i = state.add_subject(subject, select=False)
     return i, f"added {state.subjects[i].name} as subject {i + 1}"

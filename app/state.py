@@ -13,7 +13,7 @@ Units: vertices in mm; slider values (``scores``) in standard deviations (SD) of
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
 
@@ -29,9 +29,21 @@ from .landmarking import CorrespondenceState
 from .subjects import Plane, Subject, SymmetryAnalysis, analyse_subject, fit_plane
 from .viewmodel import ViewModel
 
-__all__ = ["ViewerState", "VIEWS"]
+__all__ = ["ViewerState", "VIEWS", "resolved_path", "recent_missing_text"]
 
 VIEWS = ("contour", "compare", "mode", "correspondence")
+
+
+def resolved_path(path: str | Path) -> Path:
+    """The absolute path of a file (``~`` expanded, links and ``..`` resolved); the file need
+    not exist. A relative path is taken from the current working directory."""
+    return Path(path).expanduser().resolve()
+
+
+def recent_missing_text(missing: Sequence[Path]) -> str:
+    """The status line for recent files that were not found (see :meth:`ViewerState.restore_recent`)."""
+    return (f"{len(missing)} recent file(s) no longer found, removed from the recent list "
+            f"(moved, renamed or on a drive that is not connected): {', '.join(str(p) for p in missing)}")
 
 
 class ViewerState:
@@ -81,11 +93,19 @@ class ViewerState:
         """Append a subject; one without a topology gets the model's / a loaded subject's topology
         of its vertex count. The caller's ``subject`` is not changed (a copy gets the topology).
 
+        A subject read from a file that is already open (:meth:`index_of_file`) is not added
+        again: the one loaded is kept and selected.
+
         Returns
         -------
         int
-            Index of the new subject.
+            Index of the new subject, or of the one already loaded from the same file.
         """
+        if subject.path is not None:
+            existing = self.index_of_file(subject.path)
+            if existing is not None:
+                self.selected = existing
+                return existing
         if subject.topology is None:
             topo = self.topology_for(subject.n_vertices)
             if topo is not None:
@@ -98,6 +118,30 @@ class ViewerState:
         if select or self._selected is None:
             self.selected = len(self.subjects) - 1
         return len(self.subjects) - 1
+
+    def index_of_file(self, path: str | Path) -> int | None:
+        """Index of the subject read from ``path`` (compared as resolved absolute paths), or None."""
+        target = resolved_path(path)
+        return next((k for k, s in enumerate(self.subjects)
+                     if s.path is not None and resolved_path(s.path) == target), None)
+
+    def index_of_mesh(self, vertices: ArrayLike, faces: ArrayLike) -> int | None:
+        """Index of a subject with exactly these vertices (mm) and faces, or None."""
+        v, f = np.asarray(vertices), np.asarray(faces)
+        return next((k for k, s in enumerate(self.subjects)
+                     if np.array_equal(s.vertices, v) and np.array_equal(s.faces, f)), None)
+
+    def accepted_morph_index(self) -> int | None:
+        """Index of the subject that is the current morph result (already accepted), or None."""
+        result = self.correspondence.result
+        if result is None:
+            return None
+        return self.index_of_mesh(result.vertices, self.correspondence.template.faces)
+
+    @property
+    def can_accept_morph(self) -> bool:
+        """There is a morph result and it is not yet a subject ("Accept into dataset" enabled)."""
+        return self.correspondence.result is not None and self.accepted_morph_index() is None
 
     def topology_for(self, n_vertices: int) -> SymmetricTopology | None:
         """The model's or a loaded subject's topology with ``n_vertices`` vertices, or None."""
@@ -159,10 +203,33 @@ class ViewerState:
         return None if self._selected is None else self.subjects[self._selected]
 
     def add_recent(self, path: str | Path) -> None:
-        p = Path(path)
-        self.recent = [p] + [r for r in self.recent if r != p]
-        del self.recent[self.max_recent:]
+        """Put a file first in the recent files, as its resolved absolute path (once)."""
+        p = resolved_path(path)
+        self.recent = ([p] + [r for r in self.recent if r != p])[: self.max_recent]
         self.events.recent.emit(self.recent)
+
+    def restore_recent(self, saved: Iterable[str | Path]) -> list[Path]:
+        """Replace the recent files by a saved list (most recent first), e.g. from the settings.
+
+        Entries are resolved to absolute paths (a relative one, from older settings, from the
+        current working directory); files that no longer exist are left out of the list and
+        returned so the caller can name them.
+
+        Returns
+        -------
+        list of Path
+            The saved files that were not found (absolute paths), in the saved order.
+        """
+        found: list[Path] = []
+        missing: list[Path] = []
+        for entry in saved:
+            p = resolved_path(entry)
+            if p in found or p in missing:
+                continue
+            (found if p.exists() else missing).append(p)
+        self.recent = found[: self.max_recent]
+        self.events.recent.emit(self.recent)
+        return missing
 
     # -------------------------------------------------------------- model
     @property

@@ -185,12 +185,19 @@ def test_accept_adds_a_subject_with_the_template_topology(morphed, head):
     c.set_result(res)
     st = ViewerState()
     st.correspondence = c
+    assert st.can_accept_morph
     i, message = accept_morph(st)
     assert f"subject {i + 1}" in message
     s = st.subjects[i]
     assert s.n_vertices == head.n_vertices == 11248 and s.topology is head.topology
     np.testing.assert_array_equal(s.vertices, res.vertices)
     assert s.vertices is not res.vertices and "morphed" in s.name
+    assert not st.can_accept_morph and st.accepted_morph_index() == i
+    again, message = accept_morph(st)  # the same result a second time: nothing added
+    assert again == i and len(st.subjects) == i + 1
+    assert f"already in the dataset as subject {i + 1}" in message and "not added again" in message
+    st.remove_subject(i)
+    assert st.can_accept_morph  # removed from the dataset: it may be accepted again
     with pytest.raises(MeshInputError, match="vertices"):
         c.set_result(type(res)(res.vertices[:10], res.residual[:10], {}))
 

@@ -475,6 +475,9 @@ def test_morph_off_thread_shows_the_residual_and_accept_adds_a_subject(window, q
     n = len(st.subjects)
     cp.accept_button.click()
     assert len(st.subjects) == n + 1
+    assert not cp.accept_button.isEnabled() and "already in the dataset" in cp.accept_button.toolTip()
+    assert window.accept_morph() == n and len(st.subjects) == n + 1  # a second accept adds nothing
+    assert "not added again" in window.status_label.text()
     s = st.subjects[-1]
     assert s.n_vertices == 11248 and s.topology is cs.template.topology
     np.testing.assert_array_equal(s.vertices, cs.result.vertices)

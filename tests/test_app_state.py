@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -369,7 +370,64 @@ def test_load_files_action_reads_in_run_and_stores_in_apply(tmp_path, ict_npz, i
     assert len(errors) == 1 and "missing.ply" in errors[0]
     with pytest.raises(SymfactorError, match="cancelled"):
         load_files(st, [good]).run(None, lambda: True)
-    assert perform(load_files(st, [good])) == "opened 1 of 1 file(s)" and len(st.subjects) == 2
+    other = write_mesh(tmp_path / "other.ply", ict_npz["vertices"].astype(float) + 1.0, ict_faces)
+    assert perform(load_files(st, [other])) == "opened 1 of 1 file(s)" and len(st.subjects) == 2
+
+
+def test_opening_a_file_twice_keeps_one_subject_and_selects_it(tmp_path, ict_npz, ict_faces, monkeypatch):
+    from symfactor_app.actions import load_files, perform
+    from symfactor_core.io import write_mesh
+
+    (tmp_path / "sub").mkdir()
+    good = write_mesh(tmp_path / "head.ply", ict_npz["vertices"].astype(float), ict_faces)
+    other = write_mesh(tmp_path / "other.ply", ict_npz["vertices"].astype(float) + 1.0, ict_faces)
+    st = ViewerState()
+    perform(load_files(st, [good, other]))
+    assert st.selected == 1
+    monkeypatch.chdir(tmp_path / "sub")
+    message = perform(load_files(st, [Path("../head.ply")]))  # the same file, spelt relatively
+    assert len(st.subjects) == 2 and st.selected == 0
+    assert message == "opened 1 of 1 file(s); already open, selected and not added again: head.ply (subject 1)"
+    perform(load_files(st, [good, good]))  # twice in one go
+    assert len(st.subjects) == 2 and st.index_of_file(tmp_path / "sub" / ".." / "other.ply") == 1
+    assert st.add_subject(replace(st.subjects[1], name="again")) == 1 and len(st.subjects) == 2
+
+
+def test_build_model_leaves_out_duplicate_subjects(ict_npz, ict_faces, ict_topology):
+    from symfactor_app.actions import model_subjects
+    from symfactor_core.errors import FittingError
+
+    v = ict_npz["vertices"].astype(float)
+    st = ViewerState()
+    st.add_subject(Subject("a", v, ict_faces, topology=ict_topology))
+    st.add_subject(Subject("a copy", v.copy(), ict_faces, topology=ict_topology))
+    with pytest.raises(FittingError, match=r"1 more are copies of another subject and do not count: a copy"):
+        model_subjects(st)
+    st.add_subject(Subject("b", v + 0.5, ict_faces, topology=ict_topology))
+    assert [s.name for s in model_subjects(st)] == ["a", "b"]
+    assert len(st.subjects) == 3  # the state itself is not changed
+
+
+def test_recent_files_are_absolute_and_missing_ones_are_named(tmp_path, monkeypatch):
+    from symfactor_app.state import recent_missing_text
+
+    (tmp_path / "sub").mkdir()
+    here = tmp_path / "here.ply"
+    here.write_text("")
+    monkeypatch.chdir(tmp_path / "sub")
+    st = ViewerState()
+    seen = []
+    st.events.recent.connect(lambda r: seen.append(list(r)))
+    st.add_recent("../here.ply")
+    assert st.recent == [here.resolve()] and st.recent[0].is_absolute()
+    st.add_recent(here)
+    assert st.recent == [here.resolve()]
+    monkeypatch.chdir(tmp_path)
+    missing = st.restore_recent(["here.ply", str(here), "gone.ply", str(tmp_path / "gone.ply")])  # older relative entries
+    assert st.recent == [here.resolve()] and seen[-1] == st.recent
+    assert missing == [(tmp_path / "gone.ply").resolve()]
+    text = recent_missing_text(missing)
+    assert "1 recent file(s) no longer found" in text and str(tmp_path / "gone.ply") in text
 
 
 def test_symmetrise_all_action(ict_npz, ict_faces, ict_topology):

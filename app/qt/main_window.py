@@ -44,7 +44,7 @@ from ..actions import Action
 from ..loading import MESH_SUFFIXES, save_mesh
 from ..render import SceneRenderer, parse_size, pyvista_module, render_scene
 from ..scene import Camera, Scene, build_scene
-from ..state import ViewerState
+from ..state import ViewerState, recent_missing_text
 from ..subjects import NO_TOPOLOGY_TEXT, distance_summary, plane_text
 from .interactor import create_interactor, interactor_kind
 from .panels import (
@@ -175,9 +175,10 @@ class MainWindow(QMainWindow):
             self._settings = QSettings("symfactor", "viewer")
             saved = self._settings.value("recent", []) or []
             saved = [saved] if isinstance(saved, str) else list(saved)
-            self.state.recent = [Path(p) for p in saved if Path(p).exists()][: self.state.max_recent]
             self._connect(ev.recent, self._save_recent)
-            self.state.events.recent.emit(self.state.recent)
+            missing = self.state.restore_recent(saved)
+            if missing:
+                self.status_label.setText(recent_missing_text(missing))
         self._view_changed(self.state.view)
         self.redraw()
 

@@ -576,6 +576,7 @@ class CorrespondencePanel(_Bound):
         self._on(ev.mode, self._sync_mode)
         self._on(ev.result, self._sync_result)
         self._on(ev.prior, self._sync_prior)
+        self._on(state.events.subjects, self._sync_accept)
         self._names_filled = False
         self._sync_scan()
         self._sync_result()
@@ -664,9 +665,17 @@ class CorrespondencePanel(_Bound):
                    "from that fit, so points on smooth regions go where the model puts them.")
         self.use_prior.setToolTip(tip)
 
+    def _sync_accept(self, *_: object) -> None:
+        ok = self.state.can_accept_morph
+        self.accept_button.setEnabled(ok)
+        self.accept_button.setToolTip(
+            "Add the morphed template (template topology) as a subject" if ok else
+            "No morph result yet: morph the template onto the scan first" if self.cs.result is None else
+            "This morph is already in the dataset")
+
     def _sync_result(self, *_: object) -> None:
         r = self.cs.result
-        self.accept_button.setEnabled(r is not None)
+        self._sync_accept()
         if r is None:
             self.result_label.setText("")
             return
