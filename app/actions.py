@@ -302,6 +302,7 @@ def build_model(state: ViewerState) -> Action:
 
     def apply(vm: ViewModel) -> str:
         state.model = vm
+        state.mark_model_built()
         state.view = "mode"
         return f"built {vm.name}"
 
@@ -368,4 +369,5 @@ def accept_morph(state: ViewerState, name: str | None = None) -> tuple[int, str]
         return existing, (f"this morph is already in the dataset as subject {existing + 1} "
                           f"({state.subjects[existing].name}); it was not added again")
     i = state.add_subject(subject, select=False)
+    state.mark_morph_accepted(i)
     return i, f"added {state.subjects[i].name} as subject {i + 1}"

@@ -92,7 +92,8 @@ def demo_model(n_sym: int | None = None, n_asym: int | None = None) -> ViewModel
     for g, n in (("sym", n_sym), ("asym", n_asym)):
         if n is not None:
             m = vm.groups[g]
-            vm.groups[g] = ModeGroup(g, m.basis[:n], m.std[:n], m.ratio[:n], m.reduced)
+            vm.groups[g] = ModeGroup(g, m.basis[:n], m.std[:n], m.ratio[:n], m.reduced,
+                                     None if m.share is None else m.share[:n])
     return vm
 
 

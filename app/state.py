@@ -87,6 +87,8 @@ class ViewerState:
         self._subject_scores: dict[int, dict[str, NDArray[np.float64]]] = {}
         #: The raw scan being put into correspondence (the "correspondence" view).
         self.correspondence = CorrespondenceState()
+        self._model_unsaved = False
+        self._unsaved_morphs: list[Subject] = []  # accepted morphs (by identity) not written to a file
 
     # -------------------------------------------------------------- subjects
     def add_subject(self, subject: Subject, select: bool = True) -> int:
@@ -173,7 +175,8 @@ class ViewerState:
 
     def remove_subject(self, index: int) -> None:
         """Remove a subject; the selection moves to its neighbour (None when none is left)."""
-        del self.subjects[index]
+        removed = self.subjects.pop(index)
+        self._unsaved_morphs = [m for m in self._unsaved_morphs if m is not removed]
         self._analyses.clear()
         self._planes = {k - (k > index): p for k, p in self._planes.items() if k != index}
         self._subject_scores.clear()
@@ -239,6 +242,7 @@ class ViewerState:
     @model.setter
     def model(self, model: ViewModel | None) -> None:
         self._model = model
+        self._model_unsaved = False
         self.correspondence.prior_model = None if model is None else model.source
         self._subject_scores.clear()
         self._scores = {} if model is None else {n: np.zeros(g.n_modes) for n, g in model.groups.items()}
@@ -247,12 +251,55 @@ class ViewerState:
                 self.add_recent(model.path)
             for k, s in enumerate(self.subjects):
                 if s.topology is None and model.topology is not None and s.n_vertices == model.n_vertices:
-                    self.subjects[k] = replace(s, topology=model.topology)  # a copy: callers' subjects stay
+                    self._replace_subject(k, replace(s, topology=model.topology))  # callers' subjects stay
                     self._store_plane(k)
             if self._selected_mode[0] not in model.groups:
                 self._selected_mode = (next(iter(model.groups)), 0)
         self.events.model.emit(model)
         self.events.scores.emit(self.scores)
+
+    # -------------------------------------------------------------- unsaved work
+    def _replace_subject(self, index: int, subject: Subject) -> None:
+        """Put ``subject`` in place of subject ``index``, keeping its unsaved-morph mark."""
+        old = self.subjects[index]
+        self.subjects[index] = subject
+        self._unsaved_morphs = [subject if m is old else m for m in self._unsaved_morphs]
+
+    def mark_model_built(self) -> None:
+        """The current model was built in this session and is in no file yet (see :meth:`unsaved_work`)."""
+        self._model_unsaved = self._model is not None
+
+    def mark_model_saved(self, path: str | Path) -> None:
+        """The current model was written to ``path`` (added to the recent files)."""
+        self._model_unsaved = False
+        self.add_recent(path)
+
+    def mark_morph_accepted(self, index: int) -> None:
+        """Subject ``index`` is a morph accepted into the dataset, in no file yet."""
+        s = self.subjects[index]
+        if not any(m is s for m in self._unsaved_morphs):
+            self._unsaved_morphs.append(s)
+
+    def mark_mesh_saved(self, vertices: ArrayLike, faces: ArrayLike) -> None:
+        """A mesh was written to a file: an accepted morph with exactly these vertices (mm) and
+        faces no longer counts as unsaved."""
+        v, f = np.asarray(vertices), np.asarray(faces)
+        self._unsaved_morphs = [m for m in self._unsaved_morphs
+                                if not (np.array_equal(m.vertices, v) and np.array_equal(m.faces, f))]
+
+    def unsaved_work(self) -> list[str]:
+        """What quitting now would lose, one line per item (empty when nothing would be lost).
+
+        A model built in this session and not saved, and morphs accepted into the dataset (still
+        loaded) and not exported. A model opened from a file or the demo model is not listed.
+        """
+        out = []
+        if self._model_unsaved and self._model is not None:
+            out.append(f"the model built in this session ({self._model.name}), not saved")
+        for k, s in enumerate(self.subjects):
+            if any(m is s for m in self._unsaved_morphs):
+                out.append(f"the morph accepted as subject {k + 1} ({s.name}), not exported")
+        return out
 
     # -------------------------------------------------------------- simple fields
     @property

@@ -17,7 +17,7 @@ Units: vertices in mm; scores in standard deviations (SD) of each mode.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +28,8 @@ from numpy.typing import ArrayLike, NDArray
 from symfactor_core.errors import ModelFileError, SymfactorError
 from symfactor_core.topology import SymmetricTopology
 
-__all__ = ["ModeGroup", "ViewModel", "parse_mode_spec", "shape_from_groups", "project_onto_groups"]
+__all__ = ["ModeGroup", "ViewModel", "parse_mode_spec", "shape_from_groups", "project_onto_groups",
+           "mode_label", "mode_tooltip", "group_share", "variance_summary"]
 
 #: The order of the groups in a core model's combined scores (``inverse_transform``/``transform``).
 SOURCE_GROUPS = {"factored": ("sym", "asym"), "pca": ("pca",)}
@@ -48,9 +49,12 @@ class ModeGroup:
     std : (k,) float
         Standard deviation of each mode's coefficient, mm (sqrt of the variance lambda).
     ratio : (k,) float
-        Share of the variance explained by each mode (0..1).
+        Share of the group's variance explained by each mode (0..1).
     reduced : bool
         Whether ``basis`` lives in the reduced space of eq. (1).
+    share : (k,) float or None
+        Share of the model's *total* variance (all groups, full vertex space) explained by each
+        mode (0..1); None when unknown.
     """
 
     name: str
@@ -58,6 +62,7 @@ class ModeGroup:
     std: NDArray[np.float64]
     ratio: NDArray[np.float64]
     reduced: bool
+    share: NDArray[np.float64] | None = None
 
     @property
     def n_modes(self) -> int:
@@ -109,6 +114,7 @@ class ViewModel:
         mean_reduced: ArrayLike | None = None,
         name: str = "model",
         total_variance: Mapping[str, float] | None = None,
+        model_total_variance: float | None = None,
     ) -> ViewModel:
         """Build from arrays.
 
@@ -121,6 +127,13 @@ class ViewModel:
             into the SD. A ``"sym"`` group with ``D = 3M + 2S`` is taken as reduced.
         topology : SymmetricTopology, optional
         mean_reduced : (3M + 2S,) float, optional
+        total_variance : mapping name -> float, mm^2, optional
+            Each group's total variance, the denominator of :attr:`ModeGroup.ratio` (default:
+            the sum of the group's variances).
+        model_total_variance : float, mm^2, optional
+            The model's total variance in full vertex space (e.g. ``total_variance_`` of a core
+            model), the denominator of :attr:`ModeGroup.share` (default: the sum of every
+            group's full-space variances).
         """
         mean = np.asarray(mean, dtype=np.float64).reshape(-1, 3)
         n = mean.shape[0]
@@ -144,6 +157,7 @@ class ViewModel:
             std = std[order]
             tot = (total_variance or {}).get(gname) or float(np.sum(std**2)) or 1.0
             out[gname] = ModeGroup(gname, b.astype(np.float32), std, std**2 / tot, reduced)
+        out = _with_total_shares(out, topology, model_total_variance)
         mr = None if mean_reduced is None else np.asarray(mean_reduced, dtype=np.float64).ravel()
         return cls(name=name, mean=mean, faces=np.asarray(faces, dtype=np.int64), topology=topology,
                    groups=out, mean_reduced=mr)
@@ -167,18 +181,21 @@ class ViewModel:
                 mean, f,
                 {"sym": (model.components_sym_, model.variance_sym_),
                  "asym": (model.components_asym_, model.variance_asym_)},
-                topology=topo, mean_reduced=mean_sym, name=name)
+                topology=topo, mean_reduced=mean_sym, name=name,
+                model_total_variance=getattr(model, "total_variance_", None))
             vm.source = model
             vm.source_in_order = _in_order(model.components_sym_, model.variance_sym_) and \
                 _in_order(model.components_asym_, model.variance_asym_)
             return vm
         if hasattr(model, "components_") and hasattr(model, "explained_variance_"):
             vm = cls.from_arrays(model.mean_, f, {"pca": (model.components_, model.explained_variance_)},
-                                 topology=topo, name=name)
+                                 topology=topo, name=name,
+                                 model_total_variance=getattr(model, "total_variance_", None))
             ratio = getattr(model, "explained_variance_ratio_", None)
             if ratio is not None and np.size(ratio) == vm.groups["pca"].n_modes:
                 g = vm.groups["pca"]
-                vm.groups["pca"] = ModeGroup(g.name, g.basis, g.std, np.asarray(ratio, float), False)
+                r = np.asarray(ratio, float)
+                vm.groups["pca"] = ModeGroup(g.name, g.basis, g.std, r, False, r)
             vm.source = model
             vm.source_in_order = _in_order(model.components_, model.explained_variance_)
             return vm
@@ -278,6 +295,70 @@ class ViewModel:
                 c = c[:, : self.groups[gname].n_modes]
                 out[gname] = c[0] if one else c
         return out
+
+
+def _full_variances(g: ModeGroup, topology: SymmetricTopology | None) -> NDArray[np.float64]:
+    """Each mode's variance in full vertex space, mm^2: ``std^2 ||T basis_i||^2`` for a reduced
+    group (``T`` expands reduced vectors, :meth:`SymmetricTopology.reduced_weights`), else ``std^2``."""
+    var = g.std**2
+    if not g.reduced or topology is None:
+        return var
+    b = g.basis.astype(np.float64)
+    return var * (b**2 @ topology.reduced_weights())
+
+
+def _with_total_shares(groups: Mapping[str, ModeGroup], topology: SymmetricTopology | None,
+                       total: float | None) -> dict[str, ModeGroup]:
+    """New groups with :attr:`ModeGroup.share` set: full-space variance over ``total`` (default
+    the sum over all groups); shares stay None when the total is not positive."""
+    full = {n: _full_variances(g, topology) for n, g in groups.items()}
+    tot = float(total) if total is not None else float(sum(v.sum() for v in full.values()))
+    if not tot > 0:
+        return dict(groups)
+    return {n: replace(g, share=full[n] / tot) for n, g in groups.items()}
+
+
+_GROUP_TITLES = {"sym": "symmetric part", "asym": "asymmetric part", "pca": "PCA modes"}
+
+
+def mode_label(vm: ViewModel, group: str, index: int) -> str:
+    """A mode's slider label: share of the *total* variance and cumulative share of its group.
+
+    E.g. ``"sym 0 (50.0 % of total; cum. 55.6 % of sym)"``; without a known total share the
+    group share alone, ``"sym 0 (55.6 % of sym)"``.
+    """
+    g = vm.groups[group]
+    cum = 100 * float(np.sum(g.ratio[: index + 1]))
+    if g.share is None:
+        return f"{group} {index} ({100 * g.ratio[index]:.1f} % of {group})"
+    return f"{group} {index} ({100 * g.share[index]:.1f} % of total; cum. {cum:.1f} % of {group})"
+
+
+def mode_tooltip(vm: ViewModel, group: str, index: int) -> str:
+    """The slider label's tooltip: SD, share of the group and of the total variance, cumulative."""
+    g = vm.groups[group]
+    cum = 100 * float(np.sum(g.ratio[: index + 1]))
+    total = "" if g.share is None else f" and {100 * g.share[index]:.2f} % of the total variance"
+    return (f"SD {g.std[index]:.3g} mm; explains {100 * g.ratio[index]:.2f} % of the {group} variance"
+            f"{total}; modes 0..{index} explain {cum:.2f} % of the {group} variance")
+
+
+def group_share(vm: ViewModel, group: str) -> float | None:
+    """Share (0..1) of the model's total variance carried by a group's modes, or None if unknown."""
+    g = vm.groups[group]
+    return None if g.share is None else float(np.sum(g.share))
+
+
+def variance_summary(vm: ViewModel) -> str:
+    """The model explorer's line on the groups' totals, e.g. ``"symmetric part 90.0 % / asymmetric
+    part 10.0 % of the total variance"``; empty when the shares are unknown."""
+    parts = []
+    for name in vm.groups:
+        s = group_share(vm, name)
+        if s is None:
+            return ""
+        parts.append(f"{_GROUP_TITLES.get(name, name)} {100 * s:.1f} %")
+    return " / ".join(parts) + " of the total variance"
 
 
 def _in_order(components: ArrayLike, variance: ArrayLike) -> bool:

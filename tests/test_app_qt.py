@@ -50,7 +50,9 @@ def _shared_window(qapp):
     QTest.qWaitForWindowExposed(w)
     w.load_demo()
     yield w
-    w.close()
+    with pytest.MonkeyPatch.context() as mp:  # work left unsaved by the last test: quit anyway
+        mp.setattr(QMessageBox, "question", staticmethod(lambda *a, **k: QMessageBox.Discard))
+        w.close()
 
 
 @pytest.fixture
@@ -310,6 +312,56 @@ def test_closing_frees_every_interactor(qtbot, errors):
     assert all(getattr(it, "_closed", False) for it in w.interactors)
     assert st.events.n_connections() == 0  # the window and panels let go of the state
     assert st.correspondence.events.n_connections() == 0  # and of the raw scan state
+
+
+def _asked(monkeypatch, answer):
+    """Record quit questions instead of blocking on them, answering ``answer``."""
+    seen: list[str] = []
+
+    def question(parent, title, text, *a, **k):
+        seen.append(text)
+        return answer
+
+    monkeypatch.setattr(QMessageBox, "question", staticmethod(question))
+    return seen
+
+
+def test_model_panel_shows_total_variance_shares(window):
+    from PySide6.QtWidgets import QLabel
+
+    from symfactor_app.viewmodel import mode_label, variance_summary
+
+    m = window.state.model
+    summary = window.model_panel.variance_label.text()
+    assert summary == variance_summary(m) and summary.startswith("symmetric part ")
+    assert "asymmetric part" in summary and summary.endswith("% of the total variance")
+    texts = {lb.text() for lb in window.model_panel.slider_box.findChildren(QLabel)}
+    assert {mode_label(m, "sym", 0), mode_label(m, "asym", 0)} <= texts
+    assert "% of total; cum." in mode_label(m, "asym", 0)
+
+
+def test_quit_with_unsaved_work_asks_and_cancel_keeps_the_window(window, monkeypatch):
+    seen = _asked(monkeypatch, QMessageBox.Cancel)
+    assert window.confirm_quit() and seen == []  # the demo model only: nothing to lose, no question
+    window.state.mark_model_built()  # as if File > Build model had made the shown model
+    assert not window.close()  # Ctrl+Q / the close button: asked, cancelled
+    assert len(seen) == 1 and "the model built in this session" in seen[0]
+    assert window.isVisible() and not window._closing and window.state.model is not None
+
+
+def test_quit_with_unsaved_work_discard_closes(qtbot, errors, monkeypatch):
+    from symfactor_app.demo import demo_model
+
+    w = MainWindow()
+    qtbot.addWidget(w)
+    w.show()
+    qtbot.waitExposed(w)
+    w.state.model = demo_model()
+    w.state.mark_model_built()
+    seen = _asked(monkeypatch, QMessageBox.Discard)
+    w.action_quit.trigger()
+    assert len(seen) == 1 and "not saved" in seen[0]
+    assert not w.isVisible() and all(getattr(it, "_closed", False) for it in w.interactors)
 
 
 # ---------------------------------------------------------------------------- raw scan panel

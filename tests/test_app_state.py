@@ -482,3 +482,100 @@ def test_build_model_rule_is_the_pipelines(ict_npz, ict_faces, ict_topology):
         build_model(st)
     st.add_subject(Subject("b", v + 0.5, ict_faces, topology=ict_topology))
     assert build_model(st).title == "building the model"  # two are enough
+
+
+# ---------------------------------------------------------------------------- variance labels (issue 12)
+@pytest.fixture(scope="module")
+def known_variance_model(ict_npz, ict_faces):
+    """Full-space orthonormal modes with variances 50, 30, 10 (sym) and 6, 4 (asym) mm^2: total 100."""
+    rng = np.random.default_rng(3)
+    mean = ict_npz["vertices"].astype(float)
+    q, _ = np.linalg.qr(rng.standard_normal((mean.size, 5)))
+    groups = {"sym": (q[:, :3].T, [50.0, 30.0, 10.0]), "asym": (q[:, 3:].T, [6.0, 4.0])}
+    return ViewModel.from_arrays(mean, ict_faces, groups), mean, groups
+
+
+def test_mode_labels_give_the_share_of_the_total_and_the_cumulative_group_share(known_variance_model):
+    from symfactor_app.viewmodel import mode_label, variance_summary
+
+    vm, _, _ = known_variance_model
+    np.testing.assert_allclose(vm.groups["sym"].share, [0.5, 0.3, 0.1])
+    np.testing.assert_allclose(vm.groups["asym"].share, [0.06, 0.04])
+    assert mode_label(vm, "sym", 0) == "sym 0 (50.0 % of total; cum. 55.6 % of sym)"
+    assert mode_label(vm, "sym", 1) == "sym 1 (30.0 % of total; cum. 88.9 % of sym)"
+    assert mode_label(vm, "sym", 2) == "sym 2 (10.0 % of total; cum. 100.0 % of sym)"
+    assert mode_label(vm, "asym", 0) == "asym 0 (6.0 % of total; cum. 60.0 % of asym)"
+    assert mode_label(vm, "asym", 1) == "asym 1 (4.0 % of total; cum. 100.0 % of asym)"
+    assert variance_summary(vm) == "symmetric part 90.0 % / asymmetric part 10.0 % of the total variance"
+
+
+def test_a_given_model_total_is_the_denominator_of_the_shares(known_variance_model, ict_faces):
+    from symfactor_app.viewmodel import group_share, mode_label, variance_summary
+
+    _, mean, groups = known_variance_model
+    vm = ViewModel.from_arrays(mean, ict_faces, groups, model_total_variance=200.0)  # half is not in the modes
+    assert mode_label(vm, "asym", 1) == "asym 1 (2.0 % of total; cum. 100.0 % of asym)"
+    assert group_share(vm, "sym") == pytest.approx(0.45) and group_share(vm, "asym") == pytest.approx(0.05)
+    assert variance_summary(vm) == "symmetric part 45.0 % / asymmetric part 5.0 % of the total variance"
+
+
+def test_reduced_symmetric_modes_count_their_full_space_variance(small_factored):
+    from symfactor_app.viewmodel import group_share
+
+    vm, ps, lam_s, pa, lam_a = small_factored
+    w = vm.topology.reduced_weights()
+    full_s = lam_s * (ps**2 @ w)  # ||T p||^2 lambda: the mode's variance in vertex space
+    total = full_s.sum() + lam_a.sum()
+    np.testing.assert_allclose(vm.groups["sym"].share, full_s / total)
+    np.testing.assert_allclose(vm.groups["asym"].share, lam_a / total)
+    assert group_share(vm, "sym") + group_share(vm, "asym") == pytest.approx(1.0)
+
+
+def test_the_demo_model_shares_are_the_core_models(demo):
+    src = demo.source
+    k = demo.groups["sym"].n_modes
+    np.testing.assert_allclose(demo.groups["sym"].share, src.variance_full_[:k] / src.total_variance_, rtol=1e-6)
+    np.testing.assert_allclose(demo.groups["asym"].share, src.variance_full_[k:] / src.total_variance_, rtol=1e-6)
+
+
+# ---------------------------------------------------------------------------- unsaved work (issue 12)
+def test_a_built_model_is_unsaved_work_until_saved(small_factored, tmp_path, ict_npz, ict_faces, ict_topology):
+    from symfactor_app import actions
+
+    vm = small_factored[0]
+    st = ViewerState()
+    st.model = vm  # opened (a file, the demo): nothing to lose
+    assert st.unsaved_work() == []
+    v = ict_npz["vertices"].astype(float)
+    st.add_subject(Subject("a", v, ict_faces, topology=ict_topology))
+    st.add_subject(Subject("b", v + 0.5, ict_faces, topology=ict_topology))
+    actions.build_model(st).apply(vm)  # the apply half, with a model as if built by run
+    assert st.unsaved_work() == ["the model built in this session (model), not saved"]
+    st.mark_model_saved(tmp_path / "m.npz")
+    assert st.unsaved_work() == [] and st.recent[0] == (tmp_path / "m.npz").resolve()
+    actions.build_model(st).apply(vm)
+    st.model = vm  # replaced by an opened model
+    assert st.unsaved_work() == []
+
+
+def test_accepted_morphs_are_unsaved_work_until_exported_or_removed():
+    from types import SimpleNamespace
+
+    from symfactor_app import actions
+
+    st = ViewerState()
+    cs = st.correspondence
+    cs.set_result(SimpleNamespace(vertices=cs.template_vertices + 1.0, residual=np.zeros(len(cs.template_vertices))))
+    i, _ = actions.accept_morph(st, name="m1")
+    actions.accept_morph(st, name="m1 again")  # not added again, listed once
+    assert st.unsaved_work() == [f"the morph accepted as subject {i + 1} (m1), not exported"]
+    s = st.subjects[i]
+    st.mark_mesh_saved(s.vertices + 1.0, s.faces)  # another mesh: still unsaved
+    assert len(st.unsaved_work()) == 1
+    st.mark_mesh_saved(s.vertices, s.faces)
+    assert st.unsaved_work() == []
+    cs.set_result(SimpleNamespace(vertices=cs.template_vertices + 2.0, residual=np.zeros(len(cs.template_vertices))))
+    j, _ = actions.accept_morph(st, name="m2")
+    assert len(st.unsaved_work()) == 1
+    st.remove_subject(j)
+    assert st.unsaved_work() == []

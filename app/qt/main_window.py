@@ -595,6 +595,7 @@ class MainWindow(QMainWindow):
         except SymfactorError as exc:
             self.show_error(str(exc))
             return None
+        self.state.mark_mesh_saved(mesh[0], mesh[1])
         self.status_label.setText(f"wrote {path}")
         return path
 
@@ -632,6 +633,7 @@ class MainWindow(QMainWindow):
         except SymfactorError as exc:
             self.show_error(str(exc))
             return None
+        self.state.mark_model_saved(path)
         self.status_label.setText(f"wrote {path}")
         return path
 
@@ -652,7 +654,24 @@ class MainWindow(QMainWindow):
             self.open_files(paths)
             event.acceptProposedAction()
 
+    def confirm_quit(self) -> bool:
+        """Whether to quit: True when nothing unsaved would be lost
+        (:meth:`ViewerState.unsaved_work`), else the user's answer to a dialog listing it."""
+        items = self.state.unsaved_work()
+        if not items:
+            return True
+        text = ("Quitting now loses work that is not saved:\n\n"
+                + "\n".join(f"- {it}" for it in items)
+                + "\n\nSave the model with File > Save model… and accepted morphs with "
+                  "File > Export mesh…, or quit without saving.")
+        ans = QMessageBox.question(self, "symfactor: quit without saving?", text,
+                                   QMessageBox.Discard | QMessageBox.Cancel, QMessageBox.Cancel)
+        return ans == QMessageBox.Discard
+
     def closeEvent(self, event) -> None:  # noqa: N802
+        if not self._closing and not self.confirm_quit():
+            event.ignore()
+            return
         self._closing = True
         try:
             self._set_picking(False)

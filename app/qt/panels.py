@@ -38,6 +38,7 @@ from symfactor_core.symmetrise import DEFAULT_METHOD, METHOD_LABELS, METHODS
 
 from ..landmarking import describe_landmark
 from ..state import ViewerState
+from ..viewmodel import mode_label, mode_tooltip, variance_summary
 
 __all__ = ["SubjectPanel", "SymmetryPanel", "ComparePanel", "ModelPanel", "EvaluationPanel",
            "CorrespondencePanel",
@@ -298,6 +299,11 @@ class ModelPanel(_Bound):
         row.addWidget(self.reset_button)
         row.addWidget(self.random_button)
         lay.addLayout(row)
+        #: the groups' shares of the total variance (symmetric X % / asymmetric Y %)
+        self.variance_label = QLabel("")
+        self.variance_label.setObjectName("variance_summary")
+        self.variance_label.setWordWrap(True)
+        lay.addWidget(self.variance_label)
         self.slider_box = QWidget()
         self.grid = QGridLayout(self.slider_box)
         self.grid.setContentsMargins(0, 0, 0, 0)
@@ -349,18 +355,20 @@ class ModelPanel(_Bound):
         set_blocked(self.n, self.n.setValue, self.state.n_sliders)
         m = self.state.model
         set_blocked(self.mode_choice, self.mode_choice.clear)
+        _set_text(self.variance_label, "" if m is None else variance_summary(m))
         if m is None:
             self.grid.addWidget(QLabel("Open a model (or the demo) to explore its modes."), 0, 0)
             self._sync_scores()
             return
         row = 0
-        for gname, g in m.groups.items():
+        for gname in m.groups:
             title = {"sym": "Symmetric modes", "asym": "Asymmetric modes", "pca": "PCA modes"}.get(gname, gname)
-            self.grid.addWidget(QLabel(f"<b>{title}</b>  (SD, % variance)"), row, 0, 1, 3)
+            self.grid.addWidget(QLabel(f"<b>{title}</b>  (SD; % of total variance, cumulative % of group)"),
+                                row, 0, 1, 3)
             row += 1
             for i in range(self.state.slider_count(gname)):
-                name = QLabel(f"{gname} {i}  ({100 * g.ratio[i]:.1f}%)")
-                name.setToolTip(f"SD {g.std[i]:.3g} mm; explains {100 * g.ratio[i]:.2f}% of the {gname} variance")
+                name = QLabel(mode_label(m, gname, i))
+                name.setToolTip(mode_tooltip(m, gname, i))
                 sl = QSlider(Qt.Horizontal)
                 sl.setRange(-SLIDER_STEPS, SLIDER_STEPS)
                 sl.setObjectName(f"slider_{gname}_{i}")
