@@ -34,6 +34,7 @@ __all__ = [
     "check_mesh",
     "face_normals",
     "vertex_normals",
+    "vertex_areas",
     "rotations_from_covariances",
     "similarity_fit",
     "apply_similarity",
@@ -168,6 +169,14 @@ def face_normals(vertices: NDArray[np.float64], faces: NDArray[np.int64], unit: 
         n = np.linalg.norm(fn, axis=1, keepdims=True)
         fn = np.divide(fn, n, out=np.zeros_like(fn), where=n > 0)
     return fn
+
+
+def vertex_areas(vertices: NDArray[np.float64], faces: NDArray[np.int64]) -> NDArray[np.float64]:
+    """(N,) lumped vertex areas, mm^2: one third of the area of each triangle around a vertex
+    (the diagonal of the lumped mass matrix). ``vertices`` (N, 3) and ``faces`` (F, 3) as
+    :func:`check_mesh` returns them."""
+    a = 0.5 * np.linalg.norm(face_normals(vertices, faces, unit=False), axis=1)
+    return np.bincount(faces.ravel(), np.repeat(a / 3.0, 3), minlength=len(vertices)).astype(np.float64)
 
 
 def vertex_normals(vertices: ArrayLike, faces: ArrayLike) -> NDArray[np.float64]:

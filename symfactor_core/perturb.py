@@ -24,16 +24,14 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import MeshInputError
-from .geometry import check_mesh, face_normals, vertex_normals
+from .geometry import check_mesh, face_normals, vertex_areas, vertex_normals
 
 __all__ = ["normal_bump_field", "occipital_flattening", "smoothed_normals", "area_weights"]
 
 
 def area_weights(vertices: ArrayLike, faces: ArrayLike) -> NDArray[np.float64]:
     """Lumped vertex areas (one third of each adjacent triangle), normalised to sum 1, (N,)."""
-    v, f = check_mesh(vertices, faces, "the mesh")
-    a = 0.5 * np.linalg.norm(face_normals(v, f, unit=False), axis=1)
-    w = np.bincount(f.ravel(), np.repeat(a / 3.0, 3), minlength=len(v))
+    w = vertex_areas(*check_mesh(vertices, faces, "the mesh"))
     return w / max(float(w.sum()), 1e-300)
 
 

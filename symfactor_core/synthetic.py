@@ -37,7 +37,7 @@ from numpy.typing import ArrayLike, DTypeLike, NDArray
 
 from .datasets import AGE_GROUPS, load_dataset
 from .errors import FittingError, MeshInputError
-from .geometry import check_mesh, face_normals, vertex_normals
+from .geometry import check_mesh, vertex_areas, vertex_normals
 from .laplacian import cotangent_laplacian
 from .topology import SymmetricTopology
 
@@ -578,8 +578,7 @@ def laplacian_eigenfields(vertices: ArrayLike, faces: ArrayLike, n_fields: int
     k = int(n_fields)
     if not 1 <= k < N - 1:
         raise MeshInputError(f"{k} smooth fields were asked for on a mesh of {N} vertices; use 1..{N - 2}")
-    a = 0.5 * np.linalg.norm(face_normals(v, f, unit=False), axis=1)
-    area = np.bincount(f.ravel(), np.repeat(a / 3.0, 3), minlength=N)
+    area = vertex_areas(v, f)
     if np.any(area <= 0):
         raise MeshInputError(f"{int(np.sum(area <= 0))} vertices belong to no triangle of non-zero area; "
                              "smooth fields need every vertex in a triangle")

@@ -46,6 +46,20 @@ def makehuman_npz():
         return {k: d[k] for k in d.files}
 
 
+@pytest.fixture(scope="session")
+def head():
+    """The shipped ``ict_head`` dataset (HeadDataset; read-only by convention)."""
+    from symfactor_core.datasets import load_dataset
+
+    return load_dataset("ict_head")
+
+
+@pytest.fixture(scope="session")
+def template(head):
+    """The ict_head neutral made exactly symmetric (it is symmetric to 0.05 mm as shipped), (N, 3) mm."""
+    return head.topology.symmetric_part(head.vertices)
+
+
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)

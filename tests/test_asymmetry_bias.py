@@ -20,7 +20,6 @@ import pytest
 
 from symfactor_core.asymmetry import asymmetry_map
 from symfactor_core.correspondence import ShapePrior, morph_template
-from symfactor_core.datasets import load_dataset
 from symfactor_core.perturb import normal_bump_field, occipital_flattening
 from symfactor_core.synthetic import generate_ict_population, make_raw_scan
 
@@ -28,16 +27,6 @@ BEFORE = dict(asym_stiffness=3.0, asym_ridge=0.02, prior_field_stiffness=0.0)
 PRIOR_BEFORE = dict(BEFORE, prior_iterations=20, prior_stiffness=None)
 
 pytestmark = pytest.mark.slow
-
-
-@pytest.fixture(scope="module")
-def head():
-    return load_dataset("ict_head")
-
-
-@pytest.fixture(scope="module")
-def template(head):
-    return head.topology.symmetric_part(head.vertices)
 
 
 def _scan(head, true, seed):

@@ -30,17 +30,6 @@ SHORT = dict(stiffness=(50, 20, 5, 2), landmark_weights=(5, 2, 0.5, 0))
 
 
 @pytest.fixture(scope="module")
-def head():
-    return load_dataset("ict_head")
-
-
-@pytest.fixture(scope="module")
-def template(head):
-    """The ict_head neutral made exactly symmetric (it is symmetric to 0.05 mm as shipped)."""
-    return head.topology.symmetric_part(head.vertices)
-
-
-@pytest.fixture(scope="module")
 def subject(head):
     """One asymmetric generated subject in its canonical frame, (N, 3) mm."""
     return generate_ict_population(1, seed=11, pose=False).vertices[0]
@@ -316,7 +305,6 @@ def test_correspond_batch_skips_a_bad_scan_and_keeps_what_was_written(tmp_path, 
 def test_a_scan_in_metres_is_refused():
     """A head scan in metres (1000x too small) is a units error, not a fit."""
     from symfactor_core.correspondence import morph_template
-    from symfactor_core.datasets import load_dataset
     from symfactor_core.errors import MeshInputError
 
     head = load_dataset("ict_head")

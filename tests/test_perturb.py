@@ -5,33 +5,22 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from symfactor_core.datasets import load_dataset
 from symfactor_core.errors import MeshInputError
 from symfactor_core.geometry import face_normals, vertex_normals
 from symfactor_core.perturb import area_weights, normal_bump_field, occipital_flattening
 
 
-@pytest.fixture(scope="module")
-def head():
-    return load_dataset("ict_head")
-
-
-@pytest.fixture(scope="module")
-def neutral(head):
-    return head.topology.symmetric_part(head.vertices)
-
-
 @pytest.mark.parametrize("rms", [2.0, 5.0, 10.0])
-def test_bump_field_has_the_asked_rms_folds_nothing_and_is_a_change_of_shape(head, neutral, rms):
-    field = normal_bump_field(neutral, head.faces, rms, rng=3)
-    w = area_weights(neutral, head.faces)
+def test_bump_field_has_the_asked_rms_folds_nothing_and_is_a_change_of_shape(head, template, rms):
+    field = normal_bump_field(template, head.faces, rms, rng=3)
+    w = area_weights(template, head.faces)
     assert np.sqrt(np.sum(w * np.sum(field**2, axis=1))) == pytest.approx(rms, rel=1e-9)
     # no triangle turns by more than 60 degrees (nothing folds over)
-    n0, n1 = face_normals(neutral, head.faces), face_normals(neutral + field, head.faces)
+    n0, n1 = face_normals(template, head.faces), face_normals(template + field, head.faces)
     assert np.min(np.sum(n0 * n1, axis=1)) >= 0.5
     # along the normal: the tangential part (what geometry cannot see) is under 12 % of the
     # field's RMS (measured 9-10 % at every level on seeds 0-3)
-    n = vertex_normals(neutral, head.faces)
+    n = vertex_normals(template, head.faces)
     normal = np.sum(field * n, axis=1)
     tang = np.linalg.norm(field - normal[:, None] * n, axis=1)
     assert np.sqrt(np.sum(w * tang**2)) < 0.12 * rms
@@ -39,38 +28,38 @@ def test_bump_field_has_the_asked_rms_folds_nothing_and_is_a_change_of_shape(hea
     a = head.topology.asymmetric_part(field)
     assert np.sum(a**2) > 0.01 * np.sum(field**2)
     # inputs are not changed, and the same seed gives the same field
-    before = neutral.copy()
-    np.testing.assert_array_equal(field, normal_bump_field(neutral, head.faces, rms, rng=3))
-    np.testing.assert_array_equal(neutral, before)
+    before = template.copy()
+    np.testing.assert_array_equal(field, normal_bump_field(template, head.faces, rms, rng=3))
+    np.testing.assert_array_equal(template, before)
 
 
-def test_bump_field_refuses_a_negative_size(head, neutral):
+def test_bump_field_refuses_a_negative_size(head, template):
     with pytest.raises(MeshInputError, match="rms_mm"):
-        normal_bump_field(neutral, head.faces, -1.0)
+        normal_bump_field(template, head.faces, -1.0)
 
 
-def test_occipital_flattening_is_one_sided_inward_and_as_deep_as_asked(head, neutral):
-    flat = occipital_flattening(neutral, head.faces, depth_mm=10.0, side="right")
+def test_occipital_flattening_is_one_sided_inward_and_as_deep_as_asked(head, template):
+    flat = occipital_flattening(template, head.faces, depth_mm=10.0, side="right")
     depth = np.linalg.norm(flat, axis=1)
     assert depth.max() == pytest.approx(10.0, rel=1e-9)
     # only on the right (x < 0), at the back (z below the middle)
     moved = depth > 0
-    assert np.all(neutral[moved, 0] < 0)
-    assert np.all(neutral[moved, 2] < np.median(neutral[:, 2]))
+    assert np.all(template[moved, 0] < 0)
+    assert np.all(template[moved, 2] < np.median(template[:, 2]))
     # inwards: the moved vertices lie below the unflattened surface, measured to its closest
     # point and the normal of that triangle (not the vertex normals the push uses); as deep as
     # the push where it is deep
     from symfactor_core.correspondence.surface import SurfaceQuery
 
     deep = depth > 5.0
-    pts = (neutral + flat)[deep]
-    cp, _, face = SurfaceQuery(neutral, head.faces).closest(pts)
-    below = -np.sum((pts - cp) * face_normals(neutral, head.faces)[face], axis=1)
+    pts = (template + flat)[deep]
+    cp, _, face = SurfaceQuery(template, head.faces).closest(pts)
+    below = -np.sum((pts - cp) * face_normals(template, head.faces)[face], axis=1)
     assert np.all(below > 0.8 * depth[deep]), np.min(below / depth[deep])
-    left = occipital_flattening(neutral, head.faces, 10.0, side="left")
+    left = occipital_flattening(template, head.faces, 10.0, side="left")
     # the other side is its mirror image: the same depths exactly, the directions up to the
     # template's triangulation, which is not exactly mirror-symmetric (0.15 mm at 10 mm)
     np.testing.assert_allclose(np.linalg.norm(left, axis=1)[head.topology.mirror], depth, atol=1e-9)
     np.testing.assert_allclose(head.topology.reflect(left), flat, atol=0.2)
     with pytest.raises(MeshInputError, match="side"):
-        occipital_flattening(neutral, head.faces, side="back")
+        occipital_flattening(template, head.faces, side="back")

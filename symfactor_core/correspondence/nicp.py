@@ -24,47 +24,47 @@ each stiffness step factorises once (scipy ``splu``) and every further iteration
 preconditioned conjugate-gradient steps that reuse that factorisation. x, y and z share the
 matrix.
 
-With ``symmetric=True`` the displacement is split into its mirror-symmetric and
-antisymmetric parts with respect to the template's topology (``d = d_s + d_a``,
-``d_s = (d + d*)/2``): the antisymmetric part, which is what moves the symmetry contour off
-the plane (the drift of the paper's Fig. 2), gets ``asym_stiffness`` times the stiffness and
-an optional ridge penalty (off by default: it shrank real asymmetry too), so symmetric partners
-stay mirror-consistent while real asymmetry is
-still fitted. The matrix then differs for x (where the reflection flips the sign) and for
-y, z. Both are block-diagonal in the reduced symmetric / antisymmetric basis (pairs
-``(e_l +- e_r)/sqrt 2``, midline vertices) when the weights are mirror-symmetric, so each step
-factorises the four half-size blocks once with left-right averaged weights and conjugate
-gradients on the true system absorb the one-sided rejections (holes on one side).
+With ``symmetric=True`` the displacement is split into its mirror-symmetric and antisymmetric
+parts with respect to the template's topology (``d = d_s + d_a``, ``d_s = (d + d*)/2``): the
+antisymmetric part, which is what moves the symmetry contour off the plane (the drift of the
+paper's Fig. 2), gets ``asym_stiffness`` times the stiffness and an optional ridge penalty (off
+by default: it shrank real asymmetry too), so symmetric partners stay mirror-consistent while
+real asymmetry is still fitted. The matrix then differs for x (where the reflection flips the
+sign) and for y, z. Both are block-diagonal in the reduced symmetric / antisymmetric basis
+(pairs ``(e_l +- e_r)/sqrt 2``, midline vertices) when the weights are mirror-symmetric, so
+each step factorises the four half-size blocks once with left-right averaged weights and
+conjugate gradients on the true system absorb the one-sided rejections (holes on one side).
 
 Accuracy, and what limits it (bench/bench_correspondence.py, four 100k-vertex ``ict_head``
 scans, the defaults before issue 16, 68 facial landmarks; the asymmetry a morph reads, with the
-present defaults, is in docs/correspondence.md and bench/bench_asymmetry.py): median correspondence error 0.96 mm (1.32 mm with
-landmarks clicked with 1.5 mm SD noise), p95 4.3 mm, median surface distance 0.05 mm,
-3.4 s a scan. The fit lies on the scan (the normal component of the error is 0.09 mm
-median); the error is sliding along the surface, largest on the smooth cranium and neck
-(3.4 mm median there). That part is not in the geometry: the generated subjects' own
-cranium correspondence carries 2-3.6 mm of tangential displacement relative to the
-template (2 mm even after the best affine map fitted to the truth), and the fit is already
-smoother (bending energy 0.009 against 0.023) and less stretched (edge-length strain rms
-3-5 % against 5-7 %) than the truth, so no smoothness or as-rigid-as-possible prior moves
-it closer. Measured without gain: a point-to-plane data term (at stiffness <= 1 or
-throughout), stronger bending away from the landmarks, scan-to-template (bidirectional)
-matches, distance rejection, stiffer starts, finer or longer schedules, more iterations.
-With 40 extra exact landmarks on the cranium its error falls to 1.3-1.7 mm median: the
-optimiser can follow the truth, the geometry does not say where it is.
+present defaults, is in docs/correspondence.md and bench/bench_asymmetry.py): median
+correspondence error 0.96 mm (1.32 mm with landmarks clicked with 1.5 mm SD noise), p95 4.3 mm,
+median surface distance 0.05 mm, 3.4 s a scan. The fit lies on the scan (the normal component
+of the error is 0.09 mm median); the error is sliding along the surface, largest on the smooth
+cranium and neck (3.4 mm median there). That part is not in the geometry: the generated
+subjects' own cranium correspondence carries 2-3.6 mm of tangential displacement relative to
+the template (2 mm even after the best affine map fitted to the truth), and the fit is already
+smoother (bending energy 0.009 against 0.023) and less stretched (edge-length strain rms 3-5 %
+against 5-7 %) than the truth, so no smoothness or as-rigid-as-possible prior moves it closer.
+Measured without gain: a point-to-plane data term (at stiffness <= 1 or throughout), stronger
+bending away from the landmarks, scan-to-template (bidirectional) matches, distance rejection,
+stiffer starts, finer or longer schedules, more iterations. With 40 extra exact landmarks on
+the cranium its error falls to 1.3-1.7 mm median: the optimiser can follow the truth, the
+geometry does not say where it is.
 
-A statistical shape model can say it. With ``shape_prior`` (a :class:`ShapePrior`, e.g. from
-a symfactor model file built from heads already in the template's correspondence) the model
-is first fitted to the scan, MAP with its N(0, I) prior on the coefficients, by Gauss-Newton
-on the coefficients and a rigid motion with *point-to-plane* matches (a point-to-point match
-holds a vertex where it is along the surface, so a point-to-point fit keeps the template's
-sliding: with a 200-subject model it left the cranium at 3.4-4 mm median). A model in mm is
-held at the scan's own scale, so that its size modes, not the landmark similarity, take up a
-head's size. The NICP then starts from, and regularises towards, that fit. On the same four
-scans with a model of 200 other generated subjects (the defaults before issue 16): median 0.12 mm, p95 0.39 mm (0.42 / 1.32
-mm with 1.5 mm landmark noise, 0.15 / 0.45 mm without landmarks); with heads carrying a smooth
-residual the model cannot express (300 Laplacian eigenfields continuing the identity spectrum)
-0.33 / 1.40 mm; with a model of only 30 subjects 0.64 / 3.08 mm; 4.5 s a scan (BENCHMARKS.md).
+A statistical shape model can say it. With ``shape_prior`` (a :class:`ShapePrior`, e.g. from a
+symfactor model file built from heads already in the template's correspondence) the model is
+first fitted to the scan, MAP with its N(0, I) prior on the coefficients, by Gauss-Newton on
+the coefficients and a rigid motion with *point-to-plane* matches (a point-to-point match holds
+a vertex where it is along the surface, so a point-to-point fit keeps the template's sliding:
+with a 200-subject model it left the cranium at 3.4-4 mm median). A model in mm is held at the
+scan's own scale, so that its size modes, not the landmark similarity, take up a head's size.
+The NICP then starts from, and regularises towards, that fit. On the same four scans with a
+model of 200 other generated subjects (the defaults before issue 16): median 0.12 mm, p95 0.39
+mm (0.42 / 1.32 mm with 1.5 mm landmark noise, 0.15 / 0.45 mm without landmarks); with heads
+carrying a smooth residual the model cannot express (300 Laplacian eigenfields continuing the
+identity spectrum) 0.33 / 1.40 mm; with a model of only 30 subjects 0.64 / 3.08 mm; 4.5 s a
+scan (BENCHMARKS.md).
 
 Never imports Qt, VTK or pyvista.
 """
@@ -307,7 +307,7 @@ def _prior_start(
         coefficients=coef, median_match_distance=tuple(d * frame.diag * s for d in dist), scale=scale,
         n_modes=prior.n_modes, noise_mm=float(cfg.prior_noise_mm), iterations=int(cfg.prior_iterations),
         off_model_rms_mm=float(np.sqrt(np.mean(field_mm ** 2))),
-        off_model_max_mm=float(np.max(np.abs(field_mm))) if field_mm.size else 0.0,
+        off_model_max_mm=float(np.max(np.abs(field_mm))),
     )
     return shape, report
 
@@ -426,9 +426,10 @@ def morph_template(
         ``ShapePrior.from_model(load_model("model.npz"))``). It is fitted to the scan first
         (after the similarity initialisation) and the NICP then starts from, and regularises
         towards, that fitted shape instead of the bare template: the model says where points
-        lie along smooth regions (the cranium) that the geometry leaves free. The fit includes a smooth
-off-model field along the normals (``prior_field_stiffness``) for the shape the model cannot
-express, and the NICP after it runs ``prior_stiffness`` without the landmark term.
+        lie along smooth regions (the cranium) that the geometry leaves free. The fit includes a
+        smooth off-model field along the normals (``prior_field_stiffness``) for the shape the
+        model cannot express, and the NICP after it runs ``prior_stiffness`` without the
+        landmark term.
     progress : callable(done, total, text), optional
         :mod:`symfactor_core.progress` protocol, in :data:`~symfactor_core.progress.STEPS`
         units; called after every iteration.

@@ -17,12 +17,11 @@ from typing import TYPE_CHECKING, Any, cast
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
-from scipy.sparse.linalg import splu
 
 from ..errors import MeshInputError
 from ..geometry import similarity_fit, vertex_normals
 from ..progress import Cancel, check_cancel
-from .solver import pcg
+from .solver import bending_matrix, factorise, pcg
 from .surface import SurfaceQuery, mesh_edges
 
 if TYPE_CHECKING:
@@ -289,13 +288,7 @@ class _OffModelField:
     """
 
     def __init__(self, tf: NDArray, n: int, stiffness: float, bending: float) -> None:
-        e = mesh_edges(tf)
-        ne = len(e)
-        emat = sp.csr_matrix((np.r_[np.ones(ne), -np.ones(ne)], (np.r_[np.arange(ne), np.arange(ne)], e.T.ravel())),
-                             shape=(ne, n))
-        lap = (emat.T @ emat).tocsr()
-        lu = sp.diags(1.0 / np.maximum(lap.diagonal(), 1.0)) @ lap
-        self.reg = (stiffness ** 2 * bending * (lu.T @ lu) + 1e-6 * sp.identity(n)).tocsr()
+        self.reg = (bending_matrix(mesh_edges(tf), n, stiffness ** 2 * bending) + 1e-6 * sp.identity(n)).tocsr()
         self.lu: Any = None
 
     def solve(self, x0: NDArray, n0: NDArray, scan_t: SurfaceQuery, normal_threshold: float, h: NDArray) -> NDArray:
@@ -312,8 +305,7 @@ class _OffModelField:
         diag = w * c * c
         rhs = (w * c * r)[:, None]
         if self.lu is None:
-            self.lu = splu((self.reg + sp.diags(diag)).tocsc(), permc_spec="MMD_AT_PLUS_A",
-                           diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+            self.lu = factorise(self.reg + sp.diags(diag))
             out = np.asarray(self.lu.solve(rhs))[:, 0]
         else:
             reg = self.reg

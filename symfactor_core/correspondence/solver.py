@@ -23,12 +23,34 @@ from scipy.sparse.linalg import splu
 from ..errors import MeshInputError
 from ..topology import SymmetricTopology
 
-__all__ = ["Parameterisation", "Solver", "pcg"]
+__all__ = ["Parameterisation", "Solver", "pcg", "edge_laplacian", "bending_matrix", "factorise"]
 
 
 def _reflection_permutation(topology: SymmetricTopology) -> sp.csr_matrix:
     n = topology.n_vertices
     return sp.csr_matrix((np.ones(n), (np.arange(n), topology.mirror)), shape=(n, n))
+
+
+def edge_laplacian(edges: NDArray, n: int) -> sp.csr_matrix:
+    """``E^T E`` of the (n, n) edge-difference operator ``E`` of an edge list (membrane term)."""
+    ne = len(edges)
+    emat = sp.csr_matrix(
+        (np.r_[np.ones(ne), -np.ones(ne)], (np.r_[np.arange(ne), np.arange(ne)], np.r_[edges[:, 0], edges[:, 1]])),
+        shape=(ne, n),
+    )
+    return (emat.T @ emat).tocsr()
+
+
+def bending_matrix(edges: NDArray, n: int, weight: float) -> sp.csr_matrix:
+    """``weight * L^T L`` with ``L`` the uniform Laplacian (degree-normalised) of an edge list."""
+    lap = edge_laplacian(edges, n)
+    lu = sp.diags(1.0 / np.maximum(np.asarray(lap.diagonal()), 1.0)) @ lap
+    return (weight * (lu.T @ lu)).tocsr()
+
+
+def factorise(a: sp.spmatrix) -> Any:  # a scipy SuperLU (scipy is untyped)
+    """Sparse LU of a symmetric positive definite matrix, in the fill-reducing order used here."""
+    return splu(a.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
 
 
 def pcg(a: Callable, b: NDArray, x0: NDArray, solve: Callable, tol: float, max_iter: int = 50) -> NDArray:
@@ -71,19 +93,13 @@ class Parameterisation:
         self, v: NDArray, edges: NDArray, topology: SymmetricTopology | None, kind: str, bending_weight: float
     ) -> None:
         n = len(v)
-        ne = len(edges)
         self.v = v
         self.kind = kind
-        emat = sp.csr_matrix(
-            (np.r_[np.ones(ne), -np.ones(ne)], (np.r_[np.arange(ne), np.arange(ne)], np.r_[edges[:, 0], edges[:, 1]])),
-            shape=(ne, n),
-        )
-        lap = (emat.T @ emat).tocsr()
         if kind == "bending":
-            deg = np.asarray(lap.diagonal())
-            lu = sp.diags(1.0 / np.maximum(deg, 1.0)) @ lap
-            lap = (bending_weight * (lu.T @ lu)).tocsr()
-        elif kind != "membrane":
+            lap = bending_matrix(edges, n, bending_weight)
+        elif kind == "membrane":
+            lap = edge_laplacian(edges, n)
+        else:
             raise MeshInputError(f"unknown regulariser {kind!r}; use 'bending' or 'membrane'")
         self.reg = lap
         self.topology = topology
@@ -152,11 +168,6 @@ class Solver:
         #: relative residual of the CG solves; the step's own stopping test (eps) is coarser
         self.cg_tol = 1e-4
 
-    @staticmethod
-    def _lu(a: sp.spmatrix) -> Any:  # a scipy SuperLU (scipy is untyped)
-        return splu(a.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                    options={"SymmetricMode": True})
-
     def solve(self, w: NDArray, target: NDArray, p0: NDArray) -> NDArray:
         par = self.param
         rhs = target - w[:, None] * par.v
@@ -176,7 +187,7 @@ class Solver:
                     assert par.topology is not None  # bases exist only with a topology
                     wbar = 0.5 * (w + w[par.topology.mirror])
                     abar = reg + sp.diags(wbar)
-                    self.factors[j] = [(q, self._lu(q.T @ abar @ q)) for q in block[2]]
+                    self.factors[j] = [(q, factorise(q.T @ abar @ q)) for q in block[2]]
                 parts = self.factors[j]
 
                 def precond(r: NDArray, parts: list[tuple[Any, Any]] = parts) -> NDArray:
@@ -185,7 +196,7 @@ class Solver:
                 out[:, cols] = pcg(a, rhs[:, cols], p0[:, cols], precond, self.cg_tol)
                 continue
             if self.factors[j] is None:
-                self.factors[j] = self._lu(reg + sp.diags(w))
+                self.factors[j] = factorise(reg + sp.diags(w))
                 out[:, cols] = self.factors[j].solve(np.ascontiguousarray(rhs[:, cols]))
             else:
                 out[:, cols] = pcg(a, rhs[:, cols], p0[:, cols], self.factors[j].solve, self.cg_tol)
