@@ -20,7 +20,8 @@ from symfactor_core.symmetrise import DEFAULT_METHOD, METHODS
 
 from .viewmodel import parse_mode_spec
 
-__all__ = ["register", "demo_view", "has_display", "cmd_view", "cmd_render", "cmd_compare_images"]
+__all__ = ["register", "demo_view", "has_display", "cmd_view", "cmd_render", "cmd_compare_images",
+           "render_clinical_views"]
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -235,3 +236,10 @@ def demo_view(model_path: str | Path | None, out_dir: str | Path, *,
     for p in paths:
         print(f"  {p.resolve()}")
     return 0
+
+
+def render_clinical_views(*args, **kwargs):  # noqa: ANN002, ANN003 - the extension hook of ``symfactor assess``
+    """The clinical report's views (:func:`symfactor_app.clinical_views.render_clinical_views`)."""
+    from .clinical_views import render_clinical_views as render
+
+    return render(*args, **kwargs)

@@ -70,3 +70,15 @@ def small_topology() -> SymmetricTopology:
     """12 pairs + 4 midline vertices (N = 28)."""
     pairs = np.stack([np.arange(12), np.arange(12, 24)], axis=1)
     return SymmetricTopology.from_pairs(pairs, 28, np.arange(24, 28))
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _private_cache(tmp_path_factory):
+    """Built defaults (reference population, shape prior) go to a temporary cache, never the user's."""
+    old = os.environ.get("SYMFACTOR_CACHE_DIR")
+    os.environ["SYMFACTOR_CACHE_DIR"] = str(tmp_path_factory.mktemp("symfactor-cache"))
+    yield
+    if old is None:
+        os.environ.pop("SYMFACTOR_CACHE_DIR", None)
+    else:
+        os.environ["SYMFACTOR_CACHE_DIR"] = old

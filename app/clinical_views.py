@@ -1,0 +1,88 @@
+"""The clinical report's views of a head: front, back, top, left and right, offscreen (issue 11).
+
+:func:`render_clinical_views` is what ``symfactor assess`` passes to
+:func:`symfactor_core.clinical.report.write_assessment` as its renderer (through the
+``render_clinical_views`` extension function of :mod:`symfactor_app.commands`). Each view is a
+shaded surface coloured by a signed map with a diverging colour map and a symmetric range,
+labelled with the subject's left (L) and right (R) on the sides of the image where they are, and
+an orientation marker (L = the subject's left, S = up, A = forward).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .render import _faces_vtk, _write_png, pyvista_module
+
+__all__ = ["render_clinical_views", "VIEW_CAMERAS"]
+
+#: view -> (direction from the head's centre to the camera, view-up), in the symmetry frame
+#: (+x = the subject's left, +y up, +z forward).
+VIEW_CAMERAS = {
+    "front": ((0.0, 0.0, 1.0), (0.0, 1.0, 0.0)),
+    "back": ((0.0, 0.0, -1.0), (0.0, 1.0, 0.0)),
+    "top": ((0.0, 1.0, 0.0), (0.0, 0.0, 1.0)),
+    "left": ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0)),
+    "right": ((-1.0, 0.0, 0.0), (0.0, 1.0, 0.0)),
+}
+
+
+def side_labels(direction: tuple[float, float, float], up: tuple[float, float, float]) -> tuple[str, str] | None:
+    """The (image-left, image-right) labels of a view ("R", "L"), or None when x points at the camera."""
+    d = -np.asarray(direction, dtype=float)  # the camera looks along -direction
+    right = np.cross(d, np.asarray(up, dtype=float))
+    if abs(right[0]) < 0.5:
+        return None
+    return ("R", "L") if right[0] > 0 else ("L", "R")
+
+
+def render_clinical_views(vertices: np.ndarray, faces: np.ndarray, scalars: np.ndarray,
+                          clim: tuple[float, float], folder: str | Path, size: tuple[int, int] = (700, 700),
+                          title: str = "signed asymmetry (mm)") -> dict[str, Path]:
+    """Render the five standard views of a head coloured by ``scalars``; returns {view: PNG path}.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float, mm, in the symmetry frame
+    faces : (F, 3) int
+    scalars : (N,) float
+    clim : (low, high)
+    folder : path
+        Where ``view_<name>.png`` files are written.
+    size : (width, height) pixels
+    title : str
+        Colour bar title.
+    """
+    pv = pyvista_module()
+    folder = Path(folder)
+    v = np.asarray(vertices, dtype=float)
+    mesh = pv.PolyData(v, _faces_vtk(np.asarray(faces)))
+    mesh["s"] = np.asarray(scalars, dtype=float)
+    centre = 0.5 * (v.min(axis=0) + v.max(axis=0))
+    radius = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
+    out: dict[str, Path] = {}
+    for name, (direction, up) in VIEW_CAMERAS.items():
+        p = pv.Plotter(off_screen=True, window_size=list(size))
+        try:
+            p.set_background("white")
+            p.add_mesh(mesh, scalars="s", cmap="RdBu_r", clim=list(clim), smooth_shading=True,
+                       scalar_bar_args={"title": title, "color": "black", "title_font_size": 16,
+                                        "label_font_size": 14, "n_labels": 5, "fmt": "%.1f",
+                                        "position_x": 0.2, "position_y": 0.02, "width": 0.6, "height": 0.06})
+            p.camera_position = [tuple(centre + 1.6 * radius * np.asarray(direction)), tuple(centre), up]
+            p.camera.zoom(1.25)
+            labels = side_labels(direction, up)
+            if labels is not None:
+                p.add_text(labels[0], position=(12, size[1] // 2), font_size=22, color="black")
+                p.add_text(labels[1], position=(size[0] - 40, size[1] // 2), font_size=22, color="black")
+            p.add_text(f"{name}", position="upper_left", font_size=14, color="black")
+            p.add_axes(xlabel="L", ylabel="S", zlabel="A", color="black", line_width=3)
+            img = p.screenshot(return_img=True)
+        finally:
+            p.close()
+        path = folder / f"view_{name}.png"
+        _write_png(path, img, overwrite=True)
+        out[name] = path
+    return out

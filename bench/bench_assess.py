@@ -1,0 +1,139 @@
+"""Ground truth of the clinical assessment (issue 11): planted deformities through ``assess`` on raw scans.
+
+    python3 bench/bench_assess.py [--heads 3] [--depths 6,10] [--max-edge 3.0]
+
+For each population head (seed 99, not in the reference or the prior) and each planted deformity
+(:mod:`symfactor_core.clinical.patients`, right side), a raw scan is made (``make_raw_scan``:
+remeshed, 0.2 mm noise, holes, random pose, 68 landmarks with 1.5 mm noise) and assessed as
+``symfactor assess`` does; the same measures on the true mesh (no morph) are the truth. Prints per
+case: CVAI, cephalic index and ear offset errors, the largest region signed-mean error, the rank of
+the deformed region (the region of the planted peak) on the scan and whether the top-ranked region
+is one the deformity moves (by at least 30 % of its peak), the sign of its left-minus-right
+difference, the recovery of the planted map and the shape percentile; then the time of one assess
+with the report, and over 200 undeformed heads (seed 4321) the Kolmogorov-Smirnov p of the
+percentiles against uniform.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from symfactor_core.clinical.assessment import assess, default_prior, morph_scan  # noqa: E402
+from symfactor_core.clinical.normative import default_reference  # noqa: E402
+from symfactor_core.clinical.patients import DEFORMITIES  # noqa: E402
+from symfactor_core.clinical.regions import load_regions  # noqa: E402
+from symfactor_core.clinical.report import write_assessment  # noqa: E402
+from symfactor_core.correspondence import resolve_template  # noqa: E402
+from symfactor_core.datasets import load_dataset  # noqa: E402
+from symfactor_core.extensions import extension_function  # noqa: E402
+from symfactor_core.synthetic import generate_ict_population, make_raw_scan  # noqa: E402
+
+
+def recovery(measured: np.ndarray, truth: np.ndarray, base: np.ndarray, w: np.ndarray) -> float:
+    """Share of the planted signed map the measured map recovers, where the planted map exceeds half its peak."""
+    planted = truth - base
+    m = np.abs(planted) > 0.5 * np.abs(planted).max()
+    return float(np.sum(w[m] * (measured[m] - base[m]) * planted[m]) / np.sum(w[m] * planted[m] ** 2))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--heads", type=int, default=3)
+    ap.add_argument("--depths", default="6,10")
+    ap.add_argument("--max-edge", type=float, default=3.0)
+    ap.add_argument("--ks", type=int, default=200)
+    args = ap.parse_args(argv)
+    print("command: python3 bench/bench_assess.py " + " ".join(sys.argv[1:]))
+    head = load_dataset("ict_head")
+    reg = load_regions()
+    t = time.perf_counter()
+    ref = default_reference(progress=True)
+    prior = default_prior()
+    print(f"defaults (reference + prior, cached after the first run): {time.perf_counter() - t:.1f} s")
+    tm = resolve_template("ict_head")
+    kw = dict(topology=head.topology, template=head.vertices, regions=reg, landmarks=head.landmarks,
+              landmark_names=head.landmark_names, reference=ref)
+    pop = generate_ict_population(args.heads, seed=99, pose=False)
+    print("| deformity | depth mm | head | CVAI err | CI err | ear AP err mm | mouth cant err deg | max region err mm "
+          "| rank of the peak's region; top region | L-R > 0 | recovery | shape pct | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for name, (fn, _) in DEFORMITIES.items():
+        for depth in [float(x) for x in args.depths.split(",")]:
+            for k in range(args.heads):
+                base = pop.vertices[k]
+                disp = fn(base, head.faces, reg, depth, side="right")
+                true = base + disp
+                dn = np.linalg.norm(disp, axis=1)
+                peak_region = reg.names[int(reg.label[int(np.argmax(dn))])]
+                planted = {reg.names[j] for j in range(len(reg.names)) if dn[reg.label == j].max() >= 0.3 * dn.max()}
+                a_true = assess(true, head.faces, **kw)
+                a_base = assess(base, head.faces, **kw)
+                scan = make_raw_scan(true, head.faces, seed=[k, int(depth), 11], max_edge_mm=args.max_edge,
+                                     noise_mm=0.2, landmarks=head.landmarks, landmark_noise_mm=1.5)
+                t0 = time.perf_counter()
+                mv, sup, _ = morph_scan(scan.vertices, scan.faces, tm, scan_landmarks=scan.landmarks,
+                                        template_landmarks=tm.landmarks, prior=prior)
+                a = assess(mv, head.faces, supported=sup, **kw)
+                sec = time.perf_counter() - t0
+                it, im = a_true.indices, a.indices
+                rt = {r["region"]: r for r in a_true.region_rows()}
+                rm = {r["region"]: r for r in a.region_rows()}
+                errs = {n: max(abs(rt[n]["signed_left_mm"] - rm[n]["signed_left_mm"]),
+                               abs(rt[n]["signed_right_mm"] - rm[n]["signed_right_mm"])) for n in rt}
+                worst = max(errs, key=lambda n: errs[n])
+                ranked = [r["region"] for r in a.ranked_regions()]
+                rank = ranked.index(peak_region) + 1
+                top_ok = ranked[0] in planted
+                # the right side is flattened or pushed in: left minus right is positive
+                sign_ok = rm[peak_region]["left_minus_right_mm"] > 0
+                rec = recovery(a.measures.signed, a_true.measures.signed, a_base.measures.signed, a.measures.areas)
+                print(f"| {name} | {depth:g} | {k} | {im['cvai_pct'].value - it['cvai_pct'].value:+.2f} | "
+                      f"{im['cephalic_index'].value - it['cephalic_index'].value:+.2f} | "
+                      f"{im['ear_offset_ap_mm'].value - it['ear_offset_ap_mm'].value:+.2f} | "
+                      f"{im['mouth_cant_deg'].value - it['mouth_cant_deg'].value:+.2f} | {errs[worst]:.2f} ({worst}) | "
+                      f"{rank} ({peak_region}); top {ranked[0]} {'planted' if top_ok else 'NOT planted'} | "
+                      f"{bool(sign_ok)} | {rec:.2f} | "
+                      f"{a.normative['mahalanobis']['shape_percentile']:.1f} | {sec:.1f} |", flush=True)
+    # one full assess with the report, timed
+    renderer = extension_function("render_clinical_views")
+    scan = make_raw_scan(pop.vertices[0], head.faces, seed=3, max_edge_mm=args.max_edge, noise_mm=0.2,
+                         landmarks=head.landmarks, landmark_noise_mm=1.5)
+    t0 = time.perf_counter()
+    mv, sup, _ = morph_scan(scan.vertices, scan.faces, tm, scan_landmarks=scan.landmarks,
+                            template_landmarks=tm.landmarks, prior=prior)
+    t1 = time.perf_counter()
+    a = assess(mv, head.faces, supported=sup, name="timed", **kw)
+    t2 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as d:
+        write_assessment(d, a, renderer)
+    t3 = time.perf_counter()
+    print(f"assess of a {len(scan.vertices)}-vertex raw scan: morph {t1 - t0:.1f} s, measures {t2 - t1:.1f} s, "
+          f"report {t3 - t2:.1f} s ({'with' if renderer else 'without'} views), total {t3 - t0:.1f} s")
+    if args.ks:
+        pop2 = generate_ict_population(args.ks, seed=4321)
+        pw, pin, poff, psh = [], [], [], []
+        for m in pop2.vertices:
+            x = assess(m, head.faces, **kw)
+            mah = x.normative["mahalanobis"]
+            pw.append(x.normative["whole"]["unsigned_percentile"])
+            pin.append(mah["percentile"])
+            poff.append(mah["off_model_percentile"])
+            psh.append(mah["shape_percentile"])
+        for label, p in (("whole-head mean asymmetry", pw), ("Mahalanobis (F)", pin), ("off-model", poff),
+                         ("shape", psh)):
+            ks = stats.kstest(np.asarray(p) / 100.0, "uniform")
+            print(f"percentiles of {args.ks} undeformed heads, {label}: KS p = {ks.pvalue:.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

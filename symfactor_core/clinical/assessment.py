@@ -1,0 +1,328 @@
+"""The clinical assessment of one head: the stages written out in one place (issue 11).
+
+::
+
+    raw scan (any topology, pose, holes)  --morph_template + shape prior (§5.1)-->  template's correspondence
+      --symmetry_frame: plane fit (§5.2), pose in the plane from the template-->   symmetry frame
+      --measure_head: signed / unsigned maps (§5.3 Euclidean), regions, indices--> HeadMeasures
+      --Reference: percentiles, z-scores, z-map, Mahalanobis of the asymmetric part--> normative
+      --previous visit (optional): the same table side by side, change map-->      follow-up
+
+:func:`assess` does the last four for a mesh already in correspondence; :func:`morph_scan` the
+first (a mesh with the template's topology skips it). The :class:`Assessment` is plain data; its
+:meth:`Assessment.to_json` is what ``assessment.json`` holds, and :meth:`Assessment.index_rows` /
+:meth:`Assessment.region_rows` the CSV tables.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..alignment import RigidTransform
+from ..errors import MeshInputError
+from ..topology import SymmetricTopology
+from .indices import Index
+from .measure import HeadMeasures, measure_head
+from .normative import Reference
+from .regions import Regions
+from .signed import outward_normals, symmetry_frame
+
+__all__ = ["Assessment", "assess", "morph_scan", "default_prior", "SUPPORT_MM", "DEFAULT_PRIOR"]
+
+#: A template vertex is "covered" by the scan when it lies within this distance of it, mm.
+SUPPORT_MM = 2.0
+#: The default shape prior of the morph: a model built from generated ict_head heads.
+DEFAULT_PRIOR: dict[str, Any] = {"template": "ict_head", "subjects": 200, "seed": 777}
+
+
+@dataclass(eq=False)
+class Assessment:
+    """The assessment of one head.
+
+    Attributes
+    ----------
+    name : str
+    vertices : (N, 3) float, mm
+        The head in its symmetry frame (template's correspondence).
+    faces : (F, 3) int
+    measures : HeadMeasures
+    supported : (N,) bool
+        Template vertices the scan covers.
+    zmap : (N,) float or None
+        z-score of the signed asymmetry per vertex against the reference.
+    normative : dict
+        ``reference`` (description), ``whole`` (percentile, z), ``mahalanobis``, ``regions``
+        (name -> percentile, z of the unsigned mean and of the left-minus-right difference),
+        ``indices`` (name -> percentile, z, normal range).
+    followup : dict or None
+        ``previous`` (name), ``indices`` / ``regions`` (both visits and the change), ``change_map_mm``
+        summary; the per-vertex change is :attr:`change`.
+    change : (N,) float or None, mm
+        Signed change along the current outward normals, current minus previous (+ = grew outward).
+    source : dict
+        What was assessed and how (scan, morph report summary, frame).
+    """
+
+    name: str
+    vertices: NDArray[np.float64]
+    faces: NDArray[np.int64]
+    measures: HeadMeasures
+    supported: NDArray[np.bool_]
+    zmap: NDArray[np.float64] | None = None
+    normative: dict = field(default_factory=dict)
+    followup: dict | None = None
+    change: NDArray[np.float64] | None = None
+    source: dict = field(default_factory=dict)
+
+    @property
+    def indices(self) -> dict[str, Index]:
+        return self.measures.indices
+
+    def ranked_regions(self) -> list[dict]:
+        """Computable regions, most unusual first: by ``score`` = ``peak_z``, the 95th percentile of |z|
+        of the z-map over the region (without a reference, the unsigned mean in mm)."""
+        rows = [r for r in self.region_rows() if r["computable"]]
+        for r in rows:
+            r["score"] = r["peak_z"] if np.isfinite(r.get("peak_z", np.nan)) else r["unsigned_mean_mm"]
+        return sorted(rows, key=lambda r: -r["score"])
+
+    def region_rows(self) -> list[dict]:
+        """One dict per region: the measures and, with a reference, percentiles and z-scores."""
+        out = []
+        for r in self.measures.regions:
+            row = dict(r)
+            row.update(self.normative.get("regions", {}).get(r["region"], {}))
+            out.append(row)
+        return out
+
+    def index_rows(self) -> list[dict]:
+        """One dict per index: value, unit, class, normal range, percentile and z (where known)."""
+        out = []
+        for name, ix in self.indices.items():
+            row = ix.to_dict()
+            row.update(self.normative.get("indices", {}).get(name, {}))
+            if self.followup and name in self.followup.get("indices", {}):
+                row.update(self.followup["indices"][name])
+            out.append(row)
+        return out
+
+    def to_json(self) -> dict[str, Any]:
+        """Everything but the per-vertex arrays (those are written as files)."""
+        return {
+            "name": self.name,
+            "source": self.source,
+            "cranial_level_mm": self.measures.level_mm,
+            "whole_head": self.measures.whole,
+            "indices": self.index_rows(),
+            "regions": self.region_rows(),
+            "normative": {k: v for k, v in self.normative.items() if k not in ("regions", "indices")},
+            "followup": self.followup,
+            "conventions": {
+                "frame": "symmetry frame: symmetry plane x = 0, +x = the subject's left, +y up, +z forward (mm)",
+                "signed_asymmetry": "n . (x - x*), mm: + where this side stands out beyond its mirrored partner",
+                "unsigned_asymmetry": "|x - x*| / 2, mm: distance to the symmetrised self",
+                "left_minus_right": "area-weighted mean signed asymmetry of the left half minus the right half",
+            },
+        }
+
+
+def _normative(meas: HeadMeasures, asym: NDArray[np.float64], ref: Reference, regions_: Regions) -> tuple[dict, NDArray]:
+    pw, zw = ref.compare(meas.whole["unsigned_mean_mm"], ref.whole_unsigned)
+    zmap = ref.zmap(meas.signed)
+    regions = {}
+    for k, name in enumerate(ref.region_names):
+        row = next((r for r in meas.regions if r["region"] == name), None)
+        if row is None:
+            continue
+        pu, zu = ref.compare(row["unsigned_mean_mm"], ref.region_unsigned[:, k])
+        plr, zlr = ref.compare(row["left_minus_right_mm"], ref.region_lr[:, k])
+        m = regions_.label == regions_.names.index(name) if name in regions_.names else np.zeros(len(zmap), bool)
+        peak = float(np.percentile(np.abs(zmap[m]), 95)) if np.any(m) else float("nan")
+        regions[name] = {"unsigned_percentile": pu, "unsigned_z": zu, "lr_percentile": plr, "lr_z": zlr,
+                         "peak_z": peak}
+    indices = {}
+    for k, name in enumerate(ref.index_names):
+        ix = meas.indices.get(name)
+        lo, hi = ref.normal_range(ref.index_values[:, k])
+        entry: dict[str, Any] = {"reference_range": [lo, hi]}
+        if ix is not None and ix.value is not None:
+            p, z = ref.compare(ix.value, ref.index_values[:, k])
+            entry.update(percentile=p, z=z)
+        indices[name] = entry
+    norm = {"reference": ref.description, "reference_subjects": ref.n_subjects,
+            "whole": {"unsigned_percentile": pw, "unsigned_z": zw},
+            "mahalanobis": ref.mahalanobis(asym), "regions": regions, "indices": indices}
+    return norm, zmap
+
+
+def _followup(now: Assessment, prev: Assessment) -> tuple[dict, NDArray]:
+    if prev.vertices.shape != now.vertices.shape:
+        raise MeshInputError(f"the previous visit has {len(prev.vertices)} vertices, this one {len(now.vertices)}: "
+                             "both must be in the same template's correspondence")
+    n = outward_normals(now.vertices, now.faces)
+    change = np.einsum("ij,ij->i", n, now.vertices - prev.vertices)
+    ind = {}
+    for name, ix in now.indices.items():
+        old = prev.indices.get(name)
+        a = None if old is None else old.value
+        b = ix.value
+        ind[name] = {"previous": a, "change": None if a is None or b is None else b - a}
+    reg = {}
+    prev_rows = {r["region"]: r for r in prev.measures.regions}
+    for r in now.measures.regions:
+        p = prev_rows.get(r["region"])
+        if p is None:
+            continue
+        reg[r["region"]] = {
+            "unsigned_mean_previous_mm": p["unsigned_mean_mm"],
+            "unsigned_mean_change_mm": r["unsigned_mean_mm"] - p["unsigned_mean_mm"],
+            "left_minus_right_previous_mm": p["left_minus_right_mm"],
+            "left_minus_right_change_mm": r["left_minus_right_mm"] - p["left_minus_right_mm"],
+        }
+    w = now.measures.areas
+    summary = {"mean_abs_mm": float(np.sum(np.abs(change) * w) / w.sum()), "max_outward_mm": float(change.max()),
+               "max_inward_mm": float(change.min())}
+    return {"previous": prev.name, "indices": ind, "regions": reg, "change_map_mm": summary}, change
+
+
+def assess(vertices: ArrayLike, faces: ArrayLike, topology: SymmetricTopology, template: ArrayLike,
+           regions: Regions, landmarks: ArrayLike, landmark_names: tuple[str, ...] | list[str], *,
+           reference: Reference | None = None, supported: ArrayLike | None = None,
+           previous: Assessment | None = None, name: str = "head", source: dict | None = None,
+           plane_method: str = "robust") -> Assessment:
+    """Assess a head already in the template's correspondence.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float, mm
+        The head (a morphed template, or a mesh with the template's topology), any pose.
+    faces : (F, 3) int
+    topology : SymmetricTopology
+    template : (N, 3) float, mm
+        The symmetric template; fixes the pose in the symmetry plane (+y up, +z forward).
+    regions : Regions
+    landmarks : (68,) int
+    landmark_names : sequence of str
+    reference : Reference, optional
+        Without it no percentiles, z-scores or z-map.
+    supported : (N,) bool, optional
+        Template vertices the scan covers (default all).
+    previous : Assessment, optional
+        The previous visit (for the follow-up table and change map).
+    name : str
+    source : dict, optional
+        Recorded in the assessment.
+    plane_method : {"robust", "midpoints", "eq3"}
+        The symmetry-plane fit (:func:`.signed.symmetry_frame`).
+
+    Returns
+    -------
+    Assessment
+    """
+    fr = symmetry_frame(vertices, topology, template, plane_method=plane_method)
+    f = np.asarray(faces, dtype=np.int64)
+    sup = np.ones(topology.n_vertices, dtype=bool) if supported is None else np.asarray(supported, dtype=bool)
+    if sup.shape != (topology.n_vertices,):
+        raise MeshInputError(f"the coverage mask has shape {sup.shape}, the mesh {topology.n_vertices} vertices")
+    meas = measure_head(fr.vertices, f, topology, regions, landmarks, landmark_names, sup)
+    src = dict(source or {})
+    src["frame"] = {"plane_method": plane_method, "to_symmetry_frame": fr.transform.as_matrix().tolist()}
+    out = Assessment(name=name, vertices=fr.vertices, faces=f, measures=meas, supported=sup, source=src)
+    if reference is not None:
+        out.normative, out.zmap = _normative(meas, topology.asymmetric_part(fr.vertices), reference, regions)
+    if previous is not None:
+        out.followup, out.change = _followup(out, previous)
+    return out
+
+
+def default_prior() -> Any:
+    """The default shape prior (a ShapePrior of :data:`DEFAULT_PRIOR`), built once (about 3 s) and cached."""
+    from ..correspondence import ShapePrior
+    from ..datasets import load_dataset
+    from ..modelfile import load_model, save_model
+    from ..pipeline import build_model
+    from ..synthetic import generate_ict_population
+    from .normative import cache_dir
+
+    path = cache_dir() / f"prior-{DEFAULT_PRIOR['template']}-{DEFAULT_PRIOR['subjects']}-{DEFAULT_PRIOR['seed']}.npz"
+    model = None
+    if path.is_file():
+        try:
+            model = load_model(path)
+        except Exception:  # noqa: BLE001 - a damaged cache is rebuilt
+            model = None
+    if model is None:
+        head = load_dataset(str(DEFAULT_PRIOR["template"]))
+        pop = generate_ict_population(int(DEFAULT_PRIOR["subjects"]), seed=int(DEFAULT_PRIOR["seed"]))
+        model = build_model(pop.vertices, head.topology, faces=head.faces).model
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            save_model(path, model, overwrite=True, metadata={"default_prior": DEFAULT_PRIOR})
+        except (OSError, MeshInputError):
+            pass
+    return ShapePrior.from_model(model)
+
+
+def morph_scan(scan_vertices: ArrayLike, scan_faces: ArrayLike, template: Any, *,
+               scan_landmarks: ArrayLike | None = None, template_landmarks: ArrayLike | None = None,
+               prior: Any = None) -> tuple[NDArray[np.float64], NDArray[np.bool_], dict]:
+    """Put the template onto a raw scan (§5.1, with a shape prior): vertices, coverage and a summary.
+
+    Parameters
+    ----------
+    scan_vertices : (V, 3) float, mm
+    scan_faces : (G, 3) int
+    template : symfactor_core.correspondence.Template
+    scan_landmarks : (L, 3) float, optional
+        Landmarks on the scan (NaN rows ignored), matching ``template_landmarks``.
+    template_landmarks : (L,) int, optional
+    prior : ShapePrior, optional
+        Default :func:`default_prior`.
+
+    Returns
+    -------
+    vertices : (N, 3) float, mm, in the scan's frame
+    supported : (N,) bool
+        Template vertices within :data:`SUPPORT_MM` of the scan.
+    summary : dict
+        The morph report's main numbers.
+    """
+    from ..correspondence import morph_template
+
+    pri = default_prior() if prior is None else prior
+    res = morph_template(template.vertices, template.faces, template.topology, scan_vertices, scan_faces,
+                         template_landmarks=template_landmarks, scan_landmarks=scan_landmarks, shape_prior=pri)
+    if not np.all(np.isfinite(res.vertices)):
+        raise MeshInputError("the template could not be fitted to this scan (the fit diverged)")
+    sup = res.residual <= SUPPORT_MM
+    summary = {"morphed": True, "initialisation": res.report.initialisation,
+               "residual_median_mm": float(np.median(res.residual)),
+               "residual_p95_mm": float(np.percentile(res.residual, 95)),
+               "coverage": float(np.mean(sup))}
+    sp = res.report.shape_prior
+    if sp is not None:
+        summary["off_model_rms_mm"] = getattr(sp, "off_model_rms_mm", None)
+    return res.vertices, sup, summary
+
+
+def transform_of(source: dict) -> RigidTransform:
+    """The input-to-symmetry-frame transform recorded in an assessment's ``source``."""
+    return RigidTransform.from_matrix(np.asarray(source["frame"]["to_symmetry_frame"]))
+
+
+def read_previous(path: str | Path) -> Path:
+    """The mesh file of a previous visit: an assessment folder (its ``head.ply``) or a mesh file."""
+    p = Path(path)
+    if p.is_dir():
+        cand = p / "head.ply"
+        if not cand.is_file():
+            raise MeshInputError("the previous-visit folder has no head.ply (is it an assessment folder?)", p)
+        return cand
+    if not p.is_file():
+        raise MeshInputError("the previous visit does not exist", p)
+    return p

@@ -1,0 +1,318 @@
+"""The files of one assessment: tables, JSON, meshes, ``report.html`` and an A4 ``report.pdf`` (issue 11).
+
+:func:`write_assessment` writes a complete assessment folder at once: everything goes into a
+hidden ``.<name>.partial`` folder next to it, which is renamed to ``<name>`` only when every file
+is written, so a killed run leaves no half-written assessment (the partial folder is removed by
+the next run) and an existing assessment folder is never written over.
+
+The views of the head (front, back, top, left, right, each labelled with the subject's left and
+right and an orientation marker) are PNG files made by a renderer passed in (the app's offscreen
+VTK renderer, :func:`symfactor_app.clinical_views.render_clinical_views`, when the app is
+installed); without one the report says that it has no views. matplotlib (Agg, imported when the
+report is made) lays out the PDF.
+"""
+
+from __future__ import annotations
+
+import csv
+import html
+import json
+import math
+import os
+import shutil
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .._json import jsonable
+from ..errors import MeshInputError
+from .assessment import Assessment
+
+__all__ = ["write_assessment", "ASSESSMENT_FILES", "VIEWS", "signed_range", "cohort_row", "write_cohort_csv"]
+
+#: The standard views of the report, in order.
+VIEWS = ("front", "back", "top", "left", "right")
+#: The files every assessment folder holds (the view PNGs too when a renderer is available).
+ASSESSMENT_FILES = ("head.ply", "signed_asymmetry.npy", "unsigned_asymmetry.npy", "zmap.npy", "indices.csv",
+                    "regions.csv", "assessment.json", "report.html", "report.pdf")
+
+Renderer = Callable[[np.ndarray, np.ndarray, np.ndarray, tuple[float, float], Path], dict]
+
+
+def signed_range(signed: np.ndarray) -> float:
+    """Symmetric colour range (mm) of a signed map: its 99th percentile of |s|, at least 2 mm, rounded up to 0.5."""
+    v = float(np.percentile(np.abs(signed), 99)) if signed.size else 2.0
+    return max(2.0, math.ceil(v * 2.0) / 2.0)
+
+
+def _fmt(x: Any, digits: int = 2) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, float):
+        return "-" if not math.isfinite(x) else f"{x:.{digits}f}"
+    return str(x)
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    keys: list[str] = []
+    for r in rows:
+        for k in r:
+            if k not in keys:
+                keys.append(k)
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (json.dumps(v) if isinstance(v, (list, dict)) else v) for k, v in r.items()})
+
+
+def cohort_row(a: Assessment) -> dict:
+    """One row of the cohort CSV: the name, every index value and the whole-head figures."""
+    row: dict[str, Any] = {"scan": a.name}
+    row.update({k: ix.value for k, ix in a.indices.items()})
+    row["asymmetry_mean_mm"] = a.measures.whole.get("unsigned_mean_mm")
+    mah = a.normative.get("mahalanobis", {})
+    row["asymmetry_shape_percentile"] = mah.get("shape_percentile")
+    top = a.ranked_regions()
+    row["most_unusual_region"] = top[0]["region"] if top else None
+    return row
+
+
+def write_cohort_csv(path: Path, rows: list[dict]) -> None:
+    """The cohort CSV (one row per scan), written atomically; an existing file is kept and a new name used."""
+    from ..files import atomic_write
+
+    target = path
+    k = 1
+    while target.exists():
+        target = path.with_name(f"{path.stem}-{k}{path.suffix}")
+        k += 1
+    atomic_write(target, lambda tmp: _write_csv(Path(tmp), rows), overwrite=False, what="cohort table")
+
+
+def _index_table(a: Assessment) -> list[list[str]]:
+    out = []
+    for r in a.index_rows():
+        unit = f" {r['unit']}" if r["unit"] else ""
+        val = f"{_fmt(r['value'])}{unit}" if r["value"] is not None else f"not computable: {r['reason']}"
+        rng = r.get("reference_range")
+        ref = f"{_fmt(rng[0])} to {_fmt(rng[1])}" if rng else "-"
+        row = [r["label"], val, r["category"] or "-", ref, _fmt(r.get("percentile"), 0), _fmt(r.get("z"), 1)]
+        if a.followup:
+            row += [_fmt(r.get("previous")), _fmt(r.get("change"))]
+        out.append(row)
+    return out
+
+
+def _region_table(a: Assessment) -> list[list[str]]:
+    out = []
+    for r in a.region_rows():
+        if not r["computable"]:
+            out.append([r["region"], f"not computable ({100 * r['coverage']:.0f} % covered)"] + ["-"] * 6)
+            continue
+        out.append([r["region"], _fmt(r["signed_left_mm"]), _fmt(r["signed_right_mm"]), _fmt(r["left_minus_right_mm"]),
+                    _fmt(r["unsigned_mean_mm"]), _fmt(r["signed_max_abs_mm"]), _fmt(r["area_cm2"], 0),
+                    _fmt(r.get("unsigned_percentile"), 0)])
+    return out
+
+
+_INDEX_HEAD = ["index", "value", "class", "reference 95 % range", "percentile", "z"]
+_REGION_HEAD = ["region", "signed L (mm)", "signed R (mm)", "L - R (mm)", "unsigned mean (mm)", "peak signed (mm)",
+                "area (cm²)", "percentile"]
+
+
+def _summary_lines(a: Assessment) -> list[str]:
+    lines = []
+    mah = a.normative.get("mahalanobis")
+    if mah:
+        lines.append(f"Asymmetric shape: {mah['shape_percentile']:.1f}th percentile of the reference population "
+                     f"(inside its {mah['k']} modes: {mah['percentile']:.1f}th; outside them: "
+                     f"{mah['off_model_rms_mm']:.2f} mm RMS, {mah['off_model_percentile']:.1f}th).")
+    w = a.normative.get("whole")
+    lines.append(f"Mean asymmetry over the head: {a.measures.whole['unsigned_mean_mm']:.2f} mm"
+                 + (f" ({w['unsigned_percentile']:.0f}th percentile)." if w else "."))
+    top = a.ranked_regions()[:3]
+    if top and "unsigned_z" in top[0]:
+        lines.append("Most unusual regions: " + ", ".join(
+            f"{r['region']} (L - R {r['left_minus_right_mm']:+.1f} mm, peak |z| {r['score']:.1f})" for r in top) + ".")
+    return lines
+
+
+def _html(a: Assessment, views: dict, rng: float) -> str:
+    e = html.escape
+
+    def table(head: list[str], rows: list[list[str]]) -> str:
+        h = "".join(f"<th>{e(c)}</th>" for c in head)
+        b = "".join("<tr>" + "".join(f"<td>{e(c)}</td>" for c in r) + "</tr>" for r in rows)
+        return f"<table><tr>{h}</tr>{b}</table>"
+
+    ihead = _INDEX_HEAD + (["previous", "change"] if a.followup else [])
+    imgs = "".join(f'<figure><img src="{e(Path(p).name)}" alt="{e(n)} view"><figcaption>{e(n)}</figcaption></figure>'
+                   for n, p in views.items())
+    ref = a.normative.get("reference", "none given (no percentiles)")
+    parts = [
+        "<!doctype html><html><head><meta charset='utf-8'><title>Asymmetry assessment: " + e(a.name) + "</title>",
+        "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}table{border-collapse:collapse;margin:1em 0}"
+        "td,th{border:1px solid #bbb;padding:3px 6px;font-size:13px}figure{display:inline-block;margin:4px}"
+        "img{width:200px}</style></head><body>",
+        f"<h1>Asymmetry assessment: {e(a.name)}</h1>",
+        f"<p><b>Reference population:</b> {e(str(ref))}</p>",
+        "".join(f"<p>{e(s)}</p>" for s in _summary_lines(a)),
+        f"<h2>Signed asymmetry</h2><p>Red: this side stands out beyond its mirror image; blue: it is flatter "
+        f"(mm, range ±{rng:g}). Views are labelled with the subject's left (L) and right (R).</p>",
+        imgs or "<p>(no views: the renderer of the app is not installed)</p>",
+        "<h2>Clinical indices</h2>", table(ihead, _index_table(a)),
+        "<h2>Regions</h2>", table(_REGION_HEAD, _region_table(a)),
+    ]
+    if a.followup:
+        cm = a.followup["change_map_mm"]
+        parts.append(f"<h2>Follow-up</h2><p>Against {e(str(a.followup['previous']))}: mean |change| "
+                     f"{cm['mean_abs_mm']:.2f} mm, largest outward {cm['max_outward_mm']:.2f} mm, inward "
+                     f"{cm['max_inward_mm']:.2f} mm.</p>")
+    parts.append("<p>Conventions: " + e("; ".join(f"{k}: {v}" for k, v in a.to_json()["conventions"].items()))
+                 + "</p></body></html>")
+    return "\n".join(parts)
+
+
+def _pdf(path: Path, a: Assessment, views: dict, rng: float) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.backends.backend_pdf import PdfPages
+    from matplotlib.figure import Figure
+
+    a4 = (8.27, 11.69)
+    with PdfPages(path) as pdf:
+        fig = Figure(figsize=a4)
+        fig.text(0.06, 0.965, f"Asymmetry assessment: {a.name}", fontsize=15, weight="bold")
+        ref = str(a.normative.get("reference", "no reference population given"))
+        y = 0.945
+        for line in [f"Reference: {ref}", *_summary_lines(a)]:
+            for chunk in _wrap(line, 120):
+                fig.text(0.06, y, chunk, fontsize=7.5)
+                y -= 0.013
+        top = y - 0.01
+        names = [n for n in VIEWS if n in views]
+        for k, n in enumerate(names):
+            ax = fig.add_axes((0.03 + (k % 3) * 0.32, top - 0.2 - (k // 3) * 0.2, 0.3, 0.19))
+            ax.imshow(_read_png(views[n]))
+            ax.set_title(n, fontsize=8)
+            ax.axis("off")
+        if names:
+            import matplotlib.cm as cm
+            from matplotlib.colors import Normalize
+
+            cax = fig.add_axes((0.70, top - 0.36, 0.25, 0.012))
+            cb = fig.colorbar(cm.ScalarMappable(Normalize(-rng, rng), "RdBu_r"), cax=cax, orientation="horizontal")
+            cb.set_label("signed asymmetry, mm (red: stands out, blue: flatter)", fontsize=7)
+            cb.ax.tick_params(labelsize=7)
+        else:
+            fig.text(0.06, top - 0.05, "(no views: the renderer of the app is not installed)", fontsize=8)
+        tab_top = top - 0.43
+        ax = fig.add_axes((0.03, 0.03, 0.94, tab_top - 0.03))
+        ax.axis("off")
+        ihead = _INDEX_HEAD + (["previous", "change"] if a.followup else [])
+        rows = [[_short(c, 48) for c in r] for r in _index_table(a)]
+        t = ax.table(cellText=rows, colLabels=ihead, loc="upper center", cellLoc="left")
+        t.auto_set_font_size(False)
+        t.set_fontsize(6.5)
+        t.auto_set_column_width(list(range(len(ihead))))
+        pdf.savefig(fig)
+        fig2 = Figure(figsize=a4)
+        fig2.text(0.06, 0.965, f"Regions: {a.name}", fontsize=13, weight="bold")
+        ax = fig2.add_axes((0.03, 0.45, 0.94, 0.5))
+        ax.axis("off")
+        t = ax.table(cellText=_region_table(a), colLabels=_REGION_HEAD, loc="upper center", cellLoc="left")
+        t.auto_set_font_size(False)
+        t.set_fontsize(7)
+        t.auto_set_column_width(list(range(len(_REGION_HEAD))))
+        y = 0.42
+        notes = ["Signed asymmetry: n . (x - x*) in the symmetry frame, mm; + where this side stands out beyond its "
+                 "mirrored partner. L - R: left half minus right half (area-weighted means).",
+                 "Percentiles and z-scores are against the reference population named on page 1."]
+        if a.followup:
+            cm_ = a.followup["change_map_mm"]
+            notes.append(f"Follow-up against {a.followup['previous']}: mean |change| {cm_['mean_abs_mm']:.2f} mm, "
+                         f"largest outward {cm_['max_outward_mm']:.2f} mm, inward {cm_['max_inward_mm']:.2f} mm.")
+        for line in notes:
+            for chunk in _wrap(line, 120):
+                fig2.text(0.06, y, chunk, fontsize=7.5)
+                y -= 0.014
+        pdf.savefig(fig2)
+
+
+def _short(s: str, n: int) -> str:
+    return s if len(s) <= n else s[: n - 1] + "…"
+
+
+def _wrap(s: str, n: int) -> list[str]:
+    import textwrap
+
+    return textwrap.wrap(s, n) or [""]
+
+
+def _read_png(path: str | Path) -> np.ndarray:
+    import matplotlib.image as mpimg
+
+    return mpimg.imread(str(path))
+
+
+def write_assessment(out_dir: str | Path, a: Assessment, renderer: Renderer | None = None) -> Path:
+    """Write the assessment folder ``out_dir/<a.name>`` (never over an existing one).
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        The parent folder (created if needed).
+    a : Assessment
+    renderer : callable, optional
+        ``renderer(vertices (N, 3), faces (F, 3), scalars (N,), clim, folder) -> {view: png path}``.
+
+    Returns
+    -------
+    Path
+        The assessment folder.
+
+    Raises
+    ------
+    MeshInputError
+        When ``out_dir/<name>`` exists already.
+    """
+    from ..io import write_mesh
+
+    parent = Path(out_dir)
+    final = parent / a.name
+    if final.exists():
+        raise MeshInputError("an assessment of this name exists already and is never written over; "
+                             "choose another output folder", final)
+    parent.mkdir(parents=True, exist_ok=True)
+    tmp = parent / f".{a.name}.partial"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    try:
+        write_mesh(tmp / "head.ply", a.vertices, a.faces)
+        np.save(tmp / "signed_asymmetry.npy", a.measures.signed)
+        np.save(tmp / "unsigned_asymmetry.npy", a.measures.unsigned)
+        np.save(tmp / "zmap.npy", a.zmap if a.zmap is not None else np.full(len(a.vertices), np.nan))
+        if a.change is not None:
+            np.save(tmp / "change.npy", a.change)
+        _write_csv(tmp / "indices.csv", a.index_rows())
+        _write_csv(tmp / "regions.csv", a.region_rows())
+        rng = signed_range(a.measures.signed)
+        views: dict[str, Any] = {}
+        if renderer is not None:
+            views = dict(renderer(a.vertices, a.faces, a.measures.signed, (-rng, rng), tmp))
+        doc = a.to_json()
+        doc["colour_range_mm"] = [-rng, rng]
+        doc["views"] = {k: Path(v).name for k, v in views.items()}
+        (tmp / "assessment.json").write_text(json.dumps(jsonable(doc), indent=1), encoding="utf-8")
+        (tmp / "report.html").write_text(_html(a, views, rng), encoding="utf-8")
+        _pdf(tmp / "report.pdf", a, views, rng)
+        os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return final

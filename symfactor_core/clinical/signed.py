@@ -1,0 +1,227 @@
+"""The subject's symmetry frame and the signed asymmetry map (clinical assessment, issue 11).
+
+Symmetry frame
+    :func:`symmetry_frame` moves a mesh in the template's correspondence so that its symmetry
+    plane (§5.2) is x = 0 with the subject's left on +x, then turns it about x and moves it in y
+    and z onto a reference (the template), so that +y is up and +z forward as on the template.
+    The last step is the 1-D Procrustes problem of the symmetry-aware GPA (§5.4), solved in closed
+    form; it fixes only the pose in the plane, never the shape.
+
+Signed asymmetry
+    :func:`signed_asymmetry` is ``s_i = m_i . (x_i - x*_i)``, where ``x*_i`` is the mirror image
+    (x -> -x) of the partner vertex ``x_sym(i)`` and ``m_i`` the outward normal of the mirrored
+    surface there (the partner's normal, mirrored): the distance from ``x_i`` to the mirror image of
+    the surface along its normal (to the tangent plane at ``x*_i``), in mm. It is positive where
+    this side stands out beyond its mirrored partner and negative where it lies inside it: a right
+    occiput flattened by d mm reads about -d on the right and +d on the left. Sliding of the
+    correspondence along the surface moves ``x_i`` within that tangent plane and so does not change
+    it (to first order); it is zero on a symmetric head, antisymmetric (``s_sym(i) ~ -s_i``) and
+    does not depend on the pose. ``method="closest"`` measures to the closest point of the whole
+    mirrored surface instead (exact for large sliding, about 50 times slower); ``method="vertices"``
+    is ``n_i . (x_i - x*_i)`` along the vertex's own normal. The unsigned map of
+    :func:`symfactor_core.asymmetry.asymmetry_map` is ``|x_i - x*_i| / 2`` (the distance to the
+    symmetrised self, every direction, half the pair's distance), so ``|s_i|`` is about twice the
+    unsigned value where the asymmetry is along the normal.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..alignment import RigidTransform, SymmetryPlane, align_to_symmetry_plane, plane_to_x0_transform
+from ..errors import MeshInputError
+from ..geometry import check_faces, vertex_normals
+from ..topology import SymmetricTopology
+
+__all__ = ["SymmetryFrame", "symmetry_frame", "robust_symmetry_plane", "PLANE_METHODS", "outward_normals",
+           "signed_asymmetry", "mirror_image"]
+
+
+@dataclass(frozen=True, eq=False)
+class SymmetryFrame:
+    """A mesh in its symmetry frame.
+
+    Attributes
+    ----------
+    vertices : (N, 3) float, mm
+        The mesh with its symmetry plane at x = 0, the subject's left on +x, +y up, +z forward.
+    transform : RigidTransform
+        Input frame -> symmetry frame (rigid, no scale).
+    plane_method : str
+        The plane fit used (see :func:`symfactor_core.alignment.fit_symmetry_plane`).
+    """
+
+    vertices: NDArray[np.float64]
+    transform: RigidTransform
+    plane_method: str = "midpoints"
+
+
+#: Plane fits :func:`symmetry_frame` offers: the two of :mod:`symfactor_core.alignment` and "robust".
+PLANE_METHODS = ("robust", "midpoints", "eq3")
+
+
+def robust_symmetry_plane(vertices: ArrayLike, topology: SymmetricTopology, n_iter: int = 15,
+                          tuning: float = 4.685) -> SymmetryPlane:
+    """Symmetry plane that a one-sided deformity does not tilt: eq. (3) reweighted over the pairs.
+
+    Iteratively reweighted least squares of the §5.2 objective ``sum_i w_i |F v_i - v_sym(i)|^2``
+    (F the reflection in the plane): each step is the closed-form weighted minimiser (normal = the
+    eigenvector of the smallest eigenvalue of ``4 C_m - C_d`` with weighted scatters, offset =
+    ``n . weighted mean of the midpoints``), and the weights are Tukey's biweight of each pair's
+    residual ``|F v_i - v_sym(i)|`` with scale ``1.4826 MAD`` and constant ``tuning``. Pairs on a
+    deformity (large residuals) get weight 0, so the plane is fitted to the rest of the head.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float, mm
+    topology : SymmetricTopology
+    n_iter : int
+    tuning : float
+
+    Returns
+    -------
+    SymmetryPlane
+        Normal toward the subject's left (``topology.left``).
+    """
+    v = np.asarray(topology.check_vertices(vertices, "mesh"), dtype=float)
+    a, b = v[topology.left], v[topology.right]
+    m = 0.5 * (a + b)
+    d = a - b
+    mid = v[topology.midline] if topology.n_midline else np.zeros((0, 3))
+    pts = np.vstack([m, mid])
+    w = np.ones(len(pts))
+    n = np.zeros(3)
+    off = 0.0
+    for _ in range(max(1, n_iter)):
+        wp = w[: len(m)]
+        c = (pts * w[:, None]).sum(axis=0) / w.sum()
+        cm = ((pts - c) * w[:, None]).T @ (pts - c)
+        cd = (d * wp[:, None]).T @ d
+        evals, evecs = np.linalg.eigh(4.0 * cm - cd)
+        n = evecs[:, 0]
+        if n @ (d * wp[:, None]).sum(axis=0) < 0:
+            n = -n
+        off = float(n @ c)
+        # residual of each pair (and of each midline vertex) after reflecting in the plane
+        fa = a - 2.0 * ((a @ n) - off)[:, None] * n
+        r = np.r_[np.linalg.norm(fa - b, axis=1), 2.0 * np.abs(mid @ n - off)]
+        scale = 1.4826 * float(np.median(np.abs(r - np.median(r)))) + 1e-9
+        u = r / (tuning * scale)
+        w = np.where(u < 1.0, (1.0 - u ** 2) ** 2, 0.0)
+        if w.sum() < 3:
+            w = np.ones(len(pts))
+    return SymmetryPlane(n, off, n * off)
+
+
+def _rotation_about_x(theta: float) -> NDArray[np.float64]:
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def symmetry_frame(vertices: ArrayLike, topology: SymmetricTopology, reference: ArrayLike | None = None,
+                   plane_method: str = "robust") -> SymmetryFrame:
+    """Move a mesh into its symmetry frame (x = 0 plane, then the pose in the plane from ``reference``).
+
+    Parameters
+    ----------
+    vertices : (N, 3) float, mm
+        A mesh in the topology's correspondence, any pose. Not modified.
+    topology : SymmetricTopology
+    reference : (N, 3) float, mm, optional
+        A symmetric shape in the wanted frame (the template). Without it only the plane is fitted.
+    plane_method : {"robust", "midpoints", "eq3"}
+        "robust" (default): :func:`robust_symmetry_plane`; the others as
+        :func:`symfactor_core.alignment.fit_symmetry_plane`.
+
+    Returns
+    -------
+    SymmetryFrame
+    """
+    v = np.asarray(topology.check_vertices(vertices, "mesh"), dtype=float)
+    if v.ndim != 2:
+        raise MeshInputError(f"symmetry_frame takes one (N, 3) mesh, got shape {v.shape}")
+    if plane_method == "robust":
+        t1 = plane_to_x0_transform(robust_symmetry_plane(v, topology))
+        aligned = t1.apply(v)
+    else:
+        aligned, _, t1 = align_to_symmetry_plane(v, topology, method=plane_method)
+    if reference is None:
+        return SymmetryFrame(aligned, t1, plane_method)
+    ref = np.asarray(topology.check_vertices(reference, "reference"), dtype=float)
+    if ref.shape != v.shape:
+        raise MeshInputError(f"the reference has shape {ref.shape}, the mesh {v.shape}")
+    a = aligned[:, 1:] - aligned[:, 1:].mean(axis=0)
+    r = ref[:, 1:] - ref[:, 1:].mean(axis=0)
+    # rotation about x that best maps a onto r (2-D Kabsch in the y-z plane)
+    theta = float(np.arctan2(np.sum(a[:, 0] * r[:, 1] - a[:, 1] * r[:, 0]), np.sum(a * r)))
+    rx = _rotation_about_x(theta)
+    turned = aligned @ rx.T
+    shift = np.zeros(3)
+    shift[1:] = ref[:, 1:].mean(axis=0) - turned[:, 1:].mean(axis=0)
+    t2 = RigidTransform(rx, shift)
+    return SymmetryFrame(turned + shift, t2.compose(t1), plane_method)
+
+
+def outward_normals(vertices: ArrayLike, faces: ArrayLike) -> NDArray[np.float64]:
+    """(N, 3) unit area-weighted vertex normals, flipped if needed so that they point out of the head.
+
+    The orientation is decided once for the whole mesh: the normals point outward when most of
+    the area's normals point away from the centroid.
+    """
+    v = np.asarray(vertices, dtype=float)
+    f = check_faces(faces, len(v))
+    n = vertex_normals(v, f)
+    if np.sum(np.einsum("ij,ij->i", n, v - v.mean(axis=0)) > 0) < 0.5 * len(v):
+        n = -n
+    return n
+
+
+def mirror_image(vertices: ArrayLike, topology: SymmetricTopology) -> NDArray[np.float64]:
+    """(N, 3) the mirror image ``x*_i`` of each vertex's partner, in a frame whose plane is x = 0."""
+    return topology.reflect(vertices)
+
+
+def signed_asymmetry(vertices: ArrayLike, faces: ArrayLike, topology: SymmetricTopology,
+                     aligned: bool = True, method: str = "plane") -> NDArray[np.float64]:
+    """Signed asymmetry per vertex, mm: the surface against its mirror image along the normal.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float, mm
+        The mesh in its symmetry frame (``aligned=True``), or any pose (then the plane is fitted).
+    faces : (F, 3) int
+    topology : SymmetricTopology
+    aligned : bool
+    method : {"plane", "closest", "vertices"}
+        "plane" (default): to the mirrored surface's tangent plane at the mirrored partner;
+        "closest": to the closest point of the mirrored surface; "vertices": along the vertex's
+        own normal to the mirrored partner (see the module docstring).
+
+    Returns
+    -------
+    (N,) float, mm
+        Positive where the side stands out beyond its mirrored partner, negative where it is
+        flatter.
+    """
+    v = np.asarray(topology.check_vertices(vertices, "mesh"), dtype=float)
+    if v.ndim != 2:
+        raise MeshInputError(f"signed_asymmetry takes one (N, 3) mesh, got shape {v.shape}")
+    if method not in ("plane", "closest", "vertices"):
+        raise MeshInputError(f"method must be 'plane', 'closest' or 'vertices', got {method!r}")
+    f = check_faces(faces, len(v))
+    if not aligned:
+        v = symmetry_frame(v, topology).vertices
+    n = outward_normals(v, f)
+    if method == "vertices":
+        return np.einsum("ij,ij->i", n, v - topology.reflect(v))
+    if method == "plane":
+        m = topology.reflect(n)  # the mirrored surface's outward normal at each mirrored partner
+        return np.einsum("ij,ij->i", m, v - topology.reflect(v))
+    from ..correspondence.surface import SurfaceQuery
+
+    mirrored = v * np.array([-1.0, 1.0, 1.0])
+    closest, _, _ = SurfaceQuery(mirrored, f[:, ::-1].copy()).closest(v, k=6)
+    return np.einsum("ij,ij->i", n, v - closest)

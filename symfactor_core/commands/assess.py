@@ -1,0 +1,184 @@
+"""``symfactor assess``: a clinical asymmetry assessment of raw scans, one folder per scan (issue 11).
+
+For each scan: the template is morphed onto it with the default shape prior (§5.1; a mesh with
+the template's topology skips this), the head is moved into its symmetry frame (robust plane,
+§5.2), measured (signed and unsigned asymmetry, regions, clinical indices) and compared with the
+reference population; with ``--previous`` the previous visit is assessed the same way and the
+change is given. ``OUT_DIR/<scan name>/`` gets ``report.pdf``, ``report.html``, the view PNGs,
+``indices.csv``, ``regions.csv``, ``assessment.json`` and the meshes and maps; several scans also
+give ``OUT_DIR/cohort.csv``. An existing assessment folder is never written over (the scan is
+skipped and said so); a scan that fails is skipped with its reason and the others go on.
+The stages are :mod:`symfactor_core.clinical.assessment`; this module reads files and writes
+folders.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..clinical.assessment import DEFAULT_PRIOR, Assessment, assess, default_prior, morph_scan, read_previous
+from ..clinical.normative import DEFAULT_REFERENCE, Reference, build_reference, default_reference, load_reference
+from ..clinical.regions import load_regions
+from ..clinical.report import cohort_row, write_assessment, write_cohort_csv
+from ..clinical.signed import PLANE_METHODS
+from ..correspondence import ShapePrior, Template, resolve_template
+from ..errors import MeshInputError, SymfactorError
+from ..extensions import extension_function
+from ..io import read_mesh
+from ..landmarks import match_landmarks, read_landmarks
+from ..modelfile import load_model
+from ._outputs import prepare_output_folder, unique_inputs, unique_names
+from .correspond import find_landmark_file, find_scans
+
+__all__ = ["add_parser", "run", "assess_file"]
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "assess",
+        help="clinical asymmetry assessment of raw scans: report.pdf, indices, regions, percentiles",
+        description=(
+            "From a raw scan (any topology and pose, holes, noise) to an assessment folder: template morph with a "
+            "shape prior, symmetry frame, signed asymmetry map, anatomical regions, clinical indices (CVAI, "
+            "cephalic index, ear offset, orbit and mouth cant, nasal tip and chin deviation), percentiles against "
+            "a reference population, and with --previous the change since the last visit. Writes "
+            "OUT_DIR/<scan>/report.pdf, report.html, indices.csv, regions.csv, assessment.json and the meshes."
+        ),
+    )
+    p.add_argument("scans", nargs="+", metavar="SCAN", help="scan mesh files or folders of them")
+    p.add_argument("--landmarks", nargs="+", metavar="FILE",
+                   help="landmark files (name,x,y,z with the template's names lm00..lm67), one per scan in "
+                   "order; default: <scan>.csv|.pp|.fcsv next to each scan")
+    p.add_argument("--model", metavar="MODEL.npz",
+                   help="shape prior of the morph (default: a model of "
+                   f"{DEFAULT_PRIOR['subjects']} generated ict_head heads, built once and cached)")
+    p.add_argument("--reference", metavar="REF.npz|MODEL.npz",
+                   help="reference population: a reference file, or a model file (300 heads are sampled from it); "
+                   f"default {DEFAULT_REFERENCE['subjects']} generated ict_head heads, built once and cached")
+    p.add_argument("--previous", nargs="+", metavar="DIR|SCAN",
+                   help="the previous visit of each scan (an assessment folder or a scan), in order")
+    p.add_argument("--plane", choices=PLANE_METHODS, default="robust",
+                   help="symmetry-plane fit (default robust: a one-sided deformity does not tilt it)")
+    p.add_argument("-o", "--output", required=True, metavar="OUT_DIR", help="output folder")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
+    p.set_defaults(func=run)
+
+
+def _say(args: argparse.Namespace, text: str) -> None:
+    if not args.quiet:
+        print(text, flush=True)
+
+
+def _reference(arg: str | None, template: Template) -> Reference:
+    if arg is None:
+        return default_reference(progress=True)
+    path = Path(arg)
+    try:
+        return load_reference(path)[0]
+    except MeshInputError:
+        pass
+    model = load_model(path)
+    head_n = template.n_vertices
+    from ..datasets import load_dataset
+
+    ds = load_dataset("ict_head")
+    sample = np.asarray(model.sample(300, rng=0))
+    if sample.size != 300 * head_n * 3:
+        raise MeshInputError(f"the reference model is not in the template's correspondence ({head_n} vertices)", path)
+    sample = sample.reshape(300, head_n, 3)
+    assert ds.landmarks is not None and ds.landmark_names is not None
+    return build_reference(sample, ds.faces, ds.topology, ds.vertices, load_regions("ict_head"), ds.landmarks,
+                           ds.landmark_names, f"300 heads sampled from the model {path.name}")
+
+
+def _prior(arg: str | None) -> ShapePrior:
+    if arg is None:
+        return default_prior()
+    return ShapePrior.from_model(load_model(arg))
+
+
+def assess_file(scan: Path, landmarks: Path | None, template: Template, prior: Any, reference: Reference,
+                name: str, previous: Assessment | None = None, plane: str = "robust") -> Assessment:
+    """Assess one scan file (morphing it unless it has the template's topology)."""
+    from ..datasets import load_dataset
+
+    ds = load_dataset("ict_head")
+    mesh = read_mesh(scan)
+    if mesh.n_faces == 0:
+        raise MeshInputError("the scan has no triangles (a point cloud cannot be assessed)", scan)
+    assert template.vertices is not None and template.faces is not None and template.landmarks is not None
+    source: dict[str, Any] = {"scan": str(scan), "scan_vertices": mesh.n_vertices, "template": template.name}
+    same = mesh.n_vertices == template.n_vertices and mesh.n_faces == len(template.faces) and np.array_equal(
+        np.sort(np.sort(mesh.faces, axis=1), axis=0), np.sort(np.sort(template.faces, axis=1), axis=0))
+    if same:
+        verts, sup = mesh.vertices, None
+        source["morph"] = {"morphed": False, "why": "the mesh is in the template's correspondence"}
+    else:
+        lm_t = lm_s = None
+        if landmarks is not None:
+            assert template.landmark_names is not None
+            lm_t, lm_s, _ = match_landmarks(template.landmark_names, template.landmarks, read_landmarks(landmarks))
+            source["landmarks"] = str(landmarks)
+        verts, sup, summary = morph_scan(mesh.vertices, mesh.faces, template, scan_landmarks=lm_s,
+                                         template_landmarks=lm_t, prior=prior)
+        source["morph"] = summary
+    assert ds.landmarks is not None and ds.landmark_names is not None
+    return assess(verts, template.faces, template.topology, template.vertices, load_regions("ict_head"),
+                  ds.landmarks, ds.landmark_names, reference=reference, supported=sup, previous=previous,
+                  name=name, source=source, plane_method=plane)
+
+
+def run(args: argparse.Namespace) -> int:
+    out = Path(args.output)
+    prepare_output_folder(out)
+    scans = unique_inputs(find_scans(args.scans))
+    if not scans:
+        raise MeshInputError("no scan files found in the inputs given")
+    if args.landmarks and len(args.landmarks) != len(scans):
+        raise MeshInputError(f"{len(args.landmarks)} landmark files for {len(scans)} scans: give one per scan")
+    if args.previous and len(args.previous) != len(scans):
+        raise MeshInputError(f"{len(args.previous)} previous visits for {len(scans)} scans: give one per scan")
+    for s in scans:
+        if out.resolve() == s.resolve().parent and (out / s.stem).resolve() == s.resolve():
+            raise MeshInputError("an output would replace an input", s)
+    names = unique_names(scans)
+    template = resolve_template("ict_head")
+    t0 = time.perf_counter()
+    reference = _reference(args.reference, template)
+    prior = _prior(args.model)
+    _say(args, f"reference population: {reference.description}")
+    _say(args, f"set-up {time.perf_counter() - t0:.1f} s (the defaults are built on first use and cached)")
+    renderer = extension_function("render_clinical_views")
+    if renderer is None:
+        _say(args, "the app is not installed (pip install -e '.[app]'): the reports have no views")
+    rows, failed = [], []
+    for k, (scan, name) in enumerate(zip(scans, names)):
+        t = time.perf_counter()
+        if (out / name).exists():
+            _say(args, f"{scan}: {out / name} exists already, not written over (skipped)")
+            continue
+        try:
+            lm = Path(args.landmarks[k]) if args.landmarks else find_landmark_file(scan)
+            prev = None
+            if args.previous:
+                pscan = read_previous(args.previous[k])
+                plm = find_landmark_file(pscan) if pscan.name != "head.ply" else None
+                prev = assess_file(pscan, plm, template, prior, reference, f"{name} (previous)", plane=args.plane)
+                prev.name = str(args.previous[k])
+            a = assess_file(scan, lm, template, prior, reference, name, previous=prev, plane=args.plane)
+            folder = write_assessment(out, a, renderer)
+            rows.append(cohort_row(a))
+            _say(args, f"{scan}: {folder} ({time.perf_counter() - t:.1f} s)")
+        except SymfactorError as exc:
+            failed.append(f"{scan}: {exc}")
+            _say(args, f"{scan}: skipped: {exc}")
+    if len(rows) > 1:
+        write_cohort_csv(out / "cohort.csv", rows)
+    if failed:
+        _say(args, f"{len(failed)} of {len(scans)} scans were skipped:\n  " + "\n  ".join(failed))
+    return 0 if rows or not failed else 1

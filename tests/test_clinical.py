@@ -1,0 +1,198 @@
+"""The clinical assessment's pieces against ground truth: regions, signed asymmetry, indices, normative."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from symfactor_core.alignment import RigidTransform
+from symfactor_core.clinical.indices import (
+    cephalic_class,
+    cephalic_index,
+    cranial_vault_asymmetry,
+    cvai_class,
+    facial_indices,
+    transverse_section,
+)
+from symfactor_core.clinical.normative import percentile_of
+from symfactor_core.clinical.patients import DEFORMITIES
+from symfactor_core.clinical.regions import REGION_NAMES, derive_ict_regions, load_regions
+from symfactor_core.clinical.signed import robust_symmetry_plane, signed_asymmetry, symmetry_frame
+from symfactor_core.errors import MeshInputError
+from symfactor_core.perturb import occipital_flattening
+from symfactor_core.synthetic import random_rotation
+
+
+# ----------------------------------------------------------------------------- regions
+def test_shipped_regions_are_the_derivation(head):
+    """resources/data/ict_head_regions.npz is exactly what derive_ict_regions makes (how it was made is kept)."""
+    regions = load_regions()
+    label = derive_ict_regions(head.vertices, head.faces, head.topology, head.landmarks)
+    np.testing.assert_array_equal(regions.label, label)
+    assert regions.names == REGION_NAMES
+
+
+def test_regions_are_paired_and_cover_both_sides(head):
+    r = load_regions()
+    top = head.topology
+    np.testing.assert_array_equal(r.label[top.mirror], r.label)
+    for name in REGION_NAMES:
+        assert r.mask(name, 1).sum() > 50 and r.mask(name, -1).sum() > 50, name
+    # sides follow the geometry: +x is the subject's left
+    assert np.all(head.vertices[r.side > 0, 0] > 0) and np.all(head.vertices[r.side < 0, 0] < 0)
+    # anatomy: ears are the most lateral, the neck the lowest, the nose the most forward
+    v = head.vertices
+    assert np.abs(v[r.mask("ear"), 0]).mean() > np.abs(v[r.mask("temporal"), 0]).mean()
+    assert v[r.mask("neck"), 1].mean() < v[r.mask("chin"), 1].mean() < v[r.mask("nose"), 1].mean()
+    assert v[r.mask("nose"), 2].mean() > v[r.mask("cheek"), 2].mean() > v[r.mask("occiput"), 2].mean()
+    with pytest.raises(MeshInputError, match="unknown region"):
+        r.mask("elbow")
+
+
+# ----------------------------------------------------------------------------- signed asymmetry
+def test_signed_asymmetry_of_a_flattened_right_occiput(head, template):
+    """A right occiput pushed in by 8 mm reads about -8 mm at the peak on the right, +8 mm on the left."""
+    flat = occipital_flattening(template, head.faces, 8.0, side="right")
+    depth = np.linalg.norm(flat, axis=1)
+    i = int(np.argmax(depth))
+    s = signed_asymmetry(template + flat, head.faces, head.topology)
+    assert template[i, 0] < 0
+    assert s[i] == pytest.approx(-8.0, abs=0.4)
+    assert s[head.topology.mirror[i]] == pytest.approx(8.0, abs=0.4)
+    # zero where nothing moved (beyond the patch and its mirror image)
+    far = (depth == 0) & (depth[head.topology.mirror] == 0)
+    assert np.abs(s[far]).max() < 1e-9
+    assert np.abs(signed_asymmetry(template, head.faces, head.topology)).max() < 1e-9
+
+
+def test_symmetry_frame_undoes_a_pose(head, template):
+    """Any rigid pose is removed: the frame returns the template's own frame to 1e-6 mm."""
+    flat = occipital_flattening(template, head.faces, 8.0, side="right")
+    shape = template + flat
+    rng = np.random.default_rng(3)
+    pose = RigidTransform(random_rotation(rng, 40.0), rng.normal(0, 30, 3))
+    a = symmetry_frame(shape, head.topology, template).vertices
+    b = symmetry_frame(pose.apply(shape), head.topology, template).vertices
+    np.testing.assert_allclose(a, b, atol=1e-6)
+    # the frame keeps +x on the subject's left, +y up and +z forward (the nose stays in front)
+    nose = head.landmarks[30]
+    assert b[nose, 2] > 100 and b[head.landmarks[45], 0] > 0
+
+
+def test_robust_plane_is_not_tilted_by_a_one_sided_deformity(head, template):
+    """A 12 mm one-sided flattening tilts the midpoint plane; the robust plane stays within 0.1 degrees."""
+    from symfactor_core.alignment import fit_symmetry_plane
+
+    shape = template + occipital_flattening(template, head.faces, 12.0, side="right")
+    robust = robust_symmetry_plane(shape, head.topology)
+    plain = fit_symmetry_plane(shape, head.topology)
+    tilt = np.degrees(np.arccos(min(1.0, abs(robust.normal @ [1.0, 0, 0]))))
+    tilt_plain = np.degrees(np.arccos(min(1.0, abs(plain.normal @ [1.0, 0, 0]))))
+    assert tilt < 0.1 and abs(robust.offset) < 0.1
+    assert tilt_plain > 2 * tilt  # the comparison can fail: the plain fit must be worse for the test to mean anything
+
+
+# ----------------------------------------------------------------------------- indices
+def _ellipsoid(a: float, b: float, c: float, yaw_deg: float = 0.0, egg: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Ellipsoid with semi-axes a (x), b (y), c (z), turned about y; ``egg`` widens the back (z < 0)."""
+    m = trimesh.creation.icosphere(subdivisions=6)
+    v = np.asarray(m.vertices, dtype=float) * [a, b, c]
+    v[:, 0] *= 1.0 - egg * v[:, 2] / c
+    t = np.radians(yaw_deg)
+    rot = np.array([[np.cos(t), 0, np.sin(t)], [0, 1, 0], [-np.sin(t), 0, np.cos(t)]])
+    return v @ rot.T, np.asarray(m.faces, dtype=np.int64)
+
+
+def test_cephalic_index_and_circumference_of_an_ellipsoid():
+    a, c = 75.0, 95.0
+    v, f = _ellipsoid(a, 80.0, c)
+    sec = transverse_section(v, f, 0.0)
+    out = cephalic_index(sec)
+    assert out["width_mm"] == pytest.approx(2 * a, abs=0.1)
+    assert out["length_mm"] == pytest.approx(2 * c, abs=0.1)
+    assert out["cephalic_index"] == pytest.approx(100 * a / c, abs=0.05)
+    h = ((a - c) / (a + c)) ** 2  # Ramanujan's perimeter of an ellipse
+    per = np.pi * (a + c) * (1 + 3 * h / (10 + np.sqrt(4 - 3 * h)))
+    assert out["circumference_mm"] == pytest.approx(per, abs=0.2)
+    assert cranial_vault_asymmetry(sec)["cva_mm"] < 0.1
+
+
+def test_cva_of_a_turned_ellipse():
+    """A turned ellipse (the parallelogram head) has diagonals of known length: CVA to 0.1 mm."""
+    a, c, yaw = 72.0, 96.0, 8.0
+    v, f = _ellipsoid(a, 80.0, c, yaw_deg=yaw)
+    out = cranial_vault_asymmetry(transverse_section(v, f, 0.0))
+
+    def chord(theta_deg: float) -> float:  # chord through the centre at theta from +z toward +x
+        u = np.radians(theta_deg)
+        d = np.array([np.sin(u), np.cos(u)])  # (x, z)
+        t = np.radians(yaw)  # the ellipse's axes in (x, z)
+        ex, ez = np.array([np.cos(t), -np.sin(t)]), np.array([np.sin(t), np.cos(t)])
+        return 2.0 / np.sqrt((d @ ex) ** 2 / a ** 2 + (d @ ez) ** 2 / c ** 2)
+
+    assert out["diagonal_left_front_mm"] == pytest.approx(chord(30.0), abs=0.1)
+    assert out["diagonal_right_front_mm"] == pytest.approx(chord(-30.0), abs=0.1)
+    cva = abs(chord(30.0) - chord(-30.0))
+    assert out["cva_mm"] == pytest.approx(cva, abs=0.1)
+    assert out["cvai_pct"] == pytest.approx(100 * cva / max(chord(30.0), chord(-30.0)), abs=0.05)
+    # the shorter diagonal's back end is the flattened side
+    assert out["flattened_side"] == ("right" if chord(30.0) < chord(-30.0) else "left")
+
+
+def test_cephalic_index_of_an_egg():
+    a, c, egg = 70.0, 95.0, 0.15
+    v, f = _ellipsoid(a, 80.0, c, egg=egg)
+    t = np.linspace(0, 2 * np.pi, 200001)
+    x = a * np.cos(t) * (1 - egg * np.sin(t))
+    assert cephalic_index(transverse_section(v, f, 0.0))["cephalic_index"] == pytest.approx(
+        100 * (x.max() - x.min()) / (2 * c), abs=0.05)
+
+
+def test_classes():
+    assert cvai_class(3.4)[0] == 1 and cvai_class(3.5)[0] == 2 and cvai_class(7)[0] == 3
+    assert cvai_class(10)[0] == 4 and cvai_class(11.5)[0] == 5
+    assert cephalic_class(74) == "dolichocephalic" and cephalic_class(82) == "brachycephalic"
+
+
+def test_open_section_is_not_computable():
+    v, f = _ellipsoid(70.0, 80.0, 95.0)
+    keep = v[f].mean(axis=1)[:, 2] > -60  # cut the back off: the outline is open
+    sec = transverse_section(v, f[keep], 0.0)
+    assert not sec.closed
+    with pytest.raises(MeshInputError, match="not closed"):
+        cranial_vault_asymmetry(sec)
+
+
+def test_facial_indices_of_known_shifts(head, template):
+    """Known displacements of landmarks give the indices: nose tip 3 mm left, mouth corner 4 mm up."""
+    v = template.copy()
+    lm = dict(zip(head.landmark_names, head.landmarks))
+    v[lm["lm30"], 0] += 3.0
+    v[lm["lm54"], 1] += 4.0
+    out = facial_indices(v, head.landmarks, head.landmark_names)
+    assert out["nasal_tip_deviation_mm"] == pytest.approx(3.0, abs=1e-9)
+    width = v[lm["lm54"], 0] - v[lm["lm48"], 0]
+    assert out["mouth_cant_deg"] == pytest.approx(np.degrees(np.arctan2(4.0, width)), abs=1e-9)
+    assert out["chin_deviation_mm"] == pytest.approx(0.0, abs=1e-9)
+    mirrored = v * [-1, 1, 1]  # a mirror image puts the left eye on the right: refused
+    with pytest.raises(MeshInputError, match="symmetry frame"):
+        facial_indices(mirrored, head.landmarks, head.landmark_names)
+
+
+def test_percentile_of():
+    assert percentile_of([1, 2, 3, 4], 2.5) == 50.0
+    assert percentile_of([1, 2, 3, 4], 2) == 37.5
+    assert percentile_of([1, 2, 3, 4], 9) == 100.0
+
+
+@pytest.mark.parametrize("name", sorted(DEFORMITIES))
+def test_deformities_are_one_sided(name, head, template):
+    fn, region = DEFORMITIES[name]
+    d = fn(template, head.faces, load_regions(), 8.0, side="right")
+    moved = np.linalg.norm(d, axis=1) > 1e-9
+    assert moved.any() and np.all(template[moved, 0] < 0)
+    assert np.linalg.norm(d, axis=1).max() == pytest.approx(8.0, rel=0.05)
+    r = load_regions()
+    assert r.names[int(r.label[int(np.argmax(np.linalg.norm(d, axis=1)))])] in (region, "temporal", "parietal",
+                                                                                 "occiput", "cheek", "mandible")
