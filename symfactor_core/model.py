@@ -471,6 +471,9 @@ class SymmetryFactoredModel(_Fitted):
         Orthonormal in full space.
     variance_asym_ : (ka,) float64, mm^2
         Uncentred: ``sum_i b_i^2 / (K - 1)``.
+    mean_asym_scores_ : (ka,) float64 or None, mm
+        Mean asymmetric scores of the training meshes (the directional asymmetry in the
+        model's basis); None for a model built from arrays without them.
     mean_ : (3N,) float64
         ``T mean_sym_`` (eq. 13).
     components_ : (ks + ka, 3N) float64
@@ -554,10 +557,12 @@ class SymmetryFactoredModel(_Fitted):
         mean_sym, comps_sym, w_sym, _ = gram_pca(xs, center=True, n_components=self.n_sym, energy_ref=energy)
         d_asym = _residual(topo, flat, xs)
         _, comps_asym, w_asym, _ = gram_pca(d_asym, center=False, n_components=self.n_asym, energy_ref=energy)
+        mean_asym_scores = comps_asym @ d_asym.mean(axis=0)
         del d_asym
         mean_full = topo.expand(mean_sym).reshape(3 * n)
         total = max(sq - 2.0 * float(mean_full @ col_sum) + k * float(mean_full @ mean_full), 0.0) / (k - 1)
         self._set_fitted(mean_sym, comps_sym, w_sym / (k - 1), comps_asym, w_asym / (k - 1), total, k, f)
+        self.mean_asym_scores_ = mean_asym_scores
         return self
 
     @classmethod
@@ -575,6 +580,7 @@ class SymmetryFactoredModel(_Fitted):
         n_sym: int | None = None,
         n_asym: int | None = None,
         copy: bool = True,
+        mean_asym_scores: ArrayLike | None = None,
     ) -> SymmetryFactoredModel:
         """A fitted model from its defining arrays (as :func:`symfactor_core.modelfile.load_model` reads them).
 
@@ -598,6 +604,9 @@ class SymmetryFactoredModel(_Fitted):
             The hyperparameters the model was fitted with.
         copy : bool
             Copy the arrays (default); see :meth:`PCAModel.from_arrays`.
+        mean_asym_scores : (ka,) float, optional
+            Mean asymmetric scores of the training meshes (``mean_asym_scores_``), where the
+            directional asymmetry sits; without them :meth:`sample` cannot reproduce it.
 
         Returns
         -------
@@ -624,6 +633,12 @@ class SymmetryFactoredModel(_Fitted):
         total = float(_fitted_array(total_variance, (), "total_variance"))
         model = cls(topology, n_sym=n_sym, n_asym=n_asym)
         model._set_fitted(ms, cs, vs, ca, va, total, _fitted_count(n_samples), _check_faces(faces, topology.n_vertices))
+        if mean_asym_scores is not None:
+            model.mean_asym_scores_ = _fitted_array(mean_asym_scores, (ca.shape[0],), "mean_asym_scores", copy)
+            bound = va * (model.n_samples_ - 1) / model.n_samples_
+            if np.any(model.mean_asym_scores_ ** 2 > bound * (1 + 1e-9) + 1e-300):
+                raise FittingError("mean_asym_scores exceed what variance_asym allows (mean^2 <= variance (K - 1) / K); "
+                                   "they do not belong to this model")
         return model
 
     def _set_fitted(
@@ -647,6 +662,7 @@ class SymmetryFactoredModel(_Fitted):
         self.faces_ = None if faces is None else np.asarray(faces, dtype=np.int64)
         self._components_cache: NDArray[np.float64] | None = None
         self.n_samples_ = int(n_samples)
+        self.mean_asym_scores_: NDArray[np.float64] | None = None
 
     @property
     def n_components_(self) -> int:
@@ -768,16 +784,49 @@ class SymmetryFactoredModel(_Fitted):
         b[int(i)] = float(k_sd) * np.sqrt(var[int(i)])
         return self.shape_from_parts(b_sym=b) if kind == "sym" else self.shape_from_parts(b_asym=b)
 
-    def sample(self, n: int, rng: np.random.Generator | int | None = None) -> NDArray[np.float64]:
-        """``n`` random meshes, (n, N, 3) mm, scores ~ N(0, variance_).
+    def asym_score_covariance(self) -> NDArray[np.float64]:
+        """(ka, ka) covariance of the asymmetric scores about their mean, mm^2.
 
-        The asymmetric scores are drawn with zero mean and the uncentred variance, as the
-        paper's model does.
+        The asymmetric model is uncentred: ``variance_asym_`` is the second moment
+        ``sum_i b_i^2 / (K - 1)`` (the modes diagonalise it), so about the mean scores b̄ the
+        covariance is ``diag(variance_asym_) - K / (K - 1) b̄ b̄^T`` (no longer diagonal). Without
+        ``mean_asym_scores_`` (an old model file) it is ``diag(variance_asym_)``.
+        """
+        self._check_fitted()
+        cov = np.diag(self.variance_asym_)
+        if self.mean_asym_scores_ is not None:
+            k = self.n_samples_
+            cov = cov - (k / (k - 1)) * np.outer(self.mean_asym_scores_, self.mean_asym_scores_)
+        return cov
+
+    def sample(self, n: int, rng: np.random.Generator | int | None = None) -> NDArray[np.float64]:
+        """``n`` random meshes with the training population's mean and covariance, (n, N, 3) mm.
+
+        Symmetric scores ~ N(0, diag(variance_sym_)) (the symmetric model is centred).
+        Asymmetric scores ~ N(b̄, C) with b̄ = ``mean_asym_scores_``, the mean scores that carry
+        the directional asymmetry (the asymmetric model is uncentred, DA sits in its mean),
+        and C = :meth:`asym_score_covariance`, the covariance about that mean; so the samples'
+        mean asymmetry is the training DA and their spread the training FA. A model loaded
+        without mean scores falls back to zero-mean scores with the uncentred variance (no DA).
+
+        Parameters
+        ----------
+        n : int
+        rng : numpy Generator, int seed or None
+
+        Returns
+        -------
+        (n, N, 3) float64, mm
         """
         self._check_fitted()
         g = np.random.default_rng(rng)
         bs = g.standard_normal((int(n), self.n_sym_)) * np.sqrt(self.variance_sym_)
-        ba = g.standard_normal((int(n), self.n_asym_)) * np.sqrt(self.variance_asym_)
+        z = g.standard_normal((int(n), self.n_asym_))
+        if self.mean_asym_scores_ is None:
+            ba = z * np.sqrt(self.variance_asym_)
+        else:
+            w, v = np.linalg.eigh(self.asym_score_covariance())
+            ba = self.mean_asym_scores_ + (z * np.sqrt(np.maximum(w, 0.0))) @ v.T
         return self.shape_from_parts(bs, ba)
 
     # -- fitting

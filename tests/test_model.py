@@ -316,3 +316,51 @@ def test_non_finite_messages_name_the_mesh(rng):
     x[4, 2, 0] = np.nan
     with pytest.raises(MeshInputError, match="mesh 4.*vertex 2"):
         PCAModel().fit(x)
+
+
+# ---------------------------------------------------------------------- sampling with directional asymmetry
+def test_samples_carry_the_directional_asymmetry(ict_modes, ict_topology):
+    """Issue 13, item 3: the asymmetric model is uncentred, DA sits in its mean scores.
+
+    A population with a known shared asymmetry D (plus FA): the mean asymmetric part of 2000
+    samples must equal the training DA within 4 standard errors of a mean of 2000 draws, and the
+    spread about it the training FA (trace of the covariance within 5 %). Zero-mean sampling
+    (the old behaviour) puts the mean at 0, off by all of ||DA||, which is > 10 standard errors.
+    """
+    topo = ict_topology
+    _, _, asym_modes = ict_modes
+    sym, fa = population(ict_modes, topo, 30, seed=11, asym_sd=0.5)
+    rng = np.random.default_rng(12)
+    da_true = topo.asymmetric_part(np.einsum("j,jnd->nd", rng.normal(0, 3.0, 10), asym_modes[:10]))
+    x = sym + da_true + fa
+    m = SymmetryFactoredModel(topo).fit(x)
+    train_asym = topo.asymmetric_part(x)
+    da = train_asym.mean(axis=0)
+    train_tr = float(np.sum((train_asym - da) ** 2)) / (len(x) - 1)       # trace of the FA covariance, mm^2
+    assert np.linalg.norm(da - da_true) < 0.2 * np.linalg.norm(da_true)     # the population has the planted DA
+
+    n, batch = 2000, 250
+    total = np.zeros_like(da)
+    sq = 0.0
+    for b in range(n // batch):
+        a = topo.asymmetric_part(m.sample(batch, rng=100 + b))
+        total += a.sum(axis=0)
+        sq += float(np.sum(a ** 2))
+    mean = total / n
+    sample_tr = (sq - n * float(np.sum(mean ** 2))) / (n - 1)
+    se = np.sqrt(train_tr / n)                                                # standard error of the mean's norm
+    assert np.linalg.norm(da) > 10 * se
+    assert np.linalg.norm(mean - da) < 4 * se, (np.linalg.norm(mean - da), se)
+    assert sample_tr == pytest.approx(train_tr, rel=0.05)
+    # the covariance about the mean is the centred one: PSD, and its trace is the training FA's
+    c = m.asym_score_covariance()
+    assert np.linalg.eigvalsh(c).min() > -1e-9 * c.trace()
+    assert c.trace() == pytest.approx(train_tr, rel=1e-9)
+    # a model rebuilt from arrays keeps the DA only if given the mean scores
+    args = (topo, m.mean_sym_, m.components_sym_, m.variance_sym_, m.components_asym_, m.variance_asym_,
+            m.total_variance_, m.n_samples_)
+    kept = SymmetryFactoredModel.from_arrays(*args, mean_asym_scores=m.mean_asym_scores_)
+    np.testing.assert_array_equal(kept.sample(3, rng=1), m.sample(3, rng=1))
+    assert SymmetryFactoredModel.from_arrays(*args).mean_asym_scores_ is None
+    with pytest.raises(FittingError, match="mean_asym_scores"):
+        SymmetryFactoredModel.from_arrays(*args, mean_asym_scores=m.mean_asym_scores_ * 10)
