@@ -489,6 +489,7 @@ class SymmetryFactoredModel(_Fitted):
     """
 
     kind = "symmetry_factored"
+    mean_asym_scores_: NDArray[np.float64] | None   # declared only; set when fitted
 
     def __init__(self, topology: SymmetricTopology, n_sym: int | None = None, n_asym: int | None = None) -> None:
         self.topology = topology
@@ -662,7 +663,7 @@ class SymmetryFactoredModel(_Fitted):
         self.faces_ = None if faces is None else np.asarray(faces, dtype=np.int64)
         self._components_cache: NDArray[np.float64] | None = None
         self.n_samples_ = int(n_samples)
-        self.mean_asym_scores_: NDArray[np.float64] | None = None
+        self.mean_asym_scores_ = None
 
     @property
     def n_components_(self) -> int:
