@@ -28,7 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 from .errors import MeshInputError, TopologyError
 from .geometry import check_vertices
 
-__all__ = ["SymmetricTopology", "REFLECT"]
+__all__ = ["SymmetricTopology", "REFLECT", "orient_pairs", "ORIENT_MAX_TILT_DEG"]
 
 #: The reflection ``F = diag(-1, 1, 1)`` about the x = 0 plane, as a broadcastable (3,) vector.
 REFLECT = np.array([-1.0, 1.0, 1.0])
@@ -79,21 +79,34 @@ class SymmetricTopology:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def from_mirror(cls, mirror: ArrayLike, vertices: ArrayLike | None = None) -> SymmetricTopology:
-        """Build from a mirror array (``mirror[i]`` = index of i's partner).
+    def from_mirror(cls, mirror: ArrayLike, vertices: ArrayLike | None = None, *,
+                    provisional: bool = False) -> SymmetricTopology:
+        """Build from a mirror array (``mirror[i]`` = index of i's partner), sides by geometry.
+
+        A mirror array says which vertices are partners, not which of the two is the
+        subject's left. With ``vertices`` the sides are oriented by geometry (see
+        :func:`orient_pairs`): the direction the pairs are spread along is the symmetry plane's
+        normal; it is signed to point to +x (+x is the subject's left in the usual frame) and
+        each pair's left is the vertex further along it. When that cannot be decided, or
+        without vertices, this refuses rather than guess.
 
         Parameters
         ----------
         mirror : (N,) int
             Must be an involution: ``mirror[mirror[i]] == i`` for every i.
-        vertices : (N, 3) float, optional
-            If given, the vertex of each pair with the larger x is called left (+x is the
-            subject's left); otherwise the smaller index is left.
+        vertices : (N, 3) float, mm, optional
+            The mesh, in the usual frame up to a tilt of less than 45° (the symmetry plane's
+            normal within 45° of the x axis).
+        provisional : bool
+            Without vertices, keep the index order (the smaller index in ``left``) for a caller
+            that orients the sides itself later (e.g. ``correspondence.orient_topology``, or a
+            plane fit that ignores sides); ``left`` is then NOT the subject's left.
 
         Raises
         ------
         TopologyError
-            If ``mirror`` is not an involution on ``0..N-1``.
+            If ``mirror`` is not an involution on ``0..N-1``; without ``vertices`` (unless
+            ``provisional``); if the vertices cannot orient the sides (see :func:`orient_pairs`).
         """
         m = _as_index_array(mirror, "mirror").ravel()
         n = m.size
@@ -119,8 +132,14 @@ class SymmetricTopology:
             v = check_vertices(vertices, "the vertices that orient the mirror table")
             if v.shape != (n, 3):
                 raise TopologyError(f"vertices have shape {v.shape}, expected ({n}, 3)")
-            swap = v[a, 0] < v[b, 0]
+            swap = ~orient_pairs(v, a, b)
             a, b = np.where(swap, b, a), np.where(swap, a, b)
+        elif not provisional:
+            raise TopologyError(
+                "a mirror array says which vertices are partners but not which one is the subject's "
+                "left; pass the mesh's vertices (vertices=..., in the usual frame: +x = subject's left) "
+                "to orient the sides, or build it with from_pairs((left, right) pairs)"
+            )
         return cls(left=a, right=b, midline=ar[m == ar], n_vertices=n)
 
     @classmethod
@@ -468,3 +487,61 @@ class SymmetricTopology:
     def from_arrays(cls, arrays: dict) -> SymmetricTopology:
         """Inverse of :meth:`to_arrays`."""
         return cls.from_pairs(arrays["pairs"], int(arrays["n_vertices"]), arrays["midline"])
+
+
+#: the symmetry plane's normal (the pairs' spread) may be at most this far from the x axis, degrees
+ORIENT_MAX_TILT_DEG = 45.0
+
+
+def orient_pairs(vertices: ArrayLike, a: ArrayLike, b: ArrayLike) -> NDArray[np.bool_]:
+    """Which vertex of each pair is the subject's left, by geometry: True where ``a`` is.
+
+    The differences ``d_i = v[a_i] - v[b_i]`` of a bilaterally symmetric mesh are all
+    along the symmetry plane's normal, up to sign; the normal ``u`` is their principal
+    direction (the top eigenvector of ``sum d d^T``, which the signs do not change), signed so
+    that ``u_x > 0`` (+x is the subject's left). Pair i's left is ``a_i`` if ``d_i . u > 0``.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float, mm
+    a, b : (M,) int
+        The two vertices of each pair, in any order.
+
+    Returns
+    -------
+    (M,) bool
+
+    Raises
+    ------
+    TopologyError
+        No pairs to orient by; the normal more than ``ORIENT_MAX_TILT_DEG`` from the x axis (the
+        mesh is not in the usual frame, so +x does not say which side is the subject's left);
+        or a pair whose two vertices are equally far along the normal (it could be either way).
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    ia, ib = np.asarray(a, dtype=np.intp), np.asarray(b, dtype=np.intp)
+    if ia.size == 0:
+        return np.zeros(0, dtype=bool)
+    d = v[ia] - v[ib]
+    w, vec = np.linalg.eigh(d.T @ d)
+    u = vec[:, -1]
+    if u[0] < 0:
+        u = -u
+    tilt = float(np.degrees(np.arccos(min(1.0, abs(u[0])))))
+    if tilt > ORIENT_MAX_TILT_DEG:
+        raise TopologyError(
+            f"cannot tell the subject's left from right: the pairs are spread along a direction "
+            f"{tilt:.0f} degrees from the x axis, so the mesh is not in the usual frame (+x = subject's "
+            "left). Rotate the mesh into that frame first, or give (left, right) pairs with from_pairs"
+        )
+    along = d @ u
+    scale = float(np.sqrt(w[-1] / ia.size))
+    flat = np.flatnonzero(np.abs(along) <= 1e-9 * max(scale, 1e-300))
+    if flat.size:
+        i = int(flat[0])
+        raise TopologyError(
+            f"pair ({int(ia[i])}, {int(ib[i])}) and {flat.size - 1} more have both vertices at the same "
+            "distance from the symmetry plane, so their sides cannot be told apart; make such vertices "
+            "midline (their own mirror) or give (left, right) pairs with from_pairs"
+        )
+    return along > 0

@@ -140,3 +140,49 @@ def test_swap_and_pair_difference(ict_topology, rng):
     x = rng.normal(size=(2, t.n_vertices, 3))
     np.testing.assert_array_equal(t.swap(x), x[:, t.mirror])
     np.testing.assert_array_equal(t.pair_difference(x), x[:, t.left] - x[:, t.right])
+
+
+# ---------------------------------------------------------------------- from_mirror: sides by geometry (issue 13, item 4)
+def _scrambled_mirror(topo, rng):
+    """The topology's mirror array with the vertices renumbered at random (so index order says nothing)."""
+    perm = rng.permutation(topo.n_vertices)           # new index of old vertex i is perm[i]
+    mirror = np.empty(topo.n_vertices, dtype=np.int64)
+    mirror[perm] = perm[topo.mirror]
+    return perm, mirror
+
+
+def test_from_mirror_without_vertices_refuses(ict_npz):
+    with pytest.raises(TopologyError, match="pass the mesh's vertices"):
+        SymmetricTopology.from_mirror(ict_npz["mirror"])
+    # the explicit provisional form keeps the index order, which on ICT puts the subject's RIGHT
+    # in `left` for 82 % of the pairs (and the left for the rest): index order means nothing
+    prov = SymmetricTopology.from_mirror(ict_npz["mirror"], provisional=True)
+    assert np.all(prov.left < prov.right)
+    assert 0.8 < np.mean(ict_npz["vertices"][prov.left, 0] < 0) < 0.85
+
+
+@pytest.mark.parametrize("tilt_deg", [0.0, 30.0])
+def test_from_mirror_orients_by_geometry_in_a_tilted_pose(ict_topology, ict_npz, rng, tilt_deg):
+    """Renumbered vertices, head tilted about y and z and moved: left is still the subject's left."""
+    from scipy.spatial.transform import Rotation
+
+    perm, mirror = _scrambled_mirror(ict_topology, rng)
+    v = np.empty_like(ict_npz["vertices"], dtype=np.float64)
+    r = Rotation.from_euler("yz", [tilt_deg, -tilt_deg / 2], degrees=True).as_matrix()
+    v[perm] = ict_npz["vertices"].astype(np.float64) @ r.T + [40.0, -15.0, 7.0]
+    t = SymmetricTopology.from_mirror(mirror, v)
+    np.testing.assert_array_equal(np.sort(t.left), np.sort(perm[ict_topology.left]))
+    np.testing.assert_array_equal(np.sort(t.midline), np.sort(perm[ict_topology.midline]))
+
+
+def test_from_mirror_refuses_when_geometry_cannot_decide(ict_topology, ict_npz):
+    v = ict_npz["vertices"].astype(np.float64)
+    quarter = v @ np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]]).T     # 90° about z: the plane normal is y
+    with pytest.raises(TopologyError, match="cannot tell the subject's left"):
+        SymmetricTopology.from_mirror(ict_npz["mirror"], quarter)
+    # one pair whose two vertices are equally far from the plane
+    flat = v.copy()
+    i, j = int(ict_topology.left[0]), int(ict_topology.right[0])
+    flat[i, 0] = flat[j, 0] = 0.0
+    with pytest.raises(TopologyError, match=rf"pair \({min(i, j)}, {max(i, j)}\)"):
+        SymmetricTopology.from_mirror(ict_npz["mirror"], flat)

@@ -190,7 +190,7 @@ def make_symmetric_template(
             )
         remap = np.full(n, -1)
         remap[sub] = np.arange(sub.size)
-        topo_sub = SymmetricTopology.from_mirror(remap[mirror[sub]])
+        topo_sub = SymmetricTopology.from_mirror(remap[mirror[sub]], provisional=True)  # the fit ignores sides
         plane = fit_symmetry_plane(v[sub], topo_sub)
         new_normal = np.asarray(plane.normal, dtype=float)
         if new_normal @ normal < 0:

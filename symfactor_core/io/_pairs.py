@@ -176,7 +176,7 @@ def _topology_from_mirror(mirror: NDArray, n: int, p: Path) -> SymmetricTopology
     m = np.asarray(mirror).ravel()
     if m.size != n:
         raise PairsFileError(f"the mirror array has {m.size} entries, the template has {n} vertices", p)
-    return SymmetricTopology.from_mirror(m)
+    return SymmetricTopology.from_mirror(m, provisional=True)  # sides: orient_topology, on the template
 
 
 _SPLIT = re.compile(r"[,\s;]+")
