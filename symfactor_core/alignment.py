@@ -16,7 +16,9 @@ it is the PCA plane of those midpoints, carried rigidly with any pose.
 The midpoint PCA is the paper's recipe but not the exact minimiser of eq. (3) for an
 asymmetric mesh: ``fit_symmetry_plane(..., method="eq3")`` gives that minimiser, also in
 closed form (the smallest eigenvector of ``4 C_m - C_d``, see :func:`fit_symmetry_plane`);
-the two coincide for a symmetric mesh.
+the two coincide for a symmetric mesh. ``method="robust"`` reweights the pairs of eq. (3)
+(Tukey's biweight on each pair's reflection residual) so that strongly asymmetric regions do
+not tilt the plane (:func:`robust_plane`).
 
 The rigid transform onto x = 0 (normal -> +x, plane point -> origin) leaves one in-plane
 rotation free. By default it is the rotation of least angle taking the normal to +x (no
@@ -44,6 +46,11 @@ __all__ = [
     "plane_to_x0_transform",
     "align_to_symmetry_plane",
     "rotation_between",
+    "PLANE_METHODS",
+    "pair_terms",
+    "weighted_eq3_plane",
+    "pair_residuals",
+    "robust_plane",
 ]
 
 
@@ -213,7 +220,7 @@ def fit_symmetry_plane(
         Mesh in any pose, mm.
     topology : SymmetricTopology
         Its symmetric topology (pairs, midline).
-    method : {"midpoints", "eq3"}
+    method : {"midpoints", "eq3", "robust"}
         "midpoints" (default, the paper's recipe): PCA of the pair midpoints ``m_i``.
         "eq3": the exact minimiser of eq. (3). With ``d_i = v_i - v_sym(i)`` and
         ``e_i = n . m_i - d`` the objective equals
@@ -222,6 +229,18 @@ def fit_symmetry_plane(
         ``4 C_m - C_d`` (C_m the scatter of the midpoints about their centroid, C_d the
         second moment of the differences). The two agree exactly for a symmetric mesh; for
         an asymmetric one the midpoint PCA is only an approximation of eq. (3).
+        "robust": eq. (3) iteratively reweighted over the pairs (Tukey's biweight,
+        :func:`robust_plane`), so that strongly asymmetric regions (a one-sided deformity)
+        do not tilt the plane. On 100 ICT heads with directional and fluctuating asymmetry
+        and a 10 mm one-sided occipital flattening, in random poses, the median / max error
+        against the true plane is 0.30° / 0.69° against 0.58° / 1.87° (eq3) and 0.80° /
+        2.36° (midpoints) (``bench/bench_symmetry_plane.py``; the test on 30 other heads:
+        0.24° / 0.73°); with a symmetric head and the deformity alone it is exact.
+        The default stays "midpoints", although "robust" measured better: it is the paper's
+        recipe, it is what other callers and every stored result were made with, and the full
+        test suite has not been run with another default; "robust" costs about 30 ms more per
+        11k-vertex head.
+        The returned point is the weighted centroid of the midpoints.
 
     Returns
     -------
@@ -255,12 +274,133 @@ def _single(vertices: ArrayLike, topology: SymmetricTopology) -> NDArray[np.floa
     return v.astype(np.float64, copy=False)
 
 
+#: Tukey biweight cut-off of the robust plane, in units of the median pair residual
+ROBUST_TUKEY_C = 3.0
+#: at most this many reweighting iterations of the robust plane
+ROBUST_MAX_ITER = 100
+
+PLANE_METHODS = ("midpoints", "eq3", "robust")
+
+
+def pair_terms(vertices: NDArray[np.float64], topology: SymmetricTopology,
+               ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Per pair and midline vertex: difference, midpoint and vertex count.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float, mm
+    topology : SymmetricTopology with M pairs and S midline vertices
+
+    Returns
+    -------
+    d : (M + S, 3) float, mm
+        ``v_left - v_right`` for the pairs, 0 for the midline vertices.
+    m : (M + S, 3) float, mm
+        Midpoints ``(v_left + v_right) / 2``; the vertex itself on the midline.
+    count : (M + S,) float
+        2 for a pair (two vertices), 1 for a midline vertex: with these weights the sums below
+        are the sums over all N vertices of eq. (3).
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    lv, rv, mv = v[topology.left], v[topology.right], v[topology.midline]
+    d = np.concatenate([lv - rv, np.zeros_like(mv)])
+    m = np.concatenate([0.5 * (lv + rv), mv])
+    count = np.concatenate([np.full(len(lv), 2.0), np.ones(len(mv))])
+    return d, m, count
+
+
+def weighted_eq3_plane(d: NDArray[np.float64], m: NDArray[np.float64], w: NDArray[np.float64],
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Minimiser of ``sum_i w_i ||Ref_p(v_i) - v_sym(i)||^2`` over planes p, closed form.
+
+    Per pair the reflection residual is ``|d|^2 - (n . d)^2 + 4 (n . m - off)^2``, so the
+    weighted optimum has ``off = n . m_bar`` (m_bar the weighted centroid of the midpoints)
+    and n the eigenvector of the smallest eigenvalue of ``4 C_m - C_d``, with the weighted
+    scatter ``C_m`` of the midpoints and second moment ``C_d`` of the differences.
+
+    Parameters
+    ----------
+    d, m : (P, 3) float, mm (see :func:`pair_terms`)
+    w : (P,) float >= 0, not all zero
+
+    Returns
+    -------
+    normal : (3,) float, unit (sign arbitrary)
+    point : (3,) float, mm, the weighted centroid of the midpoints
+    """
+    mbar = (w @ m) / w.sum()
+    mc = m - mbar
+    a = 4.0 * (mc * w[:, None]).T @ mc - (d * w[:, None]).T @ d
+    _, vec = np.linalg.eigh(a)
+    return vec[:, 0], mbar
+
+
+def pair_residuals(d: NDArray[np.float64], m: NDArray[np.float64], normal: NDArray[np.float64],
+                   point: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(P,) ``||Ref_p(v_left) - v_right||``, mm, for the plane through ``point`` with ``normal``.
+
+    For a midline vertex it is twice its distance to the plane. At the true plane of a mesh
+    ``S + A`` (S symmetric, A antisymmetric) it is ``2 |A|`` at the pair.
+    """
+    nd = d @ normal
+    e = (m - point) @ normal
+    return np.sqrt(np.maximum(np.einsum("ij,ij->i", d, d) - nd ** 2 + 4.0 * e ** 2, 0.0))
+
+
+def robust_plane(vertices: NDArray[np.float64], topology: SymmetricTopology, c: float = ROBUST_TUKEY_C,
+                 max_iter: int = ROBUST_MAX_ITER) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
+    """Iteratively reweighted eq. (3) plane: Tukey's biweight over the pairs' residuals.
+
+    Start at the exact eq. (3) minimiser; then repeat: residual ``r_i`` of every pair and
+    midline vertex (:func:`pair_residuals`), weight ``count_i (1 - (r_i / (c med r))^2)^2``
+    (0 beyond ``c`` times the median residual), weighted closed-form plane
+    (:func:`weighted_eq3_plane`), until the normal moves by less than 1e-12. A one-sided
+    deformity or any strongly asymmetric region then stops pulling on the plane; a symmetric
+    mesh (all residuals zero) keeps the exact plane.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float, mm
+    topology : SymmetricTopology
+    c : float
+        Cut-off in median residuals (3 measured best of 1.5-4 on heads with DA, FA and a 10 mm
+        deformity, ``tests/test_alignment.py``).
+    max_iter : int
+
+    Returns
+    -------
+    normal : (3,) float, unit, sign arbitrary
+    point : (3,) float, mm
+    n_iter : int
+    """
+    d, m, count = pair_terms(vertices, topology)
+    normal, point = weighted_eq3_plane(d, m, count)
+    it = 0
+    for it in range(1, int(max_iter) + 1):  # noqa: B007 (returned)
+        r = pair_residuals(d, m, normal, point)
+        scale = float(np.median(r))
+        if not scale > 0:
+            break
+        u = np.minimum(r / (c * scale), 1.0)
+        w = count * (1.0 - u ** 2) ** 2
+        if not w.sum() > 0:
+            break
+        new, point = weighted_eq3_plane(d, m, w)
+        if new @ normal < 0:
+            new = -new
+        moved = float(np.linalg.norm(new - normal))
+        normal = new
+        if moved < 1e-12:
+            break
+    return normal, point, it
+
+
 def _fit_planes(
     stack: NDArray[np.float64], topology: SymmetricTopology, method: str, what: str = "mesh"
 ) -> list[SymmetryPlane]:
     """Closed-form planes of a (K, N, 3) stack, vectorised over K (see fit_symmetry_plane)."""
-    if method not in ("midpoints", "eq3"):
-        raise MeshInputError(f"plane fitting method '{method}' is unknown; use 'midpoints' or 'eq3'")
+    if method not in PLANE_METHODS:
+        raise MeshInputError(f"plane fitting method '{method}' is unknown; use one of {', '.join(PLANE_METHODS)}")
     if topology.n_vertices < 3:
         raise MeshInputError(
             f"{what} has {topology.n_vertices} vertices; a symmetry plane needs at least 3"
@@ -295,6 +435,10 @@ def _fit_planes(
         cd = 2.0 * np.matmul(across.transpose(0, 2, 1), across) / n
         evals, evecs = np.linalg.eigh(4.0 * cov - cd)
     normal = evecs[:, :, 0]
+    if method == "robust":
+        fits = [robust_plane(stack[i], topology) for i in range(k)]
+        normal = np.stack([f[0] for f in fits])
+        centroid = np.stack([f[1] for f in fits])
     span = np.sqrt(np.mean(np.sum(across**2, axis=2), axis=1))
     flat = ~(span > 1e-9 * np.sqrt(scale))
     if np.any(flat):
@@ -404,8 +548,8 @@ def align_to_symmetry_plane(
         False (default): least-angle rotation of the normal onto +x. True: also turn the
         plane so that the principal axis of the midpoints (largest spread, for a head
         usually the vertical) is +y, signed to stay closest to the input's +y.
-    method : {"midpoints", "eq3"}
-        Plane fit, see :func:`fit_symmetry_plane`.
+    method : {"midpoints", "eq3", "robust"}
+        Plane fit, see :func:`fit_symmetry_plane` (default "midpoints", the paper's recipe).
 
     Returns
     -------
@@ -443,7 +587,7 @@ def align_many(
     stack : (K, N, 3) float
         Meshes in any pose, mm. Not modified.
     topology : SymmetricTopology
-    method : {"midpoints", "eq3"}
+    method : {"midpoints", "eq3", "robust"}
 
     Returns
     -------

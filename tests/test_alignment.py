@@ -272,3 +272,86 @@ def test_align_many_equals_one_by_one(ict_topology):
     bad[3] = bad[3].mean(axis=0)  # every vertex at one point
     with pytest.raises(MeshInputError, match="mesh 3"):
         align_many(bad, ict_topology)
+
+
+# ---------------------------------------------------------------------- robust plane (issue 13, item 2)
+def _heads_with_asymmetry(n, seeds, deform_mm=10.0, da=True, fa=True):
+    """ICT heads S + DA + FA_k (+ a one-sided occipital flattening), posed; and the true normals.
+
+    FA: the generator's antisymmetric weights N(0, 1) per head (seed ``seeds[0]``); DA: one more
+    such draw shared by all (``seeds[1]``); pose: rotations up to 30 degrees about each axis,
+    translations up to 50 mm (``seeds[2]``). The true plane is x = 0 of the canonical frame.
+    """
+    from symfactor_core.datasets import load_dataset
+    from symfactor_core.perturb import occipital_flattening
+    from symfactor_core.synthetic import random_rotations
+
+    head = load_dataset("ict_head")
+    pop = generate_ict_population(n, seed=seeds[0], pose=False, asym_scale=1.0 if fa else 0.0)
+    shared = generate_ict_population(1, seed=seeds[1], sym_scale=0.0, pose=False).asymmetric[0] if da else 0.0
+    rng = np.random.default_rng(seeds[2])
+    rots = random_rotations(n, rng, 30.0)
+    out = []
+    for k in range(n):
+        c = pop.symmetric[k] + pop.asymmetric[k] + shared
+        if deform_mm:
+            c = c + occipital_flattening(c, head.faces, deform_mm, side="right")
+        out.append(c @ rots[k].T + rng.uniform(-50, 50, 3))
+    return np.array(out), rots[:, :, 0]
+
+
+def _plane_errors(heads, normals, topo, method):
+    return np.array([_angle_deg(fit_symmetry_plane(h, topo, method=method).normal, t) for h, t in zip(heads, normals)])
+
+
+def test_robust_plane_is_exact_on_a_symmetric_mesh_and_eq3_is_its_start(subject, ict_topology, rng):
+    from symfactor_core.alignment import pair_terms, weighted_eq3_plane
+
+    S, A, _ = subject
+    r, t = _random_pose(rng)
+    plane = fit_symmetry_plane(S @ r.T + t, ict_topology, method="robust")
+    assert _angle_deg(plane.normal, r[:, 0]) < 1e-6
+    assert abs(plane.signed_distance(t)) < 1e-6                      # the origin of the canonical frame is on it
+    # with the vertex counts as weights the weighted closed form is the eq. (3) minimiser
+    v = (S + A) @ r.T + t
+    d, m, count = pair_terms(v, ict_topology)
+    n0, _ = weighted_eq3_plane(d, m, count)
+    assert abs(abs(n0 @ fit_symmetry_plane(v, ict_topology, method="eq3").normal) - 1) < 1e-12
+
+
+@pytest.mark.parametrize("depth_mm", [10.0, 20.0])
+def test_robust_plane_ignores_a_one_sided_deformity(ict_topology, depth_mm):
+    """A symmetric head with a one-sided occipital flattening: the robust plane is the true one.
+
+    Measured on 30 such heads: robust 0.000 degrees at most; eq3 0.10 (10 mm) and 0.21 (20 mm),
+    midpoints 0.14 and 0.29 at most.
+    """
+    heads, normals = _heads_with_asymmetry(12, (303, 404, 9), deform_mm=depth_mm, da=False, fa=False)
+    robust = _plane_errors(heads, normals, ict_topology, "robust")
+    mid = _plane_errors(heads, normals, ict_topology, "midpoints")
+    assert robust.max() < 1e-3
+    assert mid.max() > 0.05 * depth_mm / 10.0          # the default is tilted by it
+
+
+def test_robust_plane_on_heads_with_da_fa_and_a_deformity(ict_topology):
+    """Issue 13's target: <= 0.3 degrees median on heads with DA + FA and a 10 mm one-sided deformity.
+
+    30 heads (seeds not used to choose the cut-off c = 3). Measured, median / max degrees:
+    robust 0.237 / 0.734, eq3 0.414 / 0.913, midpoints 0.569 / 1.308. Over 100 other heads
+    (5 DA draws x 20, bench/bench_symmetry_plane.py): robust 0.30 / 0.69, eq3 0.58 / 1.87,
+    midpoints 0.80 / 2.36; so the median target is met on average, not on every population.
+    """
+    heads, normals = _heads_with_asymmetry(30, (303, 404, 9))
+    robust = _plane_errors(heads, normals, ict_topology, "robust")
+    eq3 = _plane_errors(heads, normals, ict_topology, "eq3")
+    mid = _plane_errors(heads, normals, ict_topology, "midpoints")
+    print(f"median/max deg: robust {np.median(robust):.3f}/{robust.max():.3f} eq3 {np.median(eq3):.3f}/"
+          f"{eq3.max():.3f} midpoints {np.median(mid):.3f}/{mid.max():.3f}")
+    assert np.median(robust) <= 0.30
+    assert np.median(robust) < 0.7 * np.median(eq3) and np.median(eq3) < np.median(mid)
+    assert robust.max() < eq3.max() < mid.max()
+    # align_to_symmetry_plane and align_many take it too, and agree
+    a1, p1, _ = align_to_symmetry_plane(heads[0], ict_topology, method="robust")
+    a2, p2, _ = align_many(heads[:2], ict_topology, method="robust")
+    np.testing.assert_allclose(a1, a2[0], atol=1e-9)
+    assert p1.angle_to(p2[0]) < 1e-9

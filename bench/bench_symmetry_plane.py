@@ -1,0 +1,61 @@
+"""Symmetry-plane error against the true plane: midpoints (default), eq3, robust (issue 13, item 2).
+
+Heads: ICT, generated symmetric shape + a shared directional asymmetry (one draw of the
+generator's antisymmetric weights) + fluctuating asymmetry per head (another draw per head) +
+a 10 mm one-sided occipital flattening, in random poses (up to 30 degrees about each axis,
+50 mm). Five populations (five DA draws) of 20 heads. The true plane is the canonical x = 0.
+
+    python3 bench/bench_symmetry_plane.py
+
+Measured (2026-12-17): midpoints median 0.801 max 2.359 degrees; eq3 0.576 / 1.872; robust
+0.304 / 0.690; about 2, 2 and 30 ms per head.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from symfactor_core.alignment import fit_symmetry_plane
+from symfactor_core.datasets import load_dataset
+from symfactor_core.perturb import occipital_flattening
+from symfactor_core.synthetic import generate_ict_population, random_rotations
+
+METHODS = ("midpoints", "eq3", "robust")
+
+
+def heads(n: int, seeds: tuple[int, int, int], deform_mm: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
+    """(n, N, 3) posed heads and their true plane normals (n, 3)."""
+    head = load_dataset("ict_head")
+    pop = generate_ict_population(n, seed=seeds[0], pose=False)
+    da = generate_ict_population(1, seed=seeds[1], sym_scale=0.0, pose=False).asymmetric[0]
+    rng = np.random.default_rng(seeds[2])
+    rots = random_rotations(n, rng, 30.0)
+    out = []
+    for k in range(n):
+        c = pop.symmetric[k] + pop.asymmetric[k] + da
+        c = c + occipital_flattening(c, head.faces, deform_mm, side="right")
+        out.append(c @ rots[k].T + rng.uniform(-50, 50, 3))
+    return np.array(out), rots[:, :, 0]
+
+
+def main() -> None:
+    topo = load_dataset("ict_head").topology
+    errors: dict[str, list[float]] = {m: [] for m in METHODS}
+    times: dict[str, float] = {m: 0.0 for m in METHODS}
+    for j in range(5):
+        hs, normals = heads(20, (1000 + j, 2000 + j, 3000 + j))
+        for m in METHODS:
+            t0 = time.perf_counter()
+            for h, t in zip(hs, normals):
+                n = fit_symmetry_plane(h, topo, method=m).normal
+                errors[m].append(float(np.degrees(np.arccos(min(1.0, abs(n @ t))))))
+            times[m] += time.perf_counter() - t0
+    for m in METHODS:
+        e = np.array(errors[m])
+        print(f"{m:10s} median {np.median(e):.3f} deg  max {e.max():.3f} deg  {1000 * times[m] / e.size:.0f} ms/head")
+
+
+if __name__ == "__main__":
+    main()
