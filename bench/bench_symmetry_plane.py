@@ -9,6 +9,16 @@ a 10 mm one-sided occipital flattening, in random poses (up to 30 degrees about 
 
 Measured (2026-12-17): midpoints median 0.801 max 2.359 degrees; eq3 0.576 / 1.872; robust
 0.304 / 0.690; about 2, 2 and 30 ms per head.
+
+Raw scans (``scan_plane.fit_scan_symmetry_plane``, no correspondence): three ~100k-vertex scans
+(``make_raw_scan``, 2.3 mm edges, 0.2 mm noise, 3 holes, random pose) of symmetric heads with a
+10 mm one-sided flattening: error 0.009-0.011 degrees, 0.9-2.4 s per scan on the shared 2-core
+machine depending on its load (0.84 s when quiet). On heads with the generator's fluctuating
+asymmetry (20k-vertex scans) the scan plane is 0.3-2.4 degrees from x = 0, but has a lower
+trimmed mirror residual there than
+x = 0 itself (e.g. 0.64 against 1.37 mm): the generated asymmetry (which includes a head-neck
+tilt) makes the surface's own best mirror plane differ from the canonical one, so x = 0 is not
+a truth a correspondence-free method can be held to on those heads.
 """
 
 from __future__ import annotations
@@ -20,7 +30,8 @@ import numpy as np
 from symfactor_core.alignment import fit_symmetry_plane
 from symfactor_core.datasets import load_dataset
 from symfactor_core.perturb import occipital_flattening
-from symfactor_core.synthetic import generate_ict_population, random_rotations
+from symfactor_core.scan_plane import fit_scan_symmetry_plane
+from symfactor_core.synthetic import generate_ict_population, make_raw_scan, random_rotations
 
 METHODS = ("midpoints", "eq3", "robust")
 
@@ -55,6 +66,21 @@ def main() -> None:
     for m in METHODS:
         e = np.array(errors[m])
         print(f"{m:10s} median {np.median(e):.3f} deg  max {e.max():.3f} deg  {1000 * times[m] / e.size:.0f} ms/head")
+    scans()
+
+
+def scans() -> None:
+    """Three ~100k-vertex raw scans of symmetric heads with a 10 mm one-sided flattening."""
+    head = load_dataset("ict_head")
+    pop = generate_ict_population(3, seed=77, pose=False)
+    for k in range(3):
+        c = pop.symmetric[k] + occipital_flattening(pop.symmetric[k], head.faces, 10.0)
+        scan = make_raw_scan(c, head.faces, seed=90 + k, max_edge_mm=2.3, noise_mm=0.2)
+        t0 = time.perf_counter()
+        fit = fit_scan_symmetry_plane(scan.vertices, scan.faces)
+        dt = time.perf_counter() - t0
+        err = float(np.degrees(np.arccos(min(1.0, abs(fit.plane.normal @ (scan.rotation @ [1.0, 0, 0]))))))
+        print(f"scan {scan.n_vertices} vertices: error {err:.4f} deg, {dt:.2f} s, {fit.n_iter} iterations")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,156 @@
+"""Symmetry plane of a raw scan, with no correspondence: trimmed mirror ICP (issue 13, item 2).
+
+A raw scan has no symmetric topology, so the plane cannot come from vertex pairs. As in
+Combès et al. (and pyclarcs), the scan is reflected about a trial plane and each reflected
+point is matched to its nearest scan point; the matches are the (approximate) symmetric
+partners. The residual of a match is its distance along the scan normal (point-to-plane, so
+the matches may slide along the surface) and the plane is moved by Gauss-Newton steps on its
+three parameters. Only the ``trim`` share of matches with the smallest residuals is used
+(trimmed least squares), so holes, a one-sided deformity and the edge of the scan, where
+reflected points have no true partner, do not pull on the plane.
+
+The trial planes start from the three principal axes of the points through their centroid;
+each is refined on a small subsample and the one with the smallest trimmed residual is then
+refined on a larger one. Geometry cannot tell left from right: the normal is signed towards
+the +x side of the input.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
+
+from .alignment import SymmetryPlane
+from .errors import MeshInputError
+from .geometry import check_mesh, vertex_normals
+
+__all__ = ["ScanPlaneFit", "fit_scan_symmetry_plane"]
+
+#: share of the mirror matches kept (the closest ones)
+TRIM = 0.7
+#: points used to choose between the three starting planes, and to refine the chosen one
+N_COARSE, N_FINE = 3000, 10000
+#: stop when a step turns the normal by less than this (radians; 1e-6 rad = 0.00006 degrees)
+TOL_RAD = 1e-6
+
+
+@dataclass(frozen=True)
+class ScanPlaneFit:
+    """Result of :func:`fit_scan_symmetry_plane`.
+
+    Attributes
+    ----------
+    plane : SymmetryPlane
+        Normal towards the input's +x side.
+    trimmed_rms_mm : float
+        Root mean square distance of the kept mirror matches, mm.
+    n_iter : int
+        ICP iterations of the final refinement.
+    """
+
+    plane: SymmetryPlane
+    trimmed_rms_mm: float
+    n_iter: int
+
+
+def _basis(normal: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Two unit vectors perpendicular to ``normal`` and to each other."""
+    e = np.eye(3)[int(np.argmin(np.abs(normal)))]
+    e1 = np.cross(normal, e)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(normal, e1)
+
+
+def _icp(tree: cKDTree, cloud: NDArray[np.float64], normals: NDArray[np.float64], query: NDArray[np.float64],
+         normal: NDArray[np.float64], offset: float, trim: float, max_iter: int, tol: float,
+         ) -> tuple[NDArray[np.float64], float, float, int]:
+    """Trimmed point-to-plane mirror ICP from a starting plane ``normal . x = offset``.
+
+    Each iteration: reflect the query points, match each to its nearest scan point b, residual
+    ``r = N_b . (Ref(a) - b)`` (N_b the scan normal there), keep the ``trim`` share with the
+    smallest |r|, one Gauss-Newton step on (two tilts of the normal, offset). Returns the
+    normal, offset, trimmed rms residual (mm) and the iterations done.
+    """
+    rms = float("inf")
+    it = 0
+    for it in range(1, max_iter + 1):  # noqa: B007 (returned)
+        s = query @ normal - offset
+        ref = query - 2.0 * s[:, None] * normal
+        _, idx = tree.query(ref)
+        nb = normals[idx]
+        r = np.einsum("ij,ij->i", nb, ref - cloud[idx])
+        keep = np.abs(r) <= np.quantile(np.abs(r), trim)
+        a, nk, sk, rk = query[keep], nb[keep], s[keep], r[keep]
+        e1, e2 = _basis(normal)
+        nn = nk @ normal
+        jac = np.stack([-2.0 * (sk * (nk @ e1) + (a @ e1) * nn),
+                        -2.0 * (sk * (nk @ e2) + (a @ e2) * nn),
+                        2.0 * nn], axis=1)
+        step = np.linalg.lstsq(jac, -rk, rcond=None)[0]
+        rms = float(np.sqrt(np.mean(rk ** 2)))
+        new = normal + step[0] * e1 + step[1] * e2
+        size = float(np.linalg.norm(new))
+        normal, offset = new / size, (offset + float(step[2])) / size
+        if float(np.hypot(step[0], step[1])) < tol and abs(float(step[2])) < 1e3 * tol:
+            break
+    return normal, offset, rms, it
+
+
+def fit_scan_symmetry_plane(points: ArrayLike, faces: ArrayLike, trim: float = TRIM, n_coarse: int = N_COARSE,
+                            n_fine: int = N_FINE, max_iter: int = 20, seed: int = 0) -> ScanPlaneFit:
+    """Symmetry plane of a point cloud or raw scan (no correspondence), trimmed mirror ICP.
+
+    Parameters
+    ----------
+    points : (V, 3) float, mm
+        Scan vertices in any pose. Not modified.
+    faces : (F, 3) int
+        Its triangles (for the vertex normals of the point-to-plane residuals).
+    trim : float in (0, 1]
+        Share of the mirror matches kept, the closest ones.
+    n_coarse, n_fine : int
+        Subsample sizes (random, seeded) for choosing the start and for the final refinement;
+        every scan point is a candidate partner (the KD-tree holds them all).
+    max_iter : int
+        ICP iterations per refinement.
+    seed : int
+        Seed of the subsamples.
+
+    Returns
+    -------
+    ScanPlaneFit
+
+    Raises
+    ------
+    MeshInputError
+        Fewer than 10 points, non-finite coordinates, a bad ``trim``, or points on a line.
+    """
+    p, f = check_mesh(points, faces, "the scan")
+    if len(p) < 10:
+        raise MeshInputError(f"the scan has {len(p)} points; a symmetry plane needs at least 10")
+    if not 0.0 < trim <= 1.0:
+        raise MeshInputError(f"trim must be in (0, 1], got {trim}")
+    p = np.asarray(p, dtype=np.float64)
+    centroid = p.mean(axis=0)
+    evals, axes = np.linalg.eigh(np.cov((p - centroid).T))
+    if evals[1] <= 1e-12 * max(evals[2], 1e-300):
+        raise MeshInputError("the scan's points lie on a line; its symmetry plane is undefined")
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(len(p))
+    coarse, fine = p[order[: min(n_coarse, len(p))]], p[order[: min(n_fine, len(p))]]
+    tree = cKDTree(p, balanced_tree=False, compact_nodes=False)  # 4x faster to build, as fast to query
+    normals = vertex_normals(p, f)
+    best: tuple[NDArray[np.float64], float, float] | None = None
+    for j in range(3):
+        start = axes[:, j]
+        n, off, rms, _ = _icp(tree, p, normals, coarse, start, float(start @ centroid), trim, 10, 1e-4)
+        if best is None or rms < best[2]:
+            best = (n, off, rms)
+    assert best is not None
+    normal, offset, rms, it = _icp(tree, p, normals, fine, best[0], best[1], trim, int(max_iter), TOL_RAD)
+    if normal[0] < 0:
+        normal, offset = -normal, -offset
+    return ScanPlaneFit(SymmetryPlane(normal=normal, offset=offset, point=normal * offset), rms, it)
