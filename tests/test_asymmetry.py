@@ -212,3 +212,32 @@ def test_object_symmetry_bad_input(topo, rng):
         asy.object_symmetry(_base(topo, rng)[None], topo)
     with pytest.raises(MeshInputError):
         asy.decompose_object_symmetry(np.zeros((3, 25, 3)))
+
+
+# ----------------------------------------------------------------------------- tangent projection, permutations
+def test_tangent_projection_is_orthogonal_at_the_mean(rng):
+    x = rng.normal(size=(6, 9, 3))
+    m = x.mean(axis=0)
+    t = asy.tangent_projection(x, m, 2.5)
+    u = (m / np.linalg.norm(m)).ravel()
+    resid = (t - 2.5 * u.reshape(m.shape)).reshape(6, -1)
+    np.testing.assert_allclose(resid @ u, 0.0, atol=1e-12)              # on the tangent plane at 2.5 u
+    np.testing.assert_allclose(t.mean(axis=0), 2.5 * u.reshape(m.shape), atol=1e-12)
+    assert not np.shares_memory(t, x)
+
+
+def test_permutation_p_values_are_seeded_and_counted(topo, rng):
+    shapes, _ = _population(topo, rng, n=10, da_scale=0.05, fa_scale=0.5)
+    osym = asy.object_symmetry(shapes, topo)
+    a = asy.procrustes_anova(osym, topo, permutations=99, seed=3)
+    b = asy.procrustes_anova(osym, topo, permutations=99, seed=3)
+    c = asy.procrustes_anova(osym, topo, permutations=99, seed=4)
+    np.testing.assert_array_equal([r.p_perm for r in a.rows], [r.p_perm for r in b.rows])   # NaN == NaN here
+    for row in (a.row("individual"), a.row("side")):
+        assert (row.p_perm * 100) == pytest.approx(round(row.p_perm * 100))   # a count over 100 values
+        assert 0.01 <= row.p_perm <= 1.0
+    assert np.isnan(a.row("individual x side").p_perm)                     # no replicates: nothing to test it against
+    assert a.settings()["n_permutations"] == 99 and a.settings()["seed"] == 3
+    assert any(x.p_perm != y.p_perm for x, y in zip(a.rows[:2], c.rows[:2]))   # another seed, other draws
+    with pytest.raises(FittingError, match="permutations"):
+        asy.procrustes_anova(osym, topo, permutations=-1)
