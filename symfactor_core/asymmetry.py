@@ -238,6 +238,16 @@ class ObjectSymmetry:
     def n_individuals(self) -> int:
         return int(self.individual_codes.max()) + 1
 
+    def individual_fluctuating(self) -> NDArray[np.float64]:
+        """(n_individuals, N, 3) FA per individual, mm: ``mean_j Asym_ij - DA`` over its replicates.
+
+        Averaging the replicates removes part of the measurement error from ``fluctuating``
+        (each row of which is FA plus the error of that mesh); without replicates it equals
+        ``fluctuating``.
+        """
+        codes = self.individual_codes
+        return _group_means(self.fluctuating, codes, int(codes.max()) + 1)
+
     def directional_map(self) -> NDArray[np.float64]:
         """(N,) length of DA at each vertex, mm."""
         return np.sqrt(np.sum(self.directional ** 2, axis=-1))

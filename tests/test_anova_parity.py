@@ -415,6 +415,18 @@ def test_permutation_p_values_follow_the_truth(topo, rng):
     assert an.row("error").ms == pytest.approx(0.4 ** 2, rel=0.1)        # chi^2 on 2070 df: sd 3 %
 
 
+def test_replicates_separate_fa_from_measurement_error(topo, rng):
+    """Averaging two scans per individual halves the measurement-error variance in the FA estimate."""
+    shapes, ids = population(rng, n_ind=30, da=0.5, fa=0.0, me=0.4, pose=False)
+    osym = asy.object_symmetry(shapes, topo, individuals=ids)
+    per_mesh = float(np.mean(np.sum(osym.fluctuating ** 2, axis=(1, 2))))
+    per_ind = float(np.mean(np.sum(osym.individual_fluctuating() ** 2, axis=(1, 2))))
+    assert osym.individual_fluctuating().shape == (30, K, 3)
+    assert per_ind / per_mesh == pytest.approx(0.5, rel=0.1)     # no FA: only error, averaged over 2
+    np.testing.assert_array_equal(asy.object_symmetry(shapes, topo).individual_fluctuating(),
+                                  asy.object_symmetry(shapes, topo).fluctuating)
+
+
 def test_sums_of_squares_add_up_with_replicates(topo, rng):
     """Over the 2n aligned configurations sum ||Y - M||^2 = 2 (SS_ind + SS_side + SS_ixs + SS_error)."""
     shapes, ids = population(rng)
