@@ -18,7 +18,7 @@ from symfactor_core.clinical.indices import (
 from symfactor_core.clinical.normative import percentile_of
 from symfactor_core.clinical.patients import DEFORMITIES
 from symfactor_core.clinical.regions import REGION_NAMES, derive_ict_regions, load_regions
-from symfactor_core.clinical.signed import robust_symmetry_plane, signed_asymmetry, symmetry_frame
+from symfactor_core.clinical.signed import signed_asymmetry, symmetry_frame
 from symfactor_core.errors import MeshInputError
 from symfactor_core.perturb import occipital_flattening
 from symfactor_core.synthetic import random_rotation
@@ -85,7 +85,7 @@ def test_robust_plane_is_not_tilted_by_a_one_sided_deformity(head, template):
     from symfactor_core.alignment import fit_symmetry_plane
 
     shape = template + occipital_flattening(template, head.faces, 12.0, side="right")
-    robust = robust_symmetry_plane(shape, head.topology)
+    robust = fit_symmetry_plane(shape, head.topology, method="robust")
     plain = fit_symmetry_plane(shape, head.topology)
     tilt = np.degrees(np.arccos(min(1.0, abs(robust.normal @ [1.0, 0, 0]))))
     tilt_plain = np.degrees(np.arccos(min(1.0, abs(plain.normal @ [1.0, 0, 0]))))

@@ -31,13 +31,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..alignment import RigidTransform, SymmetryPlane, align_to_symmetry_plane, plane_to_x0_transform
+from ..alignment import RigidTransform, align_to_symmetry_plane
 from ..errors import MeshInputError
 from ..geometry import check_faces, vertex_normals
 from ..topology import SymmetricTopology
 
-__all__ = ["SymmetryFrame", "symmetry_frame", "robust_symmetry_plane", "PLANE_METHODS", "outward_normals",
-           "signed_asymmetry", "mirror_image"]
+__all__ = ["SymmetryFrame", "symmetry_frame", "PLANE_METHODS", "outward_normals", "signed_asymmetry", "mirror_image"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -59,61 +58,8 @@ class SymmetryFrame:
     plane_method: str = "midpoints"
 
 
-#: Plane fits :func:`symmetry_frame` offers: the two of :mod:`symfactor_core.alignment` and "robust".
+#: Plane fits :func:`symmetry_frame` offers (:func:`symfactor_core.alignment.fit_symmetry_plane`).
 PLANE_METHODS = ("robust", "midpoints", "eq3")
-
-
-def robust_symmetry_plane(vertices: ArrayLike, topology: SymmetricTopology, n_iter: int = 15,
-                          tuning: float = 4.685) -> SymmetryPlane:
-    """Symmetry plane that a one-sided deformity does not tilt: eq. (3) reweighted over the pairs.
-
-    Iteratively reweighted least squares of the §5.2 objective ``sum_i w_i |F v_i - v_sym(i)|^2``
-    (F the reflection in the plane): each step is the closed-form weighted minimiser (normal = the
-    eigenvector of the smallest eigenvalue of ``4 C_m - C_d`` with weighted scatters, offset =
-    ``n . weighted mean of the midpoints``), and the weights are Tukey's biweight of each pair's
-    residual ``|F v_i - v_sym(i)|`` with scale ``1.4826 MAD`` and constant ``tuning``. Pairs on a
-    deformity (large residuals) get weight 0, so the plane is fitted to the rest of the head.
-
-    Parameters
-    ----------
-    vertices : (N, 3) float, mm
-    topology : SymmetricTopology
-    n_iter : int
-    tuning : float
-
-    Returns
-    -------
-    SymmetryPlane
-        Normal toward the subject's left (``topology.left``).
-    """
-    v = np.asarray(topology.check_vertices(vertices, "mesh"), dtype=float)
-    a, b = v[topology.left], v[topology.right]
-    m = 0.5 * (a + b)
-    d = a - b
-    mid = v[topology.midline] if topology.n_midline else np.zeros((0, 3))
-    pts = np.vstack([m, mid])
-    w = np.ones(len(pts))
-    n = np.zeros(3)
-    off = 0.0
-    for _ in range(max(1, n_iter)):
-        wp = w[: len(m)]
-        c = (pts * w[:, None]).sum(axis=0) / w.sum()
-        cm = ((pts - c) * w[:, None]).T @ (pts - c)
-        cd = (d * wp[:, None]).T @ d
-        evals, evecs = np.linalg.eigh(4.0 * cm - cd)
-        n = evecs[:, 0]
-        if n @ (d * wp[:, None]).sum(axis=0) < 0:
-            n = -n
-        off = float(n @ c)
-        # residual of each pair (and of each midline vertex) after reflecting in the plane
-        fa = a - 2.0 * ((a @ n) - off)[:, None] * n
-        r = np.r_[np.linalg.norm(fa - b, axis=1), 2.0 * np.abs(mid @ n - off)]
-        scale = 1.4826 * float(np.median(np.abs(r - np.median(r)))) + 1e-9
-        u = r / (tuning * scale)
-        w = np.where(u < 1.0, (1.0 - u ** 2) ** 2, 0.0)
-        if w.sum() < 3:
-            w = np.ones(len(pts))
-    return SymmetryPlane(n, off, n * off)
 
 
 def _rotation_about_x(theta: float) -> NDArray[np.float64]:
@@ -133,8 +79,8 @@ def symmetry_frame(vertices: ArrayLike, topology: SymmetricTopology, reference: 
     reference : (N, 3) float, mm, optional
         A symmetric shape in the wanted frame (the template). Without it only the plane is fitted.
     plane_method : {"robust", "midpoints", "eq3"}
-        "robust" (default): :func:`robust_symmetry_plane`; the others as
-        :func:`symfactor_core.alignment.fit_symmetry_plane`.
+        The plane fit of :func:`symfactor_core.alignment.fit_symmetry_plane`; "robust" (default
+        here) reweights the pairs so that a one-sided deformity does not tilt the plane.
 
     Returns
     -------
@@ -143,11 +89,9 @@ def symmetry_frame(vertices: ArrayLike, topology: SymmetricTopology, reference: 
     v = np.asarray(topology.check_vertices(vertices, "mesh"), dtype=float)
     if v.ndim != 2:
         raise MeshInputError(f"symmetry_frame takes one (N, 3) mesh, got shape {v.shape}")
-    if plane_method == "robust":
-        t1 = plane_to_x0_transform(robust_symmetry_plane(v, topology))
-        aligned = t1.apply(v)
-    else:
-        aligned, _, t1 = align_to_symmetry_plane(v, topology, method=plane_method)
+    if plane_method not in PLANE_METHODS:
+        raise MeshInputError(f"plane_method must be one of {', '.join(PLANE_METHODS)}, got {plane_method!r}")
+    aligned, _, t1 = align_to_symmetry_plane(v, topology, method=plane_method)
     if reference is None:
         return SymmetryFrame(aligned, t1, plane_method)
     ref = np.asarray(topology.check_vertices(reference, "reference"), dtype=float)
