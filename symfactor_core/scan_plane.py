@@ -27,7 +27,7 @@ from .alignment import SymmetryPlane
 from .errors import MeshInputError
 from .geometry import check_mesh, vertex_normals
 
-__all__ = ["ScanPlaneFit", "fit_scan_symmetry_plane"]
+__all__ = ["ScanPlaneFit", "fit_scan_symmetry_plane", "refine_scan_symmetry_plane"]
 
 #: share of the mirror matches kept (the closest ones)
 TRIM = 0.7
@@ -152,5 +152,78 @@ def fit_scan_symmetry_plane(points: ArrayLike, faces: ArrayLike, trim: float = T
     assert best is not None
     normal, offset, rms, it = _icp(tree, p, normals, fine, best[0], best[1], trim, int(max_iter), TOL_RAD)
     if normal[0] < 0:
+        normal, offset = -normal, -offset
+    return ScanPlaneFit(SymmetryPlane(normal=normal, offset=offset, point=normal * offset), rms, it)
+
+
+def _icp_tukey(tree: cKDTree, cloud: NDArray[np.float64], normals: NDArray[np.float64], normal: NDArray[np.float64],
+               offset: float, c: float, max_iter: int, tol: float) -> tuple[NDArray[np.float64], float, float, int]:
+    """Point-to-plane mirror ICP of every point with Tukey biweights (scale 1.4826 MAD, constant c)."""
+    rms = float("inf")
+    it = 0
+    for it in range(1, max_iter + 1):  # noqa: B007 (returned)
+        s = cloud @ normal - offset
+        ref = cloud - 2.0 * s[:, None] * normal
+        _, idx = tree.query(ref)
+        nb = normals[idx]
+        r = np.einsum("ij,ij->i", nb, ref - cloud[idx])
+        scale = 1.4826 * float(np.median(np.abs(r - np.median(r)))) + 1e-9
+        u = r / (c * scale)
+        w = np.where(np.abs(u) < 1.0, (1.0 - u ** 2) ** 2, 0.0)
+        e1, e2 = _basis(normal)
+        nn = nb @ normal
+        jac = np.stack([-2.0 * (s * (nb @ e1) + (cloud @ e1) * nn),
+                        -2.0 * (s * (nb @ e2) + (cloud @ e2) * nn),
+                        2.0 * nn], axis=1)
+        sw = np.sqrt(w)
+        step = np.linalg.lstsq(jac * sw[:, None], -r * sw, rcond=None)[0]
+        rms = float(np.sqrt(np.sum(w * r ** 2) / max(float(w.sum()), 1e-12)))
+        new = normal + step[0] * e1 + step[1] * e2
+        size = float(np.linalg.norm(new))
+        normal, offset = new / size, (offset + float(step[2])) / size
+        if float(np.hypot(step[0], step[1])) < tol and abs(float(step[2])) < 1e3 * tol:
+            break
+    return normal, offset, rms, it
+
+
+def refine_scan_symmetry_plane(points: ArrayLike, faces: ArrayLike, start: SymmetryPlane, trim: float | None = None,
+                               max_iter: int = 30, tukey_c: float = 4.685) -> ScanPlaneFit:
+    """Refine a symmetry plane on the surface alone: trimmed point-to-plane mirror ICP from ``start``.
+
+    Every point is reflected and matched to its nearest point of the mesh, so the result does not
+    depend on any correspondence (on a mesh in a template's correspondence, it does not move when
+    the vertices slide along the surface). Used by the clinical assessment after the pair-based
+    robust plane (:func:`symfactor_core.alignment.fit_symmetry_plane`).
+
+    Parameters
+    ----------
+    points : (V, 3) float, mm
+    faces : (F, 3) int
+    start : SymmetryPlane
+        The starting plane (its normal's side is kept).
+    trim : float in (0, 1], optional
+        Keep this share of the mirror matches (the closest ones) instead of weighting them.
+    max_iter : int
+    tukey_c : float
+        Without ``trim``: every match is weighted by Tukey's biweight of its residual (scale 1.4826
+        MAD, this constant), so a one-sided deformity gets weight 0 and the weights change smoothly
+        from one mesh to a slightly different one (a hard trim jumps).
+
+    Returns
+    -------
+    ScanPlaneFit
+    """
+    p, f = check_mesh(points, faces, "the mesh")
+    if trim is not None and not 0.0 < trim <= 1.0:
+        raise MeshInputError(f"trim must be in (0, 1], got {trim}")
+    p = np.asarray(p, dtype=np.float64)
+    tree = cKDTree(p, balanced_tree=False, compact_nodes=False)
+    normals = vertex_normals(p, f)
+    n0 = np.asarray(start.normal, dtype=float)
+    if trim is None:
+        normal, offset, rms, it = _icp_tukey(tree, p, normals, n0, float(start.offset), tukey_c, int(max_iter), TOL_RAD)
+    else:
+        normal, offset, rms, it = _icp(tree, p, normals, p, n0, float(start.offset), trim, int(max_iter), TOL_RAD)
+    if normal @ n0 < 0:
         normal, offset = -normal, -offset
     return ScanPlaneFit(SymmetryPlane(normal=normal, offset=offset, point=normal * offset), rms, it)

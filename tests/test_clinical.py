@@ -72,8 +72,8 @@ def test_symmetry_frame_undoes_a_pose(head, template):
     shape = template + flat
     rng = np.random.default_rng(3)
     pose = RigidTransform(random_rotation(rng, 40.0), rng.normal(0, 30, 3))
-    a = symmetry_frame(shape, head.topology, template).vertices
-    b = symmetry_frame(pose.apply(shape), head.topology, template).vertices
+    a = symmetry_frame(shape, head.topology, template, faces=head.faces).vertices
+    b = symmetry_frame(pose.apply(shape), head.topology, template, faces=head.faces).vertices
     np.testing.assert_allclose(a, b, atol=1e-6)
     # the frame keeps +x on the subject's left, +y up and +z forward (the nose stays in front)
     nose = head.landmarks[30]
@@ -91,6 +91,30 @@ def test_robust_plane_is_not_tilted_by_a_one_sided_deformity(head, template):
     tilt_plain = np.degrees(np.arccos(min(1.0, abs(plain.normal @ [1.0, 0, 0]))))
     assert tilt < 0.1 and abs(robust.offset) < 0.1
     assert tilt_plain > 2 * tilt  # the comparison can fail: the plain fit must be worse for the test to mean anything
+
+
+def test_surface_plane_ignores_sliding_along_the_surface(head, template):
+    """Vertices of one side slid 3 mm along the surface (what a morph does) tilt the pair-based plane,
+    not the surface plane (0.02 degrees, 0.05 mm), and the frame needs the faces."""
+    from symfactor_core.alignment import fit_symmetry_plane
+    from symfactor_core.correspondence import SurfaceQuery
+
+    shape = template + occipital_flattening(template, head.faces, 10.0, side="right")
+    slide = np.zeros_like(shape)
+    right = shape[:, 0] < 0
+    slide[right, 0] = -2.0 * np.exp(-((shape[right, 1] - 40.0) / 80.0) ** 2)  # the right side slides outward
+    slid, _, _ = SurfaceQuery(shape, head.faces).closest(shape + slide, k=8)  # back onto the surface
+    assert np.abs(slid - shape).max() > 1.0
+    pair = fit_symmetry_plane(slid, head.topology, method="robust")
+    frame = symmetry_frame(slid, head.topology, template, faces=head.faces)
+    n = frame.transform.rotation.T @ np.array([1.0, 0.0, 0.0])  # the fitted plane's normal in the input frame
+    tilt = np.degrees(np.arccos(min(1.0, abs(n[0]))))
+    tilt_pair = np.degrees(np.arccos(min(1.0, abs(pair.normal[0]))))
+    shift = abs(frame.transform.inverse().apply(np.zeros((1, 3)))[0] @ n)  # the plane's offset, mm
+    assert tilt < 0.02 and shift < 0.05
+    assert tilt_pair > 5 * tilt or abs(pair.offset) > 5 * shift
+    with pytest.raises(MeshInputError, match="faces"):
+        symmetry_frame(slid, head.topology, template)
 
 
 # ----------------------------------------------------------------------------- indices

@@ -124,7 +124,8 @@ class Assessment:
             "followup": self.followup,
             "conventions": {
                 "frame": "symmetry frame: symmetry plane x = 0, +x = the subject's left, +y up, +z forward (mm)",
-                "signed_asymmetry": "n . (x - x*), mm: + where this side stands out beyond its mirrored partner",
+                "signed_asymmetry": "distance along the normal from the surface to its mirror image, mm: + where this "
+                                    "side stands out beyond its mirrored partner",
                 "unsigned_asymmetry": "|x - x*| / 2, mm: distance to the symmetrised self",
                 "left_minus_right": "area-weighted mean signed asymmetry of the left half minus the right half",
             },
@@ -194,7 +195,7 @@ def assess(vertices: ArrayLike, faces: ArrayLike, topology: SymmetricTopology, t
            regions: Regions, landmarks: ArrayLike, landmark_names: tuple[str, ...] | list[str], *,
            reference: Reference | None = None, supported: ArrayLike | None = None,
            previous: Assessment | None = None, name: str = "head", source: dict | None = None,
-           plane_method: str = "robust") -> Assessment:
+           plane_method: str = "surface") -> Assessment:
     """Assess a head already in the template's correspondence.
 
     Parameters
@@ -217,15 +218,15 @@ def assess(vertices: ArrayLike, faces: ArrayLike, topology: SymmetricTopology, t
     name : str
     source : dict, optional
         Recorded in the assessment.
-    plane_method : {"robust", "midpoints", "eq3"}
+    plane_method : {"surface", "robust", "midpoints", "eq3"}
         The symmetry-plane fit (:func:`.signed.symmetry_frame`).
 
     Returns
     -------
     Assessment
     """
-    fr = symmetry_frame(vertices, topology, template, plane_method=plane_method)
     f = np.asarray(faces, dtype=np.int64)
+    fr = symmetry_frame(vertices, topology, template, plane_method=plane_method, faces=f)
     sup = np.ones(topology.n_vertices, dtype=bool) if supported is None else np.asarray(supported, dtype=bool)
     if sup.shape != (topology.n_vertices,):
         raise MeshInputError(f"the coverage mask has shape {sup.shape}, the mesh {topology.n_vertices} vertices")

@@ -49,7 +49,7 @@ DEFAULT_REFERENCE: dict[str, Any] = {"template": "ict_head", "subjects": 300, "s
 #: Floor of the per-vertex SD in the z-map, mm.
 Z_FLOOR_MM = 0.25
 #: Bumped when what a reference file holds, or how it is measured, changes (stale caches rebuild).
-REFERENCE_VERSION = 5
+REFERENCE_VERSION = 6
 _VAR_SHARE = 0.95
 
 
@@ -205,7 +205,7 @@ def build_reference(meshes: ArrayLike, faces: ArrayLike, topology: SymmetricTopo
     rows: list[HeadMeasures] = []
     parts = np.empty((x.shape[0], x.shape[1] * 3))
     for i, m in enumerate(x):
-        fr = symmetry_frame(m, topology, template).vertices
+        fr = symmetry_frame(m, topology, template, faces=faces).vertices
         rows.append(measure_head(fr, faces, topology, regions, landmarks, landmark_names))
         parts[i] = topology.asymmetric_part(fr).ravel()
     names = tuple(rows[0].indices)
@@ -232,8 +232,17 @@ def build_reference(meshes: ArrayLike, faces: ArrayLike, topology: SymmetricTopo
 
 
 def _asym_pca(c: NDArray[np.float64], k: int | None = None) -> tuple[NDArray, NDArray, int]:
-    _, s, vt = np.linalg.svd(c, full_matrices=False)
-    var = s ** 2 / (len(c) - 1)
+    """Principal directions (rows, orthonormal) and variances of centred rows ``c`` (n, D), via the
+    n x n Gram matrix (n << D: one ``eigh`` of n x n instead of an SVD of n x D)."""
+    gram = c @ c.T
+    evals, evecs = np.linalg.eigh(gram)
+    order = np.argsort(evals)[::-1]
+    evals = np.clip(evals[order], 0.0, None)
+    evecs = evecs[:, order]
+    keep = evals > evals[0] * 1e-12
+    s = np.sqrt(evals[keep])
+    vt = (evecs[:, keep].T @ c) / s[:, None]
+    var = evals[keep] / (len(c) - 1)
     if k is None:
         k = int(np.searchsorted(np.cumsum(var) / var.sum(), _VAR_SHARE) + 1)
         k = max(1, min(k, len(c) // 3))

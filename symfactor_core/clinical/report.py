@@ -38,7 +38,7 @@ VIEWS = ("front", "back", "top", "left", "right")
 ASSESSMENT_FILES = ("head.ply", "signed_asymmetry.npy", "unsigned_asymmetry.npy", "zmap.npy", "indices.csv",
                     "regions.csv", "assessment.json", "report.html", "report.pdf")
 
-Renderer = Callable[[np.ndarray, np.ndarray, np.ndarray, tuple[float, float], Path], dict]
+Renderer = Callable[..., dict]
 
 
 def signed_range(signed: np.ndarray) -> float:
@@ -77,6 +77,7 @@ def cohort_row(a: Assessment) -> dict:
     row["asymmetry_shape_percentile"] = mah.get("shape_percentile")
     top = a.ranked_regions()
     row["most_unusual_region"] = top[0]["region"] if top else None
+    row["reference_population"] = a.normative.get("reference", "none")
     return row
 
 
@@ -140,7 +141,7 @@ def _summary_lines(a: Assessment) -> list[str]:
     return lines
 
 
-def _html(a: Assessment, views: dict, rng: float) -> str:
+def _html(a: Assessment, views: dict, rng: float, extra: dict | None = None) -> str:
     e = html.escape
 
     def table(head: list[str], rows: list[list[str]]) -> str:
@@ -163,6 +164,9 @@ def _html(a: Assessment, views: dict, rng: float) -> str:
         f"<h2>Signed asymmetry</h2><p>Red: this side stands out beyond its mirror image; blue: it is flatter "
         f"(mm, range ±{rng:g}). Views are labelled with the subject's left (L) and right (R).</p>",
         imgs or "<p>(no views: the renderer of the app is not installed)</p>",
+        "".join(f"<h2>{e(t)}</h2>" + "".join(
+            f'<figure><img src="{e(Path(p).name)}" alt="{e(n)}"><figcaption>{e(n)}</figcaption></figure>'
+            for n, p in d.items()) for t, d in (extra or {}).items()),
         "<h2>Clinical indices</h2>", table(ihead, _index_table(a)),
         "<h2>Regions</h2>", table(_REGION_HEAD, _region_table(a)),
     ]
@@ -176,7 +180,7 @@ def _html(a: Assessment, views: dict, rng: float) -> str:
     return "\n".join(parts)
 
 
-def _pdf(path: Path, a: Assessment, views: dict, rng: float) -> None:
+def _pdf(path: Path, a: Assessment, views: dict, rng: float, extra: dict | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -222,15 +226,25 @@ def _pdf(path: Path, a: Assessment, views: dict, rng: float) -> None:
         pdf.savefig(fig)
         fig2 = Figure(figsize=a4)
         fig2.text(0.06, 0.965, f"Regions: {a.name}", fontsize=13, weight="bold")
-        ax = fig2.add_axes((0.03, 0.45, 0.94, 0.5))
+        ax = fig2.add_axes((0.03, 0.70, 0.94, 0.25))
         ax.axis("off")
         t = ax.table(cellText=_region_table(a), colLabels=_REGION_HEAD, loc="upper center", cellLoc="left")
         t.auto_set_font_size(False)
         t.set_fontsize(7)
         t.auto_set_column_width(list(range(len(_REGION_HEAD))))
-        y = 0.42
-        notes = ["Signed asymmetry: n . (x - x*) in the symmetry frame, mm; + where this side stands out beyond its "
-                 "mirrored partner. L - R: left half minus right half (area-weighted means).",
+        row_top = 0.66
+        for title, d in (extra or {}).items():
+            fig2.text(0.06, row_top + 0.012, title, fontsize=8.5, weight="bold")
+            for k, (n, p) in enumerate(d.items()):
+                axi = fig2.add_axes((0.03 + k * 0.32, row_top - 0.205, 0.3, 0.195))
+                axi.imshow(_read_png(p))
+                axi.set_title(n, fontsize=7)
+                axi.axis("off")
+            row_top -= 0.235
+        y = min(0.42, row_top)
+        notes = ["Signed asymmetry: the distance along the normal from the surface to its mirror image in the "
+                 "symmetry plane, mm; + where this side stands out beyond its mirrored partner. L - R: left half minus "
+                 "right half (area-weighted means).",
                  "Percentiles and z-scores are against the reference population named on page 1."]
         if a.followup:
             cm_ = a.followup["change_map_mm"]
@@ -299,18 +313,30 @@ def write_assessment(out_dir: str | Path, a: Assessment, renderer: Renderer | No
         np.save(tmp / "zmap.npy", a.zmap if a.zmap is not None else np.full(len(a.vertices), np.nan))
         if a.change is not None:
             np.save(tmp / "change.npy", a.change)
-        _write_csv(tmp / "indices.csv", a.index_rows())
-        _write_csv(tmp / "regions.csv", a.region_rows())
+        ref = str(a.normative.get("reference", "none"))
+        _write_csv(tmp / "indices.csv", [dict(r, reference_population=ref) for r in a.index_rows()])
+        _write_csv(tmp / "regions.csv", [dict(r, reference_population=ref) for r in a.region_rows()])
         rng = signed_range(a.measures.signed)
         views: dict[str, Any] = {}
+        extra: dict[str, dict[str, Any]] = {}
         if renderer is not None:
             views = dict(renderer(a.vertices, a.faces, a.measures.signed, (-rng, rng), tmp))
+            few = ("front", "back", "top")
+            if a.zmap is not None:
+                extra["z-map (signed asymmetry against the reference, SD)"] = dict(renderer(
+                    a.vertices, a.faces, a.zmap, (-4.0, 4.0), tmp, title="z (SD)", prefix="zmap", views=few))
+            if a.change is not None:
+                crange = signed_range(a.change)
+                extra["change since the previous visit (mm, + = outward)"] = dict(renderer(
+                    a.vertices, a.faces, a.change, (-crange, crange), tmp, title="change (mm)", prefix="change",
+                    views=few))
         doc = a.to_json()
         doc["colour_range_mm"] = [-rng, rng]
         doc["views"] = {k: Path(v).name for k, v in views.items()}
+        doc["extra_views"] = {t: {k: Path(v).name for k, v in d.items()} for t, d in extra.items()}
         (tmp / "assessment.json").write_text(json.dumps(jsonable(doc), indent=1), encoding="utf-8")
-        (tmp / "report.html").write_text(_html(a, views, rng), encoding="utf-8")
-        _pdf(tmp / "report.pdf", a, views, rng)
+        (tmp / "report.html").write_text(_html(a, views, rng, extra), encoding="utf-8")
+        _pdf(tmp / "report.pdf", a, views, rng, extra)
         os.replace(tmp, final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -31,9 +31,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..alignment import RigidTransform, align_to_symmetry_plane
+from ..alignment import RigidTransform, align_to_symmetry_plane, fit_symmetry_plane, plane_to_x0_transform
 from ..errors import MeshInputError
 from ..geometry import check_faces, vertex_normals
+from ..scan_plane import refine_scan_symmetry_plane
 from ..topology import SymmetricTopology
 
 __all__ = ["SymmetryFrame", "symmetry_frame", "PLANE_METHODS", "outward_normals", "signed_asymmetry", "mirror_image"]
@@ -59,7 +60,7 @@ class SymmetryFrame:
 
 
 #: Plane fits :func:`symmetry_frame` offers (:func:`symfactor_core.alignment.fit_symmetry_plane`).
-PLANE_METHODS = ("robust", "midpoints", "eq3")
+PLANE_METHODS = ("surface", "robust", "midpoints", "eq3")
 
 
 def _rotation_about_x(theta: float) -> NDArray[np.float64]:
@@ -68,7 +69,7 @@ def _rotation_about_x(theta: float) -> NDArray[np.float64]:
 
 
 def symmetry_frame(vertices: ArrayLike, topology: SymmetricTopology, reference: ArrayLike | None = None,
-                   plane_method: str = "robust") -> SymmetryFrame:
+                   plane_method: str = "surface", faces: ArrayLike | None = None) -> SymmetryFrame:
     """Move a mesh into its symmetry frame (x = 0 plane, then the pose in the plane from ``reference``).
 
     Parameters
@@ -78,9 +79,14 @@ def symmetry_frame(vertices: ArrayLike, topology: SymmetricTopology, reference: 
     topology : SymmetricTopology
     reference : (N, 3) float, mm, optional
         A symmetric shape in the wanted frame (the template). Without it only the plane is fitted.
-    plane_method : {"robust", "midpoints", "eq3"}
-        The plane fit of :func:`symfactor_core.alignment.fit_symmetry_plane`; "robust" (default
-        here) reweights the pairs so that a one-sided deformity does not tilt the plane.
+    plane_method : {"surface", "robust", "midpoints", "eq3"}
+        "surface" (default, needs ``faces``): the "robust" pair plane refined on the surface alone
+        (:func:`symfactor_core.scan_plane.refine_scan_symmetry_plane`, Tukey-weighted mirror ICP),
+        so that neither a one-sided deformity nor vertices sliding along the surface in the
+        morph move it. The others are :func:`symfactor_core.alignment.fit_symmetry_plane`'s
+        ("robust" reweights the pairs).
+    faces : (F, 3) int, optional
+        The mesh's triangles (needed by "surface").
 
     Returns
     -------
@@ -91,7 +97,14 @@ def symmetry_frame(vertices: ArrayLike, topology: SymmetricTopology, reference: 
         raise MeshInputError(f"symmetry_frame takes one (N, 3) mesh, got shape {v.shape}")
     if plane_method not in PLANE_METHODS:
         raise MeshInputError(f"plane_method must be one of {', '.join(PLANE_METHODS)}, got {plane_method!r}")
-    aligned, _, t1 = align_to_symmetry_plane(v, topology, method=plane_method)
+    if plane_method == "surface":
+        if faces is None:
+            raise MeshInputError("the surface symmetry plane needs the mesh's faces")
+        plane = refine_scan_symmetry_plane(v, faces, fit_symmetry_plane(v, topology, method="robust")).plane
+        t1 = plane_to_x0_transform(plane)
+        aligned = t1.apply(v)
+    else:
+        aligned, _, t1 = align_to_symmetry_plane(v, topology, method=plane_method)
     if reference is None:
         return SymmetryFrame(aligned, t1, plane_method)
     ref = np.asarray(topology.check_vertices(reference, "reference"), dtype=float)
@@ -157,7 +170,7 @@ def signed_asymmetry(vertices: ArrayLike, faces: ArrayLike, topology: SymmetricT
         raise MeshInputError(f"method must be 'plane', 'closest' or 'vertices', got {method!r}")
     f = check_faces(faces, len(v))
     if not aligned:
-        v = symmetry_frame(v, topology).vertices
+        v = symmetry_frame(v, topology, faces=f).vertices
     n = outward_normals(v, f)
     if method == "vertices":
         return np.einsum("ij,ij->i", n, v - topology.reflect(v))

@@ -62,8 +62,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    f"default {DEFAULT_REFERENCE['subjects']} generated ict_head heads, built once and cached")
     p.add_argument("--previous", nargs="+", metavar="DIR|SCAN",
                    help="the previous visit of each scan (an assessment folder or a scan), in order")
-    p.add_argument("--plane", choices=PLANE_METHODS, default="robust",
-                   help="symmetry-plane fit (default robust: a one-sided deformity does not tilt it)")
+    p.add_argument("--plane", choices=PLANE_METHODS, default="surface",
+                   help="symmetry-plane fit (default surface: robust over the pairs, then refined on the surface "
+                   "alone, so neither a one-sided deformity nor the morph's sliding tilts it)")
     p.add_argument("-o", "--output", required=True, metavar="OUT_DIR", help="output folder")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
     p.set_defaults(func=run)
@@ -103,7 +104,7 @@ def _prior(arg: str | None) -> ShapePrior:
 
 
 def assess_file(scan: Path, landmarks: Path | None, template: Template, prior: Any, reference: Reference,
-                name: str, previous: Assessment | None = None, plane: str = "robust") -> Assessment:
+                name: str, previous: Assessment | None = None, plane: str = "surface") -> Assessment:
     """Assess one scan file (morphing it unless it has the template's topology)."""
     from ..datasets import load_dataset
 
