@@ -85,7 +85,7 @@ import numpy as np
 
 from . import __version__
 from ._npy import MAX_NPY_HEADER_BYTES, NPY_MAGIC, NpyHeader, read_npy_header
-from .errors import ModelFileError
+from .errors import FittingError, ModelFileError
 from .files import atomic_write, read_input_bytes
 from .limits import limit
 from .model import PCAModel, SymmetryFactoredModel
@@ -128,11 +128,14 @@ def model_arrays(model: PCAModel | SymmetryFactoredModel) -> dict[str, np.ndarra
             "explained_variance": model.explained_variance_,
             "total_variance": np.array(model.total_variance_),
         }
-    return {
+    out = {
         "mean_sym": model.mean_sym_, "components_sym": model.components_sym_,
         "variance_sym": model.variance_sym_, "components_asym": model.components_asym_,
         "variance_asym": model.variance_asym_, "total_variance": np.array(model.total_variance_),
     }
+    if getattr(model, "mean_asym_scores_", None) is not None:  # the directional asymmetry's scores
+        out["mean_asym_scores"] = model.mean_asym_scores_
+    return out
 
 
 def _check_target(path: Path, overwrite: bool) -> None:
@@ -786,10 +789,20 @@ def _load_factored(r: _Reader, settings: dict, faces: np.ndarray) -> SymmetryFac
     va = _read_variances(r, "variance_asym", ka, cap)
     total = _read_total_variance(r, cap)
     _check_faces_range(faces, nv, path)
-    model = SymmetryFactoredModel.from_arrays(
-        topo, mean_sym, cs, vs, ca, va, total, settings["n_samples"], faces if faces.size else None,
-        n_sym=settings.get("n_sym"), n_asym=settings.get("n_asym"), copy=False,
-    )
+    mean_b = None
+    if "mean_asym_scores" in r.members:  # files written before it was saved have none
+        mean_b = r.get("mean_asym_scores", (ka,))
+        _check_coordinates(mean_b, "mean_asym_scores", path)
+    try:
+        model = SymmetryFactoredModel.from_arrays(
+            topo, mean_sym, cs, vs, ca, va, total, settings["n_samples"], faces if faces.size else None,
+            n_sym=settings.get("n_sym"), n_asym=settings.get("n_asym"), copy=False, mean_asym_scores=mean_b,
+        )
+    except FittingError as exc:
+        if mean_b is None:
+            raise
+        raise ModelFileError(f"the stored mean asymmetric scores disagree with the variances ({exc}); "
+                             "the file is damaged", path) from exc
     _check_variance_sum(
         total, float(model.variance_full_.sum()), _FACTORED_VARIANCE_SLACK,
         "modes' full-space variances ('variance_sym', 'variance_asym')", path,

@@ -203,3 +203,17 @@ def test_statismo_export_reads_back(sfm, pca, tmp_path):
         np.testing.assert_allclose(cov_file, cov_model, atol=1e-4 * np.abs(cov_model).max())
     with pytest.raises(ModelFileError, match="already exists"):
         export_statismo_h5(tmp_path / "pca.h5", pca)
+
+
+def test_mean_asymmetric_scores_survive_the_file(tmp_path):
+    """A loaded model samples with the population's directional asymmetry, as the fitted one does."""
+    from symfactor_core.pipeline import build_model
+    from symfactor_core.synthetic import generate_ict_population
+
+    pop = generate_ict_population(40, seed=3)
+    model = build_model(pop.vertices, pop.topology, faces=pop.faces).model
+    assert model.mean_asym_scores_ is not None and np.abs(model.mean_asym_scores_).max() > 0
+    save_model(tmp_path / "m.npz", model)
+    back = load_model(tmp_path / "m.npz")
+    np.testing.assert_allclose(back.mean_asym_scores_, model.mean_asym_scores_, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(back.sample(3, rng=1), model.sample(3, rng=1), rtol=0, atol=1e-9)
