@@ -133,8 +133,9 @@ def model_arrays(model: PCAModel | SymmetryFactoredModel) -> dict[str, np.ndarra
         "variance_sym": model.variance_sym_, "components_asym": model.components_asym_,
         "variance_asym": model.variance_asym_, "total_variance": np.array(model.total_variance_),
     }
-    if getattr(model, "mean_asym_scores_", None) is not None:  # the directional asymmetry's scores
-        out["mean_asym_scores"] = model.mean_asym_scores_
+    mean_b = getattr(model, "mean_asym_scores_", None)
+    if mean_b is not None:  # the directional asymmetry's scores
+        out["mean_asym_scores"] = np.asarray(mean_b)
     return out
 
 
