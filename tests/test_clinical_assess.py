@@ -144,11 +144,7 @@ def test_planted_deformity_through_a_raw_scan(make, region, head, heads, referen
     ra = {r["region"]: r for r in a.region_rows()}
     rt = {r["region"]: r for r in t.region_rows()}
     errors = {(n, k): abs(ra[n][k] - rt[n][k]) for n in rt for k in ("signed_left_mm", "signed_right_mm")}
-    print({k: round(v, 2) for k, v in errors.items()})
-    # issue 11 asks for 0.3 mm everywhere; the morph's sliding along the surface near the edge of a
-    # steep deformity (temporal and parietal regions of a 10 mm flattening) still costs up to 0.7 mm
-    assert max(errors.values()) < 0.75, max(errors, key=errors.get)
-    assert np.median(list(errors.values())) < 0.2
+    assert max(errors.values()) < 0.3, max(errors, key=errors.get)  # every region, both halves
     assert ra[region]["left_minus_right_mm"] > 0
     # the top-ranked region is one the deformity moves (by at least 30 % of its peak displacement)
     dn = np.linalg.norm(disp, axis=1)
