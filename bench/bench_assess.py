@@ -29,20 +29,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from symfactor_core.clinical.assessment import assess, default_prior, morph_scan  # noqa: E402
 from symfactor_core.clinical.normative import default_reference  # noqa: E402
-from symfactor_core.clinical.patients import DEFORMITIES  # noqa: E402
+from symfactor_core.clinical.patients import DEFORMITIES, recovered_fraction, values_on_surface  # noqa: E402
 from symfactor_core.clinical.regions import load_regions  # noqa: E402
 from symfactor_core.clinical.report import write_assessment  # noqa: E402
 from symfactor_core.correspondence import resolve_template  # noqa: E402
 from symfactor_core.datasets import load_dataset  # noqa: E402
 from symfactor_core.extensions import extension_function  # noqa: E402
 from symfactor_core.synthetic import generate_ict_population, make_raw_scan  # noqa: E402
-
-
-def recovery(measured: np.ndarray, truth: np.ndarray, base: np.ndarray, w: np.ndarray) -> float:
-    """Share of the planted signed map the measured map recovers, where the planted map exceeds half its peak."""
-    planted = truth - base
-    m = np.abs(planted) > 0.5 * np.abs(planted).max()
-    return float(np.sum(w[m] * (measured[m] - base[m]) * planted[m]) / np.sum(w[m] * planted[m] ** 2))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -64,8 +57,8 @@ def main(argv: list[str] | None = None) -> int:
               landmark_names=head.landmark_names, reference=ref)
     pop = generate_ict_population(args.heads, seed=99, pose=False)
     print("| deformity | depth mm | head | CVAI err | CI err | ear AP err mm | mouth cant err deg | max region err mm "
-          "| rank of the peak's region; top region | L-R > 0 | recovery | shape pct | s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "| rank of the peak's region; top region | sign at peak | recovery | local pct | shape pct | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name, (fn, _) in DEFORMITIES.items():
         for depth in [float(x) for x in args.depths.split(",")]:
             for k in range(args.heads):
@@ -93,15 +86,20 @@ def main(argv: list[str] | None = None) -> int:
                 ranked = [r["region"] for r in a.ranked_regions()]
                 rank = ranked.index(peak_region) + 1
                 top_ok = ranked[0] in planted
-                # the right side is flattened or pushed in: left minus right is positive
-                sign_ok = rm[peak_region]["left_minus_right_mm"] > 0
-                rec = recovery(a.measures.signed, a_true.measures.signed, a_base.measures.signed, a.measures.areas)
+                # the right side is pushed in: the signed map at the planted peak reads negative (flatter)
+                i_peak = int(np.argmax(dn))
+                sign_ok = a.measures.signed[i_peak] < 0 and a_true.measures.signed[i_peak] < 0
+                # the true maps at the morphed vertices' places on the true surface (both in the scan's frame)
+                planted = values_on_surface(a_true.measures.signed - a_base.measures.signed, scan.true_vertices, head.faces, mv)
+                base_at = values_on_surface(a_base.measures.signed, scan.true_vertices, head.faces, mv)
+                rec = recovered_fraction(a.measures.signed, planted, a.measures.areas, base_at)
                 print(f"| {name} | {depth:g} | {k} | {im['cvai_pct'].value - it['cvai_pct'].value:+.2f} | "
                       f"{im['cephalic_index'].value - it['cephalic_index'].value:+.2f} | "
                       f"{im['ear_offset_ap_mm'].value - it['ear_offset_ap_mm'].value:+.2f} | "
                       f"{im['mouth_cant_deg'].value - it['mouth_cant_deg'].value:+.2f} | {errs[worst]:.2f} ({worst}) | "
                       f"{rank} ({peak_region}); top {ranked[0]} {'planted' if top_ok else 'NOT planted'} | "
                       f"{bool(sign_ok)} | {rec:.2f} | "
+                      f"{a.normative['local']['percentile']:.1f} | "
                       f"{a.normative['mahalanobis']['shape_percentile']:.1f} | {sec:.1f} |", flush=True)
     # one full assess with the report, timed
     renderer = extension_function("render_clinical_views")
@@ -120,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
           f"report {t3 - t2:.1f} s ({'with' if renderer else 'without'} views), total {t3 - t0:.1f} s")
     if args.ks:
         pop2 = generate_ict_population(args.ks, seed=4321)
-        pw, pin, poff, psh = [], [], [], []
+        pw, pin, poff, psh, ploc = [], [], [], [], []
         for m in pop2.vertices:
             x = assess(m, head.faces, **kw)
             mah = x.normative["mahalanobis"]
@@ -128,8 +126,9 @@ def main(argv: list[str] | None = None) -> int:
             pin.append(mah["percentile"])
             poff.append(mah["off_model_percentile"])
             psh.append(mah["shape_percentile"])
+            ploc.append(x.normative["local"]["percentile"])
         for label, p in (("whole-head mean asymmetry", pw), ("Mahalanobis (F)", pin), ("off-model", poff),
-                         ("shape", psh)):
+                         ("shape", psh), ("local", ploc)):
             ks = stats.kstest(np.asarray(p) / 100.0, "uniform")
             print(f"percentiles of {args.ks} undeformed heads, {label}: KS p = {ks.pvalue:.3f}")
     return 0

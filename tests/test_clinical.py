@@ -220,3 +220,23 @@ def test_deformities_are_one_sided(name, head, template):
     r = load_regions()
     assert r.names[int(r.label[int(np.argmax(np.linalg.norm(d, axis=1)))])] in (region, "temporal", "parietal",
                                                                                  "occiput", "cheek", "mandible")
+
+
+def test_an_uncovered_cranium_is_not_computable(head, template):
+    """A face-only scan: the cranial indices and the cranial regions are "not computable", with the reason."""
+    from symfactor_core.clinical.assessment import assess
+
+    r = load_regions()
+    face = np.isin(r.label, [r.names.index(n) for n in ("orbit", "nose", "cheek", "upper lip", "lower lip", "chin",
+                                                        "mandible")])
+    a = assess(template, head.faces, head.topology, template, r, head.landmarks, head.landmark_names,
+               supported=face)
+    for name in ("cvai_pct", "cephalic_index", "circumference_mm"):
+        ix = a.indices[name]
+        assert ix.value is None and "covers only" in ix.reason and "cranial" in ix.reason
+    assert a.indices["nasal_tip_deviation_mm"].value == pytest.approx(0.0, abs=1e-6)
+    assert a.indices["ear_offset_ap_mm"].value is None  # the ears are not covered either
+    rows = {row["region"]: row for row in a.region_rows()}
+    assert not rows["occiput"]["computable"] and rows["nose"]["computable"]
+    assert all(row["region"] in ("orbit", "nose", "cheek", "upper lip", "lower lip", "chin", "mandible")
+               for row in a.ranked_regions())

@@ -64,7 +64,7 @@ def test_assess_command_on_meshes_in_correspondence(tmp_path, head, heads, refer
     assert ind["cephalic_index"]["value"] == pytest.approx(direct.indices["cephalic_index"].value, abs=1e-6)
     regions = {r["region"]: r for r in doc["regions"]}
     assert regions["occiput"]["left_minus_right_mm"] > 2.0  # the right is flattened: left minus right > 0
-    assert doc["normative"]["mahalanobis"]["shape_percentile"] > 99
+    assert doc["normative"]["local"]["percentile"] > 99 and doc["normative"]["local"]["region"] == "occiput"
     signed = np.load(out / "patient" / "signed_asymmetry.npy")
     np.testing.assert_allclose(signed, direct.measures.signed, atol=1e-6)
     with open(out / "cohort.csv", newline="") as fh:
@@ -151,19 +151,21 @@ def test_planted_deformity_through_a_raw_scan(make, region, head, heads, referen
     planted = {reg.names[j] for j in range(len(reg.names)) if dn[reg.label == j].max() >= 0.3 * dn.max()}
     assert a.ranked_regions()[0]["region"] in planted
     assert a.normative["mahalanobis"]["shape_percentile"] > 99
-    # the planted deformity is recovered, not pulled back to the population (>= 90 %)
-    planted = t.measures.signed - b.measures.signed
-    m = np.abs(planted) > 0.5 * np.abs(planted).max()
-    w = a.measures.areas[m]
-    rec = np.sum(w * (a.measures.signed[m] - b.measures.signed[m]) * planted[m]) / np.sum(w * planted[m] ** 2)
-    assert rec > 0.9
+    # the planted deformity is recovered, not pulled back to the population (>= 90 %), compared at the
+    # same places of the surface (the morphed vertices' closest points on the true head)
+    from symfactor_core.clinical.patients import recovered_fraction, values_on_surface
+
+    planted = values_on_surface(t.measures.signed - b.measures.signed, scan.true_vertices, head.faces, mv)
+    base_at = values_on_surface(b.measures.signed, scan.true_vertices, head.faces, mv)
+    assert recovered_fraction(a.measures.signed, planted, a.measures.areas, base_at) > 0.9
 
 
 def test_percentiles_of_undeformed_heads_are_uniform(head, reference):
     """200 new members of the reference's population: every percentile is uniform (KS p > 0.01)."""
     pop = generate_ict_population(200, seed=4321)
     kw = _kw(head, reference)
-    cols: dict[str, list[float]] = {"whole": [], "in": [], "off": [], "shape": [], "occiput": [], "cvai": []}
+    cols: dict[str, list[float]] = {"whole": [], "in": [], "off": [], "shape": [], "local": [], "occiput": [],
+                                    "cvai": []}
     for m in pop.vertices:
         a = assess(m, head.faces, **kw)
         mah = a.normative["mahalanobis"]
@@ -171,6 +173,7 @@ def test_percentiles_of_undeformed_heads_are_uniform(head, reference):
         cols["in"].append(mah["percentile"])
         cols["off"].append(mah["off_model_percentile"])
         cols["shape"].append(mah["shape_percentile"])
+        cols["local"].append(a.normative["local"]["percentile"])
         cols["occiput"].append(a.normative["regions"]["occiput"]["lr_percentile"])
         cols["cvai"].append(a.normative["indices"]["cvai_pct"]["percentile"])
     for name, p in cols.items():

@@ -157,7 +157,8 @@ def _normative(meas: HeadMeasures, asym: NDArray[np.float64], ref: Reference, re
         indices[name] = entry
     norm = {"reference": ref.description, "reference_subjects": ref.n_subjects,
             "whole": {"unsigned_percentile": pw, "unsigned_z": zw},
-            "mahalanobis": ref.mahalanobis(asym), "regions": regions, "indices": indices}
+            "mahalanobis": ref.mahalanobis(asym), "local": ref.local(meas.signed), "regions": regions,
+            "indices": indices}
     return norm, zmap
 
 

@@ -10,6 +10,9 @@ of a population by the same :func:`.measure.measure_head`:
 - per vertex, the mean and SD of the signed asymmetry: the **z-map** ``(s - mean) / max(SD,
   0.25 mm)`` (the floor keeps the midline, where the signed asymmetry of every member is near 0,
   from reading noise as significance);
+- the **local** statistic: the largest, over the regions, of the 95th percentile of |z| in the
+  region; its percentile among the members' values says how unusual the most unusual region is
+  (a localised deformity flags here even when the head as a whole is not unusual);
 - the asymmetric shape space: the members' asymmetric parts ``(X - X*) / 2`` in their symmetry
   frames, centred, with the k leading principal components that explain 95 % of its variance.
   A patient's squared Mahalanobis distance D^2 in it has, for a new member of a Gaussian
@@ -49,7 +52,7 @@ DEFAULT_REFERENCE: dict[str, Any] = {"template": "ict_head", "subjects": 300, "s
 #: Floor of the per-vertex SD in the z-map, mm.
 Z_FLOOR_MM = 0.25
 #: Bumped when what a reference file holds, or how it is measured, changes (stale caches rebuild).
-REFERENCE_VERSION = 6
+REFERENCE_VERSION = 7
 _VAR_SHARE = 0.95
 
 
@@ -84,6 +87,11 @@ class Reference:
         cross-validation), for the empirical percentiles of new heads.
     cv_off_model : (n,) float, mm
         Each member's RMS asymmetric part outside that fold model's k modes.
+    peak_z : (n,) float
+        Each member's local statistic (:meth:`local_peak`): the largest, over the regions, of the
+        95th percentile of |z| of its z-map in the region.
+    region_label : (N,) int
+        The regions the local statistic uses (the reference's own copy).
     """
 
     description: str
@@ -101,6 +109,8 @@ class Reference:
     asym_variance: NDArray[np.float64]
     cv_d2: NDArray[np.float64]
     cv_off_model: NDArray[np.float64]
+    peak_z: NDArray[np.float64]
+    region_label: NDArray[np.float64]
 
     @property
     def n_modes(self) -> int:
@@ -111,6 +121,25 @@ class Reference:
         """(N,) z-score of a signed asymmetry map at each vertex."""
         s = np.asarray(signed, dtype=float)
         return (s - self.vertex_mean) / np.maximum(self.vertex_sd, Z_FLOOR_MM)
+
+    def local_peak(self, signed: ArrayLike) -> tuple[float, str]:
+        """The local asymmetry statistic of a signed map and its region: max over the regions of the
+        95th percentile of |z| in the region."""
+        z = np.abs(self.zmap(signed))
+        lab = self.region_label.astype(np.int64)
+        best, name = -np.inf, ""
+        for k, rn in enumerate(self.region_names):
+            m = lab == k
+            if np.any(m):
+                v = float(np.percentile(z[m], 95))
+                if v > best:
+                    best, name = v, rn
+        return best, name
+
+    def local(self, signed: ArrayLike) -> dict:
+        """``peak_z``, its ``region`` and its ``percentile`` (%) among the members' values."""
+        peak, name = self.local_peak(signed)
+        return {"peak_z": peak, "region": name, "percentile": percentile_of(self.peak_z, peak)}
 
     def mahalanobis(self, asymmetric_part: ArrayLike) -> dict:
         """The asymmetric shape's squared Mahalanobis distance and its percentiles.
@@ -215,6 +244,11 @@ def build_reference(meshes: ArrayLike, faces: ArrayLike, topology: SymmetricTopo
     c = parts - mean
     vt, var, k = _asym_pca(c)
     cv_d2, cv_off = _cross_validated(parts, k)
+    vmean, vsd = signed.mean(axis=0), signed.std(axis=0, ddof=1)
+    z = np.abs((signed - vmean) / np.maximum(vsd, Z_FLOOR_MM))
+    label = np.asarray(regions.label, dtype=np.int64)
+    peak = np.max(np.stack([np.percentile(z[:, label == j], 95, axis=1)
+                            for j in range(len(regions.names)) if np.any(label == j)]), axis=0)
 
     def value(ix: object) -> float:
         v = getattr(ix, "value", None)
@@ -226,8 +260,9 @@ def build_reference(meshes: ArrayLike, faces: ArrayLike, topology: SymmetricTopo
         region_lr=np.array([[g["left_minus_right_mm"] for g in r.regions] for r in rows]),
         whole_unsigned=np.array([r.whole["unsigned_mean_mm"] for r in rows]),
         index_names=names, index_values=np.array([[value(r.indices[n]) for n in names] for r in rows]),
-        vertex_mean=signed.mean(axis=0), vertex_sd=signed.std(axis=0, ddof=1),
+        vertex_mean=vmean, vertex_sd=vsd,
         asym_mean=mean, asym_modes=vt[:k].copy(), asym_variance=var[:k].copy(), cv_d2=cv_d2, cv_off_model=cv_off,
+        peak_z=peak, region_label=label.astype(float),
     )
 
 
@@ -268,7 +303,7 @@ def _cross_validated(parts: NDArray[np.float64], k: int, folds: int = 5) -> tupl
 
 
 _ARRAYS = ("region_unsigned", "region_lr", "whole_unsigned", "index_values", "vertex_mean", "vertex_sd",
-           "asym_mean", "asym_modes", "asym_variance", "cv_d2", "cv_off_model")
+           "asym_mean", "asym_modes", "asym_variance", "cv_d2", "cv_off_model", "peak_z", "region_label")
 
 
 def save_reference(path: str | Path, ref: Reference, key: dict | None = None) -> None:

@@ -26,7 +26,8 @@ from ..geometry import check_mesh
 from ..perturb import occipital_flattening, smoothed_normals
 from .regions import Regions
 
-__all__ = ["deformational_plagiocephaly", "hemifacial_microsomia", "facial_palsy", "DEFORMITIES"]
+__all__ = ["deformational_plagiocephaly", "hemifacial_microsomia", "facial_palsy", "DEFORMITIES", "values_on_surface",
+           "recovered_fraction"]
 
 
 def _sx(side: str) -> float:
@@ -118,3 +119,33 @@ DEFORMITIES = {
     "hemifacial_microsomia": (hemifacial_microsomia, "mandible"),
     "facial_palsy": (facial_palsy, "cheek"),
 }
+
+
+def values_on_surface(values: ArrayLike, vertices: ArrayLike, faces: ArrayLike, points: ArrayLike) -> NDArray[np.float64]:
+    """Per-vertex ``values`` (N,) of a mesh (N, 3) mm, interpolated (barycentric) at the surface points
+    closest to ``points`` (P, 3) mm; returns (P,)."""
+    from ..correspondence import SurfaceQuery
+
+    vertices = np.asarray(vertices, dtype=float)
+    faces = np.asarray(faces, dtype=np.int64)
+    values = np.asarray(values, dtype=float)
+    c, _, fi = SurfaceQuery(vertices, faces).closest(np.asarray(points, dtype=float), k=8)
+    tri = vertices[faces[fi]]
+    v0, v1, v2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0], c - tri[:, 0]
+    d00, d01, d11 = (v0 * v0).sum(1), (v0 * v1).sum(1), (v1 * v1).sum(1)
+    d20, d21 = (v2 * v0).sum(1), (v2 * v1).sum(1)
+    den = d00 * d11 - d01 ** 2
+    b1 = (d11 * d20 - d01 * d21) / den
+    b2 = (d00 * d21 - d01 * d20) / den
+    vals = values[faces[fi]]
+    return (1 - b1 - b2) * vals[:, 0] + b1 * vals[:, 1] + b2 * vals[:, 2]
+
+
+def recovered_fraction(measured: ArrayLike, planted: ArrayLike, weights: ArrayLike, base: ArrayLike) -> float:
+    """Share of a planted signed map that a measured one recovers: the weighted regression slope of
+    ``measured - base`` on ``planted`` where ``|planted|`` exceeds half its peak (1 = all of it,
+    0 = pulled back to the undeformed head). All (P,) at the same surface points, mm; ``weights``
+    are areas."""
+    measured, planted, w, base = (np.asarray(x, dtype=float) for x in (measured, planted, weights, base))
+    m = np.abs(planted) > 0.5 * np.abs(planted).max()
+    return float(np.sum(w[m] * (measured[m] - base[m]) * planted[m]) / np.sum(w[m] * planted[m] ** 2))

@@ -75,6 +75,7 @@ def cohort_row(a: Assessment) -> dict:
     row["asymmetry_mean_mm"] = a.measures.whole.get("unsigned_mean_mm")
     mah = a.normative.get("mahalanobis", {})
     row["asymmetry_shape_percentile"] = mah.get("shape_percentile")
+    row["local_asymmetry_percentile"] = a.normative.get("local", {}).get("percentile")
     top = a.ranked_regions()
     row["most_unusual_region"] = top[0]["region"] if top else None
     row["reference_population"] = a.normative.get("reference", "none")
@@ -126,9 +127,13 @@ _REGION_HEAD = ["region", "signed L (mm)", "signed R (mm)", "L - R (mm)", "unsig
 
 def _summary_lines(a: Assessment) -> list[str]:
     lines = []
+    loc = a.normative.get("local")
+    if loc:
+        lines.append(f"Most unusual region: {loc['region']} (peak |z| {loc['peak_z']:.1f}), "
+                     f"{loc['percentile']:.1f}th percentile of the reference population's most unusual regions.")
     mah = a.normative.get("mahalanobis")
     if mah:
-        lines.append(f"Asymmetric shape: {mah['shape_percentile']:.1f}th percentile of the reference population "
+        lines.append(f"Asymmetric shape as a whole: {mah['shape_percentile']:.1f}th percentile "
                      f"(inside its {mah['k']} modes: {mah['percentile']:.1f}th; outside them: "
                      f"{mah['off_model_rms_mm']:.2f} mm RMS, {mah['off_model_percentile']:.1f}th).")
     w = a.normative.get("whole")
@@ -136,7 +141,7 @@ def _summary_lines(a: Assessment) -> list[str]:
                  + (f" ({w['unsigned_percentile']:.0f}th percentile)." if w else "."))
     top = a.ranked_regions()[:3]
     if top and "unsigned_z" in top[0]:
-        lines.append("Most unusual regions: " + ", ".join(
+        lines.append("Regions by peak |z|: " + ", ".join(
             f"{r['region']} (L - R {r['left_minus_right_mm']:+.1f} mm, peak |z| {r['score']:.1f})" for r in top) + ".")
     return lines
 
