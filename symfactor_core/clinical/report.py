@@ -30,7 +30,8 @@ from .._json import jsonable
 from ..errors import MeshInputError
 from .assessment import Assessment
 
-__all__ = ["write_assessment", "ASSESSMENT_FILES", "VIEWS", "signed_range", "cohort_row", "write_cohort_csv"]
+__all__ = ["write_assessment", "ASSESSMENT_FILES", "VIEWS", "signed_range", "cohort_row", "write_cohort_csv",
+           "summary_lines"]
 
 #: The standard views of the report, in order.
 VIEWS = ("front", "back", "top", "left", "right")
@@ -125,7 +126,8 @@ _REGION_HEAD = ["region", "signed L (mm)", "signed R (mm)", "L - R (mm)", "unsig
                 "area (cm²)", "percentile"]
 
 
-def _summary_lines(a: Assessment) -> list[str]:
+def summary_lines(a: Assessment) -> list[str]:
+    """The report's summary: the most unusual region, the shape percentile, the mean asymmetry."""
     lines = []
     loc = a.normative.get("local")
     if loc:
@@ -165,7 +167,7 @@ def _html(a: Assessment, views: dict, rng: float, extra: dict | None = None) -> 
         "img{width:200px}</style></head><body>",
         f"<h1>Asymmetry assessment: {e(a.name)}</h1>",
         f"<p><b>Reference population:</b> {e(str(ref))}</p>",
-        "".join(f"<p>{e(s)}</p>" for s in _summary_lines(a)),
+        "".join(f"<p>{e(s)}</p>" for s in summary_lines(a)),
         f"<h2>Signed asymmetry</h2><p>Red: this side stands out beyond its mirror image; blue: it is flatter "
         f"(mm, range ±{rng:g}). Views are labelled with the subject's left (L) and right (R).</p>",
         imgs or "<p>(no views: the renderer of the app is not installed)</p>",
@@ -198,7 +200,7 @@ def _pdf(path: Path, a: Assessment, views: dict, rng: float, extra: dict | None 
         fig.text(0.06, 0.965, f"Asymmetry assessment: {a.name}", fontsize=15, weight="bold")
         ref = str(a.normative.get("reference", "no reference population given"))
         y = 0.945
-        for line in [f"Reference: {ref}", *_summary_lines(a)]:
+        for line in [f"Reference: {ref}", *summary_lines(a)]:
             for chunk in _wrap(line, 120):
                 fig.text(0.06, y, chunk, fontsize=7.5)
                 y -= 0.013

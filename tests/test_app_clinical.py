@@ -1,0 +1,69 @@
+"""The Clinical panel's headless state: an assessment folder or a core Assessment, maps, regions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from symfactor_app.clinical import ClinicalState, ClinicalView
+from symfactor_core.clinical.assessment import assess
+from symfactor_core.clinical.patients import deformational_plagiocephaly
+from symfactor_core.clinical.regions import load_regions
+from symfactor_core.clinical.report import write_assessment
+from symfactor_core.errors import MeshInputError
+
+
+@pytest.fixture(scope="module")
+def assessment(head, template):
+    reg = load_regions()
+    patient = template + deformational_plagiocephaly(template, head.faces, reg, 10.0, "right")
+    return assess(patient, head.faces, head.topology, template, reg, head.landmarks, head.landmark_names, name="p")
+
+
+def test_view_from_folder_equals_view_from_assessment(tmp_path, assessment):
+    folder = write_assessment(tmp_path, assessment)
+    a = ClinicalView.from_assessment(assessment, folder)
+    b = ClinicalView.from_folder(folder)
+    assert set(a.maps) == set(b.maps) == {"signed", "unsigned"}  # no reference, no previous visit
+    np.testing.assert_allclose(a.maps["signed"], b.maps["signed"], atol=1e-12)
+    np.testing.assert_allclose(a.vertices, b.vertices, atol=1e-4)  # PLY stores float32
+    assert [r["name"] for r in a.index_rows] == [r["name"] for r in b.index_rows]
+    lo, hi = b.clim("signed")
+    assert lo == -hi and hi >= np.percentile(np.abs(b.maps["signed"]), 99)
+    with pytest.raises(MeshInputError, match="not an assessment folder"):
+        ClinicalView.from_folder(tmp_path)
+
+
+def test_state_picks_regions_and_refuses_missing_maps(assessment):
+    st = ClinicalState()
+    seen: dict[str, list] = {"region": [], "error": [], "map_kind": []}
+    for k, lst in seen.items():
+        getattr(st.events, k).connect(lst.append)
+    st.set_view(ClinicalView.from_assessment(assessment))
+    reg = load_regions()
+    i = int(np.flatnonzero(reg.mask("occiput", -1))[0])
+    assert st.pick_vertex(i) == "occiput" and st.region == "occiput" and seen["region"][-1] == "occiput"
+    text = st.view.region_text("occiput")
+    assert "L - R +" in text  # the right occiput is flattened: left minus right is positive
+    st.map_kind = "change"  # no previous visit: refused with a message, the map stays
+    assert st.map_kind == "signed" and "no previous visit" in seen["error"][-1]
+    st.map_kind = "unsigned"
+    assert seen["map_kind"][-1] == "unsigned" and st.available_maps() == ["signed", "unsigned"]
+    with pytest.raises(MeshInputError):
+        st.region = "elbow"
+
+
+def test_region_outline_is_the_boundary(assessment):
+    v = ClinicalView.from_assessment(assessment)
+    edges = v.region_outline("nose")
+    inside = v.regions.mask("nose")
+    assert len(edges) > 20 and inside[edges].all()
+    # every outline vertex touches a vertex outside the region
+    f = v.faces
+    outside_nbr = np.zeros(len(inside), bool)
+    for a_, b_ in ((0, 1), (1, 2), (2, 0)):
+        m = inside[f[:, a_]] & ~inside[f[:, b_]]
+        outside_nbr[f[m, a_]] = True
+        m = inside[f[:, b_]] & ~inside[f[:, a_]]
+        outside_nbr[f[m, b_]] = True
+    assert outside_nbr[np.unique(edges)].mean() > 0.9
