@@ -67,3 +67,20 @@ def test_region_outline_is_the_boundary(assessment):
         m = inside[f[:, b_]] & ~inside[f[:, a_]]
         outside_nbr[f[m, b_]] = True
     assert outside_nbr[np.unique(edges)].mean() > 0.9
+
+
+def test_clinical_scene(assessment):
+    from symfactor_app.clinical_scene import DIVERGING_CMAP, clinical_scene
+
+    st = ClinicalState()
+    assert clinical_scene(st).meshes == []  # nothing assessed: a hint only
+    st.set_view(ClinicalView.from_assessment(assessment))
+    sc = clinical_scene(st)
+    (m,) = sc.meshes
+    assert m.cmap == DIVERGING_CMAP and m.clim[0] == -m.clim[1]
+    np.testing.assert_array_equal(m.scalars, assessment.measures.signed)
+    st.region = "occiput"
+    sc = clinical_scene(st)
+    assert [ln.key for ln in sc.lines] == ["region"] and "occiput" in sc.texts[0][1]
+    st.map_kind = "unsigned"
+    assert clinical_scene(st).meshes[0].clim[0] == 0.0
