@@ -603,3 +603,56 @@ def test_a_real_left_click_on_the_scan_places_a_landmark(window, qtbot, raw_scan
     qtbot.waitUntil(lambda: cs.point("lm00") is not None, timeout=5000)
     assert np.linalg.norm(cs.point("lm00") - target) < 2.0  # mm: one pixel is about 0.5 mm here
     assert errors == [] and cs.selected_name == "lm01"
+
+
+# ---------------------------------------------------------------------------- issue 12
+def live_pixels(window, qtbot) -> np.ndarray:
+    """The live 3D view's pixels as the user sees them, (H, W, 3) uint8.
+
+    A native view is read back from the X server (``QWidget.grab`` cannot see a window VTK
+    draws into); a QOpenGLWidget through ``grab``. Events are processed first so what is
+    read is what is on screen."""
+    from PySide6.QtGui import QGuiApplication, QImage
+
+    qtbot.wait(50)
+    view = window.plotter.interactor
+    pix = (QGuiApplication.primaryScreen().grabWindow(view.winId()) if window.interactor_kind == "native"
+           else view.grab())
+    img = pix.toImage().convertToFormat(QImage.Format_RGB32)
+    a = np.frombuffer(img.constBits(), np.uint8).reshape(img.height(), img.bytesPerLine())
+    return a[:, : 4 * img.width()].reshape(img.height(), img.width(), 4)[..., 2::-1].copy()
+
+
+@pytest.mark.parametrize(("view", "size"), [("compare", (1600, 1200)), ("mode", (800, 600))])
+def test_export_screenshot_leaves_the_live_view_as_it_was(window, qtbot, tmp_path, view, size):
+    """Issue 12 defect 1: after an export the live view shows the same pixels, size and camera
+    (before the fix the left head, its text and colour bar vanished after a 1600x1200 export
+    of the compare view; an 800x600 export left the view stretched and cropped)."""
+    st = window.state
+    st.view = view
+    if view == "compare":
+        wait_idle(qtbot, window)
+        qtbot.waitUntil(lambda: st.analysis() is not None, timeout=20000)
+        wait_idle(qtbot, window)
+    window.redraw(reset_camera=True)
+    before = live_pixels(window, qtbot)
+    cam = window.current_camera()
+    win_size = tuple(window.plotter.window_size)
+    assert (before != 255).any(axis=2).mean() > 0.05  # a head is drawn (not a blank view)
+    assert window.export_screenshot(tmp_path / "view.png", size) == tmp_path / "view.png"
+    window.redraw()  # the next live frame (a slider move, a state change)
+    after = live_pixels(window, qtbot)
+    assert tuple(window.plotter.window_size) == win_size and window.current_camera() == cam
+    changed = np.abs(before.astype(int) - after).max(axis=2) > 8
+    if changed.mean() > 0.001:
+        FAILED.mkdir(exist_ok=True)
+        from symfactor_app.render import _save_with_vtk
+
+        _save_with_vtk(FAILED / f"export_{view}_before.png", before)
+        _save_with_vtk(FAILED / f"export_{view}_after.png", after)
+        pytest.fail(f"{100 * changed.mean():.1f} % of the live view's pixels changed after an export "
+                    f"at {size}; see {FAILED}/export_{view}_*.png")
+    from PySide6.QtGui import QImage
+
+    img = QImage(str(tmp_path / "view.png"))
+    assert (img.width(), img.height()) == size

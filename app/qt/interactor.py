@@ -30,7 +30,7 @@ from typing import Any
 os.environ.setdefault("QT_API", "pyside6")
 
 __all__ = ["create_interactor", "interactor_kind", "native_interactor_class", "NativeUnavailable",
-           "ENV_VAR", "KINDS"]
+           "ENV_VAR", "KINDS", "reclaim_gl_context"]
 
 #: Environment variable choosing the widget: ``native`` (default) or ``pyvistaqt``.
 ENV_VAR = "SYMFACTOR_VIEWER_WIDGET"
@@ -239,3 +239,28 @@ def create_interactor(parent: Any = None, shape: tuple[int, int] = (1, 2), kind:
 def interactor_kind(plotter: Any) -> str:
     """``"native"`` or ``"pyvistaqt"``: which kind of widget ``plotter`` is."""
     return "native" if _NATIVE_CLASS is not None and isinstance(plotter, _NATIVE_CLASS) else "pyvistaqt"
+
+
+def reclaim_gl_context(plotter: Any) -> None:
+    """Make the live view's OpenGL context current again and re-read its GL state.
+
+    An offscreen render (an export's EGL ``pv.Plotter``) makes its own context current and
+    changes the GL viewport and scissor box. VTK's render window caches that state
+    (``vtkOpenGLState``) instead of asking GL each frame, so the next live frame used the
+    export's stale values: the left viewport (head, corner text, colour bar) was not drawn
+    after a 1600x1200 export, and an 800x600 export left the view stretched and cropped until
+    the window was resized (issue 12, defect 1). Call this after every offscreen render made
+    while the window is open; it does not render.
+
+    Parameters
+    ----------
+    plotter : NativeInteractor or pyvistaqt.QtInteractor
+        The live 3D view (closed plotters are ignored).
+    """
+    ren_win = getattr(plotter, "ren_win", None)
+    if ren_win is None or getattr(plotter, "_closed", False):
+        return
+    ren_win.MakeCurrent()  # pyvistaqt services this through its own WindowMakeCurrentEvent handler
+    state = ren_win.GetState() if hasattr(ren_win, "GetState") else None
+    if state is not None:
+        state.Reset()  # drop the cached viewport / scissor / blend values; GL is asked again

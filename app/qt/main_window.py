@@ -46,7 +46,7 @@ from ..render import SceneRenderer, parse_size, pyvista_module, render_scene
 from ..scene import Camera, Scene, build_scene
 from ..state import ViewerState, recent_missing_text
 from ..subjects import NO_TOPOLOGY_TEXT, distance_summary, plane_text
-from .interactor import create_interactor, interactor_kind
+from .interactor import create_interactor, interactor_kind, reclaim_gl_context
 from .panels import (
     ComparePanel,
     CorrespondencePanel,
@@ -615,7 +615,12 @@ class MainWindow(QMainWindow):
             return None
         scene = self.current_scene()
         scene.camera = self.current_camera()
-        render_scene(scene, size, path)
+        try:
+            # a separate offscreen plotter: the live window's size and camera are not touched
+            render_scene(scene, size, path)
+        finally:
+            reclaim_gl_context(self.plotter)  # the export's GL context must not leak into the live view
+            self.plotter.render()
         self.status_label.setText(f"wrote {path}")
         return path
 
