@@ -7,7 +7,7 @@ with the fixed camera per view makes renders deterministic.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import numpy as np
@@ -17,7 +17,7 @@ from symfactor_core import geometry
 from symfactor_core.topology import SymmetricTopology
 
 from .landmarking import CorrespondenceState
-from .state import ViewerState
+from .state import ViewerState, range_caption
 from .subjects import SymmetryAnalysis, no_topology_error, tilt_degrees
 from .viewmodel import ViewModel
 
@@ -444,6 +444,18 @@ def build_scene(state: ViewerState) -> Scene:
     MeshInputError
         For the compare view of a mesh with no symmetric topology.
     """
+    return _with_range_captions(_state_scene(state), state.range_mode)
+
+
+def _with_range_captions(scene: Scene, mode: str) -> Scene:
+    """Every colour bar's title says whether its range is the app-wide fixed one or the map's
+    own, and the range (:func:`symfactor_app.state.range_caption`)."""
+    scene.meshes = [replace(m, scalar_title=f"{m.scalar_title}, {range_caption(mode, m.clim)}")
+                     if m.scalar_title is not None and m.clim is not None else m for m in scene.meshes]
+    return scene
+
+
+def _state_scene(state: ViewerState) -> Scene:
     if state.view == "correspondence":
         return correspondence_scene(state.correspondence, state.color_range, state.show_contour)
     if state.view == "mode":

@@ -29,9 +29,31 @@ from .landmarking import CorrespondenceState
 from .subjects import Plane, Subject, SymmetryAnalysis, analyse_subject, fit_plane
 from .viewmodel import ViewModel
 
-__all__ = ["ViewerState", "VIEWS", "resolved_path", "recent_missing_text"]
+__all__ = ["ViewerState", "VIEWS", "RANGE_MODES", "DEFAULT_FIXED_RANGE", "resolved_path",
+           "recent_missing_text", "range_caption"]
 
 VIEWS = ("contour", "compare", "mode", "correspondence")
+#: How the colour maps are scaled: ``"fixed"`` (one range shared by every map) or ``"auto"``
+#: (each map from 0 to its own maximum).
+RANGE_MODES = ("fixed", "auto")
+#: The shared range a new session starts with, mm (issue 12: a fixed range is the default, so
+#: switching symmetrisation methods does not silently rescale the map).
+DEFAULT_FIXED_RANGE = (0.0, 10.0)
+
+
+def range_caption(mode: str, clim: tuple[float, float]) -> str:
+    """What a colour bar's title says about its range: ``"fixed 0.0-10.0"`` for the app-wide
+    fixed range, ``"own range"`` when the map scales itself (its tick labels give the ends;
+    the numbers stay out of the title so a slider drag keeps the same actors).
+
+    Parameters
+    ----------
+    mode : {"fixed", "auto"}
+    clim : (lo, hi) mm, the range the map is drawn with
+    """
+    if mode not in RANGE_MODES:
+        raise ValueError(f"range mode must be one of {RANGE_MODES}, got {mode!r}")
+    return f"fixed {clim[0]:.1f}-{clim[1]:.1f}" if mode == "fixed" else "own range"
 
 
 def resolved_path(path: str | Path) -> Path:
@@ -73,7 +95,8 @@ class ViewerState:
         self._model: ViewModel | None = None
         self._view = "contour"
         self._method = DEFAULT_METHOD
-        self._color_range: tuple[float, float] | None = None
+        self._range_mode = "fixed"
+        self._fixed_range: tuple[float, float] = DEFAULT_FIXED_RANGE
         self._scores: dict[str, NDArray[np.float64]] = {}
         self._selected_mode: tuple[str, int] = ("sym", 0)
         self._k_sd = float(k_sd)
@@ -326,21 +349,63 @@ class ViewerState:
             self._method = method
             self.events.method.emit(method)
 
+    # -------------------------------------------------------------- colour range (app-wide)
     @property
     def color_range(self) -> tuple[float, float] | None:
-        """Fixed colour range (lo, hi) in mm shared by every colour map, or None for auto."""
-        return self._color_range
+        """The colour range (lo, hi) in mm every colour map is drawn with, or None when each map
+        scales itself (:attr:`range_mode` ``"auto"``).
+
+        Setting a range makes it the fixed range and the mode ``"fixed"``; setting None makes the
+        mode ``"auto"`` and keeps the fixed range for later. One ``color_range`` event (with
+        the new value) per change.
+        """
+        return self._fixed_range if self._range_mode == "fixed" else None
 
     @color_range.setter
     def color_range(self, value: tuple[float, float] | None) -> None:
-        if value is not None:
-            lo, hi = float(value[0]), float(value[1])
-            if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo):
-                raise ValueError(f"colour range must have hi > lo, got {value}")
-            value = (lo, hi)
-        if value != self._color_range:
-            self._color_range = value
-            self.events.color_range.emit(value)
+        if value is None:
+            self.range_mode = "auto"
+            return
+        old = self.color_range
+        self._fixed_range = self._checked_range(value)
+        self._range_mode = "fixed"
+        if self.color_range != old:
+            self.events.color_range.emit(self.color_range)
+
+    @staticmethod
+    def _checked_range(value: tuple[float, float]) -> tuple[float, float]:
+        lo, hi = float(value[0]), float(value[1])
+        if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo):
+            raise ValueError(f"colour range must have hi > lo, got {value}")
+        return lo, hi
+
+    @property
+    def range_mode(self) -> str:
+        """``"fixed"`` (default: every map uses :attr:`fixed_range`) or ``"auto"`` (each map from
+        0 to its own maximum)."""
+        return self._range_mode
+
+    @range_mode.setter
+    def range_mode(self, mode: str) -> None:
+        if mode not in RANGE_MODES:
+            raise ValueError(f"range mode must be one of {RANGE_MODES}, got {mode!r}")
+        if mode != self._range_mode:
+            self._range_mode = mode
+            self.events.color_range.emit(self.color_range)
+
+    @property
+    def fixed_range(self) -> tuple[float, float]:
+        """The shared range (lo, hi) mm, kept also while :attr:`range_mode` is ``"auto"``."""
+        return self._fixed_range
+
+    @fixed_range.setter
+    def fixed_range(self, value: tuple[float, float]) -> None:
+        """Change the shared range without changing :attr:`range_mode`."""
+        value = self._checked_range(value)
+        if value != self._fixed_range:
+            self._fixed_range = value
+            if self._range_mode == "fixed":
+                self.events.color_range.emit(self.color_range)
 
     @property
     def k_sd(self) -> float:

@@ -24,6 +24,7 @@ from PySide6.QtWidgets import QMessageBox  # noqa: E402
 from symfactor_app.landmarking import QUICK_MORPH  # noqa: E402
 from symfactor_app.qt.main_window import MainWindow  # noqa: E402
 from symfactor_app.qt.panels import SLIDER_STEPS  # noqa: E402
+from symfactor_app.state import DEFAULT_FIXED_RANGE, RANGE_MODES  # noqa: E402
 from symfactor_core.symmetrise import METHODS  # noqa: E402
 
 pytestmark = pytest.mark.gui
@@ -66,7 +67,8 @@ def window(_shared_window, errors):
         st.remove_subject(len(st.subjects) - 1)
     st.model = demo_model()  # also zeroes the scores
     st.selected = 0
-    st.view, st.method, st.color_range = "contour", "euclidean", None
+    st.view, st.method = "contour", "euclidean"
+    st.fixed_range, st.range_mode = DEFAULT_FIXED_RANGE, "fixed"
     for name, value in (("show_plane", True), ("show_contour", True), ("show_pairs", False), ("overlay", False)):
         st.set_toggle(name, value)
     st.n_sliders, st.k_sd = 5, 3.0
@@ -91,8 +93,12 @@ def test_widgets_write_to_the_state(window):
     assert st.method == METHODS[2]
     cp.overlay.setChecked(True)
     assert st.overlay is True
-    cp.hi.setValue(4.0)
-    cp.fixed.setChecked(True)
+    rb = window.range_bar
+    rb.mode.setCurrentIndex(RANGE_MODES.index("auto"))
+    assert st.range_mode == "auto" and st.color_range is None
+    rb.hi.setValue(4.0)
+    assert st.fixed_range == (0.0, 4.0) and st.color_range is None
+    rb.mode.setCurrentIndex(RANGE_MODES.index("fixed"))
     assert st.color_range == (0.0, 4.0)
     window.tabs.setCurrentIndex(2)
     assert st.view == "mode"
@@ -114,10 +120,11 @@ def test_state_writes_to_the_widgets(window):
     assert cp.method.currentIndex() == METHODS.index("regularised")
     st.view = "mode"
     assert window.tabs.currentIndex() == 2
+    rb = window.range_bar
     st.color_range = (1.0, 5.0)
-    assert cp.fixed.isChecked() and cp.lo.value() == 1.0 and cp.hi.value() == 5.0
+    assert rb.mode.currentIndex() == RANGE_MODES.index("fixed") and rb.lo.value() == 1.0 and rb.hi.value() == 5.0
     st.color_range = None
-    assert not cp.fixed.isChecked()
+    assert rb.mode.currentIndex() == RANGE_MODES.index("auto") and rb.hi.value() == 5.0
     st.show_pairs = True
     assert window.symmetry_panel.pairs.isChecked()
     st.n_sliders = 3
@@ -656,3 +663,44 @@ def test_export_screenshot_leaves_the_live_view_as_it_was(window, qtbot, tmp_pat
 
     img = QImage(str(tmp_path / "view.png"))
     assert (img.width(), img.height()) == size
+
+
+def test_one_colour_range_control_for_every_view_and_on_every_colour_bar(window, qtbot):
+    """Issue 12 defect 6: one range control, visible whichever view tab is open (it was in
+    the Symmetrisation tab only yet changed the model explorer's maps); the colour bars say
+    which range they use; the fixed range is what a window starts with."""
+    st, rb = window.state, window.range_bar
+    assert ViewerStateDefault().range_mode == "fixed"
+    for i in range(window.tabs.count()):
+        window.tabs.setCurrentIndex(i)
+        qtbot.waitUntil(rb.isVisible, timeout=2000)
+        assert rb.isVisible(), f"the colour range control is hidden in tab {window.tabs.tabText(i)}"
+    assert not hasattr(window.compare_panel, "fixed")  # no second, tab-local control
+
+    def bar_titles() -> list[str]:
+        return list(window.plotter.scalar_bars.keys())
+
+    st.view = "compare"
+    wait_idle(qtbot, window)
+    qtbot.waitUntil(lambda: st.analysis() is not None, timeout=20000)
+    for method in ("euclidean", "regularised"):  # methods compared on one fixed scale
+        st.method = method
+        wait_idle(qtbot, window)
+        qtbot.waitUntil(lambda: st.analysis() is not None, timeout=30000)
+        window.redraw()
+        _, actor = window.renderer._items["original"]
+        assert tuple(actor.mapper.scalar_range) == DEFAULT_FIXED_RANGE
+        assert bar_titles() == ["distance (mm), fixed 0.0-10.0"]
+    st.view = "mode"
+    rb.hi.setValue(6.0)  # the bar's edit reaches the model explorer's map too
+    _, actor = window.renderer._items["model"]
+    assert tuple(actor.mapper.scalar_range) == (0.0, 6.0)
+    assert bar_titles() == ["displacement (mm), fixed 0.0-6.0"]
+    rb.mode.setCurrentIndex(RANGE_MODES.index("auto"))
+    assert bar_titles() == ["displacement (mm), own range"]
+
+
+def ViewerStateDefault():  # noqa: N802 (reads as the class it builds)
+    from symfactor_app.state import ViewerState
+
+    return ViewerState()

@@ -21,6 +21,7 @@ from symfactor_app.scene import (
 from symfactor_app.state import ViewerState
 from symfactor_app.subjects import Subject, analyse_subject
 from symfactor_app.viewmodel import ViewModel
+from symfactor_core.symmetrise import METHODS
 
 
 @pytest.fixture(scope="module")
@@ -164,3 +165,33 @@ def test_contour_scene_without_topology_draws_only_the_surface():
     v = np.random.default_rng(0).normal(size=(10, 3))
     sc = contour_scene(v, np.array([[0, 1, 2]]), None)
     assert len(sc.meshes) == 1 and sc.lines == []
+
+
+def test_every_colour_map_uses_the_app_wide_range_and_says_so(model, asym_subject):
+    """Issue 12 defect 6: by default (fixed range) the compare maps of every method and the
+    model explorer's map share one range, and each colour bar's title names it; with "auto"
+    each map scales itself and its title says so."""
+    from symfactor_app.state import DEFAULT_FIXED_RANGE
+
+    st = ViewerState()
+    st.model = model
+    st.add_subject(asym_subject)
+    st.view = "compare"
+    ranges, auto_ranges = set(), set()
+    for method in METHODS:
+        st.method = method
+        perform(analyse_selected(st))
+        bars = [m for m in build_scene(st).meshes if m.scalars is not None]
+        assert bars and {m.clim for m in bars} == {DEFAULT_FIXED_RANGE}
+        ranges |= {m.clim for m in bars}
+        assert [m.scalar_title for m in bars if m.scalar_title] == ["distance (mm), fixed 0.0-10.0"]
+        st.range_mode = "auto"
+        auto = [m for m in build_scene(st).meshes if m.scalars is not None]
+        auto_ranges |= {m.clim for m in auto}
+        assert [m.scalar_title for m in auto if m.scalar_title] == ["distance (mm), own range"]
+        st.range_mode = "fixed"
+    assert len(auto_ranges) == len(METHODS)  # what "auto" did silently: one scale per method
+    st.view = "mode"
+    st.set_score("sym", 0, 2.0)
+    (m,) = [m for m in build_scene(st).meshes if m.scalars is not None]
+    assert m.clim == DEFAULT_FIXED_RANGE and m.scalar_title == "displacement (mm), fixed 0.0-10.0"

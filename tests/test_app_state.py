@@ -579,3 +579,31 @@ def test_accepted_morphs_are_unsaved_work_until_exported_or_removed():
     assert len(st.unsaved_work()) == 1
     st.remove_subject(j)
     assert st.unsaved_work() == []
+
+
+def test_colour_range_is_app_wide_fixed_by_default_and_kept_through_auto():
+    """Issue 12 defect 6, headless: one range for every map, fixed by default; "auto" keeps
+    the fixed range for later; every event carries the range now in use."""
+    from symfactor_app.state import DEFAULT_FIXED_RANGE, range_caption
+
+    st = ViewerState()
+    seen = []
+    st.events.color_range.connect(seen.append)
+    assert st.range_mode == "fixed" and st.color_range == DEFAULT_FIXED_RANGE
+    st.range_mode = "auto"
+    assert st.color_range is None and st.fixed_range == DEFAULT_FIXED_RANGE
+    st.fixed_range = (1.0, 4.0)  # edited while auto: kept, not applied
+    assert st.color_range is None
+    st.range_mode = "fixed"
+    assert st.color_range == (1.0, 4.0)
+    st.color_range = None
+    st.color_range = (0.0, 3.0)
+    assert seen == [None, (1.0, 4.0), None, (0.0, 3.0)]
+    st.range_mode = "fixed"  # no change, no event
+    assert len(seen) == 4
+    with pytest.raises(ValueError):
+        st.range_mode = "log"
+    with pytest.raises(ValueError):
+        st.fixed_range = (2.0, 2.0)
+    assert range_caption("fixed", (0.0, 12.5)) == "fixed 0.0-12.5"
+    assert range_caption("auto", (0.0, 12.5)) == "own range"

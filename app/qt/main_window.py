@@ -48,6 +48,7 @@ from ..state import ViewerState, recent_missing_text
 from ..subjects import NO_TOPOLOGY_TEXT, distance_summary, plane_text
 from .interactor import create_interactor, interactor_kind, reclaim_gl_context
 from .panels import (
+    ColourRangeBar,
     ComparePanel,
     CorrespondencePanel,
     EvaluationPanel,
@@ -122,9 +123,17 @@ class MainWindow(QMainWindow):
         self.tabs.addTab(self.model_panel, "Model explorer")
         self.tabs.addTab(self.correspondence_panel, "Raw scan")
         self.tabs.addTab(self.evaluation_panel, "Evaluation")
+        #: the app-wide colour range, above the tabs so it is visible in every view
+        self.range_bar = ColourRangeBar(self.state)
+        self.panels.append(self.range_bar)
+        view_box = QWidget()
+        view_lay = QVBoxLayout(view_box)
+        view_lay.setContentsMargins(0, 0, 0, 0)
+        view_lay.addWidget(self.range_bar)
+        view_lay.addWidget(self.tabs, 1)
         right = QDockWidget("View", self)
         right.setObjectName("view_dock")
-        right.setWidget(self.tabs)
+        right.setWidget(view_box)
         right.setFeatures(QDockWidget.DockWidgetMovable)
         right.setMinimumWidth(430)
         self.addDockWidget(Qt.RightDockWidgetArea, right)

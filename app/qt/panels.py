@@ -37,11 +37,11 @@ from PySide6.QtWidgets import (
 from symfactor_core.symmetrise import DEFAULT_METHOD, METHOD_LABELS, METHODS
 
 from ..landmarking import describe_landmark
-from ..state import ViewerState
+from ..state import RANGE_MODES, ViewerState
 from ..viewmodel import mode_label, mode_tooltip, variance_summary
 
 __all__ = ["SubjectPanel", "SymmetryPanel", "ComparePanel", "ModelPanel", "EvaluationPanel",
-           "CorrespondencePanel",
+           "CorrespondencePanel", "ColourRangeBar",
            "set_blocked", "SLIDER_STEPS"]
 
 #: Slider ticks per side: the slider runs -SLIDER_STEPS..+SLIDER_STEPS for -k..+k SD.
@@ -202,7 +202,8 @@ class SymmetryPanel(_Bound):
 
 # ---------------------------------------------------------------------------- compare view
 class ComparePanel(_Bound):
-    """Method chooser, overlay, shared fixed colour range and the summary numbers."""
+    """Method chooser, overlay and the summary numbers (the colour range is app-wide:
+    :class:`ColourRangeBar`)."""
 
     symmetrise_all_requested = Signal()
 
@@ -222,19 +223,6 @@ class ComparePanel(_Bound):
         lay.addWidget(self.method_note)
         self.overlay = QCheckBox("Overlay (symmetrised as wireframe over the original)")
         lay.addWidget(self.overlay)
-        self.fixed = QCheckBox("Fixed colour range, shared by all maps (mm)")
-        lay.addWidget(self.fixed)
-        rng = QHBoxLayout()
-        self.lo = QDoubleSpinBox()
-        self.hi = QDoubleSpinBox()
-        for sb in (self.lo, self.hi):
-            sb.setRange(0.0, 1000.0)
-            sb.setDecimals(2)
-            sb.setSuffix(" mm")
-            rng.addWidget(sb)
-        self.lo.setValue(0.0)
-        self.hi.setValue(10.0)
-        lay.addLayout(rng)
         self.summary = QLabel("")
         self.summary.setWordWrap(True)
         lay.addWidget(self.summary)
@@ -244,36 +232,73 @@ class ComparePanel(_Bound):
 
         self.method.currentIndexChanged.connect(lambda i: setattr(self.state, "method", METHODS[i]))
         self.overlay.toggled.connect(lambda v: self.state.set_toggle("overlay", v))
-        self.fixed.toggled.connect(self._range_edited)
-        self.lo.valueChanged.connect(self._range_edited)
-        self.hi.valueChanged.connect(self._range_edited)
         self.all_button.clicked.connect(self.symmetrise_all_requested)
         self._on(state.events.method, self._sync_method)
         self._on(state.events.overlay, lambda v: set_blocked(self.overlay, self.overlay.setChecked, v))
-        self._on(state.events.color_range, self._sync_range)
         self._sync_method()
-        self._sync_range()
-
-    def _range_edited(self, *_: object) -> None:
-        if not self.fixed.isChecked():
-            self.state.color_range = None
-            return
-        lo, hi = self.lo.value(), self.hi.value()
-        if hi > lo:
-            self.state.color_range = (lo, hi)
 
     def _sync_method(self, *_: object) -> None:
         set_blocked(self.method, self.method.setCurrentIndex, METHODS.index(self.state.method))
 
-    def _sync_range(self, *_: object) -> None:
-        cr = self.state.color_range
-        set_blocked(self.fixed, self.fixed.setChecked, cr is not None)
-        if cr is not None:
-            set_blocked(self.lo, self.lo.setValue, cr[0])
-            set_blocked(self.hi, self.hi.setValue, cr[1])
-
     def set_summary(self, text: str) -> None:
         self.summary.setText(text)
+
+
+# ---------------------------------------------------------------------------- colour range
+class ColourRangeBar(_Bound):
+    """The app-wide colour range: one row above the view tabs, visible in every view.
+
+    A mode chooser (fixed range shared by every map / each map its own range) and the fixed
+    range's ends in mm, bound to ``state.range_mode`` and ``state.fixed_range``; the ends stay
+    editable in "own range" mode (they are kept for when the fixed range is chosen again).
+    """
+
+    #: The chooser's entries, in :data:`symfactor_app.state.RANGE_MODES` order.
+    MODE_LABELS = ("Fixed colour range, shared by all maps", "Each map scales to its own range")
+
+    def __init__(self, state: ViewerState, parent: QWidget | None = None) -> None:
+        super().__init__(state, parent)
+        self.setObjectName("colour_range")
+        lay = QHBoxLayout(self)
+        lay.setContentsMargins(4, 2, 4, 2)
+        self.mode = QComboBox()
+        self.mode.addItems(list(self.MODE_LABELS))
+        self.mode.setToolTip("Applies to every colour map: symmetrisation distances, the model "
+                             "explorer's displacement and the morph residual. The range is also "
+                             "in each colour bar's title.")
+        self.lo = QDoubleSpinBox()
+        self.hi = QDoubleSpinBox()
+        for sb in (self.lo, self.hi):
+            sb.setRange(0.0, 1000.0)
+            sb.setDecimals(1)
+            sb.setSingleStep(0.5)
+            sb.setSuffix(" mm")
+        lay.addWidget(QLabel("Colours:"))
+        lay.addWidget(self.mode, 1)
+        lay.addWidget(self.lo)
+        lay.addWidget(QLabel("to"))
+        lay.addWidget(self.hi)
+        self.mode.currentIndexChanged.connect(self._mode_chosen)
+        self.lo.valueChanged.connect(self._range_edited)
+        self.hi.valueChanged.connect(self._range_edited)
+        self._on(state.events.color_range, self._sync)
+        self._sync()
+
+    def _mode_chosen(self, i: int) -> None:
+        self.state.range_mode = RANGE_MODES[i]
+
+    def _range_edited(self, *_: object) -> None:
+        lo, hi = self.lo.value(), self.hi.value()
+        if hi > lo:
+            self.state.fixed_range = (lo, hi)
+        else:  # not a range: show the one in use again
+            self._sync()
+
+    def _sync(self, *_: object) -> None:
+        set_blocked(self.mode, self.mode.setCurrentIndex, RANGE_MODES.index(self.state.range_mode))
+        lo, hi = self.state.fixed_range
+        set_blocked(self.lo, self.lo.setValue, lo)
+        set_blocked(self.hi, self.hi.setValue, hi)
 
 
 # ---------------------------------------------------------------------------- model explorer
