@@ -81,6 +81,7 @@ class SceneRenderer:
         self._items: dict[str, tuple[Any, Any]] = {}
         self._tubes: dict[str, Any] = {}
         self._drawn_points: dict[str, Any] = {}
+        self._drawn_scalars: dict[str, Any] = {}
         self._texts: dict[int, Any] = {}
         self._signature: tuple | None = None
         self._n_viewports = 0
@@ -165,6 +166,7 @@ class SceneRenderer:
                 p.remove_scalar_bar(title)
         self._items.clear()
         self._drawn_points.clear()
+        self._drawn_scalars.clear()
         self._tubes.clear()
         self._texts.clear()
         self._set_viewports(scene.n_viewports)
@@ -180,11 +182,12 @@ class SceneRenderer:
         for vp, text in scene.texts:
             p.subplot(0, vp)
             self._texts[vp] = p.add_text(text, position="upper_left", font_size=9, color="black",
-                                         name=f"text{vp}")
+                                         name=f"text{vp}", render=False)
         p.subplot(0, 0)
 
     def _add_mesh(self, m: MeshItem) -> None:
         self._drawn_points[m.key] = m.points
+        self._drawn_scalars[m.key] = m.scalars
         pv = self._pv
         p = self.plotter
         poly = pv.PolyData(np.array(m.points, dtype=np.float64), _faces_vtk(m.faces))
@@ -204,7 +207,7 @@ class SceneRenderer:
             kw = dict(color=m.color)
         p.subplot(0, m.viewport)
         actor = p.add_mesh(poly, opacity=m.opacity, style=m.style, name=m.key, lighting=True,
-                           show_edges=False, reset_camera=False, line_width=1, **kw)
+                           show_edges=False, reset_camera=False, line_width=1, render=False, **kw)
         if m.style == "surface":
             actor.prop.interpolation = "gouraud"
         actor.mapper.SetResolveCoincidentTopologyToPolygonOffset()
@@ -223,9 +226,10 @@ class SceneRenderer:
         p.subplot(0, ln.viewport)
         key = f"{ln.key}@{ln.viewport}"
         actor = p.add_mesh(tube, color=ln.color, name=key, lighting=True, ambient=0.5, diffuse=0.6,
-                           specular=0.0, reset_camera=False, smooth_shading=False)
+                           specular=0.0, reset_camera=False, smooth_shading=False, render=False)
         self._items[key] = (poly, actor)
         self._tubes[key] = tube
+        self._drawn_points[key] = ln.points
 
     def _add_points(self, pt: PointsItem) -> None:
         """Points as sphere glyphs of ``pt.radius`` mm (real geometry, like the tubes)."""
@@ -236,8 +240,9 @@ class SceneRenderer:
         glyphs = self._glyphs(pt)
         self.plotter.subplot(0, pt.viewport)
         actor = self.plotter.add_mesh(glyphs, color=pt.color, name=key, lighting=True,
-                                      reset_camera=False, smooth_shading=False)
+                                      reset_camera=False, smooth_shading=False, render=False)
         self._items[key] = (glyphs, actor)
+        self._drawn_points[key] = pt.points
 
     _SPHERE_RES = 12
 
@@ -257,11 +262,18 @@ class SceneRenderer:
         return poly.tube(radius=ln.width / 4.0, n_sides=8, capping=False)
 
     def _update(self, scene: Scene) -> None:
+        """Update the drawn items in place. Items whose arrays are the very ones drawn last
+        (the scene layer hands back the same array for what did not change, e.g. the raw scan,
+        the morph result and its contours while landmarks are selected) are not touched, so a
+        landmark selection recomputes only the selected sphere (issue 12 defect 4)."""
         for m in scene.meshes:
             poly, actor = self._items[m.key]
-            if m.points is self._drawn_points.get(m.key) and m.scalars is None:
-                continue  # the very same (unchanged) array: e.g. the raw scan while landmarks move
+            if m.points is self._drawn_points.get(m.key) and (
+                    m.scalars is None or (m.scalars is self._drawn_scalars.get(m.key)
+                                          and tuple(actor.mapper.scalar_range) == tuple(m.clim))):
+                continue  # the very same (unchanged) arrays
             self._drawn_points[m.key] = m.points
+            self._drawn_scalars[m.key] = m.scalars
             poly.points[:] = m.points
             if "Normals" in poly.point_data:
                 poly.point_data["Normals"][:] = m.normals if m.normals is not None else vertex_normals(m.points, m.faces)
@@ -271,6 +283,9 @@ class SceneRenderer:
             poly.Modified()
         for ln in scene.lines:
             key = f"{ln.key}@{ln.viewport}"
+            if ln.points is self._drawn_points.get(key):
+                continue
+            self._drawn_points[key] = ln.points
             poly, _ = self._items[key]
             poly.points[:] = ln.points
             poly.Modified()
@@ -278,8 +293,16 @@ class SceneRenderer:
         for pt in scene.points:
             key = f"{pt.key}@{pt.viewport}"
             glyphs, actor = self._items.get(key, (None, None))
+            if len(pt.points) == 0:  # nothing to show: hide the actor, keep it for later
+                if actor is not None:
+                    actor.SetVisibility(False)
+                continue
             if glyphs is not None and glyphs.n_points == self._n_glyph_points(pt):
-                glyphs.copy_from(self._glyphs(pt))
+                old = self._drawn_points.get(key)
+                if old is None or not np.array_equal(old, pt.points):
+                    glyphs.copy_from(self._glyphs(pt))
+                    self._drawn_points[key] = pt.points
+                actor.SetVisibility(True)
                 continue
             if actor is not None:  # the number of points changed: re-add this actor only
                 self.plotter.subplot(0, pt.viewport)
@@ -296,6 +319,13 @@ class SceneRenderer:
                     t.SetText(2, text)  # vtkCornerAnnotation, upper left
                 else:
                     t.SetInput(text)
+
+    def text(self, viewport: int) -> str:
+        """The corner text drawn in ``viewport`` now ('' when there is none): what the user reads."""
+        t = self._texts.get(viewport)
+        if t is None:
+            return ""
+        return str(t.GetText(2) if hasattr(t, "GetText") else t.GetInput())
 
     def render(self) -> None:
         """Render now (offscreen plotters too: pyvista skips renders before the first show)."""

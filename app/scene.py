@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -357,6 +358,39 @@ def _oriented_camera(points: NDArray, rotation: NDArray, distance_factor: float 
                   half_width=0.55 * float(hi[0] - lo[0]))
 
 
+@dataclass(frozen=True, eq=False)
+class _MorphGeometry:
+    """What the raw scan view draws of one morph result, computed once per result."""
+
+    result: Any  # kept so its id is not reused while cached
+    template: Any
+    vertices: NDArray[np.float64]
+    faces: NDArray[np.int64]
+    residual: NDArray[np.float64]
+    normals: NDArray[np.float64]
+    segments: NDArray[np.int64]
+    contour_scan: NDArray[np.float64]
+    contour_morphed: NDArray[np.float64]
+
+
+_MORPH_CACHE: list[_MorphGeometry] = []
+
+
+def _morph_geometry(result: Any, template: Any) -> _MorphGeometry:
+    """The morph result's arrays, normals and lifted contours, the same arrays (by identity) for
+    the same result and template, so re-building the raw scan view for a landmark selection
+    recomputes none of them and the renderer updates none of them (issue 12 defect 4)."""
+    if _MORPH_CACHE and _MORPH_CACHE[0].result is result and _MORPH_CACHE[0].template is template:
+        return _MORPH_CACHE[0]
+    tf = np.asarray(template.faces, dtype=np.int64)
+    mv = np.asarray(result.vertices, dtype=np.float64)
+    nrm = vertex_normals(mv, tf)
+    g = _MorphGeometry(result, template, mv, tf, np.asarray(result.residual, dtype=np.float64), nrm,
+                       midline_segments(tf, template.topology), lifted(mv, tf, 0.6, nrm), lifted(mv, tf, 0.4, nrm))
+    _MORPH_CACHE[:] = [g]
+    return g
+
+
 def correspondence_scene(cs: CorrespondenceState, color_range: tuple[float, float] | None = None,
                          show_contour: bool = True) -> Scene:
     """The raw scan view: the scan with its landmarks and, after a morph, the morphed template.
@@ -392,8 +426,10 @@ def correspondence_scene(cs: CorrespondenceState, color_range: tuple[float, floa
     sc.meshes.append(MeshItem("scan", v, scan.faces))
     lm = cs.landmarks
     sel = cs.selected_name
-    others = np.array([p for n, p in lm.items() if n != sel], dtype=np.float64).reshape(-1, 3)
-    sc.points.append(PointsItem("landmarks", others, LANDMARK_COLOR, radius))
+    # every placed landmark in one item, the selected one also as a larger amber sphere around
+    # its blue one: a selection change alters the one-point "selected" item only
+    placed = np.array(list(lm.values()), dtype=np.float64).reshape(-1, 3)
+    sc.points.append(PointsItem("landmarks", placed, LANDMARK_COLOR, radius))
     chosen = lm[sel].reshape(1, 3) if sel is not None and sel in lm else np.zeros((0, 3))
     sc.points.append(PointsItem("selected", chosen, SELECTED_COLOR, 1.4 * radius))  # always there:
     # a fixed set of items keeps landmark edits in-place updates
@@ -404,18 +440,14 @@ def correspondence_scene(cs: CorrespondenceState, color_range: tuple[float, floa
     sc.texts.append((0, f"{scan.name}: raw scan, {scan.n_vertices} vertices\n"
                         f"{sum(1 for n in lm if n in cs.names)} of {total} template landmarks placed{nxt}"))
     if res is not None:
-        tf = np.asarray(cs.template.faces, dtype=np.int64)
-        topo = cs.template.topology
-        mv = np.asarray(res.vertices, dtype=np.float64)
-        r = np.asarray(res.residual, dtype=np.float64)
+        g = _morph_geometry(res, cs.template)
+        mv, tf, r, nrm = g.vertices, g.faces, g.residual, g.normals
         clim = color_range or (0.0, max(float(np.percentile(r, 99)), 1e-3))
-        nrm = vertex_normals(mv, tf)
         sc.meshes.append(MeshItem("morphed", mv, tf, r, clim, cmap=RESIDUAL_CMAP,
                                   scalar_title="residual (mm)", viewport=1, normals=nrm))
         if show_contour:
-            seg = midline_segments(tf, topo)
-            sc.lines.append(LinesItem("contour", lifted(mv, tf, 0.6, nrm), seg, CONTOUR_COLOR, 6.0, 0))
-            sc.lines.append(LinesItem("contour_morphed", lifted(mv, tf, 0.4, nrm), seg, CONTOUR_COLOR, 6.0, 1))
+            sc.lines.append(LinesItem("contour", g.contour_scan, g.segments, CONTOUR_COLOR, 6.0, 0))
+            sc.lines.append(LinesItem("contour_morphed", g.contour_morphed, g.segments, CONTOUR_COLOR, 6.0, 1))
         sc.texts.append((1, f"morphed template ({len(mv)} v, symmetric)\nresidual median "
                             f"{np.median(r):.2f}, 95% {np.percentile(r, 95):.2f}, max {r.max():.1f} mm"))
     return sc

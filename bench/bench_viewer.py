@@ -6,7 +6,12 @@ Measures, under Xvfb software rendering (Mesa llvmpipe):
    (target 30 ms); plus the same on the offscreen EGL path without Qt, and the model
    evaluation ``mean + P b`` alone;
 2. cold start of ``symfactor view model.npz`` to its first rendered frame (target 4 s), a
-   fresh process each time, median of R runs.
+   fresh process each time, median of R runs;
+3. landmark list steps in the Raw scan view (issue 12 defect 4): a Down-arrow key in the
+   landmark list -> the list, the 3D hint and the selected sphere updated and rendered,
+   median of S steps; and a burst of B key presses posted at once, the time until the last
+   one is shown, checking the 3D hint names the list's landmark (``--landmarks-only`` runs
+   just this part, without building the 240-head model).
 
 The model is a real ``SymmetryFactoredModel`` fitted to 240 seeded ICT heads with 0.3 mm noise
 (so it has 100 + 100 non-degenerate modes), saved with ``save_model``.
@@ -169,6 +174,90 @@ def bench_cold_start(model_path: Path, runs: int, widget: str | None = None) -> 
     return out
 
 
+def bench_landmark_steps(steps: int, burst: int, size: tuple[int, int], widget: str | None = None) -> dict:
+    """Down-arrow steps through the landmark list on a ~20k-vertex raw scan with 20 landmarks
+    placed: per step (key press -> rendered frame) and for a burst of ``burst`` presses."""
+    import numpy as np
+    from PySide6.QtCore import QEvent, Qt
+    from PySide6.QtGui import QKeyEvent
+    from PySide6.QtTest import QTest
+    from PySide6.QtWidgets import QApplication
+
+    app = QApplication.instance() or QApplication([])
+    from symfactor_app.demo import template
+    from symfactor_app.loading import save_mesh
+    from symfactor_app.qt.interactor import ENV_VAR
+    from symfactor_app.qt.main_window import MainWindow
+    from symfactor_core.synthetic import generate_ict_population, make_raw_scan
+
+    if widget is not None:
+        os.environ[ENV_VAR] = widget
+    head = template()
+    subject = generate_ict_population(1, seed=1003, asym_scale=3.0, pose=False).vertices[0]
+    raw = make_raw_scan(subject, head.faces, seed=2, max_edge_mm=6.0, landmarks=head.landmarks)
+    with tempfile.TemporaryDirectory() as d:
+        path = save_mesh(Path(d) / "raw_scan.ply", raw.vertices, raw.faces)
+        w = MainWindow()
+        w.resize(*size)
+        w.show()
+        QTest.qWaitForWindowExposed(w)
+        w.open_raw_scan(path)
+        w.wait_job(60000)
+    cs = w.state.correspondence
+    for i in range(20):
+        cs.place(raw.landmarks[i])
+    names = w.correspondence_panel.names
+    names.setFocus()
+    for _ in range(10):
+        app.processEvents()
+
+    def settle() -> None:
+        app.processEvents()
+        app.processEvents()
+
+    times = []
+    for k in range(steps + 3):
+        if names.currentRow() >= names.count() - 2:
+            names.setCurrentRow(0)
+            settle()
+        t = time.perf_counter()
+        QTest.keyClick(names, Qt.Key_Down)
+        settle()
+        if k >= 3:
+            times.append(time.perf_counter() - t)
+    names.setCurrentRow(0)
+    settle()
+    renders0 = w.renderer.n_updates + w.renderer.n_rebuilds
+    t = time.perf_counter()
+    for _ in range(burst):  # queued like a held key: all pending before the first is handled
+        app.postEvent(names, QKeyEvent(QEvent.KeyPress, Qt.Key_Down, Qt.NoModifier))
+        app.postEvent(names, QKeyEvent(QEvent.KeyRelease, Qt.Key_Down, Qt.NoModifier))
+    while names.currentRow() < min(burst, names.count() - 1):
+        app.processEvents()
+    settle()
+    burst_s = time.perf_counter() - t
+    hint = w.renderer.text(0)
+    agree = cs.selected_name is not None and f"click places {cs.selected_name}" in hint and \
+        names.currentItem().text().startswith(cs.selected_name)
+    frames = w.renderer.n_updates + w.renderer.n_rebuilds - renders0
+    kind = w.interactor_kind
+    w._closing = True  # no unsaved-work question
+    w.close()
+    app.processEvents()
+    return {"step_median_ms": 1e3 * statistics.median(times), "step_p90_ms": 1e3 * float(np.percentile(times, 90)),
+            "burst_s": burst_s, "burst_frames": frames, "agree": agree, "widget": kind,
+            "scan_vertices": raw.n_vertices}
+
+
+def report_landmarks(args: argparse.Namespace, size: tuple[int, int], widget: str | None) -> None:
+    lm = bench_landmark_steps(args.steps, args.burst, size, widget)
+    print(f"landmark list step (Down key -> list, hint and sphere rendered; widget {lm['widget']}, "
+          f"scan {lm['scan_vertices']} vertices, 20 landmarks placed): median {lm['step_median_ms']:.1f} ms, "
+          f"p90 {lm['step_p90_ms']:.1f} ms over {args.steps} steps; burst of {args.burst} queued presses shown "
+          f"after {lm['burst_s']:.2f} s in {lm['burst_frames']} scene updates; hint and list agree: "
+          f"{lm['agree']}; load {os.getloadavg()[0]:.1f}", flush=True)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--moves", type=int, default=60)
@@ -178,6 +267,9 @@ def main() -> int:
                     help="3D widget(s), comma-separated: native, pyvistaqt (default: the shipped one, "
                          "SYMFACTOR_VIEWER_WIDGET or native)")
     ap.add_argument("--rounds", type=int, default=1, help="repeat the slider benchmark per widget, alternating")
+    ap.add_argument("--steps", type=int, default=40, help="landmark list steps timed one by one")
+    ap.add_argument("--burst", type=int, default=60, help="landmark list key presses queued at once")
+    ap.add_argument("--landmarks-only", action="store_true", help="only the landmark list benchmark")
     args = ap.parse_args()
     if not os.environ.get("DISPLAY") and shutil.which("xvfb-run") and not os.environ.get("_BENCH_XVFB"):
         os.environ["_BENCH_XVFB"] = "1"
@@ -189,6 +281,10 @@ def main() -> int:
     print(f"command: python bench/bench_viewer.py --moves {args.moves} --runs {args.runs} --size {args.size}{extra}")
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}, "
           f"DISPLAY={os.environ.get('DISPLAY')} (Xvfb, Mesa llvmpipe)")
+    if args.landmarks_only:
+        for widget in widgets:
+            report_landmarks(args, size, widget)
+        return 0
     with tempfile.TemporaryDirectory() as d:
         t = time.perf_counter()
         path = build_model_file(Path(d) / "ict_model.npz")
@@ -223,6 +319,8 @@ def main() -> int:
                   f"median {statistics.median(walls):.2f} s wall (process launch to exit after the first frame; "
                   "runs: " + ", ".join(f"{x:.2f}" for x in walls) + f"), {statistics.median(inner):.2f} s from "
                   "run_viewer entry (target 4 s)")
+    for widget in widgets:
+        report_landmarks(args, size, widget)
     return 0
 
 

@@ -209,7 +209,8 @@ def test_correspondence_scene_before_and_after_the_morph(morphed, head, raw):
     sc = correspondence_scene(c)
     assert sc.n_viewports == 1 and [m.key for m in sc.meshes] == ["scan"]
     pts = {p.key: p for p in sc.points}
-    assert len(pts["landmarks"].points) == 67 and pts["selected"].color == SELECTED_COLOR
+    # every placed landmark, the selected one also inside its amber sphere
+    assert len(pts["landmarks"].points) == 68 and pts["selected"].color == SELECTED_COLOR
     np.testing.assert_array_equal(pts["selected"].points[0], raw.landmarks[30])
     assert "68 of 68" in sc.texts[0][1]
     c.set_result(res)

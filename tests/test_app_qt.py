@@ -467,7 +467,9 @@ def test_raw_scan_panel_and_state_stay_in_sync(window, qtbot, raw_scan, errors):
     assert {"scan", "landmarks@0"} <= set(window.renderer._items)
     # widget -> state
     cp.names.setCurrentRow(0)
-    assert cs.selected_name == "lm00" and window.renderer._items["selected@0"][0] is not None  # drawn amber
+    assert cs.selected_name == "lm00"  # at once; the frame when the event loop is idle
+    window.flush_frames()
+    assert window.renderer._items["selected@0"][0] is not None  # drawn amber
     rebuilds = window.renderer.n_rebuilds
     cp.names.setCurrentRow(30)
     assert cs.selected_name == "lm30"
@@ -704,3 +706,58 @@ def ViewerStateDefault():  # noqa: N802 (reads as the class it builds)
     from symfactor_app.state import ViewerState
 
     return ViewerState()
+
+
+def test_landmark_list_keys_redraw_only_the_selection_and_the_hint_names_the_list_row(
+        window, qtbot, raw_scan, errors):
+    """Issue 12 defect 4: stepping through the landmark list with the arrow keys recomputes
+    the selected sphere and the hint only (not the other landmarks, not the scan), a burst of
+    queued key presses is drawn in a frame or two (it was one full frame per press, with
+    actors re-added), and the 3D hint, the amber sphere and the list always name the same
+    landmark, so a click after the burst places the landmark the list shows."""
+    from PySide6.QtCore import QEvent, Qt
+    from PySide6.QtGui import QKeyEvent
+    from PySide6.QtTest import QTest
+    from PySide6.QtWidgets import QApplication
+
+    path, raw = raw_scan
+    cs, names, r = window.state.correspondence, window.correspondence_panel.names, window.renderer
+    open_scan(window, qtbot, path)
+    for i in range(10):
+        cs.place(raw.landmarks[i])
+    names.setCurrentRow(0)
+    window.flush_frames()
+    names.setFocus()
+    scan_poly = r._items["scan"][0]
+    placed_glyphs = r._items["landmarks@0"][0]
+    mtimes = (scan_poly.GetMTime(), placed_glyphs.GetMTime())
+    rebuilds = r.n_rebuilds
+
+    def agree() -> None:
+        sel = cs.selected_name
+        assert names.currentItem().text().split()[0] == sel
+        assert f"click places {sel}" in r.text(0)
+        glyphs, actor = r._items["selected@0"]
+        if cs.point(sel) is not None:  # the amber sphere is around the selected landmark
+            assert actor.GetVisibility()
+            np.testing.assert_allclose(np.asarray(glyphs.points).mean(axis=0), cs.point(sel), atol=0.5)
+        else:
+            assert actor is None or not actor.GetVisibility()
+
+    for _ in range(14):  # one step at a time, through placed and unplaced names
+        QTest.keyClick(names, Qt.Key_Down)
+        qtbot.waitUntil(lambda: not window._frame_timer.isActive(), timeout=2000)
+        agree()
+    frames = r.n_updates + r.n_rebuilds
+    for _ in range(40):  # a held key: all presses queued before the first is handled
+        QApplication.postEvent(names, QKeyEvent(QEvent.KeyPress, Qt.Key_Down, Qt.NoModifier))
+        QApplication.postEvent(names, QKeyEvent(QEvent.KeyRelease, Qt.Key_Down, Qt.NoModifier))
+    qtbot.waitUntil(lambda: names.currentRow() == 54 and not window._frame_timer.isActive(), timeout=20000)
+    burst_frames = r.n_updates + r.n_rebuilds - frames
+    assert burst_frames <= 3, f"{burst_frames} frames drawn for 40 queued key presses"
+    agree()
+    assert (scan_poly.GetMTime(), placed_glyphs.GetMTime()) == mtimes  # untouched
+    assert r.n_rebuilds == rebuilds and r._items["landmarks@0"][0] is placed_glyphs
+    shown = names.currentItem().text().split()[0]
+    window.on_scan_picked(raw.vertices[0])  # a click right after the burst
+    assert cs.point(shown) is not None and errors == []

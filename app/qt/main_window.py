@@ -176,8 +176,16 @@ class MainWindow(QMainWindow):
         self._connect(ev.error, self._error_event)
         self._connect(ev.recent, self._sync_recent_menu)
         cev = self.state.correspondence.events
-        for sig in (cev.scan, cev.landmarks, cev.selected_name, cev.mode, cev.result):
+        for sig in (cev.scan, cev.landmarks, cev.mode, cev.result):
             self._connect(sig, self._correspondence_changed)
+        # list steps: one frame for a burst of key presses (drawn once the queued ones are handled)
+        self._connect(cev.selected_name, self._selection_changed)
+        self._frame_timer = QTimer(self)
+        self._frame_timer.setSingleShot(True)
+        self._frame_timer.setInterval(0)
+        self._frame_timer.timeout.connect(self._draw_scheduled_frame)
+        #: frames drawn for landmark selection changes (tests, bench)
+        self.n_selection_frames = 0
         self._connect(cev.error, self._error_event)
         self._settings = None
         if persist_recent:  # recent files survive restarts (QSettings: symfactor / viewer)
@@ -255,6 +263,29 @@ class MainWindow(QMainWindow):
         else:
             self.redraw()
 
+    def _selection_changed(self, *_: object) -> None:
+        """A landmark selection change: the frame is drawn when the event loop is next idle, so
+        a burst of list key presses costs one frame, not one per press (issue 12 defect 4).
+        The state (what a click places) changes at once; the frame reads it when drawn, so
+        the 3D hint and the list name the same landmark whenever a frame is on screen."""
+        if self.state.view != "correspondence":
+            return
+        if self._defer_redraw:
+            self._redraw_pending = True
+        elif not self._frame_timer.isActive():
+            self._frame_timer.start()
+
+    def _draw_scheduled_frame(self) -> None:
+        if self.state.view == "correspondence" and not self._closing:
+            self.n_selection_frames += 1
+            self.redraw()
+
+    def flush_frames(self) -> None:
+        """Draw a scheduled selection frame now (tests, and before anything reads the view)."""
+        if self._frame_timer.isActive():
+            self._frame_timer.stop()
+            self._draw_scheduled_frame()
+
     def _set_picking(self, on: bool) -> None:
         """Landmark clicks on the scan: left click in the Raw scan view only."""
         if on == self._picking:
@@ -303,6 +334,8 @@ class MainWindow(QMainWindow):
         """Rebuild or update the 3D view from the state; returns ``"update"`` or ``"rebuild"``."""
         if self._closing:
             return "closed"
+        if self._frame_timer.isActive():
+            self._frame_timer.stop()  # this frame shows the selection too
         scene = self.current_scene()
         key = (scene.view, self.state.selected, id(self.state.model), self.state.overlay)
         if scene.view == "correspondence":
