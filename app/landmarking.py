@@ -38,9 +38,33 @@ from .events import Events
 from .loading import load_subject
 from .subjects import Subject
 
-__all__ = ["MorphSettings", "CorrespondenceState", "PICK_MODES", "QUICK_MORPH"]
+__all__ = ["MorphSettings", "CorrespondenceState", "LandmarkEdit", "PICK_MODES", "QUICK_MORPH", "MAX_UNDO"]
 
 PICK_MODES = ("place", "delete")
+#: Landmark edits kept for undo (each holds two copies of at most a few hundred points).
+MAX_UNDO = 200
+
+
+@dataclass(frozen=True, eq=False)
+class LandmarkEdit:
+    """One undoable landmark edit: what it was called and the landmarks before and after.
+
+    Attributes
+    ----------
+    label : str
+        For the Edit menu, e.g. ``"place lm05"``, ``"delete lm05"``, ``"clear 12 landmarks"``.
+    before, after : dict name -> (3,) float, mm
+        The placed landmarks before and after the edit (copies).
+    selected_before, selected_after : str or None
+        The selected name before and after (undo restores it, so the next click places the
+        landmark whose edit was undone).
+    """
+
+    label: str
+    before: dict[str, NDArray[np.float64]]
+    after: dict[str, NDArray[np.float64]]
+    selected_before: str | None
+    selected_after: str | None
 
 
 @dataclass(frozen=True)
@@ -113,7 +137,12 @@ class CorrespondenceState:
 
     Events (each emitted with the new value): ``scan``, ``landmarks`` (the dict),
     ``selected_name``, ``mode``, ``result``, ``error`` (a message for the user), ``prior``
-    (the shape model offered as a prior, or None).
+    (the shape model offered as a prior, or None), ``history`` (emitted with no value when
+    what :meth:`undo` / :meth:`redo` would do changes).
+
+    Landmark edits (:meth:`place`, :meth:`move`, :meth:`delete`, :meth:`clear_landmarks`,
+    :meth:`load_landmarks`) can be undone and redone (:meth:`undo`, :meth:`redo`, at most
+    :data:`MAX_UNDO` kept); a new scan (:meth:`set_scan`, :meth:`reset`) starts a new history.
 
     Parameters
     ----------
@@ -128,7 +157,10 @@ class CorrespondenceState:
 
     def __init__(self, template: Any = None, settings: MorphSettings = MorphSettings(),
                  pick_radius_mm: float = 8.0) -> None:
-        self.events = Events("scan", "landmarks", "selected_name", "mode", "result", "error", "prior")
+        self.events = Events("scan", "landmarks", "selected_name", "mode", "result", "error", "prior",
+                             "history")
+        self._undo: list[LandmarkEdit] = []
+        self._redo: list[LandmarkEdit] = []
         self._prior_model: Any = None
         self._template = template
         self._template_vertices: NDArray[np.float64] | None = None
@@ -199,6 +231,7 @@ class CorrespondenceState:
         self._landmarks = {}
         self.landmarks_path = None
         self.result = None
+        self._clear_history()
         self.events.scan.emit(scan)
         self.events.landmarks.emit(self.landmarks)
         self.events.result.emit(None)
@@ -210,6 +243,7 @@ class CorrespondenceState:
         self._landmarks = {}
         self.landmarks_path = None
         self.result = None
+        self._clear_history()
         self.mode = "place"
         self.events.scan.emit(None)
         self.events.landmarks.emit({})
@@ -312,33 +346,109 @@ class CorrespondenceState:
             raise LandmarkError("every template landmark is placed; select one in the list to move it")
         if name not in self.names and name not in self._landmarks:
             raise LandmarkError(f"the template has no landmark named {name!r}")
-        self._landmarks[name] = self._as_point(point)
+        p = self._as_point(point)
+        before = self._snapshot()
+        verb = "move" if name in self._landmarks else "place"
+        self._landmarks[name] = p
         self.events.landmarks.emit(self.landmarks)
         if advance and name == self._selected:
             nxt = self.next_unplaced(after=name)
             self.selected_name = nxt if nxt is not None else name
+        self._record(f"{verb} {name}", before)
         return name
 
     def move(self, name: str, point: ArrayLike) -> None:
         """Move a placed landmark to ``point`` (3,) mm."""
         if name not in self._landmarks:
             raise LandmarkError(f"landmark {name!r} is not placed, so it cannot be moved")
-        self._landmarks[name] = self._as_point(point)
+        p = self._as_point(point)
+        before = self._snapshot()
+        self._landmarks[name] = p
         self.events.landmarks.emit(self.landmarks)
+        self._record(f"move {name}", before)
 
     def delete(self, name: str) -> None:
         """Remove a placed landmark; it becomes the selected name (to place it again)."""
         if name not in self._landmarks:
             raise LandmarkError(f"landmark {name!r} is not placed")
+        before = self._snapshot()
         del self._landmarks[name]
         self.events.landmarks.emit(self.landmarks)
         if name in self.names:
             self.selected_name = name
+        self._record(f"delete {name}", before)
 
     def clear_landmarks(self) -> None:
+        """Remove every placed landmark (one undoable edit)."""
+        before = self._snapshot()
+        n = len(self._landmarks)
         self._landmarks = {}
         self.events.landmarks.emit(self.landmarks)
         self.selected_name = self.next_unplaced()
+        self._record(f"clear {n} landmarks", before)
+
+    # -------------------------------------------------------------- undo / redo
+    def _snapshot(self) -> tuple[dict[str, NDArray[np.float64]], str | None]:
+        return {k: v.copy() for k, v in self._landmarks.items()}, self._selected
+
+    def _record(self, label: str, before: tuple[dict[str, NDArray[np.float64]], str | None]) -> None:
+        """Push the edit just made (``before`` is :meth:`_snapshot` from before it) unless it
+        changed no landmark; a new edit drops what could be redone."""
+        old, old_sel = before
+        if old.keys() == self._landmarks.keys() and all(np.array_equal(old[k], self._landmarks[k]) for k in old):
+            return
+        after, sel = self._snapshot()
+        self._undo.append(LandmarkEdit(label, old, after, old_sel, sel))
+        del self._undo[:-MAX_UNDO]
+        self._redo.clear()
+        self.events.history.emit()
+
+    def _clear_history(self) -> None:
+        if self._undo or self._redo:
+            self._undo.clear()
+            self._redo.clear()
+            self.events.history.emit()
+
+    def _restore(self, landmarks: dict[str, NDArray[np.float64]], selected: str | None) -> None:
+        self._landmarks = {k: v.copy() for k, v in landmarks.items()}
+        self.events.landmarks.emit(self.landmarks)
+        self.selected_name = selected
+
+    @property
+    def undo_label(self) -> str | None:
+        """What :meth:`undo` would undo (e.g. ``"delete lm05"``), or None when nothing can be."""
+        return self._undo[-1].label if self._undo else None
+
+    @property
+    def redo_label(self) -> str | None:
+        """What :meth:`redo` would redo, or None."""
+        return self._redo[-1].label if self._redo else None
+
+    def undo(self) -> str | None:
+        """Undo the last landmark edit: its landmarks and selected name come back.
+
+        Returns
+        -------
+        str or None
+            The edit undone (its label), or None when there was nothing to undo.
+        """
+        if not self._undo:
+            return None
+        edit = self._undo.pop()
+        self._redo.append(edit)
+        self._restore(edit.before, edit.selected_before)
+        self.events.history.emit()
+        return edit.label
+
+    def redo(self) -> str | None:
+        """Redo the last undone landmark edit; returns its label, or None when there is none."""
+        if not self._redo:
+            return None
+        edit = self._redo.pop()
+        self._undo.append(edit)
+        self._restore(edit.after, edit.selected_after)
+        self.events.history.emit()
+        return edit.label
 
     def nearest(self, point: ArrayLike, radius_mm: float | None = None) -> str | None:
         """The placed landmark nearest to ``point`` within ``radius_mm`` (default
@@ -414,11 +524,13 @@ class CorrespondenceState:
         if self.scan is None:
             raise LandmarkError("open the raw scan before loading its landmarks", path)
         lm = read_landmarks(path)
+        before = self._snapshot()
         self._landmarks = {n: np.array(p, dtype=np.float64) for n, p in zip(lm.names, lm.points)}
         self.landmarks_path = lm.path
         self.events.landmarks.emit(self.landmarks)
         nxt = self.next_unplaced()
         self.selected_name = nxt if nxt is not None else (self.names[0] if self.names else None)
+        self._record(f"load {Path(path).name}", before)
         known = set(self.names)
         return tuple(n for n in lm.names if n not in known)
 

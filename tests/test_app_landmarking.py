@@ -312,3 +312,45 @@ def test_every_template_landmark_has_a_plain_language_place(head):
             assert x[i] > 1.0, (n, words)
     assert describe_landmark("lm30") == "nose tip" and abs(x[30]) < 1e-6
     assert "chin" in describe_landmark("lm08")
+
+
+def test_landmark_edits_undo_and_redo_without_qt(cs, raw, tmp_path):
+    """Issue 12 (undo for landmark edits): place, move, delete, clear and load each undo to
+    the landmarks and selected name before them, and redo to those after; a new edit drops
+    the redo list; a new scan starts a new history; every change of what undo / redo would
+    do is an event (the Edit menu's enabled state follows it)."""
+    history = []
+    cs.events.history.connect(lambda: history.append((cs.undo_label, cs.redo_label)))
+    assert cs.undo() is None and cs.redo() is None and cs.undo_label is None
+    cs.place(raw.landmarks[0])  # lm00, the selection moves on to lm01
+    cs.place(raw.landmarks[1])
+    cs.move("lm00", raw.landmarks[0] + 1.0)
+    cs.delete("lm01")
+    assert set(cs.landmarks) == {"lm00"} and cs.selected_name == "lm01"
+    assert cs.undo_label == "delete lm01"
+    assert cs.undo() == "delete lm01"
+    np.testing.assert_array_equal(cs.point("lm01"), raw.landmarks[1])
+    assert cs.selected_name == "lm02"  # as it was after placing lm01
+    assert cs.undo() == "move lm00"
+    np.testing.assert_array_equal(cs.point("lm00"), raw.landmarks[0])
+    assert (cs.undo_label, cs.redo_label) == ("place lm01", "move lm00")
+    assert cs.redo() == "move lm00"
+    np.testing.assert_array_equal(cs.point("lm00"), raw.landmarks[0] + 1.0)
+    assert cs.redo() == "delete lm01" and cs.point("lm01") is None and cs.redo() is None
+    cs.undo()
+    cs.undo()
+    cs.handle_pick(raw.landmarks[5])  # a click is an edit: the redo list is gone
+    assert cs.redo_label is None and cs.undo_label.startswith("place ")
+    cs.clear_landmarks()
+    assert cs.n_placed == 0 and cs.undo() == "clear 3 landmarks" and cs.n_placed == 3
+    cs.save_landmarks(tmp_path / "lm.csv")
+    cs.clear_landmarks()
+    cs.load_landmarks(tmp_path / "lm.csv")
+    assert cs.undo() == "load lm.csv" and cs.n_placed == 0
+    seen = len(history)
+    assert seen >= 10 and history[-1] == ("clear 3 landmarks", "load lm.csv")
+    cs.place(raw.landmarks[9], name="lm09")
+    cs.place(raw.landmarks[9], name="lm09")  # no change: nothing to undo for it
+    assert cs.undo() == "place lm09" and cs.undo_label == "clear 3 landmarks"
+    cs.set_scan(cs.scan)  # a new scan: nothing of the old one can be undone
+    assert cs.undo_label is None and cs.redo_label is None and history[-1] == (None, None)

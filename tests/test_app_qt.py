@@ -761,3 +761,33 @@ def test_landmark_list_keys_redraw_only_the_selection_and_the_hint_names_the_lis
     shown = names.currentItem().text().split()[0]
     window.on_scan_picked(raw.vertices[0])  # a click right after the burst
     assert cs.point(shown) is not None and errors == []
+
+
+def test_edit_menu_undoes_and_redoes_landmark_edits_with_the_keys(window, qtbot, raw_scan, errors):
+    """Issue 12: deleting a landmark can be undone (Edit > Undo, Ctrl+Z) and redone
+    (Ctrl+Shift+Z); the menu names the edit and is disabled when there is none."""
+    from PySide6.QtCore import Qt
+    from PySide6.QtTest import QTest
+
+    path, raw = raw_scan
+    cs, cp = window.state.correspondence, window.correspondence_panel
+    open_scan(window, qtbot, path)
+    assert not window.action_undo.isEnabled() and not window.action_redo.isEnabled()
+    assert "&Edit" in [a.text() for a in window.menuBar().actions()]
+    window.on_scan_picked(raw.landmarks[0])
+    cp.names.setCurrentRow(0)
+    cp.delete_button.click()
+    assert cs.point("lm00") is None
+    assert window.action_undo.isEnabled() and window.action_undo.text() == "Undo delete lm00 (landmarks)"
+    window.activateWindow()  # shortcuts go to the active window
+    QTest.qWaitForWindowActive(window)
+    cp.names.setFocus()  # the keys work with the focus in the side panel
+    QTest.keyClick(cp.names, Qt.Key_Z, Qt.ControlModifier)
+    np.testing.assert_array_equal(cs.point("lm00"), raw.landmarks[0])
+    assert window.action_redo.text() == "Redo delete lm00 (landmarks)"
+    assert f"{raw.landmarks[0][0]:+.1f}" in cp.names.item(0).text()  # the list follows
+    QTest.keyClick(cp.names, Qt.Key_Z, Qt.ControlModifier | Qt.ShiftModifier)
+    assert cs.point("lm00") is None and not window.action_redo.isEnabled()
+    window.action_undo.trigger()
+    window.action_undo.trigger()  # the placement too
+    assert cs.n_placed == 0 and not window.action_undo.isEnabled() and errors == []

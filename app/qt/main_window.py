@@ -187,6 +187,8 @@ class MainWindow(QMainWindow):
         #: frames drawn for landmark selection changes (tests, bench)
         self.n_selection_frames = 0
         self._connect(cev.error, self._error_event)
+        self._connect(cev.history, self._sync_edit_menu)
+        self._sync_edit_menu()
         self._settings = None
         if persist_recent:  # recent files survive restarts (QSettings: symfactor / viewer)
             self._settings = QSettings("symfactor", "viewer")
@@ -223,12 +225,39 @@ class MainWindow(QMainWindow):
             m.addAction(a)
         m.addSeparator()
         m.addAction(self.action_quit)
+        e = self.menuBar().addMenu("&Edit")
+        self.action_undo = QAction("Undo", self, shortcut=QKeySequence("Ctrl+Z"), triggered=self.undo)
+        self.action_redo = QAction("Redo", self, shortcut=QKeySequence("Ctrl+Shift+Z"), triggered=self.redo)
+        for a in (self.action_undo, self.action_redo):
+            a.setShortcutContext(Qt.ApplicationShortcut)  # also with the focus in a side panel
+            e.addAction(a)
         v = self.menuBar().addMenu("&View")
         for i, (name, label) in enumerate((("contour", "Symmetry"), ("compare", "Symmetrisation"),
                                            ("mode", "Model explorer"), ("correspondence", "Raw scan"))):
             v.addAction(QAction(label, self, shortcut=f"Ctrl+{i + 1}",
                                 triggered=lambda _=False, n=name: setattr(self.state, "view", n)))
         v.addAction(QAction("Reset camera", self, shortcut="R", triggered=lambda: self.redraw(reset_camera=True)))
+
+    # ------------------------------------------------------------------ undo / redo
+    def _sync_edit_menu(self, *_: object) -> None:
+        """Edit > Undo / Redo name the landmark edit they would undo / redo (disabled: none)."""
+        cs = self.state.correspondence
+        for action, verb, label in ((self.action_undo, "Undo", cs.undo_label),
+                                    (self.action_redo, "Redo", cs.redo_label)):
+            action.setEnabled(label is not None)
+            action.setText(f"{verb} {label} (landmarks)" if label else verb)
+
+    def undo(self) -> str | None:
+        """Undo the last landmark edit (Edit > Undo, Ctrl+Z); returns its label or None."""
+        label = self.state.correspondence.undo()
+        self.status_label.setText(f"undid: {label}" if label else "nothing to undo")
+        return label
+
+    def redo(self) -> str | None:
+        """Redo the last undone landmark edit (Edit > Redo, Ctrl+Shift+Z); returns its label or None."""
+        label = self.state.correspondence.redo()
+        self.status_label.setText(f"redid: {label}" if label else "nothing to redo")
+        return label
 
     def _save_recent(self, *_: object) -> None:
         if self._settings is not None:
