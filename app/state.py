@@ -16,6 +16,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -29,7 +30,7 @@ from .landmarking import CorrespondenceState
 from .subjects import Plane, Subject, SymmetryAnalysis, analyse_subject, fit_plane
 from .viewmodel import ViewModel
 
-__all__ = ["ViewerState", "VIEWS", "RANGE_MODES", "DEFAULT_FIXED_RANGE", "resolved_path",
+__all__ = ["ViewerState", "VIEWS", "RANGE_MODES", "DEFAULT_FIXED_RANGE", "SETTINGS_KEYS", "resolved_path",
            "recent_missing_text", "range_caption"]
 
 VIEWS = ("contour", "compare", "mode", "correspondence")
@@ -39,6 +40,8 @@ RANGE_MODES = ("fixed", "auto")
 #: The shared range a new session starts with, mm (issue 12: a fixed range is the default, so
 #: switching symmetrisation methods does not silently rescale the map).
 DEFAULT_FIXED_RANGE = (0.0, 10.0)
+#: What is kept between launches (:meth:`ViewerState.settings` / :meth:`ViewerState.restore_settings`).
+SETTINGS_KEYS = ("method", "range_mode", "fixed_range", "recent")
 
 
 def range_caption(mode: str, clim: tuple[float, float]) -> str:
@@ -256,6 +259,58 @@ class ViewerState:
         self.recent = found[: self.max_recent]
         self.events.recent.emit(self.recent)
         return missing
+
+    # -------------------------------------------------------------- settings kept between launches
+    def settings(self) -> dict[str, Any]:
+        """The choices kept between launches (:data:`SETTINGS_KEYS`), as plain values a settings
+        store can hold: ``method`` (str), ``range_mode`` (str), ``fixed_range`` ([lo, hi] mm,
+        floats), ``recent`` (absolute paths as str, most recent first)."""
+        lo, hi = self._fixed_range
+        return {"method": self._method, "range_mode": self._range_mode, "fixed_range": [lo, hi],
+                "recent": [str(p) for p in self.recent]}
+
+    def restore_settings(self, saved: Mapping[str, Any]) -> list[str]:
+        """Apply settings saved by an earlier launch (:meth:`settings`); absent keys keep the
+        defaults. Values as a settings store gives them back are accepted (numbers as strings,
+        a one-item list as a plain string).
+
+        Returns
+        -------
+        list of str
+            One message per value that was not used (unknown method, malformed range) and for
+            recent files that no longer exist (:func:`recent_missing_text`); empty when all
+            was restored.
+        """
+        problems: list[str] = []
+        if saved.get("method") is not None:
+            try:
+                self.method = str(saved["method"])
+            except ValueError:
+                problems.append(f"saved method {saved['method']!r} is not one of {', '.join(METHODS)}; "
+                                f"using {self._method}")
+        if saved.get("fixed_range") is not None:
+            rng = saved["fixed_range"]
+            try:
+                if isinstance(rng, str):
+                    rng = rng.replace(",", " ").split()
+                lo, hi = (float(x) for x in rng)
+                self.fixed_range = (lo, hi)
+            except (TypeError, ValueError):
+                problems.append(f"saved colour range {rng!r} is not two numbers lo < hi; "
+                                f"using {self._fixed_range[0]:g}-{self._fixed_range[1]:g} mm")
+        if saved.get("range_mode") is not None:
+            try:
+                self.range_mode = str(saved["range_mode"])
+            except ValueError:
+                problems.append(f"saved colour range mode {saved['range_mode']!r} is not one of "
+                                f"{', '.join(RANGE_MODES)}; using {self._range_mode}")
+        if saved.get("recent") is not None:
+            recent = saved["recent"]
+            recent = [recent] if isinstance(recent, str | Path) else list(recent)
+            missing = self.restore_recent(recent)
+            if missing:
+                problems.append(recent_missing_text(missing))
+        return problems
 
     # -------------------------------------------------------------- model
     @property

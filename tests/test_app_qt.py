@@ -791,3 +791,51 @@ def test_edit_menu_undoes_and_redoes_landmark_edits_with_the_keys(window, qtbot,
     window.action_undo.trigger()
     window.action_undo.trigger()  # the placement too
     assert cs.n_placed == 0 and not window.action_undo.isEnabled() and errors == []
+
+
+@pytest.fixture
+def settings_file(tmp_path):
+    """A settings store in a temporary folder: never the user's."""
+    from PySide6.QtCore import QSettings
+
+    path = tmp_path / "settings" / "viewer.ini"
+
+    def make() -> QSettings:
+        return QSettings(str(path), QSettings.IniFormat)
+
+    make.path = path
+    return make
+
+
+def test_settings_are_kept_between_launches(qtbot, errors, settings_file, tmp_path):
+    """Issue 12: method, fixed colour range (and its mode) and recent files are kept between
+    launches (QSettings, here in a temporary file), and the widgets show them; a saved file
+    that is gone is named in the status line."""
+    scan = tmp_path / "scan.ply"
+    scan.write_text("not read")
+    gone = tmp_path / "gone.ply"
+    gone.write_text("x")
+    w = MainWindow(settings=settings_file())
+    qtbot.addWidget(w)
+    assert w.state.range_mode == "fixed"  # first launch: the defaults
+    w.state.method = "regularised"
+    w.state.color_range = (0.5, 6.0)
+    w.state.add_recent(gone)
+    w.state.add_recent(scan)
+    w.close()
+    assert settings_file.path.exists()
+    gone.unlink()
+    w2 = MainWindow(settings=settings_file())
+    qtbot.addWidget(w2)
+    st = w2.state
+    assert (st.method, st.color_range, st.recent) == ("regularised", (0.5, 6.0), [scan.resolve()])
+    assert w2.compare_panel.method.currentIndex() == METHODS.index("regularised")
+    assert (w2.range_bar.lo.value(), w2.range_bar.hi.value()) == (0.5, 6.0)
+    assert [a.text() for a in w2.recent_menu.actions()] == [str(scan.resolve())]
+    assert "gone.ply" in w2.status_label.text() and "no longer found" in w2.status_label.text()
+    w2.range_bar.mode.setCurrentIndex(RANGE_MODES.index("auto"))  # saved when changed
+    w2.close()
+    w3 = MainWindow(settings=settings_file())
+    qtbot.addWidget(w3)
+    assert w3.state.range_mode == "auto" and w3.state.fixed_range == (0.5, 6.0)
+    w3.close()

@@ -607,3 +607,35 @@ def test_colour_range_is_app_wide_fixed_by_default_and_kept_through_auto():
         st.fixed_range = (2.0, 2.0)
     assert range_caption("fixed", (0.0, 12.5)) == "fixed 0.0-12.5"
     assert range_caption("auto", (0.0, 12.5)) == "own range"
+
+
+def test_settings_round_trip_and_bad_saved_values_are_named(tmp_path):
+    """Issue 12 (settings kept between launches), headless: method, colour range (mode and
+    fixed range) and recent files survive settings() -> restore_settings(); values as an INI
+    store returns them (strings) are accepted; bad ones keep the defaults and are named."""
+    from symfactor_app.state import DEFAULT_FIXED_RANGE, SETTINGS_KEYS
+
+    kept = tmp_path / "a.ply"
+    kept.write_text("x")
+    st = ViewerState()
+    st.method = "regularised"
+    st.color_range = (0.5, 6.0)
+    st.range_mode = "auto"
+    st.add_recent(kept)
+    saved = st.settings()
+    assert set(saved) == set(SETTINGS_KEYS)
+    fresh = ViewerState()
+    assert fresh.restore_settings(saved) == []
+    assert (fresh.method, fresh.range_mode, fresh.fixed_range, fresh.recent) == (
+        "regularised", "auto", (0.5, 6.0), [kept.resolve()])
+    as_ini = {"method": "laplacian", "range_mode": "fixed", "fixed_range": ["1.5", "4"], "recent": str(kept)}
+    other = ViewerState()
+    assert other.restore_settings(as_ini) == []
+    assert other.color_range == (1.5, 4.0) and other.method == "laplacian" and other.recent == [kept.resolve()]
+    bad = ViewerState()
+    problems = bad.restore_settings({"method": "magic", "fixed_range": ["3", "1"], "range_mode": "log",
+                                     "recent": [str(tmp_path / "gone.ply")]})
+    assert len(problems) == 4 and "magic" in problems[0] and "gone.ply" in problems[3]
+    assert (bad.method, bad.range_mode, bad.fixed_range, bad.recent) == (
+        ViewerState().method, "fixed", DEFAULT_FIXED_RANGE, [])
+    assert ViewerState().restore_settings({}) == []

@@ -44,7 +44,7 @@ from ..actions import Action
 from ..loading import MESH_SUFFIXES, save_mesh
 from ..render import SceneRenderer, parse_size, pyvista_module, render_scene
 from ..scene import Camera, Scene, build_scene
-from ..state import ViewerState, recent_missing_text
+from ..state import SETTINGS_KEYS, ViewerState
 from ..subjects import NO_TOPOLOGY_TEXT, distance_summary, plane_text
 from .interactor import create_interactor, interactor_kind, reclaim_gl_context
 from .panels import (
@@ -75,7 +75,7 @@ class MainWindow(QMainWindow):
     """
 
     def __init__(self, state: ViewerState | None = None, parent: QWidget | None = None,
-                 persist_recent: bool = False) -> None:
+                 persist_recent: bool = False, settings: QSettings | None = None) -> None:
         super().__init__(parent)
         pyvista_module()
         self.setWindowTitle("symfactor viewer")
@@ -189,15 +189,14 @@ class MainWindow(QMainWindow):
         self._connect(cev.error, self._error_event)
         self._connect(cev.history, self._sync_edit_menu)
         self._sync_edit_menu()
-        self._settings = None
-        if persist_recent:  # recent files survive restarts (QSettings: symfactor / viewer)
-            self._settings = QSettings("symfactor", "viewer")
-            saved = self._settings.value("recent", []) or []
-            saved = [saved] if isinstance(saved, str) else list(saved)
-            self._connect(ev.recent, self._save_recent)
-            missing = self.state.restore_recent(saved)
-            if missing:
-                self.status_label.setText(recent_missing_text(missing))
+        # settings kept between launches: the given store (tests: a file in a temporary
+        # folder), or with persist_recent the user's (QSettings "symfactor" / "viewer")
+        self._settings = settings if settings is not None else (
+            QSettings("symfactor", "viewer") if persist_recent else None)
+        if self._settings is not None:
+            self._restore_settings()
+            for sig in (ev.method, ev.color_range, ev.recent):
+                self._connect(sig, self._save_settings)
         self._view_changed(self.state.view)
         self.redraw()
 
@@ -259,9 +258,21 @@ class MainWindow(QMainWindow):
         self.status_label.setText(f"redid: {label}" if label else "nothing to redo")
         return label
 
-    def _save_recent(self, *_: object) -> None:
-        if self._settings is not None:
-            self._settings.setValue("recent", [str(p) for p in self.state.recent])
+    def _restore_settings(self) -> None:
+        """Apply the saved settings (:meth:`ViewerState.restore_settings`); what could not be
+        used is said in the status line."""
+        st = self._settings
+        saved = {k: st.value(k) for k in SETTINGS_KEYS if st.contains(k)}
+        problems = self.state.restore_settings(saved)
+        if problems:
+            self.status_label.setText("; ".join(problems))
+
+    def _save_settings(self, *_: object) -> None:
+        """Write :meth:`ViewerState.settings` to the store (on every change of them)."""
+        if self._settings is None:
+            return
+        for key, value in self.state.settings().items():
+            self._settings.setValue(key, value)
 
     def _sync_recent_menu(self, *_: object) -> None:
         self.recent_menu.clear()
@@ -765,6 +776,9 @@ class MainWindow(QMainWindow):
             p.unbind()
         for it in self.interactors:
             it.close()
+        if self._settings is not None:
+            self._save_settings()
+            self._settings.sync()
         super().closeEvent(event)
 
 
