@@ -91,8 +91,11 @@ def _template_topology_of(n_vertices: int):
 
 
 # ---------------------------------------------------------------------------- loading
-def load_files(state: ViewerState, paths: Sequence[str | Path]) -> Action:
+def load_files(state: ViewerState, paths: Sequence[str | Path], models_only: bool = False) -> Action:
     """Read mesh and model files; a file that cannot be read is reported, the others are kept.
+
+    With ``models_only`` (File > Open model…) a file that is not a model file (``.npz``) is
+    refused with the others' errors instead of being added as a subject.
 
     A mesh gets the topology of the loaded model or subjects of its vertex count, else the
     shipped template's when it has the template's vertex count. A model replaces the loaded
@@ -110,13 +113,17 @@ def load_files(state: ViewerState, paths: Sequence[str | Path]) -> Action:
         known.append(state.model.topology)
     known += [s.topology for s in state.subjects if s.topology is not None]
 
-    def run(progress: Progress | None = None, cancel: Cancel | None = None) -> tuple[list, list[str]]:
+    def run(progress: Progress | None = None, cancel: Cancel | None = None) -> tuple[list, list[str], list[str]]:
         loaded: list[tuple[str, Any]] = []
         errors: list[str] = []
+        failed: list[str] = []  # their names, for the status line
         for i, p in enumerate(files):
             check_cancel(cancel, "loading")
             report(progress, i, len(files), f"reading {p.name}")
             try:
+                if models_only and not is_model_file(p):
+                    raise SymfactorError(f"{p}: not a model file (a model is a .npz file written by "
+                                         "`symfactor build` or Save model); open meshes with Open scans…")
                 if is_model_file(p):
                     loaded.append(("model", load_view_model(p)))
                 else:
@@ -126,11 +133,12 @@ def load_files(state: ViewerState, paths: Sequence[str | Path]) -> Action:
                     loaded.append(("subject", replace(s, topology=topo)))
             except SymfactorError as exc:
                 errors.append(str(exc))
+                failed.append(p.name)
         report(progress, len(files), len(files), "")
-        return loaded, errors
+        return loaded, errors, failed
 
-    def apply(result: tuple[list, list[str]]) -> str:
-        loaded, errors = result
+    def apply(result: tuple[list, list[str], list[str]]) -> str:
+        loaded, errors, failed = result
         already: list[str] = []
         for kind, obj in loaded:
             if kind == "model":
@@ -143,7 +151,8 @@ def load_files(state: ViewerState, paths: Sequence[str | Path]) -> Action:
                 state.add_subject(obj)
         if errors:
             state.report_error("Could not open:\n\n" + "\n\n".join(errors))
-        return f"opened {len(loaded)} of {len(files)} file(s)" + _already_open_text(already)
+        note = f"; could not open {', '.join(failed)}" if failed else ""
+        return f"opened {len(loaded)} of {len(files)} file(s)" + note + _already_open_text(already)
 
     return Action(f"loading {len(files)} file(s)", run, apply)
 

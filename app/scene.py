@@ -7,6 +7,7 @@ with the fixed camera per view makes renders deterministic.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from typing import Any
@@ -24,7 +25,7 @@ from .viewmodel import ViewModel
 
 __all__ = [
     "MeshItem", "LinesItem", "PointsItem", "Camera", "Scene", "correspondence_scene",
-    "midline_segments", "pair_segments", "lifted", "plane_quad", "front_camera", "vertex_normals",
+    "midline_segments", "pair_segments", "export_name", "lifted", "plane_quad", "front_camera", "vertex_normals",
     "contour_scene", "compare_scene", "mode_scene", "build_scene", "pending_compare_scene", "auto_range",
     "CONTOUR_COLOR", "SURFACE_COLOR",
 ]
@@ -462,6 +463,47 @@ def pending_compare_scene(state: ViewerState) -> Scene:
                        title=f"{subj.name}\nsymmetrising ({state.method})…")
     sc.view = "compare-pending"
     return sc
+
+
+def _file_stem(text: str) -> str:
+    """``text`` as a file name stem: letters, digits and ``. + - _`` kept, runs of anything
+    else one ``_``."""
+    stem = re.sub(r"[^A-Za-z0-9.+\-]+", "_", text).strip("_.")
+    return stem or "view"
+
+
+def export_name(state: ViewerState, suffix: str = ".ply") -> str:
+    """The default file name for exporting what the current view shows (issue 12 defect 9:
+    the dialog said ``mesh.ply`` whatever was exported).
+
+    Meshes (``.ply``, ...): the subject (``demo_head_0.ply``), its symmetrisation
+    (``demo_head_0_symmetrised_euclidean.ply``), the model at the slider scores
+    (``demo_model_sym_0_+3.0_SD.ply``, ``demo_model_mean.ply``), the raw scan or its morph
+    (``raw_scan_morphed.ply``). Images (``.png``) also name the view of a subject
+    (``demo_head_0_symmetry.png``) and of a raw scan without a morph (``raw_scan_landmarks.png``).
+
+    Parameters
+    ----------
+    state : ViewerState
+    suffix : str
+        The file type, with its dot.
+    """
+    image = suffix.lower() == ".png"
+    if state.view == "mode":
+        m = state.model
+        stem = "model" if m is None else f"{m.name} {describe_scores(state.scores)}"
+    elif state.view == "correspondence":
+        cs = state.correspondence
+        name = cs.scan.name if cs.scan is not None else "scan"
+        stem = f"{name} morphed" if cs.result is not None else (f"{name} landmarks" if image else name)
+    else:
+        subj = state.subject
+        name = subj.name if subj is not None else "scan"
+        if state.view == "compare" and state.analysis() is not None:
+            stem = f"{name} symmetrised {state.method}"
+        else:
+            stem = f"{name} symmetry" if image else name
+    return _file_stem(stem.replace("=", "").replace(",", "")) + suffix
 
 
 def build_scene(state: ViewerState) -> Scene:

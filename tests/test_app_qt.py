@@ -839,3 +839,34 @@ def test_settings_are_kept_between_launches(qtbot, errors, settings_file, tmp_pa
     qtbot.addWidget(w3)
     assert w3.state.range_mode == "auto" and w3.state.fixed_range == (0.5, 6.0)
     w3.close()
+
+
+def test_minor_load_and_export_defects(window, qtbot, errors, monkeypatch, tmp_path):
+    """Issue 12 defect 9: after a failed load the status line names the file (it said
+    "loading 1 file(s): done"); "Open model…" refuses a .ply instead of adding a subject; the
+    export dialogs' default names say what is exported (it was mesh.ply / view.png)."""
+    from PySide6.QtWidgets import QFileDialog
+
+    from symfactor_app.loading import save_mesh
+
+    bad = tmp_path / "broken_scan.ply"
+    bad.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 3\nend_header\n1 2\n")
+    window.open_files([bad])
+    wait_idle(qtbot, window)
+    status = window.status_label.text()
+    assert "could not open broken_scan.ply" in status and not status.endswith("done"), status
+    mesh = save_mesh(tmp_path / "a_head.ply", window.state.subject.vertices, window.state.subject.faces)
+    n = len(window.state.subjects)
+    monkeypatch.setattr(QFileDialog, "getOpenFileName", staticmethod(lambda *a, **k: (str(mesh), "")))
+    window.open_model_dialog()
+    wait_idle(qtbot, window)
+    assert len(window.state.subjects) == n and "not a model file" in errors[-1]
+    asked = []
+    monkeypatch.setattr(QFileDialog, "getSaveFileName",
+                        staticmethod(lambda parent, title, default, filters: (asked.append(default), ("", ""))[1]))
+    window.state.view = "mode"
+    window.state.set_score("sym", 0, 3.0)
+    window.export_mesh()
+    window.export_screenshot(size=(64, 48))
+    assert asked[0].startswith("demo_model_") and asked[0].endswith("_sym_0_+3.0_SD.ply"), asked
+    assert asked[1].endswith("sym_0_+3.0_SD.png") and "mesh.ply" not in asked and "view.png" not in asked

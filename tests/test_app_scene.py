@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -195,3 +197,25 @@ def test_every_colour_map_uses_the_app_wide_range_and_says_so(model, asym_subjec
     st.set_score("sym", 0, 2.0)
     (m,) = [m for m in build_scene(st).meshes if m.scalars is not None]
     assert m.clim == DEFAULT_FIXED_RANGE and m.scalar_title == "displacement (mm), fixed 0.0-10.0"
+
+
+def test_export_names_follow_what_is_shown(model, asym_subject):
+    """Issue 12 defect 9: the export dialogs' default names say what is exported."""
+    from symfactor_app.scene import export_name
+
+    st = ViewerState()
+    assert export_name(st) == "scan.ply"
+    st.model = model
+    st.add_subject(replace(asym_subject, name="head 7 (left)"))
+    assert export_name(st) == "head_7_left.ply" and export_name(st, ".png") == "head_7_left_symmetry.png"
+    st.view = "compare"
+    assert export_name(st) == "head_7_left.ply"  # not symmetrised yet: the mesh itself
+    perform(analyse_selected(st))
+    assert export_name(st) == f"head_7_left_symmetrised_{st.method}.ply"
+    st.view = "mode"
+    assert export_name(st) == "model_mean.ply"
+    st.set_score("sym", 0, 3.0)
+    st.set_score("asym", 1, -2.0)
+    assert export_name(st, ".obj") == "model_sym_0_+3.0_SD_asym_1_-2.0_SD.obj"
+    st.view = "correspondence"
+    assert export_name(st) == "scan.ply" and export_name(st, ".png") == "scan_landmarks.png"

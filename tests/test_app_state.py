@@ -365,7 +365,7 @@ def test_load_files_action_reads_in_run_and_stores_in_apply(tmp_path, ict_npz, i
     result = action.run(lambda done, total, text="": seen.append((done, total)), lambda: False)
     assert st.subjects == [] and seen[-1] == (2, 2)  # run does not touch the state
     message = action.apply(result)
-    assert message == "opened 1 of 2 file(s)" and len(st.subjects) == 1
+    assert message == "opened 1 of 2 file(s); could not open missing.ply" and len(st.subjects) == 1
     assert st.subjects[0].topology is not None  # the shipped template's vertex count
     assert len(errors) == 1 and "missing.ply" in errors[0]
     with pytest.raises(SymfactorError, match="cancelled"):
@@ -639,3 +639,19 @@ def test_settings_round_trip_and_bad_saved_values_are_named(tmp_path):
     assert (bad.method, bad.range_mode, bad.fixed_range, bad.recent) == (
         ViewerState().method, "fixed", DEFAULT_FIXED_RANGE, [])
     assert ViewerState().restore_settings({}) == []
+
+
+def test_open_model_refuses_a_mesh_file_and_the_status_names_failed_files(tmp_path, ict_npz, ict_faces):
+    """Issue 12 defect 9: "Open model…" (models_only) does not add a .ply as a subject; the
+    status message of a load names the files that failed (it said "…: done")."""
+    from symfactor_app.actions import load_files, perform
+    from symfactor_core.io import write_mesh
+
+    mesh = write_mesh(tmp_path / "head.ply", ict_npz["vertices"].astype(float), ict_faces)
+    st = ViewerState()
+    errors = []
+    st.events.error.connect(errors.append)
+    assert perform(load_files(st, [mesh], models_only=True)) == "opened 0 of 1 file(s); could not open head.ply"
+    assert st.subjects == [] and st.model is None
+    assert len(errors) == 1 and "not a model file" in errors[0] and "Open scans" in errors[0]
+    assert perform(load_files(st, [mesh])) == "opened 1 of 1 file(s)" and len(st.subjects) == 1

@@ -43,7 +43,7 @@ from .. import actions
 from ..actions import Action
 from ..loading import MESH_SUFFIXES, save_mesh
 from ..render import SceneRenderer, parse_size, pyvista_module, render_scene
-from ..scene import Camera, Scene, build_scene
+from ..scene import Camera, Scene, build_scene, export_name
 from ..state import SETTINGS_KEYS, ViewerState
 from ..subjects import NO_TOPOLOGY_TEXT, distance_summary, plane_text
 from .interactor import create_interactor, interactor_kind, reclaim_gl_context
@@ -516,7 +516,7 @@ class MainWindow(QMainWindow):
     def open_model_dialog(self) -> None:
         f, _ = QFileDialog.getOpenFileName(self, "Open a model", "", "Models (*.npz)")
         if f:
-            self.open_files([f])
+            self.open_files([f], models_only=True)
 
     def open_evaluation_dialog(self) -> None:
         d = QFileDialog.getExistingDirectory(self, "Evaluation report folder")
@@ -524,11 +524,12 @@ class MainWindow(QMainWindow):
             self.evaluation_panel.show_report(d)
             self.tabs.setCurrentWidget(self.evaluation_panel)
 
-    def open_files(self, paths: Sequence[str | Path]) -> bool:
-        """Load mesh and model files off the UI thread; bad files are reported, the rest kept."""
-        action = actions.load_files(self.state, paths)
+    def open_files(self, paths: Sequence[str | Path], models_only: bool = False) -> bool:
+        """Load mesh and model files off the UI thread; bad files are reported, the rest kept.
+        With ``models_only`` (Open model…) a mesh file is refused, not added as a subject."""
+        action = actions.load_files(self.state, paths, models_only=models_only)
 
-        def done(result: tuple[list, list[str]]) -> str:
+        def done(result: tuple[list, list[str], list[str]]) -> str:
             message = action.apply(result)
             for kind, obj in result[0]:
                 if kind == "model":
@@ -669,7 +670,8 @@ class MainWindow(QMainWindow):
         if mesh is None:
             self.show_error("There is no mesh to export: open a scan or a model first.")
             return None
-        path = self._save_target(path, "Export mesh", "mesh.ply", "PLY (*.ply);;OBJ (*.obj);;STL (*.stl)")
+        path = self._save_target(path, "Export mesh", export_name(self.state, ".ply"),
+                                 "PLY (*.ply);;OBJ (*.obj);;STL (*.stl)")
         if path is None:
             return None
         try:
@@ -692,7 +694,7 @@ class MainWindow(QMainWindow):
             except SymfactorError as exc:
                 self.show_error(str(exc))
                 return None
-        path = self._save_target(path, "Export screenshot", "view.png", "PNG (*.png)")
+        path = self._save_target(path, "Export screenshot", export_name(self.state, ".png"), "PNG (*.png)")
         if path is None:
             return None
         scene = self.current_scene()
