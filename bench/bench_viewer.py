@@ -206,13 +206,25 @@ def bench_landmark_steps(steps: int, burst: int, size: tuple[int, int], widget: 
     cs = w.state.correspondence
     for i in range(20):
         cs.place(raw.landmarks[i])
+    def settle() -> None:
+        """Handle the events, then wait for the X server to have drawn everything asked of it
+        (a one-pixel read-back is a round trip behind all earlier requests), so what is timed
+        is the frame on screen, wherever in the event handling it was drawn."""
+        app.processEvents()
+        app.processEvents()
+        app.primaryScreen().grabWindow(0, 0, 0, 1, 1)
+
+    switches = []
+    for _ in range(5):  # the Raw scan tab from the model explorer: a rebuild of the scan view
+        w.tabs.setCurrentIndex(2)
+        settle()
+        t = time.perf_counter()
+        w.tabs.setCurrentIndex(3)
+        settle()
+        switches.append(time.perf_counter() - t)
     names = w.correspondence_panel.names
     names.setFocus()
     for _ in range(10):
-        app.processEvents()
-
-    def settle() -> None:
-        app.processEvents()
         app.processEvents()
 
     times = []
@@ -246,6 +258,7 @@ def bench_landmark_steps(steps: int, burst: int, size: tuple[int, int], widget: 
     app.processEvents()
     return {"step_median_ms": 1e3 * statistics.median(times), "step_p90_ms": 1e3 * float(np.percentile(times, 90)),
             "burst_s": burst_s, "burst_frames": frames, "agree": agree, "widget": kind,
+            "switch_median_ms": 1e3 * statistics.median(switches),
             "scan_vertices": raw.n_vertices}
 
 
@@ -255,7 +268,8 @@ def report_landmarks(args: argparse.Namespace, size: tuple[int, int], widget: st
           f"scan {lm['scan_vertices']} vertices, 20 landmarks placed): median {lm['step_median_ms']:.1f} ms, "
           f"p90 {lm['step_p90_ms']:.1f} ms over {args.steps} steps; burst of {args.burst} queued presses shown "
           f"after {lm['burst_s']:.2f} s in {lm['burst_frames']} scene updates; hint and list agree: "
-          f"{lm['agree']}; load {os.getloadavg()[0]:.1f}", flush=True)
+          f"{lm['agree']}; switching to the Raw scan tab: median {lm['switch_median_ms']:.0f} ms of 5; "
+          f"load {os.getloadavg()[0]:.1f}", flush=True)
 
 
 def main() -> int:
