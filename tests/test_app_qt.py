@@ -870,3 +870,23 @@ def test_minor_load_and_export_defects(window, qtbot, errors, monkeypatch, tmp_p
     window.export_screenshot(size=(64, 48))
     assert asked[0].startswith("demo_model_") and asked[0].endswith("_sym_0_+3.0_SD.ply"), asked
     assert asked[1].endswith("sym_0_+3.0_SD.png") and "mesh.ply" not in asked and "view.png" not in asked
+
+
+def test_slider_grid_has_no_gaps_after_a_rebuild_with_another_mode_count(window, qtbot):
+    """Issue 12 defect 9: after the slider grid is rebuilt with another number of modes the
+    rows are where a fresh grid puts them (a stretch left on an old last row stayed on the
+    row that later held a group title, opening a gap above the asymmetric sliders)."""
+    st, mp = window.state, window.model_panel
+    st.view = "mode"
+    qtbot.waitUntil(mp.isVisible, timeout=2000)
+
+    def rows() -> list[int]:
+        qtbot.wait(50)  # layout
+        return [mp.sliders[k].geometry().top() for k in sorted(mp.sliders)]
+
+    st.n_sliders = 5
+    fresh = rows()
+    st.n_sliders = 2  # its stretch row (6) is the asymmetric title's row with 5 modes
+    rows()
+    st.n_sliders = 5
+    assert rows() == fresh

@@ -375,6 +375,8 @@ class ModelPanel(_Bound):
                 w.hide()
                 w.setParent(None)
                 w.deleteLater()
+        for r in range(self.grid.rowCount()):  # the grid keeps its rows: a stretch left on a row
+            self.grid.setRowStretch(r, 0)      # that now holds a slider opened a gap there
         self.sliders.clear()
         self.value_labels.clear()
         set_blocked(self.n, self.n.setValue, self.state.n_sliders)
