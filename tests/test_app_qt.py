@@ -808,9 +808,9 @@ def settings_file(tmp_path):
 
 
 def test_settings_are_kept_between_launches(qtbot, errors, settings_file, tmp_path):
-    """Issue 12: method, fixed colour range (and its mode) and recent files are kept between
-    launches (QSettings, here in a temporary file), and the widgets show them; a saved file
-    that is gone is named in the status line."""
+    """Issue 12: method, fixed colour range (and its mode), recent files and the window's
+    layout (geometry and docks) are kept between launches (QSettings, here in a temporary file), and the widgets
+    show them; a saved file that is gone is named in the status line."""
     scan = tmp_path / "scan.ply"
     scan.write_text("not read")
     gone = tmp_path / "gone.ply"
@@ -834,10 +834,18 @@ def test_settings_are_kept_between_launches(qtbot, errors, settings_file, tmp_pa
     assert [a.text() for a in w2.recent_menu.actions()] == [str(scan.resolve())]
     assert "gone.ply" in w2.status_label.text() and "no longer found" in w2.status_label.text()
     w2.range_bar.mode.setCurrentIndex(RANGE_MODES.index("auto"))  # saved when changed
+    from PySide6.QtCore import Qt
+    from PySide6.QtWidgets import QDockWidget
+
+    w2.show()
+    qtbot.waitExposed(w2)
+    view_dock = w2.findChild(QDockWidget, "view_dock")
+    w2.addDockWidget(Qt.LeftDockWidgetArea, view_dock)  # the window layout is kept too
     w2.close()
     w3 = MainWindow(settings=settings_file())
     qtbot.addWidget(w3)
     assert w3.state.range_mode == "auto" and w3.state.fixed_range == (0.5, 6.0)
+    assert w3.dockWidgetArea(w3.findChild(QDockWidget, "view_dock")) == Qt.LeftDockWidgetArea
     w3.close()
 
 

@@ -195,6 +195,7 @@ class MainWindow(QMainWindow):
             QSettings("symfactor", "viewer") if persist_recent else None)
         if self._settings is not None:
             self._restore_settings()
+            self._restore_layout()
             for sig in (ev.method, ev.color_range, ev.recent):
                 self._connect(sig, self._save_settings)
         self._view_changed(self.state.view)
@@ -266,6 +267,16 @@ class MainWindow(QMainWindow):
         problems = self.state.restore_settings(saved)
         if problems:
             self.status_label.setText("; ".join(problems))
+
+    def _restore_layout(self) -> None:
+        """The window's size, position and docks as the last launch left them (Qt's own
+        encodings, ``layout/geometry`` and ``layout/state``); nothing when none is saved."""
+        geometry = self._settings.value("layout/geometry")
+        dock_state = self._settings.value("layout/state")
+        if geometry is not None:
+            self.restoreGeometry(geometry)
+        if dock_state is not None:
+            self.restoreState(dock_state)
 
     def _save_settings(self, *_: object) -> None:
         """Write :meth:`ViewerState.settings` to the store (on every change of them)."""
@@ -780,6 +791,8 @@ class MainWindow(QMainWindow):
             it.close()
         if self._settings is not None:
             self._save_settings()
+            self._settings.setValue("layout/geometry", self.saveGeometry())
+            self._settings.setValue("layout/state", self.saveState())
             self._settings.sync()
         super().closeEvent(event)
 
