@@ -20,7 +20,7 @@ from symfactor_core.topology import SymmetricTopology
 
 from .landmarking import CorrespondenceState
 from .state import ViewerState, range_caption
-from .subjects import SymmetryAnalysis, no_topology_error, tilt_degrees
+from .subjects import SymmetryAnalysis, aligned_vertices, no_topology_error, tilt_degrees
 from .viewmodel import ViewModel
 
 __all__ = [
@@ -455,13 +455,18 @@ def correspondence_scene(cs: CorrespondenceState, color_range: tuple[float, floa
 
 
 def pending_compare_scene(state: ViewerState) -> Scene:
-    """The compare view while the selected subject's symmetrisation is not stored yet: its
-    surface with a "symmetrising…" caption (view ``"compare-pending"``)."""
+    """The compare view while the selected subject's symmetrisation is not stored yet (view
+    ``"compare-pending"``): the plane-aligned original in the layout and camera the result
+    will have, with a "symmetrising…" caption, so the view does not jump when the result
+    arrives (issue 12 defect 9)."""
     subj = state.subject
     assert subj is not None
-    sc = contour_scene(subj.vertices, subj.faces, subj.topology, show_plane=False,
-                       title=f"{subj.name}\nsymmetrising ({state.method})…")
-    sc.view = "compare-pending"
+    aligned = aligned_vertices(subj)
+    sc = Scene(view="compare-pending", n_viewports=1 if state.overlay else 2, camera=front_camera(aligned))
+    sc.meshes.append(MeshItem("original", aligned, subj.faces))
+    sc.texts.append((0, f"{subj.name}\nsymmetrising ({state.method})…"))
+    if not state.overlay:
+        sc.texts.append((1, "symmetrised: computing…"))
     return sc
 
 

@@ -22,7 +22,8 @@ from symfactor_core.symmetrise import symmetrise
 from symfactor_core.topology import SymmetricTopology
 
 __all__ = [
-    "Subject", "SymmetryAnalysis", "Plane", "analyse_subject", "fit_plane", "tilt_degrees", "plane_text",
+    "Subject", "SymmetryAnalysis", "Plane", "analyse_subject", "aligned_vertices", "fit_plane", "tilt_degrees",
+    "plane_text",
     "distance_summary", "no_topology_error", "NO_TOPOLOGY_TEXT",
 ]
 
@@ -117,6 +118,22 @@ def analyse_subject(subject: Subject, method: str = "euclidean") -> SymmetryAnal
     dist = np.linalg.norm(aligned - sym, axis=1)
     return SymmetryAnalysis(plane.normal, plane.offset, plane.point, tr.rotation, tr.translation,
                             aligned, sym, dist, method)
+
+
+def aligned_vertices(subject: Subject) -> NDArray[np.float64]:
+    """The subject moved so its fitted symmetry plane is x = 0, (N, 3) mm: what
+    :func:`analyse_subject` calls ``aligned``, without the symmetrisation (a plane fit, about
+    10 ms for 11k vertices).
+
+    Raises
+    ------
+    MeshInputError
+        If the subject has no symmetric topology.
+    """
+    if subject.topology is None:
+        raise no_topology_error(subject)
+    aligned, _, _ = align_to_symmetry_plane(subject.vertices, subject.topology)
+    return np.asarray(aligned, dtype=np.float64)
 
 
 def tilt_degrees(normal: ArrayLike) -> float:

@@ -898,3 +898,23 @@ def test_slider_grid_has_no_gaps_after_a_rebuild_with_another_mode_count(window,
     rows()
     st.n_sliders = 5
     assert rows() == fresh
+
+
+def test_compare_view_camera_does_not_jump_when_the_result_arrives(window, qtbot):
+    """Issue 12 defect 9: the compare view's pending frame already has the result's layout
+    and camera, so the view does not zoom or shift when the symmetrisation arrives."""
+    from dataclasses import replace
+
+    st = window.state
+    s0 = st.subjects[0]
+    st.add_subject(replace(s0, name="camera test", vertices=s0.vertices + 0.01))  # not symmetrised yet
+    st.view = "compare"
+    assert st.analysis() is None and window.renderer._n_viewports == 2
+    pending = window.current_camera()
+    qtbot.waitUntil(lambda: st.analysis() is not None, timeout=30000)
+    wait_idle(qtbot, window)
+    qtbot.wait(50)  # the redraw queued when the job ended
+    assert "original" in window.renderer._items and window.renderer._items["original"][1].mapper.scalar_visibility
+    result = window.current_camera()
+    np.testing.assert_allclose(result.position, pending.position, atol=1e-6)
+    np.testing.assert_allclose(result.focal_point, pending.focal_point, atol=1e-6)

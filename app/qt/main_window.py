@@ -388,7 +388,9 @@ class MainWindow(QMainWindow):
         if self._frame_timer.isActive():
             self._frame_timer.stop()  # this frame shows the selection too
         scene = self.current_scene()
-        key = (scene.view, self.state.selected, id(self.state.model), self.state.overlay)
+        # a compare view keeps the camera of its pending frame when the result arrives
+        view = "compare" if scene.view == "compare-pending" else scene.view
+        key = (view, self.state.selected, id(self.state.model), self.state.overlay)
         if scene.view == "correspondence":
             cs = self.state.correspondence
             key = (scene.view, id(cs.scan), id(cs.result))
