@@ -184,8 +184,6 @@ class MainWindow(QMainWindow):
         self._frame_timer.setSingleShot(True)
         self._frame_timer.setInterval(0)
         self._frame_timer.timeout.connect(self._draw_scheduled_frame)
-        #: frames drawn for landmark selection changes (tests, bench)
-        self.n_selection_frames = 0
         self._connect(cev.error, self._error_event)
         self._connect(cev.history, self._sync_edit_menu)
         self._sync_edit_menu()
@@ -328,7 +326,6 @@ class MainWindow(QMainWindow):
 
     def _draw_scheduled_frame(self) -> None:
         if self.state.view == "correspondence" and not self._closing:
-            self.n_selection_frames += 1
             self.redraw()
 
     def flush_frames(self) -> None:
