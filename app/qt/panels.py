@@ -254,7 +254,7 @@ class ColourRangeBar(_Bound):
     """
 
     #: The chooser's entries, in :data:`symfactor_app.state.RANGE_MODES` order.
-    MODE_LABELS = ("Fixed colour range, shared by all maps", "Each map scales to its own range")
+    MODE_LABELS = ("Fixed, all maps", "Each map its own")
 
     def __init__(self, state: ViewerState, parent: QWidget | None = None) -> None:
         super().__init__(state, parent)
@@ -263,9 +263,10 @@ class ColourRangeBar(_Bound):
         lay.setContentsMargins(4, 2, 4, 2)
         self.mode = QComboBox()
         self.mode.addItems(list(self.MODE_LABELS))
-        self.mode.setToolTip("Applies to every colour map: symmetrisation distances, the model "
-                             "explorer's displacement and the morph residual. The range is also "
-                             "in each colour bar's title.")
+        self.mode.setToolTip("Fixed: one colour range (mm, the two boxes) shared by every colour map: "
+                             "symmetrisation distances, the model explorer's displacement and the "
+                             "morph residual, so maps can be compared. Each map its own: every map "
+                             "runs from 0 to its own maximum. Each colour bar's title says which.")
         self.lo = QDoubleSpinBox()
         self.hi = QDoubleSpinBox()
         for sb in (self.lo, self.hi):
@@ -273,7 +274,7 @@ class ColourRangeBar(_Bound):
             sb.setDecimals(1)
             sb.setSingleStep(0.5)
             sb.setSuffix(" mm")
-        lay.addWidget(QLabel("Colours:"))
+        lay.addWidget(QLabel("Colour range:"))
         lay.addWidget(self.mode, 1)
         lay.addWidget(self.lo)
         lay.addWidget(QLabel("to"))
