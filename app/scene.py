@@ -7,8 +7,10 @@ with the fixed camera per view makes renders deterministic.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import re
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -17,13 +19,13 @@ from symfactor_core import geometry
 from symfactor_core.topology import SymmetricTopology
 
 from .landmarking import CorrespondenceState
-from .state import ViewerState
-from .subjects import SymmetryAnalysis, no_topology_error, tilt_degrees
+from .state import ViewerState, range_caption
+from .subjects import SymmetryAnalysis, aligned_vertices, no_topology_error, tilt_degrees
 from .viewmodel import ViewModel
 
 __all__ = [
     "MeshItem", "LinesItem", "PointsItem", "Camera", "Scene", "correspondence_scene",
-    "midline_segments", "pair_segments", "lifted", "plane_quad", "front_camera", "vertex_normals",
+    "midline_segments", "pair_segments", "export_name", "lifted", "plane_quad", "front_camera", "vertex_normals",
     "contour_scene", "compare_scene", "mode_scene", "build_scene", "pending_compare_scene", "auto_range",
     "CONTOUR_COLOR", "SURFACE_COLOR",
 ]
@@ -357,6 +359,39 @@ def _oriented_camera(points: NDArray, rotation: NDArray, distance_factor: float 
                   half_width=0.55 * float(hi[0] - lo[0]))
 
 
+@dataclass(frozen=True, eq=False)
+class _MorphGeometry:
+    """What the raw scan view draws of one morph result, computed once per result."""
+
+    result: Any  # kept so its id is not reused while cached
+    template: Any
+    vertices: NDArray[np.float64]
+    faces: NDArray[np.int64]
+    residual: NDArray[np.float64]
+    normals: NDArray[np.float64]
+    segments: NDArray[np.int64]
+    contour_scan: NDArray[np.float64]
+    contour_morphed: NDArray[np.float64]
+
+
+_MORPH_CACHE: list[_MorphGeometry] = []
+
+
+def _morph_geometry(result: Any, template: Any) -> _MorphGeometry:
+    """The morph result's arrays, normals and lifted contours, the same arrays (by identity) for
+    the same result and template, so re-building the raw scan view for a landmark selection
+    recomputes none of them and the renderer updates none of them (issue 12 defect 4)."""
+    if _MORPH_CACHE and _MORPH_CACHE[0].result is result and _MORPH_CACHE[0].template is template:
+        return _MORPH_CACHE[0]
+    tf = np.asarray(template.faces, dtype=np.int64)
+    mv = np.asarray(result.vertices, dtype=np.float64)
+    nrm = vertex_normals(mv, tf)
+    g = _MorphGeometry(result, template, mv, tf, np.asarray(result.residual, dtype=np.float64), nrm,
+                       midline_segments(tf, template.topology), lifted(mv, tf, 0.6, nrm), lifted(mv, tf, 0.4, nrm))
+    _MORPH_CACHE[:] = [g]
+    return g
+
+
 def correspondence_scene(cs: CorrespondenceState, color_range: tuple[float, float] | None = None,
                          show_contour: bool = True) -> Scene:
     """The raw scan view: the scan with its landmarks and, after a morph, the morphed template.
@@ -392,8 +427,10 @@ def correspondence_scene(cs: CorrespondenceState, color_range: tuple[float, floa
     sc.meshes.append(MeshItem("scan", v, scan.faces))
     lm = cs.landmarks
     sel = cs.selected_name
-    others = np.array([p for n, p in lm.items() if n != sel], dtype=np.float64).reshape(-1, 3)
-    sc.points.append(PointsItem("landmarks", others, LANDMARK_COLOR, radius))
+    # every placed landmark in one item, the selected one also as a larger amber sphere around
+    # its blue one: a selection change alters the one-point "selected" item only
+    placed = np.array(list(lm.values()), dtype=np.float64).reshape(-1, 3)
+    sc.points.append(PointsItem("landmarks", placed, LANDMARK_COLOR, radius))
     chosen = lm[sel].reshape(1, 3) if sel is not None and sel in lm else np.zeros((0, 3))
     sc.points.append(PointsItem("selected", chosen, SELECTED_COLOR, 1.4 * radius))  # always there:
     # a fixed set of items keeps landmark edits in-place updates
@@ -404,32 +441,74 @@ def correspondence_scene(cs: CorrespondenceState, color_range: tuple[float, floa
     sc.texts.append((0, f"{scan.name}: raw scan, {scan.n_vertices} vertices\n"
                         f"{sum(1 for n in lm if n in cs.names)} of {total} template landmarks placed{nxt}"))
     if res is not None:
-        tf = np.asarray(cs.template.faces, dtype=np.int64)
-        topo = cs.template.topology
-        mv = np.asarray(res.vertices, dtype=np.float64)
-        r = np.asarray(res.residual, dtype=np.float64)
+        g = _morph_geometry(res, cs.template)
+        mv, tf, r, nrm = g.vertices, g.faces, g.residual, g.normals
         clim = color_range or (0.0, max(float(np.percentile(r, 99)), 1e-3))
-        nrm = vertex_normals(mv, tf)
         sc.meshes.append(MeshItem("morphed", mv, tf, r, clim, cmap=RESIDUAL_CMAP,
                                   scalar_title="residual (mm)", viewport=1, normals=nrm))
         if show_contour:
-            seg = midline_segments(tf, topo)
-            sc.lines.append(LinesItem("contour", lifted(mv, tf, 0.6, nrm), seg, CONTOUR_COLOR, 6.0, 0))
-            sc.lines.append(LinesItem("contour_morphed", lifted(mv, tf, 0.4, nrm), seg, CONTOUR_COLOR, 6.0, 1))
+            sc.lines.append(LinesItem("contour", g.contour_scan, g.segments, CONTOUR_COLOR, 6.0, 0))
+            sc.lines.append(LinesItem("contour_morphed", g.contour_morphed, g.segments, CONTOUR_COLOR, 6.0, 1))
         sc.texts.append((1, f"morphed template ({len(mv)} v, symmetric)\nresidual median "
                             f"{np.median(r):.2f}, 95% {np.percentile(r, 95):.2f}, max {r.max():.1f} mm"))
     return sc
 
 
 def pending_compare_scene(state: ViewerState) -> Scene:
-    """The compare view while the selected subject's symmetrisation is not stored yet: its
-    surface with a "symmetrising…" caption (view ``"compare-pending"``)."""
+    """The compare view while the selected subject's symmetrisation is not stored yet (view
+    ``"compare-pending"``): the plane-aligned original in the layout and camera the result
+    will have, with a "symmetrising…" caption, so the view does not jump when the result
+    arrives (issue 12 defect 9)."""
     subj = state.subject
     assert subj is not None
-    sc = contour_scene(subj.vertices, subj.faces, subj.topology, show_plane=False,
-                       title=f"{subj.name}\nsymmetrising ({state.method})…")
-    sc.view = "compare-pending"
+    aligned = aligned_vertices(subj)
+    sc = Scene(view="compare-pending", n_viewports=1 if state.overlay else 2, camera=front_camera(aligned))
+    sc.meshes.append(MeshItem("original", aligned, subj.faces))
+    sc.texts.append((0, f"{subj.name}\nsymmetrising ({state.method})…"))
+    if not state.overlay:
+        sc.texts.append((1, "symmetrised: computing…"))
     return sc
+
+
+def _file_stem(text: str) -> str:
+    """``text`` as a file name stem: letters, digits and ``. + - _`` kept, runs of anything
+    else one ``_``."""
+    stem = re.sub(r"[^A-Za-z0-9.+\-]+", "_", text).strip("_.")
+    return stem or "view"
+
+
+def export_name(state: ViewerState, suffix: str = ".ply") -> str:
+    """The default file name for exporting what the current view shows (issue 12 defect 9:
+    the dialog said ``mesh.ply`` whatever was exported).
+
+    Meshes (``.ply``, ...): the subject (``demo_head_0.ply``), its symmetrisation
+    (``demo_head_0_symmetrised_euclidean.ply``), the model at the slider scores
+    (``demo_model_sym_0_+3.0_SD.ply``, ``demo_model_mean.ply``), the raw scan or its morph
+    (``raw_scan_morphed.ply``). Images (``.png``) also name the view of a subject
+    (``demo_head_0_symmetry.png``) and of a raw scan without a morph (``raw_scan_landmarks.png``).
+
+    Parameters
+    ----------
+    state : ViewerState
+    suffix : str
+        The file type, with its dot.
+    """
+    image = suffix.lower() == ".png"
+    if state.view == "mode":
+        m = state.model
+        stem = "model" if m is None else f"{m.name} {describe_scores(state.scores)}"
+    elif state.view == "correspondence":
+        cs = state.correspondence
+        name = cs.scan.name if cs.scan is not None else "scan"
+        stem = f"{name} morphed" if cs.result is not None else (f"{name} landmarks" if image else name)
+    else:
+        subj = state.subject
+        name = subj.name if subj is not None else "scan"
+        if state.view == "compare" and state.analysis() is not None:
+            stem = f"{name} symmetrised {state.method}"
+        else:
+            stem = f"{name} symmetry" if image else name
+    return _file_stem(stem.replace("=", "").replace(",", "")) + suffix
 
 
 def build_scene(state: ViewerState) -> Scene:
@@ -444,6 +523,18 @@ def build_scene(state: ViewerState) -> Scene:
     MeshInputError
         For the compare view of a mesh with no symmetric topology.
     """
+    return _with_range_captions(_state_scene(state), state.range_mode)
+
+
+def _with_range_captions(scene: Scene, mode: str) -> Scene:
+    """Every colour bar's title says whether its range is the app-wide fixed one or the map's
+    own, and the range (:func:`symfactor_app.state.range_caption`)."""
+    scene.meshes = [replace(m, scalar_title=f"{m.scalar_title}, {range_caption(mode, m.clim)}")
+                     if m.scalar_title is not None and m.clim is not None else m for m in scene.meshes]
+    return scene
+
+
+def _state_scene(state: ViewerState) -> Scene:
     if state.view == "correspondence":
         return correspondence_scene(state.correspondence, state.color_range, state.show_contour)
     if state.view == "mode":

@@ -16,6 +16,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -29,9 +30,33 @@ from .landmarking import CorrespondenceState
 from .subjects import Plane, Subject, SymmetryAnalysis, analyse_subject, fit_plane
 from .viewmodel import ViewModel
 
-__all__ = ["ViewerState", "VIEWS", "resolved_path", "recent_missing_text"]
+__all__ = ["ViewerState", "VIEWS", "RANGE_MODES", "DEFAULT_FIXED_RANGE", "SETTINGS_KEYS", "resolved_path",
+           "recent_missing_text", "range_caption"]
 
 VIEWS = ("contour", "compare", "mode", "correspondence")
+#: How the colour maps are scaled: ``"fixed"`` (one range shared by every map) or ``"auto"``
+#: (each map from 0 to its own maximum).
+RANGE_MODES = ("fixed", "auto")
+#: The shared range a new session starts with, mm (issue 12: a fixed range is the default, so
+#: switching symmetrisation methods does not silently rescale the map).
+DEFAULT_FIXED_RANGE = (0.0, 10.0)
+#: What is kept between launches (:meth:`ViewerState.settings` / :meth:`ViewerState.restore_settings`).
+SETTINGS_KEYS = ("method", "range_mode", "fixed_range", "recent")
+
+
+def range_caption(mode: str, clim: tuple[float, float]) -> str:
+    """What a colour bar's title says about its range: ``"fixed 0.0-10.0"`` for the app-wide
+    fixed range, ``"own range"`` when the map scales itself (its tick labels give the ends;
+    the numbers stay out of the title so a slider drag keeps the same actors).
+
+    Parameters
+    ----------
+    mode : {"fixed", "auto"}
+    clim : (lo, hi) mm, the range the map is drawn with
+    """
+    if mode not in RANGE_MODES:
+        raise ValueError(f"range mode must be one of {RANGE_MODES}, got {mode!r}")
+    return f"fixed {clim[0]:.1f}-{clim[1]:.1f}" if mode == "fixed" else "own range"
 
 
 def resolved_path(path: str | Path) -> Path:
@@ -73,7 +98,8 @@ class ViewerState:
         self._model: ViewModel | None = None
         self._view = "contour"
         self._method = DEFAULT_METHOD
-        self._color_range: tuple[float, float] | None = None
+        self._range_mode = "fixed"
+        self._fixed_range: tuple[float, float] = DEFAULT_FIXED_RANGE
         self._scores: dict[str, NDArray[np.float64]] = {}
         self._selected_mode: tuple[str, int] = ("sym", 0)
         self._k_sd = float(k_sd)
@@ -234,6 +260,58 @@ class ViewerState:
         self.events.recent.emit(self.recent)
         return missing
 
+    # -------------------------------------------------------------- settings kept between launches
+    def settings(self) -> dict[str, Any]:
+        """The choices kept between launches (:data:`SETTINGS_KEYS`), as plain values a settings
+        store can hold: ``method`` (str), ``range_mode`` (str), ``fixed_range`` ([lo, hi] mm,
+        floats), ``recent`` (absolute paths as str, most recent first)."""
+        lo, hi = self._fixed_range
+        return {"method": self._method, "range_mode": self._range_mode, "fixed_range": [lo, hi],
+                "recent": [str(p) for p in self.recent]}
+
+    def restore_settings(self, saved: Mapping[str, Any]) -> list[str]:
+        """Apply settings saved by an earlier launch (:meth:`settings`); absent keys keep the
+        defaults. Values as a settings store gives them back are accepted (numbers as strings,
+        a one-item list as a plain string).
+
+        Returns
+        -------
+        list of str
+            One message per value that was not used (unknown method, malformed range) and for
+            recent files that no longer exist (:func:`recent_missing_text`); empty when all
+            was restored.
+        """
+        problems: list[str] = []
+        if saved.get("method") is not None:
+            try:
+                self.method = str(saved["method"])
+            except ValueError:
+                problems.append(f"saved method {saved['method']!r} is not one of {', '.join(METHODS)}; "
+                                f"using {self._method}")
+        if saved.get("fixed_range") is not None:
+            rng = saved["fixed_range"]
+            try:
+                if isinstance(rng, str):
+                    rng = rng.replace(",", " ").split()
+                lo, hi = (float(x) for x in rng)
+                self.fixed_range = (lo, hi)
+            except (TypeError, ValueError):
+                problems.append(f"saved colour range {rng!r} is not two numbers lo < hi; "
+                                f"using {self._fixed_range[0]:g}-{self._fixed_range[1]:g} mm")
+        if saved.get("range_mode") is not None:
+            try:
+                self.range_mode = str(saved["range_mode"])
+            except ValueError:
+                problems.append(f"saved colour range mode {saved['range_mode']!r} is not one of "
+                                f"{', '.join(RANGE_MODES)}; using {self._range_mode}")
+        if saved.get("recent") is not None:
+            recent = saved["recent"]
+            recent = [recent] if isinstance(recent, str | Path) else list(recent)
+            missing = self.restore_recent(recent)
+            if missing:
+                problems.append(recent_missing_text(missing))
+        return problems
+
     # -------------------------------------------------------------- model
     @property
     def model(self) -> ViewModel | None:
@@ -326,21 +404,63 @@ class ViewerState:
             self._method = method
             self.events.method.emit(method)
 
+    # -------------------------------------------------------------- colour range (app-wide)
     @property
     def color_range(self) -> tuple[float, float] | None:
-        """Fixed colour range (lo, hi) in mm shared by every colour map, or None for auto."""
-        return self._color_range
+        """The colour range (lo, hi) in mm every colour map is drawn with, or None when each map
+        scales itself (:attr:`range_mode` ``"auto"``).
+
+        Setting a range makes it the fixed range and the mode ``"fixed"``; setting None makes the
+        mode ``"auto"`` and keeps the fixed range for later. One ``color_range`` event (with
+        the new value) per change.
+        """
+        return self._fixed_range if self._range_mode == "fixed" else None
 
     @color_range.setter
     def color_range(self, value: tuple[float, float] | None) -> None:
-        if value is not None:
-            lo, hi = float(value[0]), float(value[1])
-            if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo):
-                raise ValueError(f"colour range must have hi > lo, got {value}")
-            value = (lo, hi)
-        if value != self._color_range:
-            self._color_range = value
-            self.events.color_range.emit(value)
+        if value is None:
+            self.range_mode = "auto"
+            return
+        old = self.color_range
+        self._fixed_range = self._checked_range(value)
+        self._range_mode = "fixed"
+        if self.color_range != old:
+            self.events.color_range.emit(self.color_range)
+
+    @staticmethod
+    def _checked_range(value: tuple[float, float]) -> tuple[float, float]:
+        lo, hi = float(value[0]), float(value[1])
+        if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo):
+            raise ValueError(f"colour range must have hi > lo, got {value}")
+        return lo, hi
+
+    @property
+    def range_mode(self) -> str:
+        """``"fixed"`` (default: every map uses :attr:`fixed_range`) or ``"auto"`` (each map from
+        0 to its own maximum)."""
+        return self._range_mode
+
+    @range_mode.setter
+    def range_mode(self, mode: str) -> None:
+        if mode not in RANGE_MODES:
+            raise ValueError(f"range mode must be one of {RANGE_MODES}, got {mode!r}")
+        if mode != self._range_mode:
+            self._range_mode = mode
+            self.events.color_range.emit(self.color_range)
+
+    @property
+    def fixed_range(self) -> tuple[float, float]:
+        """The shared range (lo, hi) mm, kept also while :attr:`range_mode` is ``"auto"``."""
+        return self._fixed_range
+
+    @fixed_range.setter
+    def fixed_range(self, value: tuple[float, float]) -> None:
+        """Change the shared range without changing :attr:`range_mode`."""
+        value = self._checked_range(value)
+        if value != self._fixed_range:
+            self._fixed_range = value
+            if self._range_mode == "fixed":
+                self.events.color_range.emit(self.color_range)
 
     @property
     def k_sd(self) -> float:

@@ -24,6 +24,7 @@ from PySide6.QtWidgets import QMessageBox  # noqa: E402
 from symfactor_app.landmarking import QUICK_MORPH  # noqa: E402
 from symfactor_app.qt.main_window import MainWindow  # noqa: E402
 from symfactor_app.qt.panels import SLIDER_STEPS  # noqa: E402
+from symfactor_app.state import DEFAULT_FIXED_RANGE, RANGE_MODES  # noqa: E402
 from symfactor_core.symmetrise import METHODS  # noqa: E402
 
 pytestmark = pytest.mark.gui
@@ -66,7 +67,8 @@ def window(_shared_window, errors):
         st.remove_subject(len(st.subjects) - 1)
     st.model = demo_model()  # also zeroes the scores
     st.selected = 0
-    st.view, st.method, st.color_range = "contour", "euclidean", None
+    st.view, st.method = "contour", "euclidean"
+    st.fixed_range, st.range_mode = DEFAULT_FIXED_RANGE, "fixed"
     for name, value in (("show_plane", True), ("show_contour", True), ("show_pairs", False), ("overlay", False)):
         st.set_toggle(name, value)
     st.n_sliders, st.k_sd = 5, 3.0
@@ -91,8 +93,12 @@ def test_widgets_write_to_the_state(window):
     assert st.method == METHODS[2]
     cp.overlay.setChecked(True)
     assert st.overlay is True
-    cp.hi.setValue(4.0)
-    cp.fixed.setChecked(True)
+    rb = window.range_bar
+    rb.mode.setCurrentIndex(RANGE_MODES.index("auto"))
+    assert st.range_mode == "auto" and st.color_range is None
+    rb.hi.setValue(4.0)
+    assert st.fixed_range == (0.0, 4.0) and st.color_range is None
+    rb.mode.setCurrentIndex(RANGE_MODES.index("fixed"))
     assert st.color_range == (0.0, 4.0)
     window.tabs.setCurrentIndex(2)
     assert st.view == "mode"
@@ -114,10 +120,11 @@ def test_state_writes_to_the_widgets(window):
     assert cp.method.currentIndex() == METHODS.index("regularised")
     st.view = "mode"
     assert window.tabs.currentIndex() == 2
+    rb = window.range_bar
     st.color_range = (1.0, 5.0)
-    assert cp.fixed.isChecked() and cp.lo.value() == 1.0 and cp.hi.value() == 5.0
+    assert rb.mode.currentIndex() == RANGE_MODES.index("fixed") and rb.lo.value() == 1.0 and rb.hi.value() == 5.0
     st.color_range = None
-    assert not cp.fixed.isChecked()
+    assert rb.mode.currentIndex() == RANGE_MODES.index("auto") and rb.hi.value() == 5.0
     st.show_pairs = True
     assert window.symmetry_panel.pairs.isChecked()
     st.n_sliders = 3
@@ -460,7 +467,9 @@ def test_raw_scan_panel_and_state_stay_in_sync(window, qtbot, raw_scan, errors):
     assert {"scan", "landmarks@0"} <= set(window.renderer._items)
     # widget -> state
     cp.names.setCurrentRow(0)
-    assert cs.selected_name == "lm00" and window.renderer._items["selected@0"][0] is not None  # drawn amber
+    assert cs.selected_name == "lm00"  # at once; the frame when the event loop is idle
+    window.flush_frames()
+    assert window.renderer._items["selected@0"][0] is not None  # drawn amber
     rebuilds = window.renderer.n_rebuilds
     cp.names.setCurrentRow(30)
     assert cs.selected_name == "lm30"
@@ -603,3 +612,309 @@ def test_a_real_left_click_on_the_scan_places_a_landmark(window, qtbot, raw_scan
     qtbot.waitUntil(lambda: cs.point("lm00") is not None, timeout=5000)
     assert np.linalg.norm(cs.point("lm00") - target) < 2.0  # mm: one pixel is about 0.5 mm here
     assert errors == [] and cs.selected_name == "lm01"
+
+
+# ---------------------------------------------------------------------------- issue 12
+def live_pixels(window, qtbot) -> np.ndarray:
+    """The live 3D view's pixels as the user sees them, (H, W, 3) uint8.
+
+    A native view is read back from the X server (``QWidget.grab`` cannot see a window VTK
+    draws into); a QOpenGLWidget through ``grab``. Events are processed first so what is
+    read is what is on screen."""
+    from PySide6.QtGui import QGuiApplication, QImage
+
+    qtbot.wait(50)
+    view = window.plotter.interactor
+    pix = (QGuiApplication.primaryScreen().grabWindow(view.winId()) if window.interactor_kind == "native"
+           else view.grab())
+    img = pix.toImage().convertToFormat(QImage.Format_RGB32)
+    a = np.frombuffer(img.constBits(), np.uint8).reshape(img.height(), img.bytesPerLine())
+    return a[:, : 4 * img.width()].reshape(img.height(), img.width(), 4)[..., 2::-1].copy()
+
+
+@pytest.mark.parametrize(("view", "size"), [("compare", (1600, 1200)), ("mode", (800, 600))])
+def test_export_screenshot_leaves_the_live_view_as_it_was(window, qtbot, tmp_path, view, size):
+    """Issue 12 defect 1: after an export the live view shows the same pixels, size and camera
+    (before the fix the left head, its text and colour bar vanished after a 1600x1200 export
+    of the compare view; an 800x600 export left the view stretched and cropped)."""
+    st = window.state
+    st.view = view
+    if view == "compare":
+        wait_idle(qtbot, window)
+        qtbot.waitUntil(lambda: st.analysis() is not None, timeout=20000)
+        wait_idle(qtbot, window)
+    window.redraw(reset_camera=True)
+    before = live_pixels(window, qtbot)
+    cam = window.current_camera()
+    win_size = tuple(window.plotter.window_size)
+    assert (before != 255).any(axis=2).mean() > 0.05  # a head is drawn (not a blank view)
+    assert window.export_screenshot(tmp_path / "view.png", size) == tmp_path / "view.png"
+    window.redraw()  # the next live frame (a slider move, a state change)
+    after = live_pixels(window, qtbot)
+    assert tuple(window.plotter.window_size) == win_size and window.current_camera() == cam
+    changed = np.abs(before.astype(int) - after).max(axis=2) > 8
+    if changed.mean() > 0.001:
+        FAILED.mkdir(exist_ok=True)
+        from symfactor_app.render import _save_with_vtk
+
+        _save_with_vtk(FAILED / f"export_{view}_before.png", before)
+        _save_with_vtk(FAILED / f"export_{view}_after.png", after)
+        pytest.fail(f"{100 * changed.mean():.1f} % of the live view's pixels changed after an export "
+                    f"at {size}; see {FAILED}/export_{view}_*.png")
+    from PySide6.QtGui import QImage
+
+    img = QImage(str(tmp_path / "view.png"))
+    assert (img.width(), img.height()) == size
+
+
+def test_one_colour_range_control_for_every_view_and_on_every_colour_bar(window, qtbot):
+    """Issue 12 defect 6: one range control, visible whichever view tab is open (it was in
+    the Symmetrisation tab only yet changed the model explorer's maps); the colour bars say
+    which range they use; the fixed range is what a window starts with."""
+    st, rb = window.state, window.range_bar
+    assert ViewerStateDefault().range_mode == "fixed"
+    for i in range(window.tabs.count()):
+        window.tabs.setCurrentIndex(i)
+        qtbot.waitUntil(rb.isVisible, timeout=2000)
+        assert rb.isVisible(), f"the colour range control is hidden in tab {window.tabs.tabText(i)}"
+    assert not hasattr(window.compare_panel, "fixed")  # no second, tab-local control
+
+    def bar_titles() -> list[str]:
+        return list(window.plotter.scalar_bars.keys())
+
+    st.view = "compare"
+    wait_idle(qtbot, window)
+    qtbot.waitUntil(lambda: st.analysis() is not None, timeout=20000)
+    for method in ("euclidean", "regularised"):  # methods compared on one fixed scale
+        st.method = method
+        wait_idle(qtbot, window)
+        qtbot.waitUntil(lambda: st.analysis() is not None, timeout=30000)
+        window.redraw()
+        _, actor = window.renderer._items["original"]
+        assert tuple(actor.mapper.scalar_range) == DEFAULT_FIXED_RANGE
+        assert bar_titles() == ["distance (mm), fixed 0.0-10.0"]
+    st.view = "mode"
+    rb.hi.setValue(6.0)  # the bar's edit reaches the model explorer's map too
+    _, actor = window.renderer._items["model"]
+    assert tuple(actor.mapper.scalar_range) == (0.0, 6.0)
+    assert bar_titles() == ["displacement (mm), fixed 0.0-6.0"]
+    rb.mode.setCurrentIndex(RANGE_MODES.index("auto"))
+    assert bar_titles() == ["displacement (mm), own range"]
+
+
+def ViewerStateDefault():  # noqa: N802 (reads as the class it builds)
+    from symfactor_app.state import ViewerState
+
+    return ViewerState()
+
+
+def test_landmark_list_keys_redraw_only_the_selection_and_the_hint_names_the_list_row(
+        window, qtbot, raw_scan, errors):
+    """Issue 12 defect 4: stepping through the landmark list with the arrow keys recomputes
+    the selected sphere and the hint only (not the other landmarks, not the scan), a burst of
+    queued key presses is drawn in a frame or two (it was one full frame per press, with
+    actors re-added), and the 3D hint, the amber sphere and the list always name the same
+    landmark, so a click after the burst places the landmark the list shows."""
+    from PySide6.QtCore import QEvent, Qt
+    from PySide6.QtGui import QKeyEvent
+    from PySide6.QtTest import QTest
+    from PySide6.QtWidgets import QApplication
+
+    path, raw = raw_scan
+    cs, names, r = window.state.correspondence, window.correspondence_panel.names, window.renderer
+    open_scan(window, qtbot, path)
+    for i in range(10):
+        cs.place(raw.landmarks[i])
+    names.setCurrentRow(0)
+    window.flush_frames()
+    names.setFocus()
+    scan_poly = r._items["scan"][0]
+    placed_glyphs = r._items["landmarks@0"][0]
+    mtimes = (scan_poly.GetMTime(), placed_glyphs.GetMTime())
+    rebuilds = r.n_rebuilds
+
+    def agree() -> None:
+        sel = cs.selected_name
+        assert names.currentItem().text().split()[0] == sel
+        assert f"click places {sel}" in r.text(0)
+        glyphs, actor = r._items["selected@0"]
+        if cs.point(sel) is not None:  # the amber sphere is around the selected landmark
+            assert actor.GetVisibility()
+            np.testing.assert_allclose(np.asarray(glyphs.points).mean(axis=0), cs.point(sel), atol=0.5)
+        else:
+            assert actor is None or not actor.GetVisibility()
+
+    for _ in range(14):  # one step at a time, through placed and unplaced names
+        QTest.keyClick(names, Qt.Key_Down)
+        qtbot.waitUntil(lambda: not window._frame_timer.isActive(), timeout=2000)
+        agree()
+    frames = r.n_updates + r.n_rebuilds
+    for _ in range(40):  # a held key: all presses queued before the first is handled
+        QApplication.postEvent(names, QKeyEvent(QEvent.KeyPress, Qt.Key_Down, Qt.NoModifier))
+        QApplication.postEvent(names, QKeyEvent(QEvent.KeyRelease, Qt.Key_Down, Qt.NoModifier))
+    qtbot.waitUntil(lambda: names.currentRow() == 54 and not window._frame_timer.isActive(), timeout=20000)
+    burst_frames = r.n_updates + r.n_rebuilds - frames
+    assert burst_frames <= 3, f"{burst_frames} frames drawn for 40 queued key presses"
+    agree()
+    assert (scan_poly.GetMTime(), placed_glyphs.GetMTime()) == mtimes  # untouched
+    assert r.n_rebuilds == rebuilds and r._items["landmarks@0"][0] is placed_glyphs
+    shown = names.currentItem().text().split()[0]
+    window.on_scan_picked(raw.vertices[0])  # a click right after the burst
+    assert cs.point(shown) is not None and errors == []
+
+
+def test_edit_menu_undoes_and_redoes_landmark_edits_with_the_keys(window, qtbot, raw_scan, errors):
+    """Issue 12: deleting a landmark can be undone (Edit > Undo, Ctrl+Z) and redone
+    (Ctrl+Shift+Z); the menu names the edit and is disabled when there is none."""
+    from PySide6.QtCore import Qt
+    from PySide6.QtTest import QTest
+
+    path, raw = raw_scan
+    cs, cp = window.state.correspondence, window.correspondence_panel
+    open_scan(window, qtbot, path)
+    assert not window.action_undo.isEnabled() and not window.action_redo.isEnabled()
+    assert "&Edit" in [a.text() for a in window.menuBar().actions()]
+    window.on_scan_picked(raw.landmarks[0])
+    cp.names.setCurrentRow(0)
+    cp.delete_button.click()
+    assert cs.point("lm00") is None
+    assert window.action_undo.isEnabled() and window.action_undo.text() == "Undo delete lm00 (landmarks)"
+    window.activateWindow()  # shortcuts go to the active window
+    QTest.qWaitForWindowActive(window)
+    cp.names.setFocus()  # the keys work with the focus in the side panel
+    QTest.keyClick(cp.names, Qt.Key_Z, Qt.ControlModifier)
+    np.testing.assert_array_equal(cs.point("lm00"), raw.landmarks[0])
+    assert window.action_redo.text() == "Redo delete lm00 (landmarks)"
+    assert f"{raw.landmarks[0][0]:+.1f}" in cp.names.item(0).text()  # the list follows
+    QTest.keyClick(cp.names, Qt.Key_Z, Qt.ControlModifier | Qt.ShiftModifier)
+    assert cs.point("lm00") is None and not window.action_redo.isEnabled()
+    window.action_undo.trigger()
+    window.action_undo.trigger()  # the placement too
+    assert cs.n_placed == 0 and not window.action_undo.isEnabled() and errors == []
+
+
+@pytest.fixture
+def settings_file(tmp_path):
+    """A settings store in a temporary folder: never the user's."""
+    from PySide6.QtCore import QSettings
+
+    path = tmp_path / "settings" / "viewer.ini"
+
+    def make() -> QSettings:
+        return QSettings(str(path), QSettings.IniFormat)
+
+    make.path = path
+    return make
+
+
+def test_settings_are_kept_between_launches(qtbot, errors, settings_file, tmp_path):
+    """Issue 12: method, fixed colour range (and its mode), recent files and the window's
+    layout (geometry and docks) are kept between launches (QSettings, here in a temporary file), and the widgets
+    show them; a saved file that is gone is named in the status line."""
+    scan = tmp_path / "scan.ply"
+    scan.write_text("not read")
+    gone = tmp_path / "gone.ply"
+    gone.write_text("x")
+    w = MainWindow(settings=settings_file())
+    qtbot.addWidget(w)
+    assert w.state.range_mode == "fixed"  # first launch: the defaults
+    w.state.method = "regularised"
+    w.state.color_range = (0.5, 6.0)
+    w.state.add_recent(gone)
+    w.state.add_recent(scan)
+    w.close()
+    assert settings_file.path.exists()
+    gone.unlink()
+    w2 = MainWindow(settings=settings_file())
+    qtbot.addWidget(w2)
+    st = w2.state
+    assert (st.method, st.color_range, st.recent) == ("regularised", (0.5, 6.0), [scan.resolve()])
+    assert w2.compare_panel.method.currentIndex() == METHODS.index("regularised")
+    assert (w2.range_bar.lo.value(), w2.range_bar.hi.value()) == (0.5, 6.0)
+    assert [a.text() for a in w2.recent_menu.actions()] == [str(scan.resolve())]
+    assert "gone.ply" in w2.status_label.text() and "no longer found" in w2.status_label.text()
+    w2.range_bar.mode.setCurrentIndex(RANGE_MODES.index("auto"))  # saved when changed
+    from PySide6.QtCore import Qt
+    from PySide6.QtWidgets import QDockWidget
+
+    w2.show()
+    qtbot.waitExposed(w2)
+    view_dock = w2.findChild(QDockWidget, "view_dock")
+    w2.addDockWidget(Qt.LeftDockWidgetArea, view_dock)  # the window layout is kept too
+    w2.close()
+    w3 = MainWindow(settings=settings_file())
+    qtbot.addWidget(w3)
+    assert w3.state.range_mode == "auto" and w3.state.fixed_range == (0.5, 6.0)
+    assert w3.dockWidgetArea(w3.findChild(QDockWidget, "view_dock")) == Qt.LeftDockWidgetArea
+    w3.close()
+
+
+def test_minor_load_and_export_defects(window, qtbot, errors, monkeypatch, tmp_path):
+    """Issue 12 defect 9: after a failed load the status line names the file (it said
+    "loading 1 file(s): done"); "Open model…" refuses a .ply instead of adding a subject; the
+    export dialogs' default names say what is exported (it was mesh.ply / view.png)."""
+    from PySide6.QtWidgets import QFileDialog
+
+    from symfactor_app.loading import save_mesh
+
+    bad = tmp_path / "broken_scan.ply"
+    bad.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 3\nend_header\n1 2\n")
+    window.open_files([bad])
+    wait_idle(qtbot, window)
+    status = window.status_label.text()
+    assert "could not open broken_scan.ply" in status and not status.endswith("done"), status
+    mesh = save_mesh(tmp_path / "a_head.ply", window.state.subject.vertices, window.state.subject.faces)
+    n = len(window.state.subjects)
+    monkeypatch.setattr(QFileDialog, "getOpenFileName", staticmethod(lambda *a, **k: (str(mesh), "")))
+    window.open_model_dialog()
+    wait_idle(qtbot, window)
+    assert len(window.state.subjects) == n and "not a model file" in errors[-1]
+    asked = []
+    monkeypatch.setattr(QFileDialog, "getSaveFileName",
+                        staticmethod(lambda parent, title, default, filters: (asked.append(default), ("", ""))[1]))
+    window.state.view = "mode"
+    window.state.set_score("sym", 0, 3.0)
+    window.export_mesh()
+    window.export_screenshot(size=(64, 48))
+    assert asked[0].startswith("demo_model_") and asked[0].endswith("_sym_0_+3.0_SD.ply"), asked
+    assert asked[1].endswith("sym_0_+3.0_SD.png") and "mesh.ply" not in asked and "view.png" not in asked
+
+
+def test_slider_grid_has_no_gaps_after_a_rebuild_with_another_mode_count(window, qtbot):
+    """Issue 12 defect 9: after the slider grid is rebuilt with another number of modes the
+    rows are where a fresh grid puts them (a stretch left on an old last row stayed on the
+    row that later held a group title, opening a gap above the asymmetric sliders)."""
+    st, mp = window.state, window.model_panel
+    st.view = "mode"
+    qtbot.waitUntil(mp.isVisible, timeout=2000)
+
+    def rows() -> list[int]:
+        qtbot.wait(50)  # layout
+        return [mp.sliders[k].geometry().top() for k in sorted(mp.sliders)]
+
+    st.n_sliders = 5
+    fresh = rows()
+    st.n_sliders = 2  # its stretch row (6) is the asymmetric title's row with 5 modes
+    rows()
+    st.n_sliders = 5
+    assert rows() == fresh
+
+
+def test_compare_view_camera_does_not_jump_when_the_result_arrives(window, qtbot):
+    """Issue 12 defect 9: the compare view's pending frame already has the result's layout
+    and camera, so the view does not zoom or shift when the symmetrisation arrives."""
+    from dataclasses import replace
+
+    st = window.state
+    s0 = st.subjects[0]
+    st.add_subject(replace(s0, name="camera test", vertices=s0.vertices + 0.01))  # not symmetrised yet
+    st.view = "compare"
+    assert st.analysis() is None and window.renderer._n_viewports == 2
+    pending = window.current_camera()
+    qtbot.waitUntil(lambda: st.analysis() is not None, timeout=30000)
+    wait_idle(qtbot, window)
+    qtbot.wait(50)  # the redraw queued when the job ended
+    assert "original" in window.renderer._items and window.renderer._items["original"][1].mapper.scalar_visibility
+    result = window.current_camera()
+    np.testing.assert_allclose(result.position, pending.position, atol=1e-6)
+    np.testing.assert_allclose(result.focal_point, pending.focal_point, atol=1e-6)

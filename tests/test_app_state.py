@@ -365,7 +365,7 @@ def test_load_files_action_reads_in_run_and_stores_in_apply(tmp_path, ict_npz, i
     result = action.run(lambda done, total, text="": seen.append((done, total)), lambda: False)
     assert st.subjects == [] and seen[-1] == (2, 2)  # run does not touch the state
     message = action.apply(result)
-    assert message == "opened 1 of 2 file(s)" and len(st.subjects) == 1
+    assert message == "opened 1 of 2 file(s); could not open missing.ply" and len(st.subjects) == 1
     assert st.subjects[0].topology is not None  # the shipped template's vertex count
     assert len(errors) == 1 and "missing.ply" in errors[0]
     with pytest.raises(SymfactorError, match="cancelled"):
@@ -579,3 +579,79 @@ def test_accepted_morphs_are_unsaved_work_until_exported_or_removed():
     assert len(st.unsaved_work()) == 1
     st.remove_subject(j)
     assert st.unsaved_work() == []
+
+
+def test_colour_range_is_app_wide_fixed_by_default_and_kept_through_auto():
+    """Issue 12 defect 6, headless: one range for every map, fixed by default; "auto" keeps
+    the fixed range for later; every event carries the range now in use."""
+    from symfactor_app.state import DEFAULT_FIXED_RANGE, range_caption
+
+    st = ViewerState()
+    seen = []
+    st.events.color_range.connect(seen.append)
+    assert st.range_mode == "fixed" and st.color_range == DEFAULT_FIXED_RANGE
+    st.range_mode = "auto"
+    assert st.color_range is None and st.fixed_range == DEFAULT_FIXED_RANGE
+    st.fixed_range = (1.0, 4.0)  # edited while auto: kept, not applied
+    assert st.color_range is None
+    st.range_mode = "fixed"
+    assert st.color_range == (1.0, 4.0)
+    st.color_range = None
+    st.color_range = (0.0, 3.0)
+    assert seen == [None, (1.0, 4.0), None, (0.0, 3.0)]
+    st.range_mode = "fixed"  # no change, no event
+    assert len(seen) == 4
+    with pytest.raises(ValueError):
+        st.range_mode = "log"
+    with pytest.raises(ValueError):
+        st.fixed_range = (2.0, 2.0)
+    assert range_caption("fixed", (0.0, 12.5)) == "fixed 0.0-12.5"
+    assert range_caption("auto", (0.0, 12.5)) == "own range"
+
+
+def test_settings_round_trip_and_bad_saved_values_are_named(tmp_path):
+    """Issue 12 (settings kept between launches), headless: method, colour range (mode and
+    fixed range) and recent files survive settings() -> restore_settings(); values as an INI
+    store returns them (strings) are accepted; bad ones keep the defaults and are named."""
+    from symfactor_app.state import DEFAULT_FIXED_RANGE, SETTINGS_KEYS
+
+    kept = tmp_path / "a.ply"
+    kept.write_text("x")
+    st = ViewerState()
+    st.method = "regularised"
+    st.color_range = (0.5, 6.0)
+    st.range_mode = "auto"
+    st.add_recent(kept)
+    saved = st.settings()
+    assert set(saved) == set(SETTINGS_KEYS)
+    fresh = ViewerState()
+    assert fresh.restore_settings(saved) == []
+    assert (fresh.method, fresh.range_mode, fresh.fixed_range, fresh.recent) == (
+        "regularised", "auto", (0.5, 6.0), [kept.resolve()])
+    as_ini = {"method": "laplacian", "range_mode": "fixed", "fixed_range": ["1.5", "4"], "recent": str(kept)}
+    other = ViewerState()
+    assert other.restore_settings(as_ini) == []
+    assert other.color_range == (1.5, 4.0) and other.method == "laplacian" and other.recent == [kept.resolve()]
+    bad = ViewerState()
+    problems = bad.restore_settings({"method": "magic", "fixed_range": ["3", "1"], "range_mode": "log",
+                                     "recent": [str(tmp_path / "gone.ply")]})
+    assert len(problems) == 4 and "magic" in problems[0] and "gone.ply" in problems[3]
+    assert (bad.method, bad.range_mode, bad.fixed_range, bad.recent) == (
+        ViewerState().method, "fixed", DEFAULT_FIXED_RANGE, [])
+    assert ViewerState().restore_settings({}) == []
+
+
+def test_open_model_refuses_a_mesh_file_and_the_status_names_failed_files(tmp_path, ict_npz, ict_faces):
+    """Issue 12 defect 9: "Open model…" (models_only) does not add a .ply as a subject; the
+    status message of a load names the files that failed (it said "…: done")."""
+    from symfactor_app.actions import load_files, perform
+    from symfactor_core.io import write_mesh
+
+    mesh = write_mesh(tmp_path / "head.ply", ict_npz["vertices"].astype(float), ict_faces)
+    st = ViewerState()
+    errors = []
+    st.events.error.connect(errors.append)
+    assert perform(load_files(st, [mesh], models_only=True)) == "opened 0 of 1 file(s); could not open head.ply"
+    assert st.subjects == [] and st.model is None
+    assert len(errors) == 1 and "not a model file" in errors[0] and "Open scans" in errors[0]
+    assert perform(load_files(st, [mesh])) == "opened 1 of 1 file(s)" and len(st.subjects) == 1

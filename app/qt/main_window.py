@@ -43,11 +43,12 @@ from .. import actions
 from ..actions import Action
 from ..loading import MESH_SUFFIXES, save_mesh
 from ..render import SceneRenderer, parse_size, pyvista_module, render_scene
-from ..scene import Camera, Scene, build_scene
-from ..state import ViewerState, recent_missing_text
+from ..scene import Camera, Scene, build_scene, export_name
+from ..state import SETTINGS_KEYS, ViewerState
 from ..subjects import NO_TOPOLOGY_TEXT, distance_summary, plane_text
-from .interactor import create_interactor, interactor_kind
+from .interactor import create_interactor, interactor_kind, reclaim_gl_context
 from .panels import (
+    ColourRangeBar,
     ComparePanel,
     CorrespondencePanel,
     EvaluationPanel,
@@ -74,7 +75,7 @@ class MainWindow(QMainWindow):
     """
 
     def __init__(self, state: ViewerState | None = None, parent: QWidget | None = None,
-                 persist_recent: bool = False) -> None:
+                 persist_recent: bool = False, settings: QSettings | None = None) -> None:
         super().__init__(parent)
         pyvista_module()
         self.setWindowTitle("symfactor viewer")
@@ -122,9 +123,17 @@ class MainWindow(QMainWindow):
         self.tabs.addTab(self.model_panel, "Model explorer")
         self.tabs.addTab(self.correspondence_panel, "Raw scan")
         self.tabs.addTab(self.evaluation_panel, "Evaluation")
+        #: the app-wide colour range, above the tabs so it is visible in every view
+        self.range_bar = ColourRangeBar(self.state)
+        self.panels.append(self.range_bar)
+        view_box = QWidget()
+        view_lay = QVBoxLayout(view_box)
+        view_lay.setContentsMargins(0, 0, 0, 0)
+        view_lay.addWidget(self.range_bar)
+        view_lay.addWidget(self.tabs, 1)
         right = QDockWidget("View", self)
         right.setObjectName("view_dock")
-        right.setWidget(self.tabs)
+        right.setWidget(view_box)
         right.setFeatures(QDockWidget.DockWidgetMovable)
         right.setMinimumWidth(430)
         self.addDockWidget(Qt.RightDockWidgetArea, right)
@@ -167,18 +176,26 @@ class MainWindow(QMainWindow):
         self._connect(ev.error, self._error_event)
         self._connect(ev.recent, self._sync_recent_menu)
         cev = self.state.correspondence.events
-        for sig in (cev.scan, cev.landmarks, cev.selected_name, cev.mode, cev.result):
+        for sig in (cev.scan, cev.landmarks, cev.mode, cev.result):
             self._connect(sig, self._correspondence_changed)
+        # list steps: one frame for a burst of key presses (drawn once the queued ones are handled)
+        self._connect(cev.selected_name, self._selection_changed)
+        self._frame_timer = QTimer(self)
+        self._frame_timer.setSingleShot(True)
+        self._frame_timer.setInterval(0)
+        self._frame_timer.timeout.connect(self._draw_scheduled_frame)
         self._connect(cev.error, self._error_event)
-        self._settings = None
-        if persist_recent:  # recent files survive restarts (QSettings: symfactor / viewer)
-            self._settings = QSettings("symfactor", "viewer")
-            saved = self._settings.value("recent", []) or []
-            saved = [saved] if isinstance(saved, str) else list(saved)
-            self._connect(ev.recent, self._save_recent)
-            missing = self.state.restore_recent(saved)
-            if missing:
-                self.status_label.setText(recent_missing_text(missing))
+        self._connect(cev.history, self._sync_edit_menu)
+        self._sync_edit_menu()
+        # settings kept between launches: the given store (tests: a file in a temporary
+        # folder), or with persist_recent the user's (QSettings "symfactor" / "viewer")
+        self._settings = settings if settings is not None else (
+            QSettings("symfactor", "viewer") if persist_recent else None)
+        if self._settings is not None:
+            self._restore_settings()
+            self._restore_layout()
+            for sig in (ev.method, ev.color_range, ev.recent):
+                self._connect(sig, self._save_settings)
         self._view_changed(self.state.view)
         self.redraw()
 
@@ -206,6 +223,12 @@ class MainWindow(QMainWindow):
             m.addAction(a)
         m.addSeparator()
         m.addAction(self.action_quit)
+        e = self.menuBar().addMenu("&Edit")
+        self.action_undo = QAction("Undo", self, shortcut=QKeySequence("Ctrl+Z"), triggered=self.undo)
+        self.action_redo = QAction("Redo", self, shortcut=QKeySequence("Ctrl+Shift+Z"), triggered=self.redo)
+        for a in (self.action_undo, self.action_redo):
+            a.setShortcutContext(Qt.ApplicationShortcut)  # also with the focus in a side panel
+            e.addAction(a)
         v = self.menuBar().addMenu("&View")
         for i, (name, label) in enumerate((("contour", "Symmetry"), ("compare", "Symmetrisation"),
                                            ("mode", "Model explorer"), ("correspondence", "Raw scan"))):
@@ -213,9 +236,52 @@ class MainWindow(QMainWindow):
                                 triggered=lambda _=False, n=name: setattr(self.state, "view", n)))
         v.addAction(QAction("Reset camera", self, shortcut="R", triggered=lambda: self.redraw(reset_camera=True)))
 
-    def _save_recent(self, *_: object) -> None:
-        if self._settings is not None:
-            self._settings.setValue("recent", [str(p) for p in self.state.recent])
+    # ------------------------------------------------------------------ undo / redo
+    def _sync_edit_menu(self, *_: object) -> None:
+        """Edit > Undo / Redo name the landmark edit they would undo / redo (disabled: none)."""
+        cs = self.state.correspondence
+        for action, verb, label in ((self.action_undo, "Undo", cs.undo_label),
+                                    (self.action_redo, "Redo", cs.redo_label)):
+            action.setEnabled(label is not None)
+            action.setText(f"{verb} {label} (landmarks)" if label else verb)
+
+    def undo(self) -> str | None:
+        """Undo the last landmark edit (Edit > Undo, Ctrl+Z); returns its label or None."""
+        label = self.state.correspondence.undo()
+        self.status_label.setText(f"undid: {label}" if label else "nothing to undo")
+        return label
+
+    def redo(self) -> str | None:
+        """Redo the last undone landmark edit (Edit > Redo, Ctrl+Shift+Z); returns its label or None."""
+        label = self.state.correspondence.redo()
+        self.status_label.setText(f"redid: {label}" if label else "nothing to redo")
+        return label
+
+    def _restore_settings(self) -> None:
+        """Apply the saved settings (:meth:`ViewerState.restore_settings`); what could not be
+        used is said in the status line."""
+        st = self._settings
+        saved = {k: st.value(k) for k in SETTINGS_KEYS if st.contains(k)}
+        problems = self.state.restore_settings(saved)
+        if problems:
+            self.status_label.setText("; ".join(problems))
+
+    def _restore_layout(self) -> None:
+        """The window's size, position and docks as the last launch left them (Qt's own
+        encodings, ``layout/geometry`` and ``layout/state``); nothing when none is saved."""
+        geometry = self._settings.value("layout/geometry")
+        dock_state = self._settings.value("layout/state")
+        if geometry is not None:
+            self.restoreGeometry(geometry)
+        if dock_state is not None:
+            self.restoreState(dock_state)
+
+    def _save_settings(self, *_: object) -> None:
+        """Write :meth:`ViewerState.settings` to the store (on every change of them)."""
+        if self._settings is None:
+            return
+        for key, value in self.state.settings().items():
+            self._settings.setValue(key, value)
 
     def _sync_recent_menu(self, *_: object) -> None:
         self.recent_menu.clear()
@@ -245,6 +311,28 @@ class MainWindow(QMainWindow):
             self._redraw_pending = True  # one frame for a click's several events
         else:
             self.redraw()
+
+    def _selection_changed(self, *_: object) -> None:
+        """A landmark selection change: the frame is drawn when the event loop is next idle, so
+        a burst of list key presses costs one frame, not one per press (issue 12 defect 4).
+        The state (what a click places) changes at once; the frame reads it when drawn, so
+        the 3D hint and the list name the same landmark whenever a frame is on screen."""
+        if self.state.view != "correspondence":
+            return
+        if self._defer_redraw:
+            self._redraw_pending = True
+        elif not self._frame_timer.isActive():
+            self._frame_timer.start()
+
+    def _draw_scheduled_frame(self) -> None:
+        if self.state.view == "correspondence" and not self._closing:
+            self.redraw()
+
+    def flush_frames(self) -> None:
+        """Draw a scheduled selection frame now (tests, and before anything reads the view)."""
+        if self._frame_timer.isActive():
+            self._frame_timer.stop()
+            self._draw_scheduled_frame()
 
     def _set_picking(self, on: bool) -> None:
         """Landmark clicks on the scan: left click in the Raw scan view only."""
@@ -294,8 +382,12 @@ class MainWindow(QMainWindow):
         """Rebuild or update the 3D view from the state; returns ``"update"`` or ``"rebuild"``."""
         if self._closing:
             return "closed"
+        if self._frame_timer.isActive():
+            self._frame_timer.stop()  # this frame shows the selection too
         scene = self.current_scene()
-        key = (scene.view, self.state.selected, id(self.state.model), self.state.overlay)
+        # a compare view keeps the camera of its pending frame when the result arrives
+        view = "compare" if scene.view == "compare-pending" else scene.view
+        key = (view, self.state.selected, id(self.state.model), self.state.overlay)
         if scene.view == "correspondence":
             cs = self.state.correspondence
             key = (scene.view, id(cs.scan), id(cs.result))
@@ -434,7 +526,7 @@ class MainWindow(QMainWindow):
     def open_model_dialog(self) -> None:
         f, _ = QFileDialog.getOpenFileName(self, "Open a model", "", "Models (*.npz)")
         if f:
-            self.open_files([f])
+            self.open_files([f], models_only=True)
 
     def open_evaluation_dialog(self) -> None:
         d = QFileDialog.getExistingDirectory(self, "Evaluation report folder")
@@ -442,11 +534,12 @@ class MainWindow(QMainWindow):
             self.evaluation_panel.show_report(d)
             self.tabs.setCurrentWidget(self.evaluation_panel)
 
-    def open_files(self, paths: Sequence[str | Path]) -> bool:
-        """Load mesh and model files off the UI thread; bad files are reported, the rest kept."""
-        action = actions.load_files(self.state, paths)
+    def open_files(self, paths: Sequence[str | Path], models_only: bool = False) -> bool:
+        """Load mesh and model files off the UI thread; bad files are reported, the rest kept.
+        With ``models_only`` (Open model…) a mesh file is refused, not added as a subject."""
+        action = actions.load_files(self.state, paths, models_only=models_only)
 
-        def done(result: tuple[list, list[str]]) -> str:
+        def done(result: tuple[list, list[str], list[str]]) -> str:
             message = action.apply(result)
             for kind, obj in result[0]:
                 if kind == "model":
@@ -587,7 +680,8 @@ class MainWindow(QMainWindow):
         if mesh is None:
             self.show_error("There is no mesh to export: open a scan or a model first.")
             return None
-        path = self._save_target(path, "Export mesh", "mesh.ply", "PLY (*.ply);;OBJ (*.obj);;STL (*.stl)")
+        path = self._save_target(path, "Export mesh", export_name(self.state, ".ply"),
+                                 "PLY (*.ply);;OBJ (*.obj);;STL (*.stl)")
         if path is None:
             return None
         try:
@@ -610,12 +704,17 @@ class MainWindow(QMainWindow):
             except SymfactorError as exc:
                 self.show_error(str(exc))
                 return None
-        path = self._save_target(path, "Export screenshot", "view.png", "PNG (*.png)")
+        path = self._save_target(path, "Export screenshot", export_name(self.state, ".png"), "PNG (*.png)")
         if path is None:
             return None
         scene = self.current_scene()
         scene.camera = self.current_camera()
-        render_scene(scene, size, path)
+        try:
+            # a separate offscreen plotter: the live window's size and camera are not touched
+            render_scene(scene, size, path)
+        finally:
+            reclaim_gl_context(self.plotter)  # the export's GL context must not leak into the live view
+            self.plotter.render()
         self.status_label.setText(f"wrote {path}")
         return path
 
@@ -689,6 +788,11 @@ class MainWindow(QMainWindow):
             p.unbind()
         for it in self.interactors:
             it.close()
+        if self._settings is not None:
+            self._save_settings()
+            self._settings.setValue("layout/geometry", self.saveGeometry())
+            self._settings.setValue("layout/state", self.saveState())
+            self._settings.sync()
         super().closeEvent(event)
 
 
