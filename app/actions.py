@@ -42,6 +42,7 @@ from .viewmodel import ViewModel
 __all__ = [
     "Action", "perform", "MIN_MODEL_SUBJECTS", "load_files", "load_demo", "evaluation_folder", "symmetrise_all",
     "analyse_selected", "model_subjects", "build_model", "open_raw_scan", "morph_scan", "accept_morph",
+    "assess_scan", "open_assessment", "export_assessment",
 ]
 
 #: Fewest subjects in correspondence a model is built from: ``symfactor_core.pipeline.build_model``
@@ -380,3 +381,72 @@ def accept_morph(state: ViewerState, name: str | None = None) -> tuple[int, str]
     i = state.add_subject(subject, select=False)
     state.mark_morph_accepted(i)
     return i, f"added {state.subjects[i].name} as subject {i + 1}"
+
+
+# ---------------------------------------------------------------------------- clinical
+def assess_scan(state: ViewerState, path: str | Path, landmarks: str | Path | None = None) -> Action:
+    """Assess a scan as ``symfactor assess`` does (the same core function) and show it in the
+    Clinical view. A landmark file next to the scan (``<scan>.csv|.pp|.fcsv``) is used when
+    ``landmarks`` is not given; the default prior and reference are built on first use."""
+    from symfactor_core.clinical.assessment import default_prior
+    from symfactor_core.clinical.normative import default_reference
+    from symfactor_core.commands.assess import assess_file
+    from symfactor_core.commands.correspond import find_landmark_file
+    from symfactor_core.correspondence import resolve_template
+
+    from .clinical import ClinicalView
+
+    p = Path(path)
+
+    def run(progress: Progress | None = None, cancel: Cancel | None = None) -> Any:
+        report(progress, 0, 3, "the reference population and the shape prior (built once, then cached)")
+        template = resolve_template("ict_head")
+        reference = default_reference()
+        prior = default_prior()
+        report(progress, 1, 3, f"assessing {p.name}")
+        lm = Path(landmarks) if landmarks is not None else find_landmark_file(p)
+        return assess_file(p, lm, template, prior, reference, p.stem)
+
+    def apply(a: Any) -> str:
+        state.clinical.set_view(ClinicalView.from_assessment(a))
+        state.view = "clinical"
+        return f"assessed {p.name}"
+
+    return Action(f"assessing {p.name}", run, apply)
+
+
+def open_assessment(state: ViewerState, folder: str | Path) -> str:
+    """Show an assessment folder written by ``symfactor assess`` (raises MeshInputError if it is not one)."""
+    from .clinical import ClinicalView
+
+    view = ClinicalView.from_folder(folder)
+    state.clinical.set_view(view)
+    state.view = "clinical"
+    return f"opened the assessment {view.name}"
+
+
+def export_assessment(state: ViewerState, parent: str | Path, renderer: Callable | None = None) -> Path:
+    """Write the shown assessment into ``parent/<name>`` (report.pdf, CSVs, ...); never over an
+    existing folder. An assessment opened from a folder is copied; one computed here is written.
+
+    Raises
+    ------
+    MeshInputError
+        Nothing shown, or ``parent/<name>`` exists.
+    """
+    import shutil
+
+    from symfactor_core.clinical.report import write_assessment
+    from symfactor_core.errors import MeshInputError
+
+    view = state.clinical.view
+    if view is None:
+        raise MeshInputError("no assessment to export: assess a scan or open an assessment first")
+    if view.assessment is not None:
+        return write_assessment(parent, view.assessment, renderer)
+    assert view.folder is not None
+    target = Path(parent) / view.folder.name
+    if target.exists():
+        raise MeshInputError("an assessment of this name exists already and is never written over", target)
+    shutil.copytree(view.folder, target)
+    return target

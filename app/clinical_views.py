@@ -40,7 +40,8 @@ def side_labels(direction: tuple[float, float, float], up: tuple[float, float, f
 
 def render_clinical_views(vertices: np.ndarray, faces: np.ndarray, scalars: np.ndarray,
                           clim: tuple[float, float], folder: str | Path, size: tuple[int, int] = (700, 700),
-                          title: str = "signed asymmetry (mm)") -> dict[str, Path]:
+                          title: str = "signed asymmetry (mm)", prefix: str = "view",
+                          views: tuple[str, ...] = tuple(VIEW_CAMERAS)) -> dict[str, Path]:
     """Render the five standard views of a head coloured by ``scalars``; returns {view: PNG path}.
 
     Parameters
@@ -54,6 +55,10 @@ def render_clinical_views(vertices: np.ndarray, faces: np.ndarray, scalars: np.n
     size : (width, height) pixels
     title : str
         Colour bar title.
+    prefix : str
+        File names are ``<prefix>_<view>.png``.
+    views : tuple of str
+        Which of :data:`VIEW_CAMERAS` to render.
     """
     pv = pyvista_module()
     folder = Path(folder)
@@ -63,7 +68,8 @@ def render_clinical_views(vertices: np.ndarray, faces: np.ndarray, scalars: np.n
     centre = 0.5 * (v.min(axis=0) + v.max(axis=0))
     radius = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
     out: dict[str, Path] = {}
-    for name, (direction, up) in VIEW_CAMERAS.items():
+    for name in views:
+        direction, up = VIEW_CAMERAS[name]
         p = pv.Plotter(off_screen=True, window_size=list(size))
         try:
             p.set_background("white")
@@ -82,7 +88,7 @@ def render_clinical_views(vertices: np.ndarray, faces: np.ndarray, scalars: np.n
             img = p.screenshot(return_img=True)
         finally:
             p.close()
-        path = folder / f"view_{name}.png"
+        path = folder / f"{prefix}_{name}.png"
         _write_png(path, img, overwrite=True)
         out[name] = path
     return out

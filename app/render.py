@@ -32,6 +32,7 @@ from PIL import Image
 from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
 from vtkmodules.vtkCommonDataModel import vtkImageData
 from vtkmodules.vtkIOImage import vtkPNGWriter
+from vtkmodules.vtkRenderingCore import vtkTextActor
 
 from symfactor_core.errors import MeshInputError, SymfactorError
 from symfactor_core.files import atomic_write, os_error_text, read_input_bytes
@@ -92,6 +93,10 @@ class SceneRenderer:
         r1.SetActiveCamera(r0.GetActiveCamera())
         r0.GetActiveCamera().SetViewAngle(VIEW_ANGLE)
         self._set_viewports(1)
+        self._frame: str | None = None
+        self._orientation_actors: list[list[Any]] = []
+        # every frame (the user's camera moves too); set_camera updates them at once as well
+        r0.AddObserver("StartEvent", self._update_orientation)
 
     # -------------------------------------------------------------- layout
     def _set_viewports(self, n: int) -> None:
@@ -129,6 +134,7 @@ class SceneRenderer:
         for r in self.plotter.renderers:
             r.camera_set = True  # stop pyvista resetting to its default view on first render
             r.ResetCameraClippingRange()
+        self._update_orientation()
 
     # -------------------------------------------------------------- drawing
     def show(self, scene: Scene, reset_camera: bool | None = None) -> str:
@@ -178,12 +184,55 @@ class SceneRenderer:
             self._add_points(pt)
         for key, (_, actor) in self._items.items():
             if actor is not None:
-                actor.SetPickable(key == "scan")  # only the raw scan takes landmark clicks
+                actor.SetPickable(key in ("scan", "clinical"))  # landmark clicks; region clicks
         for vp, text in scene.texts:
             p.subplot(0, vp)
             self._texts[vp] = p.add_text(text, position="upper_left", font_size=9, color="black",
                                          name=f"text{vp}", render=False)
+        self._add_orientation(scene)
         p.subplot(0, 0)
+
+    def _add_orientation(self, scene: Scene) -> None:
+        """In each viewport, an orientation marker in the bottom right corner (which way the screen's
+        right and up point: the subject's L / R, S / I, A / P in the subject's frame, else +x ... -z)
+        and, in the subject's frame, the subject's R and L on the sides of the image. Both follow
+        the camera (:meth:`_update_orientation`)."""
+        self._frame = scene.frame
+        self._orientation_actors = []
+        if not scene.meshes:
+            return
+        for vp in range(scene.n_viewports):
+            ren = self.plotter.renderers[vp]
+            actors = []
+            for x, y, size in ((0.02, 0.5, 20), (0.955, 0.5, 20), (0.985, 0.015, 10)):
+                t = vtkTextActor()
+                t.GetPositionCoordinate().SetCoordinateSystemToNormalizedViewport()
+                t.SetPosition(x, y)
+                tp = t.GetTextProperty()
+                tp.SetFontSize(size)
+                tp.SetColor(0.1, 0.1, 0.1)
+                tp.SetBold(size > 15)
+                if size < 15:  # the marker: in the bottom right corner, beside the colour bar
+                    tp.SetJustificationToRight()
+                    tp.SetVerticalJustificationToBottom()
+                ren.AddViewProp(t)
+                actors.append(t)
+            self._orientation_actors.append(actors)
+        self._update_orientation()
+
+    def _update_orientation(self, *_: Any) -> None:
+        """Set the side labels and the orientation marker from the shared camera."""
+        if not self._orientation_actors:
+            return
+        cam = self.plotter.renderers[0].GetActiveCamera()
+        pos, focal, up = (np.asarray(v, dtype=float) for v in (cam.GetPosition(), cam.GetFocalPoint(), cam.GetViewUp()))
+        subject = self._frame == "subject"
+        sides = side_labels(pos, focal, up) if subject else None
+        marker = orientation_text(pos, focal, up, subject)
+        for left, right, corner in self._orientation_actors:
+            left.SetInput("" if sides is None else sides[0])
+            right.SetInput("" if sides is None else sides[1])
+            corner.SetInput(marker)
 
     def _add_mesh(self, m: MeshItem) -> None:
         self._drawn_points[m.key] = m.points
@@ -345,6 +394,44 @@ class SceneRenderer:
         if path is not None:
             _write_png(path, img, overwrite)
         return img
+
+
+#: Orientation marker labels of the subject's frame: +x, +y, +z.
+ANATOMICAL_AXES = ("L", "S", "A")
+
+
+def side_labels(position: np.ndarray, focal: np.ndarray, up: np.ndarray) -> tuple[str, str] | None:
+    """(image-left, image-right) names of the subject's sides for a camera in the subject's frame
+    (+x = left): ``("R", "L")`` from the front, ``("L", "R")`` from behind, None when +x points
+    at or away from the camera (a side view)."""
+    d = np.asarray(focal, dtype=float) - np.asarray(position, dtype=float)
+    right = np.cross(d, np.asarray(up, dtype=float))
+    n = float(np.linalg.norm(right))
+    if n == 0 or abs(right[0]) / n < 0.5:
+        return None
+    return ("R", "L") if right[0] > 0 else ("L", "R")
+
+
+_AXIS_NAMES = {True: (("L", "R"), ("S", "I"), ("A", "P")), False: (("+x", "-x"), ("+y", "-y"), ("+z", "-z"))}
+
+
+def orientation_text(position: np.ndarray, focal: np.ndarray, up: np.ndarray, subject: bool) -> str:
+    """The orientation marker: which way the screen's right and up point, e.g. ``"right: L   up: S"``
+    for a front view in the subject's frame (L/R, S/I, A/P: the subject's left/right, superior/
+    inferior, anterior/posterior), or ``"right: +x   up: +y  (mesh axes)"`` in an arbitrary frame."""
+    d = np.asarray(focal, dtype=float) - np.asarray(position, dtype=float)
+    u = np.asarray(up, dtype=float)
+    r = np.cross(d, u)
+    names = _AXIS_NAMES[bool(subject)]
+    out = []
+    for label, v in (("right", r), ("up", u - d * (u @ d) / max(float(d @ d), 1e-300))):
+        n = float(np.linalg.norm(v))
+        if n == 0:
+            continue
+        v = v / n
+        k = int(np.argmax(np.abs(v)))
+        out.append(f"{label}: {names[k][0] if v[k] > 0 else names[k][1]}")
+    return "   ".join(out) + ("" if subject else "  (mesh axes)")
 
 
 def _write_png(path: str | Path, img: np.ndarray, overwrite: bool = True) -> None:

@@ -126,11 +126,16 @@ class Scene:
     points: list[PointsItem] = field(default_factory=list)
     texts: list[tuple[int, str]] = field(default_factory=list)
     camera: Camera | None = None
+    #: "subject": the meshes are in the subject's symmetry frame (+x = the subject's left, +y up,
+    #: +z forward), so the renderer labels the subject's L and R on the sides of each view and
+    #: the orientation marker L / S / A; None: an arbitrary frame (a posed or raw scan), the
+    #: marker shows x / y / z and no sides are named.
+    frame: str | None = None
 
     def signature(self) -> tuple:
         """What must match for an in-place update (same actors, same topology)."""
         return (
-            self.view, self.n_viewports,
+            self.view, self.n_viewports, self.frame,
             tuple((m.key, m.points.shape[0], id(m.faces), m.scalars is not None, m.viewport,
                    m.style, m.scalar_title, m.opacity) for m in self.meshes),
             tuple((ln.key, ln.points.shape[0], ln.segments.shape[0], ln.viewport) for ln in self.lines),
@@ -290,12 +295,12 @@ def compare_scene(analysis: SymmetryAnalysis, faces: NDArray[np.int64],
     title_bar = "distance (mm)"
     pts = np.concatenate([analysis.aligned, analysis.symmetrised])
     if overlay:
-        sc = Scene(view="compare", n_viewports=1, camera=front_camera(pts))
+        sc = Scene(view="compare", n_viewports=1, camera=front_camera(pts), frame="subject")
         sc.meshes.append(MeshItem("original", analysis.aligned, faces, d, clim, scalar_title=title_bar))
         sc.meshes.append(MeshItem("symmetrised", analysis.symmetrised, faces, color=(0.1, 0.1, 0.1),
                                   opacity=0.35, style="wireframe"))
     else:
-        sc = Scene(view="compare", n_viewports=2, camera=front_camera(pts))
+        sc = Scene(view="compare", n_viewports=2, camera=front_camera(pts), frame="subject")
         sc.meshes.append(MeshItem("original", analysis.aligned, faces, d, clim, scalar_title=title_bar))
         sc.meshes.append(MeshItem("symmetrised", analysis.symmetrised, faces, d, clim, viewport=1))
         if topology is not None:
@@ -322,7 +327,7 @@ def mode_scene(model: ViewModel, scores: dict[str, NDArray] | None = None,
     disp = np.linalg.norm(pts - model.mean, axis=1)
     clim = color_range or auto_range(disp)
     nrm = vertex_normals(pts, model.faces)
-    sc = Scene(view="mode", camera=front_camera(model.mean, 1.6, 0.09))
+    sc = Scene(view="mode", camera=front_camera(model.mean, 1.6, 0.09), frame="subject")
     sc.meshes.append(MeshItem("model", pts, model.faces, disp, clim,
                               scalar_title="displacement (mm)", cmap="YlGnBu", normals=nrm))
     if show_contour and model.topology is not None:
@@ -462,7 +467,8 @@ def pending_compare_scene(state: ViewerState) -> Scene:
     subj = state.subject
     assert subj is not None
     aligned = aligned_vertices(subj)
-    sc = Scene(view="compare-pending", n_viewports=1 if state.overlay else 2, camera=front_camera(aligned))
+    sc = Scene(view="compare-pending", n_viewports=1 if state.overlay else 2, camera=front_camera(aligned),
+               frame="subject")
     sc.meshes.append(MeshItem("original", aligned, subj.faces))
     sc.texts.append((0, f"{subj.name}\nsymmetrising ({state.method})…"))
     if not state.overlay:

@@ -25,6 +25,7 @@ from symfactor_core.geometry import apply_similarity, similarity_fit
 from symfactor_core.symmetrise import DEFAULT_METHOD, METHODS
 from symfactor_core.topology import SymmetricTopology
 
+from .clinical import ClinicalState
 from .events import Events
 from .landmarking import CorrespondenceState
 from .subjects import Plane, Subject, SymmetryAnalysis, analyse_subject, fit_plane
@@ -33,7 +34,7 @@ from .viewmodel import ViewModel
 __all__ = ["ViewerState", "VIEWS", "RANGE_MODES", "DEFAULT_FIXED_RANGE", "SETTINGS_KEYS", "resolved_path",
            "recent_missing_text", "range_caption"]
 
-VIEWS = ("contour", "compare", "mode", "correspondence")
+VIEWS = ("contour", "compare", "mode", "correspondence", "clinical")
 #: How the colour maps are scaled: ``"fixed"`` (one range shared by every map) or ``"auto"``
 #: (each map from 0 to its own maximum).
 RANGE_MODES = ("fixed", "auto")
@@ -113,6 +114,8 @@ class ViewerState:
         self._subject_scores: dict[int, dict[str, NDArray[np.float64]]] = {}
         #: The raw scan being put into correspondence (the "correspondence" view).
         self.correspondence = CorrespondenceState()
+        #: The clinical assessment shown in the "clinical" view.
+        self.clinical = ClinicalState()
         self._model_unsaved = False
         self._unsaved_morphs: list[Subject] = []  # accepted morphs (by identity) not written to a file
 

@@ -84,3 +84,17 @@ def test_clinical_scene(assessment):
     assert [ln.key for ln in sc.lines] == ["region"] and "occiput" in sc.texts[0][1]
     st.map_kind = "unsigned"
     assert clinical_scene(st).meshes[0].clim[0] == 0.0
+
+
+def test_side_labels_and_orientation_marker_follow_the_camera():
+    """Front view: the subject's R on the image's left; from behind L; a side view names no side."""
+    from symfactor_app.render import orientation_text, side_labels
+
+    up = np.array([0.0, 1.0, 0.0])
+    assert side_labels(np.array([0, 0, 500.0]), np.zeros(3), up) == ("R", "L")
+    assert side_labels(np.array([0, 0, -500.0]), np.zeros(3), up) == ("L", "R")
+    assert side_labels(np.array([500.0, 0, 0]), np.zeros(3), up) is None
+    assert orientation_text(np.array([0, 0, 500.0]), np.zeros(3), up, True) == "right: L   up: S"
+    assert orientation_text(np.array([0, 0, -500.0]), np.zeros(3), up, True) == "right: R   up: S"
+    assert orientation_text(np.array([500.0, 0, 0]), np.zeros(3), up, True) == "right: P   up: S"
+    assert orientation_text(np.array([0, 0, 500.0]), np.zeros(3), up, False).startswith("right: +x   up: +y")

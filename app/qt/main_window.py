@@ -41,11 +41,13 @@ from symfactor_core.modelfile import save_model
 
 from .. import actions
 from ..actions import Action
+from ..clinical_scene import clinical_scene
 from ..loading import MESH_SUFFIXES, save_mesh
 from ..render import SceneRenderer, parse_size, pyvista_module, render_scene
 from ..scene import Camera, Scene, build_scene, export_name
 from ..state import SETTINGS_KEYS, ViewerState
 from ..subjects import NO_TOPOLOGY_TEXT, distance_summary, plane_text
+from .clinical_panel import ClinicalPanel
 from .interactor import create_interactor, interactor_kind, reclaim_gl_context
 from .panels import (
     ColourRangeBar,
@@ -60,7 +62,7 @@ from .workers import Worker, start_worker
 
 __all__ = ["MainWindow", "run_viewer"]
 
-_VIEW_TABS = ("contour", "compare", "mode", "correspondence")
+_VIEW_TABS = ("contour", "compare", "mode", "correspondence", "clinical")
 _LANDMARK_FILTER = "Landmarks (*.csv *.pp *.fcsv);;CSV (*.csv);;MeshLab picked points (*.pp);;Slicer markups (*.fcsv)"
 _MESH_FILTER = "Meshes (" + " ".join(f"*{s}" for s in MESH_SUFFIXES) + ")"
 
@@ -106,8 +108,9 @@ class MainWindow(QMainWindow):
         self.model_panel = ModelPanel(self.state)
         self.correspondence_panel = CorrespondencePanel(self.state)
         self.evaluation_panel = EvaluationPanel()
+        self.clinical_panel = ClinicalPanel(self.state.clinical)
         self.panels = [self.subject_panel, self.symmetry_panel, self.compare_panel, self.model_panel,
-                       self.correspondence_panel]
+                       self.correspondence_panel, self.clinical_panel]
         self._picking = False
         self._defer_redraw = 0
         self._redraw_pending = False
@@ -122,6 +125,7 @@ class MainWindow(QMainWindow):
         self.tabs.addTab(self.compare_panel, "Symmetrisation")
         self.tabs.addTab(self.model_panel, "Model explorer")
         self.tabs.addTab(self.correspondence_panel, "Raw scan")
+        self.tabs.addTab(self.clinical_panel, "Clinical")
         self.tabs.addTab(self.evaluation_panel, "Evaluation")
         #: the app-wide colour range, above the tabs so it is visible in every view
         self.range_bar = ColourRangeBar(self.state)
@@ -164,6 +168,10 @@ class MainWindow(QMainWindow):
         cp.save_landmarks_requested.connect(lambda: self.save_landmarks())
         cp.morph_requested.connect(self.morph_scan)
         cp.accept_requested.connect(self.accept_morph)
+        kp = self.clinical_panel
+        kp.assess_requested.connect(self.assess_scan_dialog)
+        kp.open_requested.connect(self.open_assessment_dialog)
+        kp.export_requested.connect(self.export_assessment_dialog)
         self.tabs.currentChanged.connect(self._tab_changed)
 
         ev = self.state.events
@@ -178,6 +186,10 @@ class MainWindow(QMainWindow):
         cev = self.state.correspondence.events
         for sig in (cev.scan, cev.landmarks, cev.mode, cev.result):
             self._connect(sig, self._correspondence_changed)
+        kev = self.state.clinical.events
+        for sig in (kev.view, kev.map_kind, kev.region):
+            self._connect(sig, self._clinical_changed)
+        self._connect(kev.error, self._error_event)
         # list steps: one frame for a burst of key presses (drawn once the queued ones are handled)
         self._connect(cev.selected_name, self._selection_changed)
         self._frame_timer = QTimer(self)
@@ -231,7 +243,8 @@ class MainWindow(QMainWindow):
             e.addAction(a)
         v = self.menuBar().addMenu("&View")
         for i, (name, label) in enumerate((("contour", "Symmetry"), ("compare", "Symmetrisation"),
-                                           ("mode", "Model explorer"), ("correspondence", "Raw scan"))):
+                                           ("mode", "Model explorer"), ("correspondence", "Raw scan"),
+                                           ("clinical", "Clinical"))):
             v.addAction(QAction(label, self, shortcut=f"Ctrl+{i + 1}",
                                 triggered=lambda _=False, n=name: setattr(self.state, "view", n)))
         v.addAction(QAction("Reset camera", self, shortcut="R", triggered=lambda: self.redraw(reset_camera=True)))
@@ -298,7 +311,7 @@ class MainWindow(QMainWindow):
             self.tabs.setCurrentIndex(_VIEW_TABS.index(view))
         self.tabs.blockSignals(old)
         if not self._closing:
-            self._set_picking(view == "correspondence")
+            self._set_picking(view in ("correspondence", "clinical"))
         self.redraw()
 
     def _redraw_event(self, *_: object) -> None:
@@ -310,6 +323,10 @@ class MainWindow(QMainWindow):
         if self._defer_redraw:
             self._redraw_pending = True  # one frame for a click's several events
         else:
+            self.redraw()
+
+    def _clinical_changed(self, *_: object) -> None:
+        if self.state.view == "clinical" and not self._closing:
             self.redraw()
 
     def _selection_changed(self, *_: object) -> None:
@@ -350,6 +367,12 @@ class MainWindow(QMainWindow):
         """The picking callback: a point picked on the scan, (3,) mm, or None."""
         if point is None:
             return
+        if self.state.view == "clinical":  # a click on the head selects its region
+            v = self.state.clinical.view
+            if v is not None:
+                i = int(np.argmin(np.linalg.norm(v.vertices - np.asarray(point, dtype=np.float64), axis=1)))
+                self.state.clinical.pick_vertex(i)
+            return
         self._defer_redraw += 1
         try:
             self.state.correspondence.handle_pick(np.asarray(point, dtype=np.float64))
@@ -370,6 +393,8 @@ class MainWindow(QMainWindow):
     def current_scene(self) -> Scene:
         """The scene of the current view; a compare view still symmetrising starts its job."""
         st = self.state
+        if st.view == "clinical":
+            return clinical_scene(st.clinical)
         try:
             scene = build_scene(st)
         except SymfactorError as exc:
@@ -391,6 +416,8 @@ class MainWindow(QMainWindow):
         if scene.view == "correspondence":
             cs = self.state.correspondence
             key = (scene.view, id(cs.scan), id(cs.result))
+        elif scene.view == "clinical":  # a new assessment or region: the camera goes to it
+            key = (scene.view, id(self.state.clinical.view), self.state.clinical.region)
         if reset_camera is None:
             reset_camera = key != self._camera_key
         self._camera_key = key
@@ -581,6 +608,47 @@ class MainWindow(QMainWindow):
         return self.run_action(action)
 
     # ------------------------------------------------------------------ raw scans
+    # ------------------------------------------------------------------ clinical
+    def assess_scan_dialog(self) -> None:
+        f, _ = QFileDialog.getOpenFileName(self, "Assess a scan (landmarks next to it are used)", "",
+                                           f"{_MESH_FILTER};;All files (*)")
+        if f:
+            self.assess_scan(f)
+
+    def assess_scan(self, path: str | Path, landmarks: str | Path | None = None) -> bool:
+        """Assess a scan off the UI thread (``actions.assess_scan``) and show the Clinical view."""
+        return self.run_action(actions.assess_scan(self.state, path, landmarks))
+
+    def open_assessment_dialog(self) -> None:
+        d = QFileDialog.getExistingDirectory(self, "Open an assessment folder (written by symfactor assess)")
+        if d:
+            self.open_assessment(d)
+
+    def open_assessment(self, folder: str | Path) -> bool:
+        try:
+            self.status_label.setText(actions.open_assessment(self.state, folder))
+        except SymfactorError as exc:
+            self.show_error(str(exc))
+            return False
+        return True
+
+    def export_assessment_dialog(self) -> None:
+        d = QFileDialog.getExistingDirectory(self, "Export the assessment into a folder")
+        if d:
+            self.export_assessment(d)
+
+    def export_assessment(self, parent: str | Path) -> Path | None:
+        """Write the shown assessment (report.pdf, report.html, CSVs, JSON, meshes) into ``parent``."""
+        from ..clinical_views import render_clinical_views
+
+        try:
+            out = actions.export_assessment(self.state, parent, render_clinical_views)
+        except SymfactorError as exc:
+            self.show_error(str(exc))
+            return None
+        self.status_label.setText(f"exported the assessment to {out}")
+        return out
+
     def open_raw_scan_dialog(self) -> None:
         f, _ = QFileDialog.getOpenFileName(self, "Open a raw scan", "", f"{_MESH_FILTER};;All files (*)")
         if f:
