@@ -98,3 +98,22 @@ def test_side_labels_and_orientation_marker_follow_the_camera():
     assert orientation_text(np.array([0, 0, -500.0]), np.zeros(3), up, True) == "right: R   up: S"
     assert orientation_text(np.array([500.0, 0, 0]), np.zeros(3), up, True) == "right: P   up: S"
     assert orientation_text(np.array([0, 0, 500.0]), np.zeros(3), up, False).startswith("right: +x   up: +y")
+
+
+@pytest.mark.slow
+def test_assess_scan_action_uses_the_core_assessment(tmp_path, head, template):
+    """"Assess scan…" runs the same core function as ``symfactor assess`` (here a mesh in
+    correspondence, so no morph) and shows it, with the reference's z-map."""
+    from symfactor_app.actions import assess_scan, perform
+    from symfactor_app.state import ViewerState
+    from symfactor_core.io import write_mesh
+
+    reg = load_regions()
+    v = template + deformational_plagiocephaly(template, head.faces, reg, 10.0, "right")
+    write_mesh(tmp_path / "patient.ply", v, head.faces)
+    st = ViewerState()
+    msg = perform(assess_scan(st, tmp_path / "patient.ply"))
+    assert msg == "assessed patient.ply" and st.view == "clinical"
+    view = st.clinical.view
+    assert set(view.maps) == {"signed", "unsigned", "z"} and "ICT-FaceKit" in view.reference
+    assert view.assessment.normative["local"]["region"] == "occiput"

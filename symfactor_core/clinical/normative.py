@@ -52,7 +52,7 @@ DEFAULT_REFERENCE: dict[str, Any] = {"template": "ict_head", "subjects": 300, "s
 #: Floor of the per-vertex SD in the z-map, mm.
 Z_FLOOR_MM = 0.25
 #: Bumped when what a reference file holds, or how it is measured, changes (stale caches rebuild).
-REFERENCE_VERSION = 7
+REFERENCE_VERSION = 8
 _VAR_SHARE = 0.95
 
 
@@ -89,7 +89,8 @@ class Reference:
         Each member's RMS asymmetric part outside that fold model's k modes.
     peak_z : (n,) float
         Each member's local statistic (:meth:`local_peak`): the largest, over the regions, of the
-        95th percentile of |z| of its z-map in the region.
+        95th percentile of |z| of its z-map in the region, the z-map against the other members
+        (leave-one-out), as a new head's is against all of them.
     region_label : (N,) int
         The regions the local statistic uses (the reference's own copy).
     """
@@ -245,7 +246,13 @@ def build_reference(meshes: ArrayLike, faces: ArrayLike, topology: SymmetricTopo
     vt, var, k = _asym_pca(c)
     cv_d2, cv_off = _cross_validated(parts, k)
     vmean, vsd = signed.mean(axis=0), signed.std(axis=0, ddof=1)
-    z = np.abs((signed - vmean) / np.maximum(vsd, Z_FLOOR_MM))
+    # each member's z-map against the other members (leave-one-out mean and SD, closed form), so
+    # that the members' local statistics are distributed as a new head's are
+    n = len(signed)
+    s1, s2 = signed.sum(axis=0), (signed ** 2).sum(axis=0)
+    m_loo = (s1 - signed) / (n - 1)
+    v_loo = np.maximum((s2 - signed ** 2 - (n - 1) * m_loo ** 2) / (n - 2), 0.0)
+    z = np.abs((signed - m_loo) / np.maximum(np.sqrt(v_loo), Z_FLOOR_MM))
     label = np.asarray(regions.label, dtype=np.int64)
     peak = np.max(np.stack([np.percentile(z[:, label == j], 95, axis=1)
                             for j in range(len(regions.names)) if np.any(label == j)]), axis=0)
