@@ -64,15 +64,26 @@ def _basis(normal: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np
     return e1, np.cross(normal, e1)
 
 
+def _weights(r: NDArray[np.float64], trim: float | None, tukey_c: float) -> NDArray[np.float64]:
+    """Match weights: 1 for the ``trim`` share with the smallest |r| (0 for the rest), or without
+    ``trim`` Tukey's biweight of r with scale 1.4826 MAD and constant ``tukey_c``."""
+    if trim is not None:
+        return (np.abs(r) <= np.quantile(np.abs(r), trim)).astype(float)
+    scale = 1.4826 * float(np.median(np.abs(r - np.median(r)))) + 1e-9
+    u = r / (tukey_c * scale)
+    return np.where(np.abs(u) < 1.0, (1.0 - u ** 2) ** 2, 0.0)
+
+
 def _icp(tree: cKDTree, cloud: NDArray[np.float64], normals: NDArray[np.float64], query: NDArray[np.float64],
-         normal: NDArray[np.float64], offset: float, trim: float, max_iter: int, tol: float,
-         ) -> tuple[NDArray[np.float64], float, float, int]:
-    """Trimmed point-to-plane mirror ICP from a starting plane ``normal . x = offset``.
+         normal: NDArray[np.float64], offset: float, trim: float | None, max_iter: int, tol: float,
+         tukey_c: float = 4.685) -> tuple[NDArray[np.float64], float, float, int]:
+    """Point-to-plane mirror ICP from a starting plane ``normal . x = offset``, trimmed or Tukey-weighted.
 
     Each iteration: reflect the query points, match each to its nearest scan point b, residual
-    ``r = N_b . (Ref(a) - b)`` (N_b the scan normal there), keep the ``trim`` share with the
-    smallest |r|, one Gauss-Newton step on (two tilts of the normal, offset). Returns the
-    normal, offset, trimmed rms residual (mm) and the iterations done.
+    ``r = N_b . (Ref(a) - b)`` (N_b the scan normal there), weight the matches (:func:`_weights`:
+    the ``trim`` share with the smallest |r|, or Tukey's biweight without ``trim``), one weighted
+    Gauss-Newton step on (two tilts of the normal, offset). Returns the normal, offset, weighted
+    rms residual (mm) and the iterations done.
     """
     rms = float("inf")
     it = 0
@@ -82,15 +93,15 @@ def _icp(tree: cKDTree, cloud: NDArray[np.float64], normals: NDArray[np.float64]
         _, idx = tree.query(ref)
         nb = normals[idx]
         r = np.einsum("ij,ij->i", nb, ref - cloud[idx])
-        keep = np.abs(r) <= np.quantile(np.abs(r), trim)
-        a, nk, sk, rk = query[keep], nb[keep], s[keep], r[keep]
+        w = _weights(r, trim, tukey_c)
         e1, e2 = _basis(normal)
-        nn = nk @ normal
-        jac = np.stack([-2.0 * (sk * (nk @ e1) + (a @ e1) * nn),
-                        -2.0 * (sk * (nk @ e2) + (a @ e2) * nn),
+        nn = nb @ normal
+        jac = np.stack([-2.0 * (s * (nb @ e1) + (query @ e1) * nn),
+                        -2.0 * (s * (nb @ e2) + (query @ e2) * nn),
                         2.0 * nn], axis=1)
-        step = np.linalg.lstsq(jac, -rk, rcond=None)[0]
-        rms = float(np.sqrt(np.mean(rk ** 2)))
+        sw = np.sqrt(w)
+        step = np.linalg.lstsq(jac * sw[:, None], -r * sw, rcond=None)[0]
+        rms = float(np.sqrt(np.sum(w * r ** 2) / max(float(w.sum()), 1e-12)))
         new = normal + step[0] * e1 + step[1] * e2
         size = float(np.linalg.norm(new))
         normal, offset = new / size, (offset + float(step[2])) / size
@@ -156,36 +167,6 @@ def fit_scan_symmetry_plane(points: ArrayLike, faces: ArrayLike, trim: float = T
     return ScanPlaneFit(SymmetryPlane(normal=normal, offset=offset, point=normal * offset), rms, it)
 
 
-def _icp_tukey(tree: cKDTree, cloud: NDArray[np.float64], normals: NDArray[np.float64], normal: NDArray[np.float64],
-               offset: float, c: float, max_iter: int, tol: float) -> tuple[NDArray[np.float64], float, float, int]:
-    """Point-to-plane mirror ICP of every point with Tukey biweights (scale 1.4826 MAD, constant c)."""
-    rms = float("inf")
-    it = 0
-    for it in range(1, max_iter + 1):  # noqa: B007 (returned)
-        s = cloud @ normal - offset
-        ref = cloud - 2.0 * s[:, None] * normal
-        _, idx = tree.query(ref)
-        nb = normals[idx]
-        r = np.einsum("ij,ij->i", nb, ref - cloud[idx])
-        scale = 1.4826 * float(np.median(np.abs(r - np.median(r)))) + 1e-9
-        u = r / (c * scale)
-        w = np.where(np.abs(u) < 1.0, (1.0 - u ** 2) ** 2, 0.0)
-        e1, e2 = _basis(normal)
-        nn = nb @ normal
-        jac = np.stack([-2.0 * (s * (nb @ e1) + (cloud @ e1) * nn),
-                        -2.0 * (s * (nb @ e2) + (cloud @ e2) * nn),
-                        2.0 * nn], axis=1)
-        sw = np.sqrt(w)
-        step = np.linalg.lstsq(jac * sw[:, None], -r * sw, rcond=None)[0]
-        rms = float(np.sqrt(np.sum(w * r ** 2) / max(float(w.sum()), 1e-12)))
-        new = normal + step[0] * e1 + step[1] * e2
-        size = float(np.linalg.norm(new))
-        normal, offset = new / size, (offset + float(step[2])) / size
-        if float(np.hypot(step[0], step[1])) < tol and abs(float(step[2])) < 1e3 * tol:
-            break
-    return normal, offset, rms, it
-
-
 def refine_scan_symmetry_plane(points: ArrayLike, faces: ArrayLike, start: SymmetryPlane, trim: float | None = None,
                                max_iter: int = 30, tukey_c: float = 4.685) -> ScanPlaneFit:
     """Refine a symmetry plane on the surface alone: trimmed point-to-plane mirror ICP from ``start``.
@@ -220,10 +201,7 @@ def refine_scan_symmetry_plane(points: ArrayLike, faces: ArrayLike, start: Symme
     tree = cKDTree(p, balanced_tree=False, compact_nodes=False)
     normals = vertex_normals(p, f)
     n0 = np.asarray(start.normal, dtype=float)
-    if trim is None:
-        normal, offset, rms, it = _icp_tukey(tree, p, normals, n0, float(start.offset), tukey_c, int(max_iter), TOL_RAD)
-    else:
-        normal, offset, rms, it = _icp(tree, p, normals, p, n0, float(start.offset), trim, int(max_iter), TOL_RAD)
+    normal, offset, rms, it = _icp(tree, p, normals, p, n0, float(start.offset), trim, int(max_iter), TOL_RAD, tukey_c)
     if normal @ n0 < 0:
         normal, offset = -normal, -offset
     return ScanPlaneFit(SymmetryPlane(normal=normal, offset=offset, point=normal * offset), rms, it)

@@ -8,8 +8,6 @@ region in the list, or on the head in the 3D view (the main window calls
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 from PySide6.QtCore import Signal
 from PySide6.QtWidgets import (
     QComboBox,
@@ -24,6 +22,7 @@ from PySide6.QtWidgets import (
 )
 
 from ..clinical import MAP_LABELS, MAPS, ClinicalState
+from .panels import _Bound
 
 __all__ = ["ClinicalPanel", "index_table_rows"]
 
@@ -48,7 +47,7 @@ def index_table_rows(rows: list[dict]) -> list[tuple[str, str, str, str]]:
     return out
 
 
-class ClinicalPanel(QWidget):
+class ClinicalPanel(_Bound):
     """Buttons (assess a scan, open an assessment, export), map chooser, summary, indices, regions."""
 
     assess_requested = Signal()
@@ -56,9 +55,7 @@ class ClinicalPanel(QWidget):
     export_requested = Signal()
 
     def __init__(self, state: ClinicalState, parent: QWidget | None = None) -> None:
-        super().__init__(parent)
-        self.state = state
-        self._connections: list[tuple[object, Callable]] = []
+        super().__init__(state, parent)  # type: ignore[arg-type]  # _Bound only keeps the state
         lay = QVBoxLayout(self)
         buttons = QHBoxLayout()
         self.assess_button = QPushButton("Assess scan…")
@@ -92,15 +89,6 @@ class ClinicalPanel(QWidget):
         self._on(state.events.map_kind, self._sync_map)
         self._on(state.events.region, self._sync_region)
         self._sync_view()
-
-    def _on(self, signal, cb: Callable) -> None:
-        signal.connect(cb)
-        self._connections.append((signal, cb))
-
-    def unbind(self) -> None:
-        for sig, cb in self._connections:
-            sig.disconnect(cb)
-        self._connections.clear()
 
     def _region_chosen(self, text: str) -> None:
         if text and self.state.view is not None:
