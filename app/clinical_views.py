@@ -73,10 +73,8 @@ def render_clinical_views(vertices: np.ndarray, faces: np.ndarray, scalars: np.n
         p = pv.Plotter(off_screen=True, window_size=list(size))
         try:
             p.set_background("white")
-            p.add_mesh(mesh, scalars="s", cmap="RdBu_r", clim=list(clim), smooth_shading=True,
-                       scalar_bar_args={"title": title, "color": "black", "title_font_size": 16,
-                                        "label_font_size": 14, "n_labels": 5, "fmt": "%.1f",
-                                        "position_x": 0.2, "position_y": 0.02, "width": 0.6, "height": 0.06})
+            # no colour bar in the image: the report draws one bar per row, legible at print size
+            p.add_mesh(mesh, scalars="s", cmap="RdBu_r", clim=list(clim), smooth_shading=True, show_scalar_bar=False)
             p.camera_position = [tuple(centre + 1.6 * radius * np.asarray(direction)), tuple(centre), up]
             p.camera.zoom(1.25)
             labels = side_labels(direction, up)

@@ -57,7 +57,9 @@ def test_clinical_view_shows_an_assessment_and_picks_regions(qapp, qtbot, folder
         # the map chooser: unsigned works, change (no previous visit) is refused with a message
         panel.map.setCurrentIndex(MAPS.index("unsigned"))
         assert st.clinical.map_kind == "unsigned" and w.current_scene().meshes[0].clim[0] == 0.0
-        panel.map.setCurrentIndex(MAPS.index("change"))
+        assert not panel.map.model().item(MAPS.index("change")).isEnabled()  # no previous visit: not offered
+        assert panel.map.model().item(MAPS.index("unsigned")).isEnabled()
+        st.clinical.map_kind = "change"  # asked for anyway (a script): refused with a message
         assert st.clinical.map_kind == "unsigned" and any("no previous visit" in s for s in seen)
         # export: a copy of the folder; a second export into the same place is refused, nothing replaced
         out = w.export_assessment(tmp_path)

@@ -119,6 +119,12 @@ class ClinicalPanel(_Bound):
 
     def _sync_map(self, *_: object) -> None:
         old = self.map.blockSignals(True)
+        available = self.state.available_maps()
+        model = self.map.model()
+        for i, kind in enumerate(MAPS):  # a map the assessment lacks (z, change) cannot be chosen
+            item = model.item(i) if hasattr(model, "item") else None
+            if item is not None:
+                item.setEnabled(kind in available)
         self.map.setCurrentIndex(MAPS.index(self.state.map_kind))
         self.map.blockSignals(old)
 

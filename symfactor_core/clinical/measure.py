@@ -152,7 +152,14 @@ def _cranial(v: NDArray, f: NDArray, level: float, supported: NDArray[np.bool_])
         why = "the head's outline at the cranial level is not closed (an open mesh)"
         return {n: _not(n, why) for n in _CRANIAL}
     vals = {**cranial_vault_asymmetry(sec), **cephalic_index(sec)}
-    return {n: _value(n, vals[n]) for n in _CRANIAL}
+    out = {n: _value(n, vals[n]) for n in _CRANIAL}
+    side = vals["flattened_side"]
+    flat = "no side flatter" if side == "none" else f"the {side} back is flatter"
+    for n in ("cvai_pct", "cva_mm"):  # say which side, not only how much
+        ix = out[n]
+        out[n] = Index(ix.name, ix.label, ix.value, ix.unit, category=f"{ix.category}; {flat}".lstrip("; "),
+                       normal=ix.normal, reason=ix.reason)
+    return out
 
 
 def measure_head(vertices: ArrayLike, faces: ArrayLike, topology: SymmetricTopology, regions: Regions,

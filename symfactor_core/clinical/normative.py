@@ -52,7 +52,7 @@ DEFAULT_REFERENCE: dict[str, Any] = {"template": "ict_head", "subjects": 300, "s
 #: Floor of the per-vertex SD in the z-map, mm.
 Z_FLOOR_MM = 0.25
 #: Bumped when what a reference file holds, or how it is measured, changes (stale caches rebuild).
-REFERENCE_VERSION = 8
+REFERENCE_VERSION = 9
 _VAR_SHARE = 0.95
 
 
@@ -370,7 +370,7 @@ def default_reference(progress: bool = False) -> Reference:
     head = load_dataset(DEFAULT_REFERENCE["template"])
     pop = generate_ict_population(int(DEFAULT_REFERENCE["subjects"]), seed=int(DEFAULT_REFERENCE["seed"]),
                                   asym_scale=float(DEFAULT_REFERENCE["asym_scale"]))
-    desc = (f"{DEFAULT_REFERENCE['subjects']} synthetic heads generated from the ICT-FaceKit identity modes "
+    desc = (f"{DEFAULT_REFERENCE['subjects']} synthetic adult heads generated from the ICT-FaceKit identity modes "
             f"(ict_head, seed {DEFAULT_REFERENCE['seed']}; 74 symmetric and 25 antisymmetric modes, N(0, 1) "
             "weights): a stand-in for a clinical normative population, not measured people")
     assert head.landmarks is not None and head.landmark_names is not None

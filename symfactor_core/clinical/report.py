@@ -42,10 +42,20 @@ ASSESSMENT_FILES = ("head.ply", "signed_asymmetry.npy", "unsigned_asymmetry.npy"
 Renderer = Callable[..., dict]
 
 
+#: The reports' fixed colour range of the signed and change maps, mm (the same for every report, so
+#: that two visits or two patients can be compared by eye; values beyond it show the end colour).
+DEFAULT_RANGE_MM = 6.0
+
+
 def signed_range(signed: np.ndarray) -> float:
-    """Symmetric colour range (mm) of a signed map: its 99th percentile of |s|, at least 2 mm, rounded up to 0.5."""
+    """Symmetric colour range (mm) a map would need: its 99th percentile of |s|, at least 2 mm, rounded up to 0.5."""
     v = float(np.percentile(np.abs(signed), 99)) if signed.size else 2.0
     return max(2.0, math.ceil(v * 2.0) / 2.0)
+
+
+def _pct(p: float | None) -> str:
+    """A percentile as "percentile 21" (no ordinal suffixes to get wrong)."""
+    return "-" if p is None or not math.isfinite(p) else f"percentile {p:.0f}" if p >= 1 else f"percentile {p:.1f}"
 
 
 def _fmt(x: Any, digits: int = 2) -> str:
@@ -113,34 +123,42 @@ def _region_table(a: Assessment) -> list[list[str]]:
     out = []
     for r in a.region_rows():
         if not r["computable"]:
-            out.append([r["region"], f"not computable ({100 * r['coverage']:.0f} % covered)"] + ["-"] * 6)
+            out.append([r["region"], f"not computable ({100 * r['coverage']:.0f} % covered)"] + ["-"] * 7)
             continue
         out.append([r["region"], _fmt(r["signed_left_mm"]), _fmt(r["signed_right_mm"]), _fmt(r["left_minus_right_mm"]),
-                    _fmt(r["unsigned_mean_mm"]), _fmt(r["signed_max_abs_mm"]), _fmt(r["area_cm2"], 0),
-                    _fmt(r.get("unsigned_percentile"), 0)])
+                    _fmt(r.get("lr_percentile"), 0), _fmt(r.get("peak_z"), 1), _fmt(r["unsigned_mean_mm"]),
+                    _fmt(r["signed_max_abs_mm"]), _fmt(r["area_cm2"], 0)])
     return out
 
 
 _INDEX_HEAD = ["index", "value", "class", "reference 95 % range", "percentile", "z"]
-_REGION_HEAD = ["region", "signed L (mm)", "signed R (mm)", "L - R (mm)", "unsigned mean (mm)", "peak signed (mm)",
-                "area (cm²)", "percentile"]
+_REGION_HEAD = ["region", "signed L (mm)", "signed R (mm)", "L - R (mm)", "L - R percentile", "peak |z|",
+                "unsigned mean (mm)", "peak signed (mm)", "area (cm²)"]
 
 
 def summary_lines(a: Assessment) -> list[str]:
-    """The report's summary: the most unusual region, the shape percentile, the mean asymmetry."""
+    """The report's summary: coverage, the most unusual region, the cranial vault, the shape as a whole."""
     lines = []
+    cov = a.measures.whole.get("coverage", 1.0)
+    if cov < 0.9:
+        lines.append(f"WARNING: the scan covers {100 * cov:.0f} % of the head; whole-head figures include the "
+                     "template's shape where there is no scan (indices and regions it does not cover are marked "
+                     "not computable).")
     loc = a.normative.get("local")
     if loc:
         lines.append(f"Most unusual region: {loc['region']} (peak |z| {loc['peak_z']:.1f}), "
-                     f"{loc['percentile']:.1f}th percentile of the reference population's most unusual regions.")
+                     f"{_pct(loc['percentile'])} of the reference population's most unusual regions.")
+    cvai = a.indices.get("cvai_pct")
+    if cvai is not None and cvai.value is not None:
+        lines.append(f"Cranial vault: CVAI {cvai.value:.2f} % ({cvai.category}).")
     mah = a.normative.get("mahalanobis")
     if mah:
-        lines.append(f"Asymmetric shape as a whole: {mah['shape_percentile']:.1f}th percentile "
-                     f"(inside its {mah['k']} modes: {mah['percentile']:.1f}th; outside them: "
-                     f"{mah['off_model_rms_mm']:.2f} mm RMS, {mah['off_model_percentile']:.1f}th).")
+        lines.append(f"Asymmetric shape as a whole: {_pct(mah['shape_percentile'])} "
+                     f"(inside the reference's {mah['k']} modes: {_pct(mah['percentile'])}; outside them: "
+                     f"{mah['off_model_rms_mm']:.2f} mm RMS, {_pct(mah['off_model_percentile'])}).")
     w = a.normative.get("whole")
     lines.append(f"Mean asymmetry over the head: {a.measures.whole['unsigned_mean_mm']:.2f} mm"
-                 + (f" ({w['unsigned_percentile']:.0f}th percentile)." if w else "."))
+                 + (f" ({_pct(w['unsigned_percentile'])})." if w else "."))
     top = a.ranked_regions()[:3]
     if top and "unsigned_z" in top[0]:
         lines.append("Regions by peak |z|: " + ", ".join(
@@ -171,7 +189,7 @@ def _html(a: Assessment, views: dict, rng: float, extra: dict | None = None) -> 
         f"<h2>Signed asymmetry</h2><p>Red: this side stands out beyond its mirror image; blue: it is flatter "
         f"(mm, range ±{rng:g}). Views are labelled with the subject's left (L) and right (R).</p>",
         imgs or "<p>(no views: the renderer of the app is not installed)</p>",
-        "".join(f"<h2>{e(t)}</h2>" + "".join(
+        "".join(f"<h2>{e(t)}</h2><p>Colour range ±{4.0 if t.startswith('z-map') else rng:g}.</p>" + "".join(
             f'<figure><img src="{e(Path(p).name)}" alt="{e(n)}"><figcaption>{e(n)}</figcaption></figure>'
             for n, p in d.items()) for t, d in (extra or {}).items()),
         "<h2>Clinical indices</h2>", table(ihead, _index_table(a)),
@@ -209,7 +227,7 @@ def _pdf(path: Path, a: Assessment, views: dict, rng: float, extra: dict | None 
         for k, n in enumerate(names):
             ax = fig.add_axes((0.03 + (k % 3) * 0.32, top - 0.2 - (k // 3) * 0.2, 0.3, 0.19))
             ax.imshow(_read_png(views[n]))
-            ax.set_title(n, fontsize=8)
+            ax.set_title(n, fontsize=8, pad=2)
             ax.axis("off")
         if names:
             import matplotlib.cm as cm
@@ -225,7 +243,7 @@ def _pdf(path: Path, a: Assessment, views: dict, rng: float, extra: dict | None 
         ax = fig.add_axes((0.03, 0.03, 0.94, tab_top - 0.03))
         ax.axis("off")
         ihead = _INDEX_HEAD + (["previous", "change"] if a.followup else [])
-        rows = [[_short(c, 48) for c in r] for r in _index_table(a)]
+        rows = [[_short(c, 75) for c in r] for r in _index_table(a)]
         t = ax.table(cellText=rows, colLabels=ihead, loc="upper center", cellLoc="left")
         t.auto_set_font_size(False)
         t.set_fontsize(6.5)
@@ -240,19 +258,28 @@ def _pdf(path: Path, a: Assessment, views: dict, rng: float, extra: dict | None 
         t.set_fontsize(7)
         t.auto_set_column_width(list(range(len(_REGION_HEAD))))
         row_top = 0.66
+        import matplotlib.cm as cm2
+        from matplotlib.colors import Normalize as Norm2
+
         for title, d in (extra or {}).items():
             fig2.text(0.06, row_top + 0.012, title, fontsize=8.5, weight="bold")
             for k, (n, p) in enumerate(d.items()):
-                axi = fig2.add_axes((0.03 + k * 0.32, row_top - 0.205, 0.3, 0.195))
+                axi = fig2.add_axes((0.03 + k * 0.32, row_top - 0.195, 0.3, 0.185))
                 axi.imshow(_read_png(p))
                 axi.set_title(n, fontsize=7)
                 axi.axis("off")
-            row_top -= 0.235
+            lim = 4.0 if title.startswith("z-map") else rng
+            cax2 = fig2.add_axes((0.70, row_top - 0.215, 0.25, 0.01))
+            cb2 = fig2.colorbar(cm2.ScalarMappable(Norm2(-lim, lim), "RdBu_r"), cax=cax2, orientation="horizontal")
+            cb2.ax.tick_params(labelsize=6.5)
+            cb2.set_label("SD" if title.startswith("z-map") else "mm", fontsize=6.5)
+            row_top -= 0.25
         y = min(0.42, row_top)
         notes = ["Signed asymmetry: the distance along the normal from the surface to its mirror image in the "
                  "symmetry plane, mm; + where this side stands out beyond its mirrored partner. L - R: left half minus "
                  "right half (area-weighted means).",
-                 "Percentiles and z-scores are against the reference population named on page 1."]
+                 f"Percentiles and z-scores are against the reference population: "
+                 f"{a.normative.get('reference', 'none given')}."]
         if a.followup:
             cm_ = a.followup["change_map_mm"]
             notes.append(f"Follow-up against {a.followup['previous']}: mean |change| {cm_['mean_abs_mm']:.2f} mm, "
@@ -280,7 +307,8 @@ def _read_png(path: str | Path) -> np.ndarray:
     return mpimg.imread(str(path))
 
 
-def write_assessment(out_dir: str | Path, a: Assessment, renderer: Renderer | None = None) -> Path:
+def write_assessment(out_dir: str | Path, a: Assessment, renderer: Renderer | None = None,
+                     colour_range_mm: float = DEFAULT_RANGE_MM) -> Path:
     """Write the assessment folder ``out_dir/<a.name>`` (never over an existing one).
 
     Parameters
@@ -290,6 +318,8 @@ def write_assessment(out_dir: str | Path, a: Assessment, renderer: Renderer | No
     a : Assessment
     renderer : callable, optional
         ``renderer(vertices (N, 3), faces (F, 3), scalars (N,), clim, folder) -> {view: png path}``.
+    colour_range_mm : float
+        The signed and change maps' colour range, ±mm (fixed, the same in every report).
 
     Returns
     -------
@@ -323,7 +353,7 @@ def write_assessment(out_dir: str | Path, a: Assessment, renderer: Renderer | No
         ref = str(a.normative.get("reference", "none"))
         _write_csv(tmp / "indices.csv", [dict(r, reference_population=ref) for r in a.index_rows()])
         _write_csv(tmp / "regions.csv", [dict(r, reference_population=ref) for r in a.region_rows()])
-        rng = signed_range(a.measures.signed)
+        rng = colour_range_mm
         views: dict[str, Any] = {}
         extra: dict[str, dict[str, Any]] = {}
         if renderer is not None:
@@ -333,9 +363,8 @@ def write_assessment(out_dir: str | Path, a: Assessment, renderer: Renderer | No
                 extra["z-map (signed asymmetry against the reference, SD)"] = dict(renderer(
                     a.vertices, a.faces, a.zmap, (-4.0, 4.0), tmp, title="z (SD)", prefix="zmap", views=few))
             if a.change is not None:
-                crange = signed_range(a.change)
                 extra["change since the previous visit (mm, + = outward)"] = dict(renderer(
-                    a.vertices, a.faces, a.change, (-crange, crange), tmp, title="change (mm)", prefix="change",
+                    a.vertices, a.faces, a.change, (-rng, rng), tmp, title="change (mm)", prefix="change",
                     views=few))
         doc = a.to_json()
         doc["colour_range_mm"] = [-rng, rng]

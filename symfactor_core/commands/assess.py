@@ -83,18 +83,36 @@ def _reference(arg: str | None, template: Template) -> Reference:
         return load_reference(path)[0]
     except MeshInputError:
         pass
-    model = load_model(path)
-    head_n = template.n_vertices
+    import hashlib
+
+    from ..clinical.normative import REFERENCE_VERSION, cache_dir, save_reference
     from ..datasets import load_dataset
 
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+    cached = cache_dir() / f"reference-model-{digest}-v{REFERENCE_VERSION}.npz"
+    if cached.is_file():
+        try:
+            return load_reference(cached)[0]
+        except MeshInputError:
+            pass  # rebuilt below
+    model = load_model(path)
+    head_n = template.n_vertices
     ds = load_dataset("ict_head")
     sample = np.asarray(model.sample(300, rng=0))
     if sample.size != 300 * head_n * 3:
         raise MeshInputError(f"the reference model is not in the template's correspondence ({head_n} vertices)", path)
     sample = sample.reshape(300, head_n, 3)
     assert ds.landmarks is not None and ds.landmark_names is not None
-    return build_reference(sample, ds.faces, ds.topology, ds.vertices, load_regions("ict_head"), ds.landmarks,
-                           ds.landmark_names, f"300 heads sampled from the model {path.name}")
+    print(f"building a reference population from {path} once (300 sampled heads); cached in {cached}", flush=True)
+    ref = build_reference(sample, ds.faces, ds.topology, ds.vertices, load_regions("ict_head"), ds.landmarks,
+                          ds.landmark_names, f"300 heads sampled from the model {path.resolve()} "
+                          f"(sha256 {digest}...)")
+    try:
+        cached.parent.mkdir(parents=True, exist_ok=True)
+        save_reference(cached, ref, {"model_sha256_16": digest})
+    except OSError:
+        pass
+    return ref
 
 
 def _prior(arg: str | None) -> ShapePrior:
@@ -139,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
     prepare_output_folder(out)
     scans = unique_inputs(find_scans(args.scans))
     if not scans:
-        raise MeshInputError("no scan files found in the inputs given")
+        raise MeshInputError("no scan files (OBJ, PLY, STL, OFF, VTK, VTP) found in: " + ", ".join(args.scans))
     if args.landmarks and len(args.landmarks) != len(scans):
         raise MeshInputError(f"{len(args.landmarks)} landmark files for {len(scans)} scans: give one per scan")
     if args.previous and len(args.previous) != len(scans):
@@ -153,7 +171,9 @@ def run(args: argparse.Namespace) -> int:
     reference = _reference(args.reference, template)
     prior = _prior(args.model)
     _say(args, f"reference population: {reference.description}")
-    _say(args, f"set-up {time.perf_counter() - t0:.1f} s (the defaults are built on first use and cached)")
+    setup = time.perf_counter() - t0
+    if setup > 5.0:
+        _say(args, f"set-up {setup:.1f} s (the reference population and shape prior are built once, then cached)")
     renderer = extension_function("render_clinical_views")
     if renderer is None:
         _say(args, "the app is not installed (pip install -e '.[app]'): the reports have no views")
@@ -176,8 +196,9 @@ def run(args: argparse.Namespace) -> int:
             rows.append(cohort_row(a))
             _say(args, f"{scan}: {folder} ({time.perf_counter() - t:.1f} s)")
         except SymfactorError as exc:
-            failed.append(f"{scan}: {exc}")
-            _say(args, f"{scan}: skipped: {exc}")
+            text = str(exc) if str(scan) in str(exc) else f"{scan}: {exc}"
+            failed.append(text)
+            _say(args, f"skipped: {text}")
     if len(rows) > 1:
         write_cohort_csv(out / "cohort.csv", rows)
     if failed:
