@@ -96,7 +96,8 @@ def test_a_bad_scan_is_skipped_and_the_others_go_on(tmp_path, head, heads, capsy
     assert main(["assess", str(tmp_path / "bad.ply"), str(tmp_path / "good.ply"), "-o", str(out)]) == 0
     assert (out / "good" / "report.html").is_file() and not (out / "bad").exists()
     text = capsys.readouterr().out
-    assert "bad.ply: skipped" in text and "1 of 2 scans were skipped" in text
+    line = next(t for t in text.splitlines() if t.startswith("skipped:"))
+    assert "bad.ply" in line and "not a PLY file" in line and "1 of 2 scans were skipped" in text
 
 
 def test_followup_reports_the_change(tmp_path, head, heads):
