@@ -384,13 +384,15 @@ def accept_morph(state: ViewerState, name: str | None = None) -> tuple[int, str]
 
 
 # ---------------------------------------------------------------------------- clinical
-def assess_scan(state: ViewerState, path: str | Path, landmarks: str | Path | None = None) -> Action:
+def assess_scan(state: ViewerState, path: str | Path, landmarks: str | Path | None = None,
+                previous: str | Path | None = None) -> Action:
     """Assess a scan as ``symfactor assess`` does (the same core function) and show it in the
     Clinical view. A landmark file next to the scan (``<scan>.csv|.pp|.fcsv``) is used when
-    ``landmarks`` is not given; the default prior and reference are built on first use."""
+    ``landmarks`` is not given; ``previous`` (an assessment folder or a scan of an earlier visit)
+    adds the follow-up. The default prior and reference are built on first use."""
     from symfactor_core.clinical.assessment import default_prior
     from symfactor_core.clinical.normative import default_reference
-    from symfactor_core.commands.assess import assess_file
+    from symfactor_core.commands.assess import assess_visit
     from symfactor_core.commands.correspond import find_landmark_file
     from symfactor_core.correspondence import resolve_template
 
@@ -405,12 +407,12 @@ def assess_scan(state: ViewerState, path: str | Path, landmarks: str | Path | No
         prior = default_prior()
         report(progress, 1, 3, f"assessing {p.name}")
         lm = Path(landmarks) if landmarks is not None else find_landmark_file(p)
-        return assess_file(p, lm, template, prior, reference, p.stem)
+        return assess_visit(p, lm, previous, template, prior, reference, p.stem)
 
     def apply(a: Any) -> str:
         state.clinical.set_view(ClinicalView.from_assessment(a))
         state.view = "clinical"
-        return f"assessed {p.name}"
+        return f"assessed {p.name}" + ("" if previous is None else f" against the previous visit {Path(previous).name}")
 
     return Action(f"assessing {p.name}", run, apply)
 

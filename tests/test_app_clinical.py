@@ -117,3 +117,13 @@ def test_assess_scan_action_uses_the_core_assessment(tmp_path, head, template):
     view = st.clinical.view
     assert set(view.maps) == {"signed", "unsigned", "z"} and "ICT-FaceKit" in view.reference
     assert view.assessment.normative["local"]["region"] == "occiput"
+    # a second visit against the first one's assessment folder: the follow-up and the change map
+    first = write_assessment(tmp_path / "visit1", view.assessment)
+    v2 = template + deformational_plagiocephaly(template, head.faces, reg, 5.0, "right")
+    write_mesh(tmp_path / "visit2.ply", v2, head.faces)
+    msg = perform(assess_scan(st, tmp_path / "visit2.ply", previous=first))
+    assert "against the previous visit" in msg
+    view = st.clinical.view
+    assert "change" in view.maps and st.clinical.available_maps() == ["signed", "unsigned", "z", "change"]
+    cvai = next(r for r in view.index_rows if r["name"] == "cvai_pct")
+    assert cvai["change"] < 0  # the flattening improved from 10 to 5 mm

@@ -612,12 +612,19 @@ class MainWindow(QMainWindow):
     def assess_scan_dialog(self) -> None:
         f, _ = QFileDialog.getOpenFileName(self, "Assess a scan (landmarks next to it are used)", "",
                                            f"{_MESH_FILTER};;All files (*)")
-        if f:
-            self.assess_scan(f)
+        if not f:
+            return
+        previous = None
+        if QMessageBox.question(self, "Follow-up", "Compare with a previous visit (an assessment folder)?",
+                                QMessageBox.Yes | QMessageBox.No, QMessageBox.No) == QMessageBox.Yes:
+            previous = QFileDialog.getExistingDirectory(self, "The previous visit's assessment folder") or None
+        self.assess_scan(f, previous=previous)
 
-    def assess_scan(self, path: str | Path, landmarks: str | Path | None = None) -> bool:
-        """Assess a scan off the UI thread (``actions.assess_scan``) and show the Clinical view."""
-        return self.run_action(actions.assess_scan(self.state, path, landmarks))
+    def assess_scan(self, path: str | Path, landmarks: str | Path | None = None,
+                    previous: str | Path | None = None) -> bool:
+        """Assess a scan off the UI thread (``actions.assess_scan``, with an optional previous visit)
+        and show the Clinical view."""
+        return self.run_action(actions.assess_scan(self.state, path, landmarks, previous))
 
     def open_assessment_dialog(self) -> None:
         d = QFileDialog.getExistingDirectory(self, "Open an assessment folder (written by symfactor assess)")

@@ -35,7 +35,7 @@ from ..modelfile import load_model
 from ._outputs import prepare_output_folder, unique_inputs, unique_names
 from .correspond import find_landmark_file, find_scans
 
-__all__ = ["add_parser", "run", "assess_file"]
+__all__ = ["add_parser", "run", "assess_file", "assess_visit"]
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -152,6 +152,19 @@ def assess_file(scan: Path, landmarks: Path | None, template: Template, prior: A
                   name=name, source=source, plane_method=plane)
 
 
+def assess_visit(scan: Path, landmarks: Path | None, previous: str | Path | None, template: Template, prior: Any,
+                 reference: Reference, name: str, plane: str = "surface") -> Assessment:
+    """Assess a scan, and with ``previous`` (an assessment folder or a scan) its previous visit first,
+    so that the assessment carries the follow-up table and change map."""
+    prev = None
+    if previous is not None:
+        pscan = read_previous(previous)
+        plm = find_landmark_file(pscan) if pscan.name != "head.ply" else None
+        prev = assess_file(pscan, plm, template, prior, reference, f"{name} (previous)", plane=plane)
+        prev.name = str(previous)
+    return assess_file(scan, landmarks, template, prior, reference, name, previous=prev, plane=plane)
+
+
 def run(args: argparse.Namespace) -> int:
     out = Path(args.output)
     prepare_output_folder(out)
@@ -185,13 +198,8 @@ def run(args: argparse.Namespace) -> int:
             continue
         try:
             lm = Path(args.landmarks[k]) if args.landmarks else find_landmark_file(scan)
-            prev = None
-            if args.previous:
-                pscan = read_previous(args.previous[k])
-                plm = find_landmark_file(pscan) if pscan.name != "head.ply" else None
-                prev = assess_file(pscan, plm, template, prior, reference, f"{name} (previous)", plane=args.plane)
-                prev.name = str(args.previous[k])
-            a = assess_file(scan, lm, template, prior, reference, name, previous=prev, plane=args.plane)
+            a = assess_visit(scan, lm, args.previous[k] if args.previous else None, template, prior, reference,
+                             name, plane=args.plane)
             folder = write_assessment(out, a, renderer)
             rows.append(cohort_row(a))
             _say(args, f"{scan}: {folder} ({time.perf_counter() - t:.1f} s)")
