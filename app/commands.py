@@ -14,6 +14,7 @@ import os
 import sys
 from pathlib import Path
 
+from symfactor_core.commands.arguments import non_negative_number
 from symfactor_core.errors import MeshInputError, SymfactorError
 from symfactor_core.files import refuse_inputs, remove_stale_temporaries
 from symfactor_core.symmetrise import DEFAULT_METHOD, METHODS
@@ -61,13 +62,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def tolerance_value(text: str) -> float:
     """``--tolerance``: a finite number >= 0 (NaN or inf would let any two images match)."""
-    try:
-        val = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(val) and val >= 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
-    return val
+    return non_negative_number(text)
 
 
 def has_display() -> bool:

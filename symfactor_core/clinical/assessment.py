@@ -23,7 +23,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..alignment import RigidTransform
 from ..errors import MeshInputError
 from ..topology import SymmetricTopology
 from .indices import Index
@@ -310,11 +309,6 @@ def morph_scan(scan_vertices: ArrayLike, scan_faces: ArrayLike, template: Any, *
     if sp is not None:
         summary["off_model_rms_mm"] = getattr(sp, "off_model_rms_mm", None)
     return res.vertices, sup, summary
-
-
-def transform_of(source: dict) -> RigidTransform:
-    """The input-to-symmetry-frame transform recorded in an assessment's ``source``."""
-    return RigidTransform.from_matrix(np.asarray(source["frame"]["to_symmetry_frame"]))
 
 
 def read_previous(path: str | Path) -> Path:

@@ -6,9 +6,8 @@ references are in ``docs/clinical.md``.
 
 Cranial vault (transverse section)
     :func:`transverse_section` is the head's outline in the plane y = h (the closed loop of
-    greatest area where the plane cuts the mesh). :func:`cranial_level` picks h: the height of
-    greatest circumference between the brows and 50 mm above them (the occipito-frontal
-    circumference plane, searched in 1 mm steps and refined to 0.1 mm).
+    greatest area where the plane cuts the mesh); the assessment puts h 10 mm above the mean
+    height of the brow landmarks (:data:`symfactor_core.clinical.measure.CRANIAL_OFFSET_MM`).
     :func:`cranial_vault_asymmetry` gives the two transcranial diagonals at +-30 degrees from the
     midsagittal axis through the middle of the outline's midsagittal length, CVA = |A - B| (mm)
     and CVAI = 100 |A - B| / max(A, B) (%), with the Children's Healthcare of Atlanta class.
@@ -38,7 +37,7 @@ from ..errors import MeshInputError
 from ..geometry import check_faces
 
 __all__ = [
-    "Index", "Section", "transverse_section", "cranial_level", "cranial_vault_asymmetry", "cephalic_index",
+    "Index", "Section", "transverse_section", "cranial_vault_asymmetry", "cephalic_index",
     "cvai_class", "cephalic_class", "facial_indices", "CVAI_CLASSES", "CEPHALIC_CLASSES",
 ]
 
@@ -201,29 +200,6 @@ def transverse_section(vertices: ArrayLike, faces: ArrayLike, level: float) -> S
     if loops:
         return max(loops, key=lambda sec: sec.area)
     return Section(float(level), max((p for p, _ in chains), key=len), False)
-
-
-def cranial_level(vertices: ArrayLike, faces: ArrayLike, low: float, high: float) -> float:
-    """Height y (mm) of the greatest closed circumference between ``low`` and ``high``.
-
-    A 1 mm grid, then a 0.1 mm grid around its best height. Raises MeshInputError when no height
-    in the range has a closed outline.
-    """
-    v = np.asarray(vertices, dtype=float)
-    f = check_faces(faces, len(v))
-
-    def per(h: float) -> float:
-        sec = transverse_section(v, f, h)
-        return sec.perimeter if sec.closed else -1.0
-
-    grid = np.arange(low, high + 1e-9, 1.0)
-    p = np.array([per(h) for h in grid])
-    if np.all(p < 0):
-        raise MeshInputError(f"the head's outline is not closed anywhere between y = {low:.0f} and {high:.0f} mm")
-    h0 = float(grid[int(np.argmax(p))])
-    fine = np.arange(h0 - 1.0, h0 + 1.0 + 1e-9, 0.1)
-    pf = np.array([per(h) for h in fine])
-    return float(fine[int(np.argmax(pf))])
 
 
 def _ray_hit(points: NDArray[np.float64], origin: NDArray[np.float64], direction: NDArray[np.float64]) -> float:

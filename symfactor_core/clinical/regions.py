@@ -39,8 +39,6 @@ REGION_NAMES = (
     "ear", "temporal", "parietal", "occiput", "neck",
 )
 _ID = {n: k for k, n in enumerate(REGION_NAMES)}
-#: Regions of the face; the rest are the cranium and neck.
-FACE_REGIONS = ("forehead", "orbit", "nose", "cheek", "upper lip", "lower lip", "chin", "mandible")
 
 
 @dataclass(frozen=True, eq=False)

@@ -30,7 +30,7 @@ from .._json import jsonable
 from ..errors import MeshInputError
 from .assessment import Assessment
 
-__all__ = ["write_assessment", "ASSESSMENT_FILES", "VIEWS", "signed_range", "cohort_row", "write_cohort_csv",
+__all__ = ["write_assessment", "ASSESSMENT_FILES", "VIEWS", "DEFAULT_RANGE_MM", "cohort_row", "write_cohort_csv",
            "summary_lines"]
 
 #: The standard views of the report, in order.
@@ -45,12 +45,6 @@ Renderer = Callable[..., dict]
 #: The reports' fixed colour range of the signed and change maps, mm (the same for every report, so
 #: that two visits or two patients can be compared by eye; values beyond it show the end colour).
 DEFAULT_RANGE_MM = 6.0
-
-
-def signed_range(signed: np.ndarray) -> float:
-    """Symmetric colour range (mm) a map would need: its 99th percentile of |s|, at least 2 mm, rounded up to 0.5."""
-    v = float(np.percentile(np.abs(signed), 99)) if signed.size else 2.0
-    return max(2.0, math.ceil(v * 2.0) / 2.0)
 
 
 def _pct(p: float | None) -> str:
@@ -230,13 +224,7 @@ def _pdf(path: Path, a: Assessment, views: dict, rng: float, extra: dict | None 
             ax.set_title(n, fontsize=8, pad=2)
             ax.axis("off")
         if names:
-            import matplotlib.cm as cm
-            from matplotlib.colors import Normalize
-
-            cax = fig.add_axes((0.70, top - 0.36, 0.25, 0.012))
-            cb = fig.colorbar(cm.ScalarMappable(Normalize(-rng, rng), "RdBu_r"), cax=cax, orientation="horizontal")
-            cb.set_label("signed asymmetry, mm (red: stands out, blue: flatter)", fontsize=7)
-            cb.ax.tick_params(labelsize=7)
+            _colour_bar(fig, (0.70, top - 0.36, 0.25, 0.012), rng, "signed asymmetry, mm (red: stands out, blue: flatter)")
         else:
             fig.text(0.06, top - 0.05, "(no views: the renderer of the app is not installed)", fontsize=8)
         tab_top = top - 0.43
@@ -258,9 +246,6 @@ def _pdf(path: Path, a: Assessment, views: dict, rng: float, extra: dict | None 
         t.set_fontsize(7)
         t.auto_set_column_width(list(range(len(_REGION_HEAD))))
         row_top = 0.66
-        import matplotlib.cm as cm2
-        from matplotlib.colors import Normalize as Norm2
-
         for title, d in (extra or {}).items():
             fig2.text(0.06, row_top + 0.012, title, fontsize=8.5, weight="bold")
             for k, (n, p) in enumerate(d.items()):
@@ -268,11 +253,8 @@ def _pdf(path: Path, a: Assessment, views: dict, rng: float, extra: dict | None 
                 axi.imshow(_read_png(p))
                 axi.set_title(n, fontsize=7)
                 axi.axis("off")
-            lim = 4.0 if title.startswith("z-map") else rng
-            cax2 = fig2.add_axes((0.70, row_top - 0.215, 0.25, 0.01))
-            cb2 = fig2.colorbar(cm2.ScalarMappable(Norm2(-lim, lim), "RdBu_r"), cax=cax2, orientation="horizontal")
-            cb2.ax.tick_params(labelsize=6.5)
-            cb2.set_label("SD" if title.startswith("z-map") else "mm", fontsize=6.5)
+            z = title.startswith("z-map")
+            _colour_bar(fig2, (0.70, row_top - 0.215, 0.25, 0.01), 4.0 if z else rng, "SD" if z else "mm")
             row_top -= 0.25
         y = min(0.42, row_top)
         notes = ["Signed asymmetry: the distance along the normal from the surface to its mirror image in the "
@@ -289,6 +271,17 @@ def _pdf(path: Path, a: Assessment, views: dict, rng: float, extra: dict | None 
                 fig2.text(0.06, y, chunk, fontsize=7.5)
                 y -= 0.014
         pdf.savefig(fig2)
+
+
+def _colour_bar(fig: Any, rect: tuple[float, float, float, float], lim: float, label: str) -> None:
+    """A horizontal RdBu_r colour bar over -lim..lim at ``rect`` (figure fractions)."""
+    import matplotlib.cm as cm
+    from matplotlib.colors import Normalize
+
+    cb = fig.colorbar(cm.ScalarMappable(Normalize(-lim, lim), "RdBu_r"), cax=fig.add_axes(rect),
+                      orientation="horizontal")
+    cb.set_label(label, fontsize=7)
+    cb.ax.tick_params(labelsize=7)
 
 
 def _short(s: str, n: int) -> str:

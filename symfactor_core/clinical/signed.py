@@ -37,7 +37,7 @@ from ..geometry import check_faces, vertex_normals
 from ..scan_plane import refine_scan_symmetry_plane
 from ..topology import SymmetricTopology
 
-__all__ = ["SymmetryFrame", "symmetry_frame", "PLANE_METHODS", "outward_normals", "signed_asymmetry", "mirror_image"]
+__all__ = ["SymmetryFrame", "symmetry_frame", "PLANE_METHODS", "outward_normals", "signed_asymmetry"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -134,11 +134,6 @@ def outward_normals(vertices: ArrayLike, faces: ArrayLike) -> NDArray[np.float64
     if np.sum(np.einsum("ij,ij->i", n, v - v.mean(axis=0)) > 0) < 0.5 * len(v):
         n = -n
     return n
-
-
-def mirror_image(vertices: ArrayLike, topology: SymmetricTopology) -> NDArray[np.float64]:
-    """(N, 3) the mirror image ``x*_i`` of each vertex's partner, in a frame whose plane is x = 0."""
-    return topology.reflect(vertices)
 
 
 def signed_asymmetry(vertices: ArrayLike, faces: ArrayLike, topology: SymmetricTopology,

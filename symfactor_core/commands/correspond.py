@@ -70,6 +70,7 @@ from ._outputs import (
     unique_names,
 )
 from ._workers import worker_start
+from .arguments import non_negative_number
 
 __all__ = ["add_parser", "run", "correspond_one", "find_scans", "find_landmark_file"]
 
@@ -123,7 +124,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="use only the first S symmetric and A asymmetric modes of --model (default all)")
     p.add_argument("--prior-noise", type=_positive_mm, default=None, metavar="MM",
                    help="SD of a scan's deviation from --model, mm (default 1): smaller trusts the model more")
-    p.add_argument("--off-model-stiffness", type=_non_negative, default=None, metavar="A",
+    p.add_argument("--off-model-stiffness", type=non_negative_number, default=None, metavar="A",
                    help="stiffness of the smooth off-model field fitted with --model (default 5; 0 turns it "
                    "off): it takes up shape the model cannot express, so a deformity is not pulled back "
                    "towards the population")
@@ -166,17 +167,6 @@ def _positive_mm(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number of mm, got {text!r}") from None
     if not (math.isfinite(val) and val > 0):
         raise argparse.ArgumentTypeError(f"must be a finite number of mm > 0, got {text!r}")
-    return val
-
-
-def _non_negative(text: str) -> float:
-    """``--off-model-stiffness``: a finite number >= 0."""
-    try:
-        val = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(val) and val >= 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
     return val
 
 
