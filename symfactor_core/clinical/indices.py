@@ -42,7 +42,7 @@ __all__ = [
 ]
 
 #: Children's Healthcare of Atlanta plagiocephaly severity scale: (upper bound of CVAI %, level, name).
-CVAI_CLASSES = ((3.5, 1, "level 1 (within normal limits)"), (6.25, 2, "level 2 (mild)"),
+CVAI_CLASSES = ((3.5, 1, "level 1 (normal)"), (6.25, 2, "level 2 (mild)"),
                 (8.75, 3, "level 3 (moderate)"), (11.0, 4, "level 4 (severe)"), (np.inf, 5, "level 5 (very severe)"))
 #: Cephalic index classes (anthropometric, Martin & Saller): (upper bound, name).
 CEPHALIC_CLASSES = ((75.0, "dolichocephalic"), (80.0, "mesocephalic"), (85.0, "brachycephalic"),

@@ -154,7 +154,7 @@ def _cranial(v: NDArray, f: NDArray, level: float, supported: NDArray[np.bool_])
     vals = {**cranial_vault_asymmetry(sec), **cephalic_index(sec)}
     out = {n: _value(n, vals[n]) for n in _CRANIAL}
     side = vals["flattened_side"]
-    flat = "no side flatter" if side == "none" else f"the {side} back is flatter"
+    flat = "no side flatter" if side == "none" else f"{side} back flatter"
     for n in ("cvai_pct", "cva_mm"):  # say which side, not only how much
         ix = out[n]
         out[n] = Index(ix.name, ix.label, ix.value, ix.unit, category=f"{ix.category}; {flat}".lstrip("; "),

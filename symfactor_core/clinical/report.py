@@ -231,7 +231,7 @@ def _pdf(path: Path, a: Assessment, views: dict, rng: float, extra: dict | None 
         ax = fig.add_axes((0.03, 0.03, 0.94, tab_top - 0.03))
         ax.axis("off")
         ihead = _INDEX_HEAD + (["previous", "change"] if a.followup else [])
-        rows = [[_short(c, 75) for c in r] for r in _index_table(a)]
+        rows = [[_short(c, 58) for c in r] for r in _index_table(a)]  # the page's width
         t = ax.table(cellText=rows, colLabels=ihead, loc="upper center", cellLoc="left")
         t.auto_set_font_size(False)
         t.set_fontsize(6.5)
