@@ -73,6 +73,8 @@ METHODS: dict[str, dict] = {
     "prior": dict(prior=True),
     "prior-before": dict(prior=True, **PRIOR_BEFORE),
     "prior-no-field": dict(prior=True, prior_field_stiffness=0.0),
+    # the free off-model field of the joint solve without the floor's test (the default before it)
+    "prior-free-field": dict(prior=True, prior_field_floor_mm=0.0),
 }
 
 _STATE: dict = {}

@@ -304,6 +304,8 @@ def _prior_start(
         prior, tvn, tf, scan_t, lm_t, lm_target, cfg.prior_noise_mm * frame.q / s,
         cfg.prior_iterations, cfg.normal_threshold, cancel, s,
         field_stiffness=cfg.prior_field_stiffness, field_bending=cfg.bending_weight,
+        field_floor=cfg.prior_field_floor_mm * frame.q / s, field_test_iterations=cfg.prior_field_test_iterations,
+        field_tolerance=cfg.prior_field_tolerance,
     )
     field_mm = frame.mm(field)
     report = PriorFitReport(

@@ -25,6 +25,9 @@ __all__ = [
     "DEFAULT_PRIOR_FIELD_STIFFNESS",
     "DEFAULT_PRIOR_STIFFNESS",
     "DEFAULT_PRIOR_ITERATIONS",
+    "DEFAULT_PRIOR_FIELD_FLOOR_MM",
+    "DEFAULT_PRIOR_FIELD_TEST_ITERATIONS",
+    "DEFAULT_PRIOR_FIELD_TOLERANCE",
     "MAX_SCALE_RATIO",
     "REGULARISERS",
     "default_landmark_weights",
@@ -103,6 +106,12 @@ DEFAULT_PRIOR_ITERATIONS = 20
 #: against 0.43 / 0.43 mm with 1) and 2 looser (0.93 / 0.83 mm). Those heads lie in the
 #: model's span; 1 leaves room for what a model of real heads lacks.
 DEFAULT_PRIOR_NOISE_MM = 1.0
+#: The off-model field's floor, mm (0 turns the floor's test off).
+DEFAULT_PRIOR_FIELD_FLOOR_MM = 0.5
+#: Iterations of the floor's test, the last of the prior's fit.
+DEFAULT_PRIOR_FIELD_TEST_ITERATIONS = 6
+#: The floor's fit is kept if its RMS point-to-plane residual is at most this much (relative) above the free field's.
+DEFAULT_PRIOR_FIELD_TOLERANCE = 0.05
 #: A scan more than this many times larger or smaller than the template is refused (units).
 MAX_SCALE_RATIO = 3.0
 #: The regularisers of the NICP displacement: uniform-Laplacian bending or edge membrane.
@@ -209,6 +218,21 @@ class MorphSettings:
         Stiffness of the off-model field fitted with a shape prior (a smooth displacement
         along the normals for the shape the model cannot express), >= 0; 0 turns it off, and
         then a head unlike the training data is pulled towards the population.
+    prior_field_floor_mm : float, default :data:`DEFAULT_PRIOR_FIELD_FLOOR_MM`
+        The off-model field's floor, mm, >= 0 (0 turns it off: the free field, the default
+        before it). Per scan, the last ``prior_field_test_iterations`` iterations of the prior's
+        fit hold field heights well below the floor at zero (a robust penalty; heights well
+        above it stay almost free), and that fit is kept if it matches the scan as well as the
+        free field's (``prior_field_tolerance``): on a head the model expresses, or one with a
+        local deformity, the model's modes then decide where vertices lie along the surface
+        instead of sharing smooth shape with the field.
+    prior_field_test_iterations : int, default :data:`DEFAULT_PRIOR_FIELD_TEST_ITERATIONS`
+        Iterations with the floor, >= 0 (0 turns the floor off); the test decides after
+        ``shape_prior.FLOOR_DECIDE`` of them, and if the floor is not kept the free field's fit
+        goes on from where the test started (so such a fit takes that many iterations more).
+    prior_field_tolerance : float, default :data:`DEFAULT_PRIOR_FIELD_TOLERANCE`
+        How much higher (relative, >= 0) the RMS point-to-plane residual of the floor's fit may
+        be than the free field's for the floor's fit to be kept.
 
     Raises
     ------
@@ -232,6 +256,9 @@ class MorphSettings:
     prior_noise_mm: float = DEFAULT_PRIOR_NOISE_MM
     prior_field_stiffness: float = DEFAULT_PRIOR_FIELD_STIFFNESS
     prior_stiffness: tuple[float, ...] | None = DEFAULT_PRIOR_STIFFNESS
+    prior_field_floor_mm: float = DEFAULT_PRIOR_FIELD_FLOOR_MM
+    prior_field_test_iterations: int = DEFAULT_PRIOR_FIELD_TEST_ITERATIONS
+    prior_field_tolerance: float = DEFAULT_PRIOR_FIELD_TOLERANCE
 
     def __post_init__(self) -> None:
         put = object.__setattr__
@@ -271,6 +298,13 @@ class MorphSettings:
                     f"every prior_stiffness must be a finite number > 0, got {self.prior_stiffness!r}")
             put(self, "prior_stiffness", pst)
         put(self, "prior_field_stiffness", _finite(self.prior_field_stiffness, "prior_field_stiffness", 0.0))
+        put(self, "prior_field_floor_mm",
+            _finite(self.prior_field_floor_mm, "prior_field_floor_mm (the off-model field's floor)", 0.0,
+                    unit=" of mm"))
+        put(self, "prior_field_test_iterations",
+            _whole(self.prior_field_test_iterations, "prior_field_test_iterations", 0))
+        put(self, "prior_field_tolerance",
+            _finite(self.prior_field_tolerance, "prior_field_tolerance (a relative residual increase)", 0.0))
         put(self, "prior_noise_mm",
             _finite(self.prior_noise_mm, "prior_noise_mm (the scan's SD from the shape model)", 0.0, strict=True,
                     unit=" of mm"))

@@ -33,6 +33,13 @@ __all__ = ["ShapePrior", "fit_prior", "FIELD_START"]
 #: The first iteration of a shape prior's fit with the off-model field (at most a third of the
 #: iterations): the model alone places the head in the iterations before.
 FIELD_START = 3
+#: Weight of the off-model field's floor (relative to one vertex's match): a field height ``h``
+#: costs ``FLOOR_WEIGHT * floor^2 * log(1 + (h / floor)^2)``, so heights well below the floor
+#: pay as a ridge of this weight and heights well above it are almost free.
+FLOOR_WEIGHT = 1.0
+#: Iterations with the floor after which its test decides (the floor's fit goes on to the end
+#: of the fit if kept; if not, the free field's fit goes on from where the test started).
+FLOOR_DECIDE = 3
 
 
 @dataclass(frozen=True)
@@ -143,6 +150,7 @@ def fit_prior(
     lm_t: NDArray | None, lm_target: NDArray | None, noise: float, n_iter: int,
     normal_threshold: float, cancel: Cancel | None, scan_scale: float, max_points: int = 4000,
     field_stiffness: float = 0.0, field_bending: float = 1.0, field_start: int | None = None,
+    field_floor: float = 0.0, field_test_iterations: int = 0, field_tolerance: float = 0.05,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], list[float], float, NDArray[np.float64]]:
     """MAP fit of the prior to the scan in the normalised template frame, with an off-model field.
 
@@ -167,6 +175,23 @@ def fit_prior(
     field and the model: on a head 5 mm off the model (``bench/bench_asymmetry.py``) the
     alternation was 1.22 mm median from the truth after 30 iterations (0.93 mm after 150), the
     joint solve 0.81 mm after 30 (BENCHMARKS.md, docs/correspondence.md).
+
+    The free field has a price on a head the model *can* express: smooth shape costs the field
+    almost nothing (its regulariser is bending), so it takes over part of the model's job, the
+    coefficients shrink, and what they decide, where vertices lie along the surface, is lost.
+    With ``field_floor > 0`` the fit therefore tests, per scan, whether the head needs the free
+    field (an empirical-Bayes choice between two priors on the field, made by the data alone):
+    the last ``field_test_iterations`` iterations start from the free field's fit and add a
+    floor, a robust (Cauchy) penalty ``FLOOR_WEIGHT * floor^2 * log(1 + (h / floor)^2)``
+    solved by reweighting, under which heights well below ``floor`` are the model's job and
+    heights well above it (a deformity) stay almost free. The floor's fit is kept when it
+    matches the scan as well (RMS point-to-plane residual at most ``1 + field_tolerance``
+    times the free field's), decided after ``FLOOR_DECIDE`` of those iterations; otherwise the
+    head is off the model everywhere, the model would slide to explain it, and the free
+    field's fit goes on from where the test started (``FLOOR_DECIDE`` iterations more in all).
+    On scan 0 of each of the bench's conditions the ratio was 1.007 / 1.021 after 2 floor
+    iterations and 1.005 / 1.017 after 6 for a head in the model's span / with a 10 mm
+    one-sided flattening, and 1.12-1.26 and 1.19-1.39 for heads 2, 5 and 10 mm off the model.
 
     Parameters
     ----------
@@ -197,6 +222,14 @@ def fit_prior(
     field_start : int, optional
         First iteration with the field (the model alone places the head first); default
         ``min(FIELD_START, n_iter // 3)``.
+    field_floor : float
+        The field's floor (frame units); 0 turns the floor's test off.
+    field_test_iterations : int
+        Iterations of the floor's test, the last of the ``n_iter`` (none if they would start
+        before the field's ``field_start`` + 1).
+    field_tolerance : float
+        Relative increase of the RMS point-to-plane residual that the floor's fit may cost
+        and still be kept.
 
     Returns
     -------
@@ -205,7 +238,8 @@ def fit_prior(
     coefficients : (k,) float64
         In SD.
     median_match_distance : list of float
-        After each iteration, frame units (point-to-plane).
+        After each iteration, frame units (point-to-plane); with a floor's test that was not
+        kept, its iterations too.
     scale : float
         The fit's scale (1 unless the prior is ``scale_free``).
     field : (N,) float64
@@ -243,7 +277,16 @@ def fit_prior(
     if field_start is None:  # the model alone places the head first
         field_start = min(FIELD_START, n_iter // 3)
     hn = np.zeros((n, 3))
-    for it in range(n_iter):
+    # the floor's test: the last field_test_iterations iterations hold the field to its floor
+    # (heights below it are the model's job); kept only if the scan is matched as well, which is
+    # decided after FLOOR_DECIDE of them
+    test_from = n_iter - int(field_test_iterations)
+    if field is None or field_floor <= 0 or field_test_iterations <= 0 or test_from <= field_start:
+        test_from = -1
+    decide = test_from + min(FLOOR_DECIDE, int(field_test_iterations)) if test_from >= 0 else -1
+    saved: tuple | None = None
+    it, total = 0, n_iter
+    while it < total:
         shape = mean + np.tensordot(b, basis, axes=1)
         x0 = sc * shape @ rot.T + tr
         n0 = vertex_normals(x0, tf) if field is not None and it >= field_start else None
@@ -277,6 +320,18 @@ def fit_prior(
             a += lw * lrows.T @ lrows
             g += lw * lrows.T @ lrhs
         a += np.diag(reg) + 1e-12 * np.eye(k + nx)
+        if it == test_from:  # the free field's fit, and how well it matches the scan
+            saved = (b, rot, tr, sc, h, _rms(un, u, xs, w), it)
+        if it == decide and saved is not None and field is not None:
+            ratio = _rms(un, u, xs, w) / saved[5]
+            saved_now, saved = saved, None
+            if not ratio <= 1.0 + field_tolerance:  # off the model: the free field's fit goes on
+                b, rot, tr, sc, h = saved_now[:5]
+                field.floor(None)
+                test_from, total = -1, total + (decide - saved_now[6])
+                continue
+        if test_from >= 0 and it >= test_from and field is not None:
+            field.floor(FLOOR_WEIGHT / (1.0 + (h / field_floor) ** 2))
         if field is not None and n0 is not None:  # the field is on
             sol, h = field.solve_joint(a, g, rows, w, np.sum(un * n0, axis=1), rhs, h)
         else:
@@ -287,11 +342,32 @@ def fit_prior(
         rot, tr, sc = dr @ rot, ds * (dr @ tr) + sol[k + 3:k + 6], sc * ds
         res.append(float(np.median(np.abs(np.sum(un * (u - xs), axis=1))[w > 0])) if w.any() else float("nan"))
         check_cancel(cancel, "template morphing")
-    shape = mean + np.tensordot(b, basis, axes=1)
-    x0 = sc * shape @ rot.T + tr
-    if field is not None and n_iter > field_start:
-        x0 = x0 + h[:, None] * vertex_normals(x0, tf)
+        it += 1
+    x0 = _shape(mean, basis, b, rot, tr, sc, h if field is not None and n_iter > field_start else None, tf)
+    if saved is not None:  # the floor's test: keep the held field only if it matches the scan as well
+        u, idx, un = scan_t.projected(x0)
+        xn = vertex_normals(x0, tf)
+        w = ((~scan_t.boundary[idx]) & (np.sum(xn * un, axis=1) >= normal_threshold)).astype(float)
+        rms_floor, rms_free = _rms(un, u, x0, w), saved[5]
+        if not rms_floor <= (1.0 + field_tolerance) * rms_free:
+            b, rot, tr, sc, h = saved[:5]
+            x0 = _shape(mean, basis, b, rot, tr, sc, h, tf)
     return x0, b, res, float(sc), h
+
+
+def _rms(un: NDArray, u: NDArray, x: NDArray, w: NDArray) -> float:
+    """RMS point-to-plane distance of the kept matches (``w > 0``), frame units."""
+    d = np.sum(un * (u - x), axis=1)[w > 0]
+    return float(np.sqrt(np.mean(d ** 2))) if d.size else float("inf")
+
+
+def _shape(mean: NDArray, basis: NDArray, b: NDArray, rot: NDArray, tr: NDArray, sc: float,
+           h: NDArray | None, tf: NDArray) -> NDArray[np.float64]:
+    """The fitted shape ``sc rot (mean + B b) + tr [+ h n]`` (N, 3) in the frame."""
+    x0 = sc * (mean + np.tensordot(b, basis, axes=1)) @ rot.T + tr
+    if h is not None:
+        x0 = x0 + h[:, None] * vertex_normals(x0, tf)
+    return x0
 
 
 class _OffModelField:
@@ -307,7 +383,12 @@ class _OffModelField:
     """
 
     def __init__(self, tf: NDArray, n: int, stiffness: float, bending: float) -> None:
-        self.reg = (bending_matrix(mesh_edges(tf), n, stiffness ** 2 * bending) + 1e-6 * sp.identity(n)).tocsr()
+        self.smooth = (bending_matrix(mesh_edges(tf), n, stiffness ** 2 * bending) + 1e-6 * sp.identity(n)).tocsr()
+        self.reg = self.smooth
+
+    def floor(self, weights: NDArray | None) -> None:
+        """Add a ridge of per-vertex ``weights`` (N,) to the smoothness (replacing any before; None: none)."""
+        self.reg = self.smooth if weights is None else (self.smooth + sp.diags(weights)).tocsr()
 
     def solve_joint(self, a: NDArray, g: NDArray, rows: NDArray, w: NDArray, c: NDArray, r: NDArray,
                     h: NDArray) -> tuple[NDArray, NDArray]:
