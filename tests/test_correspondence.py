@@ -376,17 +376,28 @@ def test_shape_prior_fit_recovers_a_subject_in_its_span(head, template):
     subject = template + np.tensordot(c, basis, axes=1)
     scan = make_raw_scan(subject, head.faces, seed=8, max_edge_mm=4.0, landmarks=head.landmarks)
     cranium = head.region == 1
-    # with the off-model field on (the default) the field and the modes share what the scan
+    # with the free off-model field (the floor off) the field and the modes share what the scan
     # shows, so the modes settle less exactly: measured median 0.078 mm, cranium p95 0.36 mm,
     # field rms 0.12 mm, the field solved jointly with the modes at stiffness 2 (without it 0.033 /
-    # 0.083 mm, below). The price of following heads the
-    # model cannot express (tests/test_asymmetry_bias.py; docs/correspondence.md)
+    # 0.083 mm, below). The price of following heads the model cannot express
+    # (tests/test_asymmetry_bias.py; docs/correspondence.md)
+    free = morph_template(template, head.faces, head.topology, scan.vertices, scan.faces,
+                          head.landmarks, scan.landmarks, shape_prior=prior, prior_stiffness=(),
+                          prior_field_floor_mm=0.0)
+    assert np.median(_errors(free, scan)) < 0.12
+    assert np.percentile(_errors(free, scan)[cranium], 95) < 0.45
+    assert 0 < free.report.shape_prior.off_model_rms_mm < 0.15
+    assert free.report.iterations == ()  # prior_stiffness=(): the prior's fit alone
+    # the default, with the field's floor: the scan is matched as well without the field, so the
+    # floor's fit is kept and the modes settle as without a field. Measured median 0.031 mm,
+    # cranium p95 0.084 mm, field rms 0.021 mm, the first 20 coefficients within 0.024 SD
+    # (free field: 0.122 SD)
     on = morph_template(template, head.faces, head.topology, scan.vertices, scan.faces,
                         head.landmarks, scan.landmarks, shape_prior=prior, prior_stiffness=())
-    assert np.median(_errors(on, scan)) < 0.12
-    assert np.percentile(_errors(on, scan)[cranium], 95) < 0.45
-    assert 0 < on.report.shape_prior.off_model_rms_mm < 0.15
-    assert on.report.iterations == ()  # prior_stiffness=(): the prior's fit alone
+    assert np.median(_errors(on, scan)) < 0.05, np.median(_errors(on, scan))
+    assert np.percentile(_errors(on, scan)[cranium], 95) < 0.15
+    assert on.report.shape_prior.off_model_rms_mm < 0.05
+    np.testing.assert_allclose(on.report.shape_prior.coefficients[:20], c[:20], atol=0.1)
     res = morph_template(template, head.faces, head.topology, scan.vertices, scan.faces,
                          head.landmarks, scan.landmarks, shape_prior=prior, prior_stiffness=(),
                          prior_field_stiffness=0.0)

@@ -266,7 +266,10 @@ def fit_prior(
     # the field has one unknown per vertex and needs every vertex's match
     sub = np.arange(n) if field is not None else np.unique(
         np.linspace(0, n - 1, min(n, int(max_points))).astype(np.int64))
-    basis_sub = basis[:, sub, :]
+    # each coordinate of the modes as a contiguous (n_sub, k) block: the point-to-plane columns
+    # are then three scaled sums (the same numbers, to 1e-10 mm on a bench scan; 28 ms against an
+    # einsum's 65 ms for 357 modes at 11,248 vertices, at load 2)
+    basis_xyz = [np.ascontiguousarray(basis[:, sub, c].T) for c in range(3)]
     # the landmarks weigh as much as 1 % of max_points matches (with every vertex matched, for the
     # field, that is less of the matches: 1.5 mm landmark noise then pulls the fit less)
     lw = 0.0 if lm_t is None else 0.01 * min(n, int(max_points)) / len(lm_t)
@@ -299,7 +302,7 @@ def fit_prior(
         w = ((~scan_t.boundary[idx]) & (np.sum(xn * un, axis=1) >= normal_threshold)).astype(float)
         nb = sc * un @ rot  # scan normals in the prior's frame (times the scale)
         # point-to-plane rows: n . (sc rot (mean + B b) + tr + omega x x + tau [+ ds x] [+ h n] - u)
-        cols_b = np.einsum("knc,nc->nk", basis_sub, nb)  # (n_sub, k)
+        cols_b = basis_xyz[0] * nb[:, :1] + basis_xyz[1] * nb[:, 1:2] + basis_xyz[2] * nb[:, 2:]  # (n_sub, k)
         extra = [np.sum(un * xs, axis=1)[:, None]] if prior.scale_free else []
         rows = np.hstack([cols_b, np.cross(xs, un), un] + extra)  # (n_sub, k + nx)
         # the field's term h n is an unknown of the joint solve (and zero before it starts)
