@@ -106,11 +106,25 @@ DEFAULT_PRIOR_ITERATIONS = 20
 #: against 0.43 / 0.43 mm with 1) and 2 looser (0.93 / 0.83 mm). Those heads lie in the
 #: model's span; 1 leaves room for what a model of real heads lacks.
 DEFAULT_PRIOR_NOISE_MM = 1.0
-#: The off-model field's floor, mm (0 turns the floor's test off).
+#: The off-model field's floor, mm (0 turns the floor's test off: the free field). The free
+#: field takes smooth shape from the model's modes on heads the model expresses (its regulariser
+#: is bending, so smooth shape costs it almost nothing) and the vertices slide. Per scan, the
+#: floor's test holds heights well below 0.5 mm at zero (``shape_prior.fit_prior``) and keeps that
+#: fit if it matches the scan as well. On the bench's 15 scans (bench/bench_asymmetry.py; BENCHMARKS.md,
+#: "The off-model field's floor"): heads in the model's range 0.17 / 0.37 mm median / p95 against
+#: 0.34 / 0.77 with the free field (0.19 / 0.42 without a field), asymmetry p95 0.10 mm against 0.17;
+#: the 10 mm flattening 0.18 / 0.44 mm, 97 % recovered, bias -1.1 %, against 0.36 / 1.12 mm, 95 %,
+#: -4.6 %; heads 2-10 mm off the model fail the test and read as with the free field. A floor of
+#: 1 mm read the flattening a little worse (0.18 / 0.45 mm on scan 0 against 0.18 / 0.41 at 0.5,
+#: the penalty held from the field's 3rd iteration).
 DEFAULT_PRIOR_FIELD_FLOOR_MM = 0.5
-#: Iterations of the floor's test, the last of the prior's fit.
+#: Iterations of the floor's test, the last of the prior's fit; it decides after 3 of them
+#: (``shape_prior.FLOOR_DECIDE``). 6, 8 and 12 (of 20) read heads in the model's range and the
+#: flattening the same (0.17 and 0.18 mm median, scan 0).
 DEFAULT_PRIOR_FIELD_TEST_ITERATIONS = 6
-#: The floor's fit is kept if its RMS point-to-plane residual is at most this much (relative) above the free field's.
+#: The floor's fit is kept if its RMS point-to-plane residual is at most this much (relative)
+#: above the free field's: on scan 0 of each bench condition the ratio was 1.005-1.021 for heads
+#: in the model's range and with the flattening, 1.12-1.39 for heads 2-10 mm off the model.
 DEFAULT_PRIOR_FIELD_TOLERANCE = 0.05
 #: A scan more than this many times larger or smaller than the template is refused (units).
 MAX_SCALE_RATIO = 3.0

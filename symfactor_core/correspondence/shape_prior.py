@@ -190,8 +190,10 @@ def fit_prior(
     head is off the model everywhere, the model would slide to explain it, and the free
     field's fit goes on from where the test started (``FLOOR_DECIDE`` iterations more in all).
     On scan 0 of each of the bench's conditions the ratio was 1.007 / 1.021 after 2 floor
-    iterations and 1.005 / 1.017 after 6 for a head in the model's span / with a 10 mm
-    one-sided flattening, and 1.12-1.26 and 1.19-1.39 for heads 2, 5 and 10 mm off the model.
+    iterations and 1.005 / 1.017 after 6 for a head in the model's range / with a 10 mm
+    one-sided flattening, and 1.12-1.26 after 2 and 1.19-1.39 after 6-8 for heads 2, 5 and
+    10 mm off the model; on all 15 of the bench's scans the test kept the floor on the 6
+    heads of the first kind and not on the 9 of the second (BENCHMARKS.md).
 
     Parameters
     ----------
