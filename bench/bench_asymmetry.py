@@ -75,6 +75,8 @@ METHODS: dict[str, dict] = {
     "prior-no-field": dict(prior=True, prior_field_stiffness=0.0),
     # the free off-model field of the joint solve without the floor's test (the default before it)
     "prior-free-field": dict(prior=True, prior_field_floor_mm=0.0),
+    # the NICP after the prior's fit in one step, at 0.5 (the default is 0.5, 0.2)
+    "prior-one-step": dict(prior=True, prior_stiffness=(0.5,)),
 }
 
 _STATE: dict = {}

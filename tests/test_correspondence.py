@@ -522,7 +522,10 @@ def test_morph_settings_resolve_defaults_and_refuse_bad_values():
                      (dict(max_iter=2.5), "max_iter"), (dict(eps=-1), "eps"), (dict(normal_threshold=2), "cosine"),
                      (dict(max_match_distance_mm=0), "max_match_distance_mm"), (dict(asym_ridge=-1), "asym_ridge"),
                      (dict(regulariser="elastic"), "regulariser"), (dict(bending_weight=0), "bending_weight"),
-                     (dict(prior_iterations=0), "prior_iterations"), (dict(prior_noise_mm=float("inf")), "prior_noise_mm")):
+                     (dict(prior_iterations=0), "prior_iterations"), (dict(prior_noise_mm=float("inf")), "prior_noise_mm"),
+                     (dict(prior_field_floor_mm=-0.5), "prior_field_floor_mm"),
+                     (dict(prior_field_test_iterations=1.5), "prior_field_test_iterations"),
+                     (dict(prior_field_tolerance=float("nan")), "prior_field_tolerance")):
         with pytest.raises(MeshInputError, match=msg):
             MorphSettings(**bad)
     with pytest.raises(TypeError, match="not a morph setting"):

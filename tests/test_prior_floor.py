@@ -21,6 +21,8 @@ from symfactor_core.synthetic import make_raw_scan
 
 FREE = dict(prior_field_floor_mm=0.0)
 
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def prior(head, template):

@@ -22,7 +22,7 @@ from scipy.linalg import cho_factor, cho_solve
 from ..errors import MeshInputError
 from ..geometry import similarity_fit, vertex_normals
 from ..progress import Cancel, check_cancel
-from .solver import bending_matrix, factorise, pcg
+from .solver import PatternFactor, bending_matrix, pcg
 from .surface import SurfaceQuery, mesh_edges
 
 if TYPE_CHECKING:
@@ -227,8 +227,9 @@ def fit_prior(
     field_floor : float
         The field's floor (frame units); 0 turns the floor's test off.
     field_test_iterations : int
-        Iterations of the floor's test, the last of the ``n_iter`` (none if they would start
-        before the field's ``field_start`` + 1).
+        Iterations of the floor's test, the last of the ``n_iter``; fewer if the free field
+        would otherwise have fewer than ``FLOOR_DECIDE`` iterations first (none if no
+        iteration is left).
     field_tolerance : float
         Relative increase of the RMS point-to-plane residual that the floor's fit may cost
         and still be kept.
@@ -285,10 +286,12 @@ def fit_prior(
     # the floor's test: the last field_test_iterations iterations hold the field to its floor
     # (heights below it are the model's job); kept only if the scan is matched as well, which is
     # decided after FLOOR_DECIDE of them
-    test_from = n_iter - int(field_test_iterations)
-    if field is None or field_floor <= 0 or field_test_iterations <= 0 or test_from <= field_start:
+    # (the free field has at least FLOOR_DECIDE iterations of its own first: a short fit, such as
+    # the viewer's 10 iterations, gets a shorter test)
+    test_from = max(n_iter - int(field_test_iterations), field_start + FLOOR_DECIDE)
+    if field is None or field_floor <= 0 or field_test_iterations <= 0 or test_from >= n_iter:
         test_from = -1
-    decide = test_from + min(FLOOR_DECIDE, int(field_test_iterations)) if test_from >= 0 else -1
+    decide = test_from + min(FLOOR_DECIDE, n_iter - test_from) if test_from >= 0 else -1
     saved: tuple | None = None
     it, total = 0, n_iter
     while it < total:
@@ -390,6 +393,7 @@ class _OffModelField:
     def __init__(self, tf: NDArray, n: int, stiffness: float, bending: float) -> None:
         self.smooth = (bending_matrix(mesh_edges(tf), n, stiffness ** 2 * bending) + 1e-6 * sp.identity(n)).tocsr()
         self.reg = self.smooth
+        self._factor = PatternFactor()  # the pattern of reg + diag is the same every iteration
 
     def floor(self, weights: NDArray | None) -> None:
         """Add a ridge of per-vertex ``weights`` (N,) to the smoothness (replacing any before; None: none)."""
@@ -416,13 +420,13 @@ class _OffModelField:
         cw = c * w
         bmat = rows * cw[:, None]  # (N, m)
         dmat = (self.reg + sp.diags(cw * c)).tocsr()
-        lu = factorise(dmat)  # every iteration: the weights and cosines change with the shape
+        solve = self._factor.factor(dmat)  # every iteration: the weights and cosines change with the shape
         cf = cho_factor(a)
         rhs = cw * r - bmat @ cho_solve(cf, g)
 
         def schur(v: NDArray) -> NDArray:
             return dmat @ v - bmat @ cho_solve(cf, bmat.T @ v)
 
-        h_new = pcg(schur, rhs[:, None], h[:, None], lu.solve, 1e-3, max_iter=60)[:, 0]
+        h_new = pcg(schur, rhs[:, None], h[:, None], solve, 1e-3, max_iter=60)[:, 0]
         y = cho_solve(cf, g - bmat.T @ h_new)
         return y, h_new
