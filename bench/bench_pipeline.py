@@ -6,6 +6,7 @@ Run from the repository root::
     python3 bench/bench_pipeline.py --methods euclidean --plane robust  # the commands' plane fit
     python3 bench/bench_pipeline.py                                     # every method
     python3 bench/bench_pipeline.py --subjects 300 --methods euclidean
+    python3 bench/bench_pipeline.py --methods laplacian --jobs 1 --no-baselines --no-memory  # one process
 
 The population (1212 ict_head subjects of 11,248 vertices, random pose) is generated before the
 clock starts. For each method the build runs twice: once timed (no tracing), once under
@@ -82,6 +83,9 @@ def main() -> None:
     ap.add_argument("--plane", default="midpoints", choices=("midpoints", "eq3", "robust"),
                     help="plane fit (the API's default midpoints; the commands use robust)")
     ap.add_argument("--no-baselines", action="store_true", help="skip GPA+PCA and SGPA+PCA")
+    ap.add_argument("--jobs", type=int, default=-1,
+                    help="worker processes of the per-mesh Laplacian symmetrisation (build_model's n_jobs; "
+                    "default -1, every core, as `symfactor build`)")
     ap.add_argument("--no-memory", action="store_true", help="skip the traced second build")
     args = ap.parse_args()
 
@@ -106,7 +110,7 @@ def main() -> None:
         one_pass, pca_floor = floors(meshes)
         settings = dict(VARIANTS[name], plane_method=args.plane, baselines=not args.no_baselines)
         t0 = time.perf_counter()
-        result = build_model(meshes, top, faces=faces, **settings)
+        result = build_model(meshes, top, faces=faces, n_jobs=args.jobs, **settings)
         wall = time.perf_counter() - t0
         t = result.timings
         del result
@@ -114,7 +118,7 @@ def main() -> None:
         peak = float("nan")
         if not args.no_memory:
             tracemalloc.start()
-            result = build_model(meshes, top, faces=faces, **settings)
+            result = build_model(meshes, top, faces=faces, n_jobs=args.jobs, **settings)
             peak = tracemalloc.get_traced_memory()[1] / 1e9
             tracemalloc.stop()
             del result
@@ -125,7 +129,8 @@ def main() -> None:
         ratios = (f"{core / pca_floor:.2f} | {t['align'] / one_pass:.1f} | {t['symmetrise'] / one_pass:.1f} | "
                   f"{t['sgpa'] / one_pass:.1f} | {t['model'] / pca_floor:.2f} | "
                   f"{t.get('baselines', float('nan')) / pca_floor:.2f}")
-        print(f"| {name} ({args.plane}) | {one_pass:.3f} | {pca_floor:.2f} | {cells} | {core:.2f} | {ratios} | "
+        label = f"{name} ({args.plane}" + (f", {args.jobs} jobs)" if name != "euclidean" else ")")
+        print(f"| {label} | {one_pass:.3f} | {pca_floor:.2f} | {cells} | {core:.2f} | {ratios} | "
               f"{peak:.2f} | {rss:.2f} |", flush=True)
     print()
     print("total core = align + symmetrise + SGPA + symmetric and asymmetric PCA (the targets); "

@@ -265,6 +265,7 @@ def build_model(
     cancel: Cancel | None = None,
     template: ArrayLike | None = None,
     names: Sequence[str] | None = None,
+    n_jobs: int | None = None,
     **settings: Any,
 ) -> PipelineResult:
     """Run align -> symmetrise -> SGPA -> symmetry-factored model (+ baselines).
@@ -293,6 +294,12 @@ def build_model(
         average of the first plane-aligned input).
     names : sequence of str, optional
         Subject names (default: file stems or ``subject_0000``...).
+    n_jobs : int, optional
+        Worker processes for the exact per-mesh Laplacian symmetrisation (each mesh factorises
+        its own operator): None or 1 none, -1 every core
+        (:meth:`~symfactor_core.symmetrise.Symmetriser.symmetrise_many`). The result does not
+        depend on it; the other stages use the BLAS threads instead. Not a build setting: it is
+        not stored in the config or the model file.
 
     Returns
     -------
@@ -351,7 +358,8 @@ def build_model(
         weight=DEFAULT_WEIGHT if config.weight is None else config.weight,  # resolved in the config
     )
     # symmetrise_many reports (done, n) or (done, n, text); the stage callback takes both.
-    symmetrised = symmetriser.symmetrise_many(plane_aligned, progress=_stage(progress, 1, k_subjects, total), cancel=cancel)
+    symmetrised = symmetriser.symmetrise_many(plane_aligned, progress=_stage(progress, 1, k_subjects, total),
+                                              cancel=cancel, n_jobs=n_jobs)
     del plane_aligned              # the originals are posed from the inputs below, in one product
     timings["symmetrise"] = time.perf_counter() - t0
 

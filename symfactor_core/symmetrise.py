@@ -69,8 +69,13 @@ and the benchmark) is kept beside it so that the two cannot drift apart.
 
 from __future__ import annotations
 
+import multiprocessing as mp
+import os
+import uuid
 import warnings
 from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Literal
 
 import numpy as np
@@ -79,7 +84,8 @@ import scipy.sparse.linalg as spla
 from numpy.typing import ArrayLike, NDArray
 from scipy.sparse.csgraph import connected_components
 
-from .errors import MeshInputError
+from ._workers import worker_start
+from .errors import FittingError, MeshInputError
 from .geometry import check_faces, check_vertices
 from .laplacian import LaplacianPattern, cotangent_laplacian, cotangent_weights
 from .progress import Cancel, Progress, check_cancel
@@ -592,6 +598,7 @@ class Symmetriser:
         stack: ArrayLike,
         progress: Progress | None = None,
         cancel: Cancel | None = None,
+        n_jobs: int | None = None,
     ) -> NDArray[np.float64]:
         """Symmetrise a stack of meshes.
 
@@ -606,15 +613,32 @@ class Symmetriser:
         cancel : callable() -> bool, optional
             Polled before each mesh (or block); returning True raises
             :class:`~symfactor_core.errors.Cancelled`.
+        n_jobs : int, optional
+            Worker processes for the exact per-mesh Laplacian methods, whose meshes each need
+            their own two factorisations (CHOLMOD holds the GIL, so threads would not help):
+            None or 1 solves here, -1 uses every core this process may run on. A pool is used
+            only from :data:`POOL_MIN_MESHES` meshes per worker (a worker's start costs about
+            a second); the result is the same either way, bit for bit. Ignored by
+            ``"euclidean"`` and ``laplacian="template"``, which factorise at most once.
 
         Returns
         -------
         (K, N, 3) float64
+
+        Raises
+        ------
+        MeshInputError
+            Bad meshes (the first bad one named), or a bad ``n_jobs``.
+        FittingError
+            A worker process died (killed, or out of memory).
         """
         v = self.topology.check_vertices(stack, "mesh stack")
         if v.ndim != 3:
             raise MeshInputError(f"mesh stack has shape {v.shape}; expected (K, N, 3)")
         k = v.shape[0]
+        jobs = min(resolved_jobs(n_jobs), k // POOL_MIN_MESHES)
+        if jobs > 1 and self.method != "euclidean" and self.laplacian == "per_mesh":
+            return self._symmetrise_pool(v, jobs, progress, cancel)
         out = np.empty(v.shape, dtype=np.float64)
         block = 1 if (self.method != "euclidean" and self.laplacian == "per_mesh") else 64
         done = 0
@@ -632,6 +656,50 @@ class Symmetriser:
                 progress(done, k)
         return out
 
+    def _pool_spec(self) -> dict:
+        """What a pool worker needs to make this symmetriser again (small, picklable)."""
+        if not hasattr(self, "_pool_token"):
+            self._pool_token = uuid.uuid4().hex
+        return {"token": self._pool_token, "topology": self.topology, "method": self.method,
+                "faces": self.faces, "weight": self.weight, "backend": self.backend}
+
+    def _symmetrise_pool(self, v: NDArray, jobs: int, progress: Progress | None,
+                         cancel: Cancel | None) -> NDArray[np.float64]:
+        """:meth:`symmetrise_many` on ``jobs`` worker processes, a chunk of meshes per task."""
+        k = v.shape[0]
+        out = np.empty(v.shape, dtype=np.float64)
+        spec = self._pool_spec()
+        step = max(1, min(POOL_CHUNK, -(-k // (4 * jobs))))  # at least 4 tasks a worker: even finish
+        check_cancel(cancel, f"symmetrisation (after 0 of {k} meshes)")
+        pool = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
+                                   initializer=worker_start, initargs=(os.getpid(),))
+        try:
+            running: dict[Future, int] = {
+                pool.submit(_symmetrise_chunk, spec, i, np.asarray(v[i:i + step], dtype=np.float64)): i
+                for i in range(0, k, step)}
+            done = 0
+            while running:
+                finished, _ = wait(running, timeout=0.5, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    i = running.pop(fut)
+                    try:
+                        out[i:i + step] = fut.result()
+                    except BrokenProcessPool as exc:
+                        raise FittingError(
+                            f"a symmetrisation worker process died (meshes {i}-{min(k, i + step) - 1}): "
+                            "it was killed or ran out of memory; try n_jobs=1 (symfactor build --jobs 1)"
+                        ) from exc
+                    done += min(step, k - i)
+                    if progress is not None:
+                        progress(done, k)
+                if running:
+                    check_cancel(cancel, f"symmetrisation (after {done} of {k} meshes)")
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown(wait=True)
+        return out
+
     def _symmetrise_block(self, V: NDArray[np.float64], what: str) -> NDArray[np.float64]:
         t = self.topology
         if self.method == "euclidean":
@@ -643,6 +711,50 @@ class Symmetriser:
             L = self._mesh_L(V[i], what)
             out[i] = t.expand(self._solve(self._factorise(L), L, V[i : i + 1])[0])
         return out
+
+
+#: Fewest meshes per worker process for which :meth:`Symmetriser.symmetrise_many` starts a pool,
+#: and most meshes per task (about 1 s of work each at paper scale, so progress and cancel stay
+#: responsive).
+POOL_MIN_MESHES = 32
+POOL_CHUNK = 16
+
+#: The symmetriser of each pool worker, made on its first task (by the spec's token).
+_WORKER_SYMMETRISER: dict[str, Symmetriser] = {}
+
+
+def resolved_jobs(n_jobs: int | None) -> int:
+    """Worker processes for ``n_jobs``: None -> 1, -1 -> the cores this process may use, N -> N.
+
+    Raises
+    ------
+    MeshInputError
+        Anything else (0, < -1, not a whole number).
+    """
+    if n_jobs is None:
+        return 1
+    if isinstance(n_jobs, bool) or not isinstance(n_jobs, (int, np.integer)) or n_jobs == 0 or n_jobs < -1:
+        raise MeshInputError(f"n_jobs must be a positive number of processes or -1 (every core), got {n_jobs!r}")
+    if n_jobs == -1:
+        try:
+            return max(1, len(os.sched_getaffinity(0)))
+        except AttributeError:  # not Linux
+            return max(1, os.cpu_count() or 1)
+    return int(n_jobs)
+
+
+def _symmetrise_chunk(spec: dict, start: int, v: NDArray[np.float64]) -> NDArray[np.float64]:
+    """A pool task: meshes ``start, start + 1, ...`` of a stack, with the worker's symmetriser."""
+    s = _WORKER_SYMMETRISER.get(spec["token"])
+    if s is None:
+        _WORKER_SYMMETRISER.clear()
+        s = _WORKER_SYMMETRISER[spec["token"]] = Symmetriser(
+            spec["topology"], spec["method"], faces=spec["faces"], weight=spec["weight"],
+            laplacian="per_mesh", backend=spec["backend"])
+    out = np.empty_like(v)
+    for j in range(v.shape[0]):
+        out[j] = s._symmetrise_block(v[j:j + 1], f"mesh {start + j}")[0]
+    return out
 
 
 def _euclidean_into(topology: SymmetricTopology, v: NDArray[np.float64], out: NDArray[np.float64]) -> None:

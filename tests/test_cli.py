@@ -192,3 +192,23 @@ def test_an_extension_command_does_not_import_the_core_commands():
     from symfactor_core.cli import CORE_COMMANDS, _commands_of, make_parser
 
     assert set(CORE_COMMANDS) <= _commands_of(make_parser())
+
+
+def test_build_jobs_gives_the_same_model(scans, tmp_path, capsys, monkeypatch):
+    """``--jobs 2`` symmetrises the per-mesh Laplacian on two worker processes (the pool is
+    made to start at 2 meshes a worker here) and writes the same model as ``--jobs 1``."""
+    from symfactor_core import symmetrise as symmod
+
+    monkeypatch.setattr(symmod, "POOL_MIN_MESHES", 2)
+    folder, _ = scans
+    common = ["build", str(folder), "-q", "--symmetrisation", "laplacian"]
+    assert main([*common, "--jobs", "1", "-o", str(tmp_path / "one.npz")]) == 0
+    assert main([*common, "--jobs", "2", "-o", str(tmp_path / "two.npz")]) == 0
+    one, two = load_model(tmp_path / "one.npz"), load_model(tmp_path / "two.npz")
+    assert np.array_equal(one.mean_, two.mean_) and np.array_equal(one.components_, two.components_)
+    assert "jobs" not in one.metadata_
+    for bad in ("0", "-2", "two"):
+        with pytest.raises(SystemExit) as exc:
+            main([*common, "--jobs", bad, "-o", str(tmp_path / "bad.npz")])
+        assert exc.value.code == 2
+        assert "positive number of processes" in capsys.readouterr().err

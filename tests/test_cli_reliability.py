@@ -366,7 +366,7 @@ def test_correspond_keeps_partial_outputs_of_another_origin(raw_scans, tmp_path,
 
 
 def test_a_worker_whose_parent_is_gone_ends_itself():
-    code = ("import os; from symfactor_core.commands._workers import die_with_parent as _die_with_parent;"
+    code = ("import os; from symfactor_core._workers import die_with_parent as _die_with_parent;"
             "print('started', flush=True); _die_with_parent(os.getppid() + 100000); print('still running')")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 1 and r.stdout.split() == ["started"], r.stderr

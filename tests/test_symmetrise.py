@@ -314,3 +314,64 @@ def test_unreferenced_vertices_get_the_left_right_average(method, grid):
     out = symmetrise(X, top, method, faces=f2)
     assert top.is_symmetric(out, EXACT_MM)
     assert np.allclose(out[0], top.symmetric_part(X)[0], atol=1e-9)
+
+
+# ------------------------------------------------------------------ worker processes (n_jobs)
+@pytest.fixture()
+def small_pool(monkeypatch):
+    """Pool from 2 meshes a worker, 2 meshes a task, so a few ict_head meshes use the pool."""
+    monkeypatch.setattr(symmod, "POOL_MIN_MESHES", 2)
+    monkeypatch.setattr(symmod, "POOL_CHUNK", 2)
+
+
+def _posed_stack(ict_subject, ict_topology, k: int) -> np.ndarray:
+    rng = np.random.default_rng(5)
+    return np.stack([_noisy(ict_subject[1], ict_topology, rng, scale=0.5) for _ in range(k)])
+
+
+@pytest.mark.parametrize("method", ["laplacian", "regularised"])
+def test_worker_processes_give_the_same_meshes_bit_for_bit(method, small_pool, ict_subject, ict_topology,
+                                                           ict_faces):
+    stack = _posed_stack(ict_subject, ict_topology, 7)
+    s = Symmetriser(ict_topology, method, faces=ict_faces)
+    calls: list[int] = []
+    pooled = s.symmetrise_many(stack, n_jobs=2, progress=lambda d, n: calls.append(d))
+    serial = s.symmetrise_many(stack)
+    assert np.array_equal(pooled, serial)
+    assert np.all(ict_topology.is_symmetric(pooled))
+    # progress after every task (one mesh here: at least 4 tasks a worker), monotone, ending at K
+    assert calls == list(range(1, 8))
+
+
+def test_worker_pool_cancel_and_death(small_pool, ict_subject, ict_topology, ict_faces):
+    import multiprocessing as mp
+    import os
+    import signal
+
+    from symfactor_core.errors import FittingError
+
+    stack = _posed_stack(ict_subject, ict_topology, 8)
+    s = Symmetriser(ict_topology, "laplacian", faces=ict_faces)
+    flag = {"stop": False}
+
+    def stop_after_first(done: int, n: int) -> None:
+        flag["stop"] = True
+
+    with pytest.raises(Cancelled, match="symmetrisation"):
+        s.symmetrise_many(stack, n_jobs=2, progress=stop_after_first, cancel=lambda: flag["stop"])
+
+    def kill_workers(done: int, n: int) -> None:
+        for child in mp.active_children():
+            os.kill(child.pid, signal.SIGKILL)
+
+    with pytest.raises(FittingError, match="worker process died"):
+        s.symmetrise_many(stack, n_jobs=2, progress=kill_workers)
+
+
+def test_n_jobs_is_checked(grid):
+    v, faces, top = grid
+    s = Symmetriser(top, "laplacian", faces=faces)
+    for bad in (0, -2, 1.5, True, "2"):
+        with pytest.raises(MeshInputError, match="n_jobs"):
+            s.symmetrise_many(v[None], n_jobs=bad)
+    assert symmod.resolved_jobs(None) == 1 and symmod.resolved_jobs(3) == 3 and symmod.resolved_jobs(-1) >= 1

@@ -8,6 +8,7 @@ import sys
 from functools import partial
 from pathlib import Path
 
+from .._workers import die_with_parent
 from ..distributed import IN_MEMORY_LIMIT_BYTES, OUT_OF_CORE_MODES, build_out_of_core, dask_client
 from ..errors import MeshInputError
 from ..files import pid_alive
@@ -25,7 +26,6 @@ from ._common import (
     store_template,
 )
 from ._outputs import prepare_outputs, run_marker
-from ._workers import die_with_parent
 from .arguments import add_plane_argument
 
 #: The baseline models ``--baselines`` writes beside the output.
@@ -57,8 +57,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="replace existing output files (never the inputs); without it a re-run after a "
                    "killed run still completes that run's own files")
     add_skip_bad_argument(p)
+    p.add_argument("--jobs", type=_jobs, default=-1, metavar="N",
+                   help="processes for the exact per-mesh Laplacian symmetrisation, each mesh its own "
+                   "factorisations (default -1: every core; 1: none). The model does not depend on it")
     add_scheduler_arguments(p)
     p.set_defaults(func=run)
+
+
+def _jobs(text: str) -> int:
+    """``--jobs``: a positive number of processes, or -1 for every core."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value == 0 or value < -1:
+        raise argparse.ArgumentTypeError(f"expected a positive number of processes or -1 (every core), got {text!r}")
+    return value
 
 
 def add_scheduler_arguments(p: argparse.ArgumentParser) -> None:
@@ -163,7 +177,7 @@ def run(args: argparse.Namespace) -> int:
         template=template.vertices if args.laplacian == "template" else None,
         symmetrisation=args.symmetrisation, laplacian=args.laplacian, weight=args.weight,
         scale=args.scale, n_sym=args.n_sym, n_asym=args.n_asym, baselines=args.baselines,
-        plane_method=args.plane,
+        plane_method=args.plane, n_jobs=args.jobs,
     )
     bars.close()
     meta = build_metadata(result, template.name)

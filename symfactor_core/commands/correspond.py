@@ -40,6 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .._json import jsonable
+from .._workers import die_with_parent, worker_start
 from ..correspondence import (
     DEFAULT_PRIOR_NOISE_MM,
     DEFAULT_PRIOR_STIFFNESS,
@@ -69,7 +70,6 @@ from ._outputs import (
     unique_inputs,
     unique_names,
 )
-from ._workers import die_with_parent, worker_start
 from .arguments import non_negative_number
 
 __all__ = ["add_parser", "run", "correspond_one", "find_scans", "find_landmark_file"]

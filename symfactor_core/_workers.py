@@ -1,4 +1,5 @@
-"""Start-up of the process-pool workers of ``symfactor correspond --jobs N``.
+"""Start-up of process-pool workers: ``symfactor correspond --jobs N`` and the exact per-mesh
+Laplacian symmetrisation (``Symmetriser.symmetrise_many(n_jobs=...)``).
 
 Its own module, importing only the standard library and threadpoolctl, because a pool worker
 unpickles (imports) its initializer before it runs it: the worker must arm "die with the
