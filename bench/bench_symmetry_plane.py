@@ -7,6 +7,18 @@ a 10 mm one-sided occipital flattening, in random poses (up to 30 degrees about 
 
     python3 bench/bench_symmetry_plane.py                 # the three fits, and the raw scans
     python3 bench/bench_symmetry_plane.py --variants      # robust weightings, on 3 x 100 heads
+    python3 bench/bench_symmetry_plane.py --rigid-free    # what the error is made of: the truth itself
+
+``--rigid-free``: the same three populations of 100, read against a truth every estimator can be
+held to. The generator's asymmetric parts (DA and FA) contain a rigid part of their own (a turn
+of the whole head against its mirror image, e.g. the head-neck tilt), so no fit of the head's
+shape can say that x = 0 is the plane; the rigid part (translation along x, rotations about y
+and z, fitted by least squares over the vertices of the head's symmetric part) is removed from
+the asymmetry, and the flattening is planted after, so x = 0 is then the plane about which the
+head's own asymmetry has no rigid part, with the deformity on top. Printed for each fit: that
+error, the error on the generator's heads (as the main table), the error with DA alone (no FA,
+no flattening: the DA draw's own rigid part), and on symmetric heads with only a 10 and a 20 mm
+flattening (the deformity's own pull).
 
 Measured (2026-12-18): midpoints median 0.801 max 2.359 degrees; eq3 0.576 / 1.872; robust
 (Welsch c = 1.5, lever exponent 0.25, the default since 2026-12-18) 0.296 / 0.646; about 1, 1
@@ -82,9 +94,57 @@ def variants() -> None:
         print(f"| {rho} | {c:g} | {lever:g} | " + " | ".join(cells) + " |", flush=True)
 
 
+def without_rigid_part(a: np.ndarray, sym: np.ndarray) -> np.ndarray:
+    """Antisymmetric displacement ``a`` (N, 3) minus its least-squares rigid part on ``sym`` (N, 3):
+    the translation along x and the rotations about y and z (the motions that move the plane)."""
+    c = sym - sym.mean(axis=0)
+    zero = np.zeros(len(c))
+    motions = np.stack([np.stack([np.ones(len(c)), zero, zero], 1),
+                        np.stack([c[:, 2], zero, -c[:, 0]], 1),      # about y
+                        np.stack([-c[:, 1], c[:, 0], zero], 1)])     # about z
+    coef = np.linalg.lstsq(motions.reshape(3, -1).T, a.reshape(-1), rcond=None)[0]
+    return a - np.tensordot(coef, motions, 1)
+
+
+def rigid_free() -> None:
+    """Errors against x = 0 with and without the rigid part of the generated asymmetry."""
+    head = load_dataset("ict_head")
+    topo = head.topology
+
+    def err(c: np.ndarray, m: str) -> float:
+        n = fit_symmetry_plane(c, topo, method=m).normal
+        return float(np.degrees(np.arccos(min(1.0, abs(n[0]) / np.linalg.norm(n)))))
+
+    rows = ("rigid part removed (DA + FA + 10 mm flattening)", "generator's heads (DA + FA + 10 mm flattening)",
+            "DA alone", "symmetric + 10 mm flattening", "symmetric + 20 mm flattening")
+    print("| heads | population | " + " | ".join(f"{m} median / max (deg)" for m in METHODS) + " |")
+    print("|---|---|" + "---:|" * len(METHODS))
+    for name, s in {"bench": 1000, "other": 1100, "third": 1200}.items():
+        errs: dict[tuple[str, str], list[float]] = {(r, m): [] for r in rows for m in METHODS}
+        for j in range(5):
+            pop = generate_ict_population(20, seed=s + j, pose=False)
+            da = generate_ict_population(1, seed=s + 1000 + j, sym_scale=0.0, pose=False).asymmetric[0]
+            for k in range(20):
+                sym = pop.symmetric[k]
+                a = pop.asymmetric[k] + da
+                heads_k = {rows[0]: sym + without_rigid_part(a, sym), rows[1]: sym + a, rows[2]: sym + da,
+                           rows[3]: sym, rows[4]: sym}
+                for r, c in heads_k.items():
+                    if r != rows[2]:
+                        c = c + occipital_flattening(c, head.faces, 20.0 if r == rows[4] else 10.0, side="right")
+                    for m in METHODS:
+                        errs[(r, m)].append(err(c, m))
+        for r in rows:
+            cells = " | ".join(f"{np.median(errs[(r, m)]):.3f} / {np.max(errs[(r, m)]):.3f}" for m in METHODS)
+            print(f"| {r} | {name} | {cells} |", flush=True)
+
+
 def main() -> None:
     if "--variants" in sys.argv[1:]:
         variants()
+        return
+    if "--rigid-free" in sys.argv[1:]:
+        rigid_free()
         return
     topo = load_dataset("ict_head").topology
     errors: dict[str, list[float]] = {m: [] for m in METHODS}
