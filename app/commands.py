@@ -18,7 +18,7 @@ from pathlib import Path
 from symfactor_core.commands.arguments import non_negative_number
 from symfactor_core.errors import MeshInputError, SymfactorError
 from symfactor_core.files import refuse_inputs, remove_stale_temporaries
-from symfactor_core.symmetrise import DEFAULT_METHOD, METHODS
+from symfactor_core.methods import DEFAULT_METHOD, METHODS
 
 from .viewmodel import parse_mode_spec
 

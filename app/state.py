@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from symfactor_core.alignment import PLANE_METHODS
 from symfactor_core.geometry import apply_similarity, similarity_fit
-from symfactor_core.symmetrise import DEFAULT_METHOD, METHODS
+from symfactor_core.methods import DEFAULT_METHOD, METHODS
 from symfactor_core.topology import SymmetricTopology
 
 from .clinical import ClinicalState

@@ -18,7 +18,6 @@ from numpy.typing import ArrayLike, NDArray
 
 from symfactor_core.alignment import align_to_symmetry_plane, fit_symmetry_plane
 from symfactor_core.errors import MeshInputError
-from symfactor_core.symmetrise import symmetrise
 from symfactor_core.topology import SymmetricTopology
 
 __all__ = [
@@ -120,6 +119,8 @@ def analyse_subject(subject: Subject, method: str = "euclidean", plane_method: s
         raise no_topology_error(subject)
     topo = subject.topology
     aligned, plane, tr = align_to_symmetry_plane(subject.vertices, topo, method=plane_method)
+    from symfactor_core.symmetrise import symmetrise  # here: the viewer's first frame needs no sparse solver
+
     sym = symmetrise(aligned, topo, method=method, faces=subject.faces)
     dist = np.linalg.norm(aligned - sym, axis=1)
     return SymmetryAnalysis(plane.normal, plane.offset, plane.point, tr.rotation, tr.translation,

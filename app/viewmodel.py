@@ -22,7 +22,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import scipy.linalg as sla
 from numpy.typing import ArrayLike, NDArray
 
 from symfactor_core.errors import ModelFileError, SymfactorError
@@ -433,6 +432,8 @@ def project_onto_groups(vm: ViewModel, vertices: ArrayLike) -> dict[str, NDArray
         vm._gram = (names, basis, np.linalg.cholesky(gram + 1e-9 * np.eye(len(gram))), sizes)
     names, basis, chol, sizes = vm._gram
     rhs = (basis @ (v - vm.mean.ravel()).astype(np.float32).T).astype(np.float64)
+    import scipy.linalg as sla  # here: the viewer's first frame needs no scipy
+
     coef = sla.cho_solve((chol, True), rhs).T
     out, start = {}, 0
     for n, k in zip(names, sizes):

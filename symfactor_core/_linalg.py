@@ -13,7 +13,6 @@ from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import eigh as sp_eigh
 from threadpoolctl import ThreadpoolController
 
 __all__ = ["one_blas_thread", "eigh"]
@@ -44,4 +43,6 @@ def eigh(a: NDArray[np.float64], subset_by_index: list[int] | None = None) -> tu
     with one_blas_thread():
         if subset_by_index is None:
             return np.linalg.eigh(a)
+        from scipy.linalg import eigh as sp_eigh  # here: the viewer's start needs this module, not scipy
+
         return sp_eigh(a, subset_by_index=subset_by_index, driver="evr")

@@ -76,7 +76,7 @@ import warnings
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -88,6 +88,16 @@ from ._workers import worker_start
 from .errors import FittingError, MeshInputError
 from .geometry import check_faces, check_vertices
 from .laplacian import LaplacianPattern, cotangent_laplacian, cotangent_weights
+from .methods import (  # noqa: F401 (re-exported: the symmetrisation's public names)
+    DEFAULT_METHOD,
+    DEFAULT_WEIGHT,
+    METHOD_LABELS,
+    METHODS,
+    Backend,
+    LaplacianKind,
+    Method,
+    resolved_weight,
+)
 from .progress import Cancel, Progress, check_cancel
 from .topology import SymmetricTopology
 
@@ -101,59 +111,6 @@ __all__ = [
     "DEFAULT_WEIGHT",
     "HAVE_CHOLMOD",
 ]
-
-#: The accepted ``method``, ``laplacian`` and ``backend`` values, as types.
-Method = Literal["euclidean", "laplacian", "regularised"]
-LaplacianKind = Literal["per_mesh", "template"]
-Backend = Literal["auto", "cholmod", "scipy"]
-
-METHODS = ("euclidean", "laplacian", "regularised")
-#: The default operator: the closest exactly symmetric mesh (left-right average), whose distance
-#: map is the asymmetry itself. The pure Laplacian drifts many mm on open meshes (neck, mouth and
-#: eye boundaries; 12 mm mean on a demo head against 0.8 mm).
-DEFAULT_METHOD: Method = "euclidean"
-#: What each method is, as command-line help, the viewer and captions say it.
-METHOD_LABELS = {
-    "euclidean": "Euclidean (left-right average; default)",
-    "laplacian": "Laplacian (bending only; drifts many mm on open meshes)",
-    "regularised": "Regularised (Laplacian + Euclidean term)",
-}
-
-#: Default weight w of the identity term of the "regularised" method (dimensionless: the
-#: cotangent Laplacian maps mm to mm). Measured, see the module docstring.
-DEFAULT_WEIGHT = 1e-3
-
-
-def resolved_weight(method: str, weight: float | None) -> float | None:
-    """The identity weight ``w`` a symmetrisation actually uses, resolved once.
-
-    Parameters
-    ----------
-    method : {"euclidean", "laplacian", "regularised"}
-    weight : float or None
-        What the caller asked for (None: the default).
-
-    Returns
-    -------
-    float or None
-        ``weight`` or :data:`DEFAULT_WEIGHT` for the regularised operator; None for the other
-        two, which have no identity term.
-
-    Raises
-    ------
-    MeshInputError
-        A weight given for a method that has none, or a weight that is not a positive number.
-    """
-    if method != "regularised":
-        if weight is not None:
-            raise MeshInputError(
-                f"a regularisation weight applies to the regularised symmetrisation only, not {method!r}"
-            )
-        return None
-    w = DEFAULT_WEIGHT if weight is None else float(weight)
-    if not (np.isfinite(w) and w > 0):
-        raise MeshInputError(f"the regularisation weight must be a positive number, got {weight}")
-    return w
 
 try:  # optional accelerator
     from sksparse.cholmod import analyze as _cholmod_analyze

@@ -22,14 +22,17 @@ def test_the_viewer_runs_blas_on_one_thread():
 
 
 def test_the_viewer_starts_without_the_morph_modules():
-    """The NICP and its SciPy modules (about 0.3 s of imports on a quiet machine) load on the
-    first morph, not at the viewer's start; every public name of the package still resolves."""
+    """The NICP and SciPy (about 0.3 s and 0.25-0.5 s of imports) load on the first morph or
+    symmetrisation, not at the viewer's start: the window, the launcher and a model file's read
+    import no scipy module; every public name of the package still resolves."""
     import subprocess
     import sys
 
-    code = ("import sys, symfactor_app.qt.main_window\n"
+    code = ("import sys, symfactor_app.qt.main_window, symfactor_app.qt.launch, symfactor_app.commands\n"
+            "import symfactor_core.modelfile, symfactor_core.methods\n"
             "heavy = [m for m in ('symfactor_core.correspondence.nicp', 'symfactor_core.correspondence.shape_prior',"
-            " 'scipy.spatial') if m in sys.modules]\n"
+            " 'symfactor_core.symmetrise') if m in sys.modules]\n"
+            "heavy += [m for m in sys.modules if m == 'scipy' or m.startswith(('scipy.', 'sksparse'))]\n"
             "assert not heavy, heavy\n"
             "import symfactor_core.correspondence as c\n"
             "assert callable(c.morph_template) and c.ShapePrior.__name__ == 'ShapePrior'\n"

@@ -36,7 +36,7 @@ from PySide6.QtWidgets import (
 )
 
 from symfactor_core.alignment import PLANE_METHODS
-from symfactor_core.symmetrise import DEFAULT_METHOD, METHOD_LABELS, METHODS
+from symfactor_core.methods import DEFAULT_METHOD, METHOD_LABELS, METHODS
 
 from ..landmarking import describe_landmark
 from ..state import RANGE_MODES, ViewerState
