@@ -796,6 +796,20 @@ def compare_image_files(a: str | Path, b: str | Path) -> float:
     return float(pv.compare_images(ia, ib))
 
 
+def _exact_rows(rows: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """(M,) index into ``table`` (N, 3) of each of ``rows`` (M, 3), which are rows of it bit for bit
+    (a sort of the rows' bytes and a binary search: no k-d tree, so no scipy.spatial at start)."""
+    key = np.dtype((np.void, 3 * table.itemsize))
+    t = np.ascontiguousarray(table, dtype=np.float64).view(key).ravel()
+    q = np.ascontiguousarray(rows, dtype=np.float64).view(key).ravel()
+    order = np.argsort(t, kind="stable")
+    pos = np.minimum(np.searchsorted(t[order], q), len(t) - 1)
+    found = order[pos]
+    if not np.array_equal(t[found], q):
+        raise RuntimeError("a decimated vertex is not one of the mesh's vertices")
+    return found
+
+
 def decimated_proxy(vertices: ArrayLike, faces: ArrayLike, n_target: int = DEFAULT_PROXY_VERTICES,
                     segments: ArrayLike | None = None) -> ProxyMesh:
     """The drag proxy of a mesh: VTK's ``vtkDecimatePro`` down to about ``n_target`` vertices.
@@ -819,7 +833,6 @@ def decimated_proxy(vertices: ArrayLike, faces: ArrayLike, n_target: int = DEFAU
     -------
     ProxyMesh
     """
-    from scipy.spatial import cKDTree
     from vtkmodules.util.numpy_support import numpy_to_vtkIdTypeArray
     from vtkmodules.vtkCommonCore import vtkPoints
     from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData
@@ -863,7 +876,7 @@ def decimated_proxy(vertices: ArrayLike, faces: ArrayLike, n_target: int = DEFAU
     out = dec.GetOutput()
     out_pts = vtk_to_numpy(out.GetPoints().GetData()).astype(np.float64)
     conn = vtk_to_numpy(out.GetPolys().GetConnectivityArray()).astype(np.int64).reshape(-1, 3)
-    _, found = cKDTree(vc).query(out_pts)  # the filter keeps input points: distance 0
+    found = _exact_rows(out_pts, vc)  # the filter keeps input points, bit for bit
     pf = origin[found][conn]
     keep = np.unique(np.r_[pf.ravel(), ends])
     slot = np.full(n, -1, dtype=np.int64)

@@ -1267,3 +1267,26 @@ def test_a_slider_drag_draws_cheaper_frames_and_the_release_a_full_one(window, q
     poly, _ = r._items["model"]
     assert "model_draft" not in r._items and poly.n_points == st.model.n_vertices
     np.testing.assert_allclose(poly.points, st.model.fast_shape(st.scores))
+
+
+def test_the_drag_proxy_of_a_new_model_is_made_after_its_first_frame(window, qtbot):
+    """The proxy (0.1-0.2 s of decimation) waits for the new model's first frame, so it never
+    delays that frame (it used to be made 250 ms after the model was set, drawn or not); it is
+    made 250 ms after the frame, before any drag needs it."""
+    from dataclasses import replace
+
+    st = window.state
+    st.view = "mode"
+    window.redraw()
+    qtbot.wait(400)  # the fixture's model's proxy, scheduled by its frame, is made
+    model = replace(st.model, name="again")  # a new view model of the same model
+    window._suspended += 1  # no frame yet (as while a session is restored)
+    try:
+        st.model = model
+        qtbot.wait(600)
+        assert window._proxy is None or window._proxy[0] is not model
+    finally:
+        window._suspended -= 1
+    window.redraw()  # the model's first frame
+    qtbot.waitUntil(lambda: window._proxy is not None and window._proxy[0] is model, timeout=5000)
+    assert window._proxy[1].n_vertices < model.n_vertices // 3

@@ -103,6 +103,7 @@ class MainWindow(QMainWindow):
         self._closing = False
         self.last_error: str | None = None
         self.first_frame_callbacks: list[Callable[[], None]] = []
+        self._proxy_pending = False  # a model was loaded and its drag proxy is not scheduled yet
         lay.addWidget(self.plotter.interactor)
 
         self.subject_panel = SubjectPanel(self.state)
@@ -188,8 +189,8 @@ class MainWindow(QMainWindow):
                     ev.show_pairs, ev.show_contour, ev.overlay, ev.analysis):
             self._connect(sig, self._redraw_event)
         self._connect(ev.scores, self._scores_changed)
-        # the drag proxy of a new model is made once the model's first frame is out
-        self._connect(ev.model, lambda *_: QTimer.singleShot(250, self._prepare_drag_proxy))
+        # the drag proxy of a new model is made once the model's first frame is out (redraw)
+        self._connect(ev.model, self._model_changed_for_proxy)
         self._connect(ev.view, self._view_changed)
         self._connect(ev.error, self._error_event)
         self._connect(ev.recent, self._sync_recent_menu)
@@ -417,6 +418,9 @@ class MainWindow(QMainWindow):
         if not self._closing:
             self.redraw(texts=False)  # the full mesh, in full light
 
+    def _model_changed_for_proxy(self, *_: Any) -> None:
+        self._proxy_pending = self.state.model is not None
+
     def _prepare_drag_proxy(self) -> None:
         if not self._closing:
             self.drag_proxy()
@@ -477,6 +481,9 @@ class MainWindow(QMainWindow):
             cbs, self.first_frame_callbacks = self.first_frame_callbacks, []
             for cb in cbs:
                 cb()
+        if self._proxy_pending and scene.meshes:  # a new model's first frame is out: its proxy next
+            self._proxy_pending = False
+            QTimer.singleShot(250, self._prepare_drag_proxy)
         return kind
 
     def _update_texts(self) -> None:
