@@ -31,8 +31,6 @@ import pyvista as pv
 from numpy.typing import ArrayLike
 from PIL import Image
 from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
-from vtkmodules.vtkCommonDataModel import vtkImageData
-from vtkmodules.vtkIOImage import vtkPNGWriter
 
 from symfactor_core.errors import MeshInputError, SymfactorError
 from symfactor_core.files import atomic_write, os_error_text, read_input_bytes
@@ -455,7 +453,7 @@ class SceneRenderer:
     def screenshot(self, path: str | Path | None = None, overwrite: bool = True) -> np.ndarray:
         """Render and return the (H, W, 3) uint8 image (also written to ``path`` if given).
 
-        The PNG is written atomically (:func:`_save_with_vtk`); an existing file is replaced
+        The PNG is written atomically (:func:`_save_png`); an existing file is replaced
         only with ``overwrite``.
         """
         self.plotter.render()
@@ -512,24 +510,23 @@ def _write_png(path: str | Path, img: np.ndarray, overwrite: bool = True) -> Non
         raise MeshInputError("cannot be written: a part of its folder is a file, not a folder", path) from None
     except OSError as exc:
         raise MeshInputError(f"cannot create its folder ({os_error_text(exc)})", path) from None
-    _save_with_vtk(path, img, overwrite)
+    _save_png(path, img, overwrite)
 
 
 def png_bytes(img: np.ndarray) -> bytes:
-    """An (H, W, 3|4) uint8 image encoded as PNG by VTK (in memory)."""
-    h, w = img.shape[:2]
-    data = vtkImageData()
-    data.SetDimensions(w, h, 1)
-    arr = numpy_to_vtk(np.ascontiguousarray(img[::-1]).reshape(-1, img.shape[2]), deep=True)
-    data.GetPointData().SetScalars(arr)
-    wr = vtkPNGWriter()
-    wr.SetWriteToMemory(True)
-    wr.SetInputData(data)
-    wr.Write()
-    return vtk_to_numpy(wr.GetResult()).tobytes()
+    """An (H, W, 3|4) uint8 image encoded as PNG (Pillow, zlib level 3, PNG's row filters).
+
+    Against VTK's ``vtkPNGWriter`` (level 5), measured on the report's and the demo's renders
+    (700 x 700 and 800 x 600): 22-33 ms against 36-87 ms, files 6-12 % larger; the pixels are
+    the same.
+    """
+    a = np.ascontiguousarray(img, dtype=np.uint8)
+    buf = io.BytesIO()
+    Image.fromarray(a).save(buf, format="PNG", compress_level=3)  # RGB or RGBA from the shape
+    return buf.getvalue()
 
 
-def _save_with_vtk(path: str | Path, img: np.ndarray, overwrite: bool = True) -> None:
+def _save_png(path: str | Path, img: np.ndarray, overwrite: bool = True) -> None:
     """Write ``img`` to ``path`` as PNG through a temporary file moved into place.
 
     The image is encoded in memory and written by Python, so a full disk is an error

@@ -222,7 +222,7 @@ def test_compare_view_runs_off_thread_and_shows_numbers(window, qtbot):
 
 def test_interactor_shows_the_same_pixels_as_the_offscreen_path(window, tmp_path):
     """The Qt view and `symfactor render` share SceneRenderer: same scene, same image."""
-    from symfactor_app.render import _save_with_vtk, compare_image_files, render_scene
+    from symfactor_app.render import _save_png, compare_image_files, render_scene
 
     st = window.state
     st.view = "mode"
@@ -230,7 +230,7 @@ def test_interactor_shows_the_same_pixels_as_the_offscreen_path(window, tmp_path
     window.redraw(reset_camera=True)
     shot = window.plotter.screenshot(None, return_img=True)
     h, w = shot.shape[:2]
-    _save_with_vtk(tmp_path / "qt.png", shot)
+    _save_png(tmp_path / "qt.png", shot)
     render_scene(window.current_scene(), (w, h), tmp_path / "offscreen.png")
     err = compare_image_files(tmp_path / "qt.png", tmp_path / "offscreen.png")
     print(f"Qt vs offscreen compare_images error: {err:.1f}")
@@ -658,10 +658,10 @@ def test_export_screenshot_leaves_the_live_view_as_it_was(window, qtbot, tmp_pat
     changed = np.abs(before.astype(int) - after).max(axis=2) > 8
     if changed.mean() > 0.001:
         FAILED.mkdir(exist_ok=True)
-        from symfactor_app.render import _save_with_vtk
+        from symfactor_app.render import _save_png
 
-        _save_with_vtk(FAILED / f"export_{view}_before.png", before)
-        _save_with_vtk(FAILED / f"export_{view}_after.png", after)
+        _save_png(FAILED / f"export_{view}_before.png", before)
+        _save_png(FAILED / f"export_{view}_after.png", after)
         pytest.fail(f"{100 * changed.mean():.1f} % of the live view's pixels changed after an export "
                     f"at {size}; see {FAILED}/export_{view}_*.png")
     from PySide6.QtGui import QImage
@@ -1077,10 +1077,10 @@ def test_a_session_round_trip_restores_the_same_state_and_pixels(window, qtbot, 
     assert after == before
     assert cs.result is not None and window.state.accepted_morph_index() is not None
     after_px = live_pixels(window, qtbot)
-    from symfactor_app.render import _save_with_vtk, compare_image_files
+    from symfactor_app.render import _save_png, compare_image_files
 
-    _save_with_vtk(tmp_path / "before.png", before_px)
-    _save_with_vtk(tmp_path / "after.png", after_px)
+    _save_png(tmp_path / "before.png", before_px)
+    _save_png(tmp_path / "after.png", after_px)
     err = compare_image_files(tmp_path / "before.png", tmp_path / "after.png")
     if err != 0.0:
         FAILED.mkdir(exist_ok=True)
