@@ -16,7 +16,7 @@ import numpy as np
 
 from .render import _faces_vtk, _write_png, pyvista_module
 
-__all__ = ["render_clinical_views", "VIEW_CAMERAS"]
+__all__ = ["render_clinical_views", "VIEW_CAMERAS", "VIEW_MARGIN", "view_half_extent", "outward_faces"]
 
 #: view -> (direction from the head's centre to the camera, view-up), in the symmetry frame
 #: (+x = the subject's left, +y up, +z forward).
@@ -36,6 +36,30 @@ def side_labels(direction: tuple[float, float, float], up: tuple[float, float, f
     if abs(right[0]) < 0.5:
         return None
     return ("R", "L") if right[0] > 0 else ("L", "R")
+
+
+#: Image half-height over the head's half-extent in a view (the margin around the head).
+VIEW_MARGIN = 1.08
+
+
+def view_half_extent(extent: np.ndarray, direction: tuple[float, float, float], up: tuple[float, float, float],
+                     size: tuple[int, int]) -> float:
+    """Half the height, in mm, an orthographic view along ``direction`` (up ``up``) of a box of
+    ``extent`` (3,) mm must show for the whole box to fit an image of ``size`` (width, height)."""
+    d, u = np.asarray(direction, dtype=float), np.asarray(up, dtype=float)
+    r = np.cross(d, u)
+    e = np.asarray(extent, dtype=float)
+    height, width = float(np.abs(u) @ e), float(np.abs(r) @ e)
+    return 0.5 * max(height, width * size[1] / size[0])
+
+
+def outward_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """``faces`` (F, 3), reversed if their normals point into the head on the whole (so that
+    back-face culling removes the inside, not the outside)."""
+    tri = vertices[faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    out = float(np.sum(n * (tri.mean(axis=1) - vertices.mean(axis=0))))
+    return faces if out >= 0 else faces[:, ::-1].copy()
 
 
 def render_clinical_views(vertices: np.ndarray, faces: np.ndarray, scalars: np.ndarray,
@@ -63,20 +87,27 @@ def render_clinical_views(vertices: np.ndarray, faces: np.ndarray, scalars: np.n
     pv = pyvista_module()
     folder = Path(folder)
     v = np.asarray(vertices, dtype=float)
-    mesh = pv.PolyData(v, _faces_vtk(np.asarray(faces)))
+    f = outward_faces(v, np.asarray(faces))
+    mesh = pv.PolyData(v, _faces_vtk(f))
     mesh["s"] = np.asarray(scalars, dtype=float)
-    centre = 0.5 * (v.min(axis=0) + v.max(axis=0))
-    radius = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    radius = float(np.linalg.norm(hi - lo))
     out: dict[str, Path] = {}
     for name in views:
         direction, up = VIEW_CAMERAS[name]
         p = pv.Plotter(off_screen=True, window_size=list(size))
         try:
             p.set_background("white")
-            # no colour bar in the image: the report draws one bar per row, legible at print size
-            p.add_mesh(mesh, scalars="s", cmap="RdBu_r", clim=list(clim), smooth_shading=True, show_scalar_bar=False)
+            # no colour bar in the image: the report draws one bar per row, legible at print size;
+            # back faces culled: through the eye and mouth openings one sees the background, not the
+            # inside of the back of the head in its colours (which read as orbit asymmetry)
+            p.add_mesh(mesh, scalars="s", cmap="RdBu_r", clim=list(clim), smooth_shading=True, show_scalar_bar=False,
+                       culling="back")
             p.camera_position = [tuple(centre + 1.6 * radius * np.asarray(direction)), tuple(centre), up]
-            p.camera.zoom(1.25)
+            # orthographic, the whole head in the frame with a margin (a perspective zoom cut off the top)
+            p.enable_parallel_projection()
+            p.camera.parallel_scale = VIEW_MARGIN * view_half_extent(hi - lo, direction, up, size)
             labels = side_labels(direction, up)
             if labels is not None:
                 p.add_text(labels[0], position=(12, size[1] // 2), font_size=22, color="black")

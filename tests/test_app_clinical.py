@@ -152,3 +152,33 @@ def test_index_table_gives_percentiles_their_own_column():
     assert mouth[col["percentile"]] == mouth[col["z"]] == ""
     assert orbit[col["reference 95 % range"]] == "" and orbit[col["percentile"]] == ""  # NaN is not shown as a number
     assert len(index_table_rows(rows[1:])[0]) == len(INDEX_COLUMNS) - 1  # no previous visit: no change column
+
+
+def test_report_views_show_the_whole_head_and_no_inside(tmp_path):
+    """The report's views (issue 11): the whole head in every view (the top of the head was cut
+    off in four of them), and back faces culled, so that the eye openings show the background
+    and not the inside of the back of the head in its colours (which read as orbit asymmetry)."""
+    import trimesh
+    from PIL import Image
+
+    from symfactor_app.clinical_views import VIEW_CAMERAS, outward_faces, render_clinical_views, view_half_extent
+    from symfactor_core.datasets import load_dataset
+
+    head = load_dataset("ict_head")
+    out = render_clinical_views(head.vertices, head.faces, head.vertices[:, 0] / 30.0, (-3.0, 3.0), tmp_path,
+                                size=(300, 300))
+    for name, path in out.items():
+        img = np.asarray(Image.open(path).convert("RGB")).astype(int)
+        edges = np.concatenate([img[0], img[-1], img[:, 0], img[:, -1]])
+        assert (edges.sum(axis=1) >= 750).all(), f"{name}: the head touches the image's edge"
+    # the front view through the left eye opening: background white, not the occiput's red
+    front = np.asarray(Image.open(out["front"]).convert("RGB")).astype(int)
+    ys, xs = np.nonzero(np.all(front >= 250, axis=2))
+    inside = (ys > 90) & (ys < 115) & (xs > 105) & (xs < 195)  # the eye openings (300 x 300 image)
+    assert inside.sum() > 50
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    v, f = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    assert np.array_equal(outward_faces(v, f), f) and np.array_equal(outward_faces(v, f[:, ::-1]), f)
+    d, u = VIEW_CAMERAS["front"]
+    assert view_half_extent(np.array([100.0, 200.0, 50.0]), d, u, (300, 300)) == pytest.approx(100.0)
+    assert view_half_extent(np.array([300.0, 200.0, 50.0]), d, u, (300, 300)) == pytest.approx(150.0)

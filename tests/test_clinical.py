@@ -307,3 +307,46 @@ def test_ear_offset_reads_the_planted_shift_of_a_plagiocephaly(head):
     planted = ap(moved) - ap(base)
     read = a1.indices["ear_offset_ap_mm"].value - a0.indices["ear_offset_ap_mm"].value
     assert planted < -2.5 and read == pytest.approx(planted, abs=0.2)
+
+
+def test_the_flatter_side_is_named_only_beyond_the_measuring_noise():
+    """A turn of 0.3 degrees gives a CVA of a few tenths of a mm: no side is named then (a user
+    read "right back flatter" for 0.10 mm); 8 degrees gives several mm and names the side."""
+    from symfactor_core.clinical.measure import SIDE_MIN_CVA_MM, _cranial
+
+    for yaw, named in ((0.3, False), (8.0, True)):
+        v, f = _ellipsoid(72.0, 80.0, 96.0, yaw_deg=yaw)
+        out = _cranial(v, f, 0.0, np.ones(len(v), dtype=bool))
+        cva = out["cva_mm"].value
+        assert (cva >= SIDE_MIN_CVA_MM) == named
+        for key in ("cva_mm", "cvai_pct"):
+            cat = out[key].category
+            assert ("back flatter" in cat and "no side" not in cat) == named, cat
+            if not named:
+                assert "no side clearly flatter" in cat
+
+
+def test_report_table_fits_the_page_and_numbers_read_right():
+    """The PDF's index table: long "not computable" reasons become numbered notes, and the
+    columns share the axes' width by their longest text (the table ran off both sides of A4);
+    percentiles just under 100 keep a decimal, and no "-0.0"."""
+    from matplotlib.figure import Figure
+
+    from symfactor_core.clinical.report import _fit_table, _fmt, _noted, _pct, _pct_value
+
+    why = "the scan covers only 66 % of the region it needs (the orbits), so the orbit level is not measured"
+    rows = [["Cranial vault asymmetry index (CVAI)", "6.05 %", "level 2 (mild); right back flatter", "0 to 2", "100", "10.3"],
+            ["Orbit level difference (left - right)", f"not computable: {why}", "-", "-1 to 1", "-", "-"]]
+    noted, notes = _noted(rows)
+    assert noted[1][1] == "not computable (note 1)" and notes == [(rows[1][0], why)]
+    assert rows[1][1].startswith("not computable: ")  # the input is not changed
+    head = ["index", "value", "class", "reference 95 % range", "percentile", "z"]
+    ax = Figure(figsize=(8.27, 11.69)).add_axes((0.03, 0.03, 0.94, 0.5))
+    t = ax.table(cellText=noted, colLabels=head, loc="upper center", cellLoc="left")
+    _fit_table(t, head, noted, 6.5)
+    widths = {j: c.get_width() for (i, j), c in t.get_celld().items() if i == 0}
+    assert sum(widths.values()) == pytest.approx(1.0)
+    assert widths[0] > widths[4] > 0
+    assert [_pct_value(p) for p in (0.4, 21.3, 99.0, 99.67, 100.0)] == ["0.4", "21", "99", "99.6", "100"]
+    assert _pct(99.67) == "percentile 99.6" and _pct(None) == "-"
+    assert _fmt(-0.04, 1) == "0.0" and _fmt(-0.06, 1) == "-0.1" and _fmt(1.234) == "1.23"

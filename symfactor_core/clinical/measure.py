@@ -158,6 +158,11 @@ def _coverage(mask: NDArray[np.bool_], supported: NDArray[np.bool_]) -> float:
     return float(supported[mask].sum() / n) if n else 0.0
 
 
+#: Smallest cranial vault asymmetry (mm) for which the CVA and CVAI rows name the flatter side:
+#: below it the diagonals differ by about what a scan and a morph measure to (0.2-0.5 mm).
+SIDE_MIN_CVA_MM = 1.0
+
+
 def _cranial(v: NDArray, f: NDArray, level: float, supported: NDArray[np.bool_]) -> dict[str, Index]:
     band = np.abs(v[:, 1] - level) < 5.0
     cov = _coverage(band, supported)
@@ -172,7 +177,12 @@ def _cranial(v: NDArray, f: NDArray, level: float, supported: NDArray[np.bool_])
     vals = {**cranial_vault_asymmetry(sec), **cephalic_index(sec)}
     out = {n: _value(n, vals[n]) for n in _CRANIAL}
     side = vals["flattened_side"]
-    flat = "no side flatter" if side == "none" else f"{side} back flatter"
+    if side == "none":
+        flat = "no side flatter"
+    elif vals["cva_mm"] < SIDE_MIN_CVA_MM:  # a side named for 0.1 mm would be naming noise
+        flat = f"no side clearly flatter (CVA below {SIDE_MIN_CVA_MM:g} mm)"
+    else:
+        flat = f"{side} back flatter"
     for n in ("cvai_pct", "cva_mm"):  # say which side, not only how much
         ix = out[n]
         out[n] = Index(ix.name, ix.label, ix.value, ix.unit, category=f"{ix.category}; {flat}".lstrip("; "),

@@ -49,14 +49,28 @@ DEFAULT_RANGE_MM = 6.0
 
 def _pct(p: float | None) -> str:
     """A percentile as "percentile 21" (no ordinal suffixes to get wrong)."""
-    return "-" if p is None or not math.isfinite(p) else f"percentile {p:.0f}" if p >= 1 else f"percentile {p:.1f}"
+    v = _pct_value(p)
+    return v if v == "-" else f"percentile {v}"
+
+
+def _pct_value(p: float | None) -> str:
+    """A percentile's digits: whole numbers, one decimal below 1 and above 99 (99.67 is not 100,
+    the top of the reference)."""
+    if p is None or not math.isfinite(p):
+        return "-"
+    if 1 <= p <= 99 or p >= 100:
+        return f"{p:.0f}"
+    return _fmt(float(np.floor(p * 10) / 10) if p > 99 else float(p), 1)
 
 
 def _fmt(x: Any, digits: int = 2) -> str:
     if x is None:
         return "-"
     if isinstance(x, float):
-        return "-" if not math.isfinite(x) else f"{x:.{digits}f}"
+        if not math.isfinite(x):
+            return "-"
+        text = f"{x:.{digits}f}"
+        return text[1:] if text.startswith("-") and not text.strip("-0.") else text  # no "-0.0"
     return str(x)
 
 
@@ -106,7 +120,7 @@ def _index_table(a: Assessment) -> list[list[str]]:
         val = f"{_fmt(r['value'])}{unit}" if r["value"] is not None else f"not computable: {r['reason']}"
         rng = r.get("reference_range")
         ref = f"{_fmt(rng[0])} to {_fmt(rng[1])}" if rng else "-"
-        row = [r["label"], val, r["category"] or "-", ref, _fmt(r.get("percentile"), 0), _fmt(r.get("z"), 1)]
+        row = [r["label"], val, r["category"] or "-", ref, _pct_value(r.get("percentile")), _fmt(r.get("z"), 1)]
         if a.followup:
             row += [_fmt(r.get("previous")), _fmt(r.get("change"))]
         out.append(row)
@@ -120,7 +134,7 @@ def _region_table(a: Assessment) -> list[list[str]]:
             out.append([r["region"], f"not computable ({100 * r['coverage']:.0f} % covered)"] + ["-"] * 7)
             continue
         out.append([r["region"], _fmt(r["signed_left_mm"]), _fmt(r["signed_right_mm"]), _fmt(r["left_minus_right_mm"]),
-                    _fmt(r.get("lr_percentile"), 0), _fmt(r.get("peak_z"), 1), _fmt(r["unsigned_mean_mm"]),
+                    _pct_value(r.get("lr_percentile")), _fmt(r.get("peak_z"), 1), _fmt(r["unsigned_mean_mm"]),
                     _fmt(r["signed_max_abs_mm"]), _fmt(r["area_cm2"], 0)])
     return out
 
@@ -128,6 +142,12 @@ def _region_table(a: Assessment) -> list[list[str]]:
 _INDEX_HEAD = ["index", "value", "class", "reference 95 % range", "percentile", "z"]
 _REGION_HEAD = ["region", "signed L (mm)", "signed R (mm)", "L - R (mm)", "L - R percentile", "peak |z|",
                 "unsigned mean (mm)", "peak signed (mm)", "area (cm²)"]
+
+
+#: The report warns when the morph's off-model field (the shape the prior cannot express, RMS mm
+#: over the template) is larger than this: 10 and 5 mm plagiocephalies planted on population heads
+#: read 0.78 and 0.50 mm, a head scan with holes at the eyes 0.64, a sphere 9.1.
+OFF_MODEL_WARNING_MM = 4.0
 
 
 def summary_lines(a: Assessment) -> list[str]:
@@ -138,6 +158,12 @@ def summary_lines(a: Assessment) -> list[str]:
         lines.append(f"WARNING: the scan covers {100 * cov:.0f} % of the head; whole-head figures include the "
                      "template's shape where there is no scan (indices and regions it does not cover are marked "
                      "not computable).")
+    off = (a.source.get("morph") or {}).get("off_model_rms_mm")
+    if off is not None and off > OFF_MODEL_WARNING_MM:
+        lines.append(f"WARNING: this scan is {off:.1f} mm RMS away from every head the shape model can express "
+                     f"(above {OFF_MODEL_WARNING_MM:g} mm; planted 5-10 mm plagiocephalies read 0.5-0.8 mm): check "
+                     "that it is a whole head scan, in mm, before reading the figures below.")
+    mah = a.normative.get("mahalanobis")
     loc = a.normative.get("local")
     if loc:
         lines.append(f"Most unusual region: {loc['region']} (peak |z| {loc['peak_z']:.1f}), "
@@ -145,7 +171,6 @@ def summary_lines(a: Assessment) -> list[str]:
     cvai = a.indices.get("cvai_pct")
     if cvai is not None and cvai.value is not None:
         lines.append(f"Cranial vault: CVAI {cvai.value:.2f} % ({cvai.category}).")
-    mah = a.normative.get("mahalanobis")
     if mah:
         lines.append(f"Asymmetric shape as a whole: {_pct(mah['shape_percentile'])} "
                      f"(inside the reference's {mah['k']} modes: {_pct(mah['percentile'])}; outside them: "
@@ -231,20 +256,16 @@ def _pdf(path: Path, a: Assessment, views: dict, rng: float, extra: dict | None 
         ax = fig.add_axes((0.03, 0.03, 0.94, tab_top - 0.03))
         ax.axis("off")
         ihead = _INDEX_HEAD + (["previous", "change"] if a.followup else [])
-        rows = [[_short(c, 58) for c in r] for r in _index_table(a)]  # the page's width
-        t = ax.table(cellText=rows, colLabels=ihead, loc="upper center", cellLoc="left")
-        t.auto_set_font_size(False)
-        t.set_fontsize(6.5)
-        t.auto_set_column_width(list(range(len(ihead))))
+        rows, reasons = _noted(_index_table(a))
+        _fit_table(ax.table(cellText=rows, colLabels=ihead, loc="upper center", cellLoc="left"), ihead, rows, 6.5)
         pdf.savefig(fig)
         fig2 = Figure(figsize=a4)
         fig2.text(0.06, 0.965, f"Regions: {a.name}", fontsize=13, weight="bold")
         ax = fig2.add_axes((0.03, 0.70, 0.94, 0.25))
         ax.axis("off")
-        t = ax.table(cellText=_region_table(a), colLabels=_REGION_HEAD, loc="upper center", cellLoc="left")
-        t.auto_set_font_size(False)
-        t.set_fontsize(7)
-        t.auto_set_column_width(list(range(len(_REGION_HEAD))))
+        region_rows = _region_table(a)
+        _fit_table(ax.table(cellText=region_rows, colLabels=_REGION_HEAD, loc="upper center", cellLoc="left"),
+                   _REGION_HEAD, region_rows, 7)
         row_top = 0.66
         for title, d in (extra or {}).items():
             fig2.text(0.06, row_top + 0.012, title, fontsize=8.5, weight="bold")
@@ -254,7 +275,9 @@ def _pdf(path: Path, a: Assessment, views: dict, rng: float, extra: dict | None 
                 axi.set_title(n, fontsize=7)
                 axi.axis("off")
             z = title.startswith("z-map")
-            _colour_bar(fig2, (0.70, row_top - 0.215, 0.25, 0.01), 4.0 if z else rng, "SD" if z else "mm")
+            # the unit left of the bar: below it, it ran into the next row's titles or the notes
+            _colour_bar(fig2, (0.70, row_top - 0.215, 0.25, 0.01), 4.0 if z else rng, "SD" if z else "mm",
+                        label_left=True)
             row_top -= 0.25
         y = min(0.42, row_top)
         notes = ["Signed asymmetry: the distance along the normal from the surface to its mirror image in the "
@@ -266,6 +289,7 @@ def _pdf(path: Path, a: Assessment, views: dict, rng: float, extra: dict | None 
             cm_ = a.followup["change_map_mm"]
             notes.append(f"Follow-up against {a.followup['previous']}: mean |change| {cm_['mean_abs_mm']:.2f} mm, "
                          f"largest outward {cm_['max_outward_mm']:.2f} mm, inward {cm_['max_inward_mm']:.2f} mm.")
+        notes += [f"Note {i}: {label}: not computable: {why}" for i, (label, why) in enumerate(reasons, 1)]
         for line in notes:
             for chunk in _wrap(line, 120):
                 fig2.text(0.06, y, chunk, fontsize=7.5)
@@ -273,19 +297,44 @@ def _pdf(path: Path, a: Assessment, views: dict, rng: float, extra: dict | None 
         pdf.savefig(fig2)
 
 
-def _colour_bar(fig: Any, rect: tuple[float, float, float, float], lim: float, label: str) -> None:
-    """A horizontal RdBu_r colour bar over -lim..lim at ``rect`` (figure fractions)."""
+def _colour_bar(fig: Any, rect: tuple[float, float, float, float], lim: float, label: str,
+                label_left: bool = False) -> None:
+    """A horizontal RdBu_r colour bar over -lim..lim at ``rect`` (figure fractions), its label
+    below it or (``label_left``) to its left."""
     import matplotlib.cm as cm
     from matplotlib.colors import Normalize
 
     cb = fig.colorbar(cm.ScalarMappable(Normalize(-lim, lim), "RdBu_r"), cax=fig.add_axes(rect),
                       orientation="horizontal")
-    cb.set_label(label, fontsize=7)
+    if label_left:
+        fig.text(rect[0] - 0.012, rect[1] + rect[3] / 2, label, fontsize=7, ha="right", va="center")
+    else:
+        cb.set_label(label, fontsize=7)
     cb.ax.tick_params(labelsize=7)
 
 
-def _short(s: str, n: int) -> str:
-    return s if len(s) <= n else s[: n - 1] + "…"
+def _noted(rows: list[list[str]]) -> tuple[list[list[str]], list[tuple[str, str]]]:
+    """The index rows with each "not computable: <reason>" value shortened to "not computable
+    (note i)", and the (label, reason) of each note: a reason is a sentence, wider than the page."""
+    out, notes = [], []
+    for r in rows:
+        r = list(r)
+        if r[1].startswith("not computable: "):
+            notes.append((r[0], r[1][len("not computable: "):]))
+            r[1] = f"not computable (note {len(notes)})"
+        out.append(r)
+    return out, notes
+
+
+def _fit_table(t: Any, head: list[str], rows: list[list[str]], fontsize: float) -> None:
+    """Column widths of a matplotlib table in proportion to their longest text (at least 4
+    characters), summing to the axes' width, so that the table never runs off the page."""
+    t.auto_set_font_size(False)
+    t.set_fontsize(fontsize)
+    longest = [max(4, len(head[j]), *(len(r[j]) for r in rows)) for j in range(len(head))]
+    total = float(sum(longest))
+    for (_, j), cell in t.get_celld().items():
+        cell.set_width(longest[j] / total)
 
 
 def _wrap(s: str, n: int) -> list[str]:
