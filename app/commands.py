@@ -80,17 +80,43 @@ def tolerance_value(text: str) -> float:
 
 
 def has_display() -> bool:
-    """True when a Qt window can be shown (an X or Wayland display is set)."""
+    """True when a Qt window can be shown: a Wayland display is set, or the X display of
+    ``DISPLAY`` answers (a stale ``DISPLAY`` made Qt abort the process with SIGABRT)."""
     if sys.platform in ("win32", "darwin"):
         return True
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    if os.environ.get("WAYLAND_DISPLAY"):
+        return True
+    name = os.environ.get("DISPLAY")
+    return bool(name) and x_display_answers(name)
+
+
+def x_display_answers(name: str) -> bool:
+    """Whether an X server answers on display ``name`` (``XOpenDisplay`` through libX11; True
+    when libX11 cannot be loaded, so that Qt decides)."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        lib = ctypes.CDLL(ctypes.util.find_library("X11") or "libX11.so.6")
+    except OSError:
+        return True
+    lib.XOpenDisplay.restype = ctypes.c_void_p
+    lib.XOpenDisplay.argtypes = [ctypes.c_char_p]
+    lib.XCloseDisplay.argtypes = [ctypes.c_void_p]
+    handle = lib.XOpenDisplay(name.encode())
+    if not handle:
+        return False
+    lib.XCloseDisplay(handle)
+    return True
 
 
 def cmd_view(args: argparse.Namespace) -> int:
     if not has_display() and not os.environ.get("QT_QPA_PLATFORM"):
+        name = os.environ.get("DISPLAY")
         raise SymfactorError(
-            "no display: the viewer needs an X or Wayland display (DISPLAY is not set); "
-            "use 'symfactor render' for PNG views without one, or run under xvfb-run"
+            (f"no display: DISPLAY is {name!r} but no X server answers there; " if name else
+             "no display: the viewer needs an X or Wayland display (DISPLAY is not set); ")
+            + "use 'symfactor render' for PNG views without one, or run under xvfb-run"
         )
     from .qt.launch import launch  # a window at once, then the heavy imports
 

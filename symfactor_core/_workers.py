@@ -18,10 +18,12 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 from threadpoolctl import threadpool_limits
 
-__all__ = ["worker_start", "die_with_parent", "one_blas_thread"]
+__all__ = ["worker_start", "die_with_parent", "one_blas_thread", "children_ignore_ctrl_c"]
 
 
 def worker_start(parent_pid: int) -> None:
@@ -61,3 +63,24 @@ def one_blas_thread() -> None:
     (measured: 4 scans with a shape model, --jobs 2 on 2 cores, 14-21 s with the default BLAS
     threads against 10 s with one; --jobs 1 takes 19 s)."""
     threadpool_limits(limits=1, user_api="blas")  # applies now, for the worker's life
+
+
+@contextmanager
+def children_ignore_ctrl_c() -> Iterator[None]:
+    """Start pool workers inside this block: they are born ignoring SIGINT.
+
+    A Ctrl-C at a terminal goes to the whole process group; workers that were still starting
+    (importing, before any handler of theirs) printed a KeyboardInterrupt traceback each. An
+    ignored SIGINT is inherited across ``exec``, so a spawned worker keeps ignoring it; the parent
+    handles the Ctrl-C and the workers end with it (:func:`die_with_parent`). The parent ignores
+    SIGINT only while inside the block (the submits that spawn the workers), and only in the main
+    thread (elsewhere the block does nothing).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)

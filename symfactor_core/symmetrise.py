@@ -84,7 +84,7 @@ import scipy.sparse.linalg as spla
 from numpy.typing import ArrayLike, NDArray
 from scipy.sparse.csgraph import connected_components
 
-from ._workers import worker_start
+from ._workers import children_ignore_ctrl_c, worker_start
 from .errors import FittingError, MeshInputError
 from .geometry import check_faces, check_vertices
 from .laplacian import LaplacianPattern, cotangent_laplacian, cotangent_weights
@@ -631,9 +631,10 @@ class Symmetriser:
         pool = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
                                    initializer=worker_start, initargs=(os.getpid(),))
         try:
-            running: dict[Future, int] = {
-                pool.submit(_symmetrise_chunk, spec, i, np.asarray(v[i:i + step], dtype=np.float64)): i
-                for i in range(0, k, step)}
+            with children_ignore_ctrl_c():  # the submits spawn the workers
+                running: dict[Future, int] = {
+                    pool.submit(_symmetrise_chunk, spec, i, np.asarray(v[i:i + step], dtype=np.float64)): i
+                    for i in range(0, k, step)}
             done = 0
             while running:
                 finished, _ = wait(running, timeout=0.5, return_when=FIRST_COMPLETED)
@@ -670,10 +671,11 @@ class Symmetriser:
         return out
 
 
-#: Fewest meshes per worker process for which :meth:`Symmetriser.symmetrise_many` starts a pool,
-#: and most meshes per task (about 1 s of work each at paper scale, so progress and cancel stay
-#: responsive).
-POOL_MIN_MESHES = 32
+#: Fewest meshes per worker process for which :meth:`Symmetriser.symmetrise_many` starts a pool
+#: (a spawned worker's start costs 1-1.5 s of imports and set-up, about 20 meshes' work; with 35
+#: meshes a worker, 70 in all, the pool was slower than one process on a busy machine), and most
+#: meshes per task (about 1 s of work each at paper scale, so progress and cancel stay responsive).
+POOL_MIN_MESHES = 100
 POOL_CHUNK = 16
 
 #: The symmetriser of each pool worker, made on its first task (by the spec's token).

@@ -66,3 +66,21 @@ def test_a_model_file_is_read_while_the_window_is_built(tmp_path):
     _, plain_errors, _ = actions.load_files(ViewerState(), [bad]).run()
     assert errors == plain_errors
     assert prefetch_models([str(mesh)]) == {} and prefetch_models([]) == {}
+
+
+def test_a_stale_display_counts_as_none(monkeypatch):
+    """DISPLAY set to a display no X server answers made Qt abort the process (SIGABRT) in
+    ``symfactor demo`` and ``view``; now it counts as no display (the demo writes PNGs, the
+    viewer says why it cannot open)."""
+    import os
+
+    from symfactor_app.commands import has_display, x_display_answers
+
+    live = os.environ.get("DISPLAY")
+    if live:  # pytest-xvfb's display answers
+        assert x_display_answers(live)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setenv("DISPLAY", ":987")
+    assert not x_display_answers(":987") and not has_display()
+    monkeypatch.delenv("DISPLAY")
+    assert not has_display()

@@ -93,11 +93,33 @@ def test_a_bad_scan_is_skipped_and_the_others_go_on(tmp_path, head, heads, capsy
     write_mesh(tmp_path / "good.ply", heads[2], head.faces)
     (tmp_path / "bad.ply").write_text("this is not a mesh")
     out = tmp_path / "out"
-    assert main(["assess", str(tmp_path / "bad.ply"), str(tmp_path / "good.ply"), "-o", str(out)]) == 0
+    # exit status 1: a scan was skipped for an error (the others are written)
+    assert main(["assess", str(tmp_path / "bad.ply"), str(tmp_path / "good.ply"), "-o", str(out), "-q"]) == 1
     assert (out / "good" / "report.html").is_file() and not (out / "bad").exists()
-    text = capsys.readouterr().out
-    line = next(t for t in text.splitlines() if t.startswith("skipped:"))
-    assert "bad.ply" in line and "not a PLY file" in line and "1 of 2 scans were skipped" in text
+    captured = capsys.readouterr()
+    err = captured.err.splitlines()  # on stderr, once, also with -q
+    lines = [t for t in err if "skipped: " in t and "bad.ply" in t]
+    assert len(lines) == 1 and "not a PLY file" in lines[0], err
+    assert "1 of 2 scans were skipped" in captured.err and "bad.ply" not in captured.out
+    # again: the good one exists already (a resume, not an error), the bad one fails again
+    assert main(["assess", str(tmp_path / "good.ply"), "-o", str(out)]) == 0
+    assert "exists already" in capsys.readouterr().out
+
+
+def test_missing_scans_fail_before_the_set_up(tmp_path, capsys, monkeypatch):
+    """A scan that is not there is reported (stderr, also with -q, exit 1) before the reference
+    population is built (minutes on a first run) and before the output folder is made."""
+    import symfactor_core.commands.assess as cmd
+
+    def no_set_up(*a, **k):
+        raise AssertionError("the set-up ran")
+
+    monkeypatch.setattr(cmd, "_reference", no_set_up)
+    out = tmp_path / "out"
+    assert main(["assess", str(tmp_path / "nosuch.ply"), str(tmp_path / "nosuchdir"), "-o", str(out), "-q"]) == 1
+    err = capsys.readouterr().err
+    assert "nosuch.ply: folder or mesh file not found" in err and "nosuchdir: folder or mesh file not found" in err
+    assert "2 of 2 scans were skipped" in err and not out.exists()
 
 
 def test_landmark_file_gives_the_indices_from_the_placed_landmarks(tmp_path, head, heads, reference):

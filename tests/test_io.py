@@ -329,7 +329,10 @@ def test_unsupported_extension(tmp_path):
     p = tmp_path / "scan.xyz"
     p.write_text("1 2 3\n")
     _assert_error(p, "unsupported mesh format")
+    (tmp_path / "noext").write_text("1 2 3\n")
     _assert_error(tmp_path / "noext", "unsupported mesh format")
+    # a path that is not there is "not found", not a format problem (a mistyped folder read as one)
+    _assert_error(tmp_path / "nosuchdir", "folder or mesh file not found")
 
 
 @pytest.mark.parametrize("ext", MESH_EXTENSIONS)

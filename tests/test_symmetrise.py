@@ -375,3 +375,28 @@ def test_n_jobs_is_checked(grid):
         with pytest.raises(MeshInputError, match="n_jobs"):
             s.symmetrise_many(v[None], n_jobs=bad)
     assert symmod.resolved_jobs(None) == 1 and symmod.resolved_jobs(3) == 3 and symmod.resolved_jobs(-1) >= 1
+
+
+def test_pool_workers_are_born_ignoring_ctrl_c():
+    """Inside the block SIGINT is ignored (inherited by spawned workers, which printed a
+    KeyboardInterrupt traceback each when a Ctrl-C came while they started); restored after; a
+    no-op outside the main thread (where signal handlers cannot be set)."""
+    import signal
+    import threading
+
+    from symfactor_core._workers import children_ignore_ctrl_c
+
+    before = signal.getsignal(signal.SIGINT)
+    with children_ignore_ctrl_c():
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    assert signal.getsignal(signal.SIGINT) is before
+    seen = []
+
+    def in_thread() -> None:
+        with children_ignore_ctrl_c():
+            seen.append(signal.getsignal(signal.SIGINT))
+
+    t = threading.Thread(target=in_thread)
+    t.start()
+    t.join()
+    assert seen == [before]

@@ -15,6 +15,7 @@ folders.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -81,6 +82,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def _say(args: argparse.Namespace, text: str) -> None:
     if not args.quiet:
         print(text, flush=True)
+
+
+def _error(text: str) -> None:
+    """A scan's failure: on stderr, also with ``-q`` (a clinician must see it)."""
+    print(f"symfactor assess: {text}", file=sys.stderr, flush=True)
 
 
 def _reference(arg: str | None, template: Template) -> Reference:
@@ -188,6 +194,16 @@ def run(args: argparse.Namespace) -> int:
         if out.resolve() == s.resolve().parent and (out / s.stem).resolve() == s.resolve():
             raise MeshInputError("an output would replace an input", s)
     names = unique_names(scans)
+    # scans that are not there fail now, before the set-up (which builds the reference population
+    # on a first run: minutes) and before the output folder is made
+    failed = [f"{s}: folder or mesh file not found" for s in scans if not s.exists()]
+    if args.landmarks:
+        failed += [f"{lm}: landmark file not found" for lm in args.landmarks if not Path(lm).is_file()]
+    if failed and len(failed) >= len(scans):
+        for text in failed:
+            _error(f"skipped: {text}")
+        _error(f"{len(failed)} of {len(scans)} scans were skipped; nothing was assessed")
+        return 1
     template = resolve_template("ict_head")
     t0 = time.perf_counter()
     reference = _reference(args.reference, template)
@@ -199,9 +215,13 @@ def run(args: argparse.Namespace) -> int:
     renderer = extension_function("render_clinical_views")
     if renderer is None:
         _say(args, "the app is not installed (pip install -e '.[app]'): the reports have no views")
-    rows, failed = [], []
+    rows: list[dict] = []
+    for text in failed:
+        _error(f"skipped: {text}")
     for k, (scan, name) in enumerate(zip(scans, names)):
         t = time.perf_counter()
+        if not scan.exists() or (args.landmarks and not Path(args.landmarks[k]).is_file()):
+            continue  # reported above
         if (out / name).exists():
             _say(args, f"{scan}: {out / name} exists already, not written over (skipped)")
             continue
@@ -215,9 +235,9 @@ def run(args: argparse.Namespace) -> int:
         except SymfactorError as exc:
             text = str(exc) if str(scan) in str(exc) else f"{scan}: {exc}"
             failed.append(text)
-            _say(args, f"skipped: {text}")
+            _error(f"skipped: {text}")
     if len(rows) > 1:
         write_cohort_csv(out / "cohort.csv", rows)
-    if failed:
-        _say(args, f"{len(failed)} of {len(scans)} scans were skipped:\n  " + "\n  ".join(failed))
-    return 0 if rows or not failed else 1
+    if failed:  # each reason was printed once, as it happened
+        _error(f"{len(failed)} of {len(scans)} scans were skipped (reasons above); {len(rows)} assessed")
+    return 1 if failed else 0

@@ -40,7 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .._json import jsonable
-from .._workers import die_with_parent, worker_start
+from .._workers import children_ignore_ctrl_c, die_with_parent, worker_start
 from ..correspondence import (
     DEFAULT_PRIOR_NOISE_MM,
     DEFAULT_PRIOR_STIFFNESS,
@@ -499,6 +499,9 @@ def run(args: argparse.Namespace) -> int:
     scans = unique_inputs(find_scans(args.scans))
     if not scans:
         raise MeshInputError("no scan mesh files were found in the paths given")
+    if not any(s.exists() for s in scans):  # before the output folder is made
+        raise MeshInputError("folder or mesh file not found", scans[0]) if len(scans) == 1 else MeshInputError(
+            "none of the scans exist: " + ", ".join(map(str, scans)))
     names = unique_names(scans)
     landmarks = _landmark_assignment(scans, args.landmarks)
     out_dir = Path(args.output)
@@ -553,7 +556,8 @@ def run(args: argparse.Namespace) -> int:
             with ProcessPoolExecutor(max_workers=min(args.jobs, len(pending)), mp_context=ctx,
                                      initializer=worker_start,
                                      initargs=(os.getpid(),)) as pool:
-                futures = {pool.submit(correspond_one, job): job for job in pending}
+                with children_ignore_ctrl_c():  # the submits spawn the workers
+                    futures = {pool.submit(correspond_one, job): job for job in pending}
                 for fut in as_completed(futures):
                     job = futures[fut]
                     try:

@@ -282,6 +282,8 @@ def read_mesh(path: PathLike) -> Mesh:
     """
     p = Path(path)
     ext = p.suffix.lower()
+    if ext not in MESH_EXTENSIONS and not p.exists():  # "nosuchdir": not a format problem
+        raise MeshInputError("folder or mesh file not found", p)
     if ext not in MESH_EXTENSIONS:
         raise MeshInputError(
             f"unsupported mesh format {p.suffix or '(no extension)'!r}; supported: "
