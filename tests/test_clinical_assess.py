@@ -122,7 +122,7 @@ def test_missing_scans_fail_before_the_set_up(tmp_path, capsys, monkeypatch):
     assert "2 of 2 scans were skipped" in err and not out.exists()
 
 
-def test_landmark_file_gives_the_indices_from_the_placed_landmarks(tmp_path, head, heads, reference):
+def test_landmark_file_gives_the_indices_from_the_placed_landmarks(tmp_path, head, heads, reference, capsys):
     """A landmark file on a mesh whose correspondence missed a droop: the mouth cant from the placed landmarks
     reads the droop (its percentile is among the members' mouth cants), the one from the vertices does not."""
     from symfactor_core.clinical.patients import facial_palsy
@@ -147,6 +147,12 @@ def test_landmark_file_gives_the_indices_from_the_placed_landmarks(tmp_path, hea
     assert placed["percentile"] - vertex["percentile"] > 40 and placed["reference_range"] == vertex["reference_range"]
     with open(out / "p" / "indices.csv", newline="") as fh:
         assert "mouth_cant_deg_placed" in {r["name"] for r in csv.DictReader(fh)}
+    # a file with 10 of the 68 landmarks: assessed, with a note that says so (it was silent)
+    write_landmarks(tmp_path / "few.csv", list(head.landmark_names)[:10], pose.apply(drooped[head.landmarks[:10]]))
+    capsys_out = out / "few"
+    capsys.readouterr()
+    assert main(["assess", str(tmp_path / "p.ply"), "--landmarks", str(tmp_path / "few.csv"), "-o", str(capsys_out)]) == 0
+    assert "names 10 of the template's 68 landmarks" in capsys.readouterr().out
 
 
 def test_followup_reports_the_change(tmp_path, head, heads):

@@ -154,6 +154,7 @@ def assess_file(scan: Path, landmarks: Path | None, template: Template, prior: A
         assert template.landmark_names is not None
         lm_t, lm_s, _ = match_landmarks(template.landmark_names, template.landmarks, read_landmarks(landmarks))
         source["landmarks"] = str(landmarks)
+        source["landmarks_matched"] = [int(len(lm_t)), int(len(template.landmarks))]
         placed = placed_landmark_array(ds.landmarks, lm_t, lm_s)
     if same:
         verts, sup = mesh.vertices, None
@@ -232,6 +233,10 @@ def run(args: argparse.Namespace) -> int:
             folder = write_assessment(out, a, renderer)
             rows.append(cohort_row(a))
             _say(args, f"{scan}: {folder} ({time.perf_counter() - t:.1f} s)")
+            got, of = a.source.get("landmarks_matched", (0, 0))
+            if 0 < got < of:
+                _say(args, f"  note: {a.source['landmarks']} names {got} of the template's {of} landmarks; "
+                     "the indices from placed landmarks that need the others are not computable (indices.csv)")
         except SymfactorError as exc:
             text = str(exc) if str(scan) in str(exc) else f"{scan}: {exc}"
             failed.append(text)

@@ -95,14 +95,17 @@ def run(args: argparse.Namespace) -> int:
         f"max {err_plane.max():.2g} mm; against the generator's antisymmetric modes: mean "
         f"{err_gen.mean():.3f} mm, max {err_gen.max():.3f} mm",
         "",
-        "| mode | symmetric SD (mm) | symmetric % | asymmetric SD (mm) | asymmetric % |",
+        "| mode | symmetric SD, whole mesh (mm) | symmetric % | asymmetric SD, whole mesh (mm) | asymmetric % |",
         "|---:|---:|---:|---:|---:|",
     ]
     for i in range(min(10, max(vs.size, va.size))):
         s = f"{np.sqrt(vs[i]):.3f} | {100 * vs[i] / vs.sum():.1f}" if i < vs.size else " | "
         a = f"{np.sqrt(va[i]):.3f} | {100 * va[i] / va.sum():.1f}" if i < va.size else " | "
         lines.append(f"| {i} | {s} | {a} |")
-    lines += ["", "SD is the square root of the mode's variance in the model's own units (mm).", ""]
+    n_v = pop.topology.n_vertices
+    lines += ["", "SD is the square root of the mode's variance: the length of the whole 3N-vector of a 1 SD "
+              f"displacement (mm); divide by sqrt(N) = {np.sqrt(n_v):.1f} for the RMS per vertex "
+              "(symfactor info prints both).", ""]
     text = "\n".join(lines)
     atomic_write(out / "summary.md", lambda tmp: Path(tmp).write_text(text, encoding="utf-8"),
                  overwrite=True, what="summary")

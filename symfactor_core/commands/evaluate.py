@@ -51,7 +51,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="replace existing report files in REPORT_DIR (never the inputs); without it a "
                    "re-run after a killed run still completes that run's own files")
     p.add_argument("--quick", action="store_true",
-                   help=f"small fast run: {QUICK_SUBJECTS} subjects, at most 10 components, few samples")
+                   help=f"small fast run: {QUICK_SUBJECTS} subjects of a shipped dataset (a folder or store keeps "
+                   "all of its meshes), at most 10 components, few samples")
     p.add_argument("--n-subjects", type=int, default=None, metavar="N",
                    help=f"subjects to generate for a shipped dataset (default {DEFAULT_SUBJECTS}; "
                    f"{QUICK_SUBJECTS} with --quick)")
