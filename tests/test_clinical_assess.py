@@ -160,8 +160,12 @@ def test_followup_reports_the_change(tmp_path, head, heads):
     reg = load_regions()
     v1 = heads[0] + deformational_plagiocephaly(heads[0], head.faces, reg, 12.0, "right")
     v2 = heads[0] + deformational_plagiocephaly(heads[0], head.faces, reg, 6.0, "right")
-    write_mesh(tmp_path / "visit1.ply", _posed(v1, 5), head.faces)
-    write_mesh(tmp_path / "visit2.ply", _posed(v2, 6), head.faces)
+    from symfactor_core.landmarks import write_landmarks
+
+    for name, v, seed in (("visit1", v1, 5), ("visit2", v2, 6)):  # each with its placed landmarks
+        posed = _posed(v, seed)
+        write_mesh(tmp_path / f"{name}.ply", posed, head.faces)
+        write_landmarks(tmp_path / f"{name}.csv", list(head.landmark_names), posed[head.landmarks])
     out = tmp_path / "out"
     assert main(["assess", str(tmp_path / "visit1.ply"), "-o", str(out / "v1"), "-q"]) == 0
     assert main(["assess", str(tmp_path / "visit2.ply"), "--previous", str(out / "v1" / "visit1"),
@@ -170,6 +174,14 @@ def test_followup_reports_the_change(tmp_path, head, heads):
     cvai = next(r for r in doc["indices"] if r["name"] == "cvai_pct")
     assert cvai["change"] == pytest.approx(cvai["value"] - cvai["previous"], abs=1e-9)
     assert cvai["change"] < -1.0
+    # the previous visit's placed landmarks come back from its folder (head.csv), so the indices
+    # from them have a previous value and a change too (they had none with a folder)
+    assert (out / "v1" / "visit1" / "head.csv").is_file()
+    first = json.loads((out / "v1" / "visit1" / "assessment.json").read_text())
+    before = next(r for r in first["indices"] if r["name"] == "mouth_cant_deg_placed")["value"]
+    cant = next(r for r in doc["indices"] if r["name"] == "mouth_cant_deg_placed")
+    assert cant["previous"] == pytest.approx(before, abs=1e-6)
+    assert cant["change"] == pytest.approx(cant["value"] - cant["previous"], abs=1e-9)
     change = np.load(out / "v2" / "visit2" / "change.npy")
     planted = np.linalg.norm(deformational_plagiocephaly(heads[0], head.faces, reg, 6.0, "right"), axis=1)
     i = int(np.argmax(planted))  # the flattening's peak grew back out by 6 mm (to 0.5 mm)

@@ -66,6 +66,10 @@ class Assessment:
         Signed change along the current outward normals, current minus previous (+ = grew outward).
     source : dict
         What was assessed and how (scan, morph report summary, frame).
+    placed_landmarks : (L, 3) float or None, mm
+        The landmarks placed on the scan, in the frame of :attr:`vertices` (the symmetry frame)
+        and the template's landmark order, NaN rows where none was placed; written beside the
+        head as ``head.csv``, so that a later visit's ``--previous`` of this folder reads them.
     """
 
     name: str
@@ -78,6 +82,7 @@ class Assessment:
     followup: dict | None = None
     change: NDArray[np.float64] | None = None
     source: dict = field(default_factory=dict)
+    placed_landmarks: NDArray[np.float64] | None = None
 
     @property
     def indices(self) -> dict[str, Index]:
@@ -244,7 +249,8 @@ def assess(vertices: ArrayLike, faces: ArrayLike, topology: SymmetricTopology, t
     meas = measure_head(fr.vertices, f, topology, regions, landmarks, landmark_names, sup, placed_landmarks=placed)
     src = dict(source or {})
     src["frame"] = {"plane_method": plane_method, "to_symmetry_frame": fr.transform.as_matrix().tolist()}
-    out = Assessment(name=name, vertices=fr.vertices, faces=f, measures=meas, supported=sup, source=src)
+    out = Assessment(name=name, vertices=fr.vertices, faces=f, measures=meas, supported=sup, source=src,
+                     placed_landmarks=placed)
     if reference is not None:
         out.normative, out.zmap = _normative(meas, topology.asymmetric_part(fr.vertices), reference, regions)
     if previous is not None:

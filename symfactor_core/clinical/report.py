@@ -20,7 +20,7 @@ import json
 import math
 import os
 import shutil
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -289,6 +289,10 @@ def _pdf(path: Path, a: Assessment, views: dict, rng: float, extra: dict | None 
             cm_ = a.followup["change_map_mm"]
             notes.append(f"Follow-up against {a.followup['previous']}: mean |change| {cm_['mean_abs_mm']:.2f} mm, "
                          f"largest outward {cm_['max_outward_mm']:.2f} mm, inward {cm_['max_inward_mm']:.2f} mm.")
+            if any(r["name"].endswith("_placed") and r.get("change") is not None for r in a.index_rows()):
+                notes.append("The indices from the placed landmarks change between visits by the landmarks' "
+                             "placement error too: landmarks placed to 1.5 mm give the mouth cant an SD of about "
+                             "2.4 degrees, to 0.5 mm about 0.8.")
         notes += [f"Note {i}: {label}: not computable: {why}" for i, (label, why) in enumerate(reasons, 1)]
         for line in notes:
             for chunk in _wrap(line, 120):
@@ -349,8 +353,18 @@ def _read_png(path: str | Path) -> np.ndarray:
     return mpimg.imread(str(path))
 
 
+def _write_placed(path: Path, placed: np.ndarray, names: Sequence[str]) -> None:
+    """The placed landmarks (rows that are not NaN) as a landmark CSV (name, x, y, z in mm)."""
+    from ..landmarks import write_landmarks
+
+    keep = np.all(np.isfinite(placed), axis=1)
+    if keep.any():
+        write_landmarks(path, [n for n, k in zip(names, keep) if k], placed[keep])
+
+
 def write_assessment(out_dir: str | Path, a: Assessment, renderer: Renderer | None = None,
-                     colour_range_mm: float = DEFAULT_RANGE_MM) -> Path:
+                     colour_range_mm: float = DEFAULT_RANGE_MM,
+                     landmark_names: Sequence[str] | None = None) -> Path:
     """Write the assessment folder ``out_dir/<a.name>`` (never over an existing one).
 
     Parameters
@@ -362,6 +376,9 @@ def write_assessment(out_dir: str | Path, a: Assessment, renderer: Renderer | No
         ``renderer(vertices (N, 3), faces (F, 3), scalars (N,), clim, folder) -> {view: png path}``.
     colour_range_mm : float
         The signed and change maps' colour range, ±mm (fixed, the same in every report).
+    landmark_names : sequence of str, optional
+        The template's landmark names, in the order of ``a.placed_landmarks``: with both, the
+        placed landmarks are written as ``head.csv`` (in the frame of ``head.ply``).
 
     Returns
     -------
@@ -387,6 +404,8 @@ def write_assessment(out_dir: str | Path, a: Assessment, renderer: Renderer | No
     tmp.mkdir()
     try:
         write_mesh(tmp / "head.ply", a.vertices, a.faces)
+        if a.placed_landmarks is not None and landmark_names is not None:  # read back by a later --previous
+            _write_placed(tmp / "head.csv", a.placed_landmarks, landmark_names)
         np.save(tmp / "signed_asymmetry.npy", a.measures.signed)
         np.save(tmp / "unsigned_asymmetry.npy", a.measures.unsigned)
         np.save(tmp / "zmap.npy", a.zmap if a.zmap is not None else np.full(len(a.vertices), np.nan))

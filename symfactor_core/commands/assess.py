@@ -84,6 +84,13 @@ def _say(args: argparse.Namespace, text: str) -> None:
         print(text, flush=True)
 
 
+def _landmark_names() -> tuple[str, ...] | None:
+    """The shipped template's landmark names (the order of an assessment's placed landmarks)."""
+    from ..datasets import load_dataset
+
+    return load_dataset("ict_head").landmark_names
+
+
 def _error(text: str) -> None:
     """A scan's failure: on stderr, also with ``-q`` (a clinician must see it)."""
     print(f"symfactor assess: {text}", file=sys.stderr, flush=True)
@@ -175,7 +182,7 @@ def assess_visit(scan: Path, landmarks: Path | None, previous: str | Path | None
     prev = None
     if previous is not None:
         pscan = read_previous(previous)
-        plm = find_landmark_file(pscan) if pscan.name != "head.ply" else None
+        plm = find_landmark_file(pscan)  # an assessment folder's head.csv: its placed landmarks
         prev = assess_file(pscan, plm, template, prior, reference, f"{name} (previous)", plane=plane)
         prev.name = str(previous)
     return assess_file(scan, landmarks, template, prior, reference, name, previous=prev, plane=plane)
@@ -230,7 +237,7 @@ def run(args: argparse.Namespace) -> int:
             lm = Path(args.landmarks[k]) if args.landmarks else find_landmark_file(scan)
             a = assess_visit(scan, lm, args.previous[k] if args.previous else None, template, prior, reference,
                              name, plane=args.plane)
-            folder = write_assessment(out, a, renderer)
+            folder = write_assessment(out, a, renderer, landmark_names=_landmark_names())
             rows.append(cohort_row(a))
             _say(args, f"{scan}: {folder} ({time.perf_counter() - t:.1f} s)")
             got, of = a.source.get("landmarks_matched", (0, 0))
