@@ -212,3 +212,14 @@ def test_build_jobs_gives_the_same_model(scans, tmp_path, capsys, monkeypatch):
             main([*common, "--jobs", bad, "-o", str(tmp_path / "bad.npz")])
         assert exc.value.code == 2
         assert "positive number of processes" in capsys.readouterr().err
+
+
+def test_build_notes_a_symmetrisation_that_drifts(scans, tmp_path, capsys):
+    """The pure Laplacian drifts many mm on open meshes and its asymmetric modes carry the drift
+    (a user read 92 % of the asymmetric variance in mode 0): build says so; not for euclidean."""
+    folder, _ = scans
+    assert main(["build", str(folder), "-q", "--symmetrisation", "laplacian", "-o", str(tmp_path / "l.npz")]) == 0
+    err = capsys.readouterr().err
+    assert "note: the laplacian symmetrisation moved the meshes" in err and "regularised" in err
+    assert main(["build", str(folder), "-q", "-o", str(tmp_path / "e.npz")]) == 0
+    assert "symmetrisation moved" not in capsys.readouterr().err

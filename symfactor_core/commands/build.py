@@ -8,6 +8,8 @@ import sys
 from functools import partial
 from pathlib import Path
 
+import numpy as np
+
 from .._workers import die_with_parent
 from ..distributed import IN_MEMORY_LIMIT_BYTES, OUT_OF_CORE_MODES, build_out_of_core, dask_client
 from ..errors import MeshInputError
@@ -200,7 +202,30 @@ def run(args: argparse.Namespace) -> int:
         if asked is not None and asked > got:
             print(f"note: {flag} {asked} asks for more {what} modes than {result.n_subjects} meshes "
                   f"give; kept all {got}", file=sys.stderr)
+    drift = symmetrisation_drift_mm(result)
+    if drift > DRIFT_NOTE_MM:
+        print(f"note: the {result.config.symmetrisation} symmetrisation moved the meshes {drift:.1f} mm RMS from their "
+              "left-right average (the pure Laplacian drifts on open meshes: neck, eyes, mouth), and the asymmetric "
+              "modes carry that drift; --symmetrisation regularised or euclidean keeps to the meshes", file=sys.stderr)
     for path in written:
         print(f"wrote {path}")
     report_skipped(bad)
     return 1 if bad else 0
+
+
+#: ``build`` notes a symmetrisation that moved the meshes more than this (RMS mm) from their
+#: left-right average: 30 generated heads read 10.1 mm with the pure Laplacian, 0.32 regularised.
+DRIFT_NOTE_MM = 2.0
+
+
+def symmetrisation_drift_mm(result: PipelineResult) -> float:
+    """RMS distance (mm, over every vertex of every mesh) between the symmetrised meshes and the
+    left-right averages of the same aligned meshes (0 for the Euclidean symmetrisation)."""
+    topo = result.topology
+    d2, n = 0.0, 0
+    for i0 in range(0, result.n_subjects, 64):
+        a = result.aligned[i0:i0 + 64]
+        diff = result.symmetrised[i0:i0 + 64] - topo.symmetric_part(a)
+        d2 += float(np.vdot(diff, diff))
+        n += diff.shape[0] * diff.shape[1]
+    return float(np.sqrt(d2 / max(n, 1)))
