@@ -19,8 +19,10 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 
 from . import __version__
 from .errors import Cancelled, SymfactorError
@@ -64,8 +66,43 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 1
+    with _sigterm_unwinds():
+        return _run(args)
+
+
+@contextmanager
+def _sigterm_unwinds() -> Iterator[None]:
+    """While a command runs, SIGTERM ends it as Ctrl-C does (exit status 143): the stack unwinds,
+    so a file being written is removed and worker pools are shut down (killed by default, a run
+    left its pool's semaphores to the resource tracker's "leaked semaphore" warning). The handler
+    before is put back after (the command may run inside another program, e.g. the tests)."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def terminate(signum: int, frame: object) -> None:
+        raise _Terminated()
+
+    old = signal.signal(signal.SIGTERM, terminate)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread (a KeyboardInterrupt, so that every cleanup that runs for
+    Ctrl-C runs for it too)."""
+
+
+def _run(args: argparse.Namespace) -> int:
     try:
         return int(args.func(args) or 0)
+    except _Terminated:
+        print("symfactor: terminated", file=sys.stderr)
+        return 143
     except Cancelled as exc:
         print(f"symfactor: cancelled: {exc}", file=sys.stderr)
         return 130

@@ -223,3 +223,29 @@ def test_build_notes_a_symmetrisation_that_drifts(scans, tmp_path, capsys):
     assert "note: the laplacian symmetrisation moved the meshes" in err and "regularised" in err
     assert main(["build", str(folder), "-q", "-o", str(tmp_path / "e.npz")]) == 0
     assert "symmetrisation moved" not in capsys.readouterr().err
+
+
+def test_sigterm_ends_a_command_like_ctrl_c(capsys):
+    """SIGTERM while a command runs unwinds its stack (files being written are removed, pools shut
+    down; killed by default, a build left 'leaked semaphore' warnings) and exits 143; the handler
+    before is put back."""
+    import argparse
+    import os
+    import signal
+
+    from symfactor_core import cli
+
+    cleaned = []
+
+    def command(args):
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            raise AssertionError("SIGTERM did not interrupt the command")
+        finally:
+            cleaned.append(True)
+
+    before = signal.getsignal(signal.SIGTERM)
+    with cli._sigterm_unwinds():
+        assert cli._run(argparse.Namespace(func=command)) == 143
+    assert cleaned == [True] and "symfactor: terminated" in capsys.readouterr().err
+    assert signal.getsignal(signal.SIGTERM) is before
