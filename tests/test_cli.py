@@ -192,3 +192,60 @@ def test_an_extension_command_does_not_import_the_core_commands():
     from symfactor_core.cli import CORE_COMMANDS, _commands_of, make_parser
 
     assert set(CORE_COMMANDS) <= _commands_of(make_parser())
+
+
+def test_build_jobs_gives_the_same_model(scans, tmp_path, capsys, monkeypatch):
+    """``--jobs 2`` symmetrises the per-mesh Laplacian on two worker processes (the pool is
+    made to start at 2 meshes a worker here) and writes the same model as ``--jobs 1``."""
+    from symfactor_core import symmetrise as symmod
+
+    monkeypatch.setattr(symmod, "POOL_MIN_MESHES", 2)
+    folder, _ = scans
+    common = ["build", str(folder), "-q", "--symmetrisation", "laplacian"]
+    assert main([*common, "--jobs", "1", "-o", str(tmp_path / "one.npz")]) == 0
+    assert main([*common, "--jobs", "2", "-o", str(tmp_path / "two.npz")]) == 0
+    one, two = load_model(tmp_path / "one.npz"), load_model(tmp_path / "two.npz")
+    assert np.array_equal(one.mean_, two.mean_) and np.array_equal(one.components_, two.components_)
+    assert "jobs" not in one.metadata_
+    for bad in ("0", "-2", "two"):
+        with pytest.raises(SystemExit) as exc:
+            main([*common, "--jobs", bad, "-o", str(tmp_path / "bad.npz")])
+        assert exc.value.code == 2
+        assert "positive number of processes" in capsys.readouterr().err
+
+
+def test_build_notes_a_symmetrisation_that_drifts(scans, tmp_path, capsys):
+    """The pure Laplacian drifts many mm on open meshes and its asymmetric modes carry the drift
+    (a user read 92 % of the asymmetric variance in mode 0): build says so; not for euclidean."""
+    folder, _ = scans
+    assert main(["build", str(folder), "-q", "--symmetrisation", "laplacian", "-o", str(tmp_path / "l.npz")]) == 0
+    err = capsys.readouterr().err
+    assert "note: the laplacian symmetrisation moved the meshes" in err and "regularised" in err
+    assert main(["build", str(folder), "-q", "-o", str(tmp_path / "e.npz")]) == 0
+    assert "symmetrisation moved" not in capsys.readouterr().err
+
+
+def test_sigterm_ends_a_command_like_ctrl_c(capsys):
+    """SIGTERM while a command runs unwinds its stack (files being written are removed, pools shut
+    down; killed by default, a build left 'leaked semaphore' warnings) and exits 143; the handler
+    before is put back."""
+    import argparse
+    import os
+    import signal
+
+    from symfactor_core import cli
+
+    cleaned = []
+
+    def command(args):
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            raise AssertionError("SIGTERM did not interrupt the command")
+        finally:
+            cleaned.append(True)
+
+    before = signal.getsignal(signal.SIGTERM)
+    with cli._sigterm_unwinds():
+        assert cli._run(argparse.Namespace(func=command)) == 143
+    assert cleaned == [True] and "symfactor: terminated" in capsys.readouterr().err
+    assert signal.getsignal(signal.SIGTERM) is before

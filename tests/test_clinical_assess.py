@@ -93,14 +93,36 @@ def test_a_bad_scan_is_skipped_and_the_others_go_on(tmp_path, head, heads, capsy
     write_mesh(tmp_path / "good.ply", heads[2], head.faces)
     (tmp_path / "bad.ply").write_text("this is not a mesh")
     out = tmp_path / "out"
-    assert main(["assess", str(tmp_path / "bad.ply"), str(tmp_path / "good.ply"), "-o", str(out)]) == 0
+    # exit status 1: a scan was skipped for an error (the others are written)
+    assert main(["assess", str(tmp_path / "bad.ply"), str(tmp_path / "good.ply"), "-o", str(out), "-q"]) == 1
     assert (out / "good" / "report.html").is_file() and not (out / "bad").exists()
-    text = capsys.readouterr().out
-    line = next(t for t in text.splitlines() if t.startswith("skipped:"))
-    assert "bad.ply" in line and "not a PLY file" in line and "1 of 2 scans were skipped" in text
+    captured = capsys.readouterr()
+    err = captured.err.splitlines()  # on stderr, once, also with -q
+    lines = [t for t in err if "skipped: " in t and "bad.ply" in t]
+    assert len(lines) == 1 and "not a PLY file" in lines[0], err
+    assert "1 of 2 scans were skipped" in captured.err and "bad.ply" not in captured.out
+    # again: the good one exists already (a resume, not an error), the bad one fails again
+    assert main(["assess", str(tmp_path / "good.ply"), "-o", str(out)]) == 0
+    assert "exists already" in capsys.readouterr().out
 
 
-def test_landmark_file_gives_the_indices_from_the_placed_landmarks(tmp_path, head, heads, reference):
+def test_missing_scans_fail_before_the_set_up(tmp_path, capsys, monkeypatch):
+    """A scan that is not there is reported (stderr, also with -q, exit 1) before the reference
+    population is built (minutes on a first run) and before the output folder is made."""
+    import symfactor_core.commands.assess as cmd
+
+    def no_set_up(*a, **k):
+        raise AssertionError("the set-up ran")
+
+    monkeypatch.setattr(cmd, "_reference", no_set_up)
+    out = tmp_path / "out"
+    assert main(["assess", str(tmp_path / "nosuch.ply"), str(tmp_path / "nosuchdir"), "-o", str(out), "-q"]) == 1
+    err = capsys.readouterr().err
+    assert "nosuch.ply: folder or mesh file not found" in err and "nosuchdir: folder or mesh file not found" in err
+    assert "2 of 2 scans were skipped" in err and not out.exists()
+
+
+def test_landmark_file_gives_the_indices_from_the_placed_landmarks(tmp_path, head, heads, reference, capsys):
     """A landmark file on a mesh whose correspondence missed a droop: the mouth cant from the placed landmarks
     reads the droop (its percentile is among the members' mouth cants), the one from the vertices does not."""
     from symfactor_core.clinical.patients import facial_palsy
@@ -125,6 +147,12 @@ def test_landmark_file_gives_the_indices_from_the_placed_landmarks(tmp_path, hea
     assert placed["percentile"] - vertex["percentile"] > 40 and placed["reference_range"] == vertex["reference_range"]
     with open(out / "p" / "indices.csv", newline="") as fh:
         assert "mouth_cant_deg_placed" in {r["name"] for r in csv.DictReader(fh)}
+    # a file with 10 of the 68 landmarks: assessed, with a note that says so (it was silent)
+    write_landmarks(tmp_path / "few.csv", list(head.landmark_names)[:10], pose.apply(drooped[head.landmarks[:10]]))
+    capsys_out = out / "few"
+    capsys.readouterr()
+    assert main(["assess", str(tmp_path / "p.ply"), "--landmarks", str(tmp_path / "few.csv"), "-o", str(capsys_out)]) == 0
+    assert "names 10 of the template's 68 landmarks" in capsys.readouterr().out
 
 
 def test_followup_reports_the_change(tmp_path, head, heads):
@@ -132,8 +160,12 @@ def test_followup_reports_the_change(tmp_path, head, heads):
     reg = load_regions()
     v1 = heads[0] + deformational_plagiocephaly(heads[0], head.faces, reg, 12.0, "right")
     v2 = heads[0] + deformational_plagiocephaly(heads[0], head.faces, reg, 6.0, "right")
-    write_mesh(tmp_path / "visit1.ply", _posed(v1, 5), head.faces)
-    write_mesh(tmp_path / "visit2.ply", _posed(v2, 6), head.faces)
+    from symfactor_core.landmarks import write_landmarks
+
+    for name, v, seed in (("visit1", v1, 5), ("visit2", v2, 6)):  # each with its placed landmarks
+        posed = _posed(v, seed)
+        write_mesh(tmp_path / f"{name}.ply", posed, head.faces)
+        write_landmarks(tmp_path / f"{name}.csv", list(head.landmark_names), posed[head.landmarks])
     out = tmp_path / "out"
     assert main(["assess", str(tmp_path / "visit1.ply"), "-o", str(out / "v1"), "-q"]) == 0
     assert main(["assess", str(tmp_path / "visit2.ply"), "--previous", str(out / "v1" / "visit1"),
@@ -142,6 +174,14 @@ def test_followup_reports_the_change(tmp_path, head, heads):
     cvai = next(r for r in doc["indices"] if r["name"] == "cvai_pct")
     assert cvai["change"] == pytest.approx(cvai["value"] - cvai["previous"], abs=1e-9)
     assert cvai["change"] < -1.0
+    # the previous visit's placed landmarks come back from its folder (head.csv), so the indices
+    # from them have a previous value and a change too (they had none with a folder)
+    assert (out / "v1" / "visit1" / "head.csv").is_file()
+    first = json.loads((out / "v1" / "visit1" / "assessment.json").read_text())
+    before = next(r for r in first["indices"] if r["name"] == "mouth_cant_deg_placed")["value"]
+    cant = next(r for r in doc["indices"] if r["name"] == "mouth_cant_deg_placed")
+    assert cant["previous"] == pytest.approx(before, abs=1e-6)
+    assert cant["change"] == pytest.approx(cant["value"] - cant["previous"], abs=1e-9)
     change = np.load(out / "v2" / "visit2" / "change.npy")
     planted = np.linalg.norm(deformational_plagiocephaly(heads[0], head.faces, reg, 6.0, "right"), axis=1)
     i = int(np.argmax(planted))  # the flattening's peak grew back out by 6 mm (to 0.5 mm)

@@ -15,6 +15,7 @@ folders.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -83,6 +84,18 @@ def _say(args: argparse.Namespace, text: str) -> None:
         print(text, flush=True)
 
 
+def _landmark_names() -> tuple[str, ...] | None:
+    """The shipped template's landmark names (the order of an assessment's placed landmarks)."""
+    from ..datasets import load_dataset
+
+    return load_dataset("ict_head").landmark_names
+
+
+def _error(text: str) -> None:
+    """A scan's failure: on stderr, also with ``-q`` (a clinician must see it)."""
+    print(f"symfactor assess: {text}", file=sys.stderr, flush=True)
+
+
 def _reference(arg: str | None, template: Template) -> Reference:
     if arg is None:
         return default_reference(progress=True)
@@ -148,6 +161,7 @@ def assess_file(scan: Path, landmarks: Path | None, template: Template, prior: A
         assert template.landmark_names is not None
         lm_t, lm_s, _ = match_landmarks(template.landmark_names, template.landmarks, read_landmarks(landmarks))
         source["landmarks"] = str(landmarks)
+        source["landmarks_matched"] = [int(len(lm_t)), int(len(template.landmarks))]
         placed = placed_landmark_array(ds.landmarks, lm_t, lm_s)
     if same:
         verts, sup = mesh.vertices, None
@@ -168,7 +182,7 @@ def assess_visit(scan: Path, landmarks: Path | None, previous: str | Path | None
     prev = None
     if previous is not None:
         pscan = read_previous(previous)
-        plm = find_landmark_file(pscan) if pscan.name != "head.ply" else None
+        plm = find_landmark_file(pscan)  # an assessment folder's head.csv: its placed landmarks
         prev = assess_file(pscan, plm, template, prior, reference, f"{name} (previous)", plane=plane)
         prev.name = str(previous)
     return assess_file(scan, landmarks, template, prior, reference, name, previous=prev, plane=plane)
@@ -188,6 +202,16 @@ def run(args: argparse.Namespace) -> int:
         if out.resolve() == s.resolve().parent and (out / s.stem).resolve() == s.resolve():
             raise MeshInputError("an output would replace an input", s)
     names = unique_names(scans)
+    # scans that are not there fail now, before the set-up (which builds the reference population
+    # on a first run: minutes) and before the output folder is made
+    failed = [f"{s}: folder or mesh file not found" for s in scans if not s.exists()]
+    if args.landmarks:
+        failed += [f"{lm}: landmark file not found" for lm in args.landmarks if not Path(lm).is_file()]
+    if failed and len(failed) >= len(scans):
+        for text in failed:
+            _error(f"skipped: {text}")
+        _error(f"{len(failed)} of {len(scans)} scans were skipped; nothing was assessed")
+        return 1
     template = resolve_template("ict_head")
     t0 = time.perf_counter()
     reference = _reference(args.reference, template)
@@ -199,9 +223,13 @@ def run(args: argparse.Namespace) -> int:
     renderer = extension_function("render_clinical_views")
     if renderer is None:
         _say(args, "the app is not installed (pip install -e '.[app]'): the reports have no views")
-    rows, failed = [], []
+    rows: list[dict] = []
+    for text in failed:
+        _error(f"skipped: {text}")
     for k, (scan, name) in enumerate(zip(scans, names)):
         t = time.perf_counter()
+        if not scan.exists() or (args.landmarks and not Path(args.landmarks[k]).is_file()):
+            continue  # reported above
         if (out / name).exists():
             _say(args, f"{scan}: {out / name} exists already, not written over (skipped)")
             continue
@@ -209,15 +237,19 @@ def run(args: argparse.Namespace) -> int:
             lm = Path(args.landmarks[k]) if args.landmarks else find_landmark_file(scan)
             a = assess_visit(scan, lm, args.previous[k] if args.previous else None, template, prior, reference,
                              name, plane=args.plane)
-            folder = write_assessment(out, a, renderer)
+            folder = write_assessment(out, a, renderer, landmark_names=_landmark_names())
             rows.append(cohort_row(a))
             _say(args, f"{scan}: {folder} ({time.perf_counter() - t:.1f} s)")
+            got, of = a.source.get("landmarks_matched", (0, 0))
+            if 0 < got < of:
+                _say(args, f"  note: {a.source['landmarks']} names {got} of the template's {of} landmarks; "
+                     "the indices from placed landmarks that need the others are not computable (indices.csv)")
         except SymfactorError as exc:
             text = str(exc) if str(scan) in str(exc) else f"{scan}: {exc}"
             failed.append(text)
-            _say(args, f"skipped: {text}")
+            _error(f"skipped: {text}")
     if len(rows) > 1:
         write_cohort_csv(out / "cohort.csv", rows)
-    if failed:
-        _say(args, f"{len(failed)} of {len(scans)} scans were skipped:\n  " + "\n  ".join(failed))
-    return 0 if rows or not failed else 1
+    if failed:  # each reason was printed once, as it happened
+        _error(f"{len(failed)} of {len(scans)} scans were skipped (reasons above); {len(rows)} assessed")
+    return 1 if failed else 0

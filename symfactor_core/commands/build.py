@@ -8,6 +8,9 @@ import sys
 from functools import partial
 from pathlib import Path
 
+import numpy as np
+
+from .._workers import die_with_parent
 from ..distributed import IN_MEMORY_LIMIT_BYTES, OUT_OF_CORE_MODES, build_out_of_core, dask_client
 from ..errors import MeshInputError
 from ..files import pid_alive
@@ -25,7 +28,6 @@ from ._common import (
     store_template,
 )
 from ._outputs import prepare_outputs, run_marker
-from ._workers import die_with_parent
 from .arguments import add_plane_argument
 
 #: The baseline models ``--baselines`` writes beside the output.
@@ -57,8 +59,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="replace existing output files (never the inputs); without it a re-run after a "
                    "killed run still completes that run's own files")
     add_skip_bad_argument(p)
+    p.add_argument("--jobs", type=_jobs, default=-1, metavar="N",
+                   help="processes for the exact per-mesh Laplacian symmetrisation, each mesh its own "
+                   "factorisations (default -1: every core; 1: none). The model does not depend on it")
     add_scheduler_arguments(p)
     p.set_defaults(func=run)
+
+
+def _jobs(text: str) -> int:
+    """``--jobs``: a positive number of processes, or -1 for every core."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value == 0 or value < -1:
+        raise argparse.ArgumentTypeError(f"expected a positive number of processes or -1 (every core), got {text!r}")
+    return value
 
 
 def add_scheduler_arguments(p: argparse.ArgumentParser) -> None:
@@ -163,7 +179,7 @@ def run(args: argparse.Namespace) -> int:
         template=template.vertices if args.laplacian == "template" else None,
         symmetrisation=args.symmetrisation, laplacian=args.laplacian, weight=args.weight,
         scale=args.scale, n_sym=args.n_sym, n_asym=args.n_asym, baselines=args.baselines,
-        plane_method=args.plane,
+        plane_method=args.plane, n_jobs=args.jobs,
     )
     bars.close()
     meta = build_metadata(result, template.name)
@@ -186,7 +202,30 @@ def run(args: argparse.Namespace) -> int:
         if asked is not None and asked > got:
             print(f"note: {flag} {asked} asks for more {what} modes than {result.n_subjects} meshes "
                   f"give; kept all {got}", file=sys.stderr)
+    drift = symmetrisation_drift_mm(result)
+    if drift > DRIFT_NOTE_MM:
+        print(f"note: the {result.config.symmetrisation} symmetrisation moved the meshes {drift:.1f} mm RMS from their "
+              "left-right average (the pure Laplacian drifts on open meshes: neck, eyes, mouth), and the asymmetric "
+              "modes carry that drift; --symmetrisation regularised or euclidean keeps to the meshes", file=sys.stderr)
     for path in written:
         print(f"wrote {path}")
     report_skipped(bad)
     return 1 if bad else 0
+
+
+#: ``build`` notes a symmetrisation that moved the meshes more than this (RMS mm) from their
+#: left-right average: 30 generated heads read 10.1 mm with the pure Laplacian, 0.32 regularised.
+DRIFT_NOTE_MM = 2.0
+
+
+def symmetrisation_drift_mm(result: PipelineResult) -> float:
+    """RMS distance (mm, over every vertex of every mesh) between the symmetrised meshes and the
+    left-right averages of the same aligned meshes (0 for the Euclidean symmetrisation)."""
+    topo = result.topology
+    d2, n = 0.0, 0
+    for i0 in range(0, result.n_subjects, 64):
+        a = result.aligned[i0:i0 + 64]
+        diff = result.symmetrised[i0:i0 + 64] - topo.symmetric_part(a)
+        d2 += float(np.vdot(diff, diff))
+        n += diff.shape[0] * diff.shape[1]
+    return float(np.sqrt(d2 / max(n, 1)))
