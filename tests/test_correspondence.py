@@ -376,17 +376,28 @@ def test_shape_prior_fit_recovers_a_subject_in_its_span(head, template):
     subject = template + np.tensordot(c, basis, axes=1)
     scan = make_raw_scan(subject, head.faces, seed=8, max_edge_mm=4.0, landmarks=head.landmarks)
     cranium = head.region == 1
-    # with the off-model field on (the default) the field and the modes share what the scan
+    # with the free off-model field (the floor off) the field and the modes share what the scan
     # shows, so the modes settle less exactly: measured median 0.078 mm, cranium p95 0.36 mm,
     # field rms 0.12 mm, the field solved jointly with the modes at stiffness 2 (without it 0.033 /
-    # 0.083 mm, below). The price of following heads the
-    # model cannot express (tests/test_asymmetry_bias.py; docs/correspondence.md)
+    # 0.083 mm, below). The price of following heads the model cannot express
+    # (tests/test_asymmetry_bias.py; docs/correspondence.md)
+    free = morph_template(template, head.faces, head.topology, scan.vertices, scan.faces,
+                          head.landmarks, scan.landmarks, shape_prior=prior, prior_stiffness=(),
+                          prior_field_floor_mm=0.0)
+    assert np.median(_errors(free, scan)) < 0.12
+    assert np.percentile(_errors(free, scan)[cranium], 95) < 0.45
+    assert 0 < free.report.shape_prior.off_model_rms_mm < 0.15
+    assert free.report.iterations == ()  # prior_stiffness=(): the prior's fit alone
+    # the default, with the field's floor: the scan is matched as well without the field, so the
+    # floor's fit is kept and the modes settle as without a field. Measured median 0.031 mm,
+    # cranium p95 0.084 mm, field rms 0.021 mm, the first 20 coefficients within 0.024 SD
+    # (free field: 0.122 SD)
     on = morph_template(template, head.faces, head.topology, scan.vertices, scan.faces,
                         head.landmarks, scan.landmarks, shape_prior=prior, prior_stiffness=())
-    assert np.median(_errors(on, scan)) < 0.12
-    assert np.percentile(_errors(on, scan)[cranium], 95) < 0.45
-    assert 0 < on.report.shape_prior.off_model_rms_mm < 0.15
-    assert on.report.iterations == ()  # prior_stiffness=(): the prior's fit alone
+    assert np.median(_errors(on, scan)) < 0.05, np.median(_errors(on, scan))
+    assert np.percentile(_errors(on, scan)[cranium], 95) < 0.15
+    assert on.report.shape_prior.off_model_rms_mm < 0.05
+    np.testing.assert_allclose(on.report.shape_prior.coefficients[:20], c[:20], atol=0.1)
     res = morph_template(template, head.faces, head.topology, scan.vertices, scan.faces,
                          head.landmarks, scan.landmarks, shape_prior=prior, prior_stiffness=(),
                          prior_field_stiffness=0.0)
@@ -511,7 +522,10 @@ def test_morph_settings_resolve_defaults_and_refuse_bad_values():
                      (dict(max_iter=2.5), "max_iter"), (dict(eps=-1), "eps"), (dict(normal_threshold=2), "cosine"),
                      (dict(max_match_distance_mm=0), "max_match_distance_mm"), (dict(asym_ridge=-1), "asym_ridge"),
                      (dict(regulariser="elastic"), "regulariser"), (dict(bending_weight=0), "bending_weight"),
-                     (dict(prior_iterations=0), "prior_iterations"), (dict(prior_noise_mm=float("inf")), "prior_noise_mm")):
+                     (dict(prior_iterations=0), "prior_iterations"), (dict(prior_noise_mm=float("inf")), "prior_noise_mm"),
+                     (dict(prior_field_floor_mm=-0.5), "prior_field_floor_mm"),
+                     (dict(prior_field_test_iterations=1.5), "prior_field_test_iterations"),
+                     (dict(prior_field_tolerance=float("nan")), "prior_field_tolerance")):
         with pytest.raises(MeshInputError, match=msg):
             MorphSettings(**bad)
     with pytest.raises(TypeError, match="not a morph setting"):

@@ -22,7 +22,7 @@ from scipy.linalg import cho_factor, cho_solve
 from ..errors import MeshInputError
 from ..geometry import similarity_fit, vertex_normals
 from ..progress import Cancel, check_cancel
-from .solver import bending_matrix, factorise, pcg
+from .solver import PatternFactor, bending_matrix, pcg
 from .surface import SurfaceQuery, mesh_edges
 
 if TYPE_CHECKING:
@@ -33,6 +33,13 @@ __all__ = ["ShapePrior", "fit_prior", "FIELD_START"]
 #: The first iteration of a shape prior's fit with the off-model field (at most a third of the
 #: iterations): the model alone places the head in the iterations before.
 FIELD_START = 3
+#: Weight of the off-model field's floor (relative to one vertex's match): a field height ``h``
+#: costs ``FLOOR_WEIGHT * floor^2 * log(1 + (h / floor)^2)``, so heights well below the floor
+#: pay as a ridge of this weight and heights well above it are almost free.
+FLOOR_WEIGHT = 1.0
+#: Iterations with the floor after which its test decides (the floor's fit goes on to the end
+#: of the fit if kept; if not, the free field's fit goes on from where the test started).
+FLOOR_DECIDE = 3
 
 
 @dataclass(frozen=True)
@@ -143,6 +150,7 @@ def fit_prior(
     lm_t: NDArray | None, lm_target: NDArray | None, noise: float, n_iter: int,
     normal_threshold: float, cancel: Cancel | None, scan_scale: float, max_points: int = 4000,
     field_stiffness: float = 0.0, field_bending: float = 1.0, field_start: int | None = None,
+    field_floor: float = 0.0, field_test_iterations: int = 0, field_tolerance: float = 0.05,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], list[float], float, NDArray[np.float64]]:
     """MAP fit of the prior to the scan in the normalised template frame, with an off-model field.
 
@@ -167,6 +175,25 @@ def fit_prior(
     field and the model: on a head 5 mm off the model (``bench/bench_asymmetry.py``) the
     alternation was 1.22 mm median from the truth after 30 iterations (0.93 mm after 150), the
     joint solve 0.81 mm after 30 (BENCHMARKS.md, docs/correspondence.md).
+
+    The free field has a price on a head the model *can* express: smooth shape costs the field
+    almost nothing (its regulariser is bending), so it takes over part of the model's job, the
+    coefficients shrink, and what they decide, where vertices lie along the surface, is lost.
+    With ``field_floor > 0`` the fit therefore tests, per scan, whether the head needs the free
+    field (an empirical-Bayes choice between two priors on the field, made by the data alone):
+    the last ``field_test_iterations`` iterations start from the free field's fit and add a
+    floor, a robust (Cauchy) penalty ``FLOOR_WEIGHT * floor^2 * log(1 + (h / floor)^2)``
+    solved by reweighting, under which heights well below ``floor`` are the model's job and
+    heights well above it (a deformity) stay almost free. The floor's fit is kept when it
+    matches the scan as well (RMS point-to-plane residual at most ``1 + field_tolerance``
+    times the free field's), decided after ``FLOOR_DECIDE`` of those iterations; otherwise the
+    head is off the model everywhere, the model would slide to explain it, and the free
+    field's fit goes on from where the test started (``FLOOR_DECIDE`` iterations more in all).
+    On scan 0 of each of the bench's conditions the ratio was 1.007 / 1.021 after 2 floor
+    iterations and 1.005 / 1.017 after 6 for a head in the model's range / with a 10 mm
+    one-sided flattening, and 1.12-1.26 after 2 and 1.19-1.39 after 6-8 for heads 2, 5 and
+    10 mm off the model; on all 15 of the bench's scans the test kept the floor on the 6
+    heads of the first kind and not on the 9 of the second (BENCHMARKS.md).
 
     Parameters
     ----------
@@ -197,6 +224,15 @@ def fit_prior(
     field_start : int, optional
         First iteration with the field (the model alone places the head first); default
         ``min(FIELD_START, n_iter // 3)``.
+    field_floor : float
+        The field's floor (frame units); 0 turns the floor's test off.
+    field_test_iterations : int
+        Iterations of the floor's test, the last of the ``n_iter``; fewer if the free field
+        would otherwise have fewer than ``FLOOR_DECIDE`` iterations first (none if no
+        iteration is left).
+    field_tolerance : float
+        Relative increase of the RMS point-to-plane residual that the floor's fit may cost
+        and still be kept.
 
     Returns
     -------
@@ -205,7 +241,8 @@ def fit_prior(
     coefficients : (k,) float64
         In SD.
     median_match_distance : list of float
-        After each iteration, frame units (point-to-plane).
+        After each iteration, frame units (point-to-plane); with a floor's test that was not
+        kept, its iterations too.
     scale : float
         The fit's scale (1 unless the prior is ``scale_free``).
     field : (N,) float64
@@ -232,7 +269,10 @@ def fit_prior(
     # the field has one unknown per vertex and needs every vertex's match
     sub = np.arange(n) if field is not None else np.unique(
         np.linspace(0, n - 1, min(n, int(max_points))).astype(np.int64))
-    basis_sub = basis[:, sub, :]
+    # each coordinate of the modes as a contiguous (n_sub, k) block: the point-to-plane columns
+    # are then three scaled sums (the same numbers, to 1e-10 mm on a bench scan; 28 ms against an
+    # einsum's 65 ms for 357 modes at 11,248 vertices, at load 2)
+    basis_xyz = [np.ascontiguousarray(basis[:, sub, c].T) for c in range(3)]
     # the landmarks weigh as much as 1 % of max_points matches (with every vertex matched, for the
     # field, that is less of the matches: 1.5 mm landmark noise then pulls the fit less)
     lw = 0.0 if lm_t is None else 0.01 * min(n, int(max_points)) / len(lm_t)
@@ -243,7 +283,18 @@ def fit_prior(
     if field_start is None:  # the model alone places the head first
         field_start = min(FIELD_START, n_iter // 3)
     hn = np.zeros((n, 3))
-    for it in range(n_iter):
+    # the floor's test: the last field_test_iterations iterations hold the field to its floor
+    # (heights below it are the model's job); kept only if the scan is matched as well, which is
+    # decided after FLOOR_DECIDE of them
+    # (the free field has at least FLOOR_DECIDE iterations of its own first: a short fit, such as
+    # the viewer's 10 iterations, gets a shorter test)
+    test_from = max(n_iter - int(field_test_iterations), field_start + FLOOR_DECIDE)
+    if field is None or field_floor <= 0 or field_test_iterations <= 0 or test_from >= n_iter:
+        test_from = -1
+    decide = test_from + min(FLOOR_DECIDE, n_iter - test_from) if test_from >= 0 else -1
+    saved: tuple | None = None
+    it, total = 0, n_iter
+    while it < total:
         shape = mean + np.tensordot(b, basis, axes=1)
         x0 = sc * shape @ rot.T + tr
         n0 = vertex_normals(x0, tf) if field is not None and it >= field_start else None
@@ -256,7 +307,7 @@ def fit_prior(
         w = ((~scan_t.boundary[idx]) & (np.sum(xn * un, axis=1) >= normal_threshold)).astype(float)
         nb = sc * un @ rot  # scan normals in the prior's frame (times the scale)
         # point-to-plane rows: n . (sc rot (mean + B b) + tr + omega x x + tau [+ ds x] [+ h n] - u)
-        cols_b = np.einsum("knc,nc->nk", basis_sub, nb)  # (n_sub, k)
+        cols_b = basis_xyz[0] * nb[:, :1] + basis_xyz[1] * nb[:, 1:2] + basis_xyz[2] * nb[:, 2:]  # (n_sub, k)
         extra = [np.sum(un * xs, axis=1)[:, None]] if prior.scale_free else []
         rows = np.hstack([cols_b, np.cross(xs, un), un] + extra)  # (n_sub, k + nx)
         # the field's term h n is an unknown of the joint solve (and zero before it starts)
@@ -277,6 +328,18 @@ def fit_prior(
             a += lw * lrows.T @ lrows
             g += lw * lrows.T @ lrhs
         a += np.diag(reg) + 1e-12 * np.eye(k + nx)
+        if it == test_from:  # the free field's fit, and how well it matches the scan
+            saved = (b, rot, tr, sc, h, _rms(un, u, xs, w), it)
+        if it == decide and saved is not None and field is not None:
+            ratio = _rms(un, u, xs, w) / saved[5]
+            saved_now, saved = saved, None
+            if not ratio <= 1.0 + field_tolerance:  # off the model: the free field's fit goes on
+                b, rot, tr, sc, h = saved_now[:5]
+                field.floor(None)
+                test_from, total = -1, total + (decide - saved_now[6])
+                continue
+        if test_from >= 0 and it >= test_from and field is not None:
+            field.floor(FLOOR_WEIGHT / (1.0 + (h / field_floor) ** 2))
         if field is not None and n0 is not None:  # the field is on
             sol, h = field.solve_joint(a, g, rows, w, np.sum(un * n0, axis=1), rhs, h)
         else:
@@ -287,11 +350,32 @@ def fit_prior(
         rot, tr, sc = dr @ rot, ds * (dr @ tr) + sol[k + 3:k + 6], sc * ds
         res.append(float(np.median(np.abs(np.sum(un * (u - xs), axis=1))[w > 0])) if w.any() else float("nan"))
         check_cancel(cancel, "template morphing")
-    shape = mean + np.tensordot(b, basis, axes=1)
-    x0 = sc * shape @ rot.T + tr
-    if field is not None and n_iter > field_start:
-        x0 = x0 + h[:, None] * vertex_normals(x0, tf)
+        it += 1
+    x0 = _shape(mean, basis, b, rot, tr, sc, h if field is not None and n_iter > field_start else None, tf)
+    if saved is not None:  # the floor's test: keep the held field only if it matches the scan as well
+        u, idx, un = scan_t.projected(x0)
+        xn = vertex_normals(x0, tf)
+        w = ((~scan_t.boundary[idx]) & (np.sum(xn * un, axis=1) >= normal_threshold)).astype(float)
+        rms_floor, rms_free = _rms(un, u, x0, w), saved[5]
+        if not rms_floor <= (1.0 + field_tolerance) * rms_free:
+            b, rot, tr, sc, h = saved[:5]
+            x0 = _shape(mean, basis, b, rot, tr, sc, h, tf)
     return x0, b, res, float(sc), h
+
+
+def _rms(un: NDArray, u: NDArray, x: NDArray, w: NDArray) -> float:
+    """RMS point-to-plane distance of the kept matches (``w > 0``), frame units."""
+    d = np.sum(un * (u - x), axis=1)[w > 0]
+    return float(np.sqrt(np.mean(d ** 2))) if d.size else float("inf")
+
+
+def _shape(mean: NDArray, basis: NDArray, b: NDArray, rot: NDArray, tr: NDArray, sc: float,
+           h: NDArray | None, tf: NDArray) -> NDArray[np.float64]:
+    """The fitted shape ``sc rot (mean + B b) + tr [+ h n]`` (N, 3) in the frame."""
+    x0 = sc * (mean + np.tensordot(b, basis, axes=1)) @ rot.T + tr
+    if h is not None:
+        x0 = x0 + h[:, None] * vertex_normals(x0, tf)
+    return x0
 
 
 class _OffModelField:
@@ -307,7 +391,13 @@ class _OffModelField:
     """
 
     def __init__(self, tf: NDArray, n: int, stiffness: float, bending: float) -> None:
-        self.reg = (bending_matrix(mesh_edges(tf), n, stiffness ** 2 * bending) + 1e-6 * sp.identity(n)).tocsr()
+        self.smooth = (bending_matrix(mesh_edges(tf), n, stiffness ** 2 * bending) + 1e-6 * sp.identity(n)).tocsr()
+        self.reg = self.smooth
+        self._factor = PatternFactor()  # the pattern of reg + diag is the same every iteration
+
+    def floor(self, weights: NDArray | None) -> None:
+        """Add a ridge of per-vertex ``weights`` (N,) to the smoothness (replacing any before; None: none)."""
+        self.reg = self.smooth if weights is None else (self.smooth + sp.diags(weights)).tocsr()
 
     def solve_joint(self, a: NDArray, g: NDArray, rows: NDArray, w: NDArray, c: NDArray, r: NDArray,
                     h: NDArray) -> tuple[NDArray, NDArray]:
@@ -330,13 +420,13 @@ class _OffModelField:
         cw = c * w
         bmat = rows * cw[:, None]  # (N, m)
         dmat = (self.reg + sp.diags(cw * c)).tocsr()
-        lu = factorise(dmat)  # every iteration: the weights and cosines change with the shape
+        solve = self._factor.factor(dmat)  # every iteration: the weights and cosines change with the shape
         cf = cho_factor(a)
         rhs = cw * r - bmat @ cho_solve(cf, g)
 
         def schur(v: NDArray) -> NDArray:
             return dmat @ v - bmat @ cho_solve(cf, bmat.T @ v)
 
-        h_new = pcg(schur, rhs[:, None], h[:, None], lu.solve, 1e-3, max_iter=60)[:, 0]
+        h_new = pcg(schur, rhs[:, None], h[:, None], solve, 1e-3, max_iter=60)[:, 0]
         y = cho_solve(cf, g - bmat.T @ h_new)
         return y, h_new
