@@ -611,3 +611,14 @@ def test_one_template_resolver(tmp_path, head):
     other[0] = other[1][::-1]
     with pytest.raises(MeshInputError, match="triangles differ"):
         check_mesh_against_template(m, head.n_vertices, other)
+
+
+def test_scale_error_says_how_big_the_scan_is():
+    """A scan in metres is 0.001 times the template's size, and the message says so (it printed
+    the inverse, 1.08e+03, to a user with a scan in metres)."""
+    from symfactor_core.correspondence.nicp import _check_scale
+
+    for s, text in ((0.000922, "0.000922 times"), (9.22, "9.22 times")):
+        with pytest.raises(MeshInputError, match=text):
+            _check_scale(s)
+    _check_scale(1.2)

@@ -248,8 +248,8 @@ def _check_landmarks(
 def _check_scale(s: float) -> None:
     if not (MAX_SCALE_RATIO ** -1 <= s <= MAX_SCALE_RATIO):
         raise MeshInputError(
-            f"the scan is {1.0 / s:.3g} times the size of the template (the initial alignment "
-            f"scales the template by {s:.3g}); is the scan in millimetres, and is it a head? "
+            f"the scan is {s:.3g} times the size of the template (a head in metres reads about 0.001, "
+            f"in centimetres about 0.1); is the scan in millimetres, and is it a head? "
             f"Scans must be within a factor {MAX_SCALE_RATIO:g} of the template's size"
         )
 
