@@ -72,7 +72,6 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import uuid
-import warnings
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -84,6 +83,7 @@ import scipy.sparse.linalg as spla
 from numpy.typing import ArrayLike, NDArray
 from scipy.sparse.csgraph import connected_components
 
+from ._cholmod import CholmodPattern, have_cholmod
 from ._workers import children_ignore_ctrl_c, worker_start
 from .errors import FittingError, MeshInputError
 from .geometry import check_faces, check_vertices
@@ -112,13 +112,8 @@ __all__ = [
     "HAVE_CHOLMOD",
 ]
 
-try:  # optional accelerator
-    from sksparse.cholmod import analyze as _cholmod_analyze
-
-    HAVE_CHOLMOD = True
-except Exception:  # pragma: no cover - depends on the machine
-    _cholmod_analyze = None
-    HAVE_CHOLMOD = False
+#: CHOLMOD (scikit-sparse, optional accelerator) can be used here.
+HAVE_CHOLMOD = have_cholmod()
 
 
 # ---------------------------------------------------------------------------------- solvers
@@ -139,8 +134,7 @@ class _SPDSolver:
                 "libsuitesparse-dev); use backend='auto' to fall back to scipy"
             )
         self.use_cholmod = HAVE_CHOLMOD and backend in ("auto", "cholmod")
-        self._analysis: Any = None  # a sksparse.cholmod Factor (untyped)
-        self._pattern: tuple[NDArray, NDArray] | None = None
+        self._cholmod = CholmodPattern()  # the symbolic analysis is reused while the pattern is the same
 
     def factor(self, A: sp.csc_matrix) -> Callable[[NDArray], NDArray]:
         A = sp.csc_matrix(A)
@@ -158,23 +152,7 @@ class _SPDSolver:
 
     def _factor(self, A: sp.csc_matrix) -> Callable[[NDArray], NDArray]:
         if self.use_cholmod:
-            same = (
-                self._pattern is not None
-                and self._pattern[0].shape == A.indptr.shape
-                and self._pattern[1].shape == A.indices.shape
-                and np.array_equal(self._pattern[0], A.indptr)
-                and np.array_equal(self._pattern[1], A.indices)
-            )
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                if not same:
-                    try:  # METIS orders these bi-Laplacian matrices with ~15% less fill
-                        self._analysis = _cholmod_analyze(A, mode="simplicial", ordering_method="metis")
-                    except Exception:  # CHOLMOD built without METIS
-                        self._analysis = _cholmod_analyze(A, mode="simplicial", ordering_method="amd")
-                    self._pattern = (A.indptr.copy(), A.indices.copy())
-                fac = self._analysis.cholesky(A)
-            return fac
+            return self._cholmod.factor(A)
         lu = spla.splu(
             A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True)
         )

@@ -12,7 +12,6 @@ Never imports Qt, VTK or pyvista.
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -21,18 +20,14 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 from scipy.sparse.linalg import splu
 
+from .._cholmod import CholmodPattern, have_cholmod
 from ..errors import MeshInputError
 from ..topology import SymmetricTopology
 
 __all__ = ["Parameterisation", "Solver", "pcg", "edge_laplacian", "bending_matrix", "factorise", "PatternFactor"]
 
-try:  # optional accelerator (the extra "fast"; scripts/setup.sh tries it)
-    from sksparse.cholmod import analyze as _cholmod_analyze
-
-    HAVE_CHOLMOD = True
-except Exception:  # pragma: no cover - depends on the machine
-    _cholmod_analyze = None
-    HAVE_CHOLMOD = False
+#: CHOLMOD (scikit-sparse, optional accelerator: the extra "fast"; scripts/setup.sh tries it).
+HAVE_CHOLMOD = have_cholmod()
 
 
 def _reflection_permutation(topology: SymmetricTopology) -> sp.csr_matrix:
@@ -72,8 +67,7 @@ class PatternFactor:
     """
 
     def __init__(self) -> None:
-        self._analysis: Any = None  # a sksparse.cholmod Factor (untyped)
-        self._pattern: tuple[NDArray, NDArray] | None = None
+        self._cholmod = CholmodPattern()
 
     def factor(self, a: sp.spmatrix) -> Callable[[NDArray], NDArray]:
         """A solver ``b -> a^-1 b`` (b (n,) or (n, k)) of the SPD matrix ``a``."""
@@ -81,18 +75,7 @@ class PatternFactor:
             return factorise(a).solve
         a = sp.csc_matrix(a)
         a.sort_indices()
-        same = (self._pattern is not None and np.array_equal(self._pattern[0], a.indptr)
-                and np.array_equal(self._pattern[1], a.indices))
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # CHOLMOD's notice that it converts to its own format
-            if not same:
-                try:
-                    self._analysis = _cholmod_analyze(a, mode="simplicial", ordering_method="metis")
-                except Exception:  # CHOLMOD built without METIS
-                    self._analysis = _cholmod_analyze(a, mode="simplicial", ordering_method="amd")
-                self._pattern = (a.indptr.copy(), a.indices.copy())
-            fac = self._analysis.cholesky(a)
-        return fac
+        return self._cholmod.factor(a)
 
 
 def pcg(a: Callable, b: NDArray, x0: NDArray, solve: Callable, tol: float, max_iter: int = 50) -> NDArray:
