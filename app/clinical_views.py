@@ -14,9 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
+from symfactor_core.clinical.signed import outward_faces
+
 from .render import _faces_vtk, _write_png, pyvista_module
 
-__all__ = ["render_clinical_views", "VIEW_CAMERAS", "VIEW_MARGIN", "view_half_extent", "outward_faces"]
+__all__ = ["render_clinical_views", "VIEW_CAMERAS", "VIEW_MARGIN", "view_half_extent"]
 
 #: view -> (direction from the head's centre to the camera, view-up), in the symmetry frame
 #: (+x = the subject's left, +y up, +z forward).
@@ -51,15 +53,6 @@ def view_half_extent(extent: np.ndarray, direction: tuple[float, float, float], 
     e = np.asarray(extent, dtype=float)
     height, width = float(np.abs(u) @ e), float(np.abs(r) @ e)
     return 0.5 * max(height, width * size[1] / size[0])
-
-
-def outward_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """``faces`` (F, 3), reversed if their normals point into the head on the whole (so that
-    back-face culling removes the inside, not the outside)."""
-    tri = vertices[faces]
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    out = float(np.sum(n * (tri.mean(axis=1) - vertices.mean(axis=0))))
-    return faces if out >= 0 else faces[:, ::-1].copy()
 
 
 def render_clinical_views(vertices: np.ndarray, faces: np.ndarray, scalars: np.ndarray,

@@ -19,11 +19,12 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager
+from typing import Any
 
 from threadpoolctl import threadpool_limits
 
-__all__ = ["worker_start", "die_with_parent", "one_blas_thread", "children_ignore_ctrl_c"]
+__all__ = ["worker_start", "die_with_parent", "one_blas_thread", "children_ignore_ctrl_c", "signal_handler"]
 
 
 def worker_start(parent_pid: int) -> None:
@@ -66,7 +67,20 @@ def one_blas_thread() -> None:
 
 
 @contextmanager
-def children_ignore_ctrl_c() -> Iterator[None]:
+def signal_handler(signum: int, handler: Any) -> Iterator[None]:
+    """``handler`` for signal ``signum`` inside the block, the one before restored after; in a
+    thread other than the main one (where handlers cannot be set) the block changes nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signum, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signum, old)
+
+
+def children_ignore_ctrl_c() -> AbstractContextManager[None]:
     """Start pool workers inside this block: they are born ignoring SIGINT.
 
     A Ctrl-C at a terminal goes to the whole process group; workers that were still starting
@@ -76,11 +90,4 @@ def children_ignore_ctrl_c() -> Iterator[None]:
     SIGINT only while inside the block (the submits that spawn the workers), and only in the main
     thread (elsewhere the block does nothing).
     """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, old)
+    return signal_handler(signal.SIGINT, signal.SIG_IGN)

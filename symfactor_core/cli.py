@@ -21,10 +21,11 @@ import importlib
 import os
 import signal
 import sys
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Sequence
+from contextlib import AbstractContextManager
 
 from . import __version__
+from ._workers import signal_handler
 from .errors import Cancelled, SymfactorError
 from .extensions import extensions
 from .files import os_error_text
@@ -70,26 +71,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _run(args)
 
 
-@contextmanager
-def _sigterm_unwinds() -> Iterator[None]:
+def _sigterm_unwinds() -> AbstractContextManager[None]:
     """While a command runs, SIGTERM ends it as Ctrl-C does (exit status 143): the stack unwinds,
     so a file being written is removed and worker pools are shut down (killed by default, a run
     left its pool's semaphores to the resource tracker's "leaked semaphore" warning). The handler
     before is put back after (the command may run inside another program, e.g. the tests)."""
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
 
     def terminate(signum: int, frame: object) -> None:
         raise _Terminated()
 
-    old = signal.signal(signal.SIGTERM, terminate)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, old)
+    return signal_handler(signal.SIGTERM, terminate)
 
 
 class _Terminated(KeyboardInterrupt):

@@ -292,6 +292,7 @@ class Symmetriser:
             raise MeshInputError(f"the regularisation weight must be a positive number, got {weight}")
         self.topology = topology
         self.method = method
+        self._pool_token = uuid.uuid4().hex  # a pool worker makes this symmetriser once (_symmetrise_chunk)
         self.weight = w
         self.laplacian = laplacian
         self.backend = backend
@@ -593,8 +594,6 @@ class Symmetriser:
 
     def _pool_spec(self) -> dict:
         """What a pool worker needs to make this symmetriser again (small, picklable)."""
-        if not hasattr(self, "_pool_token"):
-            self._pool_token = uuid.uuid4().hex
         return {"token": self._pool_token, "topology": self.topology, "method": self.method,
                 "faces": self.faces, "weight": self.weight, "backend": self.backend}
 

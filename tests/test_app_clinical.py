@@ -161,7 +161,8 @@ def test_report_views_show_the_whole_head_and_no_inside(tmp_path):
     import trimesh
     from PIL import Image
 
-    from symfactor_app.clinical_views import VIEW_CAMERAS, outward_faces, render_clinical_views, view_half_extent
+    from symfactor_app.clinical_views import VIEW_CAMERAS, render_clinical_views, view_half_extent
+    from symfactor_core.clinical.signed import outward_faces
     from symfactor_core.datasets import load_dataset
 
     head = load_dataset("ict_head")

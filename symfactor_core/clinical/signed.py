@@ -37,7 +37,7 @@ from ..geometry import check_faces, vertex_normals
 from ..scan_plane import refine_scan_symmetry_plane
 from ..topology import SymmetricTopology
 
-__all__ = ["SymmetryFrame", "symmetry_frame", "PLANE_METHODS", "outward_normals", "signed_asymmetry"]
+__all__ = ["SymmetryFrame", "symmetry_frame", "PLANE_METHODS", "outward_normals", "outward_faces", "signed_asymmetry"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -129,11 +129,21 @@ def outward_normals(vertices: ArrayLike, faces: ArrayLike) -> NDArray[np.float64
     the area's normals point away from the centroid.
     """
     v = np.asarray(vertices, dtype=float)
+    n = vertex_normals(v, check_faces(faces, len(v)))
+    return n if _point_outward(v, n) else -n
+
+
+def outward_faces(vertices: ArrayLike, faces: ArrayLike) -> NDArray[np.int64]:
+    """(F, 3) ``faces``, reversed if their normals point into the head (the rule of
+    :func:`outward_normals`), so that back-face culling removes the inside, not the outside."""
+    v = np.asarray(vertices, dtype=float)
     f = check_faces(faces, len(v))
-    n = vertex_normals(v, f)
-    if np.sum(np.einsum("ij,ij->i", n, v - v.mean(axis=0)) > 0) < 0.5 * len(v):
-        n = -n
-    return n
+    return f if _point_outward(v, vertex_normals(v, f)) else f[:, ::-1].copy()
+
+
+def _point_outward(v: NDArray[np.float64], n: NDArray[np.float64]) -> bool:
+    """Whether vertex normals ``n`` point out of the head: most point away from the centroid."""
+    return bool(np.sum(np.einsum("ij,ij->i", n, v - v.mean(axis=0)) > 0) >= 0.5 * len(v))
 
 
 def signed_asymmetry(vertices: ArrayLike, faces: ArrayLike, topology: SymmetricTopology,

@@ -91,6 +91,17 @@ def _landmark_names() -> tuple[str, ...] | None:
     return load_dataset("ict_head").landmark_names
 
 
+def _missing_inputs(scans: list[Path], landmarks: list[str] | None) -> dict[int, str]:
+    """{scan index: reason} of the scans that are not there, or whose given landmark file is not."""
+    out = {}
+    for k, scan in enumerate(scans):
+        if not scan.exists():
+            out[k] = f"{scan}: folder or mesh file not found"
+        elif landmarks and not Path(landmarks[k]).is_file():
+            out[k] = f"{landmarks[k]}: landmark file not found"
+    return out
+
+
 def _error(text: str) -> None:
     """A scan's failure: on stderr, also with ``-q`` (a clinician must see it)."""
     print(f"symfactor assess: {text}", file=sys.stderr, flush=True)
@@ -204,10 +215,9 @@ def run(args: argparse.Namespace) -> int:
     names = unique_names(scans)
     # scans that are not there fail now, before the set-up (which builds the reference population
     # on a first run: minutes) and before the output folder is made
-    failed = [f"{s}: folder or mesh file not found" for s in scans if not s.exists()]
-    if args.landmarks:
-        failed += [f"{lm}: landmark file not found" for lm in args.landmarks if not Path(lm).is_file()]
-    if failed and len(failed) >= len(scans):
+    unusable = _missing_inputs(scans, args.landmarks)  # scan index -> reason
+    failed = list(unusable.values())
+    if len(unusable) == len(scans):
         for text in failed:
             _error(f"skipped: {text}")
         _error(f"{len(failed)} of {len(scans)} scans were skipped; nothing was assessed")
@@ -228,7 +238,7 @@ def run(args: argparse.Namespace) -> int:
         _error(f"skipped: {text}")
     for k, (scan, name) in enumerate(zip(scans, names)):
         t = time.perf_counter()
-        if not scan.exists() or (args.landmarks and not Path(args.landmarks[k]).is_file()):
+        if k in unusable:
             continue  # reported above
         if (out / name).exists():
             _say(args, f"{scan}: {out / name} exists already, not written over (skipped)")

@@ -17,6 +17,7 @@ from ..files import pid_alive
 from ..modelfile import save_model
 from ..pipeline import LAPLACIANS, PipelineConfig, PipelineResult, build_model
 from ..store import DatasetStore
+from ..symmetrise import resolved_jobs
 from ._common import (
     StageBars,
     add_skip_bad_argument,
@@ -67,13 +68,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _jobs(text: str) -> int:
-    """``--jobs``: a positive number of processes, or -1 for every core."""
+    """``--jobs``: a positive number of processes, or -1 for every core (checked by
+    :func:`~symfactor_core.symmetrise.resolved_jobs`, the API's check)."""
     try:
         value = int(text)
-    except ValueError:
-        value = 0
-    if value == 0 or value < -1:
-        raise argparse.ArgumentTypeError(f"expected a positive number of processes or -1 (every core), got {text!r}")
+        resolved_jobs(value)
+    except (ValueError, MeshInputError):
+        raise argparse.ArgumentTypeError(
+            f"expected a positive number of processes or -1 (every core), got {text!r}") from None
     return value
 
 
