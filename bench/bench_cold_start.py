@@ -1,0 +1,65 @@
+"""Cold start of the viewer: ``symfactor view model.npz`` to its first frame, in fresh processes.
+
+The model is ``bench/bench_viewer.py``'s (240 generated heads, 100 + 100 modes), built once into a
+temporary folder. Each run starts ``python -m symfactor_core view MODEL --exit-after-first-frame``
+and reads the epoch stamps it prints: seconds from the launch to the start-up window, to the main
+window and to the first frame with the model drawn (issue 15's target: 2 s). Under Xvfb software
+rendering (it starts xvfb-run itself when there is no DISPLAY).
+
+    python3 bench/bench_cold_start.py [--runs 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+
+def one_run(model: Path) -> tuple[float, float, float]:
+    """(start-up window, main window, first frame) seconds after the launch."""
+    t = time.time()
+    r = subprocess.run([sys.executable, "-m", "symfactor_core", "view", str(model), "--exit-after-first-frame"],
+                       capture_output=True, text=True, timeout=180)
+    if r.returncode != 0 or "first frame" not in r.stdout:
+        raise SystemExit(f"viewer failed (exit {r.returncode}):\n{r.stdout}\n{r.stderr}")
+
+    def stamp(label: str) -> float:
+        return float(r.stdout.split(label)[1].split("(at ")[1].split(")")[0]) - t
+
+    return stamp("start-up window shown after"), stamp("\nwindow shown after"), stamp("first frame after")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--runs", type=int, default=5)
+    args = ap.parse_args()
+    if not os.environ.get("DISPLAY") and shutil.which("xvfb-run"):
+        return subprocess.call(["xvfb-run", "-a", "-s", "-screen 0 1920x1080x24", sys.executable, *sys.argv])
+    from bench_viewer import build_model_file
+
+    print(f"command: python3 bench/bench_cold_start.py --runs {args.runs}")
+    print(f"uptime: load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    with tempfile.TemporaryDirectory() as tmp:
+        model = build_model_file(Path(tmp) / "model.npz")
+        rows = [one_run(model) for _ in range(args.runs)]
+    for w, m, f in rows:
+        print(f"start-up window {w:.2f} s, main window {m:.2f} s, first frame {f:.2f} s")
+    print(f"first frame: median {statistics.median(r[2] for r in rows):.2f} s, "
+          f"range {min(r[2] for r in rows):.2f}-{max(r[2] for r in rows):.2f} s (target 2 s); "
+          f"load average after {os.getloadavg()[0]:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
