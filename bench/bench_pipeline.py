@@ -87,6 +87,9 @@ def main() -> None:
                     help="worker processes of the per-mesh Laplacian symmetrisation (build_model's n_jobs; "
                     "default -1, every core, as `symfactor build`)")
     ap.add_argument("--no-memory", action="store_true", help="skip the traced second build")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="timed builds per method, one row each (the first is the process's first: on a "
+                    "Firecracker VM its fresh memory costs 0.5-1 s more, see BENCHMARKS.md)")
     args = ap.parse_args()
 
     print(f"command: python3 {' '.join(sys.argv)}")
@@ -105,7 +108,7 @@ def main() -> None:
           + " | total core (s) | core / floor | align / pass | symmetrise / pass | sgpa / pass | model / floor "
           "| baselines / floor | traced peak beyond data (GB) | process peak RSS (GB) |")
     print("|---|" + "---:|" * (len(STAGES) + 11))
-    for name in args.methods:
+    for name, rep in ((n, r) for n in args.methods for r in range(max(1, args.repeat))):
         gc.collect()
         one_pass, pca_floor = floors(meshes)
         settings = dict(VARIANTS[name], plane_method=args.plane, baselines=not args.no_baselines)
@@ -116,7 +119,7 @@ def main() -> None:
         del result
         gc.collect()
         peak = float("nan")
-        if not args.no_memory:
+        if not args.no_memory and rep == 0:
             tracemalloc.start()
             result = build_model(meshes, top, faces=faces, n_jobs=args.jobs, **settings)
             peak = tracemalloc.get_traced_memory()[1] / 1e9
@@ -129,7 +132,9 @@ def main() -> None:
         ratios = (f"{core / pca_floor:.2f} | {t['align'] / one_pass:.1f} | {t['symmetrise'] / one_pass:.1f} | "
                   f"{t['sgpa'] / one_pass:.1f} | {t['model'] / pca_floor:.2f} | "
                   f"{t.get('baselines', float('nan')) / pca_floor:.2f}")
-        label = f"{name} ({args.plane}" + (f", {args.jobs} jobs)" if name != "euclidean" else ")")
+        label = f"{name} ({args.plane}" + (f", {args.jobs} jobs" if name != "euclidean" else "") + ")"
+        if args.repeat > 1:
+            label += f" build {rep + 1}"
         print(f"| {label} | {one_pass:.3f} | {pca_floor:.2f} | {cells} | {core:.2f} | {ratios} | "
               f"{peak:.2f} | {rss:.2f} |", flush=True)
     print()

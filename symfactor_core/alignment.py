@@ -36,6 +36,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import MeshInputError
+from .geometry import add_per_mesh, transform_stack
 from .topology import SymmetricTopology
 
 __all__ = [
@@ -750,9 +751,9 @@ def _fit_planes(
     # from the origin: midpoints m_i = (v_i + v_sym(i)) / 2 of all N vertices (a pair's
     # midpoint twice), differences d = v_left - v_right of the pairs.
     shift = stack[:, 0, :].copy()
-    lv -= shift[:, None, :]
-    rv -= shift[:, None, :]
-    sv -= shift[:, None, :]
+    add_per_mesh(lv, -shift)
+    add_per_mesh(rv, -shift)
+    add_per_mesh(sv, -shift)
     s_l, s_r, s_s = np.ones(lv.shape[1]) @ lv, np.ones(rv.shape[1]) @ rv, np.ones(sv.shape[1]) @ sv
     centroid = (s_l + s_r + s_s) / n                          # mean of the midpoints, shifted
     ll, rr, lr = _bmm_t(lv, lv), _bmm_t(rv, rv), _bmm_t(lv, rv)
@@ -962,6 +963,7 @@ def align_many(
     stack: ArrayLike,
     topology: SymmetricTopology,
     method: str = "midpoints",
+    out: NDArray[np.float64] | None = None,
 ) -> tuple[NDArray[np.float64], list[SymmetryPlane], list[RigidTransform]]:
     """:func:`align_to_symmetry_plane` of every mesh of a stack, vectorised.
 
@@ -971,11 +973,14 @@ def align_many(
         Meshes in any pose, mm. Not modified.
     topology : SymmetricTopology
     method : {"midpoints", "eq3", "robust"}
+    out : (K, N, 3) float64, optional
+        Where to write the aligned meshes (a new array by default); not the input.
 
     Returns
     -------
     aligned : (K, N, 3) float64
-        Each mesh with its symmetry plane at x = 0 (least-angle rotation of its normal).
+        Each mesh with its symmetry plane at x = 0 (least-angle rotation of its normal);
+        ``out`` if given.
     planes : list of SymmetryPlane
         In each input's frame.
     transforms : list of RigidTransform
@@ -990,6 +995,4 @@ def align_many(
     rot = _rotations_to_x(np.stack([p.normal for p in planes]))
     trans = -np.einsum("kij,kj->ki", rot, np.stack([p.point for p in planes]))
     transforms = [RigidTransform._trusted(rot[i], trans[i]) for i in range(len(planes))]
-    aligned = np.matmul(x, rot.transpose(0, 2, 1))
-    aligned += trans[:, None, :]
-    return aligned, planes, transforms
+    return transform_stack(x, rot, trans, out=out), planes, transforms

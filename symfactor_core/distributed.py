@@ -52,6 +52,7 @@ from numpy.typing import NDArray
 
 from .alignment import align_many
 from .errors import FittingError, MeshInputError
+from .geometry import transform_stack
 from .model import SymmetryFactoredModel, fix_signs, rank_kept
 from .pipeline import PipelineConfig
 from .procrustes import _rms, centred_norms2, procrustes_step, sgpa_solve
@@ -276,9 +277,9 @@ def _model_chunk(i: int, s: _Settings, topology: SymmetricTopology, rot: NDArray
     """Pose chunk ``i`` by its SGPA transforms, write ``x_sym`` and ``D_asym`` (eq. 10) to scratch;
     return the partial sums ``sum ||x||^2``, ``sum x``, ``sum x_sym``, ``sum D_asym``."""
     a, b = _rows(s, i)
-    w = rot.transpose(0, 2, 1) * scl[:, None, None]
-    aligned = np.matmul(np.asarray(_scratch(s, "aligned")[a:b]), w) + trans[:, None, :]
-    sym = np.matmul(np.asarray(_scratch(s, "symmetrised")[a:b]), w) + trans[:, None, :]
+    lin = rot * scl[:, None, None]
+    aligned = transform_stack(np.asarray(_scratch(s, "aligned")[a:b]), lin, trans)
+    sym = transform_stack(np.asarray(_scratch(s, "symmetrised")[a:b]), lin, trans)
     xs = topology.reduce(sym)
     flat = aligned.reshape(b - a, -1)
     d = flat - topology.expand(xs).reshape(flat.shape)

@@ -19,6 +19,11 @@ rotations_from_covariances
     Batched Kabsch: the proper rotations that best align point sets, from their cross-covariances.
 similarity_fit
     Least-squares similarity or rigid transform between corresponding points (Umeyama 1991).
+finite_rows
+    Which meshes of a stack are finite, from one summing pass (no boolean temporary).
+transform_stack, add_per_mesh
+    A linear map and a translation per mesh of a (K, N, 3) stack, at about the speed of two
+    passes over the data (numpy's own ``x += t[:, None, :]`` runs its inner loop over 3 values).
 """
 
 from __future__ import annotations
@@ -38,7 +43,15 @@ __all__ = [
     "rotations_from_covariances",
     "similarity_fit",
     "apply_similarity",
+    "transform_stack",
+    "add_per_mesh",
+    "finite_rows",
 ]
+
+#: Vertices per row of the tiled translation in :func:`add_per_mesh` (48 values a row).
+_TILE = 16
+#: Meshes per block of an in-place :func:`transform_stack` (64 x 11k vertices: 17 MB).
+_IN_PLACE_MESHES = 64
 
 
 def _prefix(what: str | None) -> str:
@@ -278,3 +291,89 @@ def similarity_fit(
 def apply_similarity(points: ArrayLike, s: float, r: ArrayLike, t: ArrayLike) -> NDArray[np.float64]:
     """``s * points @ R.T + t`` for (..., 3) points; a new array."""
     return s * np.asarray(points, dtype=np.float64) @ np.asarray(r, dtype=np.float64).T + np.asarray(t, dtype=np.float64)
+
+
+def add_per_mesh(stack: NDArray[np.float64], t: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``stack[k, n] += t[k]`` in place, for a (K, N, 3) stack and (K, 3) offsets.
+
+    Equal to ``stack += t[:, None, :]`` bit for bit, about 4x faster: the vertices of each mesh
+    are added in rows of :data:`_TILE` vertices against the offset tiled as often, so numpy's
+    inner loop runs over 48 values instead of 3.
+
+    Parameters
+    ----------
+    stack : (K, N, 3) float64
+        Modified in place (it is the caller's own output array, never an input).
+    t : (K, 3) float64, mm
+
+    Returns
+    -------
+    (K, N, 3) float64, the same array.
+    """
+    k, n, _ = stack.shape
+    nb = n // _TILE
+    if not stack.flags.c_contiguous or nb == 0:
+        stack += t[:, None, :]
+        return stack
+    flat = stack.reshape(k, 3 * n)                       # a view: the stack is contiguous
+    head = flat[:, :3 * _TILE * nb].reshape(k, nb, 3 * _TILE)
+    head += np.tile(t, _TILE)[:, None, :]
+    if n > nb * _TILE:
+        stack[:, nb * _TILE:] += t[:, None, :]
+    return stack
+
+
+def transform_stack(x: NDArray[np.float64], linear: NDArray[np.float64], t: NDArray[np.float64],
+                    out: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    """``x[k] @ linear[k].T + t[k]`` of every mesh of a (K, N, 3) stack.
+
+    Parameters
+    ----------
+    x : (K, N, 3) float64, mm
+        Not modified (unless it is ``out``).
+    linear : (K, 3, 3) float64
+        Rotation times scale of each mesh (any linear map).
+    t : (K, 3) float64, mm
+    out : (K, N, 3) float64, optional
+        Where to write (a new array by default). ``out=x`` transforms the meshes in place,
+        through a buffer of :data:`_IN_PLACE_MESHES` meshes (no copy of the stack).
+
+    Returns
+    -------
+    (K, N, 3) float64, mm
+    """
+    if out is None:
+        out = np.empty(x.shape)
+    elif out is x:
+        k = x.shape[0]
+        buf = np.empty((min(k, _IN_PLACE_MESHES),) + x.shape[1:])
+        for i0 in range(0, k, _IN_PLACE_MESHES):
+            i1 = min(k, i0 + _IN_PLACE_MESHES)
+            b = transform_stack(x[i0:i1], linear[i0:i1], t[i0:i1], out=buf[:i1 - i0])
+            x[i0:i1] = b
+        return x
+    np.matmul(x, linear.transpose(0, 2, 1), out=out)
+    return add_per_mesh(out, t)
+
+
+def finite_rows(x: NDArray[np.floating]) -> NDArray[np.bool_]:
+    """Whether each mesh (row) of a stack has only finite coordinates.
+
+    A NaN or an infinity makes the row's sum non-finite, so one summing pass over the data
+    finds every bad row; a row whose sum overflowed (finite values near 1e308) is then looked
+    at element by element.
+
+    Parameters
+    ----------
+    x : (K, ...) float array
+
+    Returns
+    -------
+    (K,) bool
+    """
+    flat = x.reshape(x.shape[0], -1)
+    with np.errstate(over="ignore", invalid="ignore"):
+        ok = np.isfinite(np.add.reduce(flat, axis=1))
+    for i in np.flatnonzero(~ok):
+        ok[i] = bool(np.isfinite(flat[i]).all())
+    return ok

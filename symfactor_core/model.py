@@ -49,15 +49,16 @@ more than half of the lines are numpydoc.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import fitting
-from ._linalg import eigh
+from ._linalg import eigh, eigh_many
 from .errors import FittingError, MeshInputError
-from .geometry import check_faces, check_vertices
+from .geometry import check_faces, check_vertices, finite_rows
 from .topology import SymmetricTopology
 
 __all__ = ["PCAModel", "SymmetryFactoredModel", "NotFittedError", "gram_pca", "gram_eig", "fix_signs", "rank_kept",
@@ -100,23 +101,90 @@ def gram_pca(
         Sum of squares of the (centred) data, the trace of the Gram matrix.
     """
     x = np.asarray(data, dtype=np.float64)
-    n, dim = x.shape
-    mean = x.mean(axis=0) if center else np.zeros(dim)
-    # centred in chunks of columns: no centred copy of the data (each chunk is centred, then used)
-    step = max(1, _COLUMNS // max(n, 1))
-    gram = np.zeros((n, n))
-    for j in range(0, dim, step):
-        xc = x[:, j:j + step] - mean[j:j + step] if center else x[:, j:j + step]
-        gram += xc @ xc.T
+    n = x.shape[0]
+    mean, gram = _centred_gram(x, center)
     data_energy = float(np.trace(gram))
     energy = data_energy if energy_ref is None else float(energy_ref)
     w, u = gram_eig(gram, energy, n - 1 if center else n, n_components)
-    us = u / np.sqrt(w)
-    comps = np.empty((w.size, dim))
+    return mean, _project_columns(x, mean, u / np.sqrt(w), center), w, data_energy
+
+
+def _centred_gram(x: NDArray[np.float64], center: bool) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Mean row (D,) and (K, K) Gram matrix of the (centred) rows of x (K, D), in chunks of columns.
+
+    No centred copy of the data: each chunk is centred into one reused buffer, then used.
+    """
+    n, dim = x.shape
+    mean = x.mean(axis=0) if center else np.zeros(dim)
+    step = max(1, _COLUMNS // max(n, 1))
+    gram = np.zeros((n, n))
+    buf = np.empty((n, min(step, dim))) if center else None
     for j in range(0, dim, step):
-        xc = x[:, j:j + step] - mean[j:j + step] if center else x[:, j:j + step]
+        xc = x[:, j:j + step]
+        if buf is not None:
+            xc = np.subtract(xc, mean[j:j + step], out=buf[:, :xc.shape[1]])
+        gram += xc @ xc.T
+    return mean, gram
+
+
+def _project_columns(x: NDArray[np.float64], mean: NDArray[np.float64], us: NDArray[np.float64],
+                     center: bool) -> NDArray[np.float64]:
+    """Components ``us^T (x - mean)`` (k, D), signs fixed, of rows x (K, D), in chunks of columns."""
+    n, dim = x.shape
+    step = max(1, _COLUMNS // max(n, 1))
+    comps = np.empty((us.shape[1], dim))
+    buf = np.empty((n, min(step, dim))) if center else None
+    for j in range(0, dim, step):
+        xc = x[:, j:j + step]
+        if buf is not None:
+            xc = np.subtract(xc, mean[j:j + step], out=buf[:, :xc.shape[1]])
         np.matmul(us.T, xc, out=comps[:, j:j + step])
-    return mean, fix_signs(comps), w, data_energy
+    return fix_signs(comps)
+
+
+def fit_baselines(blocks: _Blocks, topology: SymmetricTopology, sgpa_aligned: NDArray[np.float64],
+                  gpa_aligned: NDArray[np.float64], faces: ArrayLike | None = None, n_components: int | None = None,
+                  ) -> tuple[PCAModel, PCAModel]:
+    """The two baselines of §6, SGPA + PCA (its Gram matrix from the factored model's ``blocks``) and GPA + PCA.
+
+    The same models as ``PCAModel(n_components).fit`` of ``sgpa_aligned`` and of
+    ``gpa_aligned``, to rounding (``tests/test_model_blocks.py``): the SGPA + PCA Gram matrix is
+    the sum of the blocks' (no product over the data), the two eigendecompositions run side by
+    side, one core each, and each model's components are one product with its meshes.
+
+    Parameters
+    ----------
+    blocks : _Blocks
+        From ``SymmetryFactoredModel._fit(..., keep_blocks=True)`` of ``sgpa_aligned``.
+    topology : SymmetricTopology
+    sgpa_aligned : (K, N, 3) float64, mm
+        The SGPA-aligned meshes the factored model was fitted to.
+    gpa_aligned : (K, N, 3) float64, mm
+        The GPA-aligned meshes.
+    faces : (F, 3) int, optional
+    n_components : int, optional
+
+    Returns
+    -------
+    (sgpa_pca, gpa_pca) : PCAModel, PCAModel
+    """
+    _check_n(n_components, "n_components")
+    x = _check_stack(gpa_aligned, topology.n_vertices, "the GPA-aligned meshes")
+    k = x.shape[0]
+    f = _check_faces(faces, topology.n_vertices)
+    flat = x.reshape(k, -1)
+    gram_s = PCAModel._blocks_gram(blocks)
+    mean_g, gram_g = _centred_gram(flat, True)
+    energy_s, energy_g = float(np.trace(gram_s)), float(np.trace(gram_g))
+    (w_s, u_s), (w_g, u_g) = gram_eig_many([(gram_s, energy_s, k - 1, n_components),
+                                            (gram_g, energy_g, k - 1, n_components)])
+    sgpa_pca = PCAModel(n_components=n_components)
+    comps = _project_columns(np.asarray(sgpa_aligned).reshape(k, -1), blocks.mean, u_s / np.sqrt(w_s), True)
+    sgpa_pca._set_fitted(blocks.mean, comps, w_s / (k - 1), energy_s / (k - 1), k, f)
+    gpa_pca = PCAModel(n_components=n_components)
+    gpa_pca._set_fitted(mean_g, _project_columns(flat, mean_g, u_g / np.sqrt(w_g), True), w_g / (k - 1),
+                        energy_g / (k - 1), k, f)
+    return sgpa_pca, gpa_pca
 
 
 #: Values per column chunk of :func:`gram_pca` (1212 x 8k float64, 80 MB at paper scale)
@@ -141,12 +209,44 @@ def gram_eig(gram: NDArray[np.float64], energy: float, n_max: int, n_components:
     eigenvalues : (k,) float64, descending
     vectors : (K, k) float64
     """
-    n = gram.shape[0]
-    if n_components is not None and 0 < int(n_components) < n // 2:
-        # only the leading eigenpairs (much cheaper than the full decomposition)
-        w, u = eigh(gram, subset_by_index=[n - int(n_components), n - 1])
-    else:
-        w, u = eigh(gram)
+    return gram_eig_many([(gram, energy, n_max, n_components)])[0]
+
+
+def _partial(n: int, n_components: int | None) -> bool:
+    """Whether only the leading ``n_components`` eigenpairs of an n x n matrix are computed."""
+    return n_components is not None and 0 < int(n_components) < n // 2
+
+
+def gram_eig_many(specs: Sequence[tuple[NDArray[np.float64], float, int, int | None]],
+                  ) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
+    """:func:`gram_eig` of several Gram matrices, the full decompositions side by side on the cores.
+
+    Parameters
+    ----------
+    specs : sequence of (gram, energy, n_max, n_components)
+        The arguments of :func:`gram_eig` for each matrix.
+
+    Returns
+    -------
+    list of (eigenvalues (k,) descending, vectors (K, k))
+    """
+    full = [i for i, (g, _, _, nc) in enumerate(specs) if not _partial(g.shape[0], nc)]
+    decomposed = dict(zip(full, eigh_many([specs[i][0] for i in full])))
+    out = []
+    for i, (gram, energy, n_max, n_components) in enumerate(specs):
+        n = gram.shape[0]
+        if i in decomposed:
+            w, u = decomposed[i]
+        else:   # only the leading eigenpairs (much cheaper than the full decomposition)
+            assert n_components is not None                  # _partial
+            w, u = eigh(gram, subset_by_index=[n - int(n_components), n - 1])
+        out.append(_kept_pairs(w, u, energy, n_max, n_components))
+    return out
+
+
+def _kept_pairs(w: NDArray[np.float64], u: NDArray[np.float64], energy: float, n_max: int,
+                n_components: int | None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The kept eigenpairs, descending, of an ascending decomposition ``(w, u)`` (:func:`gram_eig`)."""
     w, u = w[::-1], u[:, ::-1]
     keep = rank_kept(w, energy, n_max, n_components)
     return w[:keep], u[:, :keep]
@@ -185,7 +285,7 @@ def _check_n(value: int | None, name: str) -> None:
 
 def _first_bad_mesh(x: NDArray, what: str) -> None:
     """Raise the per-mesh error (:func:`geometry.check_vertices`) of the first non-finite mesh of a stack."""
-    finite = np.isfinite(x).all(axis=(1, 2))
+    finite = finite_rows(x)
     if not finite.all():
         k = int(np.flatnonzero(~finite)[0])
         check_vertices(x[k], f"{what}, mesh {k}")
@@ -285,7 +385,7 @@ SYM_RESIDUAL_TOL = 1e-9
 
 @dataclass(eq=False)
 class _Blocks:
-    """The training meshes X split by the symmetry of their topology, for the SGPA + PCA baseline.
+    """What the SGPA + PCA baseline needs of the factored model's split of the training meshes X.
 
     ``X = T e + anti(a)`` exactly: ``e`` (K, R) is the reduced Euclidean symmetric part
     (left entries ``(x_l + F x_r) / 2``, midline y, z), ``a`` the antisymmetric part at the left
@@ -295,10 +395,7 @@ class _Blocks:
     centring): :meth:`SymmetryFactoredModel.fit` has computed both terms already.
     """
 
-    e_c: NDArray[np.float64]        # (K, R) centred
-    gram_e: NDArray[np.float64]     # (K, K) e_c W e_c^T
-    a_l: NDArray[np.float64]        # (K, 3M), not centred
-    a_m: NDArray[np.float64]        # (K, S)
+    gram_e: NDArray[np.float64]     # (K, K) e_c W e_c^T, e_c the centred e
     gram_a: NDArray[np.float64]     # (K, K) 2 a_l a_l^T + a_m a_m^T
     mean: NDArray[np.float64]       # (3N,) mean of X
     energy: float                   # sum of squares of the centred X
@@ -386,27 +483,34 @@ def _project_expand(topo: SymmetricTopology, us: NDArray[np.float64], sym: NDArr
             ones = u.sum(axis=0)
             c_l -= ones[:, None] * mean_l
             c_m -= ones[:, None] * mean_m
-        out[i0:i0 + _CHUNK] = _expand_parts(topo, None if sym is None else u.T @ sym, c_l, c_m)
+        _expand_parts(topo, None if sym is None else u.T @ sym, c_l, c_m, out=out[i0:i0 + _CHUNK])
     return out
 
 
 def _expand_parts(topo: SymmetricTopology, sym: NDArray[np.float64] | None, a_l: NDArray[np.float64],
-                  a_m: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Flat (k, 3N) ``T sym + anti(a)``: left ``s_l + a_l``, right ``F s_l - F a_l``, midline ``(a_m, s_y, s_z)``."""
+                  a_m: NDArray[np.float64], out: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    """Flat (k, 3N) ``T sym + anti(a)``: left ``s_l + a_l``, right ``F s_l - F a_l``, midline ``(a_m, s_y, s_z)``.
+
+    Written into ``out`` (a contiguous (k, 3N) array) when given: every entry is set.
+    """
     k = a_l.shape[0]
     m3 = 3 * topo.n_pairs
-    out = np.zeros((k, topo.n_vertices, 3))
+    if out is None:
+        out = np.empty((k, 3 * topo.n_vertices))
+    o = out.reshape(k, topo.n_vertices, 3)
     left = a_l.reshape(k, topo.n_pairs, 3)
     right = left * np.array([1.0, -1.0, -1.0])                # -F a_l
     if sym is not None:
         sl = sym[:, :m3].reshape(k, topo.n_pairs, 3)
         left = left + sl
         right += sl * np.array([-1.0, 1.0, 1.0])              # F s_l
-        out[:, topo.midline, 1:] = sym[:, m3:].reshape(k, topo.n_midline, 2)
-    out[:, topo.left] = left
-    out[:, topo.right] = right
-    out[:, topo.midline, 0] = a_m
-    return out.reshape(k, 3 * topo.n_vertices)
+        o[:, topo.midline, 1:] = sym[:, m3:].reshape(k, topo.n_midline, 2)
+    else:
+        o[:, topo.midline, 1:] = 0.0
+    o[:, topo.left] = left
+    o[:, topo.right] = right
+    o[:, topo.midline, 0] = a_m
+    return out
 
 
 def _weighted_gram(topo: SymmetricTopology, e: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -486,24 +590,12 @@ class PCAModel(_Fitted):
         self._set_fitted(mean, comps, w / (k - 1), total, k, f)
         return self
 
-    def _fit_blocks(self, blocks: _Blocks, topology: SymmetricTopology, faces: ArrayLike | None = None) -> PCAModel:
-        """:meth:`fit` of the meshes :meth:`SymmetryFactoredModel._fit` split into ``blocks``.
-
-        The centred Gram matrix is the sum of the two parts' (no product over the data), the
-        components are projected on the two parts and expanded; equal to :meth:`fit` of the
-        same meshes to rounding (``tests/test_model_blocks.py``).
-        """
-        _check_n(self.n_components, "n_components")
-        k = blocks.e_c.shape[0]
-        f = _check_faces(faces, topology.n_vertices)
+    @staticmethod
+    def _blocks_gram(blocks: _Blocks) -> NDArray[np.float64]:
+        """The centred (K, K) Gram matrix of the meshes split into ``blocks`` (no product over the data)."""
         ga = blocks.gram_a
         mean_row = ga.mean(axis=0)
-        gram = blocks.gram_e + (ga - mean_row[None, :] - mean_row[:, None] + mean_row.mean())
-        energy = float(np.trace(gram))
-        w, u = gram_eig(gram, energy, k - 1, self.n_components)
-        comps = _project_expand(topology, u / np.sqrt(w), blocks.e_c, blocks.a_l, blocks.a_m, a_centre=True)
-        self._set_fitted(blocks.mean, fix_signs(comps), w / (k - 1), energy / (k - 1), k, f)
-        return self
+        return blocks.gram_e + (ga - mean_row[None, :] - mean_row[:, None] + mean_row.mean())
 
     @classmethod
     def from_arrays(
@@ -797,16 +889,17 @@ class SymmetryFactoredModel(_Fitted):
         mean_sym = xs.mean(axis=0)
         xs -= mean_sym
         gram_s, gram_sw = _weighted_gram(topo, xs)
-        w_sym, u = gram_eig(gram_s, energy, k - 1, self.n_sym)
-        comps_sym = (u / np.sqrt(w_sym)).T @ xs
-        fix_signs(comps_sym)
         # asymmetric PCA, uncentred, of D = anti(a) + T b
         gram_a = 2.0 * (a_l @ a_l.T)
         gram_a += a_m @ a_m.T
         gram_d = gram_a
         if b is not None:
             gram_d = gram_a + _weighted_gram(topo, b)[1]
-        w_asym, u = gram_eig(gram_d, energy, k, self.n_asym)
+        # the two eigendecompositions side by side (one core each)
+        (w_sym, u_s), (w_asym, u) = gram_eig_many([(gram_s, energy, k - 1, self.n_sym),
+                                                   (gram_d, energy, k, self.n_asym)])
+        comps_sym = (u_s / np.sqrt(w_sym)).T @ xs
+        fix_signs(comps_sym)
         comps_asym = _project_expand(topo, u / np.sqrt(w_asym), b, a_l, a_m)
         fix_signs(comps_asym)
         mean_d = _expand_parts(topo, None if b is None else b.mean(axis=0)[None], a_l.mean(axis=0)[None],
@@ -818,12 +911,9 @@ class SymmetryFactoredModel(_Fitted):
         self.mean_asym_scores_ = mean_asym_scores
         if not keep_blocks:
             return None
-        if b is None:
-            e_c, gram_e = xs, gram_sw                               # e = x_sym to rounding
-        else:
-            e_c = e - e.mean(axis=0)
-            gram_e = _weighted_gram(topo, e_c)[1]
-        return _Blocks(e_c=e_c, gram_e=gram_e, a_l=a_l, a_m=a_m, gram_a=gram_a, mean=col_sum / k, energy=energy)
+        # e = x_sym to rounding when b is None (its centred weighted Gram is gram_sw)
+        gram_e = gram_sw if b is None else _weighted_gram(topo, e - e.mean(axis=0))[1]
+        return _Blocks(gram_e=gram_e, gram_a=gram_a, mean=col_sum / k, energy=energy)
 
     @classmethod
     def from_arrays(

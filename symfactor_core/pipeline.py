@@ -33,9 +33,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from .alignment import RigidTransform, SymmetryPlane, align_many
 from .errors import FittingError, MeshInputError
-from .geometry import check_faces
+from .geometry import check_faces, transform_stack
 from .io import read_meshes
-from .model import PCAModel, SymmetryFactoredModel
+from .model import PCAModel, SymmetryFactoredModel, fit_baselines
 from .procrustes import ProcrustesResult, generalized_procrustes, symmetric_procrustes
 from .progress import Cancel, Progress, check_cancel, sub_progress
 from .symmetrise import DEFAULT_METHOD, DEFAULT_WEIGHT, METHODS, LaplacianKind, Method, Symmetriser, resolved_weight
@@ -339,7 +339,7 @@ def build_model(
     for start in range(0, k_subjects, _BLOCK):
         _cancel_check(cancel)
         stop = min(start + _BLOCK, k_subjects)
-        plane_aligned[start:stop], p, t = align_many(raw[start:stop], topology, method=config.plane_method)
+        _, p, t = align_many(raw[start:stop], topology, method=config.plane_method, out=plane_aligned[start:stop])
         planes += p
         transforms += t
         if report is not None:
@@ -360,20 +360,23 @@ def build_model(
     # symmetrise_many reports (done, n) or (done, n, text); the stage callback takes both.
     symmetrised = symmetriser.symmetrise_many(plane_aligned, progress=_stage(progress, 1, k_subjects, total),
                                               cancel=cancel, n_jobs=n_jobs)
-    del plane_aligned              # the originals are posed from the inputs below, in one product
     timings["symmetrise"] = time.perf_counter() - t0
 
     # §5.4: symmetry-aware GPA of the symmetrised meshes; same transforms for the originals.
     t0 = time.perf_counter()
     _cancel_check(cancel)
-    sgpa = symmetric_procrustes(symmetrised, scale=config.scale, tol=config.tol, max_iter=config.max_iter)
+    sgpa = symmetric_procrustes(symmetrised, scale=config.scale, tol=config.tol, max_iter=config.max_iter,
+                                overwrite_input=True)      # the symmetrised meshes are this function's own
     symmetrised = sgpa.aligned
     # plane transform, then SGPA: y = s R_s (R_p x + t_p) + t_s, composed per subject
     r_p = np.stack([t.rotation for t in transforms])
     t_p = np.stack([t.translation for t in transforms])
     rot = np.matmul(sgpa.rotations, r_p) * sgpa.scales[:, None, None]
-    aligned = np.matmul(raw, rot.transpose(0, 2, 1))
-    aligned += (np.einsum("kij,kj->ki", sgpa.rotations, t_p) * sgpa.scales[:, None] + sgpa.translations)[:, None, :]
+    # the originals posed from the inputs in one product, into the plane-aligned meshes' array
+    aligned = transform_stack(
+        raw, rot, np.einsum("kij,kj->ki", sgpa.rotations, t_p) * sgpa.scales[:, None] + sgpa.translations,
+        out=plane_aligned)
+    del plane_aligned
     _done(progress, 2, k_subjects, total)
     timings["sgpa"] = time.perf_counter() - t0
 
@@ -382,7 +385,10 @@ def build_model(
     _cancel_check(cancel)
     model = SymmetryFactoredModel(topology, n_sym=config.n_sym, n_asym=config.n_asym)
     # the split of the meshes (and its Gram matrices) is kept for the SGPA + PCA baseline
-    blocks = model._fit(aligned, symmetrised, face_arr, keep_blocks=config.baselines)
+    # The Euclidean symmetrisation is the left-right average, which the model's split of the
+    # aligned meshes computes itself (equal to rounding); the others are passed in.
+    blocks = model._fit(aligned, None if config.symmetrisation == "euclidean" else symmetrised, face_arr,
+                        keep_blocks=config.baselines)
     _done(progress, 3, k_subjects, total)
     timings["model"] = time.perf_counter() - t0
 
@@ -395,11 +401,11 @@ def build_model(
         t0 = time.perf_counter()
         _cancel_check(cancel)
         assert blocks is not None
-        result.sgpa_pca = PCAModel(n_components=config.n_components)._fit_blocks(blocks, topology, face_arr)
-        del blocks
         result.gpa = generalized_procrustes(raw, scale=config.scale, tol=config.tol, max_iter=config.max_iter)
         _cancel_check(cancel)
-        result.gpa_pca = PCAModel(n_components=config.n_components).fit(result.gpa.aligned, faces=face_arr)
+        result.sgpa_pca, result.gpa_pca = fit_baselines(blocks, topology, aligned, result.gpa.aligned, face_arr,
+                                                        config.n_components)
+        del blocks
         _done(progress, 4, k_subjects, total)
         timings["baselines"] = time.perf_counter() - t0
     return result

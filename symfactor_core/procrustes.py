@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import FittingError, MeshInputError
-from .geometry import check_vertices, rotations_from_covariances
+from .geometry import check_vertices, finite_rows, rotations_from_covariances, transform_stack
 
 __all__ = ["ProcrustesResult", "generalized_procrustes", "symmetric_procrustes", "rotation_about_x"]
 
@@ -113,7 +113,7 @@ def _check_stack(shapes: ArrayLike, min_vertices: int) -> NDArray[np.float64]:
             f"the meshes have {x.shape[1]} vertices; at least {min_vertices} are needed to align them"
         )
     x = x.astype(np.float64, copy=False)
-    finite = np.isfinite(x).all(axis=(1, 2))
+    finite = finite_rows(x)
     if not finite.all():
         bad = np.flatnonzero(~finite)
         raise MeshInputError(
@@ -170,11 +170,10 @@ def _combine(flat: NDArray[np.float64], w: NDArray[np.float64]) -> NDArray[np.fl
 
 
 def _pose(
-    x: NDArray[np.float64], rot: NDArray[np.float64], s: NDArray[np.float64], t: NDArray[np.float64]
+    x: NDArray[np.float64], rot: NDArray[np.float64], s: NDArray[np.float64], t: NDArray[np.float64],
+    in_place: bool = False,
 ) -> NDArray[np.float64]:
-    out = np.matmul(x, rot.transpose(0, 2, 1) * s[:, None, None])
-    out += t[:, None, :]
-    return out
+    return transform_stack(x, rot * s[:, None, None], t, out=x if in_place else None)
 
 
 def centred_norms2(flat: NDArray[np.float64], cent: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -344,6 +343,7 @@ def symmetric_procrustes(
     tol: float = 1e-6,
     max_iter: int = 100,
     reference: ArrayLike | None = None,
+    overwrite_input: bool = False,
 ) -> ProcrustesResult:
     """Symmetry-aware GPA (SGPA) of meshes already aligned to the x = 0 plane (§5.4).
 
@@ -367,6 +367,10 @@ def symmetric_procrustes(
         At most this many mean updates.
     reference : (N, 3) float, optional
         Initial mean (default the first mesh); its y, z centroid is subtracted.
+    overwrite_input : bool
+        Pose the meshes in ``shapes`` itself (a float64 (K, N, 3) array the caller will not
+        use again; ``aligned`` is then that array), saving a copy of the stack. Default False:
+        the input is not modified.
 
     Returns
     -------
@@ -403,7 +407,8 @@ def symmetric_procrustes(
     theta = sgpa_angles(rot)
     t = -s[:, None] * np.einsum("kij,kj->ki", rot, cent)
     t[:, 0] = 0.0
+    in_place = overwrite_input and x is shapes and x.flags.c_contiguous and x.flags.writeable
     return ProcrustesResult(
-        aligned=_pose(x, rot, s, t), mean=mean, rotations=rot, translations=t, scales=s,
+        aligned=_pose(x, rot, s, t, in_place=in_place), mean=mean, rotations=rot, translations=t, scales=s,
         n_iter=it, converged=converged, angles=theta.copy(),
     )

@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import MeshInputError, TopologyError
-from .geometry import check_vertices
+from .geometry import check_vertices, finite_rows
 
 __all__ = ["SymmetricTopology", "REFLECT", "orient_pairs", "ORIENT_MAX_TILT_DEG"]
 
@@ -337,7 +337,7 @@ class SymmetricTopology:
                 f"{what} has vertex array of shape {v.shape}; the template has "
                 f"{self.n_vertices} vertices, so (..., {self.n_vertices}, 3) is needed"
             )
-        if v.dtype.kind == "f" and not np.all(np.isfinite(v)):
+        if v.dtype.kind == "f" and v.size and not finite_rows(v.reshape(-1, 3 * self.n_vertices)).all():
             raise MeshInputError(f"{what} has non-finite (NaN or infinite) coordinates")
         return v
 

@@ -84,3 +84,32 @@ def test_a_stale_display_counts_as_none(monkeypatch):
     assert not x_display_answers(":987") and not has_display()
     monkeypatch.delenv("DISPLAY")
     assert not has_display()
+
+
+def test_pyplot_is_deferred_until_used():
+    """The viewer's start puts stand-ins for ``matplotlib.pyplot`` and pyvista's mypy plugin in
+    place before pyvista is imported (0.25-0.3 s of matplotlib's figure and axes modules, 60-90
+    ms of mypy): after importing the viewer's window none of them is loaded; the first use of pyplot gets the real module (the same figures
+    through the stand-in and the module), and ``defer_pyplot`` then leaves it alone."""
+    import subprocess
+    import sys
+
+    code = ("import sys\n"
+            "from symfactor_app.qt.launch import defer_pyplot\n"
+            "defer_pyplot()\n"
+            "import pyvista.plotting, symfactor_app.qt.main_window\n"
+            "assert 'matplotlib.figure' not in sys.modules and 'matplotlib.axes' not in sys.modules\n"
+            "assert not [m for m in sys.modules if m == 'mypy' or m.startswith('mypy.')]\n"  # pyvista's mypy plugin
+            "from pyvista.typing.mypy_plugin import promote_type\n"
+            "class A: pass\n"
+            "assert promote_type(int)(A) is A\n"
+            "import matplotlib.pyplot as plt\n"                      # still the stand-in
+            "assert 'matplotlib.figure' not in sys.modules\n"
+            "fig = plt.figure()\n"                                   # the first attribute: the real pyplot
+            "real = sys.modules['matplotlib.pyplot']\n"
+            "assert type(real).__name__ == 'module' and 'matplotlib.figure' in sys.modules\n"
+            "assert plt.figure is real.figure and plt.gcf() is fig and real.gcf() is fig\n"
+            "defer_pyplot(); assert sys.modules['matplotlib.pyplot'] is real\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                       env={**__import__("os").environ, "MPLBACKEND": "Agg"})
+    assert r.returncode == 0, r.stderr

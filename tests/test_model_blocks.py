@@ -4,7 +4,8 @@ direct PCAs they replaced.
 ``SymmetryFactoredModel.fit`` now splits the meshes once by their topology and takes the Gram
 matrix of the asymmetric displacements on 3M + S columns (antisymmetric part) plus, when the
 symmetrisation is not Euclidean, 3M + 2S (their symmetric part), instead of the full 3N; the
-pipeline's SGPA + PCA baseline reuses those Gram matrices (``PCAModel._fit_blocks``). The
+pipeline's SGPA + PCA baseline reuses those Gram matrices (``model.fit_baselines``, which also fits
+GPA + PCA, the two eigendecompositions side by side on two threads). The
 reference here is the code before: ``gram_pca`` of ``reduce(symmetrised)`` and of the full
 ``D = X - T x_sym``, and ``PCAModel.fit`` of the meshes. Components are unit vectors: they agree
 to 1e-9 per entry (up to the sign, which both fix by the same rule), variances to 1e-10 relative.
@@ -17,8 +18,8 @@ import pytest
 
 from symfactor_core.alignment import align_many
 from symfactor_core.datasets import load_dataset
-from symfactor_core.model import PCAModel, SymmetryFactoredModel, gram_pca
-from symfactor_core.procrustes import symmetric_procrustes
+from symfactor_core.model import PCAModel, SymmetryFactoredModel, fit_baselines, gram_pca
+from symfactor_core.procrustes import generalized_procrustes, symmetric_procrustes
 from symfactor_core.symmetrise import Symmetriser
 from symfactor_core.synthetic import generate_ict_population
 
@@ -96,15 +97,20 @@ def test_euclidean_split_has_no_symmetric_displacement(data):
     assert np.abs(e2 - topo.reduce(sym2)).max() > 1e-3                              # mm: kept
 
 
-@pytest.mark.parametrize("method", ["euclidean", "regularised"])
-def test_sgpa_pca_baseline_from_the_blocks_equals_pca_of_the_meshes(data, method):
+@pytest.mark.parametrize(("method", "symmetrised_given"),
+                         [("euclidean", True), ("euclidean", False), ("regularised", True)])
+def test_baselines_from_the_blocks_equal_pca_of_the_meshes(data, method, symmetrised_given):
+    """SGPA + PCA from the blocks and GPA + PCA (eigendecompositions on two threads) equal
+    ``PCAModel.fit`` of their meshes; without the symmetrised meshes the model takes the
+    left-right average itself (the pipeline's Euclidean path)."""
     topo, out = data
     x, sym = out[method]
-    blocks = SymmetryFactoredModel(topo)._fit(x, sym, None, keep_blocks=True)
-    fast = PCAModel()._fit_blocks(blocks, topo)
-    ref = PCAModel().fit(x)
-    np.testing.assert_allclose(fast.mean_, ref.mean_, atol=1e-10)                  # mm
-    np.testing.assert_allclose(fast.explained_variance_, ref.explained_variance_, rtol=1e-10)
-    assert fast.total_variance_ == pytest.approx(ref.total_variance_, rel=1e-12)
-    _same_rows(fast.components_, ref.components_)
-    assert fast.n_samples_ == ref.n_samples_ == x.shape[0]
+    blocks = SymmetryFactoredModel(topo)._fit(x, sym if symmetrised_given else None, None, keep_blocks=True)
+    gpa = generalized_procrustes(x[::-1]).aligned            # any other alignment of the same heads
+    fast, fast_gpa = fit_baselines(blocks, topo, x, gpa)
+    for new, ref in ((fast, PCAModel().fit(x)), (fast_gpa, PCAModel().fit(gpa))):
+        np.testing.assert_allclose(new.mean_, ref.mean_, atol=1e-10)                   # mm
+        np.testing.assert_allclose(new.explained_variance_, ref.explained_variance_, rtol=1e-10)
+        assert new.total_variance_ == pytest.approx(ref.total_variance_, rel=1e-12)
+        _same_rows(new.components_, ref.components_)
+        assert new.n_samples_ == ref.n_samples_ == x.shape[0]

@@ -8,15 +8,72 @@ soon as it is shown.
 
 from __future__ import annotations
 
+import importlib
 import os
 import sys
 import threading
 import time
+import types
 from collections.abc import Sequence
 from concurrent.futures import Future
 from pathlib import Path
 
-__all__ = ["launch", "one_blas_thread_for_life", "prefetch_models"]
+__all__ = ["launch", "one_blas_thread_for_life", "prefetch_models", "defer_pyplot"]
+
+
+class _Deferred(types.ModuleType):
+    """Stands in for a module until one of its attributes is used, then becomes it.
+
+    ``known`` attributes are served without loading the module. Two are deferred at the viewer's
+    start (:func:`defer_pyplot`):
+
+    - ``matplotlib.pyplot``: ``pyvista.plotting`` imports it at import time and uses it only in
+      a function (``rcParams``, for a colour cycle); importing it imports matplotlib's figure and
+      axes modules, whose Artist classes generate their docstrings: 0.25-0.3 s of the start;
+    - ``pyvista.typing.mypy_plugin``: pyvista's core takes its ``promote_type``, a decorator
+      that does nothing at run time, and the module imports mypy's plugin API whenever mypy is
+      installed (a developer's machine, our CI): 60-90 ms.
+    """
+
+    _lock = threading.Lock()
+
+    def __init__(self, name: str, known: dict | None = None) -> None:
+        super().__init__(name)
+        self.__spec__ = None
+        self.__dict__.update(known or {})
+
+    def __getattr__(self, name: str):
+        if name.startswith("__"):          # the import system's probes (__spec__, __path__) stay cheap
+            raise AttributeError(name)
+        with self._lock:
+            if sys.modules.get(self.__name__) is self:
+                del sys.modules[self.__name__]
+                try:
+                    real = importlib.import_module(self.__name__)
+                except BaseException:
+                    sys.modules[self.__name__] = self
+                    raise
+                self.__dict__.update({k: v for k, v in vars(real).items() if not k.startswith("__")})
+            real = sys.modules[self.__name__]
+        return getattr(real, name)
+
+
+def _promote_type(*types: type):
+    """``pyvista.typing.mypy_plugin.promote_type``: returns the class unchanged at run time."""
+    return lambda obj: obj
+
+
+def defer_pyplot() -> None:
+    """Put :class:`_Deferred` stand-ins for ``matplotlib.pyplot`` and pyvista's mypy plugin in
+    ``sys.modules``, each unless already imported.
+
+    The viewer's plots (``score_plot``) use ``matplotlib.figure`` and the Qt canvas, not pyplot;
+    anything that does use pyplot gets the real module on its first attribute.
+    """
+    for name, known in (("matplotlib.pyplot", None),
+                        ("pyvista.typing.mypy_plugin", {"promote_type": _promote_type})):
+        if name not in sys.modules:
+            sys.modules[name] = _Deferred(name, known)
 
 
 def one_blas_thread_for_life() -> None:
@@ -51,6 +108,7 @@ def launch(files: Sequence[str] = (), demo: bool = False, exit_after_first_frame
     if exit_after_first_frame:
         print(f"start-up window shown after {time.perf_counter() - t0:.3f} s (at {time.time():.3f})", flush=True)
     prefetched = prefetch_models(files)  # read while the main window is built (0.1-0.2 s of a start)
+    defer_pyplot()
     from .main_window import run_viewer
 
     return run_viewer(files, demo=demo, exit_after_first_frame=exit_after_first_frame, start_view=start_view,
