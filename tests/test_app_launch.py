@@ -89,8 +89,9 @@ def test_a_stale_display_counts_as_none(monkeypatch):
 def test_pyplot_is_deferred_until_used():
     """The viewer's start puts stand-ins for ``matplotlib.pyplot`` and pyvista's mypy plugin in
     place before pyvista is imported (0.25-0.3 s of matplotlib's figure and axes modules, 60-90
-    ms of mypy): after importing the viewer's window none of them is loaded; the first use of pyplot gets the real module (the same figures
-    through the stand-in and the module), and ``defer_pyplot`` then leaves it alone."""
+    ms of mypy): after importing the viewer's window none of them is loaded; the first use of
+    pyplot gets the real module (the same figures through the stand-in and the module), and
+    ``defer_pyplot`` then leaves it alone."""
     import subprocess
     import sys
 
