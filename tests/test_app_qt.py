@@ -1290,3 +1290,25 @@ def test_the_drag_proxy_of_a_new_model_is_made_after_its_first_frame(window, qtb
     window.redraw()  # the model's first frame
     qtbot.waitUntil(lambda: window._proxy is not None and window._proxy[0] is model, timeout=5000)
     assert window._proxy[1].n_vertices < model.n_vertices // 3
+
+
+def test_the_score_plot_waits_for_the_first_frame(qapp, qtbot, errors):
+    """Issue 15 cold start: the score plot (matplotlib's figure, 0.3-0.5 s to import) is made
+    only after the window has painted a frame with a mesh; made before it, it held the first
+    frame back by that much (the frame's paint waited behind it in the event queue)."""
+    from PySide6.QtTest import QTest
+
+    w = MainWindow()
+    try:
+        w.show()
+        QTest.qWaitForWindowExposed(w)
+        w.tabs.setCurrentIndex(2)                                   # the model panel is shown
+        QTest.qWait(400)
+        assert w.model_panel._score_plot is None and not w.model_panel.plot_ready
+        w.load_demo()
+        w.wait_job()
+        qtbot.waitUntil(lambda: w.model_panel._score_plot is not None, timeout=5000)
+        assert w.model_panel.plot_ready
+        qtbot.waitUntil(w.model_panel._score_plot.isVisible, timeout=2000)
+    finally:
+        w.close()

@@ -481,6 +481,8 @@ class MainWindow(QMainWindow):
             cbs, self.first_frame_callbacks = self.first_frame_callbacks, []
             for cb in cbs:
                 cb()
+        if scene.meshes and not self.model_panel.plot_ready:  # the score plot once this frame is painted
+            QTimer.singleShot(250, self.model_panel.first_frame_drawn)
         if self._proxy_pending and scene.meshes:  # a new model's first frame is out: its proxy next
             self._proxy_pending = False
             QTimer.singleShot(250, self._prepare_drag_proxy)

@@ -396,10 +396,12 @@ class ModelPanel(_Bound):
         self.positions.setWordWrap(True)
         lay.addWidget(self.positions)
         # the subjects' scores on two modes, the sliders marked (matplotlib): made when the
-        # panel is first shown (importing matplotlib costs 0.5 s, not spent at start-up)
+        # panel is shown after the window's first frame with a mesh (importing matplotlib's
+        # figure costs 0.3-0.5 s, spent neither at start-up nor before that frame is painted)
         self._plot_box = QVBoxLayout()
         lay.addLayout(self._plot_box)
         self._score_plot = None
+        self.plot_ready = False
         self.sliders: dict[tuple[str, int], QSlider] = {}
         self.value_labels: dict[tuple[str, int], QLineEdit] = {}
         self._rng = np.random.default_rng()
@@ -557,9 +559,17 @@ class ModelPanel(_Bound):
 
     def showEvent(self, event) -> None:  # noqa: N802 (Qt name)
         super().showEvent(event)
-        if self._score_plot is None:  # made after this event: not a widget added while painting
-            QTimer.singleShot(0, lambda: self.score_plot if self.isVisible() else None)
+        self._schedule_plot()
         self._sync_positions()
+
+    def first_frame_drawn(self) -> None:
+        """The window has painted its first frame with a mesh: the score plot may be made now."""
+        self.plot_ready = True
+        self._schedule_plot()
+
+    def _schedule_plot(self) -> None:
+        if self._score_plot is None and self.plot_ready:  # after this event: not added while painting
+            QTimer.singleShot(0, lambda: self.score_plot if self.isVisible() else None)
 
     def _sync_positions(self, *_: object) -> None:
         if not self.isVisible():  # computed when the panel is shown (projection costs ~0.3 s once)
