@@ -449,15 +449,17 @@ def _lever_factor(d: NDArray[np.float64], lever: float, norms: NDArray[np.float6
 
 
 def _gather_pairs(stack: NDArray[np.float64], topology: SymmetricTopology,
-                  ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Left, right and midline vertices of a (K, N, 3) stack: (K, M, 3), (K, M, 3), (K, S, 3).
+                  ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The pairs and the midline vertices of a (K, N, 3) stack: (K, M, 6) ``[left, right]`` and (K, S, 3).
 
-    The pairs are taken in ascending order of their left index (one of the two gathers then
-    reads the data in order); every sum below is over pairs, so their order does not matter.
+    One gather for both sides of each pair (a pair's two vertices side by side, so one batched
+    product gives every second moment of the pairs). The pairs are taken in ascending order of
+    their left index; every sum below is over pairs, so their order does not matter.
     """
     order = np.argsort(topology.left, kind="stable")
-    left, right = topology.left[order], topology.right[order]
-    return (np.take(stack, left, axis=1), np.take(stack, right, axis=1),
+    both = np.stack([topology.left[order], topology.right[order]], axis=1).ravel()
+    k = stack.shape[0]
+    return (np.take(stack, both, axis=1).reshape(k, topology.n_pairs, 6),
             np.take(stack, topology.midline, axis=1))
 
 
@@ -746,17 +748,19 @@ def _fit_planes(
         )
     k, n, _ = stack.shape
     name = (lambda i: what) if k == 1 else (lambda i: f"{what} {i}")
-    lv, rv, sv = _gather_pairs(stack, topology)
+    pairs, sv = _gather_pairs(stack, topology)
     # Moments about a provisional centre (the first vertex) keep the sums well scaled far
     # from the origin: midpoints m_i = (v_i + v_sym(i)) / 2 of all N vertices (a pair's
     # midpoint twice), differences d = v_left - v_right of the pairs.
     shift = stack[:, 0, :].copy()
-    add_per_mesh(lv, -shift)
-    add_per_mesh(rv, -shift)
+    add_per_mesh(pairs.reshape(k, 2 * topology.n_pairs, 3), -shift)
     add_per_mesh(sv, -shift)
-    s_l, s_r, s_s = np.ones(lv.shape[1]) @ lv, np.ones(rv.shape[1]) @ rv, np.ones(sv.shape[1]) @ sv
+    lv, rv = pairs[:, :, :3], pairs[:, :, 3:]
+    s_lr = np.ones(pairs.shape[1]) @ pairs                   # (K, 6): sums of the left and the right
+    s_l, s_r, s_s = s_lr[:, :3], s_lr[:, 3:], np.ones(sv.shape[1]) @ sv
     centroid = (s_l + s_r + s_s) / n                          # mean of the midpoints, shifted
-    ll, rr, lr = _bmm_t(lv, lv), _bmm_t(rv, rv), _bmm_t(lv, rv)
+    g = _bmm_t(pairs, pairs)                                  # (K, 6, 6): [[ll, lr], [rl, rr]]
+    ll, rr, lr = g[:, :3, :3], g[:, 3:, 3:], g[:, :3, 3:]
     cross = lr + lr.transpose(0, 2, 1)
     mm = 0.5 * (ll + rr + cross) + _bmm_t(sv, sv)           # sum over vertices of m m^T
     cov = mm / n - centroid[:, :, None] * centroid[:, None, :]
@@ -785,7 +789,7 @@ def _fit_planes(
         f[:, 0:3, mp:] = sv.transpose(0, 2, 1)
         f[:, 0:3] -= c0[:, :, None]
         f[:, 3:6, :mp] = (lv - rv).transpose(0, 2, 1)
-        del lv, rv, sv
+        del lv, rv, sv, pairs
         count = np.concatenate([np.full(mp, 2.0), np.ones(topology.n_midline)])
         dn = f[:, 3] ** 2
         dn += f[:, 4] ** 2
