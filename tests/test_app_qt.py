@@ -1312,3 +1312,21 @@ def test_the_score_plot_waits_for_the_first_frame(qapp, qtbot, errors):
         qtbot.waitUntil(w.model_panel._score_plot.isVisible, timeout=2000)
     finally:
         w.close()
+
+
+def test_the_landmark_list_is_filled_when_its_panel_is_shown(qapp, qtbot, errors):
+    """Issue 15 cold start: the raw-scan panel's list of template landmarks (which loads the
+    template, about 50 ms) is filled when the panel is first shown, not when the window is built."""
+    from PySide6.QtTest import QTest
+
+    w = MainWindow()
+    try:
+        w.show()
+        QTest.qWaitForWindowExposed(w)
+        panel = w.correspondence_panel
+        assert not panel.isVisible() and panel.names.count() == 0
+        w.tabs.setCurrentWidget(panel)
+        qtbot.waitUntil(lambda: panel.names.count() == len(w.state.correspondence.names), timeout=5000)
+        assert panel.names.count() > 0
+    finally:
+        w.close()

@@ -770,7 +770,15 @@ class CorrespondencePanel(_Bound):
         tag = "" if known else "  (not a template landmark)"
         return f"{label}   ({p[0]:+.1f}, {p[1]:+.1f}, {p[2]:+.1f}) mm{tag}"
 
+    def showEvent(self, event) -> None:  # noqa: N802 (Qt name)
+        super().showEvent(event)
+        if not self._names_filled:
+            self._sync_names()
+
     def _sync_names(self, *_: object) -> None:
+        if not (self._names_filled or self.isVisible()):
+            return  # filled when first shown: the template's names load the template (50 ms of the start)
+        self._names_filled = True
         names = self._all_names()
 
         def fill() -> None:
