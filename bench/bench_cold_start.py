@@ -4,7 +4,8 @@ The model is ``bench/bench_viewer.py``'s (240 generated heads, 100 + 100 modes),
 temporary folder. Each run starts ``python -m symfactor_core view MODEL --exit-after-first-frame``
 and reads the epoch stamps it prints: seconds from the launch to the start-up window, to the main
 window and to the first frame with the model drawn (issue 15's target: 2 s). Under Xvfb software
-rendering (it starts xvfb-run itself when there is no DISPLAY).
+rendering (it starts xvfb-run itself when there is no DISPLAY). Before each run a fixed Python
+loop is timed (:func:`cpu_reference`), since the machine's own speed varies by up to 2x.
 
     python3 bench/bench_cold_start.py [--runs 5]
 """
@@ -40,6 +41,18 @@ def one_run(model: Path) -> tuple[float, float, float]:
     return stamp("start-up window shown after"), stamp("\nwindow shown after"), stamp("first frame after")
 
 
+def cpu_reference() -> float:
+    """Seconds for a fixed pure-Python loop (``sum(range(2e7))``) in a fresh process.
+
+    The shared machine's CPU speed moves by up to 2x from minute to minute with no load of its
+    own (the host's other guests): 0.31-0.35 s in its fast minutes, 0.5-0.6 s in its slow ones.
+    Printed beside every run so that a reader can tell the two apart.
+    """
+    r = subprocess.run([sys.executable, "-c", "import time; t = time.perf_counter(); sum(range(20_000_000)); "
+                        "print(time.perf_counter() - t)"], capture_output=True, text=True, timeout=60)
+    return float(r.stdout)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--runs", type=int, default=5)
@@ -52,9 +65,13 @@ def main() -> int:
     print(f"uptime: load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
     with tempfile.TemporaryDirectory() as tmp:
         model = build_model_file(Path(tmp) / "model.npz")
-        rows = [one_run(model) for _ in range(args.runs)]
-    for w, m, f in rows:
-        print(f"start-up window {w:.2f} s, main window {m:.2f} s, first frame {f:.2f} s")
+        rows, refs = [], []
+        for _ in range(args.runs):
+            refs.append(cpu_reference())
+            rows.append(one_run(model))
+    for (w, m, f), ref in zip(rows, refs):
+        print(f"start-up window {w:.2f} s, main window {m:.2f} s, first frame {f:.2f} s "
+              f"(CPU reference loop before it: {ref:.3f} s)")
     print(f"first frame: median {statistics.median(r[2] for r in rows):.2f} s, "
           f"range {min(r[2] for r in rows):.2f}-{max(r[2] for r in rows):.2f} s (target 2 s); "
           f"load average after {os.getloadavg()[0]:.2f}")

@@ -86,31 +86,34 @@ def test_a_stale_display_counts_as_none(monkeypatch):
     assert not has_display()
 
 
-def test_pyplot_is_deferred_until_used():
-    """The viewer's start puts stand-ins for ``matplotlib.pyplot`` and pyvista's mypy plugin in
-    place before pyvista is imported (0.25-0.3 s of matplotlib's figure and axes modules, 60-90
-    ms of mypy): after importing the viewer's window none of them is loaded; the first use of
-    pyplot gets the real module (the same figures through the stand-in and the module), and
-    ``defer_pyplot`` then leaves it alone."""
+def test_pyvista_is_imported_without_the_matplotlib_it_does_not_use_yet():
+    """The viewer's start imports pyvista with stand-ins for ``matplotlib.pyplot``, matplotlib's
+    Agg backend and pyvista's mypy plugin (0.25-0.3 s, 0.26 s and 60-90 ms of imports): after it
+    and the viewer's window module none of them is loaded, nor matplotlib's figure and axes; the
+    stand-ins are gone from ``sys.modules``, so a later import gets the real module; pyvista's
+    own uses (a matplotlib chart, its pyplot binding) hand over to the real modules."""
     import subprocess
     import sys
 
     code = ("import sys\n"
-            "from symfactor_app.qt.launch import defer_pyplot\n"
-            "defer_pyplot()\n"
-            "import pyvista.plotting, symfactor_app.qt.main_window\n"
-            "assert 'matplotlib.figure' not in sys.modules and 'matplotlib.axes' not in sys.modules\n"
-            "assert not [m for m in sys.modules if m == 'mypy' or m.startswith('mypy.')]\n"  # pyvista's mypy plugin
-            "from pyvista.typing.mypy_plugin import promote_type\n"
-            "class A: pass\n"
-            "assert promote_type(int)(A) is A\n"
-            "import matplotlib.pyplot as plt\n"                      # still the stand-in
-            "assert 'matplotlib.figure' not in sys.modules\n"
-            "fig = plt.figure()\n"                                   # the first attribute: the real pyplot
-            "real = sys.modules['matplotlib.pyplot']\n"
-            "assert type(real).__name__ == 'module' and 'matplotlib.figure' in sys.modules\n"
-            "assert plt.figure is real.figure and plt.gcf() is fig and real.gcf() is fig\n"
-            "defer_pyplot(); assert sys.modules['matplotlib.pyplot'] is real\n")
+            "from symfactor_app.qt.launch import DEFERRED_AT_START, import_pyvista\n"
+            "import_pyvista()\n"
+            "import symfactor_app.qt.main_window\n"
+            "heavy = ['matplotlib.figure', 'matplotlib.axes', 'matplotlib.backend_bases', *DEFERRED_AT_START]\n"
+            "assert not [m for m in heavy if m in sys.modules], [m for m in heavy if m in sys.modules]\n"
+            "assert not [m for m in sys.modules if m == 'mypy' or m.startswith('mypy.')]\n"
+            "from pyvista.typing.mypy_plugin import promote_type\n"   # the real module now
+            "assert type(sys.modules['pyvista.typing.mypy_plugin']).__name__ == 'module'\n"
+            "import pyvista as pv\n"
+            "from pyvista.plotting import charts\n"
+            "assert type(charts.plt).__name__ == '_Deferred'\n"
+            "chart = pv.ChartMPL()\n"                                 # plt.subplots + FigureCanvasAgg
+            "from matplotlib.backends.backend_agg import FigureCanvasAgg\n"
+            "assert isinstance(chart._canvas, FigureCanvasAgg)\n"
+            "import matplotlib.pyplot as plt\n"
+            "assert type(plt).__name__ == 'module' and charts.plt.subplots is plt.subplots\n"
+            "from matplotlib.backends.backend_qtagg import FigureCanvasQTAgg\n"   # the score plot's canvas
+            "assert issubclass(FigureCanvasQTAgg, FigureCanvasAgg)\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
-                       env={**__import__("os").environ, "MPLBACKEND": "Agg"})
+                       env={**__import__("os").environ, "MPLBACKEND": "Agg", "QT_API": "pyside6"})
     assert r.returncode == 0, r.stderr

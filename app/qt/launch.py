@@ -18,21 +18,15 @@ from collections.abc import Sequence
 from concurrent.futures import Future
 from pathlib import Path
 
-__all__ = ["launch", "one_blas_thread_for_life", "prefetch_models", "defer_pyplot"]
+__all__ = ["launch", "one_blas_thread_for_life", "prefetch_models", "import_pyvista"]
 
 
 class _Deferred(types.ModuleType):
-    """Stands in for a module until one of its attributes is used, then becomes it.
+    """Stands in for a module until one of its attributes is used, then hands over to it.
 
-    ``known`` attributes are served without loading the module. Two are deferred at the viewer's
-    start (:func:`defer_pyplot`):
-
-    - ``matplotlib.pyplot``: ``pyvista.plotting`` imports it at import time and uses it only in
-      a function (``rcParams``, for a colour cycle); importing it imports matplotlib's figure and
-      axes modules, whose Artist classes generate their docstrings: 0.25-0.3 s of the start;
-    - ``pyvista.typing.mypy_plugin``: pyvista's core takes its ``promote_type``, a decorator
-      that does nothing at run time, and the module imports mypy's plugin API whenever mypy is
-      installed (a developer's machine, our CI): 60-90 ms.
+    ``known`` attributes are served without importing the module. :func:`import_pyvista` puts
+    these in ``sys.modules`` while it imports pyvista, and takes them out after, so only the
+    names pyvista bound to them keep them; every later import gets the real module.
     """
 
     _lock = threading.Lock()
@@ -48,13 +42,8 @@ class _Deferred(types.ModuleType):
         with self._lock:
             if sys.modules.get(self.__name__) is self:
                 del sys.modules[self.__name__]
-                try:
-                    real = importlib.import_module(self.__name__)
-                except BaseException:
-                    sys.modules[self.__name__] = self
-                    raise
-                self.__dict__.update({k: v for k, v in vars(real).items() if not k.startswith("__")})
-            real = sys.modules[self.__name__]
+            real = importlib.import_module(self.__name__)
+            self.__dict__.update({k: v for k, v in vars(real).items() if not k.startswith("__")})
         return getattr(real, name)
 
 
@@ -63,17 +52,49 @@ def _promote_type(*types: type):
     return lambda obj: obj
 
 
-def defer_pyplot() -> None:
-    """Put :class:`_Deferred` stand-ins for ``matplotlib.pyplot`` and pyvista's mypy plugin in
-    ``sys.modules``, each unless already imported.
+def _figure_canvas_agg(*args, **kwargs):
+    """``FigureCanvasAgg(...)`` for pyvista's matplotlib charts: imports matplotlib's Agg backend on first use."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
 
-    The viewer's plots (``score_plot``) use ``matplotlib.figure`` and the Qt canvas, not pyplot;
-    anything that does use pyplot gets the real module on its first attribute.
+    return FigureCanvasAgg(*args, **kwargs)
+
+
+#: What ``pyvista.plotting`` imports at import time and uses only inside functions, and what
+#: its import costs at the viewer's start (2026-12-18, 2-core machine):
+#: - ``matplotlib.pyplot`` (``plt.rcParams`` for a colour cycle, ``plt.subplots`` in a
+#:   chart's default figure): matplotlib's figure and axes modules, whose Artist classes
+#:   generate their docstrings, 0.25-0.3 s;
+#: - ``matplotlib.backends.backend_agg`` (``FigureCanvasAgg(figure)`` in ``ChartMPL``, the one
+#:   use): it imports ``backend_bases`` and with it matplotlib's widgets, text and lines, 0.26 s;
+#: - ``pyvista.typing.mypy_plugin`` (``promote_type``, a decorator that does nothing at run
+#:   time): it imports mypy's plugin API whenever mypy is installed (a developer's machine, our
+#:   CI), 60-90 ms.
+DEFERRED_AT_START = {
+    "matplotlib.pyplot": None,
+    "matplotlib.backends.backend_agg": {"FigureCanvasAgg": _figure_canvas_agg},
+    "pyvista.typing.mypy_plugin": {"promote_type": _promote_type},
+}
+
+
+def import_pyvista() -> None:
+    """Import ``pyvista.plotting`` with :data:`DEFERRED_AT_START` stood in for.
+
+    Each stand-in is put in ``sys.modules`` only if its module is not imported yet, and taken
+    out again after pyvista's import: pyvista keeps the names it bound (each hands over to the
+    real module on first use) and everything imported later gets the real modules.
     """
-    for name, known in (("matplotlib.pyplot", None),
-                        ("pyvista.typing.mypy_plugin", {"promote_type": _promote_type})):
+    if "pyvista.plotting" in sys.modules:
+        return
+    placed = {}
+    for name, known in DEFERRED_AT_START.items():
         if name not in sys.modules:
-            sys.modules[name] = _Deferred(name, known)
+            placed[name] = sys.modules[name] = _Deferred(name, known)
+    try:
+        import pyvista.plotting  # noqa: F401
+    finally:
+        for name, stub in placed.items():
+            if sys.modules.get(name) is stub:
+                del sys.modules[name]
 
 
 def one_blas_thread_for_life() -> None:
@@ -108,7 +129,7 @@ def launch(files: Sequence[str] = (), demo: bool = False, exit_after_first_frame
     if exit_after_first_frame:
         print(f"start-up window shown after {time.perf_counter() - t0:.3f} s (at {time.time():.3f})", flush=True)
     prefetched = prefetch_models(files)  # read while the main window is built (0.1-0.2 s of a start)
-    defer_pyplot()
+    import_pyvista()
     from .main_window import run_viewer
 
     return run_viewer(files, demo=demo, exit_after_first_frame=exit_after_first_frame, start_view=start_view,
