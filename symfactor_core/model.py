@@ -109,16 +109,25 @@ def gram_pca(
     return mean, _project_columns(x, mean, u / np.sqrt(w), center), w, data_energy
 
 
-def _centred_gram(x: NDArray[np.float64], center: bool) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _column_buffer(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """A (K, step) buffer for the column chunks of :func:`_centred_gram` and :func:`_project_columns`."""
+    n, dim = x.shape
+    return np.empty((n, min(max(1, _COLUMNS // max(n, 1)), dim)))
+
+
+def _centred_gram(x: NDArray[np.float64], center: bool, buf: NDArray[np.float64] | None = None,
+                  ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Mean row (D,) and (K, K) Gram matrix of the (centred) rows of x (K, D), in chunks of columns.
 
-    No centred copy of the data: each chunk is centred into one reused buffer, then used.
+    No centred copy of the data: each chunk is centred into one reused buffer (``buf``, from
+    :func:`_column_buffer`, or a new one), then used.
     """
     n, dim = x.shape
     mean = x.mean(axis=0) if center else np.zeros(dim)
     step = max(1, _COLUMNS // max(n, 1))
     gram = np.zeros((n, n))
-    buf = np.empty((n, min(step, dim))) if center else None
+    if center and buf is None:
+        buf = _column_buffer(x)
     for j in range(0, dim, step):
         xc = x[:, j:j + step]
         if buf is not None:
@@ -128,12 +137,14 @@ def _centred_gram(x: NDArray[np.float64], center: bool) -> tuple[NDArray[np.floa
 
 
 def _project_columns(x: NDArray[np.float64], mean: NDArray[np.float64], us: NDArray[np.float64],
-                     center: bool) -> NDArray[np.float64]:
-    """Components ``us^T (x - mean)`` (k, D), signs fixed, of rows x (K, D), in chunks of columns."""
+                     center: bool, buf: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    """Components ``us^T (x - mean)`` (k, D), signs fixed, of rows x (K, D), in chunks of columns
+    (centred through ``buf``, see :func:`_centred_gram`)."""
     n, dim = x.shape
     step = max(1, _COLUMNS // max(n, 1))
     comps = np.empty((us.shape[1], dim))
-    buf = np.empty((n, min(step, dim))) if center else None
+    if center and buf is None:
+        buf = _column_buffer(x)
     for j in range(0, dim, step):
         xc = x[:, j:j + step]
         if buf is not None:
@@ -174,15 +185,16 @@ def fit_baselines(blocks: _Blocks, topology: SymmetricTopology, sgpa_aligned: ND
     f = _check_faces(faces, topology.n_vertices)
     flat = x.reshape(k, -1)
     gram_s = PCAModel._blocks_gram(blocks)
-    mean_g, gram_g = _centred_gram(flat, True)
+    buf = _column_buffer(flat)                       # one chunk buffer for the three passes (80 MB at paper scale)
+    mean_g, gram_g = _centred_gram(flat, True, buf)
     energy_s, energy_g = float(np.trace(gram_s)), float(np.trace(gram_g))
     (w_s, u_s), (w_g, u_g) = gram_eig_many([(gram_s, energy_s, k - 1, n_components),
                                             (gram_g, energy_g, k - 1, n_components)])
     sgpa_pca = PCAModel(n_components=n_components)
-    comps = _project_columns(np.asarray(sgpa_aligned).reshape(k, -1), blocks.mean, u_s / np.sqrt(w_s), True)
+    comps = _project_columns(np.asarray(sgpa_aligned).reshape(k, -1), blocks.mean, u_s / np.sqrt(w_s), True, buf)
     sgpa_pca._set_fitted(blocks.mean, comps, w_s / (k - 1), energy_s / (k - 1), k, f)
     gpa_pca = PCAModel(n_components=n_components)
-    gpa_pca._set_fitted(mean_g, _project_columns(flat, mean_g, u_g / np.sqrt(w_g), True), w_g / (k - 1),
+    gpa_pca._set_fitted(mean_g, _project_columns(flat, mean_g, u_g / np.sqrt(w_g), True, buf), w_g / (k - 1),
                         energy_g / (k - 1), k, f)
     return sgpa_pca, gpa_pca
 
