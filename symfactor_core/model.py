@@ -49,7 +49,7 @@ more than half of the lines are numpydoc.
 from __future__ import annotations
 
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -124,32 +124,35 @@ def _centred_gram(x: NDArray[np.float64], center: bool, buf: NDArray[np.float64]
     """
     n, dim = x.shape
     mean = x.mean(axis=0) if center else np.zeros(dim)
-    step = max(1, _COLUMNS // max(n, 1))
     gram = np.zeros((n, n))
+    for _, xc in _column_chunks(x, mean, center, buf):
+        gram += xc @ xc.T
+    return mean, gram
+
+
+def _column_chunks(x: NDArray[np.float64], mean: NDArray[np.float64], center: bool,
+                   buf: NDArray[np.float64] | None) -> Iterator[tuple[slice, NDArray[np.float64]]]:
+    """(columns, chunk) of x (K, D) in chunks of columns, centred into ``buf`` (reused) when ``center``."""
+    dim = x.shape[1]
+    step = max(1, _COLUMNS // max(x.shape[0], 1))
     if center and buf is None:
         buf = _column_buffer(x)
     for j in range(0, dim, step):
-        xc = x[:, j:j + step]
-        if buf is not None:
-            xc = np.subtract(xc, mean[j:j + step], out=buf[:, :xc.shape[1]])
-        gram += xc @ xc.T
-    return mean, gram
+        cols = slice(j, min(j + step, dim))
+        xc = x[:, cols]
+        if center:
+            assert buf is not None
+            xc = np.subtract(xc, mean[cols], out=buf[:, :xc.shape[1]])
+        yield cols, xc
 
 
 def _project_columns(x: NDArray[np.float64], mean: NDArray[np.float64], us: NDArray[np.float64],
                      center: bool, buf: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
     """Components ``us^T (x - mean)`` (k, D), signs fixed, of rows x (K, D), in chunks of columns
     (centred through ``buf``, see :func:`_centred_gram`)."""
-    n, dim = x.shape
-    step = max(1, _COLUMNS // max(n, 1))
-    comps = np.empty((us.shape[1], dim))
-    if center and buf is None:
-        buf = _column_buffer(x)
-    for j in range(0, dim, step):
-        xc = x[:, j:j + step]
-        if buf is not None:
-            xc = np.subtract(xc, mean[j:j + step], out=buf[:, :xc.shape[1]])
-        np.matmul(us.T, xc, out=comps[:, j:j + step])
+    comps = np.empty((us.shape[1], x.shape[1]))
+    for cols, xc in _column_chunks(x, mean, center, buf):
+        np.matmul(us.T, xc, out=comps[:, cols])
     return fix_signs(comps)
 
 
@@ -184,7 +187,7 @@ def fit_baselines(blocks: _Blocks, topology: SymmetricTopology, sgpa_aligned: ND
     k = x.shape[0]
     f = _check_faces(faces, topology.n_vertices)
     flat = x.reshape(k, -1)
-    gram_s = PCAModel._blocks_gram(blocks)
+    gram_s = blocks.centred_gram()
     buf = _column_buffer(flat)                       # one chunk buffer for the three passes (80 MB at paper scale)
     mean_g, gram_g = _centred_gram(flat, True, buf)
     energy_s, energy_g = float(np.trace(gram_s)), float(np.trace(gram_g))
@@ -410,7 +413,11 @@ class _Blocks:
     gram_e: NDArray[np.float64]     # (K, K) e_c W e_c^T, e_c the centred e
     gram_a: NDArray[np.float64]     # (K, K) 2 a_l a_l^T + a_m a_m^T
     mean: NDArray[np.float64]       # (3N,) mean of X
-    energy: float                   # sum of squares of the centred X
+
+    def centred_gram(self) -> NDArray[np.float64]:
+        """The centred (K, K) Gram matrix of X (no product over the data)."""
+        mean_row = self.gram_a.mean(axis=0)
+        return self.gram_e + (self.gram_a - mean_row[None, :] - mean_row[:, None] + mean_row.mean())
 
 
 #: Subjects (or components) per chunk of the split and the expansion: bounds their temporaries
@@ -476,25 +483,17 @@ def _max_abs_diff(a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
 
 
 def _project_expand(topo: SymmetricTopology, us: NDArray[np.float64], sym: NDArray[np.float64] | None,
-                    a_l: NDArray[np.float64], a_m: NDArray[np.float64], a_centre: bool = False,
-                    ) -> NDArray[np.float64]:
+                    a_l: NDArray[np.float64], a_m: NDArray[np.float64]) -> NDArray[np.float64]:
     """Components ``us^T X`` (k, 3N) of meshes held as ``T sym + anti(a)``, projected and expanded in chunks.
 
-    ``us`` (K, k): eigenvectors over sqrt(eigenvalues). With ``a_centre`` the antisymmetric part
-    is centred on the fly (``us^T (a - mean a) = us^T a - (us^T 1) mean a``).
+    ``us`` (K, k): eigenvectors over sqrt(eigenvalues).
     """
     kc = us.shape[1]
     out = np.empty((kc, 3 * topo.n_vertices))
-    mean_l = a_l.mean(axis=0) if a_centre else None
-    mean_m = a_m.mean(axis=0) if a_centre else None
     for i0 in range(0, kc, _CHUNK):
         u = us[:, i0:i0 + _CHUNK]
         c_l = u.T @ a_l
         c_m = u.T @ a_m
-        if a_centre:
-            ones = u.sum(axis=0)
-            c_l -= ones[:, None] * mean_l
-            c_m -= ones[:, None] * mean_m
         _expand_parts(topo, None if sym is None else u.T @ sym, c_l, c_m, out=out[i0:i0 + _CHUNK])
     return out
 
@@ -601,13 +600,6 @@ class PCAModel(_Fitted):
         total = energy / (k - 1)
         self._set_fitted(mean, comps, w / (k - 1), total, k, f)
         return self
-
-    @staticmethod
-    def _blocks_gram(blocks: _Blocks) -> NDArray[np.float64]:
-        """The centred (K, K) Gram matrix of the meshes split into ``blocks`` (no product over the data)."""
-        ga = blocks.gram_a
-        mean_row = ga.mean(axis=0)
-        return blocks.gram_e + (ga - mean_row[None, :] - mean_row[:, None] + mean_row.mean())
 
     @classmethod
     def from_arrays(
@@ -925,7 +917,7 @@ class SymmetryFactoredModel(_Fitted):
             return None
         # e = x_sym to rounding when b is None (its centred weighted Gram is gram_sw)
         gram_e = gram_sw if b is None else _weighted_gram(topo, e - e.mean(axis=0))[1]
-        return _Blocks(gram_e=gram_e, gram_a=gram_a, mean=col_sum / k, energy=energy)
+        return _Blocks(gram_e=gram_e, gram_a=gram_a, mean=col_sum / k)
 
     @classmethod
     def from_arrays(

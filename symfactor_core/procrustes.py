@@ -247,19 +247,17 @@ def _iterate(
     scale: bool,
     tol: float,
     max_iter: int,
-    norms2: NDArray[np.float64] | None = None,
+    norms2: NDArray[np.float64],
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], int, bool]:
     """Shared GPA / SGPA loop on the data ``x (K, N, 3)`` centred by ``cent (K, 3)``.
 
     ``solve(C (K, 3, 3)) -> (R (K, 3, 3), tr (K,))`` gives the optimal rotations for the
     cross-covariances ``C[k] = (X_k - c_k)^T M`` and ``tr(R_k C_k)``. The centring is applied
     to the 3 x 3 products, never to a copy of the data. ``norms2`` is :func:`centred_norms2`
-    if the caller has it already.
+    of the data (the callers' input checks need it too).
     """
     k, n, _ = x.shape
     flat = x.reshape(k, 3 * n)
-    if norms2 is None:
-        norms2 = centred_norms2(flat, cent)
     target = float(np.mean(np.sqrt(np.maximum(norms2, 0.0))))
     mean = mean0
     if scale:
@@ -397,9 +395,9 @@ def symmetric_procrustes(
     cent[:, 0] = 0.0
     c_yz = cent[:, 1:]
     c2 = np.einsum("ki,ki->k", c_yz, c_yz)
-    norms2 = centred_norms2(x.reshape(k, 3 * n), cent)           # x not centred (cent[:, 0] = 0)
+    norms2 = centred_norms2(x.reshape(k, 3 * n), cent)           # cent[:, 0] = 0: x is not centred
     xx = np.einsum("kn,kn->k", x[:, :, 0], x[:, :, 0])          # one strided read of the x column
-    yz_spread = (norms2 + n * c2 - xx) / n - c2  # about 2.5x faster than an einsum over x[:, :, 1:]
+    yz_spread = (norms2 - xx) / n  # sum of y^2 + z^2 about the y, z centroid; 2.5x faster than an einsum over x[:, :, 1:]
     flat_bad = yz_spread <= 1e-12 * (1 + c2)
     if np.any(flat_bad):
         bad = int(np.flatnonzero(flat_bad)[0])

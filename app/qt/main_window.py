@@ -104,6 +104,7 @@ class MainWindow(QMainWindow):
         self.last_error: str | None = None
         self.first_frame_callbacks: list[Callable[[], None]] = []
         self._proxy_pending = False  # a model was loaded and its drag proxy is not scheduled yet
+        self._plot_pending = True    # the score plot waits for the first frame with a mesh
         lay.addWidget(self.plotter.interactor)
 
         self.subject_panel = SubjectPanel(self.state)
@@ -481,7 +482,8 @@ class MainWindow(QMainWindow):
             cbs, self.first_frame_callbacks = self.first_frame_callbacks, []
             for cb in cbs:
                 cb()
-        if scene.meshes and not self.model_panel.plot_ready:  # the score plot once this frame is painted
+        if self._plot_pending and scene.meshes:  # the score plot once this frame is painted
+            self._plot_pending = False
             QTimer.singleShot(250, self.model_panel.first_frame_drawn)
         if self._proxy_pending and scene.meshes:  # a new model's first frame is out: its proxy next
             self._proxy_pending = False
