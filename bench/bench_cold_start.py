@@ -7,7 +7,14 @@ window and to the first frame with the model drawn (issue 15's target: 2 s). Und
 rendering (it starts xvfb-run itself when there is no DISPLAY). Before each run a fixed Python
 loop is timed (:func:`cpu_reference`), since the machine's own speed varies by up to 2x.
 
-    python3 bench/bench_cold_start.py [--runs 5]
+Compiled bytecode: an installed package has its ``.pyc`` files (pip compiles them; an editable
+install writes them on the first import), but this project's machines set
+``PYTHONDONTWRITEBYTECODE=1``, so every start there compiled the viewer's own 49 modules from
+source (0.15-0.3 s). By default the runs therefore get a bytecode cache of their own
+(``PYTHONPYCACHEPREFIX``, a temporary folder, filled by one unmeasured launch), as a user's
+second start has; ``--no-bytecode`` measures without one, as this environment is set.
+
+    python3 bench/bench_cold_start.py [--runs 5] [--no-bytecode]
 """
 
 from __future__ import annotations
@@ -27,11 +34,11 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 
-def one_run(model: Path) -> tuple[float, float, float]:
+def one_run(model: Path, env: dict[str, str]) -> tuple[float, float, float]:
     """(start-up window, main window, first frame) seconds after the launch."""
     t = time.time()
     r = subprocess.run([sys.executable, "-m", "symfactor_core", "view", str(model), "--exit-after-first-frame"],
-                       capture_output=True, text=True, timeout=180)
+                       capture_output=True, text=True, timeout=180, env=env)
     if r.returncode != 0 or "first frame" not in r.stdout:
         raise SystemExit(f"viewer failed (exit {r.returncode}):\n{r.stdout}\n{r.stderr}")
 
@@ -56,19 +63,30 @@ def cpu_reference() -> float:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--no-bytecode", action="store_true",
+                    help="no bytecode cache: every start compiles the project's modules (PYTHONDONTWRITEBYTECODE=1)")
     args = ap.parse_args()
     if not os.environ.get("DISPLAY") and shutil.which("xvfb-run"):
         return subprocess.call(["xvfb-run", "-a", "-s", "-screen 0 1920x1080x24", sys.executable, *sys.argv])
     from bench_viewer import build_model_file
 
-    print(f"command: python3 bench/bench_cold_start.py --runs {args.runs}")
+    print(f"command: python3 bench/bench_cold_start.py --runs {args.runs}{' --no-bytecode' if args.no_bytecode else ''}")
     print(f"uptime: load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
     with tempfile.TemporaryDirectory() as tmp:
         model = build_model_file(Path(tmp) / "model.npz")
+        env = dict(os.environ)
+        if args.no_bytecode:
+            env["PYTHONDONTWRITEBYTECODE"] = "1"
+            print("bytecode: none (every start compiles the project's modules)")
+        else:
+            env.pop("PYTHONDONTWRITEBYTECODE", None)
+            env["PYTHONPYCACHEPREFIX"] = str(Path(tmp) / "pycache")
+            one_run(model, env)                          # writes the cache; not measured
+            print("bytecode: cached (one unmeasured start wrote it, as a user's first start does)")
         rows, refs = [], []
         for _ in range(args.runs):
             refs.append(cpu_reference())
-            rows.append(one_run(model))
+            rows.append(one_run(model, env))
     for (w, m, f), ref in zip(rows, refs):
         print(f"start-up window {w:.2f} s, main window {m:.2f} s, first frame {f:.2f} s "
               f"(CPU reference loop before it: {ref:.3f} s)")

@@ -49,7 +49,7 @@ more than half of the lines are numpydoc.
 from __future__ import annotations
 
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -106,54 +106,42 @@ def gram_pca(
     data_energy = float(np.trace(gram))
     energy = data_energy if energy_ref is None else float(energy_ref)
     w, u = gram_eig(gram, energy, n - 1 if center else n, n_components)
-    return mean, _project_columns(x, mean, u / np.sqrt(w), center), w, data_energy
+    return mean, _project_columns(x, u / np.sqrt(w), center), w, data_energy
 
 
-def _column_buffer(x: NDArray[np.float64]) -> NDArray[np.float64]:
-    """A (K, step) buffer for the column chunks of :func:`_centred_gram` and :func:`_project_columns`."""
-    n, dim = x.shape
-    return np.empty((n, min(max(1, _COLUMNS // max(n, 1)), dim)))
-
-
-def _centred_gram(x: NDArray[np.float64], center: bool, buf: NDArray[np.float64] | None = None,
-                  ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _centred_gram(x: NDArray[np.float64], center: bool) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Mean row (D,) and (K, K) Gram matrix of the (centred) rows of x (K, D), in chunks of columns.
 
-    No centred copy of the data: each chunk is centred into one reused buffer (``buf``, from
-    :func:`_column_buffer`, or a new one), then used.
+    No centred copy of the data: each chunk of columns is centred into one reused buffer
+    (K x 8k float64, 80 MB at paper scale), then used.
     """
     n, dim = x.shape
     mean = x.mean(axis=0) if center else np.zeros(dim)
     gram = np.zeros((n, n))
-    for _, xc in _column_chunks(x, mean, center, buf):
+    step = max(1, _COLUMNS // max(n, 1))
+    buf = np.empty((n, min(step, dim))) if center else None
+    for j in range(0, dim, step):
+        cols = slice(j, min(j + step, dim))
+        xc = x[:, cols]
+        if buf is not None:
+            xc = np.subtract(xc, mean[cols], out=buf[:, :xc.shape[1]])
         gram += xc @ xc.T
     return mean, gram
 
 
-def _column_chunks(x: NDArray[np.float64], mean: NDArray[np.float64], center: bool,
-                   buf: NDArray[np.float64] | None) -> Iterator[tuple[slice, NDArray[np.float64]]]:
-    """(columns, chunk) of x (K, D) in chunks of columns, centred into ``buf`` (reused) when ``center``."""
-    dim = x.shape[1]
-    step = max(1, _COLUMNS // max(x.shape[0], 1))
-    if center and buf is None:
-        buf = _column_buffer(x)
-    for j in range(0, dim, step):
-        cols = slice(j, min(j + step, dim))
-        xc = x[:, cols]
-        if center:
-            assert buf is not None
-            xc = np.subtract(xc, mean[cols], out=buf[:, :xc.shape[1]])
-        yield cols, xc
+def _project_columns(x: NDArray[np.float64], us: NDArray[np.float64], center: bool) -> NDArray[np.float64]:
+    """Components ``us^T (x - mean)`` (k, D), signs fixed, of rows x (K, D) (mean: the mean row, or 0).
 
-
-def _project_columns(x: NDArray[np.float64], mean: NDArray[np.float64], us: NDArray[np.float64],
-                     center: bool, buf: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
-    """Components ``us^T (x - mean)`` (k, D), signs fixed, of rows x (K, D), in chunks of columns
-    (centred through ``buf``, see :func:`_centred_gram`)."""
-    comps = np.empty((us.shape[1], x.shape[1]))
-    for cols, xc in _column_chunks(x, mean, center, buf):
-        np.matmul(us.T, xc, out=comps[:, cols])
-    return fix_signs(comps)
+    Centred data are not formed: with ``c = us - 1 (1^T us) / K`` (each column's mean taken
+    out), ``us^T (x - 1 mean^T) = c^T x`` exactly, because ``c^T 1 = 0`` and the centred
+    data's columns sum to zero. So one product over the data and no centring pass (0.18 s a
+    baseline at paper scale). The eigenvectors of a centred Gram matrix are orthogonal to 1
+    only up to about ``eps |G| / lambda``; the explicit centring removes that rest, which the
+    product would otherwise multiply by the mean row (about 1e4 mm in norm).
+    """
+    if center:
+        us = us - us.mean(axis=0)
+    return fix_signs(us.T @ x)
 
 
 def fit_baselines(blocks: _Blocks, topology: SymmetricTopology, sgpa_aligned: NDArray[np.float64],
@@ -188,16 +176,15 @@ def fit_baselines(blocks: _Blocks, topology: SymmetricTopology, sgpa_aligned: ND
     f = _check_faces(faces, topology.n_vertices)
     flat = x.reshape(k, -1)
     gram_s = blocks.centred_gram()
-    buf = _column_buffer(flat)                       # one chunk buffer for the three passes (80 MB at paper scale)
-    mean_g, gram_g = _centred_gram(flat, True, buf)
+    mean_g, gram_g = _centred_gram(flat, True)
     energy_s, energy_g = float(np.trace(gram_s)), float(np.trace(gram_g))
     (w_s, u_s), (w_g, u_g) = gram_eig_many([(gram_s, energy_s, k - 1, n_components),
                                             (gram_g, energy_g, k - 1, n_components)])
     sgpa_pca = PCAModel(n_components=n_components)
-    comps = _project_columns(np.asarray(sgpa_aligned).reshape(k, -1), blocks.mean, u_s / np.sqrt(w_s), True, buf)
+    comps = _project_columns(np.asarray(sgpa_aligned).reshape(k, -1), u_s / np.sqrt(w_s), True)
     sgpa_pca._set_fitted(blocks.mean, comps, w_s / (k - 1), energy_s / (k - 1), k, f)
     gpa_pca = PCAModel(n_components=n_components)
-    gpa_pca._set_fitted(mean_g, _project_columns(flat, mean_g, u_g / np.sqrt(w_g), True, buf), w_g / (k - 1),
+    gpa_pca._set_fitted(mean_g, _project_columns(flat, u_g / np.sqrt(w_g), True), w_g / (k - 1),
                         energy_g / (k - 1), k, f)
     return sgpa_pca, gpa_pca
 

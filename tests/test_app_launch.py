@@ -88,10 +88,11 @@ def test_a_stale_display_counts_as_none(monkeypatch):
 
 def test_pyvista_is_imported_without_the_matplotlib_it_does_not_use_yet():
     """The viewer's start imports pyvista with stand-ins for ``matplotlib.pyplot``, matplotlib's
-    Agg backend and pyvista's mypy plugin (0.25-0.3 s, 0.26 s and 60-90 ms of imports): after it
-    and the viewer's window module none of them is loaded, nor matplotlib's figure and axes; the
-    stand-ins are gone from ``sys.modules``, so a later import gets the real module; pyvista's
-    own uses (a matplotlib chart, its pyplot binding) hand over to the real modules."""
+    Agg backend, pyvista's mypy plugin and pooch (0.25-0.3 s, 0.26 s, 60-90 ms and 80-150 ms of
+    imports): after it and the viewer's window module none of them is loaded, nor matplotlib's
+    figure and axes, nor pooch's tqdm; the stand-ins are gone from ``sys.modules``, so a later
+    import gets the real module; pyvista's own uses (a matplotlib chart, its pyplot binding,
+    its reader's ``pooch.retrieve``) hand over to the real modules."""
     import subprocess
     import sys
 
@@ -102,6 +103,11 @@ def test_pyvista_is_imported_without_the_matplotlib_it_does_not_use_yet():
             "heavy = ['matplotlib.figure', 'matplotlib.axes', 'matplotlib.backend_bases', *DEFERRED_AT_START]\n"
             "assert not [m for m in heavy if m in sys.modules], [m for m in heavy if m in sys.modules]\n"
             "assert not [m for m in sys.modules if m == 'mypy' or m.startswith('mypy.')]\n"
+            "assert 'tqdm' not in sys.modules\n"
+            "from pyvista.core.utilities import reader_registry\n"
+            "assert type(reader_registry.pooch).__name__ == '_Deferred'\n"
+            "import pooch\n"
+            "assert reader_registry.pooch.retrieve is pooch.retrieve and type(pooch).__name__ == 'module'\n"
             "from pyvista.typing.mypy_plugin import promote_type\n"   # the real module now
             "assert type(sys.modules['pyvista.typing.mypy_plugin']).__name__ == 'module'\n"
             "import pyvista as pv\n"
@@ -117,3 +123,25 @@ def test_pyvista_is_imported_without_the_matplotlib_it_does_not_use_yet():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
                        env={**__import__("os").environ, "MPLBACKEND": "Agg", "QT_API": "pyside6"})
     assert r.returncode == 0, r.stderr
+
+
+def test_the_start_pauses_the_garbage_collector_until_resumed():
+    """``pause_gc`` stops the cyclic collector for the start (0.15 s of collections over the
+    modules being imported) and ``resume()`` restores it, once, and only if it was on."""
+    import gc
+
+    from symfactor_app.qt.launch import pause_gc
+
+    assert gc.isenabled()
+    resume = pause_gc()
+    try:
+        assert not gc.isenabled()
+        inner = pause_gc()          # paused already: its resume must not switch the collector on
+        inner()
+        assert not gc.isenabled()
+    finally:
+        resume()
+    assert gc.isenabled()
+    resume()
+    assert gc.isenabled()
+

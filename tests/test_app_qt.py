@@ -598,6 +598,43 @@ def test_demo_view_with_a_display_opens_the_viewer_on_the_model(tmp_path, ict_np
     assert not (tmp_path / "views").exists()  # with a display nothing is rendered to files
 
 
+def test_the_viewer_starts_with_the_garbage_collector_paused_and_resumes_it(tmp_path, ict_npz, ict_topology,
+                                                                            ict_faces):
+    """``symfactor view MODEL`` through the launcher: Python's cyclic collector is off while the
+    window is built (``launch.pause_gc``) and on again when the first frame with the model is
+    drawn (the callbacks after it see it on)."""
+    import subprocess
+    import sys
+
+    from symfactor_core.model import SymmetryFactoredModel
+    from symfactor_core.modelfile import save_model
+
+    rng = np.random.default_rng(6)
+    shapes = ict_npz["vertices"].astype(float) + np.tensordot(
+        rng.standard_normal((6, 20)), ict_npz["identity_modes"][:20].astype(float), axes=1)
+    path = tmp_path / "model.npz"
+    save_model(path, SymmetryFactoredModel(ict_topology, n_sym=3, n_asym=2).fit(shapes, faces=ict_faces))
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, XDG_CONFIG_HOME=str(tmp_path / "config"),
+               PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    code = ("import gc, sys\n"
+            "from symfactor_app.qt import launch, main_window as mw\n"
+            "init = mw.MainWindow.__init__\n"
+            "def patched(self, *a, **k):\n"
+            "    init(self, *a, **k)\n"
+            "    print('gc while building', gc.isenabled(), flush=True)\n"
+            "    self.first_frame_callbacks.append(lambda: print('gc at first frame', gc.isenabled(), flush=True))\n"
+            "mw.MainWindow.__init__ = patched\n"
+            "status = launch.launch([sys.argv[1]], exit_after_first_frame=True)\n"
+            "print('gc after', gc.isenabled(), flush=True)\n"
+            "sys.exit(status)\n")
+    r = subprocess.run([sys.executable, "-c", code, str(path)], cwd=root, env=env, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "gc while building False" in r.stdout and "first frame after" in r.stdout
+    assert "gc at first frame True" in r.stdout and "gc after True" in r.stdout
+
+
 def test_a_real_left_click_on_the_scan_places_a_landmark(window, qtbot, raw_scan, errors):
     """Through VTK: a left click at the screen position of a scan vertex picks the surface
     there (pyvista surface point picking) and places the selected landmark on it."""

@@ -114,3 +114,29 @@ def test_baselines_from_the_blocks_equal_pca_of_the_meshes(data, method, symmetr
         assert new.total_variance_ == pytest.approx(ref.total_variance_, rel=1e-12)
         _same_rows(new.components_, ref.components_)
         assert new.n_samples_ == ref.n_samples_ == x.shape[0]
+
+
+def test_components_without_a_centred_copy_keep_the_weak_modes():
+    """PCA components are projected from the raw rows with the eigenvectors' column means taken out
+    (``us^T (x - mean) = c^T x``). Far from the origin (mean 1000 mm) and with ten modes over 4.5
+    decades of spread (SD 100 mm down to 0.003 mm, the weakest just above the rank threshold),
+    every component equals the product with the explicitly centred rows to 1e-9 per entry (2e-11
+    seen) and is as orthonormal as those (1.8e-8 for the weakest, the Gram route's own rounding).
+    The same product without the eigenvectors' centring is 7.7e-3 off in the weakest mode.
+    """
+    rng = np.random.default_rng(7)
+    k, d, m = 40, 600, 10
+    basis = np.linalg.qr(rng.standard_normal((d, m)))[0].T            # m orthonormal directions
+    x = 1000.0 + rng.standard_normal((k, m)) * np.logspace(2, -2.5, m) @ basis
+    _, comps, w, _ = gram_pca(x, center=True)
+    assert comps.shape[0] == m, "a weak mode was dropped; the test would not see it"
+    xc = x - x.mean(axis=0)
+    w_ref, u_ref = np.linalg.eigh(xc @ xc.T)
+    us = u_ref[:, ::-1][:, :m] / np.sqrt(w_ref[::-1][:m])
+    ref = us.T @ xc
+    np.testing.assert_allclose(w, w_ref[::-1][:m], rtol=1e-6)
+    _same_rows(comps, ref, atol=1e-9)
+    off = np.abs(ref @ ref.T - np.eye(m)).max()
+    assert np.abs(comps @ comps.T - np.eye(m)).max() <= 1.01 * off + 1e-12
+    naive = us.T @ x                                   # neither the rows nor the eigenvectors centred
+    assert np.abs(np.abs(naive[-1]) - np.abs(ref[-1])).max() > 1e-4

@@ -8,17 +8,18 @@ soon as it is shown.
 
 from __future__ import annotations
 
+import gc
 import importlib
 import os
 import sys
 import threading
 import time
 import types
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import Future
 from pathlib import Path
 
-__all__ = ["launch", "one_blas_thread_for_life", "prefetch_models", "import_pyvista"]
+__all__ = ["launch", "one_blas_thread_for_life", "prefetch_models", "import_pyvista", "pause_gc"]
 
 
 class _Deferred(types.ModuleType):
@@ -68,11 +69,14 @@ def _figure_canvas_agg(*args, **kwargs):
 #:   use): it imports ``backend_bases`` and with it matplotlib's widgets, text and lines, 0.26 s;
 #: - ``pyvista.typing.mypy_plugin`` (``promote_type``, a decorator that does nothing at run
 #:   time): it imports mypy's plugin API whenever mypy is installed (a developer's machine, our
-#:   CI), 60-90 ms.
+#:   CI), 60-90 ms;
+#: - ``pooch`` (``pooch.retrieve`` when a reader is given an http(s) address, the one use): its
+#:   downloaders import ``tqdm.auto`` (and with it asyncio) and ``platformdirs``, 80-150 ms.
 DEFERRED_AT_START = {
     "matplotlib.pyplot": None,
     "matplotlib.backends.backend_agg": {"FigureCanvasAgg": _figure_canvas_agg},
     "pyvista.typing.mypy_plugin": {"promote_type": _promote_type},
+    "pooch": None,
 }
 
 
@@ -97,6 +101,30 @@ def import_pyvista() -> None:
                 del sys.modules[name]
 
 
+def pause_gc() -> Callable[[], None]:
+    """Stop Python's cyclic garbage collector until the returned ``resume()`` is called.
+
+    The start creates about 170,000 long-lived objects (the modules of Qt, VTK, pyvista, numpy and
+    matplotlib) and almost no garbage, yet the collector walks them again and again while they
+    are made: 307 young, 27 middle and 2 full collections, 0.15 s of a start on this machine. The
+    viewer resumes it once the first frame is drawn (or the window is shown with nothing to
+    load). ``resume()`` may be called any number of times; it re-enables the collector only if
+    it was enabled before.
+    """
+    was_enabled = gc.isenabled()
+    gc.disable()
+    resumed = False
+
+    def resume() -> None:
+        nonlocal resumed
+        if not resumed:
+            resumed = True
+            if was_enabled:
+                gc.enable()
+
+    return resume
+
+
 def one_blas_thread_for_life() -> None:
     """BLAS on one thread for the viewer's whole life.
 
@@ -114,6 +142,7 @@ def launch(files: Sequence[str] = (), demo: bool = False, exit_after_first_frame
            start_view: str | None = None) -> int:
     """Show the start-up window, then run the viewer (the arguments of ``run_viewer``)."""
     t0 = time.perf_counter()
+    resume_gc = pause_gc()
     os.environ.setdefault("QT_API", "pyside6")
     from PySide6.QtCore import Qt
     from PySide6.QtWidgets import QApplication, QLabel
@@ -128,12 +157,15 @@ def launch(files: Sequence[str] = (), demo: bool = False, exit_after_first_frame
     app.processEvents()
     if exit_after_first_frame:
         print(f"start-up window shown after {time.perf_counter() - t0:.3f} s (at {time.time():.3f})", flush=True)
-    prefetched = prefetch_models(files)  # read while the main window is built (0.1-0.2 s of a start)
-    import_pyvista()
-    from .main_window import run_viewer
-
+    try:
+        prefetched = prefetch_models(files)  # read while the main window is built (0.1-0.2 s of a start)
+        import_pyvista()
+        from .main_window import run_viewer
+    except BaseException:
+        resume_gc()
+        raise
     return run_viewer(files, demo=demo, exit_after_first_frame=exit_after_first_frame, start_view=start_view,
-                      splash=splash, prefetched=prefetched)
+                      splash=splash, prefetched=prefetched, resume_gc=resume_gc)
 
 
 def prefetch_models(files: Sequence[str]) -> dict[Path, Future]:

@@ -65,6 +65,9 @@ from .workers import Worker, start_worker
 
 __all__ = ["MainWindow", "run_viewer"]
 
+#: Python's garbage collector, paused for the start (:func:`symfactor_app.qt.launch.pause_gc`),
+#: runs again at the first frame or after this many milliseconds, whichever is first.
+GC_RESUME_AT_THE_LATEST_MS = 10_000
 _VIEW_TABS = ("contour", "compare", "mode", "correspondence", "clinical")
 _LANDMARK_FILTER = "Landmarks (*.csv *.pp *.fcsv);;CSV (*.csv);;MeshLab picked points (*.pp);;Slicer markups (*.fcsv)"
 _MESH_FILTER = "Meshes (" + " ".join(f"*{s}" for s in MESH_SUFFIXES) + ")"
@@ -1119,7 +1122,8 @@ class MainWindow(QMainWindow):
 
 def run_viewer(files: Sequence[str] = (), demo: bool = False, exit_after_first_frame: bool = False,
                start_view: str | None = None, splash: QWidget | None = None,
-               prefetched: Mapping[Path, Future] | None = None) -> int:
+               prefetched: Mapping[Path, Future] | None = None,
+               resume_gc: Callable[[], None] | None = None) -> int:
     """Start the viewer (``symfactor view``, ``python -m symfactor_app``); returns the exit status.
 
     Parameters
@@ -1135,6 +1139,10 @@ def run_viewer(files: Sequence[str] = (), demo: bool = False, exit_after_first_f
     prefetched : mapping of model file -> Future, optional
         Model files of ``files`` already being read (:func:`symfactor_app.qt.launch.launch`
         starts that before the window is built).
+    resume_gc : callable, optional
+        From :func:`symfactor_app.qt.launch.pause_gc`: called once the first frame with a mesh
+        is drawn, or once the window is shown when nothing is opened, and at the latest when
+        the event loop ends.
     """
     t0 = time.perf_counter()
     app = QApplication.instance() or QApplication(sys.argv[:1])
@@ -1157,6 +1165,12 @@ def run_viewer(files: Sequence[str] = (), demo: bool = False, exit_after_first_f
             QTimer.singleShot(0, w.close)
             QTimer.singleShot(0, app.quit)  # also when other windows are open (tests)
         w.first_frame_callbacks.append(done)
+    if resume_gc is not None:
+        if files or demo:
+            w.first_frame_callbacks.insert(0, resume_gc)
+            QTimer.singleShot(GC_RESUME_AT_THE_LATEST_MS, resume_gc)   # a load that fails draws no frame
+        else:
+            QTimer.singleShot(0, resume_gc)
     if demo:
         w.load_demo()
     if start_view is not None:
@@ -1166,4 +1180,8 @@ def run_viewer(files: Sequence[str] = (), demo: bool = False, exit_after_first_f
     elif exit_after_first_frame and not demo:
         QTimer.singleShot(0, w.close)
         QTimer.singleShot(0, app.quit)
-    return int(app.exec())
+    try:
+        return int(app.exec())
+    finally:
+        if resume_gc is not None:
+            resume_gc()
