@@ -571,23 +571,30 @@ def test_a_bad_raw_scan_shows_an_error(window, qtbot, tmp_path, errors):
     assert "broken_scan.stl" in errors[-1] and window.state.correspondence.scan is None
 
 
+def _model_file_and_process_env(tmp_path, name, seed, ict_npz, ict_topology, ict_faces):
+    """A small factored model file (6 heads, 3 + 2 modes) and the (repository root, environment)
+    for a viewer in a child process (its own QSettings, this checkout first on the path)."""
+    from symfactor_core.model import SymmetryFactoredModel
+    from symfactor_core.modelfile import save_model
+
+    rng = np.random.default_rng(seed)
+    shapes = ict_npz["vertices"].astype(float) + np.tensordot(
+        rng.standard_normal((6, 20)), ict_npz["identity_modes"][:20].astype(float), axes=1)
+    path = tmp_path / name
+    save_model(path, SymmetryFactoredModel(ict_topology, n_sym=3, n_asym=2).fit(shapes, faces=ict_faces))
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, XDG_CONFIG_HOME=str(tmp_path / "config"),  # QSettings of the test
+               PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    return path, root, env
+
+
 def test_demo_view_with_a_display_opens_the_viewer_on_the_model(tmp_path, ict_npz, ict_topology, ict_faces):
     """``symfactor demo`` with a display: a real process opens the viewer on the model file in
     the model explorer (closed again after its first frame for the test) and writes no PNGs."""
     import subprocess
     import sys
 
-    from symfactor_core.model import SymmetryFactoredModel
-    from symfactor_core.modelfile import save_model
-
-    rng = np.random.default_rng(5)
-    shapes = ict_npz["vertices"].astype(float) + np.tensordot(
-        rng.standard_normal((6, 20)), ict_npz["identity_modes"][:20].astype(float), axes=1)
-    path = tmp_path / "demo_model.npz"
-    save_model(path, SymmetryFactoredModel(ict_topology, n_sym=3, n_asym=2).fit(shapes, faces=ict_faces))
-    root = Path(__file__).resolve().parents[1]
-    env = dict(os.environ, XDG_CONFIG_HOME=str(tmp_path / "config"),  # QSettings of the test
-               PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    path, root, env = _model_file_and_process_env(tmp_path, "demo_model.npz", 5, ict_npz, ict_topology, ict_faces)
     assert env.get("DISPLAY")
     code = ("import sys; from symfactor_app.commands import demo_view; "
             "sys.exit(demo_view(sys.argv[1], sys.argv[2], exit_after_first_frame=True))")
@@ -606,17 +613,7 @@ def test_the_viewer_starts_with_the_garbage_collector_paused_and_resumes_it(tmp_
     import subprocess
     import sys
 
-    from symfactor_core.model import SymmetryFactoredModel
-    from symfactor_core.modelfile import save_model
-
-    rng = np.random.default_rng(6)
-    shapes = ict_npz["vertices"].astype(float) + np.tensordot(
-        rng.standard_normal((6, 20)), ict_npz["identity_modes"][:20].astype(float), axes=1)
-    path = tmp_path / "model.npz"
-    save_model(path, SymmetryFactoredModel(ict_topology, n_sym=3, n_asym=2).fit(shapes, faces=ict_faces))
-    root = Path(__file__).resolve().parents[1]
-    env = dict(os.environ, XDG_CONFIG_HOME=str(tmp_path / "config"),
-               PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    path, root, env = _model_file_and_process_env(tmp_path, "model.npz", 6, ict_npz, ict_topology, ict_faces)
     code = ("import gc, sys\n"
             "from symfactor_app.qt import launch, main_window as mw\n"
             "init = mw.MainWindow.__init__\n"
