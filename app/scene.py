@@ -29,7 +29,7 @@ __all__ = [
     "midline_segments", "contour_vertices", "pair_segments", "export_name", "lifted", "plane_quad", "front_camera",
     "vertex_normals",
     "contour_scene", "compare_scene", "mode_scene", "scores_title", "build_scene", "pending_compare_scene", "auto_range",
-    "CONTOUR_COLOR", "SURFACE_COLOR",
+    "normal_displacement", "signed_range", "CONTOUR_COLOR", "SURFACE_COLOR", "SIGNED_CMAP",
 ]
 
 CONTOUR_COLOR = (0.85, 0.05, 0.05)  # red, as in the paper's Fig. 1
@@ -40,6 +40,13 @@ LANDMARK_COLOR = (0.1, 0.35, 0.95)  # placed landmarks, blue
 SELECTED_COLOR = (1.0, 0.75, 0.0)  # the landmark the next click places or moves, amber
 RESIDUAL_CMAP = "PuBu"  # light = close to the scan; the red contour stays visible
 DISTANCE_CMAP = "viridis"
+#: The model explorer's map: displacement from the mean along the mean's outward normal, red
+#: outward and blue inward (the clinical signed maps' colours), over a range symmetric about 0.
+SIGNED_CMAP = "RdBu_r"
+#: The midline contour over a red-blue map, where a red one would vanish in the red areas.
+DARK_CONTOUR_COLOR = (0.05, 0.05, 0.05)
+#: The model explorer's colour-bar title (a range caption is appended).
+MODE_SCALAR_TITLE = "along the normal (mm), + out"
 #: How the compare view's caption names each symmetrisation method.
 METHOD_CAPTIONS = {
     "euclidean": "Euclidean (left-right average)",
@@ -239,6 +246,29 @@ def lifted(points: NDArray, faces: NDArray[np.int64], lift_mm: float = 0.4,
     return p + lift_mm * (vertex_normals(p, faces) if normals is None else normals)
 
 
+def normal_displacement(model: ViewModel, points: NDArray) -> NDArray[np.float64]:
+    """(N,) mm: ``(points - mean) . n`` per vertex, n the model mean's outward unit normal.
+
+    Positive where the shape stands out beyond the mean surface, negative where it lies inside,
+    so +k SD and -k SD of a mode read with opposite signs (the length ``|points - mean|`` reads
+    the same for both). The mean's normals are computed once per model.
+    """
+    if model._mean_normals is None:
+        model._mean_normals = geometry.outward_normals(model.mean, model.faces)
+    return np.einsum("ij,ij->i", np.asarray(points, dtype=float) - model.mean, model._mean_normals)
+
+
+def signed_range(color_range: tuple[float, float] | None, values: NDArray | None) -> tuple[float, float]:
+    """A range symmetric about 0 for a signed map, mm: ``(-r, r)`` with r the larger end of
+    ``color_range`` in size, or without one the largest ``|values|`` (1 if all are zero)."""
+    if color_range is not None:
+        r = max(abs(float(color_range[0])), abs(float(color_range[1])))
+    else:
+        r = float(np.max(np.abs(values))) if values is not None and np.size(values) else 0.0
+    r = r if r > 0 else 1.0
+    return -r, r
+
+
 def auto_range(*values: NDArray | None) -> tuple[float, float]:
     """(0, max) over the given per-vertex values, mm; (0, 1) if all are empty or zero."""
     m = max((float(np.max(v)) for v in values if v is not None and np.size(v)), default=0.0)
@@ -328,32 +358,35 @@ def compare_scene(analysis: SymmetryAnalysis, faces: NDArray[np.int64],
 def mode_scene(model: ViewModel, scores: dict[str, NDArray] | None = None,
                color_range: tuple[float, float] | None = None, show_contour: bool = True,
                title: str | None = None, proxy: ProxyMesh | None = None) -> Scene:
-    """The model explorer: the mesh at ``scores`` (SD) coloured by its displacement from the mean.
+    """The model explorer: the mesh at ``scores`` (SD) coloured by its displacement from the mean
+    along the mean's outward normal (:func:`normal_displacement`; red out, blue in).
 
-    The camera is fitted to the mean, so it stays put while sliders move. With ``proxy`` (a
-    slider drag's frames, :mod:`symfactor_app.lod`) the coarse mesh on the proxy's vertices is
-    drawn (key ``model_draft``), with the same colours and colour range as the full mesh.
+    The colour range is symmetric about 0 (:func:`signed_range`: the app's fixed range ``(lo,
+    hi)`` is drawn as ``(-hi, hi)``). The camera is fitted to the mean, so it stays put while
+    sliders move. With ``proxy`` (a slider drag's frames, :mod:`symfactor_app.lod`) the coarse
+    mesh on the proxy's vertices is drawn (key ``model_draft``), with the same colours and colour
+    range as the full mesh.
     """
     pts = model.fast_shape(scores)  # the slider path (see ViewModel.fast_shape)
-    disp = np.linalg.norm(pts - model.mean, axis=1)
-    clim = color_range or auto_range(disp)
+    disp = normal_displacement(model, pts)
+    clim = signed_range(color_range, disp)
     sc = Scene(view="mode", camera=_model_camera(model), frame="subject")
     contour = show_contour and model.topology is not None
     if proxy is not None:
         p = pts[proxy.keep]
         nrm = vertex_normals(p, proxy.faces)
         sc.meshes.append(MeshItem("model_draft", p, proxy.faces, disp[proxy.keep], clim,
-                                  scalar_title="displacement (mm)", cmap="YlGnBu", normals=nrm))
+                                  scalar_title=MODE_SCALAR_TITLE, cmap=SIGNED_CMAP, normals=nrm))
         if contour and len(proxy.segments):
             sc.lines.append(LinesItem("contour", lifted(p, proxy.faces, normals=nrm), proxy.segments,
-                                      CONTOUR_COLOR, 8.0, tube=False))
+                                      DARK_CONTOUR_COLOR, 8.0, tube=False))
     else:
         nrm = vertex_normals(pts, model.faces)
         sc.meshes.append(MeshItem("model", pts, model.faces, disp, clim,
-                                  scalar_title="displacement (mm)", cmap="YlGnBu", normals=nrm))
+                                  scalar_title=MODE_SCALAR_TITLE, cmap=SIGNED_CMAP, normals=nrm))
         if contour:
             ends, seg = contour_vertices(model.faces, model.topology)  # the tube's input: 2 x 99, not 11k
-            sc.lines.append(LinesItem("contour", pts[ends] + 0.4 * nrm[ends], seg, CONTOUR_COLOR, 8.0))
+            sc.lines.append(LinesItem("contour", pts[ends] + 0.4 * nrm[ends], seg, DARK_CONTOUR_COLOR, 8.0))
     sc.texts.append((0, title if title is not None else scores_title(scores)))
     return sc
 

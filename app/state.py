@@ -78,8 +78,9 @@ class DatasetEdit:
 
 def range_caption(mode: str, clim: tuple[float, float]) -> str:
     """What a colour bar's title says about its range: ``"fixed 0.0-10.0"`` for the app-wide
-    fixed range, ``"own range"`` when the map scales itself (its tick labels give the ends;
-    the numbers stay out of the title so a slider drag keeps the same actors).
+    fixed range (``"fixed ±10.0"`` for a range symmetric about 0, the model explorer's signed
+    map), ``"own range"`` when the map scales itself (its tick labels give the ends; the numbers
+    stay out of the title so a slider drag keeps the same actors).
 
     Parameters
     ----------
@@ -88,7 +89,11 @@ def range_caption(mode: str, clim: tuple[float, float]) -> str:
     """
     if mode not in RANGE_MODES:
         raise ValueError(f"range mode must be one of {RANGE_MODES}, got {mode!r}")
-    return f"fixed {clim[0]:.1f}-{clim[1]:.1f}" if mode == "fixed" else "own range"
+    if mode == "auto":
+        return "own range"
+    if clim[0] == -clim[1]:
+        return f"fixed ±{clim[1]:.1f}"
+    return f"fixed {clim[0]:.1f}-{clim[1]:.1f}"
 
 
 def resolved_path(path: str | Path) -> Path:

@@ -7,13 +7,15 @@ File > Export mode sweep… both call :func:`export_sweep`. Files written into `
 ``<group><i>_k<k>.ply`` / ``.png``
     The model with mode ``(group, i)`` at ``k`` SD (all other scores 0), vertex order of the
     model; the PNG is the model explorer's view (fixed camera) coloured by the displacement
-    from the mean over one range shared by every frame of the sweep.
+    from the mean along the mean's outward normal (red out, blue in), over one range, symmetric
+    about 0, shared by every frame of the sweep.
 ``<group><i>.gif`` (``.mp4``)
     The PNGs of that mode in the order of the k list, as an animated GIF (Pillow, always
     available) or an MP4 (needs the optional ``imageio`` and ``imageio-ffmpeg``).
 ``sweep.csv``
-    One row per frame: group, mode, k (SD), max displacement (mm), the mesh and PNG names, and
-    the shared range.
+    One row per frame: group, mode, k (SD), the largest displacement from the mean (mm, its
+    length), the largest outward and inward displacement along the normal (mm), the mesh and PNG
+    names, and the shared range.
 
 Every file is written atomically; an existing file is replaced only with ``overwrite``.
 """
@@ -35,7 +37,7 @@ from symfactor_core.progress import Cancel, Progress, check_cancel, report
 
 from .loading import save_mesh
 from .render import DEFAULT_SIZE, SceneRenderer, _write_png, offscreen_plotter
-from .scene import mode_scene
+from .scene import mode_scene, normal_displacement, signed_range
 from .state import range_caption
 from .viewmodel import ViewModel
 
@@ -98,11 +100,12 @@ def _scores(model: ViewModel, g: str, i: int, k: float) -> dict[str, np.ndarray]
 
 
 def sweep_range(model: ViewModel, modes: Sequence[tuple[str, int]], ks: Sequence[float]) -> tuple[float, float]:
-    """The shared colour range, mm: 0 to the largest displacement from the mean over every frame."""
+    """The shared colour range, mm: ``(-r, r)``, r the largest displacement along the mean's
+    normal (in or out) over every frame (:func:`symfactor_app.scene.normal_displacement`)."""
     _check_modes(model, modes)
-    hi = max(float(np.linalg.norm(model.shape(_scores(model, g, i, k)) - model.mean, axis=1).max())
-             for g, i in modes for k in ks)
-    return 0.0, hi if hi > 0 else 1.0
+    r = max(float(np.abs(normal_displacement(model, model.shape(_scores(model, g, i, k)))).max())
+            for g, i in modes for k in ks)
+    return signed_range(None, np.array([r]))
 
 
 def _k_text(k: float) -> str:
@@ -218,8 +221,10 @@ def export_sweep(model: ViewModel, modes: Sequence[tuple[str, int]], ks: Sequenc
                 if meshes:
                     mesh = save_mesh(out / f"{stem}.ply", pts, model.faces, overwrite=overwrite)
                     res.meshes.append(mesh)
-                rows.append([g, i, k, float(np.max(sc.meshes[0].scalars)), "" if mesh is None else mesh.name,
-                             png.name, res.clim[0], res.clim[1]])
+                d = sc.meshes[0].scalars
+                rows.append([g, i, k, float(np.linalg.norm(pts - model.mean, axis=1).max()), float(max(d.max(), 0.0)),
+                             float(max(-d.min(), 0.0)), "" if mesh is None else mesh.name, png.name,
+                             res.clim[0], res.clim[1]])
                 done += 1
             if animation != "none" and frames:
                 anim = out / f"{g}{i}.{animation}"
@@ -230,7 +235,8 @@ def export_sweep(model: ViewModel, modes: Sequence[tuple[str, int]], ks: Sequenc
     report(progress, total, total, "")
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["group", "mode", "k_sd", "max_displacement_mm", "mesh", "png", "range_lo_mm", "range_hi_mm"])
+    w.writerow(["group", "mode", "k_sd", "max_displacement_mm", "max_outward_mm", "max_inward_mm", "mesh", "png",
+                "range_lo_mm", "range_hi_mm"])
     w.writerows(rows)
     text = buf.getvalue()
 

@@ -97,6 +97,7 @@ class ViewModel:
     #: from ``source``); set by :meth:`from_model`.
     source_in_order: bool = field(default=False, repr=False)
     _gram: Any = field(default=None, repr=False)  # project_onto_groups' cached Gram factor
+    _mean_normals: Any = field(default=None, repr=False)  # scene.normal_displacement's outward normals of the mean
 
     @property
     def n_vertices(self) -> int:

@@ -39,6 +39,8 @@ __all__ = [
     "check_mesh",
     "face_normals",
     "vertex_normals",
+    "outward_normals",
+    "points_outward",
     "vertex_areas",
     "rotations_from_covariances",
     "similarity_fit",
@@ -214,6 +216,25 @@ def vertex_normals(vertices: ArrayLike, faces: ArrayLike) -> NDArray[np.float64]
         vn[:, k] = np.bincount(idx, weights=np.repeat(fn[:, k], 3), minlength=v.shape[0])
     n = np.linalg.norm(vn, axis=1, keepdims=True)
     return np.divide(vn, n, out=np.zeros_like(vn), where=n > 1e-300)
+
+
+def outward_normals(vertices: ArrayLike, faces: ArrayLike) -> NDArray[np.float64]:
+    """(N, 3) unit area-weighted vertex normals, flipped if needed so that they point out of the head.
+
+    The orientation is decided once for the whole mesh (:func:`points_outward`), so a mesh
+    whose faces are wound inward gets the same normals as one wound outward.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    n = vertex_normals(v, check_faces(faces, len(v)))
+    return n if points_outward(v, n) else -n
+
+
+def points_outward(vertices: ArrayLike, normals: ArrayLike) -> bool:
+    """Whether vertex ``normals`` (N, 3) point out of a closed-ish surface (N, 3) mm: most of
+    them point away from the vertices' centroid."""
+    v = np.asarray(vertices, dtype=np.float64)
+    return bool(np.sum(np.einsum("ij,ij->i", np.asarray(normals, dtype=np.float64), v - v.mean(axis=0)) > 0)
+                >= 0.5 * len(v))
 
 
 def rotations_from_covariances(cov: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

@@ -24,6 +24,7 @@ from symfactor_app.scene import (
 from symfactor_app.state import ViewerState
 from symfactor_app.subjects import Subject, analyse_subject
 from symfactor_app.viewmodel import ViewModel
+from symfactor_core.geometry import outward_normals
 from symfactor_core.symmetrise import METHODS
 
 
@@ -114,7 +115,13 @@ def test_mode_scene_points_scalars_and_fixed_camera(model):
     s_minus = {"sym": np.array([-3.0, 0, 0]), "asym": np.zeros(2)}
     a, b = mode_scene(model, s_plus), mode_scene(model, s_minus)
     np.testing.assert_array_equal(a.meshes[0].points, model.shape(s_plus))
-    np.testing.assert_allclose(a.meshes[0].scalars, np.linalg.norm(model.shape(s_plus) - model.mean, axis=1))
+    # coloured by the displacement along the mean's outward normal: +3 SD and -3 SD of a mode
+    # read with opposite signs (their lengths |x - mean| are the same)
+    n = outward_normals(model.mean, model.faces)
+    np.testing.assert_allclose(a.meshes[0].scalars, np.einsum("ij,ij->i", model.shape(s_plus) - model.mean, n))
+    np.testing.assert_allclose(b.meshes[0].scalars, -a.meshes[0].scalars, atol=1e-9)
+    assert a.meshes[0].clim == (-np.abs(a.meshes[0].scalars).max(), np.abs(a.meshes[0].scalars).max())
+    assert a.meshes[0].cmap == "RdBu_r"
     assert a.camera == b.camera == front_camera(model.mean, 1.6, 0.09)
     assert a.signature() == b.signature()  # a slider move is an in-place update
     assert "sym 0 = +3.0 SD" in a.texts[0][1]
@@ -172,7 +179,7 @@ def test_build_scene_follows_the_state(model, asym_subject):
     assert before.signature() == after.signature()
     assert not np.array_equal(before.meshes[0].points, after.meshes[0].points)
     st.color_range = (0.0, 7.0)
-    assert build_scene(st).meshes[0].clim == (0.0, 7.0)
+    assert build_scene(st).meshes[0].clim == (-7.0, 7.0)  # the model explorer's map is signed
 
 
 def test_scenes_are_deterministic(model):
@@ -221,7 +228,8 @@ def test_every_colour_map_uses_the_app_wide_range_and_says_so(model, asym_subjec
     st.view = "mode"
     st.set_score("sym", 0, 2.0)
     (m,) = [m for m in build_scene(st).meshes if m.scalars is not None]
-    assert m.clim == DEFAULT_FIXED_RANGE and m.scalar_title == "displacement (mm), fixed 0.0-10.0"
+    assert m.clim == (-DEFAULT_FIXED_RANGE[1], DEFAULT_FIXED_RANGE[1])  # signed: the range's far end both ways
+    assert m.scalar_title == "along the normal (mm), + out, fixed ±10.0"
 
 
 def test_export_names_follow_what_is_shown(model, asym_subject):

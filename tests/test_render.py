@@ -79,7 +79,9 @@ def test_standard_view_matches_baseline(standard_views, name):
 def test_the_comparison_can_fail(standard_views):
     """+3 SD and -3 SD of the first symmetric mode are far apart under the tolerance."""
     assert compare_image_files(standard_views["sym0_plus3"], BASELINES / "sym0_minus3.png") > 10 * TOLERANCE
-    assert compare_image_files(standard_views["asym0_plus3"], BASELINES / "asym0_minus3.png") > TOLERANCE
+    # an asymmetric mode's +3 SD and -3 SD are mirror images: the signed map (red out, blue in)
+    # tells them apart as clearly as the symmetric pair (a map of |x - mean| scored 1.3x the tolerance)
+    assert compare_image_files(standard_views["asym0_plus3"], BASELINES / "asym0_minus3.png") > 10 * TOLERANCE
 
 
 def test_renders_are_deterministic(tmp_path):
@@ -113,7 +115,9 @@ def test_slider_change_updates_points_in_place():
         drawn = m.fast_shape(s)  # the slider path; within 1e-5 mm of the core's inverse_transform
         np.testing.assert_allclose(poly.points, drawn)
         np.testing.assert_allclose(drawn, m.shape(s), atol=1e-5)
-        np.testing.assert_allclose(poly.point_data["scalars"], np.linalg.norm(drawn - m.mean, axis=1))
+        from symfactor_app.scene import normal_displacement
+
+        np.testing.assert_allclose(poly.point_data["scalars"], normal_displacement(m, drawn))
         img1 = r.screenshot()
         assert np.abs(img1.astype(int) - img0.astype(int)).sum() > 0
         assert r.n_rebuilds == 1 and r.n_updates == 1
@@ -259,7 +263,7 @@ def test_correspondence_view_matches_baseline(correspondence_state, tmp_path):
 def test_mode_sweep_writes_meshes_pngs_and_animations_with_one_colour_range(tmp_path, capsys):
     """Issue 12 researcher exports: ``symfactor render demo --sweep sym:0,asym:0 --k -2,0,2 -o DIR``
     writes a mesh and a PNG per mode and k, one GIF per mode, and an index, every frame drawn
-    over one colour range (0 to the largest displacement of the sweep)."""
+    over one colour range (symmetric about 0: the largest displacement along the normal of the sweep)."""
     from PIL import Image
 
     from symfactor_app.demo import demo_model
@@ -273,9 +277,13 @@ def test_mode_sweep_writes_meshes_pngs_and_animations_with_one_colour_range(tmp_
     assert "6 PNGs, 6 meshes and 2 animation(s)" in capsys.readouterr().out
     m = demo_model()
     lo, hi = sweep_range(m, [("sym", 0), ("asym", 0)], [-2.0, 0.0, 2.0])
-    assert lo == 0.0 and hi == pytest.approx(
-        np.linalg.norm(m.shape({"sym": np.eye(m.groups["sym"].n_modes)[0] * 2, "asym": np.zeros(m.groups["asym"].n_modes)})
-                       - m.mean, axis=1).max(), rel=1e-9)  # the sym mode moves more than the asym one
+    from symfactor_core.geometry import outward_normals
+
+    n = outward_normals(m.mean, m.faces)
+    along = [np.abs(np.einsum("ij,ij->i", m.shape({g: np.eye(m.groups[g].n_modes)[0] * k,
+                                                    h: np.zeros(m.groups[h].n_modes)}) - m.mean, n)).max()
+             for g, h in (("sym", "asym"), ("asym", "sym")) for k in (-2.0, 2.0)]
+    assert lo == -hi and hi == pytest.approx(max(along), rel=1e-9)  # symmetric: the largest in or out
     import csv
 
     with open(out / "sweep.csv", newline="") as fh:
@@ -283,6 +291,9 @@ def test_mode_sweep_writes_meshes_pngs_and_animations_with_one_colour_range(tmp_
     assert [(r["group"], r["k_sd"]) for r in rows] == [("sym", "-2.0"), ("sym", "0.0"), ("sym", "2.0"),
                                                        ("asym", "-2.0"), ("asym", "0.0"), ("asym", "2.0")]
     assert {(float(r["range_lo_mm"]), float(r["range_hi_mm"])) for r in rows} == {(lo, hi)}  # one range
+    assert max(max(float(r["max_outward_mm"]), float(r["max_inward_mm"])) for r in rows) == pytest.approx(hi, rel=1e-6)
+    assert all(float(r["max_displacement_mm"]) >= max(float(r["max_outward_mm"]), float(r["max_inward_mm"])) - 1e-9
+               for r in rows)
     s = load_subject(out / "asym0_k+2.ply")
     expect = m.shape({"sym": np.zeros(m.groups["sym"].n_modes), "asym": np.eye(m.groups["asym"].n_modes)[0] * 2})
     np.testing.assert_allclose(s.vertices, expect, atol=1e-3)  # vertex order kept (PLY float32)

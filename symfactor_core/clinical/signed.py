@@ -33,7 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..alignment import RigidTransform, align_to_symmetry_plane, fit_symmetry_plane, plane_to_x0_transform
 from ..errors import MeshInputError
-from ..geometry import check_faces, vertex_normals
+from ..geometry import check_faces, outward_normals, points_outward, vertex_normals
 from ..scan_plane import refine_scan_symmetry_plane
 from ..topology import SymmetricTopology
 
@@ -122,28 +122,12 @@ def symmetry_frame(vertices: ArrayLike, topology: SymmetricTopology, reference: 
     return SymmetryFrame(turned + shift, t2.compose(t1), plane_method)
 
 
-def outward_normals(vertices: ArrayLike, faces: ArrayLike) -> NDArray[np.float64]:
-    """(N, 3) unit area-weighted vertex normals, flipped if needed so that they point out of the head.
-
-    The orientation is decided once for the whole mesh: the normals point outward when most of
-    the area's normals point away from the centroid.
-    """
-    v = np.asarray(vertices, dtype=float)
-    n = vertex_normals(v, check_faces(faces, len(v)))
-    return n if _point_outward(v, n) else -n
-
-
 def outward_faces(vertices: ArrayLike, faces: ArrayLike) -> NDArray[np.int64]:
     """(F, 3) ``faces``, reversed if their normals point into the head (the rule of
     :func:`outward_normals`), so that back-face culling removes the inside, not the outside."""
     v = np.asarray(vertices, dtype=float)
     f = check_faces(faces, len(v))
-    return f if _point_outward(v, vertex_normals(v, f)) else f[:, ::-1].copy()
-
-
-def _point_outward(v: NDArray[np.float64], n: NDArray[np.float64]) -> bool:
-    """Whether vertex normals ``n`` point out of the head: most point away from the centroid."""
-    return bool(np.sum(np.einsum("ij,ij->i", n, v - v.mean(axis=0)) > 0) >= 0.5 * len(v))
+    return f if points_outward(v, vertex_normals(v, f)) else f[:, ::-1].copy()
 
 
 def signed_asymmetry(vertices: ArrayLike, faces: ArrayLike, topology: SymmetricTopology,
