@@ -148,6 +148,7 @@ def cmd_render_sweep(args: argparse.Namespace, size: tuple[int, int]) -> int:
     """``symfactor render MODEL --sweep sym:0,asym:1 --k -3,0,3 -o DIR``."""
     from .demo import demo_model
     from .loading import is_model_file, load_view_model
+    from .state import range_text
     from .sweep import export_sweep, parse_k_list, parse_sweep
 
     modes, ks = parse_sweep(args.sweep), parse_k_list(args.k_list)
@@ -164,7 +165,7 @@ def cmd_render_sweep(args: argparse.Namespace, size: tuple[int, int]) -> int:
     res = export_sweep(model, modes, ks, out, size, animation=args.animation, meshes=not args.no_meshes,
                        overwrite=args.overwrite)
     print(f"wrote {len(res.images)} PNGs, {len(res.meshes)} meshes and {len(res.animations)} animation(s) "
-          f"to {out} (one colour range, {res.clim[0]:.1f}-{res.clim[1]:.1f} mm; index {res.index.name})")
+          f"to {out} (one colour range, {range_text(res.clim)} mm; index {res.index.name})")
     for note in res.notes:
         print(f"note: {note}")
     return 0

@@ -247,20 +247,42 @@ def lifted(points: NDArray, faces: NDArray[np.int64], lift_mm: float = 0.4,
 
 
 def normal_displacement(model: ViewModel, points: NDArray) -> NDArray[np.float64]:
-    """(N,) mm: ``(points - mean) . n`` per vertex, n the model mean's outward unit normal.
+    """Displacement of a shape from the model's mean along the mean's outward normal.
 
     Positive where the shape stands out beyond the mean surface, negative where it lies inside,
     so +k SD and -k SD of a mode read with opposite signs (the length ``|points - mean|`` reads
-    the same for both). The mean's normals are computed once per model.
+    the same for both).
+
+    Parameters
+    ----------
+    model : ViewModel
+        Its mean's normals are computed once (:meth:`ViewModel.mean_normals`).
+    points : (N, 3) float, mm
+        A shape in the model's correspondence.
+
+    Returns
+    -------
+    (N,) float64, mm
+        ``(points - mean) . n`` per vertex.
     """
-    if model._mean_normals is None:
-        model._mean_normals = geometry.outward_normals(model.mean, model.faces)
-    return np.einsum("ij,ij->i", np.asarray(points, dtype=float) - model.mean, model._mean_normals)
+    return np.einsum("ij,ij->i", np.asarray(points, dtype=float) - model.mean, model.mean_normals())
 
 
 def signed_range(color_range: tuple[float, float] | None, values: NDArray | None) -> tuple[float, float]:
-    """A range symmetric about 0 for a signed map, mm: ``(-r, r)`` with r the larger end of
-    ``color_range`` in size, or without one the largest ``|values|`` (1 if all are zero)."""
+    """A colour range symmetric about 0 for a signed map.
+
+    Parameters
+    ----------
+    color_range : (lo, hi) float, mm, or None
+        The app's range (:attr:`ViewerState.color_range`); None when each map scales itself.
+    values : (N,) float, mm, or None
+        The map's values, used when ``color_range`` is None.
+
+    Returns
+    -------
+    (-r, r) : tuple of float, mm
+        r the larger of ``|lo|`` and ``|hi|``, or the largest ``|values|``; 1 if that is 0.
+    """
     if color_range is not None:
         r = max(abs(float(color_range[0])), abs(float(color_range[1])))
     else:

@@ -34,11 +34,12 @@ from .viewmodel import ViewModel
 
 __all__ = ["ViewerState", "DatasetEdit", "MAX_DATASET_UNDO", "VIEWS",
            "RANGE_MODES", "DEFAULT_FIXED_RANGE", "SETTINGS_KEYS", "resolved_path",
-           "recent_missing_text", "range_caption"]
+           "recent_missing_text", "range_caption", "range_text"]
 
 VIEWS = ("contour", "compare", "mode", "correspondence", "clinical")
 #: How the colour maps are scaled: ``"fixed"`` (one range shared by every map) or ``"auto"``
-#: (each map from 0 to its own maximum).
+#: (each map from 0 to its own maximum). The model explorer's signed map is drawn over
+#: ``(-x, x)``: x the fixed range's larger end, or its own largest value in size.
 RANGE_MODES = ("fixed", "auto")
 #: The shared range a new session starts with, mm (issue 12: a fixed range is the default, so
 #: switching symmetrisation methods does not silently rescale the map).
@@ -89,11 +90,13 @@ def range_caption(mode: str, clim: tuple[float, float]) -> str:
     """
     if mode not in RANGE_MODES:
         raise ValueError(f"range mode must be one of {RANGE_MODES}, got {mode!r}")
-    if mode == "auto":
-        return "own range"
-    if clim[0] == -clim[1]:
-        return f"fixed ±{clim[1]:.1f}"
-    return f"fixed {clim[0]:.1f}-{clim[1]:.1f}"
+    return "own range" if mode == "auto" else f"fixed {range_text(clim)}"
+
+
+def range_text(clim: tuple[float, float]) -> str:
+    """A colour range in words, mm without the unit: ``"0.0-10.0"``, or ``"±21.4"`` when it is
+    symmetric about 0 (the model explorer's signed map)."""
+    return f"±{clim[1]:.1f}" if clim[0] == -clim[1] else f"{clim[0]:.1f}-{clim[1]:.1f}"
 
 
 def resolved_path(path: str | Path) -> Path:
@@ -698,7 +701,8 @@ class ViewerState:
     @property
     def range_mode(self) -> str:
         """``"fixed"`` (default: every map uses :attr:`fixed_range`) or ``"auto"`` (each map from
-        0 to its own maximum)."""
+        0 to its own maximum; the model explorer's signed map from -x to x, see
+        :data:`RANGE_MODES`)."""
         return self._range_mode
 
     @range_mode.setter

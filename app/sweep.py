@@ -14,8 +14,9 @@ File > Export mode sweep… both call :func:`export_sweep`. Files written into `
     available) or an MP4 (needs the optional ``imageio`` and ``imageio-ffmpeg``).
 ``sweep.csv``
     One row per frame: group, mode, k (SD), the largest displacement from the mean (mm, its
-    length), the largest outward and inward displacement along the normal (mm), the mesh and PNG
-    names, and the shared range.
+    length), the mesh and PNG names, the shared range, and (since the fifth session, last so
+    that readers by position keep working) the largest outward and inward displacement along the
+    mean's normal (mm).
 
 Every file is written atomically; an existing file is replaced only with ``overwrite``.
 """
@@ -222,9 +223,9 @@ def export_sweep(model: ViewModel, modes: Sequence[tuple[str, int]], ks: Sequenc
                     mesh = save_mesh(out / f"{stem}.ply", pts, model.faces, overwrite=overwrite)
                     res.meshes.append(mesh)
                 d = sc.meshes[0].scalars
-                rows.append([g, i, k, float(np.linalg.norm(pts - model.mean, axis=1).max()), float(max(d.max(), 0.0)),
-                             float(max(-d.min(), 0.0)), "" if mesh is None else mesh.name, png.name,
-                             res.clim[0], res.clim[1]])
+                rows.append([g, i, k, float(np.linalg.norm(pts - model.mean, axis=1).max()),
+                             "" if mesh is None else mesh.name, png.name, res.clim[0], res.clim[1],
+                             float(max(d.max(), 0.0)), float(max(-d.min(), 0.0))])
                 done += 1
             if animation != "none" and frames:
                 anim = out / f"{g}{i}.{animation}"
@@ -235,8 +236,8 @@ def export_sweep(model: ViewModel, modes: Sequence[tuple[str, int]], ks: Sequenc
     report(progress, total, total, "")
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["group", "mode", "k_sd", "max_displacement_mm", "max_outward_mm", "max_inward_mm", "mesh", "png",
-                "range_lo_mm", "range_hi_mm"])
+    w.writerow(["group", "mode", "k_sd", "max_displacement_mm", "mesh", "png", "range_lo_mm", "range_hi_mm",
+                "max_outward_mm", "max_inward_mm"])
     w.writerows(rows)
     text = buf.getvalue()
 

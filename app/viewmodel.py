@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from symfactor_core import geometry
 from symfactor_core.errors import ModelFileError, SymfactorError
 from symfactor_core.topology import SymmetricTopology
 
@@ -97,11 +98,18 @@ class ViewModel:
     #: from ``source``); set by :meth:`from_model`.
     source_in_order: bool = field(default=False, repr=False)
     _gram: Any = field(default=None, repr=False)  # project_onto_groups' cached Gram factor
-    _mean_normals: Any = field(default=None, repr=False)  # scene.normal_displacement's outward normals of the mean
+    _mean_normals: Any = field(default=None, repr=False)  # mean_normals(), computed once
 
     @property
     def n_vertices(self) -> int:
         return int(self.mean.shape[0])
+
+    def mean_normals(self) -> NDArray[np.float64]:
+        """(N, 3) unit outward vertex normals of the mean (``geometry.outward_normals``), computed
+        on first use and kept (the model explorer's signed map uses them every frame)."""
+        if self._mean_normals is None:
+            self._mean_normals = geometry.outward_normals(self.mean, self.faces)
+        return self._mean_normals
 
     # -------------------------------------------------------------- construction
     @classmethod

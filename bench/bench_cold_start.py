@@ -77,7 +77,9 @@ def main() -> int:
         env = dict(os.environ)
         if args.no_bytecode:
             env["PYTHONDONTWRITEBYTECODE"] = "1"
-            print("bytecode: none (every start compiles the project's modules)")
+            env.pop("PYTHONPYCACHEPREFIX", None)
+            print("bytecode: none written (PYTHONDONTWRITEBYTECODE=1; .pyc files already beside the "
+                  "sources are still read, so on a clean checkout every start compiles the project's modules)")
         else:
             env.pop("PYTHONDONTWRITEBYTECODE", None)
             env["PYTHONPYCACHEPREFIX"] = str(Path(tmp) / "pycache")

@@ -219,22 +219,45 @@ def vertex_normals(vertices: ArrayLike, faces: ArrayLike) -> NDArray[np.float64]
 
 
 def outward_normals(vertices: ArrayLike, faces: ArrayLike) -> NDArray[np.float64]:
-    """(N, 3) unit area-weighted vertex normals, flipped if needed so that they point out of the head.
+    """Unit area-weighted vertex normals, flipped if needed so that they point out of the head.
 
     The orientation is decided once for the whole mesh (:func:`points_outward`), so a mesh
     whose faces are wound inward gets the same normals as one wound outward.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float, mm
+    faces : (F, 3) int
+
+    Returns
+    -------
+    (N, 3) float64
+        Unit vectors (zero where :func:`vertex_normals` gives zero).
     """
-    v = np.asarray(vertices, dtype=np.float64)
+    v = check_vertices(vertices)
     n = vertex_normals(v, check_faces(faces, len(v)))
     return n if points_outward(v, n) else -n
 
 
 def points_outward(vertices: ArrayLike, normals: ArrayLike) -> bool:
-    """Whether vertex ``normals`` (N, 3) point out of a closed-ish surface (N, 3) mm: most of
-    them point away from the vertices' centroid."""
-    v = np.asarray(vertices, dtype=np.float64)
-    return bool(np.sum(np.einsum("ij,ij->i", np.asarray(normals, dtype=np.float64), v - v.mean(axis=0)) > 0)
-                >= 0.5 * len(v))
+    """Whether vertex normals point out of a closed-ish surface such as a head.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float, mm
+    normals : (N, 3) float
+        One per vertex.
+
+    Returns
+    -------
+    bool
+        True when at least half of the normals point away from the vertices' centroid.
+    """
+    v = check_vertices(vertices)
+    n = np.asarray(normals, dtype=np.float64)
+    if n.shape != v.shape:
+        raise MeshInputError(f"got normals of shape {n.shape} for vertices of shape {v.shape}; one per vertex is needed")
+    return bool(np.sum(np.einsum("ij,ij->i", n, v - v.mean(axis=0)) > 0) >= 0.5 * len(v))
 
 
 def rotations_from_covariances(cov: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

@@ -127,7 +127,8 @@ def test_pyvista_is_imported_without_the_matplotlib_it_does_not_use_yet():
 
 def test_the_start_pauses_the_garbage_collector_until_resumed():
     """``pause_gc`` stops the cyclic collector for the start (0.15 s of collections over the
-    modules being imported) and ``resume()`` restores it, once, and only if it was on."""
+    modules being imported) and ``resume()`` restores it, once, and only if it was on, after
+    moving the objects alive then out of its way (``gc.freeze``)."""
     import gc
 
     from symfactor_app.qt.launch import pause_gc
@@ -138,10 +139,12 @@ def test_the_start_pauses_the_garbage_collector_until_resumed():
         assert not gc.isenabled()
         inner = pause_gc()          # paused already: its resume must not switch the collector on
         inner()
-        assert not gc.isenabled()
-    finally:
+        assert not gc.isenabled() and gc.get_freeze_count() == 0
         resume()
-    assert gc.isenabled()
-    resume()
-    assert gc.isenabled()
+        assert gc.isenabled() and gc.get_freeze_count() > 0
+        resume()
+        assert gc.isenabled()
+    finally:
+        gc.unfreeze()               # this test process's objects back to the collector
+        gc.enable()
 

@@ -138,5 +138,7 @@ def test_components_without_a_centred_copy_keep_the_weak_modes():
     _same_rows(comps, ref, atol=1e-9)
     off = np.abs(ref @ ref.T - np.eye(m)).max()
     assert np.abs(comps @ comps.T - np.eye(m)).max() <= 1.01 * off + 1e-12
-    naive = us.T @ x                                   # neither the rows nor the eigenvectors centred
+    # the data make the eigenvectors' centring matter (so the comparison above can fail): the
+    # same product without it is far off in the weakest mode
+    naive = us.T @ x
     assert np.abs(np.abs(naive[-1]) - np.abs(ref[-1])).max() > 1e-4

@@ -104,12 +104,16 @@ def import_pyvista() -> None:
 def pause_gc() -> Callable[[], None]:
     """Stop Python's cyclic garbage collector until the returned ``resume()`` is called.
 
-    The start creates about 170,000 long-lived objects (the modules of Qt, VTK, pyvista, numpy and
+    The start creates about 230,000 long-lived objects (the modules of Qt, VTK, pyvista, numpy and
     matplotlib) and almost no garbage, yet the collector walks them again and again while they
     are made: 307 young, 27 middle and 2 full collections, 0.15 s of a start on this machine. The
     viewer resumes it once the first frame is drawn (or the window is shown with nothing to
-    load). ``resume()`` may be called any number of times; it re-enables the collector only if
-    it was enabled before.
+    load). ``resume()`` first moves every object alive then into the collector's permanent
+    generation (``gc.freeze``): otherwise the first young collection after the start walks all
+    of them (76 ms), and the middle and full ones again (61 and 69 ms), right when the user
+    starts dragging. The price is the start's own cyclic garbage, about 2,000 objects, which
+    is then never freed. ``resume()`` may be called any number of times; it does this only if the
+    collector was enabled before :func:`pause_gc`.
     """
     was_enabled = gc.isenabled()
     gc.disable()
@@ -120,6 +124,7 @@ def pause_gc() -> Callable[[], None]:
         if not resumed:
             resumed = True
             if was_enabled:
+                gc.freeze()
                 gc.enable()
 
     return resume
@@ -143,29 +148,29 @@ def launch(files: Sequence[str] = (), demo: bool = False, exit_after_first_frame
     """Show the start-up window, then run the viewer (the arguments of ``run_viewer``)."""
     t0 = time.perf_counter()
     resume_gc = pause_gc()
-    os.environ.setdefault("QT_API", "pyside6")
-    from PySide6.QtCore import Qt
-    from PySide6.QtWidgets import QApplication, QLabel
+    try:  # the collector runs again at the first frame (run_viewer), and whatever happens, here
+        os.environ.setdefault("QT_API", "pyside6")
+        from PySide6.QtCore import Qt
+        from PySide6.QtWidgets import QApplication, QLabel
 
-    app = QApplication.instance() or QApplication(sys.argv[:1])
-    one_blas_thread_for_life()
-    splash = QLabel("symfactor viewer\n\nstarting… (loading the 3D and model libraries)")
-    splash.setAlignment(Qt.AlignCenter)
-    splash.setWindowTitle("symfactor viewer")
-    splash.resize(520, 220)
-    splash.show()
-    app.processEvents()
-    if exit_after_first_frame:
-        print(f"start-up window shown after {time.perf_counter() - t0:.3f} s (at {time.time():.3f})", flush=True)
-    try:
+        app = QApplication.instance() or QApplication(sys.argv[:1])
+        one_blas_thread_for_life()
+        splash = QLabel("symfactor viewer\n\nstarting… (loading the 3D and model libraries)")
+        splash.setAlignment(Qt.AlignCenter)
+        splash.setWindowTitle("symfactor viewer")
+        splash.resize(520, 220)
+        splash.show()
+        app.processEvents()
+        if exit_after_first_frame:
+            print(f"start-up window shown after {time.perf_counter() - t0:.3f} s (at {time.time():.3f})", flush=True)
         prefetched = prefetch_models(files)  # read while the main window is built (0.1-0.2 s of a start)
         import_pyvista()
         from .main_window import run_viewer
-    except BaseException:
+
+        return run_viewer(files, demo=demo, exit_after_first_frame=exit_after_first_frame, start_view=start_view,
+                          splash=splash, prefetched=prefetched, resume_gc=resume_gc)
+    finally:
         resume_gc()
-        raise
-    return run_viewer(files, demo=demo, exit_after_first_frame=exit_after_first_frame, start_view=start_view,
-                      splash=splash, prefetched=prefetched, resume_gc=resume_gc)
 
 
 def prefetch_models(files: Sequence[str]) -> dict[Path, Future]:

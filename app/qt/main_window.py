@@ -48,7 +48,7 @@ from ..loading import MESH_SUFFIXES, save_mesh
 from ..lod import ProxyMesh
 from ..render import SceneRenderer, decimated_proxy, parse_size, pyvista_module, render_scene
 from ..scene import Camera, Scene, build_scene, export_name, midline_segments
-from ..state import SETTINGS_KEYS, ViewerState
+from ..state import SETTINGS_KEYS, ViewerState, range_text
 from ..subjects import NO_TOPOLOGY_TEXT, distance_summary, plane_text
 from .clinical_panel import ClinicalPanel
 from .interactor import create_interactor, interactor_kind, reclaim_gl_context
@@ -927,7 +927,7 @@ class MainWindow(QMainWindow):
             self.plotter.render()
         self.status_label.setText(f"wrote {len(res.images)} PNGs, {len(res.meshes)} meshes and "
                                   f"{len(res.animations)} animation(s) to {out} (one colour range "
-                                  f"{res.clim[0]:.1f}-{res.clim[1]:.1f} mm)" + "".join(f"; {n}" for n in res.notes))
+                                  f"{range_text(res.clim)} mm)" + "".join(f"; {n}" for n in res.notes))
         return out
 
     def _ask_overwrite_folder(self, folder: Path) -> bool:

@@ -300,8 +300,10 @@ class ColourRangeBar(_Bound):
         self.mode.addItems(list(self.MODE_LABELS))
         self.mode.setToolTip("Fixed: one colour range (mm, the two boxes) shared by every colour map: "
                              "symmetrisation distances, the model explorer's displacement and the "
-                             "morph residual, so maps can be compared. Each map its own: every map "
-                             "runs from 0 to its own maximum. Each colour bar's title says which.")
+                             "morph residual, so maps can be compared. The model explorer's map is "
+                             "signed (red out, blue in) and runs from -x to +x, x the larger box. "
+                             "Each map its own: every map runs from 0 (the model explorer's from "
+                             "-x) to its own largest value x. Each colour bar's title says which.")
         self.lo = QDoubleSpinBox()
         self.hi = QDoubleSpinBox()
         for sb in (self.lo, self.hi):
