@@ -313,6 +313,8 @@ class SceneRenderer:
             kw = dict(scalars="scalars", clim=m.clim, cmap=m.cmap, show_scalar_bar=False)
         else:
             kw = dict(color=m.color)
+        if m.culling is not None:
+            kw["culling"] = m.culling
         p.subplot(0, m.viewport)
         actor = p.add_mesh(poly, opacity=m.opacity, style=m.style, name=m.key, lighting=True,
                            show_edges=False, reset_camera=False, line_width=1, render=False, **kw)

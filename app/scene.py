@@ -46,7 +46,7 @@ SIGNED_CMAP = "RdBu_r"
 #: The midline contour over a red-blue map, where a red one would vanish in the red areas.
 DARK_CONTOUR_COLOR = (0.05, 0.05, 0.05)
 #: The model explorer's colour-bar title (a range caption is appended).
-MODE_SCALAR_TITLE = "along the normal (mm), + out"
+MODE_SCALAR_TITLE = "+ out / - in from the mean (mm)"
 #: How the compare view's caption names each symmetrisation method.
 METHOD_CAPTIONS = {
     "euclidean": "Euclidean (left-right average)",
@@ -83,6 +83,7 @@ class MeshItem:
     viewport: int = 0
     style: str = "surface"
     normals: NDArray[np.float32] | None = None  # (N, 3) unit vertex normals, computed if None
+    culling: str | None = None  # "back" or "front": those faces are not drawn (VTK face culling)
 
 
 @dataclass(frozen=True, eq=False)
@@ -151,7 +152,7 @@ class Scene:
         return (
             self.view, self.n_viewports, self.frame,
             tuple((m.key, m.points.shape[0], id(m.faces), m.scalars is not None, m.viewport,
-                   m.style, m.scalar_title, m.opacity) for m in self.meshes),
+                   m.style, m.scalar_title, m.opacity, m.culling) for m in self.meshes),
             tuple((ln.key, ln.points.shape[0], ln.segments.shape[0], ln.viewport, ln.tube) for ln in self.lines),
             # points (landmarks) are not part of it: the renderer re-adds only their actor when
             # their number changes, so placing a landmark does not rebuild the scan
@@ -392,20 +393,23 @@ def mode_scene(model: ViewModel, scores: dict[str, NDArray] | None = None,
     pts = model.fast_shape(scores)  # the slider path (see ViewModel.fast_shape)
     disp = normal_displacement(model, pts)
     clim = signed_range(color_range, disp)
+    # the inside of the head is not drawn: through the eye and mouth openings its back faces
+    # showed the far side's colours, which read as a change of the eyes
+    cull = "back" if model.faces_point_outward() else "front"
     sc = Scene(view="mode", camera=_model_camera(model), frame="subject")
     contour = show_contour and model.topology is not None
     if proxy is not None:
         p = pts[proxy.keep]
         nrm = vertex_normals(p, proxy.faces)
         sc.meshes.append(MeshItem("model_draft", p, proxy.faces, disp[proxy.keep], clim,
-                                  scalar_title=MODE_SCALAR_TITLE, cmap=SIGNED_CMAP, normals=nrm))
+                                  scalar_title=MODE_SCALAR_TITLE, cmap=SIGNED_CMAP, normals=nrm, culling=cull))
         if contour and len(proxy.segments):
             sc.lines.append(LinesItem("contour", lifted(p, proxy.faces, normals=nrm), proxy.segments,
                                       DARK_CONTOUR_COLOR, 8.0, tube=False))
     else:
         nrm = vertex_normals(pts, model.faces)
         sc.meshes.append(MeshItem("model", pts, model.faces, disp, clim,
-                                  scalar_title=MODE_SCALAR_TITLE, cmap=SIGNED_CMAP, normals=nrm))
+                                  scalar_title=MODE_SCALAR_TITLE, cmap=SIGNED_CMAP, normals=nrm, culling=cull))
         if contour:
             ends, seg = contour_vertices(model.faces, model.topology)  # the tube's input: 2 x 99, not 11k
             sc.lines.append(LinesItem("contour", pts[ends] + 0.4 * nrm[ends], seg, DARK_CONTOUR_COLOR, 8.0))

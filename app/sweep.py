@@ -39,7 +39,7 @@ from symfactor_core.progress import Cancel, Progress, check_cancel, report
 from .loading import save_mesh
 from .render import DEFAULT_SIZE, SceneRenderer, _write_png, offscreen_plotter
 from .scene import mode_scene, normal_displacement, signed_range
-from .state import range_caption
+from .state import range_text
 from .viewmodel import ViewModel
 
 __all__ = ["parse_sweep", "parse_k_list", "sweep_range", "export_sweep", "SweepResult", "ANIMATIONS",
@@ -208,7 +208,7 @@ def export_sweep(model: ViewModel, modes: Sequence[tuple[str, int]], ks: Sequenc
                 report(progress, done, total, f"{g} {i} at {k:+g} SD")
                 scores = _scores(model, g, i, k)
                 sc = mode_scene(model, scores, res.clim)
-                sc.meshes = [replace(m, scalar_title=f"{m.scalar_title}, {range_caption('fixed', res.clim)}")
+                sc.meshes = [replace(m, scalar_title=f"{m.scalar_title}, sweep {range_text(res.clim)}")
                              for m in sc.meshes]
                 r.show(sc, reset_camera=True)
                 stem = f"{g}{i}_k{_k_text(k)}"
@@ -225,7 +225,7 @@ def export_sweep(model: ViewModel, modes: Sequence[tuple[str, int]], ks: Sequenc
                 d = sc.meshes[0].scalars
                 rows.append([g, i, k, float(np.linalg.norm(pts - model.mean, axis=1).max()),
                              "" if mesh is None else mesh.name, png.name, res.clim[0], res.clim[1],
-                             float(max(d.max(), 0.0)), float(max(-d.min(), 0.0))])
+                             float(max(d.max(), 0.0)) + 0.0, float(max(-d.min(), 0.0)) + 0.0])  # no "-0.0"
                 done += 1
             if animation != "none" and frames:
                 anim = out / f"{g}{i}.{animation}"

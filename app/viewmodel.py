@@ -99,17 +99,25 @@ class ViewModel:
     source_in_order: bool = field(default=False, repr=False)
     _gram: Any = field(default=None, repr=False)  # project_onto_groups' cached Gram factor
     _mean_normals: Any = field(default=None, repr=False)  # mean_normals(), computed once
+    _faces_outward: bool | None = field(default=None, repr=False)  # faces_point_outward(), with it
 
     @property
     def n_vertices(self) -> int:
         return int(self.mean.shape[0])
 
     def mean_normals(self) -> NDArray[np.float64]:
-        """(N, 3) unit outward vertex normals of the mean (``geometry.outward_normals``), computed
+        """(N, 3) unit outward vertex normals of the mean (as ``geometry.outward_normals``), computed
         on first use and kept (the model explorer's signed map uses them every frame)."""
         if self._mean_normals is None:
-            self._mean_normals = geometry.outward_normals(self.mean, self.faces)
+            n = geometry.vertex_normals(self.mean, self.faces)
+            self._faces_outward = geometry.points_outward(self.mean, n)
+            self._mean_normals = n if self._faces_outward else -n
         return self._mean_normals
+
+    def faces_point_outward(self) -> bool:
+        """Whether the faces are wound so that their normals point out of the head (at the mean)."""
+        self.mean_normals()
+        return bool(self._faces_outward)
 
     # -------------------------------------------------------------- construction
     @classmethod

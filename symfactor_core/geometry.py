@@ -222,17 +222,9 @@ def outward_normals(vertices: ArrayLike, faces: ArrayLike) -> NDArray[np.float64
     """Unit area-weighted vertex normals, flipped if needed so that they point out of the head.
 
     The orientation is decided once for the whole mesh (:func:`points_outward`), so a mesh
-    whose faces are wound inward gets the same normals as one wound outward.
-
-    Parameters
-    ----------
-    vertices : (N, 3) float, mm
-    faces : (F, 3) int
-
-    Returns
-    -------
-    (N, 3) float64
-        Unit vectors (zero where :func:`vertex_normals` gives zero).
+    whose faces are wound inward gets the same normals as one wound outward. Arguments and
+    result as :func:`vertex_normals`: (N, 3) vertices in mm and (F, 3) faces give (N, 3) unit
+    vectors.
     """
     v = check_vertices(vertices)
     n = vertex_normals(v, check_faces(faces, len(v)))

@@ -734,9 +734,9 @@ def test_one_colour_range_control_for_every_view_and_on_every_colour_bar(window,
     rb.hi.setValue(6.0)  # the bar's edit reaches the model explorer's map too
     _, actor = window.renderer._items["model"]
     assert tuple(actor.mapper.scalar_range) == (-6.0, 6.0)  # the signed map: symmetric about 0
-    assert bar_titles() == ["along the normal (mm), + out, fixed ±6.0"]
+    assert bar_titles() == ["+ out / - in from the mean (mm), fixed ±6.0"]
     rb.mode.setCurrentIndex(RANGE_MODES.index("auto"))
-    assert bar_titles() == ["along the normal (mm), + out, own range"]
+    assert bar_titles() == ["+ out / - in from the mean (mm), own range"]
 
 
 def ViewerStateDefault():  # noqa: N802 (reads as the class it builds)
@@ -1005,8 +1005,8 @@ def test_text_in_the_3d_views_has_fixed_legible_sizes_and_never_overlaps(window,
     boxes = check("random sample")
     title = next(t for vp, t, *_ in boxes if "modes set" in t)
     assert "Model explorer panel" in title
-    titles = [t for vp, t, *_ in boxes if t.startswith("along the normal")]
-    assert titles == ["along the normal (mm), + out, fixed ±10.0"]  # the bar's title, above its labels
+    titles = [t for vp, t, *_ in boxes if t.startswith("+ out / - in")]
+    assert titles == ["+ out / - in from the mean (mm), fixed ±10.0"]  # the bar's title, above its labels
     st.view = "compare"
     wait_idle(qtbot, window)
     qtbot.waitUntil(lambda: st.analysis() is not None, timeout=20000)

@@ -229,7 +229,7 @@ def test_every_colour_map_uses_the_app_wide_range_and_says_so(model, asym_subjec
     st.set_score("sym", 0, 2.0)
     (m,) = [m for m in build_scene(st).meshes if m.scalars is not None]
     assert m.clim == (-DEFAULT_FIXED_RANGE[1], DEFAULT_FIXED_RANGE[1])  # signed: the range's far end both ways
-    assert m.scalar_title == "along the normal (mm), + out, fixed ±10.0"
+    assert m.scalar_title == "+ out / - in from the mean (mm), fixed ±10.0"
 
 
 def test_export_names_follow_what_is_shown(model, asym_subject):

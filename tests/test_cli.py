@@ -131,7 +131,15 @@ def test_demo_writes_model_and_summary(tmp_path):
     assert (out / "model.npz").is_file() and (out / "summary.md").is_file()
     summary = (out / "summary.md").read_text()
     assert "ground truth" in summary
-    load_model(out / "model.npz")
+    model = load_model(out / "model.npz")
+    # the asymmetric share is of the full-space variances (the viewer's), not the reduced
+    # symmetric ones (where a pair counts once: that read about twice the share)
+    full = model.variance_full_
+    share = 100 * full[model.n_sym_:].sum() / full.sum()
+    assert f"share of variance that is asymmetric: {share:.1f} %" in summary
+    reduced = 100 * model.variance_asym_.sum() / (model.variance_sym_.sum() + model.variance_asym_.sum())
+    assert abs(reduced - share) > 0.2  # the two readings differ here, so the check above can fail
+    assert f"| 0 | {np.sqrt(full[0]):.3f} |" in summary  # whole-mesh SD of the first symmetric mode
 
 
 def test_console_entry_point_exit_status(tmp_path):

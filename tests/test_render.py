@@ -307,3 +307,26 @@ def test_mode_sweep_writes_meshes_pngs_and_animations_with_one_colour_range(tmp_
     assert main(["render", "demo", "--sweep", "sym:0", "--k=-2,0,2", "--size", "400x300", "-o", str(out)]) == 2
     assert main(["render", "demo", "--sweep", "sym:0", "-o", str(tmp_path / "x.png")]) == 2
     assert main(["render", "demo", "--sweep", "sym:9999", "-o", str(tmp_path / "y")]) == 2
+
+
+def test_mode_view_does_not_draw_the_inside_of_the_head():
+    """The model explorer culls back faces (the demo model's faces point outward): through the eye
+    and mouth openings the background shows, not the far side's colours (which read as a change
+    of the eyes). Drawn without culling, those pixels are coloured."""
+    from dataclasses import replace
+
+    from symfactor_app.demo import demo_model
+    from symfactor_app.scene import mode_scene
+
+    m = demo_model()
+    assert m.faces_point_outward()
+    s = {"sym": np.r_[3.0, np.zeros(m.groups["sym"].n_modes - 1)], "asym": np.zeros(m.groups["asym"].n_modes)}
+    sc = mode_scene(m, s)
+    assert sc.meshes[0].culling == "back"
+    culled = render_scene(sc, SIZE).astype(int)
+    sc.meshes = [replace(mi, culling=None) for mi in sc.meshes]
+    drawn = render_scene(sc, SIZE).astype(int)
+    white = lambda img: np.all(img[..., :3] >= 250, axis=-1)  # noqa: E731
+    changed = white(culled) & ~white(drawn)                   # background now, coloured before
+    assert changed.sum() > 30, changed.sum()
+    assert (white(drawn) & ~white(culled)).sum() == 0         # culling only ever removes

@@ -311,6 +311,9 @@ class ColourRangeBar(_Bound):
             sb.setDecimals(1)
             sb.setSingleStep(0.5)
             sb.setSuffix(" mm")
+            sb.setToolTip("The fixed range's ends, mm. The model explorer's map is signed (red out, blue "
+                          "in) and runs from -x to +x, x the larger end; the other maps from the low to "
+                          "the high end.")
         lay.addWidget(QLabel("Colour range:"))
         lay.addWidget(self.mode, 1)
         lay.addWidget(self.lo)

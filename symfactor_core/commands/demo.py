@@ -77,7 +77,9 @@ def run(args: argparse.Namespace) -> int:
     gen_map = np.linalg.norm(pop.asymmetric, axis=2)
     err_plane = np.abs(est_map - plane_map)
     err_gen = np.abs(est_map - gen_map)
-    vs, va = model.variance_sym_, model.variance_asym_
+    # full-space variances (mm^2 over the whole 3N-vector): variance_sym_ is in the reduced space,
+    # where a pair's coordinates count once, not twice, which halved the symmetric share
+    vs, va = model.variance_full_[:model.n_sym_], model.variance_full_[model.n_sym_:]
     tot = vs.sum() + va.sum()
     lines = [
         "# symfactor demo",
