@@ -29,7 +29,7 @@ __all__ = [
     "midline_segments", "contour_vertices", "pair_segments", "export_name", "lifted", "plane_quad", "front_camera",
     "vertex_normals",
     "contour_scene", "compare_scene", "mode_scene", "scores_title", "build_scene", "pending_compare_scene", "auto_range",
-    "normal_displacement", "signed_range", "CONTOUR_COLOR", "SURFACE_COLOR", "SIGNED_CMAP",
+    "normal_displacement", "signed_range", "extremes_text", "CONTOUR_COLOR", "SURFACE_COLOR", "SIGNED_CMAP",
 ]
 
 CONTOUR_COLOR = (0.85, 0.05, 0.05)  # red, as in the paper's Fig. 1
@@ -413,8 +413,16 @@ def mode_scene(model: ViewModel, scores: dict[str, NDArray] | None = None,
         if contour:
             ends, seg = contour_vertices(model.faces, model.topology)  # the tube's input: 2 x 99, not 11k
             sc.lines.append(LinesItem("contour", pts[ends] + 0.4 * nrm[ends], seg, DARK_CONTOUR_COLOR, 8.0))
-    sc.texts.append((0, title if title is not None else scores_title(scores)))
+    caption = title if title is not None else scores_title(scores)
+    sc.texts.append((0, f"{caption}\n{extremes_text(disp)}"))
     return sc
+
+
+def extremes_text(signed: NDArray) -> str:
+    """``"max out 23.8 / in 14.5 mm"``: a signed map's (N,) largest values both ways, mm, so a map
+    clipped by a fixed colour range still says how far the shape goes."""
+    out, inw = max(float(np.max(signed)), 0.0) + 0.0, max(-float(np.min(signed)), 0.0) + 0.0
+    return f"max out {out:.1f} / in {inw:.1f} mm"
 
 
 _CAMERA_CACHE: list[tuple[ViewModel, Camera]] = []

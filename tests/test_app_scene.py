@@ -122,6 +122,8 @@ def test_mode_scene_points_scalars_and_fixed_camera(model):
     np.testing.assert_allclose(b.meshes[0].scalars, -a.meshes[0].scalars, atol=1e-9)
     assert a.meshes[0].clim == (-np.abs(a.meshes[0].scalars).max(), np.abs(a.meshes[0].scalars).max())
     assert a.meshes[0].cmap == "RdBu_r"
+    d = a.meshes[0].scalars  # the caption gives the map's largest values both ways (a fixed range clips them)
+    assert f"max out {d.max():.1f} / in {-d.min():.1f} mm" in a.texts[0][1]
     assert a.camera == b.camera == front_camera(model.mean, 1.6, 0.09)
     assert a.signature() == b.signature()  # a slider move is an in-place update
     assert "sym 0 = +3.0 SD" in a.texts[0][1]
