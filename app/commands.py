@@ -41,7 +41,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Render a model or mesh offscreen (EGL) with the viewer's fixed camera; "
                     "deterministic pixel for pixel on one machine.")
     p.add_argument("source", metavar="MODEL|MESH", help="a model .npz, a mesh file, or 'demo'")
-    p.add_argument("--view", choices=("contour", "compare", "mode"), default="mode")
+    p.add_argument("--view", choices=("contour", "compare", "mode"), default="mode",
+                   help="contour: the symmetry plane and midline; compare: the mesh and its symmetrised self "
+                        "with the distance map; mode (default): the model at --mode's scores coloured by its "
+                        "displacement from the mean along the normal (red out, blue in)")
     p.add_argument("--mode", dest="mode_spec", default=None, metavar="SPEC",
                    help="mode scores in SD, e.g. sym:0=+3,asym:1=-2")
     p.add_argument("--method", choices=METHODS, default=DEFAULT_METHOD,
@@ -51,7 +54,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     p.add_argument("--sweep", default=None, metavar="MODES",
                    help="batch export along modes, e.g. sym:0,asym:1: a mesh and a PNG per mode and k "
-                        "(one shared colour range) and an animation per mode, into the folder -o DIR")
+                        "(coloured as --view mode, over the --range) and an animation per mode, into the "
+                        "folder -o DIR")
+    p.add_argument("--range", dest="sweep_range", default="shared", metavar="shared|per-mode|MM",
+                   help="with --sweep: the colour range, symmetric about 0: 'shared' (default) one for every "
+                        "frame, to the largest displacement of the sweep; 'per-mode' one for each mode's "
+                        "frames; a number, +-that many mm for all")
     p.add_argument("--k", dest="k_list", default="-3,-1.5,0,1.5,3", metavar="LIST",
                    help="with --sweep: the scores in SD (default -3,-1.5,0,1.5,3)")
     p.add_argument("--animation", choices=("gif", "mp4", "none"), default="gif",
@@ -162,13 +170,30 @@ def cmd_render_sweep(args: argparse.Namespace, size: tuple[int, int]) -> int:
         model = load_view_model(args.source)
     else:
         raise SymfactorError(f"{args.source}: --sweep needs a model file (.npz) or 'demo', not a mesh")
-    res = export_sweep(model, modes, ks, out, size, animation=args.animation, meshes=not args.no_meshes,
-                       overwrite=args.overwrite)
+    clim, per_mode = _sweep_range_arg(args.sweep_range)
+    res = export_sweep(model, modes, ks, out, size, clim=clim, animation=args.animation,
+                       meshes=not args.no_meshes, overwrite=args.overwrite, per_mode=per_mode)
+    ranges = (", ".join(f"{g} {i} {range_text(c)}" for (g, i), c in res.clims.items()) if res.per_mode
+              else f"one colour range, {range_text(res.clim)}")
     print(f"wrote {len(res.images)} PNGs, {len(res.meshes)} meshes and {len(res.animations)} animation(s) "
-          f"to {out} (one colour range, {range_text(res.clim)} mm; index {res.index.name})")
+          f"to {out} ({ranges} mm; index {res.index.name})")
     for note in res.notes:
         print(f"note: {note}")
     return 0
+
+
+def _sweep_range_arg(text: str) -> tuple[tuple[float, float] | None, bool]:
+    """``--range`` of a sweep: ``"shared"`` -> (None, False), ``"per-mode"`` -> (None, True), a
+    positive number r (mm) -> ((-r, r), False)."""
+    if text in ("shared", "per-mode"):
+        return None, text == "per-mode"
+    try:
+        r = float(text)
+    except ValueError:
+        r = float("nan")
+    if not (r > 0 and r < float("inf")):
+        raise SymfactorError(f"--range must be 'shared', 'per-mode' or a number of mm above 0, got {text!r}")
+    return (-r, r), False
 
 
 #: Memory an offscreen render takes per pixel (colour, depth and the copies VTK, Mesa and the

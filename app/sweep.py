@@ -116,13 +116,16 @@ def _k_text(k: float) -> str:
 @dataclass
 class SweepResult:
     """What :func:`export_sweep` wrote: meshes, PNGs, animations (paths), the index CSV and the
-    shared colour range (mm); ``notes`` says what was left out (an MP4 without imageio)."""
+    colour range (mm): ``clim`` the shared one, or with ``per_mode`` the widest, and ``clims``
+    each mode's; ``notes`` says what was left out (an MP4 without imageio)."""
 
     meshes: list[Path] = field(default_factory=list)
     images: list[Path] = field(default_factory=list)
     animations: list[Path] = field(default_factory=list)
     index: Path | None = None
     clim: tuple[float, float] = (0.0, 1.0)
+    clims: dict[tuple[str, int], tuple[float, float]] = field(default_factory=dict)
+    per_mode: bool = False
     notes: list[str] = field(default_factory=list)
 
 
@@ -160,7 +163,8 @@ def _write_animation(path: Path, frames: list[np.ndarray], kind: str, overwrite:
 def export_sweep(model: ViewModel, modes: Sequence[tuple[str, int]], ks: Sequence[float], out_dir: str | Path,
                  size: tuple[int, int] = DEFAULT_SIZE, clim: tuple[float, float] | None = None,
                  animation: str = "gif", meshes: bool = True, overwrite: bool = False,
-                 progress: Progress | None = None, cancel: Cancel | None = None) -> SweepResult:
+                 progress: Progress | None = None, cancel: Cancel | None = None,
+                 per_mode: bool = False) -> SweepResult:
     """Write the model along each of ``modes`` at each of ``ks`` SD into ``out_dir``.
 
     Parameters
@@ -172,6 +176,9 @@ def export_sweep(model: ViewModel, modes: Sequence[tuple[str, int]], ks: Sequenc
     size : (width, height) pixels of the PNGs
     clim : (lo, hi) mm, optional
         The colour range of every frame; default :func:`sweep_range` (one range for all).
+    per_mode : bool
+        Without ``clim``: each mode's frames share a range of their own (:func:`sweep_range` of
+        that mode), so a mode of a few mm is not drawn pale beside one of 30 mm.
     animation : {"gif", "mp4", "none"}
         An MP4 without imageio is left out and said so in ``notes``.
     meshes : bool
@@ -191,7 +198,16 @@ def export_sweep(model: ViewModel, modes: Sequence[tuple[str, int]], ks: Sequenc
     if out.exists() and not out.is_dir():
         raise MeshInputError("is a file; give a folder for the sweep, e.g. -o sweep/", out)
     out.mkdir(parents=True, exist_ok=True)
-    res = SweepResult(clim=tuple(clim) if clim is not None else sweep_range(model, modes, ks))
+    if clim is not None:
+        clims = {m: (float(clim[0]), float(clim[1])) for m in modes}
+    elif per_mode:
+        clims = {m: sweep_range(model, [m], ks) for m in modes}
+    else:
+        shared = sweep_range(model, modes, ks)
+        clims = {m: shared for m in modes}
+    widest = max(clims.values(), key=lambda c: c[1] - c[0])
+    res = SweepResult(clim=widest, clims=clims, per_mode=per_mode and clim is None)
+    caption = "mode" if res.per_mode else "sweep"
     if animation == "mp4" and not mp4_available():
         res.notes.append("no MP4: it needs the optional packages imageio and imageio-ffmpeg "
                          "(pip install imageio imageio-ffmpeg); the PNGs are written")
@@ -207,8 +223,9 @@ def export_sweep(model: ViewModel, modes: Sequence[tuple[str, int]], ks: Sequenc
                 check_cancel(cancel, "mode sweep")
                 report(progress, done, total, f"{g} {i} at {k:+g} SD")
                 scores = _scores(model, g, i, k)
-                sc = mode_scene(model, scores, res.clim)
-                sc.meshes = [replace(m, scalar_title=f"{m.scalar_title}, sweep {range_text(res.clim)}")
+                lim = clims[(g, i)]
+                sc = mode_scene(model, scores, lim)
+                sc.meshes = [replace(m, scalar_title=f"{m.scalar_title}, {caption} {range_text(lim)}")
                              for m in sc.meshes]
                 r.show(sc, reset_camera=True)
                 stem = f"{g}{i}_k{_k_text(k)}"
@@ -224,7 +241,7 @@ def export_sweep(model: ViewModel, modes: Sequence[tuple[str, int]], ks: Sequenc
                     res.meshes.append(mesh)
                 d = sc.meshes[0].scalars
                 rows.append([g, i, k, float(np.linalg.norm(pts - model.mean, axis=1).max()),
-                             "" if mesh is None else mesh.name, png.name, res.clim[0], res.clim[1],
+                             "" if mesh is None else mesh.name, png.name, lim[0], lim[1],
                              float(max(d.max(), 0.0)) + 0.0, float(max(-d.min(), 0.0)) + 0.0])  # no "-0.0"
                 done += 1
             if animation != "none" and frames:

@@ -309,6 +309,44 @@ def test_mode_sweep_writes_meshes_pngs_and_animations_with_one_colour_range(tmp_
     assert main(["render", "demo", "--sweep", "sym:9999", "-o", str(tmp_path / "y")]) == 2
 
 
+def test_mode_sweep_ranges_per_mode_or_given(tmp_path, capsys):
+    """``--range per-mode``: each mode's frames share their own symmetric range (an asymmetric
+    mode of a few mm is not drawn pale beside a symmetric one of 20-30 mm); ``--range 5``: +-5 mm
+    for every frame; anything else is refused with a message."""
+    import csv
+
+    from symfactor_app.demo import demo_model
+    from symfactor_app.sweep import sweep_range
+    from symfactor_core.cli import main
+
+    m = demo_model()
+    out = tmp_path / "per"
+    assert main(["render", "demo", "--sweep", "sym:0,asym:0", "--k=-2,0,2", "--size", "200x150", "--range",
+                 "per-mode", "--animation", "none", "--no-meshes", "-o", str(out)]) == 0
+    said = capsys.readouterr().out
+    with open(out / "sweep.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    got = {(r["group"], float(r["range_lo_mm"]), float(r["range_hi_mm"])) for r in rows}
+    want = {(g, *sweep_range(m, [(g, 0)], [-2.0, 0.0, 2.0])) for g in ("sym", "asym")}
+    assert len(got) == 2
+    for g, lo, hi in got:
+        (wl, wh), = [(a, b) for gg, a, b in want if gg == g]
+        assert lo == pytest.approx(wl) and hi == pytest.approx(wh) and lo == -hi
+    asym_hi = next(hi for g, lo, hi in got if g == "asym")
+    sym_hi = next(hi for g, lo, hi in got if g == "sym")
+    assert asym_hi < 0.5 * sym_hi  # the asymmetric mode gets its own, narrower range
+    assert f"asym 0 ±{asym_hi:.1f}" in said
+    fixed = tmp_path / "fixed"
+    assert main(["render", "demo", "--sweep", "asym:0", "--k=2", "--size", "200x150", "--range", "5",
+                 "--animation", "none", "--no-meshes", "-o", str(fixed)]) == 0
+    with open(fixed / "sweep.csv", newline="") as fh:
+        (row,) = list(csv.DictReader(fh))
+    assert (float(row["range_lo_mm"]), float(row["range_hi_mm"])) == (-5.0, 5.0)
+    for bad in ("0", "-3", "wide", "nan"):
+        assert main(["render", "demo", "--sweep", "asym:0", "--range", bad, "-o", str(tmp_path / f"b{bad}")]) == 2
+        assert "--range must be" in capsys.readouterr().err
+
+
 def test_mode_view_does_not_draw_the_inside_of_the_head():
     """The model explorer culls back faces (the demo model's faces point outward): through the eye
     and mouth openings the background shows, not the far side's colours (which read as a change
