@@ -156,7 +156,6 @@ def cmd_render_sweep(args: argparse.Namespace, size: tuple[int, int]) -> int:
     """``symfactor render MODEL --sweep sym:0,asym:1 --k -3,0,3 -o DIR``."""
     from .demo import demo_model
     from .loading import is_model_file, load_view_model
-    from .state import range_text
     from .sweep import export_sweep, parse_k_list, parse_sweep
 
     modes, ks = parse_sweep(args.sweep), parse_k_list(args.k_list)
@@ -173,10 +172,8 @@ def cmd_render_sweep(args: argparse.Namespace, size: tuple[int, int]) -> int:
     clim, per_mode = _sweep_range_arg(args.sweep_range)
     res = export_sweep(model, modes, ks, out, size, clim=clim, animation=args.animation,
                        meshes=not args.no_meshes, overwrite=args.overwrite, per_mode=per_mode)
-    ranges = (", ".join(f"{g} {i} {range_text(c)}" for (g, i), c in res.clims.items()) if res.per_mode
-              else f"one colour range, {range_text(res.clim)}")
     print(f"wrote {len(res.images)} PNGs, {len(res.meshes)} meshes and {len(res.animations)} animation(s) "
-          f"to {out} ({ranges} mm; index {res.index.name})")
+          f"to {out} ({res.ranges_text()}; index {res.index.name})")
     for note in res.notes:
         print(f"note: {note}")
     return 0

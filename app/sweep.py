@@ -126,6 +126,12 @@ class SweepResult:
     clim: tuple[float, float] = (0.0, 1.0)
     clims: dict[tuple[str, int], tuple[float, float]] = field(default_factory=dict)
     per_mode: bool = False
+
+    def ranges_text(self) -> str:
+        """``"one colour range, ±21.4 mm"``, or per mode ``"sym 0 ±29.8, asym 0 ±4.4 mm"``."""
+        if self.per_mode:
+            return ", ".join(f"{g} {i} {range_text(c)}" for (g, i), c in self.clims.items()) + " mm"
+        return f"one colour range, {range_text(self.clim)} mm"
     notes: list[str] = field(default_factory=list)
 
 

@@ -1220,6 +1220,19 @@ def test_mode_sweep_and_tables_from_the_window(window, qtbot, tmp_path, errors, 
     assert (np.abs(before.astype(int) - after).max(axis=2) > 8).mean() < 0.001
     paths = window.export_tables(tmp_path / "tables")
     assert [p.name for p in paths] == ["scores.csv", "variances.csv", "modes.csv"] and errors == []
+    # the dialog's colour-range choice: one range per mode, or the viewer's fixed range (±its larger end)
+    import csv
+
+    def ranges(folder):
+        with open(folder / "sweep.csv", newline="") as fh:
+            return {(r["group"], float(r["range_lo_mm"]), float(r["range_hi_mm"])) for r in csv.DictReader(fh)}
+
+    per = window.export_sweep(tmp_path / "per", "sym:0,asym:0", "-2,2", (160, 120), "none", "per-mode")
+    got = ranges(per)
+    assert len(got) == 2 and all(lo == -hi for _, lo, hi in got) and "asym 0 ±" in window.status_label.text()
+    st.color_range = (1.0, 7.5)
+    fixed = window.export_sweep(tmp_path / "viewer", "asym:0", "2", (160, 120), "none", "viewer")
+    assert ranges(fixed) == {("asym", -7.5, 7.5)} and errors == []
 
 
 def test_plane_fit_method_is_chosen_in_the_viewer_and_kept_in_the_settings(qtbot, errors, settings_file):

@@ -48,7 +48,7 @@ from ..loading import MESH_SUFFIXES, save_mesh
 from ..lod import ProxyMesh
 from ..render import SceneRenderer, decimated_proxy, parse_size, pyvista_module, render_scene
 from ..scene import Camera, Scene, build_scene, export_name, midline_segments
-from ..state import SETTINGS_KEYS, ViewerState, range_text
+from ..state import SETTINGS_KEYS, ViewerState
 from ..subjects import NO_TOPOLOGY_TEXT, distance_summary, plane_text
 from .clinical_panel import ClinicalPanel
 from .interactor import create_interactor, interactor_kind, reclaim_gl_context
@@ -877,7 +877,14 @@ class MainWindow(QMainWindow):
         modes = QLineEdit(f"{g}:{i}" if g != "sym" or i else "sym:0,asym:0")
         modes.setToolTip("modes as GROUP:INDEX, comma separated, e.g. sym:0,asym:1")
         ks = QLineEdit("-3,-1.5,0,1.5,3")
-        ks.setToolTip("scores in SD; every frame of the sweep uses one colour range")
+        ks.setToolTip("scores in SD")
+        ranges = QComboBox()
+        for text, key in (("shared by every frame", "shared"), ("one per mode", "per-mode"),
+                          ("the viewer's colour range", "viewer")):
+            ranges.addItem(text, key)
+        ranges.setToolTip("The maps' colour range, symmetric about 0: one for the whole sweep (to its "
+                          "largest displacement), one for each mode's frames (a mode of a few mm is not "
+                          "drawn pale beside one of 30 mm), or the viewer's fixed range (±its larger end)")
         size = QLineEdit("800x600")
         anim = QComboBox()
         anim.addItem("GIF", "gif")
@@ -885,8 +892,8 @@ class MainWindow(QMainWindow):
             anim.addItem("MP4", "mp4")
         anim.addItem("none", "none")
         folder = QLineEdit(str(Path.cwd() / "sweep"))
-        for label, w in (("Modes", modes), ("k (SD)", ks), ("Image size", size), ("Animation", anim),
-                         ("Folder", folder)):
+        for label, w in (("Modes", modes), ("k (SD)", ks), ("Colour range", ranges), ("Image size", size),
+                         ("Animation", anim), ("Folder", folder)):
             form.addRow(label, w)
         buttons = QDialogButtonBox(QDialogButtonBox.Ok | QDialogButtonBox.Cancel)
         buttons.accepted.connect(d.accept)
@@ -899,13 +906,26 @@ class MainWindow(QMainWindow):
         except SymfactorError as exc:
             self.show_error(str(exc))
             return None
-        return self.export_sweep(folder.text(), modes.text(), ks.text(), sz, anim.currentData())
+        return self.export_sweep(folder.text(), modes.text(), ks.text(), sz, anim.currentData(),
+                                 ranges.currentData())
 
     def export_sweep(self, folder: str | Path, modes: str = "sym:0,asym:0", ks: str = "-3,-1.5,0,1.5,3",
-                     size: tuple[int, int] = (800, 600), animation: str = "gif") -> Path | None:
-        """Write meshes, PNGs (one colour range) and an animation per mode along the modes
-        (:func:`symfactor_app.sweep.export_sweep`, offscreen; the live view is untouched)."""
+                     size: tuple[int, int] = (800, 600), animation: str = "gif",
+                     colour_range: str = "shared") -> Path | None:
+        """Write meshes, PNGs and an animation per mode along the modes
+        (:func:`symfactor_app.sweep.export_sweep`, offscreen; the live view is untouched).
+
+        ``colour_range``: ``"shared"`` (one for every frame), ``"per-mode"`` (one per mode) or
+        ``"viewer"`` (the viewer's fixed range, drawn as ±its larger end; its own-range setting
+        gives the shared one).
+        """
+        from ..scene import signed_range
         from ..sweep import export_sweep, parse_k_list, parse_sweep
+
+        if colour_range not in ("shared", "per-mode", "viewer"):
+            raise ValueError(f"colour_range must be 'shared', 'per-mode' or 'viewer', got {colour_range!r}")
+        viewer = self.state.color_range if colour_range == "viewer" else None
+        clim = signed_range(viewer, None) if viewer is not None else None
 
         m = self.state.model
         if m is None:
@@ -915,8 +935,8 @@ class MainWindow(QMainWindow):
         if out.is_dir() and any(out.iterdir()) and not self._ask_overwrite_folder(out):
             return None
         try:
-            res = export_sweep(m, parse_sweep(modes), parse_k_list(ks), out, size, animation=animation,
-                               overwrite=True,
+            res = export_sweep(m, parse_sweep(modes), parse_k_list(ks), out, size, clim=clim, animation=animation,
+                               overwrite=True, per_mode=colour_range == "per-mode",
                                progress=lambda done, total, text="": (self.status_label.setText(text),
                                                                        QApplication.processEvents()))
         except SymfactorError as exc:
@@ -926,8 +946,8 @@ class MainWindow(QMainWindow):
             reclaim_gl_context(self.plotter)
             self.plotter.render()
         self.status_label.setText(f"wrote {len(res.images)} PNGs, {len(res.meshes)} meshes and "
-                                  f"{len(res.animations)} animation(s) to {out} (one colour range "
-                                  f"{range_text(res.clim)} mm)" + "".join(f"; {n}" for n in res.notes))
+                                  f"{len(res.animations)} animation(s) to {out} ({res.ranges_text()})"
+                                  + "".join(f"; {n}" for n in res.notes))
         return out
 
     def _ask_overwrite_folder(self, folder: Path) -> bool:
