@@ -29,7 +29,7 @@ __all__ = [
     "midline_segments", "contour_vertices", "pair_segments", "export_name", "lifted", "plane_quad", "front_camera",
     "vertex_normals",
     "contour_scene", "compare_scene", "mode_scene", "scores_title", "build_scene", "pending_compare_scene", "auto_range",
-    "normal_displacement", "signed_range", "extremes_text", "CONTOUR_COLOR", "SURFACE_COLOR", "SIGNED_CMAP",
+    "normal_displacement", "signed_range", "extremes", "extremes_text", "CONTOUR_COLOR", "SURFACE_COLOR", "SIGNED_CMAP",
 ]
 
 CONTOUR_COLOR = (0.85, 0.05, 0.05)  # red, as in the paper's Fig. 1
@@ -385,7 +385,7 @@ def mode_scene(model: ViewModel, scores: dict[str, NDArray] | None = None,
     along the mean's outward normal (:func:`normal_displacement`; red out, blue in).
 
     The colour range is symmetric about 0 (:func:`signed_range`: the app's fixed range ``(lo,
-    hi)`` is drawn as ``(-hi, hi)``). The camera is fitted to the mean, so it stays put while
+    hi)`` is drawn as plus and minus its larger end). The camera is fitted to the mean, so it stays put while
     sliders move. With ``proxy`` (a slider drag's frames, :mod:`symfactor_app.lod`) the coarse
     mesh on the proxy's vertices is drawn (key ``model_draft``), with the same colours and colour
     range as the full mesh.
@@ -418,10 +418,15 @@ def mode_scene(model: ViewModel, scores: dict[str, NDArray] | None = None,
     return sc
 
 
+def extremes(signed: NDArray) -> tuple[float, float]:
+    """(largest outward, largest inward) of a signed map (N,), mm, both >= 0 (0.0, never -0.0)."""
+    return max(float(np.max(signed)), 0.0) + 0.0, max(-float(np.min(signed)), 0.0) + 0.0
+
+
 def extremes_text(signed: NDArray) -> str:
-    """``"max out 23.8 / in 14.5 mm"``: a signed map's (N,) largest values both ways, mm, so a map
-    clipped by a fixed colour range still says how far the shape goes."""
-    out, inw = max(float(np.max(signed)), 0.0) + 0.0, max(-float(np.min(signed)), 0.0) + 0.0
+    """``"max out 23.8 / in 14.5 mm"``: a signed map's (N,) :func:`extremes`, so a map clipped by
+    a fixed colour range still says how far the shape goes."""
+    out, inw = extremes(signed)
     return f"max out {out:.1f} / in {inw:.1f} mm"
 
 

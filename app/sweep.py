@@ -38,7 +38,7 @@ from symfactor_core.progress import Cancel, Progress, check_cancel, report
 
 from .loading import save_mesh
 from .render import DEFAULT_SIZE, SceneRenderer, _write_png, offscreen_plotter
-from .scene import mode_scene, normal_displacement, signed_range
+from .scene import extremes, mode_scene, normal_displacement, signed_range
 from .state import range_text
 from .viewmodel import ViewModel
 
@@ -115,24 +115,28 @@ def _k_text(k: float) -> str:
 
 @dataclass
 class SweepResult:
-    """What :func:`export_sweep` wrote: meshes, PNGs, animations (paths), the index CSV and the
-    colour range (mm): ``clim`` the shared one, or with ``per_mode`` the widest, and ``clims``
-    each mode's; ``notes`` says what was left out (an MP4 without imageio)."""
+    """What :func:`export_sweep` wrote: meshes, PNGs, animations (paths), the index CSV, each
+    mode's colour range (mm; one shared by all unless ``per_mode``); ``notes`` says what was left
+    out (an MP4 without imageio)."""
 
     meshes: list[Path] = field(default_factory=list)
     images: list[Path] = field(default_factory=list)
     animations: list[Path] = field(default_factory=list)
     index: Path | None = None
-    clim: tuple[float, float] = (0.0, 1.0)
     clims: dict[tuple[str, int], tuple[float, float]] = field(default_factory=dict)
     per_mode: bool = False
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def clim(self) -> tuple[float, float]:
+        """The widest of the modes' ranges (the shared one unless ``per_mode``), mm."""
+        return max(self.clims.values(), key=lambda c: c[1] - c[0], default=(-1.0, 1.0))
 
     def ranges_text(self) -> str:
         """``"one colour range, ±21.4 mm"``, or per mode ``"sym 0 ±29.8, asym 0 ±4.4 mm"``."""
         if self.per_mode:
             return ", ".join(f"{g} {i} {range_text(c)}" for (g, i), c in self.clims.items()) + " mm"
         return f"one colour range, {range_text(self.clim)} mm"
-    notes: list[str] = field(default_factory=list)
 
 
 def _write_animation(path: Path, frames: list[np.ndarray], kind: str, overwrite: bool) -> None:
@@ -211,8 +215,7 @@ def export_sweep(model: ViewModel, modes: Sequence[tuple[str, int]], ks: Sequenc
     else:
         shared = sweep_range(model, modes, ks)
         clims = {m: shared for m in modes}
-    widest = max(clims.values(), key=lambda c: c[1] - c[0])
-    res = SweepResult(clim=widest, clims=clims, per_mode=per_mode and clim is None)
+    res = SweepResult(clims=clims, per_mode=per_mode and clim is None)
     caption = "mode" if res.per_mode else "sweep"
     if animation == "mp4" and not mp4_available():
         res.notes.append("no MP4: it needs the optional packages imageio and imageio-ffmpeg "
@@ -245,10 +248,9 @@ def export_sweep(model: ViewModel, modes: Sequence[tuple[str, int]], ks: Sequenc
                 if meshes:
                     mesh = save_mesh(out / f"{stem}.ply", pts, model.faces, overwrite=overwrite)
                     res.meshes.append(mesh)
-                d = sc.meshes[0].scalars
                 rows.append([g, i, k, float(np.linalg.norm(pts - model.mean, axis=1).max()),
                              "" if mesh is None else mesh.name, png.name, lim[0], lim[1],
-                             float(max(d.max(), 0.0)) + 0.0, float(max(-d.min(), 0.0)) + 0.0])  # no "-0.0"
+                             *extremes(sc.meshes[0].scalars)])
                 done += 1
             if animation != "none" and frames:
                 anim = out / f"{g}{i}.{animation}"

@@ -121,10 +121,9 @@ def _centred_gram(x: NDArray[np.float64], center: bool) -> tuple[NDArray[np.floa
     step = max(1, _COLUMNS // max(n, 1))
     buf = np.empty((n, min(step, dim))) if center else None
     for j in range(0, dim, step):
-        cols = slice(j, min(j + step, dim))
-        xc = x[:, cols]
+        xc = x[:, j:j + step]
         if buf is not None:
-            xc = np.subtract(xc, mean[cols], out=buf[:, :xc.shape[1]])
+            xc = np.subtract(xc, mean[j:j + step], out=buf[:, :xc.shape[1]])
         gram += xc @ xc.T
     return mean, gram
 

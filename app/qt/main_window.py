@@ -924,8 +924,8 @@ class MainWindow(QMainWindow):
 
         if colour_range not in ("shared", "per-mode", "viewer"):
             raise ValueError(f"colour_range must be 'shared', 'per-mode' or 'viewer', got {colour_range!r}")
-        viewer = self.state.color_range if colour_range == "viewer" else None
-        clim = signed_range(viewer, None) if viewer is not None else None
+        viewer = self.state.color_range if colour_range == "viewer" else None   # None: own range
+        clim = None if viewer is None else signed_range(viewer, None)
 
         m = self.state.model
         if m is None:
