@@ -373,6 +373,26 @@ def test_vtk_ascii_cells_beyond_the_declared_size_are_refused(tmp_path):
     _refused(p, "numbers follow the POLYGONS cell entries")
 
 
+def test_vtk_ascii_cut_inside_its_last_line_is_refused(tmp_path):
+    """A legacy ASCII VTK file cut inside its last number read as a point set with a changed last
+    coordinate ("1.28683421e-113" cut to "1.28683421e-1", the POLYGONS section gone): the
+    mesh-fuzz test found it from a fresh clone. A file that does not end with a line break is
+    refused; the same file with it is read, faces and all."""
+    from symfactor_core.io import read_mesh
+
+    whole = ("# vtk DataFile Version 4.2\nfuzz\nASCII\nDATASET POLYDATA\nPOINTS 4 double\n0.0 0.0 0.0\n"
+             "0.0 1.41225124 1.15737244\n0.0 1.11255389 1.90916005\n0.0 1.29646091 1.28683421e-113\n"
+             "POLYGONS 1 4\n3 0 1 2\n")
+    cut = whole[:whole.index("e-113") + 3]
+    assert cut.endswith("1.28683421e-1")
+    p = tmp_path / "cut.vtk"
+    p.write_text(cut)
+    _refused(p, "does not end with a line break")
+    p.write_text(whole)
+    m = read_mesh(p)
+    assert m.n_faces == 1 and m.vertices[3, 2] == 1.28683421e-113
+
+
 @pytest.mark.parametrize("line", ["v 0 0 0 abc", "v 0 0 0 1 2", "v 0 0 0 1 2 3 4", "v 0 0"])
 def test_obj_vertex_lines_must_hold_3_4_or_6_numbers(tmp_path, line):
     p = tmp_path / "bad_v.obj"

@@ -174,6 +174,16 @@ def read_vtk(raw: bytes, path: Path) -> tuple[NDArray, NDArray]:
     if not fmt or fmt[0].upper() not in ("ASCII", "BINARY"):
         raise MeshInputError("the third line of a legacy VTK file must be ASCII or BINARY", path)
     cur.binary = fmt[0].upper() == "BINARY"
+    if not cur.binary and not data.rstrip(b" \t\r").endswith(b"\n"):
+        # VTK (and every writer we know) ends each line with a line break. Without one the file
+        # may have been cut inside its last number, which then reads as a different value (e.g.
+        # "1.28e-113" cut to "1.28e-1"), and a cut that drops the whole POLYGONS section leaves
+        # a valid-looking point set: neither can be told from a complete file.
+        raise MeshInputError(
+            "does not end with a line break, so it may have been cut short (its last number may be "
+            "incomplete and sections may be missing); if the file is complete, add a line break at its end",
+            path,
+        )
     ds = cur.line()
     if not ds or ds[0].upper() != "DATASET" or len(ds) < 2:
         raise MeshInputError("no DATASET line found", path)
