@@ -249,6 +249,10 @@ def _mutate(name, v, polys, kind, rnd):
             strict = cut <= data.rstrip().rfind(b">")
         else:  # binary PLY and STL: every byte counts
             strict = True
+        if name in ("vtk", "vtk_ascii") and data[cut:].startswith(b"POLYGONS"):
+            # Cut at the line break before POLYGONS: a complete legacy point set, a legal file
+            # that no reader can tell from a cut one; the property checks that it reads as one.
+            strict = False
         return out, strict
     if kind == "flip":
         b = bytearray(data)
@@ -289,6 +293,9 @@ def test_mutated_files_are_read_correctly_or_refused(tmp_path_factory, case):
     event(f"{name}: {'refused' if refused else 'accepted'} {kind}{' (must refuse)' if must_refuse else ''}")
     if must_refuse:
         assert refused, f"{kind} accepted: {result!r}"
+    elif kind == "truncate" and name in ("vtk", "vtk_ascii") and not refused and "POLYGONS" not in data.decode("latin-1"):
+        np.testing.assert_array_equal(result.vertices, np.asarray(v, float))  # the points, unchanged
+        assert len(result.faces) == 0
 
 
 # ---------------------------------------------------------------------------- pairs files
