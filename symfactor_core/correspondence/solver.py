@@ -2,9 +2,10 @@
 
 One translation per template vertex, penalised by a bending (uniform Laplacian) or membrane
 (edge difference) term; with a symmetric topology the antisymmetric part gets an extra
-stiffness and ridge. Each stiffness step factorises once (scipy ``splu``) and later
-iterations, where only the match weights change, run preconditioned conjugate gradients with
-that factorisation (see :mod:`symfactor_core.correspondence.nicp` for the model and the
+stiffness and ridge. Each stiffness step factorises once (scipy ``splu``, or CHOLMOD for a
+symmetric morph's half-size blocks when scikit-sparse is installed) and later iterations, where
+only the match weights change, run preconditioned conjugate gradients with that factorisation,
+made again when CG has become slow (:data:`REFACTOR_AFTER`) (see :mod:`symfactor_core.correspondence.nicp` for the model and the
 measurements).
 
 Never imports Qt, VTK or pyvista.
@@ -24,10 +25,22 @@ from .._cholmod import CholmodPattern, have_cholmod
 from ..errors import MeshInputError
 from ..topology import SymmetricTopology
 
-__all__ = ["Parameterisation", "Solver", "pcg", "edge_laplacian", "bending_matrix", "factorise", "PatternFactor"]
+__all__ = ["Parameterisation", "Solver", "pcg", "pcg_counted", "REFACTOR_AFTER",
+           "edge_laplacian", "bending_matrix", "factorise", "PatternFactor"]
 
 #: CHOLMOD (scikit-sparse, optional accelerator: the extra "fast"; scripts/setup.sh tries it).
 HAVE_CHOLMOD = have_cholmod()
+#: A symmetric morph's preconditioner (the half-size blocks, factorised with left-right averaged
+#: match weights) is made again with the current weights when its last conjugate-gradient solve
+#: took more than this many steps; before, it was made once per stiffness step, and at the low
+#: stiffness that ends a morph, where rejections change the weights from one iteration to the next,
+#: CG took 40-50 steps a solve. Together with CHOLMOD for the blocks (symbolic analysis kept across
+#: the steps): a 60k-vertex scan 10 mm off the model (bench/bench_asymmetry.py, scan 1) 30.3 ->
+#: 19.1 s with the prior and 30.5 -> 21.2 s template only; in the model's range 6.8 -> 6.5 s and
+#: 4.0 -> 3.1 s (the same result to the fourth digit there; at 10 mm, where the morph has not
+#: converged after its 30 iterations a step, median 2.519 -> 2.515 mm). 10 refactorised too often
+#: (23.1 s).
+REFACTOR_AFTER = 20
 
 
 def _reflection_permutation(topology: SymmetricTopology) -> sp.csr_matrix:
@@ -83,14 +96,21 @@ def pcg(a: Callable, b: NDArray, x0: NDArray, solve: Callable, tol: float, max_i
 
     ``a`` is the matrix product ``x -> A x`` on (n, k) blocks.
     """
+    return pcg_counted(a, b, x0, solve, tol, max_iter)[0]
+
+
+def pcg_counted(a: Callable, b: NDArray, x0: NDArray, solve: Callable, tol: float,
+                max_iter: int = 50) -> tuple[NDArray, int]:
+    """:func:`pcg`, and the number of its iterations."""
     x = x0.copy()
     rr = b - a(x)
     z = solve(rr)
     p = z.copy()
     rz = np.sum(rr * z, axis=0)
     bnorm = np.maximum(np.linalg.norm(b, axis=0), 1e-30)
-    for _ in range(max_iter):
-        if np.all(np.linalg.norm(rr, axis=0) <= tol * bnorm):
+    n_it = 0
+    for n_it in range(max_iter + 1):
+        if n_it == max_iter or np.all(np.linalg.norm(rr, axis=0) <= tol * bnorm):
             break
         ap = a(p)
         alpha = rz / np.maximum(np.sum(p * ap, axis=0), 1e-300)
@@ -100,7 +120,7 @@ def pcg(a: Callable, b: NDArray, x0: NDArray, solve: Callable, tol: float, max_i
         rz_new = np.sum(rr * z, axis=0)
         p = z + p * (rz_new / np.maximum(rz, 1e-300))
         rz = rz_new
-    return x
+    return x, n_it
 
 
 class Parameterisation:
@@ -128,6 +148,7 @@ class Parameterisation:
             raise MeshInputError(f"unknown regulariser {kind!r}; use 'bending' or 'membrane'")
         self.reg = lap
         self.topology = topology
+        self._half: dict[tuple[int, int], PatternFactor] = {}
         if topology is not None:
             # reflection of a displacement column: d*_i = s_c d_sym(i), s = -1 for x, +1 for y, z;
             # pa = (I - s P) / 2 projects onto the antisymmetric part
@@ -158,6 +179,11 @@ class Parameterisation:
                     ))
                 self.bases[sgn] = bases
 
+    def half_factor(self, block: int, part: int, a: sp.spmatrix) -> Callable[[NDArray], NDArray]:
+        """A solver of one half-size SPD block (symmetric or antisymmetric field of a coordinate
+        block); its symbolic analysis is kept for the next stiffness step (same pattern)."""
+        return self._half.setdefault((block, part), PatternFactor()).factor(a)
+
     def initial(self) -> NDArray:
         return np.zeros((len(self.v), 3))
 
@@ -183,13 +209,15 @@ class Solver:
     Factorised (scipy ``splu``) at the first solve of a stiffness step; later solves, where
     only the match weights W changed, run preconditioned CG with that factorisation. With a
     topology, two half-size factorisations (symmetric and antisymmetric fields) per
-    coordinate block precondition CG from the first solve.
+    coordinate block precondition CG from the first solve; they are made again with the
+    current weights after a CG solve of more than :data:`REFACTOR_AFTER` steps.
     """
 
     def __init__(self, blocks: list[tuple], param: Parameterisation) -> None:
         self.blocks = blocks
         self.param = param
         self.factors: list = [None] * len(blocks)
+        self.cg_its = [0] * len(blocks)
         #: relative residual of the CG solves; the step's own stopping test (eps) is coarser
         self.cg_tol = 1e-4
 
@@ -208,17 +236,17 @@ class Solver:
                 # antisymmetric basis, and so is the whole matrix when the weights are
                 # mirror-symmetric. Factorise the two half-size blocks once per step with the
                 # left-right averaged weights; CG on the true system absorbs the difference.
-                if self.factors[j] is None:
+                if self.factors[j] is None or self.cg_its[j] > REFACTOR_AFTER:
                     assert par.topology is not None  # bases exist only with a topology
                     wbar = 0.5 * (w + w[par.topology.mirror])
                     abar = reg + sp.diags(wbar)
-                    self.factors[j] = [(q, factorise(q.T @ abar @ q)) for q in block[2]]
+                    self.factors[j] = [(q, par.half_factor(j, k, q.T @ abar @ q)) for k, q in enumerate(block[2])]
                 parts = self.factors[j]
 
                 def precond(r: NDArray, parts: list[tuple[Any, Any]] = parts) -> NDArray:
-                    return sum(q @ lu.solve(np.ascontiguousarray(q.T @ r)) for q, lu in parts)
+                    return sum(q @ solve(np.ascontiguousarray(q.T @ r)) for q, solve in parts)
 
-                out[:, cols] = pcg(a, rhs[:, cols], p0[:, cols], precond, self.cg_tol)
+                out[:, cols], self.cg_its[j] = pcg_counted(a, rhs[:, cols], p0[:, cols], precond, self.cg_tol)
                 continue
             if self.factors[j] is None:
                 self.factors[j] = factorise(reg + sp.diags(w))
