@@ -31,7 +31,7 @@ from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import stats
+from scipy import special  # fdtrc: F's survival function (scipy.stats costs 0.45 s to import)
 
 from .alignment import align_to_symmetry_plane
 from .errors import FittingError, MeshInputError
@@ -647,7 +647,7 @@ def procrustes_anova(result: ObjectSymmetry, topology: SymmetricTopology, *, df_
         if e in against:
             den = ms[against[e]]
             f = ms[e] / den if den > 0 else float("inf")
-            p = float(stats.f.sf(f, df[e], df[against[e]])) if np.isfinite(f) else 0.0
+            p = float(special.fdtrc(df[e], df[against[e]], f)) if np.isfinite(f) else 0.0
         rows.append(AnovaRow(e, ss[e], df[e], ms[e], float(f), p, ss[e] / cs2, ms[e] / cs2,
                              ss[e] / ss["total"] if ss["total"] > 0 else float("nan"), p_perm.get(e, float("nan"))))
     return ProcrustesAnova(tuple(rows), df_convention, m, r, int(permutations), seed, result.centroid_size)

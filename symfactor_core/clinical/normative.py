@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import stats
+from scipy import special  # F and chi-square CDFs (scipy.stats costs 0.45 s to import)
 
 from ..errors import MeshInputError
 from ..files import atomic_write
@@ -167,9 +167,9 @@ class Reference:
         f = d2 * n * (n - k) / ((n + 1) * (n - 1) * k)
         resid = a - self.asym_modes.T @ b
         off = float(np.sqrt(np.mean(np.sum(resid.reshape(-1, 3) ** 2, axis=1))))
-        p_in = 100.0 * float(stats.f.cdf(f, k, n - k))
+        p_in = 100.0 * float(special.fdtr(k, n - k, f))
         p_off = percentile_of(self.cv_off_model, off)
-        return {"d2": d2, "k": k, "percentile": p_in, "percentile_chi2": 100.0 * float(stats.chi2.cdf(d2, k)),
+        return {"d2": d2, "k": k, "percentile": p_in, "percentile_chi2": 100.0 * float(special.chdtr(k, d2)),
                 "off_model_rms_mm": off, "off_model_percentile": p_off,
                 "shape_percentile": percentile_of(self._cv_score(), float(self._score(d2, off)))}
 
