@@ -8,6 +8,7 @@ a 10 mm one-sided occipital flattening, in random poses (up to 30 degrees about 
     python3 bench/bench_symmetry_plane.py                 # the three fits, and the raw scans
     python3 bench/bench_symmetry_plane.py --variants      # robust weightings, on 3 x 100 heads
     python3 bench/bench_symmetry_plane.py --rigid-free    # what the error is made of: the truth itself
+    python3 bench/bench_symmetry_plane.py --pyclarcs      # against pyclarcs (pip install pyclarcs)
 
 ``--rigid-free``: the same three populations of 100, read against a truth every estimator can be
 held to. The generator's asymmetric parts (DA and FA) contain a rigid part of their own (a turn
@@ -139,9 +140,54 @@ def rigid_free() -> None:
             print(f"| {r} | {name} | {cells} |", flush=True)
 
 
+def against_pyclarcs(per_draw: int = 2) -> None:
+    """Ours against pyclarcs (Combes et al., no correspondence) on the three populations.
+
+    pyclarcs is not a dependency (``pip install pyclarcs``; it needs numba); its full symmetry
+    pipeline as its README gives it (principal-axis start, coarse search, EM-ICP, EM-ICP with
+    symmetric correspondences) runs on each head's vertices. ``per_draw`` heads of each of the
+    five DA draws of a population; with and without the 10 mm flattening.
+    """
+    from pyclarcs.coarse import coarse_symmetry  # type: ignore[import-not-found]
+    from pyclarcs.fine import em_icp_sym, em_icp_sym_corres  # type: ignore[import-not-found]
+    from pyclarcs.principal_axes import best_principal_axis_plane  # type: ignore[import-not-found]
+
+    head = load_dataset("ict_head")
+    topo = head.topology
+
+    def angle(n: np.ndarray, t: np.ndarray) -> float:
+        return float(np.degrees(np.arccos(min(1.0, abs(n @ t) / np.linalg.norm(n)))))
+
+    fits = {
+        "pyclarcs": lambda h: em_icp_sym_corres(h, em_icp_sym(h, coarse_symmetry(h, best_principal_axis_plane(h)))).n,
+        "robust (pairs)": lambda h: fit_symmetry_plane(h, topo, method="robust").normal,
+        "eq3 (pairs)": lambda h: fit_symmetry_plane(h, topo, method="eq3").normal,
+        "scan plane (no pairs)": lambda h: fit_scan_symmetry_plane(h, head.faces).plane.normal,
+    }
+    print("| heads | population | " + " | ".join(f"{m} median / max (deg)" for m in fits) + " |")
+    print("|---|---|" + "---:|" * len(fits))
+    for deform in (10.0, 0.0):
+        for name, s in {"bench": 1000, "other": 1100, "third": 1200}.items():
+            errs: dict[str, list[float]] = {m: [] for m in fits}
+            secs = dict.fromkeys(fits, 0.0)
+            for j in range(5):
+                hs, normals = heads(20, (s + j, s + 1000 + j, s + 2000 + j), deform_mm=deform)
+                for h, t in list(zip(hs, normals))[:per_draw]:
+                    for m, fit in fits.items():
+                        t0 = time.perf_counter()
+                        errs[m].append(angle(fit(h), t))
+                        secs[m] += time.perf_counter() - t0
+            label = "DA + FA + 10 mm flattening" if deform else "DA + FA"
+            cells = " | ".join(f"{np.median(e):.3f} / {np.max(e):.3f} ({secs[m] / len(e):.2g} s)" for m, e in errs.items())
+            print(f"| {label} | {name} | {cells} |", flush=True)
+
+
 def main() -> None:
     if "--variants" in sys.argv[1:]:
         variants()
+        return
+    if "--pyclarcs" in sys.argv[1:]:
+        against_pyclarcs()
         return
     if "--rigid-free" in sys.argv[1:]:
         rigid_free()

@@ -33,6 +33,24 @@ def test_bump_field_has_the_asked_rms_folds_nothing_and_is_a_change_of_shape(hea
     np.testing.assert_array_equal(template, before)
 
 
+def _creased(v, faces) -> float:
+    """Share of triangles turned by more than 26 degrees from one of their corners' normals."""
+    vn, fn = vertex_normals(v, faces), face_normals(v, faces)
+    return float(np.mean(np.min([np.sum(fn * vn[faces[:, k]], axis=1) for k in range(3)], axis=0) < 0.9))
+
+
+@pytest.mark.parametrize("rms", [2.0, 5.0, 10.0])
+def test_bump_field_is_smooth_at_the_scale_of_the_triangles(head, template, rms):
+    # The field is a smooth change of shape: it creases hardly more triangles than the head has
+    # (the template: 5.0 %; with the field 4.8-5.6 % on seeds 3-5 at every level). Damping the
+    # folded vertices one by one, as before 2026-12-18, creased 9-19 / 23-34 / 43-73 % of the
+    # template's triangles at 2 / 5 / 10 mm: vertex-wide dents that no smooth morph can follow.
+    base = _creased(template, head.faces)
+    for seed in (3, 4, 5):
+        field = normal_bump_field(template, head.faces, rms, rng=seed)
+        assert _creased(template + field, head.faces) <= base + 0.015, seed
+
+
 def test_bump_field_refuses_a_negative_size(head, template):
     with pytest.raises(MeshInputError, match="rms_mm"):
         normal_bump_field(template, head.faces, -1.0)
