@@ -9,10 +9,10 @@ three parameters. Only the ``trim`` share of matches with the smallest residuals
 (trimmed least squares), so holes, a one-sided deformity and the edge of the scan, where
 reflected points have no true partner, do not pull on the plane.
 
-The trial planes start from the three principal axes of the points through their centroid;
-each is refined on a small subsample and the one with the smallest trimmed residual is then
-refined on a larger one. Geometry cannot tell left from right: the normal is signed towards
-the +x side of the input.
+The trial planes start from the three principal axes of the points through their centroid and
+the six normals half-way between two of them; each is refined on a small subsample and the one
+with the smallest trimmed residual is then refined on a larger one. Geometry cannot tell left
+from right: the normal is signed towards the +x side of the input.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ __all__ = ["ScanPlaneFit", "fit_scan_symmetry_plane", "refine_scan_symmetry_plan
 
 #: share of the mirror matches kept (the closest ones)
 TRIM = 0.7
-#: points used to choose between the three starting planes, and to refine the chosen one
+#: points used to choose between the starting planes, and to refine the chosen one
 N_COARSE, N_FINE = 3000, 10000
 #: stop when a step turns the normal by less than this (radians; 1e-6 rad = 0.00006 degrees)
 TOL_RAD = 1e-6
@@ -90,7 +90,7 @@ def _icp(tree: cKDTree, cloud: NDArray[np.float64], normals: NDArray[np.float64]
     for it in range(1, max_iter + 1):  # noqa: B007 (returned)
         s = query @ normal - offset
         ref = query - 2.0 * s[:, None] * normal
-        _, idx = tree.query(ref)
+        _, idx = tree.query(ref, workers=-1)
         nb = normals[idx]
         r = np.einsum("ij,ij->i", nb, ref - cloud[idx])
         w = _weights(r, trim, tukey_c)
@@ -110,8 +110,20 @@ def _icp(tree: cKDTree, cloud: NDArray[np.float64], normals: NDArray[np.float64]
     return normal, offset, rms, it
 
 
+def _starts(axes: NDArray[np.float64]) -> list[NDArray[np.float64]]:
+    """Trial plane normals: the three principal axes (columns of ``axes``) and the six normals
+    half-way between two of them. The axes alone are not enough when two of the spread's
+    eigenvalues are close (a head as wide as it is tall): the left-right axis is then any mix of
+    the two, and a start 30-50 degrees off the plane can end in another one (one of 30 generated
+    heads: 90 degrees off, the coronal plane, trimmed RMS 3.8 mm against 0.64 mm at the true plane)."""
+    out = [axes[:, j] for j in range(3)]
+    for i, j in ((0, 1), (0, 2), (1, 2)):
+        out += [(axes[:, i] + axes[:, j]) / np.sqrt(2.0), (axes[:, i] - axes[:, j]) / np.sqrt(2.0)]
+    return out
+
+
 def fit_scan_symmetry_plane(points: ArrayLike, faces: ArrayLike, trim: float = TRIM, n_coarse: int = N_COARSE,
-                            n_fine: int = N_FINE, max_iter: int = 20, seed: int = 0) -> ScanPlaneFit:
+                            n_fine: int = N_FINE, max_iter: int = 60, seed: int = 0) -> ScanPlaneFit:
     """Symmetry plane of a point cloud or raw scan (no correspondence), trimmed mirror ICP.
 
     Parameters
@@ -126,7 +138,9 @@ def fit_scan_symmetry_plane(points: ArrayLike, faces: ArrayLike, trim: float = T
         Subsample sizes (random, seeded) for choosing the start and for the final refinement;
         every scan point is a candidate partner (the KD-tree holds them all).
     max_iter : int
-        ICP iterations per refinement.
+        ICP iterations of the final refinement. 60: the trimmed fit converges slowly (the kept
+        matches change), and on 10 generated heads 20 iterations stopped short in 4 (trimmed RMS
+        0.61-0.85 mm where 60 reached 0.57-0.66 mm; they stop at 18-60).
     seed : int
         Seed of the subsamples.
 
@@ -155,8 +169,7 @@ def fit_scan_symmetry_plane(points: ArrayLike, faces: ArrayLike, trim: float = T
     tree = cKDTree(p, balanced_tree=False, compact_nodes=False)  # 4x faster to build, as fast to query
     normals = vertex_normals(p, f)
     best: tuple[NDArray[np.float64], float, float] | None = None
-    for j in range(3):
-        start = axes[:, j]
+    for start in _starts(axes):
         n, off, rms, _ = _icp(tree, p, normals, coarse, start, float(start @ centroid), trim, 10, 1e-4)
         if best is None or rms < best[2]:
             best = (n, off, rms)

@@ -54,3 +54,26 @@ def test_scan_plane_bad_input(faces):
     pop = generate_ict_population(1, seed=1, pose=False)
     with pytest.raises(MeshInputError, match="trim"):
         fit_scan_symmetry_plane(pop.symmetric[0], faces, trim=0.0)
+
+
+def test_scan_plane_is_found_when_a_head_is_as_wide_as_it_is_tall(faces):
+    """A posed head with directional and fluctuating asymmetry whose spread has two nearly equal
+    eigenvalues (2350 and 2374 mm^2: its left-right axis is any mix of the two), from the plane
+    bench's third population (DA draw 2204, head 0 of seed 1204). The three principal axes alone
+    started 31 and 51 degrees off the plane and at the coronal plane, and the fit ended at the
+    coronal plane, 90 degrees off (trimmed RMS 3.85 mm, against 0.64 mm at the true plane); the
+    six half-way starts find it: 0.7 degrees from x = 0, which the generator's asymmetry allows
+    (this head's own mirror plane is not exactly x = 0)."""
+    from symfactor_core.synthetic import random_rotations
+
+    pop = generate_ict_population(20, seed=1204, pose=False)
+    da = generate_ict_population(1, seed=2204, sym_scale=0.0, pose=False).asymmetric[0]
+    rng = np.random.default_rng(3204)
+    rot = random_rotations(20, rng, 30.0)[0]
+    head = pop.symmetric[0] + pop.asymmetric[0] + da
+    head = head + occipital_flattening(head, faces, 10.0, side="right")
+    posed = head @ rot.T + rng.uniform(-50, 50, 3)
+    fit = fit_scan_symmetry_plane(posed, faces)
+    err = float(np.degrees(np.arccos(min(1.0, abs(fit.plane.normal @ rot[:, 0])))))
+    assert err < 2.0, err
+    assert fit.trimmed_rms_mm < 1.0
