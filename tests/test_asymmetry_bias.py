@@ -74,13 +74,13 @@ def prior(head):
 def test_morph_with_a_prior_reads_the_asymmetry_of_heads_off_the_model(head, template, prior):
     """Two heads with 5 mm (area-weighted RMS) of smooth shape the prior cannot express.
 
-    Measured: -2.7 % and +1.6 % (mean absolute 2.2 %), median correspondence error 1.16 and 0.94 mm,
-    with the field solved jointly with the model (stiffness 2, 20 iterations, then the NICP at 0.5
-    and 0.2). With the field alternating with the
-    model (stiffness 5): +0.6 % and -6.1 %, 1.69 and 1.69 mm. Before the field: +49.3 % and -10.0 %
-    (the prior pulled the bumps into its modes, and the modes slid the vertices), 2.05 and 1.46 mm
-    (on 20k-vertex scans; the 60k-vertex bench
-    has the position errors over more heads).
+    Measured on the smooth bump field (since 2026-12-18): +0.6 % and -0.8 %, median correspondence
+    error 0.95 and 0.93 mm, with the field solved jointly with the model (stiffness 2, 20
+    iterations, then the NICP at 0.5 and 0.2); before the field +44.8 % and +9.8 %, 1.92 and
+    1.43 mm (the prior pulled the bumps into its modes, and the modes slid the vertices). On the
+    earlier, dented field: -2.7 % and +1.6 %, 1.16 and 0.94 mm; alternating field +0.6 % and
+    -6.1 %; before the field +49.3 % and -10.0 % (20k-vertex scans; the 60k-vertex bench has the
+    position errors over more heads).
     """
     base = generate_ict_population(2, seed=4242, pose=False).vertices[1]
     got, before = [], []

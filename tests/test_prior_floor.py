@@ -82,8 +82,9 @@ def test_floor_test_keeps_the_free_field_for_a_head_off_the_model(head, template
     """5 mm of smooth bumps everywhere: the floor's fit matches the scan worse, so the free
     field's fit is kept (the same vertices as with the floor off), which is the better one here.
 
-    Measured: the floor's fit forced (tolerance 10, so always kept) 1.24 mm median against
-    0.64 mm; mean asymmetry -31 % against -9 % (20k-vertex scan, 30-mode prior).
+    Measured on the smooth bump field (since 2026-12-18): the floor's fit forced (tolerance 10,
+    so always kept) 0.90 mm median against 0.56 mm; mean asymmetry -28 % against -8 % (20k-vertex
+    scan, 30-mode prior). On the earlier, dented field: 1.24 against 0.64 mm, -31 against -9 %.
     """
     true = in_span + normal_bump_field(in_span, head.faces, 5.0, rng=5)
     floor, s = _morph(head, template, prior, true, seed=17)
