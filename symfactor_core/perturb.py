@@ -59,8 +59,8 @@ def normal_bump_field(
     sides a few mm apart with opposite normals) the height is damped smoothly about there (by
     a Gaussian of :data:`FOLD_DAMP_MM`) and the field rescaled, until nothing is folded; the
     field creases no more triangles than the head has (before 2026-12-18 the folded vertices
-    alone were damped, which left vertex-wide dents in 23-34 % of the triangles at 5 mm). Bumps are independent on the two sides, so a field is
-    partly antisymmetric (2 to 28 % of its energy in the first four seeds).
+    alone were damped, which left vertex-wide dents in 23-34 % of the triangles at 5 mm). Bumps
+    are independent on the two sides, so a field is partly antisymmetric (2 to 28 % of its energy in the first four seeds).
 
     Parameters
     ----------
