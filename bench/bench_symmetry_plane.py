@@ -36,9 +36,10 @@ Raw scans (``scan_plane.fit_scan_symmetry_plane``, no correspondence): three ~10
 10 mm one-sided flattening: error 0.009-0.011 degrees, 1.0-1.4 s per scan (2026-12-18: nine
 starting planes instead of three, the KD-tree queried on both cores; 0.84 s quiet with three).
 On heads with the generator's fluctuating asymmetry (20k-vertex scans) the scan plane is
-0.3-2.4 degrees from x = 0, but has a lower trimmed mirror residual there than x = 0 itself (e.g. 0.64 against 1.37 mm): the generated asymmetry (which includes a head-neck
-tilt) makes the surface's own best mirror plane differ from the canonical one, so x = 0 is not
-a truth a correspondence-free method can be held to on those heads.
+0.3-2.4 degrees from x = 0, but has a lower trimmed mirror residual there than x = 0 itself
+(e.g. 0.64 against 1.37 mm): the generated asymmetry (which includes a head-neck tilt) makes the
+surface's own best mirror plane differ from the canonical one, so x = 0 is not a truth a
+correspondence-free method can be held to on those heads. ``--pyclarcs``: BENCHMARKS.md.
 """
 
 from __future__ import annotations
