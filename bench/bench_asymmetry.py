@@ -31,6 +31,7 @@ Usage::
     python bench/bench_asymmetry.py [--scans 3] [--levels 0,2,5,10] [--no-flattening]
                                     [--methods template,template-plain,prior] [--trimesh 1]
                                     [--jobs 2] [--json out.json]
+    python bench/bench_asymmetry.py --oracle [--scans 3]   # two parameterisations of one surface
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -238,6 +240,47 @@ def table(rows: list[tuple]) -> str:
     return "\n".join(lines)
 
 
+def oracle(scans: int, seed: int, max_edge: float) -> None:
+    """What the surface cannot say: the issue's measure on two parameterisations of one surface.
+
+    For each true head, in its own symmetry frame, the tangential part of its asymmetry vectors
+    on the cranial vault (parietal, occiput, temporal regions, with a 15 mm Gaussian fall-off
+    outside them; the face and its landmarks do not move) is removed (-1) or doubled (+1), and
+    every vertex is put back on the head's surface (its closest point). The scan of either head
+    is the same surface (printed: how far the original vertices are from the new mesh's surface,
+    p99 and max over the vault), with the same landmarks; the mean asymmetry, the issue's
+    measure, is not. A method that sees only the scan returns one answer for both.
+    """
+    from symfactor_core.clinical.regions import load_regions
+
+    head = load_dataset("ict_head")
+    top, f = head.topology, head.faces
+    reg = load_regions()
+    vault = reg.mask("parietal") | reg.mask("occiput") | reg.mask("temporal")
+    print("| off-model | scan | true mean (mm) | tangential part removed | doubled "
+          "| surface moved on the vault p99 / max (mm) | slide median (mm) |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
+    for cond in ("0", "2", "5", "10"):
+        for k in range(scans):
+            scan = make_case(cond, k, seed, max_edge)["scan"]
+            v = align_to_symmetry_plane((scan.true_vertices - scan.translation) @ scan.rotation, top)[0]
+            n = vertex_normals(v, f)
+            a = 0.5 * (v - v[top.mirror] * REFLECT)
+            tangential = a - np.sum(a * n, axis=1)[:, None] * n
+            w = np.exp(-0.5 * (cKDTree(v[vault]).query(v)[0] / 15.0) ** 2)
+            q = SurfaceQuery(v, f)
+            mean0 = float(asymmetry_map(v, top).mean())
+            cells, moved, slide = [], [], []
+            for sign in (-1.0, 1.0):
+                vp = q.closest(v + sign * tangential * w[:, None])[0]
+                cells.append(f"{100 * (float(asymmetry_map(vp, top).mean()) / mean0 - 1):+.1f} %")
+                sd = surface_distance(v[vault], vp, f)
+                moved.append(f"{np.percentile(sd, 99):.2f} / {sd.max():.2f}")
+                slide.append(float(np.median(np.linalg.norm(vp - v, axis=1)[vault])))
+            print(f"| {cond} mm | {k} | {mean0:.2f} | {cells[0]} | {cells[1]} | {'; '.join(moved)} | {np.mean(slide):.2f} |",
+                  flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scans", type=int, default=3, help="scans per condition")
@@ -249,7 +292,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-edge", type=float, default=3.0, help="mm; 3.0 gives about 60k scan vertices")
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--json", help="write the per-scan rows here")
+    ap.add_argument("--oracle", action="store_true",
+                    help="only the measure on two parameterisations of one surface (what a template alone cannot know)")
     args = ap.parse_args(argv)
+    if args.oracle:
+        oracle(args.scans, args.seed, args.max_edge)
+        return 0
     methods = [m for m in args.methods.split(",") if m]
     unknown = sorted(set(methods) - set(METHODS))
     if unknown:
