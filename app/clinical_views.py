@@ -17,6 +17,7 @@ import numpy as np
 from symfactor_core.clinical.signed import outward_faces
 
 from .render import _faces_vtk, _write_png, pyvista_module
+from .render import side_labels as render_side_labels
 
 __all__ = ["render_clinical_views", "VIEW_CAMERAS", "VIEW_MARGIN", "view_half_extent"]
 
@@ -32,12 +33,9 @@ VIEW_CAMERAS = {
 
 
 def side_labels(direction: tuple[float, float, float], up: tuple[float, float, float]) -> tuple[str, str] | None:
-    """The (image-left, image-right) labels of a view ("R", "L"), or None when x points at the camera."""
-    d = -np.asarray(direction, dtype=float)  # the camera looks along -direction
-    right = np.cross(d, np.asarray(up, dtype=float))
-    if abs(right[0]) < 0.5:
-        return None
-    return ("R", "L") if right[0] > 0 else ("L", "R")
+    """The (image-left, image-right) labels of a view along ``-direction`` ("R", "L"), or None when x
+    points at the camera: :func:`symfactor_app.render.side_labels` of a camera at ``direction``."""
+    return render_side_labels(np.asarray(direction, dtype=float), np.zeros(3), np.asarray(up, dtype=float))
 
 
 #: Image half-height over the head's half-extent in a view (the margin around the head).
