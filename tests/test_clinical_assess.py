@@ -200,8 +200,9 @@ def test_planted_deformity_through_a_raw_scan(make, region, head, heads, referen
     scan = make_raw_scan(true, head.faces, seed=7, max_edge_mm=3.0, noise_mm=0.2, landmarks=head.landmarks,
                          landmark_noise_mm=1.5)
     tm = resolve_template("ict_head")
-    mv, sup, _ = morph_scan(scan.vertices, scan.faces, tm, scan_landmarks=scan.landmarks,
-                            template_landmarks=tm.landmarks, prior=default_prior())
+    mv, sup, summary = morph_scan(scan.vertices, scan.faces, tm, scan_landmarks=scan.landmarks,
+                                  template_landmarks=tm.landmarks, prior=default_prior())
+    assert summary["off_model_field_floor_mm"] == 0.0  # the assessment's morph: the free field
     kw = _kw(head, reference)
     a = assess(mv, head.faces, supported=sup, **kw)
     t = assess(true, head.faces, **kw)

@@ -316,10 +316,24 @@ def default_prior() -> Any:
     return ShapePrior.from_model(model)
 
 
+#: The off-model field's floor for the assessment's morph (``MorphSettings.prior_field_floor_mm``):
+#: 0, the free field. The floor (the correspondence default since issue 16) holds field heights
+#: below 0.5 mm at zero when the head passes its test, so the model's modes take that shape; on a
+#: facial palsy (a droop along the surface) that moved the signed map the assessment reads:
+#: ``bench/bench_assess.py --heads 3 --depths 6,10``, recovery of the planted map 0.62 / 0.95 /
+#: 0.85 and 0.52 / 0.92 / 0.88 with the floor against 0.81 / 0.94 / 0.87 and 0.69 / 0.94 / 0.88
+#: with the free field (and a head of a 1-head run 0.29, its sign wrong), with the top region
+#: once the occiput (not planted). Plagiocephaly and hemifacial microsomia read the same with both
+#: (recovery 0.97-1.01, every CVAI within 0.32 points).
+ASSESS_FIELD_FLOOR_MM = 0.0
+
+
 def morph_scan(scan_vertices: ArrayLike, scan_faces: ArrayLike, template: Any, *,
                scan_landmarks: ArrayLike | None = None, template_landmarks: ArrayLike | None = None,
                prior: Any = None) -> tuple[NDArray[np.float64], NDArray[np.bool_], dict]:
     """Put the template onto a raw scan (§5.1, with a shape prior): vertices, coverage and a summary.
+
+    The off-model field is free (:data:`ASSESS_FIELD_FLOOR_MM`).
 
     Parameters
     ----------
@@ -344,14 +358,16 @@ def morph_scan(scan_vertices: ArrayLike, scan_faces: ArrayLike, template: Any, *
 
     pri = default_prior() if prior is None else prior
     res = morph_template(template.vertices, template.faces, template.topology, scan_vertices, scan_faces,
-                         template_landmarks=template_landmarks, scan_landmarks=scan_landmarks, shape_prior=pri)
+                         template_landmarks=template_landmarks, scan_landmarks=scan_landmarks, shape_prior=pri,
+                         prior_field_floor_mm=ASSESS_FIELD_FLOOR_MM)
     if not np.all(np.isfinite(res.vertices)):
         raise MeshInputError("the template could not be fitted to this scan (the fit diverged)")
     sup = res.residual <= SUPPORT_MM
     summary = {"morphed": True, "initialisation": res.report.initialisation,
                "residual_median_mm": float(np.median(res.residual)),
                "residual_p95_mm": float(np.percentile(res.residual, 95)),
-               "coverage": float(np.mean(sup))}
+               "coverage": float(np.mean(sup)),
+               "off_model_field_floor_mm": float(res.report.settings.prior_field_floor_mm)}
     sp = res.report.shape_prior
     if sp is not None:
         summary["off_model_rms_mm"] = getattr(sp, "off_model_rms_mm", None)
