@@ -245,7 +245,7 @@ def oracle(scans: int, seed: int, max_edge: float) -> None:
 
     For each true head, in its own symmetry frame, the tangential part of its asymmetry vectors
     on the cranial vault (parietal, occiput, temporal regions, with a 15 mm Gaussian fall-off
-    outside them; the face and its landmarks do not move) is removed (-1) or doubled (+1), and
+    outside them, none near a landmark; the landmarks do not move) is removed (-1) or doubled (+1), and
     every vertex is put back on the head's surface (its closest point). The scan of either head
     is the same surface (printed: how far the original vertices are from the new mesh's surface,
     p99 and max over the vault), with the same landmarks; the mean asymmetry, the issue's
@@ -268,6 +268,9 @@ def oracle(scans: int, seed: int, max_edge: float) -> None:
             a = 0.5 * (v - v[top.mirror] * REFLECT)
             tangential = a - np.sum(a * n, axis=1)[:, None] * n
             w = np.exp(-0.5 * (cKDTree(v[vault]).query(v)[0] / 15.0) ** 2)
+            # and nothing within about 15 mm of a landmark moves (the jaw-line landmarks reach the vault)
+            w *= 1.0 - np.exp(-0.5 * (cKDTree(v[head.landmarks]).query(v)[0] / 10.0) ** 2)
+            w[head.landmarks] = 0.0
             q = SurfaceQuery(v, f)
             mean0 = float(asymmetry_map(v, top).mean())
             cells, moved, slide = [], [], []
@@ -277,6 +280,7 @@ def oracle(scans: int, seed: int, max_edge: float) -> None:
                 sd = surface_distance(v[vault], vp, f)
                 moved.append(f"{np.percentile(sd, 99):.2f} / {sd.max():.2f}")
                 slide.append(float(np.median(np.linalg.norm(vp - v, axis=1)[vault])))
+                assert np.abs(vp[head.landmarks] - v[head.landmarks]).max() < 1e-6  # the landmarks stay
             print(f"| {cond} mm | {k} | {mean0:.2f} | {cells[0]} | {cells[1]} | {'; '.join(moved)} | {np.mean(slide):.2f} |",
                   flush=True)
 

@@ -27,10 +27,13 @@ from scipy.spatial import cKDTree
 from .errors import MeshInputError
 from .geometry import check_mesh, face_normals, vertex_areas, vertex_normals
 
-__all__ = ["normal_bump_field", "occipital_flattening", "smoothed_normals", "area_weights"]
+__all__ = ["normal_bump_field", "occipital_flattening", "smoothed_normals", "area_weights", "FOLD_DAMP_MM",
+           "FOLD_PASSES"]
 
-#: SD (mm) of the Gaussian by which :func:`normal_bump_field` damps its height about a fold
+#: SD (mm) of the Gaussian by which :func:`normal_bump_field` damps its height about a fold, and
+#: how many dampings it tries before it refuses
 FOLD_DAMP_MM = 10.0
+FOLD_PASSES = 200
 
 
 def area_weights(vertices: ArrayLike, faces: ArrayLike) -> NDArray[np.float64]:
@@ -58,8 +61,10 @@ def normal_bump_field(
     square length is ``rms_mm``. Where that turns a triangle by more than 60 degrees (the lips and eyelids, two
     sides a few mm apart with opposite normals) the height is damped smoothly about there (by
     a Gaussian of :data:`FOLD_DAMP_MM`) and the field rescaled, until nothing is folded; the
-    field creases no more triangles than the head has (before 2026-12-18 the folded vertices
-    alone were damped, which left vertex-wide dents in 23-34 % of the triangles at 5 mm). Bumps
+    field creases hardly more triangles than the head has (the template 5.0 %, with a field 4.8-5.6 %
+    up to 10 mm; before 2026-12-18 the folded vertices alone were damped, which left vertex-wide
+    dents in 23-34 % of the triangles at 5 mm). A field that still folds after
+    :data:`FOLD_PASSES` dampings is refused. Bumps
     are independent on the two sides, so a field is partly antisymmetric (2 to 28 % of its energy in the first four seeds).
 
     Parameters
@@ -82,7 +87,8 @@ def normal_bump_field(
     Raises
     ------
     MeshInputError
-        A bad mesh or a negative ``rms_mm``.
+        A bad mesh, a negative ``rms_mm``, or a field that folds the head whatever the damping
+        (on the template: none up to 20 mm, 3 of 4 seeds at 30 mm).
     """
     v, f = check_mesh(vertices, faces, "the head")
     if not np.isfinite(rms_mm) or rms_mm < 0:
@@ -103,7 +109,8 @@ def normal_bump_field(
     n0 = face_normals(v, f)
     field = np.zeros_like(v)
     damp = np.ones(len(v))
-    for _ in range(60):
+    folded = np.zeros(len(f), dtype=bool)
+    for _ in range(FOLD_PASSES):
         field = direction * (height * damp)[:, None]
         rms = float(np.sqrt(np.sum(w * np.sum(field * field, axis=1))))
         if rms == 0:
@@ -116,11 +123,15 @@ def normal_bump_field(
         # where the surface is folded (lips, eyelids: two sides with opposite normals a few mm
         # apart) the bump is damped, smoothly (a Gaussian of FOLD_DAMP_MM about each folded
         # vertex), and the rest rescaled to the asked RMS. Damping the folded vertices alone
-        # (before 2026-12-18) left dents a vertex wide: at 5 mm RMS 46 % of the head's triangles
-        # were then turned by more than 26 degrees from a corner's normal (6 % on the head itself),
-        # at 10 mm 87 %, so the "smooth" field was not smooth
+        # (before 2026-12-18) left dents a vertex wide: triangles turned by more than 26 degrees
+        # from a corner's normal were 23-34 % of the template's at 5 mm and 43-73 % at 10 mm
+        # (seeds 3-5; 5.0 % on the template itself), so the "smooth" field was not smooth
         near = cKDTree(v[np.unique(f[folded].ravel())]).query(v, k=1)[0]  # mm to the nearest folded vertex
         damp *= 1.0 - 0.4 * np.exp(-0.5 * (near / FOLD_DAMP_MM) ** 2)
+    if folded.any():
+        raise MeshInputError(f"a bump field of {rms_mm:g} mm RMS folds this head ({int(folded.sum())} triangles "
+                             f"turned by more than 60 degrees after {FOLD_PASSES} smooth dampings); use a smaller "
+                             "rms_mm or wider bumps")
     return field
 
 

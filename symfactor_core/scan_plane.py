@@ -76,7 +76,7 @@ def _weights(r: NDArray[np.float64], trim: float | None, tukey_c: float) -> NDAr
 
 def _icp(tree: cKDTree, cloud: NDArray[np.float64], normals: NDArray[np.float64], query: NDArray[np.float64],
          normal: NDArray[np.float64], offset: float, trim: float | None, max_iter: int, tol: float,
-         tukey_c: float = 4.685) -> tuple[NDArray[np.float64], float, float, int]:
+         tukey_c: float = 4.685, workers: int = 1) -> tuple[NDArray[np.float64], float, float, int]:
     """Point-to-plane mirror ICP from a starting plane ``normal . x = offset``, trimmed or Tukey-weighted.
 
     Each iteration: reflect the query points, match each to its nearest scan point b, residual
@@ -90,7 +90,7 @@ def _icp(tree: cKDTree, cloud: NDArray[np.float64], normals: NDArray[np.float64]
     for it in range(1, max_iter + 1):  # noqa: B007 (returned)
         s = query @ normal - offset
         ref = query - 2.0 * s[:, None] * normal
-        _, idx = tree.query(ref, workers=-1)
+        _, idx = tree.query(ref, workers=workers)
         nb = normals[idx]
         r = np.einsum("ij,ij->i", nb, ref - cloud[idx])
         w = _weights(r, trim, tukey_c)
@@ -123,7 +123,7 @@ def _starts(axes: NDArray[np.float64]) -> list[NDArray[np.float64]]:
 
 
 def fit_scan_symmetry_plane(points: ArrayLike, faces: ArrayLike, trim: float = TRIM, n_coarse: int = N_COARSE,
-                            n_fine: int = N_FINE, max_iter: int = 60, seed: int = 0) -> ScanPlaneFit:
+                            n_fine: int = N_FINE, max_iter: int = 60, seed: int = 0, workers: int = -1) -> ScanPlaneFit:
     """Symmetry plane of a point cloud or raw scan (no correspondence), trimmed mirror ICP.
 
     Parameters
@@ -143,6 +143,10 @@ def fit_scan_symmetry_plane(points: ArrayLike, faces: ArrayLike, trim: float = T
         0.61-0.85 mm where 60 reached 0.57-0.66 mm; they stop at 18-60).
     seed : int
         Seed of the subsamples.
+    workers : int
+        Threads of the nearest-neighbour queries (scipy's ``workers``: -1 every core). A
+        100k-vertex scan took 1.0-1.4 s on both of this machine's cores, 1.6-2.0 s on one; pass 1
+        inside a pool of processes.
 
     Returns
     -------
@@ -170,11 +174,13 @@ def fit_scan_symmetry_plane(points: ArrayLike, faces: ArrayLike, trim: float = T
     normals = vertex_normals(p, f)
     best: tuple[NDArray[np.float64], float, float] | None = None
     for start in _starts(axes):
-        n, off, rms, _ = _icp(tree, p, normals, coarse, start, float(start @ centroid), trim, 10, 1e-4)
+        n, off, rms, _ = _icp(tree, p, normals, coarse, start, float(start @ centroid), trim, 10, 1e-4,
+                              workers=workers)
         if best is None or rms < best[2]:
             best = (n, off, rms)
     assert best is not None
-    normal, offset, rms, it = _icp(tree, p, normals, fine, best[0], best[1], trim, int(max_iter), TOL_RAD)
+    normal, offset, rms, it = _icp(tree, p, normals, fine, best[0], best[1], trim, int(max_iter), TOL_RAD,
+                                   workers=workers)
     if normal[0] < 0:
         normal, offset = -normal, -offset
     return ScanPlaneFit(SymmetryPlane(normal=normal, offset=offset, point=normal * offset), rms, it)

@@ -52,6 +52,7 @@ def test_symmetric_solver_matches_direct_solve_with_one_sided_hole(param):
     solver = par.solver(0.2, 5.0, 0.0)
     target_mm = head.vertices + rng.normal(0.0, 2.0, head.vertices.shape)
     p = par.initial()
+    counts = []
     for hole in (1.0, -1.0, 1.0):  # the weights change between solves: the hole moves side
         w = _weights(head, rng, hole)
         target = (target_mm / 400.0) * w[:, None]
@@ -62,6 +63,29 @@ def test_symmetric_solver_matches_direct_solve_with_one_sided_hole(param):
         # percentile; the averaged weights' solution alone (the preconditioner) is 200 mm off
         err_mm = 400.0 * np.linalg.norm(p - exact, axis=1)
         assert err_mm.max() < 0.1 and np.percentile(err_mm, 99) < 0.005, (err_mm.max(), np.percentile(err_mm, 99))
+        counts.append(list(solver.cg_its))
+    # the hole moving side made CG slow (21 and 24 steps against 10 and 14 after the
+    # factorisation: more than REFACTOR_AFTER and half again the fresh count), so both blocks were
+    # factorised again for the third solve, which then took 12 and 13 steps
+    assert counts[1][0] > solver_mod.REFACTOR_AFTER and counts[1][1] > solver_mod.REFACTOR_AFTER, counts
+    assert solver.refactorised == [2, 2], solver.refactorised
+    assert max(counts[2]) < min(counts[1]), counts
+
+
+def test_pcg_counts_its_steps_and_solves_a_small_system():
+    rng = np.random.default_rng(3)
+    m = rng.normal(size=(30, 30))
+    a = m @ m.T + 30 * np.eye(30)
+    b = rng.normal(size=(30, 2))
+    calls = []
+
+    def apply(x):
+        calls.append(1)
+        return a @ x
+
+    x, n_it = solver_mod.pcg_counted(apply, b, np.zeros_like(b), lambda r: r / np.diag(a)[:, None], 1e-10, 100)
+    np.testing.assert_allclose(x, np.linalg.solve(a, b), rtol=1e-8, atol=1e-10)
+    assert n_it == len(calls) - 1 > 0  # one product for the first residual, one per step
 
 
 def test_preconditioner_is_made_again_when_cg_is_slow(param, monkeypatch):

@@ -51,6 +51,13 @@ def test_bump_field_is_smooth_at_the_scale_of_the_triangles(head, template, rms)
         assert _creased(template + field, head.faces) <= base + 0.015, seed
 
 
+def test_bump_field_refuses_a_size_that_folds_the_head(head, template):
+    # 30 mm RMS of bumps folds the template whatever the smooth damping does (seed 1: 7189
+    # triangles turned by more than 60 degrees after every damping): refused, not returned folded
+    with pytest.raises(MeshInputError, match="folds this head"):
+        normal_bump_field(template, head.faces, 30.0, rng=1)
+
+
 def test_bump_field_refuses_a_negative_size(head, template):
     with pytest.raises(MeshInputError, match="rms_mm"):
         normal_bump_field(template, head.faces, -1.0)

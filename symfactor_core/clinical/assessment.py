@@ -32,7 +32,7 @@ from .regions import Regions
 from .signed import outward_normals, symmetry_frame
 
 __all__ = ["Assessment", "assess", "morph_scan", "default_prior", "placed_landmark_array", "SUPPORT_MM",
-           "DEFAULT_PRIOR"]
+           "ASSESS_FIELD_FLOOR_MM", "DEFAULT_PRIOR"]
 
 #: A template vertex is "covered" by the scan when it lies within this distance of it, mm.
 SUPPORT_MM = 2.0

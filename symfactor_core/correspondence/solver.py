@@ -32,7 +32,9 @@ __all__ = ["Parameterisation", "Solver", "pcg", "pcg_counted", "REFACTOR_AFTER",
 HAVE_CHOLMOD = have_cholmod()
 #: A symmetric morph's preconditioner (the half-size blocks, factorised with left-right averaged
 #: match weights) is made again with the current weights when its last conjugate-gradient solve
-#: took more than this many steps; before, it was made once per stiffness step, and at the low
+#: took more than this many steps and more than half again as many as the first solve after the
+#: last factorisation (weights that stay one-sided precondition no better when factorised again,
+#: so they do not make every solve factorise); before, it was made once per stiffness step, and at the low
 #: stiffness that ends a morph, where rejections change the weights from one iteration to the next,
 #: CG took 40-50 steps a solve. Together with CHOLMOD for the blocks (symbolic analysis kept across
 #: the steps): a 60k-vertex scan 10 mm off the model (bench/bench_asymmetry.py, scan 1) 30.3 ->
@@ -206,18 +208,24 @@ class Parameterisation:
 class Solver:
     """Normal equations ``(reg + W) d = W (u - v)`` per coordinate block.
 
-    Factorised (scipy ``splu``) at the first solve of a stiffness step; later solves, where
-    only the match weights W changed, run preconditioned CG with that factorisation. With a
-    topology, two half-size factorisations (symmetric and antisymmetric fields) per
-    coordinate block precondition CG from the first solve; they are made again with the
-    current weights after a CG solve of more than :data:`REFACTOR_AFTER` steps.
+    Without a topology: factorised (scipy ``splu``) at the first solve of a stiffness step;
+    later solves, where only the match weights W changed, run preconditioned CG with that
+    factorisation. With a topology, two half-size factorisations (symmetric and antisymmetric
+    fields; CHOLMOD when scikit-sparse is installed, its symbolic analysis kept by the
+    :class:`Parameterisation` across steps) per coordinate block precondition CG from the first
+    solve; they are made again with the current weights when CG has become slow
+    (:data:`REFACTOR_AFTER`).
     """
 
     def __init__(self, blocks: list[tuple], param: Parameterisation) -> None:
         self.blocks = blocks
         self.param = param
         self.factors: list = [None] * len(blocks)
+        #: CG steps of each block's last solve, and of its first solve after its last factorisation
         self.cg_its = [0] * len(blocks)
+        self.cg_fresh = [0] * len(blocks)
+        #: factorisations made per block (the first one included)
+        self.refactorised = [0] * len(blocks)
         #: relative residual of the CG solves; the step's own stopping test (eps) is coarser
         self.cg_tol = 1e-4
 
@@ -236,17 +244,25 @@ class Solver:
                 # antisymmetric basis, and so is the whole matrix when the weights are
                 # mirror-symmetric. Factorise the two half-size blocks once per step with the
                 # left-right averaged weights; CG on the true system absorbs the difference.
-                if self.factors[j] is None or self.cg_its[j] > REFACTOR_AFTER:
+                # Made again with the current weights when CG has become slow: more than
+                # REFACTOR_AFTER steps, and more than half again the steps of the first solve after
+                # the last factorisation (weights that stay one-sided precondition no better
+                # when factorised again)
+                fresh = self.factors[j] is None or self.cg_its[j] > max(REFACTOR_AFTER, 1.5 * self.cg_fresh[j])
+                if fresh:
                     assert par.topology is not None  # bases exist only with a topology
                     wbar = 0.5 * (w + w[par.topology.mirror])
                     abar = reg + sp.diags(wbar)
                     self.factors[j] = [(q, par.half_factor(j, k, q.T @ abar @ q)) for k, q in enumerate(block[2])]
+                    self.refactorised[j] += 1
                 parts = self.factors[j]
 
                 def precond(r: NDArray, parts: list[tuple[Any, Any]] = parts) -> NDArray:
                     return sum(q @ solve(np.ascontiguousarray(q.T @ r)) for q, solve in parts)
 
                 out[:, cols], self.cg_its[j] = pcg_counted(a, rhs[:, cols], p0[:, cols], precond, self.cg_tol)
+                if fresh:
+                    self.cg_fresh[j] = self.cg_its[j]
                 continue
             if self.factors[j] is None:
                 self.factors[j] = factorise(reg + sp.diags(w))
