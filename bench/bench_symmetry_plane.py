@@ -33,8 +33,9 @@ plane").
 
 Raw scans (``scan_plane.fit_scan_symmetry_plane``, no correspondence): three ~100k-vertex scans
 (``make_raw_scan``, 2.3 mm edges, 0.2 mm noise, 3 holes, random pose) of symmetric heads with a
-10 mm one-sided flattening: error 0.009-0.011 degrees, 1.0-1.4 s per scan (2026-12-18: nine
-starting planes instead of three, the KD-tree queried on both cores; 0.84 s quiet with three).
+10 mm one-sided flattening: error 0.0015-0.012 degrees, 1.0-1.3 s per scan (2026-12-18: nine
+starting planes instead of three, a Tukey-weighted refinement after the trim, the KD-tree queried
+on both cores; 0.84 s quiet with three starts and the trim alone).
 On heads with the generator's fluctuating asymmetry (20k-vertex scans) the scan plane is
 0.3-2.4 degrees from x = 0, but has a lower trimmed mirror residual there than x = 0 itself
 (e.g. 0.64 against 1.37 mm): the generated asymmetry (which includes a head-neck tilt) makes the

@@ -11,8 +11,9 @@ reflected points have no true partner, do not pull on the plane.
 
 The trial planes start from the three principal axes of the points through their centroid and
 the six normals half-way between two of them; each is refined on a small subsample and the one
-with the smallest trimmed residual is then refined on a larger one. Geometry cannot tell left
-from right: the normal is signed towards the +x side of the input.
+with the smallest trimmed residual is then refined on a larger one, trimmed and then with
+Tukey's biweight (smooth weights, which do not jump between matches as a trim does). Geometry
+cannot tell left from right: the normal is signed towards the +x side of the input.
 """
 
 from __future__ import annotations
@@ -123,7 +124,8 @@ def _starts(axes: NDArray[np.float64]) -> list[NDArray[np.float64]]:
 
 
 def fit_scan_symmetry_plane(points: ArrayLike, faces: ArrayLike, trim: float = TRIM, n_coarse: int = N_COARSE,
-                            n_fine: int = N_FINE, max_iter: int = 60, seed: int = 0, workers: int = -1) -> ScanPlaneFit:
+                            n_fine: int = N_FINE, max_iter: int = 60, seed: int = 0, workers: int = -1,
+                            tukey_c: float | None = 4.685) -> ScanPlaneFit:
     """Symmetry plane of a point cloud or raw scan (no correspondence), trimmed mirror ICP.
 
     Parameters
@@ -147,6 +149,13 @@ def fit_scan_symmetry_plane(points: ArrayLike, faces: ArrayLike, trim: float = T
         Threads of the nearest-neighbour queries (scipy's ``workers``: -1 every core). A
         100k-vertex scan took 1.0-1.4 s on both of this machine's cores, 1.6-2.0 s on one; pass 1
         inside a pool of processes.
+    tukey_c : float or None
+        After the trimmed fit, a refinement with every match weighted by Tukey's biweight of its
+        residual (scale 1.4826 MAD, this constant), as :func:`refine_scan_symmetry_plane`; None
+        keeps the trimmed fit. On 60 generated heads with directional and fluctuating asymmetry
+        it brought the median error against x = 0 from 0.50-0.97 to 0.49-0.83 degrees and the
+        largest from 1.26-2.70 to 1.01-1.18 (BENCHMARKS.md); symmetric scans with a 10 mm
+        flattening stay within 0.012 degrees.
 
     Returns
     -------
@@ -181,6 +190,10 @@ def fit_scan_symmetry_plane(points: ArrayLike, faces: ArrayLike, trim: float = T
     assert best is not None
     normal, offset, rms, it = _icp(tree, p, normals, fine, best[0], best[1], trim, int(max_iter), TOL_RAD,
                                    workers=workers)
+    if tukey_c is not None:  # then every match weighted smoothly by its residual (Tukey's biweight)
+        normal, offset, _, it2 = _icp(tree, p, normals, fine, normal, offset, None, int(max_iter), TOL_RAD,
+                                      float(tukey_c), workers=workers)
+        it += it2
     if normal[0] < 0:
         normal, offset = -normal, -offset
     return ScanPlaneFit(SymmetryPlane(normal=normal, offset=offset, point=normal * offset), rms, it)

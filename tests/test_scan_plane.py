@@ -28,10 +28,12 @@ def faces():
 
 @pytest.mark.parametrize("depth_mm", [0.0, 10.0])
 def test_scan_plane_is_the_true_plane_despite_holes_noise_and_a_deformity(faces, depth_mm):
-    """Measured: 0.002-0.012 degrees on symmetric heads, 0.004-0.007 with a 10 mm one-sided
-    flattening (trim 0.7); with every match kept (trim 1) the flattening tilts it by 0.14-0.21."""
+    """Measured: 0.001-0.007 degrees on symmetric heads, 0.003-0.011 with a 10 mm one-sided
+    flattening (trim 0.7, then Tukey weights; 0.002-0.012 and 0.004-0.007 with the trim alone);
+    with every match kept and weighted alike (trim 1, no Tukey) the flattening tilts it by
+    0.14-0.21; trim 1 then Tukey: 0.003-0.011."""
     pop = generate_ict_population(4, seed=303, pose=False)
-    errs, untrimmed = [], []
+    errs, untrimmed, robust_only = [], [], []
     for k in range(4):
         head = pop.symmetric[k]
         if depth_mm:
@@ -42,10 +44,15 @@ def test_scan_plane_is_the_true_plane_despite_holes_noise_and_a_deformity(faces,
         assert fit.plane.normal[0] > 0                        # signed to the input's +x side
         assert fit.trimmed_rms_mm < 0.5                       # the matches are on the surface: noise level
         if depth_mm:
-            untrimmed.append(_error_deg(fit_scan_symmetry_plane(scan.vertices, scan.faces, trim=1.0), scan))
+            untrimmed.append(_error_deg(fit_scan_symmetry_plane(scan.vertices, scan.faces, trim=1.0, tukey_c=None),
+                                        scan))
+            robust_only.append(_error_deg(fit_scan_symmetry_plane(scan.vertices, scan.faces, trim=1.0), scan))
     assert max(errs) < 0.05, errs
     if depth_mm:
-        assert min(untrimmed) > 0.05, untrimmed                # trimming is what removes the deformity's pull
+        # every match kept and weighted alike, the deformity pulls the plane; the trim, or the
+        # Tukey weights after an untrimmed start, remove that pull
+        assert min(untrimmed) > 0.05, untrimmed
+        assert max(robust_only) < 0.05, robust_only
 
 
 def test_scan_plane_bad_input(faces):
