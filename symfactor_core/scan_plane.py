@@ -154,9 +154,8 @@ def fit_scan_symmetry_plane(points: ArrayLike, faces: ArrayLike, trim: float = T
         residual (scale 1.4826 MAD, this constant), as :func:`refine_scan_symmetry_plane`; None
         keeps the trimmed fit. On 30 generated heads with directional and fluctuating asymmetry
         (each with and without a 10 mm flattening) it brought the median error against x = 0 from
-        0.50-0.97 to 0.49-0.83 degrees and the
-        largest from 1.26-2.70 to 1.01-1.18 (BENCHMARKS.md); symmetric scans with a 10 mm
-        flattening stay within 0.012 degrees.
+        0.50-0.97 to 0.49-0.83 degrees and the largest from 1.26-2.70 to 1.01-1.18
+        (BENCHMARKS.md); symmetric scans with a 10 mm flattening stay within 0.012 degrees.
 
     Returns
     -------
