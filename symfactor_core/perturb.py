@@ -58,14 +58,14 @@ def normal_bump_field(
     normal where the head is smooth, so the field is a change of shape that geometry can see,
     not a sliding along the surface), widths ``s_j`` uniform in ``width_mm``,
     amplitudes ``a_j ~ N(0, 1)``; then the field is scaled so that its area-weighted root mean
-    square length is ``rms_mm``. Where that turns a triangle by more than 60 degrees (the lips and eyelids, two
-    sides a few mm apart with opposite normals) the height is damped smoothly about there (by
-    a Gaussian of :data:`FOLD_DAMP_MM`) and the field rescaled, until nothing is folded; the
-    field creases hardly more triangles than the head has (the template 5.0 %, with a field 4.8-5.6 %
-    up to 10 mm; before 2026-12-18 the folded vertices alone were damped, which left vertex-wide
-    dents in 23-34 % of the triangles at 5 mm). A field that still folds after
-    :data:`FOLD_PASSES` dampings is refused. Bumps
-    are independent on the two sides, so a field is partly antisymmetric (2 to 28 % of its energy in the first four seeds).
+    square length is ``rms_mm``. Where that turns a triangle by more than 60 degrees (the lips and
+    eyelids, two sides a few mm apart with opposite normals) the height is damped smoothly about
+    there (by a Gaussian of :data:`FOLD_DAMP_MM`) and the field rescaled, until nothing is
+    folded; the field creases hardly more triangles than the head has (the template 5.0 %, with
+    a field 4.8-5.6 % up to 10 mm; before 2026-12-18 the folded vertices alone were damped,
+    which left vertex-wide dents in 23-34 % of the triangles at 5 mm). A field that still folds
+    after :data:`FOLD_PASSES` dampings is refused. Bumps are independent on the two sides, so a
+    field is partly antisymmetric (2 to 28 % of its energy in the first four seeds).
 
     Parameters
     ----------

@@ -47,9 +47,10 @@ class ScanPlaneFit:
     plane : SymmetryPlane
         Normal towards the input's +x side.
     trimmed_rms_mm : float
-        Root mean square distance of the kept mirror matches, mm.
+        Root mean square distance of the kept mirror matches (the ``trim`` share), mm, at the
+        returned plane.
     n_iter : int
-        ICP iterations of the final refinement.
+        ICP iterations of the final refinement (trimmed and, with ``tukey_c``, Tukey-weighted).
     """
 
     plane: SymmetryPlane
@@ -75,6 +76,18 @@ def _weights(r: NDArray[np.float64], trim: float | None, tukey_c: float) -> NDAr
     return np.where(np.abs(u) < 1.0, (1.0 - u ** 2) ** 2, 0.0)
 
 
+def _mirror_residuals(tree: cKDTree, cloud: NDArray[np.float64], normals: NDArray[np.float64],
+                      query: NDArray[np.float64], normal: NDArray[np.float64], offset: float,
+                      workers: int = 1) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Signed distances ``s`` (Q,) of the query points to the plane, the scan normals ``nb`` (Q, 3)
+    at their reflections' nearest scan points b, and the residuals ``r = N_b . (Ref(a) - b)`` (Q,), mm."""
+    s = query @ normal - offset
+    ref = query - 2.0 * s[:, None] * normal
+    _, idx = tree.query(ref, workers=workers)
+    nb = normals[idx]
+    return s, nb, np.einsum("ij,ij->i", nb, ref - cloud[idx])
+
+
 def _icp(tree: cKDTree, cloud: NDArray[np.float64], normals: NDArray[np.float64], query: NDArray[np.float64],
          normal: NDArray[np.float64], offset: float, trim: float | None, max_iter: int, tol: float,
          tukey_c: float = 4.685, workers: int = 1) -> tuple[NDArray[np.float64], float, float, int]:
@@ -89,11 +102,7 @@ def _icp(tree: cKDTree, cloud: NDArray[np.float64], normals: NDArray[np.float64]
     rms = float("inf")
     it = 0
     for it in range(1, max_iter + 1):  # noqa: B007 (returned)
-        s = query @ normal - offset
-        ref = query - 2.0 * s[:, None] * normal
-        _, idx = tree.query(ref, workers=workers)
-        nb = normals[idx]
-        r = np.einsum("ij,ij->i", nb, ref - cloud[idx])
+        s, nb, r = _mirror_residuals(tree, cloud, normals, query, normal, offset, workers)
         w = _weights(r, trim, tukey_c)
         e1, e2 = _basis(normal)
         nn = nb @ normal
@@ -194,6 +203,9 @@ def fit_scan_symmetry_plane(points: ArrayLike, faces: ArrayLike, trim: float = T
         normal, offset, _, it2 = _icp(tree, p, normals, fine, normal, offset, None, int(max_iter), TOL_RAD,
                                       float(tukey_c), workers=workers)
         it += it2
+        r = _mirror_residuals(tree, p, normals, fine, normal, offset, workers)[2]  # the trimmed rms at this plane
+        w = _weights(r, trim, 0.0)
+        rms = float(np.sqrt(np.sum(w * r ** 2) / max(float(w.sum()), 1e-12)))
     if normal[0] < 0:
         normal, offset = -normal, -offset
     return ScanPlaneFit(SymmetryPlane(normal=normal, offset=offset, point=normal * offset), rms, it)

@@ -5,8 +5,8 @@ One translation per template vertex, penalised by a bending (uniform Laplacian) 
 stiffness and ridge. Each stiffness step factorises once (scipy ``splu``, or CHOLMOD for a
 symmetric morph's half-size blocks when scikit-sparse is installed) and later iterations, where
 only the match weights change, run preconditioned conjugate gradients with that factorisation,
-made again when CG has become slow (:data:`REFACTOR_AFTER`) (see :mod:`symfactor_core.correspondence.nicp` for the model and the
-measurements).
+made again when CG has become slow (:data:`REFACTOR_AFTER`). See
+:mod:`symfactor_core.correspondence.nicp` for the model and the measurements.
 
 Never imports Qt, VTK or pyvista.
 """
@@ -34,8 +34,8 @@ HAVE_CHOLMOD = have_cholmod()
 #: match weights) is made again with the current weights when its last conjugate-gradient solve
 #: took more than this many steps and more than half again as many as the first solve after the
 #: last factorisation (weights that stay one-sided precondition no better when factorised again,
-#: so they do not make every solve factorise); before, it was made once per stiffness step, and at the low
-#: stiffness that ends a morph, where rejections change the weights from one iteration to the next,
+#: so they do not make every solve factorise); before, it was made once per stiffness step, and
+#: at the low stiffness that ends a morph, where rejections change the weights from one iteration to the next,
 #: CG took 40-50 steps a solve. Together with CHOLMOD for the blocks (symbolic analysis kept across
 #: the steps): a 60k-vertex scan 10 mm off the model (bench/bench_asymmetry.py, scan 1) 30.3 ->
 #: 19.1 s with the prior and 30.5 -> 21.2 s template only; in the model's range 6.8 -> 6.5 s and
