@@ -350,3 +350,17 @@ def test_report_table_fits_the_page_and_numbers_read_right():
     assert [_pct_value(p) for p in (0.4, 21.3, 99.0, 99.67, 100.0)] == ["0.4", "21", "99", "99.6", "100"]
     assert _pct(99.67) == "percentile 99.6" and _pct(None) == "-"
     assert _fmt(-0.04, 1) == "0.0" and _fmt(-0.06, 1) == "-0.1" and _fmt(1.234) == "1.23"
+
+
+def test_a_clipped_colour_map_says_so_on_its_bar_and_in_words():
+    """A map beyond the fixed ±range gets arrow ends on the bar and a sentence with its own extremes."""
+    from symfactor_core.clinical.report import clip_extend, clip_note
+
+    assert clip_extend(np.array([-5.9, 0.0, 5.9, np.nan]), 6.0) == "neither"
+    assert clip_note(np.array([-5.9, 5.9]), 6.0, "mm") == ""
+    assert clip_extend(np.array([-11.8, 2.0]), 6.0) == "min"
+    assert clip_extend(np.array([-1.0, 6.5]), 6.0) == "max"
+    assert clip_extend(np.array([-7.0, 6.5]), 6.0) == "both"
+    assert clip_extend(None, 6.0) == "neither"
+    note = clip_note(np.array([-11.84, 4.2, np.inf]), 6.0, "mm")
+    assert "±6 mm" in note and "-11.8 to +4.2 mm" in note

@@ -65,6 +65,10 @@ def test_assess_command_on_meshes_in_correspondence(tmp_path, head, heads, refer
     regions = {r["region"]: r for r in doc["regions"]}
     assert regions["occiput"]["left_minus_right_mm"] > 2.0  # the right is flattened: left minus right > 0
     assert doc["normative"]["local"]["percentile"] > 99 and doc["normative"]["local"]["region"] == "occiput"
+    # the 12 mm flattening passes the fixed ±6 mm colour range: the report says so, with the map's extremes
+    html = (out / "patient" / "report.html").read_text(encoding="utf-8")
+    assert "Values beyond ±6 mm are drawn in the end colours" in html
+    assert f"from {direct.measures.signed.min():+.1f}" in html and direct.measures.signed.min() < -6.0
     signed = np.load(out / "patient" / "signed_asymmetry.npy")
     np.testing.assert_allclose(signed, direct.measures.signed, atol=1e-6)
     with open(out / "cohort.csv", newline="") as fh:

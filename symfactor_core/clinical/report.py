@@ -25,13 +25,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._json import jsonable
 from ..errors import MeshInputError
 from .assessment import Assessment
 
 __all__ = ["write_assessment", "ASSESSMENT_FILES", "VIEWS", "DEFAULT_RANGE_MM", "cohort_row", "write_cohort_csv",
-           "summary_lines"]
+           "summary_lines", "clip_extend", "clip_note"]
 
 #: The standard views of the report, in order.
 VIEWS = ("front", "back", "top", "left", "right")
@@ -206,9 +207,11 @@ def _html(a: Assessment, views: dict, rng: float, extra: dict | None = None) -> 
         f"<p><b>Reference population:</b> {e(str(ref))}</p>",
         "".join(f"<p>{e(s)}</p>" for s in summary_lines(a)),
         f"<h2>Signed asymmetry</h2><p>Red: this side stands out beyond its mirror image; blue: it is flatter "
-        f"(mm, range ±{rng:g}). Views are labelled with the subject's left (L) and right (R).</p>",
+        f"(mm, range ±{rng:g}). Views are labelled with the subject's left (L) and right (R). "
+        f"{e(clip_note(a.measures.signed, rng, 'mm'))}</p>",
         imgs or "<p>(no views: the renderer of the app is not installed)</p>",
-        "".join(f"<h2>{e(t)}</h2><p>Colour range ±{4.0 if t.startswith('z-map') else rng:g}.</p>" + "".join(
+        "".join(f"<h2>{e(t)}</h2><p>Colour range ±{_extra_scale(t, rng)[0]:g}. "
+                f"{e(clip_note(_extra_values(a, t), *_extra_scale(t, rng)))}</p>" + "".join(
             f'<figure><img src="{e(Path(p).name)}" alt="{e(n)}"><figcaption>{e(n)}</figcaption></figure>'
             for n, p in d.items()) for t, d in (extra or {}).items()),
         "<h2>Clinical indices</h2>", table(ihead, _index_table(a)),
@@ -249,7 +252,12 @@ def _pdf(path: Path, a: Assessment, views: dict, rng: float, extra: dict | None 
             ax.set_title(n, fontsize=8, pad=2)
             ax.axis("off")
         if names:
-            _colour_bar(fig, (0.70, top - 0.36, 0.25, 0.012), rng, "signed asymmetry, mm (red: stands out, blue: flatter)")
+            _colour_bar(fig, (0.70, top - 0.36, 0.25, 0.012), rng, "signed asymmetry, mm (red: stands out, blue: flatter)",
+                        values=a.measures.signed)
+            clipped = clip_note(a.measures.signed, rng, "mm")
+            if clipped:
+                for i, chunk in enumerate(_wrap(clipped, 100)):  # under the bar's label, above the table
+                    fig.text(0.97, top - 0.404 - 0.011 * i, chunk, fontsize=6.5, ha="right")
         else:
             fig.text(0.06, top - 0.05, "(no views: the renderer of the app is not installed)", fontsize=8)
         tab_top = top - 0.43
@@ -274,10 +282,14 @@ def _pdf(path: Path, a: Assessment, views: dict, rng: float, extra: dict | None 
                 axi.imshow(_read_png(p))
                 axi.set_title(n, fontsize=7)
                 axi.axis("off")
-            z = title.startswith("z-map")
             # the unit left of the bar: below it, it ran into the next row's titles or the notes
-            _colour_bar(fig2, (0.70, row_top - 0.215, 0.25, 0.01), 4.0 if z else rng, "SD" if z else "mm",
-                        label_left=True)
+            lim, unit = _extra_scale(title, rng)
+            _colour_bar(fig2, (0.70, row_top - 0.215, 0.25, 0.01), lim, unit, label_left=True,
+                        values=_extra_values(a, title))
+            clipped = clip_note(_extra_values(a, title), lim, unit)
+            if clipped:
+                for i, chunk in enumerate(_wrap(clipped, 70)):
+                    fig2.text(0.06, row_top - 0.21 - 0.011 * i, chunk, fontsize=6.5)
             row_top -= 0.25
         y = min(0.42, row_top)
         notes = ["Signed asymmetry: the distance along the normal from the surface to its mirror image in the "
@@ -301,15 +313,45 @@ def _pdf(path: Path, a: Assessment, views: dict, rng: float, extra: dict | None 
         pdf.savefig(fig2)
 
 
+def clip_extend(values: ArrayLike | None, lim: float) -> str:
+    """Matplotlib's ``extend`` for a colour bar over ``-lim..lim``: which ends the finite ``values``
+    pass ("neither", "min", "max" or "both"), so that a clipped map says so on its bar."""
+    v = np.asarray([] if values is None else values, dtype=float)
+    v = v[np.isfinite(v)]
+    low, high = bool(v.size and v.min() < -lim), bool(v.size and v.max() > lim)
+    return {(False, False): "neither", (True, False): "min", (False, True): "max", (True, True): "both"}[(low, high)]
+
+
+def clip_note(values: ArrayLike | None, lim: float, unit: str) -> str:
+    """A sentence saying that (and by how much) finite ``values`` pass the colour range ``±lim``, or ""."""
+    v = np.asarray([] if values is None else values, dtype=float)
+    v = v[np.isfinite(v)]
+    if not v.size or clip_extend(v, lim) == "neither":
+        return ""
+    sp = " " if unit else ""
+    return (f"Values beyond ±{lim:g}{sp}{unit} are drawn in the end colours (the arrow ends of the bar); "
+            f"this map reads from {v.min():+.1f} to {v.max():+.1f}{sp}{unit}.")
+
+
+def _extra_values(a: Assessment, title: str) -> ArrayLike | None:
+    """The values drawn in an extra row of views: the z-map's or the change map's."""
+    return a.zmap if title.startswith("z-map") else a.change
+
+
+def _extra_scale(title: str, rng: float) -> tuple[float, str]:
+    """The colour range (±) and unit of an extra row of views: ±4 SD for the z-map, ``rng`` mm otherwise."""
+    return (4.0, "SD") if title.startswith("z-map") else (rng, "mm")
+
+
 def _colour_bar(fig: Any, rect: tuple[float, float, float, float], lim: float, label: str,
-                label_left: bool = False) -> None:
+                label_left: bool = False, values: ArrayLike | None = None) -> None:
     """A horizontal RdBu_r colour bar over -lim..lim at ``rect`` (figure fractions), its label
-    below it or (``label_left``) to its left."""
+    below it or (``label_left``) to its left; an arrow end where ``values`` pass the range."""
     import matplotlib.cm as cm
     from matplotlib.colors import Normalize
 
     cb = fig.colorbar(cm.ScalarMappable(Normalize(-lim, lim), "RdBu_r"), cax=fig.add_axes(rect),
-                      orientation="horizontal")
+                      orientation="horizontal", extend=clip_extend(values, lim))
     if label_left:
         fig.text(rect[0] - 0.012, rect[1] + rect[3] / 2, label, fontsize=7, ha="right", va="center")
     else:
