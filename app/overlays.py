@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 from vtkmodules.vtkRenderingAnnotation import vtkScalarBarActor
 from vtkmodules.vtkRenderingCore import vtkTextActor, vtkTextRenderer
 
@@ -117,7 +118,7 @@ class ColourBar:
     """A horizontal colour bar: the bar (``vtkScalarBarActor`` without its own title and
     labels), three tick labels under it (lo, middle, hi, ``%.1f``) and the title above it."""
 
-    def __init__(self, lookup_table: Any, clim: tuple[float, float], title: str) -> None:
+    def __init__(self, lookup_table: Any, clim: tuple[float, float], title: str, values: Any = None) -> None:
         bar = vtkScalarBarActor()
         bar.SetLookupTable(lookup_table)
         bar.SetOrientationToHorizontal()
@@ -139,12 +140,22 @@ class ColourBar:
         for t, just in zip(self.labels, ("Left", "Centered", "Right"), strict=True):
             getattr(t.GetTextProperty(), f"SetJustificationTo{just}")()
             t.GetTextProperty().SetVerticalJustificationToBottom()
-        self.set_range(clim)
+        self.set_range(clim, values)
 
-    def set_range(self, clim: tuple[float, float]) -> None:
+    def set_range(self, clim: tuple[float, float], values: Any = None) -> None:
+        """Label the bar with ``clim``; an end that the finite ``values`` pass reads "<lo" or ">hi"
+        (those values are drawn in the end colour), as the report's bars show it with an arrow."""
         lo, hi = float(clim[0]), float(clim[1])
-        for t, v in zip(self.labels, (lo, 0.5 * (lo + hi), hi), strict=True):
-            t.SetInput(f"{v:.1f}")
+        texts = [f"{lo:.1f}", f"{0.5 * (lo + hi):.1f}", f"{hi:.1f}"]
+        if values is not None:
+            v = np.asarray(values, dtype=float)
+            v = v[np.isfinite(v)]
+            if v.size and v.min() < lo:
+                texts[0] = "<" + texts[0]
+            if v.size and v.max() > hi:
+                texts[2] = ">" + texts[2]
+        for t, text in zip(self.labels, texts, strict=True):
+            t.SetInput(text)
 
     def set_title(self, title: str) -> None:
         self.title_text = title

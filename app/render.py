@@ -323,7 +323,7 @@ class SceneRenderer:
         actor.mapper.SetResolveCoincidentTopologyToPolygonOffset()
         self._items[m.key] = (poly, actor)
         if m.scalars is not None and m.scalar_title is not None:
-            bar = ColourBar(actor.mapper.lookup_table, m.clim, m.scalar_title)
+            bar = ColourBar(actor.mapper.lookup_table, m.clim, m.scalar_title, m.scalars)
             self._bars[m.key] = bar
             self._overlays[m.viewport].bars.append(bar)
             for a in bar.actors:
@@ -401,7 +401,7 @@ class SceneRenderer:
                 poly.point_data["scalars"][:] = m.scalars
                 actor.mapper.scalar_range = m.clim
                 if m.key in self._bars:
-                    self._bars[m.key].set_range(m.clim)
+                    self._bars[m.key].set_range(m.clim, m.scalars)
             poly.Modified()
         for ln in scene.lines:
             key = f"{ln.key}@{ln.viewport}"

@@ -368,3 +368,21 @@ def test_mode_view_does_not_draw_the_inside_of_the_head():
     changed = white(culled) & ~white(drawn)                   # background now, coloured before
     assert changed.sum() > 30, changed.sum()
     assert (white(drawn) & ~white(culled)).sum() == 0         # culling only ever removes
+
+
+def test_colour_bar_labels_say_where_the_map_passes_its_range():
+    """A map clipped at an end of its colour range reads "<lo" / ">hi" on that end's label."""
+    from vtkmodules.vtkCommonCore import vtkLookupTable
+
+    from symfactor_app.overlays import ColourBar
+
+    def labels(values):
+        return [str(t.GetInput()) for t in ColourBar(vtkLookupTable(), (-6.0, 6.0), "mm", values).labels]
+
+    assert labels(None) == ["-6.0", "0.0", "6.0"]
+    assert labels(np.array([-5.0, 6.0, np.nan])) == ["-6.0", "0.0", "6.0"]
+    assert labels(np.array([-11.2, 2.0])) == ["<-6.0", "0.0", "6.0"]
+    assert labels(np.array([-11.2, 6.5])) == ["<-6.0", "0.0", ">6.0"]
+    bar = ColourBar(vtkLookupTable(), (-6.0, 6.0), "mm")
+    bar.set_range((-12.0, 12.0), np.array([-11.2, 6.5]))
+    assert [str(t.GetInput()) for t in bar.labels] == ["-12.0", "0.0", "12.0"]
