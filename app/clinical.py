@@ -174,7 +174,7 @@ class ClinicalView:
             raise MeshInputError("the assessment is not on the ict_head template", f)
         summary = []
         loc = doc.get("normative", {}).get("local")
-        if loc:
+        if loc and loc.get("region"):
             summary.append(f"Most unusual region: {loc['region']} (peak |z| {loc['peak_z']:.1f}), "
                            f"percentile {loc['percentile']:.1f} of the reference's most unusual regions")
         return cls(str(doc.get("name", f.name)), mesh.vertices, mesh.faces, maps, regions, doc.get("indices", []),

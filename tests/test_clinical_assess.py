@@ -251,3 +251,50 @@ def test_percentiles_of_undeformed_heads_are_uniform(head, reference):
         cols["cvai"].append(a.normative["indices"]["cvai_pct"]["percentile"])
     for name, p in cols.items():
         assert stats.kstest(np.asarray(p) / 100.0, "uniform").pvalue > 0.01, name
+
+
+def test_a_failed_morph_is_refused_with_what_to_do(tmp_path, head, heads, capsys, monkeypatch):
+    """A fit far from every head the prior expresses (a face-only scan without landmarks read 7.3 and
+    11.2 mm RMS, good fits 0.5-1.1) is skipped with the reason and the remedy, exit 1; with
+    --allow-poor-fit it is assessed and the report warns."""
+    import symfactor_core.correspondence as corr
+    from symfactor_core.clinical.assessment import MORPH_FAILED_MM
+
+    real = corr.morph_template
+
+    def far_off(*args, **kwargs):  # the real morph, reporting a failed fit's off-model field
+        res = real(*args, **kwargs)
+        object.__setattr__(res.report.shape_prior, "off_model_rms_mm", MORPH_FAILED_MM + 3.0)
+        return res
+
+    monkeypatch.setattr(corr, "morph_template", far_off)
+    scan = make_raw_scan(heads[3], head.faces, seed=5, max_edge_mm=6.0, noise_mm=0.2)
+    write_mesh(tmp_path / "face.ply", scan.vertices, scan.faces)
+    out = tmp_path / "out"
+    assert main(["assess", str(tmp_path / "face.ply"), "-o", str(out), "-q"]) == 1
+    err = capsys.readouterr().err
+    assert "could not be fitted" in err and "8.0 mm RMS" in err and "--landmarks" in err, err
+    assert not (out / "face").exists()
+    assert main(["assess", str(tmp_path / "face.ply"), "-o", str(out), "-q", "--allow-poor-fit"]) == 0
+    html = (out / "face" / "report.html").read_text(encoding="utf-8")
+    assert "WARNING: this scan is 8.0 mm RMS away" in html
+
+
+def test_the_most_unusual_region_is_one_the_scan_covers(head, heads, reference):
+    """With the flattened occiput not covered, the headline names another, computable region; with
+    nothing covered, none."""
+    reg = load_regions()
+    patient = heads[0] + deformational_plagiocephaly(heads[0], head.faces, reg, 12.0, "right")
+    full = assess(patient, head.faces, **_kw(head, reference))
+    assert full.normative["local"]["region"] == "occiput"
+    sup = ~reg.mask("occiput")
+    part = assess(patient, head.faces, supported=sup, **_kw(head, reference))
+    rows = {r["region"]: r for r in part.region_rows()}
+    assert not rows["occiput"]["computable"] and np.isnan(rows["occiput"]["peak_z"])
+    loc = part.normative["local"]
+    assert loc["region"] != "occiput" and rows[loc["region"]]["computable"]
+    none = assess(patient, head.faces, supported=np.zeros(len(patient), bool), **_kw(head, reference))
+    assert none.normative["local"]["region"] is None
+    from symfactor_core.clinical.report import summary_lines
+
+    assert any(t.startswith("Most unusual region: none") for t in summary_lines(none))

@@ -32,7 +32,7 @@ from .regions import Regions
 from .signed import outward_normals, symmetry_frame
 
 __all__ = ["Assessment", "assess", "morph_scan", "default_prior", "placed_landmark_array", "SUPPORT_MM",
-           "ASSESS_FIELD_FLOOR_MM", "DEFAULT_PRIOR"]
+           "ASSESS_FIELD_FLOOR_MM", "DEFAULT_PRIOR", "MORPH_FAILED_MM"]
 
 #: A template vertex is "covered" by the scan when it lies within this distance of it, mm.
 SUPPORT_MM = 2.0
@@ -137,7 +137,10 @@ class Assessment:
         }
 
 
-def _normative(meas: HeadMeasures, asym: NDArray[np.float64], ref: Reference, regions_: Regions) -> tuple[dict, NDArray]:
+def _normative(meas: HeadMeasures, asym: NDArray[np.float64], ref: Reference, regions_: Regions,
+               supported: NDArray[np.bool_]) -> tuple[dict, NDArray]:
+    """Percentiles and z-scores against ``ref``; the regions' peak |z| and the most unusual region
+    only over the ``supported`` vertices (N,) and the computable regions."""
     pw, zw = ref.compare(meas.whole["unsigned_mean_mm"], ref.whole_unsigned)
     zmap = ref.zmap(meas.signed)
     regions = {}
@@ -148,7 +151,8 @@ def _normative(meas: HeadMeasures, asym: NDArray[np.float64], ref: Reference, re
         pu, zu = ref.compare(row["unsigned_mean_mm"], ref.region_unsigned[:, k])
         plr, zlr = ref.compare(row["left_minus_right_mm"], ref.region_lr[:, k])
         m = regions_.label == regions_.names.index(name) if name in regions_.names else np.zeros(len(zmap), bool)
-        peak = float(np.percentile(np.abs(zmap[m]), 95)) if np.any(m) else float("nan")
+        m = m & supported
+        peak = float(np.percentile(np.abs(zmap[m]), 95)) if np.any(m) and row["computable"] else float("nan")
         regions[name] = {"unsigned_percentile": pu, "unsigned_z": zu, "lr_percentile": plr, "lr_z": zlr,
                          "peak_z": peak}
     indices = {}
@@ -164,9 +168,10 @@ def _normative(meas: HeadMeasures, asym: NDArray[np.float64], ref: Reference, re
             p, z = ref.compare(ix.value, ref.index_values[:, col])
             entry.update(percentile=p, z=z)
         indices[name] = entry
+    computable = {r["region"] for r in meas.regions if r["computable"]}
     norm = {"reference": ref.description, "reference_subjects": ref.n_subjects,
             "whole": {"unsigned_percentile": pw, "unsigned_z": zw},
-            "mahalanobis": ref.mahalanobis(asym), "local": ref.local(meas.signed), "regions": regions,
+            "mahalanobis": ref.mahalanobis(asym), "local": ref.local(meas.signed, supported, computable), "regions": regions,
             "indices": indices}
     return norm, zmap
 
@@ -252,7 +257,7 @@ def assess(vertices: ArrayLike, faces: ArrayLike, topology: SymmetricTopology, t
     out = Assessment(name=name, vertices=fr.vertices, faces=f, measures=meas, supported=sup, source=src,
                      placed_landmarks=placed)
     if reference is not None:
-        out.normative, out.zmap = _normative(meas, topology.asymmetric_part(fr.vertices), reference, regions)
+        out.normative, out.zmap = _normative(meas, topology.asymmetric_part(fr.vertices), reference, regions, sup)
     if previous is not None:
         out.followup, out.change = _followup(out, previous)
     return out
@@ -328,12 +333,25 @@ def default_prior() -> Any:
 ASSESS_FIELD_FLOOR_MM = 0.0
 
 
+#: A morph whose off-model field (the shape the prior cannot express, RMS over the template's
+#: vertices) is larger than this has failed, and the scan is refused (:func:`morph_scan`). Measured
+#: (2026-12-18, 60k-vertex raw scans of population heads with an 8 mm plagiocephaly): whole heads
+#: 0.62-0.79 mm with or without landmarks, the face alone (z > 40 mm) with the 68 landmarks 0.82-1.10
+#: mm, the face alone without landmarks 7.3 and 11.2 mm (the principal axes of a face are not a
+#: head's: the template landed 80-90 mm from the truth); 10 and 5 mm plagiocephalies 0.78 and 0.50,
+#: a sphere 9.1.
+MORPH_FAILED_MM = 5.0
+
+
 def morph_scan(scan_vertices: ArrayLike, scan_faces: ArrayLike, template: Any, *,
                scan_landmarks: ArrayLike | None = None, template_landmarks: ArrayLike | None = None,
-               prior: Any = None) -> tuple[NDArray[np.float64], NDArray[np.bool_], dict]:
+               prior: Any = None, allow_poor_fit: bool = False,
+               ) -> tuple[NDArray[np.float64], NDArray[np.bool_], dict]:
     """Put the template onto a raw scan (§5.1, with a shape prior): vertices, coverage and a summary.
 
-    The off-model field is free (:data:`ASSESS_FIELD_FLOOR_MM`).
+    The off-model field is free (:data:`ASSESS_FIELD_FLOOR_MM`). A fit whose off-model field is
+    above :data:`MORPH_FAILED_MM` RMS has failed (a partial scan without landmarks, a scan not in
+    mm, not a head) and is refused, unless ``allow_poor_fit``.
 
     Parameters
     ----------
@@ -345,6 +363,8 @@ def morph_scan(scan_vertices: ArrayLike, scan_faces: ArrayLike, template: Any, *
     template_landmarks : (L,) int, optional
     prior : ShapePrior, optional
         Default :func:`default_prior`.
+    allow_poor_fit : bool
+        Return a fit above :data:`MORPH_FAILED_MM` instead of refusing it (the report then warns).
 
     Returns
     -------
@@ -353,6 +373,11 @@ def morph_scan(scan_vertices: ArrayLike, scan_faces: ArrayLike, template: Any, *
         Template vertices within :data:`SUPPORT_MM` of the scan.
     summary : dict
         The morph report's main numbers.
+
+    Raises
+    ------
+    MeshInputError
+        If the fit diverged, or failed (above) and ``allow_poor_fit`` is False.
     """
     from ..correspondence import morph_template
 
@@ -371,6 +396,15 @@ def morph_scan(scan_vertices: ArrayLike, scan_faces: ArrayLike, template: Any, *
     sp = res.report.shape_prior
     if sp is not None:
         summary["off_model_rms_mm"] = getattr(sp, "off_model_rms_mm", None)
+    off = summary.get("off_model_rms_mm")
+    if off is not None and off > MORPH_FAILED_MM and not allow_poor_fit:
+        hint = ("give the scan's landmarks (--landmarks, or <scan>.csv beside it): without them the template is "
+                "placed by the scan's principal axes, which fails on a scan of part of the head"
+                if res.report.initialisation != "landmarks" else "check that it is a head scan in mm")
+        raise MeshInputError(
+            f"the template could not be fitted to this scan: the fit is {off:.1f} mm RMS away from every head the "
+            f"shape model can express (a good fit is about 0.5-1.1 mm; refused above {MORPH_FAILED_MM:g} mm); "
+            f"{hint} (--allow-poor-fit assesses it anyway)")
     return res.vertices, sup, summary
 
 

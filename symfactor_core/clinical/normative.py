@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Collection
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -123,24 +124,36 @@ class Reference:
         s = np.asarray(signed, dtype=float)
         return (s - self.vertex_mean) / np.maximum(self.vertex_sd, Z_FLOOR_MM)
 
-    def local_peak(self, signed: ArrayLike) -> tuple[float, str]:
+    def local_peak(self, signed: ArrayLike, keep: ArrayLike | None = None,
+                   regions: Collection[str] | None = None) -> tuple[float, str]:
         """The local asymmetry statistic of a signed map and its region: max over the regions of the
-        95th percentile of |z| in the region."""
+        95th percentile of |z| in the region.
+
+        ``keep`` (N,) bool limits it to those vertices (the ones a scan covers) and ``regions`` to
+        those region names (the computable ones): a region the scan does not cover is never the
+        most unusual one. Returns ``(nan, "")`` when nothing is left.
+        """
         z = np.abs(self.zmap(signed))
         lab = self.region_label.astype(np.int64)
+        use = np.ones(len(z), dtype=bool) if keep is None else np.asarray(keep, dtype=bool)
         best, name = -np.inf, ""
         for k, rn in enumerate(self.region_names):
-            m = lab == k
+            if regions is not None and rn not in regions:
+                continue
+            m = (lab == k) & use
             if np.any(m):
                 v = float(np.percentile(z[m], 95))
                 if v > best:
                     best, name = v, rn
-        return best, name
+        return (best, name) if name else (float("nan"), "")
 
-    def local(self, signed: ArrayLike) -> dict:
-        """``peak_z``, its ``region`` and its ``percentile`` (%) among the members' values."""
-        peak, name = self.local_peak(signed)
-        return {"peak_z": peak, "region": name, "percentile": percentile_of(self.peak_z, peak)}
+    def local(self, signed: ArrayLike, keep: ArrayLike | None = None, regions: Collection[str] | None = None) -> dict:
+        """``peak_z``, its ``region`` and its ``percentile`` (%) among the members' values (see
+        :meth:`local_peak`; over fewer regions the percentile is a conservative one, the members'
+        values being maxima over all regions)."""
+        peak, name = self.local_peak(signed, keep, regions)
+        pct = percentile_of(self.peak_z, peak) if name else float("nan")
+        return {"peak_z": peak, "region": name or None, "percentile": pct}
 
     def mahalanobis(self, asymmetric_part: ArrayLike) -> dict:
         """The asymmetric shape's squared Mahalanobis distance and its percentiles.

@@ -166,9 +166,11 @@ def summary_lines(a: Assessment) -> list[str]:
                      "that it is a whole head scan, in mm, before reading the figures below.")
     mah = a.normative.get("mahalanobis")
     loc = a.normative.get("local")
-    if loc:
+    if loc and loc.get("region"):
         lines.append(f"Most unusual region: {loc['region']} (peak |z| {loc['peak_z']:.1f}), "
                      f"{_pct(loc['percentile'])} of the reference population's most unusual regions.")
+    elif loc:
+        lines.append("Most unusual region: none (the scan covers no region well enough to compare it).")
     cvai = a.indices.get("cvai_pct")
     if cvai is not None and cvai.value is not None:
         lines.append(f"Cranial vault: CVAI {cvai.value:.2f} % ({cvai.category}).")

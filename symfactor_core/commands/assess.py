@@ -74,6 +74,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plane", choices=PLANE_METHODS, default="surface",
                    help="symmetry-plane fit (default surface: robust over the pairs, then refined on the surface "
                    "alone, so neither a one-sided deformity nor the morph's sliding tilts it)")
+    p.add_argument("--allow-poor-fit", action="store_true",
+                   help="assess a scan even when the template's fit failed (more than 5 mm RMS from every head the "
+                   "shape model can express; the report then warns); by default such a scan is skipped with the reason")
     p.add_argument("-o", "--output", required=True, metavar="OUT_DIR", help="output folder")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
     p.set_defaults(func=run)
@@ -154,7 +157,8 @@ def _prior(arg: str | None) -> ShapePrior:
 
 
 def assess_file(scan: Path, landmarks: Path | None, template: Template, prior: Any, reference: Reference,
-                name: str, previous: Assessment | None = None, plane: str = "surface") -> Assessment:
+                name: str, previous: Assessment | None = None, plane: str = "surface",
+                allow_poor_fit: bool = False) -> Assessment:
     """Assess one scan file (morphing it unless it has the template's topology)."""
     from ..datasets import load_dataset
 
@@ -179,7 +183,7 @@ def assess_file(scan: Path, landmarks: Path | None, template: Template, prior: A
         source["morph"] = {"morphed": False, "why": "the mesh is in the template's correspondence"}
     else:
         verts, sup, summary = morph_scan(mesh.vertices, mesh.faces, template, scan_landmarks=lm_s,
-                                         template_landmarks=lm_t, prior=prior)
+                                         template_landmarks=lm_t, prior=prior, allow_poor_fit=allow_poor_fit)
         source["morph"] = summary
     return assess(verts, template.faces, template.topology, template.vertices, load_regions("ict_head"),
                   ds.landmarks, ds.landmark_names, reference=reference, supported=sup, previous=previous,
@@ -187,16 +191,18 @@ def assess_file(scan: Path, landmarks: Path | None, template: Template, prior: A
 
 
 def assess_visit(scan: Path, landmarks: Path | None, previous: str | Path | None, template: Template, prior: Any,
-                 reference: Reference, name: str, plane: str = "surface") -> Assessment:
+                 reference: Reference, name: str, plane: str = "surface", allow_poor_fit: bool = False) -> Assessment:
     """Assess a scan, and with ``previous`` (an assessment folder or a scan) its previous visit first,
     so that the assessment carries the follow-up table and change map."""
     prev = None
     if previous is not None:
         pscan = read_previous(previous)
         plm = find_landmark_file(pscan)  # an assessment folder's head.csv: its placed landmarks
-        prev = assess_file(pscan, plm, template, prior, reference, f"{name} (previous)", plane=plane)
+        prev = assess_file(pscan, plm, template, prior, reference, f"{name} (previous)", plane=plane,
+                           allow_poor_fit=allow_poor_fit)
         prev.name = str(previous)
-    return assess_file(scan, landmarks, template, prior, reference, name, previous=prev, plane=plane)
+    return assess_file(scan, landmarks, template, prior, reference, name, previous=prev, plane=plane,
+                       allow_poor_fit=allow_poor_fit)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -246,7 +252,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             lm = Path(args.landmarks[k]) if args.landmarks else find_landmark_file(scan)
             a = assess_visit(scan, lm, args.previous[k] if args.previous else None, template, prior, reference,
-                             name, plane=args.plane)
+                             name, plane=args.plane, allow_poor_fit=args.allow_poor_fit)
             folder = write_assessment(out, a, renderer, landmark_names=_landmark_names())
             rows.append(cohort_row(a))
             _say(args, f"{scan}: {folder} ({time.perf_counter() - t:.1f} s)")
