@@ -205,7 +205,9 @@ class ClinicalView:
                  f"signed mean: left {row['signed_left_mm']:+.2f} mm, right {row['signed_right_mm']:+.2f} mm, "
                  f"L - R {row['left_minus_right_mm']:+.2f} mm",
                  f"unsigned mean {row['unsigned_mean_mm']:.2f} mm, max {row['unsigned_max_mm']:.2f} mm; "
-                 f"peak signed {row['signed_max_abs_mm']:+.2f} mm"]
+                 f"peak |signed| {abs(row['signed_max_abs_mm']):.2f} mm"
+                 + (f", {row['peak_flatter_side']} side flatter there"
+                    if row.get("peak_flatter_side") in ("left", "right") else "")]
         if row.get("unsigned_percentile") is not None and np.isfinite(row.get("unsigned_percentile", np.nan)):
             parts.append(f"percentile {row['unsigned_percentile']:.0f} (unsigned mean), peak |z| "
                          f"{row.get('peak_z', float('nan')):.1f}")

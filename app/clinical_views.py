@@ -40,6 +40,12 @@ def side_labels(direction: tuple[float, float, float], up: tuple[float, float, f
 
 #: Image half-height over the head's half-extent in a view (the margin around the head).
 VIEW_MARGIN = 1.08
+#: Side of the orientation marker's square, as a share of the view (bottom left).
+MARKER_VIEWPORT = 0.25
+#: Zoom of the orientation marker in its square (1: VTK's default, a third of it).
+MARKER_ZOOM = 1.5
+#: The orientation marker's letters, pixels.
+MARKER_FONT_PX = 30
 
 
 def view_half_extent(extent: np.ndarray, direction: tuple[float, float, float], up: tuple[float, float, float],
@@ -103,8 +109,19 @@ def render_clinical_views(vertices: np.ndarray, faces: np.ndarray, scalars: np.n
             if labels is not None:
                 p.add_text(labels[0], position=(12, size[1] // 2), font_size=22, color="black")
                 p.add_text(labels[1], position=(size[0] - 40, size[1] // 2), font_size=22, color="black")
-            p.add_text(f"{name}", position="upper_left", font_size=14, color="black")
-            p.add_axes(xlabel="L", ylabel="S", zlabel="A", color="black", line_width=3)
+            # no view name in the image: the report titles every view (it said it twice)
+            # the marker large enough to read at print size (a fifth of the view: 3 mm on the page)
+            axes = p.add_axes(xlabel="L", ylabel="S", zlabel="A", color="black", line_width=5,
+                              viewport=(0.0, 0.0, MARKER_VIEWPORT, MARKER_VIEWPORT))
+            for get in ("GetXAxisCaptionActor2D", "GetYAxisCaptionActor2D", "GetZAxisCaptionActor2D"):
+                caption = getattr(axes, get, None)
+                if caption is not None:  # letters of a fixed, legible size (VTK scales them to the tiny box)
+                    caption().GetTextActor().SetTextScaleModeToNone()
+                    caption().GetCaptionTextProperty().SetFontSize(MARKER_FONT_PX)
+                    caption().GetCaptionTextProperty().BoldOn()
+            marker = getattr(p.renderer, "axes_widget", None)
+            if marker is not None and hasattr(marker, "SetZoom"):  # VTK >= 9.3: fill more of its square
+                marker.SetZoom(MARKER_ZOOM)
             img = p.screenshot(return_img=True)
         finally:
             p.close()

@@ -74,6 +74,8 @@ def test_assess_command_on_meshes_in_correspondence(tmp_path, head, heads, refer
     with open(out / "cohort.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     assert [r["scan"] for r in rows] == ["patient", "normal"]
+    assert rows[0]["cvai_class"].startswith("level ") and rows[0]["flatter_side"] == "right back flatter"
+    assert rows[0]["cephalic_class"] == ind["cephalic_index"]["category"]
 
 
 def test_assess_never_writes_over_and_recovers_from_a_killed_run(tmp_path, head, heads):
@@ -124,6 +126,12 @@ def test_missing_scans_fail_before_the_set_up(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err
     assert "nosuch.ply: folder or mesh file not found" in err and "nosuchdir: folder or mesh file not found" in err
     assert "2 of 2 scans were skipped" in err and not out.exists()
+    # a previous visit that is not there fails as early (a typo must not cost the first run's set-up)
+    (tmp_path / "now.ply").write_text("ply")
+    assert main(["assess", str(tmp_path / "now.ply"), "--previous", str(tmp_path / "nowhere"), "-o", str(out),
+                 "-q"]) == 1
+    err = capsys.readouterr().err
+    assert "the previous visit does not exist" in err and "1 of 1 scans were skipped" in err
 
 
 def test_landmark_file_gives_the_indices_from_the_placed_landmarks(tmp_path, head, heads, reference, capsys):

@@ -31,6 +31,7 @@ from .regions import Regions
 from .signed import signed_asymmetry
 
 __all__ = ["HeadMeasures", "measure_head", "INDEX_LABELS", "CRANIAL_OFFSET_MM", "MIN_COVERAGE", "PLACED",
+           "CLINICAL_NORMAL", "PLACED_CATEGORY",
            "PLACED_SUFFIX", "EAR_FRAME_REGIONS"]
 
 #: The cranial indices' transverse plane: this far (mm) above the mean height of the brow landmarks.
@@ -123,6 +124,10 @@ def _region_table(signed: NDArray, unsigned: NDArray, areas: NDArray, regions: R
         cov = float(areas[m & supported].sum() / areas[m].sum())
         sl, sr = _wmean(signed[left], areas[left]), _wmean(signed[right], areas[right])
         i_abs = int(np.argmax(np.abs(signed[m])))
+        # the map is antisymmetric: the peak reads -p on one side and +p on the other; name the side
+        # that is flatter (inward) there
+        at_side = int(regions.side[np.flatnonzero(m)[i_abs]])
+        peak_side = at_side if signed[m][i_abs] < 0 else -at_side
         rows.append({
             "region": name,
             "area_cm2": float(areas[m].sum() / 100.0),
@@ -132,6 +137,7 @@ def _region_table(signed: NDArray, unsigned: NDArray, areas: NDArray, regions: R
             "unsigned_mean_mm": _wmean(unsigned[m], areas[m]),
             "unsigned_max_mm": float(unsigned[m].max()),
             "signed_max_abs_mm": float(signed[m][i_abs]),
+            "peak_flatter_side": {1: "left", -1: "right"}.get(peak_side, "midline"),
             "coverage": cov,
             "computable": bool(cov >= MIN_COVERAGE),
         })
@@ -143,14 +149,21 @@ def _not(name: str, reason: str) -> Index:
     return Index(name, label, None, unit, reason=reason)
 
 
-def _value(name: str, value: float, normal: str = "") -> Index:
+#: The published normal range of an index, where one exists (``Index.normal``; docs/clinical.md).
+CLINICAL_NORMAL = {"cvai_pct": "< 3.5 % (CHOA)"}
+#: ``Index.category`` of the indices from the placed landmarks.
+PLACED_CATEGORY = "placed landmarks: their placement error is included"
+
+
+def _value(name: str, value: float, category: str = "") -> Index:
     label, unit = INDEX_LABELS[name]
-    cat = ""
+    cat = category
     if name == "cvai_pct":
-        cat = cvai_class(value)[1]
+        level, text = cvai_class(value)
+        cat = f"level {level} of 5{text[len(f'level {level}'):]}"
     elif name == "cephalic_index":
         cat = cephalic_class(value)
-    return Index(name, label, float(value), unit, category=cat, normal=normal)
+    return Index(name, label, float(value), unit, category=cat, normal=CLINICAL_NORMAL.get(name, ""))
 
 
 def _coverage(mask: NDArray[np.bool_], supported: NDArray[np.bool_]) -> float:
@@ -260,7 +273,7 @@ def measure_head(vertices: ArrayLike, faces: ArrayLike, topology: SymmetricTopol
             value = placed.get(name)
             indices[name + PLACED_SUFFIX] = (
                 _not(name + PLACED_SUFFIX, "the landmarks it needs were not placed, or are on the wrong sides")
-                if value is None else _value(name + PLACED_SUFFIX, value, normal="placement error included"))
+                if value is None else _value(name + PLACED_SUFFIX, value, category=PLACED_CATEGORY))
     whole = {"unsigned_mean_mm": _wmean(unsigned, areas), "unsigned_max_mm": float(unsigned.max()),
              "signed_abs_mean_mm": _wmean(np.abs(signed), areas), "coverage": float(areas[sup].sum() / areas.sum()),
              "face_yaw_deg": yaw}

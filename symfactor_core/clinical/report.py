@@ -92,6 +92,11 @@ def cohort_row(a: Assessment) -> dict:
     """One row of the cohort CSV: the name, every index value and the whole-head figures."""
     row: dict[str, Any] = {"scan": a.name}
     row.update({k: ix.value for k, ix in a.indices.items()})
+    # the classes, so that a cohort sheet sorts by them without re-deriving them
+    for name, col in (("cvai_pct", "cvai_class"), ("cephalic_index", "cephalic_class"), ("cva_mm", "flatter_side")):
+        ix = a.indices.get(name)
+        row[col] = (ix.category.split("; ")[-1] if name == "cva_mm" else ix.category.split("; ")[0]) \
+            if ix is not None and ix.value is not None else None
     row["asymmetry_mean_mm"] = a.measures.whole.get("unsigned_mean_mm")
     mah = a.normative.get("mahalanobis", {})
     row["asymmetry_shape_percentile"] = mah.get("shape_percentile")
@@ -121,28 +126,72 @@ def _index_table(a: Assessment) -> list[list[str]]:
         val = f"{_fmt(r['value'])}{unit}" if r["value"] is not None else f"not computable: {r['reason']}"
         rng = r.get("reference_range")
         ref = f"{_fmt(rng[0])} to {_fmt(rng[1])}" if rng else "-"
-        row = [r["label"], val, r["category"] or "-", ref, _pct_value(r.get("percentile")), _fmt(r.get("z"), 1)]
+        row = [r["label"], val, r["category"] or "-", r.get("normal") or "-", ref, _pct_value(r.get("percentile")),
+               _fmt(r.get("z"), 1)]
         if a.followup:
             row += [_fmt(r.get("previous")), _fmt(r.get("change"))]
         out.append(row)
     return out
 
 
+def _table_notes(a: Assessment) -> list[str]:
+    """The notes the index table needs: the clinical scales, and the placed landmarks' error if it has their rows."""
+    notes = [SCALES_NOTE]
+    if any(r["name"].endswith("_placed") and r["value"] is not None for r in a.index_rows()):
+        notes.append(PLACED_NOTE)
+    return notes
+
+
+def _peak_text(r: dict) -> str:
+    """A region's peak |signed asymmetry| and the side that is flatter there ("7.29, R flatter")."""
+    side = {"left": "L", "right": "R"}.get(str(r.get("peak_flatter_side")), "")
+    return f"{_fmt(abs(r['signed_max_abs_mm']))}, {side} flatter" if side else _fmt(abs(r["signed_max_abs_mm"]))
+
+
+def _region_head(a: Assessment) -> list[str]:
+    return _REGION_HEAD + (["L - R previous", "L - R change"] if a.followup else [])
+
+
 def _region_table(a: Assessment) -> list[list[str]]:
     out = []
+    follow = (a.followup or {}).get("regions", {}) if a.followup else None
     for r in a.region_rows():
         if not r["computable"]:
-            out.append([r["region"], f"not computable ({100 * r['coverage']:.0f} % covered)"] + ["-"] * 7)
-            continue
-        out.append([r["region"], _fmt(r["signed_left_mm"]), _fmt(r["signed_right_mm"]), _fmt(r["left_minus_right_mm"]),
-                    _pct_value(r.get("lr_percentile")), _fmt(r.get("peak_z"), 1), _fmt(r["unsigned_mean_mm"]),
-                    _fmt(r["signed_max_abs_mm"]), _fmt(r["area_cm2"], 0)])
+            row = [r["region"], f"not computable ({100 * r['coverage']:.0f} % covered)"] + ["-"] * 7
+        else:
+            row = [r["region"], _fmt(r["signed_left_mm"]), _fmt(r["signed_right_mm"]),
+                   _fmt(r["left_minus_right_mm"]), _pct_value(r.get("lr_percentile")), _fmt(r.get("peak_z"), 1),
+                   _fmt(r["unsigned_mean_mm"]), _peak_text(r), _fmt(r["area_cm2"], 0)]
+        if follow is not None:
+            f = follow.get(r["region"], {})
+            row += [_fmt(f.get("left_minus_right_previous_mm")),
+                    _fmt(f.get("left_minus_right_change_mm")) if r["computable"] else "-"]
+        out.append(row)
     return out
 
 
-_INDEX_HEAD = ["index", "value", "class", "reference 95 % range", "percentile", "z"]
+_INDEX_HEAD = ["index", "value", "class", "clinical normal", "reference 95 % range", "percentile", "z"]
+_FOLLOWUP_HEAD = ["previous", "change"]
+#: What the signed map can and cannot say about which side is deformed.
+ANTISYMMETRY_NOTE = ("The map compares each side with the other, so it is antisymmetric: where one side is d mm flatter "
+                     "than its mirror image it reads -d (blue) there and +d (red) at the same place on the other side. "
+                     "A flat right occiput and a bossed left one look alike; which side is deformed is for the "
+                     "clinician to judge (the region table names the flatter side at each region's peak).")
+#: The clinical scales the index table's classes come from, and how they differ from the reference columns.
+SCALES_NOTE = ("Classes: CVAI levels of the Children's Healthcare of Atlanta plagiocephaly scale, made for infants "
+               "(1 normal < 3.5 %, 2 mild 3.5-6.25, 3 moderate 6.25-8.75, 4 severe 8.75-11, 5 very severe > 11); "
+               "cephalic index classes of Martin & Saller (dolichocephalic < 75, mesocephalic 75-80, brachycephalic "
+               "80-85, hyperbrachycephalic >= 85). The reference 95 % range, percentile and z compare with the "
+               "reference population named above, not with these scales: a value normal on a clinical scale can be "
+               "unusual in the reference, and the reference's head sizes (adults) say nothing about an infant's. "
+               "Change: this visit minus the previous one.")
+#: Shown when the index table has rows from the placed landmarks.
+PLACED_NOTE = ("Rows from placed landmarks read where the landmarks were placed on the scan and include their "
+               "placement error: landmarks placed to 1.5 mm give the mouth cant an SD of about 2.4 degrees, to 0.5 mm "
+               "about 0.8. Their reference columns are the members' same index at exact landmarks, so a large z there "
+               "can be placement error alone; the row above it, read on the morphed template, has none.")
 _REGION_HEAD = ["region", "signed L (mm)", "signed R (mm)", "L - R (mm)", "L - R percentile", "peak |z|",
-                "unsigned mean (mm)", "peak signed (mm)", "area (cm²)"]
+                "unsigned mean (mm)", "peak |signed| (mm)", "area (cm²)"]
 
 
 #: The report warns when the morph's off-model field (the shape the prior cannot express, RMS mm
@@ -196,7 +245,7 @@ def _html(a: Assessment, views: dict, rng: float, extra: dict | None = None) -> 
         b = "".join("<tr>" + "".join(f"<td>{e(c)}</td>" for c in r) + "</tr>" for r in rows)
         return f"<table><tr>{h}</tr>{b}</table>"
 
-    ihead = _INDEX_HEAD + (["previous", "change"] if a.followup else [])
+    ihead = _INDEX_HEAD + (_FOLLOWUP_HEAD if a.followup else [])
     imgs = "".join(f'<figure><img src="{e(Path(p).name)}" alt="{e(n)} view"><figcaption>{e(n)}</figcaption></figure>'
                    for n, p in views.items())
     ref = a.normative.get("reference", "none given (no percentiles)")
@@ -210,6 +259,7 @@ def _html(a: Assessment, views: dict, rng: float, extra: dict | None = None) -> 
         "".join(f"<p>{e(s)}</p>" for s in summary_lines(a)),
         f"<h2>Signed asymmetry</h2><p>Red: this side stands out beyond its mirror image; blue: it is flatter "
         f"(mm, range ±{rng:g}). Views are labelled with the subject's left (L) and right (R). "
+        f"{e(ANTISYMMETRY_NOTE)} "
         f"{e(clip_note(a.measures.signed, rng, 'mm'))}</p>",
         imgs or "<p>(no views: the renderer of the app is not installed)</p>",
         "".join(f"<h2>{e(t)}</h2><p>Colour range ±{_extra_scale(t, rng)[0]:g}. "
@@ -217,7 +267,8 @@ def _html(a: Assessment, views: dict, rng: float, extra: dict | None = None) -> 
             f'<figure><img src="{e(Path(p).name)}" alt="{e(n)}"><figcaption>{e(n)}</figcaption></figure>'
             for n, p in d.items()) for t, d in (extra or {}).items()),
         "<h2>Clinical indices</h2>", table(ihead, _index_table(a)),
-        "<h2>Regions</h2>", table(_REGION_HEAD, _region_table(a)),
+        "".join(f"<p>{e(t)}</p>" for t in _table_notes(a)),
+        "<h2>Regions</h2>", table(_region_head(a), _region_table(a)),
     ]
     if a.followup:
         cm = a.followup["change_map_mm"]
@@ -263,9 +314,15 @@ def _pdf(path: Path, a: Assessment, views: dict, rng: float, extra: dict | None 
         else:
             fig.text(0.06, top - 0.05, "(no views: the renderer of the app is not installed)", fontsize=8)
         tab_top = top - 0.43
-        ax = fig.add_axes((0.03, 0.03, 0.94, tab_top - 0.03))
+        y_note = 0.012
+        for t in reversed(_table_notes(a)):
+            for chunk in reversed(_wrap(t, 150)):
+                y_note += 0.0105
+                fig.text(0.04, y_note, chunk, fontsize=6)
+            y_note += 0.003
+        ax = fig.add_axes((0.03, y_note + 0.012, 0.94, tab_top - y_note - 0.012))
         ax.axis("off")
-        ihead = _INDEX_HEAD + (["previous", "change"] if a.followup else [])
+        ihead = _INDEX_HEAD + (_FOLLOWUP_HEAD if a.followup else [])
         rows, reasons = _noted(_index_table(a))
         _fit_table(ax.table(cellText=rows, colLabels=ihead, loc="upper center", cellLoc="left"), ihead, rows, 6.5)
         pdf.savefig(fig)
@@ -274,8 +331,9 @@ def _pdf(path: Path, a: Assessment, views: dict, rng: float, extra: dict | None 
         ax = fig2.add_axes((0.03, 0.70, 0.94, 0.25))
         ax.axis("off")
         region_rows = _region_table(a)
-        _fit_table(ax.table(cellText=region_rows, colLabels=_REGION_HEAD, loc="upper center", cellLoc="left"),
-                   _REGION_HEAD, region_rows, 7)
+        rhead = _region_head(a)
+        _fit_table(ax.table(cellText=region_rows, colLabels=rhead, loc="upper center", cellLoc="left"),
+                   rhead, region_rows, 7 if not a.followup else 6.5)
         row_top = 0.66
         for title, d in (extra or {}).items():
             fig2.text(0.06, row_top + 0.012, title, fontsize=8.5, weight="bold")
@@ -296,7 +354,10 @@ def _pdf(path: Path, a: Assessment, views: dict, rng: float, extra: dict | None 
         y = min(0.42, row_top)
         notes = ["Signed asymmetry: the distance along the normal from the surface to its mirror image in the "
                  "symmetry plane, mm; + where this side stands out beyond its mirrored partner. L - R: left half minus "
-                 "right half (area-weighted means).",
+                 "right half (area-weighted means). " + ANTISYMMETRY_NOTE,
+                 "peak |z|: the 95th percentile of |z| over the region (z: the signed asymmetry at a point in standard "
+                 "deviations of the reference population's at that point). Percentile: the share of the reference "
+                 "population with a smaller value.",
                  f"Percentiles and z-scores are against the reference population: "
                  f"{a.normative.get('reference', 'none given')}."]
         if a.followup:
@@ -305,13 +366,13 @@ def _pdf(path: Path, a: Assessment, views: dict, rng: float, extra: dict | None 
                          f"largest outward {cm_['max_outward_mm']:.2f} mm, inward {cm_['max_inward_mm']:.2f} mm.")
             if any(r["name"].endswith("_placed") and r.get("change") is not None for r in a.index_rows()):
                 notes.append("The indices from the placed landmarks change between visits by the landmarks' "
-                             "placement error too: landmarks placed to 1.5 mm give the mouth cant an SD of about "
-                             "2.4 degrees, to 0.5 mm about 0.8.")
+                             "placement error too (page 1).")
         notes += [f"Note {i}: {label}: not computable: {why}" for i, (label, why) in enumerate(reasons, 1)]
-        for line in notes:
-            for chunk in _wrap(line, 120):
-                fig2.text(0.06, y, chunk, fontsize=7.5)
-                y -= 0.014
+        chunks = [c for line in notes for c in _wrap(line, 120)]
+        step = min(0.014, (y - 0.015) / max(len(chunks), 1))  # closer lines (and smaller) rather than off the page
+        for chunk in chunks:
+            fig2.text(0.06, y, chunk, fontsize=7.5 * step / 0.014)
+            y -= step
         pdf.savefig(fig2)
 
 
@@ -374,13 +435,22 @@ def _noted(rows: list[list[str]]) -> tuple[list[list[str]], list[tuple[str, str]
     return out, notes
 
 
+#: Mean width of a character of the report's font (DejaVu Sans; digits and capitals are wider), in em.
+CHAR_WIDTH_EM = 0.6
+
+
 def _fit_table(t: Any, head: list[str], rows: list[list[str]], fontsize: float) -> None:
     """Column widths of a matplotlib table in proportion to their longest text (at least 4
     characters), summing to the axes' width, so that the table never runs off the page."""
     t.auto_set_font_size(False)
-    t.set_fontsize(fontsize)
-    longest = [max(4, len(head[j]), *(len(r[j]) for r in rows)) for j in range(len(head))]
+    # + 2: the cell's padding, so that a column of short numbers ("190.91 mm") is not cut at its border
+    longest = [max(4, len(head[j]), *(len(r[j]) for r in rows)) + 2 for j in range(len(head))]
     total = float(sum(longest))
+    ax = getattr(t, "axes", None)
+    if ax is not None and ax.figure is not None:  # a smaller font where the text would not fit the width
+        width_pt = ax.get_position().width * ax.figure.get_figwidth() * 72.0
+        fontsize = min(fontsize, width_pt / (CHAR_WIDTH_EM * total))
+    t.set_fontsize(fontsize)
     for (_, j), cell in t.get_celld().items():
         cell.set_width(longest[j] / total)
 

@@ -94,14 +94,21 @@ def _landmark_names() -> tuple[str, ...] | None:
     return load_dataset("ict_head").landmark_names
 
 
-def _missing_inputs(scans: list[Path], landmarks: list[str] | None) -> dict[int, str]:
-    """{scan index: reason} of the scans that are not there, or whose given landmark file is not."""
+def _missing_inputs(scans: list[Path], landmarks: list[str] | None,
+                    previous: list[str] | None = None) -> dict[int, str]:
+    """{scan index: reason} of the scans that are not there, or whose given landmark file or
+    previous visit is not."""
     out = {}
     for k, scan in enumerate(scans):
         if not scan.exists():
             out[k] = f"{scan}: folder or mesh file not found"
         elif landmarks and not Path(landmarks[k]).is_file():
             out[k] = f"{landmarks[k]}: landmark file not found"
+        elif previous:
+            try:
+                read_previous(previous[k])
+            except MeshInputError as exc:
+                out[k] = f"{scan}: {exc}"
     return out
 
 
@@ -221,7 +228,7 @@ def run(args: argparse.Namespace) -> int:
     names = unique_names(scans)
     # scans that are not there fail now, before the set-up (which builds the reference population
     # on a first run: minutes) and before the output folder is made
-    unusable = _missing_inputs(scans, args.landmarks)  # scan index -> reason
+    unusable = _missing_inputs(scans, args.landmarks, args.previous)  # scan index -> reason
     failed = list(unusable.values())
     if len(unusable) == len(scans):
         for text in failed:
