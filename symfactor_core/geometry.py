@@ -13,6 +13,8 @@ check_faces
     (F, 3) whole-number triangle indices into N vertices -> int64.
 check_mesh
     Both.
+as_stack_array
+    A (K, N, 3) stack (or a list of meshes) as an array; a ragged list names its odd mesh.
 face_normals, vertex_normals
     Unit normals (area-weighted for vertices).
 rotations_from_covariances
@@ -37,6 +39,7 @@ __all__ = [
     "check_vertices",
     "check_faces",
     "check_mesh",
+    "as_stack_array",
     "face_normals",
     "vertex_normals",
     "outward_normals",
@@ -104,6 +107,55 @@ def check_vertices(vertices: ArrayLike, what: str | None = None, min_vertices: i
             f"{p}{bad.size} vertices have non-finite (NaN or infinite) coordinates, the first is vertex {int(bad[0])}"
         )
     return v
+
+
+def as_stack_array(meshes: ArrayLike, what: str = "the meshes") -> NDArray:
+    """``numpy.asarray(meshes)``, with a ragged list (meshes of different vertex counts) refused.
+
+    Only the conversion is checked here (the callers check shape, dtype and finiteness); a list
+    whose meshes differ in shape is named by its first odd mesh instead of numpy's
+    "inhomogeneous shape" error.
+
+    Parameters
+    ----------
+    meshes : (K, N, 3) array_like, or a sequence of (N, 3) arrays
+    what : str
+        Names the meshes in the message ("the meshes to align").
+
+    Returns
+    -------
+    ndarray
+        The caller's array when it is one (no copy).
+
+    Raises
+    ------
+    MeshInputError
+        The meshes cannot form one regular array.
+    """
+    try:
+        return np.asarray(meshes)
+    except (ValueError, TypeError) as exc:  # ragged lists and the like
+        raise MeshInputError(_irregular(meshes, what)) from exc
+
+
+def _irregular(meshes: object, what: str) -> str:
+    """The message of :func:`as_stack_array` for values numpy cannot stack."""
+    if isinstance(meshes, (list, tuple)) and meshes:
+        shapes = []
+        for m in meshes:
+            try:
+                shapes.append(np.shape(getattr(m, "vertices", m)))
+            except (ValueError, TypeError):
+                shapes.append(None)
+        for k, sh in enumerate(shapes):
+            if sh is None:
+                return f"{what}: mesh {k} is not a regular array of numbers; give each mesh as an (N, 3) array"
+            if sh != shapes[0] and len(shapes[0]) <= 1:  # one mesh given as rows of coordinates
+                return f"{what}: the vertex coordinates are not a regular (N, 3) array (row 0 is {shapes[0]}, row {k} {sh})"
+            if sh != shapes[0]:
+                return (f"{what} differ in shape: mesh 0 is {shapes[0]}, mesh {k} is {sh}; every mesh needs "
+                        "the same N vertices, in correspondence")
+    return f"{what} are not a regular (K, N, 3) array of numbers; give one (N, 3) array per mesh, all of one shape"
 
 
 def check_faces(

@@ -58,7 +58,7 @@ from numpy.typing import ArrayLike, NDArray
 from . import fitting
 from ._linalg import eigh, eigh_many
 from .errors import FittingError, MeshInputError
-from .geometry import check_faces, check_vertices, finite_rows
+from .geometry import as_stack_array, check_faces, check_vertices, finite_rows
 from .topology import SymmetricTopology
 
 __all__ = ["PCAModel", "SymmetryFactoredModel", "NotFittedError", "gram_pca", "gram_eig", "fix_signs", "rank_kept",
@@ -294,10 +294,7 @@ def _first_bad_mesh(x: NDArray, what: str) -> None:
 
 def _check_stack(shapes: ArrayLike, n_vertices: int | None = None, what: str = "the training meshes") -> NDArray[np.float64]:
     """(K, N, 3) float64 training meshes, K >= 2, each checked like :func:`geometry.check_vertices`."""
-    try:
-        x = np.asarray(shapes)
-    except (ValueError, TypeError) as exc:  # ragged lists and the like
-        raise MeshInputError(f"{what} are not a regular (K, N, 3) array ({exc})") from exc
+    x = as_stack_array(shapes, what)  # a ragged list names its odd mesh
     if x.ndim != 3 or x.shape[2] != 3:
         raise MeshInputError(f"{what} must be a (K, N, 3) stack of vertex arrays, got shape {x.shape}")
     if n_vertices is not None and x.shape[1] != n_vertices:

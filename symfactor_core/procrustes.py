@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import FittingError, MeshInputError
-from .geometry import check_vertices, finite_rows, rotations_from_covariances, transform_stack
+from .geometry import as_stack_array, check_vertices, finite_rows, rotations_from_covariances, transform_stack
 
 __all__ = ["ProcrustesResult", "generalized_procrustes", "symmetric_procrustes", "rotation_about_x"]
 
@@ -98,16 +98,19 @@ def rotation_about_x(theta: ArrayLike) -> NDArray[np.float64]:
 
 
 # ---------------------------------------------------------------------- validation
-def _check_stack(shapes: ArrayLike, min_vertices: int) -> NDArray[np.float64]:
-    x = np.asarray(shapes)
+def _check_stack(shapes: ArrayLike, min_vertices: int, with_reference: bool = False) -> NDArray[np.float64]:
+    x = as_stack_array(shapes, "the meshes to align")
     if x.dtype.kind not in "fiu":
         raise MeshInputError(f"the meshes to align must hold numbers, got dtype {x.dtype}")
     if x.ndim != 3 or x.shape[2] != 3:
         raise MeshInputError(
             f"the meshes to align must be a (K, N, 3) stack of vertex arrays, got shape {x.shape}"
         )
-    if x.shape[0] < 2:
-        raise FittingError(f"Procrustes alignment needs at least 2 meshes, got {x.shape[0]}")
+    if x.shape[0] < (1 if with_reference else 2):
+        raise FittingError(
+            f"Procrustes alignment needs at least 2 meshes, got {x.shape[0]}"
+            + ("" if x.shape[0] == 0 else "; give a reference mesh to align a single mesh to it")
+        )
     if x.shape[1] < min_vertices:
         raise MeshInputError(
             f"the meshes have {x.shape[1]} vertices; at least {min_vertices} are needed to align them"
@@ -279,6 +282,22 @@ def _iterate(
     return mean, rot, s, it, converged
 
 
+def _single_to_reference(
+    x: NDArray[np.float64], cent: NDArray[np.float64], norms2: NDArray[np.float64], mean0: NDArray[np.float64],
+    solve: Callable[[NDArray[np.float64]], tuple[NDArray[np.float64], NDArray[np.float64]]], scale: bool,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], int, bool]:
+    """One mesh (K = 1) aligned to the fixed, centred reference ``mean0``: one closed-form step.
+
+    The same update as every (S)GPA iteration (:func:`procrustes_step`) against a mean that is
+    not updated or rescaled (with one mesh the iteration would only move the mean onto it), so
+    ``scale=True`` gives the least-squares scale onto the reference itself. Returns what
+    :func:`_iterate` returns, the mean being the posed mesh (``aligned.mean(axis=0)``).
+    """
+    k, n, _ = x.shape
+    rot, s, posed = procrustes_step(x.reshape(k, 3 * n), cent, norms2, mean0, solve, scale)
+    return posed, rot, s, 1, True
+
+
 # ---------------------------------------------------------------------- GPA
 def generalized_procrustes(
     shapes: ArrayLike,
@@ -292,7 +311,8 @@ def generalized_procrustes(
     Parameters
     ----------
     shapes : (K, N, 3) float, mm
-        Meshes in correspondence, K >= 2. Not modified.
+        Meshes in correspondence, K >= 2; K = 1 with a ``reference`` (see there). Not
+        modified.
     scale : bool
         Also estimate an isotropic scale per mesh. The mean is then normalised to the
         average centroid size of the inputs, so the results stay in mm.
@@ -302,7 +322,11 @@ def generalized_procrustes(
         At most this many mean updates; ``converged`` is False if ``tol`` was not reached.
     reference : (N, 3) float, optional
         Initial mean (its orientation fixes the frame of the result); default the first
-        mesh. It is centred before use.
+        mesh. It is centred before use. With a single mesh (K = 1) the mesh is aligned to the
+        centred reference itself, in one closed-form step (rotation, translation and, with
+        ``scale``, the least-squares scale onto the reference; the reference is not updated or
+        rescaled): ``aligned[0]`` is the mesh in the reference's frame, centroid at the origin,
+        ``mean`` equals it, ``n_iter`` is 1 and ``converged`` True.
 
     Returns
     -------
@@ -312,12 +336,14 @@ def generalized_procrustes(
     Raises
     ------
     FittingError
-        Fewer than two meshes, a mesh collapsed to a point, or bad ``tol`` / ``max_iter``.
+        Fewer than two meshes (one without a reference), a mesh collapsed to a point, or bad
+        ``tol`` / ``max_iter``.
     MeshInputError
-        Not a (K, N, 3) numeric stack, or non-finite coordinates.
+        Not a (K, N, 3) numeric stack (a list of meshes of different vertex counts included),
+        or non-finite coordinates.
     """
     _check_params(tol, max_iter)
-    x = _check_stack(shapes, min_vertices=3)
+    x = _check_stack(shapes, min_vertices=3, with_reference=reference is not None)
     k, n, _ = x.shape
     ref = _check_reference(reference, n)
     cent = _centroids(x)
@@ -330,7 +356,10 @@ def generalized_procrustes(
     mean0 = x[0] - cent[0] if ref is None else ref - ref.mean(axis=0)
     if not np.any(mean0):
         raise FittingError("the reference mesh has all its vertices at one point")
-    mean, rot, s, it, conv = _iterate(x, cent, mean0, rotations_from_covariances, scale, tol, max_iter, norms2)
+    if k == 1:  # only with a reference (_check_stack): the mesh aligned to it
+        mean, rot, s, it, conv = _single_to_reference(x, cent, norms2, mean0, rotations_from_covariances, scale)
+    else:
+        mean, rot, s, it, conv = _iterate(x, cent, mean0, rotations_from_covariances, scale, tol, max_iter, norms2)
     t = -s[:, None] * np.einsum("kij,kj->ki", rot, cent)
     return ProcrustesResult(
         aligned=_pose(x, rot, s, t), mean=mean, rotations=rot, translations=t, scales=s,
@@ -359,7 +388,8 @@ def symmetric_procrustes(
     Parameters
     ----------
     shapes : (K, N, 3) float, mm
-        Meshes with their symmetry plane at x = 0 (see ``alignment.align_to_symmetry_plane``).
+        Meshes with their symmetry plane at x = 0 (see ``alignment.align_to_symmetry_plane``);
+        K >= 2, or K = 1 with a ``reference`` (see there).
     scale : bool
         Also estimate a scale per mesh; the mean is normalised to the average centroid size
         of the inputs (x measured from the plane x = 0), so the results stay in mm.
@@ -368,7 +398,16 @@ def symmetric_procrustes(
     max_iter : int
         At most this many mean updates.
     reference : (N, 3) float, optional
-        Initial mean (default the first mesh); its y, z centroid is subtracted.
+        Initial mean (default the first mesh); its y, z centroid is subtracted. With a single
+        mesh (K = 1) the mesh is aligned to this reference exactly as SGPA aligns each mesh to
+        the mean, in one closed-form step against the fixed reference (rotation about x,
+        translation in y and z, and with ``scale`` the least-squares scale onto the reference;
+        the reference is not updated or rescaled): ``aligned[0]`` is the mesh in the
+        reference's frame, ``mean`` equals it, ``n_iter`` is 1 and ``converged`` True. This
+        brings one new head into a fitted model's frame: plane-align it
+        (``alignment.align_to_symmetry_plane``), then
+        ``symmetric_procrustes(head[None], reference=model.mean_.reshape(-1, 3))``
+        (:func:`symfactor_core.pipeline.align_to_model` does both for a built model).
     overwrite_input : bool
         Pose the meshes in ``shapes`` itself (a float64 (K, N, 3) array the caller will not
         use again; ``aligned`` is then that array), saving a copy of the stack. Default False:
@@ -383,12 +422,14 @@ def symmetric_procrustes(
     Raises
     ------
     FittingError
-        Fewer than two meshes, a mesh with no extent in y, z, or bad ``tol`` / ``max_iter``.
+        Fewer than two meshes (one without a reference), a mesh with no extent in y, z, or
+        bad ``tol`` / ``max_iter``.
     MeshInputError
-        Not a (K, N, 3) numeric stack, or non-finite coordinates.
+        Not a (K, N, 3) numeric stack (a list of meshes of different vertex counts included),
+        or non-finite coordinates.
     """
     _check_params(tol, max_iter)
-    x = _check_stack(shapes, min_vertices=2)
+    x = _check_stack(shapes, min_vertices=2, with_reference=reference is not None)
     k, n, _ = x.shape
     ref = _check_reference(reference, n)
     cent = _centroids(x)
@@ -407,7 +448,10 @@ def symmetric_procrustes(
     else:
         mean0 = ref.copy()
         mean0[:, 1:] -= ref[:, 1:].mean(axis=0)
-    mean, rot, s, it, converged = _iterate(x, cent, mean0, sgpa_solve, scale, tol, max_iter, norms2)
+    if k == 1:  # only with a reference (_check_stack): the mesh aligned to it
+        mean, rot, s, it, converged = _single_to_reference(x, cent, norms2, mean0, sgpa_solve, scale)
+    else:
+        mean, rot, s, it, converged = _iterate(x, cent, mean0, sgpa_solve, scale, tol, max_iter, norms2)
     theta = sgpa_angles(rot)
     t = -s[:, None] * np.einsum("kij,kj->ki", rot, cent)
     t[:, 0] = 0.0

@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import MeshInputError, TopologyError
-from .geometry import check_vertices, finite_rows
+from .geometry import as_stack_array, check_vertices, finite_rows
 
 __all__ = ["SymmetricTopology", "REFLECT", "orient_pairs", "ORIENT_MAX_TILT_DEG"]
 
@@ -319,9 +319,11 @@ class SymmetricTopology:
         Raises
         ------
         MeshInputError
-            If the last two axes are not (N, 3) or a coordinate is not finite.
+            If the meshes are not one regular array (a list of meshes of different vertex
+            counts), the last two axes are not (N, 3) or a coordinate is not finite.
         """
-        if np.ndim(vertices) == 2:
+        vertices = as_stack_array(vertices, what)
+        if vertices.ndim == 2:
             v = check_vertices(vertices, what)
             if v.shape[0] != self.n_vertices:
                 raise MeshInputError(

@@ -251,3 +251,69 @@ def test_result_does_not_depend_on_the_input_poses(func, ict_npz, ict_topology, 
     b = func(posed, tol=1e-10)
     assert a.converged and b.converged
     assert np.abs(_register(a.aligned, b.aligned) - a.aligned).max() < 1e-6  # mm
+
+
+# ---------------------------------------------------------------------- one mesh with a reference
+#: Tolerance of a single head brought back into the model frame by a known pose, mm.
+SINGLE_TOL_MM = 1e-6
+
+
+@pytest.fixture(scope="module")
+def built():
+    """A small euclidean build (its SGPA converged tightly): subjects and mean in the model frame."""
+    from symfactor_core.pipeline import build_model
+    from symfactor_core.synthetic import generate_ict_population
+
+    pop = generate_ict_population(8, seed=8)
+    return build_model(pop.vertices, pop.topology, faces=pop.faces, symmetrisation="euclidean",
+                       baselines=False, tol=1e-10)
+
+
+def test_sgpa_aligns_one_head_to_a_reference_with_the_known_pose(built):
+    """A head in the model frame moved by 7 degrees about x and (12, -5) mm in y, z comes back
+    alone against the model mean: angle -7 degrees, vertices within SINGLE_TOL_MM."""
+    head = built.aligned[0]
+    mean = built.model.mean_.reshape(-1, 3)
+    moved = head @ rotation_about_x(np.radians(7.0)).T + np.array([0.0, 12.0, -5.0])
+    before = moved.copy()
+    res = symmetric_procrustes(moved[None], reference=mean)
+    np.testing.assert_array_equal(moved, before)                 # the input is not modified
+    assert res.aligned.shape == (1,) + head.shape and res.n_iter == 1 and res.converged
+    assert abs(np.degrees(res.angles[0]) + 7.0) < 1e-6
+    assert res.translations[0, 0] == 0.0 and res.scales[0] == 1.0
+    assert np.abs(res.aligned[0] - head).max() < SINGLE_TOL_MM
+    np.testing.assert_allclose(res.mean, res.aligned[0])
+    # the transform reproduces the aligned mesh
+    np.testing.assert_allclose(res.scales[0] * moved @ res.rotations[0].T + res.translations[0], res.aligned[0],
+                               atol=1e-9)
+
+
+def test_sgpa_one_head_scale_is_the_least_squares_scale_onto_the_reference(built):
+    """With scale=True the reference is not rescaled to the head: a head 1.1 times the
+    symmetrised mean gets scale 1 / 1.1 and lands on the mean."""
+    mean = built.model.mean_.reshape(-1, 3)
+    moved = 1.1 * mean @ rotation_about_x(np.radians(-4.0)).T + np.array([0.0, -3.0, 8.0])
+    res = symmetric_procrustes(moved[None], reference=mean, scale=True)
+    assert abs(res.scales[0] - 1 / 1.1) < 1e-9
+    assert np.abs(res.aligned[0] - (mean - [0.0, *mean[:, 1:].mean(axis=0)])).max() < SINGLE_TOL_MM
+
+
+def test_gpa_aligns_one_mesh_to_a_reference(base, rng):
+    """GPA with one mesh and a reference: the reference under a random rigid motion comes back onto
+    the centred reference."""
+    rot = random_rotations(1, rng)[0]
+    moved = base @ rot.T + rng.uniform(-50, 50, 3)
+    res = generalized_procrustes(moved[None], reference=base)
+    assert res.n_iter == 1 and res.converged
+    assert rotation_angle_deg(res.rotations[0], rot.T) < 1e-9
+    assert np.abs(res.aligned[0] - (base - base.mean(axis=0))).max() < SINGLE_TOL_MM
+
+
+@pytest.mark.parametrize("func", [generalized_procrustes, symmetric_procrustes])
+def test_one_mesh_without_reference_and_ragged_lists_are_refused(func, base):
+    with pytest.raises(FittingError, match="give a reference"):
+        func(base[None])
+    with pytest.raises(FittingError, match="at least 2"):
+        func(np.zeros((0, 10, 3)), reference=np.zeros((10, 3)))
+    with pytest.raises(MeshInputError, match="mesh 1 is"):
+        func([base, base[:-1]])
