@@ -21,17 +21,18 @@ in one frame, and the symmetrised ones stay exactly symmetric.
 
 from __future__ import annotations
 
+import difflib
 import math
 import time
 from collections.abc import Iterable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .alignment import RigidTransform, SymmetryPlane, align_many
+from .alignment import RigidTransform, SymmetryPlane, align_many, align_to_symmetry_plane
 from .errors import FittingError, MeshInputError
 from .geometry import check_faces, transform_stack
 from .io import read_meshes
@@ -41,7 +42,7 @@ from .progress import Cancel, Progress, check_cancel, sub_progress
 from .symmetrise import DEFAULT_METHOD, DEFAULT_WEIGHT, METHODS, LaplacianKind, Method, Symmetriser, resolved_weight
 from .topology import SymmetricTopology
 
-__all__ = ["PipelineConfig", "PipelineResult", "build_model", "LAPLACIANS",
+__all__ = ["PipelineConfig", "PipelineResult", "build_model", "align_to_model", "LAPLACIANS",
            "PLANE_METHODS", "STAGES"]
 
 
@@ -239,6 +240,34 @@ def _stack(meshes: ArrayLike | Sequence | str | Path, topology: SymmetricTopolog
     return out, names
 
 
+def _symmetriser(config: PipelineConfig, topology: SymmetricTopology, faces: NDArray[np.int64] | None,
+                 template: ArrayLike) -> Symmetriser:
+    """The §5.3 symmetriser of a build with ``config``."""
+    return Symmetriser(
+        topology,
+        method=config.symmetrisation,
+        faces=faces,
+        laplacian=config.laplacian,
+        template=template,
+        weight=DEFAULT_WEIGHT if config.weight is None else config.weight,  # resolved in the config
+    )
+
+
+def _config(config: PipelineConfig | None, settings: dict[str, Any]) -> PipelineConfig:
+    """The build's config: ``config`` with the keyword ``settings`` over it; an unknown setting is refused."""
+    if config is not None and not isinstance(config, PipelineConfig):
+        raise FittingError(f"config must be a PipelineConfig, got {type(config).__name__}")
+    known = [f.name for f in fields(PipelineConfig)]
+    unknown = [k for k in settings if k not in known]
+    if unknown:
+        near = difflib.get_close_matches(unknown[0], known, n=1)
+        hint = f" (did you mean {near[0]!r}?)" if near else ""
+        raise FittingError(f"unknown build setting {unknown[0]!r}{hint}; the settings are {', '.join(known)}")
+    if config is None:
+        return PipelineConfig(**settings)
+    return PipelineConfig(**{**config.as_dict(), **settings}) if settings else config
+
+
 def _stage(progress: Progress | None, index: int, k: int, total: int) -> Progress | None:
     """Progress of stage ``STAGES[index]``: its ``(done, n)`` fill units ``index*k .. (index+1)*k`` of
     ``total``, with the stage name as the text (whatever text the stage itself reports)."""
@@ -308,16 +337,20 @@ def build_model(
     Raises
     ------
     MeshInputError
-        For meshes that do not match the topology or are not finite.
+        For meshes that do not match the topology or are not finite, no meshes, or a
+        ``topology`` that is not a :class:`SymmetricTopology`.
     FittingError
-        For fewer than two meshes.
+        For fewer than two meshes, or a keyword setting that is not a
+        :class:`PipelineConfig` field (the message lists them).
     Cancelled
         When ``cancel()`` returned True.
     """
-    if config is None:
-        config = PipelineConfig(**settings)
-    elif settings:
-        config = PipelineConfig(**{**config.as_dict(), **settings})
+    if not isinstance(topology, SymmetricTopology):
+        raise MeshInputError(f"topology must be a SymmetricTopology (the template's pairs and midline), "
+                             f"got {type(topology).__name__}")
+    if meshes is None:
+        raise MeshInputError("no meshes given; pass a (K, N, 3) array, a list of meshes or a folder of mesh files")
+    config = _config(config, settings)
     raw, default_names = _stack(meshes, topology)
     k_subjects = raw.shape[0]
     if k_subjects < 2:
@@ -349,14 +382,8 @@ def build_model(
     # §5.3: symmetrise each aligned mesh (exactly symmetric output).
     t0 = time.perf_counter()
     _cancel_check(cancel)
-    symmetriser = Symmetriser(
-        topology,
-        method=config.symmetrisation,
-        faces=face_arr,
-        laplacian=config.laplacian,
-        template=topology.symmetric_part(plane_aligned[0]) if template is None else template,
-        weight=DEFAULT_WEIGHT if config.weight is None else config.weight,  # resolved in the config
-    )
+    symmetriser = _symmetriser(config, topology, face_arr,
+                               topology.symmetric_part(plane_aligned[0]) if template is None else template)
     # symmetrise_many reports (done, n) or (done, n, text); the stage callback takes both.
     symmetrised = symmetriser.symmetrise_many(plane_aligned, progress=_stage(progress, 1, k_subjects, total),
                                               cancel=cancel, n_jobs=n_jobs)
@@ -416,3 +443,57 @@ def _done(progress: Progress | None, index: int, k: int, total: int) -> None:
     stage = _stage(progress, index, k, total)
     if stage is not None:
         stage(1, 1)
+
+
+def align_to_model(vertices: ArrayLike, result: PipelineResult) -> tuple[NDArray[np.float64], RigidTransform]:
+    """Bring one new head into the frame of a built model, as :func:`build_model` posed its subjects.
+
+    The head's symmetry plane is fitted with the build's ``plane_method`` and the head moved
+    onto x = 0 (§5.2), it is symmetrised with the build's operator (§5.3), and the symmetrised
+    head is aligned to the model's mean by SGPA's update (§5.4: rotation about x, translation
+    in y and z, the build's ``scale``;
+    :func:`~symfactor_core.procrustes.symmetric_procrustes` with one mesh and the mean as
+    ``reference``); the head itself is posed by the composed transform. The mean is not
+    changed (the head is not added to the model). With ``laplacian="template"`` the template
+    is the symmetric part of the first training subject (the build's default; a build given its
+    own ``template`` may differ slightly).
+
+    For a model read from a file (no :class:`PipelineResult`), do the same by hand:
+    ``alignment.align_to_symmetry_plane`` then ``symmetric_procrustes(aligned[None],
+    reference=model.mean_.reshape(-1, 3))``.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float, mm
+        The head in correspondence with ``result.topology``, any pose. Not modified.
+    result : PipelineResult
+        A build of :func:`build_model`.
+
+    Returns
+    -------
+    aligned : (N, 3) float64
+        The head in the model frame, mm (``transform.apply(vertices)``).
+    transform : RigidTransform
+        Input frame -> model frame (plane alignment, then the SGPA pose), like
+        :meth:`PipelineResult.subject_transform`.
+
+    Raises
+    ------
+    MeshInputError
+        Not one (N, 3) finite mesh of the model's topology, or ``result`` not a build.
+    FittingError
+        A head with no extent in y and z.
+    """
+    if not isinstance(result, PipelineResult):
+        raise MeshInputError(f"result must be the PipelineResult of build_model, got {type(result).__name__}")
+    topology, config = result.topology, result.config
+    v = topology.check_vertices(vertices, "the new head")
+    if v.ndim != 2:
+        raise MeshInputError(f"the new head has vertex array of shape {v.shape}; align_to_model takes one (N, 3) mesh")
+    plane_aligned, _, to_plane = align_to_symmetry_plane(v, topology, method=config.plane_method)
+    template = topology.symmetric_part(result.aligned[0])
+    symmetrised = _symmetriser(config, topology, result.faces, template).symmetrise(plane_aligned)
+    sgpa = symmetric_procrustes(symmetrised[None], scale=config.scale,
+                                reference=result.model.mean_.reshape(-1, 3))
+    to_model = RigidTransform(sgpa.rotations[0], sgpa.translations[0], float(sgpa.scales[0])).compose(to_plane)
+    return to_model.apply(v), to_model

@@ -7,7 +7,7 @@ import pytest
 
 from symfactor_core.alignment import align_to_symmetry_plane
 from symfactor_core.errors import Cancelled, FittingError, MeshInputError
-from symfactor_core.pipeline import STAGES, PipelineConfig, build_model
+from symfactor_core.pipeline import STAGES, PipelineConfig, align_to_model, build_model
 from symfactor_core.synthetic import generate_ict_population
 
 
@@ -140,3 +140,33 @@ def test_config_resolves_every_default_once():
         PipelineConfig(n_sym=-2)
     with pytest.raises(MeshInputError, match="plane_method"):
         PipelineConfig(plane_method="magic")
+
+
+def test_bad_argument_types_and_unknown_settings_are_our_errors(pop):
+    with pytest.raises(MeshInputError, match="no meshes given"):
+        build_model(None, pop.topology)
+    with pytest.raises(MeshInputError, match="topology must be a SymmetricTopology"):
+        build_model(pop.vertices, None)
+    with pytest.raises(FittingError, match=r"unknown build setting 'symmetrisaton' \(did you mean 'symmetrisation'\?\)"
+                                           r".*plane_method"):
+        build_model(pop.vertices, pop.topology, symmetrisaton="euclidean")
+    with pytest.raises(FittingError, match="unknown build setting 'colour'"):
+        build_model(pop.vertices, pop.topology, config=PipelineConfig(), colour="red")
+
+
+@pytest.mark.parametrize("symmetrisation", ["euclidean", "laplacian"])
+def test_align_to_model_poses_a_new_head_as_the_build_posed_its_subjects(pop, symmetrisation):
+    """A training head given again alone, in its raw pose, lands within 1e-6 mm of where the build
+    put it (the build's SGPA converged to 1e-10 mm), with the build's own transform."""
+    res = build_model(pop.vertices, pop.topology, faces=pop.faces, symmetrisation=symmetrisation,
+                      baselines=False, tol=1e-10)
+    raw = pop.vertices[3].copy()
+    aligned, transform = align_to_model(raw, res)
+    np.testing.assert_array_equal(raw, pop.vertices[3])
+    assert np.abs(aligned - res.aligned[3]).max() < 1e-6                     # mm
+    np.testing.assert_allclose(transform.apply(raw), aligned, atol=1e-9)
+    np.testing.assert_allclose(transform.as_matrix(), res.subject_transform(3).as_matrix(), atol=1e-8)
+    with pytest.raises(MeshInputError, match="11248"):
+        align_to_model(raw[:-1], res)
+    with pytest.raises(MeshInputError, match="PipelineResult"):
+        align_to_model(raw, res.model)
