@@ -412,8 +412,14 @@ def robust_plane(vertices: NDArray[np.float64], topology: SymmetricTopology, c: 
     normal : (3,) float, unit, sign arbitrary
     point : (3,) float, mm
     n_iter : int
+
+    Raises
+    ------
+    MeshInputError
+        Not one (N, 3) mesh of the topology's N vertices, non-finite coordinates, or a bad
+        ``rho`` / ``c``.
     """
-    d, m, count = pair_terms(vertices, topology)
+    d, m, count = pair_terms(_single(vertices, topology), topology)
     return _robust_from_terms(d, m, count, _robust_c(rho, c), max_iter, rho, lever)
 
 
@@ -978,7 +984,8 @@ def align_many(
     topology : SymmetricTopology
     method : {"midpoints", "eq3", "robust"}
     out : (K, N, 3) float64, optional
-        Where to write the aligned meshes (a new array by default); not the input.
+        Where to write the aligned meshes (a new array by default); not the input, nor an
+        array sharing memory with it (refused).
 
     Returns
     -------
@@ -989,10 +996,20 @@ def align_many(
         In each input's frame.
     transforms : list of RigidTransform
         Input-to-aligned, per mesh.
+
+    Raises
+    ------
+    MeshInputError
+        Not a (K, N, 3) stack of the topology's meshes (a list of meshes of different vertex
+        counts included), non-finite coordinates, an unknown ``method``, or an ``out`` that
+        shares memory with the input.
     """
     x = topology.check_vertices(stack, "meshes")
     if x.ndim != 3:
         raise MeshInputError(f"expected a stack of meshes (K, N, 3), got shape {x.shape}")
+    if out is not None and np.shares_memory(out, x):
+        raise MeshInputError("out shares memory with the input meshes; give a separate array "
+                             "(align_many does not modify its input)")
     x = x.astype(np.float64, copy=False)
     planes = _fit_planes(x, topology, method, what="mesh")
     # plane_to_x0_transform of every plane, vectorised (the same least-angle rotations)

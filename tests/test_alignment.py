@@ -19,6 +19,7 @@ from symfactor_core.alignment import (
     align_to_symmetry_plane,
     fit_symmetry_plane,
     plane_to_x0_transform,
+    robust_plane,
     rotation_between,
 )
 from symfactor_core.errors import MeshInputError
@@ -355,3 +356,27 @@ def test_robust_plane_on_heads_with_da_fa_and_a_deformity(ict_topology):
     a2, p2, _ = align_many(heads[:2], ict_topology, method="robust")
     np.testing.assert_allclose(a1, a2[0], atol=1e-9)
     assert p1.angle_to(p2[0]) < 1e-9
+
+
+def test_robust_plane_and_align_many_refuse_bad_meshes_with_our_errors(subject, ict_topology):
+    """NaN coordinates, a truncated mesh and a ragged list gave LinAlgError, IndexError and numpy's
+    "inhomogeneous shape" ValueError; out=input was accepted though the input is not to change."""
+    S, _, A0 = subject
+    v = S + A0
+    with_nan = v.copy()
+    with_nan[3] = np.nan
+    with pytest.raises(MeshInputError, match="non-finite"):
+        robust_plane(with_nan, ict_topology)
+    with pytest.raises(MeshInputError, match="11248"):
+        robust_plane(v[:50], ict_topology)
+    with pytest.raises(MeshInputError, match=r"mesh 1 is \(11247, 3\)"):
+        align_many([v, v[:-1]], ict_topology)
+    stack = np.stack([v, S])
+    before = stack.copy()
+    with pytest.raises(MeshInputError, match="shares memory"):
+        align_many(stack, ict_topology, out=stack)
+    with pytest.raises(MeshInputError, match="shares memory"):
+        align_many(stack, ict_topology, out=stack[::-1])
+    np.testing.assert_array_equal(stack, before)
+    out = np.empty_like(stack)
+    assert align_many(stack, ict_topology, out=out)[0] is out
