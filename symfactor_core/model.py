@@ -48,9 +48,11 @@ more than half of the lines are numpydoc.
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -282,6 +284,14 @@ def rank_kept(eigenvalues: NDArray[np.float64], energy: float, n_max: int, n_com
 def _check_n(value: int | None, name: str) -> None:
     if value is not None and (int(value) != value or value < 0):
         raise FittingError(f"{name} must be None or a non-negative whole number, got {value!r}")
+
+
+def _sample_count(n: Any) -> int:
+    """The ``n`` of ``sample(n)``: a whole number >= 0 (a whole float such as 3.0 too; no bool)."""
+    if isinstance(n, bool) or not isinstance(n, (int, float, np.integer, np.floating)) \
+            or not math.isfinite(n) or int(n) != n or n < 0:
+        raise FittingError(f"the number of samples must be a whole number >= 0, got {n!r}")
+    return int(n)
 
 
 def _first_bad_mesh(x: NDArray, what: str) -> None:
@@ -714,10 +724,27 @@ class PCAModel(_Fitted):
         return x.reshape(self.n_vertices_, 3)
 
     def sample(self, n: int, rng: np.random.Generator | int | None = None) -> NDArray[np.float64]:
-        """``n`` random meshes, scores ~ N(0, explained_variance_), (n, N, 3) mm."""
+        """``n`` random meshes, scores ~ N(0, explained_variance_), (n, N, 3) mm.
+
+        Parameters
+        ----------
+        n : int
+            How many, a whole number >= 0.
+        rng : numpy Generator, int seed or None
+
+        Returns
+        -------
+        (n, N, 3) float64, mm
+
+        Raises
+        ------
+        FittingError
+            ``n`` not a whole number >= 0 (2.9, -1, "a").
+        """
         self._check_fitted()
+        n = _sample_count(n)
         g = np.random.default_rng(rng)
-        b = g.standard_normal((int(n), self.n_components_)) * np.sqrt(self.explained_variance_)
+        b = g.standard_normal((n, self.n_components_)) * np.sqrt(self.explained_variance_)
         return fitting.reconstruct_linear(self.mean_, self.components_, b)
 
     # -- fitting
@@ -1149,16 +1176,23 @@ class SymmetryFactoredModel(_Fitted):
         Parameters
         ----------
         n : int
+            How many, a whole number >= 0.
         rng : numpy Generator, int seed or None
 
         Returns
         -------
         (n, N, 3) float64, mm
+
+        Raises
+        ------
+        FittingError
+            ``n`` not a whole number >= 0 (2.9, -1, "a").
         """
         self._check_fitted()
+        n = _sample_count(n)
         g = np.random.default_rng(rng)
-        bs = g.standard_normal((int(n), self.n_sym_)) * np.sqrt(self.variance_sym_)
-        z = g.standard_normal((int(n), self.n_asym_))
+        bs = g.standard_normal((n, self.n_sym_)) * np.sqrt(self.variance_sym_)
+        z = g.standard_normal((n, self.n_asym_))
         if self.mean_asym_scores_ is None:
             ba = z * np.sqrt(self.variance_asym_)
         else:

@@ -364,3 +364,14 @@ def test_samples_carry_the_directional_asymmetry(ict_modes, ict_topology):
     assert SymmetryFactoredModel.from_arrays(*args).mean_asym_scores_ is None
     with pytest.raises(FittingError, match="mean_asym_scores"):
         SymmetryFactoredModel.from_arrays(*args, mean_asym_scores=m.mean_asym_scores_ * 10)
+
+
+@pytest.mark.parametrize("n", [2.9, -1, "a", True, float("nan"), None])
+def test_sample_refuses_a_count_that_is_not_a_whole_number(sfm, rng, n):
+    """sample(2.9) gave 2 meshes; -1 and "a" gave numpy's ValueError."""
+    pca = PCAModel().fit(rng.normal(size=(6, 20, 3)))
+    for model in (pca, sfm):
+        with pytest.raises(FittingError, match="whole number >= 0"):
+            model.sample(n)
+    assert sfm.sample(2.0, rng=1).shape == (2, sfm.n_vertices_, 3)
+    assert pca.sample(np.int64(0)).shape == (0, 20, 3)
