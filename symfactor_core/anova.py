@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .asymmetry import ProcrustesAnova, Scaling, Tangent, object_symmetry, procrustes_anova
+from .asymmetry import ProcrustesAnova, Scaling, Tangent, object_symmetry, permutation_count, procrustes_anova
 from .errors import FittingError, MeshInputError
 from .files import read_input_bytes
 from .topology import SymmetricTopology
@@ -77,9 +77,13 @@ def replicate_design(individuals: Sequence[Hashable], replicates: Sequence[Hasha
     Raises
     ------
     FittingError
-        Counts that differ, an unbalanced design, a replicate id given twice for one individual,
+        A bare string for ``individuals`` or ``replicates`` (read as one id per character
+        before), counts that differ, an unbalanced design, a replicate id given twice for one individual,
         or fewer than two individuals; the message says which.
     """
+    if isinstance(individuals, (str, bytes)) or isinstance(replicates, (str, bytes)):
+        raise FittingError("individuals and replicates must be sequences of ids, one per mesh (e.g. "
+                           "['a', 'a', 'b', 'b']), not one string")
     ind = tuple(_text(i) for i in individuals)
     if any(not i for i in ind):
         raise FittingError("an individual id is empty; give every mesh the id of the person it shows")
@@ -251,8 +255,21 @@ def anova_table(shapes: ArrayLike, topology: SymmetricTopology, design: Replicat
     Returns
     -------
     AnovaTable
+
+    Raises
+    ------
+    MeshInputError
+        Meshes that are not a (n, N, 3) stack of the topology (a list of meshes of different
+        vertex counts included) or not finite.
+    FittingError
+        ``permutations`` not a whole number >= 0, a design of another mesh count, or the
+        errors of :func:`~symfactor_core.asymmetry.object_symmetry` and
+        :func:`~symfactor_core.asymmetry.procrustes_anova`.
     """
-    x = np.asarray(shapes, dtype=float)
+    permutations = permutation_count(permutations)  # before the GPA, not after it
+    x = np.asarray(topology.check_vertices(shapes, "meshes"), dtype=float)
+    if x.ndim != 3:
+        raise MeshInputError(f"the ANOVA needs a stack of meshes (n, N, 3), got shape {x.shape}")
     if design is not None and len(design.individuals) != x.shape[0]:
         raise FittingError(f"the design has {len(design.individuals)} meshes, the data {x.shape[0]}")
     osym = object_symmetry(x, topology, scale=scale, individuals=None if design is None else design.individuals,

@@ -586,6 +586,20 @@ def _rows_gram(result: ObjectSymmetry) -> NDArray[np.float64]:
     return y @ y.T
 
 
+def permutation_count(permutations: Any) -> int:
+    """``permutations`` of the ANOVA as an int: a whole number >= 0 (3.0 too; 2.5, -1, True refused).
+
+    Raises
+    ------
+    FittingError
+        Not a whole number >= 0.
+    """
+    if isinstance(permutations, bool) or not isinstance(permutations, (int, float, np.integer, np.floating)) \
+            or not np.isfinite(permutations) or int(permutations) != permutations or permutations < 0:
+        raise FittingError(f"permutations must be a whole number >= 0 (0 for none), got {permutations!r}")
+    return int(permutations)
+
+
 def procrustes_anova(result: ObjectSymmetry, topology: SymmetricTopology, *, df_convention: DfConvention = "exact",
                      permutations: int = 0, seed: int | None = 0) -> ProcrustesAnova:
     """Procrustes ANOVA of object symmetry (Morpho ``procAOVsym`` definitions), with replicates.
@@ -617,14 +631,18 @@ def procrustes_anova(result: ObjectSymmetry, topology: SymmetricTopology, *, df_
     Returns
     -------
     ProcrustesAnova
+
+    Raises
+    ------
+    FittingError
+        Fewer than two individuals, or ``permutations`` not a whole number >= 0.
     """
     codes = result.individual_codes
     m = int(codes.max()) + 1
     if m < 2:
         raise FittingError("the Procrustes ANOVA needs at least two individuals")
     r = result.n_subjects // m
-    if int(permutations) < 0:
-        raise FittingError(f"permutations must be >= 0, got {permutations}")
+    permutations = permutation_count(permutations)
     ss = anova_sums_of_squares(result)
     df = anova_degrees_of_freedom(m, topology.n_pairs, topology.n_midline, scale=result.scaled, n_replicates=r,
                                   convention=df_convention)

@@ -183,3 +183,24 @@ def test_a_dataset_store_carries_the_design(scans, tmp_path):
     assert main(["dataset", "create", str(store2), str(folder), "--metadata", str(bad)]) == 0
     with pytest.raises(MeshInputError, match="no 'individual' column"):
         anova_command.store_design([str(store2)], [f"p{k}_scan{r}" for k in range(6) for r in (1, 2)])
+
+
+def test_bare_string_designs_fractional_permutations_and_ragged_meshes_are_refused(scans):
+    """replicate_design("aabb") read 4 ids; permutations=2.5 ran 2; a ragged list raised numpy's
+    "inhomogeneous shape" ValueError."""
+    _, _, pop = scans
+    with pytest.raises(FittingError, match="not one string"):
+        replicate_design("aabb")
+    with pytest.raises(FittingError, match="not one string"):
+        replicate_design(["a", "a", "b", "b"], "1212")
+    for bad in (2.5, -1, True, "9"):
+        with pytest.raises(FittingError, match="whole number >= 0"):
+            anova_table(pop.vertices[:4], pop.topology, permutations=bad)
+    with pytest.raises(FittingError, match="whole number >= 0"):
+        asy.procrustes_anova(asy.object_symmetry(pop.vertices[:4], pop.topology), pop.topology, permutations=2.5)
+    ragged = [pop.vertices[0], pop.vertices[1][:-1], pop.vertices[2]]
+    with pytest.raises(MeshInputError, match="mesh 1 is"):
+        anova_table(ragged, pop.topology, permutations=0)
+    with pytest.raises(MeshInputError, match="mesh 1 is"):
+        asy.object_symmetry(ragged, pop.topology)
+    assert anova_table(pop.vertices[:4], pop.topology, permutations=3.0).tables["exact"].n_permutations == 3
