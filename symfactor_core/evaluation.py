@@ -168,11 +168,42 @@ def compactness(variance: ArrayLike) -> NDArray[np.float64]:
     Returns
     -------
     (k,) float in [0, 1]
+
+    Raises
+    ------
+    FittingError
+        No eigenvalues, a non-finite or non-numeric one, a negative one beyond rounding
+        (below ``-EIGEN_RTOL`` times the largest; those above it count as 0), or none
+        positive.
     """
-    v = np.asarray(variance, dtype=float).ravel()
-    if v.size == 0 or np.any(v < 0) or v.sum() <= 0:
-        raise FittingError("compactness needs at least one positive eigenvalue")
+    v = _eigenvalues(variance, "compactness")
     return np.cumsum(v) / v.sum()
+
+
+#: Negative eigenvalues down to this fraction of the largest are rounding and count as 0 in
+#: :func:`compactness` (a Gram or covariance eigendecomposition gives them for rank-deficient data).
+EIGEN_RTOL = 1e-10
+
+
+def _eigenvalues(values: ArrayLike, what: str) -> NDArray[np.float64]:
+    """(k,) float64 eigenvalues, rounding-level negatives set to 0; bad values refused with ``what`` named."""
+    try:
+        v = np.array(values, dtype=np.float64).ravel()  # a copy: the caller's array is not changed
+    except (ValueError, TypeError):
+        raise FittingError(f"{what} needs the eigenvalues as numbers, got {values!r:.60}") from None
+    if v.size == 0:
+        raise FittingError(f"{what} needs at least one positive eigenvalue, got none")
+    if not np.isfinite(v).all():
+        bad = int(np.flatnonzero(~np.isfinite(v))[0])
+        raise FittingError(f"{what} needs finite eigenvalues; eigenvalue {bad} is {v[bad]}")
+    top = float(v.max())
+    if top <= 0:
+        raise FittingError(f"{what} needs at least one positive eigenvalue, the largest is {top:g}")
+    low = int(np.argmin(v))
+    if v[low] < -EIGEN_RTOL * top:
+        raise FittingError(f"{what} needs non-negative eigenvalues (variances); eigenvalue {low} is {v[low]:g}, "
+                           f"beyond rounding of the largest {top:g}")
+    return np.maximum(v, 0.0)
 
 
 def compactness_symmetry_factored(variance_sym: ArrayLike, variance_asym: ArrayLike,

@@ -367,3 +367,21 @@ def test_complete_from_visible_finds_the_true_pose_in_span(small_topology, rng):
     np.testing.assert_allclose(done, np.broadcast_to(target, done.shape), atol=1e-6)
     np.testing.assert_allclose(posed, np.broadcast_to(target, posed.shape), atol=1e-6)
     assert info["misfit_rms_mm"][-1] < 1e-8 < info["misfit_rms_mm"][0]
+
+
+def test_compactness_refuses_non_finite_and_negative_eigenvalues_but_not_rounding():
+    """[1, nan] gave nan; [2, 1, -1e-12] (rounding of a rank-deficient spectrum) was refused."""
+    np.testing.assert_allclose(ev.compactness([2, 1, -1e-12]), [2 / 3, 1.0, 1.0])
+    values = np.array([2.0, 1.0, -1e-12])
+    ev.compactness(values)
+    assert values[2] == -1e-12                                  # the input is not modified
+    with pytest.raises(FittingError, match="finite"):
+        ev.compactness([1, np.nan])
+    with pytest.raises(FittingError, match="finite"):
+        ev.compactness([np.inf, 1])
+    with pytest.raises(FittingError, match="non-negative.*eigenvalue 2 is -0.5"):
+        ev.compactness([2, 1, -0.5])
+    with pytest.raises(FittingError, match="numbers"):
+        ev.compactness(["a"])
+    with pytest.raises(FittingError, match="positive"):
+        ev.compactness([])
