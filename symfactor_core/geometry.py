@@ -30,6 +30,8 @@ transform_stack, add_per_mesh
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -141,19 +143,21 @@ def as_stack_array(meshes: ArrayLike, what: str = "the meshes") -> NDArray:
 def _irregular(meshes: object, what: str) -> str:
     """The message of :func:`as_stack_array` for values numpy cannot stack."""
     if isinstance(meshes, (list, tuple)) and meshes:
-        shapes = []
+        shapes: list[tuple[int, ...] | None] = []
         for m in meshes:
+            v = cast(ArrayLike, getattr(m, "vertices", m))  # a list of io.Mesh objects too
             try:
-                shapes.append(np.shape(getattr(m, "vertices", m)))
+                shapes.append(np.shape(v))
             except (ValueError, TypeError):
                 shapes.append(None)
+        first = shapes[0]
         for k, sh in enumerate(shapes):
-            if sh is None:
+            if sh is None or first is None:
                 return f"{what}: mesh {k} is not a regular array of numbers; give each mesh as an (N, 3) array"
-            if sh != shapes[0] and len(shapes[0]) <= 1:  # one mesh given as rows of coordinates
-                return f"{what}: the vertex coordinates are not a regular (N, 3) array (row 0 is {shapes[0]}, row {k} {sh})"
-            if sh != shapes[0]:
-                return (f"{what} differ in shape: mesh 0 is {shapes[0]}, mesh {k} is {sh}; every mesh needs "
+            if sh != first and len(first) <= 1:  # one mesh given as rows of coordinates
+                return f"{what}: the vertex coordinates are not a regular (N, 3) array (row 0 is {first}, row {k} {sh})"
+            if sh != first:
+                return (f"{what} differ in shape: mesh 0 is {first}, mesh {k} is {sh}; every mesh needs "
                         "the same N vertices, in correspondence")
     return f"{what} are not a regular (K, N, 3) array of numbers; give one (N, 3) array per mesh, all of one shape"
 
