@@ -48,9 +48,11 @@ more than half of the lines are numpydoc.
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -58,7 +60,7 @@ from numpy.typing import ArrayLike, NDArray
 from . import fitting
 from ._linalg import eigh, eigh_many
 from .errors import FittingError, MeshInputError
-from .geometry import check_faces, check_vertices, finite_rows
+from .geometry import as_stack_array, check_faces, check_vertices, finite_rows
 from .topology import SymmetricTopology
 
 __all__ = ["PCAModel", "SymmetryFactoredModel", "NotFittedError", "gram_pca", "gram_eig", "fix_signs", "rank_kept",
@@ -284,6 +286,14 @@ def _check_n(value: int | None, name: str) -> None:
         raise FittingError(f"{name} must be None or a non-negative whole number, got {value!r}")
 
 
+def _sample_count(n: Any) -> int:
+    """The ``n`` of ``sample(n)``: a whole number >= 0 (a whole float such as 3.0 too; no bool)."""
+    if isinstance(n, bool) or not isinstance(n, (int, float, np.integer, np.floating)) \
+            or not math.isfinite(n) or int(n) != n or n < 0:
+        raise FittingError(f"the number of samples must be a whole number >= 0, got {n!r}")
+    return int(n)
+
+
 def _first_bad_mesh(x: NDArray, what: str) -> None:
     """Raise the per-mesh error (:func:`geometry.check_vertices`) of the first non-finite mesh of a stack."""
     finite = finite_rows(x)
@@ -294,10 +304,7 @@ def _first_bad_mesh(x: NDArray, what: str) -> None:
 
 def _check_stack(shapes: ArrayLike, n_vertices: int | None = None, what: str = "the training meshes") -> NDArray[np.float64]:
     """(K, N, 3) float64 training meshes, K >= 2, each checked like :func:`geometry.check_vertices`."""
-    try:
-        x = np.asarray(shapes)
-    except (ValueError, TypeError) as exc:  # ragged lists and the like
-        raise MeshInputError(f"{what} are not a regular (K, N, 3) array ({exc})") from exc
+    x = as_stack_array(shapes, what)  # a ragged list names its odd mesh
     if x.ndim != 3 or x.shape[2] != 3:
         raise MeshInputError(f"{what} must be a (K, N, 3) stack of vertex arrays, got shape {x.shape}")
     if n_vertices is not None and x.shape[1] != n_vertices:
@@ -717,10 +724,27 @@ class PCAModel(_Fitted):
         return x.reshape(self.n_vertices_, 3)
 
     def sample(self, n: int, rng: np.random.Generator | int | None = None) -> NDArray[np.float64]:
-        """``n`` random meshes, scores ~ N(0, explained_variance_), (n, N, 3) mm."""
+        """``n`` random meshes, scores ~ N(0, explained_variance_), (n, N, 3) mm.
+
+        Parameters
+        ----------
+        n : int
+            How many, a whole number >= 0.
+        rng : numpy Generator, int seed or None
+
+        Returns
+        -------
+        (n, N, 3) float64, mm
+
+        Raises
+        ------
+        FittingError
+            ``n`` not a whole number >= 0 (2.9, -1, "a").
+        """
         self._check_fitted()
+        n = _sample_count(n)
         g = np.random.default_rng(rng)
-        b = g.standard_normal((int(n), self.n_components_)) * np.sqrt(self.explained_variance_)
+        b = g.standard_normal((n, self.n_components_)) * np.sqrt(self.explained_variance_)
         return fitting.reconstruct_linear(self.mean_, self.components_, b)
 
     # -- fitting
@@ -1152,16 +1176,23 @@ class SymmetryFactoredModel(_Fitted):
         Parameters
         ----------
         n : int
+            How many, a whole number >= 0.
         rng : numpy Generator, int seed or None
 
         Returns
         -------
         (n, N, 3) float64, mm
+
+        Raises
+        ------
+        FittingError
+            ``n`` not a whole number >= 0 (2.9, -1, "a").
         """
         self._check_fitted()
+        n = _sample_count(n)
         g = np.random.default_rng(rng)
-        bs = g.standard_normal((int(n), self.n_sym_)) * np.sqrt(self.variance_sym_)
-        z = g.standard_normal((int(n), self.n_asym_))
+        bs = g.standard_normal((n, self.n_sym_)) * np.sqrt(self.variance_sym_)
+        z = g.standard_normal((n, self.n_asym_))
         if self.mean_asym_scores_ is None:
             ba = z * np.sqrt(self.variance_asym_)
         else:
