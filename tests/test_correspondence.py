@@ -461,6 +461,9 @@ def test_correspond_with_a_model_file(tmp_path, head, prior_model, capsys):
     rep = json.loads((tmp_path / "out" / "a.json").read_text())
     assert rep["model"] == str(tmp_path / "model.npz")
     assert rep["morph_settings"]["prior_stiffness"] == [0.5] and len(rep["iterations"]) == 1
+    # the top-level schedule is the one run (after the model's fit, no landmark term), not the template's
+    assert rep["stiffness"] == [0.5] and rep["landmark_weights"] == [0.0]
+    assert rep["schedule"].startswith("prior_stiffness")
     assert rep["morph_settings"]["prior_field_stiffness"] == 4.0
     assert rep["shape_prior"]["off_model_rms_mm"] > 0
     # a changed off-model stiffness makes the outputs stale: kept, and said so, without --overwrite

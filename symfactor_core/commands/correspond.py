@@ -42,8 +42,10 @@ from numpy.typing import NDArray
 from .._json import jsonable
 from .._workers import children_ignore_ctrl_c, die_with_parent, worker_start
 from ..correspondence import (
+    DEFAULT_LANDMARK_WEIGHTS,
     DEFAULT_PRIOR_NOISE_MM,
     DEFAULT_PRIOR_STIFFNESS,
+    DEFAULT_STIFFNESS,
     DEFAULT_TEMPLATE,
     MorphResult,
     MorphSettings,
@@ -116,11 +118,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-symmetric", action="store_true",
                    help="plain NICP: do not keep symmetric partners mirror-consistent")
     p.add_argument("--stiffness", type=_stiffness, default=None, metavar="A,B,...",
-                   help="NICP stiffness schedule (default 50,20,5,2,0.8,0.5,0.35,0.2; with --model the "
-                   "schedule after the model's fit, default 0.8,0.5,0.35,0.2)")
+                   help=f"NICP stiffness schedule (default {_csv(DEFAULT_STIFFNESS)}; with --model the "
+                   f"schedule after the model's fit, default {_csv(DEFAULT_PRIOR_STIFFNESS)}, with no landmark term)")
     p.add_argument("--landmark-weights", type=_weights, default=None, metavar="A,B,...",
-                   help="landmark weight per stiffness step (default 20,10,2,0,0,0,0,0; not with --model, "
-                   "whose fit holds the landmarks)")
+                   help=f"landmark weight per stiffness step (default {_csv(DEFAULT_LANDMARK_WEIGHTS)}; not with "
+                   "--model, whose fit holds the landmarks)")
     p.add_argument(
         "--model", metavar="MODEL.npz",
         help="a symfactor model file in the template's correspondence, used as a shape prior: it "
@@ -138,6 +140,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--overwrite", action="store_true", help="refit scans whose outputs exist")
     p.add_argument("-q", "--quiet", action="store_true", help="only the summary line")
     p.set_defaults(func=run)
+
+
+def _csv(values: tuple[float, ...]) -> str:
+    """A schedule as ``--stiffness`` takes it, e.g. ``50,20,5,2,0.8,0.5,0.35,0.2``."""
+    return ",".join(f"{v:g}" for v in values)
 
 
 def _floats(text: str) -> tuple[float, ...]:
@@ -378,6 +385,7 @@ def correspond_one(job: dict) -> dict:
 def _report(job: dict, scan: Path, mesh: Mesh, res: MorphResult, unknown: tuple[str, ...]) -> dict:
     """The JSON fit report of one scan: the morph's report (``MorphReport.to_dict``) and the job's."""
     report = res.report.to_dict()
+    report.update(_schedule_run(res))
     report.update(
         scan=str(scan), landmarks=job.get("landmarks"), unknown_landmarks=list(unknown),
         template=str(job["template"]), scan_vertices=mesh.n_vertices, model=job.get("model"),
@@ -387,6 +395,19 @@ def _report(job: dict, scan: Path, mesh: Mesh, res: MorphResult, unknown: tuple[
                      "max": float(np.max(res.residual))},
     )
     return report
+
+
+def _schedule_run(res: MorphResult) -> dict:
+    """The NICP schedule this fit ran, for the report's top-level ``stiffness`` and ``landmark_weights``.
+
+    After a shape model's fit the NICP runs ``prior_stiffness`` with no landmark term, not the
+    template's schedule (which ``morph_settings`` still lists as a setting); ``schedule`` says which.
+    """
+    s = res.report.settings
+    if res.report.shape_prior is not None and s.prior_stiffness is not None:
+        return {"stiffness": list(s.prior_stiffness), "landmark_weights": [0.0] * len(s.prior_stiffness),
+                "schedule": "prior_stiffness (after the shape model's fit, no landmark term)"}
+    return {"schedule": "stiffness (the template's, with landmark_weights)"}
 
 
 def _write_outputs(outs: dict[str, Path], out_dir: Path, name: str, res: MorphResult, report: dict, faces: NDArray,
