@@ -198,7 +198,16 @@ def _settle_bad(errors: list[str], total: int, skip_bad: bool, bad: list[str] | 
         bad.extend(errors)
 
 
-def add_template_arguments(parser: argparse.ArgumentParser) -> None:
+#: ``-q``'s help: what it turns off (the commands that take it draw progress bars on stderr; what
+#: they print on stdout, the results asked for, is printed either way).
+QUIET_HELP = "no progress bars (the results are still printed)"
+
+
+def add_template_arguments(parser: argparse.ArgumentParser, symmetrisation: bool = True,
+                           quiet_help: str = QUIET_HELP) -> None:
+    """``--template``, ``--pairs``, ``-q`` and, with ``symmetrisation`` (for the commands that
+    symmetrise: not ``anova``, whose analysis takes the meshes as they are), ``--symmetrisation``
+    and ``--weight``."""
     parser.add_argument(
         "--template", metavar="NAME|FILE",
         help="shipped template (ict_head, makehuman_head, meshmonk_faces) or a mesh file with "
@@ -209,14 +218,15 @@ def add_template_arguments(parser: argparse.ArgumentParser) -> None:
         help="symmetric pairs of the template: CSV lines 'left,right' (+x = subject's left), "
         "single indices for midline vertices, or an .npz/.npy with a mirror array",
     )
-    parser.add_argument(
-        "--symmetrisation", choices=METHODS, default=DEFAULT_METHOD,
-        help="§5.3 operator: " + "; ".join(METHOD_LABELS[m] for m in METHODS),
-    )
-    parser.add_argument("--weight", type=float, default=None,
-                        help="identity weight w of the regularised operator [L; sqrt(w) I] "
-                        f"(default {DEFAULT_WEIGHT:g}; the model file records the value used)")
-    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    if symmetrisation:
+        parser.add_argument(
+            "--symmetrisation", choices=METHODS, default=DEFAULT_METHOD,
+            help="§5.3 operator: " + "; ".join(METHOD_LABELS[m] for m in METHODS),
+        )
+        parser.add_argument("--weight", type=float, default=None,
+                            help="identity weight w of the regularised operator [L; sqrt(w) I] "
+                            f"(default {DEFAULT_WEIGHT:g}; the model file records the value used)")
+    parser.add_argument("-q", "--quiet", action="store_true", help=quiet_help)
 
 
 def load_scans(paths: Sequence[str], template: str | None, pairs: str | None,

@@ -61,7 +61,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the permutations (default 0)")
     p.add_argument("-o", "--output", required=True, metavar="OUT.csv|OUT.json", help="table to write")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output (never an input)")
-    add_template_arguments(p)
+    # no --symmetrisation / --weight: the ANOVA splits the meshes as they are, it symmetrises nothing
+    add_template_arguments(p, symmetrisation=False,
+                           quiet_help="accepted as by the other commands; the ANOVA draws no progress bars and "
+                           "always prints its table")
     p.set_defaults(func=run)
 
 
