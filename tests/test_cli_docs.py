@@ -50,3 +50,29 @@ def test_quiet_help_says_what_it_turns_off(capsys):
         assert "-q, --quiet no progress bars (the results are still printed)" in _help(capsys, name), name
     assert "the ANOVA draws no progress bars and always prints its table" in _help(capsys, "anova")
 
+
+@pytest.fixture(scope="module")
+def heads(tmp_path_factory):
+    from symfactor_core.io import write_mesh
+    from symfactor_core.synthetic import generate_ict_population
+
+    folder = tmp_path_factory.mktemp("heads")
+    pop = generate_ict_population(4, seed=5)
+    for k in range(4):
+        write_mesh(folder / f"h{k}.ply", pop.vertices[k], pop.faces)
+    return folder
+
+
+def test_errors_name_the_flags_not_the_python_arguments(heads, tmp_path, capsys):
+    assert main(["anova", str(heads), "--tangent", "orp", "-o", str(tmp_path / "x.csv")]) == 2
+    err = capsys.readouterr().err
+    assert "--scale" in err and "--tangent none" in err and "scale=True" not in err and "tangent=" not in err
+    assert not (tmp_path / "x.csv").exists()
+    for flag in ("--n-sym", "--n-asym"):
+        for bad in ("-3", "x", "1.5"):
+            with pytest.raises(SystemExit) as exc:
+                main(["build", str(heads), flag, bad, "-q", "-o", str(tmp_path / "m.npz")])
+            err = capsys.readouterr().err
+            assert exc.value.code == 2 and f"argument {flag}: expected a whole number of modes >= 0" in err
+            assert "n_sym" not in err and "n_asym" not in err
+    assert not (tmp_path / "m.npz").exists()

@@ -141,6 +141,9 @@ def run(args: argparse.Namespace) -> int:
         raise MeshInputError("needs the extension .csv or .json (the format of the table)", out)
     if args.permutations < 0:
         raise MeshInputError(f"--permutations {args.permutations}: give 0 or more")
+    if args.tangent == "orp" and not args.scale:  # the API's message names its arguments, not the flags
+        raise MeshInputError("--tangent orp projects onto the shape sphere, which needs --scale (Morpho applies orp "
+                             "only with CSinit=TRUE); add --scale, or use --tangent none for mm without scaling")
     extra = [Path(x) for x in (args.template, args.pairs, args.replicates) if x is not None and Path(x).is_file()]
     prepare_outputs([out], expand_inputs(args.meshes) + extra, args.overwrite, marker=(out.parent, out.name))
     meshes, template = load_scans(args.meshes, args.template, args.pairs)

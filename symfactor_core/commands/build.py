@@ -51,8 +51,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="Laplacian of each mesh (exact) or of the template once (faster)")
     p.add_argument("--scale", action="store_true", help="also remove scale in (S)GPA")
     add_plane_argument(p)
-    p.add_argument("--n-sym", type=int, default=None, help="symmetric modes to keep (default all)")
-    p.add_argument("--n-asym", type=int, default=None, help="asymmetric modes to keep (default all)")
+    p.add_argument("--n-sym", type=mode_count, default=None, metavar="N", help="symmetric modes to keep (default all)")
+    p.add_argument("--n-asym", type=mode_count, default=None, metavar="N", help="asymmetric modes to keep (default all)")
     p.add_argument("--baselines", action="store_true",
                    help="also write the GPA+PCA and SGPA+PCA baseline models beside the output")
     p.add_argument("-o", "--output", required=True, metavar="MODEL.npz", help="model file to write")
@@ -65,6 +65,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    "factorisations (default -1: every core; 1: none). The model does not depend on it")
     add_scheduler_arguments(p)
     p.set_defaults(func=run)
+
+
+def mode_count(text: str) -> int:
+    """``--n-sym`` / ``--n-asym``: a whole number >= 0 (checked here, so that the message names the
+    flag; the API's names its ``n_sym`` / ``n_asym`` arguments)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number of modes >= 0 (leave it out for all), got {text!r}")
+    return value
 
 
 def _jobs(text: str) -> int:
