@@ -91,6 +91,24 @@ def test_model_file_source_reports_spectra(tmp_path, rng):
     assert (tmp_path / "rep" / "eigenvalues.png").is_file()
 
 
+def test_model_file_source_writes_no_placeholder_classification(tmp_path, rng, capsys):
+    """A model file has no labels: no classification.png that only says "not run"; the summary and
+    metrics.json say why classification did not run."""
+    model = PCAModel().fit(rng.normal(size=(6, 10, 3)))
+    save_model(tmp_path / "m.npz", model)
+    (tmp_path / "rep").mkdir()
+    (tmp_path / "rep" / "classification.png").write_bytes(PNG_MAGIC)  # an earlier run's
+    args = _args(tmp_path / "m.npz", tmp_path / "rep", overwrite=True)
+    assert args.func(args) == 0
+    assert not (tmp_path / "rep" / "classification.png").exists()
+    out = capsys.readouterr().out
+    assert "classification.png" not in out
+    assert "classification not run: a model file holds no training meshes or age labels" in out
+    m = json.loads((tmp_path / "rep" / "metrics.json").read_text())
+    assert m["classification_not_run"] == cmd.MODEL_NO_CLASSIFICATION
+    assert "](classification.png)" not in (tmp_path / "rep" / "report.md").read_text()
+
+
 def test_unknown_source_and_too_few_subjects(tmp_path):
     with pytest.raises(MeshInputError, match="neither a shipped dataset"):
         cmd.run(_args(tmp_path / "missing", tmp_path / "r"))
@@ -165,3 +183,19 @@ def test_folder_source_checks_scans_and_restores_stl_order(tmp_path):
         write_mesh(bad / f"s{k}.ply", pop.vertices[k], pop.faces if k else pop.faces[:, [0, 2, 1]][::-1][:-1])
     with pytest.raises(MeshInputError, match="s0.ply"):
         cmd.run(_args(bad, tmp_path / "rep2", quick=True))
+
+
+def test_data_without_labels_writes_no_placeholder_classification(tmp_path, capsys):
+    from symfactor_core.synthetic import generate_ict_population
+
+    pop = generate_ict_population(5, seed=2)
+    (tmp_path / "heads").mkdir()
+    for k in range(5):
+        write_mesh(tmp_path / "heads" / f"h{k}.ply", pop.vertices[k], pop.faces)
+    args = _args(tmp_path / "heads", tmp_path / "rep", quick=True)
+    assert args.func(args) == 0
+    assert (tmp_path / "rep" / "generalisation.png").is_file()
+    assert not (tmp_path / "rep" / "classification.png").exists()
+    assert "classification not run: this data has no age labels" in capsys.readouterr().out
+    m = json.loads((tmp_path / "rep" / "metrics.json").read_text())
+    assert "classification" not in m and m["classification_not_run"] == cmd.NO_LABELS_NO_CLASSIFICATION

@@ -28,6 +28,10 @@ if TYPE_CHECKING:  # deferred at run time (module docstring)
 #: Subjects generated for a shipped dataset when --n-subjects is not given.
 DEFAULT_SUBJECTS = 100
 QUICK_SUBJECTS = 24
+#: Why a report has no age classification (§6.5): printed, and in metrics.json as ``classification_not_run``.
+MODEL_NO_CLASSIFICATION = ("a model file holds no training meshes or age labels; evaluate its training data "
+                           "(a folder of meshes, or a dataset with age labels such as makehuman_head)")
+NO_LABELS_NO_CLASSIFICATION = "this data has no age labels (the makehuman_head population has them)"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -109,7 +113,8 @@ def _source(args: argparse.Namespace, bars: StageBars) -> dict:
                          + ", ".join(DATASETS) + "), a folder of meshes nor a model file", path)
 
 
-def _model_report(path: Path, out: Path, model: PCAModel | SymmetryFactoredModel) -> list[Path]:
+def _model_report(path: Path, out: Path, model: PCAModel | SymmetryFactoredModel,
+                  not_run: str = "") -> list[Path]:
     """Spectra and compactness of a model file (no training data to do more)."""
     from .. import evaluation as ev  # deferred: start-up time (module docstring)
     from ..report import write_report
@@ -126,7 +131,7 @@ def _model_report(path: Path, out: Path, model: PCAModel | SymmetryFactoredModel
         share = float("nan")
     metrics = {"n_subjects": int(getattr(model, "n_samples_", 0)), "n_vertices": int(model.mean_.size // 3),
                "model_file": str(path), "spectra_mm2": spectra, "compactness": comp,
-               "asymmetric_share_of_variance": share}
+               "asymmetric_share_of_variance": share, "classification_not_run": not_run or None}
     intro = (f"Model file `{path}`: only the spectra and the compactness can be computed from a model; "
              "evaluate its training data (a folder or dataset) for generalisation, specificity, fitting, "
              "completion, classification and asymmetry.")
@@ -164,10 +169,13 @@ def run(args: argparse.Namespace) -> int:
     prepare_outputs(outputs, _input_files(args), getattr(args, "overwrite", False), marker=(out, "report"))
     bars = StageBars(getattr(args, "quiet", False))
     src = _source(args, bars)
+    not_run: str | None = None
     if src["kind"] == "model":
         model = load_model(src["path"])
+        not_run = MODEL_NO_CLASSIFICATION
         with _report_run(out, outputs, getattr(args, "overwrite", False)) as record:
-            written = record.write_folder(lambda stage: _model_report(src["path"], stage, model))
+            written = record.write_folder(lambda stage: _without_placeholder(
+                _model_report(src["path"], stage, model, MODEL_NO_CLASSIFICATION)))
     else:
         result = build_model(src["meshes"], src["topology"], faces=src["faces"], progress=bars,
                              symmetrisation=args.symmetrisation, weight=args.weight, baselines=True, names=src["names"])
@@ -191,14 +199,34 @@ def run(args: argparse.Namespace) -> int:
                                           region=src["region"], region_names=src["region_names"],
                                           progress=bars)
         metrics["source"] = {"argument": args.source, "description": src["what"], "seed": args.seed}
+        if "classification" not in metrics:
+            not_run = metrics["classification_not_run"] = NO_LABELS_NO_CLASSIFICATION
         intro = (f"Source: {src['what']}. {K} subjects, {result.topology.n_vertices} vertices; "
                  f"symmetrisation: {result.config.symmetrisation}. Errors are mean per-vertex Euclidean "
                  "distances in mm. Models: GPA + PCA, SGPA (symmetry-aware GPA) + PCA, and the symmetry-factored "
                  "model with the fair count of §6.3 (m components = ceil(m/2) symmetric + floor(m/2) asymmetric)."
                  + (" Quick run: reduced sizes." if args.quick else ""))
         with _report_run(out, outputs, getattr(args, "overwrite", False)) as record:
-            written = record.write_folder(lambda stage: write_report(stage, metrics, arrays, intro=intro))
+            written = record.write_folder(lambda stage: _without_placeholder(
+                write_report(stage, metrics, arrays, intro=intro), "classification" not in metrics))
     bars.close()
+    if not_run is not None and getattr(args, "overwrite", False):
+        (out / "classification.png").unlink(missing_ok=True)  # an earlier run's, which this report contradicts
     for p in written:
         print(p)
+    if not_run is not None:
+        print(f"classification not run: {not_run}")
     return 0
+
+
+
+def _without_placeholder(written: list[Path], not_run: bool = True) -> list[Path]:
+    """The report's files, less the classification.png of a report without a classification (the
+    report draws a table that only says "not run"; its text, the printed summary and metrics.json's
+    ``classification_not_run`` say why instead). The files are in the run's staging folder here."""
+    if not not_run:
+        return list(written)
+    for p in written:
+        if p.name == "classification.png":
+            p.unlink(missing_ok=True)
+    return [p for p in written if p.name != "classification.png"]
