@@ -15,7 +15,7 @@ import re
 import sys
 from pathlib import Path
 
-from symfactor_core.commands.arguments import non_negative_number
+from symfactor_core.commands.arguments import add_plane_argument, non_negative_number
 from symfactor_core.errors import MeshInputError, SymfactorError
 from symfactor_core.files import refuse_inputs, remove_stale_temporaries
 from symfactor_core.methods import DEFAULT_METHOD, METHODS
@@ -49,6 +49,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="mode scores in SD, e.g. sym:0=+3,asym:1=-2")
     p.add_argument("--method", choices=METHODS, default=DEFAULT_METHOD,
                    help="symmetrisation method of the compare view")
+    add_plane_argument(p, "for the contour and compare views, as by symmetrise and build (the caption names it)")
     p.add_argument("--size", default="800x600", metavar="WxH")
     p.add_argument("-o", "--output", default="shot.png", metavar="PNG")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
@@ -147,8 +148,10 @@ def cmd_render(args: argparse.Namespace) -> int:
     out = Path(args.output)
     check_png_output(out, args.overwrite, [] if str(args.source) == "demo" else [args.source])
     path = render_view(args.source, args.view, args.mode_spec, size, out, args.method,
-                       overwrite=args.overwrite)
+                       overwrite=args.overwrite, plane_method=args.plane)
     print(path)
+    if args.view in ("contour", "compare"):
+        print(f"symmetry plane: {args.plane} fit (--plane)")
     return 0
 
 

@@ -32,6 +32,7 @@ from numpy.typing import ArrayLike
 from PIL import Image
 from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
 
+from symfactor_core.commands.arguments import DEFAULT_PLANE
 from symfactor_core.errors import MeshInputError, SymfactorError
 from symfactor_core.files import atomic_write, os_error_text, read_input_bytes
 
@@ -45,7 +46,8 @@ from .viewmodel import ViewModel, parse_mode_spec
 
 __all__ = [
     "SceneRenderer", "offscreen_plotter", "render_scene", "render_standard_views", "standard_scenes",
-    "render_view", "compare_image_files", "read_png", "png_header", "parse_size", "DEFAULT_SIZE", "BACKGROUND",
+    "render_view", "view_scene", "name_plane_fit",
+    "compare_image_files", "read_png", "png_header", "parse_size", "DEFAULT_SIZE", "BACKGROUND",
     "decimated_proxy", "DRAG_HEADLIGHT_INTENSITY",
 ]
 
@@ -659,11 +661,23 @@ def render_standard_views(model_or_path: ViewModel | str | Path | None, out_dir:
 
 def render_view(source: str | Path | None, view: str, mode_spec: str | None = None,
                 size: tuple[int, int] = DEFAULT_SIZE, out: str | Path = "shot.png",
-                method: str = "euclidean", overwrite: bool = True) -> Path:
+                method: str = "euclidean", overwrite: bool = True, plane_method: str = DEFAULT_PLANE) -> Path:
     """``symfactor render``: one view of a model file or a mesh file (or the demo) to a PNG.
 
     A mesh must have the ``ict_head`` template's vertex count to get its symmetric topology.
+    ``plane_method`` is the symmetry-plane fit of the contour and compare views (default the
+    commands' :data:`~symfactor_core.commands.arguments.DEFAULT_PLANE`, as ``symmetrise`` and
+    ``build``); their caption names it.
     """
+    scene = view_scene(source, view, mode_spec, method, plane_method)
+    out = Path(out)
+    render_scene(scene, size, out, overwrite)
+    return out
+
+
+def view_scene(source: str | Path | None, view: str, mode_spec: str | None = None,
+               method: str = "euclidean", plane_method: str = DEFAULT_PLANE) -> Scene:
+    """The scene :func:`render_view` renders (see there)."""
     model: ViewModel | None = None
     subj: Subject | None = None
     if source is None or str(source) == "demo":
@@ -699,15 +713,25 @@ def render_view(source: str | Path | None, view: str, mode_spec: str | None = No
                 "with the template, so it has no symmetry contour or symmetrisation")
         if view == "contour":
             scene = contour_scene(subj.vertices, subj.faces, subj.topology,
-                                  fit_plane(subj.vertices, subj.topology), title=subj.name)
+                                  fit_plane(subj.vertices, subj.topology, plane_method), title=subj.name)
         elif view == "compare":
-            scene = compare_scene(analyse_subject(subj, method), subj.faces, topology=subj.topology,
+            scene = compare_scene(analyse_subject(subj, method, plane_method), subj.faces, topology=subj.topology,
                                   title=subj.name)
         else:
             raise SymfactorError(f"unknown view {view!r}; use contour, compare or mode")
-    out = Path(out)
-    render_scene(scene, size, out, overwrite)
-    return out
+        name_plane_fit(scene, plane_method)
+    return scene
+
+
+def name_plane_fit(scene: Scene, plane_method: str) -> None:
+    """Add the plane fit to the first caption of ``scene`` (``symmetry plane: robust fit``): the
+    asymmetry a view shows depends on it."""
+    line = f"symmetry plane: {plane_method} fit"
+    for k, (vp, text) in enumerate(scene.texts):
+        if vp == 0:
+            scene.texts[k] = (vp, f"{text}\n{line}")
+            return
+    scene.texts.insert(0, (0, line))
 
 
 #: Largest side and pixel count of an image ``compare-images`` reads (a render is at most 8192 x 8192).

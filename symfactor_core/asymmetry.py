@@ -66,7 +66,11 @@ def asymmetry_map(vertices: ArrayLike, topology: SymmetricTopology, symmetrised:
     Parameters
     ----------
     vertices : (N, 3) float, mm
-        The mesh in any pose (or already in its x = 0 frame with ``aligned=True``).
+        The mesh in any pose (or already in its x = 0 frame with ``aligned=True``). A mesh in
+        any pose is moved to x = 0 with :func:`~symfactor_core.alignment.align_to_symmetry_plane`'s
+        default plane fit, ``"midpoints"`` (the paper's §5.2 fit), not the ``"robust"`` fit the
+        commands (``symmetrise``, ``build``, ``render``) use by default; for their numbers align
+        first (``align_to_symmetry_plane(v, topology, method="robust")``) and pass ``aligned=True``.
     topology : SymmetricTopology
     symmetrised : (N, 3) float, mm, optional
         The symmetrised mesh in the same frame as ``vertices`` (then nothing is aligned or

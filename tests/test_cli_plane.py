@@ -63,3 +63,33 @@ def test_build_records_the_plane(deformed, tmp_path, capsys):
         main(["build", str(folder), "--plane", "sideways", "-o", str(tmp_path / "x.npz")])
     assert exc.value.code == 2
     assert "invalid choice: 'sideways'" in capsys.readouterr().err
+
+
+def test_render_fits_the_plane_as_symmetrise_does_and_names_it(deformed, tmp_path, capsys):
+    """``render --view compare`` and ``symmetrise`` read the same asymmetry for one scan: the same
+    default plane fit (--plane, DEFAULT_PLANE), which the caption and the printout name."""
+    render = pytest.importorskip("symfactor_app.render")
+    from symfactor_app.commands import register
+
+    folder, _ = deformed
+    scan = folder / "h0.ply"
+    assert main(["symmetrise", str(scan), "-q", "-o", str(tmp_path / "s.ply")]) == 0
+    change = json.loads((tmp_path / "s.ply.json").read_text())["meshes"][0]["change_mean_mm"]
+    sc = render.view_scene(scan, "compare")
+    caption = sc.texts[0][1]
+    assert f"symmetry plane: {DEFAULT_PLANE} fit" in caption
+    assert f"distance: mean {change:.2f} mm" in caption
+    mid = render.view_scene(scan, "compare", plane_method="midpoints")
+    assert "symmetry plane: midpoints fit" in mid.texts[0][1]
+    assert "symmetry plane: eq3 fit" in render.view_scene(scan, "contour", plane_method="eq3").texts[0][1]
+    import argparse
+
+    sub = argparse.ArgumentParser().add_subparsers()
+    register(sub)
+    args = sub.choices["render"].parse_args([str(scan), "--view", "compare"])
+    assert args.plane == DEFAULT_PLANE
+    args = sub.choices["render"].parse_args([str(scan), "--view", "compare", "--plane", "midpoints",
+                                             "--size", "64x48", "-o", str(tmp_path / "c.png")])
+    assert args.func(args) == 0
+    out = capsys.readouterr().out
+    assert str(tmp_path / "c.png") in out and "symmetry plane: midpoints fit (--plane)" in out

@@ -20,7 +20,7 @@ def non_negative_number(text: str) -> float:
     return val
 
 
-#: Symmetry-plane fits the ``build`` and ``symmetrise`` commands offer
+#: Symmetry-plane fits the ``build``, ``symmetrise`` and ``render`` commands offer
 #: (:func:`symfactor_core.alignment.fit_symmetry_plane`).
 PLANE_CHOICES = ("robust", "midpoints", "eq3")
 
@@ -33,11 +33,12 @@ PLANE_CHOICES = ("robust", "midpoints", "eq3")
 DEFAULT_PLANE = "robust"
 
 
-def add_plane_argument(parser: argparse.ArgumentParser) -> None:
-    """``--plane robust|midpoints|eq3`` (default :data:`DEFAULT_PLANE`)."""
+def add_plane_argument(parser: argparse.ArgumentParser, where: str = "") -> None:
+    """``--plane robust|midpoints|eq3`` (default :data:`DEFAULT_PLANE`); ``where`` adds to the help
+    which of the command's outputs use it (e.g. ``render``'s contour and compare views)."""
     parser.add_argument(
         "--plane", choices=PLANE_CHOICES, default=DEFAULT_PLANE,
-        help="how each mesh's symmetry plane is fitted (§5.2): 'robust' (default) reweights the "
-             "left-right pairs so that a one-sided deformity does not tilt the plane (0.30 degrees "
-             "median error against 0.80 for 'midpoints' on asymmetric heads, a few ms per mesh); "
+        help="how each mesh's symmetry plane is fitted (§5.2)" + (f" {where}" if where else "") + ": 'robust' "
+             "(default) reweights the left-right pairs so that a one-sided deformity does not tilt the plane "
+             "(0.30 degrees median error against 0.80 for 'midpoints' on asymmetric heads, a few ms per mesh); "
              "'midpoints' is the paper's fit to the pair midpoints, 'eq3' the exact minimiser of eq. (3)")
