@@ -217,3 +217,24 @@ def test_mean_asymmetric_scores_survive_the_file(tmp_path):
     back = load_model(tmp_path / "m.npz")
     np.testing.assert_allclose(back.mean_asym_scores_, model.mean_asym_scores_, rtol=0, atol=1e-12)
     np.testing.assert_allclose(back.sample(3, rng=1), model.sample(3, rng=1), rtol=0, atol=1e-9)
+
+
+def test_api_saved_model_records_the_build_settings_only_when_given(tmp_path):
+    """What README.md says: a model file from the API holds the build's plane fit and
+    symmetrisation only when they are passed as metadata (``symfactor build`` passes them)."""
+    from pathlib import Path
+
+    from symfactor_core.pipeline import build_model
+    from symfactor_core.synthetic import generate_ict_population
+
+    pop = generate_ict_population(4, seed=1)
+    result = build_model(pop.vertices, pop.topology, faces=pop.faces, plane_method="robust")
+    save_model(tmp_path / "bare.npz", result.model)
+    assert "plane_method" not in load_model(tmp_path / "bare.npz").metadata_
+    save_model(tmp_path / "m.npz", result.model, metadata=result.config.as_dict())
+    m = load_model(tmp_path / "m.npz")
+    assert m.metadata_["plane_method"] == "robust" and m.metadata_["symmetrisation"] == "euclidean"
+    assert m.settings_["metadata"] == result.config.as_dict()
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    assert "Every model file and `symmetrise.json` records the fit used" not in readme
+    assert 'save_model("m.npz", result.model, metadata=result.config.as_dict())' in readme
