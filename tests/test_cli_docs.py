@@ -76,3 +76,28 @@ def test_errors_name_the_flags_not_the_python_arguments(heads, tmp_path, capsys)
             assert exc.value.code == 2 and f"argument {flag}: expected a whole number of modes >= 0" in err
             assert "n_sym" not in err and "n_asym" not in err
     assert not (tmp_path / "m.npz").exists()
+
+
+def test_docs_state_the_plane_fits_and_the_permutation_defaults_the_code_has():
+    import inspect
+    import re
+    from pathlib import Path
+
+    from symfactor_core.anova import anova_table
+    from symfactor_core.asymmetry import procrustes_anova
+    from symfactor_core.commands.arguments import PLANE_CHOICES
+
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    arch = " ".join((docs / "architecture.md").read_text(encoding="utf-8").split())
+    for fn in ("fit_symmetry_plane(vertices, topology, ", "align_to_symmetry_plane(vertices, topology, upright=False, "):
+        listed = re.search(re.escape(fn) + r'method=((?:"\w+"\|?)+)', arch)
+        assert listed is not None, fn
+        assert set(re.findall(r'"(\w+)"', listed.group(1))) == set(PLANE_CHOICES), fn
+    # no line counts that go stale (model.py was listed at 824 lines when it had 1218)
+    assert not re.search(r"\| `[\w/]+\.py` \| \d+ \|", arch)
+    anova = " ".join((docs / "anova.md").read_text(encoding="utf-8").split())
+    assert inspect.signature(anova_table).parameters["permutations"].default == 999
+    assert inspect.signature(procrustes_anova).parameters["permutations"].default == 0
+    assert "ours 0" not in anova
+    assert "`procrustes_anova()` defaults to 0" in anova and "`anova_table()`'s and `symfactor anova --permutations`'s" in anova
+    assert "table.settings()" not in anova and "anova.settings()" in anova and "table.settings " in anova

@@ -15,7 +15,7 @@ are written, so that a re-run refits a scan a killed run left half-written, but 
 files it did not write. ``--jobs N`` runs N scans at once in a process pool whose workers end
 with the command, even when it is killed.
 
-The module is a little over 500 lines because the command's argument parsing (each NICP
+The module is over 500 lines because the command's argument parsing (each NICP
 setting with its own checked type), resume checks (which earlier outputs are stale) and the
 process pool's error handling belong to this one command; the morphing itself is in
 :mod:`symfactor_core.correspondence` and the worker start-up in ``_workers.py``.
