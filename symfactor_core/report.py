@@ -405,10 +405,9 @@ def write_report(out_dir: str | Path, metrics: dict, arrays: dict, title: str = 
                    f"{next(iter(cl['results'].values()))['n_folds']}-fold CV (macro averages)")
         rep.figure("classification.png", "Age classification table (macro-averaged over the age groups "
                    + ", ".join(cl["label_names"]) + f"; subjects per group {cl['counts']}).")
-    else:
-        rep.paragraph("Not run: this data has no age labels (use the makehuman_head population).")
-        plot_table(["features", "precision", "recall", "F-score"], [["not run: no age labels", "-", "-", "-"]],
-                   fig("classification.png"), "Age classification")
+    else:  # said in words; no figure that only says "not run"
+        why = metrics.get("classification_not_run") or "this data has no age labels (use the makehuman_head population)"
+        rep.paragraph(f"Not run: {why}.")
 
     if "asymmetry" in arrays:
         a = metrics["asymmetry"]

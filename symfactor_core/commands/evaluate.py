@@ -174,8 +174,8 @@ def run(args: argparse.Namespace) -> int:
         model = load_model(src["path"])
         not_run = MODEL_NO_CLASSIFICATION
         with _report_run(out, outputs, getattr(args, "overwrite", False)) as record:
-            written = record.write_folder(lambda stage: _without_placeholder(
-                _model_report(src["path"], stage, model, MODEL_NO_CLASSIFICATION)))
+            written = record.write_folder(lambda stage: _model_report(src["path"], stage, model,
+                                                                      MODEL_NO_CLASSIFICATION))
     else:
         result = build_model(src["meshes"], src["topology"], faces=src["faces"], progress=bars,
                              symmetrisation=args.symmetrisation, weight=args.weight, baselines=True, names=src["names"])
@@ -207,8 +207,7 @@ def run(args: argparse.Namespace) -> int:
                  "model with the fair count of §6.3 (m components = ceil(m/2) symmetric + floor(m/2) asymmetric)."
                  + (" Quick run: reduced sizes." if args.quick else ""))
         with _report_run(out, outputs, getattr(args, "overwrite", False)) as record:
-            written = record.write_folder(lambda stage: _without_placeholder(
-                write_report(stage, metrics, arrays, intro=intro), "classification" not in metrics))
+            written = record.write_folder(lambda stage: write_report(stage, metrics, arrays, intro=intro))
     bars.close()
     if not_run is not None and getattr(args, "overwrite", False):
         (out / "classification.png").unlink(missing_ok=True)  # an earlier run's, which this report contradicts
@@ -220,13 +219,3 @@ def run(args: argparse.Namespace) -> int:
 
 
 
-def _without_placeholder(written: list[Path], not_run: bool = True) -> list[Path]:
-    """The report's files, less the classification.png of a report without a classification (the
-    report draws a table that only says "not run"; its text, the printed summary and metrics.json's
-    ``classification_not_run`` say why instead). The files are in the run's staging folder here."""
-    if not not_run:
-        return list(written)
-    for p in written:
-        if p.name == "classification.png":
-            p.unlink(missing_ok=True)
-    return [p for p in written if p.name != "classification.png"]
