@@ -71,7 +71,8 @@ def _stl_ascii(v, polys):
     rows = ["solid fuzz"]
     for t in _fan(polys):
         rows += ["facet normal 0 0 0", " outer loop"]
-        rows += [" vertex " + " ".join(repr(float(np.float32(x))) for x in v[i]) for i in t]
+        with np.errstate(over="ignore"):  # beyond float32: written as inf, which the reader must refuse
+            rows += [" vertex " + " ".join(repr(float(np.float32(x))) for x in v[i]) for i in t]
         rows += [" endloop", "endfacet"]
     return ("\n".join(rows + ["endsolid fuzz"]) + "\n").encode()
 

@@ -357,7 +357,11 @@ def _pdf(path: Path, a: Assessment, views: dict, rng: float, extra: dict | None 
                  "right half (area-weighted means). " + ANTISYMMETRY_NOTE,
                  "peak |z|: the 95th percentile of |z| over the region (z: the signed asymmetry at a point in standard "
                  "deviations of the reference population's at that point). Percentile: the share of the reference "
-                 "population with a smaller value.",
+                 "population with a smaller value. Asymmetric shape as a whole: how unusual the pattern of the whole "
+                 "head's asymmetry is, along the reference's main modes of asymmetry ('inside') and in what they "
+                 "cannot express ('outside', RMS mm).",
+                 "The neck ends at the template's cut edge: its colours are mostly how the head was held on the neck "
+                 "when scanned (the reference's neck varies by 3.8 mm SD there, the face by 0.4-0.8 mm).",
                  f"Percentiles and z-scores are against the reference population: "
                  f"{a.normative.get('reference', 'none given')}."]
         if a.followup:
