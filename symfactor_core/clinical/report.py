@@ -455,8 +455,11 @@ def _fit_table(t: Any, head: list[str], rows: list[list[str]], fontsize: float) 
         width_pt = ax.get_position().width * ax.figure.get_figwidth() * 72.0
         fontsize = min(fontsize, width_pt / (CHAR_WIDTH_EM * total))
     t.set_fontsize(fontsize)
+    # rows no taller than the axes allow (cells are in axes units): a long table stays above the notes
+    height = 1.0 / (len(rows) + 1)
     for (_, j), cell in t.get_celld().items():
         cell.set_width(longest[j] / total)
+        cell.set_height(min(cell.get_height(), height))
 
 
 def _wrap(s: str, n: int) -> list[str]:
