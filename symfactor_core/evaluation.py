@@ -185,17 +185,20 @@ def compactness(variance: ArrayLike) -> NDArray[np.float64]:
 EIGEN_RTOL = 1e-10
 
 
-def _eigenvalues(values: ArrayLike, what: str) -> NDArray[np.float64]:
-    """(k,) float64 eigenvalues, rounding-level negatives set to 0; bad values refused with ``what`` named."""
+def _eigenvalues(values: ArrayLike, what: str, allow_zero: bool = False) -> NDArray[np.float64]:
+    """(k,) float64 eigenvalues, rounding-level negatives set to 0; bad values refused with ``what`` named.
+    ``allow_zero``: only numbers and finite are checked (one part of a spectrum checked whole after)."""
     try:
         v = np.array(values, dtype=np.float64).ravel()  # a copy: the caller's array is not changed
     except (ValueError, TypeError):
         raise FittingError(f"{what} needs the eigenvalues as numbers, got {values!r:.60}") from None
-    if v.size == 0:
-        raise FittingError(f"{what} needs at least one positive eigenvalue, got none")
     if not np.isfinite(v).all():
         bad = int(np.flatnonzero(~np.isfinite(v))[0])
         raise FittingError(f"{what} needs finite eigenvalues; eigenvalue {bad} is {v[bad]}")
+    if allow_zero:
+        return v
+    if v.size == 0:
+        raise FittingError(f"{what} needs at least one positive eigenvalue, got none")
     top = float(v.max())
     if top <= 0:
         raise FittingError(f"{what} needs at least one positive eigenvalue, the largest is {top:g}")
@@ -220,11 +223,11 @@ def compactness_symmetry_factored(variance_sym: ArrayLike, variance_asym: ArrayL
     n_components : int, optional
         Largest m; default ``ks + ka`` limited so that both splits exist (``2 min(ks, ka)``).
     """
-    vs = np.asarray(variance_sym, dtype=float).ravel()
-    va = np.asarray(variance_asym, dtype=float).ravel()
+    # both spectra checked as one (numbers, finite, non-negative beyond rounding of the largest, one positive)
+    parts = [_eigenvalues(x, "compactness", allow_zero=True) for x in (variance_sym, variance_asym)]
+    both = _eigenvalues(np.concatenate(parts), "compactness")
+    vs, va = both[:parts[0].size], both[parts[0].size:]
     total = vs.sum() + va.sum()
-    if total <= 0:
-        raise FittingError("compactness needs at least one positive eigenvalue")
     mmax = 2 * min(vs.size, va.size) if n_components is None else int(n_components)
     cs = np.concatenate([[0.0], np.cumsum(vs)])
     ca = np.concatenate([[0.0], np.cumsum(va)])

@@ -385,3 +385,16 @@ def test_compactness_refuses_non_finite_and_negative_eigenvalues_but_not_roundin
         ev.compactness(["a"])
     with pytest.raises(FittingError, match="positive"):
         ev.compactness([])
+
+
+def test_symmetry_factored_compactness_checks_both_spectra():
+    """The symmetry-factored compactness took NaN and negative eigenvalues (the plain one did not)."""
+    np.testing.assert_allclose(ev.compactness_symmetry_factored([3, 2, 1], [1, 0.5, -1e-13])[:2], [3 / 7.5, 4 / 7.5])
+    with pytest.raises(FittingError, match="finite"):
+        ev.compactness_symmetry_factored([1, np.nan], [1])
+    with pytest.raises(FittingError, match="non-negative"):
+        ev.compactness_symmetry_factored([1, 2], [-1])
+    with pytest.raises(FittingError, match="positive"):
+        ev.compactness_symmetry_factored([0], [0])
+    with pytest.raises(FittingError, match="numbers"):
+        ev.compactness_symmetry_factored([1], ["b"])
