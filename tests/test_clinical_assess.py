@@ -68,6 +68,10 @@ def test_assess_command_on_meshes_in_correspondence(tmp_path, head, heads, refer
     # the 12 mm flattening passes the fixed ±6 mm colour range: the report says so, with the map's extremes
     html = (out / "patient" / "report.html").read_text(encoding="utf-8")
     assert "Values beyond ±6 mm are drawn in the end colours" in html
+    import re
+
+    images = re.findall(r'<img[^>]* src="([^"]+)"', html)  # the views and their colour bars, all written
+    assert "colourbar_signed.png" in images and all((out / "patient" / i).is_file() for i in images), images
     assert f"from {direct.measures.signed.min():+.1f}" in html and direct.measures.signed.min() < -6.0
     signed = np.load(out / "patient" / "signed_asymmetry.npy")
     np.testing.assert_allclose(signed, direct.measures.signed, atol=1e-6)

@@ -246,14 +246,20 @@ def _html(a: Assessment, views: dict, rng: float, extra: dict | None = None) -> 
         return f"<table><tr>{h}</tr>{b}</table>"
 
     ihead = _INDEX_HEAD + (_FOLLOWUP_HEAD if a.followup else [])
-    imgs = "".join(f'<figure><img src="{e(Path(p).name)}" alt="{e(n)} view"><figcaption>{e(n)}</figcaption></figure>'
-                   for n, p in views.items())
+    def fig(p: Any, n: str) -> str:  # a view, its full size one click away
+        name = e(Path(p).name)
+        return f'<figure><a href="{name}"><img src="{name}" alt="{e(n)} view"></a><figcaption>{e(n)}</figcaption></figure>'
+
+    def bar(title: str | None) -> str:
+        return f'<p><img class="bar" src="{_bar_name(title)}" alt="colour bar"></p>' if views else ""
+
+    imgs = "".join(fig(p, n) for n, p in views.items())
     ref = a.normative.get("reference", "none given (no percentiles)")
     parts = [
         "<!doctype html><html><head><meta charset='utf-8'><title>Asymmetry assessment: " + e(a.name) + "</title>",
         "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}table{border-collapse:collapse;margin:1em 0}"
         "td,th{border:1px solid #bbb;padding:3px 6px;font-size:13px}figure{display:inline-block;margin:4px}"
-        "img{width:200px}</style></head><body>",
+        "img{width:260px}img.bar{width:400px}</style></head><body>",
         f"<h1>Asymmetry assessment: {e(a.name)}</h1>",
         f"<p><b>Reference population:</b> {e(str(ref))}</p>",
         "".join(f"<p>{e(s)}</p>" for s in summary_lines(a)),
@@ -261,11 +267,10 @@ def _html(a: Assessment, views: dict, rng: float, extra: dict | None = None) -> 
         f"(mm, range ±{rng:g}). Views are labelled with the subject's left (L) and right (R). "
         f"{e(ANTISYMMETRY_NOTE)} "
         f"{e(clip_note(a.measures.signed, rng, 'mm'))}</p>",
-        imgs or "<p>(no views: the renderer of the app is not installed)</p>",
+        imgs or "<p>(no views: the renderer of the app is not installed)</p>", bar(None),
         "".join(f"<h2>{e(t)}</h2><p>Colour range ±{_extra_scale(t, rng)[0]:g}. "
-                f"{e(clip_note(_extra_values(a, t), *_extra_scale(t, rng)))}</p>" + "".join(
-            f'<figure><img src="{e(Path(p).name)}" alt="{e(n)}"><figcaption>{e(n)}</figcaption></figure>'
-            for n, p in d.items()) for t, d in (extra or {}).items()),
+                f"{e(clip_note(_extra_values(a, t), *_extra_scale(t, rng)))}</p>"
+                + "".join(fig(p, n) for n, p in d.items()) + bar(t) for t, d in (extra or {}).items()),
         "<h2>Clinical indices</h2>", table(ihead, _index_table(a)),
         "".join(f"<p>{e(t)}</p>" for t in _table_notes(a)),
         "<h2>Regions</h2>", table(_region_head(a), _region_table(a)),
@@ -398,6 +403,26 @@ def clip_note(values: ArrayLike | None, lim: float, unit: str) -> str:
     sp = " " if unit else ""
     return (f"Values beyond ±{lim:g}{sp}{unit} are drawn in the end colours (the arrow ends of the bar); "
             f"this map reads from {v.min():+.1f} to {v.max():+.1f}{sp}{unit}.")
+
+
+def _bar_png(path: Path, lim: float, label: str, values: ArrayLike | None) -> Path:
+    """A colour bar as a PNG for the HTML report (the same as the PDF's: -lim..lim, arrow ends where
+    ``values`` pass the range)."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(4.0, 0.75))
+    _colour_bar(fig, (0.06, 0.62, 0.88, 0.22), lim, label, values=values)
+    fig.savefig(path, dpi=150)
+    return path
+
+
+def _bar_name(title: str | None) -> str:
+    """The HTML report's colour bar file of the signed map (``title`` None) or of an extra row of views."""
+    return "colourbar_signed.png" if title is None else ("colourbar_zmap.png" if title.startswith("z-map")
+                                                          else "colourbar_change.png")
 
 
 def _extra_values(a: Assessment, title: str) -> ArrayLike | None:
@@ -548,6 +573,12 @@ def write_assessment(out_dir: str | Path, a: Assessment, renderer: Renderer | No
                 extra["change since the previous visit (mm, + = outward)"] = dict(renderer(
                     a.vertices, a.faces, a.change, (-rng, rng), tmp, title="change (mm)", prefix="change",
                     views=few))
+        if views:  # the HTML report's colour bars (the PDF draws its own)
+            _bar_png(tmp / _bar_name(None), rng, "signed asymmetry, mm (red: stands out, blue: flatter)",
+                     a.measures.signed)
+            for title in extra:
+                lim, unit = _extra_scale(title, rng)
+                _bar_png(tmp / _bar_name(title), lim, unit, _extra_values(a, title))
         doc = a.to_json()
         doc["colour_range_mm"] = [-rng, rng]
         doc["views"] = {k: Path(v).name for k, v in views.items()}
