@@ -394,9 +394,9 @@ def morph_scan(scan_vertices: ArrayLike, scan_faces: ArrayLike, template: Any, *
                "coverage": float(np.mean(sup)),
                "off_model_field_floor_mm": float(res.report.settings.prior_field_floor_mm)}
     sp = res.report.shape_prior
+    off: float | None = None if sp is None else getattr(sp, "off_model_rms_mm", None)
     if sp is not None:
-        summary["off_model_rms_mm"] = getattr(sp, "off_model_rms_mm", None)
-    off = summary.get("off_model_rms_mm")
+        summary["off_model_rms_mm"] = off
     if off is not None and off > MORPH_FAILED_MM and not allow_poor_fit:
         hint = ("give the scan's landmarks (--landmarks, or <scan>.csv beside it): without them the template is "
                 "placed by the scan's principal axes, which fails on a scan of part of the head"
