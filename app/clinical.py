@@ -38,7 +38,7 @@ MAP_LABELS = {
 }
 
 #: The columns of the panel's index table, the numbers first; "change" only with a previous visit.
-INDEX_COLUMNS = ("index", "value", "change", "percentile", "z", "reference 95 % range", "class")
+INDEX_COLUMNS = ("index", "value", "class", "clinical normal", "change", "percentile", "z", "reference 95 % range")
 
 
 def _number(x: object, fmt: str) -> str:
@@ -66,8 +66,9 @@ def index_table_rows(rows: list[dict], followup: bool | None = None) -> list[tup
     Returns
     -------
     list of tuple of str
-        index, value (with unit, or "not computable"), the change when ``followup``, percentile
-        (0-100), z, reference range, and the class (or the reason it is not computable).
+        index, value (with unit, or "not computable"), the class (or the reason it is not
+        computable), the clinical normal range, the change when ``followup``, percentile (0-100), z,
+        and the reference range (with unit).
     """
     if followup is None:
         followup = any(r.get("change") is not None for r in rows)
@@ -78,13 +79,14 @@ def index_table_rows(rows: list[dict], followup: bool | None = None) -> list[tup
         val = f"{r['value']:.2f}{unit}" if computable else "not computable"
         ref = r.get("reference_range") or ()
         lo, hi = (_number(x, ".2f") for x in ref) if len(ref) == 2 else ("", "")
-        cells = [str(r.get("label", r.get("name", ""))), val]
+        cells = [str(r.get("label", r.get("name", ""))), val,
+                 str(r.get("category") or "") if computable else str(r.get("reason", "")),
+                 str(r.get("normal") or "")]
         if followup:
             cells.append(_number(r.get("change"), "+.2f"))
         cells += [_number(r.get("percentile"), ".0f") if computable else "",
                   _number(r.get("z"), "+.1f") if computable else "",
-                  f"{lo} to {hi}" if lo and hi else "",
-                  str(r.get("category") or "") if computable else str(r.get("reason", ""))]
+                  f"{lo} to {hi}{unit}" if lo and hi else ""]
         out.append(tuple(cells))
     return out
 
@@ -123,6 +125,8 @@ class ClinicalView:
     reference: str = ""
     folder: Path | None = None
     assessment: Any = None  # the core Assessment, when computed in this session
+    #: ± range (mm) of the signed and change maps: the report's fixed one (None: its default)
+    colour_range_mm: float | None = None
 
     @classmethod
     def from_assessment(cls, a: Any, folder: Path | None = None) -> ClinicalView:
@@ -138,6 +142,7 @@ class ClinicalView:
 
         return cls(a.name, a.vertices, a.faces, maps, load_regions(), a.index_rows(), a.region_rows(),
                    summary_lines(a), str(a.normative.get("reference", "")), folder, a)
+
 
     @classmethod
     def from_folder(cls, folder: str | Path) -> ClinicalView:
@@ -172,23 +177,31 @@ class ClinicalView:
         regions = load_regions()
         if regions.n_vertices != mesh.n_vertices:
             raise MeshInputError("the assessment is not on the ict_head template", f)
-        summary = []
+        summary = [str(t) for t in doc.get("summary", [])]  # the report's summary, warnings and all
         loc = doc.get("normative", {}).get("local")
-        if loc and loc.get("region"):
+        if not summary and loc and loc.get("region"):  # a folder written before it was stored
             summary.append(f"Most unusual region: {loc['region']} (peak |z| {loc['peak_z']:.1f}), "
                            f"percentile {loc['percentile']:.1f} of the reference's most unusual regions")
+        rng = doc.get("colour_range_mm")
         return cls(str(doc.get("name", f.name)), mesh.vertices, mesh.faces, maps, regions, doc.get("indices", []),
-                   doc.get("regions", []), summary, str(doc.get("normative", {}).get("reference", "")), f)
+                   doc.get("regions", []), summary, str(doc.get("normative", {}).get("reference", "")), f,
+                   colour_range_mm=float(rng[1]) if isinstance(rng, list) and len(rng) == 2 else None)
 
     def clim(self, kind: str) -> tuple[float, float]:
-        """Colour range of a map: symmetric for signed, z and change; 0..p99 for unsigned."""
+        """Colour range of a map, as the report draws it: the fixed ±range (mm) for signed and
+        change (the same for every visit, so that two can be compared by eye), ±4 SD for z,
+        0..p99 for unsigned."""
         v = self.maps[kind]
         if kind == "unsigned":
             return 0.0, max(1.0, float(np.ceil(np.percentile(v, 99) * 2) / 2))
         if kind == "z":
             return -4.0, 4.0
-        r = max(2.0, float(np.ceil(np.percentile(np.abs(v), 99) * 2) / 2))
-        return -r, r
+        r = self.colour_range_mm
+        if r is None:
+            from symfactor_core.clinical.report import DEFAULT_RANGE_MM  # not at start-up
+
+            r = DEFAULT_RANGE_MM
+        return -float(r), float(r)
 
     def region_of_vertex(self, index: int) -> str:
         """The region name of template vertex ``index``."""
@@ -203,16 +216,20 @@ class ClinicalView:
             return f"{name}: not computable ({100 * row.get('coverage', 0):.0f} % covered by the scan)"
         parts = [f"{name} ({row['area_cm2']:.0f} cm²)",
                  f"signed mean: left {row['signed_left_mm']:+.2f} mm, right {row['signed_right_mm']:+.2f} mm, "
-                 f"L - R {row['left_minus_right_mm']:+.2f} mm",
-                 f"unsigned mean {row['unsigned_mean_mm']:.2f} mm, max {row['unsigned_max_mm']:.2f} mm; "
+                 f"L - R {row['left_minus_right_mm']:+.2f} mm"
+                 + (f" (percentile {row['lr_percentile']:.0f}, z {row['lr_z']:+.1f})"
+                    if _number(row.get("lr_percentile"), ".0f") and _number(row.get("lr_z"), ".1f") else ""),
+                 f"unsigned (half the distance to the mirror image) mean {row['unsigned_mean_mm']:.2f} mm, "
+                 f"max {row['unsigned_max_mm']:.2f} mm; "
                  f"peak |signed| {abs(row['signed_max_abs_mm']):.2f} mm"
                  + (f", {row['peak_flatter_side']} side flatter there"
                     if row.get("peak_flatter_side") in ("left", "right") else "")]
         if row.get("unsigned_percentile") is not None and np.isfinite(row.get("unsigned_percentile", np.nan)):
             parts.append(f"percentile {row['unsigned_percentile']:.0f} (unsigned mean), peak |z| "
                          f"{row.get('peak_z', float('nan')):.1f}")
-        if row.get("unsigned_mean_change_mm") is not None:
-            parts.append(f"since the previous visit: L - R {row['left_minus_right_change_mm']:+.2f} mm")
+        if row.get("left_minus_right_change_mm") is not None:
+            parts.append(f"since the previous visit: L - R {row['left_minus_right_previous_mm']:+.2f} -> "
+                         f"{row['left_minus_right_mm']:+.2f} mm (change {row['left_minus_right_change_mm']:+.2f})")
         return "\n".join(parts)
 
     def region_outline(self, name: str) -> NDArray[np.int64]:

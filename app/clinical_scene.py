@@ -9,8 +9,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from symfactor_core.geometry import points_outward, vertex_normals
+
 from .clinical import MAP_LABELS, ClinicalState
 from .scene import DISTANCE_CMAP, Camera, LinesItem, MeshItem, Scene, front_camera, lifted
+from .state import range_text
 
 __all__ = ["clinical_scene", "region_camera", "DIVERGING_CMAP", "REGION_COLOR"]
 
@@ -44,9 +47,13 @@ def clinical_scene(state: ClinicalState) -> Scene:
     sc = Scene(view="clinical", camera=front_camera(pts), frame="subject")
     if state.region is not None:  # look at the chosen region from outside the head
         sc.camera = region_camera(pts, state.view.regions.label == state.view.regions.names.index(state.region))
-    sc.meshes.append(MeshItem("clinical", pts, v.faces, scalars=v.maps[kind], clim=v.clim(kind),
+    # the inside of the head is not drawn: through the eye openings its back faces showed the far
+    # side's colours, which read as an orbital asymmetry (as the report's views and the model explorer)
+    lo, hi = v.clim(kind)
+    sc.meshes.append(MeshItem("clinical", pts, v.faces, scalars=v.maps[kind], clim=(lo, hi),
                               cmap=DISTANCE_CMAP if kind == "unsigned" else DIVERGING_CMAP,
-                              scalar_title=MAP_LABELS[kind]))
+                              scalar_title=f"{MAP_LABELS[kind]}, {range_text((lo, hi))}",
+                              culling="back" if points_outward(pts, vertex_normals(pts, v.faces)) else "front"))
     if state.region is not None:
         sc.lines.append(LinesItem("region", lifted(pts, v.faces, 0.6), v.region_outline(state.region),
                                   REGION_COLOR, 5.0))

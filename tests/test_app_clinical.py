@@ -28,8 +28,11 @@ def test_view_from_folder_equals_view_from_assessment(tmp_path, assessment):
     np.testing.assert_allclose(a.maps["signed"], b.maps["signed"], atol=1e-12)
     np.testing.assert_allclose(a.vertices, b.vertices, atol=1e-4)  # PLY stores float32
     assert [r["name"] for r in a.index_rows] == [r["name"] for r in b.index_rows]
-    lo, hi = b.clim("signed")
-    assert lo == -hi and hi >= np.percentile(np.abs(b.maps["signed"]), 99)
+    # the report's fixed ±6 mm, whatever the map holds (it was the map's own p99, so a worse visit
+    # was drawn on a narrower scale than a milder one), from a folder and in the app alike
+    assert a.clim("signed") == b.clim("signed") == (-6.0, 6.0)
+    assert np.abs(b.maps["signed"]).max() > 6.0  # this 10 mm flattening passes it
+    assert b.summary == a.summary and any(t.startswith("Cranial vault: CVAI") for t in b.summary)
     with pytest.raises(MeshInputError, match="not an assessment folder"):
         ClinicalView.from_folder(tmp_path)
 
@@ -77,7 +80,8 @@ def test_clinical_scene(assessment):
     st.set_view(ClinicalView.from_assessment(assessment))
     sc = clinical_scene(st)
     (m,) = sc.meshes
-    assert m.cmap == DIVERGING_CMAP and m.clim[0] == -m.clim[1]
+    assert m.cmap == DIVERGING_CMAP and m.clim == (-6.0, 6.0) and "±6.0" in m.scalar_title
+    assert m.culling in ("back", "front")  # no inside through the eye openings
     np.testing.assert_array_equal(m.scalars, assessment.measures.signed)
     st.region = "occiput"
     sc = clinical_scene(st)
@@ -146,7 +150,7 @@ def test_index_table_gives_percentiles_their_own_column():
     assert all(len(r) == len(INDEX_COLUMNS) for r in table)  # a change is present: the change column too
     cvai, mouth, orbit = table
     assert cvai[col["value"]] == "7.12 %" and cvai[col["class"]] == "level 3 (moderate)"
-    assert cvai[col["reference 95 % range"]] == "0.41 to 3.52"
+    assert cvai[col["reference 95 % range"]] == "0.41 to 3.52 %"
     assert cvai[col["percentile"]] == "100" and cvai[col["z"]] == "+4.3" and cvai[col["change"]] == "-1.50"
     assert mouth[col["value"]] == "not computable" and "40 %" in mouth[col["class"]]
     assert mouth[col["percentile"]] == mouth[col["z"]] == ""
@@ -183,3 +187,18 @@ def test_report_views_show_the_whole_head_and_no_inside(tmp_path):
     d, u = VIEW_CAMERAS["front"]
     assert view_half_extent(np.array([100.0, 200.0, 50.0]), d, u, (300, 300)) == pytest.approx(100.0)
     assert view_half_extent(np.array([300.0, 200.0, 50.0]), d, u, (300, 300)) == pytest.approx(150.0)
+
+
+def test_region_rows_and_text_carry_the_follow_up(head, template, assessment):
+    """The region's L - R before and now reach regions.csv and the panel's text (the data was in
+    assessment.json only), with the L - R percentile where there is a reference."""
+    reg = load_regions()
+    milder = template + deformational_plagiocephaly(template, head.faces, reg, 6.0, "right")
+    prev = assess(milder, head.faces, head.topology, template, reg, head.landmarks, head.landmark_names, name="p0")
+    now = assess(assessment.vertices, head.faces, head.topology, template, reg, head.landmarks, head.landmark_names,
+                 name="p", previous=prev)
+    row = next(r for r in now.region_rows() if r["region"] == "occiput")
+    assert row["left_minus_right_change_mm"] == pytest.approx(
+        row["left_minus_right_mm"] - row["left_minus_right_previous_mm"]) and row["left_minus_right_change_mm"] > 0
+    text = ClinicalView.from_assessment(now).region_text("occiput")
+    assert "since the previous visit: L - R" in text and "right side flatter" in text

@@ -91,7 +91,8 @@ def test_panel_index_table_has_a_percentile_column(qapp, qtbot, folder):
         assert panel.indices.item(i, col["percentile"]).text() == f"{10.0 + 5 * i:.0f}"
         assert panel.indices.item(i, col["z"]).text() == f"{-1.0 + 0.25 * i:+.1f}"
         rng = panel.indices.item(i, col["reference 95 % range"]).text()
-        assert rng == f"{-1.0 - i:.2f} to {1.0 + i:.2f}" and "pct" not in rng
+        unit = view.index_rows[i].get("unit")
+        assert rng == f"{-1.0 - i:.2f} to {1.0 + i:.2f}" + (f" {unit}" if unit else "") and "pct" not in rng
     assert panel.indices.isColumnHidden(col["change"])  # no previous visit
     view.index_rows[0]["change"] = -0.5
     st.set_view(view)

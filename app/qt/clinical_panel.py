@@ -26,6 +26,9 @@ from .panels import _Bound
 
 __all__ = ["ClinicalPanel", "index_table_rows"]
 
+#: Widest the index table's name column gets, pixels.
+INDEX_NAME_WIDTH_PX = 170
+
 
 class ClinicalPanel(_Bound):
     """Buttons (assess a scan, open an assessment, export), map chooser, summary, indices, regions."""
@@ -98,6 +101,9 @@ class ClinicalPanel(_Bound):
                 self.indices.setItem(i, j, item)
         self.indices.setColumnHidden(INDEX_COLUMNS.index("change"), not has_change)
         self.indices.resizeColumnsToContents()
+        # the index names elided (the tooltip has them whole), so the class is in sight without scrolling
+        self.indices.setColumnWidth(0, min(self.indices.columnWidth(0), INDEX_NAME_WIDTH_PX))
+        self.indices.horizontalScrollBar().setValue(0)  # a new assessment opens at its index names
         for r in v.region_rows:
             lr = r.get("left_minus_right_mm")
             tail = f"  L - R {lr:+.2f} mm" if r.get("computable", True) and lr is not None else "  not computable"
@@ -125,5 +131,6 @@ class ClinicalPanel(_Bound):
             if self.regions.item(i).text().split("  ")[0] == name:
                 old = self.regions.blockSignals(True)
                 self.regions.setCurrentRow(i)
+                self.regions.scrollToItem(self.regions.item(i))  # the chosen row in sight
                 self.regions.blockSignals(old)
                 break

@@ -323,7 +323,16 @@ class ColourRangeBar(_Bound):
         self.lo.valueChanged.connect(self._range_edited)
         self.hi.valueChanged.connect(self._range_edited)
         self._on(state.events.color_range, self._sync)
+        self._on(state.events.view, self._sync_view)
         self._sync()
+        self._sync_view()
+
+    def _sync_view(self, *_: object) -> None:
+        """Off in the Clinical view, which draws the report's fixed ranges (its colour bar says which)."""
+        clinical = self.state.view == "clinical"
+        self.setEnabled(not clinical)
+        self.setToolTip("The Clinical view draws the report's fixed ranges (signed and change ±6 mm, z ±4 SD), "
+                        "the same for every visit; its colour bar says which." if clinical else "")
 
     def _mode_chosen(self, i: int) -> None:
         self.state.range_mode = RANGE_MODES[i]

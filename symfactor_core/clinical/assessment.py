@@ -97,11 +97,14 @@ class Assessment:
         return sorted(rows, key=lambda r: -r["score"])
 
     def region_rows(self) -> list[dict]:
-        """One dict per region: the measures and, with a reference, percentiles and z-scores."""
+        """One dict per region: the measures and, with a reference, percentiles and z-scores; with a
+        previous visit, its values and the change (``*_previous_mm``, ``*_change_mm``)."""
         out = []
+        follow = (self.followup or {}).get("regions", {})
         for r in self.measures.regions:
             row = dict(r)
             row.update(self.normative.get("regions", {}).get(r["region"], {}))
+            row.update(follow.get(r["region"], {}))  # the previous visit's values and the change
             out.append(row)
         return out
 

@@ -580,6 +580,7 @@ def write_assessment(out_dir: str | Path, a: Assessment, renderer: Renderer | No
                 lim, unit = _extra_scale(title, rng)
                 _bar_png(tmp / _bar_name(title), lim, unit, _extra_values(a, title))
         doc = a.to_json()
+        doc["summary"] = summary_lines(a)  # as the report gives it (the viewer shows a folder's)
         doc["colour_range_mm"] = [-rng, rng]
         doc["views"] = {k: Path(v).name for k, v in views.items()}
         doc["extra_views"] = {t: {k: Path(v).name for k, v in d.items()} for t, d in extra.items()}
