@@ -151,7 +151,8 @@ class ScorePlot(QWidget):
         ax.set_xlabel(f"{gx} {ix} (SD)")
         ax.set_ylabel(f"{gy} {iy} (SD)")
         k = self.state.k_sd
-        lim = max(k, float(np.max(np.abs(np.r_[xs, ys]))) * 1.1 if xs.size else k)
+        # a margin beyond ±k SD: the slider's marker at +k SD was cut in half by the axis
+        lim = max(1.08 * k, float(np.max(np.abs(np.r_[xs, ys]))) * 1.1 if xs.size else 1.08 * k)
         ax.set_xlim(-lim, lim)
         ax.set_ylim(-lim, lim)
         self._marker.set_visible(True)
