@@ -44,6 +44,8 @@ VIEW_MARGIN = 1.08
 MARKER_VIEWPORT = 0.25
 #: Zoom of the orientation marker in its square (1: VTK's default, a third of it).
 MARKER_ZOOM = 1.5
+#: Where the map has no value (NaN: the scan does not cover the template there).
+NOT_COVERED_COLOUR = "#b4b4b4"
 #: The orientation marker's letters, pixels.
 MARKER_FONT_PX = 30
 
@@ -100,7 +102,7 @@ def render_clinical_views(vertices: np.ndarray, faces: np.ndarray, scalars: np.n
             # back faces culled: through the eye and mouth openings one sees the background, not the
             # inside of the back of the head in its colours (which read as orbit asymmetry)
             p.add_mesh(mesh, scalars="s", cmap="RdBu_r", clim=list(clim), smooth_shading=True, show_scalar_bar=False,
-                       culling="back")
+                       culling="back", nan_color=NOT_COVERED_COLOUR)
             p.camera_position = [tuple(centre + 1.6 * radius * np.asarray(direction)), tuple(centre), up]
             # orthographic, the whole head in the frame with a margin (a perspective zoom cut off the top)
             p.enable_parallel_projection()

@@ -364,3 +364,32 @@ def test_a_clipped_colour_map_says_so_on_its_bar_and_in_words():
     assert clip_extend(None, 6.0) == "neither"
     note = clip_note(np.array([-11.84, 4.2, np.inf]), 6.0, "mm")
     assert "±6 mm" in note and "-11.8 to +4.2 mm" in note
+
+
+def test_views_grey_out_what_the_scan_does_not_cover(tmp_path):
+    """The maps handed to the renderer are NaN (drawn grey) where the scan does not cover the
+    template, and the clipping sentence reads only the covered values (a face-only scan's back
+    was coloured from the template's guess)."""
+    from symfactor_core.clinical.assessment import assess
+    from symfactor_core.clinical.report import write_assessment
+    from symfactor_core.datasets import load_dataset
+
+    head = load_dataset("ict_head")
+    reg = load_regions()
+    v = head.topology.symmetric_part(head.vertices)
+    patient = v + occipital_flattening(v, head.faces, 12.0, side="right")
+    sup = ~reg.mask("occiput")
+    a = assess(patient, head.faces, head.topology, v, reg, head.landmarks, head.landmark_names, supported=sup)
+    got = {}
+
+    def renderer(vertices, faces, scalars, clim, folder, **kw):
+        got[kw.get("prefix", "view")] = np.asarray(scalars)
+        return {}
+
+    folder = write_assessment(tmp_path, a, renderer)
+    s = got["view"]
+    assert np.isnan(s[~sup]).all() and np.isfinite(s[sup]).all()
+    html = (folder / "report.html").read_text(encoding="utf-8")
+    covered = a.measures.signed[sup]
+    assert np.abs(a.measures.signed[~sup]).max() > np.abs(covered).max()  # the deepest part is not covered
+    assert f"reads from {covered.min():+.1f} to {covered.max():+.1f} mm" in html and "Grey: not covered" in html

@@ -288,8 +288,9 @@ def test_a_failed_morph_is_refused_with_what_to_do(tmp_path, head, heads, capsys
     assert "could not be fitted" in err and "8.0 mm RMS" in err and "--landmarks" in err, err
     assert not (out / "face").exists()
     assert main(["assess", str(tmp_path / "face.ply"), "-o", str(out), "-q", "--allow-poor-fit"]) == 0
+    assert "warning:" in capsys.readouterr().err  # on the terminal too, also with -q (a batch run)
     html = (out / "face" / "report.html").read_text(encoding="utf-8")
-    assert "WARNING: this scan is 8.0 mm RMS away" in html
+    assert "WARNING: the template's fit to this scan is poor: 8.0 mm RMS" in html
 
 
 def test_the_most_unusual_region_is_one_the_scan_covers(head, heads, reference):

@@ -136,6 +136,9 @@ class Assessment:
                                     "side stands out beyond its mirrored partner",
                 "unsigned_asymmetry": "|x - x*| / 2, mm: distance to the symmetrised self",
                 "left_minus_right": "area-weighted mean signed asymmetry of the left half minus the right half",
+                "signed_max_abs_mm": "the signed asymmetry at the vertex of the region's largest |signed asymmetry| "
+                                     "(either side: the map is antisymmetric, the mirror vertex reads its negative)",
+                "peak_flatter_side": "the side that is flatter (negative) at that peak",
             },
         }
 

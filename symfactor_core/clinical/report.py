@@ -25,11 +25,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from .._json import jsonable
 from ..errors import MeshInputError
-from .assessment import Assessment
+from .assessment import MORPH_FAILED_MM, Assessment
 
 __all__ = ["write_assessment", "ASSESSMENT_FILES", "VIEWS", "DEFAULT_RANGE_MM", "cohort_row", "write_cohort_csv",
            "summary_lines", "clip_extend", "clip_note"]
@@ -136,7 +136,7 @@ def _index_table(a: Assessment) -> list[list[str]]:
 
 def _table_notes(a: Assessment) -> list[str]:
     """The notes the index table needs: the clinical scales, and the placed landmarks' error if it has their rows."""
-    notes = [SCALES_NOTE]
+    notes = [SCALES_NOTE] + ([CHANGE_NOTE] if a.followup else [])
     if any(r["name"].endswith("_placed") and r["value"] is not None for r in a.index_rows()):
         notes.append(PLACED_NOTE)
     return notes
@@ -183,13 +183,15 @@ SCALES_NOTE = ("Classes: CVAI levels of the Children's Healthcare of Atlanta pla
                "cephalic index classes of Martin & Saller (dolichocephalic < 75, mesocephalic 75-80, brachycephalic "
                "80-85, hyperbrachycephalic >= 85). The reference 95 % range, percentile and z compare with the "
                "reference population named above, not with these scales: a value normal on a clinical scale can be "
-               "unusual in the reference, and the reference's head sizes (adults) say nothing about an infant's. "
-               "Change: this visit minus the previous one.")
+               "unusual in the reference, and the reference's head sizes (adults) say nothing about an infant's.")
+#: Shown under the index table of a follow-up.
+CHANGE_NOTE = "Change: this visit minus the previous one, in the unit of the value."
 #: Shown when the index table has rows from the placed landmarks.
 PLACED_NOTE = ("Rows from placed landmarks read where the landmarks were placed on the scan and include their "
                "placement error: landmarks placed to 1.5 mm give the mouth cant an SD of about 2.4 degrees, to 0.5 mm "
                "about 0.8. Their reference columns are the members' same index at exact landmarks, so a large z there "
-               "can be placement error alone; the row above it, read on the morphed template, has none.")
+               "can be placement error alone; the same index read on the morphed template (its row without "
+               "'placed landmarks', e.g. 'Cant of the mouth corners') has none.")
 _REGION_HEAD = ["region", "signed L (mm)", "signed R (mm)", "L - R (mm)", "L - R percentile", "peak |z|",
                 "unsigned mean (mm)", "peak |signed| (mm)", "area (cm²)"]
 
@@ -210,9 +212,10 @@ def summary_lines(a: Assessment) -> list[str]:
                      "not computable).")
     off = (a.source.get("morph") or {}).get("off_model_rms_mm")
     if off is not None and off > OFF_MODEL_WARNING_MM:
-        lines.append(f"WARNING: this scan is {off:.1f} mm RMS away from every head the shape model can express "
-                     f"(above {OFF_MODEL_WARNING_MM:g} mm; planted 5-10 mm plagiocephalies read 0.5-0.8 mm): check "
-                     "that it is a whole head scan, in mm, before reading the figures below.")
+        lines.append(f"WARNING: the template's fit to this scan is poor: {off:.1f} mm RMS away from every head the "
+                     f"shape model can express (a good fit is about 0.5-1.1 mm; above {MORPH_FAILED_MM:g} mm `symfactor "
+                     "assess` refuses the scan unless --allow-poor-fit). Check that it is a whole head scan in mm, "
+                     "with its landmarks, before reading the figures below.")
     mah = a.normative.get("mahalanobis")
     loc = a.normative.get("local")
     if loc and loc.get("region"):
@@ -227,6 +230,10 @@ def summary_lines(a: Assessment) -> list[str]:
         lines.append(f"Asymmetric shape as a whole: {_pct(mah['shape_percentile'])} "
                      f"(inside the reference's {mah['k']} modes: {_pct(mah['percentile'])}; outside them: "
                      f"{mah['off_model_rms_mm']:.2f} mm RMS, {_pct(mah['off_model_percentile'])}).")
+    prev_cvai = ((a.followup or {}).get("indices") or {}).get("cvai_pct", {}).get("previous")
+    if a.followup and cvai is not None and cvai.value is not None and prev_cvai is not None:
+        lines.append(f"Since the previous visit ({a.followup['previous']}): CVAI {prev_cvai:.2f} -> {cvai.value:.2f} % "
+                     f"(change {cvai.value - prev_cvai:+.2f}); the change map and both visits' values are below.")
     w = a.normative.get("whole")
     lines.append(f"Mean asymmetry over the head: {a.measures.whole['unsigned_mean_mm']:.2f} mm"
                  + (f" ({_pct(w['unsigned_percentile'])})." if w else "."))
@@ -266,7 +273,7 @@ def _html(a: Assessment, views: dict, rng: float, extra: dict | None = None) -> 
         f"<h2>Signed asymmetry</h2><p>Red: this side stands out beyond its mirror image; blue: it is flatter "
         f"(mm, range ±{rng:g}). Views are labelled with the subject's left (L) and right (R). "
         f"{e(ANTISYMMETRY_NOTE)} "
-        f"{e(clip_note(a.measures.signed, rng, 'mm'))}</p>",
+        f"{e(clip_note(_signed_drawn(a), rng, 'mm'))} {'' if a.supported.all() else e(UNCOVERED_NOTE)}</p>",
         imgs or "<p>(no views: the renderer of the app is not installed)</p>", bar(None),
         "".join(f"<h2>{e(t)}</h2><p>Colour range ±{_extra_scale(t, rng)[0]:g}. "
                 f"{e(clip_note(_extra_values(a, t), *_extra_scale(t, rng)))}</p>"
@@ -274,6 +281,7 @@ def _html(a: Assessment, views: dict, rng: float, extra: dict | None = None) -> 
         "<h2>Clinical indices</h2>", table(ihead, _index_table(a)),
         "".join(f"<p>{e(t)}</p>" for t in _table_notes(a)),
         "<h2>Regions</h2>", table(_region_head(a), _region_table(a)),
+        "<h2>How to read this report</h2>", "".join(f"<p>{e(t)}</p>" for t in _reading_notes(a)),
     ]
     if a.followup:
         cm = a.followup["change_map_mm"]
@@ -311,8 +319,8 @@ def _pdf(path: Path, a: Assessment, views: dict, rng: float, extra: dict | None 
             ax.axis("off")
         if names:
             _colour_bar(fig, (0.70, top - 0.36, 0.25, 0.012), rng, "signed asymmetry, mm (red: stands out, blue: flatter)",
-                        values=a.measures.signed)
-            clipped = clip_note(a.measures.signed, rng, "mm")
+                        values=_signed_drawn(a))
+            clipped = clip_note(_signed_drawn(a), rng, "mm") + ("" if a.supported.all() else " " + UNCOVERED_NOTE)
             if clipped:
                 for i, chunk in enumerate(_wrap(clipped, 100)):  # under the bar's label, above the table
                     fig.text(0.97, top - 0.404 - 0.011 * i, chunk, fontsize=6.5, ha="right")
@@ -357,25 +365,7 @@ def _pdf(path: Path, a: Assessment, views: dict, rng: float, extra: dict | None 
                     fig2.text(0.06, row_top - 0.21 - 0.011 * i, chunk, fontsize=6.5)
             row_top -= 0.25
         y = min(0.42, row_top)
-        notes = ["Signed asymmetry: the distance along the normal from the surface to its mirror image in the "
-                 "symmetry plane, mm; + where this side stands out beyond its mirrored partner. L - R: left half minus "
-                 "right half (area-weighted means). " + ANTISYMMETRY_NOTE,
-                 "peak |z|: the 95th percentile of |z| over the region (z: the signed asymmetry at a point in standard "
-                 "deviations of the reference population's at that point). Percentile: the share of the reference "
-                 "population with a smaller value. Asymmetric shape as a whole: how unusual the pattern of the whole "
-                 "head's asymmetry is, along the reference's main modes of asymmetry ('inside') and in what they "
-                 "cannot express ('outside', RMS mm).",
-                 "The neck ends at the template's cut edge: its colours are mostly how the head was held on the neck "
-                 "when scanned (the reference's neck varies by 3.8 mm SD there, the face by 0.4-0.8 mm).",
-                 f"Percentiles and z-scores are against the reference population: "
-                 f"{a.normative.get('reference', 'none given')}."]
-        if a.followup:
-            cm_ = a.followup["change_map_mm"]
-            notes.append(f"Follow-up against {a.followup['previous']}: mean |change| {cm_['mean_abs_mm']:.2f} mm, "
-                         f"largest outward {cm_['max_outward_mm']:.2f} mm, inward {cm_['max_inward_mm']:.2f} mm.")
-            if any(r["name"].endswith("_placed") and r.get("change") is not None for r in a.index_rows()):
-                notes.append("The indices from the placed landmarks change between visits by the landmarks' "
-                             "placement error too (page 1).")
+        notes = _reading_notes(a)
         notes += [f"Note {i}: {label}: not computable: {why}" for i, (label, why) in enumerate(reasons, 1)]
         chunks = [c for line in notes for c in _wrap(line, 120)]
         step = min(0.014, (y - 0.015) / max(len(chunks), 1))  # closer lines (and smaller) rather than off the page
@@ -383,6 +373,30 @@ def _pdf(path: Path, a: Assessment, views: dict, rng: float, extra: dict | None 
             fig2.text(0.06, y, chunk, fontsize=7.5 * step / 0.014)
             y -= step
         pdf.savefig(fig2)
+
+
+def _reading_notes(a: Assessment) -> list[str]:
+    """How to read the maps and the region table (the PDF's page 2 and the HTML give them)."""
+    notes = ["Signed asymmetry: the distance along the normal from the surface to its mirror image in the "
+             "symmetry plane, mm; + where this side stands out beyond its mirrored partner. L - R: left half minus "
+             "right half (area-weighted means). " + ANTISYMMETRY_NOTE,
+             "peak |z|: the 95th percentile of |z| over the region (z: the signed asymmetry at a point in standard "
+             "deviations of the reference population's at that point). Percentile: the share of the reference "
+             "population with a smaller value. Asymmetric shape as a whole: how unusual the pattern of the whole "
+             "head's asymmetry is, along the reference's main modes of asymmetry ('inside') and in what they "
+             "cannot express ('outside', RMS mm).",
+             "The neck ends at the template's cut edge: its colours are mostly how the head was held on the neck "
+             "when scanned (the reference's neck varies by 3.8 mm SD there, the face by 0.4-0.8 mm).",
+             f"Percentiles and z-scores are against the reference population: "
+             f"{a.normative.get('reference', 'none given')}."]
+    if a.followup:
+        cm_ = a.followup["change_map_mm"]
+        notes.append(f"Follow-up against {a.followup['previous']}: mean |change| {cm_['mean_abs_mm']:.2f} mm, "
+                     f"largest outward {cm_['max_outward_mm']:.2f} mm, inward {cm_['max_inward_mm']:.2f} mm.")
+        if any(r["name"].endswith("_placed") and r.get("change") is not None for r in a.index_rows()):
+            notes.append("The indices from the placed landmarks change between visits by the landmarks' "
+                         "placement error too (page 1).")
+    return notes
 
 
 def clip_extend(values: ArrayLike | None, lim: float) -> str:
@@ -425,9 +439,27 @@ def _bar_name(title: str | None) -> str:
                                                           else "colourbar_change.png")
 
 
+def _drawn(a: Assessment, values: ArrayLike | None) -> NDArray[np.float64] | None:
+    """A per-vertex map as the views draw it: NaN (grey) where the scan does not cover the template."""
+    if values is None:
+        return None
+    v = np.asarray(values, dtype=float)
+    return v if a.supported.all() else np.where(a.supported, v, np.nan)
+
+
+def _signed_drawn(a: Assessment) -> NDArray[np.float64]:
+    out = _drawn(a, a.measures.signed)
+    assert out is not None
+    return out
+
+
 def _extra_values(a: Assessment, title: str) -> ArrayLike | None:
-    """The values drawn in an extra row of views: the z-map's or the change map's."""
-    return a.zmap if title.startswith("z-map") else a.change
+    """The values drawn in an extra row of views: the z-map's or the change map's (NaN where not covered)."""
+    return _drawn(a, a.zmap if title.startswith("z-map") else a.change)
+
+
+#: Said under the views when part of the template is not covered by the scan.
+UNCOVERED_NOTE = "Grey: not covered by the scan (no measurement there)."
 
 
 def _extra_scale(title: str, rng: float) -> tuple[float, str]:
@@ -472,8 +504,8 @@ def _fit_table(t: Any, head: list[str], rows: list[list[str]], fontsize: float) 
     """Column widths of a matplotlib table in proportion to their longest text (at least 4
     characters), summing to the axes' width, so that the table never runs off the page."""
     t.auto_set_font_size(False)
-    # + 2: the cell's padding, so that a column of short numbers ("190.91 mm") is not cut at its border
-    longest = [max(4, len(head[j]), *(len(r[j]) for r in rows)) + 2 for j in range(len(head))]
+    # + 3: the cell's padding, so that a column of short numbers ("190.91 mm") does not touch its border
+    longest = [max(4, len(head[j]), *(len(r[j]) for r in rows)) + 3 for j in range(len(head))]
     total = float(sum(longest))
     ax = getattr(t, "axes", None)
     if ax is not None and ax.figure is not None:  # a smaller font where the text would not fit the width
@@ -564,18 +596,19 @@ def write_assessment(out_dir: str | Path, a: Assessment, renderer: Renderer | No
         views: dict[str, Any] = {}
         extra: dict[str, dict[str, Any]] = {}
         if renderer is not None:
-            views = dict(renderer(a.vertices, a.faces, a.measures.signed, (-rng, rng), tmp))
+            views = dict(renderer(a.vertices, a.faces, _signed_drawn(a), (-rng, rng), tmp))
             few = ("front", "back", "top")
             if a.zmap is not None:
                 extra["z-map (signed asymmetry against the reference, SD)"] = dict(renderer(
-                    a.vertices, a.faces, a.zmap, (-4.0, 4.0), tmp, title="z (SD)", prefix="zmap", views=few))
+                    a.vertices, a.faces, _drawn(a, a.zmap), (-4.0, 4.0), tmp, title="z (SD)", prefix="zmap",
+                    views=few))
             if a.change is not None:
                 extra["change since the previous visit (mm, + = outward)"] = dict(renderer(
-                    a.vertices, a.faces, a.change, (-rng, rng), tmp, title="change (mm)", prefix="change",
-                    views=few))
+                    a.vertices, a.faces, _drawn(a, a.change), (-rng, rng), tmp, title="change (mm)",
+                    prefix="change", views=few))
         if views:  # the HTML report's colour bars (the PDF draws its own)
             _bar_png(tmp / _bar_name(None), rng, "signed asymmetry, mm (red: stands out, blue: flatter)",
-                     a.measures.signed)
+                     _signed_drawn(a))
             for title in extra:
                 lim, unit = _extra_scale(title, rng)
                 _bar_png(tmp / _bar_name(title), lim, unit, _extra_values(a, title))

@@ -24,6 +24,7 @@ import numpy as np
 
 from ..clinical.assessment import (
     DEFAULT_PRIOR,
+    MORPH_FAILED_MM,
     Assessment,
     assess,
     default_prior,
@@ -263,6 +264,11 @@ def run(args: argparse.Namespace) -> int:
             folder = write_assessment(out, a, renderer, landmark_names=_landmark_names())
             rows.append(cohort_row(a))
             _say(args, f"{scan}: {folder} ({time.perf_counter() - t:.1f} s)")
+            off = (a.source.get("morph") or {}).get("off_model_rms_mm")
+            if off is not None and off > MORPH_FAILED_MM:  # assessed only because of --allow-poor-fit
+                _error(f"warning: {scan}: the template's fit is poor ({off:.1f} mm RMS from every head the model "
+                       f"can express; refused above {MORPH_FAILED_MM:g} mm without --allow-poor-fit): read "
+                       f"{folder} with care")
             got, of = a.source.get("landmarks_matched", (0, 0))
             if 0 < got < of:
                 _say(args, f"  note: {a.source['landmarks']} names {got} of the template's {of} landmarks; "
