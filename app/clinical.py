@@ -127,6 +127,8 @@ class ClinicalView:
     assessment: Any = None  # the core Assessment, when computed in this session
     #: ± range (mm) of the signed and change maps: the report's fixed one (None: its default)
     colour_range_mm: float | None = None
+    #: (N,) bool, the template vertices the scan covers (None: all); the others are drawn grey
+    covered: NDArray[np.bool_] | None = None
 
     @classmethod
     def from_assessment(cls, a: Any, folder: Path | None = None) -> ClinicalView:
@@ -141,7 +143,8 @@ class ClinicalView:
         from symfactor_core.clinical.regions import load_regions  # scipy.stats & co: not at start-up
 
         return cls(a.name, a.vertices, a.faces, maps, load_regions(), a.index_rows(), a.region_rows(),
-                   summary_lines(a), str(a.normative.get("reference", "")), folder, a)
+                   summary_lines(a), str(a.normative.get("reference", "")), folder, a,
+                   covered=np.asarray(a.supported, dtype=bool))
 
 
     @classmethod
@@ -183,9 +186,19 @@ class ClinicalView:
             summary.append(f"Most unusual region: {loc['region']} (peak |z| {loc['peak_z']:.1f}), "
                            f"percentile {loc['percentile']:.1f} of the reference's most unusual regions")
         rng = doc.get("colour_range_mm")
+        covered = None
+        if (f / "covered.npy").is_file():  # older folders have none: everything drawn
+            c = np.load(f / "covered.npy", allow_pickle=False)
+            covered = c.astype(bool) if c.shape == (mesh.n_vertices,) else None
         return cls(str(doc.get("name", f.name)), mesh.vertices, mesh.faces, maps, regions, doc.get("indices", []),
                    doc.get("regions", []), summary, str(doc.get("normative", {}).get("reference", "")), f,
-                   colour_range_mm=float(rng[1]) if isinstance(rng, list) and len(rng) == 2 else None)
+                   colour_range_mm=float(rng[1]) if isinstance(rng, list) and len(rng) == 2 else None,
+                   covered=covered)
+
+    def drawn(self, kind: str) -> NDArray[np.float64]:
+        """The map ``kind`` as drawn: NaN (grey) where the scan does not cover the template."""
+        v = np.asarray(self.maps[kind], dtype=float)
+        return v if self.covered is None or self.covered.all() else np.where(self.covered, v, np.nan)
 
     def clim(self, kind: str) -> tuple[float, float]:
         """Colour range of a map, as the report draws it: the fixed ±range (mm) for signed and

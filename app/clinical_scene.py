@@ -50,7 +50,7 @@ def clinical_scene(state: ClinicalState) -> Scene:
     # the inside of the head is not drawn: through the eye openings its back faces showed the far
     # side's colours, which read as an orbital asymmetry (as the report's views and the model explorer)
     lo, hi = v.clim(kind)
-    sc.meshes.append(MeshItem("clinical", pts, v.faces, scalars=v.maps[kind], clim=(lo, hi),
+    sc.meshes.append(MeshItem("clinical", pts, v.faces, scalars=v.drawn(kind), clim=(lo, hi),
                               cmap=DISTANCE_CMAP if kind == "unsigned" else DIVERGING_CMAP,
                               scalar_title=f"{MAP_LABELS[kind]}, {range_text((lo, hi))}",
                               culling="back" if points_outward(pts, vertex_normals(pts, v.faces)) else "front"))

@@ -202,3 +202,19 @@ def test_region_rows_and_text_carry_the_follow_up(head, template, assessment):
         row["left_minus_right_mm"] - row["left_minus_right_previous_mm"]) and row["left_minus_right_change_mm"] > 0
     text = ClinicalView.from_assessment(now).region_text("occiput")
     assert "since the previous visit: L - R" in text and "right side flatter" in text
+
+
+def test_what_the_scan_does_not_cover_is_drawn_grey(tmp_path, head, template):
+    """covered.npy goes with the folder, and the viewer draws the uncovered vertices as NaN (grey)."""
+    from symfactor_app.clinical_scene import clinical_scene
+
+    reg = load_regions()
+    sup = ~reg.mask("occiput")
+    a = assess(template, head.faces, head.topology, template, reg, head.landmarks, head.landmark_names, name="part",
+               supported=sup)
+    view = ClinicalView.from_folder(write_assessment(tmp_path, a))
+    np.testing.assert_array_equal(view.covered, sup)
+    st = ClinicalState()
+    st.set_view(view)
+    s = clinical_scene(st).meshes[0].scalars
+    assert np.isnan(s[~sup]).all() and np.isfinite(s[sup]).all()

@@ -410,7 +410,7 @@ def morph_scan(scan_vertices: ArrayLike, scan_faces: ArrayLike, template: Any, *
         raise MeshInputError(
             f"the template could not be fitted to this scan: the fit is {off:.1f} mm RMS away from every head the "
             f"shape model can express (a good fit is about 0.5-1.1 mm; refused above {MORPH_FAILED_MM:g} mm); "
-            f"{hint} (`symfactor assess --allow-poor-fit` assesses it anyway)")
+            f"{hint} (symfactor assess --allow-poor-fit assesses it anyway)")
     return res.vertices, sup, summary
 
 

@@ -37,7 +37,7 @@ __all__ = ["write_assessment", "ASSESSMENT_FILES", "VIEWS", "DEFAULT_RANGE_MM", 
 #: The standard views of the report, in order.
 VIEWS = ("front", "back", "top", "left", "right")
 #: The files every assessment folder holds (the view PNGs too when a renderer is available).
-ASSESSMENT_FILES = ("head.ply", "signed_asymmetry.npy", "unsigned_asymmetry.npy", "zmap.npy", "indices.csv",
+ASSESSMENT_FILES = ("head.ply", "signed_asymmetry.npy", "unsigned_asymmetry.npy", "zmap.npy", "covered.npy", "indices.csv",
                     "regions.csv", "assessment.json", "report.html", "report.pdf")
 
 Renderer = Callable[..., dict]
@@ -213,8 +213,8 @@ def summary_lines(a: Assessment) -> list[str]:
     off = (a.source.get("morph") or {}).get("off_model_rms_mm")
     if off is not None and off > OFF_MODEL_WARNING_MM:
         lines.append(f"WARNING: the template's fit to this scan is poor: {off:.1f} mm RMS away from every head the "
-                     f"shape model can express (a good fit is about 0.5-1.1 mm; above {MORPH_FAILED_MM:g} mm `symfactor "
-                     "assess` refuses the scan unless --allow-poor-fit). Check that it is a whole head scan in mm, "
+                     f"shape model can express (a good fit is about 0.5-1.1 mm; above {MORPH_FAILED_MM:g} mm symfactor "
+                     "assess refuses the scan unless --allow-poor-fit). Check that it is a whole head scan in mm, "
                      "with its landmarks, before reading the figures below.")
     mah = a.normative.get("mahalanobis")
     loc = a.normative.get("local")
@@ -587,6 +587,7 @@ def write_assessment(out_dir: str | Path, a: Assessment, renderer: Renderer | No
         np.save(tmp / "signed_asymmetry.npy", a.measures.signed)
         np.save(tmp / "unsigned_asymmetry.npy", a.measures.unsigned)
         np.save(tmp / "zmap.npy", a.zmap if a.zmap is not None else np.full(len(a.vertices), np.nan))
+        np.save(tmp / "covered.npy", np.asarray(a.supported, dtype=bool))  # the template vertices the scan covers
         if a.change is not None:
             np.save(tmp / "change.npy", a.change)
         ref = str(a.normative.get("reference", "none"))
