@@ -289,8 +289,10 @@ def test_a_failed_morph_is_refused_with_what_to_do(tmp_path, head, heads, capsys
     assert not (out / "face").exists()
     assert main(["assess", str(tmp_path / "face.ply"), "-o", str(out), "-q", "--allow-poor-fit"]) == 0
     assert "warning:" in capsys.readouterr().err  # on the terminal too, also with -q (a batch run)
-    html = (out / "face" / "report.html").read_text(encoding="utf-8")
-    assert "WARNING: the template's fit to this scan is poor: 8.0 mm RMS" in html
+    from html import unescape
+
+    text = unescape((out / "face" / "report.html").read_text(encoding="utf-8"))
+    assert "WARNING: the template's fit to this scan is poor: 8.0 mm RMS" in text
 
 
 def test_the_most_unusual_region_is_one_the_scan_covers(head, heads, reference):
