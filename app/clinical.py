@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -129,6 +130,7 @@ class ClinicalView:
     colour_range_mm: float | None = None
     #: (N,) bool, the template vertices the scan covers (None: all); the others are drawn grey
     covered: NDArray[np.bool_] | None = None
+    _drawn: dict[str, NDArray[np.float64]] = field(default_factory=dict, init=False, repr=False)
 
     @classmethod
     def from_assessment(cls, a: Any, folder: Path | None = None) -> ClinicalView:
@@ -145,7 +147,6 @@ class ClinicalView:
         return cls(a.name, a.vertices, a.faces, maps, load_regions(), a.index_rows(), a.region_rows(),
                    summary_lines(a), str(a.normative.get("reference", "")), folder, a,
                    covered=np.asarray(a.supported, dtype=bool))
-
 
     @classmethod
     def from_folder(cls, folder: str | Path) -> ClinicalView:
@@ -195,10 +196,21 @@ class ClinicalView:
                    colour_range_mm=float(rng[1]) if isinstance(rng, list) and len(rng) == 2 else None,
                    covered=covered)
 
+    @cached_property
+    def culling(self) -> str:
+        """The faces not drawn, "back" or "front" (whichever side faces into the head): through the
+        eye openings the inside showed the far side's colours, read as an orbital asymmetry."""
+        from symfactor_core.geometry import points_outward, vertex_normals
+
+        return "back" if points_outward(self.vertices, vertex_normals(self.vertices, self.faces)) else "front"
+
     def drawn(self, kind: str) -> NDArray[np.float64]:
-        """The map ``kind`` as drawn: NaN (grey) where the scan does not cover the template."""
-        v = np.asarray(self.maps[kind], dtype=float)
-        return v if self.covered is None or self.covered.all() else np.where(self.covered, v, np.nan)
+        """The map ``kind`` as drawn: NaN (grey) where the scan does not cover the template. The same
+        array on every call, so a redraw that changes nothing else (a region picked) re-uploads nothing."""
+        if kind not in self._drawn:
+            v = np.asarray(self.maps[kind], dtype=float)
+            self._drawn[kind] = v if self.covered is None or self.covered.all() else np.where(self.covered, v, np.nan)
+        return self._drawn[kind]
 
     def clim(self, kind: str) -> tuple[float, float]:
         """Colour range of a map, as the report draws it: the fixed ±range (mm) for signed and

@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from symfactor_core.geometry import points_outward, vertex_normals
-
 from .clinical import MAP_LABELS, ClinicalState
 from .scene import DISTANCE_CMAP, Camera, LinesItem, MeshItem, Scene, front_camera, lifted
 from .state import range_text
@@ -47,13 +45,11 @@ def clinical_scene(state: ClinicalState) -> Scene:
     sc = Scene(view="clinical", camera=front_camera(pts), frame="subject")
     if state.region is not None:  # look at the chosen region from outside the head
         sc.camera = region_camera(pts, state.view.regions.label == state.view.regions.names.index(state.region))
-    # the inside of the head is not drawn: through the eye openings its back faces showed the far
-    # side's colours, which read as an orbital asymmetry (as the report's views and the model explorer)
     lo, hi = v.clim(kind)
     sc.meshes.append(MeshItem("clinical", pts, v.faces, scalars=v.drawn(kind), clim=(lo, hi),
                               cmap=DISTANCE_CMAP if kind == "unsigned" else DIVERGING_CMAP,
                               scalar_title=f"{MAP_LABELS[kind]}, {range_text((lo, hi))}",
-                              culling="back" if points_outward(pts, vertex_normals(pts, v.faces)) else "front"))
+                              culling=v.culling))  # the inside of the head not drawn
     if state.region is not None:
         sc.lines.append(LinesItem("region", lifted(pts, v.faces, 0.6), v.region_outline(state.region),
                                   REGION_COLOR, 5.0))

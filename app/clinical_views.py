@@ -63,7 +63,7 @@ def view_half_extent(extent: np.ndarray, direction: tuple[float, float, float], 
 
 def render_clinical_views(vertices: np.ndarray, faces: np.ndarray, scalars: np.ndarray,
                           clim: tuple[float, float], folder: str | Path, size: tuple[int, int] = (700, 700),
-                          title: str = "signed asymmetry (mm)", prefix: str = "view",
+                          prefix: str = "view",
                           views: tuple[str, ...] = tuple(VIEW_CAMERAS)) -> dict[str, Path]:
     """Render the five standard views of a head coloured by ``scalars``; returns {view: PNG path}.
 
@@ -72,12 +72,11 @@ def render_clinical_views(vertices: np.ndarray, faces: np.ndarray, scalars: np.n
     vertices : (N, 3) float, mm, in the symmetry frame
     faces : (F, 3) int
     scalars : (N,) float
+        NaN where there is no value (the scan does not cover the template): drawn grey.
     clim : (low, high)
     folder : path
         Where ``view_<name>.png`` files are written.
     size : (width, height) pixels
-    title : str
-        Colour bar title.
     prefix : str
         File names are ``<prefix>_<view>.png``.
     views : tuple of str
@@ -112,15 +111,14 @@ def render_clinical_views(vertices: np.ndarray, faces: np.ndarray, scalars: np.n
                 p.add_text(labels[0], position=(12, size[1] // 2), font_size=22, color="black")
                 p.add_text(labels[1], position=(size[0] - 40, size[1] // 2), font_size=22, color="black")
             # no view name in the image: the report titles every view (it said it twice)
-            # the marker large enough to read at print size (a fifth of the view: 3 mm on the page)
+            # the marker large enough to read at print size (a quarter of the view, zoomed)
             axes = p.add_axes(xlabel="L", ylabel="S", zlabel="A", color="black", line_width=5,
                               viewport=(0.0, 0.0, MARKER_VIEWPORT, MARKER_VIEWPORT))
-            for get in ("GetXAxisCaptionActor2D", "GetYAxisCaptionActor2D", "GetZAxisCaptionActor2D"):
-                caption = getattr(axes, get, None)
-                if caption is not None:  # letters of a fixed, legible size (VTK scales them to the tiny box)
-                    caption().GetTextActor().SetTextScaleModeToNone()
-                    caption().GetCaptionTextProperty().SetFontSize(MARKER_FONT_PX)
-                    caption().GetCaptionTextProperty().BoldOn()
+            for caption in (axes.GetXAxisCaptionActor2D(), axes.GetYAxisCaptionActor2D(),
+                            axes.GetZAxisCaptionActor2D()):  # letters of a fixed size (VTK scales them to the box)
+                caption.GetTextActor().SetTextScaleModeToNone()
+                caption.GetCaptionTextProperty().SetFontSize(MARKER_FONT_PX)
+                caption.GetCaptionTextProperty().BoldOn()
             marker = getattr(p.renderer, "axes_widget", None)
             if marker is not None and hasattr(marker, "SetZoom"):  # VTK >= 9.3: fill more of its square
                 marker.SetZoom(MARKER_ZOOM)

@@ -34,7 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import special  # fdtrc: F's survival function (scipy.stats costs 0.45 s to import)
 
 from .alignment import align_to_symmetry_plane
-from .errors import FittingError, MeshInputError
+from .errors import FittingError, MeshInputError, whole_count
 from .procrustes import generalized_procrustes
 from .rrpp import RrppTest, row_permutations, rrpp_pvalues
 from .symmetrise import Method, symmetrise
@@ -598,10 +598,7 @@ def permutation_count(permutations: Any) -> int:
     FittingError
         Not a whole number >= 0.
     """
-    if isinstance(permutations, bool) or not isinstance(permutations, (int, float, np.integer, np.floating)) \
-            or not np.isfinite(permutations) or int(permutations) != permutations or permutations < 0:
-        raise FittingError(f"permutations must be a whole number >= 0 (0 for none), got {permutations!r}")
-    return int(permutations)
+    return whole_count(permutations, "permutations must be a whole number >= 0 (0 for none)")
 
 
 def procrustes_anova(result: ObjectSymmetry, topology: SymmetricTopology, *, df_convention: DfConvention = "exact",

@@ -18,6 +18,7 @@ __all__ = [
     "FittingError",
     "LandmarkError",
     "Cancelled",
+    "whole_count",
 ]
 
 
@@ -60,3 +61,19 @@ class FittingError(SymfactorError, ValueError):
 
 class Cancelled(SymfactorError):
     """Long work was cancelled by the caller (a cancel callback returned True)."""
+
+
+
+def whole_count(value: object, message: str) -> int:
+    """``value`` as an int, when it is a whole number >= 0 (an int, or a float such as 3.0).
+
+    A bool, a fraction (2.5), a negative, NaN or a non-number raises :class:`FittingError` with
+    ``message`` followed by ``, got <value>``: the one check behind ``sample(n)``, the ANOVA's
+    ``permutations`` and a build's ``n_sym`` / ``n_asym``.
+    """
+    import numpy as np  # numpy is loaded with the package anyway; not needed by the exceptions above
+
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
+            or not np.isfinite(value) or int(value) != value or value < 0:
+        raise FittingError(f"{message}, got {value!r}")
+    return int(value)

@@ -48,18 +48,16 @@ more than half of the lines are numpydoc.
 
 from __future__ import annotations
 
-import math
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import fitting
 from ._linalg import eigh, eigh_many
-from .errors import FittingError, MeshInputError
+from .errors import FittingError, MeshInputError, whole_count
 from .geometry import as_stack_array, check_faces, check_vertices, finite_rows
 from .topology import SymmetricTopology
 
@@ -284,14 +282,6 @@ def rank_kept(eigenvalues: NDArray[np.float64], energy: float, n_max: int, n_com
 def _check_n(value: int | None, name: str) -> None:
     if value is not None and (int(value) != value or value < 0):
         raise FittingError(f"{name} must be None or a non-negative whole number, got {value!r}")
-
-
-def _sample_count(n: Any) -> int:
-    """The ``n`` of ``sample(n)``: a whole number >= 0 (a whole float such as 3.0 too; no bool)."""
-    if isinstance(n, bool) or not isinstance(n, (int, float, np.integer, np.floating)) \
-            or not math.isfinite(n) or int(n) != n or n < 0:
-        raise FittingError(f"the number of samples must be a whole number >= 0, got {n!r}")
-    return int(n)
 
 
 def _first_bad_mesh(x: NDArray, what: str) -> None:
@@ -742,7 +732,7 @@ class PCAModel(_Fitted):
             ``n`` not a whole number >= 0 (2.9, -1, "a").
         """
         self._check_fitted()
-        n = _sample_count(n)
+        n = whole_count(n, "the number of samples must be a whole number >= 0")
         g = np.random.default_rng(rng)
         b = g.standard_normal((n, self.n_components_)) * np.sqrt(self.explained_variance_)
         return fitting.reconstruct_linear(self.mean_, self.components_, b)
@@ -1189,7 +1179,7 @@ class SymmetryFactoredModel(_Fitted):
             ``n`` not a whole number >= 0 (2.9, -1, "a").
         """
         self._check_fitted()
-        n = _sample_count(n)
+        n = whole_count(n, "the number of samples must be a whole number >= 0")
         g = np.random.default_rng(rng)
         bs = g.standard_normal((n, self.n_sym_)) * np.sqrt(self.variance_sym_)
         z = g.standard_normal((n, self.n_asym_))

@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .alignment import RigidTransform, SymmetryPlane, align_many, align_to_symmetry_plane
-from .errors import FittingError, MeshInputError
+from .errors import FittingError, MeshInputError, whole_count
 from .geometry import check_faces, transform_stack
 from .io import read_meshes
 from .model import PCAModel, SymmetryFactoredModel, fit_baselines
@@ -63,10 +63,7 @@ _BLOCK = 128
 def _mode_count(value: Any, name: str) -> int | None:
     if value is None:
         return None
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
-            or not math.isfinite(value) or int(value) != value or value < 0:
-        raise FittingError(f"{name} must be None (all modes) or a whole number >= 0, got {value!r}")
-    return int(value)
+    return whole_count(value, f"{name} must be None (all modes) or a whole number >= 0")
 
 
 @dataclass(frozen=True)

@@ -143,7 +143,7 @@ class Assessment:
         }
 
 
-def _normative(meas: HeadMeasures, asym: NDArray[np.float64], ref: Reference, regions_: Regions,
+def _normative(meas: HeadMeasures, asym: NDArray[np.float64], ref: Reference,
                supported: NDArray[np.bool_]) -> tuple[dict, NDArray]:
     """Percentiles and z-scores against ``ref``; the regions' peak |z| and the most unusual region
     only over the ``supported`` vertices (N,) and the computable regions."""
@@ -156,8 +156,7 @@ def _normative(meas: HeadMeasures, asym: NDArray[np.float64], ref: Reference, re
             continue
         pu, zu = ref.compare(row["unsigned_mean_mm"], ref.region_unsigned[:, k])
         plr, zlr = ref.compare(row["left_minus_right_mm"], ref.region_lr[:, k])
-        m = regions_.label == regions_.names.index(name) if name in regions_.names else np.zeros(len(zmap), bool)
-        m = m & supported
+        m = (ref.region_label == k) & supported  # the reference's regions, as its members' statistic
         peak = float(np.percentile(np.abs(zmap[m]), 95)) if np.any(m) and row["computable"] else float("nan")
         regions[name] = {"unsigned_percentile": pu, "unsigned_z": zu, "lr_percentile": plr, "lr_z": zlr,
                          "peak_z": peak}
@@ -174,11 +173,13 @@ def _normative(meas: HeadMeasures, asym: NDArray[np.float64], ref: Reference, re
             p, z = ref.compare(ix.value, ref.index_values[:, col])
             entry.update(percentile=p, z=z)
         indices[name] = entry
-    computable = {r["region"] for r in meas.regions if r["computable"]}
+    # the most unusual region: the largest peak |z| of the regions above (covered, computable ones only)
+    peaks = {name: r["peak_z"] for name, r in regions.items() if np.isfinite(r["peak_z"])}
+    top = max(peaks, key=lambda n: peaks[n]) if peaks else None
     norm = {"reference": ref.description, "reference_subjects": ref.n_subjects,
             "whole": {"unsigned_percentile": pw, "unsigned_z": zw},
-            "mahalanobis": ref.mahalanobis(asym), "local": ref.local(meas.signed, supported, computable), "regions": regions,
-            "indices": indices}
+            "mahalanobis": ref.mahalanobis(asym), "local": ref.local(peaks[top] if top else float("nan"), top),
+            "regions": regions, "indices": indices}
     return norm, zmap
 
 
@@ -263,7 +264,7 @@ def assess(vertices: ArrayLike, faces: ArrayLike, topology: SymmetricTopology, t
     out = Assessment(name=name, vertices=fr.vertices, faces=f, measures=meas, supported=sup, source=src,
                      placed_landmarks=placed)
     if reference is not None:
-        out.normative, out.zmap = _normative(meas, topology.asymmetric_part(fr.vertices), reference, regions, sup)
+        out.normative, out.zmap = _normative(meas, topology.asymmetric_part(fr.vertices), reference, sup)
     if previous is not None:
         out.followup, out.change = _followup(out, previous)
     return out

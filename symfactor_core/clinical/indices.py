@@ -43,8 +43,9 @@ __all__ = [
 ]
 
 #: Children's Healthcare of Atlanta plagiocephaly severity scale: (upper bound of CVAI %, level, name).
-CVAI_CLASSES = ((3.5, 1, "level 1 (normal)"), (6.25, 2, "level 2 (mild)"),
-                (8.75, 3, "level 3 (moderate)"), (11.0, 4, "level 4 (severe)"), (np.inf, 5, "level 5 (very severe)"))
+CVAI_CLASSES = ((3.5, 1, "level 1 of 5 (normal)"), (6.25, 2, "level 2 of 5 (mild)"),
+                (8.75, 3, "level 3 of 5 (moderate)"), (11.0, 4, "level 4 of 5 (severe)"),
+                (np.inf, 5, "level 5 of 5 (very severe)"))
 #: Cephalic index classes (anthropometric, Martin & Saller): (upper bound, name).
 CEPHALIC_CLASSES = ((75.0, "dolichocephalic"), (80.0, "mesocephalic"), (85.0, "brachycephalic"),
                     (np.inf, "hyperbrachycephalic"))

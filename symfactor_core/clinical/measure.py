@@ -159,8 +159,7 @@ def _value(name: str, value: float, category: str = "") -> Index:
     label, unit = INDEX_LABELS[name]
     cat = category
     if name == "cvai_pct":
-        level, text = cvai_class(value)
-        cat = f"level {level} of 5{text[len(f'level {level}'):]}"
+        cat = cvai_class(value)[1]
     elif name == "cephalic_index":
         cat = cephalic_class(value)
     return Index(name, label, float(value), unit, category=cat, normal=CLINICAL_NORMAL.get(name, ""))

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Collection
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -89,7 +88,7 @@ class Reference:
     cv_off_model : (n,) float, mm
         Each member's RMS asymmetric part outside that fold model's k modes.
     peak_z : (n,) float
-        Each member's local statistic (:meth:`local_peak`): the largest, over the regions, of the
+        Each member's local statistic: the largest, over the regions, of the
         95th percentile of |z| of its z-map in the region, the z-map against the other members
         (leave-one-out), as a new head's is against all of them.
     region_label : (N,) int
@@ -124,36 +123,14 @@ class Reference:
         s = np.asarray(signed, dtype=float)
         return (s - self.vertex_mean) / np.maximum(self.vertex_sd, Z_FLOOR_MM)
 
-    def local_peak(self, signed: ArrayLike, keep: ArrayLike | None = None,
-                   regions: Collection[str] | None = None) -> tuple[float, str]:
-        """The local asymmetry statistic of a signed map and its region: max over the regions of the
-        95th percentile of |z| in the region.
-
-        ``keep`` (N,) bool limits it to those vertices (the ones a scan covers) and ``regions`` to
-        those region names (the computable ones): a region the scan does not cover is never the
-        most unusual one. Returns ``(nan, "")`` when nothing is left.
-        """
-        z = np.abs(self.zmap(signed))
-        lab = self.region_label.astype(np.int64)
-        use = np.ones(len(z), dtype=bool) if keep is None else np.asarray(keep, dtype=bool)
-        best, name = -np.inf, ""
-        for k, rn in enumerate(self.region_names):
-            if regions is not None and rn not in regions:
-                continue
-            m = (lab == k) & use
-            if np.any(m):
-                v = float(np.percentile(z[m], 95))
-                if v > best:
-                    best, name = v, rn
-        return (best, name) if name else (float("nan"), "")
-
-    def local(self, signed: ArrayLike, keep: ArrayLike | None = None, regions: Collection[str] | None = None) -> dict:
-        """``peak_z``, its ``region`` and its ``percentile`` (%) among the members' values (see
-        :meth:`local_peak`; over fewer regions the percentile is a conservative one, the members'
-        values being maxima over all regions)."""
-        peak, name = self.local_peak(signed, keep, regions)
-        pct = percentile_of(self.peak_z, peak) if name else float("nan")
-        return {"peak_z": peak, "region": name or None, "percentile": pct}
+    def local(self, peak: float, region: str | None) -> dict:
+        """``peak_z``, its ``region`` and its ``percentile`` (%) among the members' values
+        (the local statistic, ``peak_z`` above, found by the caller: an assessment takes it over the
+        regions the scan covers, so over fewer regions than the members' maxima, a conservative
+        percentile).
+        ``region`` None (nothing covered): no percentile."""
+        pct = percentile_of(self.peak_z, peak) if region else float("nan")
+        return {"peak_z": peak, "region": region or None, "percentile": pct}
 
     def mahalanobis(self, asymmetric_part: ArrayLike) -> dict:
         """The asymmetric shape's squared Mahalanobis distance and its percentiles.

@@ -30,6 +30,7 @@ from numpy.typing import ArrayLike, NDArray
 from .._json import jsonable
 from ..errors import MeshInputError
 from .assessment import MORPH_FAILED_MM, Assessment
+from .indices import cephalic_class, cvai_class
 
 __all__ = ["write_assessment", "ASSESSMENT_FILES", "VIEWS", "DEFAULT_RANGE_MM", "cohort_row", "write_cohort_csv",
            "summary_lines", "clip_extend", "clip_note"]
@@ -92,11 +93,12 @@ def cohort_row(a: Assessment) -> dict:
     """One row of the cohort CSV: the name, every index value and the whole-head figures."""
     row: dict[str, Any] = {"scan": a.name}
     row.update({k: ix.value for k, ix in a.indices.items()})
-    # the classes, so that a cohort sheet sorts by them without re-deriving them
-    for name, col in (("cvai_pct", "cvai_class"), ("cephalic_index", "cephalic_class"), ("cva_mm", "flatter_side")):
-        ix = a.indices.get(name)
-        row[col] = (ix.category.split("; ")[-1] if name == "cva_mm" else ix.category.split("; ")[0]) \
-            if ix is not None and ix.value is not None else None
+    # the classes, so that a cohort sheet sorts by them without re-deriving them (the CVA's class is
+    # its flatter side alone)
+    cvai, ci, cva = (a.indices.get(n) for n in ("cvai_pct", "cephalic_index", "cva_mm"))
+    row["cvai_class"] = cvai_class(cvai.value)[1] if cvai is not None and cvai.value is not None else None
+    row["cephalic_class"] = cephalic_class(ci.value) if ci is not None and ci.value is not None else None
+    row["flatter_side"] = cva.category if cva is not None and cva.value is not None else None
     row["asymmetry_mean_mm"] = a.measures.whole.get("unsigned_mean_mm")
     mah = a.normative.get("mahalanobis", {})
     row["asymmetry_shape_percentile"] = mah.get("shape_percentile")
@@ -154,18 +156,16 @@ def _region_head(a: Assessment) -> list[str]:
 
 def _region_table(a: Assessment) -> list[list[str]]:
     out = []
-    follow = (a.followup or {}).get("regions", {}) if a.followup else None
-    for r in a.region_rows():
+    for r in a.region_rows():  # with a previous visit the rows carry its values and the change
         if not r["computable"]:
             row = [r["region"], f"not computable ({100 * r['coverage']:.0f} % covered)"] + ["-"] * 7
         else:
             row = [r["region"], _fmt(r["signed_left_mm"]), _fmt(r["signed_right_mm"]),
                    _fmt(r["left_minus_right_mm"]), _pct_value(r.get("lr_percentile")), _fmt(r.get("peak_z"), 1),
                    _fmt(r["unsigned_mean_mm"]), _peak_text(r), _fmt(r["area_cm2"], 0)]
-        if follow is not None:
-            f = follow.get(r["region"], {})
-            row += [_fmt(f.get("left_minus_right_previous_mm")),
-                    _fmt(f.get("left_minus_right_change_mm")) if r["computable"] else "-"]
+        if a.followup:
+            row += [_fmt(r.get("left_minus_right_previous_mm")),
+                    _fmt(r.get("left_minus_right_change_mm")) if r["computable"] else "-"]
         out.append(row)
     return out
 
@@ -275,8 +275,7 @@ def _html(a: Assessment, views: dict, rng: float, extra: dict | None = None) -> 
         f"{e(ANTISYMMETRY_NOTE)} "
         f"{e(clip_note(_signed_drawn(a), rng, 'mm'))} {'' if a.supported.all() else e(UNCOVERED_NOTE)}</p>",
         imgs or "<p>(no views: the renderer of the app is not installed)</p>", bar(None),
-        "".join(f"<h2>{e(t)}</h2><p>Colour range ±{_extra_scale(t, rng)[0]:g}. "
-                f"{e(clip_note(_extra_values(a, t), *_extra_scale(t, rng)))}</p>"
+        "".join(f"<h2>{e(t)}</h2><p>Colour range ±{_extra(a, t, rng)[1]:g}. {e(clip_note(*_extra(a, t, rng)))}</p>"
                 + "".join(fig(p, n) for n, p in d.items()) + bar(t) for t, d in (extra or {}).items()),
         "<h2>Clinical indices</h2>", table(ihead, _index_table(a)),
         "".join(f"<p>{e(t)}</p>" for t in _table_notes(a)),
@@ -356,10 +355,9 @@ def _pdf(path: Path, a: Assessment, views: dict, rng: float, extra: dict | None 
                 axi.set_title(n, fontsize=7)
                 axi.axis("off")
             # the unit left of the bar: below it, it ran into the next row's titles or the notes
-            lim, unit = _extra_scale(title, rng)
-            _colour_bar(fig2, (0.70, row_top - 0.215, 0.25, 0.01), lim, unit, label_left=True,
-                        values=_extra_values(a, title))
-            clipped = clip_note(_extra_values(a, title), lim, unit)
+            values, lim, unit = _extra(a, title, rng)
+            _colour_bar(fig2, (0.70, row_top - 0.215, 0.25, 0.01), lim, unit, label_left=True, values=values)
+            clipped = clip_note(values, lim, unit)
             if clipped:
                 for i, chunk in enumerate(_wrap(clipped, 70)):
                     fig2.text(0.06, row_top - 0.21 - 0.011 * i, chunk, fontsize=6.5)
@@ -433,12 +431,6 @@ def _bar_png(path: Path, lim: float, label: str, values: ArrayLike | None) -> Pa
     return path
 
 
-def _bar_name(title: str | None) -> str:
-    """The HTML report's colour bar file of the signed map (``title`` None) or of an extra row of views."""
-    return "colourbar_signed.png" if title is None else ("colourbar_zmap.png" if title.startswith("z-map")
-                                                          else "colourbar_change.png")
-
-
 def _drawn(a: Assessment, values: ArrayLike | None) -> NDArray[np.float64] | None:
     """A per-vertex map as the views draw it: NaN (grey) where the scan does not cover the template."""
     if values is None:
@@ -453,18 +445,25 @@ def _signed_drawn(a: Assessment) -> NDArray[np.float64]:
     return out
 
 
-def _extra_values(a: Assessment, title: str) -> ArrayLike | None:
-    """The values drawn in an extra row of views: the z-map's or the change map's (NaN where not covered)."""
-    return _drawn(a, a.zmap if title.startswith("z-map") else a.change)
-
-
 #: Said under the views when part of the template is not covered by the scan.
 UNCOVERED_NOTE = "Grey: not covered by the scan (no measurement there)."
 
 
-def _extra_scale(title: str, rng: float) -> tuple[float, str]:
-    """The colour range (±) and unit of an extra row of views: ±4 SD for the z-map, ``rng`` mm otherwise."""
-    return (4.0, "SD") if title.startswith("z-map") else (rng, "mm")
+#: The report's extra rows of views (title -> the map's name, its ± range, None for the signed
+#: map's, and its unit); the map's name is the assessment's attribute and names the files.
+EXTRA_MAPS = {"z-map (signed asymmetry against the reference, SD)": ("zmap", 4.0, "SD"),
+              "change since the previous visit (mm, + = outward)": ("change", None, "mm")}
+
+
+def _extra(a: Assessment, title: str, rng: float) -> tuple[NDArray[np.float64] | None, float, str]:
+    """An extra row's map as drawn (NaN where not covered), its ± colour range and its unit."""
+    name, lim, unit = EXTRA_MAPS[title]
+    return _drawn(a, getattr(a, name)), rng if lim is None else lim, unit
+
+
+def _bar_name(title: str | None) -> str:
+    """The HTML report's colour bar file of the signed map (``title`` None) or of an extra row."""
+    return f"colourbar_{'signed' if title is None else EXTRA_MAPS[title][0]}.png"
 
 
 def _colour_bar(fig: Any, rect: tuple[float, float, float, float], lim: float, label: str,
@@ -551,7 +550,8 @@ def write_assessment(out_dir: str | Path, a: Assessment, renderer: Renderer | No
         The parent folder (created if needed).
     a : Assessment
     renderer : callable, optional
-        ``renderer(vertices (N, 3), faces (F, 3), scalars (N,), clim, folder) -> {view: png path}``.
+        ``renderer(vertices (N, 3), faces (F, 3), scalars (N,), clim, folder, prefix=, views=) ->
+        {view: png path}`` (NaN scalars: drawn grey).
     colour_range_mm : float
         The signed and change maps' colour range, ±mm (fixed, the same in every report).
     landmark_names : sequence of str, optional
@@ -598,21 +598,17 @@ def write_assessment(out_dir: str | Path, a: Assessment, renderer: Renderer | No
         extra: dict[str, dict[str, Any]] = {}
         if renderer is not None:
             views = dict(renderer(a.vertices, a.faces, _signed_drawn(a), (-rng, rng), tmp))
-            few = ("front", "back", "top")
-            if a.zmap is not None:
-                extra["z-map (signed asymmetry against the reference, SD)"] = dict(renderer(
-                    a.vertices, a.faces, _drawn(a, a.zmap), (-4.0, 4.0), tmp, title="z (SD)", prefix="zmap",
-                    views=few))
-            if a.change is not None:
-                extra["change since the previous visit (mm, + = outward)"] = dict(renderer(
-                    a.vertices, a.faces, _drawn(a, a.change), (-rng, rng), tmp, title="change (mm)",
-                    prefix="change", views=few))
+            for title, (name, _, _) in EXTRA_MAPS.items():  # the z-map and the change map, where they exist
+                values, lim, _ = _extra(a, title, rng)
+                if values is not None:
+                    extra[title] = dict(renderer(a.vertices, a.faces, values, (-lim, lim), tmp, prefix=name,
+                                                 views=("front", "back", "top")))
         if views:  # the HTML report's colour bars (the PDF draws its own)
             _bar_png(tmp / _bar_name(None), rng, "signed asymmetry, mm (red: stands out, blue: flatter)",
                      _signed_drawn(a))
             for title in extra:
-                lim, unit = _extra_scale(title, rng)
-                _bar_png(tmp / _bar_name(title), lim, unit, _extra_values(a, title))
+                values, lim, unit = _extra(a, title, rng)
+                _bar_png(tmp / _bar_name(title), lim, unit, values)
         doc = a.to_json()
         doc["summary"] = summary_lines(a)  # as the report gives it (the viewer shows a folder's)
         doc["colour_range_mm"] = [-rng, rng]

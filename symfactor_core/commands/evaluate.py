@@ -174,8 +174,7 @@ def run(args: argparse.Namespace) -> int:
         model = load_model(src["path"])
         not_run = MODEL_NO_CLASSIFICATION
         with _report_run(out, outputs, getattr(args, "overwrite", False)) as record:
-            written = record.write_folder(lambda stage: _model_report(src["path"], stage, model,
-                                                                      MODEL_NO_CLASSIFICATION))
+            written = record.write_folder(lambda stage: _model_report(src["path"], stage, model, not_run or ""))
     else:
         result = build_model(src["meshes"], src["topology"], faces=src["faces"], progress=bars,
                              symmetrisation=args.symmetrisation, weight=args.weight, baselines=True, names=src["names"])
@@ -216,6 +215,3 @@ def run(args: argparse.Namespace) -> int:
     if not_run is not None:
         print(f"classification not run: {not_run}")
     return 0
-
-
-
